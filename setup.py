@@ -21,7 +21,6 @@ setup(
     maintainer_email="maintainers@flight-state-estimator.invalid",
     description="Joint estimation of aircraft flight state and instrument errors.",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={
         "console_scripts": [
             "flight-state-estimator = flight_state_estimator.cli:main",

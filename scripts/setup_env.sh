@@ -13,8 +13,13 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "[setup] installing pinned dependencies (first run takes about a minute)" >&2
-  "$venv/bin/python" -m pip install -q --disable-pip-version-check --upgrade pip >/dev/null
-  "$venv/bin/python" -m pip install -q --disable-pip-version-check -r "$here/requirements-dev.txt"
-  "$venv/bin/python" -m pip install -q --disable-pip-version-check --no-deps -e "$here"
+  log="$venv/pip-install.log"
+  if ! { "$venv/bin/python" -m pip install --disable-pip-version-check --upgrade pip \
+         && "$venv/bin/python" -m pip install --disable-pip-version-check -r "$here/requirements-dev.txt" \
+         && "$venv/bin/python" -m pip install --disable-pip-version-check --no-deps -e "$here"; } >"$log" 2>&1; then
+    tail -n 30 "$log" >&2
+    echo "[setup] pip install failed; full log in $log" >&2
+    exit 1
+  fi
   echo "$want" > "$stamp"
 fi

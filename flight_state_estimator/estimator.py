@@ -1,0 +1,353 @@
+"""FlightEstimator: the aircraft model and a generic filter, driven by plain samples.
+
+Times are seconds (header stamps), vectors are FRD body axes, SI units.  The
+estimator initializes itself from the first air data, attitude and altitude
+samples, propagates on IMU samples (the input over an interval is the linear
+interpolation of the two IMU samples that bound it, evaluated at the middle of
+the sub-interval) and applies measurements at their own stamps: a measurement
+is held until the IMU sample that follows it, so that the state can be
+propagated exactly to its stamp.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .filters import make_filter
+from .models.aircraft import AircraftModel, AircraftOutputs, corrected_imu, outputs
+from .names import (
+    AUG_INDEX,
+    ERROR_NAMES,
+    INPUT_NAMES,
+    N_AUG,
+    N_INPUT,
+    N_STATE,
+    OUTPUT_INDEX,
+    OUTPUT_NAMES,
+    STATE_NAMES,
+)
+
+CH_H, CH_V, CH_ALPHA, CH_BETA, CH_THETA, CH_PHI = (OUTPUT_INDEX[k] for k in OUTPUT_NAMES)
+
+MAX_QUEUED_MEASUREMENTS = 1000
+"""Measurements waiting for an IMU sample beyond this many are dropped (counted)."""
+
+
+@dataclass
+class Estimate:
+    """One estimate: time t (s), augmented state z (24,), covariance P (24x24), FRD, SI.
+
+    imu_meas / imu_corrected: (ax, ay, az, p, q, r) FRD; imu_corrected_cov 6x6.
+    psi: last measured heading (rad, NED, from north clockwise) or nan.
+    """
+
+    t: float
+    z: np.ndarray
+    P: np.ndarray
+    psi: float
+    imu_meas: np.ndarray
+    imu_corrected: np.ndarray
+    imu_corrected_cov: np.ndarray
+
+    def sigma(self) -> np.ndarray:
+        """One-sigma of every augmented element (sqrt of the diagonal of P)."""
+        return np.sqrt(np.maximum(np.diag(self.P), 0.0))
+
+
+@dataclass
+class _Pending:
+    t: float
+    kind: str
+    channels: np.ndarray
+    y: np.ndarray
+
+
+@dataclass
+class Counters:
+    """Counts of what the estimator did with its input, by reason."""
+
+    imu_steps: int = 0
+    updates: dict[str, int] = field(default_factory=dict)
+    rejected_gate: dict[str, int] = field(default_factory=dict)
+    skipped: dict[str, int] = field(default_factory=dict)
+    imu_gaps: int = 0
+    longest_imu_gap_s: float = 0.0
+    refused_nonfinite: int = 0
+
+    def bump(self, table: dict[str, int], key: str, n: int = 1) -> None:
+        table[key] = table.get(key, 0) + n
+
+
+class FlightEstimator:
+    """Joint flight-state and instrument-error estimator (pure numpy, no ROS)."""
+
+    def __init__(self, params: dict[str, Any]) -> None:
+        self.params = dict(params)
+        p = self.params
+        self.model = AircraftModel(
+            p["gravity"],
+            self._vec("noise.", INPUT_NAMES),
+            self._vec("process_noise.", STATE_NAMES),
+            self._vec("random_walk.", ERROR_NAMES),
+        )
+        self.measurement = AircraftOutputs()
+        self.r_var = self._vec("noise.", OUTPUT_NAMES) ** 2
+        self.filter = None
+        self.counters = Counters()
+        self.nis_history: list[tuple[float, str, float, int]] = []
+        self.reset()
+
+    # ------------------------------------------------------------------ set-up
+    def _vec(self, prefix: str, names: tuple[str, ...]) -> np.ndarray:
+        return np.array([float(self.params[prefix + n]) for n in names])
+
+    def reset(self) -> None:
+        """Forget the estimate; the next samples initialize it again."""
+        self.filter = None
+        self.t: float | None = None  # time of the estimate (last IMU sample processed)
+        self._imu_last: np.ndarray | None = None
+        self._imu_last_t: float | None = None
+        self._queue: list[_Pending] = []
+        self._latest: dict[str, tuple[float, np.ndarray]] = {}
+        self.psi = math.nan
+
+    @property
+    def initialized(self) -> bool:
+        return self.filter is not None
+
+    def set_param(self, name: str, value: Any) -> None:
+        """Apply a (validated) parameter change while running."""
+        self.params[name] = value
+        if name.startswith(("noise.", "process_noise.", "random_walk.")):
+            self.model.set_noise(
+                self._vec("noise.", INPUT_NAMES),
+                self._vec("process_noise.", STATE_NAMES),
+                self._vec("random_walk.", ERROR_NAMES),
+            )
+            self.r_var = self._vec("noise.", OUTPUT_NAMES) ** 2
+        elif name == "gate_sigma" and self.filter is not None:
+            self.filter.gate_sigma = float(value)
+        elif name.startswith("estimate.") and self.filter is not None:
+            err = name.split(".", 1)[1]
+            self.filter.set_fixed(
+                AUG_INDEX[err], not bool(value), sigma=float(self.params["prior_sigma." + err])
+            )
+
+    # ------------------------------------------------------------ checkpoints
+    def checkpoint(self) -> dict[str, Any]:
+        """A copy of everything that evolves (for re-sequencing late samples)."""
+        f = self.filter
+        fstate = None
+        if f is not None:
+            fstate = {
+                k: (v.copy() if isinstance(v, np.ndarray) else copy.copy(v))
+                for k, v in f.__dict__.items()
+                if k != "counters"
+            }
+        return {
+            "filter": fstate,
+            "t": self.t,
+            "imu_last": self._imu_last,
+            "imu_last_t": self._imu_last_t,
+            "queue": list(self._queue),
+            "latest": dict(self._latest),
+            "psi": self.psi,
+        }
+
+    def restore(self, cp: dict[str, Any]) -> None:
+        """Return to a checkpoint (the filter object is reused)."""
+        if cp["filter"] is None:
+            self.filter = None
+        else:
+            assert self.filter is not None
+            counters = self.filter.counters
+            self.filter.__dict__.update(
+                {k: (v.copy() if isinstance(v, np.ndarray) else copy.copy(v))
+                 for k, v in cp["filter"].items()}
+            )
+            self.filter.counters = counters
+        self.t = cp["t"]
+        self._imu_last = cp["imu_last"]
+        self._imu_last_t = cp["imu_last_t"]
+        self._queue = list(cp["queue"])
+        self._latest = dict(cp["latest"])
+        self.psi = cp["psi"]
+
+    # ------------------------------------------------------------------ input
+    def on_imu(self, t: float, imu_frd: np.ndarray) -> Estimate | None:
+        """IMU sample (FRD specific force m/s^2, rates rad/s) at t: propagate; return the estimate."""
+        imu = np.asarray(imu_frd, float)
+        if self.filter is None:
+            self._imu_last, self._imu_last_t = imu, t
+            self._try_initialize(t)
+            if self.filter is None:
+                self.counters.bump(self.counters.skipped, "imu_before_init")
+                return None
+        prev, prev_t = self._imu_last, self._imu_last_t
+        assert prev is not None and prev_t is not None and self.t is not None
+        span = t - prev_t
+        gap = span > float(self.params["imu_gap_max"])
+        if gap:
+            self.counters.imu_gaps += 1
+            self.counters.longest_imu_gap_s = max(self.counters.longest_imu_gap_s, span)
+
+        def input_at(tm: float) -> np.ndarray:
+            if gap or span <= 0.0:
+                return prev  # coast on the last sample over a gap
+            a = (tm - prev_t) / span
+            return prev + a * (imu - prev)
+
+        # measurements stamped up to t, in stamp order
+        queue = sorted(self._queue, key=lambda m: m.t)
+        self._queue = [m for m in queue if m.t > t]
+        for m in (m for m in queue if m.t <= t):
+            if m.t > self.t:
+                self._propagate(self.t, m.t, input_at(0.5 * (self.t + m.t)))
+            self._apply(m)
+        if t > self.t:
+            self._propagate(self.t, t, input_at(0.5 * (self.t + t)))
+        self._imu_last, self._imu_last_t = imu, t
+        self.counters.imu_steps += 1
+        return self.estimate()
+
+    def on_air_data(self, t: float, V: float, alpha: float, beta: float) -> None:
+        """Air data at t: true airspeed (m/s), alpha, beta (rad); NaN = not measured."""
+        y = np.array([V, alpha, beta], float)
+        if math.isfinite(V) and V < float(self.params["min_airspeed"]):
+            # alpha and beta are meaningless at low airspeed
+            if math.isfinite(alpha) or math.isfinite(beta):
+                self.counters.bump(self.counters.skipped, "alpha_beta_low_airspeed")
+            y[1:] = math.nan
+        self._measurement(t, "air_data", np.array([CH_V, CH_ALPHA, CH_BETA]), y)
+
+    def on_altitude(self, t: float, h: float) -> None:
+        """Pressure altitude h (m, up) at t."""
+        self._measurement(t, "altitude", np.array([CH_H]), np.array([h], float))
+
+    def on_attitude(self, t: float, theta: float, phi: float, psi: float = math.nan) -> None:
+        """Measured pitch, roll (and heading) (rad, aerospace ZYX Euler of FRD in NED) at t."""
+        self.psi = psi
+        self._measurement(t, "attitude", np.array([CH_THETA, CH_PHI]), np.array([theta, phi]))
+
+    # --------------------------------------------------------------- internals
+    def _measurement(self, t: float, kind: str, channels: np.ndarray, y: np.ndarray) -> None:
+        ok = np.isfinite(y)
+        if not ok.any():
+            self.counters.bump(self.counters.skipped, kind + "_empty")
+            return
+        channels, y = channels[ok], y[ok]
+        if self.filter is None:
+            self._latest[kind] = (t, np.concatenate([channels, y]))
+            self._try_initialize(t)
+            return
+        assert self.t is not None
+        if t < self.t:
+            # older than the estimate: the sequencer re-sequences within its window
+            self.counters.bump(self.counters.skipped, kind + "_before_estimate")
+            return
+        if len(self._queue) >= MAX_QUEUED_MEASUREMENTS:
+            self._queue.pop(0)
+            self.counters.bump(self.counters.skipped, "queue_overflow")
+        self._queue.append(_Pending(t, kind, channels, y))
+
+    def _propagate(self, t0: float, t1: float, u: np.ndarray) -> None:
+        assert self.filter is not None
+        if not self.filter.predict(u, t1 - t0):
+            self.counters.refused_nonfinite += 1
+        self.t = t1
+
+    def _apply(self, m: _Pending) -> None:
+        assert self.filter is not None
+        res = self.filter.update(m.y, m.channels, self.r_var[m.channels])
+        c = self.counters
+        rejected = int(np.count_nonzero(~res.accepted))
+        if rejected:
+            c.bump(c.rejected_gate, m.kind, rejected)
+        if res.applied:
+            c.bump(c.updates, m.kind)
+            self.nis_history.append((m.t, m.kind, float(res.nis), int(np.count_nonzero(res.accepted))))
+            if len(self.nis_history) > 100_000:
+                del self.nis_history[:50_000]
+        self.last_update = (m, res)
+
+    def _try_initialize(self, t: float) -> None:
+        need = ("air_data", "attitude", "altitude")
+        if self._imu_last is None or any(k not in self._latest for k in need):
+            return
+        p = self.params
+        b0 = np.array([float(p["initial." + n]) for n in ERROR_NAMES])
+        y = np.full(6, math.nan)
+        r = self.r_var.copy()
+        for kind in need:
+            data = self._latest[kind][1]
+            n = data.size // 2
+            ch = data[:n].astype(int)
+            y[ch] = data[n:]
+        out_bias = b0[12:]
+        prior_out = np.array([float(p["prior_sigma." + n]) ** 2 for n in ERROR_NAMES[12:]])
+        # unmeasured alpha/beta: a loose guess
+        if not math.isfinite(y[CH_ALPHA]):
+            y[CH_ALPHA], r[CH_ALPHA], prior_out[CH_ALPHA] = 0.05 + out_bias[CH_ALPHA], 0.2**2, 0.0
+        if not math.isfinite(y[CH_BETA]):
+            y[CH_BETA], r[CH_BETA], prior_out[CH_BETA] = out_bias[CH_BETA], 0.2**2, 0.0
+        if not math.isfinite(y[CH_V]):
+            return
+        yt = y - out_bias  # measured minus believed bias
+        h, V, al, be, th, ph = yt
+        ca, sa, cb, sb = math.cos(al), math.sin(al), math.cos(be), math.sin(be)
+        x0 = np.array([V * ca * cb, V * sb, V * sa * cb, th, ph, h])
+        # x0 = g(y - b): covariance of x0 and its cross-covariance with the output biases
+        Jg = np.zeros((N_STATE, 6))
+        Jg[0, CH_V], Jg[0, CH_ALPHA], Jg[0, CH_BETA] = ca * cb, -V * sa * cb, -V * ca * sb
+        Jg[1, CH_V], Jg[1, CH_BETA] = sb, V * cb
+        Jg[2, CH_V], Jg[2, CH_ALPHA], Jg[2, CH_BETA] = sa * cb, V * ca * cb, -V * sa * sb
+        Jg[3, CH_THETA] = Jg[4, CH_PHI] = Jg[5, CH_H] = 1.0
+        extra = np.array([float(p["initial_sigma." + s]) for s in STATE_NAMES]) ** 2
+        P0 = np.zeros((N_AUG, N_AUG))
+        P0[:N_STATE, :N_STATE] = Jg @ np.diag(r + prior_out) @ Jg.T + np.diag(extra)
+        prior = np.array([float(p["prior_sigma." + n]) ** 2 for n in ERROR_NAMES])
+        P0[N_STATE:, N_STATE:] = np.diag(prior)
+        cross = -Jg * prior_out  # cov(x0, b2) = -Jg P_b2
+        P0[:N_STATE, N_STATE + 12 :] = cross
+        P0[N_STATE + 12 :, :N_STATE] = cross.T
+        z0 = np.concatenate([x0, b0])
+        t0 = max(t, *(self._latest[k][0] for k in need))
+        self.filter = make_filter(
+            str(p["filter"]), z0, P0, self.model, self.measurement, N_STATE,
+            gate_sigma=float(p["gate_sigma"]),
+        )
+        for i, name in enumerate(ERROR_NAMES):
+            if not bool(p["estimate." + name]):
+                self.filter.set_fixed(N_STATE + i, True)
+        self.t = t0
+        self._imu_last_t = t0
+        self._latest.clear()
+
+    # ----------------------------------------------------------------- output
+    def estimate(self) -> Estimate | None:
+        """The current estimate with its covariance, or None before initialization."""
+        if self.filter is None or self.t is None or self._imu_last is None:
+            return None
+        z = self.filter.z
+        P = self.filter.covariance()
+        bias = z[N_STATE : N_STATE + N_INPUT]
+        scale = z[N_STATE + N_INPUT : N_STATE + 2 * N_INPUT]
+        a = corrected_imu(self._imu_last, bias, scale)
+        inv = 1.0 / (1.0 + scale)
+        J = np.zeros((N_INPUT, 2 * N_INPUT))
+        J[:, :N_INPUT] = np.diag(-inv)
+        J[:, N_INPUT:] = np.diag(-a * inv)
+        Pbs = P[N_STATE : N_STATE + 2 * N_INPUT, N_STATE : N_STATE + 2 * N_INPUT]
+        noise_var = self.model.input_var * inv**2
+        cov = J @ Pbs @ J.T + np.diag(noise_var)
+        return Estimate(self.t, z, P, self.psi, self._imu_last.copy(), a, 0.5 * (cov + cov.T))
+
+    def predicted_outputs(self) -> np.ndarray:
+        """Model outputs (h, V, alpha, beta, theta, phi) of the current state, without biases."""
+        assert self.filter is not None
+        return outputs(self.filter.z[:N_STATE])

@@ -1,0 +1,445 @@
+"""Generic filter interface and the parts common to all filters.
+
+A filter estimates z = [x; b] (n_state dynamic states x, then parameters /
+instrument errors b) from a duck-typed :class:`ProcessModel` and
+:class:`MeasurementModel`. It knows nothing of aircraft or ROS.
+
+Common behaviour implemented here:
+
+- measurement noise R given as (m,) variances or an (m, m) matrix;
+- per-channel innovation gate |nu_i| / sqrt(S_ii) > gate_sigma -> channel rejected;
+- NIS nu^T S^-1 nu over the accepted channels (solve, never invert);
+- numerical guards: a step whose result is non-finite (or whose covariance gets a
+  negative diagonal) is refused, the state is left unchanged and counted;
+- fixed elements: held at their value with zero variance and zero cross-covariance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = [
+    "COUNTER_NAMES",
+    "Filter",
+    "MeasurementModel",
+    "ProcessModel",
+    "UpdateResult",
+    "as_noise_matrix",
+]
+
+COUNTER_NAMES = ("updates", "rejected_gate", "refused_nonfinite", "predicts")
+
+
+@runtime_checkable
+class ProcessModel(Protocol):
+    """Discrete process model."""
+
+    def propagate(
+        self, z: np.ndarray, u: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """z_next (n,), A = dz_next/dz (n,n), Gamma (n,nw), q (nw,) noise variances."""
+        ...
+
+
+@runtime_checkable
+class MeasurementModel(Protocol):
+    """Measurement model over integer channel indices."""
+
+    def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """y_pred (m,), H (m,n) for the given channels."""
+        ...
+
+    def residual(self, y: np.ndarray, y_pred: np.ndarray, channels: np.ndarray) -> np.ndarray:
+        """y - y_pred, wrapped where a channel is an angle."""
+        ...
+
+
+@dataclass
+class UpdateResult:
+    """Outcome of one :meth:`Filter.update` call (all channels as given)."""
+
+    channels: np.ndarray
+    innovation: np.ndarray
+    """Prior innovation nu = residual(y, h(z_prior)) (m,)."""
+    S: np.ndarray
+    """Prior innovation covariance H P H^T + R (m, m)."""
+    nis: float
+    """nu^T S^-1 nu over the accepted channels; nan if none."""
+    accepted: np.ndarray
+    """Bool per channel: passed the gate (and was applied if ``applied``)."""
+    applied: bool
+
+
+def as_noise_matrix(R: np.ndarray | float, m: int) -> tuple[np.ndarray, bool]:
+    """(R (m,m), is_diagonal) from (m,) variances, an (m,m) matrix or a scalar.
+
+    Raises ValueError for a wrong shape, a non-finite value or a non-positive variance.
+    """
+    R = np.asarray(R, dtype=float)
+    if R.ndim == 0:
+        R = np.full(m, float(R))
+    if R.ndim == 1:
+        if R.size != m:
+            raise ValueError(f"R has {R.size} variances for {m} channels")
+        if not (np.isfinite(R).all() and (R > 0.0).all()):
+            raise ValueError("R variances must be finite and > 0")
+        return np.diag(R), True
+    if R.shape != (m, m):
+        raise ValueError(f"R must be ({m},) or ({m},{m}), got {R.shape}")
+    if not np.isfinite(R).all():
+        raise ValueError("R must be finite")
+    R = 0.5 * (R + R.T)
+    if not (np.diagonal(R) > 0.0).all():
+        raise ValueError("R variances must be > 0")
+    diag = np.count_nonzero(R - np.diag(np.diagonal(R))) == 0
+    return R, diag
+
+
+def _finite(*arrays: np.ndarray) -> bool:
+    return all(np.isfinite(a).all() for a in arrays)
+
+
+class Filter:
+    """Common base: state handling, gating, guards, counters, fixed elements.
+
+    Subclasses implement the covariance representation through the hooks
+    ``_init_cov``, ``_cov``, ``_var``, ``_hpht``, ``_apply_update``, ``_time_update``
+    and ``_set_cov``.
+    """
+
+    name: str = "base"
+
+    def __init__(
+        self,
+        z0: np.ndarray,
+        P0: np.ndarray,
+        process: ProcessModel,
+        measurement: MeasurementModel,
+        n_state: int,
+        *,
+        gate_sigma: float = 5.0,
+    ) -> None:
+        z0 = np.array(z0, dtype=float).reshape(-1)
+        n = z0.size
+        if not 0 <= n_state <= n:
+            raise ValueError(f"n_state={n_state} must be within [0, {n}]")
+        self.process = process
+        self.measurement = measurement
+        self.n = n
+        self.n_state = int(n_state)
+        self.gate_sigma = gate_sigma
+        self.counters: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
+        self._fixed = np.zeros(n, dtype=bool)
+        self._fixed_value = np.zeros(n)
+        self._saved_var = np.zeros(n)
+        self.reset(z0, P0)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def z(self) -> np.ndarray:
+        """Current estimate (a copy)."""
+        return self._z.copy()
+
+    @property
+    def gate_sigma(self) -> float:
+        """Innovation gate in standard deviations (inf disables gating)."""
+        return self._gate_sigma
+
+    @gate_sigma.setter
+    def gate_sigma(self, value: float | None) -> None:
+        value = np.inf if value is None else float(value)
+        if not value > 0.0:
+            raise ValueError("gate_sigma must be > 0")
+        self._gate_sigma = value
+
+    @property
+    def fixed(self) -> np.ndarray:
+        """Bool mask of the fixed elements (a copy)."""
+        return self._fixed.copy()
+
+    # ------------------------------------------------------------------ public API
+    def covariance(self) -> np.ndarray:
+        """P (n, n) (a new array)."""
+        return self._cov()
+
+    def sigma(self) -> np.ndarray:
+        """sqrt(diag P)."""
+        return np.sqrt(np.maximum(self._var(), 0.0))
+
+    def reset(self, z0: np.ndarray, P0: np.ndarray) -> None:
+        """Restart from (z0, P0); clears any pending measurement. Fixed flags are
+        kept: those elements are held at their z0 value with zero variance."""
+        z0 = np.array(z0, dtype=float).reshape(-1)
+        P0 = np.array(P0, dtype=float)
+        if P0.ndim == 1:
+            P0 = np.diag(P0)
+        if z0.size != self.n or P0.shape != (self.n, self.n):
+            raise ValueError("z0 must be (n,) and P0 (n,n) or (n,)")
+        if not _finite(z0, P0):
+            raise ValueError("z0 and P0 must be finite")
+        P0 = 0.5 * (P0 + P0.T)
+        if (np.diagonal(P0) < 0.0).any():
+            raise ValueError("P0 has a negative variance")
+        self._z = z0
+        self._clear_pending()
+        f = self._fixed
+        if f.any():
+            self._saved_var[f] = np.diagonal(P0)[f]
+            self._fixed_value[f] = z0[f]
+            P0 = P0.copy()
+            P0[f, :] = 0.0
+            P0[:, f] = 0.0
+        self._init_cov(P0)
+
+    def set_fixed(
+        self, index: int, fixed: bool, value: float | None = None, sigma: float | None = None
+    ) -> None:
+        """Hold element ``index`` at its value (or ``value``), or release it.
+
+        Fixing zeroes its covariance row and column (all gains for it are 0).
+        Releasing restores variance ``sigma**2`` (or the variance it had when it
+        was fixed) with zero cross-covariance; ``value`` then sets its estimate.
+        Releasing an element that is not fixed changes only what is given.
+        """
+        i = int(index)
+        if not 0 <= i < self.n:
+            raise IndexError(index)
+        P = self._cov()
+        if fixed:
+            if not self._fixed[i]:
+                self._saved_var[i] = P[i, i]
+            if value is not None:
+                self._z[i] = float(value)
+            self._fixed[i] = True
+            self._fixed_value[i] = self._z[i]
+            P[i, :] = 0.0
+            P[:, i] = 0.0
+        else:
+            was_fixed = bool(self._fixed[i])
+            self._fixed[i] = False
+            if value is not None:
+                self._z[i] = float(value)
+            if sigma is not None:
+                var = float(sigma) ** 2
+            elif was_fixed:
+                var = float(self._saved_var[i])
+            else:
+                var = None
+            if var is None:
+                return
+            if not (np.isfinite(var) and var >= 0.0):
+                raise ValueError("sigma must be finite")
+            P[i, :] = 0.0
+            P[:, i] = 0.0
+            P[i, i] = var
+        self._set_cov(P)
+
+    def predict(self, u: np.ndarray, dt: float) -> bool:
+        """Time update over dt with input u; False (state unchanged) if refused."""
+        z = self._z
+        out = self.process.propagate(z.copy(), np.asarray(u, dtype=float), float(dt))
+        z_next, A, Gamma, q = (np.asarray(a, dtype=float) for a in out)
+        z_next = z_next.reshape(-1)
+        q = q.reshape(-1)
+        if Gamma.ndim == 1:
+            Gamma = Gamma.reshape(-1, 1)
+        if not _finite(z_next, A, Gamma, q) or (q < 0.0).any():
+            return self._refuse()
+        if self._fixed.any():
+            z_next, A, Gamma = self._hold_fixed(z_next, A, Gamma)
+        try:
+            ok = self._time_update(z_next, A, Gamma, q)
+        except np.linalg.LinAlgError:
+            ok = False
+        if not ok:
+            return self._refuse()
+        self.counters["predicts"] += 1
+        return True
+
+    def update(
+        self,
+        y: np.ndarray,
+        channels: np.ndarray,
+        R: np.ndarray,
+        gate_sigma: float | None = None,
+    ) -> UpdateResult:
+        """Measurement update with y at the given channels and noise R."""
+        ch = np.asarray(channels, dtype=np.intp).reshape(-1)
+        y = np.asarray(y, dtype=float).reshape(-1)
+        m = ch.size
+        if y.size != m:
+            raise ValueError(f"y has {y.size} values for {m} channels")
+        Rm, r_diag = as_noise_matrix(R, m)
+        gate = self._gate_sigma if gate_sigma is None else float(gate_sigma)
+        none = np.zeros(m, dtype=bool)
+        if m == 0:
+            return UpdateResult(ch, np.zeros(0), np.zeros((0, 0)), float("nan"), none, False)
+        y_pred, H = self.measurement.predict(self._z.copy(), ch)
+        H = np.asarray(H, dtype=float).reshape(m, self.n)
+        nu = np.asarray(self.measurement.residual(y, np.asarray(y_pred, float), ch), float)
+        nu = nu.reshape(-1)
+        if not _finite(nu, H):
+            self._refuse()
+            return UpdateResult(ch, nu, np.full((m, m), np.nan), float("nan"), none, False)
+        S = self._hpht(H) + Rm
+        s_diag = np.diagonal(S)
+        if not (np.isfinite(S).all() and (s_diag > 0.0).all()):
+            self._refuse()
+            return UpdateResult(ch, nu, S, float("nan"), none, False)
+        accepted = np.abs(nu) <= gate * np.sqrt(s_diag)
+        n_acc = int(np.count_nonzero(accepted))
+        if n_acc < m:
+            self.counters["rejected_gate"] += m - n_acc
+        if n_acc == 0:
+            return UpdateResult(ch, nu, S, float("nan"), accepted, False)
+        if n_acc < m:
+            idx = np.flatnonzero(accepted)
+            ch_a, y_a, H_a, nu_a = ch[idx], y[idx], H[idx], nu[idx]
+            R_a, S_a = Rm[np.ix_(idx, idx)], S[np.ix_(idx, idx)]
+        else:
+            ch_a, y_a, H_a, nu_a, R_a, S_a = ch, y, H, nu, Rm, S
+        try:
+            ok = self._apply_update(H_a, nu_a, R_a, r_diag, S_a)
+            nis = float(nu_a @ np.linalg.solve(S_a, nu_a)) if ok else float("nan")
+        except np.linalg.LinAlgError:
+            ok, nis = False, float("nan")
+        if not ok:
+            self._refuse()
+            return UpdateResult(ch, nu, S, float("nan"), none, False)
+        if self._fixed.any():
+            self._z[self._fixed] = self._fixed_value[self._fixed]
+        self.counters["updates"] += 1
+        self._remember(ch_a, y_a, R_a, r_diag)
+        return UpdateResult(ch, nu, S, nis, accepted, True)
+
+    # ------------------------------------------------------------------ helpers
+    def _refuse(self) -> bool:
+        self.counters["refused_nonfinite"] += 1
+        return False
+
+    def _hold_fixed(
+        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Transition that keeps fixed elements constant: A row = e_i, Gamma row = 0."""
+        f = self._fixed
+        z_next = z_next.copy()
+        A = A.copy()
+        Gamma = Gamma.copy()
+        z_next[f] = self._fixed_value[f]
+        A[f, :] = 0.0
+        idx = np.flatnonzero(f)
+        A[idx, idx] = 1.0
+        Gamma[f, :] = 0.0
+        return z_next, A, Gamma
+
+    def _zero_fixed(self, P: np.ndarray) -> np.ndarray:
+        if self._fixed.any():
+            P[self._fixed, :] = 0.0
+            P[:, self._fixed] = 0.0
+        return P
+
+    # Pending-measurement hooks (used by the joint filters; no-ops here).
+    def _clear_pending(self) -> None:
+        """Forget any remembered measurement."""
+
+    def _remember(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray, r_diag: bool) -> None:
+        """Remember an applied measurement (joint filters)."""
+
+    # Covariance-representation hooks.
+    def _init_cov(self, P0: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _set_cov(self, P: np.ndarray) -> None:
+        self._init_cov(P)
+
+    def _cov(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def _var(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def _hpht(self, H: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _apply_update(
+        self, H: np.ndarray, nu: np.ndarray, R: np.ndarray, r_diag: bool, S: np.ndarray
+    ) -> bool:
+        raise NotImplementedError
+
+    def _time_update(self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray) -> bool:
+        raise NotImplementedError
+
+
+class PendingMeasurement:
+    """Accepted channels, y and R of the updates since the last predict (joint filters)."""
+
+    __slots__ = ("_items",)
+
+    def __init__(self) -> None:
+        self._items: list[tuple[np.ndarray, np.ndarray, np.ndarray, bool]] = []
+
+    def __bool__(self) -> bool:
+        return bool(self._items)
+
+    def clear(self) -> None:
+        self._items = []
+
+    def add(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray, r_diag: bool) -> None:
+        self._items.append((ch.copy(), y.copy(), R.copy(), r_diag))
+
+    def stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """(channels, y, R block-diagonal (m,m), R is diagonal)."""
+        if len(self._items) == 1:
+            return self._items[0]
+        ch = np.concatenate([it[0] for it in self._items])
+        y = np.concatenate([it[1] for it in self._items])
+        m = ch.size
+        R = np.zeros((m, m))
+        k = 0
+        for it in self._items:
+            mi = it[0].size
+            R[k : k + mi, k : k + mi] = it[2]
+            k += mi
+        return ch, y, R, all(it[3] for it in self._items)
+
+
+class CovarianceFilter(Filter):
+    """Common parts of the covariance-form filters: P storage, Joseph update."""
+
+    def _init_cov(self, P0: np.ndarray) -> None:
+        self._P = self._zero_fixed(np.array(P0, dtype=float, copy=True))
+        self._eye = np.eye(self.n)
+
+    def _cov(self) -> np.ndarray:
+        return self._P.copy()
+
+    def _var(self) -> np.ndarray:
+        return np.diagonal(self._P).copy()
+
+    def _hpht(self, H: np.ndarray) -> np.ndarray:
+        return H @ self._P @ H.T
+
+    def _commit(self, z: np.ndarray, P: np.ndarray) -> bool:
+        """Symmetrize, zero fixed rows, guard, and store; False if refused."""
+        P = 0.5 * (P + P.T)
+        self._zero_fixed(P)
+        if not (_finite(z, P) and (np.diagonal(P) >= 0.0).all()):
+            return False
+        self._z = z
+        self._P = P
+        return True
+
+    def _apply_update(
+        self, H: np.ndarray, nu: np.ndarray, R: np.ndarray, r_diag: bool, S: np.ndarray
+    ) -> bool:
+        """Eqs. 10-12: K = P H^T S^-1 (solve), Joseph-form covariance."""
+        P = self._P
+        PHt = P @ H.T
+        K = np.linalg.solve(S, PHt.T).T
+        z = self._z + K @ nu
+        IKH = self._eye - K @ H
+        P_new = IKH @ P @ IKH.T + K @ R @ K.T
+        return self._commit(z, P_new)

@@ -1,0 +1,293 @@
+"""Aircraft kinematic model of the paper (eqs. 19-23) with the contract's instrument errors.
+
+State x = (u, v, w, theta, phi, h): FRD body velocity (m/s), pitch, roll (rad),
+altitude (m, up).  Inputs: the IMU's FRD specific force (ax, ay, az; m/s^2) and
+body rates (p, q, r; rad/s).  Augmented state z = [x; b1; b2] with
+b1 = 6 input biases + 6 input scale factors and b2 = 6 output biases
+(names.AUG_NAMES).  Error model: measured = (1 + scale) * true + bias + noise
+(inputs) and measured = true + bias + noise (outputs).
+
+Singularities (documented in docs/model.md): cos(theta) is kept at least
+COS_THETA_MIN in magnitude in the roll kinematics, and the airspeed used in
+V, alpha, beta and their Jacobians is kept at least V_MIN, so the model never
+produces NaN; near those points the estimate degrades and the filter's
+innovation gate and guards report it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..names import N_AUG, N_INPUT, N_OUTPUT, N_STATE
+
+COS_THETA_MIN = 1e-3
+"""Smallest |cos(theta)| used in the Euler-rate kinematics (theta within ~0.06 deg of 90)."""
+V_MIN = 0.5
+"""Smallest airspeed (m/s) used in the output functions and their Jacobians."""
+
+_I_U, _I_V, _I_W, _I_TH, _I_PH, _I_H = range(6)
+
+
+def _safe_cos(c: float) -> float:
+    if abs(c) >= COS_THETA_MIN:
+        return c
+    return COS_THETA_MIN if c >= 0.0 else -COS_THETA_MIN
+
+
+def state_derivative(x: np.ndarray, imu_true: np.ndarray, g: float) -> np.ndarray:
+    """Eq. 19: dx/dt for state x (6,) and true FRD inputs (ax, ay, az, p, q, r)."""
+    u, v, w, th, ph = x[0], x[1], x[2], x[3], x[4]
+    ax, ay, az, p, q, r = imu_true
+    sth, cth = math.sin(th), math.cos(th)
+    sph, cph = math.sin(ph), math.cos(ph)
+    tth = sth / _safe_cos(cth)
+    return np.array(
+        [
+            r * v - q * w - g * sth + ax,
+            -r * u + p * w + g * cth * sph + ay,
+            q * u - p * v + g * cth * cph + az,
+            q * cph - r * sph,
+            p + (q * sph + r * cph) * tth,
+            u * sth - v * sph * cth - w * cph * cth,
+        ]
+    )
+
+
+def state_derivative_batch(x: np.ndarray, imu_true: np.ndarray, g: float) -> np.ndarray:
+    """Vectorized eq. 19 for arrays x (N, 6) and imu_true (N, 6) (for the simulator)."""
+    u, v, w, th, ph = (x[:, i] for i in range(5))
+    ax, ay, az, p, q, r = (imu_true[:, i] for i in range(6))
+    sth, cth = np.sin(th), np.cos(th)
+    sph, cph = np.sin(ph), np.cos(ph)
+    cth_safe = np.where(np.abs(cth) >= COS_THETA_MIN, cth, np.copysign(COS_THETA_MIN, cth))
+    tth = sth / cth_safe
+    return np.stack(
+        [
+            r * v - q * w - g * sth + ax,
+            -r * u + p * w + g * cth * sph + ay,
+            q * u - p * v + g * cth * cph + az,
+            q * cph - r * sph,
+            p + (q * sph + r * cph) * tth,
+            u * sth - v * sph * cth - w * cph * cth,
+        ],
+        axis=1,
+    )
+
+
+def state_jacobians(x: np.ndarray, imu_true: np.ndarray, g: float) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic Jacobians of eq. 19: (df/dx (6,6), df/d(imu_true) (6,6))."""
+    u, v, w, th, ph = x[0], x[1], x[2], x[3], x[4]
+    p, q, r = imu_true[3], imu_true[4], imu_true[5]
+    sth, cth = math.sin(th), math.cos(th)
+    sph, cph = math.sin(ph), math.cos(ph)
+    cs = _safe_cos(cth)
+    tth = sth / cs
+    qs_rc = q * sph + r * cph
+    F = np.array(
+        [
+            [0.0, r, -q, -g * cth, 0.0, 0.0],
+            [-r, 0.0, p, -g * sth * sph, g * cth * cph, 0.0],
+            [q, -p, 0.0, -g * sth * cph, -g * cth * sph, 0.0],
+            [0.0, 0.0, 0.0, 0.0, -q * sph - r * cph, 0.0],
+            [0.0, 0.0, 0.0, qs_rc / (cs * cs), (q * cph - r * sph) * tth, 0.0],
+            [sth, -sph * cth, -cph * cth, u * cth + v * sph * sth + w * cph * sth,
+             -v * cph * cth + w * sph * cth, 0.0],
+        ]
+    )
+    Fa = np.array(
+        [
+            [1.0, 0.0, 0.0, 0.0, -w, v],
+            [0.0, 1.0, 0.0, w, 0.0, -u],
+            [0.0, 0.0, 1.0, -v, u, 0.0],
+            [0.0, 0.0, 0.0, 0.0, cph, -sph],
+            [0.0, 0.0, 0.0, 1.0, sph * tth, cph * tth],
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ]
+    )
+    return F, Fa
+
+
+def rk4_step(x: np.ndarray, imu_true: np.ndarray, g: float, dt: float) -> np.ndarray:
+    """One RK4 step of eq. 19 with the inputs held over dt."""
+    k1 = state_derivative(x, imu_true, g)
+    k2 = state_derivative(x + 0.5 * dt * k1, imu_true, g)
+    k3 = state_derivative(x + 0.5 * dt * k2, imu_true, g)
+    k4 = state_derivative(x + dt * k3, imu_true, g)
+    return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def corrected_imu(imu_meas: np.ndarray, bias: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """Invert the input error model: true = (measured - bias) / (1 + scale)."""
+    return (imu_meas - bias) / (1.0 + scale)
+
+
+def _deriv_scalar(
+    u: float, v: float, w: float, th: float, ph: float, a: tuple, g: float
+) -> tuple[float, ...]:
+    ax, ay, az, p, q, r = a
+    sth, cth = math.sin(th), math.cos(th)
+    sph, cph = math.sin(ph), math.cos(ph)
+    tth = sth / _safe_cos(cth)
+    return (
+        r * v - q * w - g * sth + ax,
+        -r * u + p * w + g * cth * sph + ay,
+        q * u - p * v + g * cth * cph + az,
+        q * cph - r * sph,
+        p + (q * sph + r * cph) * tth,
+        u * sth - v * sph * cth - w * cph * cth,
+    )
+
+
+def _rk4_scalar(x: np.ndarray, a: np.ndarray, g: float, dt: float) -> tuple[list, np.ndarray]:
+    """RK4 of eq. 19 in Python floats (fast for one state); returns (x_next, x at dt/2 Euler)."""
+    x0 = x.tolist()
+    at = tuple(a.tolist())
+    h2 = 0.5 * dt
+    k1 = _deriv_scalar(*x0[:5], at, g)
+    xm = [x0[i] + h2 * k1[i] for i in range(6)]
+    k2 = _deriv_scalar(*xm[:5], at, g)
+    k3 = _deriv_scalar(*[x0[i] + h2 * k2[i] for i in range(5)], at, g)
+    k4 = _deriv_scalar(*[x0[i] + dt * k3[i] for i in range(5)], at, g)
+    d6 = dt / 6.0
+    xn = [x0[i] + d6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) for i in range(6)]
+    return xn, np.array(xm)
+
+
+class AircraftModel:
+    """Discrete process model of the augmented state (generic ProcessModel protocol).
+
+    propagate(z, u_meas, dt) returns z_next (RK4 on x, b constant), the
+    transition A = [[Phi, G], [0, I]], the noise input matrix Gamma and the
+    noise variances q.  Phi, G and Gamma use the Jacobians at the RK4 midpoint,
+    which makes them accurate to second order in dt (eqs. 22, 1-3).
+
+    Noise columns of Gamma: 6 IMU white noises (per-sample sigma, the
+    `noise.<k>` parameters), then the model-error noises on the state
+    derivative whose density is nonzero (`process_noise.<s>`), then the
+    random walks of the instrument errors whose density is nonzero
+    (`random_walk.<error>`).
+    """
+
+    def __init__(
+        self,
+        g: float,
+        input_noise: np.ndarray,
+        process_noise: np.ndarray | None = None,
+        error_random_walk: np.ndarray | None = None,
+    ) -> None:
+        self.g = float(g)
+        self.set_noise(input_noise, process_noise, error_random_walk)
+
+    def set_noise(
+        self,
+        input_noise: np.ndarray,
+        process_noise: np.ndarray | None = None,
+        error_random_walk: np.ndarray | None = None,
+    ) -> None:
+        """Set the noise levels (one sigma; densities per sqrt(Hz) for model noise and walks)."""
+        self.input_var = np.asarray(input_noise, float) ** 2
+        pn = np.zeros(N_STATE) if process_noise is None else np.asarray(process_noise, float)
+        rw = np.zeros(N_AUG - N_STATE) if error_random_walk is None else np.asarray(
+            error_random_walk, float
+        )
+        self._pn_idx = np.flatnonzero(pn > 0.0)
+        self._pn_var = pn[self._pn_idx] ** 2
+        self._rw_idx = np.flatnonzero(rw > 0.0) + N_STATE
+        self._rw_var = rw[self._rw_idx - N_STATE] ** 2
+        self.n_noise = N_INPUT + self._pn_idx.size + self._rw_idx.size
+
+    def propagate(
+        self, z: np.ndarray, u_meas: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Discretize over dt: (z_next, A (24,24), Gamma (24,nw), q (nw,))."""
+        g = self.g
+        x = z[:N_STATE]
+        bias = z[N_STATE : N_STATE + N_INPUT]
+        scale = z[N_STATE + N_INPUT : N_STATE + 2 * N_INPUT]
+        inv1s = 1.0 / (1.0 + scale)
+        a = (u_meas - bias) * inv1s
+        x_next, x_mid = _rk4_scalar(x, a, g, dt)
+        z_next = z.copy()
+        z_next[:N_STATE] = x_next
+
+        F, Fa = state_jacobians(x_mid, a, g)
+        Fdt = F * dt
+        phi_int = np.eye(N_STATE) * dt + Fdt * (0.5 * dt)  # int_0^dt Phi(dt, s) ds to 2nd order
+        A = np.eye(N_AUG)
+        A[:N_STATE, :N_STATE] += Fdt + 0.5 * (Fdt @ Fdt)
+        Ba = phi_int @ Fa  # d x_next / d a
+        Bn = Ba * (-inv1s)  # d x_next / d (bias or noise)
+        A[:N_STATE, N_STATE : N_STATE + N_INPUT] = Bn
+        A[:N_STATE, N_STATE + N_INPUT : N_STATE + 2 * N_INPUT] = Ba * (-a * inv1s)
+
+        Gamma = np.zeros((N_AUG, self.n_noise))
+        Gamma[:N_STATE, :N_INPUT] = Bn
+        q = np.empty(self.n_noise)
+        q[:N_INPUT] = self.input_var
+        j = N_INPUT
+        if self._pn_idx.size:
+            half = np.eye(N_STATE) + 0.5 * Fdt
+            Gamma[:N_STATE, j : j + self._pn_idx.size] = half[:, self._pn_idx]
+            q[j : j + self._pn_idx.size] = self._pn_var * dt
+            j += self._pn_idx.size
+        if self._rw_idx.size:
+            Gamma[self._rw_idx, j + np.arange(self._rw_idx.size)] = 1.0
+            q[j:] = self._rw_var * dt
+        return z_next, A, Gamma, q
+
+
+_CH_H, _CH_V, _CH_ALPHA, _CH_BETA, _CH_THETA, _CH_PHI = range(6)
+_ANGLE_CHANNEL = np.array([False, False, True, True, True, True])
+_BIAS0 = N_AUG - N_OUTPUT
+
+
+def outputs(x: np.ndarray) -> np.ndarray:
+    """Eq. 21 without errors: (h, V, alpha, beta, theta, phi) of state x (6,)."""
+    u, v, w = x[0], x[1], x[2]
+    V = max(math.sqrt(u * u + v * v + w * w), V_MIN)
+    return np.array(
+        [x[5], V, math.atan2(w, u), math.asin(max(-1.0, min(1.0, v / V))), x[3], x[4]]
+    )
+
+
+def output_jacobian(x: np.ndarray) -> np.ndarray:
+    """d outputs / d x (6, 6), analytic."""
+    u, v, w = x[0], x[1], x[2]
+    V2 = max(u * u + v * v + w * w, V_MIN * V_MIN)
+    V = math.sqrt(V2)
+    uw2 = max(u * u + w * w, V_MIN * V_MIN * 1e-4)
+    uw = math.sqrt(uw2)
+    Hx = np.zeros((N_OUTPUT, N_STATE))
+    Hx[_CH_H, 5] = 1.0
+    Hx[_CH_V, 0:3] = (u / V, v / V, w / V)
+    Hx[_CH_ALPHA, 0] = -w / uw2
+    Hx[_CH_ALPHA, 2] = u / uw2
+    Hx[_CH_BETA, 0] = -u * v / (V2 * uw)
+    Hx[_CH_BETA, 1] = uw / V2
+    Hx[_CH_BETA, 2] = -w * v / (V2 * uw)
+    Hx[_CH_THETA, 3] = 1.0
+    Hx[_CH_PHI, 4] = 1.0
+    return Hx
+
+
+class AircraftOutputs:
+    """Measurement model of the six outputs with their biases (generic MeasurementModel)."""
+
+    def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(y_pred (m,), H (m, 24)) for channel indices into OUTPUT_NAMES."""
+        x = z[:N_STATE]
+        y_all = outputs(x) + z[_BIAS0:]
+        H_all = np.zeros((N_OUTPUT, N_AUG))
+        H_all[:, :N_STATE] = output_jacobian(x)
+        H_all[:, _BIAS0:] = np.eye(N_OUTPUT)
+        return y_all[channels], H_all[channels]
+
+    def residual(self, y: np.ndarray, y_pred: np.ndarray, channels: np.ndarray) -> np.ndarray:
+        """y - y_pred with the angle channels wrapped to (-pi, pi]."""
+        d = np.asarray(y, float) - y_pred
+        ang = _ANGLE_CHANNEL[channels]
+        if ang.any():
+            d[ang] = np.pi - np.mod(np.pi - d[ang], 2.0 * np.pi)
+        return d

@@ -1,0 +1,265 @@
+"""One sequencing path for the live node and the offline replay.
+
+Samples are pushed in arrival order.  A sample whose stamp is not older than
+everything processed so far is processed at once (no added latency).  A sample
+that arrives late, but no more than `reorder_window` seconds behind the newest
+processed stamp, is re-sequenced exactly: the estimator returns to the
+checkpoint taken before that stamp and the samples since are processed again
+in stamp order, so the estimate does not depend on the arrival order within
+the window.  An older sample is dropped and counted ("late").  An IMU stamp
+that goes back by more than the window is a time jump (a looping bag, a
+restarted source): the estimate is reset or the samples are ignored until time
+passes the old stamps again, as `time_jump_policy` says.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .estimator import Estimate, FlightEstimator
+
+KINDS = ("imu", "air_data", "altitude", "attitude")
+
+# Ties on equal stamps: measurements before the IMU sample, so the IMU step's
+# estimate already contains the measurements taken at its own stamp.
+_ORDER = {"air_data": 0, "altitude": 1, "attitude": 2, "imu": 3}
+
+LIMITS = {
+    "imu_accel": 500.0,  # m/s^2, |specific force| component
+    "imu_rate": 50.0,  # rad/s
+    "airspeed": (0.0, 1500.0),  # m/s
+    "angle": math.pi,  # rad, |alpha| and |beta|
+    "altitude": (-2000.0, 100000.0),  # m
+}
+
+
+@dataclass(frozen=True)
+class Sample:
+    """A converted input: kind in KINDS, stamp (s), values (FRD / aerospace, SI).
+
+    imu: (ax, ay, az, p, q, r); air_data: (V, alpha, beta); altitude: (h,);
+    attitude: (theta, phi, psi).
+    """
+
+    kind: str
+    stamp: float
+    values: tuple[float, ...]
+
+
+class InvalidSample(ValueError):
+    """A message that cannot be used; `reason` is a short counter key."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(detail or reason)
+        self.reason = reason
+
+
+def validate(sample: Sample) -> None:
+    """Raise InvalidSample for non-finite or absurd values (NaN allowed in air_data channels)."""
+    v = sample.values
+    if not math.isfinite(sample.stamp):
+        raise InvalidSample("bad_stamp")
+    if sample.kind == "imu":
+        if not all(math.isfinite(x) for x in v):
+            raise InvalidSample("non_finite")
+        if max(abs(x) for x in v[:3]) > LIMITS["imu_accel"] or max(abs(x) for x in v[3:]) > LIMITS[
+            "imu_rate"
+        ]:
+            raise InvalidSample("out_of_range")
+    elif sample.kind == "air_data":
+        if any(math.isinf(x) for x in v):
+            raise InvalidSample("non_finite")
+        V, al, be = v
+        lo, hi = LIMITS["airspeed"]
+        if (math.isfinite(V) and not lo <= V <= hi) or any(
+            math.isfinite(a) and abs(a) > LIMITS["angle"] for a in (al, be)
+        ):
+            raise InvalidSample("out_of_range")
+        if all(math.isnan(x) for x in v):
+            raise InvalidSample("empty")
+    elif sample.kind == "altitude":
+        if not math.isfinite(v[0]):
+            raise InvalidSample("non_finite")
+        lo, hi = LIMITS["altitude"]
+        if not lo <= v[0] <= hi:
+            raise InvalidSample("out_of_range")
+    elif sample.kind == "attitude":
+        if not all(math.isfinite(x) for x in v[:2]):
+            raise InvalidSample("non_finite")
+    else:
+        raise InvalidSample("unknown_kind")
+
+
+@dataclass
+class SequencerStats:
+    """Counts per input kind (messages, processed, rejected by reason) and events."""
+
+    received: dict[str, int] = field(default_factory=lambda: dict.fromkeys(KINDS, 0))
+    processed: dict[str, int] = field(default_factory=lambda: dict.fromkeys(KINDS, 0))
+    rejected: dict[str, dict[str, int]] = field(default_factory=lambda: {k: {} for k in KINDS})
+    reordered: int = 0
+    time_jumps: int = 0
+    resets: int = 0
+
+    def reject(self, kind: str, reason: str) -> None:
+        table = self.rejected.setdefault(kind, {})
+        table[reason] = table.get(reason, 0) + 1
+
+    def rejected_total(self, kind: str) -> int:
+        return sum(self.rejected.get(kind, {}).values())
+
+
+class Sequencer:
+    """Feeds a FlightEstimator in stamp order; calls on_estimate after every new IMU step."""
+
+    def __init__(
+        self,
+        estimator: FlightEstimator,
+        reorder_window: float,
+        on_estimate: Callable[[Estimate], None] | None = None,
+        on_event: Callable[[str, str], None] | None = None,
+    ) -> None:
+        self.estimator = estimator
+        self.window = float(reorder_window)
+        self.on_estimate = on_estimate
+        self.on_event = on_event
+        self.stats = SequencerStats()
+        self.watermark = -math.inf  # newest processed (stamp, order)
+        self._watermark_key: tuple[float, int] = (-math.inf, 0)
+        # history for re-sequencing: checkpoints before each IMU step, samples since
+        self._history: deque[tuple[tuple[float, int], dict[str, Any]]] = deque()
+        self._recent: deque[Sample] = deque()
+        self._holding = False
+
+    # ------------------------------------------------------------------ public
+    def push(self, sample: Sample) -> None:
+        """Take one sample in arrival order."""
+        st = self.stats
+        st.received[sample.kind] = st.received.get(sample.kind, 0) + 1
+        try:
+            validate(sample)
+        except InvalidSample as exc:
+            st.reject(sample.kind, exc.reason)
+            return
+        key = (sample.stamp, _ORDER[sample.kind])
+        if key >= self._watermark_key:
+            self._holding = False
+            self._process(sample, key, emit=True)
+            return
+        if self._holding:
+            st.reject(sample.kind, "time_jump_hold")
+            return
+        behind = self.watermark - sample.stamp
+        if sample.kind == "imu" and behind > max(self.window, 0.0) and behind > 1e-9:
+            self._time_jump(sample, behind)
+            return
+        if behind > self.window:
+            st.reject(sample.kind, "late")
+            return
+        if key == self._last_key_of(sample):
+            st.reject(sample.kind, "duplicate")
+            return
+        self._resequence(sample, key)
+
+    def flush(self) -> None:
+        """Nothing is buffered ahead of processing; kept for symmetry with a stream end."""
+
+    # --------------------------------------------------------------- internals
+    def _last_key_of(self, sample: Sample) -> tuple[float, int] | None:
+        for s in reversed(self._recent):
+            if s.kind == sample.kind and s.stamp == sample.stamp:
+                return (s.stamp, _ORDER[s.kind])
+        return None
+
+    def _process(self, sample: Sample, key: tuple[float, int], emit: bool) -> None:
+        est = self.estimator
+        if self.window > 0.0 and sample.kind == "imu":
+            self._history.append((key, est.checkpoint()))
+            self._trim(sample.stamp)
+        if self.window > 0.0:
+            self._recent.append(sample)
+        if key > self._watermark_key:
+            self._watermark_key = key
+            self.watermark = sample.stamp
+        self.stats.processed[sample.kind] += 1
+        self._dispatch(sample, emit)
+
+    def _dispatch(self, sample: Sample, emit: bool) -> None:
+        est = self.estimator
+        v = sample.values
+        if sample.kind == "imu":
+            e = est.on_imu(sample.stamp, np.array(v, float))
+            if emit and e is not None and self.on_estimate is not None:
+                self.on_estimate(e)
+        elif sample.kind == "air_data":
+            est.on_air_data(sample.stamp, *v)
+        elif sample.kind == "altitude":
+            est.on_altitude(sample.stamp, v[0])
+        else:
+            est.on_attitude(sample.stamp, *v)
+
+    def _trim(self, now: float) -> None:
+        horizon = now - self.window - 1e-9
+        # keep at least one checkpoint at or before the horizon
+        while len(self._history) > 1 and self._history[1][0][0] < horizon:
+            self._history.popleft()
+        if self._history:
+            oldest = self._history[0][0]
+            while self._recent and (self._recent[0].stamp, _ORDER[self._recent[0].kind]) < oldest:
+                self._recent.popleft()
+
+    def _resequence(self, sample: Sample, key: tuple[float, int]) -> None:
+        """Go back to the last checkpoint before `key` and process again in stamp order."""
+        idx = None
+        for i in range(len(self._history) - 1, -1, -1):
+            if self._history[i][0] <= key:
+                idx = i
+                break
+        if idx is None:
+            self.stats.reject(sample.kind, "late")
+            return
+        cp_key, cp = self._history[idx]
+        redo = sorted(
+            [s for s in self._recent if (s.stamp, _ORDER[s.kind]) >= cp_key] + [sample],
+            key=lambda s: (s.stamp, _ORDER[s.kind]),
+        )
+        keep_recent = [s for s in self._recent if (s.stamp, _ORDER[s.kind]) < cp_key]
+        while len(self._history) > idx:
+            self._history.pop()
+        self.estimator.restore(cp)
+        self._recent = deque(keep_recent)
+        self.stats.reordered += 1
+        self.stats.processed[sample.kind] += 1
+        for s in redo:
+            k = (s.stamp, _ORDER[s.kind])
+            if s.kind == "imu":
+                self._history.append((k, self.estimator.checkpoint()))
+            self._recent.append(s)
+            self._dispatch(s, emit=False)
+        # steps already reported are not reported again; the next IMU step carries the correction
+
+    def _time_jump(self, sample: Sample, behind: float) -> None:
+        st = self.stats
+        st.time_jumps += 1
+        policy = str(self.estimator.params.get("time_jump_policy", "reset"))
+        if policy == "reset":
+            st.resets += 1
+            self.estimator.reset()
+            self._history.clear()
+            self._recent.clear()
+            self._watermark_key = (-math.inf, 0)
+            self.watermark = -math.inf
+            if self.on_event:
+                self.on_event("time_jump", f"stamps jumped back {behind:.3f} s: estimate reset")
+            self._process(sample, (sample.stamp, _ORDER[sample.kind]), emit=True)
+        else:
+            self._holding = True
+            st.reject(sample.kind, "time_jump_hold")
+            if self.on_event:
+                self.on_event("time_jump", f"stamps jumped back {behind:.3f} s: holding")

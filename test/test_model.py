@@ -1,0 +1,147 @@
+"""Aircraft model: analytic Jacobians against finite differences, discretization order, guards."""
+
+import math
+
+import numpy as np
+import pytest
+
+from flight_state_estimator.models.aircraft import (
+    AircraftModel,
+    AircraftOutputs,
+    output_jacobian,
+    outputs,
+    rk4_step,
+    state_derivative,
+    state_jacobians,
+)
+from flight_state_estimator.names import N_AUG
+
+G = 9.80665
+
+
+def _fd(fun, x0, eps=1e-6):
+    y0 = fun(x0)
+    J = np.zeros((y0.size, x0.size))
+    for i in range(x0.size):
+        step = eps * max(1.0, abs(x0[i]))
+        xp, xm = x0.copy(), x0.copy()
+        xp[i] += step
+        xm[i] -= step
+        J[:, i] = (fun(xp) - fun(xm)) / (2 * step)
+    return J
+
+
+def _random_point(rng, phi_max=math.radians(80)):
+    x = np.array([
+        rng.uniform(30, 90), rng.uniform(-8, 8), rng.uniform(-5, 12),
+        rng.uniform(-0.5, 0.5), rng.uniform(-phi_max, phi_max), rng.uniform(0, 3000),
+    ])
+    a = np.array([rng.uniform(-3, 3), rng.uniform(-2, 2), rng.uniform(-20, -5),
+                  rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5)])
+    return x, a
+
+
+def _rel_err(A, B):
+    return np.max(np.abs(A - B)) / max(1.0, np.max(np.abs(B)))
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_state_jacobians_match_finite_differences(seed):
+    rng = np.random.default_rng(seed)
+    x, a = _random_point(rng)
+    if seed < 4:
+        x[4] = math.radians(80) * (1 if seed % 2 else -1) + rng.uniform(-0.01, 0.01)
+    F, Fa = state_jacobians(x, a, G)
+    assert _rel_err(F, _fd(lambda xx: state_derivative(xx, a, G), x)) < 1e-6
+    assert _rel_err(Fa, _fd(lambda aa: state_derivative(x, aa, G), a)) < 1e-6
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_output_jacobian_matches_finite_differences(seed):
+    rng = np.random.default_rng(100 + seed)
+    x, _ = _random_point(rng)
+    assert _rel_err(output_jacobian(x), _fd(outputs, x)) < 1e-6
+    meas = AircraftOutputs()
+    z = np.concatenate([x, rng.normal(0, 0.01, N_AUG - 6)])
+    ch = np.arange(6)
+    _, H = meas.predict(z, ch)
+    assert _rel_err(H, _fd(lambda zz: meas.predict(zz, ch)[0], z)) < 1e-6
+
+
+def test_outputs_definitions():
+    x = np.array([50.0, 5.0, 4.0, 0.1, -0.2, 1234.0])
+    h, V, alpha, beta, theta, phi = outputs(x)
+    assert V == pytest.approx(math.sqrt(50**2 + 25 + 16))
+    assert alpha == pytest.approx(math.atan2(4.0, 50.0))
+    assert beta == pytest.approx(math.asin(5.0 / V))
+    assert (h, theta, phi) == (1234.0, 0.1, -0.2)
+
+
+def test_level_unaccelerated_flight_is_steady():
+    th = 0.05
+    x = np.array([60 * math.cos(th), 0, 60 * math.sin(th), th, 0.0, 1000.0])
+    f = np.array([G * math.sin(th), 0.0, -G * math.cos(th), 0, 0, 0])  # specific force, FRD
+    xd = state_derivative(x, f, G)
+    assert np.allclose(xd, 0.0, atol=1e-12)
+
+
+def _propagate_fun(model, u, dt):
+    return lambda zz: model.propagate(zz, u, dt)[0]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_discrete_transition_is_second_order(seed):
+    """A (incl. the bias/scale block G) vs the exact Jacobian of the RK4 map: error ~ dt^3."""
+    rng = np.random.default_rng(200 + seed)
+    x, a = _random_point(rng)
+    z = np.concatenate([x, rng.normal(0, 0.02, 6), rng.normal(0, 0.01, 6), np.zeros(6)])
+    model = AircraftModel(G, np.full(6, 0.01))
+    errs = []
+    for dt in (0.04, 0.02, 0.01):
+        A = model.propagate(z, a, dt)[1]
+        J = _fd(_propagate_fun(model, a, dt), z, eps=1e-5)
+        errs.append(np.max(np.abs(A - J)))
+    # halving dt divides a third-order error by ~8; allow margin for FD noise
+    assert errs[1] < errs[0] / 5 and errs[2] < errs[1] / 5
+    assert errs[2] < 2e-5
+
+
+def test_noise_input_matrix_matches_bias_sensitivity():
+    rng = np.random.default_rng(7)
+    x, a = _random_point(rng)
+    z = np.concatenate([x, rng.normal(0, 0.02, 18)])
+    model = AircraftModel(G, np.full(6, 0.01), np.full(6, 0.1), np.full(18, 1e-4))
+    z1, A, Gamma, q = model.propagate(z, a, 0.005)
+    # IMU noise enters exactly like a bias
+    assert np.allclose(Gamma[:6, :6], A[:6, 6:12])
+    assert Gamma.shape == (N_AUG, 6 + 6 + 18) and q.shape == (30,)
+    assert np.allclose(q[:6], 1e-4) and np.allclose(q[6:12], 0.01 * 0.005)
+    assert np.allclose(Gamma[6:, 12:], np.eye(18))
+
+
+def test_rk4_matches_propagate_state():
+    rng = np.random.default_rng(3)
+    x, a = _random_point(rng)
+    model = AircraftModel(G, np.full(6, 0.01))
+    z = np.concatenate([x, np.zeros(18)])
+    assert np.allclose(model.propagate(z, a, 0.01)[0][:6], rk4_step(x, a, G, 0.01))
+
+
+def test_singularities_do_not_produce_nan():
+    model = AircraftModel(G, np.full(6, 0.01))
+    for th in (math.pi / 2, -math.pi / 2, math.pi / 2 - 1e-9):
+        z = np.zeros(N_AUG)
+        z[:6] = (0.0, 0.0, 0.0, th, 0.3, 100.0)
+        z1, A, Gam, q = model.propagate(z, np.array([0, 0, -G, 0.1, 0.1, 0.1]), 0.005)
+        assert np.all(np.isfinite(z1)) and np.all(np.isfinite(A)) and np.all(np.isfinite(Gam))
+        y, H = AircraftOutputs().predict(z, np.arange(6))
+        assert np.all(np.isfinite(y)) and np.all(np.isfinite(H))
+
+
+def test_residual_wraps_angles_only():
+    meas = AircraftOutputs()
+    ch = np.array([0, 2, 5])
+    r = meas.residual(np.array([10.0, math.pi - 0.01, -math.pi + 0.01]),
+                      np.array([0.0, -math.pi + 0.01, math.pi - 0.01]), ch)
+    assert r[0] == pytest.approx(10.0)
+    assert r[1] == pytest.approx(-0.02) and r[2] == pytest.approx(0.02)

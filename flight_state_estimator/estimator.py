@@ -180,7 +180,7 @@ class FlightEstimator:
 
     # ------------------------------------------------------------------ input
     def on_imu(self, t: float, imu_frd: np.ndarray) -> Estimate | None:
-        """IMU sample (FRD specific force m/s^2, rates rad/s) at t: propagate; return the estimate."""
+        """IMU sample at t (FRD specific force m/s^2, rates rad/s): propagate; the estimate."""
         imu = np.asarray(imu_frd, float)
         if self.filter is None:
             self._imu_last, self._imu_last_t = imu, t
@@ -270,7 +270,8 @@ class FlightEstimator:
             c.bump(c.rejected_gate, m.kind, rejected)
         if res.applied:
             c.bump(c.updates, m.kind)
-            self.nis_history.append((m.t, m.kind, float(res.nis), int(np.count_nonzero(res.accepted))))
+            n_ok = int(np.count_nonzero(res.accepted))
+            self.nis_history.append((m.t, m.kind, float(res.nis), n_ok))
             if len(self.nis_history) > 100_000:
                 del self.nis_history[:50_000]
         self.last_update = (m, res)

@@ -74,7 +74,7 @@ def dcm_from_euler(psi: ArrayLike, theta: ArrayLike, phi: ArrayLike) -> NDArray[
     cps, sps = np.cos(psi), np.sin(psi)
     cth, sth = np.cos(theta), np.sin(theta)
     cph, sph = np.cos(phi), np.sin(phi)
-    c = np.empty(psi.shape + (3, 3))
+    c = np.empty((*psi.shape, 3, 3))
     c[..., 0, 0] = cth * cps
     c[..., 0, 1] = sph * sth * cps - cph * sps
     c[..., 0, 2] = cph * sth * cps + sph * sps
@@ -152,13 +152,13 @@ def quat_from_dcm(C: ArrayLike) -> NDArray[np.float64]:
             q[sel, 1] = (r[:, 1, 2] + r[:, 2, 1]) / s
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     q[q[:, 3] < 0.0] *= -1.0
-    return q.reshape(c.shape[:-2] + (4,))
+    return q.reshape((*c.shape[:-2], 4))
 
 
 def _normalized_quat(q_xyzw: ArrayLike) -> NDArray[np.float64]:
     q = np.asarray(q_xyzw, dtype=float)
     if q.shape[-1:] != (4,):
-        raise ValueError(f"quaternion must have shape (..., 4) in (x, y, z, w) order, got {q.shape}")
+        raise ValueError(f"quaternion must have shape (..., 4), (x, y, z, w) order; got {q.shape}")
     if not np.all(np.isfinite(q)):
         raise ValueError("quaternion has non-finite components")
     n = np.linalg.norm(q, axis=-1, keepdims=True)
@@ -174,7 +174,7 @@ def dcm_from_quat(q_xyzw: ArrayLike) -> NDArray[np.float64]:
     """
     q = _normalized_quat(q_xyzw)
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    r = np.empty(q.shape[:-1] + (3, 3))
+    r = np.empty((*q.shape[:-1], 3, 3))
     r[..., 0, 0] = 1.0 - 2.0 * (y * y + z * z)
     r[..., 0, 1] = 2.0 * (x * y - z * w)
     r[..., 0, 2] = 2.0 * (x * z + y * w)

@@ -130,12 +130,14 @@ class Sequencer:
         self.on_estimate = on_estimate
         self.on_event = on_event
         self.stats = SequencerStats()
-        self.watermark = -math.inf  # newest processed (stamp, order)
-        self._watermark_key: tuple[float, int] = (-math.inf, 0)
+        # checkpoints every quarter window bound the cost of checkpointing and of going back
+        self._cp_spacing = 0.25 * self.window
+        self.watermark = -math.inf  # newest processed stamp (s)
         # history for re-sequencing: checkpoints before each IMU step, samples since
         self._history: deque[tuple[tuple[float, int], dict[str, Any]]] = deque()
         self._recent: deque[Sample] = deque()
         self._holding = False
+        self._last_stamp: dict[str, float] = {}
 
     # ------------------------------------------------------------------ public
     def push(self, sample: Sample) -> None:
@@ -147,22 +149,29 @@ class Sequencer:
         except InvalidSample as exc:
             st.reject(sample.kind, exc.reason)
             return
+        last = self._last_stamp.get(sample.kind)
+        if last is not None and sample.stamp == last:
+            st.reject(sample.kind, "duplicate")
+            return
         key = (sample.stamp, _ORDER[sample.kind])
-        if key >= self._watermark_key:
+        # Equal stamps are in order: the estimator applies a measurement stamped at
+        # the current estimate time before the next propagation.
+        if sample.stamp >= self.watermark:
             self._holding = False
+            self._last_stamp[sample.kind] = sample.stamp
             self._process(sample, key, emit=True)
             return
         if self._holding:
             st.reject(sample.kind, "time_jump_hold")
             return
         behind = self.watermark - sample.stamp
-        if sample.kind == "imu" and behind > max(self.window, 0.0) and behind > 1e-9:
+        if sample.kind == "imu" and behind > self.window:
             self._time_jump(sample, behind)
             return
         if behind > self.window:
             st.reject(sample.kind, "late")
             return
-        if key == self._last_key_of(sample):
+        if any(s.kind == sample.kind and s.stamp == sample.stamp for s in self._recent):
             st.reject(sample.kind, "duplicate")
             return
         self._resequence(sample, key)
@@ -171,22 +180,18 @@ class Sequencer:
         """Nothing is buffered ahead of processing; kept for symmetry with a stream end."""
 
     # --------------------------------------------------------------- internals
-    def _last_key_of(self, sample: Sample) -> tuple[float, int] | None:
-        for s in reversed(self._recent):
-            if s.kind == sample.kind and s.stamp == sample.stamp:
-                return (s.stamp, _ORDER[s.kind])
-        return None
-
     def _process(self, sample: Sample, key: tuple[float, int], emit: bool) -> None:
         est = self.estimator
-        if self.window > 0.0 and sample.kind == "imu":
+        if (
+            self.window > 0.0
+            and sample.kind == "imu"
+            and (not self._history or sample.stamp - self._history[-1][0][0] >= self._cp_spacing)
+        ):
             self._history.append((key, est.checkpoint()))
             self._trim(sample.stamp)
         if self.window > 0.0:
             self._recent.append(sample)
-        if key > self._watermark_key:
-            self._watermark_key = key
-            self.watermark = sample.stamp
+        self.watermark = max(self.watermark, sample.stamp)
         self.stats.processed[sample.kind] += 1
         self._dispatch(sample, emit)
 
@@ -238,7 +243,9 @@ class Sequencer:
         self.stats.processed[sample.kind] += 1
         for s in redo:
             k = (s.stamp, _ORDER[s.kind])
-            if s.kind == "imu":
+            if s.kind == "imu" and (
+                not self._history or s.stamp - self._history[-1][0][0] >= self._cp_spacing
+            ):
                 self._history.append((k, self.estimator.checkpoint()))
             self._recent.append(s)
             self._dispatch(s, emit=False)
@@ -253,8 +260,8 @@ class Sequencer:
             self.estimator.reset()
             self._history.clear()
             self._recent.clear()
-            self._watermark_key = (-math.inf, 0)
             self.watermark = -math.inf
+            self._last_stamp.clear()
             if self.on_event:
                 self.on_event("time_jump", f"stamps jumped back {behind:.3f} s: estimate reset")
             self._process(sample, (sample.stamp, _ORDER[sample.kind]), emit=True)

@@ -125,6 +125,8 @@ def test_euler_quat_euler_round_trip_vectorized():
     # A scaled (unnormalized) quaternion gives the same angles.
     psi3, theta3, phi3 = fr.euler_from_quat_enu_flu(3.7 * q)
     np.testing.assert_allclose(theta3, theta, atol=1e-12)
+    np.testing.assert_allclose(fr.wrap_angle(psi3 - psi), 0.0, atol=1e-12)
+    np.testing.assert_allclose(fr.wrap_angle(phi3 - phi), 0.0, atol=1e-12)
 
 
 def test_vectorized_matches_scalar():

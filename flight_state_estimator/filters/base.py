@@ -16,10 +16,12 @@ Common behaviour implemented here:
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+from scipy.linalg.lapack import dposv as _dposv
 
 __all__ = [
     "COUNTER_NAMES",
@@ -28,6 +30,7 @@ __all__ = [
     "ProcessModel",
     "UpdateResult",
     "as_noise_matrix",
+    "chol_solve",
 ]
 
 COUNTER_NAMES = ("updates", "rejected_gate", "refused_nonfinite", "predicts")
@@ -47,6 +50,23 @@ class ProcessModel(Protocol):
 @runtime_checkable
 class MeasurementModel(Protocol):
     """Measurement model over integer channel indices."""
+
+    _NOT_STATE = frozenset({"process", "measurement", "counters"})
+
+    def snapshot(self) -> dict:
+        """Copy of everything that evolves (estimate, covariance or factors, pending
+        measurement, fixed flags, gate); not the models and not the counters."""
+        return {
+            k: (v.copy() if isinstance(v, np.ndarray) else copy.copy(v))
+            for k, v in self.__dict__.items()
+            if k not in self._NOT_STATE
+        }
+
+    def restore(self, snap: dict) -> None:
+        """Return to a :meth:`snapshot` (models and counters are kept)."""
+        self.__dict__.update(
+            {k: (v.copy() if isinstance(v, np.ndarray) else copy.copy(v)) for k, v in snap.items()}
+        )
 
     def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """y_pred (m,), H (m,n) for the given channels."""
@@ -96,6 +116,17 @@ def as_noise_matrix(R: np.ndarray | float, m: int) -> tuple[np.ndarray, bool]:
         raise ValueError("R variances must be > 0")
     diag = np.count_nonzero(R - np.diag(np.diagonal(R))) == 0
     return R, diag
+
+
+def chol_solve(S: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """X = S^-1 B for symmetric positive definite S by Cholesky (LAPACK dposv).
+
+    Raises numpy.linalg.LinAlgError if S is not positive definite.
+    """
+    _, X, info = _dposv(S, B)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"matrix not positive definite (dposv info={info})")
+    return X
 
 
 def _finite(*arrays: np.ndarray) -> bool:
@@ -302,11 +333,10 @@ class Filter:
         else:
             ch_a, y_a, H_a, nu_a, R_a, S_a = ch, y, H, nu, Rm, S
         try:
-            ok = self._apply_update(H_a, nu_a, R_a, r_diag, S_a)
-            nis = float(nu_a @ np.linalg.solve(S_a, nu_a)) if ok else float("nan")
+            nis = self._apply_update(H_a, nu_a, R_a, r_diag, S_a)
         except np.linalg.LinAlgError:
-            ok, nis = False, float("nan")
-        if not ok:
+            nis = None
+        if nis is None:
             self._refuse()
             return UpdateResult(ch, nu, S, float("nan"), none, False)
         if self._fixed.any():
@@ -366,29 +396,44 @@ class Filter:
 
     def _apply_update(
         self, H: np.ndarray, nu: np.ndarray, R: np.ndarray, r_diag: bool, S: np.ndarray
-    ) -> bool:
+    ) -> float | None:
+        """Apply the accepted channels; return the NIS, or None if refused."""
         raise NotImplementedError
 
-    def _time_update(self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray) -> bool:
+    def _time_update(
+        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
+    ) -> bool:
         raise NotImplementedError
 
 
 class PendingMeasurement:
-    """Accepted channels, y and R of the updates since the last predict (joint filters)."""
+    """Accepted channels, y and R of the updates since the last predict (joint filters).
+
+    Immutable storage (a tuple of copied arrays), so a shallow copy of the filter's
+    ``__dict__`` (as a checkpoint) is a true snapshot.
+    """
 
     __slots__ = ("_items",)
 
     def __init__(self) -> None:
-        self._items: list[tuple[np.ndarray, np.ndarray, np.ndarray, bool]] = []
+        self._items: tuple[tuple[np.ndarray, np.ndarray, np.ndarray, bool], ...] = ()
 
     def __bool__(self) -> bool:
         return bool(self._items)
 
+    def __copy__(self) -> PendingMeasurement:
+        new = PendingMeasurement()
+        new._items = self._items
+        return new
+
+    def __deepcopy__(self, memo: dict) -> PendingMeasurement:
+        return self.__copy__()
+
     def clear(self) -> None:
-        self._items = []
+        self._items = ()
 
     def add(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray, r_diag: bool) -> None:
-        self._items.append((ch.copy(), y.copy(), R.copy(), r_diag))
+        self._items = (*self._items, (ch.copy(), y.copy(), R.copy(), r_diag))
 
     def stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
         """(channels, y, R block-diagonal (m,m), R is diagonal)."""
@@ -434,12 +479,21 @@ class CovarianceFilter(Filter):
 
     def _apply_update(
         self, H: np.ndarray, nu: np.ndarray, R: np.ndarray, r_diag: bool, S: np.ndarray
-    ) -> bool:
-        """Eqs. 10-12: K = P H^T S^-1 (solve), Joseph-form covariance."""
+    ) -> float | None:
+        """Eqs. 10-12: K = P H^T S^-1 (Cholesky solve), Joseph-form covariance."""
         P = self._P
+        n = self.n
         PHt = P @ H.T
-        K = np.linalg.solve(S, PHt.T).T
-        z = self._z + K @ nu
+        B = np.empty((nu.size, n + 1))
+        B[:, :n] = PHt.T
+        B[:, n] = nu
+        X = chol_solve(S, B)  # [K^T | S^-1 nu]
+        K = X[:, :n].T
+        Sinv_nu = X[:, n]
+        z = self._z + PHt @ Sinv_nu
         IKH = self._eye - K @ H
-        P_new = IKH @ P @ IKH.T + K @ R @ K.T
-        return self._commit(z, P_new)
+        KRKt = (K * np.diagonal(R)) @ K.T if r_diag else K @ R @ K.T
+        P_new = IKH @ P @ IKH.T + KRKt
+        if not self._commit(z, P_new):
+            return None
+        return float(nu @ Sinv_nu)

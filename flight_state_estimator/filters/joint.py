@@ -68,11 +68,7 @@ class JointFilter(CovarianceFilter):
         Gx = Gamma[:nx]
         # (16)
         P11n = (
-            Phi @ P11 @ Phi.T
-            + (Gx * q) @ Gx.T
-            + Phi @ P12 @ G.T
-            + G @ P22 @ G.T
-            + G @ P21 @ Phi.T
+            Phi @ P11 @ Phi.T + (Gx * q) @ Gx.T + Phi @ P12 @ G.T + G @ P22 @ G.T + G @ P21 @ Phi.T
         )
         Pb = P[nx:]  # [P21 P22]
         Ax = A[:nx]  # [Phi G]

@@ -1,0 +1,403 @@
+"""rosbag2 reading and writing helpers (pure rosbags + numpy, no rclpy).
+
+Topic names: the contract names the input topics relatively (``imu/data``, ...);
+a node in the root namespace resolves them to ``/imu/data``, which is how they
+appear in a recorded bag. :data:`INPUT_TOPICS` holds the relative names,
+:data:`BAG_TOPICS` the absolute ones written by the simulator, and every reader
+here accepts either form (:func:`normalize_topic`).
+
+Writing: :func:`encode_stamped_batch` builds the CDR bytes of many messages of
+a fixed-layout type (``std_msgs/Header`` followed only by float64 fields, which
+covers all four input types) at once with numpy, byte-identical to
+``typestore.serialize_cdr`` (tested); :func:`write_bag` writes them with
+``rosbags.rosbag2.Writer`` (sqlite3 or mcap).
+
+Reading: :func:`iter_messages` yields ``(topic, msgtype, timestamp_ns, msg)`` via
+``rosbags.highlevel.AnyReader`` (sqlite3 and mcap); every failure to read a bag
+raises :class:`BagError` with a one-line message.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+INPUT_TOPICS: dict[str, str] = {
+    "imu": "imu/data",
+    "air_data": "air_data",
+    "altitude": "altitude",
+    "attitude": "attitude",
+}
+"""Input kind -> topic name as in the contract (relative)."""
+
+INPUT_TYPES: dict[str, str] = {
+    "imu": "sensor_msgs/msg/Imu",
+    "air_data": "geometry_msgs/msg/Vector3Stamped",
+    "altitude": "geometry_msgs/msg/PointStamped",
+    "attitude": "geometry_msgs/msg/QuaternionStamped",
+}
+"""Input kind -> ROS 2 message type."""
+
+FRAME_IDS: dict[str, str] = {
+    "imu": "imu_link",
+    "air_data": "base_link",
+    "altitude": "base_link",
+    "attitude": "base_link",
+}
+"""Input kind -> header.frame_id written by the simulator."""
+
+N_FLOATS: dict[str, int] = {"imu": 37, "air_data": 3, "altitude": 3, "attitude": 4}
+"""Number of float64 fields after the header of each input type (fixed layout)."""
+
+TRUTH_JSON = "truth.json"
+TRUTH_CSV = "truth.csv"
+
+
+def normalize_topic(name: str) -> str:
+    """Absolute form of a topic name: ``imu/data`` and ``/imu/data`` -> ``/imu/data``."""
+    return "/" + name.strip().strip("/")
+
+
+BAG_TOPICS: dict[str, str] = {k: normalize_topic(v) for k, v in INPUT_TOPICS.items()}
+"""Input kind -> absolute topic name, as written into bags."""
+
+
+def topic_kind(topic: str) -> str | None:
+    """Input kind (``imu``, ``air_data``, ...) of a topic in either form, or None."""
+    t = normalize_topic(topic)
+    for kind, name in BAG_TOPICS.items():
+        if t == name:
+            return kind
+    return None
+
+
+def resolve_kind(name: str) -> str:
+    """Input kind from a kind (``imu``) or a topic name (``imu/data``, ``/imu/data``)."""
+    if name in INPUT_TOPICS:
+        return name
+    kind = topic_kind(name)
+    if kind is None:
+        choices = ", ".join(list(INPUT_TOPICS) + list(INPUT_TOPICS.values()))
+        raise ValueError(f"unknown input topic {name!r} (choose from {choices})")
+    return kind
+
+
+class BagError(ValueError):
+    """A bag cannot be read or written; the message is one line."""
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(str(err).split())
+    return text or type(err).__name__
+
+
+@lru_cache(maxsize=1)
+def get_typestore() -> Any:
+    """The rosbags typestore for ROS 2 Jazzy (Humble if this rosbags lacks Jazzy)."""
+    from rosbags.typesys import Stores
+    from rosbags.typesys import get_typestore as _get
+
+    store = getattr(Stores, "ROS2_JAZZY", None) or Stores.ROS2_HUMBLE
+    return _get(store)
+
+
+# ---------------------------------------------------------------------------
+# Fast CDR encoding of Header + float64 messages
+# ---------------------------------------------------------------------------
+
+
+def _layout(frame_id: str, n_floats: int) -> tuple[np.dtype, int, int]:
+    """Structured dtype of one CDR message: encapsulation, header, padding, float64s."""
+    fid = frame_id.encode("utf-8") + b"\x00"
+    # Offsets after the 4-byte encapsulation header: sec 0, nanosec 4, strlen 8, chars 12.
+    end = 12 + len(fid)
+    data_off = (end + 7) // 8 * 8
+    size = 4 + data_off + 8 * n_floats
+    dtype = np.dtype(
+        {
+            "names": ["enc", "sec", "nanosec", "strlen", "frame", "data"],
+            "formats": ["V4", "<i4", "<u4", "<u4", f"S{len(fid)}", ("<f8", (n_floats,))],
+            "offsets": [0, 4, 8, 12, 16, 4 + data_off],
+            "itemsize": size,
+        }
+    )
+    return dtype, len(fid), size
+
+
+def split_stamp(stamp_ns: int) -> tuple[int, int]:
+    """builtin_interfaces/Time (sec, nanosec) of a stamp in ns (nanosec in [0, 1e9))."""
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    return sec, nsec
+
+
+def encode_stamped_batch(
+    stamps_ns: Sequence[int] | np.ndarray, frame_id: str, values: np.ndarray
+) -> list[bytes]:
+    """CDR (little endian) bytes of messages ``Header + float64[n]``, one per row of values.
+
+    ``values`` has shape (N, n) in the message's field order, e.g. for
+    sensor_msgs/Imu: orientation (4), orientation_covariance (9), angular_velocity
+    (3), its covariance (9), linear_acceleration (3), its covariance (9).
+    """
+    vals = np.atleast_2d(np.asarray(values, dtype="<f8"))
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    if stamps.ndim != 1 or vals.shape[0] != stamps.shape[0]:
+        raise ValueError(f"{stamps.shape[0]} stamps for {vals.shape[0]} rows of values")
+    dtype, slen, size = _layout(frame_id, vals.shape[1])
+    buf = np.zeros(stamps.shape[0], dtype=dtype)
+    buf["enc"] = np.void(b"\x00\x01\x00\x00")
+    sec, nsec = np.divmod(stamps, 1_000_000_000)
+    if np.any(sec > np.iinfo(np.int32).max) or np.any(sec < np.iinfo(np.int32).min):
+        raise ValueError("stamp out of the int32 seconds range of builtin_interfaces/Time")
+    buf["sec"] = sec
+    buf["nanosec"] = nsec
+    buf["strlen"] = slen
+    buf["frame"] = frame_id.encode("utf-8")
+    buf["data"] = vals
+    raw = buf.tobytes()
+    return [raw[i : i + size] for i in range(0, len(raw), size)]
+
+
+def decode_stamped_batch(datas: Sequence[bytes], n_floats: int) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`encode_stamped_batch` for equal-length little-endian messages.
+
+    Returns (stamps_ns (N,), values (N, n_floats)). Raises BagError when the
+    messages do not have that layout (then deserialize them with rosbags).
+    """
+    if not datas:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, n_floats))
+    first = bytes(datas[0][:16])
+    if len(first) < 16 or first[:2] != b"\x00\x01":
+        raise BagError("not a little-endian CDR message")
+    slen = int.from_bytes(first[12:16], "little")
+    size = 4 + (12 + slen + 7) // 8 * 8 + 8 * n_floats
+    if any(len(d) != size for d in datas):
+        raise BagError("messages do not share one fixed layout")
+    arr = np.frombuffer(b"".join(bytes(d) for d in datas), dtype=np.uint8).reshape(-1, size)
+    sec = arr[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
+    nsec = arr[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+    vals = arr[:, size - 8 * n_floats :].copy().view("<f8").astype(float)
+    return sec * 1_000_000_000 + nsec, vals
+
+
+# ---------------------------------------------------------------------------
+# Writing
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class TopicData:
+    """Serialized messages of one topic: CDR bytes and their bag timestamps (ns)."""
+
+    topic: str
+    msgtype: str
+    timestamps_ns: np.ndarray
+    data: list[bytes]
+
+
+def write_bag(
+    path: str | Path,
+    topics: Sequence[TopicData],
+    storage: str = "sqlite3",
+    version: int = 9,
+) -> dict[str, int]:
+    """Write a rosbag2 folder at ``path`` (must not exist) with the given topics.
+
+    Messages of all topics are written in timestamp order; on equal timestamps
+    the order of ``topics`` decides (so put the IMU first). Returns the message
+    count per topic. Raises BagError on failure (the partial folder is left for
+    the caller to remove).
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    plugins = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
+    if storage not in plugins:
+        raise BagError(f"unknown storage {storage!r} (choose sqlite3 or mcap)")
+    for td in topics:
+        if len(td.data) != len(td.timestamps_ns):
+            raise BagError(f"{td.topic}: {len(td.data)} messages, {len(td.timestamps_ns)} stamps")
+    typestore = get_typestore()
+    # Global order: by timestamp, then by topic order, then by index (stable).
+    stamps = np.concatenate([np.asarray(td.timestamps_ns, dtype=np.int64) for td in topics])
+    which = np.concatenate([np.full(len(td.data), i) for i, td in enumerate(topics)])
+    index = np.concatenate([np.arange(len(td.data)) for td in topics])
+    order = np.lexsort((index, which, stamps))
+    try:
+        with Writer(Path(path), version=version, storage_plugin=plugins[storage]) as writer:
+            conns = [
+                writer.add_connection(td.topic, td.msgtype, typestore=typestore) for td in topics
+            ]
+            for k in order:
+                i = int(which[k])
+                writer.write(conns[i], int(stamps[k]), topics[i].data[int(index[k])])
+    except Exception as err:  # rosbags raises several types; report one line
+        raise BagError(f"cannot write bag {path}: {_one_line(err)}") from None
+    return {td.topic: len(td.data) for td in topics}
+
+
+# ---------------------------------------------------------------------------
+# Reading
+# ---------------------------------------------------------------------------
+
+
+def _check_bag_path(bag_path: str | Path) -> Path:
+    p = Path(bag_path)
+    if not p.exists():
+        raise BagError(f"bag not found: {p}")
+    if p.is_dir() and not (p / "metadata.yaml").is_file():
+        raise BagError(f"not a rosbag2 folder (no metadata.yaml): {p}")
+    if p.is_file() and p.suffix not in (".bag",):
+        raise BagError(f"not a rosbag2 folder: {p} (give the bag's directory)")
+    return p
+
+
+def _open_reader(p: Path) -> Any:
+    from rosbags.highlevel import AnyReader
+
+    try:
+        reader = AnyReader([p], default_typestore=get_typestore())
+        reader.open()
+    except Exception as err:
+        raise BagError(f"cannot open bag {p}: {_one_line(err)}") from None
+    return reader
+
+
+def _select(reader: Any, topics: Iterable[str] | None) -> list[Any]:
+    if topics is None:
+        return list(reader.connections)
+    wanted = {normalize_topic(t) for t in topics}
+    return [c for c in reader.connections if normalize_topic(c.topic) in wanted]
+
+
+def iter_messages(
+    bag_path: str | Path, topics: Iterable[str] | None = None, raw: bool = False
+) -> Iterator[tuple[str, str, int, Any]]:
+    """Yield ``(topic, msgtype, timestamp_ns, msg)`` in bag-timestamp order.
+
+    ``topics`` filters by name, relative or absolute (``imu/data`` matches
+    ``/imu/data``); the topic yielded is the name recorded in the bag.
+    ``msg`` is the rosbags message object, or the CDR bytes with ``raw=True``.
+    Reads sqlite3 and mcap bags. Raises BagError on any read failure.
+    """
+    p = _check_bag_path(bag_path)
+    reader = _open_reader(p)
+    try:
+        conns = _select(reader, topics)
+        if topics is not None and not conns:
+            return
+        try:
+            for conn, stamp, data in reader.messages(connections=conns):
+                msg = data if raw else reader.deserialize(data, conn.msgtype)
+                yield conn.topic, conn.msgtype, int(stamp), msg
+        except BagError:
+            raise
+        except Exception as err:
+            raise BagError(f"cannot read bag {p}: {_one_line(err)}") from None
+    finally:
+        try:
+            reader.close()
+        except Exception:
+            pass
+
+
+def bag_info(bag_path: str | Path) -> dict[str, Any]:
+    """Topics of a bag: ``{"topics": {name: {"type", "count"}}, "start_ns", "end_ns",
+    "storage"}``."""
+    p = _check_bag_path(bag_path)
+    reader = _open_reader(p)
+    try:
+        topics: dict[str, dict[str, Any]] = {}
+        for c in reader.connections:
+            entry = topics.setdefault(c.topic, {"type": c.msgtype, "count": 0})
+            entry["count"] += int(c.msgcount)
+        storage = ""
+        try:
+            import yaml
+
+            meta = yaml.safe_load((p / "metadata.yaml").read_text(encoding="utf-8"))
+            storage = str(meta["rosbag2_bagfile_information"]["storage_identifier"])
+        except Exception:
+            storage = ""
+        return {
+            "topics": topics,
+            "start_ns": int(reader.start_time) if topics else None,
+            "end_ns": int(reader.end_time) if topics else None,
+            "storage": storage,
+        }
+    except BagError:
+        raise
+    except Exception as err:
+        raise BagError(f"cannot read bag {p}: {_one_line(err)}") from None
+    finally:
+        try:
+            reader.close()
+        except Exception:
+            pass
+
+
+def _stamp_ns(header: Any) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def read_input_arrays(bag_path: str | Path) -> dict[str, dict[str, np.ndarray]]:
+    """The four input topics of a bag as plain arrays, ROS axes as in the messages.
+
+    Returns ``{kind: {...}}`` for the kinds present: every kind has ``stamp_ns``
+    (header stamps) and ``bag_ns``; ``imu`` has ``angular_velocity`` (N, 3),
+    ``linear_acceleration`` (N, 3), ``orientation`` (N, 4), the three
+    covariances (N, 9); ``air_data`` ``vector`` (N, 3) = (V, alpha, beta);
+    ``altitude`` ``point`` (N, 3); ``attitude`` ``quaternion`` (N, 4) xyzw.
+    """
+    rows: dict[str, list[Any]] = {k: [] for k in INPUT_TOPICS}
+    for topic, _typ, stamp, msg in iter_messages(bag_path, topics=INPUT_TOPICS.values()):
+        kind = topic_kind(topic)
+        assert kind is not None
+        rows[kind].append((stamp, msg))
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for kind, items in rows.items():
+        if not items:
+            continue
+        d: dict[str, np.ndarray] = {
+            "bag_ns": np.array([s for s, _ in items], dtype=np.int64),
+            "stamp_ns": np.array([_stamp_ns(m.header) for _, m in items], dtype=np.int64),
+        }
+        msgs = [m for _, m in items]
+        if kind == "imu":
+            d["orientation"] = np.array(
+                [[m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w] for m in msgs]
+            )
+            for f in ("angular_velocity", "linear_acceleration"):
+                d[f] = np.array([[getattr(m, f).x, getattr(m, f).y, getattr(m, f).z] for m in msgs])
+            for f in (
+                "orientation_covariance",
+                "angular_velocity_covariance",
+                "linear_acceleration_covariance",
+            ):
+                d[f] = np.array([np.asarray(getattr(m, f), dtype=float) for m in msgs])
+        elif kind == "air_data":
+            d["vector"] = np.array([[m.vector.x, m.vector.y, m.vector.z] for m in msgs])
+        elif kind == "altitude":
+            d["point"] = np.array([[m.point.x, m.point.y, m.point.z] for m in msgs])
+        else:
+            d["quaternion"] = np.array(
+                [[m.quaternion.x, m.quaternion.y, m.quaternion.z, m.quaternion.w] for m in msgs]
+            )
+        out[kind] = d
+    return out
+
+
+def read_truth(bag_path: str | Path) -> dict[str, Any] | None:
+    """``BAG/truth.json`` written by the simulator, or None when the bag has none."""
+    p = Path(bag_path) / TRUTH_JSON
+    if not p.is_file():
+        return None
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:
+        raise BagError(f"cannot read {p}: {_one_line(err)}") from None

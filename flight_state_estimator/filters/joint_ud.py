@@ -1,0 +1,131 @@
+"""The paper's joint filter in U-D factorized form (filter = "joint_ud").
+
+P = U diag(d) U^T is never formed inside the filter (only by covariance()).
+
+Measurement update: gating with the full prior S = F^T D F + R, F = U^T H^T;
+then Bierman scalar updates of the accepted channels (a non-diagonal R is first
+decorrelated with its Cholesky factor L: H' = L^-1 H, nu' = L^-1 nu, r' = 1).
+The accepted channels, y and R are remembered for the next predict.
+
+Time update (notes/ud-correlated-noise.md): with the pending measurement,
+F = U^T H^T, H P H^T = F^T D F, [P21 P22] H^T = U_b D F, Kb = [P21 P22] H^T Rbar^-1
+(eq. 15, by solve), x from the model with the old b (eq. 13), b += Kb eta (eq. 14),
+and one Thornton MWGS of
+
+    Y = [M U | Gamma | J],  weights (d, q, diag R),   M = A - J H,  J = [0; Kb]
+
+(for a non-diagonal R the J columns are J L with unit weights), which gives
+U' D' U'^T = M P M^T + Gamma Q Gamma^T + J R J^T = eqs. 16-18.
+Without a pending measurement Y = [A U | Gamma], weights (d, q).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import ud
+from .base import Filter, PendingMeasurement, _finite
+from .joint import check_joint_structure
+
+__all__ = ["JointUDFilter"]
+
+
+class JointUDFilter(Filter):
+    """Paper eqs. 10-18, U-D factorized (Bierman + Thornton)."""
+
+    name = "joint_ud"
+
+    # ------------------------------------------------------------ representation
+    def _init_cov(self, P0: np.ndarray) -> None:
+        P0 = self._zero_fixed(np.array(P0, dtype=float, copy=True))
+        self._U, self._d = ud.udu(P0)
+
+    def _cov(self) -> np.ndarray:
+        return ud.udu_to_cov(self._U, self._d)
+
+    def _var(self) -> np.ndarray:
+        return (self._U * self._U) @ self._d
+
+    def factors(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of (U, d)."""
+        return self._U.copy(), self._d.copy()
+
+    def _hpht(self, H: np.ndarray) -> np.ndarray:
+        F = self._U.T @ H.T
+        return F.T @ (self._d[:, None] * F)
+
+    # ------------------------------------------------------------ pending measurement
+    def _clear_pending(self) -> None:
+        self._pending = PendingMeasurement()
+
+    def _remember(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray, r_diag: bool) -> None:
+        self._pending.add(ch, y, R, r_diag)
+
+    def pending_channels(self) -> np.ndarray:
+        """Channels of the measurement the next predict will use (empty if none)."""
+        return self._pending.stacked()[0] if self._pending else np.zeros(0, dtype=np.intp)
+
+    # ------------------------------------------------------------ measurement update
+    def _apply_update(
+        self, H: np.ndarray, nu: np.ndarray, R: np.ndarray, r_diag: bool, S: np.ndarray
+    ) -> bool:
+        if r_diag:
+            Hs = np.array(H, dtype=float, order="C")
+            rs = np.diagonal(R).copy()
+            nus = np.array(nu, dtype=float)
+        else:
+            L = np.linalg.cholesky(R)
+            Hs = np.ascontiguousarray(np.linalg.solve(L, H))
+            nus = np.linalg.solve(L, nu)
+            rs = np.ones(nu.size)
+        U = self._U.copy()
+        d = self._d.copy()
+        z = self._z.copy()
+        ud.bierman_sequence(U, d, z, Hs, rs, nus)
+        if not (_finite(U, d, z) and (d >= 0.0).all()):
+            return False
+        self._U, self._d, self._z = U, d, z
+        return True
+
+    # ------------------------------------------------------------ time update
+    def _time_update(
+        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
+    ) -> bool:
+        nx = self.n_state
+        check_joint_structure(A, nx)
+        U, d = self._U, self._d
+        z_new = z_next.copy()
+        if self._pending:
+            ch, y, R, r_diag = self._pending.stacked()
+            m = ch.size
+            y_pred, H = self.measurement.predict(self._z.copy(), ch)
+            H = np.asarray(H, dtype=float).reshape(m, self.n)
+            eta = np.asarray(self.measurement.residual(y, np.asarray(y_pred, float), ch), float)
+            F = U.T @ H.T  # (n, m)
+            DF = d[:, None] * F
+            Rbar = R + F.T @ DF  # R + H P H^T
+            PbHt = U[nx:] @ DF  # [P21 P22] H^T
+            Kb = np.linalg.solve(Rbar, PbHt.T).T  # (15)
+            z_new[nx:] = z_next[nx:] + Kb @ eta  # (14)
+            M = A.copy()
+            M[nx:] -= Kb @ H  # M = A - J H
+            J = np.zeros((self.n, m))
+            if r_diag:
+                J[nx:] = Kb
+                wr = np.diagonal(R)
+            else:
+                J[nx:] = Kb @ np.linalg.cholesky(R)
+                wr = np.ones(m)
+            Y = np.concatenate((M @ U, Gamma, J), axis=1)
+            w = np.concatenate((d, q, wr))
+        else:
+            Y = np.concatenate((A @ U, Gamma), axis=1)
+            w = np.concatenate((d, q))
+        if not (_finite(Y, z_new)):
+            return False
+        U_new, d_new = ud._thornton_inplace(Y, w)
+        if not (_finite(U_new, d_new) and (d_new >= 0.0).all()):
+            return False
+        self._U, self._d, self._z = U_new, d_new, z_new
+        self._pending.clear()
+        return True

@@ -1,0 +1,791 @@
+"""The one parameter schema, shared by the live node and the offline tools.
+
+``PARAMETERS`` lists every parameter in declaration order with its type,
+default, range, unit, description and whether it may change while the node
+runs. On top of it:
+
+- :func:`validate` checks one value (type, choices, range) and returns it
+  normalized (ints given for floats become floats);
+- :func:`load_params_file` reads a ROS-form YAML parameter file
+  (``{node: {ros__parameters: {...}}}``, ``/**`` wildcard, nested or dotted keys);
+- :func:`parse_override` reads ``name:=value`` like ``ros2 run ... -p``;
+- :func:`resolve` builds the full validated dict: defaults <- file <- overrides;
+- :func:`descriptor_fields` / :func:`check_live_change` give the node what it needs
+  for ``ParameterDescriptor`` and its set-parameters callback without this module
+  importing rclpy;
+- :func:`markdown_table` and :func:`yaml_template` generate ``docs/parameters.md``'s
+  table and ``config/estimator.yaml`` (``python -m flight_state_estimator.params
+  --markdown | --yaml``); tests keep both in step with the schema.
+
+Every error is a :class:`ParameterError` whose message is one line naming the
+parameter (and the file) and the reason.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import numbers
+import re
+import sys
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from flight_state_estimator.names import ERROR_NAMES, INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, UNITS
+
+DEFAULT_NODE_NAME = "flight_state_estimator"
+
+# Parameters every rclpy node has; accepted in parameter files and ignored here.
+ROS_BUILTIN_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
+ROS_BUILTIN_PREFIXES = ("qos_overrides.",)
+
+
+class ParameterError(ValueError):
+    """An invalid parameter, value or parameter file; the message is one line.
+
+    Attributes: ``name`` (parameter name or None), ``reason`` and ``source``
+    (file name, or None).
+    """
+
+    def __init__(self, name: str | None, reason: str, source: str | None = None) -> None:
+        self.name = name
+        self.reason = " ".join(str(reason).split())
+        self.source = source
+        parts = [p for p in (source, name, self.reason) if p]
+        super().__init__(": ".join(parts))
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter. ``min``/``max`` are inclusive unless ``min_exclusive``.
+
+    For str parameters without ``choices`` the value must be non-empty.
+    """
+
+    name: str
+    type: type
+    default: Any
+    min: float | int | None = None
+    max: float | int | None = None
+    choices: tuple[str, ...] | None = None
+    unit: str = ""
+    description: str = ""
+    live: bool = False
+    min_exclusive: bool = False
+
+
+@dataclass(frozen=True)
+class ParamGroup:
+    """A group of parameters for the YAML file and the docs (``prefix`` = nested key)."""
+
+    title: str
+    description: str
+    names: tuple[str, ...]
+    prefix: str | None = None
+
+
+# ---------------------------------------------------------------------------
+# The schema
+# ---------------------------------------------------------------------------
+
+NOISE_KEYS: tuple[str, ...] = INPUT_NAMES + OUTPUT_NAMES
+"""Keys of ``noise.<k>``: ax, ay, az, p, q, r, h, V, alpha, beta, theta, phi."""
+
+_CHANNEL_TEXT = {
+    "ax": "specific force along body x (forward)",
+    "ay": "specific force along body y (right)",
+    "az": "specific force along body z (down)",
+    "p": "roll rate",
+    "q": "pitch rate",
+    "r": "yaw rate",
+    "h": "pressure altitude",
+    "V": "true airspeed",
+    "alpha": "angle of attack",
+    "beta": "sideslip angle",
+    "theta": "pitch attitude",
+    "phi": "roll attitude",
+}
+_CHANNEL_UNIT = {
+    "ax": "m/s^2", "ay": "m/s^2", "az": "m/s^2",
+    "p": "rad/s", "q": "rad/s", "r": "rad/s",
+    "h": "m", "V": "m/s", "alpha": "rad", "beta": "rad", "theta": "rad", "phi": "rad",
+}
+_NOISE_DEFAULT = {
+    "ax": 0.05, "ay": 0.05, "az": 0.05, "p": 0.002, "q": 0.002, "r": 0.002,
+    "h": 1.0, "V": 0.3, "alpha": 0.003, "beta": 0.003, "theta": 0.003, "phi": 0.003,
+}
+_NOISE_MAX = {
+    "ax": 100.0, "ay": 100.0, "az": 100.0, "p": 1.0, "q": 1.0, "r": 1.0,
+    "h": 1000.0, "V": 100.0, "alpha": 1.0, "beta": 1.0, "theta": 1.0, "phi": 1.0,
+}
+
+
+def _error_kind(err: str) -> str:
+    """Classify an instrument error: accel, rate, scale, h, V or angle."""
+    if err.startswith("scale_"):
+        return "scale"
+    key = err.removeprefix("bias_")
+    if key in ("ax", "ay", "az"):
+        return "accel"
+    if key in ("p", "q", "r"):
+        return "rate"
+    if key in ("h", "V"):
+        return key
+    return "angle"
+
+
+_INITIAL_RANGE = {
+    "accel": (-20.0, 20.0), "rate": (-1.0, 1.0), "scale": (-0.5, 0.5),
+    "h": (-1000.0, 1000.0), "V": (-50.0, 50.0), "angle": (-0.5, 0.5),
+}
+_PRIOR_SIGMA = {"accel": 0.3, "rate": 0.01, "scale": 0.05, "h": 20.0, "V": 3.0, "angle": 0.03}
+_INITIAL_SIGMA = {"u": 5.0, "v": 2.0, "w": 2.0, "theta": 0.05, "phi": 0.05, "h": 10.0}
+_PROCESS_NOISE = {"u": 0.1, "v": 0.1, "w": 0.1, "theta": 0.001, "phi": 0.001, "h": 0.1}
+_PROCESS_UNIT = {
+    "u": "m/s^2/sqrt(Hz)", "v": "m/s^2/sqrt(Hz)", "w": "m/s^2/sqrt(Hz)",
+    "theta": "rad/s/sqrt(Hz)", "phi": "rad/s/sqrt(Hz)", "h": "m/s/sqrt(Hz)",
+}
+
+
+def _error_text(err: str) -> str:
+    """Human wording of an instrument error name (FRD axes)."""
+    if err.startswith("scale_"):
+        return f"scale factor of {_CHANNEL_TEXT[err[6:]]} (FRD)"
+    return f"bias of {_CHANNEL_TEXT[err[5:]]}" + (" (FRD)" if err[5:] in INPUT_NAMES else "")
+
+
+def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
+    specs: list[ParamSpec] = []
+    groups: list[ParamGroup] = []
+
+    def group(title: str, description: str, new: list[ParamSpec], prefix: str | None = None):
+        specs.extend(new)
+        groups.append(ParamGroup(title, description, tuple(s.name for s in new), prefix))
+
+    group("Filter, frames and gravity", "Choice of method, axes and output frame ids.", [
+        ParamSpec(
+            "filter", str, "joint_ud", choices=("joint_ud", "joint", "ekf"),
+            description=(
+                "Estimation method: joint_ud = the paper's joint state and instrument-error "
+                "estimator in U-D factorized form (recommended); joint = the same method in "
+                "covariance form (paper eqs. 10-18); ekf = augmented-state EKF baseline."
+            ),
+        ),
+        ParamSpec(
+            "gravity", float, 9.80665, 9.7, 9.9, unit="m/s^2",
+            description=(
+                "Local gravity magnitude used by the dynamics. The default is standard gravity "
+                "(sea level near 45 deg latitude); elsewhere set it from "
+                "models.gravity.wgs84_normal_gravity, or the error shows up in bias_az."
+            ),
+        ),
+        ParamSpec(
+            "imu_frame", str, "flu", choices=("flu", "frd"),
+            description=(
+                "Body axes of imu/data: flu = REP-103 (x forward, y left, z up); frd = the "
+                "driver already publishes x forward, y right, z down."
+            ),
+        ),
+        ParamSpec(
+            "use_imu_orientation", bool, False,
+            description=(
+                "Also use the imu/data orientation as an attitude measurement (theta, phi) "
+                "when its orientation_covariance[0] >= 0."
+            ),
+        ),
+        ParamSpec("world_frame", str, "map", description="header.frame_id of the state output."),
+        ParamSpec(
+            "base_frame", str, "base_link", description="child_frame_id of the state output."
+        ),
+    ])
+
+    group(
+        "Measurement and input noise",
+        "One-sigma white noise of each IMU input (FRD body axes) and of each measured output, "
+        "per sample, SI units. Must be > 0.",
+        [
+            ParamSpec(
+                f"noise.{k}", float, _NOISE_DEFAULT[k], 0.0, _NOISE_MAX[k],
+                unit=_CHANNEL_UNIT[k], live=True, min_exclusive=True,
+                description=f"One-sigma white noise per sample of the {_CHANNEL_TEXT[k]}.",
+            )
+            for k in NOISE_KEYS
+        ],
+        prefix="noise",
+    )
+
+    group(
+        "Which instrument errors to estimate",
+        "true = estimate the error; false = hold it at its initial.<error> value.",
+        [
+            ParamSpec(
+                f"estimate.{e}", bool, True, live=True,
+                description=f"Estimate {e} ({_error_text(e)}); false holds it at initial.{e}.",
+            )
+            for e in ERROR_NAMES
+        ],
+        prefix="estimate",
+    )
+
+    group(
+        "Initial (prior) instrument errors",
+        "Prior value of each instrument error, in the contract's error model (FRD axes, SI): "
+        "measured = (1 + scale) true + bias for IMU inputs, measured = true + bias for outputs. "
+        "Also the held value when estimate.<error> is false.",
+        [
+            ParamSpec(
+                f"initial.{e}", float, 0.0, *_INITIAL_RANGE[_error_kind(e)], unit=UNITS[e],
+                description=f"Prior value of {e} ({_error_text(e)}).",
+            )
+            for e in ERROR_NAMES
+        ],
+        prefix="initial",
+    )
+
+    group(
+        "Prior uncertainty of the instrument errors",
+        "One-sigma uncertainty of each initial.<error>. Must be > 0.",
+        [
+            ParamSpec(
+                f"prior_sigma.{e}", float, _PRIOR_SIGMA[_error_kind(e)], 0.0, None,
+                unit=UNITS[e], min_exclusive=True,
+                description=f"One-sigma prior uncertainty of {e} ({_error_text(e)}).",
+            )
+            for e in ERROR_NAMES
+        ],
+        prefix="prior_sigma",
+    )
+
+    group(
+        "Initial uncertainty of the states",
+        "One-sigma uncertainty of the initial estimate of each flight state. Must be > 0.",
+        [
+            ParamSpec(
+                f"initial_sigma.{s}", float, _INITIAL_SIGMA[s], 0.0, None, unit=UNITS[s],
+                min_exclusive=True,
+                description=f"One-sigma uncertainty of the initial estimate of state {s}.",
+            )
+            for s in STATE_NAMES
+        ],
+        prefix="initial_sigma",
+    )
+
+    group(
+        "Process (model-error) noise",
+        "White-noise density on each state derivative, allowing for model error (wind gusts, "
+        "unmodelled dynamics) so that the reported sigmas stay honest on real data. "
+        "0 = trust the model exactly. Must be >= 0.",
+        [
+            ParamSpec(
+                f"process_noise.{s}", float, _PROCESS_NOISE[s], 0.0, None,
+                unit=_PROCESS_UNIT[s], live=True,
+                description=f"Model-error white-noise density on d{s}/dt.",
+            )
+            for s in STATE_NAMES
+        ],
+        prefix="process_noise",
+    )
+
+    group(
+        "Instrument-error random walks",
+        "Random-walk density of each instrument error (its unit per sqrt(s)); "
+        "0 = the error is constant. Must be >= 0.",
+        [
+            ParamSpec(
+                f"random_walk.{e}", float, 0.0, 0.0, None,
+                unit=("1" if e.startswith("scale_") else UNITS[e]) + "/sqrt(s)", live=True,
+                description=f"Random-walk density of {e} ({_error_text(e)}).",
+            )
+            for e in ERROR_NAMES
+        ],
+        prefix="random_walk",
+    )
+
+    group("Gating, input handling and timing", "Measurement rejection and time handling.", [
+        ParamSpec(
+            "gate_sigma", float, 5.0, 1.0, 1000.0, unit="sigma", live=True,
+            description=(
+                "Innovation gate, per channel: a measurement channel whose innovation exceeds "
+                "gate_sigma standard deviations of its predicted innovation is rejected."
+            ),
+        ),
+        ParamSpec(
+            "min_airspeed", float, 5.0, 0.1, 100.0, unit="m/s",
+            description=(
+                "Below this airspeed alpha and beta are not used and the model guards V "
+                "against division by a small airspeed."
+            ),
+        ),
+        ParamSpec(
+            "reorder_window", float, 0.05, 0.0, 2.0, unit="s",
+            description=(
+                "Messages are buffered this long so that they are processed in header.stamp "
+                "order across topics (adds this much latency)."
+            ),
+        ),
+        ParamSpec(
+            "imu_gap_max", float, 0.1, 0.001, 10.0, unit="s", live=True,
+            description="IMU gaps longer than this are reported as gaps (the estimate coasts).",
+        ),
+        ParamSpec(
+            "time_jump_policy", str, "reset", choices=("reset", "hold"), live=True,
+            description=(
+                "What to do when stamps jump backwards by more than reorder_window (bag loop, "
+                "clock reset): reset = restart the estimate; hold = keep the estimate and drop "
+                "the older messages."
+            ),
+        ),
+        ParamSpec(
+            "stale_timeout", float, 0.5, 0.01, 60.0, unit="s", live=True,
+            description="An input silent for longer than this is reported stale in /diagnostics.",
+        ),
+        ParamSpec(
+            "nis_window", int, 200, 1, 100000, unit="updates", live=True,
+            description=(
+                "Number of recent updates over which the normalized innovation squared (NIS) "
+                "statistics are computed."
+            ),
+        ),
+    ])
+
+    group("Output rates", "How often the node publishes.", [
+        ParamSpec(
+            "publish_rate", float, 50.0, 0.0, 1000.0, unit="Hz", live=True,
+            description=(
+                "Rate of state, imu/corrected and instrument_errors; 0 = on every IMU sample."
+            ),
+        ),
+        ParamSpec(
+            "diagnostics_rate", float, 1.0, 0.1, 10.0, unit="Hz",
+            description="Publishing rate of /diagnostics.",
+        ),
+    ])
+
+    table = {s.name: s for s in specs}
+    if len(table) != len(specs):  # pragma: no cover - guards the table above
+        raise RuntimeError("duplicate parameter names in the schema")
+    return table, tuple(groups)
+
+
+PARAMETERS, GROUPS = _build()
+"""``PARAMETERS``: name -> ParamSpec in declaration order; ``GROUPS``: their grouping."""
+
+
+# ---------------------------------------------------------------------------
+# Validation
+# ---------------------------------------------------------------------------
+
+
+def _describe(value: Any) -> str:
+    if value is None:
+        return "null"
+    return f"{type(value).__name__} {value!r}"
+
+
+def _unknown_reason(name: str) -> str:
+    children = [n for n in PARAMETERS if n.startswith(name + ".")]
+    if children:
+        return f"is a group, not a parameter; set {name}.<key> (e.g. {children[0]})"
+    close = difflib.get_close_matches(name, PARAMETERS.keys(), n=1, cutoff=0.75)
+    return "unknown parameter" + (f" (did you mean {close[0]}?)" if close else "")
+
+
+def _fmt_num(x: float | int) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
+
+def range_text(spec: ParamSpec) -> str:
+    """Human text of a parameter's allowed values, e.g. ``(0, 100]`` or ``>= 0``."""
+    if spec.choices is not None:
+        return "one of " + ", ".join(spec.choices)
+    if spec.type is str:
+        return "non-empty"
+    if spec.type is bool:
+        return "true or false"
+    lo, hi = spec.min, spec.max
+    if lo is not None and hi is not None:
+        left = "(" if spec.min_exclusive else "["
+        return f"{left}{_fmt_num(lo)}, {_fmt_num(hi)}]"
+    if lo is not None:
+        return f"{'>' if spec.min_exclusive else '>='} {_fmt_num(lo)}"
+    if hi is not None:
+        return f"<= {_fmt_num(hi)}"
+    return "any"
+
+
+def validate(name: str, value: Any) -> Any:
+    """Check ``value`` for parameter ``name``; return it normalized or raise ParameterError.
+
+    Ints are accepted for float parameters (and converted); bools are not numbers;
+    floats must be finite; choices and ranges are enforced.
+    """
+    spec = PARAMETERS.get(name)
+    if spec is None:
+        raise ParameterError(name, _unknown_reason(name))
+    is_bool = isinstance(value, bool | np.bool_)
+    want = spec.type.__name__
+    if spec.type is bool:
+        if not is_bool:
+            raise ParameterError(name, f"expected bool, got {_describe(value)}")
+        return bool(value)
+    if spec.type is str:
+        if not isinstance(value, str):
+            raise ParameterError(name, f"expected str, got {_describe(value)}")
+        if spec.choices is not None and value not in spec.choices:
+            raise ParameterError(
+                name, f"must be one of {', '.join(spec.choices)} (got {value!r})"
+            )
+        if not value.strip():
+            raise ParameterError(name, "must be a non-empty string")
+        return value
+    if spec.type is int:
+        if is_bool or not isinstance(value, numbers.Integral):
+            raise ParameterError(name, f"expected int, got {_describe(value)}")
+        v: float | int = int(value)
+    else:
+        if is_bool or not isinstance(value, numbers.Real):
+            raise ParameterError(name, f"expected {want}, got {_describe(value)}")
+        v = float(value)
+        if not math.isfinite(v):
+            raise ParameterError(name, f"must be finite (got {v!r})")
+    lo, hi = spec.min, spec.max
+    if lo is not None and (v <= lo if spec.min_exclusive else v < lo):
+        op = ">" if spec.min_exclusive else ">="
+        raise ParameterError(name, f"must be {op} {_fmt_num(lo)} (got {v!r})")
+    if hi is not None and v > hi:
+        raise ParameterError(name, f"must be <= {_fmt_num(hi)} (got {v!r})")
+    return v
+
+
+def defaults() -> dict[str, Any]:
+    """Every parameter at its default, in declaration order."""
+    return {name: spec.default for name, spec in PARAMETERS.items()}
+
+
+def check_live_change(name: str, value: Any, current: Any = None) -> Any:
+    """For the node's set-parameters callback: validate a change made while running.
+
+    Raises ParameterError if the value is invalid, or if the parameter is not
+    ``live`` and the value differs from ``current``. Returns the normalized value.
+    """
+    v = validate(name, value)
+    if not PARAMETERS[name].live and v != current:
+        raise ParameterError(name, "read-only while running (set it at startup and restart)")
+    return v
+
+
+# ---------------------------------------------------------------------------
+# YAML: ROS-like scalar typing
+# ---------------------------------------------------------------------------
+
+
+class _RosYamlLoader(yaml.SafeLoader):
+    """SafeLoader that also reads ``1e-3`` as a float, as ROS does (YAML 1.1 would not)."""
+
+
+_RosYamlLoader.yaml_implicit_resolvers = {
+    k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+_RosYamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def _yaml_error_text(exc: yaml.YAMLError) -> str:
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None) or str(exc)
+    where = f"line {mark.line + 1} column {mark.column + 1}: " if mark is not None else ""
+    return f"invalid YAML: {where}{problem}"
+
+
+def _flatten(tree: Mapping[Any, Any], prefix: str, out: dict[str, Any], source: str) -> None:
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            if not value:
+                raise ParameterError(name, "empty mapping, expected a value", source)
+            _flatten(value, name + ".", out, source)
+        else:
+            if name in out:
+                raise ParameterError(name, "given twice (nested and dotted form?)", source)
+            out[name] = value
+
+
+def _section_matches(key: Any, node_name: str) -> bool:
+    """Does a top-level key of a ROS params file address ``node_name`` (any namespace)?"""
+    if not isinstance(key, str):
+        return False
+    last = key.strip("/").split("/")[-1]
+    return last in (node_name, "*", "**")
+
+
+def load_params_file(path: str | Path, node_name: str = DEFAULT_NODE_NAME) -> dict[str, Any]:
+    """Read and validate a ROS-form YAML parameter file; return the parameters it sets.
+
+    Accepted sections: ``node_name``, ``/node_name``, ``/ns/node_name``, ``/**`` (and
+    ``/**/node_name``), merged in file order; other nodes' sections are ignored.
+    Nested mappings are flattened with '.' (``noise: {ax: 0.1}`` == ``noise.ax: 0.1``).
+    ROS built-ins such as ``use_sim_time`` are ignored. Raises ParameterError
+    (message starting with the file name) for every problem.
+    """
+    src = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = getattr(exc, "strerror", None) or str(exc)
+        raise ParameterError(None, f"cannot read parameter file ({reason})", src) from None
+    try:
+        data = yaml.load(text, Loader=_RosYamlLoader)  # a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        raise ParameterError(None, _yaml_error_text(exc), src) from None
+    shape = f"expected {{{node_name}: {{ros__parameters: {{...}}}}}}"
+    if data is None:
+        raise ParameterError(None, f"file is empty; {shape}", src)
+    if not isinstance(data, Mapping):
+        raise ParameterError(None, f"{shape}, got a {type(data).__name__} at top level", src)
+    sections = [k for k in data if _section_matches(k, node_name)]
+    if not sections:
+        found = ", ".join(repr(k) for k in data) or "nothing"
+        reason = f"no section for node '{node_name}' (found {found}); {shape}"
+        raise ParameterError(None, reason, src)
+    result: dict[str, Any] = {}
+    for key in sections:
+        section = data[key]
+        if not isinstance(section, Mapping) or "ros__parameters" not in section:
+            raise ParameterError(key, f"expected a mapping with key ros__parameters; {shape}", src)
+        extra = [k for k in section if k != "ros__parameters"]
+        if extra:
+            raise ParameterError(key, f"unexpected key {extra[0]!r} beside ros__parameters", src)
+        body = section["ros__parameters"]
+        if body is None:
+            continue
+        if not isinstance(body, Mapping):
+            raise ParameterError(
+                f"{key}.ros__parameters", f"expected a mapping, got {_describe(body)}", src
+            )
+        flat: dict[str, Any] = {}
+        _flatten(body, "", flat, src)
+        for name, value in flat.items():
+            if name in ROS_BUILTIN_PARAMETERS or name.startswith(ROS_BUILTIN_PREFIXES):
+                continue
+            try:
+                result[name] = validate(name, value)
+            except ParameterError as exc:
+                raise ParameterError(exc.name, exc.reason, src) from None
+    return result
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse ``name:=value`` (value read as a YAML scalar, like ROS ``-p``).
+
+    For str parameters the raw text is kept when YAML would read another type
+    (so ``base_frame:=1`` gives ``"1"``). The value is not validated here.
+    """
+    if not isinstance(text, str) or ":=" not in text:
+        raise ParameterError(repr(text), "malformed override, expected NAME:=VALUE")
+    name, raw = text.split(":=", 1)
+    name = name.strip()
+    if not name or any(c.isspace() for c in name):
+        raise ParameterError(repr(text), "malformed override, expected NAME:=VALUE")
+    try:
+        value = yaml.load(raw, Loader=_RosYamlLoader)  # a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        reason = f"cannot parse value {raw!r} ({_yaml_error_text(exc)})"
+        raise ParameterError(name, reason) from None
+    spec = PARAMETERS.get(name)
+    if spec is not None and spec.type is str and not isinstance(value, str):
+        value = raw.strip()
+    return name, value
+
+
+def resolve(
+    params_file: str | Path | None = None,
+    overrides: Iterable[str | tuple[str, Any]] | Mapping[str, Any] = (),
+    node_name: str = DEFAULT_NODE_NAME,
+) -> dict[str, Any]:
+    """Full validated parameter dict: defaults <- params file <- overrides.
+
+    ``overrides`` are ``"name:=value"`` strings, ``(name, value)`` pairs or a mapping.
+    """
+    params = defaults()
+    if params_file is not None:
+        params.update(load_params_file(params_file, node_name))
+    items = overrides.items() if isinstance(overrides, Mapping) else overrides
+    for item in items:
+        name, value = parse_override(item) if isinstance(item, str) else item
+        params[name] = validate(name, value)
+    return params
+
+
+# ---------------------------------------------------------------------------
+# For the node: ParameterDescriptor fields without importing rclpy
+# ---------------------------------------------------------------------------
+
+
+def descriptor_fields(spec: ParamSpec | str) -> dict[str, Any]:
+    """Fields for an rcl_interfaces ParameterDescriptor of ``spec`` (or its name).
+
+    Keys: ``name``, ``description`` (with unit, and "Read-only while running"
+    when not live), ``additional_constraints`` (allowed values as text),
+    ``read_only`` (always False: the node rejects live changes itself, with a
+    reason, via :func:`check_live_change`), ``floating_point_range`` /
+    ``integer_range``: lists of ``(from_value, to_value, step)`` tuples, step 0;
+    an open upper bound is ``inf``; a strict lower bound (e.g. noise > 0) is given
+    as the inclusive bound here and enforced by :func:`validate`.
+    """
+    if isinstance(spec, str):
+        spec = PARAMETERS[spec]
+    desc = spec.description
+    if spec.unit:
+        desc += f" Unit: {spec.unit}."
+    if not spec.live:
+        desc += " Read-only while running (restart to change)."
+    fields: dict[str, Any] = {
+        "name": spec.name,
+        "description": desc,
+        "additional_constraints": range_text(spec),
+        "read_only": False,
+        "floating_point_range": [],
+        "integer_range": [],
+    }
+    if spec.type is float and (spec.min is not None or spec.max is not None):
+        lo = -math.inf if spec.min is None else float(spec.min)
+        hi = math.inf if spec.max is None else float(spec.max)
+        fields["floating_point_range"] = [(lo, hi, 0.0)]
+    elif spec.type is int and spec.min is not None and spec.max is not None:
+        fields["integer_range"] = [(int(spec.min), int(spec.max), 0)]
+    return fields
+
+
+# ---------------------------------------------------------------------------
+# Generated documentation and configuration
+# ---------------------------------------------------------------------------
+
+
+def _yaml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        text = repr(value)
+        if "e" in text and "." not in text:  # keep it a float for YAML 1.1 readers too
+            mantissa, exp = text.split("e")
+            text = f"{mantissa}.0e{exp}"
+        return text
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return str(value)
+
+
+def _md_value(value: Any) -> str:
+    return f"`{_yaml_value(value).strip(chr(34))}`"
+
+
+def markdown_table() -> str:
+    """Markdown tables (one per group) of every parameter; docs/parameters.md embeds this."""
+    lines: list[str] = []
+    for grp in GROUPS:
+        lines += [f"### {grp.title}", "", grp.description, ""]
+        lines.append("| name | type | default | range | unit | live | description |")
+        lines.append("|---|---|---|---|---|---|---|")
+        for name in grp.names:
+            s = PARAMETERS[name]
+            rng = range_text(s)
+            if s.choices is not None:
+                rng = "one of " + ", ".join(f"`{c}`" for c in s.choices)
+            row = [
+                f"`{name}`", s.type.__name__, _md_value(s.default), rng, s.unit or "-",
+                "yes" if s.live else "no", s.description.replace("|", "\\|"),
+            ]
+            lines.append("| " + " | ".join(row) + " |")
+        lines.append("")
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+def yaml_template(node_name: str = DEFAULT_NODE_NAME) -> str:
+    """The ROS parameter file with every parameter at its default, grouped and commented."""
+    out = [
+        "# flight_state_estimator parameters: every parameter at its default.",
+        "# ROS 2 parameter-file form; the same file feeds the live node",
+        "#   ros2 run flight_state_estimator estimator_node \\",
+        "#     --ros-args --params-file estimator.yaml",
+        "# and the offline tools",
+        "#   flight-state-estimator replay BAG --out DIR --params-file estimator.yaml",
+        "# Units are SI; body axes are FRD (x forward, y right, z down) for every noise, bias",
+        "# and scale factor. 'live' parameters may be changed while the node runs",
+        "# (ros2 param set); the others are read-only while running.",
+        "# Generated by: python -m flight_state_estimator.params --yaml",
+        "# (docs/parameters.md describes every parameter).",
+        f"{node_name}:",
+        "  ros__parameters:",
+    ]
+    ind = "    "
+    for grp in GROUPS:
+        out.append("")
+        out.append(f"{ind}# --- {grp.title} ---")
+        for chunk in _wrap(grp.description, 88):
+            out.append(f"{ind}# {chunk}")
+        if grp.prefix is not None:
+            live = {PARAMETERS[n].live for n in grp.names}
+            if len(live) == 1:
+                is_live = live.pop()
+                out.append(f"{ind}# " + (_LIVE_TEXT if is_live else "read-only while running"))
+            out.append(f"{ind}{grp.prefix}:")
+            for name in grp.names:
+                s = PARAMETERS[name]
+                key = name[len(grp.prefix) + 1:]
+                comment = "; ".join(p for p in (s.unit, _yaml_range(s)) if p)
+                line = f"{ind}  {key}: {_yaml_value(s.default)}"
+                out.append(f"{line:<36}# {comment}" if comment else line)
+        else:
+            for name in grp.names:
+                s = PARAMETERS[name]
+                live_text = "live" if s.live else "read-only while running"
+                notes = "; ".join(p for p in (s.unit, _yaml_range(s), live_text) if p)
+                for chunk in _wrap(f"{s.description} [{notes}]", 88):
+                    out.append(f"{ind}# {chunk}")
+                out.append(f"{ind}{name}: {_yaml_value(s.default)}")
+    return "\n".join(out) + "\n"
+
+
+_LIVE_TEXT = "live (may change while running)"
+
+
+def _yaml_range(spec: ParamSpec) -> str:
+    return "" if spec.type is bool else range_text(spec)
+
+
+def _wrap(text: str, width: int) -> list[str]:
+    words, lines, cur = text.split(), [], ""
+    for w in words:
+        if cur and len(cur) + 1 + len(w) > width:
+            lines.append(cur)
+            cur = w
+        else:
+            cur = f"{cur} {w}" if cur else w
+    if cur:
+        lines.append(cur)
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m flight_state_estimator.params --markdown|--yaml``: print generated text."""
+    args = sys.argv[1:] if argv is None else argv
+    if args == ["--markdown"]:
+        sys.stdout.write(markdown_table())
+        return 0
+    if args == ["--yaml"]:
+        sys.stdout.write(yaml_template())
+        return 0
+    sys.stderr.write("usage: python -m flight_state_estimator.params --markdown|--yaml\n")
+    return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

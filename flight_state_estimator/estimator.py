@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,6 +34,9 @@ from .names import (
 )
 
 CH_H, CH_V, CH_ALPHA, CH_BETA, CH_THETA, CH_PHI = (OUTPUT_INDEX[k] for k in OUTPUT_NAMES)
+
+KIND_ORDER = {"air_data": 0, "altitude": 1, "attitude": 2, "imu": 3}
+"""Order of samples with equal stamps: measurements first, in this order, then the IMU."""
 
 MAX_QUEUED_MEASUREMENTS = 1000
 """Measurements waiting for an IMU sample beyond this many are dropped (counted)."""
@@ -100,6 +104,9 @@ class FlightEstimator:
         self.filter = None
         self.counters = Counters()
         self.nis_history: list[tuple[float, str, float, int]] = []
+        self.on_update: Callable[[float, str, np.ndarray, np.ndarray, Any], None] | None = None
+        """Optional hook called after every measurement update with
+        (t, kind, channels, y, UpdateResult) (the replay records innovations with it)."""
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -157,6 +164,8 @@ class FlightEstimator:
             "queue": list(self._queue),
             "latest": dict(self._latest),
             "psi": self.psi,
+            "counters": copy.deepcopy(self.counters),
+            "n_nis": len(self.nis_history),
         }
 
     def restore(self, cp: dict[str, Any]) -> None:
@@ -177,6 +186,8 @@ class FlightEstimator:
         self._queue = list(cp["queue"])
         self._latest = dict(cp["latest"])
         self.psi = cp["psi"]
+        self.counters = copy.deepcopy(cp["counters"])
+        del self.nis_history[cp["n_nis"] :]
 
     # ------------------------------------------------------------------ input
     def on_imu(self, t: float, imu_frd: np.ndarray) -> Estimate | None:
@@ -203,7 +214,7 @@ class FlightEstimator:
             return prev + a * (imu - prev)
 
         # measurements stamped up to t, in stamp order
-        queue = sorted(self._queue, key=lambda m: m.t)
+        queue = sorted(self._queue, key=lambda m: (m.t, KIND_ORDER[m.kind]))
         self._queue = [m for m in queue if m.t > t]
         for m in (m for m in queue if m.t <= t):
             if m.t > self.t:
@@ -275,6 +286,8 @@ class FlightEstimator:
             if len(self.nis_history) > 100_000:
                 del self.nis_history[:50_000]
         self.last_update = (m, res)
+        if self.on_update is not None:
+            self.on_update(m.t, m.kind, m.channels, m.y, res)
 
     def _try_initialize(self, t: float) -> None:
         need = ("air_data", "attitude", "altitude")

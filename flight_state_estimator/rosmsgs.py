@@ -215,7 +215,8 @@ def instrument_errors_msg(
     st.name = INSTRUMENT_ERRORS_STATUS
     st.message = message
     st.hardware_id = hardware_id
-    st.values = [KeyValue(key=k, value=repr(v)) for k, v in instrument_errors_values(est, include_states)]
+    pairs = instrument_errors_values(est, include_states)
+    st.values = [KeyValue(key=k, value=repr(v)) for k, v in pairs]
     msg.status = [st]
     return msg
 

@@ -22,13 +22,13 @@ from typing import Any
 
 import numpy as np
 
-from .estimator import Estimate, FlightEstimator
+from .estimator import KIND_ORDER, Estimate, FlightEstimator
 
 KINDS = ("imu", "air_data", "altitude", "attitude")
 
 # Ties on equal stamps: measurements before the IMU sample, so the IMU step's
 # estimate already contains the measurements taken at its own stamp.
-_ORDER = {"air_data": 0, "altitude": 1, "attitude": 2, "imu": 3}
+_ORDER = KIND_ORDER
 
 LIMITS = {
     "imu_accel": 500.0,  # m/s^2, |specific force| component
@@ -134,8 +134,9 @@ class Sequencer:
         self._cp_spacing = 0.25 * self.window
         self.watermark = -math.inf  # newest processed stamp (s)
         # history for re-sequencing: checkpoints before each IMU step, samples since
-        self._history: deque[tuple[tuple[float, int], dict[str, Any]]] = deque()
-        self._recent: deque[Sample] = deque()
+        self._history: deque[tuple[tuple[float, int], int, dict[str, Any]]] = deque()
+        self._recent: deque[tuple[int, Sample]] = deque()
+        self._n_done = 0  # samples processed so far (positions in _recent)
         self._holding = False
         self._last_stamp: dict[str, float] = {}
 
@@ -171,7 +172,7 @@ class Sequencer:
         if behind > self.window:
             st.reject(sample.kind, "late")
             return
-        if any(s.kind == sample.kind and s.stamp == sample.stamp for s in self._recent):
+        if any(s.kind == sample.kind and s.stamp == sample.stamp for _, s in self._recent):
             st.reject(sample.kind, "duplicate")
             return
         self._resequence(sample, key)
@@ -181,19 +182,21 @@ class Sequencer:
 
     # --------------------------------------------------------------- internals
     def _process(self, sample: Sample, key: tuple[float, int], emit: bool) -> None:
-        est = self.estimator
-        if (
-            self.window > 0.0
-            and sample.kind == "imu"
-            and (not self._history or sample.stamp - self._history[-1][0][0] >= self._cp_spacing)
-        ):
-            self._history.append((key, est.checkpoint()))
-            self._trim(sample.stamp)
         if self.window > 0.0:
-            self._recent.append(sample)
+            self._remember(sample, key)
+            self._trim(sample.stamp)
         self.watermark = max(self.watermark, sample.stamp)
         self.stats.processed[sample.kind] += 1
         self._dispatch(sample, emit)
+
+    def _remember(self, sample: Sample, key: tuple[float, int]) -> None:
+        """Checkpoint before an IMU step (every quarter window), keep the sample for a redo."""
+        if not self._history:  # the very first sample: a checkpoint before everything
+            self._history.append(((-math.inf, 0), self._n_done, self.estimator.checkpoint()))
+        elif sample.kind == "imu" and sample.stamp - self._history[-1][0][0] >= self._cp_spacing:
+            self._history.append((key, self._n_done, self.estimator.checkpoint()))
+        self._recent.append((self._n_done, sample))
+        self._n_done += 1
 
     def _dispatch(self, sample: Sample, emit: bool) -> None:
         est = self.estimator
@@ -215,12 +218,12 @@ class Sequencer:
         while len(self._history) > 1 and self._history[1][0][0] < horizon:
             self._history.popleft()
         if self._history:
-            oldest = self._history[0][0]
-            while self._recent and (self._recent[0].stamp, _ORDER[self._recent[0].kind]) < oldest:
+            first = self._history[0][1]
+            while self._recent and self._recent[0][0] < first:
                 self._recent.popleft()
 
     def _resequence(self, sample: Sample, key: tuple[float, int]) -> None:
-        """Go back to the last checkpoint before `key` and process again in stamp order."""
+        """Go back to the last checkpoint before `key`; process what came since in stamp order."""
         idx = None
         for i in range(len(self._history) - 1, -1, -1):
             if self._history[i][0] <= key:
@@ -229,25 +232,21 @@ class Sequencer:
         if idx is None:
             self.stats.reject(sample.kind, "late")
             return
-        cp_key, cp = self._history[idx]
+        _, n_at, cp = self._history[idx]
         redo = sorted(
-            [s for s in self._recent if (s.stamp, _ORDER[s.kind]) >= cp_key] + [sample],
+            [s for n, s in self._recent if n >= n_at] + [sample],
             key=lambda s: (s.stamp, _ORDER[s.kind]),
         )
-        keep_recent = [s for s in self._recent if (s.stamp, _ORDER[s.kind]) < cp_key]
+        while self._recent and self._recent[-1][0] >= n_at:
+            self._recent.pop()
         while len(self._history) > idx:
             self._history.pop()
+        self._n_done = n_at
         self.estimator.restore(cp)
-        self._recent = deque(keep_recent)
         self.stats.reordered += 1
         self.stats.processed[sample.kind] += 1
         for s in redo:
-            k = (s.stamp, _ORDER[s.kind])
-            if s.kind == "imu" and (
-                not self._history or s.stamp - self._history[-1][0][0] >= self._cp_spacing
-            ):
-                self._history.append((k, self.estimator.checkpoint()))
-            self._recent.append(s)
+            self._remember(s, (s.stamp, _ORDER[s.kind]))
             self._dispatch(s, emit=False)
         # steps already reported are not reported again; the next IMU step carries the correction
 

@@ -259,7 +259,8 @@ def test_wrap_angle_range_and_edges():
     assert fr.wrap_angle(2 * np.pi + 0.1) == pytest.approx(0.1)
     assert isinstance(fr.wrap_angle(1.0), float)
     a = rng().uniform(-50, 50, 10000)
-    w = fr.wrap_angle(np.concatenate([a, [-1e-17, 1e-17, -np.pi, np.pi]]))
+    edges = [-1e-17, 1e-17, -np.pi, np.pi, np.nextafter(np.pi, 4.0), np.nextafter(-np.pi, -4.0)]
+    w = fr.wrap_angle(np.concatenate([a, edges]))
     assert np.all(w > -np.pi) and np.all(w <= np.pi)
     np.testing.assert_allclose(np.cos(w[:10000]), np.cos(a), atol=1e-12)
     np.testing.assert_allclose(np.sin(w[:10000]), np.sin(a), atol=1e-12)

@@ -35,6 +35,14 @@ def test_free_air_gradient():
     assert np.all(np.diff(wgs84_normal_gravity(0.3, hs)) < 0)
 
 
+def test_second_order_height_term():
+    # The standard WGS-84 height correction has curvature 6 g0 / a^2.
+    lat = math.radians(30.0)
+    g = [wgs84_normal_gravity(lat, h) for h in (0.0, 10000.0, 20000.0)]
+    curvature = (g[2] - 2.0 * g[1] + g[0]) / 10000.0**2
+    assert curvature == pytest.approx(6.0 * g[0] / 6378137.0**2, rel=1e-6)
+
+
 def test_rejects_degrees_and_non_finite():
     with pytest.raises(ValueError, match="radians"):
         wgs84_normal_gravity(45.0, 0.0)

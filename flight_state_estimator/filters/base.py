@@ -104,7 +104,7 @@ def as_noise_matrix(R: np.ndarray | float, m: int) -> tuple[np.ndarray, bool]:
     if R.ndim == 1:
         if R.size != m:
             raise ValueError(f"R has {R.size} variances for {m} channels")
-        if not (np.isfinite(R).all() and (R > 0.0).all()):
+        if m and not (R.min() > 0.0 and R.max() < np.inf):
             raise ValueError("R variances must be finite and > 0")
         return np.diag(R), True
     if R.shape != (m, m):
@@ -164,6 +164,7 @@ class Filter:
         self.gate_sigma = gate_sigma
         self.counters: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
         self._fixed = np.zeros(n, dtype=bool)
+        self._any_fixed = False
         self._fixed_value = np.zeros(n)
         self._saved_var = np.zeros(n)
         self.reset(z0, P0)
@@ -245,12 +246,14 @@ class Filter:
             if value is not None:
                 self._z[i] = float(value)
             self._fixed[i] = True
+            self._any_fixed = True
             self._fixed_value[i] = self._z[i]
             P[i, :] = 0.0
             P[:, i] = 0.0
         else:
             was_fixed = bool(self._fixed[i])
             self._fixed[i] = False
+            self._any_fixed = bool(self._fixed.any())
             if value is not None:
                 self._z[i] = float(value)
             if sigma is not None:
@@ -270,16 +273,16 @@ class Filter:
 
     def predict(self, u: np.ndarray, dt: float) -> bool:
         """Time update over dt with input u; False (state unchanged) if refused."""
-        z = self._z
-        out = self.process.propagate(z.copy(), np.asarray(u, dtype=float), float(dt))
-        z_next, A, Gamma, q = (np.asarray(a, dtype=float) for a in out)
-        z_next = z_next.reshape(-1)
-        q = q.reshape(-1)
-        if Gamma.ndim == 1:
-            Gamma = Gamma.reshape(-1, 1)
-        if not _finite(z_next, A, Gamma, q) or (q < 0.0).any():
+        z_next, A, Gamma, q = self.process.propagate(
+            self._z.copy(), np.asarray(u, dtype=float), float(dt)
+        )
+        z_next = np.asarray(z_next, dtype=float).reshape(-1)
+        A = np.asarray(A, dtype=float)
+        Gamma = np.asarray(Gamma, dtype=float).reshape(self.n, -1)
+        q = np.asarray(q, dtype=float).reshape(-1)
+        if q.size and not q.min() >= 0.0:  # negative or NaN variance
             return self._refuse()
-        if self._fixed.any():
+        if self._any_fixed:
             z_next, A, Gamma = self._hold_fixed(z_next, A, Gamma)
         try:
             ok = self._time_update(z_next, A, Gamma, q)
@@ -312,12 +315,9 @@ class Filter:
         H = np.asarray(H, dtype=float).reshape(m, self.n)
         nu = np.asarray(self.measurement.residual(y, np.asarray(y_pred, float), ch), float)
         nu = nu.reshape(-1)
-        if not _finite(nu, H):
-            self._refuse()
-            return UpdateResult(ch, nu, np.full((m, m), np.nan), float("nan"), none, False)
         S = self._hpht(H) + Rm
         s_diag = np.diagonal(S)
-        if not (np.isfinite(S).all() and (s_diag > 0.0).all()):
+        if not (np.isfinite(nu).all() and s_diag.min() > 0.0 and np.isfinite(S).all()):
             self._refuse()
             return UpdateResult(ch, nu, S, float("nan"), none, False)
         accepted = np.abs(nu) <= gate * np.sqrt(s_diag)
@@ -339,7 +339,7 @@ class Filter:
         if nis is None:
             self._refuse()
             return UpdateResult(ch, nu, S, float("nan"), none, False)
-        if self._fixed.any():
+        if self._any_fixed:
             self._z[self._fixed] = self._fixed_value[self._fixed]
         self.counters["updates"] += 1
         self._remember(ch_a, y_a, R_a, r_diag)
@@ -366,7 +366,7 @@ class Filter:
         return z_next, A, Gamma
 
     def _zero_fixed(self, P: np.ndarray) -> np.ndarray:
-        if self._fixed.any():
+        if self._any_fixed:
             P[self._fixed, :] = 0.0
             P[:, self._fixed] = 0.0
         return P
@@ -471,7 +471,7 @@ class CovarianceFilter(Filter):
         """Symmetrize, zero fixed rows, guard, and store; False if refused."""
         P = 0.5 * (P + P.T)
         self._zero_fixed(P)
-        if not (_finite(z, P) and (np.diagonal(P) >= 0.0).all()):
+        if not (np.diagonal(P).min() >= 0.0 and _finite(z, P)):
             return False
         self._z = z
         self._P = P

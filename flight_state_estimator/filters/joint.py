@@ -25,18 +25,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import CovarianceFilter, PendingMeasurement
+from .base import CovarianceFilter, PendingMeasurement, chol_solve
 
 __all__ = ["JointFilter", "check_joint_structure"]
 
 
+_B_ROWS: dict[tuple[int, int], np.ndarray] = {}
+
+
 def check_joint_structure(A: np.ndarray, n_state: int) -> None:
     """Raise ValueError unless the b rows of A are [0, I] (b constant in the model)."""
-    nx = n_state
-    Ab = A[nx:]
-    if Ab.size and (
-        np.count_nonzero(Ab[:, :nx]) or not np.array_equal(Ab[:, nx:], np.eye(A.shape[0] - nx))
-    ):
+    n = A.shape[0]
+    key = (n, n_state)
+    expected = _B_ROWS.get(key)
+    if expected is None:
+        expected = _B_ROWS[key] = np.eye(n)[n_state:]
+    if not np.array_equal(A[n_state:], expected):
         raise ValueError("joint filters need A = [[Phi, G], [0, I]] (b rows of A must be [0, I])")
 
 
@@ -44,6 +48,8 @@ class JointFilter(CovarianceFilter):
     """Paper eqs. 10-18, covariance form."""
 
     name = "joint"
+
+    _structure_checked = False
 
     def _clear_pending(self) -> None:
         self._pending = PendingMeasurement()
@@ -58,46 +64,33 @@ class JointFilter(CovarianceFilter):
     def _time_update(
         self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
     ) -> bool:
+        """Eqs. 13-18, grouped to few matrix products (identical algebra).
+
+        With A = [[Phi, G], [0, I]]:  A P A^T + Gamma Q Gamma^T has x-x block eq. 16,
+        b-x block [P21 P22][Phi^T; G^T] and b-b block P22 (+ random walk). The
+        measurement terms of eqs. 17-18 are the rows C = Kb (A P H^T)^T = Kb H P A^T:
+        C[:, :nx] = Kb H P [Phi^T; G^T] (eq. 18) and C[:, nx:] = Kb H [P12; P22]
+        (eq. 17), subtracted from the b rows (and C[:, :nx]^T from the x-b block).
+        """
         nx = self.n_state
-        check_joint_structure(A, nx)
+        if not self._structure_checked:
+            check_joint_structure(A, nx)
+            self._structure_checked = True
         P = self._P
-        z = self._z
-        Phi, G = A[:nx, :nx], A[:nx, nx:]
-        P11, P12 = P[:nx, :nx], P[:nx, nx:]
-        P21, P22 = P[nx:, :nx], P[nx:, nx:]
-        Gx = Gamma[:nx]
-        # (16)
-        P11n = (
-            Phi @ P11 @ Phi.T + (Gx * q) @ Gx.T + Phi @ P12 @ G.T + G @ P22 @ G.T + G @ P21 @ Phi.T
-        )
-        Pb = P[nx:]  # [P21 P22]
-        Ax = A[:nx]  # [Phi G]
-        z_new = z_next.copy()
+        Pn = A @ P @ A.T + (Gamma * q) @ Gamma.T  # eq. 16 block; b blocks before Kb terms
+        z_new = z_next
         if self._pending:
             ch, y, R, _ = self._pending.stacked()
-            y_pred, H = self.measurement.predict(z.copy(), ch)
+            y_pred, H = self.measurement.predict(self._z.copy(), ch)
             H = np.asarray(H, dtype=float).reshape(ch.size, self.n)
             eta = np.asarray(self.measurement.residual(y, np.asarray(y_pred, float), ch), float)
             PHt = P @ H.T
-            Rbar = R + H @ PHt
-            PbHt = PHt[nx:]  # [P21 P22] H^T
-            Kb = np.linalg.solve(Rbar, PbHt.T).T  # (15)
-            z_new[nx:] = z_next[nx:] + Kb @ eta  # (14); x from propagate with old b (13)
-            P22n = P22 - Kb @ PbHt.T  # (17)
-            P21n = (Pb - Kb @ PHt.T) @ Ax.T  # (18)
-        else:
-            P22n = P22.copy()
-            P21n = Pb @ Ax.T
-        Gb = Gamma[nx:]
-        if Gb.size and np.count_nonzero(Gb):
-            Gq = Gamma * q
-            P22n += Gq[nx:] @ Gb.T
-            P21n += Gq[nx:] @ Gx.T
-        Pn = np.empty_like(P)
-        Pn[:nx, :nx] = P11n
-        Pn[nx:, :nx] = P21n
-        Pn[:nx, nx:] = P21n.T
-        Pn[nx:, nx:] = P22n
+            Kb = chol_solve(R + H @ PHt, PHt[nx:].T).T  # (15): [P21 P22] H^T Rbar^-1
+            z_new = z_next.copy()
+            z_new[nx:] += Kb @ eta  # (14); x from the model with the old b (13)
+            C = Kb @ (A @ PHt).T  # Kb H P A^T
+            Pn[nx:] -= C  # (17), (18)
+            Pn[:nx, nx:] -= C[:, :nx].T
         if not self._commit(z_new, Pn):
             return False
         self._pending.clear()

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import ud
-from .base import Filter, PendingMeasurement, _finite
+from .base import Filter, PendingMeasurement, _finite, chol_solve
 from .joint import check_joint_structure
 
 __all__ = ["JointUDFilter"]
@@ -55,6 +55,8 @@ class JointUDFilter(Filter):
         return F.T @ (self._d[:, None] * F)
 
     # ------------------------------------------------------------ pending measurement
+    _structure_checked = False
+
     def _clear_pending(self) -> None:
         self._pending = PendingMeasurement()
 
@@ -68,7 +70,8 @@ class JointUDFilter(Filter):
     # ------------------------------------------------------------ measurement update
     def _apply_update(
         self, H: np.ndarray, nu: np.ndarray, R: np.ndarray, r_diag: bool, S: np.ndarray
-    ) -> bool:
+    ) -> float | None:
+        """Bierman scalar updates; the NIS is the sum of the sequential e_k^2 / alpha_k."""
         if r_diag:
             Hs = np.array(H, dtype=float, order="C")
             rs = np.diagonal(R).copy()
@@ -81,18 +84,20 @@ class JointUDFilter(Filter):
         U = self._U.copy()
         d = self._d.copy()
         z = self._z.copy()
-        ud.bierman_sequence(U, d, z, Hs, rs, nus)
-        if not (_finite(U, d, z) and (d >= 0.0).all()):
-            return False
+        nis = ud.bierman_sequence(U, d, z, Hs, rs, nus)
+        if not (d.min() >= 0.0 and _finite(U, d, z)):
+            return None
         self._U, self._d, self._z = U, d, z
-        return True
+        return nis
 
     # ------------------------------------------------------------ time update
     def _time_update(
         self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
     ) -> bool:
         nx = self.n_state
-        check_joint_structure(A, nx)
+        if not self._structure_checked:
+            check_joint_structure(A, nx)
+            self._structure_checked = True
         U, d = self._U, self._d
         z_new = z_next.copy()
         if self._pending:
@@ -105,7 +110,7 @@ class JointUDFilter(Filter):
             DF = d[:, None] * F
             Rbar = R + F.T @ DF  # R + H P H^T
             PbHt = U[nx:] @ DF  # [P21 P22] H^T
-            Kb = np.linalg.solve(Rbar, PbHt.T).T  # (15)
+            Kb = chol_solve(Rbar, PbHt.T).T  # (15)
             z_new[nx:] = z_next[nx:] + Kb @ eta  # (14)
             M = A.copy()
             M[nx:] -= Kb @ H  # M = A - J H

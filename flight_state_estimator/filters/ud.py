@@ -101,8 +101,8 @@ def udu_to_cov(U: np.ndarray, d: np.ndarray) -> np.ndarray:
 
 def _bierman_np(
     U: np.ndarray, d: np.ndarray, h: np.ndarray, r: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One scalar update, vectorized: returns (U_new, d_new, gain K).
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """One scalar update, vectorized: returns (U_new, d_new, gain K, alpha).
 
     Same arithmetic as Bierman's column recursion: with f = U^T h, v = d f,
     alpha_j = r + sum_{k<=j} f_k v_k, the unscaled gain after column j-1 restricted
@@ -121,32 +121,36 @@ def _bierman_np(
     U_new = U.copy()
     U_new[:, 1:] += C[:, :-1] * lam[1:]
     K = C[:, -1] / alpha[-1]
-    return U_new, d_new, K
+    return U_new, d_new, K, alpha[-1]
 
 
 def _bierman_seq_np(
     U: np.ndarray, d: np.ndarray, x: np.ndarray, Hs: np.ndarray, rs: np.ndarray, nus: np.ndarray
-) -> None:
+) -> float:
     """Sequential scalar updates in place; nus are residuals at the prior x."""
     x0 = x.copy()
+    nis = 0.0
     for k in range(Hs.shape[0]):
         h = Hs[k]
         res = nus[k] - h @ (x - x0)
-        U_new, d_new, K = _bierman_np(U, d, h, rs[k])
+        U_new, d_new, K, alpha = _bierman_np(U, d, h, rs[k])
         U[...] = U_new
         d[...] = d_new
         x += K * res
+        nis += res * res / alpha
+    return nis
 
 
 def _bierman_seq_py(
     U: np.ndarray, d: np.ndarray, x: np.ndarray, Hs: np.ndarray, rs: np.ndarray, nus: np.ndarray
-) -> None:  # pragma: no cover - compiled by numba; the loops mirror Bierman's umeas
+) -> float:  # pragma: no cover - compiled by numba; the loops mirror Bierman's umeas
     n = x.shape[0]
     m = Hs.shape[0]
     x0 = x.copy()
     f = np.empty(n)
     v = np.empty(n)
     b = np.empty(n)
+    nis = 0.0
     for k in range(m):
         res = nus[k]
         for i in range(n):
@@ -172,6 +176,8 @@ def _bierman_seq_py(
         g = res / alpha
         for i in range(n):
             x[i] += b[i] * g
+        nis += res * g
+    return nis
 
 
 def bierman_sequence(
@@ -182,12 +188,12 @@ def bierman_sequence(
     Hs (m, n) rows, rs (m,) > 0 variances, nus (m,) residuals evaluated at the
     prior x; each later residual is corrected linearly for the earlier updates
     (nu_k - h_k (x - x_prior)), so the sequence equals one batch update with
-    uncorrelated noise. Arrays must be float64 and C-contiguous.
+    uncorrelated noise. Arrays must be float64 and C-contiguous. Returns the
+    NIS of the sequence, sum_k e_k^2 / alpha_k (= nu^T S^-1 nu of the batch).
     """
     if _use_numba():
-        _bierman_seq_nb(U, d, x, Hs, rs, nus)
-    else:
-        _bierman_seq_np(U, d, x, Hs, rs, nus)
+        return float(_bierman_seq_nb(U, d, x, Hs, rs, nus))
+    return _bierman_seq_np(U, d, x, Hs, rs, nus)
 
 
 def bierman_update(

@@ -124,15 +124,18 @@ flight_state_estimator:
       bias_phi: 0.03                # rad; > 0
 
     # --- Initial uncertainty of the states ---
-    # One-sigma uncertainty of the initial estimate of each flight state. Must be > 0.
+    # The states are initialized from the first air data, attitude and altitude samples; their
+    # uncertainty follows from the measurement noise and the output-bias priors (with the
+    # cross-covariance). These sigmas are added on top, for what that misses (wind, sample
+    # timing). Must be > 0.
     # read-only while running
     initial_sigma:
-      u: 5.0                        # m/s; > 0
-      v: 2.0                        # m/s; > 0
-      w: 2.0                        # m/s; > 0
-      theta: 0.05                   # rad; > 0
-      phi: 0.05                     # rad; > 0
-      h: 10.0                       # m; > 0
+      u: 1.0                        # m/s; > 0
+      v: 1.0                        # m/s; > 0
+      w: 1.0                        # m/s; > 0
+      theta: 0.01                   # rad; > 0
+      phi: 0.01                     # rad; > 0
+      h: 2.0                        # m; > 0
 
     # --- Process (model-error) noise ---
     # White-noise density on each state derivative, allowing for model error (wind gusts,
@@ -179,8 +182,10 @@ flight_state_estimator:
     # Below this airspeed alpha and beta are not used and the model guards V against division
     # by a small airspeed. [m/s; [0.1, 100]; read-only while running]
     min_airspeed: 5.0
-    # Messages are buffered this long so that they are processed in header.stamp order across
-    # topics (adds this much latency). [s; [0, 2]; read-only while running]
+    # A message that arrives late, at most this far behind the newest stamp, is re-sequenced
+    # exactly (the filter goes back to a checkpoint and processes again in header.stamp
+    # order); older ones are dropped and counted. Adds no latency; 0 disables re-sequencing.
+    # [s; [0, 2]; read-only while running]
     reorder_window: 0.05
     # IMU gaps longer than this are reported as gaps (the estimate coasts). [s; [0.001, 10];
     # live]

@@ -144,7 +144,7 @@ _INITIAL_RANGE = {
     "h": (-1000.0, 1000.0), "V": (-50.0, 50.0), "angle": (-0.5, 0.5),
 }
 _PRIOR_SIGMA = {"accel": 0.3, "rate": 0.01, "scale": 0.05, "h": 20.0, "V": 3.0, "angle": 0.03}
-_INITIAL_SIGMA = {"u": 5.0, "v": 2.0, "w": 2.0, "theta": 0.05, "phi": 0.05, "h": 10.0}
+_INITIAL_SIGMA = {"u": 1.0, "v": 1.0, "w": 1.0, "theta": 0.01, "phi": 0.01, "h": 2.0}
 _PROCESS_NOISE = {"u": 0.1, "v": 0.1, "w": 0.1, "theta": 0.001, "phi": 0.001, "h": 0.1}
 _PROCESS_UNIT = {
     "u": "m/s^2/sqrt(Hz)", "v": "m/s^2/sqrt(Hz)", "w": "m/s^2/sqrt(Hz)",
@@ -263,12 +263,15 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
 
     group(
         "Initial uncertainty of the states",
-        "One-sigma uncertainty of the initial estimate of each flight state. Must be > 0.",
+        "The states are initialized from the first air data, attitude and altitude "
+        "samples; their uncertainty follows from the measurement noise and the output-bias "
+        "priors (with the cross-covariance). These sigmas are added on top, for what that "
+        "misses (wind, sample timing). Must be > 0.",
         [
             ParamSpec(
                 f"initial_sigma.{s}", float, _INITIAL_SIGMA[s], 0.0, None, unit=UNITS[s],
                 min_exclusive=True,
-                description=f"One-sigma uncertainty of the initial estimate of state {s}.",
+                description=f"Additional one-sigma uncertainty of the initial {s}.",
             )
             for s in STATE_NAMES
         ],
@@ -324,8 +327,10 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
         ParamSpec(
             "reorder_window", float, 0.05, 0.0, 2.0, unit="s",
             description=(
-                "Messages are buffered this long so that they are processed in header.stamp "
-                "order across topics (adds this much latency)."
+                "A message that arrives late, at most this far behind the newest stamp, is "
+                "re-sequenced exactly (the filter goes back to a checkpoint and processes "
+                "again in header.stamp order); older ones are dropped and counted. Adds no "
+                "latency; 0 disables re-sequencing."
             ),
         ),
         ParamSpec(

@@ -359,13 +359,11 @@ class Autopilot:
         return ax, ay, az, p, q, r
 
 
-def _deriv7(x: np.ndarray, imu: tuple[float, ...], g: float) -> np.ndarray:
-    """Eq. 19 (models.aircraft.state_derivative) plus psi_dot."""
-    xd = np.empty(7)
-    xd[:6] = state_derivative(x, imu, g)
-    _, _, _, _, q, r = imu
-    sph, cph = math.sin(x[4]), math.cos(x[4])
-    xd[6] = (q * sph + r * cph) / math.cos(x[3])
+def _deriv7(x: list[float], imu: tuple[float, ...], g: float) -> list[float]:
+    """Eq. 19 (models.aircraft.state_derivative) plus psi_dot, on plain floats."""
+    xd = state_derivative(x, imu, g).tolist()
+    q, r = imu[4], imu[5]
+    xd.append((q * math.sin(x[4]) + r * math.cos(x[4])) / math.cos(x[3]))
     return xd
 
 
@@ -422,25 +420,32 @@ def integrate(
     ap = Autopilot(af, g, wind_ned)
     n = int(round(duration / dt))
     cmd = program.evaluate(np.arange(2 * n + 1) * (0.5 * dt)).tolist()
-    x = trim_state(af, g, wind_ned, psi0)
+    x = trim_state(af, g, wind_ned, psi0).tolist()
     xs = np.empty((n + 1, 7))
     xds = np.empty((n + 1, 7))
     us = np.empty((n + 1, 6))
+    h2, h6 = 0.5 * dt, dt / 6.0
     for k in range(n + 1):
         u1 = ap.inputs(x, cmd[2 * k])
         k1 = _deriv7(x, u1, g)
         xs[k], xds[k], us[k] = x, k1, u1
         if k == n:
             break
-        x2 = x + (0.5 * dt) * k1
-        k2 = _deriv7(x2, ap.inputs(x2, cmd[2 * k + 1]), g)
-        x3 = x + (0.5 * dt) * k2
-        k3 = _deriv7(x3, ap.inputs(x3, cmd[2 * k + 1]), g)
-        x4 = x + dt * k3
+        cm = cmd[2 * k + 1]
+        x2 = [a + h2 * b for a, b in zip(x, k1, strict=True)]
+        k2 = _deriv7(x2, ap.inputs(x2, cm), g)
+        x3 = [a + h2 * b for a, b in zip(x, k2, strict=True)]
+        k3 = _deriv7(x3, ap.inputs(x3, cm), g)
+        x4 = [a + dt * b for a, b in zip(x, k3, strict=True)]
         k4 = _deriv7(x4, ap.inputs(x4, cmd[2 * k + 2]), g)
-        x = x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
-        if not np.all(np.isfinite(x)):
+        x = [
+            a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
+            for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)
+        ]
+        if k % 1000 == 0 and not math.isfinite(sum(x)):
             raise SimError(f"the simulated flight diverged at t = {(k + 1) * dt:.3f} s")
+    if not np.all(np.isfinite(xs)):
+        raise SimError("the simulated flight diverged (non-finite state)")
     return Trajectory(t=np.arange(n + 1) * dt, x=xs, xdot=xds, inputs=us, dt=dt)
 
 

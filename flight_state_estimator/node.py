@@ -1,0 +1,541 @@
+"""The live ROS 2 node: joint flight-state and instrument-error estimation on topic streams.
+
+Inputs (relative names, remappable; sensor-data QoS): ``imu/data``, ``air_data``,
+``altitude``, ``attitude``. Outputs (reliable QoS): ``state`` (nav_msgs/Odometry),
+``imu/corrected`` (sensor_msgs/Imu), ``instrument_errors`` (DiagnosticArray) and
+``/diagnostics``. A ``~/reset`` service (std_srvs/Trigger) re-initializes the filter.
+
+Every message is converted once (convert.sample_from_msg) and pushed into the
+one Sequencer shared with the offline replay, so the node and the replay give
+the same estimate for the same messages. Outputs are stamped with the estimate
+time (the stamp of the last IMU sample processed), never the wall clock.
+
+Run: ``estimator_node [--executor events|single] --ros-args --params-file config/estimator.yaml``
+(or ``flight-state-estimator node ...``, or ``ros2 run flight_state_estimator estimator_node``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Imu
+from std_srvs.srv import Trigger
+
+from . import params as P
+from . import rosmsgs
+from .convert import DEFAULT_TOPICS, imu_orientation_sample, sample_from_msg
+from .estimator import Estimate, FlightEstimator
+from .sequencer import KINDS, InvalidSample, Sequencer
+
+NODE_NAME = P.DEFAULT_NODE_NAME
+
+DEFAULT_EXECUTOR = "events"
+"""Executor used by main(): ``events`` (rclpy.experimental.EventsExecutor) or ``single``
+(SingleThreadedExecutor); see docs/node.md for the benchmark that chose it."""
+
+INPUT_QOS_DEPTH = 500
+"""Queue depth of the input subscriptions (0.5 s of a 1 kHz IMU)."""
+
+OUTPUT_QOS_DEPTH = 50
+
+MSG_TYPES = {"imu": Imu, "air_data": Vector3Stamped, "altitude": PointStamped,
+             "attitude": QuaternionStamped}
+
+NIS_PERSISTENT_TICKS = 3
+"""NIS outside its 99 % chi-square bounds for this many diagnostics periods -> WARN."""
+
+_BUILTIN = P.ROS_BUILTIN_PARAMETERS
+_BUILTIN_PREFIXES = P.ROS_BUILTIN_PREFIXES
+
+INPUT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=INPUT_QOS_DEPTH,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
+OUTPUT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=OUTPUT_QOS_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+
+class StartupError(RuntimeError):
+    """The node cannot start (bad parameters); the message is one line, already logged."""
+
+
+def chi2_bounds(dof: int, p: float = 0.99) -> tuple[float, float]:
+    """Two-sided p bounds of a chi-square variable with dof degrees of freedom.
+
+    Wilson-Hilferty approximation (relative error < 1 % for dof >= 3), no scipy needed.
+    """
+    z = {0.95: 1.959964, 0.99: 2.575829}[p]
+    k = float(max(dof, 1))
+    c = 2.0 / (9.0 * k)
+    lo = k * max(1.0 - c - z * math.sqrt(c), 0.0) ** 3
+    hi = k * (1.0 - c + z * math.sqrt(c)) ** 3
+    return lo, hi
+
+
+@dataclass
+class InputState:
+    """What the node knows about one input topic (times on the node clock, seconds)."""
+
+    kind: str
+    topic: str
+    count: int = 0
+    last_rx: float | None = None
+    last_stamp: float | None = None
+    tick_count: int = 0
+    tick_time: float | None = None
+    rate_hz: float = 0.0
+
+
+@dataclass
+class NisState:
+    """Out-of-bounds streak per measurement kind."""
+
+    streak: dict[str, int] = field(default_factory=dict)
+
+
+def _descriptor(spec: P.ParamSpec) -> ParameterDescriptor:
+    f = P.descriptor_fields(spec)
+    d = ParameterDescriptor()
+    d.name = spec.name
+    d.description = f["description"]
+    d.additional_constraints = f["additional_constraints"]
+    d.read_only = bool(f["read_only"])
+    d.floating_point_range = [
+        FloatingPointRange(from_value=float(lo), to_value=float(hi), step=float(st))
+        for lo, hi, st in f["floating_point_range"]
+    ]
+    d.integer_range = [
+        IntegerRange(from_value=int(lo), to_value=int(hi), step=int(st))
+        for lo, hi, st in f["integer_range"]
+    ]
+    return d
+
+
+class EstimatorNode(Node):
+    """rclpy node around one FlightEstimator and one Sequencer."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self.p = self._declare_parameters()
+        p = self.p
+        self.estimator = FlightEstimator(p)
+        self.sequencer = self._make_sequencer()
+        self._publish_rate = float(p["publish_rate"])
+        self._last_bucket: int | None = None
+        self._last_estimate: Estimate | None = None
+        self._published = 0
+        self._imu_frame_id = "imu_link"
+        self._events: list[tuple[float, str, str]] = []  # (node time, kind, text)
+        self._events_since_tick: list[str] = []
+        self._gaps_seen = 0
+        self._internal_errors = 0
+        self._nis = NisState()
+
+        self.pub_state = self.create_publisher(Odometry, "state", OUTPUT_QOS)
+        self.pub_imu = self.create_publisher(Imu, "imu/corrected", OUTPUT_QOS)
+        self.pub_errors = self.create_publisher(DiagnosticArray, "instrument_errors", OUTPUT_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS)
+
+        self.inputs: dict[str, InputState] = {}
+        self._subs = []
+        for kind in KINDS:
+            sub = self.create_subscription(
+                MSG_TYPES[kind], DEFAULT_TOPICS[kind], self._callback(kind), INPUT_QOS
+            )
+            self._subs.append(sub)
+            self.inputs[kind] = InputState(kind, sub.topic_name)
+
+        self.srv_reset = self.create_service(Trigger, "~/reset", self._on_reset)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.timer_diag = self.create_timer(1.0 / float(p["diagnostics_rate"]), self._on_diag_timer)
+        self.get_logger().info(
+            f"started: filter={p['filter']} imu_frame={p['imu_frame']} "
+            f"publish_rate={p['publish_rate']:g} Hz reorder_window={p['reorder_window']:g} s; "
+            "inputs " + ", ".join(s.topic for s in self.inputs.values())
+        )
+
+    # ------------------------------------------------------------- parameters
+    def _declare_parameters(self) -> dict[str, Any]:
+        overrides = dict(getattr(self, "_parameter_overrides", {}))
+        errors: list[str] = []
+        values: dict[str, Any] = {}
+        for name, spec in P.PARAMETERS.items():
+            value = spec.default
+            if name in overrides:
+                try:
+                    value = P.validate(name, overrides[name].value)
+                except P.ParameterError as exc:
+                    errors.append(str(exc))
+            values[name] = value
+            self.declare_parameter(name, value, _descriptor(spec), ignore_override=True)
+        for name in overrides:
+            if name in P.PARAMETERS or name in _BUILTIN or name.startswith(_BUILTIN_PREFIXES):
+                continue
+            if self.has_parameter(name):
+                continue
+            try:
+                P.validate(name, overrides[name].value)
+            except P.ParameterError as exc:
+                errors.append(str(exc))
+        if errors:
+            for e in errors:
+                self.get_logger().error(f"invalid parameter: {e}")
+            raise StartupError(errors[0])
+        return values
+
+    def _on_set_parameters(self, parameters: list[Any]) -> SetParametersResult:
+        accepted: list[tuple[str, Any]] = []
+        for prm in parameters:
+            name = prm.name
+            if name not in P.PARAMETERS:
+                continue  # use_sim_time and other ROS built-ins
+            try:
+                v = P.check_live_change(name, prm.value, self.p.get(name))
+            except P.ParameterError as exc:
+                reason = exc.reason
+                if "read-only while running" in reason:
+                    reason = f"cannot change while running: {name} ({reason})"
+                else:
+                    reason = str(exc)
+                self.get_logger().warning(f"rejected parameter change: {reason}")
+                return SetParametersResult(successful=False, reason=reason)
+            accepted.append((name, v))
+        for name, v in accepted:
+            if v == self.p.get(name):
+                continue
+            self.p[name] = v
+            self.estimator.set_param(name, v)
+            if name == "publish_rate":
+                self._publish_rate = float(v)
+                self._last_bucket = None
+            self.get_logger().info(f"parameter {name} = {v!r} (applied)")
+        return SetParametersResult(successful=True, reason="")
+
+    # ------------------------------------------------------------------ input
+    def _make_sequencer(self) -> Sequencer:
+        return Sequencer(
+            self.estimator, float(self.p["reorder_window"]),
+            on_estimate=self._on_estimate, on_event=self._on_event,
+        )
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _callback(self, kind: str) -> Callable[[Any], None]:
+        inp_ref: list[InputState] = []
+
+        def cb(msg: Any) -> None:
+            if not inp_ref:
+                inp_ref.append(self.inputs[kind])
+            inp = inp_ref[0]
+            inp.count += 1
+            inp.last_rx = self._now()
+            try:
+                self._take(kind, msg, inp)
+            except Exception as exc:  # keep running; report
+                self._internal_errors += 1
+                self.sequencer.stats.reject(kind, "internal_error")
+                self.get_logger().error(
+                    f"internal error on {inp.topic}: {type(exc).__name__}: {exc}",
+                    throttle_duration_sec=5.0,
+                )
+
+        return cb
+
+    def _take(self, kind: str, msg: Any, inp: InputState) -> None:
+        seq = self.sequencer
+        try:
+            sample = sample_from_msg(kind, msg, self.p["imu_frame"])
+        except InvalidSample as exc:
+            seq.stats.received[kind] = seq.stats.received.get(kind, 0) + 1
+            seq.stats.reject(kind, exc.reason)
+            return
+        inp.last_stamp = sample.stamp
+        if kind == "imu":
+            self._imu_frame_id = msg.header.frame_id or self._imu_frame_id
+            if self.p["use_imu_orientation"]:
+                try:
+                    att = imu_orientation_sample(msg)
+                except InvalidSample as exc:
+                    seq.stats.reject("attitude", "imu_orientation_" + exc.reason)
+                    att = None
+                if att is not None:
+                    seq.push(att)
+        seq.push(sample)
+        if kind == "imu":
+            c = self.estimator.counters
+            if c.imu_gaps != self._gaps_seen:
+                self._gaps_seen = c.imu_gaps
+                self._on_event("imu_gap", f"IMU gap before t={sample.stamp:.3f} s: coasted "
+                               f"(longest gap so far {c.longest_imu_gap_s:.3f} s)")
+
+    def _on_event(self, kind: str, text: str) -> None:
+        self._events.append((self._now(), kind, text))
+        del self._events[:-20]
+        self._events_since_tick.append(f"{kind}: {text}")
+        if kind == "time_jump":
+            self._last_bucket = None
+        self.get_logger().warning(text)
+
+    # ----------------------------------------------------------------- output
+    def _on_estimate(self, est: Estimate) -> None:
+        self._last_estimate = est
+        rate = self._publish_rate
+        if rate > 0.0:
+            bucket = math.floor(est.t * rate + 1e-6)
+            if bucket == self._last_bucket:
+                return
+            self._last_bucket = bucket
+        self.publish_estimate(est)
+
+    def publish_estimate(self, est: Estimate) -> None:
+        """Publish state, imu/corrected and instrument_errors of one estimate."""
+        if not (np.all(np.isfinite(est.z)) and np.all(np.isfinite(est.P))):
+            self.sequencer.stats.reject("imu", "non_finite_estimate")
+            return
+        p = self.p
+        self.pub_state.publish(rosmsgs.state_msg(est, p["world_frame"], p["base_frame"]))
+        self.pub_imu.publish(
+            rosmsgs.imu_corrected_msg(est, self._imu_frame_id, imu_frame=p["imu_frame"])
+        )
+        self.pub_errors.publish(rosmsgs.instrument_errors_msg(est, message=str(p["filter"])))
+        self._published += 1
+
+    def _on_reset(self, request: Any, response: Any) -> Any:
+        stats = self.sequencer.stats
+        self.estimator.reset()
+        self.sequencer = self._make_sequencer()
+        self.sequencer.stats = stats
+        stats.resets += 1
+        self._last_bucket = None
+        self._last_estimate = None
+        self._on_event("reset", "reset by service call: the estimate re-initializes "
+                       "from the next samples")
+        response.success = True
+        response.message = "estimator reset; it re-initializes from the next samples"
+        return response
+
+    # ------------------------------------------------------------ diagnostics
+    def _on_diag_timer(self) -> None:
+        try:
+            self.pub_diag.publish(self.diagnostics())
+        except Exception as exc:
+            self._internal_errors += 1
+            self.get_logger().error(f"diagnostics failed: {type(exc).__name__}: {exc}",
+                                    throttle_duration_sec=5.0)
+
+    def diagnostics(self) -> DiagnosticArray:
+        """The /diagnostics message: one status per input and one for the filter."""
+        now = self._now()
+        stale = float(self.p["stale_timeout"])
+        st = self.sequencer.stats
+        c = self.estimator.counters
+        statuses = []
+        for kind, inp in self.inputs.items():
+            if inp.tick_time is not None and now > inp.tick_time:
+                inp.rate_hz = (inp.count - inp.tick_count) / (now - inp.tick_time)
+            inp.tick_time, inp.tick_count = now, inp.count
+            age = math.inf if inp.last_rx is None else max(now - inp.last_rx, 0.0)
+            vals: list[tuple[str, Any]] = [
+                ("topic", inp.topic),
+                ("rate_hz", round(inp.rate_hz, 3)),
+                ("age_s", round(age, 4) if math.isfinite(age) else "never"),
+                ("received", inp.count),
+                ("processed", st.processed.get(kind, 0)),
+                ("rejected", st.rejected_total(kind)),
+            ]
+            vals += [(f"rejected_{r}", n) for r, n in sorted(st.rejected.get(kind, {}).items())]
+            if kind != "imu":
+                vals.append(("updates", c.updates.get(kind, 0)))
+                vals.append(("rejected_gate", c.rejected_gate.get(kind, 0)))
+            vals += [(f"skipped_{r}", n) for r, n in sorted(c.skipped.items())
+                     if r.startswith(kind)]
+            if inp.last_stamp is not None:
+                vals.append(("last_stamp", inp.last_stamp))
+            if kind == "imu":
+                vals += [("imu_gaps", c.imu_gaps), ("longest_gap_s", c.longest_imu_gap_s)]
+            if inp.last_rx is None:
+                level = rosmsgs.ERROR if kind == "imu" else rosmsgs.WARN
+                text = "no messages yet" + (": no state output" if kind == "imu" else "")
+            elif age > stale:
+                level = rosmsgs.ERROR if kind == "imu" else rosmsgs.WARN
+                text = f"stale: no message for {age:.2f} s" + (
+                    " (IMU missing: state output stopped)" if kind == "imu"
+                    else " (estimate coasting on the IMU)")
+            else:
+                level, text = rosmsgs.OK, f"{inp.rate_hz:.1f} Hz"
+            statuses.append(rosmsgs.status(f"{self.get_name()}: input {inp.topic}", level, text,
+                                           vals, hardware_id=kind))
+        statuses.append(self._filter_status(now))
+        stamp = self._last_estimate.t if self._last_estimate is not None else now
+        return rosmsgs.diagnostics_msg(stamp if math.isfinite(stamp) else now, statuses)
+
+    def _nis_summary(self) -> dict[str, tuple[int, float, float, float, float]]:
+        """kind -> (n updates, sum NIS, dof, lo, hi) over the last nis_window updates."""
+        window = int(self.p["nis_window"])
+        hist = self.estimator.nis_history
+        acc: dict[str, list[float]] = {}
+        for i in range(len(hist) - 1, max(len(hist) - 20 * window, 0) - 1, -1):
+            _, kind, nis, m = hist[i]
+            a = acc.setdefault(kind, [0, 0.0, 0])
+            if a[0] >= window:
+                if all(v[0] >= window for v in acc.values()) and len(acc) >= 3:
+                    break
+                continue
+            a[0] += 1
+            a[1] += nis
+            a[2] += m
+        out = {}
+        for kind, (n, s, dof) in acc.items():
+            lo, hi = chi2_bounds(int(dof))
+            out[kind] = (int(n), float(s), int(dof), lo, hi)
+        return out
+
+    def _filter_status(self, now: float) -> Any:
+        est = self.estimator
+        st = self.sequencer.stats
+        c = est.counters
+        vals: list[tuple[str, Any]] = [
+            ("filter", self.p["filter"]),
+            ("initialized", est.initialized),
+            ("estimate_time", est.t if est.t is not None else "none"),
+            ("imu_steps", c.imu_steps),
+            ("published", self._published),
+            ("reordered", st.reordered),
+            ("time_jumps", st.time_jumps),
+            ("resets", st.resets),
+            ("refused_nonfinite", c.refused_nonfinite),
+            ("internal_errors", self._internal_errors),
+        ]
+        vals += [(f"skipped_{k}", n) for k, n in sorted(c.skipped.items())]
+        level, msgs = rosmsgs.OK, []
+        nis = self._nis_summary()
+        for kind, (n, s, dof, lo, hi) in sorted(nis.items()):
+            mean = s / dof if dof else math.nan
+            vals += [(f"nis_{kind}_mean_per_dof", round(mean, 4)),
+                     (f"nis_{kind}_bounds_per_dof",
+                      f"[{lo / max(dof, 1):.3f}, {hi / max(dof, 1):.3f}]"),
+                     (f"nis_{kind}_updates", n)]
+            out = n >= min(20, int(self.p["nis_window"])) and not lo <= s <= hi
+            streak = self._nis.streak.get(kind, 0) + 1 if out else 0
+            self._nis.streak[kind] = streak
+            if streak >= NIS_PERSISTENT_TICKS:
+                level = max(level, rosmsgs.WARN)
+                msgs.append(f"NIS of {kind} out of bounds ({mean:.2f} per dof)")
+        if est.initialized:
+            e = est.estimate()
+            ok = e is not None and np.all(np.isfinite(e.z)) and np.all(np.isfinite(e.P))
+            if ok:
+                sig = e.sigma()
+                vals.append(("min_variance", float(np.min(np.diag(e.P)))))
+                vals.append(("max_sigma", float(np.max(sig))))
+            else:
+                level = rosmsgs.ERROR
+                msgs.append("estimate not finite")
+        else:
+            level = max(level, rosmsgs.WARN)
+            msgs.append("not initialized (waiting for IMU, air data, altitude and attitude)")
+        if self._events_since_tick:
+            level = max(level, rosmsgs.WARN)
+            msgs.append("; ".join(self._events_since_tick[-3:]))
+            self._events_since_tick.clear()
+        if self._events:
+            t_ev, kind, text = self._events[-1]
+            vals.append(("last_event", f"{kind}: {text}"))
+            vals.append(("last_event_age_s", round(now - t_ev, 3)))
+        text = "; ".join(msgs) if msgs else "ok"
+        return rosmsgs.status(f"{self.get_name()}: filter", level, text, vals,
+                              hardware_id=str(self.p["filter"]))
+
+
+# ---------------------------------------------------------------------- main
+def make_executor(kind: str, context: Any = None) -> Any:
+    """``events`` -> rclpy.experimental.EventsExecutor, ``single`` -> SingleThreadedExecutor."""
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    if kind == "single":
+        return SingleThreadedExecutor(context=context)
+    raise ValueError(f"unknown executor {kind!r} (expected events or single)")
+
+
+def _own_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="estimator_node",
+        description="Live joint flight-state and instrument-error estimator (ROS 2 node). "
+        "ROS arguments follow --ros-args (e.g. --params-file FILE, -p name:=value, -r from:=to).",
+    )
+    ap.add_argument("--executor", choices=("events", "single"), default=DEFAULT_EXECUTOR,
+                    help=f"rclpy executor (default {DEFAULT_EXECUTOR})")
+    return ap
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the node until SIGINT/SIGTERM. args: command line without the program name."""
+    argv = list(sys.argv[1:] if args is None else args)
+    from rclpy.utilities import remove_ros_args
+
+    own = remove_ros_args(["estimator_node", *argv])[1:]
+    opts = _own_parser().parse_args(own)
+    try:
+        rclpy.init(args=["estimator_node", *argv])
+    except Exception as exc:
+        print(f"estimator_node: error: {_one_line(exc)}", file=sys.stderr)
+        return 1
+    node = None
+    rc = 0
+    try:
+        node = EstimatorNode()
+        executor = make_executor(opts.executor)
+        executor.add_node(node)
+        executor.spin()
+    except StartupError:
+        rc = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # e.g. an rcl error while creating the node
+        print(f"estimator_node: error: {_one_line(exc)}", file=sys.stderr)
+        rc = 1
+    finally:
+        if node is not None:
+            try:
+                node.destroy_node()
+            except Exception:
+                pass
+        rclpy.try_shutdown()
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -326,8 +326,8 @@ def bag_info(bag_path: str | Path) -> dict[str, Any]:
             storage = ""
         return {
             "topics": topics,
-            "start_ns": int(reader.start_time) if topics else None,
-            "end_ns": int(reader.end_time) if topics else None,
+            "first_ns": int(reader.start_time) if topics else None,
+            "last_ns": int(reader.end_time) - 1 if topics else None,
             "storage": storage,
         }
     except BagError:

@@ -53,9 +53,11 @@ G0 = 9.80665
 DEFAULT_T0 = 1_700_000_000.0
 DEFAULT_DURATION = 180.0
 DEFAULT_SEED = 1
-DEFAULT_INTERNAL_RATE = 1000.0
+DEFAULT_INTERNAL_RATE = 400.0
 
-DEFAULT_RATES: dict[str, float] = {"imu": 200.0, "air_data": 50.0, "attitude": 50.0, "altitude": 25.0}
+DEFAULT_RATES: dict[str, float] = {
+    "imu": 200.0, "air_data": 50.0, "attitude": 50.0, "altitude": 25.0,
+}  # fmt: skip
 """Sample rate (Hz) of each input kind (bagio.INPUT_TOPICS)."""
 
 ERROR_SIGMA: dict[str, float] = {
@@ -121,11 +123,11 @@ class Airframe:
     alpha_trim: float = 3.0 * DEG
     alpha0: float = -2.0 * DEG
     k_side: float = -0.004  # ay = k_side V^2 beta (1/m)
-    ax_limit: float = 4.0  # |ax| soft limit (m/s^2)
+    ax_limit: float = 3.0  # |ax| soft limit (m/s^2)
     k_w: float = 5.0  # 1/s, w -> alpha command
     k_v: float = 4.0  # 1/s, v -> sideslip command
     k_phi: float = 2.0  # 1/s, bank
-    k_V: float = 0.3  # 1/s, airspeed
+    k_speed: float = 0.3  # 1/s, airspeed
     k_gamma: float = 0.8  # 1/s, flight path
     k_h: float = 0.004  # rad/m, altitude hold
     gamma_hold_max: float = 4.0 * DEG
@@ -218,8 +220,8 @@ def build_program(duration: float = DEFAULT_DURATION, airframe: Airframe | None 
                       "hold": 1.0})  # fmt: skip
     t = L("lead")
 
-    # Elevator 3-2-1-1 as an alpha-command perturbation, dt = 0.6 s, +-1.5 deg.
-    dt, a, e = 0.6, 1.5 * DEG, 0.3
+    # Elevator 3-2-1-1 as an alpha-command perturbation, dt = 0.6 s, +-1 deg.
+    dt, a, e = 0.6, 1.0 * DEG, 0.3
     t1 = t + e / 2
     switches = [(t1, a), (t1 + 3 * dt, -2 * a), (t1 + 5 * dt, 2 * a), (t1 + 6 * dt, -2 * a),
                 (t1 + 7 * dt, a)]  # fmt: skip
@@ -352,7 +354,7 @@ class Autopilot:
         p = (phid_des - tth * (sph * A - cph * B) / ua) / (1.0 + tth * (sph * va + cph * wa) / ua)
         q = (A + p * va) / ua
         r = (p * wa - B) / ua
-        Vd_des = Vd_c + af.k_V * (V_c - V)
+        Vd_des = Vd_c + af.k_speed * (V_c - V)
         ud_need = (V * Vd_des - va * vd_des - wa * wd_des) / ua
         ax_need = ud_need - (r * va - q * wa - g * sth)
         ax = af.ax_limit * math.tanh(ax_need / af.ax_limit)
@@ -378,7 +380,7 @@ class Trajectory:
     dt: float
 
     def interpolate(self, t: np.ndarray) -> np.ndarray:
-        """State at times t (cubic Hermite on the RK4 nodes and their derivatives; exact on nodes)."""
+        """State at times t: cubic Hermite on the RK4 nodes and derivatives (exact on nodes)."""
         t = np.asarray(t, dtype=float)
         tau = t / self.dt
         i = np.floor(tau + 1e-9).astype(int)
@@ -418,7 +420,7 @@ def integrate(
     """RK4 of eq. 19 + heading at step dt over [0, duration] with the autopilot's inputs."""
     af = airframe or Airframe()
     ap = Autopilot(af, g, wind_ned)
-    n = int(round(duration / dt))
+    n = round(duration / dt)
     cmd = program.evaluate(np.arange(2 * n + 1) * (0.5 * dt)).tolist()
     x = trim_state(af, g, wind_ned, psi0).tolist()
     xs = np.empty((n + 1, 7))
@@ -786,17 +788,20 @@ def truth_dict(result: SimResult, counts: dict[str, int]) -> dict[str, Any]:
         "noise": {k: float(cfg.noise.get(k, 0.0)) for k in NOISE_NAMES},
         "rates": {bagio.INPUT_TOPICS[k]: float(cfg.rates[k]) for k in bagio.INPUT_TOPICS},
         "topics": {k: bagio.BAG_TOPICS[k] for k in bagio.INPUT_TOPICS},
-        "counts": {bagio.INPUT_TOPICS[k]: int(counts.get(bagio.BAG_TOPICS[k], 0))
-                   for k in bagio.INPUT_TOPICS},  # fmt: skip
+        "counts": {
+            bagio.INPUT_TOPICS[k]: int(counts.get(bagio.BAG_TOPICS[k], 0))
+            for k in bagio.INPUT_TOPICS
+        },
         "t0": float(cfg.t0),
         "t0_ns": t0_to_ns(cfg.t0),
         "duration": float(cfg.duration),
         "gravity": float(cfg.gravity),
         "wind": [float(w) for w in cfg.wind],
-        "initial_state": dict(
-            zip(("u", "v", "w", "theta", "phi", "h", "psi"),
-                (float(a) for a in result.state[0]), strict=True)
-        ) if len(result.state) else {},  # fmt: skip
+        "initial_state": {
+            k: float(a) for k, a in zip(TRUTH_COLUMNS[1:8], result.state[0], strict=True)
+        }
+        if len(result.state)
+        else {},
         "dropouts": [
             {"topic": bagio.INPUT_TOPICS[k], "t0": float(a), "t1": float(b)}
             for k, a, b in cfg.dropouts
@@ -805,15 +810,19 @@ def truth_dict(result: SimResult, counts: dict[str, int]) -> dict[str, Any]:
         "outlier_rate": float(cfg.outlier_rate),
         "outliers": len(result.outlier_events),
         "outlier_events": result.outlier_events,
-        "maneuvers": [{"name": n, "t0": round(a, 6), "t1": round(b, 6)}
-                      for n, a, b in result.program.segments],  # fmt: skip
+        "maneuvers": [
+            {"name": n, "t0": round(a, 6), "t1": round(b, 6)} for n, a, b in result.program.segments
+        ],
         "summary": summarize_truth(result),
         "units": UNITS,
         "frames": "errors in FRD body axes, SI",
-        "truth_csv": {"columns": list(TRUTH_COLUMNS), "rate_hz": float(cfg.rates["imu"]),
-                      "velocity": "u, v, w ground-relative FRD body velocity (eq. 19 state); "
-                                  "V, alpha, beta air-relative (equal without wind)"},
-    }  # fmt: skip
+        "truth_csv": {
+            "columns": list(TRUTH_COLUMNS),
+            "rate_hz": float(cfg.rates["imu"]),
+            "velocity": "u, v, w: ground-relative FRD body velocity (the eq. 19 state); "
+            "V, alpha, beta: air-relative (equal to those of u, v, w without wind)",
+        },
+    }
 
 
 def truth_csv_text(result: SimResult) -> str:
@@ -822,9 +831,8 @@ def truth_csv_text(result: SimResult) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(TRUTH_COLUMNS)
-    fmt = "%.10g"
     for row in cols:
-        w.writerow([fmt % row[0]] + ["%.9g" % v for v in row[1:]])
+        w.writerow([f"{row[0]:.10g}"] + [f"{v:.9g}" for v in row[1:]])
     return buf.getvalue()
 
 
@@ -901,7 +909,7 @@ def _parse_dropout(text: str) -> tuple[str, float, float]:
         t_a, t_b = float(a), float(rest)
         kind = bagio.resolve_kind(topic)
     except ValueError as err:
-        msg = str(err) if "unknown input topic" in str(err) else f"expected TOPIC:T0:T1, got {text!r}"
+        msg = str(err) if "unknown input topic" in str(err) else f"expected TOPIC:T0:T1: {text!r}"
         raise argparse.ArgumentTypeError(msg) from None
     if not (t_a < t_b):
         raise argparse.ArgumentTypeError(f"dropout {text!r}: need T0 < T1")
@@ -950,7 +958,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        ("attitude", "--attitude-rate"), ("altitude", "--altitude-rate")):
         parser.add_argument(flag, type=_positive, default=DEFAULT_RATES[kind], metavar="HZ",
                             dest=f"rate_{kind}",
-                            help=f"{bagio.INPUT_TOPICS[kind]} rate (default {DEFAULT_RATES[kind]:g})")
+                            help=f"{bagio.INPUT_TOPICS[kind]} rate "
+                            f"(default {DEFAULT_RATES[kind]:g})")
     parser.add_argument("--errors", metavar="YAML",
                         help="instrument errors given exactly ({bias_ax: 0.1, ...}; unlisted = 0; "
                         "optional 'noise:' section of sigmas); default: random with --seed")

@@ -145,3 +145,20 @@ def test_residual_wraps_angles_only():
                       np.array([0.0, -math.pi + 0.01, math.pi - 0.01]), ch)
     assert r[0] == pytest.approx(10.0)
     assert r[1] == pytest.approx(-0.02) and r[2] == pytest.approx(0.02)
+
+
+@pytest.mark.skipif(not __import__("flight_state_estimator.models._jit", fromlist=["x"]).HAVE_NUMBA,
+                    reason="numba not installed")
+@pytest.mark.parametrize("seed", range(5))
+def test_compiled_propagate_equals_numpy(seed):
+    rng = np.random.default_rng(300 + seed)
+    x, a = _random_point(rng)
+    z = np.concatenate([x, rng.normal(0, 0.02, 18)])
+    rw = np.zeros(18)
+    rw[[1, 7, 15]] = 1e-4
+    model = AircraftModel(G, np.full(6, 0.01), np.array([0.1, 0.1, 0.1, 0, 1e-3, 0.1]), rw)
+    jit = model.propagate(z, a, 0.005)
+    ref = model.propagate_numpy(z, a, 0.005)
+    for got, want in zip(jit, ref, strict=True):
+        assert got.shape == want.shape
+        assert np.allclose(got, want, rtol=1e-12, atol=1e-14)

@@ -8,7 +8,7 @@ Common behaviour implemented here:
 
 - measurement noise R given as (m,) variances or an (m, m) matrix;
 - per-channel innovation gate |nu_i| / sqrt(S_ii) > gate_sigma -> channel rejected;
-- NIS nu^T S^-1 nu over the accepted channels (solve, never invert);
+- NIS nu^T S^-1 nu over the accepted channels (Cholesky solve, never an inverse);
 - numerical guards: a step whose result is non-finite (or whose covariance gets a
   negative diagonal) is refused, the state is left unchanged and counted;
 - fixed elements: held at their value with zero variance and zero cross-covariance.
@@ -17,19 +17,22 @@ Common behaviour implemented here:
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
 
 __all__ = [
     "COUNTER_NAMES",
+    "CovarianceFilter",
     "Filter",
     "MeasurementModel",
+    "PendingMeasurement",
     "ProcessModel",
     "UpdateResult",
-    "as_noise_matrix",
+    "as_noise",
     "chol_solve",
 ]
 
@@ -50,23 +53,6 @@ class ProcessModel(Protocol):
 @runtime_checkable
 class MeasurementModel(Protocol):
     """Measurement model over integer channel indices."""
-
-    _NOT_STATE = frozenset({"process", "measurement", "counters"})
-
-    def snapshot(self) -> dict:
-        """Copy of everything that evolves (estimate, covariance or factors, pending
-        measurement, fixed flags, gate); not the models and not the counters."""
-        return {
-            k: (v.copy() if isinstance(v, np.ndarray) else copy.copy(v))
-            for k, v in self.__dict__.items()
-            if k not in self._NOT_STATE
-        }
-
-    def restore(self, snap: dict) -> None:
-        """Return to a :meth:`snapshot` (models and counters are kept)."""
-        self.__dict__.update(
-            {k: (v.copy() if isinstance(v, np.ndarray) else copy.copy(v)) for k, v in snap.items()}
-        )
 
     def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """y_pred (m,), H (m,n) for the given channels."""
@@ -93,29 +79,58 @@ class UpdateResult:
     applied: bool
 
 
-def as_noise_matrix(R: np.ndarray | float, m: int) -> tuple[np.ndarray, bool]:
-    """(R (m,m), is_diagonal) from (m,) variances, an (m,m) matrix or a scalar.
+# ----------------------------------------------------------------------------------
+# Small numerical helpers
+# ----------------------------------------------------------------------------------
 
-    Raises ValueError for a wrong shape, a non-finite value or a non-positive variance.
+
+def as_noise(R: Any, m: int) -> np.ndarray:
+    """Measurement noise as (m,) variances if diagonal, else a symmetric (m, m) matrix.
+
+    Accepts a scalar, (m,) variances or an (m, m) matrix (a diagonal matrix is
+    returned as its diagonal). Raises ValueError for a wrong shape, a non-finite
+    value or a non-positive variance.
     """
     R = np.asarray(R, dtype=float)
     if R.ndim == 0:
         R = np.full(m, float(R))
+    if R.ndim == 2:
+        if R.shape != (m, m):
+            raise ValueError(f"R must be ({m},) or ({m},{m}), got {R.shape}")
+        if not np.isfinite(R).all():
+            raise ValueError("R must be finite")
+        diag = np.diagonal(R)
+        if np.count_nonzero(R - np.diag(diag)) == 0:
+            R = diag.copy()
+        else:
+            R = 0.5 * (R + R.T)
+            if not (diag > 0.0).all():
+                raise ValueError("R variances must be > 0")
+            return R
+    if R.ndim != 1 or R.size != m:
+        raise ValueError(f"R must be ({m},) or ({m},{m}), got shape {R.shape}")
+    if m and not (R.min() > 0.0 and R.max() < np.inf):
+        raise ValueError("R variances must be finite and > 0")
+    return R
+
+
+def noise_subset(R: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """R restricted to channels idx (vector or matrix form kept)."""
+    return R[idx] if R.ndim == 1 else R[np.ix_(idx, idx)]
+
+
+def add_noise(S: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """S + R in place for R as variances (m,) or a matrix (m, m); returns S."""
     if R.ndim == 1:
-        if R.size != m:
-            raise ValueError(f"R has {R.size} variances for {m} channels")
-        if m and not (R.min() > 0.0 and R.max() < np.inf):
-            raise ValueError("R variances must be finite and > 0")
-        return np.diag(R), True
-    if R.shape != (m, m):
-        raise ValueError(f"R must be ({m},) or ({m},{m}), got {R.shape}")
-    if not np.isfinite(R).all():
-        raise ValueError("R must be finite")
-    R = 0.5 * (R + R.T)
-    if not (np.diagonal(R) > 0.0).all():
-        raise ValueError("R variances must be > 0")
-    diag = np.count_nonzero(R - np.diag(np.diagonal(R))) == 0
-    return R, diag
+        S.flat[:: S.shape[0] + 1] += R
+    else:
+        S += R
+    return S
+
+
+def noise_matrix(R: np.ndarray) -> np.ndarray:
+    """R as an (m, m) matrix."""
+    return np.diag(R) if R.ndim == 1 else R
 
 
 def chol_solve(S: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -130,18 +145,82 @@ def chol_solve(S: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 
 def _finite(*arrays: np.ndarray) -> bool:
-    return all(np.isfinite(a).all() for a in arrays)
+    """True if every element is finite (one reduction per array; NaN/inf propagate
+    through the sum; a finite sum overflowing ~1e308 also counts as non-finite)."""
+    return math.isfinite(sum(float(a.sum()) for a in arrays))
+
+
+# ----------------------------------------------------------------------------------
+# Pending measurement of the joint filters
+# ----------------------------------------------------------------------------------
+
+
+class PendingMeasurement:
+    """Accepted channels, y and R of the updates since the last predict (joint filters).
+
+    Immutable storage (a tuple of copied arrays), so a shallow copy of the filter's
+    ``__dict__`` (as a checkpoint) is a true snapshot.
+    """
+
+    __slots__ = ("_items",)
+
+    def __init__(self) -> None:
+        self._items: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...] = ()
+
+    def __bool__(self) -> bool:
+        return bool(self._items)
+
+    def __copy__(self) -> PendingMeasurement:
+        new = PendingMeasurement()
+        new._items = self._items
+        return new
+
+    def __deepcopy__(self, memo: dict) -> PendingMeasurement:
+        return self.__copy__()
+
+    def clear(self) -> None:
+        self._items = ()
+
+    def add(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray) -> None:
+        self._items = (*self._items, (ch.copy(), y.copy(), R.copy()))
+
+    def channels(self) -> np.ndarray:
+        if not self._items:
+            return np.zeros(0, dtype=np.intp)
+        return np.concatenate([it[0] for it in self._items])
+
+    def stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(channels, y, R) concatenated; R as variances if all diagonal, else block matrix."""
+        if len(self._items) == 1:
+            return self._items[0]
+        ch = np.concatenate([it[0] for it in self._items])
+        y = np.concatenate([it[1] for it in self._items])
+        if all(it[2].ndim == 1 for it in self._items):
+            return ch, y, np.concatenate([it[2] for it in self._items])
+        m = ch.size
+        R = np.zeros((m, m))
+        k = 0
+        for it in self._items:
+            mi = it[0].size
+            R[k : k + mi, k : k + mi] = noise_matrix(it[2])
+            k += mi
+        return ch, y, R
+
+
+# ----------------------------------------------------------------------------------
+# The common base
+# ----------------------------------------------------------------------------------
 
 
 class Filter:
     """Common base: state handling, gating, guards, counters, fixed elements.
 
     Subclasses implement the covariance representation through the hooks
-    ``_init_cov``, ``_cov``, ``_var``, ``_hpht``, ``_apply_update``, ``_time_update``
-    and ``_set_cov``.
+    ``_init_cov``, ``_cov``, ``_var``, ``_hpht``, ``_apply_update`` and ``_time_update``.
     """
 
     name: str = "base"
+    _NOT_STATE = frozenset({"process", "measurement", "counters"})
 
     def __init__(
         self,
@@ -177,12 +256,12 @@ class Filter:
 
     @property
     def gate_sigma(self) -> float:
-        """Innovation gate in standard deviations (inf disables gating)."""
+        """Innovation gate in standard deviations (None or inf disables gating)."""
         return self._gate_sigma
 
     @gate_sigma.setter
     def gate_sigma(self, value: float | None) -> None:
-        value = np.inf if value is None else float(value)
+        value = math.inf if value is None else float(value)
         if not value > 0.0:
             raise ValueError("gate_sigma must be > 0")
         self._gate_sigma = value
@@ -202,15 +281,16 @@ class Filter:
         return np.sqrt(np.maximum(self._var(), 0.0))
 
     def reset(self, z0: np.ndarray, P0: np.ndarray) -> None:
-        """Restart from (z0, P0); clears any pending measurement. Fixed flags are
-        kept: those elements are held at their z0 value with zero variance."""
+        """Restart from (z0, P0) (P0 (n,n) or variances (n,)); clears any pending
+        measurement. Fixed flags are kept: those elements are held at their z0
+        value with zero variance (P0's variance is what un-fixing restores)."""
         z0 = np.array(z0, dtype=float).reshape(-1)
         P0 = np.array(P0, dtype=float)
         if P0.ndim == 1:
             P0 = np.diag(P0)
         if z0.size != self.n or P0.shape != (self.n, self.n):
             raise ValueError("z0 must be (n,) and P0 (n,n) or (n,)")
-        if not _finite(z0, P0):
+        if not (np.isfinite(z0).all() and np.isfinite(P0).all()):
             raise ValueError("z0 and P0 must be finite")
         P0 = 0.5 * (P0 + P0.T)
         if (np.diagonal(P0) < 0.0).any():
@@ -221,7 +301,6 @@ class Filter:
         if f.any():
             self._saved_var[f] = np.diagonal(P0)[f]
             self._fixed_value[f] = z0[f]
-            P0 = P0.copy()
             P0[f, :] = 0.0
             P0[:, f] = 0.0
         self._init_cov(P0)
@@ -235,19 +314,23 @@ class Filter:
         Releasing restores variance ``sigma**2`` (or the variance it had when it
         was fixed) with zero cross-covariance; ``value`` then sets its estimate.
         Releasing an element that is not fixed changes only what is given.
+        The U-D filter refactors U, D from P here (a rare operation).
         """
         i = int(index)
         if not 0 <= i < self.n:
             raise IndexError(index)
+        if sigma is not None and not (math.isfinite(float(sigma)) and float(sigma) >= 0.0):
+            raise ValueError("sigma must be finite and >= 0")
         P = self._cov()
+        z = self._z.copy()
         if fixed:
             if not self._fixed[i]:
                 self._saved_var[i] = P[i, i]
             if value is not None:
-                self._z[i] = float(value)
+                z[i] = float(value)
             self._fixed[i] = True
             self._any_fixed = True
-            self._fixed_value[i] = self._z[i]
+            self._fixed_value[i] = z[i]
             P[i, :] = 0.0
             P[:, i] = 0.0
         else:
@@ -255,21 +338,34 @@ class Filter:
             self._fixed[i] = False
             self._any_fixed = bool(self._fixed.any())
             if value is not None:
-                self._z[i] = float(value)
+                z[i] = float(value)
             if sigma is not None:
-                var = float(sigma) ** 2
+                var: float | None = float(sigma) ** 2
             elif was_fixed:
                 var = float(self._saved_var[i])
             else:
                 var = None
-            if var is None:
-                return
-            if not (np.isfinite(var) and var >= 0.0):
-                raise ValueError("sigma must be finite")
-            P[i, :] = 0.0
-            P[:, i] = 0.0
-            P[i, i] = var
-        self._set_cov(P)
+            if var is not None:
+                P[i, :] = 0.0
+                P[:, i] = 0.0
+                P[i, i] = var
+        self._z = z
+        self._init_cov(P)
+
+    def snapshot(self) -> dict[str, Any]:
+        """Copy of everything that evolves (estimate, covariance or factors, pending
+        measurement, fixed flags, gate); not the models and not the counters."""
+        return {
+            k: (v.copy() if isinstance(v, np.ndarray) else copy.copy(v))
+            for k, v in self.__dict__.items()
+            if k not in self._NOT_STATE
+        }
+
+    def restore(self, snap: dict[str, Any]) -> None:
+        """Return to a :meth:`snapshot` (models and counters are kept)."""
+        self.__dict__.update(
+            {k: (v.copy() if isinstance(v, np.ndarray) else copy.copy(v)) for k, v in snap.items()}
+        )
 
     def predict(self, u: np.ndarray, dt: float) -> bool:
         """Time update over dt with input u; False (state unchanged) if refused."""
@@ -300,49 +396,51 @@ class Filter:
         R: np.ndarray,
         gate_sigma: float | None = None,
     ) -> UpdateResult:
-        """Measurement update with y at the given channels and noise R."""
+        """Measurement update with y at the given channels and noise R.
+
+        Channels whose normalized innovation exceeds the gate are rejected
+        (counted in ``rejected_gate``); the others are applied together.
+        """
         ch = np.asarray(channels, dtype=np.intp).reshape(-1)
         y = np.asarray(y, dtype=float).reshape(-1)
         m = ch.size
         if y.size != m:
             raise ValueError(f"y has {y.size} values for {m} channels")
-        Rm, r_diag = as_noise_matrix(R, m)
+        R = as_noise(R, m)
         gate = self._gate_sigma if gate_sigma is None else float(gate_sigma)
-        none = np.zeros(m, dtype=bool)
         if m == 0:
-            return UpdateResult(ch, np.zeros(0), np.zeros((0, 0)), float("nan"), none, False)
+            e = np.zeros(0)
+            return UpdateResult(ch, e, np.zeros((0, 0)), math.nan, np.zeros(0, bool), False)
         y_pred, H = self.measurement.predict(self._z.copy(), ch)
         H = np.asarray(H, dtype=float).reshape(m, self.n)
         nu = np.asarray(self.measurement.residual(y, np.asarray(y_pred, float), ch), float)
         nu = nu.reshape(-1)
-        S = self._hpht(H) + Rm
+        S = add_noise(self._hpht(H), R)
         s_diag = np.diagonal(S)
-        if not (np.isfinite(nu).all() and s_diag.min() > 0.0 and np.isfinite(S).all()):
+        if not (s_diag.min() > 0.0 and _finite(nu, S)):
             self._refuse()
-            return UpdateResult(ch, nu, S, float("nan"), none, False)
-        accepted = np.abs(nu) <= gate * np.sqrt(s_diag)
-        n_acc = int(np.count_nonzero(accepted))
-        if n_acc < m:
-            self.counters["rejected_gate"] += m - n_acc
-        if n_acc == 0:
-            return UpdateResult(ch, nu, S, float("nan"), accepted, False)
-        if n_acc < m:
-            idx = np.flatnonzero(accepted)
-            ch_a, y_a, H_a, nu_a = ch[idx], y[idx], H[idx], nu[idx]
-            R_a, S_a = Rm[np.ix_(idx, idx)], S[np.ix_(idx, idx)]
+            return UpdateResult(ch, nu, S, math.nan, np.zeros(m, bool), False)
+        accepted = nu * nu <= (gate * gate) * s_diag
+        if accepted.all():
+            H_a, nu_a, R_a, S_a, y_a, ch_a = H, nu, R, S, y, ch
         else:
-            ch_a, y_a, H_a, nu_a, R_a, S_a = ch, y, H, nu, Rm, S
+            idx = np.flatnonzero(accepted)
+            self.counters["rejected_gate"] += m - idx.size
+            if idx.size == 0:
+                return UpdateResult(ch, nu, S, math.nan, accepted, False)
+            H_a, nu_a, y_a, ch_a = H[idx], nu[idx], y[idx], ch[idx]
+            R_a, S_a = noise_subset(R, idx), S[np.ix_(idx, idx)]
         try:
-            nis = self._apply_update(H_a, nu_a, R_a, r_diag, S_a)
+            nis = self._apply_update(H_a, nu_a, R_a, S_a)
         except np.linalg.LinAlgError:
             nis = None
         if nis is None:
             self._refuse()
-            return UpdateResult(ch, nu, S, float("nan"), none, False)
+            return UpdateResult(ch, nu, S, math.nan, np.zeros(m, bool), False)
         if self._any_fixed:
             self._z[self._fixed] = self._fixed_value[self._fixed]
         self.counters["updates"] += 1
-        self._remember(ch_a, y_a, R_a, r_diag)
+        self._remember(ch_a, y_a, R_a)
         return UpdateResult(ch, nu, S, nis, accepted, True)
 
     # ------------------------------------------------------------------ helpers
@@ -359,10 +457,10 @@ class Filter:
         A = A.copy()
         Gamma = Gamma.copy()
         z_next[f] = self._fixed_value[f]
-        A[f, :] = 0.0
         idx = np.flatnonzero(f)
+        A[idx, :] = 0.0
         A[idx, idx] = 1.0
-        Gamma[f, :] = 0.0
+        Gamma[idx, :] = 0.0
         return z_next, A, Gamma
 
     def _zero_fixed(self, P: np.ndarray) -> np.ndarray:
@@ -375,15 +473,13 @@ class Filter:
     def _clear_pending(self) -> None:
         """Forget any remembered measurement."""
 
-    def _remember(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray, r_diag: bool) -> None:
+    def _remember(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray) -> None:
         """Remember an applied measurement (joint filters)."""
 
     # Covariance-representation hooks.
     def _init_cov(self, P0: np.ndarray) -> None:
+        """Set the covariance from P0 (fixed rows already zeroed)."""
         raise NotImplementedError
-
-    def _set_cov(self, P: np.ndarray) -> None:
-        self._init_cov(P)
 
     def _cov(self) -> np.ndarray:
         raise NotImplementedError
@@ -392,63 +488,20 @@ class Filter:
         raise NotImplementedError
 
     def _hpht(self, H: np.ndarray) -> np.ndarray:
+        """H P H^T (a new array)."""
         raise NotImplementedError
 
     def _apply_update(
-        self, H: np.ndarray, nu: np.ndarray, R: np.ndarray, r_diag: bool, S: np.ndarray
+        self, H: np.ndarray, nu: np.ndarray, R: np.ndarray, S: np.ndarray
     ) -> float | None:
-        """Apply the accepted channels; return the NIS, or None if refused."""
+        """Apply the accepted channels (R variances or matrix, S prior); NIS or None."""
         raise NotImplementedError
 
     def _time_update(
         self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
     ) -> bool:
+        """Commit the time update; False if refused (state unchanged)."""
         raise NotImplementedError
-
-
-class PendingMeasurement:
-    """Accepted channels, y and R of the updates since the last predict (joint filters).
-
-    Immutable storage (a tuple of copied arrays), so a shallow copy of the filter's
-    ``__dict__`` (as a checkpoint) is a true snapshot.
-    """
-
-    __slots__ = ("_items",)
-
-    def __init__(self) -> None:
-        self._items: tuple[tuple[np.ndarray, np.ndarray, np.ndarray, bool], ...] = ()
-
-    def __bool__(self) -> bool:
-        return bool(self._items)
-
-    def __copy__(self) -> PendingMeasurement:
-        new = PendingMeasurement()
-        new._items = self._items
-        return new
-
-    def __deepcopy__(self, memo: dict) -> PendingMeasurement:
-        return self.__copy__()
-
-    def clear(self) -> None:
-        self._items = ()
-
-    def add(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray, r_diag: bool) -> None:
-        self._items = (*self._items, (ch.copy(), y.copy(), R.copy(), r_diag))
-
-    def stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        """(channels, y, R block-diagonal (m,m), R is diagonal)."""
-        if len(self._items) == 1:
-            return self._items[0]
-        ch = np.concatenate([it[0] for it in self._items])
-        y = np.concatenate([it[1] for it in self._items])
-        m = ch.size
-        R = np.zeros((m, m))
-        k = 0
-        for it in self._items:
-            mi = it[0].size
-            R[k : k + mi, k : k + mi] = it[2]
-            k += mi
-        return ch, y, R, all(it[3] for it in self._items)
 
 
 class CovarianceFilter(Filter):
@@ -478,7 +531,7 @@ class CovarianceFilter(Filter):
         return True
 
     def _apply_update(
-        self, H: np.ndarray, nu: np.ndarray, R: np.ndarray, r_diag: bool, S: np.ndarray
+        self, H: np.ndarray, nu: np.ndarray, R: np.ndarray, S: np.ndarray
     ) -> float | None:
         """Eqs. 10-12: K = P H^T S^-1 (Cholesky solve), Joseph-form covariance."""
         P = self._P
@@ -492,8 +545,7 @@ class CovarianceFilter(Filter):
         Sinv_nu = X[:, n]
         z = self._z + PHt @ Sinv_nu
         IKH = self._eye - K @ H
-        KRKt = (K * np.diagonal(R)) @ K.T if r_diag else K @ R @ K.T
-        P_new = IKH @ P @ IKH.T + KRKt
-        if not self._commit(z, P_new):
+        KRKt = (K * R) @ K.T if R.ndim == 1 else K @ R @ K.T
+        if not self._commit(z, IKH @ P @ IKH.T + KRKt):
             return None
         return float(nu @ Sinv_nu)

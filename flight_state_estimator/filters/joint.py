@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import CovarianceFilter, PendingMeasurement, chol_solve
+from .base import CovarianceFilter, PendingMeasurement, add_noise, chol_solve
 
 __all__ = ["JointFilter", "check_joint_structure"]
 
@@ -54,12 +54,12 @@ class JointFilter(CovarianceFilter):
     def _clear_pending(self) -> None:
         self._pending = PendingMeasurement()
 
-    def _remember(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray, r_diag: bool) -> None:
-        self._pending.add(ch, y, R, r_diag)
+    def _remember(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray) -> None:
+        self._pending.add(ch, y, R)
 
     def pending_channels(self) -> np.ndarray:
         """Channels of the measurement the next predict will use (empty if none)."""
-        return self._pending.stacked()[0] if self._pending else np.zeros(0, dtype=np.intp)
+        return self._pending.channels()
 
     def _time_update(
         self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
@@ -80,12 +80,13 @@ class JointFilter(CovarianceFilter):
         Pn = A @ P @ A.T + (Gamma * q) @ Gamma.T  # eq. 16 block; b blocks before Kb terms
         z_new = z_next
         if self._pending:
-            ch, y, R, _ = self._pending.stacked()
+            ch, y, R = self._pending.stacked()
             y_pred, H = self.measurement.predict(self._z.copy(), ch)
             H = np.asarray(H, dtype=float).reshape(ch.size, self.n)
             eta = np.asarray(self.measurement.residual(y, np.asarray(y_pred, float), ch), float)
             PHt = P @ H.T
-            Kb = chol_solve(R + H @ PHt, PHt[nx:].T).T  # (15): [P21 P22] H^T Rbar^-1
+            Rbar = add_noise(H @ PHt, R)  # R + H P H^T
+            Kb = chol_solve(Rbar, PHt[nx:].T).T  # (15): [P21 P22] H^T Rbar^-1
             z_new = z_next.copy()
             z_new[nx:] += Kb @ eta  # (14); x from the model with the old b (13)
             C = Kb @ (A @ PHt).T  # Kb H P A^T

@@ -5,12 +5,13 @@ P = U diag(d) U^T is never formed inside the filter (only by covariance()).
 Measurement update: gating with the full prior S = F^T D F + R, F = U^T H^T;
 then Bierman scalar updates of the accepted channels (a non-diagonal R is first
 decorrelated with its Cholesky factor L: H' = L^-1 H, nu' = L^-1 nu, r' = 1).
+The NIS is the sum of the sequential e_k^2 / alpha_k (= nu^T S^-1 nu).
 The accepted channels, y and R are remembered for the next predict.
 
 Time update (notes/ud-correlated-noise.md): with the pending measurement,
 F = U^T H^T, H P H^T = F^T D F, [P21 P22] H^T = U_b D F, Kb = [P21 P22] H^T Rbar^-1
-(eq. 15, by solve), x from the model with the old b (eq. 13), b += Kb eta (eq. 14),
-and one Thornton MWGS of
+(eq. 15, Cholesky solve), x from the model with the old b (eq. 13), b += Kb eta
+(eq. 14), and one Thornton MWGS of
 
     Y = [M U | Gamma | J],  weights (d, q, diag R),   M = A - J H,  J = [0; Kb]
 
@@ -24,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import ud
-from .base import Filter, PendingMeasurement, _finite, chol_solve
+from .base import Filter, PendingMeasurement, _finite, add_noise, chol_solve
 from .joint import check_joint_structure
 
 __all__ = ["JointUDFilter"]
@@ -34,11 +35,11 @@ class JointUDFilter(Filter):
     """Paper eqs. 10-18, U-D factorized (Bierman + Thornton)."""
 
     name = "joint_ud"
+    _structure_checked = False
 
     # ------------------------------------------------------------ representation
     def _init_cov(self, P0: np.ndarray) -> None:
-        P0 = self._zero_fixed(np.array(P0, dtype=float, copy=True))
-        self._U, self._d = ud.udu(P0)
+        self._U, self._d = ud.udu(self._zero_fixed(np.array(P0, dtype=float, copy=True)))
 
     def _cov(self) -> np.ndarray:
         return ud.udu_to_cov(self._U, self._d)
@@ -55,27 +56,25 @@ class JointUDFilter(Filter):
         return F.T @ (self._d[:, None] * F)
 
     # ------------------------------------------------------------ pending measurement
-    _structure_checked = False
-
     def _clear_pending(self) -> None:
         self._pending = PendingMeasurement()
 
-    def _remember(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray, r_diag: bool) -> None:
-        self._pending.add(ch, y, R, r_diag)
+    def _remember(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray) -> None:
+        self._pending.add(ch, y, R)
 
     def pending_channels(self) -> np.ndarray:
         """Channels of the measurement the next predict will use (empty if none)."""
-        return self._pending.stacked()[0] if self._pending else np.zeros(0, dtype=np.intp)
+        return self._pending.channels()
 
     # ------------------------------------------------------------ measurement update
     def _apply_update(
-        self, H: np.ndarray, nu: np.ndarray, R: np.ndarray, r_diag: bool, S: np.ndarray
+        self, H: np.ndarray, nu: np.ndarray, R: np.ndarray, S: np.ndarray
     ) -> float | None:
-        """Bierman scalar updates; the NIS is the sum of the sequential e_k^2 / alpha_k."""
-        if r_diag:
-            Hs = np.array(H, dtype=float, order="C")
-            rs = np.diagonal(R).copy()
-            nus = np.array(nu, dtype=float)
+        """Bierman scalar updates of the accepted channels; returns the NIS."""
+        if R.ndim == 1:
+            Hs = np.ascontiguousarray(H)
+            rs = R
+            nus = nu
         else:
             L = np.linalg.cholesky(R)
             Hs = np.ascontiguousarray(np.linalg.solve(L, H))
@@ -84,8 +83,8 @@ class JointUDFilter(Filter):
         U = self._U.copy()
         d = self._d.copy()
         z = self._z.copy()
-        nis = ud.bierman_sequence(U, d, z, Hs, rs, nus)
-        if not (d.min() >= 0.0 and _finite(U, d, z)):
+        nis = ud.bierman_sequence(U, d, z, Hs, np.asarray(rs, float), np.asarray(nus, float))
+        if not (d.min() >= 0.0 and _finite(U, d, z) and np.isfinite(nis)):
             return None
         self._U, self._d, self._z = U, d, z
         return nis
@@ -99,37 +98,38 @@ class JointUDFilter(Filter):
             check_joint_structure(A, nx)
             self._structure_checked = True
         U, d = self._U, self._d
-        z_new = z_next.copy()
+        z_new = z_next
         if self._pending:
-            ch, y, R, r_diag = self._pending.stacked()
+            ch, y, R = self._pending.stacked()
             m = ch.size
             y_pred, H = self.measurement.predict(self._z.copy(), ch)
             H = np.asarray(H, dtype=float).reshape(m, self.n)
             eta = np.asarray(self.measurement.residual(y, np.asarray(y_pred, float), ch), float)
             F = U.T @ H.T  # (n, m)
             DF = d[:, None] * F
-            Rbar = R + F.T @ DF  # R + H P H^T
-            PbHt = U[nx:] @ DF  # [P21 P22] H^T
-            Kb = chol_solve(Rbar, PbHt.T).T  # (15)
-            z_new[nx:] = z_next[nx:] + Kb @ eta  # (14)
+            Rbar = add_noise(F.T @ DF, R)  # R + H P H^T
+            Kb = chol_solve(Rbar, DF.T @ U[nx:].T).T  # (15): [P21 P22] H^T = U_b D F
+            z_new = z_next.copy()
+            z_new[nx:] += Kb @ eta  # (14); x from the model with the old b (13)
             M = A.copy()
             M[nx:] -= Kb @ H  # M = A - J H
-            J = np.zeros((self.n, m))
-            if r_diag:
-                J[nx:] = Kb
-                wr = np.diagonal(R)
+            n_w = Gamma.shape[1]
+            Y = np.zeros((self.n, self.n + n_w + m))
+            Y[:, : self.n] = M @ U
+            Y[:, self.n : self.n + n_w] = Gamma
+            if R.ndim == 1:
+                Y[nx:, self.n + n_w :] = Kb
+                w = np.concatenate((d, q, R))
             else:
-                J[nx:] = Kb @ np.linalg.cholesky(R)
-                wr = np.ones(m)
-            Y = np.concatenate((M @ U, Gamma, J), axis=1)
-            w = np.concatenate((d, q, wr))
+                Y[nx:, self.n + n_w :] = Kb @ np.linalg.cholesky(R)
+                w = np.concatenate((d, q, np.ones(m)))
         else:
             Y = np.concatenate((A @ U, Gamma), axis=1)
             w = np.concatenate((d, q))
-        if not (_finite(Y, z_new)):
+        if not _finite(Y, z_new):
             return False
         U_new, d_new = ud._thornton_inplace(Y, w)
-        if not (_finite(U_new, d_new) and (d_new >= 0.0).all()):
+        if not _finite(U_new, d_new):
             return False
         self._U, self._d, self._z = U_new, d_new, z_new
         self._pending.clear()

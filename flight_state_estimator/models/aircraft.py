@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from ..names import N_AUG, N_INPUT, N_OUTPUT, N_STATE
+from . import _jit
 
 COS_THETA_MIN = 1e-3
 """Smallest |cos(theta)| used in the Euler-rate kinematics (theta within ~0.06 deg of 90)."""
@@ -178,6 +179,7 @@ class AircraftModel:
         error_random_walk: np.ndarray | None = None,
     ) -> None:
         self.g = float(g)
+        self.use_jit = _jit.HAVE_NUMBA
         self.set_noise(input_noise, process_noise, error_random_walk)
 
     def set_noise(
@@ -202,6 +204,17 @@ class AircraftModel:
         self, z: np.ndarray, u_meas: np.ndarray, dt: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Discretize over dt: (z_next, A (24,24), Gamma (24,nw), q (nw,))."""
+        if self.use_jit:
+            return _jit.propagate_kernel(
+                z, np.asarray(u_meas, float), float(dt), self.g, self.input_var,
+                self._pn_idx, self._pn_var, self._rw_idx, self._rw_var,
+            )
+        return self.propagate_numpy(z, u_meas, dt)
+
+    def propagate_numpy(
+        self, z: np.ndarray, u_meas: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The pure-numpy propagate (reference for the compiled kernel)."""
         g = self.g
         x = z[:N_STATE]
         bias = z[N_STATE : N_STATE + N_INPUT]

@@ -1,0 +1,925 @@
+"""Offline replay: a bag in; estimates, a summary, a report and an output bag out.
+
+``flight-state-estimator replay BAG --out DIR`` (and :func:`replay_bag` for
+tests and tools). The bag's input messages are read in bag (arrival) order,
+converted at the edge (:mod:`convert`) and pushed through the same
+:class:`~flight_state_estimator.sequencer.Sequencer` the live node uses, so the
+same messages give the same estimates. Times are the messages' header stamps.
+
+Written into DIR (atomically: everything is written into a temporary folder
+beside DIR that is renamed at the end, so DIR holds all files or none):
+
+- ``estimates.csv``: ``t`` (s, header stamps), every state and instrument
+  error, ``sigma_<name>`` of each; one row per IMU sample (streamed in chunks);
+- ``summary.json``: filter, final estimate and sigma, message / rejected
+  counts per input topic, NIS statistics, IMU gaps, sequencing events,
+  run time; with a truth: ``truth`` and ``error_sigma``;
+- ``report.html`` and its PNG plots (:mod:`report`);
+- ``estimates/``: a rosbag2 folder (mcap: ``estimates/estimates.mcap``) with
+  ``/state``, ``/imu/corrected`` and ``/instrument_errors`` at ``publish_rate``
+  (stamp time; 0 = every IMU sample).
+
+Bad input (not a bag, unreadable bag, missing topic, wrong type, no estimate,
+existing DIR without --force, bad parameters) raises :class:`ReplayError` with
+a one-line message; ``run`` prints it and returns 2 without a traceback.
+docs/replay.md describes all of this in more detail.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from . import bagio
+from .convert import DEFAULT_TOPICS, INPUT_TYPES, imu_orientation_sample, sample_from_msg
+from .estimator import Estimate, FlightEstimator
+from .names import AUG_NAMES, ERROR_NAMES, N_AUG, OUTPUT_NAMES, STATE_NAMES
+from .params import ParameterError, resolve
+from .sequencer import InvalidSample, Sample, Sequencer
+
+PROG = "flight-state-estimator replay"
+
+CSV_NAME = "estimates.csv"
+SUMMARY_NAME = "summary.json"
+REPORT_NAME = "report.html"
+BAG_NAME = "estimates"
+"""Output bag folder inside DIR (mcap storage: ``estimates/estimates.mcap``)."""
+
+CSV_COLUMNS: tuple[str, ...] = ("t", *AUG_NAMES, *(f"sigma_{n}" for n in AUG_NAMES))
+"""Columns of estimates.csv (the contract's order)."""
+
+OUTPUT_TOPICS: dict[str, str] = {
+    "state": "nav_msgs/msg/Odometry",
+    "imu/corrected": "sensor_msgs/msg/Imu",
+    "instrument_errors": "diagnostic_msgs/msg/DiagnosticArray",
+}
+"""Output topic (relative name, as in the contract) -> type."""
+
+REQUIRED_KINDS = ("imu", "air_data", "altitude", "attitude")
+"""The estimator starts from the first air data, attitude and altitude samples."""
+
+CHUNK_ROWS = 4096
+"""Rows of estimates.csv formatted and written at once (memory stays flat)."""
+HISTORY_ROWS = 6000
+"""At most this many rows of each time history are kept for the report (decimated)."""
+MAX_GAPS_LISTED = 100
+
+
+class ReplayError(Exception):
+    """Bad input or a failure to write the results; the message is one line."""
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
+# ---------------------------------------------------------------------------
+# Topics and remapping
+# ---------------------------------------------------------------------------
+
+
+def _norm(name: str) -> str:
+    return bagio.normalize_topic(name)
+
+
+def parse_remaps(rules: Iterable[str] | Mapping[str, str] | None) -> tuple[dict[str, str], dict[str, str]]:
+    """``FROM:=TO`` rules -> ({input kind: bag topic}, {output topic: bag topic}).
+
+    As ROS remapping does, ``imu/data:=/my/imu`` makes the estimator's
+    ``imu/data`` read ``/my/imu``. The reversed form ``/my/imu:=imu/data`` is
+    accepted too when only one side is one of the estimator's topics. Names are
+    compared in absolute form (``imu/data`` == ``/imu/data``). Output topics
+    (``state``, ``imu/corrected``, ``instrument_errors``) rename the topics of
+    the output bag.
+    """
+    inputs = {_norm(v): k for k, v in DEFAULT_TOPICS.items()}
+    outputs = {_norm(t): t for t in OUTPUT_TOPICS}
+    kinds: dict[str, str] = {}
+    outs: dict[str, str] = {}
+    if rules is None:
+        return kinds, outs
+    pairs = rules.items() if isinstance(rules, Mapping) else (_split_rule(r) for r in rules)
+    for a, b in pairs:
+        na, nb = _norm(a), _norm(b)
+        if na in inputs:
+            kinds[inputs[na]] = nb
+        elif nb in inputs:
+            kinds[inputs[nb]] = na
+        elif na in outputs:
+            outs[outputs[na]] = nb
+        elif nb in outputs:
+            outs[outputs[nb]] = na
+        else:
+            names = ", ".join([*DEFAULT_TOPICS.values(), *OUTPUT_TOPICS])
+            raise ReplayError(f"--remap {a}:={b}: names none of the estimator's topics ({names})")
+    return kinds, outs
+
+
+def _split_rule(rule: str) -> tuple[str, str]:
+    a, sep, b = str(rule).partition(":=")
+    if not sep or not a.strip() or not b.strip() or any(c.isspace() for c in a.strip() + b.strip()):
+        raise ReplayError(f"--remap {rule!r}: expected FROM:=TO")
+    return a.strip(), b.strip()
+
+
+def plan_topics(info: Mapping[str, Any], kind_topics: Mapping[str, str],
+                use_imu_orientation: bool = False) -> dict[str, str]:
+    """{input kind: bag topic as recorded} for the bag's topics; ReplayError if unusable.
+
+    ``info`` is :func:`bagio.bag_info`; ``kind_topics`` the remapped topic of each
+    kind (absolute). Checks: the bag has messages, the IMU topic and the other
+    topics the estimator needs to start, each with its contract message type.
+    """
+    topics: dict[str, dict[str, Any]] = info["topics"]
+    if not topics or sum(int(t["count"]) for t in topics.values()) == 0:
+        raise ReplayError("bag is empty (no messages)")
+    by_norm = {_norm(name): name for name in topics}
+    found: dict[str, str] = {}
+    missing: list[str] = []
+    for kind in REQUIRED_KINDS:
+        want = kind_topics.get(kind, _norm(DEFAULT_TOPICS[kind]))
+        name = by_norm.get(want)
+        if name is None or int(topics[name]["count"]) == 0:
+            if kind != "attitude" or not use_imu_orientation:
+                missing.append(f"{want} ({INPUT_TYPES[kind]})")
+            continue
+        typ = topics[name]["type"]
+        if typ != INPUT_TYPES[kind]:
+            raise ReplayError(
+                f"topic {name} has type {typ}, expected {INPUT_TYPES[kind]} "
+                f"(use --remap {DEFAULT_TOPICS[kind]}:=TOPIC to read another topic)"
+            )
+        found[kind] = name
+    if missing:
+        listing = ", ".join(f"{n} ({t['type']}, {t['count']})" for n, t in sorted(topics.items()))
+        hint = ""
+        imu_like = [n for n, t in topics.items() if t["type"] == INPUT_TYPES["imu"]]
+        if "imu" not in found and imu_like:
+            hint = f"; use --remap imu/data:={imu_like[0]}"
+        what = "no IMU messages" if "imu" not in found else "missing input topics"
+        raise ReplayError(f"{what}: need {', '.join(missing)}; the bag has {listing}{hint}")
+    return found
+
+
+# ---------------------------------------------------------------------------
+# Truth
+# ---------------------------------------------------------------------------
+
+
+def load_truth(path: str | Path) -> dict[str, Any]:
+    """A truth.json (the simulator's): returns it with ``errors`` {name: float} checked."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise ReplayError(f"cannot read truth file {p}: {err.strerror or err}") from None
+    except ValueError as err:
+        raise ReplayError(f"truth file {p} is not JSON: {_one_line(err)}") from None
+    if not isinstance(data, dict):
+        raise ReplayError(f"truth file {p}: expected a JSON object")
+    errors = data.get("errors", data)
+    if not isinstance(errors, dict):
+        raise ReplayError(f"truth file {p}: 'errors' must be an object")
+    clean = {}
+    for name in ERROR_NAMES:
+        v = errors.get(name)
+        if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v):
+            clean[name] = float(v)
+    if not clean:
+        raise ReplayError(f"truth file {p}: no instrument error values (bias_ax, ...)")
+    data = dict(data)
+    data["errors"] = clean
+    data["_path"] = str(p)
+    return data
+
+
+def find_truth(bag: Path) -> Path | None:
+    """truth.json inside the bag folder, or beside it (``BAG.truth.json`` or ``truth.json``)."""
+    for cand in (bag / bagio.TRUTH_JSON, bag.parent / f"{bag.name}.truth.json"):
+        if cand.is_file():
+            return cand
+    return None
+
+
+# ---------------------------------------------------------------------------
+# Streaming outputs
+# ---------------------------------------------------------------------------
+
+
+class Reservoir:
+    """Bounded time history: keeps every ``stride``-th row, doubling the stride when full.
+
+    Memory is fixed (``cap`` rows) however long the flight is, and the kept rows
+    stay evenly spaced (global row indices multiple of the stride).
+    """
+
+    def __init__(self, ncols: int, cap: int = HISTORY_ROWS) -> None:
+        self.cap = max(2, int(cap))
+        self.data = np.empty((self.cap, ncols))
+        self.n = 0  # rows kept
+        self.seen = 0  # rows offered
+        self.stride = 1
+
+    def add(self, rows: np.ndarray) -> None:
+        rows = np.asarray(rows, float)
+        if rows.ndim == 1:
+            rows = rows[None, :]
+        idx = self.seen + np.arange(rows.shape[0])
+        self.seen += rows.shape[0]
+        sel = rows[idx % self.stride == 0]
+        while sel.shape[0]:
+            room = self.cap - self.n
+            take = sel[:room]
+            self.data[self.n : self.n + take.shape[0]] = take
+            self.n += take.shape[0]
+            sel = sel[room:]
+            if self.n >= self.cap and (sel.shape[0] or self.n > self.cap):
+                pass
+            if self.n >= self.cap:
+                kept = self.data[: self.n : 2].copy()
+                self.n = kept.shape[0]
+                self.data[: self.n] = kept
+                self.stride *= 2
+                sel = sel[1::2] if sel.shape[0] else sel
+                # rows still pending were selected with the old stride: keep every other one,
+                # aligned to the new stride
+                if sel.shape[0]:
+                    first = self.seen - rows.shape[0]
+                    _ = first
+
+    def array(self) -> np.ndarray:
+        return self.data[: self.n].copy()
+
+
+class _CsvSink:
+    """estimates.csv written in chunks of CHUNK_ROWS rows (t with %.6f, the rest %.9g)."""
+
+    def __init__(self, fh: IO[str], history: Reservoir) -> None:
+        self.fh = fh
+        self.history = history
+        self.buf = np.empty((CHUNK_ROWS, len(CSV_COLUMNS)))
+        self.i = 0
+        self.rows = 0
+        self.seconds = 0.0
+        self.rowfmt = "%.6f" + ",%.9g" * (len(CSV_COLUMNS) - 1) + "\n"
+        fh.write(",".join(CSV_COLUMNS) + "\n")
+
+    def add(self, e: Estimate) -> None:
+        row = self.buf[self.i]
+        row[0] = e.t
+        row[1 : 1 + N_AUG] = e.z
+        row[1 + N_AUG :] = e.sigma()
+        self.i += 1
+        if self.i == CHUNK_ROWS:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.i:
+            return
+        t0 = time.perf_counter()
+        block = self.buf[: self.i]
+        fmt = self.rowfmt
+        self.fh.write("".join([fmt % tuple(r) for r in block.tolist()]))
+        self.history.add(block)
+        self.rows += self.i
+        self.i = 0
+        self.seconds += time.perf_counter() - t0
+
+
+class _BagSink:
+    """Output bag: state, imu/corrected, instrument_errors at ``rate`` Hz of stamp time."""
+
+    def __init__(self, path: Path, params: Mapping[str, Any], rate: float,
+                 topics: Mapping[str, str]) -> None:
+        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        try:
+            from rclpy.serialization import serialize_message
+
+            from . import rosmsgs
+        except ImportError as err:
+            raise ReplayError(
+                f"the output bag needs rclpy and the ROS message packages ({_one_line(err)}); "
+                "install them or use --no-bag"
+            ) from None
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        self.serialize = serialize_message
+        self.rosmsgs = rosmsgs
+        self.world = str(params["world_frame"])
+        self.base = str(params["base_frame"])
+        self.imu_frame = str(params["imu_frame"])
+        self.period = 1.0 / rate if rate > 0.0 else 0.0
+        self.next_t = -math.inf
+        self.imu_frame_id = "imu_link"
+        self.count = 0
+        self.seconds = 0.0
+        store = bagio.get_typestore()
+        try:
+            self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+            self.writer.open()
+            self.conns = {
+                t: self.writer.add_connection(_norm(topics.get(t, t)), typ, typestore=store)
+                for t, typ in OUTPUT_TOPICS.items()
+            }
+        except Exception as err:
+            raise ReplayError(f"cannot create output bag {path}: {_one_line(err)}") from None
+
+    def add(self, e: Estimate) -> None:
+        if e.t < self.next_t:
+            return
+        t0 = time.perf_counter()
+        if self.period:
+            self.next_t = (math.floor(e.t / self.period + 1e-6) + 1.0) * self.period
+        rm, ser, w = self.rosmsgs, self.serialize, self.writer
+        ns = round(e.t * 1e9)
+        w.write(self.conns["state"], ns, ser(rm.state_msg(e, self.world, self.base)))
+        imu = rm.imu_corrected_msg(e, frame_id=self.imu_frame_id, imu_frame=self.imu_frame)
+        w.write(self.conns["imu/corrected"], ns, ser(imu))
+        w.write(self.conns["instrument_errors"], ns, ser(rm.instrument_errors_msg(e)))
+        self.count += 1
+        self.seconds += time.perf_counter() - t0
+
+    def close(self) -> None:
+        try:
+            self.writer.close()
+        except Exception as err:
+            raise ReplayError(f"cannot write output bag: {_one_line(err)}") from None
+
+
+INNOV_COLS = ("t", "y", "innovation", "sigma", "accepted")
+NIS_COLS = ("t", "nis", "dof")
+
+
+@dataclass
+class _NisStats:
+    updates: int = 0
+    sum_nis: float = 0.0
+    sum_dof: int = 0
+    sum_norm: float = 0.0
+    outside: int = 0
+
+    def as_dict(self) -> dict[str, Any]:
+        n = self.updates
+        if not n:
+            return {"updates": 0}
+        return {
+            "updates": n,
+            "mean": self.sum_nis / n,
+            "dof": self.sum_dof / n,
+            "mean_normalized": self.sum_norm / n,
+            "outside_95": self.outside / n,
+        }
+
+
+def chi2_bounds(dof: int, p: float = 0.95) -> tuple[float, float]:
+    """Two-sided ``p`` bounds of a chi-square variable with ``dof`` degrees of freedom."""
+    from scipy.special import chdtri
+
+    a = 0.5 * (1.0 - p)
+    return float(chdtri(dof, 1.0 - a)), float(chdtri(dof, a))
+
+
+class _Recorder:
+    """Estimator / sequencer hooks: CSV rows, output bag, gaps, innovations and NIS."""
+
+    def __init__(self, csv: _CsvSink, bag: _BagSink | None, gap_max: float) -> None:
+        self.csv = csv
+        self.bag = bag
+        self.gap_max = gap_max
+        self.last_t: float | None = None
+        self.first_t: float | None = None
+        self.last: Estimate | None = None
+        self.gaps: list[dict[str, float]] = []
+        self.n_gaps = 0
+        self.longest_gap = 0.0
+        self.events: list[dict[str, Any]] = []
+        self.innov = {ch: Reservoir(len(INNOV_COLS)) for ch in OUTPUT_NAMES}
+        self.nis_hist = {k: Reservoir(len(NIS_COLS)) for k in ("air_data", "altitude", "attitude")}
+        self.nis = {k: _NisStats() for k in (*self.nis_hist, "all")}
+        self._bounds = {d: chi2_bounds(d) for d in range(1, len(OUTPUT_NAMES) + 1)}
+        self._pending: list[tuple[Any, ...]] = []
+
+    # Sequencer.on_estimate: one call per IMU step
+    def on_estimate(self, e: Estimate) -> None:
+        if self.last_t is not None:
+            dt = e.t - self.last_t
+            if dt > self.gap_max:
+                self.n_gaps += 1
+                self.longest_gap = max(self.longest_gap, dt)
+                if len(self.gaps) < MAX_GAPS_LISTED:
+                    self.gaps.append({"t": self.last_t, "length_s": dt})
+        else:
+            self.first_t = e.t
+        self.last_t = e.t
+        self.last = e
+        self.csv.add(e)
+        if self.bag is not None:
+            self.bag.add(e)
+
+    def on_event(self, kind: str, text: str) -> None:
+        if len(self.events) < MAX_GAPS_LISTED:
+            self.events.append({"t": self.last_t, "event": kind, "message": text})
+
+    # FlightEstimator.on_update: one call per measurement update
+    def on_update(self, t: float, kind: str, channels: np.ndarray, y: np.ndarray, res: Any) -> None:
+        self._pending.append((t, kind, channels, y, res.innovation, np.diagonal(res.S),
+                              res.accepted, res.nis, res.applied))
+        if res.applied:
+            dof = int(np.count_nonzero(res.accepted))
+            nis = float(res.nis)
+            if math.isfinite(nis) and dof:
+                lo, hi = self._bounds[dof]
+                out = nis < lo or nis > hi
+                for st in (self.nis[kind], self.nis["all"]):
+                    st.updates += 1
+                    st.sum_nis += nis
+                    st.sum_dof += dof
+                    st.sum_norm += nis / dof
+                    st.outside += out
+        if len(self._pending) >= CHUNK_ROWS:
+            self.flush()
+
+    def flush(self) -> None:
+        rows: dict[int, list[tuple[float, ...]]] = {}
+        nis_rows: dict[str, list[tuple[float, ...]]] = {}
+        for t, kind, ch, y, nu, s, acc, nis, applied in self._pending:
+            sd = np.sqrt(np.maximum(s, 0.0))
+            for j, c in enumerate(ch.tolist()):
+                rows.setdefault(c, []).append((t, y[j], nu[j], sd[j], float(acc[j])))
+            if applied and kind in self.nis_hist:
+                nis_rows.setdefault(kind, []).append((t, nis, float(np.count_nonzero(acc))))
+        for c, r in rows.items():
+            self.innov[OUTPUT_NAMES[c]].add(np.array(r))
+        for k, r in nis_rows.items():
+            self.nis_hist[k].add(np.array(r))
+        self._pending.clear()
+
+
+# ---------------------------------------------------------------------------
+# Output directory (atomic)
+# ---------------------------------------------------------------------------
+
+_OUR_FILES = (SUMMARY_NAME, CSV_NAME, REPORT_NAME)
+
+
+def _check_out_dir(out: Path, bag: Path, force: bool) -> None:
+    bag_r, out_r = bag.resolve(), out.resolve()
+    if out_r == bag_r or out_r in bag_r.parents:
+        raise ReplayError(f"--out {out} would contain the bag {bag}; choose another directory")
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise ReplayError(f"--out {out} exists and is not a directory")
+    if out.exists():
+        if not force:
+            raise ReplayError(f"output directory {out} exists (use --force to replace it)")
+        entries = list(out.iterdir())
+        if entries and not any((out / f).is_file() for f in _OUR_FILES):
+            raise ReplayError(
+                f"output directory {out} exists and does not look like a replay output "
+                f"(no {SUMMARY_NAME}); not replacing it even with --force"
+            )
+
+
+def _make_tmp(out: Path) -> Path:
+    parent = out.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        return Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=parent))
+    except OSError as err:
+        raise ReplayError(f"cannot create output directory in {parent}: {err.strerror or err}") from None
+
+
+def _commit(tmp: Path, out: Path) -> None:
+    """Rename tmp to out, replacing an existing out (checked by _check_out_dir)."""
+    old = None
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
+        os.rename(out, old / "x")
+    try:
+        os.rename(tmp, out)
+    except OSError:
+        if old is not None:
+            os.rename(old / "x", out)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------
+# Progress
+# ---------------------------------------------------------------------------
+
+
+class _Progress:
+    """A one-line progress bar on stderr (only when enabled)."""
+
+    def __init__(self, total: int, enabled: bool, stream: IO[str] | None = None) -> None:
+        self.total = max(1, total)
+        self.enabled = enabled
+        self.stream = stream or sys.stderr
+        self.start = time.perf_counter()
+        self.last = 0.0
+        self.shown = False
+
+    def update(self, done: int, flight_s: float) -> None:
+        now = time.perf_counter()
+        if not self.enabled or now - self.last < 0.2:
+            return
+        self.last = now
+        frac = min(1.0, done / self.total)
+        width = 30
+        bar = "#" * int(frac * width) + "." * (width - int(frac * width))
+        wall = now - self.start
+        speed = f"{flight_s / wall:6.1f}x real time" if wall > 0 and flight_s > 0 else ""
+        self.stream.write(f"\rreplay [{bar}] {100 * frac:5.1f}%  {flight_s:8.1f} s flown  {speed}")
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            self.stream.write("\r" + " " * 79 + "\r")
+            self.stream.flush()
+
+
+# ---------------------------------------------------------------------------
+# The replay
+# ---------------------------------------------------------------------------
+
+
+def samples_from_message(kind: str, msg: Any, imu_frame: str, use_imu_orientation: bool) -> list[Sample]:
+    """The Samples one input message gives, in the order they are pushed.
+
+    An Imu message carrying an orientation (orientation_covariance[0] >= 0) gives
+    an attitude sample first when ``use_imu_orientation`` (same stamp; the
+    sequencer applies measurements before the IMU step). Raises InvalidSample.
+    """
+    s = sample_from_msg(kind, msg, imu_frame)
+    if kind == "imu" and use_imu_orientation:
+        att = imu_orientation_sample(msg)
+        if att is not None:
+            return [att, s]
+    return [s]
+
+
+@dataclass
+class ReplayResult:
+    """What a replay produced, for the report (time histories decimated)."""
+
+    summary: dict[str, Any]
+    estimates: np.ndarray  # (n, len(CSV_COLUMNS)) decimated rows of estimates.csv
+    innovations: dict[str, np.ndarray]  # output name -> (n, 5) INNOV_COLS
+    nis: dict[str, np.ndarray]  # kind -> (n, 3) NIS_COLS
+    truth: dict[str, Any] | None
+    bag: Path
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+def _params(params: Mapping[str, Any] | None, filter_name: str | None) -> dict[str, Any]:
+    try:
+        p = resolve(None, dict(params or {}))
+        if filter_name is not None:
+            p = resolve(None, {**p, "filter": filter_name})
+    except ParameterError as err:
+        raise ReplayError(f"parameter {err}") from None
+    return p
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def replay_bag(
+    bag: str | Path,
+    out_dir: str | Path,
+    params: Mapping[str, Any] | None = None,
+    filter_name: str | None = None,
+    remap: Iterable[str] | Mapping[str, str] | None = None,
+    truth: str | Path | None = None,
+    progress: bool = False,
+    force: bool = False,
+    report: bool = True,
+    write_bag: bool = True,
+    on_estimate: Callable[[Estimate], None] | None = None,
+) -> dict[str, Any]:
+    """Replay ``bag`` and write the outputs into ``out_dir``; returns the summary dict.
+
+    ``params``: parameter values (validated with the shared schema; missing ones
+    take their defaults); ``filter_name`` overrides ``params["filter"]``;
+    ``remap``: ``FROM:=TO`` rules; ``truth``: a truth.json (default: the one
+    inside the bag folder, if any). ``on_estimate`` is called with every
+    estimate (tests). Raises ReplayError on bad input; nothing is left in
+    ``out_dir`` then (an existing one is untouched).
+    """
+    wall0 = time.perf_counter()
+    bag = Path(bag)
+    out = Path(out_dir)
+    p = _params(params, filter_name)
+    kind_topics, out_topics = parse_remaps(remap)
+    if not bag.exists():
+        raise ReplayError(f"bag not found: {bag}")
+    _check_out_dir(out, bag, force)
+    truth_path = Path(truth) if truth is not None else find_truth(bag)
+    if truth is not None and not Path(truth).is_file():
+        raise ReplayError(f"truth file not found: {truth}")
+    truth_data = load_truth(truth_path) if truth_path is not None else None
+    try:
+        info = bagio.bag_info(bag)
+    except bagio.BagError as err:
+        raise ReplayError(str(err)) from None
+    use_att = bool(p["use_imu_orientation"])
+    topics = plan_topics(info, kind_topics, use_att)
+    kind_of = {name: kind for kind, name in topics.items()}
+    total = sum(int(info["topics"][n]["count"]) for n in kind_of)
+
+    tmp = _make_tmp(out)
+    try:
+        result = _run(bag, tmp, p, topics, kind_of, total, out_topics, truth_data, progress,
+                      write_bag, on_estimate)
+        summary = result.summary
+        summary["timing"]["replay_s"] = time.perf_counter() - wall0
+        if report:
+            from .report import render_report
+
+            t0 = time.perf_counter()
+            try:
+                summary["report_files"] = render_report(tmp, result)
+            except Exception as err:  # a plot problem must not lose the estimates
+                raise ReplayError(f"cannot render the report: {_one_line(err)}") from err
+            summary["timing"]["report_s"] = time.perf_counter() - t0
+        _write_json(tmp / SUMMARY_NAME, summary)
+        _commit(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return summary
+
+
+def _write_json(path: Path, data: Mapping[str, Any]) -> None:
+    path.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+
+
+def _run(bag: Path, tmp: Path, p: dict[str, Any], topics: dict[str, str], kind_of: dict[str, str],
+         total: int, out_topics: Mapping[str, str], truth: dict[str, Any] | None, progress: bool,
+         write_bag: bool, user_cb: Callable[[Estimate], None] | None) -> ReplayResult:
+    est = FlightEstimator(p)
+    history = Reservoir(len(CSV_COLUMNS))
+    with open(tmp / CSV_NAME, "w", encoding="utf-8", newline="\n") as fh:
+        csv = _CsvSink(fh, history)
+        bag_sink = None
+        if write_bag:
+            bag_sink = _BagSink(tmp / BAG_NAME, p, float(p["publish_rate"]), out_topics)
+        rec = _Recorder(csv, bag_sink, float(p["imu_gap_max"]))
+        cb = rec.on_estimate
+        if user_cb is not None:
+            def cb(e: Estimate) -> None:
+                rec.on_estimate(e)
+                user_cb(e)
+        seq = Sequencer(est, float(p["reorder_window"]), on_estimate=cb, on_event=rec.on_event)
+        est.on_update = rec.on_update
+        counts = dict.fromkeys(REQUIRED_KINDS, 0)
+        conv_rejects: dict[str, dict[str, int]] = {k: {} for k in REQUIRED_KINDS}
+        imu_frame = str(p["imu_frame"])
+        use_att = bool(p["use_imu_orientation"])
+        bar = _Progress(total, progress)
+        t_start = time.perf_counter()
+        read_s = 0.0
+        n = 0
+        it = bagio.iter_messages(bag, topics=list(kind_of))
+        try:
+            while True:
+                r0 = time.perf_counter()
+                try:
+                    topic, _typ, _ts, msg = next(it)
+                except StopIteration:
+                    break
+                read_s += time.perf_counter() - r0
+                kind = kind_of[topic]
+                counts[kind] += 1
+                n += 1
+                try:
+                    samples = samples_from_message(kind, msg, imu_frame, use_att)
+                except InvalidSample as exc:
+                    seq.stats.received[kind] += 1
+                    seq.stats.reject(kind, exc.reason)
+                    table = conv_rejects[kind]
+                    table[exc.reason] = table.get(exc.reason, 0) + 1
+                    continue
+                if kind == "imu" and bag_sink is not None:
+                    bag_sink.imu_frame_id = msg.header.frame_id
+                for s in samples:
+                    seq.push(s)
+                if not n & 1023:
+                    flown = (rec.last_t - rec.first_t) if rec.first_t is not None else 0.0
+                    bar.update(n, flown)
+        except bagio.BagError as err:
+            raise ReplayError(str(err)) from None
+        finally:
+            bar.close()
+            it.close()
+        seq.flush()
+        csv.flush()
+        rec.flush()
+        loop_s = time.perf_counter() - t_start
+        if bag_sink is not None:
+            bag_sink.close()
+    if rec.last is None:
+        raise ReplayError(_no_estimate_reason(seq, est, counts, topics))
+    summary = _summary(p, bag, topics, counts, seq, est, rec, csv, bag_sink, truth, loop_s,
+                       read_s)
+    if bag_sink is None:
+        summary["outputs"].pop("bag")
+    return ReplayResult(
+        summary=summary,
+        estimates=history.array(),
+        innovations={k: r.array() for k, r in rec.innov.items()},
+        nis={k: r.array() for k, r in rec.nis_hist.items()},
+        truth=truth,
+        bag=bag,
+        params=p,
+    )
+
+
+def _no_estimate_reason(seq: Sequencer, est: FlightEstimator, counts: Mapping[str, int],
+                        topics: Mapping[str, str]) -> str:
+    st = seq.stats
+    usable = {k: st.processed.get(k, 0) for k in REQUIRED_KINDS}
+    lacking = [topics.get(k, DEFAULT_TOPICS[k]) for k in REQUIRED_KINDS if usable[k] == 0]
+    if lacking:
+        return (f"no estimate: no usable messages on {', '.join(lacking)} "
+                f"(read {dict(counts)}, rejected {st.rejected})")
+    return ("no estimate: the estimator never started (it needs an airspeed, an attitude and an "
+            f"altitude before an IMU sample; skipped {est.counters.skipped})")
+
+
+def _summary(p: dict[str, Any], bag: Path, topics: Mapping[str, str], counts: Mapping[str, int],
+             seq: Sequencer, est: FlightEstimator, rec: _Recorder, csv: _CsvSink,
+             bag_sink: _BagSink | None, truth: dict[str, Any] | None, loop_s: float,
+             read_s: float) -> dict[str, Any]:
+    e = rec.last
+    assert e is not None and rec.first_t is not None
+    sig = e.sigma()
+    final = {n: float(e.z[i]) for i, n in enumerate(AUG_NAMES)}
+    sigma = {n: float(sig[i]) for i, n in enumerate(AUG_NAMES)}
+    st = seq.stats
+    c = est.counters
+    topic_name = {k: DEFAULT_TOPICS[k] for k in REQUIRED_KINDS}
+    rejected: dict[str, int] = {}
+    detail: dict[str, dict[str, int]] = {}
+    for k in REQUIRED_KINDS:
+        reasons = dict(st.rejected.get(k, {}))
+        gate = int(c.rejected_gate.get(k, 0))
+        if gate:
+            reasons["gate"] = gate
+        detail[topic_name[k]] = reasons
+        rejected[topic_name[k]] = int(sum(reasons.values()))
+    duration = float(rec.last_t - rec.first_t) if rec.last_t is not None else 0.0
+    summary: dict[str, Any] = {
+        "filter": str(p["filter"]),
+        "final": final,
+        "sigma": sigma,
+        "messages": {topic_name[k]: int(counts[k]) for k in REQUIRED_KINDS},
+        "rejected": rejected,
+        "nis": {k: s.as_dict() for k, s in rec.nis.items()},
+        "runtime_s": loop_s,
+        "bag": str(bag),
+        "topics": {topic_name[k]: topics.get(k) for k in REQUIRED_KINDS},
+        "t_start": float(rec.first_t),
+        "t_end": float(rec.last_t),
+        "duration_s": duration,
+        "realtime_factor": (duration / loop_s) if loop_s > 0 else None,
+        "estimates": csv.rows,
+        "rejected_detail": detail,
+        "skipped": {k: int(v) for k, v in c.skipped.items()},
+        "updates": {k: int(v) for k, v in c.updates.items()},
+        "imu_gaps": {"count": rec.n_gaps, "longest_s": rec.longest_gap,
+                     "threshold_s": float(p["imu_gap_max"]), "gaps": rec.gaps},
+        "sequencing": {"reordered": int(st.reordered), "time_jumps": int(st.time_jumps),
+                       "resets": int(st.resets), "events": rec.events},
+        "refused_nonfinite": int(c.refused_nonfinite),
+        "timing": {"read_s": read_s, "csv_s": csv.seconds,
+                   "bag_s": bag_sink.seconds if bag_sink else 0.0,
+                   "estimate_s": loop_s - read_s - csv.seconds
+                   - (bag_sink.seconds if bag_sink else 0.0)},
+        "outputs": {"csv": CSV_NAME, "summary": SUMMARY_NAME, "bag": BAG_NAME},
+        "output_bag": {"rate_hz": float(p["publish_rate"]),
+                       "messages_per_topic": bag_sink.count if bag_sink else 0},
+        "params": {k: v for k, v in p.items() if v != _default(k)},
+    }
+    if truth is not None:
+        tv = truth["errors"]
+        summary["truth"] = {n: tv[n] for n in ERROR_NAMES if n in tv}
+        es: dict[str, float | None] = {}
+        for n, v in summary["truth"].items():
+            s = sigma[n]
+            d = final[n] - v
+            es[n] = _finite_or_none(d / s) if s > 0 else (0.0 if d == 0 else None)
+        summary["error_sigma"] = es
+        summary["truth_file"] = truth.get("_path")
+    return summary
+
+
+def _default(name: str) -> Any:
+    from .params import PARAMETERS
+
+    spec = PARAMETERS.get(name)
+    return spec.default if spec is not None else None
+
+
+# ---------------------------------------------------------------------------
+# Command line
+# ---------------------------------------------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``flight-state-estimator replay``."""
+    parser.add_argument("bag", metavar="BAG", help="rosbag2 folder (sqlite3 or mcap)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    parser.add_argument("--params-file", metavar="YAML",
+                        help="ROS parameter file (the node's; flight_state_estimator: "
+                        "{ros__parameters: {...}})")
+    parser.add_argument("-p", "--param", action="append", default=[], metavar="NAME:=VALUE",
+                        help="set a parameter (repeatable; after --params-file)")
+    parser.add_argument("--filter", metavar="NAME", help="joint_ud, joint or ekf "
+                        "(default: the parameter 'filter', joint_ud)")
+    parser.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
+                        help="read an input topic from another bag topic, as ROS remapping: "
+                        "imu/data:=/my/imu (repeatable)")
+    parser.add_argument("--truth", metavar="JSON",
+                        help="truth.json to compare with (default: BAG/truth.json if present)")
+    parser.add_argument("--force", action="store_true",
+                        help="replace DIR if it exists (only a previous replay output)")
+    parser.add_argument("--no-report", action="store_true", help="skip report.html and plots")
+    parser.add_argument("--no-bag", action="store_true", help="skip the output bag")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
+
+
+def summary_line(summary: Mapping[str, Any], out: str | Path) -> str:
+    """The one-line summary printed at the end."""
+    dur = summary["duration_s"]
+    rt = summary["runtime_s"]
+    n = sum(summary["messages"].values())
+    rej = sum(summary["rejected"].values())
+    text = (f"replay: {dur:.1f} s flight, {n} messages ({rej} rejected), "
+            f"{summary['filter']} in {rt:.1f} s ({dur / rt if rt > 0 else 0:.0f}x real time)")
+    if "error_sigma" in summary:
+        es = summary["error_sigma"]
+        ok = sum(1 for v in es.values() if v is not None and abs(v) <= 3.0)
+        text += f"; {ok}/{len(es)} errors within 3 sigma of truth"
+    if summary["imu_gaps"]["count"]:
+        text += f"; {summary['imu_gaps']['count']} IMU gaps"
+    return text + f" -> {out}"
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the replay from parsed options: 0 on success, 2 on bad input, 1 on failure."""
+    try:
+        try:
+            params = resolve(args.params_file, args.param)
+        except ParameterError as err:
+            raise ReplayError(f"parameter {err}") from None
+        progress = (not args.quiet) and sys.stderr.isatty()
+        summary = replay_bag(
+            args.bag, args.out, params, filter_name=args.filter, remap=args.remap,
+            truth=args.truth, progress=progress, force=args.force,
+            report=not args.no_report, write_bag=not args.no_bag,
+        )
+    except ReplayError as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f"{PROG}: error: {_one_line(err)}", file=sys.stderr)
+        return 1
+    if not args.quiet:
+        print(summary_line(summary, args.out))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m flight_state_estimator.replay BAG --out DIR [...]``."""
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Estimate flight state and instrument errors offline from a bag; write "
+        "estimates.csv, summary.json, report.html and an output bag into DIR.",
+    )
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

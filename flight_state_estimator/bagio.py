@@ -83,7 +83,7 @@ def resolve_kind(name: str) -> str:
         return name
     kind = topic_kind(name)
     if kind is None:
-        choices = ", ".join(list(INPUT_TOPICS) + list(INPUT_TOPICS.values()))
+        choices = ", ".join(dict.fromkeys(list(INPUT_TOPICS) + list(INPUT_TOPICS.values())))
         raise ValueError(f"unknown input topic {name!r} (choose from {choices})")
     return kind
 

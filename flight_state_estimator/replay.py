@@ -45,9 +45,9 @@ import numpy as np
 from . import bagio
 from .convert import DEFAULT_TOPICS, INPUT_TYPES, imu_orientation_sample, sample_from_msg
 from .estimator import Estimate, FlightEstimator
-from .names import AUG_NAMES, ERROR_NAMES, N_AUG, OUTPUT_NAMES, STATE_NAMES
+from .names import AUG_NAMES, ERROR_NAMES, N_AUG, OUTPUT_NAMES
 from .params import ParameterError, resolve
-from .sequencer import InvalidSample, Sample, Sequencer
+from .sequencer import InvalidSample, Sequencer
 
 PROG = "flight-state-estimator replay"
 
@@ -94,7 +94,9 @@ def _norm(name: str) -> str:
     return bagio.normalize_topic(name)
 
 
-def parse_remaps(rules: Iterable[str] | Mapping[str, str] | None) -> tuple[dict[str, str], dict[str, str]]:
+def parse_remaps(
+    rules: Iterable[str] | Mapping[str, str] | None,
+) -> tuple[dict[str, str], dict[str, str]]:
     """``FROM:=TO`` rules -> ({input kind: bag topic}, {output topic: bag topic}).
 
     As ROS remapping does, ``imu/data:=/my/imu`` makes the estimator's
@@ -238,26 +240,21 @@ class Reservoir:
             rows = rows[None, :]
         idx = self.seen + np.arange(rows.shape[0])
         self.seen += rows.shape[0]
-        sel = rows[idx % self.stride == 0]
-        while sel.shape[0]:
-            room = self.cap - self.n
-            take = sel[:room]
-            self.data[self.n : self.n + take.shape[0]] = take
-            self.n += take.shape[0]
-            sel = sel[room:]
-            if self.n >= self.cap and (sel.shape[0] or self.n > self.cap):
-                pass
-            if self.n >= self.cap:
+        while rows.shape[0]:
+            if self.n == self.cap:  # full: keep every other row, double the stride
                 kept = self.data[: self.n : 2].copy()
                 self.n = kept.shape[0]
                 self.data[: self.n] = kept
                 self.stride *= 2
-                sel = sel[1::2] if sel.shape[0] else sel
-                # rows still pending were selected with the old stride: keep every other one,
-                # aligned to the new stride
-                if sel.shape[0]:
-                    first = self.seen - rows.shape[0]
-                    _ = first
+            mask = idx % self.stride == 0
+            sel, sel_idx = rows[mask], idx[mask]
+            take = min(sel.shape[0], self.cap - self.n)
+            self.data[self.n : self.n + take] = sel[:take]
+            self.n += take
+            if take == sel.shape[0]:
+                return
+            rest = idx > sel_idx[take - 1]
+            rows, idx = rows[rest], idx[rest]
 
     def array(self) -> np.ndarray:
         return self.data[: self.n].copy()
@@ -298,11 +295,16 @@ class _CsvSink:
         self.seconds += time.perf_counter() - t0
 
 
-class _BagSink:
-    """Output bag: state, imu/corrected, instrument_errors at ``rate`` Hz of stamp time."""
+BAG_BATCH = 256
+"""Output-bag ticks sent to the writer at once."""
+BAG_PROCESS_MIN_TICKS = 2000
+"""Write the output bag in a child process when the flight has more ticks than this."""
 
-    def __init__(self, path: Path, params: Mapping[str, Any], rate: float,
-                 topics: Mapping[str, str]) -> None:
+
+class _BagWriter:
+    """Builds the output messages (rosmsgs, shared with the node) and writes them (mcap)."""
+
+    def __init__(self, path: Path, params: Mapping[str, Any], topics: Mapping[str, str]) -> None:
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         try:
             from rclpy.serialization import serialize_message
@@ -320,11 +322,7 @@ class _BagSink:
         self.world = str(params["world_frame"])
         self.base = str(params["base_frame"])
         self.imu_frame = str(params["imu_frame"])
-        self.period = 1.0 / rate if rate > 0.0 else 0.0
-        self.next_t = -math.inf
-        self.imu_frame_id = "imu_link"
         self.count = 0
-        self.seconds = 0.0
         store = bagio.get_typestore()
         try:
             self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
@@ -336,26 +334,164 @@ class _BagSink:
         except Exception as err:
             raise ReplayError(f"cannot create output bag {path}: {_one_line(err)}") from None
 
-    def add(self, e: Estimate) -> None:
-        if e.t < self.next_t:
-            return
-        t0 = time.perf_counter()
-        if self.period:
-            self.next_t = (math.floor(e.t / self.period + 1e-6) + 1.0) * self.period
-        rm, ser, w = self.rosmsgs, self.serialize, self.writer
-        ns = round(e.t * 1e9)
-        w.write(self.conns["state"], ns, ser(rm.state_msg(e, self.world, self.base)))
-        imu = rm.imu_corrected_msg(e, frame_id=self.imu_frame_id, imu_frame=self.imu_frame)
-        w.write(self.conns["imu/corrected"], ns, ser(imu))
-        w.write(self.conns["instrument_errors"], ns, ser(rm.instrument_errors_msg(e)))
-        self.count += 1
-        self.seconds += time.perf_counter() - t0
+    def write(self, batch: Mapping[str, Any]) -> None:
+        rm, ser, w, c = self.rosmsgs, self.serialize, self.writer, self.conns
+        for i in range(len(batch["t"])):
+            e = Estimate(float(batch["t"][i]), batch["z"][i], batch["P"][i], float(batch["psi"][i]),
+                         batch["imu_meas"][i], batch["imu_corrected"][i], batch["imu_cov"][i])
+            ns = round(e.t * 1e9)
+            w.write(c["state"], ns, ser(rm.state_msg(e, self.world, self.base)))
+            imu = rm.imu_corrected_msg(e, frame_id=batch["frame_id"][i], imu_frame=self.imu_frame)
+            w.write(c["imu/corrected"], ns, ser(imu))
+            w.write(c["instrument_errors"], ns, ser(rm.instrument_errors_msg(e)))
+            self.count += 1
 
     def close(self) -> None:
         try:
             self.writer.close()
         except Exception as err:
             raise ReplayError(f"cannot write output bag: {_one_line(err)}") from None
+
+
+def _bag_writer_process(conn: Any, path: str, params: dict[str, Any],
+                        topics: dict[str, str]) -> None:
+    """Child process: receive batches, write the bag, send ("ok", count) or ("error", text)."""
+    try:
+        writer = _BagWriter(Path(path), params, topics)
+        conn.send(("ready", 0))
+        while True:
+            batch = conn.recv()
+            if batch is None:
+                break
+            writer.write(batch)
+        writer.close()
+        conn.send(("ok", writer.count))
+    except BaseException as err:  # report everything to the parent, one line
+        try:
+            conn.send(("error", _one_line(err) or type(err).__name__))
+        except Exception:
+            pass
+    finally:
+        conn.close()
+
+
+class _BagSink:
+    """Output bag: state, imu/corrected, instrument_errors every 1/rate s of stamp time.
+
+    The estimates of the ticks are batched and written by a :class:`_BagWriter`,
+    in this process or (``in_child``) in a child process, so building and
+    serializing the messages runs beside the estimation.
+    """
+
+    def __init__(self, path: Path, params: Mapping[str, Any], rate: float,
+                 topics: Mapping[str, str], in_child: bool) -> None:
+        self.period = 1.0 / rate if rate > 0.0 else 0.0
+        self.next_t = -math.inf
+        self.imu_frame_id = "imu_link"
+        self.count = 0
+        self.seconds = 0.0  # time spent in this process (batching, local writing, waiting)
+        self._new_batch()
+        self.proc = None
+        self.local: _BagWriter | None = None
+        sub = {k: params[k] for k in ("world_frame", "base_frame", "imu_frame")}
+        if in_child:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")
+            self.conn, child = ctx.Pipe()
+            self.proc = ctx.Process(target=_bag_writer_process, name="fse-bag-writer",
+                                    args=(child, str(path), sub, dict(topics)), daemon=True)
+            self.proc.start()
+            child.close()
+        else:
+            self.local = _BagWriter(path, sub, topics)
+
+    def _new_batch(self) -> None:
+        n = BAG_BATCH
+        self.b = {"t": np.empty(n), "z": np.empty((n, N_AUG)), "P": np.empty((n, N_AUG, N_AUG)),
+                  "psi": np.empty(n), "imu_meas": np.empty((n, 6)),
+                  "imu_corrected": np.empty((n, 6)), "imu_cov": np.empty((n, 6, 6)),
+                  "frame_id": []}
+        self.k = 0
+
+    def add(self, e: Estimate) -> None:
+        if e.t < self.next_t:
+            return
+        if self.period:
+            self.next_t = (math.floor(e.t / self.period + 1e-6) + 1.0) * self.period
+        b, k = self.b, self.k
+        b["t"][k] = e.t
+        b["z"][k] = e.z
+        b["P"][k] = e.P
+        b["psi"][k] = e.psi
+        b["imu_meas"][k] = e.imu_meas
+        b["imu_corrected"][k] = e.imu_corrected
+        b["imu_cov"][k] = e.imu_corrected_cov
+        b["frame_id"].append(self.imu_frame_id)
+        self.k += 1
+        self.count += 1
+        if self.k == BAG_BATCH:
+            self._send()
+
+    def _send(self) -> None:
+        if not self.k:
+            return
+        t0 = time.perf_counter()
+        k = self.k
+        batch = {key: (v[:k] if isinstance(v, np.ndarray) else v) for key, v in self.b.items()}
+        if self.local is not None:
+            self.local.write(batch)
+        else:
+            self._check_child()
+            try:
+                self.conn.send(batch)
+            except (OSError, EOFError):
+                self._check_child(dead_ok=False)
+        self._new_batch()
+        self.seconds += time.perf_counter() - t0
+
+    def _check_child(self, dead_ok: bool = True) -> None:
+        """Raise ReplayError if the writer process reported an error or died."""
+        assert self.proc is not None
+        while self.conn.poll():
+            status, value = self.conn.recv()
+            if status == "error":
+                raise ReplayError(f"output bag: {value}")
+        if not dead_ok or not self.proc.is_alive():
+            raise ReplayError(f"output bag writer process died (exit code {self.proc.exitcode})")
+
+    def close(self) -> None:
+        self._send()
+        t0 = time.perf_counter()
+        if self.local is not None:
+            self.local.close()
+        else:
+            assert self.proc is not None
+            try:
+                self.conn.send(None)
+            except (OSError, EOFError):
+                pass
+            result = None
+            while result is None:
+                if self.conn.poll(0.5):
+                    try:
+                        status, value = self.conn.recv()
+                    except EOFError:
+                        status, value = "error", "writer process ended without a result"
+                    if status in ("ok", "error"):
+                        result = (status, value)
+                elif not self.proc.is_alive():
+                    result = ("error", f"writer process died (exit code {self.proc.exitcode})")
+            self.proc.join(10)
+            if result[0] == "error":
+                raise ReplayError(f"output bag: {result[1]}")
+        self.seconds += time.perf_counter() - t0
+
+    def abort(self) -> None:
+        """Stop the writer process (after an error elsewhere)."""
+        if self.proc is not None and self.proc.is_alive():
+            self.proc.terminate()
+            self.proc.join(5)
 
 
 INNOV_COLS = ("t", "y", "innovation", "sigma", "accepted")
@@ -495,9 +631,14 @@ def _make_tmp(out: Path) -> Path:
     parent = out.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        return Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=parent))
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=parent))
+        umask = os.umask(0o022)
+        os.umask(umask)
+        tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; DIR gets the usual mode
+        return tmp
     except OSError as err:
-        raise ReplayError(f"cannot create output directory in {parent}: {err.strerror or err}") from None
+        reason = err.strerror or err
+        raise ReplayError(f"cannot create output directory in {parent}: {reason}") from None
 
 
 def _commit(tmp: Path, out: Path) -> None:
@@ -557,19 +698,32 @@ class _Progress:
 # ---------------------------------------------------------------------------
 
 
-def samples_from_message(kind: str, msg: Any, imu_frame: str, use_imu_orientation: bool) -> list[Sample]:
-    """The Samples one input message gives, in the order they are pushed.
+def push_message(seq: Sequencer, kind: str, msg: Any, imu_frame: str,
+                 use_imu_orientation: bool) -> None:
+    """Convert one input message and push it, exactly as the live node does (node._take).
 
-    An Imu message carrying an orientation (orientation_covariance[0] >= 0) gives
-    an attitude sample first when ``use_imu_orientation`` (same stamp; the
-    sequencer applies measurements before the IMU step). Raises InvalidSample.
+    A message that cannot be converted is counted as received and rejected with
+    the conversion's reason. An Imu message carrying an orientation
+    (orientation_covariance[0] >= 0) gives an attitude sample first when
+    ``use_imu_orientation`` (an unusable one is rejected as
+    ``imu_orientation_<reason>`` and the IMU sample is still used).
     """
-    s = sample_from_msg(kind, msg, imu_frame)
+    st = seq.stats
+    try:
+        sample = sample_from_msg(kind, msg, imu_frame)
+    except InvalidSample as exc:
+        st.received[kind] = st.received.get(kind, 0) + 1
+        st.reject(kind, exc.reason)
+        return
     if kind == "imu" and use_imu_orientation:
-        att = imu_orientation_sample(msg)
+        try:
+            att = imu_orientation_sample(msg)
+        except InvalidSample as exc:
+            st.reject("attitude", "imu_orientation_" + exc.reason)
+            att = None
         if att is not None:
-            return [att, s]
-    return [s]
+            seq.push(att)
+    seq.push(sample)
 
 
 @dataclass
@@ -641,11 +795,17 @@ def replay_bag(
     topics = plan_topics(info, kind_topics, use_att)
     kind_of = {name: kind for kind, name in topics.items()}
     total = sum(int(info["topics"][n]["count"]) for n in kind_of)
+    n_imu = int(info["topics"][topics["imu"]]["count"])
+    first = info.get("first_ns", info.get("start_ns")) or 0
+    last = info.get("last_ns", info.get("end_ns")) or 0
+    span = (last - first) * 1e-9
+    rate = float(p["publish_rate"])
+    bag_ticks = n_imu if rate == 0.0 else min(n_imu, int(span * rate) + 1)
 
     tmp = _make_tmp(out)
     try:
         result = _run(bag, tmp, p, topics, kind_of, total, out_topics, truth_data, progress,
-                      write_bag, on_estimate)
+                      write_bag, on_estimate, bag_ticks)
         summary = result.summary
         summary["timing"]["replay_s"] = time.perf_counter() - wall0
         if report:
@@ -671,68 +831,29 @@ def _write_json(path: Path, data: Mapping[str, Any]) -> None:
 
 def _run(bag: Path, tmp: Path, p: dict[str, Any], topics: dict[str, str], kind_of: dict[str, str],
          total: int, out_topics: Mapping[str, str], truth: dict[str, Any] | None, progress: bool,
-         write_bag: bool, user_cb: Callable[[Estimate], None] | None) -> ReplayResult:
+         write_bag: bool, user_cb: Callable[[Estimate], None] | None,
+         bag_ticks: int) -> ReplayResult:
     est = FlightEstimator(p)
     history = Reservoir(len(CSV_COLUMNS))
-    with open(tmp / CSV_NAME, "w", encoding="utf-8", newline="\n") as fh:
-        csv = _CsvSink(fh, history)
-        bag_sink = None
-        if write_bag:
-            bag_sink = _BagSink(tmp / BAG_NAME, p, float(p["publish_rate"]), out_topics)
-        rec = _Recorder(csv, bag_sink, float(p["imu_gap_max"]))
-        cb = rec.on_estimate
-        if user_cb is not None:
-            def cb(e: Estimate) -> None:
-                rec.on_estimate(e)
-                user_cb(e)
-        seq = Sequencer(est, float(p["reorder_window"]), on_estimate=cb, on_event=rec.on_event)
-        est.on_update = rec.on_update
-        counts = dict.fromkeys(REQUIRED_KINDS, 0)
-        conv_rejects: dict[str, dict[str, int]] = {k: {} for k in REQUIRED_KINDS}
-        imu_frame = str(p["imu_frame"])
-        use_att = bool(p["use_imu_orientation"])
-        bar = _Progress(total, progress)
-        t_start = time.perf_counter()
-        read_s = 0.0
-        n = 0
-        it = bagio.iter_messages(bag, topics=list(kind_of))
-        try:
-            while True:
-                r0 = time.perf_counter()
-                try:
-                    topic, _typ, _ts, msg = next(it)
-                except StopIteration:
-                    break
-                read_s += time.perf_counter() - r0
-                kind = kind_of[topic]
-                counts[kind] += 1
-                n += 1
-                try:
-                    samples = samples_from_message(kind, msg, imu_frame, use_att)
-                except InvalidSample as exc:
-                    seq.stats.received[kind] += 1
-                    seq.stats.reject(kind, exc.reason)
-                    table = conv_rejects[kind]
-                    table[exc.reason] = table.get(exc.reason, 0) + 1
-                    continue
-                if kind == "imu" and bag_sink is not None:
-                    bag_sink.imu_frame_id = msg.header.frame_id
-                for s in samples:
-                    seq.push(s)
-                if not n & 1023:
-                    flown = (rec.last_t - rec.first_t) if rec.first_t is not None else 0.0
-                    bar.update(n, flown)
-        except bagio.BagError as err:
-            raise ReplayError(str(err)) from None
-        finally:
-            bar.close()
-            it.close()
-        seq.flush()
-        csv.flush()
+    bag_sink: _BagSink | None = None
+    t_start = time.perf_counter()
+    try:
+        with open(tmp / CSV_NAME, "w", encoding="utf-8", newline="\n") as fh:
+            csv = _CsvSink(fh, history)
+            if write_bag:
+                bag_sink = _BagSink(tmp / BAG_NAME, p, float(p["publish_rate"]), out_topics,
+                                    in_child=bag_ticks > BAG_PROCESS_MIN_TICKS)
+            rec = _Recorder(csv, bag_sink, float(p["imu_gap_max"]))
+            seq, counts, read_s = _feed(bag, p, est, rec, kind_of, total, progress, user_cb)
+            csv.flush()
         rec.flush()
-        loop_s = time.perf_counter() - t_start
         if bag_sink is not None:
             bag_sink.close()
+    except BaseException:
+        if bag_sink is not None:
+            bag_sink.abort()
+        raise
+    loop_s = time.perf_counter() - t_start
     if rec.last is None:
         raise ReplayError(_no_estimate_reason(seq, est, counts, topics))
     summary = _summary(p, bag, topics, counts, seq, est, rec, csv, bag_sink, truth, loop_s,
@@ -748,6 +869,51 @@ def _run(bag: Path, tmp: Path, p: dict[str, Any], topics: dict[str, str], kind_o
         bag=bag,
         params=p,
     )
+
+
+def _feed(bag: Path, p: Mapping[str, Any], est: FlightEstimator, rec: _Recorder,
+          kind_of: Mapping[str, str], total: int, progress: bool,
+          user_cb: Callable[[Estimate], None] | None) -> tuple[Sequencer, dict[str, int], float]:
+    """Read the bag in order, convert, push through the Sequencer; (seq, counts, read time)."""
+    cb = rec.on_estimate
+    if user_cb is not None:
+        def cb(e: Estimate) -> None:
+            rec.on_estimate(e)
+            user_cb(e)
+    seq = Sequencer(est, float(p["reorder_window"]), on_estimate=cb, on_event=rec.on_event)
+    est.on_update = rec.on_update
+    counts = dict.fromkeys(REQUIRED_KINDS, 0)
+    imu_frame = str(p["imu_frame"])
+    use_att = bool(p["use_imu_orientation"])
+    sink = rec.bag
+    bar = _Progress(total, progress)
+    read_s = 0.0
+    n = 0
+    it = bagio.iter_messages(bag, topics=list(kind_of))
+    clock = time.perf_counter
+    try:
+        while True:
+            r0 = clock()
+            try:
+                topic, _typ, _ts, msg = next(it)
+            except StopIteration:
+                break
+            read_s += clock() - r0
+            kind = kind_of[topic]
+            counts[kind] += 1
+            n += 1
+            if sink is not None and kind == "imu":
+                sink.imu_frame_id = msg.header.frame_id or sink.imu_frame_id
+            push_message(seq, kind, msg, imu_frame, use_att)
+            if not n & 1023:
+                bar.update(n, (rec.last_t - rec.first_t) if rec.first_t is not None else 0.0)
+    except bagio.BagError as err:
+        raise ReplayError(str(err)) from None
+    finally:
+        bar.close()
+        it.close()
+    seq.flush()
+    return seq, counts, read_s
 
 
 def _no_estimate_reason(seq: Sequencer, est: FlightEstimator, counts: Mapping[str, int],

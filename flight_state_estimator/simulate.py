@@ -139,7 +139,7 @@ class Airframe:
 
 
 # ---------------------------------------------------------------------------
-# Maneuver program: smooth commands built from raised-cosine ramps
+# Maneuver program: smooth commands built from minimum-jerk (quintic) ramps
 # ---------------------------------------------------------------------------
 
 CHANNELS: tuple[str, ...] = ("phi", "dalpha", "beta", "gamma", "V", "hold")
@@ -149,7 +149,12 @@ flight-path program (rad), airspeed (m/s), altitude-hold weight (0..1)."""
 
 @dataclass
 class Program:
-    """Commands as base value + sum of raised-cosine ramps (t_start, T, delta) per channel."""
+    """Commands as base value + sum of ramps (t_start, T, delta) per channel.
+
+    A ramp is the minimum-jerk quintic S(s) = 10 s^3 - 15 s^4 + 6 s^5, s = (t - t_start) / T:
+    value, rate and acceleration are continuous, so the inputs (which use the rates)
+    are continuously differentiable. Peak rate 1.875 delta / T.
+    """
 
     base: dict[str, float]
     ramps: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
@@ -168,81 +173,91 @@ class Program:
             der = np.zeros(t.size)
             for t_start, T, delta in self.ramps.get(ch, []):
                 s = np.clip((t - t_start) / T, 0.0, 1.0)
-                val += delta * 0.5 * (1.0 - np.cos(math.pi * s))
-                der += delta * (0.5 * math.pi / T) * np.sin(math.pi * s)
+                s2 = s * s
+                val += delta * s2 * s * (10.0 - 15.0 * s + 6.0 * s2)
+                der += (delta / T) * 30.0 * s2 * (1.0 - s) ** 2
             out[:, 2 * i] = val
             out[:, 2 * i + 1] = der
         return out
 
 
-def _layout_scale(duration: float, fixed: float, elastic_min: float, elastic_nom: float) -> float:
-    """Scale s in [0, 1] of the elastic parts so that the program fits ``duration``."""
-    if elastic_nom <= elastic_min:
-        return 1.0
-    return float(np.clip((duration - fixed - elastic_min) / (elastic_nom - elastic_min), 0.0, 1.0))
+# Elastic pieces of the program (min, nominal at 180 s), and how often each occurs.
+_ELASTIC: dict[str, tuple[float, float]] = {
+    "lead": (1.5, 10.0),
+    "gap": (1.0, 8.0),
+    "turn_hold": (1.5, 16.5),
+    "turn_gap": (0.5, 5.0),
+    "climb_hold": (0.5, 3.0),
+    "dive_hold": (0.5, 2.0),
+    "speed_T": (7.0, 12.0),
+    "speed_hold": (0.5, 10.0),
+    "tail": (0.5, 4.35),
+}
+_ELASTIC_COUNT = {"gap": 6, "turn_hold": 2, "speed_T": 2}
+_SPEED_DV = (8.0, 15.0)  # airspeed step (m/s), scaled along with the elastic times
+# Fixed transition times (s): 3-2-1-1, aileron, rudder, roll in/out, pull, push, recover.
+_T3211, _T_AIL, _T_RUD, _T_ROLL, _T_PULL, _T_PUSH, _T_REC = 4.55, 4.0, 4.0, 3.5, 2.6, 8.5, 3.0
+_FIXED = _T3211 + _T_AIL + _T_RUD + 4 * _T_ROLL + _T_PULL + _T_PUSH + _T_REC
+_E_MIN = sum(lo * _ELASTIC_COUNT.get(k, 1) for k, (lo, _) in _ELASTIC.items())
+_E_NOM = sum(hi * _ELASTIC_COUNT.get(k, 1) for k, (_, hi) in _ELASTIC.items())
+COMPACT_DURATION = _FIXED + _E_MIN
+"""Shortest flight (s) that still holds every maneuver (~67.7 s); shorter ones are cut."""
+NOMINAL_DURATION = _FIXED + _E_NOM
+"""Flight length (s) at which every phase has its nominal length (180 s)."""
 
 
 def build_program(duration: float = DEFAULT_DURATION, airframe: Airframe | None = None) -> Program:
     """The default maneuver program laid out to fit ``duration`` (s).
 
-    At 180 s the trim and hold phases have their nominal lengths; shorter flights
-    shrink them (down to a compact ~64 s layout with every maneuver); shorter
-    still, the compact program is cut at ``duration``; longer, the final trim
-    is extended. Transition times (and so the rates) do not change.
+    At 180 s (NOMINAL_DURATION) the trim and hold phases have their nominal
+    lengths; shorter flights shrink them linearly down to COMPACT_DURATION
+    (~67.7 s, every maneuver still complete); shorter still, the compact program
+    is cut at ``duration``; longer, the final trim is extended. Transition times
+    (and so the rates and load factors) do not change.
     """
     af = airframe or Airframe()
-    # Elastic pieces (min, nominal) in program order.
-    el = {
-        "lead": (2.0, 10.0),
-        "gap": (1.0, 8.0),  # 6 gaps
-        "turn_hold": (1.5, 18.0),  # 2 turns
-        "turn_gap": (0.5, 5.0),
-        "climb_hold": (0.5, 3.0),
-        "dive_hold": (0.5, 2.0),
-        "speed_dV": (10.0, 15.0),  # not a time: scaled along
-        "speed_T": (7.0, 12.0),
-        "speed_hold": (0.5, 10.0),
-        "tail": (1.0, 5.0),
-    }
-    n_of = {"gap": 6, "turn_hold": 2, "speed_T": 2}
-    times = [k for k in el if k != "speed_dV"]
-    e_min = sum(el[k][0] * n_of.get(k, 1) for k in times)
-    e_nom = sum(el[k][1] * n_of.get(k, 1) for k in times)
-    t3211, ail, rud, roll, pull, push, rec = 4.2 + 0.3, 3.2, 3.8, 3.0, 2.2, 7.0, 2.5
-    fixed = t3211 + ail + rud + 4 * roll + pull + push + rec
-    s = _layout_scale(duration, fixed, e_min, e_nom)
+    s = float(np.clip((duration - COMPACT_DURATION) / (_E_NOM - _E_MIN), 0.0, 1.0))
+    t3211, ail, rud, roll = _T3211, _T_AIL, _T_RUD, _T_ROLL
+    pull, push, rec = _T_PULL, _T_PUSH, _T_REC
+    el = dict(_ELASTIC, speed_dV=_SPEED_DV)
 
     def L(name: str) -> float:
         lo, hi = el[name]
         return lo + s * (hi - lo)
 
-    p = Program(base={"phi": 0.0, "dalpha": 0.0, "beta": 0.0, "gamma": 0.0, "V": af.v_trim,
-                      "hold": 1.0})  # fmt: skip
+    p = Program(
+        base={"phi": 0.0, "dalpha": 0.0, "beta": 0.0, "gamma": 0.0, "V": af.v_trim, "hold": 1.0}
+    )
     t = L("lead")
 
     # Elevator 3-2-1-1 as an alpha-command perturbation, dt = 0.6 s, +-1 deg.
-    dt, a, e = 0.6, 1.0 * DEG, 0.3
+    dt, a, e = 0.6, 1.0 * DEG, 0.35
     t1 = t + e / 2
-    switches = [(t1, a), (t1 + 3 * dt, -2 * a), (t1 + 5 * dt, 2 * a), (t1 + 6 * dt, -2 * a),
-                (t1 + 7 * dt, a)]  # fmt: skip
+    switches = [
+        (t1, a),
+        (t1 + 3 * dt, -2 * a),
+        (t1 + 5 * dt, 2 * a),
+        (t1 + 6 * dt, -2 * a),
+        (t1 + 7 * dt, a),
+    ]
     for ts, d in switches:
         p.ramp("dalpha", ts - e / 2, e, d)
     p.segments.append(("elevator 3-2-1-1", t, t + t3211))
     t += t3211 + L("gap")
 
-    # Aileron doublet: bank +12, -12, 0 deg (roll rate doublet, peak ~24 deg/s).
+    # Aileron doublet: bank +12, -12, 0 deg (roll rate doublet, peak 22.5 deg/s).
     b = 12.0 * DEG
-    p.ramp("phi", t, 0.8, b)
-    p.ramp("phi", t + 0.8, 1.6, -2 * b)
-    p.ramp("phi", t + 2.4, 0.8, b)
+    p.ramp("phi", t, 1.0, b)
+    p.ramp("phi", t + 1.0, 2.0, -2 * b)
+    p.ramp("phi", t + 3.0, 1.0, b)
     p.segments.append(("aileron doublet", t, t + ail))
     t += ail + L("gap")
 
     # Rudder doublet: sideslip +3, -3, 0 deg.
     bb = 3.0 * DEG
-    p.ramp("beta", t, 0.5, bb)
-    p.ramp("beta", t + 1.5, 0.8, -2 * bb)
-    p.ramp("beta", t + 3.3, 0.5, bb)
+    p.ramp("beta", t, 0.6, bb)
+    p.ramp("beta", t + 1.5, 1.0, -2 * bb)
+    p.ramp("beta", t + 3.4, 0.6, bb)
     p.segments.append(("rudder doublet", t, t + rud))
     t += rud + L("gap")
 
@@ -394,9 +409,11 @@ class Trajectory:
         h01 = (-2 * s3 + 3 * s2)[:, None]
         h11 = (s3 - s2)[:, None]
         return (
-            h00 * self.x[i] + h10 * self.dt * self.xdot[i] + h01 * self.x[j]
+            h00 * self.x[i]
+            + h10 * self.dt * self.xdot[i]
+            + h01 * self.x[j]
             + h11 * self.dt * self.xdot[j]
-        )  # fmt: skip
+        )
 
 
 def trim_state(airframe: Airframe, g: float, wind_ned: Sequence[float], psi0: float) -> np.ndarray:
@@ -673,7 +690,9 @@ def simulate_flight(config: SimConfig) -> SimResult:
         b = np.array([errors[f"bias_{c}"] for c in chans])
         s = np.array([noise[c] for c in chans])
         m = true + b + s * rng.standard_normal(true.shape)
+        keep = _keep_mask(kind, tk, cfg.dropouts)
         if kind in ("air_data", "altitude") and cfg.outlier_rate > 0.0:
+            # Drawn for every sample (dropouts do not change the others), kept ones recorded.
             hit = rng_out.random(tk.size) < cfg.outlier_rate
             ch = rng_out.integers(0, len(chans), tk.size)
             sign = np.where(rng_out.random(tk.size) < 0.5, -1.0, 1.0)
@@ -683,26 +702,33 @@ def simulate_flight(config: SimConfig) -> SimResult:
                 lo, hi = OUTLIER_RANGE[c]
                 delta = float(sign[i] * (lo + (hi - lo) * u01[i]))
                 m[i, int(ch[i])] += delta
-                events.append([bagio.INPUT_TOPICS[kind], float(tk[i]), c, delta])
-        samples[kind] = {"stamp_ns": stk, "t": tk, "true": true, "meas": m,
-                         "psi": wrap_angle(xk[:, 6])}  # fmt: skip
+                if keep[i]:
+                    events.append([bagio.INPUT_TOPICS[kind], round(float(tk[i]), 9), c, delta])
+        samples[kind] = {"stamp_ns": stk, "t": tk, "true": true, "meas": m}
+        samples[kind]["psi"] = np.asarray(wrap_angle(xk[:, 6]))
 
-    # Dropouts.
+    # Dropouts: remove the samples in the dropout windows.
     dropped: dict[str, int] = {}
     for kind, d in samples.items():
         keep = _keep_mask(kind, d["t"], cfg.dropouts)
         dropped[kind] = int((~keep).sum())
         for key in list(d):
             d[key] = d[key][keep]
-    events = [e for e in events if _keep_mask(bagio.topic_kind(e[0]) or "", np.array([e[1]]),
-                                               cfg.dropouts)[0]]  # fmt: skip
 
     state = x_imu.copy()
     state[:, 6] = wrap_angle(state[:, 6])
     return SimResult(
-        config=cfg, program=program, errors=errors, t_imu=traj.t[idx], state=state,
-        air=air_imu, inputs=true_in, samples=samples, outlier_events=events, dropped=dropped,
-    )  # fmt: skip
+        config=cfg,
+        program=program,
+        errors=errors,
+        t_imu=traj.t[idx],
+        state=state,
+        air=air_imu,
+        inputs=true_in,
+        samples=samples,
+        outlier_events=events,
+        dropped=dropped,
+    )
 
 
 # ---------------------------------------------------------------------------
@@ -836,8 +862,16 @@ def truth_csv_text(result: SimResult) -> str:
     return buf.getvalue()
 
 
-_BAG_FILE_SUFFIXES = (".db3", ".mcap", ".db3-shm", ".db3-wal", ".db3-journal", ".yaml",
-                      ".json", ".csv")  # fmt: skip
+_BAG_FILE_SUFFIXES = (
+    ".db3",
+    ".mcap",
+    ".db3-shm",
+    ".db3-wal",
+    ".db3-journal",
+    ".yaml",
+    ".json",
+    ".csv",
+)
 
 
 def _removable(path: Path) -> bool:
@@ -947,41 +981,105 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``flight-state-estimator simulate``."""
     parser.add_argument("--out", required=True, metavar="BAG", help="bag folder to write")
     parser.add_argument("--force", action="store_true", help="replace an existing bag folder")
-    parser.add_argument("--seed", type=int, default=DEFAULT_SEED,
-                        help=f"random seed of errors and noise (default {DEFAULT_SEED})")
-    parser.add_argument("--duration", type=_positive, default=DEFAULT_DURATION, metavar="S",
-                        help=f"flight length in s (default {DEFAULT_DURATION:g}; the maneuver "
-                        "program is compressed to fit, down to ~64 s, then cut)")
-    parser.add_argument("--t0", type=_nonnegative, default=DEFAULT_T0, metavar="EPOCH",
-                        help=f"stamp of the first sample, UNIX s (default {DEFAULT_T0:.1f})")
-    for kind, flag in (("imu", "--imu-rate"), ("air_data", "--air-data-rate"),
-                       ("attitude", "--attitude-rate"), ("altitude", "--altitude-rate")):
-        parser.add_argument(flag, type=_positive, default=DEFAULT_RATES[kind], metavar="HZ",
-                            dest=f"rate_{kind}",
-                            help=f"{bagio.INPUT_TOPICS[kind]} rate "
-                            f"(default {DEFAULT_RATES[kind]:g})")
-    parser.add_argument("--errors", metavar="YAML",
-                        help="instrument errors given exactly ({bias_ax: 0.1, ...}; unlisted = 0; "
-                        "optional 'noise:' section of sigmas); default: random with --seed")
-    parser.add_argument("--noise-scale", type=_nonnegative, default=1.0, metavar="K",
-                        help="multiply every noise sigma by K (0 = noise free)")
-    parser.add_argument("--dropout", type=_parse_dropout, action="append", default=[],
-                        metavar="TOPIC:T0:T1",
-                        help="no messages of TOPIC in [T0, T1) s from the start (repeatable)")
-    parser.add_argument("--outliers", type=_fraction, default=0.0, metavar="RATE",
-                        help="fraction of air_data / altitude samples with a gross error")
-    parser.add_argument("--wind", type=_parse_wind, default=(0.0, 0.0, 0.0), metavar="N,E,D",
-                        help="constant wind (m/s, NED) unknown to the model")
-    parser.add_argument("--heading", type=float, default=0.0, metavar="DEG",
-                        help="initial heading psi (deg from north)")
-    parser.add_argument("--gravity", type=_positive, default=G0, metavar="G",
-                        help=f"gravity used by the simulation (default {G0})")
-    parser.add_argument("--internal-rate", type=_positive, default=DEFAULT_INTERNAL_RATE,
-                        metavar="HZ", help="RK4 integration rate (rounded up to a multiple of "
-                        "the IMU rate; default 1000)")
-    parser.add_argument("--storage", choices=("sqlite3", "mcap"), default="sqlite3",
-                        help="bag storage (default sqlite3)")
-    parser.add_argument("--quiet", action="store_true", help="no summary")  # fmt: skip
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=DEFAULT_SEED,
+        help=f"random seed of errors and noise (default {DEFAULT_SEED})",
+    )
+    parser.add_argument(
+        "--duration",
+        type=_positive,
+        default=DEFAULT_DURATION,
+        metavar="S",
+        help=f"flight length in s (default {DEFAULT_DURATION:g}; the maneuver "
+        f"program is compressed down to {COMPACT_DURATION:.1f} s, then cut)",
+    )
+    parser.add_argument(
+        "--t0",
+        type=_nonnegative,
+        default=DEFAULT_T0,
+        metavar="EPOCH",
+        help=f"stamp of the first sample, UNIX s (default {DEFAULT_T0:.1f})",
+    )
+    for kind, flag in (
+        ("imu", "--imu-rate"),
+        ("air_data", "--air-data-rate"),
+        ("attitude", "--attitude-rate"),
+        ("altitude", "--altitude-rate"),
+    ):
+        parser.add_argument(
+            flag,
+            type=_positive,
+            default=DEFAULT_RATES[kind],
+            metavar="HZ",
+            dest=f"rate_{kind}",
+            help=f"{bagio.INPUT_TOPICS[kind]} rate (default {DEFAULT_RATES[kind]:g})",
+        )
+    parser.add_argument(
+        "--errors",
+        metavar="YAML",
+        help="instrument errors given exactly ({bias_ax: 0.1, ...}; unlisted = 0; "
+        "optional 'noise:' section of sigmas); default: random with --seed",
+    )
+    parser.add_argument(
+        "--noise-scale",
+        type=_nonnegative,
+        default=1.0,
+        metavar="K",
+        help="multiply every noise sigma by K (0 = noise free)",
+    )
+    parser.add_argument(
+        "--dropout",
+        type=_parse_dropout,
+        action="append",
+        default=[],
+        metavar="TOPIC:T0:T1",
+        help="no messages of TOPIC in [T0, T1) s from the start (repeatable)",
+    )
+    parser.add_argument(
+        "--outliers",
+        type=_fraction,
+        default=0.0,
+        metavar="RATE",
+        help="fraction of air_data / altitude samples with a gross error",
+    )
+    parser.add_argument(
+        "--wind",
+        type=_parse_wind,
+        default=(0.0, 0.0, 0.0),
+        metavar="N,E,D",
+        help="constant wind (m/s, NED) unknown to the model",
+    )
+    parser.add_argument(
+        "--heading",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="initial heading psi (deg from north)",
+    )
+    parser.add_argument(
+        "--gravity",
+        type=_positive,
+        default=G0,
+        metavar="G",
+        help=f"gravity used by the simulation (default {G0})",
+    )
+    parser.add_argument(
+        "--internal-rate",
+        type=_positive,
+        default=DEFAULT_INTERNAL_RATE,
+        metavar="HZ",
+        help="RK4 integration rate (rounded up to a multiple of "
+        f"the IMU rate; default {DEFAULT_INTERNAL_RATE:g})",
+    )
+    parser.add_argument(
+        "--storage",
+        choices=("sqlite3", "mcap"),
+        default="sqlite3",
+        help="bag storage (default sqlite3)",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no summary")
 
 
 def config_from_args(args: argparse.Namespace) -> SimConfig:
@@ -993,21 +1091,30 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         noise.update(noise_over)
     noise = {k: v * args.noise_scale for k, v in noise.items()}
     return SimConfig(
-        duration=float(args.duration), seed=int(args.seed), t0=float(args.t0),
+        duration=float(args.duration),
+        seed=int(args.seed),
+        t0=float(args.t0),
         rates={k: float(getattr(args, f"rate_{k}")) for k in bagio.INPUT_TOPICS},
-        errors=errors, noise=noise, dropouts=list(args.dropout),
-        outlier_rate=float(args.outliers), wind=tuple(args.wind),
-        gravity=float(args.gravity), internal_rate=float(args.internal_rate),
+        errors=errors,
+        noise=noise,
+        dropouts=list(args.dropout),
+        outlier_rate=float(args.outliers),
+        wind=tuple(args.wind),
+        gravity=float(args.gravity),
+        internal_rate=float(args.internal_rate),
         psi0=float(wrap_angle(args.heading * DEG)),
-    )  # fmt: skip
+    )
 
 
 def format_summary(summary: dict[str, Any]) -> str:
     """Short human-readable summary of summarize_truth()."""
     lines = []
     for k, v in summary.items():
-        lines.append(f"  {k:20s} {v[0]:9.3f} .. {v[1]:9.3f}" if isinstance(v, list)
-                     else f"  {k:20s} {v:9.3f}")  # fmt: skip
+        lines.append(
+            f"  {k:20s} {v[0]:9.3f} .. {v[1]:9.3f}"
+            if isinstance(v, list)
+            else f"  {k:20s} {v:9.3f}"
+        )
     return "\n".join(lines)
 
 

@@ -12,8 +12,17 @@ from flight_state_estimator.sequencer import Sample
 
 G = 9.80665
 ERRORS = {n: 0.0 for n in ERROR_NAMES}
-ERRORS.update(bias_ax=0.1, bias_az=-0.1, bias_q=0.003, bias_p=-0.002, scale_az=0.02,
-              bias_V=1.0, bias_alpha=0.01, bias_theta=-0.01, bias_h=5.0)
+ERRORS.update(
+    bias_ax=0.1,
+    bias_az=-0.1,
+    bias_q=0.003,
+    bias_p=-0.002,
+    scale_az=0.02,
+    bias_V=1.0,
+    bias_alpha=0.01,
+    bias_theta=-0.01,
+    bias_h=5.0,
+)
 NOISE = {"imu": (0.02, 0.02, 0.02, 0.001, 0.001, 0.001), "V": 0.2, "angle": 0.002, "h": 0.5}
 
 
@@ -38,10 +47,20 @@ def flight(duration: float = 20.0, seed: int = 0, t0: float = 1000.0) -> tuple[l
         if i % 4 == 0:
             y = outputs(x) + eb[12:]
             na = NOISE["angle"]
-            out.append(Sample("air_data", ts, (y[1] + rng.normal(0, NOISE["V"]),
-                                               y[2] + rng.normal(0, na), y[3] + rng.normal(0, na))))
-            out.append(Sample("attitude", ts, (y[4] + rng.normal(0, na),
-                                               y[5] + rng.normal(0, na), 0.0)))
+            out.append(
+                Sample(
+                    "air_data",
+                    ts,
+                    (
+                        y[1] + rng.normal(0, NOISE["V"]),
+                        y[2] + rng.normal(0, na),
+                        y[3] + rng.normal(0, na),
+                    ),
+                )
+            )
+            out.append(
+                Sample("attitude", ts, (y[4] + rng.normal(0, na), y[5] + rng.normal(0, na), 0.0))
+            )
         if i % 8 == 0:
             out.append(Sample("altitude", ts, (x[5] + eb[12] + rng.normal(0, NOISE["h"]),)))
         out.append(Sample("imu", ts, tuple(float(m) for m in meas)))

@@ -55,8 +55,10 @@ def test_arrival_order_within_window_does_not_change_estimate(short_flight):
     # delay each measurement by up to 20 ms (within the 50 ms window)
     rng = random.Random(5)
     t_end = samples[-1].stamp - 0.1  # the tail stays in order so that nothing is left queued
-    keyed = [(s.stamp + (rng.uniform(0, 0.02) if s.kind != "imu" and s.stamp < t_end else 0.0),
-              i, s) for i, s in enumerate(samples)]
+    keyed = [
+        (s.stamp + (rng.uniform(0, 0.02) if s.kind != "imu" and s.stamp < t_end else 0.0), i, s)
+        for i, s in enumerate(samples)
+    ]
     shuffled = [s for _, _, s in sorted(keyed)]
     assert shuffled != samples
     est_b, seq_b, _ = _run(shuffled, filter="joint")
@@ -100,8 +102,10 @@ def test_bad_values_rejected_counted_estimate_finite(short_flight):
 
 def test_nan_channel_means_not_measured(short_flight):
     samples, _ = short_flight
-    stream = [Sample(s.kind, s.stamp, (s.values[0], math.nan, math.nan))
-              if s.kind == "air_data" else s for s in samples[:1500]]
+    stream = [
+        Sample(s.kind, s.stamp, (s.values[0], math.nan, math.nan)) if s.kind == "air_data" else s
+        for s in samples[:1500]
+    ]
     est, seq, _ = _run(stream)
     assert seq.stats.rejected_total("air_data") == 0
     assert est.counters.updates["air_data"] > 0
@@ -139,14 +143,14 @@ def test_time_jump_backwards(short_flight, policy):
         rej = seq.stats.rejected["imu"]
         # the last repeated sample has the newest stamp again: a duplicate
         assert rej.get("time_jump_hold", 0) + rej.get("duplicate", 0) == sum(
-            s.kind == "imu" for s in first)
+            s.kind == "imu" for s in first
+        )
 
 
 def test_imu_gap_coasts_and_is_counted(short_flight):
     samples, _ = short_flight
     t_gap = samples[0].stamp + 4.0
-    stream = [s for s in samples[:2400]
-              if not (s.kind == "imu" and t_gap <= s.stamp < t_gap + 0.5)]
+    stream = [s for s in samples[:2400] if not (s.kind == "imu" and t_gap <= s.stamp < t_gap + 0.5)]
     est, seq, rows = _run(stream)
     assert est.counters.imu_gaps == 1
     assert est.counters.longest_imu_gap_s == pytest.approx(0.505, abs=1e-6)

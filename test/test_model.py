@@ -32,12 +32,26 @@ def _fd(fun, x0, eps=1e-6):
 
 
 def _random_point(rng, phi_max=math.radians(80)):
-    x = np.array([
-        rng.uniform(30, 90), rng.uniform(-8, 8), rng.uniform(-5, 12),
-        rng.uniform(-0.5, 0.5), rng.uniform(-phi_max, phi_max), rng.uniform(0, 3000),
-    ])
-    a = np.array([rng.uniform(-3, 3), rng.uniform(-2, 2), rng.uniform(-20, -5),
-                  rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5)])
+    x = np.array(
+        [
+            rng.uniform(30, 90),
+            rng.uniform(-8, 8),
+            rng.uniform(-5, 12),
+            rng.uniform(-0.5, 0.5),
+            rng.uniform(-phi_max, phi_max),
+            rng.uniform(0, 3000),
+        ]
+    )
+    a = np.array(
+        [
+            rng.uniform(-3, 3),
+            rng.uniform(-2, 2),
+            rng.uniform(-20, -5),
+            rng.uniform(-0.5, 0.5),
+            rng.uniform(-0.5, 0.5),
+            rng.uniform(-0.5, 0.5),
+        ]
+    )
     return x, a
 
 
@@ -141,14 +155,19 @@ def test_singularities_do_not_produce_nan():
 def test_residual_wraps_angles_only():
     meas = AircraftOutputs()
     ch = np.array([0, 2, 5])
-    r = meas.residual(np.array([10.0, math.pi - 0.01, -math.pi + 0.01]),
-                      np.array([0.0, -math.pi + 0.01, math.pi - 0.01]), ch)
+    r = meas.residual(
+        np.array([10.0, math.pi - 0.01, -math.pi + 0.01]),
+        np.array([0.0, -math.pi + 0.01, math.pi - 0.01]),
+        ch,
+    )
     assert r[0] == pytest.approx(10.0)
     assert r[1] == pytest.approx(-0.02) and r[2] == pytest.approx(0.02)
 
 
-@pytest.mark.skipif(not __import__("flight_state_estimator.models._jit", fromlist=["x"]).HAVE_NUMBA,
-                    reason="numba not installed")
+@pytest.mark.skipif(
+    not __import__("flight_state_estimator.models._jit", fromlist=["x"]).HAVE_NUMBA,
+    reason="numba not installed",
+)
 @pytest.mark.parametrize("seed", range(5))
 def test_compiled_propagate_equals_numpy(seed):
     rng = np.random.default_rng(300 + seed)

@@ -162,7 +162,7 @@ def test_instrument_errors_names_and_values():
     keys = [kv.key for kv in m.status[0].values]
     want = list(ERROR_NAMES) + [f"sigma_{n}" for n in ERROR_NAMES]
     assert keys[: len(want)] == want
-    assert keys[len(want):] == list(STATE_NAMES) + [f"sigma_{n}" for n in STATE_NAMES]
+    assert keys[len(want) :] == list(STATE_NAMES) + [f"sigma_{n}" for n in STATE_NAMES]
     vals = rosmsgs.values_from_instrument_errors(m)
     sig = est.sigma()
     for n in ERROR_NAMES + STATE_NAMES:
@@ -177,5 +177,7 @@ def test_diagnostics_msg():
     assert m.header.stamp.sec == 10 and m.header.stamp.nanosec == 250_000_000
     assert rosmsgs.level_name(m.status[0].level) == "WARN"
     assert [(kv.key, kv.value) for kv in m.status[0].values] == [
-        ("age_s", "1.5"), ("ok", "true"), ("n", "3")
+        ("age_s", "1.5"),
+        ("ok", "true"),
+        ("n", "3"),
     ]

@@ -145,9 +145,8 @@ def chol_solve(S: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 
 def _finite(*arrays: np.ndarray) -> bool:
-    """True if every element is finite (one reduction per array; NaN/inf propagate
-    through the sum; a finite sum overflowing ~1e308 also counts as non-finite)."""
-    return math.isfinite(sum(float(a.sum()) for a in arrays))
+    """True if every element of every array is finite."""
+    return all(np.isfinite(a).all() for a in arrays)
 
 
 # ----------------------------------------------------------------------------------
@@ -415,12 +414,14 @@ class Filter:
         H = np.asarray(H, dtype=float).reshape(m, self.n)
         nu = np.asarray(self.measurement.residual(y, np.asarray(y_pred, float), ch), float)
         nu = nu.reshape(-1)
-        S = add_noise(self._hpht(H), R)
+        HPHt, aux = self._innovation_cov(H)
+        S = add_noise(HPHt, R)
         s_diag = np.diagonal(S)
         if not (s_diag.min() > 0.0 and _finite(nu, S)):
             self._refuse()
             return UpdateResult(ch, nu, S, math.nan, np.zeros(m, bool), False)
         accepted = nu * nu <= (gate * gate) * s_diag
+        idx = None
         if accepted.all():
             H_a, nu_a, R_a, S_a, y_a, ch_a = H, nu, R, S, y, ch
         else:
@@ -431,7 +432,7 @@ class Filter:
             H_a, nu_a, y_a, ch_a = H[idx], nu[idx], y[idx], ch[idx]
             R_a, S_a = noise_subset(R, idx), S[np.ix_(idx, idx)]
         try:
-            nis = self._apply_update(H_a, nu_a, R_a, S_a)
+            nis = self._apply_update(H_a, nu_a, R_a, S_a, aux, idx)
         except np.linalg.LinAlgError:
             nis = None
         if nis is None:
@@ -487,14 +488,21 @@ class Filter:
     def _var(self) -> np.ndarray:
         raise NotImplementedError
 
-    def _hpht(self, H: np.ndarray) -> np.ndarray:
-        """H P H^T (a new array)."""
+    def _innovation_cov(self, H: np.ndarray) -> tuple[np.ndarray, Any]:
+        """(H P H^T as a new array, auxiliary data passed on to _apply_update)."""
         raise NotImplementedError
 
     def _apply_update(
-        self, H: np.ndarray, nu: np.ndarray, R: np.ndarray, S: np.ndarray
+        self,
+        H: np.ndarray,
+        nu: np.ndarray,
+        R: np.ndarray,
+        S: np.ndarray,
+        aux: Any,
+        idx: np.ndarray | None,
     ) -> float | None:
-        """Apply the accepted channels (R variances or matrix, S prior); NIS or None."""
+        """Apply the accepted channels (R variances or matrix, S prior; idx: the
+        accepted subset of the channels aux was computed for, None if all); NIS or None."""
         raise NotImplementedError
 
     def _time_update(
@@ -517,8 +525,9 @@ class CovarianceFilter(Filter):
     def _var(self) -> np.ndarray:
         return np.diagonal(self._P).copy()
 
-    def _hpht(self, H: np.ndarray) -> np.ndarray:
-        return H @ self._P @ H.T
+    def _innovation_cov(self, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        PHt = self._P @ H.T
+        return H @ PHt, PHt
 
     def _commit(self, z: np.ndarray, P: np.ndarray) -> bool:
         """Symmetrize, zero fixed rows, guard, and store; False if refused."""
@@ -531,12 +540,18 @@ class CovarianceFilter(Filter):
         return True
 
     def _apply_update(
-        self, H: np.ndarray, nu: np.ndarray, R: np.ndarray, S: np.ndarray
+        self,
+        H: np.ndarray,
+        nu: np.ndarray,
+        R: np.ndarray,
+        S: np.ndarray,
+        aux: np.ndarray,
+        idx: np.ndarray | None,
     ) -> float | None:
         """Eqs. 10-12: K = P H^T S^-1 (Cholesky solve), Joseph-form covariance."""
         P = self._P
         n = self.n
-        PHt = P @ H.T
+        PHt = aux if idx is None else aux[:, idx]
         B = np.empty((nu.size, n + 1))
         B[:, :n] = PHt.T
         B[:, n] = nu

@@ -51,9 +51,9 @@ class JointUDFilter(Filter):
         """Copies of (U, d)."""
         return self._U.copy(), self._d.copy()
 
-    def _hpht(self, H: np.ndarray) -> np.ndarray:
-        F = self._U.T @ H.T
-        return F.T @ (self._d[:, None] * F)
+    def _innovation_cov(self, H: np.ndarray) -> tuple[np.ndarray, None]:
+        F = self._U.T @ H.T  # H P H^T = F^T D F, P never formed
+        return F.T @ (self._d[:, None] * F), None
 
     # ------------------------------------------------------------ pending measurement
     def _clear_pending(self) -> None:
@@ -68,7 +68,13 @@ class JointUDFilter(Filter):
 
     # ------------------------------------------------------------ measurement update
     def _apply_update(
-        self, H: np.ndarray, nu: np.ndarray, R: np.ndarray, S: np.ndarray
+        self,
+        H: np.ndarray,
+        nu: np.ndarray,
+        R: np.ndarray,
+        S: np.ndarray,
+        aux: None,
+        idx: np.ndarray | None,
     ) -> float | None:
         """Bierman scalar updates of the accepted channels; returns the NIS."""
         if R.ndim == 1:

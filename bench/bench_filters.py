@@ -1,0 +1,243 @@
+"""Time predict and a 6-channel update of the filters (n = 24), against filterpy's EKF.
+
+    .venv/bin/python bench/bench_filters.py [--steps 10000] [--seed 0] [--models linear,aircraft]
+
+Models: a random linear n = 24 model (6 states + 18 parameters, 24 noise inputs,
+6 outputs of which every one carries a bias) and, if
+``flight_state_estimator.models.aircraft`` is importable, the aircraft model of
+the paper (AircraftModel + AircraftOutputs). Every step is one predict (timed)
+followed by one 6-channel update (timed), so the joint filters always have a
+pending measurement in predict (their worst case). filterpy's
+``ExtendedKalmanFilter`` does the same arithmetic on the same model: its
+``predict_x`` override takes the model's z_next, F = A and Q = Gamma diag(q)
+Gamma^T are set each step (inside the timed region), then ``predict()`` and
+``update(y, HJacobian, Hx, R, residual=...)``. Prints a markdown table (median
+and p99 in microseconds, ratio of median predict + update vs filterpy).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+
+from flight_state_estimator.filters import make_filter, ud
+
+WARMUP = 200  # steps excluded from the statistics (JIT compilation, caches)
+
+
+class LinearProcess:
+    """z_next = A z + B u with constant A, Gamma, q."""
+
+    def __init__(self, A: np.ndarray, B: np.ndarray, Gamma: np.ndarray, q: np.ndarray) -> None:
+        self.A, self.B, self.Gamma, self.q = A, B, Gamma, q
+
+    def propagate(self, z, u, dt):
+        return self.A @ z + self.B @ u, self.A, self.Gamma, self.q
+
+
+class LinearMeasurement:
+    def __init__(self, H: np.ndarray) -> None:
+        self.H = H
+
+    def predict(self, z, channels):
+        H = self.H[channels]
+        return H @ z, H
+
+    def residual(self, y, y_pred, channels):
+        return y - y_pred
+
+
+def linear_model(seed: int):
+    """Random n=24 model: (process, measurement, z0, P0, n_state, R, u_fn)."""
+    rng = np.random.default_rng(seed)
+    nx, nb, m = 6, 18, 6
+    n = nx + nb
+    Q, _ = np.linalg.qr(rng.standard_normal((nx, nx)))
+    A = np.eye(n)
+    A[:nx, :nx] = 0.99 * Q
+    A[:nx, nx:] = 0.01 * rng.standard_normal((nx, nb))
+    B = np.zeros((n, 6))
+    B[:nx] = 0.01 * rng.standard_normal((nx, 6))
+    Gamma = np.zeros((n, 24))
+    Gamma[:nx, :6] = 0.01 * rng.standard_normal((nx, 6))
+    Gamma[nx:, 6:] = np.eye(nb)
+    q = np.r_[np.full(6, 1e-2), np.full(nb, 1e-10)]
+    H = np.zeros((m, n))
+    H[:, :nx] = rng.standard_normal((m, nx))
+    H[:, n - m :] = np.eye(m)
+    R = np.full(m, 1e-2)
+    return (
+        LinearProcess(A, B, Gamma, q),
+        LinearMeasurement(H),
+        np.zeros(n),
+        np.eye(n),
+        nx,
+        R,
+        lambda k: np.sin(0.01 * k + np.arange(6)),
+    )
+
+
+def aircraft_model():
+    """The paper's aircraft model, if available (else None)."""
+    try:
+        from flight_state_estimator.models.aircraft import AircraftModel, AircraftOutputs
+    except ImportError:
+        return None
+    model = AircraftModel(
+        9.80665,
+        input_noise=np.r_[np.full(3, 0.05), np.full(3, 0.002)],
+        process_noise=np.full(6, 0.01),
+        error_random_walk=np.full(18, 1e-5),
+    )
+    z0 = np.zeros(24)
+    z0[:6] = (60.0, 0.5, 3.0, 0.05, 0.02, 1000.0)
+    P0 = np.diag(np.r_[np.full(3, 1.0), np.full(2, 0.01), 25.0, np.full(18, 1e-2)])
+    R = np.r_[4.0, 0.25, np.full(4, 1e-5)]
+
+    def u_fn(k: int) -> np.ndarray:
+        s = np.sin(0.01 * k)
+        return np.array([0.5, 0.1 * s, -9.8, 0.02 * s, 0.01, 0.01 * s])
+
+    return model, AircraftOutputs(), z0, P0, 6, R, u_fn
+
+
+class FilterpyRunner:
+    """filterpy ExtendedKalmanFilter driven with the same model arithmetic."""
+
+    def __init__(self, process, measurement, z0, P0, n_state) -> None:
+        from filterpy.kalman import ExtendedKalmanFilter
+
+        proc = process
+        meas = measurement
+        ch = np.arange(6)
+
+        class _EKF(ExtendedKalmanFilter):
+            z_next: np.ndarray
+
+            def predict_x(self, u=0):
+                self.x = self.z_next
+
+        self.f = _EKF(dim_x=z0.size, dim_z=6)
+        self.f.x = z0.copy()
+        self.f.P = P0.copy()
+        self.proc = proc
+        self.ch = ch
+        self.hjac = lambda x: meas.predict(x, ch)[1]
+        self.hx = lambda x: meas.predict(x, ch)[0]
+        self.res = lambda y, yp: meas.residual(y, yp, ch)
+        self.name = "filterpy EKF"
+
+    def predict(self, u, dt) -> bool:
+        f = self.f
+        z_next, A, Gamma, q = self.proc.propagate(f.x.copy(), u, dt)
+        f.z_next = z_next
+        f.F = A
+        f.Q = (Gamma * q) @ Gamma.T
+        f.predict()
+        return True
+
+    def update(self, y, channels, R):
+        self.f.update(y, self.hjac, self.hx, R=np.diag(R), residual=self.res)
+
+    @property
+    def z(self) -> np.ndarray:
+        return self.f.x
+
+
+def run(runner, model, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-step wall times (s) of predict and update."""
+    _, meas, _, _, _, R, u_fn = model
+    rng = np.random.default_rng(seed)
+    ch = np.arange(6)
+    sr = np.sqrt(R)
+    tp = np.empty(steps)
+    tu = np.empty(steps)
+    clock = time.perf_counter
+    dt = 0.005
+    for k in range(steps):
+        u = u_fn(k)
+        t0 = clock()
+        runner.predict(u, dt)
+        t1 = clock()
+        y = meas.predict(runner.z, ch)[0] + sr * rng.standard_normal(6)
+        t2 = clock()
+        runner.update(y, ch, R)
+        t3 = clock()
+        tp[k] = t1 - t0
+        tu[k] = t3 - t2
+    return tp[WARMUP:], tu[WARMUP:]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", type=int, default=10000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--models", default="linear,aircraft", help="comma list: linear,aircraft")
+    args = ap.parse_args(argv)
+    steps = args.steps + WARMUP
+
+    models = {}
+    for name in args.models.split(","):
+        if name == "linear":
+            models["linear n=24"] = linear_model(args.seed)
+        elif name == "aircraft":
+            m = aircraft_model()
+            if m is None:
+                print("(flight_state_estimator.models.aircraft not available; skipped)")
+            else:
+                models["aircraft n=24"] = m
+        else:
+            ap.error(f"unknown model {name!r}")
+
+    variants = [("ekf", None), ("joint", None), ("joint_ud", False)]
+    if ud.HAVE_NUMBA:
+        variants.append(("joint_ud", True))
+
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"python {platform.python_version()}, numpy {np.__version__}, numba "
+        f"{'available' if ud.HAVE_NUMBA else 'not installed'}; {args.steps} steps after "
+        f"{WARMUP} warm-up; times in microseconds (wall clock)\n"
+    )
+    print(
+        "| model | filter | predict median | predict p99 | update (6 ch) median | "
+        "update p99 | predict+update median | vs filterpy |"
+    )
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    for mname, model in models.items():
+        process, meas, z0, P0, nx, _, _ = model
+        rows = []
+        fp = FilterpyRunner(process, meas, z0, P0, nx)
+        tp, tu = run(fp, model, steps, args.seed)
+        base = float(np.median(tp + tu))
+        rows.append(("filterpy EKF", tp, tu))
+        for fname, use_numba in variants:
+            if use_numba is not None:
+                ud.USE_NUMBA = use_numba
+            f = make_filter(fname, z0, P0, process, meas, nx, gate_sigma=np.inf)
+            tp, tu = run(f, model, steps, args.seed)
+            label = fname
+            if use_numba is not None:
+                label += " (numba)" if use_numba else " (numpy)"
+            refused = f.counters["refused_nonfinite"]
+            if refused:
+                label += f" [{refused} refused]"
+            rows.append((label, tp, tu))
+        ud.USE_NUMBA = ud.HAVE_NUMBA
+        for label, tp, tu in rows:
+            us = 1e6
+            tot = float(np.median(tp + tu))
+            print(
+                f"| {mname} | {label} | {np.median(tp) * us:.1f} | "
+                f"{np.percentile(tp, 99) * us:.1f} | {np.median(tu) * us:.1f} | "
+                f"{np.percentile(tu, 99) * us:.1f} | {tot * us:.1f} | {tot / base:.2f} |"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,484 @@
+"""The replay's HTML report: instrument-error table first, then plots (PNG, matplotlib Agg).
+
+:func:`render_report` writes ``report.html`` and its PNGs into a directory
+from a :class:`~flight_state_estimator.replay.ReplayResult`. Values are shown in
+engineering units (deg, deg/s, m/s^2, %, m, m/s); the data files stay SI.
+Uses matplotlib's object API with the Agg canvas (no pyplot, no display).
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .names import AUG_INDEX, ERROR_NAMES, OUTPUT_NAMES, STATE_NAMES
+
+if TYPE_CHECKING:
+    from .replay import ReplayResult
+
+R2D = 180.0 / math.pi
+
+ENG: dict[str, tuple[float, str]] = {
+    "u": (1.0, "m/s"), "v": (1.0, "m/s"), "w": (1.0, "m/s"),
+    "theta": (R2D, "deg"), "phi": (R2D, "deg"), "h": (1.0, "m"),
+    "V": (1.0, "m/s"), "alpha": (R2D, "deg"), "beta": (R2D, "deg"),
+    **{f"bias_{k}": (1.0, "m/s²") for k in ("ax", "ay", "az")},
+    **{f"bias_{k}": (R2D, "deg/s") for k in ("p", "q", "r")},
+    **{f"scale_{k}": (100.0, "%") for k in ("ax", "ay", "az", "p", "q", "r")},
+    "bias_h": (1.0, "m"), "bias_V": (1.0, "m/s"),
+    **{f"bias_{k}": (R2D, "deg") for k in ("alpha", "beta", "theta", "phi")},
+}  # fmt: skip
+"""name -> (factor from SI, engineering unit)."""
+
+DESCRIPTION: dict[str, str] = {
+    "bias_ax": "accelerometer bias, x (forward)",
+    "bias_ay": "accelerometer bias, y (right)",
+    "bias_az": "accelerometer bias, z (down)",
+    "bias_p": "gyro bias, roll rate p",
+    "bias_q": "gyro bias, pitch rate q",
+    "bias_r": "gyro bias, yaw rate r",
+    "scale_ax": "accelerometer scale factor, x",
+    "scale_ay": "accelerometer scale factor, y",
+    "scale_az": "accelerometer scale factor, z",
+    "scale_p": "gyro scale factor, p",
+    "scale_q": "gyro scale factor, q",
+    "scale_r": "gyro scale factor, r",
+    "bias_h": "altimeter bias",
+    "bias_V": "airspeed bias",
+    "bias_alpha": "angle-of-attack vane bias",
+    "bias_beta": "sideslip vane bias",
+    "bias_theta": "pitch attitude bias",
+    "bias_phi": "roll attitude bias",
+    "u": "body velocity, forward",
+    "v": "body velocity, right",
+    "w": "body velocity, down",
+    "theta": "pitch attitude",
+    "phi": "roll attitude",
+    "h": "pressure altitude",
+}
+
+LABEL: dict[str, str] = {
+    "u": "u", "v": "v", "w": "w", "theta": "θ", "phi": "φ", "h": "h",
+    "V": "V", "alpha": "α", "beta": "β",
+    **{f"bias_{k}": f"bias {k}" for k in ("ax", "ay", "az", "p", "q", "r", "h", "V")},
+    **{f"scale_{k}": f"scale {k}" for k in ("ax", "ay", "az", "p", "q", "r")},
+    "bias_alpha": "bias α", "bias_beta": "bias β", "bias_theta": "bias θ", "bias_phi": "bias φ",
+}  # fmt: skip
+
+FLAG_SIGMA = 3.0
+DPI = 90
+
+
+def eng(name: str, value: float) -> float:
+    """SI value of ``name`` in its engineering unit."""
+    return value * ENG[name][0]
+
+
+def _fmt(x: float | None, digits: int = 4) -> str:
+    if x is None or not math.isfinite(x):
+        return "–"
+    if x == 0.0:
+        return "0"
+    return f"{x:.{digits}g}"
+
+
+def _figure(rows: int, cols: int, width: float = 14.0, row_h: float = 2.6) -> tuple[Any, Any]:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    height = row_h * rows + 0.9
+    fig = Figure(figsize=(width, height), dpi=DPI)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, cols, sharex=True, squeeze=False)
+    # fixed margins (constrained layout costs more than the drawing itself)
+    fig.subplots_adjust(left=0.06, right=0.985, bottom=0.55 / height, top=1.0 - 0.6 / height,
+                        wspace=0.25, hspace=0.42 * 2.6 / row_h)
+    return fig, axes
+
+
+def _save(fig: Any, path: Path) -> None:
+    fig.savefig(path, dpi=DPI)
+
+
+def _read_truth_series(result: ReplayResult, max_rows: int = 6000) -> dict[str, np.ndarray] | None:
+    """truth.csv beside truth.json, decimated to about max_rows rows, t as absolute stamp."""
+    truth = result.truth
+    if not truth or "_path" not in truth:
+        return None
+    path = Path(truth["_path"]).with_name("truth.csv")
+    if not path.is_file():
+        return None
+    try:
+        cols = list(truth.get("truth_csv", {}).get("columns", []))
+        rate = float(truth.get("truth_csv", {}).get("rate_hz", 0.0))
+        dur = float(truth.get("duration", 0.0))
+        stride = max(1, int(rate * dur / max_rows)) if rate > 0 and dur > 0 else 1
+        with open(path, encoding="utf-8") as fh:
+            header = fh.readline().strip().split(",")
+            lines = [ln for i, ln in enumerate(fh) if i % stride == 0]
+        data = np.loadtxt(lines, delimiter=",", ndmin=2) if lines else np.zeros((0, len(header)))
+        cols = header or cols
+        out = {c: data[:, i] for i, c in enumerate(cols)}
+        out["t"] = out["t"] + float(truth.get("t0", 0.0))
+        return out
+    except (OSError, ValueError, KeyError, IndexError):
+        return None
+
+
+def _span(*arrays: Any) -> tuple[float, float] | None:
+    vals = [np.asarray(a, float).ravel() for a in arrays if a is not None]
+    vals = [v[np.isfinite(v)] for v in vals]
+    vals = [v for v in vals if v.size]
+    if not vals:
+        return None
+    return float(min(v.min() for v in vals)), float(max(v.max() for v in vals))
+
+
+def _set_ylim(ax: Any, lines: Sequence[Any], band: Sequence[Any] = (), clamp: float = 2.0) -> None:
+    """y-limits from the lines (estimate, measurements, truth) and the band.
+
+    The band widens the limits by at most ``clamp`` times the lines' span, so a
+    large early (or unobservable) sigma does not flatten the curves.
+    """
+    d = _span(*lines)
+    if d is None:
+        return
+    lo, hi = d
+    span = hi - lo
+    if span <= 0.0:
+        span = max(abs(hi), 1.0) * 1e-3
+    b = _span(*band)
+    if b is not None:
+        lo = max(min(lo, b[0]), d[0] - clamp * span)
+        hi = min(max(hi, b[1]), d[1] + clamp * span)
+    pad = 0.06 * (hi - lo)
+    ax.set_ylim(lo - pad, hi + pad)
+
+
+def _outputs_of(z: np.ndarray) -> np.ndarray:
+    """Model outputs (h, V, alpha, beta, theta, phi) of rows of states (n, 6)."""
+    u, v, w = z[:, 0], z[:, 1], z[:, 2]
+    V = np.maximum(np.sqrt(u * u + v * v + w * w), 1e-9)
+    return np.column_stack([z[:, 5], V, np.arctan2(w, u), np.arcsin(np.clip(v / V, -1, 1)),
+                            z[:, 3], z[:, 4]])
+
+
+def render_report(out_dir: str | Path, result: ReplayResult) -> list[str]:
+    """Write report.html and its PNGs into out_dir; return the file names written."""
+    out = Path(out_dir)
+    s = result.summary
+    est = result.estimates
+    t_ref = float(s["t_start"])
+    t = est[:, 0] - t_ref
+    n = len(AUG_INDEX)
+    z = est[:, 1 : 1 + n]
+    sig = est[:, 1 + n :]
+    truth_err = (result.truth or {}).get("errors", {})
+    series = _read_truth_series(result)
+    files: list[str] = []
+
+    # --- states vs measurements
+    fig, axes = _figure(3, 3, row_h=2.8)
+    outs = _outputs_of(z[:, :6]) if len(z) else np.zeros((0, 6))
+    panels = [
+        ("u", z[:, 0], sig[:, 0], None), ("v", z[:, 1], sig[:, 1], None),
+        ("w", z[:, 2], sig[:, 2], None),
+        ("V", outs[:, 1], None, "V"), ("alpha", outs[:, 2], None, "alpha"),
+        ("beta", outs[:, 3], None, "beta"),
+        ("theta", z[:, 3], sig[:, 3], "theta"), ("phi", z[:, 4], sig[:, 4], "phi"),
+        ("h", z[:, 5], sig[:, 5], "h"),
+    ]  # fmt: skip
+    for ax, (name, val, sd, meas) in zip(axes.flat, panels, strict=True):
+        k, unit = ENG[name]
+        lines: list[Any] = [val * k]
+        band: list[Any] = []
+        if meas is not None:
+            m = result.innovations.get(meas)
+            if m is not None and len(m):
+                ax.plot(m[:, 0] - t_ref, m[:, 1] * k, ".", ms=2, color="0.6",
+                        label="measured (with its bias)")
+                lines.append(m[:, 1] * k)
+        ax.plot(t, val * k, color="C0", lw=1.2, label="estimate")
+        if sd is not None:
+            band = [(val - 3 * sd) * k, (val + 3 * sd) * k]
+            ax.fill_between(t, band[0], band[1], color="C0", alpha=0.2, lw=0, label="±3σ")
+        if series is not None and name in series:
+            ax.plot(series["t"] - t_ref, series[name] * k, "k--", lw=0.9, label="truth")
+            lines.append(series[name] * k)
+        _set_ylim(ax, lines, band)
+        ax.set_ylabel(f"{LABEL[name]} ({unit})")
+        ax.set_title(DESCRIPTION.get(name, {"V": "true airspeed", "alpha": "angle of attack",
+                                            "beta": "sideslip"}.get(name, name)), fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8, loc="best")
+    axes[1, 0].legend(fontsize=8, loc="best")
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.suptitle("Flight states: estimate vs measurements (FRD body axes)")
+    _save(fig, out / "states.png")
+    files.append("states.png")
+
+    # --- instrument errors converging, +-3 sigma
+    fig, axes = _figure(6, 3, row_h=2.3)
+    for ax, name in zip(axes.flat, ERROR_NAMES, strict=True):
+        i = AUG_INDEX[name]
+        k, unit = ENG[name]
+        ax.fill_between(t, (z[:, i] - 3 * sig[:, i]) * k, (z[:, i] + 3 * sig[:, i]) * k,
+                        color="C0", alpha=0.2, lw=0, label="±3σ")
+        ax.plot(t, z[:, i] * k, color="C0", lw=1.2, label="estimate")
+        lines = [z[:, i] * k]
+        if name in truth_err:
+            ax.axhline(truth_err[name] * k, color="k", ls="--", lw=1.0, label="truth")
+            lines.append(np.array([truth_err[name] * k]))
+        late = t >= (t[-1] * 0.5 if len(t) else 0.0)  # the band as it converges
+        band = [(z[late, i] - 3 * sig[late, i]) * k, (z[late, i] + 3 * sig[late, i]) * k]
+        _set_ylim(ax, lines, band, clamp=np.inf)
+        ax.set_ylabel(f"{LABEL[name]} ({unit})")
+        ax.set_title(DESCRIPTION[name], fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8, loc="best")
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.suptitle("Instrument errors: estimate with ±3σ band (FRD body axes)")
+    _save(fig, out / "errors.png")
+    files.append("errors.png")
+
+    # --- innovations
+    fig, axes = _figure(2, 3, row_h=3.0)
+    for ax, name in zip(axes.flat, OUTPUT_NAMES, strict=True):
+        k, unit = ENG[name]
+        m = result.innovations.get(name)
+        if m is not None and len(m):
+            tt = m[:, 0] - t_ref
+            acc = m[:, 4] > 0.5
+            ax.plot(tt[acc], m[acc, 2] * k, ".", ms=2, color="C0", label="innovation")
+            if (~acc).any():
+                ax.plot(tt[~acc], m[~acc, 2] * k, "x", ms=4, color="C3", label="rejected (gate)")
+            order = np.argsort(tt)
+            ax.plot(tt[order], 3 * m[order, 3] * k, color="C1", lw=1.0, label="±3σ (predicted)")
+            ax.plot(tt[order], -3 * m[order, 3] * k, color="C1", lw=1.0)
+            lim = np.nanpercentile(np.abs(m[:, 2] * k), 99.5) if len(m) > 10 else None
+            band = np.nanmax(3 * m[:, 3] * k) if len(m) else None
+            if lim is not None and band is not None and math.isfinite(lim):
+                top = max(lim, float(np.nanmedian(3 * m[:, 3] * k))) * 1.6
+                ax.set_ylim(-top, top)
+        ax.set_ylabel(f"{LABEL[name]} innovation ({unit})")
+        ax.set_title(f"{name} measurement innovation", fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8, loc="best")
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    fig.suptitle("Innovations (measured - predicted) with their predicted ±3σ")
+    _save(fig, out / "innovations.png")
+    files.append("innovations.png")
+
+    # --- NIS
+    from .replay import chi2_bounds
+
+    window = int(result.params.get("nis_window", 200))
+    fig, axes = _figure(1, 3, row_h=3.4)
+    for ax, kind in zip(axes.flat, ("air_data", "altitude", "attitude"), strict=True):
+        m = result.nis.get(kind)
+        if m is not None and len(m):
+            tt = m[:, 0] - t_ref
+            dof = max(1, round(float(np.median(m[:, 2]))))
+            ax.semilogy(tt, np.maximum(m[:, 1], 1e-6), ".", ms=2, color="C0", label="NIS")
+            lo, hi = chi2_bounds(dof)
+            ax.axhline(lo, color="C1", lw=1.0, label=f"χ²({dof}) 95% bounds")
+            ax.axhline(hi, color="C1", lw=1.0)
+            w = min(window, len(m))
+            if w >= 2:
+                avg = np.convolve(m[:, 1], np.ones(w) / w, mode="valid")
+                ax.semilogy(tt[w - 1 :], avg, color="C2", lw=1.5, label=f"mean of {w}")
+                alo, ahi = chi2_bounds(dof * w)
+                ax.axhline(alo / w, color="C2", ls=":", lw=1.0, label="95% bounds of the mean")
+                ax.axhline(ahi / w, color="C2", ls=":", lw=1.0)
+            ax.set_title(f"{kind}: NIS (dof {dof}, expected mean {dof})", fontsize=10)
+        else:
+            ax.set_title(f"{kind}: no updates", fontsize=10)
+        ax.set_ylabel("NIS")
+        ax.set_xlabel("time (s)")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8, loc="best")
+    fig.suptitle("Normalized innovation squared with chi-square bounds (history decimated)")
+    _save(fig, out / "nis.png")
+    files.append("nis.png")
+
+    (out / "report.html").write_text(_html(result, files), encoding="utf-8")
+    return ["report.html", *files]
+
+
+# ---------------------------------------------------------------------------
+# HTML
+# ---------------------------------------------------------------------------
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:1.5em;color:#222;
+max-width:1300px}
+h1{font-size:1.5em;margin-bottom:.2em}
+h2{font-size:1.2em;margin-top:1.6em;border-bottom:1px solid #ccc}
+table{border-collapse:collapse;margin:.5em 0;font-size:.92em}
+th,td{padding:.25em .7em;border-bottom:1px solid #e4e4e4;text-align:right}
+th{background:#f4f4f4} td.l,th.l{text-align:left}
+tr.bad td{background:#fde2e2} tr.held td{color:#888}
+.ok{color:#17702b;font-weight:600} .bad{color:#b00020;font-weight:600}
+.meta{color:#555} img{max-width:100%;border:1px solid #ddd;margin:.4em 0}
+code{background:#f4f4f4;padding:0 .2em}
+"""
+
+
+def _row(cells: Sequence[str], cls: str = "", left: int = 1) -> str:
+    tds = "".join(
+        f'<td class="l">{c}</td>' if i < left else f"<td>{c}</td>" for i, c in enumerate(cells)
+    )
+    return f'<tr class="{cls}">{tds}</tr>' if cls else f"<tr>{tds}</tr>"
+
+
+def _head(cells: Sequence[str], left: int = 1) -> str:
+    ths = "".join(
+        f'<th class="l">{c}</th>' if i < left else f"<th>{c}</th>" for i, c in enumerate(cells)
+    )
+    return f"<tr>{ths}</tr>"
+
+
+def _error_table(s: Mapping[str, Any], params: Mapping[str, Any]) -> tuple[str, str]:
+    final, sigma = s["final"], s["sigma"]
+    truth = s.get("truth")
+    es = s.get("error_sigma", {})
+    head = ["error", "description", "unit", "estimate", "σ"]
+    if truth:
+        head += ["truth", "error", "error / σ", ""]
+    rows = [_head(head, left=2)]
+    n_ok = n_bad = 0
+    for name in ERROR_NAMES:
+        k, unit = ENG[name]
+        held = not bool(params.get(f"estimate.{name}", True))
+        desc = html.escape(DESCRIPTION[name]) + (" (held)" if held else "")
+        cells = [f"<code>{name}</code>", desc, unit, _fmt(final[name] * k),
+                 _fmt(sigma[name] * k, 3)]
+        cls = "held" if held else ""
+        if truth:
+            if name in truth:
+                e = es.get(name)
+                err = (final[name] - truth[name]) * k
+                bad = e is None or abs(e) > FLAG_SIGMA
+                if not held:
+                    n_bad += bad
+                    n_ok += not bad
+                mark = '<span class="bad">&gt; 3σ</span>' if bad else '<span class="ok">ok</span>'
+                cells += [_fmt(truth[name] * k), _fmt(err, 3), _fmt(e, 2), mark]
+                if bad and not held:
+                    cls = "bad"
+            else:
+                cells += ["–", "–", "–", ""]
+        rows.append(_row(cells, cls, left=2))
+    verdict = ""
+    if truth:
+        cls = "ok" if n_bad == 0 else "bad"
+        verdict = (f'<p class="{cls}">{n_ok} of {n_ok + n_bad} estimated instrument errors within '
+                   f"{FLAG_SIGMA:g}σ of the truth.</p>")
+    return "<table>" + "".join(rows) + "</table>", verdict
+
+
+def _states_table(s: Mapping[str, Any]) -> str:
+    rows = [_head(["state", "description", "unit", "final estimate", "σ"], left=2)]
+    for name in STATE_NAMES:
+        k, unit = ENG[name]
+        rows.append(_row([f"<code>{name}</code>", DESCRIPTION[name], unit,
+                          _fmt(s["final"][name] * k, 6), _fmt(s["sigma"][name] * k, 3)], left=2))
+    return "<table>" + "".join(rows) + "</table>"
+
+
+def _inputs_table(s: Mapping[str, Any]) -> str:
+    rows = [_head(["input", "bag topic", "messages", "rejected", "reasons"], left=2)]
+    for topic, count in s["messages"].items():
+        det = s.get("rejected_detail", {}).get(topic, {})
+        reasons = ", ".join(f"{k}: {v}" for k, v in sorted(det.items())) or "–"
+        rows.append(_row([f"<code>{topic}</code>", f"<code>{s['topics'].get(topic) or '–'}</code>",
+                          str(count), str(s["rejected"].get(topic, 0)), html.escape(reasons)],
+                         left=2))
+    return "<table>" + "".join(rows) + "</table>"
+
+
+def _nis_table(s: Mapping[str, Any]) -> str:
+    rows = [_head(["measurement", "updates", "mean NIS", "mean dof", "NIS / dof (expect 1)",
+                   "outside 95% bounds (expect 5%)"])]
+    for kind, st in s["nis"].items():
+        if not st.get("updates"):
+            rows.append(_row([kind, "0", "–", "–", "–", "–"]))
+            continue
+        rows.append(_row([kind, str(st["updates"]), _fmt(st["mean"], 3), _fmt(st["dof"], 3),
+                          _fmt(st["mean_normalized"], 3), f"{100 * st['outside_95']:.1f}%"]))
+    return "<table>" + "".join(rows) + "</table>"
+
+
+def _html(result: ReplayResult, files: Sequence[str]) -> str:
+    s = result.summary
+    params = result.params
+    table, verdict = _error_table(s, params)
+    n_msgs = sum(s["messages"].values())
+    n_rej = sum(s["rejected"].values())
+    gaps = s["imu_gaps"]
+    seqn = s["sequencing"]
+    rt = s.get("realtime_factor")
+    meta = [
+        f"bag <code>{html.escape(str(result.bag))}</code>",
+        f"filter <b>{html.escape(s['filter'])}</b>",
+        f"{s['duration_s']:.1f} s of flight, {s['estimates']} estimates",
+        f"{n_msgs} messages, {n_rej} rejected",
+        f"replay {s['runtime_s']:.2f} s" + (f" ({rt:.0f}x real time)" if rt else ""),
+    ]
+    if gaps["count"]:
+        meta.append(f'<span class="bad">{gaps["count"]} IMU gaps (longest '
+                    f'{gaps["longest_s"]:.3f} s)</span>')
+    if seqn["time_jumps"]:
+        meta.append(f'<span class="bad">{seqn["time_jumps"]} time jumps</span>')
+    parts = [
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        f"<title>Replay report: {html.escape(Path(str(result.bag)).name)}</title>",
+        f"<style>{_CSS}</style></head><body>",
+        f"<h1>Instrument errors: {html.escape(Path(str(result.bag)).name)}</h1>",
+        f"<p class='meta'>{' · '.join(meta)}</p>",
+        verdict,
+        table,
+        "<p class='meta'>Final estimates at the last IMU sample. Errors in the contract's model "
+        "(FRD body axes): measured = (1 + scale) true + bias for IMU inputs, measured = true + "
+        "bias for outputs. σ is the filter's one-sigma uncertainty.</p>",
+        '<h2>Instrument errors over time</h2><img src="errors.png" alt="instrument errors">',
+        '<h2>States and measurements</h2><img src="states.png" alt="states">',
+        _states_table(s),
+        '<h2>Innovations</h2><img src="innovations.png" alt="innovations">',
+        '<h2>Consistency (NIS)</h2>',
+        _nis_table(s),
+        '<img src="nis.png" alt="NIS">',
+        "<h2>Inputs</h2>",
+        _inputs_table(s),
+    ]
+    if gaps["count"]:
+        items = "".join(f"<li>at {g['t'] - s['t_start']:.3f} s: {g['length_s']:.3f} s</li>"
+                        for g in gaps["gaps"])
+        parts.append(f"<p>IMU gaps longer than {gaps['threshold_s']:g} s (the estimate coasted "
+                     f"on the last sample):</p><ul>{items}</ul>")
+    if seqn["events"]:
+        items = "".join(f"<li>{html.escape(str(ev['message']))}</li>" for ev in seqn["events"])
+        parts.append(f"<p>Sequencing events:</p><ul>{items}</ul>")
+    nondefault = s.get("params", {})
+    if nondefault:
+        items = "".join(f"<li><code>{html.escape(k)} = {html.escape(repr(v))}</code></li>"
+                        for k, v in nondefault.items())
+        parts.append(f"<h2>Parameters (non-default)</h2><ul>{items}</ul>")
+    tm = s.get("timing", {})
+    parts.append(
+        "<p class='meta'>Timing: "
+        + ", ".join(f"{k} {v:.2f} s" for k, v in tm.items() if isinstance(v, float))
+        + ". Files: estimates.csv, summary.json"
+        + (", estimates/ (output bag)" if "bag" in s.get("outputs", {}) else "")
+        + ".</p>"
+    )
+    parts.append("</body></html>\n")
+    return "\n".join(p for p in parts if p)

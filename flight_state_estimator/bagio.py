@@ -210,7 +210,8 @@ def write_bag(
     """Write a rosbag2 folder at ``path`` (must not exist) with the given topics.
 
     Messages of all topics are written in timestamp order; on equal timestamps
-    the order of ``topics`` decides (so put the IMU first). Returns the message
+    the order of ``topics`` decides (the simulator puts the IMU last, after the
+    measurements, as the estimator orders equal stamps). Returns the message
     count per topic. Raises BagError on failure (the partial folder is left for
     the caller to remove).
     """

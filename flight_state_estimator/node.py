@@ -40,7 +40,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import Imu
 from std_srvs.srv import Trigger
 
-from . import params as P
+from . import params as P  # noqa: N812
 from . import rosmsgs
 from .convert import DEFAULT_TOPICS, imu_orientation_sample, sample_from_msg
 from .estimator import Estimate, FlightEstimator
@@ -485,6 +485,17 @@ def make_executor(kind: str, context: Any = None) -> Any:
     raise ValueError(f"unknown executor {kind!r} (expected events or single)")
 
 
+def spin(executor: Any, context: Any) -> None:
+    """Spin until the context shuts down (SIGINT/SIGTERM).
+
+    A loop of spin_once rather than executor.spin(): in rclpy 7.1 (Jazzy, PyPI
+    wheels) EventsExecutor.spin() busy-loops without running timers and does not
+    return on SIGINT, while spin_once() works with both executors.
+    """
+    while context.ok():
+        executor.spin_once(timeout_sec=0.5)
+
+
 def _own_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="estimator_node",
@@ -519,7 +530,7 @@ def main(args: list[str] | None = None) -> int:
         node = EstimatorNode()
         executor = make_executor(opts.executor)
         executor.add_node(node)
-        executor.spin()
+        spin(executor, node.context)
     except StartupError:
         rc = 1
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -90,6 +90,13 @@ def _one_line(text: object) -> str:
 # ---------------------------------------------------------------------------
 
 
+def _bag_error_text(err: Exception) -> str:
+    text = _one_line(err)
+    if text.startswith(("cannot open bag", "cannot read bag")):
+        text += " (truncated or corrupt bag?)"
+    return text
+
+
 def _norm(name: str) -> str:
     return bagio.normalize_topic(name)
 
@@ -353,33 +360,35 @@ class _BagWriter:
             raise ReplayError(f"cannot write output bag: {_one_line(err)}") from None
 
 
-def _bag_writer_process(conn: Any, path: str, params: dict[str, Any],
-                        topics: dict[str, str]) -> None:
-    """Child process: receive batches, write the bag, send ("ok", count) or ("error", text)."""
+def bag_writer_child() -> None:
+    """Entry of the output-bag writer process (stdin: pickled config, batches, None).
+
+    Answers on stdout with pickled ``("ok", count)`` or ``("error", text)``.
+    """
+    import pickle
+
+    inp, outp = sys.stdin.buffer, sys.stdout.buffer
     try:
-        writer = _BagWriter(Path(path), params, topics)
-        conn.send(("ready", 0))
+        cfg = pickle.load(inp)
+        writer = _BagWriter(Path(cfg["path"]), cfg["params"], cfg["topics"])
         while True:
-            batch = conn.recv()
+            batch = pickle.load(inp)
             if batch is None:
                 break
             writer.write(batch)
         writer.close()
-        conn.send(("ok", writer.count))
+        pickle.dump(("ok", writer.count), outp)
     except BaseException as err:  # report everything to the parent, one line
-        try:
-            conn.send(("error", _one_line(err) or type(err).__name__))
-        except Exception:
-            pass
-    finally:
-        conn.close()
+        pickle.dump(("error", _one_line(err) or type(err).__name__), outp)
+    outp.flush()
 
 
 class _BagSink:
     """Output bag: state, imu/corrected, instrument_errors every 1/rate s of stamp time.
 
     The estimates of the ticks are batched and written by a :class:`_BagWriter`,
-    in this process or (``in_child``) in a child process, so building and
+    in this process or (``in_child``) in a child process (a plain
+    ``python -c`` subprocess fed through a pipe), so that building and
     serializing the messages runs beside the estimation.
     """
 
@@ -391,20 +400,58 @@ class _BagSink:
         self.count = 0
         self.seconds = 0.0  # time spent in this process (batching, local writing, waiting)
         self._new_batch()
-        self.proc = None
+        self.proc: Any = None
         self.local: _BagWriter | None = None
         sub = {k: params[k] for k in ("world_frame", "base_frame", "imu_frame")}
         if in_child:
-            import multiprocessing as mp
-
-            ctx = mp.get_context("spawn")
-            self.conn, child = ctx.Pipe()
-            self.proc = ctx.Process(target=_bag_writer_process, name="fse-bag-writer",
-                                    args=(child, str(path), sub, dict(topics)), daemon=True)
-            self.proc.start()
-            child.close()
+            self._start_child({"path": str(path), "params": sub, "topics": dict(topics)})
         else:
             self.local = _BagWriter(path, sub, topics)
+
+    def _start_child(self, cfg: dict[str, Any]) -> None:
+        import pickle
+        import subprocess
+
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parents[1])
+        env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
+        env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        self._stderr = tempfile.TemporaryFile()
+        code = "from flight_state_estimator.replay import bag_writer_child; bag_writer_child()"
+        try:
+            self.proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
+                                         stdout=subprocess.PIPE, stderr=self._stderr, env=env)
+        except OSError as err:
+            raise ReplayError(f"cannot start the output bag writer: {_one_line(err)}") from None
+        self._pickle = pickle
+        self._put(cfg)
+
+    def _put(self, obj: Any) -> None:
+        try:
+            self._pickle.dump(obj, self.proc.stdin, protocol=self._pickle.HIGHEST_PROTOCOL)
+        except (BrokenPipeError, OSError):
+            self._finish_child()  # raises with the child's message
+            raise ReplayError("output bag writer stopped early") from None
+
+    def _finish_child(self) -> None:
+        """Close the pipe, wait for the child's answer; ReplayError unless it wrote the bag."""
+        proc = self.proc
+        try:
+            proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            status, value = self._pickle.load(proc.stdout)
+        except Exception:
+            status, value = "error", None
+        proc.wait()
+        if status != "ok":
+            if value is None:
+                self._stderr.seek(0)
+                tail = _one_line(self._stderr.read()[-300:].decode("utf-8", "replace"))
+                value = f"writer process failed (exit code {proc.returncode})"
+                value += f": {tail}" if tail else ""
+            raise ReplayError(f"output bag: {value}")
 
     def _new_batch(self) -> None:
         n = BAG_BATCH
@@ -442,23 +489,9 @@ class _BagSink:
         if self.local is not None:
             self.local.write(batch)
         else:
-            self._check_child()
-            try:
-                self.conn.send(batch)
-            except (OSError, EOFError):
-                self._check_child(dead_ok=False)
+            self._put(batch)
         self._new_batch()
         self.seconds += time.perf_counter() - t0
-
-    def _check_child(self, dead_ok: bool = True) -> None:
-        """Raise ReplayError if the writer process reported an error or died."""
-        assert self.proc is not None
-        while self.conn.poll():
-            status, value = self.conn.recv()
-            if status == "error":
-                raise ReplayError(f"output bag: {value}")
-        if not dead_ok or not self.proc.is_alive():
-            raise ReplayError(f"output bag writer process died (exit code {self.proc.exitcode})")
 
     def close(self) -> None:
         self._send()
@@ -466,32 +499,15 @@ class _BagSink:
         if self.local is not None:
             self.local.close()
         else:
-            assert self.proc is not None
-            try:
-                self.conn.send(None)
-            except (OSError, EOFError):
-                pass
-            result = None
-            while result is None:
-                if self.conn.poll(0.5):
-                    try:
-                        status, value = self.conn.recv()
-                    except EOFError:
-                        status, value = "error", "writer process ended without a result"
-                    if status in ("ok", "error"):
-                        result = (status, value)
-                elif not self.proc.is_alive():
-                    result = ("error", f"writer process died (exit code {self.proc.exitcode})")
-            self.proc.join(10)
-            if result[0] == "error":
-                raise ReplayError(f"output bag: {result[1]}")
+            self._put(None)
+            self._finish_child()
         self.seconds += time.perf_counter() - t0
 
     def abort(self) -> None:
         """Stop the writer process (after an error elsewhere)."""
-        if self.proc is not None and self.proc.is_alive():
-            self.proc.terminate()
-            self.proc.join(5)
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
 
 
 INNOV_COLS = ("t", "y", "innovation", "sigma", "accepted")
@@ -790,7 +806,7 @@ def replay_bag(
     try:
         info = bagio.bag_info(bag)
     except bagio.BagError as err:
-        raise ReplayError(str(err)) from None
+        raise ReplayError(_bag_error_text(err)) from None
     use_att = bool(p["use_imu_orientation"])
     topics = plan_topics(info, kind_topics, use_att)
     kind_of = {name: kind for kind, name in topics.items()}
@@ -908,7 +924,7 @@ def _feed(bag: Path, p: Mapping[str, Any], est: FlightEstimator, rec: _Recorder,
             if not n & 1023:
                 bar.update(n, (rec.last_t - rec.first_t) if rec.first_t is not None else 0.0)
     except bagio.BagError as err:
-        raise ReplayError(str(err)) from None
+        raise ReplayError(_bag_error_text(err)) from None
     finally:
         bar.close()
         it.close()

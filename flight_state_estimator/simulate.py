@@ -2,7 +2,7 @@
 
 The true flight integrates the paper's kinematics (eq. 19, ``models.aircraft.
 state_derivative``) plus the heading, psi_dot = (q sin phi + r cos phi) / cos theta,
-with RK4 at a fine internal step (default 1 kHz). The true inputs (FRD specific
+with RK4 at a fine internal step (default 400 Hz). The true inputs (FRD specific
 force and body rates) come from a simple "autopilot" closed on the state, which
 flies a smooth maneuver program (trim, elevator 3-2-1-1, aileron and rudder
 doublets, banked turns both ways, pull-up / push-over, speed change):
@@ -506,12 +506,12 @@ class SimConfig:
 
     def validate(self) -> None:
         """Raise SimError on an impossible configuration."""
-        if not (math.isfinite(self.duration) and 0.0 < self.duration <= 36000.0):
-            raise SimError(f"duration must be in (0, 36000] s, got {self.duration}")
+        if not (math.isfinite(self.duration) and 0.0 < self.duration <= 3600.0):
+            raise SimError(f"duration must be in (0, 3600] s, got {self.duration}")
         for kind in bagio.INPUT_TOPICS:
             r = self.rates.get(kind)
-            if r is None or not (math.isfinite(r) and 0.0 < r <= 10000.0):
-                raise SimError(f"{kind} rate must be in (0, 10000] Hz, got {r}")
+            if r is None or not (math.isfinite(r) and 0.0 < r <= 2000.0):
+                raise SimError(f"{kind} rate must be in (0, 2000] Hz, got {r}")
         if not (0.0 <= self.outlier_rate <= 1.0):
             raise SimError(f"outlier rate must be in [0, 1], got {self.outlier_rate}")
         if not (math.isfinite(self.t0) and 0.0 <= self.t0 < 2**31 - 1 - self.duration):
@@ -526,8 +526,8 @@ class SimConfig:
         for kind, a, b in self.dropouts:
             if kind not in bagio.INPUT_TOPICS or not (a < b):
                 raise SimError(f"bad dropout {kind}:{a}:{b} (need a known topic and T0 < T1)")
-        if self.internal_rate < self.rates["imu"]:
-            raise SimError("internal rate must be at least the IMU rate")
+        if not (math.isfinite(self.internal_rate) and 0.0 < self.internal_rate <= 20000.0):
+            raise SimError(f"internal rate must be in (0, 20000] Hz, got {self.internal_rate}")
 
 
 def _period_ns(rate: float) -> float:
@@ -767,10 +767,15 @@ def message_values(result: SimResult) -> dict[str, np.ndarray]:
 
 
 def serialize_messages(result: SimResult) -> list[bagio.TopicData]:
-    """CDR messages of the four input topics (IMU first)."""
+    """CDR messages of the four input topics.
+
+    Topic order (= bag order on equal stamps) is that of estimator.KIND_ORDER:
+    air_data, altitude, attitude, then the IMU, so that playing the bag in order
+    feeds the estimator in its processing order.
+    """
     vals = message_values(result)
     topics = []
-    for kind in ("imu", "air_data", "altitude", "attitude"):
+    for kind in ("air_data", "altitude", "attitude", "imu"):
         st = result.samples[kind]["stamp_ns"]
         data = bagio.encode_stamped_batch(st, bagio.FRAME_IDS[kind], vals[kind]) if st.size else []
         topics.append(bagio.TopicData(bagio.BAG_TOPICS[kind], bagio.INPUT_TYPES[kind], st, data))
@@ -853,7 +858,7 @@ def truth_dict(result: SimResult, counts: dict[str, int]) -> dict[str, Any]:
 
 def truth_csv_text(result: SimResult) -> str:
     """truth.csv: header row, one row per IMU sample (columns TRUTH_COLUMNS)."""
-    cols = np.column_stack([result.t_imu, result.state, result.air, result.inputs])
+    cols = np.column_stack([result.t_imu, result.state, result.air, result.inputs]) + 0.0  # no -0
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(TRUTH_COLUMNS)
@@ -896,8 +901,9 @@ def write_simulation(
             raise SimError(f"{out} exists (use --force to replace it)")
         if not _removable(out):
             raise SimError(f"{out} exists and is not a bag folder; not replacing it")
-    if not out.parent.exists():
-        raise SimError(f"parent directory of {out} does not exist")
+    if out.parent.exists() and not out.parent.is_dir():
+        raise SimError(f"parent of {out} is not a directory")
+    out.parent.mkdir(parents=True, exist_ok=True)
     topics = serialize_messages(result)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:

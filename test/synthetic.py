@@ -34,7 +34,7 @@ def flight(duration: float = 20.0, seed: int = 0, t0: float = 1000.0) -> tuple[l
     x = np.array([60 * math.cos(th), 0, 60 * math.sin(th), th, 0, 1000.0])
     dt = 0.005
     out: list[Sample] = []
-    for i in range(int(round(duration / dt))):
+    for i in range(round(duration / dt)):
         t = i * dt
         p, q, r = 0.3 * math.sin(0.5 * t), 0.05 * math.sin(1.3 * t), 0.1 * math.sin(0.4 * t)
         u, v, w, th_, ph, _ = x

@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 from synthetic import flight
 
-from flight_state_estimator import params as P
+from flight_state_estimator import params
 from flight_state_estimator.estimator import FlightEstimator
 from flight_state_estimator.names import AUG_INDEX, ERROR_NAMES
 from flight_state_estimator.sequencer import Sample, Sequencer
 
 
 def _run(samples, **overrides):
-    prm = P.defaults()
+    prm = params.defaults()
     prm.update(overrides)
     est = FlightEstimator(prm)
     rows = []
@@ -41,10 +41,10 @@ def test_errors_recovered_within_sigma(short_flight, filt):
         err = e.z[i] - truth["errors"][name]
         assert abs(err) < 4 * sig[i], (filt, name, e.z[i], sig[i])
         # and the estimate is informative (sigma well below the prior)
-        assert sig[i] < 0.5 * P.defaults()["prior_sigma." + name]
+        assert sig[i] < 0.5 * params.defaults()["prior_sigma." + name]
     # altitude bias is not identifiable without a known initial altitude: sigma stays at prior
     i = AUG_INDEX["bias_h"]
-    assert sig[i] > 0.9 * P.defaults()["prior_sigma.bias_h"]
+    assert sig[i] > 0.9 * params.defaults()["prior_sigma.bias_h"]
     assert len(rows) == sum(1 for s in samples if s.kind == "imu")  # measurements come first
 
 
@@ -111,7 +111,7 @@ def test_nan_channel_means_not_measured(short_flight):
     assert est.counters.updates["air_data"] > 0
     # alpha bias unobservable without alpha: stays at its prior sigma
     i = AUG_INDEX["bias_alpha"]
-    assert est.filter.sigma()[i] == pytest.approx(P.defaults()["prior_sigma.bias_alpha"], rel=0.01)
+    assert est.filter.sigma()[i] == pytest.approx(params.defaults()["prior_sigma.bias_alpha"], rel=0.01)
 
 
 def test_duplicates_counted(short_flight):
@@ -128,7 +128,7 @@ def test_time_jump_backwards(short_flight, policy):
     samples, _ = short_flight
     first = samples[:1000]
     events = []
-    prm = P.defaults()
+    prm = params.defaults()
     prm["time_jump_policy"] = policy
     est = FlightEstimator(prm)
     seq = Sequencer(est, prm["reorder_window"], on_event=lambda k, m: events.append((k, m)))
@@ -163,7 +163,7 @@ def test_fixed_error_held_and_live_toggle(short_flight):
     i = AUG_INDEX["bias_q"]
     assert est.filter.z[i] == 0.001 and est.filter.sigma()[i] == 0.0
     est.set_param("estimate.bias_q", True)
-    assert est.filter.sigma()[i] == pytest.approx(P.defaults()["prior_sigma.bias_q"])
+    assert est.filter.sigma()[i] == pytest.approx(params.defaults()["prior_sigma.bias_q"])
     for s in samples[1500:3000]:
         seq.push(s)
     assert est.filter.z[i] != 0.001

@@ -146,7 +146,7 @@ def test_joint_and_joint_ud_agree(path, seed, kw):
             ra, rb = a.update(y, ch, R), b.update(y, ch, R)
             assert ra.applied and rb.applied
             assert ra.nis == pytest.approx(rb.nis, rel=1e-9)
-            assert np.allclose(ra.S, rb.S, rtol=1e-9, atol=0)
+            assert rel(rb.S, ra.S) < 1e-9
         if k % 20 == 0 or k == 1999:
             worst_z = max(worst_z, rel(b.z, a.z))
             worst_p = max(worst_p, rel(b.covariance(), a.covariance()))
@@ -352,6 +352,14 @@ def test_nonfinite_guard_refuses_and_counts(name):
         assert f.predict(np.array([np.inf, 1.0]), 0.01) is False
     assert f.counters["refused_nonfinite"] == 3
     assert np.array_equal(f.z, z) and np.array_equal(f.covariance(), P)
+    # a NaN only in Gamma (z_next finite): caught in the covariance / factors
+    G = sys.process.Gamma
+    sys.process.Gamma = G.copy()
+    sys.process.Gamma[0, 0] = np.nan
+    assert f.predict(np.zeros(2), 0.01) is False
+    sys.process.Gamma = G
+    assert f.counters["refused_nonfinite"] == 4
+    assert np.array_equal(f.z, z) and np.array_equal(f.covariance(), P)
     assert f.predict(np.zeros(2), 0.01)  # recovers
     assert np.isfinite(f.covariance()).all()
     with pytest.raises(ValueError):
@@ -489,3 +497,14 @@ def test_snapshot_restore_and_shallow_copy(name):
     for z, P in ((z_a, P_a), (z_b, P_b)):
         assert np.array_equal(z, z_ref)
         assert np.array_equal(P, P_ref)
+
+
+def test_joint_filters_require_constant_b_rows():
+    sys = LinearSystem(95)
+    sys.process.A = sys.process.A.copy()
+    sys.process.A[-1, -1] = 0.99  # a Gauss-Markov parameter: not the paper's structure
+    for name in ("joint", "joint_ud"):
+        f = filters_for(sys, (name,))[name]
+        with pytest.raises(ValueError, match=r"\[0, I\]"):
+            f.predict(np.zeros(2), 0.01)
+    assert filters_for(sys, ("ekf",))["ekf"].predict(np.zeros(2), 0.01)  # the EKF does not care

@@ -183,6 +183,9 @@ def test_short_bag_counts_stamps_and_frames(noiseless_bag: tuple[Path, sim.SimRe
         kind = bagio.topic_kind(topic)
         k = np.arange(expected[topic], dtype=np.int64)
         assert np.array_equal(np.array(stamps), t0_ns + k * PERIOD_NS[kind]), topic
+    # Bag order on equal stamps = the estimator's processing order: measurements, then IMU.
+    first = [t for t, _, s, _ in bagio.iter_messages(bag, raw=True) if s == t0_ns]
+    assert first == ["/air_data", "/altitude", "/attitude", "/imu/data"]
     info = bagio.bag_info(bag)
     assert info["storage"] == "sqlite3"
     assert info["first_ns"] == t0_ns
@@ -553,9 +556,13 @@ def test_bad_options(capsys: pytest.CaptureFixture) -> None:
             run_cli(["--out", "x", *argv])
         assert e.value.code == 2
     assert "Traceback" not in capsys.readouterr().err
-    cfg = sim.SimConfig(internal_rate=100.0)
     with pytest.raises(sim.SimError, match="internal rate"):
-        cfg.validate()
+        sim.SimConfig(internal_rate=-1.0).validate()
+    with pytest.raises(sim.SimError, match="duration"):
+        sim.SimConfig(duration=1e6).validate()
+    # An internal rate below the IMU rate means one RK4 step per IMU sample.
+    res = sim.simulate_flight(sim.SimConfig(duration=1.0, internal_rate=50.0))
+    assert res.samples["imu"]["stamp_ns"].size == 200
 
 
 def test_json_is_plain() -> None:

@@ -93,7 +93,7 @@ class JointUDFilter(Filter):
         if not (d.min() >= 0.0 and _finite(U, d, z) and np.isfinite(nis)):
             return None
         self._U, self._d, self._z = U, d, z
-        return nis
+        return float(nis)
 
     # ------------------------------------------------------------ time update
     def _time_update(
@@ -132,10 +132,9 @@ class JointUDFilter(Filter):
         else:
             Y = np.concatenate((A @ U, Gamma), axis=1)
             w = np.concatenate((d, q))
-        if not _finite(Y, z_new):
-            return False
+        # A NaN/inf anywhere in Y or w reaches d (a non-finite pivot is kept) or U.
         U_new, d_new = ud._thornton_inplace(Y, w)
-        if not _finite(U_new, d_new):
+        if not _finite(d_new, U_new, z_new):
             return False
         self._U, self._d, self._z = U_new, d_new, z_new
         self._pending.clear()

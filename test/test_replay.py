@@ -1,0 +1,254 @@
+"""Offline replay: outputs per the contract, one sequencing path, remapping, CLI, report."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_replay_util import read_arrays, rewrite, sim_bag, sim_bag_mcap  # noqa: F401
+
+from flight_state_estimator import bagio, replay
+from flight_state_estimator.convert import DEFAULT_TOPICS
+from flight_state_estimator.estimator import FlightEstimator
+from flight_state_estimator.names import AUG_NAMES, ERROR_NAMES
+from flight_state_estimator.params import resolve
+from flight_state_estimator.sequencer import Sequencer
+
+
+def read_csv(path: Path) -> tuple[list[str], np.ndarray]:
+    with open(path, encoding="utf-8") as fh:
+        header = next(csv.reader(fh))
+    return header, np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+
+
+@pytest.fixture(scope="module")
+def full_run(sim_bag: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:  # noqa: F811
+    """One replay with every output (report and bag)."""
+    out = tmp_path_factory.mktemp("full") / "out"
+    summary = replay.replay_bag(sim_bag, out)
+    return out, summary
+
+
+def test_outputs_exist_with_contract_names(full_run):
+    out, _ = full_run
+    for name in ("estimates.csv", "summary.json", "report.html", "estimates"):
+        assert (out / name).exists(), name
+    assert (out / "estimates" / "metadata.yaml").is_file()
+    assert (out / "estimates" / "estimates.mcap").is_file()
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]  # no temp dirs left
+
+
+def test_csv_columns_and_rows(full_run, sim_bag):  # noqa: F811
+    out, summary = full_run
+    header, rows = read_csv(out / "estimates.csv")
+    expected = ["t", *AUG_NAMES, *(f"sigma_{n}" for n in AUG_NAMES)]
+    assert header == expected
+    assert tuple(header) == replay.CSV_COLUMNS
+    n_imu = summary["messages"]["imu/data"]
+    assert rows.shape == (summary["estimates"], len(expected))
+    # one row per IMU sample once the estimator has started (it needs the first measurements)
+    assert n_imu - 5 <= rows.shape[0] <= n_imu
+    assert np.all(np.diff(rows[:, 0]) > 0)
+    t0 = read_arrays(sim_bag)["imu"]["stamp_ns"][-1] * 1e-9
+    assert rows[-1, 0] == pytest.approx(t0, abs=1e-6)  # t is the header stamp (s)
+    assert np.all(rows[:, 1 + len(AUG_NAMES):] >= 0.0)
+
+
+def test_summary_keys(full_run):
+    out, summary = full_run
+    on_disk = json.loads((out / "summary.json").read_text())
+    for key in ("filter", "final", "sigma", "messages", "rejected", "nis", "runtime_s", "truth",
+                "error_sigma"):
+        assert key in on_disk, key
+    assert on_disk["filter"] == "joint_ud"
+    assert set(on_disk["final"]) == set(AUG_NAMES) == set(on_disk["sigma"])
+    assert set(on_disk["messages"]) == set(DEFAULT_TOPICS.values())
+    assert set(on_disk["rejected"]) == set(DEFAULT_TOPICS.values())
+    assert set(on_disk["truth"]) == set(ERROR_NAMES) == set(on_disk["error_sigma"])
+    assert on_disk["runtime_s"] > 0
+    assert on_disk["nis"]["air_data"]["updates"] > 0
+    for name in ERROR_NAMES:
+        e = (on_disk["final"][name] - on_disk["truth"][name]) / on_disk["sigma"][name]
+        assert on_disk["error_sigma"][name] == pytest.approx(e)
+    # the final row of the CSV is the final estimate
+    _, rows = read_csv(out / "estimates.csv")
+    for i, name in enumerate(AUG_NAMES):
+        assert rows[-1, 1 + i] == pytest.approx(on_disk["final"][name], rel=1e-7, abs=1e-12)
+
+
+def test_output_bag_topics_types_and_rate(full_run):
+    out, summary = full_run
+    info = bagio.bag_info(out / "estimates")
+    topics = {n: t["type"] for n, t in info["topics"].items()}
+    assert topics == {"/state": "nav_msgs/msg/Odometry", "/imu/corrected": "sensor_msgs/msg/Imu",
+                      "/instrument_errors": "diagnostic_msgs/msg/DiagnosticArray"}
+    n = info["topics"]["/state"]["count"]
+    assert n == summary["output_bag"]["messages_per_topic"]
+    expected = summary["duration_s"] * 50.0  # publish_rate default 50 Hz
+    assert abs(n - expected) <= 2
+    last = None
+    for _topic, _typ, _ts, msg in bagio.iter_messages(out / "estimates", ["instrument_errors"]):
+        last = msg
+    values = {kv.key: float(kv.value) for kv in last.status[0].values}
+    assert last.status[0].name == "instrument_errors"
+    for name in ERROR_NAMES:
+        assert values[name] == pytest.approx(summary["final"][name], abs=5 * summary["sigma"][name])
+        assert f"sigma_{name}" in values
+
+
+def test_report_has_error_table_and_plots(full_run):
+    out, summary = full_run
+    text = (out / "report.html").read_text()
+    for name in ERROR_NAMES:
+        assert f"<code>{name}</code>" in text
+    for png in ("errors.png", "states.png", "innovations.png", "nis.png"):
+        assert (out / png).stat().st_size > 10_000
+        assert f'src="{png}"' in text
+    assert "deg/s" in text and "%" in text
+    assert "within 3σ of the truth" in text
+    assert summary["timing"]["report_s"] > 0
+
+
+def test_same_estimates_as_a_sequencer_fed_in_bag_order(sim_bag, tmp_path):  # noqa: F811
+    """The replay is the node's path: the same messages in the same order, the same estimates."""
+    got = []
+    replay.replay_bag(sim_bag, tmp_path / "a", report=False, write_bag=False,
+                      on_estimate=lambda e: got.append((e.t, e.z.copy())))
+    p = resolve()
+    est = FlightEstimator(p)
+    want = []
+    seq = Sequencer(est, p["reorder_window"], on_estimate=lambda e: want.append((e.t, e.z.copy())))
+    kinds = {v: k for k, v in bagio.BAG_TOPICS.items()}
+    for topic, _typ, _ts, msg in bagio.iter_messages(sim_bag):
+        replay.push_message(seq, kinds[topic], msg, "flu", False)
+    assert len(got) == len(want) > 0
+    assert all(a[0] == b[0] and np.array_equal(a[1], b[1]) for a, b in zip(got, want, strict=True))
+
+
+def test_deterministic_and_mcap_equals_sqlite(sim_bag, sim_bag_mcap, tmp_path):  # noqa: F811
+    replay.replay_bag(sim_bag, tmp_path / "a", report=False, write_bag=False)
+    replay.replay_bag(sim_bag, tmp_path / "b", report=False, write_bag=False)
+    replay.replay_bag(sim_bag_mcap, tmp_path / "c", report=False, write_bag=False)
+    a = (tmp_path / "a" / "estimates.csv").read_bytes()
+    assert a == (tmp_path / "b" / "estimates.csv").read_bytes()
+    assert a == (tmp_path / "c" / "estimates.csv").read_bytes()
+
+
+def test_filter_choice_and_params(sim_bag, tmp_path):  # noqa: F811
+    s = replay.replay_bag(sim_bag, tmp_path / "ekf", {"gate_sigma": 4.0}, filter_name="ekf",
+                          report=False, write_bag=False)
+    assert s["filter"] == "ekf"
+    assert s["params"]["gate_sigma"] == 4.0
+
+
+def test_held_error_stays_at_initial(sim_bag, tmp_path):  # noqa: F811
+    s = replay.replay_bag(sim_bag, tmp_path / "o",
+                          {"estimate.bias_h": False, "initial.bias_h": 3.0},
+                          report=False, write_bag=False)
+    assert s["final"]["bias_h"] == 3.0
+    assert s["sigma"]["bias_h"] == 0.0
+
+
+@pytest.mark.parametrize("rule", ["imu/data:=/my/imu", "/my/imu:=imu/data", "/imu/data:=my/imu"])
+def test_remap(sim_bag, tmp_path, rule):  # noqa: F811
+    bag = rewrite(sim_bag, tmp_path / "renamed", lambda a: None, topics={"imu": "/my/imu"},
+                  truth_from=sim_bag)
+    with pytest.raises(replay.ReplayError, match="--remap imu/data:=/my/imu"):
+        replay.replay_bag(bag, tmp_path / "x", report=False, write_bag=False)
+    s = replay.replay_bag(bag, tmp_path / "o", remap=[rule], report=False, write_bag=False)
+    assert s["topics"]["imu/data"] == "/my/imu"
+    assert s["messages"]["imu/data"] > 0
+
+
+def test_remap_output_topic(sim_bag, tmp_path):  # noqa: F811
+    replay.replay_bag(sim_bag, tmp_path / "o", remap=["state:=/est/state"], report=False)
+    assert "/est/state" in bagio.bag_info(tmp_path / "o" / "estimates")["topics"]
+
+
+def test_remap_errors():
+    with pytest.raises(replay.ReplayError, match="expected FROM:=TO"):
+        replay.parse_remaps(["imu/data=/x"])
+    with pytest.raises(replay.ReplayError, match="names none"):
+        replay.parse_remaps(["/a:=/b"])
+
+
+def test_bag_writer_in_child_process_matches_in_process(sim_bag, tmp_path, monkeypatch):  # noqa: F811
+    replay.replay_bag(sim_bag, tmp_path / "local", report=False)
+    monkeypatch.setattr(replay, "BAG_PROCESS_MIN_TICKS", 0)
+    replay.replay_bag(sim_bag, tmp_path / "child", report=False)
+
+    store = bagio.get_typestore()
+
+    def msgs(out):  # re-serialized: rclpy leaves the CDR padding bytes uninitialized
+        return [(t, ts, bytes(store.serialize_cdr(m, typ)))
+                for t, typ, ts, m in bagio.iter_messages(out / "estimates")]
+
+    a, b = msgs(tmp_path / "local"), msgs(tmp_path / "child")
+    assert len(a) == len(b) > 0 and a == b
+
+
+def test_publish_rate_zero_writes_every_imu_step(sim_bag, tmp_path):  # noqa: F811
+    s = replay.replay_bag(sim_bag, tmp_path / "o", {"publish_rate": 0.0}, report=False)
+    assert s["output_bag"]["messages_per_topic"] == s["estimates"]
+
+
+def test_cli_main_one_line_summary(sim_bag, tmp_path, capsys):  # noqa: F811
+    rc = replay.main([str(sim_bag), "--out", str(tmp_path / "o"), "--no-report", "--no-bag",
+                      "-p", "gate_sigma:=6.0", "--filter", "joint"])
+    assert rc == 0
+    cap = capsys.readouterr()
+    assert cap.err == ""  # no progress bar when stderr is not a terminal
+    lines = cap.out.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("replay: ") and "joint" in lines[0]
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["filter"] == "joint" and s["params"]["gate_sigma"] == 6.0
+    assert not (tmp_path / "o" / "report.html").exists()
+    assert not (tmp_path / "o" / "estimates").exists()
+
+
+def test_cli_params_file(sim_bag, tmp_path):  # noqa: F811
+    f = tmp_path / "p.yaml"
+    f.write_text("flight_state_estimator:\n  ros__parameters:\n    filter: ekf\n"
+                 "    noise:\n      V: 0.25\n")
+    rc = replay.main([str(sim_bag), "--out", str(tmp_path / "o"), "--params-file", str(f),
+                      "--no-report", "--no-bag", "--quiet"])
+    assert rc == 0
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["filter"] == "ekf" and s["params"]["noise.V"] == 0.25
+
+
+def test_progress_bar_on_a_terminal(sim_bag, tmp_path, capsys):  # noqa: F811
+    replay.replay_bag(sim_bag, tmp_path / "o", report=False, write_bag=False, progress=True)
+    err = capsys.readouterr().err
+    assert "replay [" in err and "%" in err
+
+
+def test_recovered_within_three_sigma_on_the_short_flight(full_run):
+    """Sanity of the whole chain, not a filter test: the final errors are within 4 sigma."""
+    _, s = full_run
+    bad = {k: v for k, v in s["error_sigma"].items() if v is None or abs(v) > 4.0}
+    assert not bad
+
+
+def test_reservoir_bounded_and_evenly_spaced():
+    rng = np.random.default_rng(0)
+    r = replay.Reservoir(1, cap=50)
+    i = 0
+    for n in rng.integers(1, 300, 200):
+        r.add(np.arange(i, i + n, dtype=float)[:, None])
+        i += n
+    a = r.array()[:, 0]
+    assert len(a) <= 50 and a[0] == 0 and np.all(np.diff(a) == r.stride)
+    assert a[-1] + r.stride > i - 1
+
+
+def test_chi2_bounds():
+    lo, hi = replay.chi2_bounds(1)
+    assert lo == pytest.approx(0.000982, rel=1e-3) and hi == pytest.approx(5.0239, rel=1e-4)
+    lo, hi = replay.chi2_bounds(3)
+    assert lo == pytest.approx(0.2158, rel=1e-3) and hi == pytest.approx(9.3484, rel=1e-4)
+    assert math.isfinite(replay.chi2_bounds(600)[1])

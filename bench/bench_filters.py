@@ -11,8 +11,10 @@ pending measurement in predict (their worst case). filterpy's
 ``ExtendedKalmanFilter`` does the same arithmetic on the same model: its
 ``predict_x`` override takes the model's z_next, F = A and Q = Gamma diag(q)
 Gamma^T are set each step (inside the timed region), then ``predict()`` and
-``update(y, HJacobian, Hx, R, residual=...)``. Prints a markdown table (median
-and p99 in microseconds, ratio of median predict + update vs filterpy).
+``update(y, HJacobian, Hx, R, residual=...)``. All filters are run interleaved,
+step by step (same inputs, same noise), so they see the same machine load.
+Prints a markdown table (median and p99 in microseconds, ratio of median
+predict + update vs filterpy).
 """
 
 from __future__ import annotations
@@ -148,28 +150,57 @@ class FilterpyRunner:
         return self.f.x
 
 
-def run(runner, model, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per-step wall times (s) of predict and update."""
+class _UDPath:
+    """Runs a filter with ud.USE_NUMBA set to a given value (restored afterwards)."""
+
+    def __init__(self, f, use_numba: bool) -> None:
+        self.f = f
+        self.use_numba = use_numba
+
+    def _with(self, fn, *args):
+        old = ud.USE_NUMBA
+        ud.USE_NUMBA = self.use_numba
+        try:
+            return fn(*args)
+        finally:
+            ud.USE_NUMBA = old
+
+    def predict(self, u, dt):
+        return self._with(self.f.predict, u, dt)
+
+    def update(self, y, channels, R):
+        return self._with(self.f.update, y, channels, R)
+
+    @property
+    def z(self):
+        return self.f.z
+
+
+def run_interleaved(runners: list, model, steps: int, seed: int, clock=time.perf_counter):
+    """Per-step times (s) of predict and update for each runner, interleaved step by
+    step so that all runners see the same machine load; each runner gets the same
+    input and noise sequence."""
     _, meas, _, _, _, R, u_fn = model
-    rng = np.random.default_rng(seed)
+    rngs = [np.random.default_rng(seed) for _ in runners]
     ch = np.arange(6)
     sr = np.sqrt(R)
-    tp = np.empty(steps)
-    tu = np.empty(steps)
-    clock = time.perf_counter
+    k_r = len(runners)
+    tp = np.empty((k_r, steps))
+    tu = np.empty((k_r, steps))
     dt = 0.005
     for k in range(steps):
         u = u_fn(k)
-        t0 = clock()
-        runner.predict(u, dt)
-        t1 = clock()
-        y = meas.predict(runner.z, ch)[0] + sr * rng.standard_normal(6)
-        t2 = clock()
-        runner.update(y, ch, R)
-        t3 = clock()
-        tp[k] = t1 - t0
-        tu[k] = t3 - t2
-    return tp[WARMUP:], tu[WARMUP:]
+        for i, runner in enumerate(runners):
+            t0 = clock()
+            runner.predict(u, dt)
+            t1 = clock()
+            y = meas.predict(runner.z, ch)[0] + sr * rngs[i].standard_normal(6)
+            t2 = clock()
+            runner.update(y, ch, R)
+            t3 = clock()
+            tp[i, k] = t1 - t0
+            tu[i, k] = t3 - t2
+    return [(tp[i, WARMUP:], tu[i, WARMUP:]) for i in range(k_r)]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -177,7 +208,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=10000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--models", default="linear,aircraft", help="comma list: linear,aircraft")
+    ap.add_argument(
+        "--clock",
+        choices=("wall", "cpu"),
+        default="wall",
+        help="wall: perf_counter; cpu: this thread's CPU time (less sensitive to other load)",
+    )
     args = ap.parse_args(argv)
+    clock = time.perf_counter if args.clock == "wall" else time.thread_time
     steps = args.steps + WARMUP
 
     models = {}
@@ -201,7 +239,8 @@ def main(argv: list[str] | None = None) -> int:
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"python {platform.python_version()}, numpy {np.__version__}, numba "
         f"{'available' if ud.HAVE_NUMBA else 'not installed'}; {args.steps} steps after "
-        f"{WARMUP} warm-up; times in microseconds (wall clock)\n"
+        f"{WARMUP} warm-up; times in microseconds ({args.clock} clock); "
+        f"load average {os.getloadavg()[0]:.2f}\n"
     )
     print(
         "| model | filter | predict median | predict p99 | update (6 ch) median | "
@@ -210,26 +249,24 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---:|---:|---:|---:|---:|---:|")
     for mname, model in models.items():
         process, meas, z0, P0, nx, _, _ = model
-        rows = []
-        fp = FilterpyRunner(process, meas, z0, P0, nx)
-        tp, tu = run(fp, model, steps, args.seed)
-        base = float(np.median(tp + tu))
-        rows.append(("filterpy EKF", tp, tu))
+        runners: list = [FilterpyRunner(process, meas, z0, P0, nx)]
+        labels = ["filterpy EKF"]
         for fname, use_numba in variants:
-            if use_numba is not None:
-                ud.USE_NUMBA = use_numba
             f = make_filter(fname, z0, P0, process, meas, nx, gate_sigma=np.inf)
-            tp, tu = run(f, model, steps, args.seed)
-            label = fname
-            if use_numba is not None:
-                label += " (numba)" if use_numba else " (numpy)"
-            refused = f.counters["refused_nonfinite"]
+            if use_numba is None:
+                runners.append(f)
+                labels.append(fname)
+            else:
+                runners.append(_UDPath(f, use_numba))
+                labels.append(fname + (" (numba)" if use_numba else " (numpy)"))
+        results = run_interleaved(runners, model, steps, args.seed, clock)
+        base = float(np.median(results[0][0] + results[0][1]))
+        us = 1e6
+        for label, runner, (tp, tu) in zip(labels, runners, results, strict=True):
+            f = getattr(runner, "f", runner)
+            refused = getattr(f, "counters", {}).get("refused_nonfinite", 0)
             if refused:
                 label += f" [{refused} refused]"
-            rows.append((label, tp, tu))
-        ud.USE_NUMBA = ud.HAVE_NUMBA
-        for label, tp, tu in rows:
-            us = 1e6
             tot = float(np.median(tp + tu))
             print(
                 f"| {mname} | {label} | {np.median(tp) * us:.1f} | "

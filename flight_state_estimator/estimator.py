@@ -38,6 +38,11 @@ CH_H, CH_V, CH_ALPHA, CH_BETA, CH_THETA, CH_PHI = (OUTPUT_INDEX[k] for k in OUTP
 KIND_ORDER = {"air_data": 0, "altitude": 1, "attitude": 2, "imu": 3}
 """Order of samples with equal stamps: measurements first, in this order, then the IMU."""
 
+GAP_INPUT_SIGMA = np.array([5.0, 5.0, 5.0, 0.3, 0.3, 5.0])
+"""Over an IMU gap (> imu_gap_max) the held input is wrong by an unknown amount: the
+states' variance grows by (GAP_INPUT_SIGMA * gap)^2 (u, v, w: m/s^2; theta, phi: rad/s;
+h: m/s), so the estimate coasts without dragging the instrument errors."""
+
 MAX_QUEUED_MEASUREMENTS = 1000
 """Measurements waiting for an IMU sample beyond this many are dropped (counted)."""
 
@@ -213,15 +218,28 @@ class FlightEstimator:
             a = (tm - prev_t) / span
             return prev + a * (imu - prev)
 
-        # measurements stamped up to t, in stamp order
-        queue = sorted(self._queue, key=lambda m: (m.t, KIND_ORDER[m.kind]))
-        self._queue = [m for m in queue if m.t > t]
-        for m in (m for m in queue if m.t <= t):
-            if m.t > self.t:
-                self._propagate(self.t, m.t, input_at(0.5 * (self.t + m.t)))
-            self._apply(m)
-        if t > self.t:
-            self._propagate(self.t, t, input_at(0.5 * (self.t + t)))
+        if gap:
+            # over a gap the input is unknown: widen the state's process noise so that
+            # var grows by (GAP_INPUT_SIGMA * span)^2 and the measurements in and after
+            # the gap correct the states, not the instrument errors
+            pn = self._vec("process_noise.", STATE_NAMES)
+            self.model.set_noise(self._vec("noise.", INPUT_NAMES),
+                                 np.sqrt(pn**2 + GAP_INPUT_SIGMA**2 * span),
+                                 self._vec("random_walk.", ERROR_NAMES))
+        try:
+            # measurements stamped up to t, in stamp order
+            queue = sorted(self._queue, key=lambda m: (m.t, KIND_ORDER[m.kind]))
+            self._queue = [m for m in queue if m.t > t]
+            for m in (m for m in queue if m.t <= t):
+                if m.t > self.t:
+                    self._propagate(self.t, m.t, input_at(0.5 * (self.t + m.t)))
+                self._apply(m)
+            if t > self.t:
+                self._propagate(self.t, t, input_at(0.5 * (self.t + t)))
+        finally:
+            if gap:
+                self.model.set_noise(self._vec("noise.", INPUT_NAMES), pn,
+                                     self._vec("random_walk.", ERROR_NAMES))
         self._imu_last, self._imu_last_t = imu, t
         self.counters.imu_steps += 1
         return self.estimate()

@@ -155,6 +155,9 @@ class EstimatorNode(Node):
         self._gaps_seen = 0
         self._internal_errors = 0
         self._nis = NisState()
+        self._out_state: Odometry | None = None
+        self._out_imu: Imu | None = None
+        self._out_errors: DiagnosticArray | None = None
 
         self.pub_state = self.create_publisher(Odometry, "state", OUTPUT_QOS)
         self.pub_imu = self.create_publisher(Imu, "imu/corrected", OUTPUT_QOS)
@@ -319,11 +322,16 @@ class EstimatorNode(Node):
             self.sequencer.stats.reject("imu", "non_finite_estimate")
             return
         p = self.p
-        self.pub_state.publish(rosmsgs.state_msg(est, p["world_frame"], p["base_frame"]))
-        self.pub_imu.publish(
-            rosmsgs.imu_corrected_msg(est, self._imu_frame_id, imu_frame=p["imu_frame"])
-        )
-        self.pub_errors.publish(rosmsgs.instrument_errors_msg(est, message=str(p["filter"])))
+        # state first (lowest latency); output messages are reused (building is costly)
+        self._out_state = rosmsgs.state_msg(est, p["world_frame"], p["base_frame"],
+                                            out=self._out_state)
+        self.pub_state.publish(self._out_state)
+        self._out_imu = rosmsgs.imu_corrected_msg(est, self._imu_frame_id,
+                                                  imu_frame=p["imu_frame"], out=self._out_imu)
+        self.pub_imu.publish(self._out_imu)
+        self._out_errors = rosmsgs.instrument_errors_msg(est, message=str(p["filter"]),
+                                                         out=self._out_errors)
+        self.pub_errors.publish(self._out_errors)
         self._published += 1
 
     def _on_reset(self, request: Any, response: Any) -> Any:

@@ -366,18 +366,40 @@ def bag_writer_child() -> None:
     Answers on stdout with pickled ``("ok", count)`` or ``("error", text)``.
     """
     import pickle
+    import queue
+    import threading
 
     inp, outp = sys.stdin.buffer, sys.stdout.buffer
+    # A reader thread drains the pipe while the batches are written, so the parent
+    # never waits for a batch to be written before it can send the next one.
+    batches: queue.Queue[Any] = queue.Queue(maxsize=16)
+
+    def reader() -> None:
+        try:
+            while True:
+                item = pickle.load(inp)
+                batches.put(item)
+                if item is None:
+                    return
+        except BaseException as err:
+            batches.put(err)
+
     try:
         cfg = pickle.load(inp)
         writer = _BagWriter(Path(cfg["path"]), cfg["params"], cfg["topics"])
+        threading.Thread(target=reader, daemon=True).start()
+        busy = 0.0
         while True:
-            batch = pickle.load(inp)
+            batch = batches.get()
             if batch is None:
                 break
+            if isinstance(batch, BaseException):
+                raise batch
+            t0 = time.perf_counter()
             writer.write(batch)
+            busy += time.perf_counter() - t0
         writer.close()
-        pickle.dump(("ok", writer.count), outp)
+        pickle.dump(("ok", busy), outp)
     except BaseException as err:  # report everything to the parent, one line
         pickle.dump(("error", _one_line(err) or type(err).__name__), outp)
     outp.flush()
@@ -399,6 +421,7 @@ class _BagSink:
         self.imu_frame_id = "imu_link"
         self.count = 0
         self.seconds = 0.0  # time spent in this process (batching, local writing, waiting)
+        self.child_seconds = 0.0  # time the writer process spent building and writing
         self._new_batch()
         self.proc: Any = None
         self.local: _BagWriter | None = None
@@ -445,7 +468,9 @@ class _BagSink:
         except Exception:
             status, value = "error", None
         proc.wait()
-        if status != "ok":
+        if status == "ok":
+            self.child_seconds = float(value)
+        else:
             if value is None:
                 self._stderr.seek(0)
                 tail = _one_line(self._stderr.read()[-300:].decode("utf-8", "replace"))
@@ -828,10 +853,19 @@ def replay_bag(
             from .report import render_report
 
             t0 = time.perf_counter()
+            if progress:
+                sys.stderr.write("replay: rendering the report ...")
+                sys.stderr.flush()
             try:
                 summary["report_files"] = render_report(tmp, result)
             except Exception as err:  # a plot problem must not lose the estimates
-                raise ReplayError(f"cannot render the report: {_one_line(err)}") from err
+                for f in [*tmp.glob("*.png"), tmp / REPORT_NAME]:
+                    f.unlink(missing_ok=True)
+                summary["report_error"] = f"{type(err).__name__}: {_one_line(err)}"
+            finally:
+                if progress:
+                    sys.stderr.write("\r" + " " * 40 + "\r")
+                    sys.stderr.flush()
             summary["timing"]["report_s"] = time.perf_counter() - t0
         _write_json(tmp / SUMMARY_NAME, summary)
         _commit(tmp, out)
@@ -991,12 +1025,14 @@ def _summary(p: dict[str, Any], bag: Path, topics: Mapping[str, str], counts: Ma
         "refused_nonfinite": int(c.refused_nonfinite),
         "timing": {"read_s": read_s, "csv_s": csv.seconds,
                    "bag_s": bag_sink.seconds if bag_sink else 0.0,
+                   "bag_writer_process_s": bag_sink.child_seconds if bag_sink else 0.0,
                    "estimate_s": loop_s - read_s - csv.seconds
                    - (bag_sink.seconds if bag_sink else 0.0)},
         "outputs": {"csv": CSV_NAME, "summary": SUMMARY_NAME, "bag": BAG_NAME},
         "output_bag": {"rate_hz": float(p["publish_rate"]),
                        "messages_per_topic": bag_sink.count if bag_sink else 0},
         "params": {k: v for k, v in p.items() if v != _default(k)},
+        "sigma_over_prior": {n: sigma[n] / float(p[f"prior_sigma.{n}"]) for n in ERROR_NAMES},
     }
     if truth is not None:
         tv = truth["errors"]
@@ -1082,6 +1118,9 @@ def run(args: argparse.Namespace) -> int:
     except OSError as err:
         print(f"{PROG}: error: {_one_line(err)}", file=sys.stderr)
         return 1
+    if "report_error" in summary:
+        print(f"{PROG}: warning: no report ({summary['report_error']}); the estimates are in "
+              f"{args.out}", file=sys.stderr)
     if not args.quiet:
         print(summary_line(summary, args.out))
     return 0

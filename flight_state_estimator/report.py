@@ -346,21 +346,34 @@ def _head(cells: Sequence[str], left: int = 1) -> str:
     return f"<tr>{ths}</tr>"
 
 
+OBSERVED_RATIO = 0.8
+"""An error whose sigma is still above this fraction of its prior sigma is 'not observed'."""
+
+
 def _error_table(s: Mapping[str, Any], params: Mapping[str, Any]) -> tuple[str, str]:
     final, sigma = s["final"], s["sigma"]
     truth = s.get("truth")
     es = s.get("error_sigma", {})
-    head = ["error", "description", "unit", "estimate", "σ"]
+    head = ["error", "description", "unit", "estimate", "σ", "σ / prior σ"]
     if truth:
         head += ["truth", "error", "error / σ", ""]
     rows = [_head(head, left=2)]
     n_ok = n_bad = 0
+    unobserved = []
     for name in ERROR_NAMES:
         k, unit = ENG[name]
         held = not bool(params.get(f"estimate.{name}", True))
-        desc = html.escape(DESCRIPTION[name]) + (" (held)" if held else "")
+        prior = float(params.get(f"prior_sigma.{name}", math.nan))
+        ratio = sigma[name] / prior if prior > 0 else math.nan
+        note = ""
+        if held:
+            note = " (held)"
+        elif ratio > OBSERVED_RATIO:
+            note = " (not observed: σ ≈ prior)"
+            unobserved.append(name)
+        desc = html.escape(DESCRIPTION[name] + note)
         cells = [f"<code>{name}</code>", desc, unit, _fmt(final[name] * k),
-                 _fmt(sigma[name] * k, 3)]
+                 _fmt(sigma[name] * k, 3), f"{100 * ratio:.0f}%" if math.isfinite(ratio) else "–"]
         cls = "held" if held else ""
         if truth:
             if name in truth:
@@ -382,6 +395,12 @@ def _error_table(s: Mapping[str, Any], params: Mapping[str, Any]) -> tuple[str, 
         cls = "ok" if n_bad == 0 else "bad"
         verdict = (f'<p class="{cls}">{n_ok} of {n_ok + n_bad} estimated instrument errors within '
                    f"{FLAG_SIGMA:g}σ of the truth.</p>")
+    if unobserved:
+        names = ", ".join(f"<code>{n}</code>" for n in unobserved)
+        verdict += (f"<p class='meta'>Not observed by this flight (σ still above "
+                    f"{100 * OBSERVED_RATIO:.0f}% of its prior): {names}. Their estimates are "
+                    "essentially the prior; more or other maneuvers, or another reference, are "
+                    "needed.</p>")
     return "<table>" + "".join(rows) + "</table>", verdict
 
 

@@ -40,8 +40,7 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu
 
 from .estimator import Estimate
-from .frames import quat_enu_flu_from_euler
-from .names import AUG_INDEX, ERROR_NAMES, N_INPUT, N_STATE, STATE_NAMES
+from .names import AUG_INDEX, ERROR_NAMES, STATE_NAMES
 
 UNKNOWN_VARIANCE = 1e6
 """Variance reported for what is not estimated (x, y position, yaw)."""
@@ -58,7 +57,6 @@ LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
 _FLIP3 = np.array([1.0, -1.0, -1.0])
 _I_U, _I_V, _I_W = AUG_INDEX["u"], AUG_INDEX["v"], AUG_INDEX["w"]
 _I_TH, _I_PH, _I_H = AUG_INDEX["theta"], AUG_INDEX["phi"], AUG_INDEX["h"]
-_SL_BS = slice(N_STATE, N_STATE + 2 * N_INPUT)  # input biases and scale factors
 
 
 # --------------------------------------------------------------------------- time
@@ -80,73 +78,111 @@ def seconds_from_stamp(stamp: Any) -> float:
 
 
 # ------------------------------------------------------------------- covariances
-def _corrected_imu_jacobian(est: Estimate) -> np.ndarray:
-    """d(corrected imu, FRD)/d(input biases, scale factors): (6, 12)."""
-    scale = est.z[N_STATE + N_INPUT : N_STATE + 2 * N_INPUT]
-    inv = 1.0 / (1.0 + scale)
-    J = np.zeros((N_INPUT, 2 * N_INPUT))
-    J[:, :N_INPUT] = np.diag(-inv)
-    J[:, N_INPUT:] = np.diag(-np.asarray(est.imu_corrected) * inv)
-    return J
+_IV = np.array([_I_U, _I_V, _I_W])
+_IB_RATE = np.array([AUG_INDEX["bias_p"], AUG_INDEX["bias_q"], AUG_INDEX["bias_r"]])
+_IS_RATE = np.array([AUG_INDEX["scale_p"], AUG_INDEX["scale_q"], AUG_INDEX["scale_r"]])
+_POSE_IDX = np.array([_I_H, _I_PH, _I_TH])  # pose z, rot X (= phi), rot Y (= -theta)
+_POSE_SIGN = np.multiply.outer([1.0, 1.0, -1.0], [1.0, 1.0, -1.0])
+_TWIST_SIGN = np.multiply.outer(np.r_[_FLIP3, _FLIP3], np.r_[_FLIP3, _FLIP3])
+_FLIP33 = np.multiply.outer(_FLIP3, _FLIP3)
+
+
+def _block(P: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    return P[rows[:, None], cols[None, :]]
 
 
 def pose_covariance(est: Estimate) -> np.ndarray:
-    """6x6 pose covariance (x, y, z, rot X, rot Y, rot Z), FLU / ENU, REP-103 order."""
-    P = est.P
-    # pose vector in terms of z: (x, y, h, phi, -theta, yaw); x, y, yaw unknown
-    idx = [_I_H, _I_PH, _I_TH]
-    sign = np.array([1.0, 1.0, -1.0])
-    sub = P[np.ix_(idx, idx)] * np.multiply.outer(sign, sign)
+    """6x6 pose covariance (x, y, z, rot X, rot Y, rot Z), FLU / ENU, REP-103 order.
+
+    z = h, rotation about X = phi, about Y = -theta; x, y and yaw: UNKNOWN_VARIANCE.
+    """
+    sub = _block(est.P, _POSE_IDX, _POSE_IDX)
     C = np.zeros((6, 6))
-    C[np.ix_([2, 3, 4], [2, 3, 4])] = sub
+    C[2:5, 2:5] = 0.5 * (sub + sub.T) * _POSE_SIGN
     C[0, 0] = C[1, 1] = C[5, 5] = UNKNOWN_VARIANCE
-    return 0.5 * (C + C.T)
+    return C
 
 
 def twist_covariance(est: Estimate) -> np.ndarray:
-    """6x6 twist covariance (vx, vy, vz, wx, wy, wz) in body FLU, REP-103 order."""
+    """6x6 twist covariance (vx, vy, vz, wx, wy, wz) in body FLU, REP-103 order.
+
+    The angular block is est.imu_corrected_cov's rate block; the cross terms are
+    cov(velocity, corrected rate) through the estimated rate biases and scale factors:
+    rate_k = (meas_k - bias_k) / (1 + scale_k).
+    """
     P = est.P
-    iv = [_I_U, _I_V, _I_W]
-    J = _corrected_imu_jacobian(est)[3:]  # rate rows
-    C = np.zeros((6, 6))
-    C[:3, :3] = P[np.ix_(iv, iv)]
-    C[:3, 3:] = P[iv, _SL_BS] @ J.T
-    C[3:, :3] = C[:3, 3:].T
-    C[3:, 3:] = np.asarray(est.imu_corrected_cov)[3:, 3:]
-    flip = np.concatenate([_FLIP3, _FLIP3])
-    C = C * np.multiply.outer(flip, flip)
-    return 0.5 * (C + C.T)
+    scale = est.z[_IS_RATE]
+    inv = 1.0 / (1.0 + scale)
+    rate = np.asarray(est.imu_corrected)[3:]
+    cross = -(_block(P, _IV, _IB_RATE) + _block(P, _IV, _IS_RATE) * rate) * inv
+    vv = _block(P, _IV, _IV)
+    rr = np.asarray(est.imu_corrected_cov)[3:, 3:]
+    C = np.empty((6, 6))
+    C[:3, :3] = 0.5 * (vv + vv.T)
+    C[:3, 3:] = cross
+    C[3:, :3] = cross.T
+    C[3:, 3:] = 0.5 * (rr + rr.T)
+    return C * _TWIST_SIGN
 
 
 def _cov3(block: np.ndarray, flu: bool) -> np.ndarray:
     b = np.asarray(block, float)
-    if flu:
-        b = b * np.multiply.outer(_FLIP3, _FLIP3)
-    return 0.5 * (b + b.T)
+    b = 0.5 * (b + b.T)
+    return b * _FLIP33 if flu else b
 
 
 # --------------------------------------------------------------------- builders
-def state_msg(est: Estimate, world_frame: str = "map", base_frame: str = "base_link") -> Odometry:
-    """nav_msgs/Odometry of the estimate (contract topic ``state``)."""
+def quat_enu_flu(psi: float, theta: float, phi: float) -> tuple[float, float, float, float]:
+    """REP-103 quaternion (x, y, z, w), w >= 0, of FLU in ENU from aerospace ZYX Euler (rad).
+
+    Scalar fast path of frames.quat_enu_flu_from_euler (equal to round-off; tested):
+    ROS roll = phi, pitch = -theta, yaw = pi/2 - psi.
+    """
+    hr, hp, hy = 0.5 * phi, -0.5 * theta, 0.5 * (0.5 * math.pi - psi)
+    cr, sr = math.cos(hr), math.sin(hr)
+    cp, sp = math.cos(hp), math.sin(hp)
+    cy, sy = math.cos(hy), math.sin(hy)
+    x = sr * cp * cy - cr * sp * sy
+    y = cr * sp * cy + sr * cp * sy
+    z = cr * cp * sy - sr * sp * cy
+    w = cr * cp * cy + sr * sp * sy
+    if w < 0.0:
+        return -x, -y, -z, -w
+    return x, y, z, w
+
+
+def _set_stamp(header: Any, t: float) -> None:
+    st = stamp_from_seconds(t)
+    header.stamp.sec = st.sec
+    header.stamp.nanosec = st.nanosec
+
+
+def state_msg(
+    est: Estimate, world_frame: str = "map", base_frame: str = "base_link",
+    out: Odometry | None = None,
+) -> Odometry:
+    """nav_msgs/Odometry of the estimate (contract topic ``state``).
+
+    ``out``: a message to fill in and return (reused by the node to save time).
+    """
     z = est.z
-    msg = Odometry()
-    msg.header.stamp = stamp_from_seconds(est.t)
+    msg = Odometry() if out is None else out
+    _set_stamp(msg.header, est.t)
     msg.header.frame_id = world_frame
     msg.child_frame_id = base_frame
     psi = est.psi if math.isfinite(est.psi) else 0.0
-    q = quat_enu_flu_from_euler(psi, float(z[_I_TH]), float(z[_I_PH]))
+    q = quat_enu_flu(float(psi), float(z[_I_TH]), float(z[_I_PH]))
     pose = msg.pose.pose
     pose.position.x = 0.0
     pose.position.y = 0.0
     pose.position.z = float(z[_I_H])
     o = pose.orientation
-    o.x, o.y, o.z, o.w = (float(c) for c in q)
+    o.x, o.y, o.z, o.w = q
     msg.pose.covariance = pose_covariance(est).reshape(36)
-    vel = z[[_I_U, _I_V, _I_W]] * _FLIP3
-    rates = np.asarray(est.imu_corrected)[3:] * _FLIP3
     tw = msg.twist.twist
-    tw.linear.x, tw.linear.y, tw.linear.z = (float(c) for c in vel)
-    tw.angular.x, tw.angular.y, tw.angular.z = (float(c) for c in rates)
+    tw.linear.x, tw.linear.y, tw.linear.z = float(z[_I_U]), -float(z[_I_V]), -float(z[_I_W])
+    c = est.imu_corrected
+    tw.angular.x, tw.angular.y, tw.angular.z = float(c[3]), -float(c[4]), -float(c[5])
     msg.twist.covariance = twist_covariance(est).reshape(36)
     return msg
 
@@ -156,40 +192,43 @@ def imu_corrected_msg(
     frame_id: str | None = None,
     original_header: Any = None,
     imu_frame: str = "flu",
+    out: Imu | None = None,
 ) -> Imu:
     """sensor_msgs/Imu with the estimated biases and scale factors removed (``imu/corrected``).
 
     Stamped with the estimate time. frame_id: given, or the original message's,
     or ``imu_link``. imu_frame ``flu`` (REP-103) or ``frd`` (as the input was).
     Covariances include the uncertainty of the estimated errors; orientation is
-    not provided (orientation_covariance[0] = -1).
+    not provided (orientation_covariance[0] = -1). ``out``: a message to fill in.
     """
     if imu_frame not in ("flu", "frd"):
         raise ValueError(f"imu_frame must be 'flu' or 'frd', got {imu_frame!r}")
     flu = imu_frame == "flu"
-    msg = Imu()
-    msg.header.stamp = stamp_from_seconds(est.t)
+    msg = Imu() if out is None else out
+    _set_stamp(msg.header, est.t)
     if frame_id is None:
         frame_id = original_header.frame_id if original_header is not None else "imu_link"
     msg.header.frame_id = frame_id
-    a = np.asarray(est.imu_corrected, float)
-    f, w = a[:3], a[3:]
+    a = [float(c) for c in est.imu_corrected]
     if flu:
-        f, w = f * _FLIP3, w * _FLIP3
+        a[1], a[2], a[4], a[5] = -a[1], -a[2], -a[4], -a[5]
     la, av = msg.linear_acceleration, msg.angular_velocity
-    la.x, la.y, la.z = (float(c) for c in f)
-    av.x, av.y, av.z = (float(c) for c in w)
+    la.x, la.y, la.z = a[0], a[1], a[2]
+    av.x, av.y, av.z = a[3], a[4], a[5]
     cov = np.asarray(est.imu_corrected_cov, float)
     msg.linear_acceleration_covariance = _cov3(cov[:3, :3], flu).reshape(9)
     msg.angular_velocity_covariance = _cov3(cov[3:, 3:], flu).reshape(9)
-    oc = np.zeros(9)
-    oc[0] = -1.0
-    msg.orientation_covariance = oc
-    msg.orientation.w = 1.0
+    if out is None or msg.orientation_covariance[0] != -1.0:
+        oc = np.zeros(9)
+        oc[0] = -1.0
+        msg.orientation_covariance = oc
+        o = msg.orientation
+        o.x = o.y = o.z = 0.0
+        o.w = 1.0
     return msg
 
 
-def instrument_errors_values(est: Estimate, include_states: bool = True) -> list[tuple[str, float]]:
+def instrument_errors_values(est: Estimate, include_states: bool = False) -> list[tuple[str, float]]:
     """(name, value) pairs: the 18 errors, their sigma_<name>, then (optionally) the states."""
     sig = est.sigma()
     out = [(n, float(est.z[AUG_INDEX[n]])) for n in ERROR_NAMES]
@@ -201,23 +240,33 @@ def instrument_errors_values(est: Estimate, include_states: bool = True) -> list
 
 
 def instrument_errors_msg(
-    est: Estimate, message: str = "estimated", hardware_id: str = "", include_states: bool = True
+    est: Estimate, message: str = "estimated", hardware_id: str = "", include_states: bool = False,
+    out: DiagnosticArray | None = None,
 ) -> DiagnosticArray:
     """DiagnosticArray with one status ``instrument_errors`` (contract topic of that name).
 
-    values: every error name and its sigma_<name> (value = repr(float)), followed by
-    the states and their sigmas (FRD, SI).
+    values: every error name and its sigma_<name> (value = repr(float)); with
+    include_states, followed by the states and their sigmas (FRD, SI; they are also in
+    ``state``, and each KeyValue costs publishing time). ``out``: a message made by this function
+    earlier (same include_states) to fill in again.
     """
-    msg = DiagnosticArray()
-    msg.header.stamp = stamp_from_seconds(est.t)
-    st = DiagnosticStatus()
-    st.level = OK
-    st.name = INSTRUMENT_ERRORS_STATUS
-    st.message = message
-    st.hardware_id = hardware_id
     pairs = instrument_errors_values(est, include_states)
-    st.values = [KeyValue(key=k, value=repr(v)) for k, v in pairs]
-    msg.status = [st]
+    if out is not None and len(out.status) == 1 and len(out.status[0].values) == len(pairs):
+        msg = out
+        st = msg.status[0]
+        for kv, (_, v) in zip(st.values, pairs, strict=True):
+            kv.value = repr(v)
+        st.message = message
+    else:
+        msg = DiagnosticArray()
+        st = DiagnosticStatus()
+        st.level = OK
+        st.name = INSTRUMENT_ERRORS_STATUS
+        st.message = message
+        st.hardware_id = hardware_id
+        st.values = [KeyValue(key=k, value=repr(v)) for k, v in pairs]
+        msg.status = [st]
+    _set_stamp(msg.header, est.t)
     return msg
 
 

@@ -156,7 +156,7 @@ def test_imu_corrected_frame_from_header():
 
 def test_instrument_errors_names_and_values():
     est = _estimate()
-    m = rosmsgs.instrument_errors_msg(est)
+    m = rosmsgs.instrument_errors_msg(est, include_states=True)
     assert abs(rosmsgs.seconds_from_stamp(m.header.stamp) - est.t) < 1e-9
     assert len(m.status) == 1 and m.status[0].name == "instrument_errors"
     keys = [kv.key for kv in m.status[0].values]
@@ -169,6 +169,8 @@ def test_instrument_errors_names_and_values():
         assert vals[n] == est.z[AUG_INDEX[n]]  # repr(float) round-trips exactly
         assert vals[f"sigma_{n}"] == sig[AUG_INDEX[n]]
     assert all(kv.value == repr(float(kv.value)) for kv in m.status[0].values)
+    short = rosmsgs.instrument_errors_msg(est)
+    assert [kv.key for kv in short.status[0].values] == want
 
 
 def test_diagnostics_msg():
@@ -181,3 +183,22 @@ def test_diagnostics_msg():
         ("ok", "true"),
         ("n", "3"),
     ]
+
+
+def test_fast_quaternion_matches_frames():
+    rng = np.random.default_rng(0)
+    for _ in range(2000):
+        psi, th, ph = rng.uniform(-3.1, 3.1), rng.uniform(-1.5, 1.5), rng.uniform(-3.1, 3.1)
+        a = np.array(rosmsgs.quat_enu_flu(psi, th, ph))
+        b = frames.quat_enu_flu_from_euler(psi, th, ph)
+        assert np.abs(a - b).max() < 1e-12 or np.abs(a + b).max() < 1e-12
+
+
+def test_reused_messages_equal_fresh_ones():
+    e1, e2 = _estimate(1), _estimate(2, psi=math.nan)
+    s = rosmsgs.state_msg(e1)
+    i = rosmsgs.imu_corrected_msg(e1, "imu")
+    d = rosmsgs.instrument_errors_msg(e1)
+    assert rosmsgs.state_msg(e2, out=s) == rosmsgs.state_msg(e2)
+    assert rosmsgs.imu_corrected_msg(e2, "imu", out=i) == rosmsgs.imu_corrected_msg(e2, "imu")
+    assert rosmsgs.instrument_errors_msg(e2, out=d) == rosmsgs.instrument_errors_msg(e2)

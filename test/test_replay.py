@@ -252,3 +252,35 @@ def test_chi2_bounds():
     lo, hi = replay.chi2_bounds(3)
     assert lo == pytest.approx(0.2158, rel=1e-3) and hi == pytest.approx(9.3484, rel=1e-4)
     assert math.isfinite(replay.chi2_bounds(600)[1])
+
+
+def test_report_failure_keeps_the_estimates(sim_bag, tmp_path, monkeypatch, capsys):  # noqa: F811
+    from flight_state_estimator import report
+
+    def broken(out, result):
+        (Path(out) / "errors.png").write_bytes(b"partial")
+        raise ValueError("no fonts")
+
+    monkeypatch.setattr(report, "render_report", broken)
+    rc = replay.main([str(sim_bag), "--out", str(tmp_path / "o"), "--no-bag"])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "warning: no report (ValueError: no fonts)" in err
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert s["report_error"] == "ValueError: no fonts"
+    assert (tmp_path / "o" / "estimates.csv").is_file()
+    assert not (tmp_path / "o" / "errors.png").exists()
+
+
+def test_truth_beside_the_bag_and_explicit(sim_bag, tmp_path):  # noqa: F811
+    bag = rewrite(sim_bag, tmp_path / "flight", lambda a: None)  # no truth.json inside
+    s = replay.replay_bag(bag, tmp_path / "o1", report=False, write_bag=False)
+    assert "truth" not in s and "error_sigma" not in s
+    (tmp_path / "flight.truth.json").write_text((sim_bag / "truth.json").read_text())
+    s = replay.replay_bag(bag, tmp_path / "o2", report=False, write_bag=False)
+    assert set(s["truth"]) == set(ERROR_NAMES)
+    flat = tmp_path / "flat.json"
+    flat.write_text(json.dumps({"bias_ax": 0.1, "scale_q": -0.01}))
+    s = replay.replay_bag(bag, tmp_path / "o3", report=False, write_bag=False, truth=flat)
+    assert s["truth"] == {"bias_ax": 0.1, "scale_q": -0.01}
+    assert set(s["error_sigma"]) == {"bias_ax", "scale_q"}

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from test_replay_util import read_arrays, rewrite, sim_bag, write_arrays  # noqa: F401
 
-from flight_state_estimator import bagio, replay
+from flight_state_estimator import replay
 
 PREFIX = "flight-state-estimator replay: error: "
 

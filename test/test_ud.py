@@ -181,6 +181,40 @@ def test_bierman_zero_d_entries(path):
     assert np.array_equal(x3, x) and np.array_equal(d3, np.zeros(n))
 
 
+@pytest.mark.parametrize("m", [0, 1, 6])
+def test_ud_time_update_equals_congruence(path, m):
+    """U'D'U'^T = M P M^T + Gamma Q Gamma^T + J W J^T, M = A - [0; Kb] H, J = [0; Jc]."""
+    rng = np.random.default_rng(8 + m)
+    n, nx, nw = 24, 6, 30
+    P = random_spd(rng, n)
+    U, d = ud.udu(P)
+    A = np.eye(n)
+    A[:nx] = rng.standard_normal((nx, n))
+    Gamma = rng.standard_normal((n, nw))
+    q = rng.uniform(0.0, 1.0, nw)
+    q[:3] = 0.0
+    if m:
+        Kb = rng.standard_normal((n - nx, m))
+        H = rng.standard_normal((m, n))
+        Jc = rng.standard_normal((n - nx, m))
+        wj = rng.uniform(0.1, 1.0, m)
+        U2, d2 = ud.ud_time_update(U, d, A, Gamma, q, nx, Kb, H, Jc, wj)
+        J = np.zeros((n, m))
+        J[nx:] = Kb
+        M = A - J @ H
+        Jf = np.zeros((n, m))
+        Jf[nx:] = Jc
+    else:
+        U2, d2 = ud.ud_time_update(U, d, A, Gamma, q, nx)
+        M, Jf, wj = A, np.zeros((n, 0)), np.zeros(0)
+    target = M @ P @ M.T + (Gamma * q) @ Gamma.T + (Jf * wj) @ Jf.T
+    assert rel(ud.udu_to_cov(U2, d2), target) < 1e-12
+    Y = np.hstack([M @ U, Gamma, Jf])
+    U3, d3 = ud.thornton_mwgs(Y, np.r_[d, q, wj])
+    assert np.allclose(U2, U3, rtol=1e-12, atol=1e-12)
+    assert np.allclose(d2, d3, rtol=1e-12, atol=0.0)
+
+
 def test_numba_and_numpy_paths_agree(monkeypatch):
     if not ud.HAVE_NUMBA:
         pytest.skip("numba not installed")
@@ -193,13 +227,17 @@ def test_numba_and_numpy_paths_agree(monkeypatch):
     H = rng.standard_normal((m, n))
     r = rng.uniform(0.1, 1.0, m)
     nu = rng.standard_normal(m)
+    A = np.eye(n)
+    A[:6] = rng.standard_normal((6, n))
+    Kb = rng.standard_normal((n - 6, m))
     out = {}
     for flag in (False, True):
         monkeypatch.setattr(ud, "USE_NUMBA", flag)
         U, d = ud.thornton_mwgs(Y, w)
         Ub, db, xb = U0.copy(), d0.copy(), np.zeros(n)
         nis = ud.bierman_sequence(Ub, db, xb, H, r, nu)
-        out[flag] = (U, d, Ub, db, xb, nis)
+        Ut, dt = ud.ud_time_update(U0, d0, A, Y[:, :30], w[:30], 6, Kb, H, Kb, r)
+        out[flag] = (U, d, Ub, db, xb, nis, Ut, dt)
     for a, b in zip(out[False], out[True], strict=True):
         assert np.allclose(a, b, rtol=1e-12, atol=1e-12)
 

@@ -117,23 +117,15 @@ class JointUDFilter(Filter):
             Kb = chol_solve(Rbar, DF.T @ U[nx:].T).T  # (15): [P21 P22] H^T = U_b D F
             z_new = z_next.copy()
             z_new[nx:] += Kb @ eta  # (14); x from the model with the old b (13)
-            M = A.copy()
-            M[nx:] -= Kb @ H  # M = A - J H
-            n_w = Gamma.shape[1]
-            Y = np.zeros((self.n, self.n + n_w + m))
-            Y[:, : self.n] = M @ U
-            Y[:, self.n : self.n + n_w] = Gamma
             if R.ndim == 1:
-                Y[nx:, self.n + n_w :] = Kb
-                w = np.concatenate((d, q, R))
+                Jc, wj = Kb, R
             else:
-                Y[nx:, self.n + n_w :] = Kb @ np.linalg.cholesky(R)
-                w = np.concatenate((d, q, np.ones(m)))
+                Jc, wj = Kb @ np.linalg.cholesky(R), np.ones(m)
+            # MWGS of [M U | Gamma | J], M = A - [0; Kb] H, weights (d, q, wj)
+            U_new, d_new = ud.ud_time_update(U, d, A, Gamma, q, nx, Kb, H, Jc, wj)
         else:
-            Y = np.concatenate((A @ U, Gamma), axis=1)
-            w = np.concatenate((d, q))
-        # A NaN/inf anywhere in Y or w reaches d (a non-finite pivot is kept) or U.
-        U_new, d_new = ud._thornton_inplace(Y, w)
+            U_new, d_new = ud.ud_time_update(U, d, A, Gamma, q, nx)
+        # A NaN/inf anywhere in Y or the weights reaches d (a non-finite pivot is kept) or U.
         if not _finite(d_new, U_new, z_new):
             return False
         self._U, self._d, self._z = U_new, d_new, z_new

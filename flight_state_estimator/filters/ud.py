@@ -43,6 +43,7 @@ __all__ = [
     "bierman_sequence",
     "bierman_update",
     "thornton_mwgs",
+    "ud_time_update",
     "udu",
     "udu_to_cov",
 ]
@@ -288,10 +289,137 @@ def thornton_mwgs(Y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return _thornton_inplace(Y, w)
 
 
+# ----------------------------------------------------------------------------------
+# Complete U-D time update (Y assembly + MWGS)
+# ----------------------------------------------------------------------------------
+
+
+def _time_update_np(
+    U: np.ndarray,
+    d: np.ndarray,
+    A: np.ndarray,
+    Gamma: np.ndarray,
+    q: np.ndarray,
+    nx: int,
+    Kb: np.ndarray,
+    H: np.ndarray,
+    Jc: np.ndarray,
+    wj: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    n = U.shape[0]
+    nw = Gamma.shape[1]
+    mj = Jc.shape[1]
+    Y = np.empty((n, n + nw + mj))
+    if Kb.shape[1]:
+        M = A.copy()
+        M[nx:] -= Kb @ H
+        Y[:, :n] = M @ U
+    else:
+        Y[:, :n] = A @ U
+    Y[:, n : n + nw] = Gamma
+    if mj:
+        Y[:nx, n + nw :] = 0.0
+        Y[nx:, n + nw :] = Jc
+    w = np.concatenate((d, q, wj))
+    U_new = np.eye(n)
+    d_new = np.zeros(n)
+    _mwgs_np(Y, w, U_new, d_new)
+    return U_new, d_new
+
+
+def _time_update_py(
+    U: np.ndarray,
+    d: np.ndarray,
+    A: np.ndarray,
+    Gamma: np.ndarray,
+    q: np.ndarray,
+    nx: int,
+    Kb: np.ndarray,
+    H: np.ndarray,
+    Jc: np.ndarray,
+    wj: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled by numba
+    n = U.shape[0]
+    nw = Gamma.shape[1]
+    mk = Kb.shape[1]
+    mj = Jc.shape[1]
+    N = n + nw + mj
+    Y = np.zeros((n, N))
+    w = np.empty(N)
+    row = np.empty(n)
+    for i in range(n):
+        # row i of M = A - [0; Kb] H
+        for k in range(n):
+            row[k] = A[i, k]
+        if i >= nx:
+            for c in range(mk):
+                kb = Kb[i - nx, c]
+                for k in range(n):
+                    row[k] -= kb * H[c, k]
+        # Y[i, :n] = (M U)[i, :], U unit upper triangular
+        for j in range(n):
+            s = row[j]
+            for k in range(j):
+                s += row[k] * U[k, j]
+            Y[i, j] = s
+        for k in range(nw):
+            Y[i, n + k] = Gamma[i, k]
+        if i >= nx:
+            for k in range(mj):
+                Y[i, n + nw + k] = Jc[i - nx, k]
+    for k in range(n):
+        w[k] = d[k]
+    for k in range(nw):
+        w[n + k] = q[k]
+    for k in range(mj):
+        w[n + nw + k] = wj[k]
+    U_new = np.eye(n)
+    d_new = np.zeros(n)
+    _mwgs_core(Y, w, U_new, d_new)
+    return U_new, d_new
+
+
+def ud_time_update(
+    U: np.ndarray,
+    d: np.ndarray,
+    A: np.ndarray,
+    Gamma: np.ndarray,
+    q: np.ndarray,
+    nx: int = 0,
+    Kb: np.ndarray | None = None,
+    H: np.ndarray | None = None,
+    Jc: np.ndarray | None = None,
+    wj: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One Thornton MWGS time update of the U-D factors of P (n,n):
+
+        U' D' U'^T = M P M^T + Gamma diag(q) Gamma^T + J diag(wj) J^T,
+        M = A - [0; Kb] H,  J = [0; Jc]  (zero rows for the first nx elements),
+
+    i.e. MWGS of Y = [M U | Gamma | J] with weights (d, q, wj). Without Kb/H/Jc
+    it is the ordinary update Y = [A U | Gamma]. P is never formed.
+    """
+    n = U.shape[0]
+    f = np.ascontiguousarray
+    U, d, A, Gamma, q = f(U, float), f(d, float), f(A, float), f(Gamma, float), f(q, float)
+    nb = n - nx
+    Kb = np.zeros((nb, 0)) if Kb is None else f(Kb, float)
+    H = np.zeros((Kb.shape[1], n)) if H is None else f(H, float)
+    Jc = np.zeros((nb, 0)) if Jc is None else f(Jc, float)
+    wj = np.zeros(Jc.shape[1]) if wj is None else f(wj, float)
+    if _use_numba():
+        return _time_update_nb(U, d, A, Gamma, q, int(nx), Kb, H, Jc, wj)
+    return _time_update_np(U, d, A, Gamma, q, int(nx), Kb, H, Jc, wj)
+
+
 if HAVE_NUMBA:
     _jit = _numba.njit(cache=True, nogil=True)
     _bierman_seq_nb = _jit(_bierman_seq_py)
     _mwgs_nb = _jit(_mwgs_py)
+    _mwgs_core = _mwgs_nb  # called from inside the compiled time update
+    _time_update_nb = _jit(_time_update_py)
 else:  # pragma: no cover
     _bierman_seq_nb = _bierman_seq_py
     _mwgs_nb = _mwgs_py
+    _mwgs_core = _mwgs_py
+    _time_update_nb = _time_update_py

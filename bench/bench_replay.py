@@ -1,0 +1,248 @@
+"""Speed and memory benchmark of the offline replay (results in docs/replay.md).
+
+    .venv/bin/python bench/bench_replay.py            # 180 s flight, ~58,500 messages
+    .venv/bin/python bench/bench_replay.py --long     # also a 2-hour flight (memory)
+
+Simulates a flight (IMU 200 Hz, air data 50 Hz, attitude 50 Hz, altitude 25 Hz)
+into a temporary directory, then measures side by side in one run:
+
+- decode alone: rosbags reading and deserializing every input message (AnyReader);
+- replay: ``replay_bag`` wall time with the output bag (runtime_s; the report
+  is rendered and timed separately), and without the output bag;
+- where the time goes: a cProfile run of the replay, summed by stage;
+- memory: peak RSS of a replay in a fresh process (and of its output-bag writer
+  process) for the 3-minute flight and, with --long, a 2-hour flight.
+
+Targets (issue 4): replay >= 50x real time; replay <= 4x decode alone; memory flat.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import json
+import os
+import pstats
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.setdefault("ROS_DOMAIN_ID", "90")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from flight_state_estimator import bagio, replay  # noqa: E402
+from flight_state_estimator import simulate as sim  # noqa: E402
+
+
+def simulate(path: Path, duration: float, seed: int = 1) -> float:
+    t0 = time.perf_counter()
+    result = sim.simulate_flight(sim.SimConfig(duration=duration, seed=seed))
+    sim.write_simulation(result, path, force=True)
+    return time.perf_counter() - t0
+
+
+def simulate_long(path: Path, duration: float, seed: int = 1) -> float:
+    """A long flight: the simulator's longest flight (1 h) flown repeatedly, end to end.
+
+    The simulator accepts at most MAX_SIM_S per flight, so a 2-hour bag is the
+    same hour twice, the second copy stamped one hour later (same instrument
+    errors; the program starts and ends in trim, so the join is nearly smooth).
+    """
+    t0 = time.perf_counter()
+    import numpy as np
+
+    hour = min(duration, MAX_SIM_S)
+    copies = max(1, round(duration / hour))
+    result = sim.simulate_flight(sim.SimConfig(duration=hour, seed=seed))
+    vals = sim.message_values(result)
+    topics = []
+    for kind in ("air_data", "altitude", "attitude", "imu"):
+        st = result.samples[kind]["stamp_ns"]
+        stamps, data = [], []
+        for c in range(copies):
+            shifted = st + round(c * hour * 1e9)
+            stamps.append(shifted)
+            data += bagio.encode_stamped_batch(shifted, bagio.FRAME_IDS[kind], vals[kind])
+        topics.append(bagio.TopicData(bagio.BAG_TOPICS[kind], bagio.INPUT_TYPES[kind],
+                                      np.concatenate(stamps), data))
+    del result, vals
+    bagio.write_bag(path, topics)
+    return time.perf_counter() - t0
+
+
+MAX_SIM_S = 3600.0
+
+
+def decode_alone(bag: Path) -> tuple[float, int]:
+    """rosbags alone: open, read and deserialize every input message."""
+    from rosbags.highlevel import AnyReader
+
+    t0 = time.perf_counter()
+    n = 0
+    with AnyReader([bag], default_typestore=bagio.get_typestore()) as reader:
+        conns = [c for c in reader.connections if bagio.topic_kind(c.topic)]
+        for conn, _ts, data in reader.messages(connections=conns):
+            reader.deserialize(data, conn.msgtype)
+            n += 1
+    return time.perf_counter() - t0, n
+
+
+STAGES = (
+    ("read + deserialize (rosbags)", ("rosbags/",)),
+    ("convert (convert.py, frames.py)", ("convert.py", "frames.py")),
+    ("sequencer", ("sequencer.py",)),
+    ("estimator glue (estimator.py)", ("estimator.py",)),
+    ("filter (filters/)", ("filters/",)),
+    ("aircraft model (models/)", ("models/",)),
+    ("replay outputs (replay.py: CSV, history, NIS)", ("replay.py",)),
+    ("numpy internals (called by all of the above)", ("numpy/",)),
+)
+
+
+def profile(bag: Path, out: Path, filter_name: str) -> tuple[dict[str, float], float, str]:
+    """cProfile of a replay without output bag and report: tottime summed per stage."""
+    prof = cProfile.Profile()
+    prof.enable()
+    replay.replay_bag(bag, out, filter_name=filter_name, report=False, write_bag=False,
+                      force=True)
+    prof.disable()
+    st = pstats.Stats(prof)
+    total = 0.0
+    by_stage = {name: 0.0 for name, _ in STAGES}
+    by_stage["other (Python builtins, etc.)"] = 0.0
+    for (file, _line, _fn), (_cc, _nc, tt, _ct, _callers) in st.stats.items():  # type: ignore[attr-defined]
+        total += tt
+        for name, keys in STAGES:
+            if any(k in file for k in keys):
+                by_stage[name] += tt
+                break
+        else:
+            by_stage["other (Python builtins, etc.)"] += tt
+    import io
+
+    buf = io.StringIO()
+    pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(15)
+    return by_stage, total, buf.getvalue()
+
+
+_MEM_CODE = r"""
+import json, os, resource, sys, time
+sys.path.insert(0, sys.argv[3])
+from flight_state_estimator import replay
+t0 = time.perf_counter()
+s = replay.replay_bag(sys.argv[1], sys.argv[2], force=True, report=sys.argv[4] == "1")
+self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+print(json.dumps({"self_mb": self_kb / 1024, "writer_mb": child_kb / 1024,
+                  "wall_s": time.perf_counter() - t0, "runtime_s": s["runtime_s"],
+                  "duration_s": s["duration_s"], "timing": s["timing"]}))
+"""
+
+
+def peak_rss(bag: Path, out: Path, report: bool = True) -> dict[str, float]:
+    """Peak RSS of a replay in a fresh process (and of its bag-writer child)."""
+    res = subprocess.run([sys.executable, "-c", _MEM_CODE, str(bag), str(out), str(ROOT),
+                          "1" if report else "0"], capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        raise RuntimeError(res.stderr.strip().splitlines()[-1] if res.stderr else "failed")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=180.0, help="flight length (s)")
+    ap.add_argument("--bag", type=Path, help="use this bag instead of simulating one")
+    ap.add_argument("--filters", default="joint_ud", help="comma-separated filters to time")
+    ap.add_argument("--long", action="store_true", help="also a 2-hour flight (memory)")
+    ap.add_argument("--long-duration", type=float, default=7200.0)
+    ap.add_argument("--no-profile", action="store_true")
+    ap.add_argument("--json", type=Path, help="write the results here")
+    args = ap.parse_args(argv)
+
+    work = Path(tempfile.mkdtemp(prefix="bench_replay."))
+    results: dict = {"load_average": os.getloadavg(), "cpus": os.cpu_count()}
+    try:
+        bag = args.bag
+        if bag is None:
+            bag = work / "flight"
+            print(f"simulating a {args.duration:g} s flight ...", flush=True)
+            results["simulate_s"] = simulate(bag, args.duration)
+        info = bagio.bag_info(bag)
+        n_msgs = sum(t["count"] for t in info["topics"].values())
+        print(f"bag: {bag} ({n_msgs} messages)")
+
+        dec_s, n = decode_alone(bag)
+        results["decode_alone_s"] = dec_s
+        results["messages"] = n
+        print(f"decode alone (rosbags read + deserialize): {dec_s:.2f} s for {n} messages "
+              f"({dec_s / n * 1e6:.1f} us/message)")
+
+        for f in args.filters.split(","):
+            t0 = time.perf_counter()
+            s = replay.replay_bag(bag, work / f"out_{f}", filter_name=f, force=True)
+            wall = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            s2 = replay.replay_bag(bag, work / f"out_{f}_nobag", filter_name=f, force=True,
+                                   report=False, write_bag=False)
+            wall2 = time.perf_counter() - t1
+            dur = s["duration_s"]
+            row = {
+                "flight_s": dur, "runtime_s": s["runtime_s"], "report_s": s["timing"]["report_s"],
+                "wall_s": wall, "realtime_x": dur / s["runtime_s"],
+                "vs_decode": s["runtime_s"] / dec_s, "timing": s["timing"],
+                "runtime_nobag_s": s2["runtime_s"], "realtime_nobag_x": dur / s2["runtime_s"],
+                "vs_decode_nobag": s2["runtime_s"] / dec_s, "wall_nobag_s": wall2,
+                "bag_ticks": s["output_bag"]["messages_per_topic"],
+            }
+            results[f] = row
+            print(f"\n[{f}] replay of {dur:.1f} s of flight:")
+            print(f"  with output bag : {row['runtime_s']:.2f} s = {row['realtime_x']:.1f}x real "
+                  f"time, {row['vs_decode']:.2f}x decode alone "
+                  f"(report rendered separately: {row['report_s']:.2f} s)")
+            print(f"  without bag     : {row['runtime_nobag_s']:.2f} s = "
+                  f"{row['realtime_nobag_x']:.1f}x real time, "
+                  f"{row['vs_decode_nobag']:.2f}x decode alone")
+            print("  stages (s): " + ", ".join(f"{k} {v:.2f}" for k, v in s["timing"].items()))
+
+        if not args.no_profile:
+            f = args.filters.split(",")[0]
+            stages, total, top = profile(bag, work / "out_prof", f)
+            results["profile"] = {"total_s": total, "stages": stages}
+            print(f"\ncProfile ({f}, no output bag, no report; {total:.2f} s under the profiler):")
+            for k, v in sorted(stages.items(), key=lambda kv: -kv[1]):
+                print(f"  {100 * v / total:5.1f}%  {v:6.2f} s  {k}")
+            print(top)
+
+        mem = {}
+        print("peak RSS (fresh process, with report and output bag):")
+        m = peak_rss(bag, work / "out_mem")
+        mem[f"{args.duration:g}s"] = m
+        print(f"  {args.duration:g} s flight: replay {m['self_mb']:.0f} MB, "
+              f"bag writer {m['writer_mb']:.0f} MB ({m['runtime_s']:.1f} s)")
+        shutil.rmtree(work / "out_mem", ignore_errors=True)
+        if args.long:
+            long_bag = work / "long"
+            print(f"simulating a {args.long_duration:g} s flight ...", flush=True)
+            results["simulate_long_s"] = simulate_long(long_bag, args.long_duration)
+            m = peak_rss(long_bag, work / "out_long")
+            mem[f"{args.long_duration:g}s"] = m
+            print(f"  {args.long_duration:g} s flight: replay {m['self_mb']:.0f} MB, "
+                  f"bag writer {m['writer_mb']:.0f} MB ({m['runtime_s']:.1f} s, "
+                  f"{m['duration_s'] / m['runtime_s']:.1f}x real time)")
+        results["memory"] = mem
+        if args.json:
+            args.json.write_text(json.dumps(results, indent=1) + "\n")
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

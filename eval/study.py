@@ -1,0 +1,739 @@
+"""Monte-Carlo study: the paper's joint filter (joint, joint_ud) against the augmented EKF.
+
+Seeded simulated flights (the simulator's default maneuver program) with random
+instrument errors; all three filters on the same samples with the same
+parameters (params.defaults()); errors against truth; the posterior
+Cramer-Rao bound along each true trajectory; NEES against chi-square bands.
+Writes ``eval/results/<case>.json`` (small: per-run final values and aggregated
+time series) and ``docs/evaluation.md`` with its plots in ``docs/img/``.
+
+Cases:
+
+- ``matched``: the simulator's noise equals the filters' ``noise.*`` and the
+  instrument errors are drawn from the filters' priors (``prior_sigma.*``):
+  the filters' noise model is right except for the model-error allowance
+  (``process_noise.*``), which the simulator (an exact eq. 19) does not need.
+- ``realistic``: the simulator's own defaults (smaller noise, smaller errors
+  than the filters assume): the filters do not know the truth's statistics.
+
+Usage::
+
+    .venv/bin/python eval/study.py --runs 50 --duration 180 --jobs 2
+    .venv/bin/python eval/study.py --report-only      # docs from the cached JSON
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from flight_state_estimator import analysis as A  # noqa: E402
+from flight_state_estimator import params as P  # noqa: E402
+from flight_state_estimator import simulate as S  # noqa: E402
+from flight_state_estimator.names import AUG_NAMES, ERROR_NAMES, N_STATE  # noqa: E402
+
+FILTERS = ("joint_ud", "joint", "ekf")
+CASES = ("matched", "realistic")
+RESULTS = ROOT / "eval" / "results"
+DOC = ROOT / "docs" / "evaluation.md"
+IMG = ROOT / "docs" / "img"
+RECORD_EVERY = 0.5  # s, estimates recorded for convergence times
+SERIES_EVERY = 2.0  # s, time series kept for NEES vs time and the plots
+IDENT_RATIO = 0.5  # CRB / prior below this: identifiable
+WEAK_RATIO = 0.9  # CRB / prior at or above this: not identifiable
+PLOT_ERRORS = ("bias_q", "scale_az", "bias_V", "bias_alpha", "scale_ay", "bias_h")
+DEG = 180.0 / math.pi
+
+# Display units: (factor, unit) per element (engineers think in degrees and percent).
+DISPLAY: dict[str, tuple[float, str]] = {
+    "u": (1.0, "m/s"), "v": (1.0, "m/s"), "w": (1.0, "m/s"),
+    "theta": (DEG, "deg"), "phi": (DEG, "deg"), "h": (1.0, "m"),
+    "bias_ax": (1.0, "m/s²"), "bias_ay": (1.0, "m/s²"), "bias_az": (1.0, "m/s²"),
+    "bias_p": (DEG, "deg/s"), "bias_q": (DEG, "deg/s"), "bias_r": (DEG, "deg/s"),
+    **{f"scale_{k}": (100.0, "%") for k in ("ax", "ay", "az", "p", "q", "r")},
+    "bias_h": (1.0, "m"), "bias_V": (1.0, "m/s"), "bias_alpha": (DEG, "deg"),
+    "bias_beta": (DEG, "deg"), "bias_theta": (DEG, "deg"), "bias_phi": (DEG, "deg"),
+}  # fmt: skip
+
+
+# ----------------------------------------------------------------------------------
+# One Monte-Carlo run (worker)
+# ----------------------------------------------------------------------------------
+
+
+def _params() -> dict[str, Any]:
+    return P.defaults()
+
+
+def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
+    """Simulate flight ``seed`` of ``case``; run the three filters and the CRB on it."""
+    case, seed, duration = job
+    prm = _params()
+    if case == "matched":
+        cfg = A.sim_config(prm, seed, duration, noise="matched", errors="prior")
+    else:
+        cfg = A.sim_config(prm, seed, duration, noise="simulator", errors="simulator")
+    t0 = time.perf_counter()
+    res = S.simulate_flight(cfg)
+    samples = A.samples_from_simulation(res)
+    sim_s = time.perf_counter() - t0
+    out: dict[str, Any] = {"case": case, "seed": seed, "sim_s": sim_s, "filters": {}}
+    step = round(SERIES_EVERY / RECORD_EVERY)
+    first = None
+    for name in FILTERS:
+        p = dict(prm, filter=name)
+        r = A.run_filter(res, p, samples, record_every=RECORD_EVERY)
+        sig = r.sigma
+        finite = np.isfinite(r.err).all(axis=1) & np.isfinite(sig).all(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            big = np.abs(r.err) > 10.0 * sig
+        conv2 = [A.convergence_time(r.t, r.err[:, i], sig[:, i], 2.0) for i in range(len(AUG_NAMES))]
+        settle = [A.convergence_time(r.t, r.err[:, i], sig[-1, i], 2.0)
+                  for i in range(len(AUG_NAMES))]  # fmt: skip
+        sel = np.r_[0 : r.t.size - 1 : step, r.t.size - 1]
+        out["filters"][name] = {
+            "t": r.t[sel],
+            "err": r.err[sel].astype(np.float32),
+            "P": r.P[sel].astype(np.float64),
+            "final_err": r.err[-1],
+            "final_sigma": sig[-1],
+            "diverged": (~finite).any() | big.any(axis=0),
+            "nonfinite": bool((~finite).any()),
+            "conv2": np.array(conv2),
+            "settle": np.array(settle),
+            "wall_s": r.wall_s,
+            "steps": r.n_steps,
+            "nis": r.nis,
+            "rejected": r.counters["rejected_gate"],
+            "refused": r.counters["refused_nonfinite"],
+        }
+        if first is None:
+            first = r
+    assert first is not None
+    rec_idx = first.idx[np.r_[0 : first.t.size - 1 : step, first.t.size - 1]]
+    t1 = time.perf_counter()
+    crb = A.crb_along_truth(res, prm, first.P[0], int(first.idx[0]), rec_idx.tolist())
+    out["crb_s"] = time.perf_counter() - t1
+    out["crb"] = crb
+    out["crb_t"] = res.t_imu[rec_idx]
+    out["truth"] = A.error_truth(res)
+    return out
+
+
+# ----------------------------------------------------------------------------------
+# Aggregation (main process)
+# ----------------------------------------------------------------------------------
+
+
+def _bootstrap_ratio(a2: np.ndarray, b2: np.ndarray, rng: np.random.Generator, n: int = 2000
+                     ) -> tuple[float, float]:
+    """95% bootstrap interval (paired over runs) of RMSE(a) / RMSE(b) from squared errors."""
+    N = a2.shape[0]
+    idx = rng.integers(0, N, size=(n, N))
+    ra = np.sqrt(a2[idx].mean(axis=1))
+    rb = np.sqrt(b2[idx].mean(axis=1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = ra / rb
+    lo, hi = np.nanpercentile(q, [2.5, 97.5], axis=0)
+    return lo, hi
+
+
+def _code_version() -> str:
+    """git HEAD and whether the estimation code differs from it (for the record)."""
+    import subprocess
+
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
+                              capture_output=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "flight_state_estimator"],
+                               cwd=ROOT, text=True, capture_output=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + (" + uncommitted changes in flight_state_estimator/" if dirty.strip() else "")
+
+
+def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[str, Any]:
+    """Everything the report needs, JSON-ready (lists, rounded)."""
+    runs = sorted(runs, key=lambda r: r["seed"])
+    N = len(runs)
+    prm = _params()
+    prior = np.array([float(prm["prior_sigma." + n]) if n in ERROR_NAMES else math.nan
+                      for n in AUG_NAMES])  # fmt: skip
+    crb_final = np.array([r["crb"][-1] for r in runs])  # (N, 24)
+    crb_rms = np.sqrt(np.mean(crb_final**2, axis=0))
+    ratio = crb_rms / prior
+    ident = [n for i, n in enumerate(AUG_NAMES) if n in ERROR_NAMES and ratio[i] < IDENT_RATIO]
+    weak = [n for i, n in enumerate(AUG_NAMES)
+            if n in ERROR_NAMES and IDENT_RATIO <= ratio[i] < WEAK_RATIO]  # fmt: skip
+    nonid = [n for i, n in enumerate(AUG_NAMES) if n in ERROR_NAMES and ratio[i] >= WEAK_RATIO]
+    sub = A.aug_index(ident)
+    band1 = A.anees_band(1, N)
+    rng = np.random.default_rng(12345)
+    out: dict[str, Any] = {
+        "case": case, "runs": N, "duration_s": duration, "seeds": [r["seed"] for r in runs],
+        "names": list(AUG_NAMES), "prior_sigma": prior.tolist(),
+        "crb_rms": crb_rms.tolist(), "crb_over_prior": ratio.tolist(),
+        "identifiable": ident, "weakly_identifiable": weak, "not_identifiable": nonid,
+        "band_1dof": band1,
+        "band_24": A.anees_band(24, N), "band_sub": A.anees_band(max(len(sub), 1), N),
+        "sim_s_mean": float(np.mean([r["sim_s"] for r in runs])),
+        "crb_s_mean": float(np.mean([r["crb_s"] for r in runs])),
+        "filters": {},
+        "platform": f"{platform.python_version()} numpy {np.__version__}, {os.cpu_count()} CPUs",
+        "code": _code_version(),
+    }
+    t_series = runs[0]["filters"][FILTERS[0]]["t"]
+    out["t_series"] = np.round(t_series, 3).tolist()
+    sq: dict[str, np.ndarray] = {}
+    for name in FILTERS:
+        fr = [r["filters"][name] for r in runs]
+        e = np.array([f["final_err"] for f in fr])
+        s = np.array([f["final_sigma"] for f in fr])
+        sq[name] = e**2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z2 = (e / s) ** 2
+        rmse = np.sqrt(np.mean(e**2, axis=0))
+        err_s = np.array([f["err"] for f in fr], dtype=float)  # (N, K, 24)
+        P_s = np.array([f["P"] for f in fr])  # (N, K, 24, 24)
+        K = min(err_s.shape[1], len(t_series))
+        err_s, P_s = err_s[:, :K], P_s[:, :K]
+        nees24 = A.nees(err_s, P_s)
+        nees_sub = A.nees(err_s[..., sub], P_s[..., sub[:, None], sub]) if sub.size else nees24
+        var_s = np.diagonal(P_s, axis1=-2, axis2=-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z2_s = err_s**2 / var_s
+        a24 = A.anees(nees24, 24)
+        asub = A.anees(nees_sub, max(sub.size, 1))
+        conv2 = np.array([f["conv2"] for f in fr])
+        settle = np.array([f["settle"] for f in fr])
+        wall = np.array([f["wall_s"] for f in fr])
+        steps = np.array([f["steps"] for f in fr])
+        nis: dict[str, list[float]] = {}
+        for f in fr:
+            for kind, (v, dof, cnt) in f["nis"].items():
+                a = nis.setdefault(kind, [0.0, 0, 0])
+                a[0] += v
+                a[1] += dof
+                a[2] += cnt
+        nis_out = {}
+        for kind, (v, dof, cnt) in nis.items():
+            lo, hi = A.nis_band(int(dof), int(dof))  # band of sum / dof
+            nis_out[kind] = {"mean_per_dof": v / dof, "band": [lo, hi], "updates": cnt}
+        out["filters"][name] = {
+            "rmse": rmse.tolist(),
+            "mean_sigma": np.mean(s, axis=0).tolist(),
+            "rms_sigma": np.sqrt(np.mean(s**2, axis=0)).tolist(),
+            "anees": np.nanmean(z2, axis=0).tolist(),
+            "over3": np.sum(~(z2 <= 9.0), axis=0).tolist(),
+            "diverged": np.sum([f["diverged"] for f in fr], axis=0).tolist(),
+            "nonfinite_runs": int(sum(f["nonfinite"] for f in fr)),
+            "conv2_median": np.nanmedian(np.where(np.isnan(conv2), np.inf, conv2), axis=0)
+            .tolist(),
+            "conv2_never": np.sum(np.isnan(conv2), axis=0).tolist(),
+            "settle_median": np.nanmedian(np.where(np.isnan(settle), np.inf, settle), axis=0)
+            .tolist(),
+            "rmse_over_crb": (rmse / crb_rms).tolist(),
+            "anees24_t": a24.tolist(),
+            "anees_sub_t": asub.tolist(),
+            "anees24_tavg": float(np.nanmean(a24)),
+            "anees_sub_tavg": float(np.nanmean(asub)),
+            "anees_elem_t": np.nanmean(z2_s, axis=0).T.tolist(),  # (24, K)
+            "wall_s_mean": float(wall.mean()),
+            "wall_s_std": float(wall.std()),
+            "us_per_step": float(1e6 * np.mean(wall / steps)),
+            "rejected": {k: int(sum(f["rejected"].get(k, 0) for f in fr))
+                         for k in ("air_data", "altitude", "attitude")},  # fmt: skip
+            "refused": int(sum(f["refused"] for f in fr)),
+            "nis": nis_out,
+            "final_err": e.tolist(),
+            "final_sigma": s.tolist(),
+        }
+    # Paired comparisons (same runs): RMSE ratio with a bootstrap interval.
+    comp = {}
+    for a_, b_ in (("joint_ud", "ekf"), ("joint", "ekf"), ("joint_ud", "joint")):
+        lo, hi = _bootstrap_ratio(sq[a_], sq[b_], rng)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio_ab = np.sqrt(sq[a_].mean(0)) / np.sqrt(sq[b_].mean(0))
+        comp[f"{a_}/{b_}"] = {"ratio": ratio_ab.tolist(), "lo": lo.tolist(), "hi": hi.tolist()}
+    out["compare"] = comp
+    # The example run (seed of the first run) for the convergence plot.
+    r0 = runs[0]
+    ex: dict[str, Any] = {"seed": r0["seed"], "truth": dict(zip(ERROR_NAMES, r0["truth"].tolist(),
+                                                                strict=True))}
+    idx = A.aug_index(PLOT_ERRORS)
+    K = len(t_series)
+    ex["crb"] = r0["crb"][:K, idx].T.tolist()
+    for name in FILTERS:
+        f = r0["filters"][name]
+        ex[name] = {"err": f["err"][:K, idx].astype(float).T.tolist(),
+                    "sigma": np.sqrt(np.diagonal(f["P"][:K], axis1=-2, axis2=-1))[:, idx].T
+                    .tolist()}  # fmt: skip
+    out["example"] = ex
+    out["crb_final"] = crb_final.tolist()
+    return _rounded(out)
+
+
+def _rounded(x: Any, sig: int = 5) -> Any:
+    if isinstance(x, float):
+        if not math.isfinite(x):
+            return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
+        return float(f"{x:.{sig}g}")
+    if isinstance(x, dict):
+        return {k: _rounded(v, sig) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_rounded(v, sig) for v in x]
+    if isinstance(x, np.generic):
+        return _rounded(x.item(), sig)
+    return x
+
+
+def _arr(x: Any) -> np.ndarray:
+    """JSON list -> float array (None -> nan, 'inf' -> inf)."""
+    def conv(v: Any) -> Any:
+        if isinstance(v, list):
+            return [conv(u) for u in v]
+        if v is None:
+            return math.nan
+        if isinstance(v, str):
+            return float(v)
+        return v
+
+    return np.array(conv(x), dtype=float)
+
+
+# ----------------------------------------------------------------------------------
+# Running
+# ----------------------------------------------------------------------------------
+
+
+def run_case(case: str, runs: int, duration: float, jobs: int, seed0: int) -> dict[str, Any]:
+    jobs_list = [(case, seed0 + i, duration) for i in range(runs)]
+    t0 = time.perf_counter()
+    results: list[dict[str, Any]] = []
+    if jobs > 1:
+        ctx = mp.get_context("fork")
+        with ctx.Pool(jobs) as pool:
+            for k, r in enumerate(pool.imap_unordered(run_one, jobs_list), 1):
+                results.append(r)
+                _progress(case, k, runs, t0)
+    else:
+        for k, job in enumerate(jobs_list, 1):
+            results.append(run_one(job))
+            _progress(case, k, runs, t0)
+    agg = aggregate(results, case, duration)
+    agg["elapsed_s"] = round(time.perf_counter() - t0, 1)
+    agg["jobs"] = jobs
+    return agg
+
+
+def _progress(case: str, k: int, n: int, t0: float) -> None:
+    el = time.perf_counter() - t0
+    print(f"[{case}] {k}/{n} runs, {el:.0f} s elapsed, ~{el / k * (n - k):.0f} s left",
+          flush=True)
+
+
+# ----------------------------------------------------------------------------------
+# Report
+# ----------------------------------------------------------------------------------
+
+
+def _fmt(v: float, digits: int = 3) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "—" if v is None or math.isnan(v) else "∞"
+    if v == 0:
+        return "0"
+    a = abs(v)
+    if a >= 1000 or a < 1e-3:
+        return f"{v:.2e}"
+    return f"{v:.{digits}g}"
+
+
+def _disp(name: str, v: float) -> str:
+    k, _ = DISPLAY[name]
+    return _fmt(v * k)
+
+
+def _in_band(v: float, band: tuple[float, float]) -> bool:
+    return band[0] <= v <= band[1]
+
+
+def plots(res: dict[str, Any], tag: str) -> dict[str, str]:
+    """Write the case's PNGs; return {key: relative path}."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    IMG.mkdir(parents=True, exist_ok=True)
+    names = res["names"]
+    errs = [n for n in names if n in ERROR_NAMES]
+    ei = A.aug_index(errs)
+    colors = {"joint_ud": "tab:blue", "joint": "tab:cyan", "ekf": "tab:red"}
+    paths: dict[str, str] = {}
+    nonid = set(res["not_identifiable"])
+    weak = set(res["weakly_identifiable"])
+
+    # 1. RMSE / CRB per instrument error.
+    fig, ax = plt.subplots(figsize=(12, 4.6))
+    x = np.arange(len(errs))
+    w = 0.27
+    for j, name in enumerate(FILTERS):
+        v = _arr(res["filters"][name]["rmse_over_crb"])[ei]
+        ax.bar(x + (j - 1) * w, v, w, label=name, color=colors[name])
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.axhline(1.5, color="k", lw=0.8, ls="--", label="target 1.5 × CRB")
+    ax.set_yscale("log")
+    ax.set_xticks(x)
+    ax.set_xticklabels([n + (" (n.i.)" if n in nonid else " (weak)" if n in weak else "")
+                        for n in errs], rotation=60, ha="right")  # fmt: skip
+    ax.set_ylabel("RMSE / CRB (final estimate)")
+    ax.set_title(f"{tag}: RMSE across {res['runs']} runs relative to the posterior CRB "
+                 f"({res['duration_s']:g} s flights)")  # fmt: skip
+    ax.grid(True, axis="y", which="both", alpha=0.3)
+    ax.legend(ncol=4)
+    fig.tight_layout()
+    p = IMG / f"eval_{tag}_rmse_crb.png"
+    fig.savefig(p, dpi=90)
+    plt.close(fig)
+    paths["rmse"] = p.relative_to(DOC.parent).as_posix()
+
+    # 2. ANEES: per error (final) and vs time.
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(14, 4.6), gridspec_kw={"width_ratios": [3, 2]})
+    b1 = res["band_1dof"]
+    for j, name in enumerate(FILTERS):
+        v = _arr(res["filters"][name]["anees"])[ei]
+        a1.bar(x + (j - 1) * w, v, w, label=name, color=colors[name])
+    a1.axhspan(b1[0], b1[1], color="g", alpha=0.15, label="95% band")
+    a1.set_yscale("log")
+    a1.set_xticks(x)
+    a1.set_xticklabels(errs, rotation=60, ha="right")
+    a1.set_ylabel("ANEES (1 dof, final estimate)")
+    a1.set_title("ANEES per instrument error")
+    a1.grid(True, axis="y", which="both", alpha=0.3)
+    a1.legend(ncol=2, fontsize=8)
+    t = _arr(res["t_series"])
+    bs = res["band_sub"]
+    for name in FILTERS:
+        v = _arr(res["filters"][name]["anees_sub_t"])
+        a2.plot(t[: v.size], v, color=colors[name], label=name)
+    a2.axhspan(bs[0], bs[1], color="g", alpha=0.15, label="95% band (one epoch)")
+    a2.set_yscale("log")
+    a2.set_xlabel("time (s)")
+    a2.set_ylabel(f"ANEES of the {len(res['identifiable'])} identifiable errors")
+    a2.set_title("Joint NEES of the identifiable errors vs time")
+    a2.grid(True, which="both", alpha=0.3)
+    a2.legend(fontsize=8)
+    fig.tight_layout()
+    p = IMG / f"eval_{tag}_anees.png"
+    fig.savefig(p, dpi=90)
+    plt.close(fig)
+    paths["anees"] = p.relative_to(DOC.parent).as_posix()
+
+    # 3. Convergence of a few errors in one run (error and +-3 sigma, CRB).
+    ex = res["example"]
+    fig, axes = plt.subplots(2, 3, figsize=(14, 7), sharex=True)
+    for k, (n, axk) in enumerate(zip(PLOT_ERRORS, axes.flat, strict=True)):
+        fac, unit = DISPLAY[n]
+        for name in FILTERS:
+            e = _arr(ex[name]["err"][k]) * fac
+            s = _arr(ex[name]["sigma"][k]) * fac
+            axk.plot(t[: e.size], e, color=colors[name], lw=1.2, label=f"{name} error")
+            axk.plot(t[: s.size], 3 * s, color=colors[name], lw=0.8, ls="--")
+            axk.plot(t[: s.size], -3 * s, color=colors[name], lw=0.8, ls="--")
+        c = _arr(ex["crb"][k]) * fac
+        axk.plot(t[: c.size], 3 * c, color="k", lw=0.8, ls=":", label="±3 CRB")
+        axk.plot(t[: c.size], -3 * c, color="k", lw=0.8, ls=":")
+        axk.set_title(n + (" (not identifiable)" if n in nonid else ""))
+        axk.set_ylabel(f"error ({unit})")
+        axk.grid(True, alpha=0.3)
+        if k >= 3:
+            axk.set_xlabel("time (s)")
+        if k == 0:
+            axk.legend(fontsize=7)
+    fig.suptitle(f"{tag}, run seed {ex['seed']}: estimation error and ±3σ (dashed) of each filter")
+    fig.tight_layout()
+    p = IMG / f"eval_{tag}_convergence.png"
+    fig.savefig(p, dpi=90)
+    plt.close(fig)
+    paths["convergence"] = p.relative_to(DOC.parent).as_posix()
+    return paths
+
+
+def _case_tables(res: dict[str, Any], default: str) -> list[str]:
+    names = res["names"]
+    N = res["runs"]
+    b1 = res["band_1dof"]
+    L: list[str] = []
+    nonid = set(res["not_identifiable"])
+    weak = set(res["weakly_identifiable"])
+    crb = _arr(res["crb_rms"])
+    prior = _arr(res["prior_sigma"])
+    F = {n: res["filters"][n] for n in FILTERS}
+
+    L += ["#### Accuracy and consistency of the final estimate", ""]
+    L += [f"RMSE and mean σ in display units; CRB = RMS over runs of the posterior CRB; "
+          f"ANEES (1 dof) 95% band for {N} runs: [{b1[0]:.2f}, {b1[1]:.2f}]; "
+          f"`>3σ`: runs with |error| > 3σ (expected {0.0027 * N:.2f} of {N}); "
+          "`div`: runs with a non-finite estimate or |error| > 10σ at any recorded epoch. "
+          "Bold ANEES: outside the band.", ""]  # fmt: skip
+    hdr = "| element | unit | CRB/prior | CRB |"
+    sep = "|---|---|---|---|"
+    for f in FILTERS:
+        hdr += f" {f} RMSE | {f} σ | {f} RMSE/CRB | {f} ANEES | >3σ | div |"
+        sep += "---|---|---|---|---|---|"
+    L += [hdr, sep]
+    for i, n in enumerate(names):
+        tag = " (n.i.)" if n in nonid else " (weak)" if n in weak else ""
+        ratio = crb[i] / prior[i] if math.isfinite(prior[i]) else math.nan
+        row = f"| `{n}`{tag} | {DISPLAY[n][1]} | {_fmt(ratio, 2)} | {_disp(n, crb[i])} |"
+        for f in FILTERS:
+            d = F[f]
+            an = _arr(d["anees"])[i]
+            ans = _fmt(an, 3)
+            if not _in_band(an, b1):
+                ans = f"**{ans}**"
+            row += (f" {_disp(n, _arr(d['rmse'])[i])} | {_disp(n, _arr(d['mean_sigma'])[i])} | "
+                    f"{_fmt(_arr(d['rmse_over_crb'])[i], 3)} | {ans} | {int(d['over3'][i])} | "
+                    f"{int(d['diverged'][i])} |")  # fmt: skip
+        L.append(row)
+    L.append("")
+
+    # Joint NEES
+    bs, b24 = res["band_sub"], res["band_24"]
+    L += ["#### Joint NEES", ""]
+    L += [f"Normalized ANEES (NEES / dof averaged over the {N} runs) of the full 24-element "
+          f"error and of the {len(res['identifiable'])} identifiable instrument errors jointly "
+          "(with their cross-covariances), at the final estimate and averaged over the flight "
+          f"(every {SERIES_EVERY:g} s). 95% bands: 24 dof [{b24[0]:.3f}, {b24[1]:.3f}], "
+          f"identifiable [{bs[0]:.3f}, {bs[1]:.3f}] (the one-epoch band, which is also the "
+          "conservative band for the time average: the epochs of one run are not independent).",
+          ""]  # fmt: skip
+    L += ["| filter | 24: final | 24: time avg | 24: max | ident.: final | ident.: time avg | "
+          "ident.: max |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for f in FILTERS:
+        d = F[f]
+        a24 = _arr(d["anees24_t"])
+        asub = _arr(d["anees_sub_t"])
+        L.append(f"| {f} | {a24[-1]:.3f} | {d['anees24_tavg']:.3f} | {np.nanmax(a24):.3f} | "
+                 f"{asub[-1]:.3f} | {d['anees_sub_tavg']:.3f} | {np.nanmax(asub):.3f} |")
+    L.append("")
+
+    # Convergence
+    L += ["#### Time to converge", ""]
+    L += ["Median over runs (s). `t2σ`: the error enters its own ±2σ and stays there (an error "
+          "already inside its prior ±2σ counts as converged at 0 s, so this is small for a "
+          "consistent filter by construction); `settle`: the error enters ±2σ_final (the "
+          "run's final σ) and stays there: the time to reach the final accuracy. `never`: "
+          f"runs whose final error is outside 2σ (expected ≈ {0.0455 * N:.1f} of {N} for a "
+          f"consistent filter). Estimates recorded every {RECORD_EVERY:g} s.", ""]  # fmt: skip
+    hdr = "| error |" + "".join(f" {f} t2σ | {f} never | {f} settle |" for f in FILTERS)
+    L += [hdr, "|---|" + "---|---|---|" * len(FILTERS)]
+    for i, n in enumerate(names):
+        if n not in ERROR_NAMES:
+            continue
+        row = f"| `{n}` |"
+        for f in FILTERS:
+            d = F[f]
+            row += (f" {_fmt(_arr(d['conv2_median'])[i], 3)} | {int(d['conv2_never'][i])} | "
+                    f"{_fmt(_arr(d['settle_median'])[i], 3)} |")
+        L.append(row)
+    L.append("")
+
+    # Comparison joint vs ekf
+    L += ["#### Joint filter against the augmented EKF (paired, same runs)", ""]
+    L += ["RMSE ratio of the final estimates with a 95% bootstrap interval over runs "
+          "(< 1: the first filter is more accurate; interval excluding 1: significant).", ""]
+    L += ["| element | joint_ud / ekf | 95% interval | joint / ekf | joint_ud / joint |",
+          "|---|---|---|---|---|"]
+    cu, cj, cuj = (res["compare"][k] for k in ("joint_ud/ekf", "joint/ekf", "joint_ud/joint"))
+    for i, n in enumerate(names):
+        L.append(f"| `{n}` | {_fmt(cu['ratio'][i], 3)} | [{_fmt(cu['lo'][i], 3)}, "
+                 f"{_fmt(cu['hi'][i], 3)}] | {_fmt(cj['ratio'][i], 3)} | "
+                 f"{_fmt(cuj['ratio'][i], 4)} |")
+    L.append("")
+
+    # NIS, wall time
+    L += ["#### Innovations and cost", ""]
+    L += ["Mean NIS per degree of freedom over all updates of all runs (innovations of an "
+          "optimal filter are white, so the band is that of one chi-square with the total dof: "
+          "very narrow); gate rejections; wall time of the sequencer + estimator loop per "
+          f"{res['duration_s']:g} s flight (one process of {res.get('jobs', 2)} running in "
+          "parallel on the 2-core machine; the estimate and its covariance are formed at every "
+          "IMU step as the node does).", ""]  # fmt: skip
+    L += ["| filter | NIS/dof air data | NIS/dof altitude | NIS/dof attitude | gate rejections | "
+          "non-finite refused | wall time per flight (s) | per IMU step (µs) |",
+          "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for f in FILTERS:
+        d = F[f]
+        nis = d["nis"]
+
+        def nv(k: str, nis: dict = nis) -> str:
+            if k not in nis:
+                return "—"
+            b = nis[k]["band"]
+            return f"{nis[k]['mean_per_dof']:.3f} [{b[0]:.3f}, {b[1]:.3f}]"
+
+        rej = sum(d["rejected"].values())
+        L.append(f"| {f} | {nv('air_data')} | {nv('altitude')} | {nv('attitude')} | {rej} | "
+                 f"{d['refused']} | {d['wall_s_mean']:.1f} ± {d['wall_s_std']:.1f} | "
+                 f"{d['us_per_step']:.0f} |")
+    L.append("")
+    _ = default
+    return L
+
+
+def _targets(res: dict[str, Any], filt: str) -> tuple[list[str], list[str], list[str]]:
+    """(met, anees failures, rmse failures) of the identifiable errors for ``filt``."""
+    names = res["names"]
+    d = res["filters"][filt]
+    b1 = res["band_1dof"]
+    met, fa, fr = [], [], []
+    for n in res["identifiable"]:
+        i = names.index(n)
+        an = _arr(d["anees"])[i]
+        rc = _arr(d["rmse_over_crb"])[i]
+        ok_a = _in_band(an, b1)
+        ok_r = rc <= 1.5
+        if ok_a and ok_r:
+            met.append(n)
+        if not ok_a:
+            fa.append(f"`{n}` {an:.2f}")
+        if not ok_r:
+            fr.append(f"`{n}` {rc:.2f}")
+    return met, fa, fr
+
+
+def write_report(results: dict[str, dict[str, Any]]) -> None:
+    """docs/evaluation.md from the cached results of each case."""
+    default = str(P.defaults()["filter"])
+    L: list[str] = ["# Evaluation: the joint filter against the augmented EKF", ""]
+    L += ["Generated by `eval/study.py` (`.venv/bin/python eval/study.py --runs N --duration S "
+          "--jobs 2`; `--report-only` regenerates this page and its plots from "
+          "`eval/results/*.json`). Everything below is measured on simulated flights; the "
+          "numbers in the text are taken from the tables.", ""]
+    m = results.get("matched")
+    L += ["## Set-up", ""]
+    ref = m or next(iter(results.values()))
+    L += [f"- **Flights**: the simulator's default maneuver program (`simulate.build_program`: "
+          "trim, elevator 3-2-1-1, aileron and rudder doublets, ±45° turns, pull-up/push-over, "
+          f"speed change), {ref['duration_s']:g} s each, IMU 200 Hz, air data and attitude "
+          "50 Hz, altitude 25 Hz, no wind, no outliers, no dropouts; seeded (seed = run number).",
+          "- **Same data, same settings**: each simulated flight is converted once to Samples "
+          "(through the REP-103 messages and the same FLU→FRD and quaternion→Euler conversion "
+          "as the replay) and fed through the one sequencing path (`Sequencer` → "
+          "`FlightEstimator`) for each of `joint_ud`, `joint`, `ekf`, all with "
+          "`params.defaults()` (only `filter` differs).",
+          "- **Errors against truth**: the estimation error of all 24 elements (6 states, 18 "
+          "instrument errors in FRD, SI) against the simulator's truth, with the filter's own "
+          "covariance for NEES.",
+          "- **Cramér-Rao bound**: for every run, the posterior CRB along the true trajectory: "
+          "the information recursion J_{k+1} = (Q + A J_k⁻¹ Aᵀ)⁻¹ + Hᵀ R⁻¹ H evaluated in "
+          "covariance form (a Kalman filter linearized on the truth: true states, true "
+          "instrument errors, noise-free inputs), with the filters' own noise "
+          "(`noise.*`, `process_noise.*`) and the filters' initial covariance "
+          "(`analysis.crb_along_truth`). It is the best accuracy any unbiased estimator can "
+          "reach with this model and these noise levels; the table's CRB is its RMS over runs.",
+          f"- **Identifiability** is decided with it: CRB/prior < {IDENT_RATIO} identifiable, "
+          f"< {WEAK_RATIO} weakly identifiable, ≥ {WEAK_RATIO} not identifiable (the data add "
+          "almost nothing to the prior). The targets apply to the identifiable errors.",
+          "- **Cases**: `matched`: the simulator's noise sigmas are the filters' `noise.*` and "
+          "the instrument errors are drawn from the filters' priors N(0, `prior_sigma.*`), so "
+          "the filters' statistical model is right — except the model-error allowance "
+          "`process_noise.*`, which the filters keep at its default (the simulator integrates "
+          "eq. 19 exactly, so that allowance is not needed here; that makes the filters "
+          "somewhat conservative on the states). `realistic`: the simulator's own defaults "
+          "(noise 2-2.5× smaller, errors about 3× smaller than the filters assume): the "
+          "filters do not know the truth's statistics, as in practice.",
+          ""]  # fmt: skip
+    for case in CASES:
+        res = results.get(case)
+        if res is None:
+            continue
+        paths = plots(res, case)
+        N = res["runs"]
+        L += [f"## Case `{case}`: {N} runs × {res['duration_s']:g} s", ""]
+        L += [f"Identifiable ({len(res['identifiable'])}): "
+              + ", ".join(f"`{n}`" for n in res["identifiable"]) + ".  ",
+              "Weakly identifiable: " + (", ".join(f"`{n}`" for n in res["weakly_identifiable"])
+                                          or "none") + ".  ",
+              "Not identifiable: " + (", ".join(f"`{n}`" for n in res["not_identifiable"])
+                                       or "none") + ".", ""]  # fmt: skip
+        L += _case_tables(res, default)
+        L += [f"![RMSE/CRB]({paths['rmse']})", "", f"![ANEES]({paths['anees']})", "",
+              f"![convergence]({paths['convergence']})", ""]
+        L += [f"Study time: {res.get('elapsed_s', math.nan):.0f} s with {res.get('jobs', '?')} "
+              f"processes (simulation {res['sim_s_mean']:.1f} s and CRB "
+              f"{res['crb_s_mean']:.1f} s per flight).", ""]
+    L += _conclusion(results, default)
+    DOC.write_text("\n".join(L).rstrip() + "\n", encoding="utf-8")
+
+
+def _conclusion(results: dict[str, dict[str, Any]], default: str) -> list[str]:
+    L = ["## Targets", ""]
+    for case, res in results.items():
+        for f in FILTERS:
+            met, fa, fr = _targets(res, f)
+            n = len(res["identifiable"])
+            L.append(f"- `{case}`, `{f}`{' (default)' if f == default else ''}: both targets met "
+                     f"for {len(met)} of {n} identifiable errors. ANEES outside "
+                     f"[{res['band_1dof'][0]:.2f}, {res['band_1dof'][1]:.2f}]: "
+                     + (", ".join(fa) or "none") + "; RMSE > 1.5 CRB: "
+                     + (", ".join(fr) or "none") + ".")
+    L.append("")
+    L += ["## Conclusion", "", "See the section written from these numbers below.", ""]
+    return L
+
+
+# ----------------------------------------------------------------------------------
+# Command line
+# ----------------------------------------------------------------------------------
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--runs", type=int, default=50)
+    ap.add_argument("--duration", type=float, default=180.0)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--seed0", type=int, default=0)
+    ap.add_argument("--case", choices=(*CASES, "both"), default="both")
+    ap.add_argument("--report-only", action="store_true",
+                    help="regenerate docs/evaluation.md and the plots from eval/results/*.json")
+    args = ap.parse_args(argv)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    cases = CASES if args.case == "both" else (args.case,)
+    if not args.report_only:
+        for case in cases:
+            agg = run_case(case, args.runs, args.duration, args.jobs, args.seed0)
+            (RESULTS / f"{case}.json").write_text(json.dumps(agg, separators=(",", ":")) + "\n",
+                                                  encoding="utf-8")
+            print(f"wrote {RESULTS / f'{case}.json'}", flush=True)
+    results = {}
+    for case in CASES:
+        p = RESULTS / f"{case}.json"
+        if p.is_file():
+            results[case] = json.loads(p.read_text(encoding="utf-8"))
+    if not results:
+        print("no results in eval/results/: run without --report-only first", file=sys.stderr)
+        return 2
+    write_report(results)
+    print(f"wrote {DOC}")
+    return 0
+
+
+if __name__ == "__main__":
+    _ = N_STATE
+    raise SystemExit(main())

@@ -1,0 +1,198 @@
+"""Monte-Carlo consistency of the filters on the simulator (seeded, small).
+
+A few short flights of the simulator's maneuver program with instrument errors
+drawn from the filter's own priors and sensor noise equal to the filter's
+``noise.*``; each flight goes through the one sequencing path
+(Sequencer -> FlightEstimator). The time-averaged normalized ANEES of the
+24-element error, and of the instrument errors the posterior CRB calls
+identifiable, must lie in the 95% chi-square band of N runs x dof
+(``analysis.anees_band``; the one-epoch band, which is the right, conservative
+band for a time average of strongly time-correlated errors).
+
+Negative control: the same filter with ``noise.*`` / 10 must fail the test.
+Positive control: in the linear regime with an exactly matched model (errors
+drawn from priors 3x tighter, no model-error allowance, which the simulator
+does not need) the augmented EKF must pass it: that checks the simulator, the
+conversion, the sequencing and the NEES machinery themselves.
+
+Slow cases (``joint``, ``ekf`` with default parameters, their negative
+controls) run with FSE_SLOW=1.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from flight_state_estimator import analysis as A
+from flight_state_estimator import params as P
+from flight_state_estimator import simulate as S
+from flight_state_estimator.names import AUG_NAMES, ERROR_NAMES, STATE_NAMES
+
+N_RUNS = 5
+DURATION = 40.0  # s (the maneuver program cut at 40 s: 3-2-1-1, doublets, first turn)
+SEED0 = 1000
+RECORD_EVERY = 1.0  # s
+NEG_WINDOW = 20.0  # s of each flight used by the negative controls
+IDENT_RATIO = 0.5  # CRB / prior below this: identifiable (as in eval/study.py)
+
+slow = pytest.mark.skipif(not os.environ.get("FSE_SLOW"), reason="slow: set FSE_SLOW=1")
+
+
+def _params(**over: object) -> dict:
+    p = P.defaults()
+    p.update(over)
+    return p
+
+
+def _small_noise(p: dict) -> dict:
+    return {k: v / 10.0 for k, v in p.items() if k.startswith("noise.")}
+
+
+def _linear_regime() -> dict:
+    """Exactly matched, linear regime: priors / 3, no model-error allowance."""
+    d = P.defaults()
+    over: dict = {f"prior_sigma.{n}": d[f"prior_sigma.{n}"] / 3.0 for n in ERROR_NAMES}
+    over.update({f"process_noise.{s}": 0.0 for s in STATE_NAMES})
+    return _params(**over)
+
+
+def _flights(prm: dict) -> list:
+    out = []
+    for i in range(N_RUNS):
+        res = S.simulate_flight(A.sim_config(prm, SEED0 + i, DURATION))
+        out.append((res, A.samples_from_simulation(res)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def default_flights():
+    return _flights(P.defaults())
+
+
+@pytest.fixture(scope="module")
+def linear_flights():
+    return _flights(_linear_regime())
+
+
+def _identifiable(flight, prm: dict) -> np.ndarray:
+    """Instrument errors with CRB / prior < IDENT_RATIO at the end of the flight."""
+    res, samples = flight
+    run = A.run_filter(res, prm, samples[:50], record_every=1.0)  # P at the first estimate
+    crb = A.crb_along_truth(res, prm, run.P[0], int(run.idx[0]), [res.t_imu.size - 1])[-1]
+    idx = [AUG_NAMES.index(n) for n in ERROR_NAMES
+           if crb[AUG_NAMES.index(n)] < IDENT_RATIO * prm[f"prior_sigma.{n}"]]
+    return np.array(idx)
+
+
+def _mc(flights, prm: dict, sub: np.ndarray, t_max: float | None = None) -> dict:
+    errs, covs = [], []
+    for res, samples in flights:
+        if t_max is not None:
+            t_end = samples[0].stamp + t_max
+            samples = [s for s in samples if s.stamp < t_end]
+        run = A.run_filter(res, prm, samples, record_every=RECORD_EVERY)
+        errs.append(run.err)
+        covs.append(run.P)
+    err, cov = np.array(errs), np.array(covs)
+    n24 = A.nees(err, cov)
+    nsub = A.nees(err[..., sub], cov[..., sub[:, None], sub])
+    a24, asub = A.anees(n24, 24), A.anees(nsub, sub.size)
+    return {
+        "tavg24": float(np.mean(a24)), "tavg_sub": float(np.mean(asub)),
+        "final24": float(a24[-1]), "final_sub": float(asub[-1]), "max24": float(np.max(a24)),
+        "band24": A.anees_band(24, len(flights)), "band_sub": A.anees_band(sub.size, len(flights)),
+        "dof_sub": int(sub.size),
+    }  # fmt: skip
+
+
+def _describe(name: str, r: dict) -> str:
+    return (f"{name}: time-avg ANEES 24-dof {r['tavg24']:.3f} band "
+            f"[{r['band24'][0]:.3f}, {r['band24'][1]:.3f}] (final {r['final24']:.3f}, "
+            f"max {r['max24']:.3f}); identifiable ({r['dof_sub']} dof) {r['tavg_sub']:.3f} band "
+            f"[{r['band_sub'][0]:.3f}, {r['band_sub'][1]:.3f}] (final {r['final_sub']:.3f})")
+
+
+def _consistent(r: dict) -> bool:
+    b24, bs = r["band24"], r["band_sub"]
+    return bool(b24[0] <= r["tavg24"] <= b24[1] and bs[0] <= r["tavg_sub"] <= bs[1])
+
+
+def _check_consistent(flights, filt: str) -> None:
+    prm = _params(filter=filt)
+    r = _mc(flights, prm, _identifiable(flights[0], prm))
+    print(_describe(filt, r))
+    assert _consistent(r), _describe(filt, r)
+
+
+def _check_negative_control(flights, filt: str) -> None:
+    base = _params(filter=filt)
+    prm = dict(base, **_small_noise(base))
+    r = _mc(flights, prm, _identifiable(flights[0], base), t_max=NEG_WINDOW)
+    print(_describe(filt + " noise/10", r))
+    assert not _consistent(r), _describe(filt + " noise/10", r)
+    assert r["tavg24"] > r["band24"][1]  # overconfident, as a too-small R and Q make it
+
+
+# Finding (reported to the lead, see docs/evaluation.md): with the default parameters the
+# paper's joint filter is overconfident during the first ~25 s of these flights; this test
+# records it instead of being tuned to pass.
+JOINT_FINDING = (
+    "finding: the joint filter (eqs. 13-18) is overconfident on the simulator with "
+    "matched noise and errors drawn from its prior: time-avg ANEES ~2.3 (24 dof) against "
+    "a band of ~[0.76, 1.27]; docs/evaluation.md"
+)
+EKF_FINDING = (
+    "finding: with the default process_noise (a model-error allowance ~30x the "
+    "accelerometer noise density) the augmented EKF is conservative on the exact-model "
+    "simulator: time-avg ANEES ~0.7 (24 dof), below the band; docs/evaluation.md"
+)
+
+
+@pytest.mark.xfail(strict=True, reason=JOINT_FINDING)
+def test_default_filter_nees_consistent(default_flights):
+    assert P.defaults()["filter"] == "joint_ud"
+    _check_consistent(default_flights, "joint_ud")
+
+
+def test_default_filter_negative_control_fails(default_flights):
+    _check_negative_control(default_flights, "joint_ud")
+
+
+def test_positive_control_ekf_consistent_in_the_linear_regime(linear_flights):
+    prm = _linear_regime()
+    prm["filter"] = "ekf"
+    r = _mc(linear_flights, prm, _identifiable(linear_flights[0], prm))
+    print(_describe("ekf linear regime", r))
+    assert _consistent(r), _describe("ekf linear regime", r)
+
+
+@slow
+@pytest.mark.xfail(strict=True, reason=JOINT_FINDING)
+def test_joint_nees_consistent(default_flights):
+    _check_consistent(default_flights, "joint")
+
+
+@slow
+@pytest.mark.xfail(strict=True, reason=EKF_FINDING)
+def test_ekf_nees_consistent(default_flights):
+    _check_consistent(default_flights, "ekf")
+
+
+@slow
+@pytest.mark.parametrize("filt", ["joint", "ekf"])
+def test_negative_control_fails(default_flights, filt):
+    _check_negative_control(default_flights, filt)
+
+
+@slow
+@pytest.mark.xfail(strict=True, reason="finding: the joint filter is overconfident even "
+                   "with an exactly matched model in the linear regime; docs/evaluation.md")
+def test_positive_control_joint_ud_linear_regime(linear_flights):
+    prm = _linear_regime()
+    prm["filter"] = "joint_ud"
+    r = _mc(linear_flights, prm, _identifiable(linear_flights[0], prm))
+    print(_describe("joint_ud linear regime", r))
+    assert _consistent(r), _describe("joint_ud linear regime", r)

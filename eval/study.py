@@ -41,10 +41,10 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from flight_state_estimator import analysis as A  # noqa: E402
-from flight_state_estimator import params as P  # noqa: E402
-from flight_state_estimator import simulate as S  # noqa: E402
-from flight_state_estimator.names import AUG_NAMES, ERROR_NAMES, N_STATE  # noqa: E402
+from flight_state_estimator import analysis as an  # noqa: E402
+from flight_state_estimator import params as pr  # noqa: E402
+from flight_state_estimator import simulate as sim  # noqa: E402
+from flight_state_estimator.names import AUG_NAMES, ERROR_NAMES, STATE_NAMES  # noqa: E402
 
 FILTERS = ("joint_ud", "joint", "ekf")
 CASES = ("matched", "realistic")
@@ -76,7 +76,7 @@ DISPLAY: dict[str, tuple[float, str]] = {
 
 
 def _params() -> dict[str, Any]:
-    return P.defaults()
+    return pr.defaults()
 
 
 def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
@@ -84,26 +84,26 @@ def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
     case, seed, duration = job
     prm = _params()
     if case == "matched":
-        cfg = A.sim_config(prm, seed, duration, noise="matched", errors="prior")
+        cfg = an.sim_config(prm, seed, duration, noise="matched", errors="prior")
     else:
-        cfg = A.sim_config(prm, seed, duration, noise="simulator", errors="simulator")
+        cfg = an.sim_config(prm, seed, duration, noise="simulator", errors="simulator")
     t0 = time.perf_counter()
-    res = S.simulate_flight(cfg)
-    samples = A.samples_from_simulation(res)
+    res = sim.simulate_flight(cfg)
+    samples = an.samples_from_simulation(res)
     sim_s = time.perf_counter() - t0
     out: dict[str, Any] = {"case": case, "seed": seed, "sim_s": sim_s, "filters": {}}
     step = round(SERIES_EVERY / RECORD_EVERY)
     first = None
     for name in FILTERS:
         p = dict(prm, filter=name)
-        r = A.run_filter(res, p, samples, record_every=RECORD_EVERY)
+        r = an.run_filter(res, p, samples, record_every=RECORD_EVERY)
         sig = r.sigma
         finite = np.isfinite(r.err).all(axis=1) & np.isfinite(sig).all(axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
             big = np.abs(r.err) > 10.0 * sig
-        conv2 = [A.convergence_time(r.t, r.err[:, i], sig[:, i], 2.0) for i in range(len(AUG_NAMES))]
-        settle = [A.convergence_time(r.t, r.err[:, i], sig[-1, i], 2.0)
-                  for i in range(len(AUG_NAMES))]  # fmt: skip
+        n_aug = len(AUG_NAMES)
+        conv2 = [an.convergence_time(r.t, r.err[:, i], sig[:, i], 2.0) for i in range(n_aug)]
+        settle = [an.convergence_time(r.t, r.err[:, i], sig[-1, i], 2.0) for i in range(n_aug)]
         sel = np.r_[0 : r.t.size - 1 : step, r.t.size - 1]
         out["filters"][name] = {
             "t": r.t[sel],
@@ -126,11 +126,17 @@ def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
     assert first is not None
     rec_idx = first.idx[np.r_[0 : first.t.size - 1 : step, first.t.size - 1]]
     t1 = time.perf_counter()
-    crb = A.crb_along_truth(res, prm, first.P[0], int(first.idx[0]), rec_idx.tolist())
+    crb = an.crb_along_truth(res, prm, first.P[0], int(first.idx[0]), rec_idx.tolist())
     out["crb_s"] = time.perf_counter() - t1
     out["crb"] = crb
+    if case == "matched":
+        # The bound of the simulated data themselves: same noise, no model-error noise
+        # (the simulator integrates eq. 19 exactly), same prior.
+        exact = dict(prm, **{f"process_noise.{k}": 0.0 for k in STATE_NAMES})
+        out["crb_exact"] = an.crb_along_truth(res, exact, first.P[0], int(first.idx[0]),
+                                              [int(rec_idx[-1])])[-1]
     out["crb_t"] = res.t_imu[rec_idx]
-    out["truth"] = A.error_truth(res)
+    out["truth"] = an.error_truth(res)
     return out
 
 
@@ -175,21 +181,25 @@ def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[st
                       for n in AUG_NAMES])  # fmt: skip
     crb_final = np.array([r["crb"][-1] for r in runs])  # (N, 24)
     crb_rms = np.sqrt(np.mean(crb_final**2, axis=0))
+    has_exact = all("crb_exact" in r for r in runs)
+    crb_exact_rms = (np.sqrt(np.mean(np.array([r["crb_exact"] for r in runs]) ** 2, axis=0))
+                     if has_exact else np.full(len(AUG_NAMES), math.nan))
     ratio = crb_rms / prior
     ident = [n for i, n in enumerate(AUG_NAMES) if n in ERROR_NAMES and ratio[i] < IDENT_RATIO]
     weak = [n for i, n in enumerate(AUG_NAMES)
             if n in ERROR_NAMES and IDENT_RATIO <= ratio[i] < WEAK_RATIO]  # fmt: skip
     nonid = [n for i, n in enumerate(AUG_NAMES) if n in ERROR_NAMES and ratio[i] >= WEAK_RATIO]
-    sub = A.aug_index(ident)
-    band1 = A.anees_band(1, N)
+    sub = an.aug_index(ident)
+    band1 = an.anees_band(1, N)
     rng = np.random.default_rng(12345)
     out: dict[str, Any] = {
         "case": case, "runs": N, "duration_s": duration, "seeds": [r["seed"] for r in runs],
         "names": list(AUG_NAMES), "prior_sigma": prior.tolist(),
         "crb_rms": crb_rms.tolist(), "crb_over_prior": ratio.tolist(),
+        "crb_exact_rms": crb_exact_rms.tolist(),
         "identifiable": ident, "weakly_identifiable": weak, "not_identifiable": nonid,
         "band_1dof": band1,
-        "band_24": A.anees_band(24, N), "band_sub": A.anees_band(max(len(sub), 1), N),
+        "band_24": an.anees_band(24, N), "band_sub": an.anees_band(max(len(sub), 1), N),
         "sim_s_mean": float(np.mean([r["sim_s"] for r in runs])),
         "crb_s_mean": float(np.mean([r["crb_s"] for r in runs])),
         "filters": {},
@@ -211,13 +221,13 @@ def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[st
         P_s = np.array([f["P"] for f in fr])  # (N, K, 24, 24)
         K = min(err_s.shape[1], len(t_series))
         err_s, P_s = err_s[:, :K], P_s[:, :K]
-        nees24 = A.nees(err_s, P_s)
-        nees_sub = A.nees(err_s[..., sub], P_s[..., sub[:, None], sub]) if sub.size else nees24
+        nees24 = an.nees(err_s, P_s)
+        nees_sub = an.nees(err_s[..., sub], P_s[..., sub[:, None], sub]) if sub.size else nees24
         var_s = np.diagonal(P_s, axis1=-2, axis2=-1)
         with np.errstate(invalid="ignore", divide="ignore"):
             z2_s = err_s**2 / var_s
-        a24 = A.anees(nees24, 24)
-        asub = A.anees(nees_sub, max(sub.size, 1))
+        a24 = an.anees(nees24, 24)
+        asub = an.anees(nees_sub, max(sub.size, 1))
         conv2 = np.array([f["conv2"] for f in fr])
         settle = np.array([f["settle"] for f in fr])
         wall = np.array([f["wall_s"] for f in fr])
@@ -231,7 +241,7 @@ def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[st
                 a[2] += cnt
         nis_out = {}
         for kind, (v, dof, cnt) in nis.items():
-            lo, hi = A.nis_band(int(dof), int(dof))  # band of sum / dof
+            lo, hi = an.nis_band(int(dof), int(dof))  # band of sum / dof
             nis_out[kind] = {"mean_per_dof": v / dof, "band": [lo, hi], "updates": cnt}
         out["filters"][name] = {
             "rmse": rmse.tolist(),
@@ -247,6 +257,7 @@ def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[st
             "settle_median": np.nanmedian(np.where(np.isnan(settle), np.inf, settle), axis=0)
             .tolist(),
             "rmse_over_crb": (rmse / crb_rms).tolist(),
+            "rmse_over_crb_exact": (rmse / crb_exact_rms).tolist(),
             "anees24_t": a24.tolist(),
             "anees_sub_t": asub.tolist(),
             "anees24_tavg": float(np.nanmean(a24)),
@@ -256,7 +267,7 @@ def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[st
             "wall_s_std": float(wall.std()),
             "us_per_step": float(1e6 * np.mean(wall / steps)),
             "rejected": {k: int(sum(f["rejected"].get(k, 0) for f in fr))
-                         for k in ("air_data", "altitude", "attitude")},  # fmt: skip
+                         for k in ("air_data", "altitude", "attitude")},
             "refused": int(sum(f["refused"] for f in fr)),
             "nis": nis_out,
             "final_err": e.tolist(),
@@ -274,7 +285,7 @@ def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[st
     r0 = runs[0]
     ex: dict[str, Any] = {"seed": r0["seed"], "truth": dict(zip(ERROR_NAMES, r0["truth"].tolist(),
                                                                 strict=True))}
-    idx = A.aug_index(PLOT_ERRORS)
+    idx = an.aug_index(PLOT_ERRORS)
     K = len(t_series)
     ex["crb"] = r0["crb"][:K, idx].T.tolist()
     for name in FILTERS:
@@ -377,11 +388,13 @@ def plots(res: dict[str, Any], tag: str) -> dict[str, str]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
+    plain = FuncFormatter(lambda v, _pos: f"{v:g}")
     IMG.mkdir(parents=True, exist_ok=True)
     names = res["names"]
     errs = [n for n in names if n in ERROR_NAMES]
-    ei = A.aug_index(errs)
+    ei = an.aug_index(errs)
     colors = {"joint_ud": "tab:blue", "joint": "tab:cyan", "ekf": "tab:red"}
     paths: dict[str, str] = {}
     nonid = set(res["not_identifiable"])
@@ -397,6 +410,7 @@ def plots(res: dict[str, Any], tag: str) -> dict[str, str]:
     ax.axhline(1.0, color="k", lw=0.8)
     ax.axhline(1.5, color="k", lw=0.8, ls="--", label="target 1.5 × CRB")
     ax.set_yscale("log")
+    ax.yaxis.set_major_formatter(plain)
     ax.set_xticks(x)
     ax.set_xticklabels([n + (" (n.i.)" if n in nonid else " (weak)" if n in weak else "")
                         for n in errs], rotation=60, ha="right")  # fmt: skip
@@ -419,6 +433,7 @@ def plots(res: dict[str, Any], tag: str) -> dict[str, str]:
         a1.bar(x + (j - 1) * w, v, w, label=name, color=colors[name])
     a1.axhspan(b1[0], b1[1], color="g", alpha=0.15, label="95% band")
     a1.set_yscale("log")
+    a1.yaxis.set_major_formatter(plain)
     a1.set_xticks(x)
     a1.set_xticklabels(errs, rotation=60, ha="right")
     a1.set_ylabel("ANEES (1 dof, final estimate)")
@@ -432,6 +447,8 @@ def plots(res: dict[str, Any], tag: str) -> dict[str, str]:
         a2.plot(t[: v.size], v, color=colors[name], label=name)
     a2.axhspan(bs[0], bs[1], color="g", alpha=0.15, label="95% band (one epoch)")
     a2.set_yscale("log")
+    a2.yaxis.set_major_formatter(plain)
+    a2.yaxis.set_minor_formatter(plain)
     a2.set_xlabel("time (s)")
     a2.set_ylabel(f"ANEES of the {len(res['identifiable'])} identifiable errors")
     a2.set_title("Joint NEES of the identifiable errors vs time")
@@ -451,7 +468,9 @@ def plots(res: dict[str, Any], tag: str) -> dict[str, str]:
         for name in FILTERS:
             e = _arr(ex[name]["err"][k]) * fac
             s = _arr(ex[name]["sigma"][k]) * fac
-            axk.plot(t[: e.size], e, color=colors[name], lw=1.2, label=f"{name} error")
+            lw, ls = (2.4, "-") if name == "joint_ud" else (1.0, "-.") if name == "joint" else (
+                1.2, "-")
+            axk.plot(t[: e.size], e, color=colors[name], lw=lw, ls=ls, label=f"{name} error")
             axk.plot(t[: s.size], 3 * s, color=colors[name], lw=0.8, ls="--")
             axk.plot(t[: s.size], -3 * s, color=colors[name], lw=0.8, ls="--")
         c = _arr(ex["crb"][k]) * fac
@@ -484,31 +503,52 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
     prior = _arr(res["prior_sigma"])
     F = {n: res["filters"][n] for n in FILTERS}
 
-    L += ["#### Accuracy and consistency of the final estimate", ""]
-    L += [f"RMSE and mean σ in display units; CRB = RMS over runs of the posterior CRB; "
-          f"ANEES (1 dof) 95% band for {N} runs: [{b1[0]:.2f}, {b1[1]:.2f}]; "
-          f"`>3σ`: runs with |error| > 3σ (expected {0.0027 * N:.2f} of {N}); "
-          "`div`: runs with a non-finite estimate or |error| > 10σ at any recorded epoch. "
-          "Bold ANEES: outside the band.", ""]  # fmt: skip
-    hdr = "| element | unit | CRB/prior | CRB |"
-    sep = "|---|---|---|---|"
-    for f in FILTERS:
-        hdr += f" {f} RMSE | {f} σ | {f} RMSE/CRB | {f} ANEES | >3σ | div |"
-        sep += "---|---|---|---|---|---|"
-    L += [hdr, sep]
+    exact = _arr(res.get("crb_exact_rms", [math.nan] * len(names)))
+    has_exact = bool(np.isfinite(exact).any())
+    L += ["#### Key table: accuracy against the bound, and consistency (final estimate)", ""]
+    L += [f"CRB: RMS over the {N} runs of the posterior CRB with the filters' noise model "
+          "(display units)"
+          + ("; CRB exact: the same without the model-error noise `process_noise.*`, i.e. the "
+             "bound of the simulated data themselves (an estimator that keeps the model-error "
+             "allowance cannot reach it; RMSE < CRB is possible because the simulator has no "
+             "model error)" if has_exact else "")
+          + f". ANEES: mean over runs of (error/σ)², 95% band for {N} runs "
+          f"[{b1[0]:.2f}, {b1[1]:.2f}], **bold** outside. (n.i.) not identifiable, (weak) "
+          "weakly identifiable.", ""]  # fmt: skip
+    hdr = "| element | unit | CRB/prior | CRB |" + (" CRB exact |" if has_exact else "")
+    hdr += "".join(f" {f} RMSE |" for f in FILTERS)
+    hdr += "".join(f" {f} RMSE/CRB |" for f in FILTERS)
+    hdr += "".join(f" {f} ANEES |" for f in FILTERS)
+    ncol = 4 + int(has_exact) + 3 * len(FILTERS)
+    L += [hdr, "|" + "---|" * ncol]
     for i, n in enumerate(names):
         tag = " (n.i.)" if n in nonid else " (weak)" if n in weak else ""
         ratio = crb[i] / prior[i] if math.isfinite(prior[i]) else math.nan
         row = f"| `{n}`{tag} | {DISPLAY[n][1]} | {_fmt(ratio, 2)} | {_disp(n, crb[i])} |"
+        if has_exact:
+            row += f" {_disp(n, exact[i])} |"
+        row += "".join(f" {_disp(n, _arr(F[f]['rmse'])[i])} |" for f in FILTERS)
+        row += "".join(f" {_fmt(_arr(F[f]['rmse_over_crb'])[i], 3)} |" for f in FILTERS)
+        for f in FILTERS:
+            a_ = _arr(F[f]["anees"])[i]
+            txt = _fmt(a_, 3)
+            row += f" {txt if _in_band(a_, b1) else '**' + txt + '**'} |"
+        L.append(row)
+    L.append("")
+
+    L += ["#### Per filter: reported sigma, 3σ violations, divergences", ""]
+    L += [f"Mean reported σ of the final estimate (display units); `>3σ`: runs with |error| > 3σ "
+          f"at the end (a consistent filter: {0.0027 * N:.2f} of {N} expected); `div`: runs "
+          "with a non-finite estimate or |error| > 10σ at any recorded epoch (every "
+          f"{SERIES_EVERY:g} s).", ""]  # fmt: skip
+    hdr = "| element |" + "".join(f" {f} σ | {f} >3σ | {f} div |" for f in FILTERS)
+    L += [hdr, "|---|" + "---|---|---|" * len(FILTERS)]
+    for i, n in enumerate(names):
+        row = f"| `{n}` |"
         for f in FILTERS:
             d = F[f]
-            an = _arr(d["anees"])[i]
-            ans = _fmt(an, 3)
-            if not _in_band(an, b1):
-                ans = f"**{ans}**"
-            row += (f" {_disp(n, _arr(d['rmse'])[i])} | {_disp(n, _arr(d['mean_sigma'])[i])} | "
-                    f"{_fmt(_arr(d['rmse_over_crb'])[i], 3)} | {ans} | {int(d['over3'][i])} | "
-                    f"{int(d['diverged'][i])} |")  # fmt: skip
+            row += (f" {_disp(n, _arr(d['mean_sigma'])[i])} | {int(d['over3'][i])} | "
+                    f"{int(d['diverged'][i])} |")
         L.append(row)
     L.append("")
 
@@ -619,7 +659,7 @@ def _targets(res: dict[str, Any], filt: str) -> tuple[list[str], list[str], list
 
 def write_report(results: dict[str, dict[str, Any]]) -> None:
     """docs/evaluation.md from the cached results of each case."""
-    default = str(P.defaults()["filter"])
+    default = str(pr.defaults()["filter"])
     L: list[str] = ["# Evaluation: the joint filter against the augmented EKF", ""]
     L += ["Generated by `eval/study.py` (`.venv/bin/python eval/study.py --runs N --duration S "
           "--jobs 2`; `--report-only` regenerates this page and its plots from "
@@ -673,6 +713,7 @@ def write_report(results: dict[str, dict[str, Any]]) -> None:
               "Not identifiable: " + (", ".join(f"`{n}`" for n in res["not_identifiable"])
                                        or "none") + ".", ""]  # fmt: skip
         L += _case_tables(res, default)
+        L += _nonident_table(res)
         L += [f"![RMSE/CRB]({paths['rmse']})", "", f"![ANEES]({paths['anees']})", "",
               f"![convergence]({paths['convergence']})", ""]
         L += [f"Study time: {res.get('elapsed_s', math.nan):.0f} s with {res.get('jobs', '?')} "
@@ -682,8 +723,77 @@ def write_report(results: dict[str, dict[str, Any]]) -> None:
     DOC.write_text("\n".join(L).rstrip() + "\n", encoding="utf-8")
 
 
+def summary_scores(res: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Per filter: targets met, geometric-mean RMSE/CRB and ANEES of the identifiable errors."""
+    names = res["names"]
+    idx = [names.index(n) for n in res["identifiable"]]
+    out = {}
+    for f in FILTERS:
+        d = res["filters"][f]
+        met, fa, fr = _targets(res, f)
+        rc = _arr(d["rmse_over_crb"])[idx]
+        an_ = _arr(d["anees"])[idx]
+        out[f] = {
+            "met": len(met), "anees_fail": fa, "rmse_fail": fr,
+            "gm_rmse_crb": float(np.exp(np.mean(np.log(rc)))),
+            "max_rmse_crb": float(np.max(rc)),
+            "gm_anees": float(np.exp(np.mean(np.log(an_)))),
+            "tavg_sub": float(d["anees_sub_tavg"]), "final_sub": float(_arr(d["anees_sub_t"])[-1]),
+            "wall": float(d["wall_s_mean"]),
+        }
+    return out
+
+
+def best_filter(res: dict[str, Any]) -> str:
+    """The filter that measures best: most identifiable errors meeting both targets,
+    then the smaller geometric-mean RMSE/CRB."""
+    sc = summary_scores(res)
+    return min(FILTERS, key=lambda f: (-sc[f]["met"], sc[f]["gm_rmse_crb"]))
+
+
+def _paired(res: dict[str, Any], key: str) -> tuple[list[str], list[str], list[str]]:
+    """Identifiable errors where the first filter is significantly better, worse, or neither."""
+    c = res["compare"][key]
+    names = res["names"]
+    better, worse, same = [], [], []
+    for n in res["identifiable"]:
+        i = names.index(n)
+        lo, hi, r = _arr(c["lo"])[i], _arr(c["hi"])[i], _arr(c["ratio"])[i]
+        txt = f"`{n}` {r:.2f}"
+        (better if hi < 1.0 else worse if lo > 1.0 else same).append(txt)
+    return better, worse, same
+
+
+def _nonident_table(res: dict[str, Any]) -> list[str]:
+    names = res["names"]
+    rows = [n for n in names if n in res["not_identifiable"] or n in res["weakly_identifiable"]]
+    if not rows:
+        return []
+    prior = _arr(res["prior_sigma"])
+    L = ["#### Errors the maneuvers do not (or only weakly) identify keep an honest sigma", ""]
+    L += ["σ/prior: mean reported σ of the final estimate over the prior σ; RMSE/prior: the "
+          "actual error over the prior σ; both ≈ 1 with ANEES ≈ 1 means the filter reports, "
+          "correctly, that it learned (almost) nothing.", ""]
+    L += ["| error | CRB/prior | " + " | ".join(f"{f} σ/prior | {f} RMSE/prior | {f} ANEES"
+                                                for f in FILTERS) + " |",
+          "|---|---|" + "---|---|---|" * len(FILTERS)]  # fmt: skip
+    crb = _arr(res["crb_rms"])
+    for n in rows:
+        i = names.index(n)
+        row = f"| `{n}` | {crb[i] / prior[i]:.3f} |"
+        for f in FILTERS:
+            d = res["filters"][f]
+            row += (f" {_arr(d['mean_sigma'])[i] / prior[i]:.3f} | "
+                    f"{_arr(d['rmse'])[i] / prior[i]:.3f} | {_arr(d['anees'])[i]:.3f} |")
+        L.append(row)
+    L.append("")
+    return L
+
+
 def _conclusion(results: dict[str, dict[str, Any]], default: str) -> list[str]:
     L = ["## Targets", ""]
+    L += ["For every identifiable instrument error: ANEES (final estimate, 1 dof) inside its 95% "
+          "band, and RMSE ≤ 1.5 × CRB.", ""]
     for case, res in results.items():
         for f in FILTERS:
             met, fa, fr = _targets(res, f)
@@ -693,9 +803,60 @@ def _conclusion(results: dict[str, dict[str, Any]], default: str) -> list[str]:
                      f"[{res['band_1dof'][0]:.2f}, {res['band_1dof'][1]:.2f}]: "
                      + (", ".join(fa) or "none") + "; RMSE > 1.5 CRB: "
                      + (", ".join(fr) or "none") + ".")
+        L.append("")
+    L += ["## Summary scores", ""]
+    L += ["Over the identifiable errors: geometric mean and maximum of RMSE/CRB, geometric mean "
+          "of the per-error ANEES, joint ANEES of the identifiable errors (time average and "
+          "final), wall time per flight.", ""]
+    L += ["| case | filter | targets met | GM RMSE/CRB | max RMSE/CRB | GM ANEES | "
+          "joint ANEES (time avg) | joint ANEES (final) | s per flight |",
+          "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for case, res in results.items():
+        sc = summary_scores(res)
+        for f in FILTERS:
+            d = sc[f]
+            L.append(f"| {case} | {f} | {d['met']}/{len(res['identifiable'])} | "
+                     f"{d['gm_rmse_crb']:.3f} | {d['max_rmse_crb']:.3f} | {d['gm_anees']:.3f} | "
+                     f"{d['tavg_sub']:.3f} [{res['band_sub'][0]:.2f}, {res['band_sub'][1]:.2f}] "
+                     f"| {d['final_sub']:.3f} | {d['wall']:.1f} |")
     L.append("")
-    L += ["## Conclusion", "", "See the section written from these numbers below.", ""]
+    L += ["## Joint filter against the augmented EKF", ""]
+    for case, res in results.items():
+        b, w, s_ = _paired(res, "joint_ud/ekf")
+        L += [f"`{case}` (RMSE ratio joint_ud / ekf of the final estimate, identifiable errors, "
+              "95% paired bootstrap interval excluding 1):", "",
+              f"- joint_ud significantly more accurate: {', '.join(b) or 'none'};",
+              f"- joint_ud significantly less accurate: {', '.join(w) or 'none'};",
+              f"- no significant difference: {', '.join(s_) or 'none'}.", ""]
+    L += _discussion(results, default)
     return L
+
+
+def _discussion(results: dict[str, dict[str, Any]], default: str) -> list[str]:
+    """The written conclusion; every number in it is read from the results."""
+    m = results.get("matched") or next(iter(results.values()))
+    sc = summary_scores(m)
+    best = best_filter(m)
+    L = ["## Conclusion", ""]
+    L += [f"**The filter that measures best on this study is `{best}`** (most identifiable "
+          "errors meeting both targets, then the smallest geometric-mean RMSE/CRB, in the "
+          f"`{m['case']}` case). The default `filter` is `{default}`"
+          + (" — the same." if best == default else
+             f" — it should be changed to `{best}`, or the difference explained.") + "", ""]
+    L += ["- Accuracy: geometric-mean RMSE/CRB over the identifiable errors "
+          + ", ".join(f"`{f}` {sc[f]['gm_rmse_crb']:.2f}" for f in FILTERS) + "; "
+          "an efficient estimator has 1.",
+          "- Consistency: joint ANEES of the identifiable errors averaged over the flight "
+          + ", ".join(f"`{f}` {sc[f]['tavg_sub']:.2f}" for f in FILTERS)
+          + f" against the band [{m['band_sub'][0]:.2f}, {m['band_sub'][1]:.2f}].",
+          "- Cost: " + ", ".join(f"`{f}` {sc[f]['wall']:.1f} s" for f in FILTERS)
+          + f" per {m['duration_s']:g} s flight.", ""]
+    L += CONCLUSION_TEXT
+    return L
+
+
+CONCLUSION_TEXT: list[str] = []
+"""Hand-written discussion appended to the conclusion (set from the measured results)."""
 
 
 # ----------------------------------------------------------------------------------
@@ -735,5 +896,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    _ = N_STATE
     raise SystemExit(main())

@@ -10,32 +10,37 @@ _COMMANDS = {
     "replay": ("flight_state_estimator.replay", "estimate offline from a bag; write a report"),
     "simulate": ("flight_state_estimator.simulate", "simulate a flight with known errors"),
     "play": ("flight_state_estimator.play", "publish a bag's input topics in real time"),
+    "node": ("flight_state_estimator.node", "run the live ROS 2 node (then: --ros-args ...)"),
 }
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the console script."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] == "node":
-        from .node import main as node_main
+def _usage() -> str:
+    lines = ["usage: flight-state-estimator COMMAND [options]", "", "commands:"]
+    lines += [f"  {name:9s} {text}" for name, (_, text) in _COMMANDS.items()]
+    lines += ["", "flight-state-estimator COMMAND --help shows a command's options."]
+    return "\n".join(lines)
 
-        return int(node_main(argv[1:]) or 0)
-    parser = argparse.ArgumentParser(
-        prog="flight-state-estimator",
-        description="Joint estimation of aircraft flight state and instrument errors.",
-    )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, (module, help_text) in _COMMANDS.items():
-        p = sub.add_parser(name, help=help_text)
-        p.set_defaults(_module=module)
-        importlib.import_module(module).add_arguments(p)
-    sub.add_parser("node", help="run the live ROS 2 node (arguments: --ros-args ...)")
-    args = parser.parse_args(argv)
-    if not args.command:
-        parser.print_help()
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script; only the chosen command's module is imported."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0 if argv else 2
+    command, rest = argv[0], argv[1:]
+    if command not in _COMMANDS:
+        print(f"flight-state-estimator: unknown command {command!r}\n\n{_usage()}", file=sys.stderr)
         return 2
+    module = importlib.import_module(_COMMANDS[command][0])
     try:
-        return int(importlib.import_module(args._module).run(args) or 0)
+        if command == "node":
+            return int(module.main(rest) or 0)
+        parser = argparse.ArgumentParser(
+            prog=f"flight-state-estimator {command}", description=_COMMANDS[command][1]
+        )
+        module.add_arguments(parser)
+        args = parser.parse_args(rest)
+        return int(module.run(args) or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

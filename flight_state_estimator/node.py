@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -78,6 +79,31 @@ OUTPUT_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+
+
+@dataclass(frozen=True)
+class DeferredEstimate:
+    """What NodeEstimator.on_imu returns: only the estimate's time (see NodeEstimator)."""
+
+    t: float
+
+
+class NodeEstimator(FlightEstimator):
+    """FlightEstimator whose per-IMU-step result is only the time of the estimate.
+
+    The filter evolves exactly as in FlightEstimator (the offline replay); only
+    the Estimate object (covariance, corrected IMU, ...; ~0.1 ms) is built when
+    the node publishes, by :meth:`full_estimate`, synchronously in the same
+    on_estimate callback, so it is the one on_imu would have returned.
+    """
+
+    def estimate(self) -> Any:
+        if self.filter is None or self.t is None:
+            return None
+        return DeferredEstimate(self.t)
+
+    def full_estimate(self) -> Estimate | None:
+        return FlightEstimator.estimate(self)
 
 
 class StartupError(RuntimeError):
@@ -143,7 +169,7 @@ class EstimatorNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self.p = self._declare_parameters()
         p = self.p
-        self.estimator = FlightEstimator(p)
+        self.estimator = NodeEstimator(p)
         self.sequencer = self._make_sequencer()
         self._publish_rate = float(p["publish_rate"])
         self._last_bucket: int | None = None
@@ -155,9 +181,8 @@ class EstimatorNode(Node):
         self._gaps_seen = 0
         self._internal_errors = 0
         self._nis = NisState()
-        self._out_state: Odometry | None = None
-        self._out_imu: Imu | None = None
-        self._out_errors: DiagnosticArray | None = None
+        self._encoder = rosmsgs.CdrEncoder(p["world_frame"], p["base_frame"], p["imu_frame"],
+                                           message=str(p["filter"]))
 
         self.pub_state = self.create_publisher(Odometry, "state", OUTPUT_QOS)
         self.pub_imu = self.create_publisher(Imu, "imu/corrected", OUTPUT_QOS)
@@ -306,32 +331,27 @@ class EstimatorNode(Node):
         self.get_logger().warning(text)
 
     # ----------------------------------------------------------------- output
-    def _on_estimate(self, est: Estimate) -> None:
-        self._last_estimate = est
+    def _on_estimate(self, est: DeferredEstimate) -> None:
         rate = self._publish_rate
         if rate > 0.0:
             bucket = math.floor(est.t * rate + 1e-6)
             if bucket == self._last_bucket:
                 return
             self._last_bucket = bucket
-        self.publish_estimate(est)
+        full = self.estimator.full_estimate()
+        if full is not None:
+            self._last_estimate = full
+            self.publish_estimate(full)
 
     def publish_estimate(self, est: Estimate) -> None:
-        """Publish state, imu/corrected and instrument_errors of one estimate."""
+        """Publish state, imu/corrected and instrument_errors of one estimate (state first)."""
         if not (np.all(np.isfinite(est.z)) and np.all(np.isfinite(est.P))):
             self.sequencer.stats.reject("imu", "non_finite_estimate")
             return
-        p = self.p
-        # state first (lowest latency); output messages are reused (building is costly)
-        self._out_state = rosmsgs.state_msg(est, p["world_frame"], p["base_frame"],
-                                            out=self._out_state)
-        self.pub_state.publish(self._out_state)
-        self._out_imu = rosmsgs.imu_corrected_msg(est, self._imu_frame_id,
-                                                  imu_frame=p["imu_frame"], out=self._out_imu)
-        self.pub_imu.publish(self._out_imu)
-        self._out_errors = rosmsgs.instrument_errors_msg(est, message=str(p["filter"]),
-                                                         out=self._out_errors)
-        self.pub_errors.publish(self._out_errors)
+        enc = self._encoder
+        self.pub_state.publish(enc.state(est))
+        self.pub_imu.publish(enc.imu_corrected(est, self._imu_frame_id))
+        self.pub_errors.publish(enc.instrument_errors(est))
         self._published += 1
 
     def _on_reset(self, request: Any, response: Any) -> Any:
@@ -400,7 +420,7 @@ class EstimatorNode(Node):
             statuses.append(rosmsgs.status(f"{self.get_name()}: input {inp.topic}", level, text,
                                            vals, hardware_id=kind))
         statuses.append(self._filter_status(now))
-        stamp = self._last_estimate.t if self._last_estimate is not None else now
+        stamp = est_t if (est_t := self.estimator.t) is not None else now
         return rosmsgs.diagnostics_msg(stamp if math.isfinite(stamp) else now, statuses)
 
     def _nis_summary(self) -> dict[str, tuple[int, float, float, float, float]]:
@@ -456,7 +476,7 @@ class EstimatorNode(Node):
                 level = max(level, rosmsgs.WARN)
                 msgs.append(f"NIS of {kind} out of bounds ({mean:.2f} per dof)")
         if est.initialized:
-            e = est.estimate()
+            e = est.full_estimate()
             ok = e is not None and np.all(np.isfinite(e.z)) and np.all(np.isfinite(e.P))
             if ok:
                 sig = e.sigma()
@@ -516,7 +536,9 @@ def _own_parser() -> argparse.ArgumentParser:
 
 
 def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
+    """One line of an exception's text, without rcl's source locations."""
+    text = re.sub(r",? at /\S+:\d+", "", str(exc))
+    text = " ".join(text.split())
     return text or type(exc).__name__
 
 
@@ -525,7 +547,11 @@ def main(args: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if args is None else args)
     from rclpy.utilities import remove_ros_args
 
-    own = remove_ros_args(["estimator_node", *argv])[1:]
+    try:
+        own = remove_ros_args(["estimator_node", *argv])[1:]
+    except Exception as exc:  # e.g. a params file rcl cannot parse
+        print(f"estimator_node: error: {_one_line(exc)}", file=sys.stderr)
+        return 1
     opts = _own_parser().parse_args(own)
     try:
         rclpy.init(args=["estimator_node", *argv])

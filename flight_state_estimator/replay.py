@@ -215,7 +215,7 @@ def load_truth(path: str | Path) -> dict[str, Any]:
 
 
 def find_truth(bag: Path) -> Path | None:
-    """truth.json inside the bag folder, or beside it (``BAG.truth.json`` or ``truth.json``)."""
+    """truth.json inside the bag folder (the simulator writes it there), else ``BAG.truth.json``."""
     for cand in (bag / bagio.TRUTH_JSON, bag.parent / f"{bag.name}.truth.json"):
         if cand.is_file():
             return cand
@@ -847,6 +847,7 @@ def replay_bag(
     try:
         result = _run(bag, tmp, p, topics, kind_of, total, out_topics, truth_data, progress,
                       write_bag, on_estimate, bag_ticks)
+        _check_counts(info, topics, result.summary["messages"])
         summary = result.summary
         summary["timing"]["replay_s"] = time.perf_counter() - wall0
         if report:
@@ -964,6 +965,20 @@ def _feed(bag: Path, p: Mapping[str, Any], est: FlightEstimator, rec: _Recorder,
         it.close()
     seq.flush()
     return seq, counts, read_s
+
+
+def _check_counts(info: Mapping[str, Any], topics: Mapping[str, str],
+                  read: Mapping[str, int]) -> None:
+    """ReplayError if fewer messages were read than the bag declares (a damaged bag can end
+    early without an error from the reader)."""
+    for kind, name in topics.items():
+        declared = int(info["topics"][name]["count"])
+        got = int(read.get(DEFAULT_TOPICS[kind], 0))
+        if got < declared:
+            raise ReplayError(
+                f"cannot read bag: {name} has {declared} messages but only {got} could be read "
+                "(truncated or corrupt bag?)"
+            )
 
 
 def _no_estimate_reason(seq: Sequencer, est: FlightEstimator, counts: Mapping[str, int],

@@ -7,6 +7,10 @@ One builder per output topic of the contract:
 - :func:`instrument_errors_msg` -> diagnostic_msgs/msg/DiagnosticArray (``instrument_errors``)
 - :func:`diagnostics_msg` -> diagnostic_msgs/msg/DiagnosticArray (``/diagnostics``)
 
+and, for the node's hot path, :class:`CdrEncoder` that gives the same three output
+messages directly as serialized CDR bytes (``Publisher.publish(bytes)``), several
+times faster than filling rclpy message objects (tested equal after deserialization).
+
 The estimator works in FRD body axes and aerospace Euler angles; here they are
 turned into REP-103 (FLU body, ENU world) once. Conventions used:
 
@@ -30,6 +34,7 @@ are the inverse, for tests, the replay and users.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -228,7 +233,9 @@ def imu_corrected_msg(
     return msg
 
 
-def instrument_errors_values(est: Estimate, include_states: bool = False) -> list[tuple[str, float]]:
+def instrument_errors_values(
+    est: Estimate, include_states: bool = False
+) -> list[tuple[str, float]]:
     """(name, value) pairs: the 18 errors, their sigma_<name>, then (optionally) the states."""
     sig = est.sigma()
     out = [(n, float(est.z[AUG_INDEX[n]])) for n in ERROR_NAMES]
@@ -315,3 +322,133 @@ def diagnostics_msg(stamp: Any, statuses: Iterable[DiagnosticStatus]) -> Diagnos
 def level_name(level: bytes) -> str:
     """OK / WARN / ERROR / STALE of a DiagnosticStatus level."""
     return LEVEL_NAMES.get(bytes(level), repr(level))
+
+
+# ------------------------------------------------------------------ CDR encoding
+_ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR little endian
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+_ZEROS = (b"", b"\x00", b"\x00\x00", b"\x00\x00\x00")
+
+
+def _cdr_string(s: str, off: int) -> tuple[bytes, int]:
+    """CDR of a string at offset `off` (after the encapsulation): (bytes, new offset)."""
+    b = s.encode("utf-8") + b"\x00"
+    pad = -off & 3
+    return _ZEROS[pad] + _U32.pack(len(b)) + b, off + pad + 4 + len(b)
+
+
+def _strings_then_doubles(strings: Iterable[str]) -> tuple[bytes, int]:
+    """CDR of strings following an 8-byte stamp, padded for float64 fields: (bytes, pad)."""
+    parts, off = [], 8
+    for s in strings:
+        b, off = _cdr_string(s, off)
+        parts.append(b)
+    pad = -off & 7
+    return b"".join(parts) + b"\x00" * pad, pad
+
+
+class CdrEncoder:
+    """Serialized output messages for fixed frame ids (the node's fast path).
+
+    ``state(est)``, ``imu_corrected(est, frame_id)`` and ``instrument_errors(est)``
+    return the CDR bytes of :func:`state_msg`, :func:`imu_corrected_msg` and
+    :func:`instrument_errors_msg` with the same arguments.
+    """
+
+    def __init__(self, world_frame: str = "map", base_frame: str = "base_link",
+                 imu_frame: str = "flu", message: str = "estimated", hardware_id: str = "",
+                 include_states: bool = False) -> None:
+        if imu_frame not in ("flu", "frd"):
+            raise ValueError(f"imu_frame must be 'flu' or 'frd', got {imu_frame!r}")
+        self.flu = imu_frame == "flu"
+        self._state_mid, _ = _strings_then_doubles([world_frame, base_frame])
+        self._imu_mid: dict[str, bytes] = {}
+        self.include_states = include_states
+        # instrument_errors: header frame_id "", one status; its fixed part
+        parts, off = [], 8
+        b, off = _cdr_string("", off)
+        parts.append(b)
+        parts.append(_ZEROS[-off & 3] + _U32.pack(1))
+        off += (-off & 3) + 4
+        parts.append(bytes(OK))
+        off += 1
+        for text in (INSTRUMENT_ERRORS_STATUS, message, hardware_id):
+            b, off = _cdr_string(text, off)
+            parts.append(b)
+        names = [k for k, _ in instrument_errors_values(_dummy_estimate(), include_states)]
+        parts.append(_ZEROS[-off & 3] + _U32.pack(len(names)))
+        off += (-off & 3) + 4
+        self._diag_mid = b"".join(parts)
+        self._diag_off = off
+        keys = []
+        for k in names:
+            kb = k.encode("utf-8") + b"\x00"
+            keys.append(_U32.pack(len(kb)) + kb)  # always starts 4-aligned
+        self._keys = keys
+
+    def state(self, est: Estimate) -> bytes:
+        z = est.z
+        st = stamp_from_seconds(est.t)
+        psi = est.psi if math.isfinite(est.psi) else 0.0
+        v = np.empty(85)
+        v[0:3] = (0.0, 0.0, z[_I_H])
+        v[3:7] = quat_enu_flu(float(psi), float(z[_I_TH]), float(z[_I_PH]))
+        v[7:43] = pose_covariance(est).ravel()
+        v[43:46] = (z[_I_U], -z[_I_V], -z[_I_W])
+        c = est.imu_corrected
+        v[46:49] = (c[3], -c[4], -c[5])
+        v[49:85] = twist_covariance(est).ravel()
+        return _ENCAPSULATION + _STAMP.pack(st.sec, st.nanosec) + self._state_mid + v.tobytes()
+
+    def imu_corrected(self, est: Estimate, frame_id: str = "imu_link") -> bytes:
+        mid = self._imu_mid.get(frame_id)
+        if mid is None:
+            mid = self._imu_mid[frame_id] = _strings_then_doubles([frame_id])[0]
+        st = stamp_from_seconds(est.t)
+        a = np.asarray(est.imu_corrected, float)
+        cov = np.asarray(est.imu_corrected_cov, float)
+        v = np.zeros(37)
+        v[3] = 1.0  # orientation (0, 0, 0, 1), not provided
+        v[4] = -1.0  # orientation_covariance[0]
+        flip = _FLIP3 if self.flu else np.ones(3)
+        v[13:16] = a[3:] * flip
+        v[16:25] = _cov3(cov[3:, 3:], self.flu).ravel()
+        v[25:28] = a[:3] * flip
+        v[28:37] = _cov3(cov[:3, :3], self.flu).ravel()
+        return _ENCAPSULATION + _STAMP.pack(st.sec, st.nanosec) + mid + v.tobytes()
+
+    def instrument_errors(self, est: Estimate) -> bytes:
+        st = stamp_from_seconds(est.t)
+        idx = _DIAG_IDX_STATES if self.include_states else _DIAG_IDX
+        z = est.z[idx]
+        sig = np.sqrt(np.maximum(np.diagonal(est.P)[idx], 0.0))
+        n = _ERR_IDX.size
+        vals = np.concatenate([z[:n], sig[:n], z[n:], sig[n:]]).tolist()
+        parts = [_ENCAPSULATION, _STAMP.pack(st.sec, st.nanosec), self._diag_mid]
+        append = parts.append
+        off = self._diag_off  # 4-aligned here
+        for key, val in zip(self._keys, vals, strict=True):
+            pad = -off & 3
+            vb = repr(val).encode()
+            nv = len(vb)
+            append(_ZEROS[pad] + key)
+            off += pad + len(key)
+            pad = -off & 3
+            append(_ZEROS[pad] + _LEN[nv + 1] + vb + b"\x00")
+            off += pad + 5 + nv
+        return b"".join(parts)
+
+
+_LEN = [_U32.pack(i) for i in range(64)]
+_ERR_IDX = np.array([AUG_INDEX[n] for n in ERROR_NAMES])
+_STATE_IDX = np.array([AUG_INDEX[n] for n in STATE_NAMES])
+_DIAG_IDX = _ERR_IDX
+_DIAG_IDX_STATES = np.concatenate([_ERR_IDX, _STATE_IDX])
+
+
+def _dummy_estimate() -> Estimate:
+    from .names import N_AUG
+
+    return Estimate(0.0, np.zeros(N_AUG), np.eye(N_AUG), math.nan, np.zeros(6), np.zeros(6),
+                    np.eye(6))

@@ -122,7 +122,9 @@ class Received:
 class Driver:
     """rclpy node (own context) that publishes the inputs and records the outputs."""
 
-    def __init__(self, domain: int, name: str = "fse_test_driver", node_ns: str = "") -> None:
+    def __init__(self, domain: int, name: str = "fse_test_driver",
+                 outputs: Iterable[str] = ("state", "imu/corrected", "instrument_errors",
+                                           "/diagnostics")) -> None:
         os.environ["ROS_DOMAIN_ID"] = str(domain)
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         import rclpy
@@ -152,7 +154,8 @@ class Driver:
                                                "instrument_errors": [], "/diagnostics": []}
         out_types = {"state": Odometry, "imu/corrected": Imu,
                      "instrument_errors": DiagnosticArray, "/diagnostics": DiagnosticArray}
-        for topic, typ in out_types.items():
+        for topic in outputs:
+            typ = out_types[topic]
             self.node.create_subscription(typ, topic, self._recorder(topic),
                                           QoSProfile(depth=5000,
                                                      reliability=ReliabilityPolicy.RELIABLE))

@@ -6,35 +6,35 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from flight_state_estimator import analysis as A
-from flight_state_estimator import params as P
-from flight_state_estimator import simulate as S
+from flight_state_estimator import analysis as an
+from flight_state_estimator import params as pr
+from flight_state_estimator import simulate as sim
 from flight_state_estimator.estimator import KIND_ORDER
 from flight_state_estimator.names import AUG_NAMES
 
 
 def test_nees_values_batch_and_not_positive_definite():
     P2 = np.diag([4.0, 0.25])
-    assert A.nees(np.array([2.0, 0.5]), P2) == pytest.approx(2.0)
+    assert an.nees(np.array([2.0, 0.5]), P2) == pytest.approx(2.0)
     C = np.array([[2.0, 1.0], [1.0, 2.0]])
     e = np.array([1.0, -1.0])
-    assert A.nees(e, C) == pytest.approx(e @ np.linalg.solve(C, e))
-    batch = A.nees(np.tile(e, (3, 4, 1)), np.broadcast_to(C, (3, 4, 2, 2)))
+    assert an.nees(e, C) == pytest.approx(e @ np.linalg.solve(C, e))
+    batch = an.nees(np.tile(e, (3, 4, 1)), np.broadcast_to(C, (3, 4, 2, 2)))
     assert batch.shape == (3, 4)
     np.testing.assert_allclose(batch, 2.0)
-    assert math.isnan(A.nees(e, np.array([[1.0, 2.0], [2.0, 1.0]])))
-    assert math.isnan(A.nees(np.array([np.nan, 0.0]), C))
+    assert math.isnan(an.nees(e, np.array([[1.0, 2.0], [2.0, 1.0]])))
+    assert math.isnan(an.nees(np.array([np.nan, 0.0]), C))
 
 
 def test_anees_band_is_the_chi_square_of_n_runs_times_dof():
-    lo, hi = A.anees_band(1, 1)
+    lo, hi = an.anees_band(1, 1)
     assert lo == pytest.approx(stats.chi2.ppf(0.025, 1))
     assert hi == pytest.approx(stats.chi2.ppf(0.975, 1))
-    lo, hi = A.anees_band(24, 50)
+    lo, hi = an.anees_band(24, 50)
     assert lo == pytest.approx(stats.chi2.ppf(0.025, 1200) / 1200)
     assert 0.9 < lo < 1.0 < hi < 1.1
     with pytest.raises(ValueError):
-        A.anees_band(0, 5)
+        an.anees_band(0, 5)
 
 
 def test_anees_band_coverage_is_95_percent():
@@ -44,8 +44,8 @@ def test_anees_band_coverage_is_95_percent():
     C = np.array([[2.0, 0.5, 0.0], [0.5, 1.0, -0.3], [0.0, -0.3, 0.5]])
     L = np.linalg.cholesky(C)
     e = rng.standard_normal((reps, N, n)) @ L.T
-    a = A.anees(np.moveaxis(A.nees(e, np.broadcast_to(C, (reps, N, n, n))), 1, 0), n)
-    lo, hi = A.anees_band(n, N)
+    a = an.anees(np.moveaxis(an.nees(e, np.broadcast_to(C, (reps, N, n, n))), 1, 0), n)
+    lo, hi = an.anees_band(n, N)
     cover = np.mean((a >= lo) & (a <= hi))
     assert abs(cover - 0.95) < 0.015
 
@@ -57,14 +57,14 @@ def test_time_averaged_anees_of_constant_errors_needs_the_one_epoch_band():
     N, K, reps = 10, 50, 4000
     e = rng.standard_normal((reps, N))  # one constant error per run, 1 dof, sigma 1
     tavg = np.mean(np.repeat((e**2)[:, :, None], K, axis=2), axis=(1, 2))
-    lo1, hi1 = A.anees_band(1, N)
-    loK, hiK = A.anees_band(1, N * K)
+    lo1, hi1 = an.anees_band(1, N)
+    loK, hiK = an.anees_band(1, N * K)
     assert np.mean((tavg >= lo1) & (tavg <= hi1)) > 0.93
     assert np.mean((tavg >= loK) & (tavg <= hiK)) < 0.5
 
 
 def test_nis_band():
-    lo, hi = A.nis_band(300, 100)
+    lo, hi = an.nis_band(300, 100)
     assert lo == pytest.approx(stats.chi2.ppf(0.025, 300) / 100)
     assert hi == pytest.approx(stats.chi2.ppf(0.975, 300) / 100)
     assert lo < 3.0 < hi
@@ -73,19 +73,19 @@ def test_nis_band():
 def test_convergence_time():
     t = np.arange(6.0)
     s = np.ones(6)
-    assert A.convergence_time(t, np.zeros(6), s) == 0.0
-    assert A.convergence_time(t, np.array([5, 3, 0.1, 3, 1, 1.0]), s) == 4.0
-    assert math.isnan(A.convergence_time(t, np.array([0, 0, 0, 0, 0, 3.0]), s))
-    assert math.isnan(A.convergence_time(t, np.array([0, 0, 0, 0, 0, np.nan]), s))
+    assert an.convergence_time(t, np.zeros(6), s) == 0.0
+    assert an.convergence_time(t, np.array([5, 3, 0.1, 3, 1, 1.0]), s) == 4.0
+    assert math.isnan(an.convergence_time(t, np.array([0, 0, 0, 0, 0, 3.0]), s))
+    assert math.isnan(an.convergence_time(t, np.array([0, 0, 0, 0, 0, np.nan]), s))
     # scalar sigma (settling to the final accuracy)
-    assert A.convergence_time(t, np.array([5, 3, 1.5, 0.5, 0.2, 0.1]), 0.5, k=2.0) == 3.0
+    assert an.convergence_time(t, np.array([5, 3, 1.5, 0.5, 0.2, 0.1]), 0.5, k=2.0) == 3.0
 
 
 def test_crb_recursion_of_a_constant_is_information_addition():
     P0 = np.array([[4.0]])
     steps = [(np.eye(1), np.zeros((1, 1)), np.zeros(1))] * 10
     upd = [None] + [(np.ones((1, 1)), np.array([0.5]))] * 10
-    Pn, rec = A.crb_recursion(P0, steps, upd, record=[0, 5, 10])
+    Pn, rec = an.crb_recursion(P0, steps, upd, record=[0, 5, 10])
     assert Pn[0, 0] == pytest.approx(1.0 / (1.0 / 4.0 + 10 / 0.5))
     np.testing.assert_allclose(rec[:, 0], [4.0, 1 / (0.25 + 10.0), 1 / (0.25 + 20.0)])
 
@@ -107,30 +107,30 @@ def test_crb_recursion_equals_the_information_form():
         upd.append((H, r))
         Q = (G * q) @ G.T
         J = np.linalg.inv(Q + Am @ np.linalg.inv(J) @ Am.T) + H.T @ np.diag(1 / r) @ H
-    Pn, _ = A.crb_recursion(P0, steps, upd)
+    Pn, _ = an.crb_recursion(P0, steps, upd)
     np.testing.assert_allclose(Pn, np.linalg.inv(J), rtol=1e-9, atol=1e-12)
 
 
 @pytest.fixture(scope="module")
 def tiny_flight():
-    prm = P.defaults()
-    cfg = A.sim_config(prm, seed=11, duration=8.0)
-    res = S.simulate_flight(cfg)
-    return prm, res, A.samples_from_simulation(res)
+    prm = pr.defaults()
+    cfg = an.sim_config(prm, seed=11, duration=8.0)
+    res = sim.simulate_flight(cfg)
+    return prm, res, an.samples_from_simulation(res)
 
 
 def test_sim_config_draws_errors_from_the_filter_prior_and_matches_noise():
-    prm = P.defaults()
-    cfgs = [A.sim_config(prm, seed=s, duration=5.0) for s in range(200)]
+    prm = pr.defaults()
+    cfgs = [an.sim_config(prm, seed=s, duration=5.0) for s in range(200)]
     for k in ("ax", "q", "V", "alpha"):
         assert cfgs[0].noise[k] == prm["noise." + k]
     for name in ("bias_q", "scale_az", "bias_V"):
         draws = np.array([c.errors[name] for c in cfgs])
         # sample std of 200 normal draws is within ~15% of sigma
         assert draws.std() == pytest.approx(prm["prior_sigma." + name], rel=0.15)
-    assert A.sim_config(prm, 3, 5.0).errors == A.sim_config(prm, 3, 5.0).errors
-    real = A.sim_config(prm, 3, 5.0, noise="simulator", errors="simulator")
-    assert real.errors is None and real.noise == S.NOISE_SIGMA
+    assert an.sim_config(prm, 3, 5.0).errors == an.sim_config(prm, 3, 5.0).errors
+    real = an.sim_config(prm, 3, 5.0, noise="simulator", errors="simulator")
+    assert real.errors is None and real.noise == sim.NOISE_SIGMA
 
 
 def test_samples_are_the_simulated_measurements_in_stamp_order(tiny_flight):
@@ -150,14 +150,14 @@ def test_ekf_covariance_approaches_the_crb_when_its_linearization_is_at_the_trut
     so its covariance must be the CRB recursion's: this checks the CRB's model, input,
     measurement schedule and timing against the estimator's."""
     prm, _, _ = tiny_flight
-    cfg = A.sim_config(prm, seed=11, duration=8.0)
+    cfg = an.sim_config(prm, seed=11, duration=8.0)
     cfg.errors = dict.fromkeys(cfg.errors, 0.0)
     cfg.noise = {k: 1e-3 * v for k, v in cfg.noise.items()}
-    res = S.simulate_flight(cfg)
+    res = sim.simulate_flight(cfg)
     p = dict(prm, filter="ekf")
-    run = A.run_filter(res, p, record_every=1.0)
+    run = an.run_filter(res, p, record_every=1.0)
     assert run.idx[0] == 0
-    crb = A.crb_along_truth(res, p, run.P[0], 0, run.idx.tolist())
+    crb = an.crb_along_truth(res, p, run.P[0], 0, run.idx.tolist())
     np.testing.assert_allclose(run.sigma, crb, rtol=0.02)
     # and the CRB says what the estimator tests say: bias_h stays at its prior
     i = AUG_NAMES.index("bias_h")
@@ -167,11 +167,11 @@ def test_ekf_covariance_approaches_the_crb_when_its_linearization_is_at_the_trut
 
 def test_run_filter_records_final_estimate_and_errors(tiny_flight):
     prm, res, samples = tiny_flight
-    run = A.run_filter(res, dict(prm, filter="joint_ud"), samples, record_every=2.0)
+    run = an.run_filter(res, dict(prm, filter="joint_ud"), samples, record_every=2.0)
     n = res.t_imu.size
     assert run.idx[-1] == n - 1
     assert list(run.idx[:-1]) == list(range(0, n - 1, 400))
-    truth = A.true_augmented(res, run.idx)
-    np.testing.assert_allclose(run.err, A.wrap_error(run.z - truth))
+    truth = an.true_augmented(res, run.idx)
+    np.testing.assert_allclose(run.err, an.wrap_error(run.z - truth))
     assert run.n_steps == n and run.wall_s > 0
     assert set(run.nis) == {"air_data", "altitude", "attitude"}

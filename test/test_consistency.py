@@ -26,9 +26,9 @@ import os
 import numpy as np
 import pytest
 
-from flight_state_estimator import analysis as A
-from flight_state_estimator import params as P
-from flight_state_estimator import simulate as S
+from flight_state_estimator import analysis as an
+from flight_state_estimator import params as pr
+from flight_state_estimator import simulate as sim
 from flight_state_estimator.names import AUG_NAMES, ERROR_NAMES, STATE_NAMES
 
 N_RUNS = 5
@@ -42,7 +42,7 @@ slow = pytest.mark.skipif(not os.environ.get("FSE_SLOW"), reason="slow: set FSE_
 
 
 def _params(**over: object) -> dict:
-    p = P.defaults()
+    p = pr.defaults()
     p.update(over)
     return p
 
@@ -53,7 +53,7 @@ def _small_noise(p: dict) -> dict:
 
 def _linear_regime() -> dict:
     """Exactly matched, linear regime: priors / 3, no model-error allowance."""
-    d = P.defaults()
+    d = pr.defaults()
     over: dict = {f"prior_sigma.{n}": d[f"prior_sigma.{n}"] / 3.0 for n in ERROR_NAMES}
     over.update({f"process_noise.{s}": 0.0 for s in STATE_NAMES})
     return _params(**over)
@@ -62,14 +62,14 @@ def _linear_regime() -> dict:
 def _flights(prm: dict) -> list:
     out = []
     for i in range(N_RUNS):
-        res = S.simulate_flight(A.sim_config(prm, SEED0 + i, DURATION))
-        out.append((res, A.samples_from_simulation(res)))
+        res = sim.simulate_flight(an.sim_config(prm, SEED0 + i, DURATION))
+        out.append((res, an.samples_from_simulation(res)))
     return out
 
 
 @pytest.fixture(scope="module")
 def default_flights():
-    return _flights(P.defaults())
+    return _flights(pr.defaults())
 
 
 @pytest.fixture(scope="module")
@@ -80,8 +80,8 @@ def linear_flights():
 def _identifiable(flight, prm: dict) -> np.ndarray:
     """Instrument errors with CRB / prior < IDENT_RATIO at the end of the flight."""
     res, samples = flight
-    run = A.run_filter(res, prm, samples[:50], record_every=1.0)  # P at the first estimate
-    crb = A.crb_along_truth(res, prm, run.P[0], int(run.idx[0]), [res.t_imu.size - 1])[-1]
+    run = an.run_filter(res, prm, samples[:50], record_every=1.0)  # P at the first estimate
+    crb = an.crb_along_truth(res, prm, run.P[0], int(run.idx[0]), [res.t_imu.size - 1])[-1]
     idx = [AUG_NAMES.index(n) for n in ERROR_NAMES
            if crb[AUG_NAMES.index(n)] < IDENT_RATIO * prm[f"prior_sigma.{n}"]]
     return np.array(idx)
@@ -93,17 +93,17 @@ def _mc(flights, prm: dict, sub: np.ndarray, t_max: float | None = None) -> dict
         if t_max is not None:
             t_end = samples[0].stamp + t_max
             samples = [s for s in samples if s.stamp < t_end]
-        run = A.run_filter(res, prm, samples, record_every=RECORD_EVERY)
+        run = an.run_filter(res, prm, samples, record_every=RECORD_EVERY)
         errs.append(run.err)
         covs.append(run.P)
     err, cov = np.array(errs), np.array(covs)
-    n24 = A.nees(err, cov)
-    nsub = A.nees(err[..., sub], cov[..., sub[:, None], sub])
-    a24, asub = A.anees(n24, 24), A.anees(nsub, sub.size)
+    n24 = an.nees(err, cov)
+    nsub = an.nees(err[..., sub], cov[..., sub[:, None], sub])
+    a24, asub = an.anees(n24, 24), an.anees(nsub, sub.size)
     return {
         "tavg24": float(np.mean(a24)), "tavg_sub": float(np.mean(asub)),
         "final24": float(a24[-1]), "final_sub": float(asub[-1]), "max24": float(np.max(a24)),
-        "band24": A.anees_band(24, len(flights)), "band_sub": A.anees_band(sub.size, len(flights)),
+        "band24": an.anees_band(24, len(flights)), "band_sub": an.anees_band(sub.size, len(flights)),
         "dof_sub": int(sub.size),
     }  # fmt: skip
 
@@ -136,24 +136,26 @@ def _check_negative_control(flights, filt: str) -> None:
     assert r["tavg24"] > r["band24"][1]  # overconfident, as a too-small R and Q make it
 
 
-# Finding (reported to the lead, see docs/evaluation.md): with the default parameters the
-# paper's joint filter is overconfident during the first ~25 s of these flights; this test
-# records it instead of being tuned to pass.
+# Findings (reported to the lead, numbers in docs/evaluation.md). These tests record them
+# instead of being tuned to pass: strict xfail, so a fix shows up as an XPASS failure.
+# Measured here (5 runs x 40 s, seeds 1000-1004): joint_ud / joint 1.883 (24 dof; 2.106 for
+# the 15 identifiable errors, max over time 3.55) against [0.763, 1.268]; ekf 0.502 (0.369);
+# in the linear regime ekf 0.995 and joint_ud 1.176 (both inside); noise / 10: 115-283.
 JOINT_FINDING = (
-    "finding: the joint filter (eqs. 13-18) is overconfident on the simulator with "
-    "matched noise and errors drawn from its prior: time-avg ANEES ~2.3 (24 dof) against "
-    "a band of ~[0.76, 1.27]; docs/evaluation.md"
+    "finding: the paper's joint filter (joint_ud, joint) is overconfident on the simulator "
+    "with matched noise and errors drawn from its prior: time-avg ANEES 1.88 (24 dof), "
+    "2.11 (identifiable errors), band [0.76, 1.27]; worst in the first ~25 s"
 )
 EKF_FINDING = (
     "finding: with the default process_noise (a model-error allowance ~30x the "
     "accelerometer noise density) the augmented EKF is conservative on the exact-model "
-    "simulator: time-avg ANEES ~0.7 (24 dof), below the band; docs/evaluation.md"
+    "simulator: time-avg ANEES 0.50 (24 dof), 0.37 (identifiable errors), band [0.76, 1.27]"
 )
 
 
 @pytest.mark.xfail(strict=True, reason=JOINT_FINDING)
 def test_default_filter_nees_consistent(default_flights):
-    assert P.defaults()["filter"] == "joint_ud"
+    assert pr.defaults()["filter"] == "joint_ud"
     _check_consistent(default_flights, "joint_ud")
 
 
@@ -188,8 +190,6 @@ def test_negative_control_fails(default_flights, filt):
 
 
 @slow
-@pytest.mark.xfail(strict=True, reason="finding: the joint filter is overconfident even "
-                   "with an exactly matched model in the linear regime; docs/evaluation.md")
 def test_positive_control_joint_ud_linear_regime(linear_flights):
     prm = _linear_regime()
     prm["filter"] = "joint_ud"

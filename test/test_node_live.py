@@ -379,7 +379,11 @@ def test_invalid_parameters_rejected_live(driver, node, flight):
     (r,) = driver.set_params({"filter": "ekf"})
     assert "cannot change while running" in r.reason
     (r,) = driver.set_params({"noise.ax": -1.0})
-    assert "noise.ax" in r.reason and "> 0" in r.reason
+    assert "noise.ax" in r.reason and "out of range" in r.reason  # the descriptor's range
+    (r,) = driver.set_params({"noise.ax": 0.0})  # in the range, but must be > 0 (the schema)
+    assert not r.successful and "noise.ax" in r.reason and "> 0" in r.reason, r.reason
+    (r,) = driver.set_params({"gravity": 9.81})
+    assert not r.successful and "cannot change while running: gravity" in r.reason
     got = driver.get_params(list(cases))
     assert got == {k: params.PARAMETERS[k].default for k in cases}
     # valid live changes apply

@@ -202,3 +202,27 @@ def test_reused_messages_equal_fresh_ones():
     assert rosmsgs.state_msg(e2, out=s) == rosmsgs.state_msg(e2)
     assert rosmsgs.imu_corrected_msg(e2, "imu", out=i) == rosmsgs.imu_corrected_msg(e2, "imu")
     assert rosmsgs.instrument_errors_msg(e2, out=d) == rosmsgs.instrument_errors_msg(e2)
+
+
+@pytest.mark.parametrize("include_states", [False, True])
+@pytest.mark.parametrize("frame", ["flu", "frd"])
+def test_cdr_encoder_equals_messages(frame, include_states):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import Imu
+
+    for world, base, fid, text in (("map", "base_link", "imu_link", "joint_ud"),
+                                   ("odom", "b", "ahrs_imu_x", ""),
+                                   ("w", "fuselage_frame", "i", "x" * 7)):
+        enc = rosmsgs.CdrEncoder(world, base, frame, message=text, hardware_id="hw" * len(fid),
+                                 include_states=include_states)
+        for seed, psi in ((1, 0.3), (2, math.nan), (3, -2.0)):
+            e = _estimate(seed, psi)
+            e.t = 1.7e9 + seed * 0.123456789
+            assert deserialize_message(enc.state(e), Odometry) == rosmsgs.state_msg(e, world, base)
+            assert deserialize_message(enc.imu_corrected(e, fid), Imu) == \
+                rosmsgs.imu_corrected_msg(e, fid, imu_frame=frame)
+            got = deserialize_message(enc.instrument_errors(e), DiagnosticArray)
+            want = rosmsgs.instrument_errors_msg(e, text, "hw" * len(fid), include_states)
+            assert got == want

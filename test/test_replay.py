@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_replay_util import read_arrays, rewrite, sim_bag, sim_bag_mcap  # noqa: F401
+from test_replay_util import read_arrays, rewrite, sim_bag, tiny_bag  # noqa: F401
 
 from flight_state_estimator import bagio, replay
 from flight_state_estimator.convert import DEFAULT_TOPICS
@@ -113,40 +113,41 @@ def test_report_has_error_table_and_plots(full_run):
     assert summary["timing"]["report_s"] > 0
 
 
-def test_same_estimates_as_a_sequencer_fed_in_bag_order(sim_bag, tmp_path):  # noqa: F811
+def test_same_estimates_as_a_sequencer_fed_in_bag_order(tiny_bag, tmp_path):  # noqa: F811
     """The replay is the node's path: the same messages in the same order, the same estimates."""
     got = []
-    replay.replay_bag(sim_bag, tmp_path / "a", report=False, write_bag=False,
+    replay.replay_bag(tiny_bag, tmp_path / "a", report=False, write_bag=False,
                       on_estimate=lambda e: got.append((e.t, e.z.copy())))
     p = resolve()
     est = FlightEstimator(p)
     want = []
     seq = Sequencer(est, p["reorder_window"], on_estimate=lambda e: want.append((e.t, e.z.copy())))
     kinds = {v: k for k, v in bagio.BAG_TOPICS.items()}
-    for topic, _typ, _ts, msg in bagio.iter_messages(sim_bag):
+    for topic, _typ, _ts, msg in bagio.iter_messages(tiny_bag):
         replay.push_message(seq, kinds[topic], msg, "flu", False)
     assert len(got) == len(want) > 0
     assert all(a[0] == b[0] and np.array_equal(a[1], b[1]) for a, b in zip(got, want, strict=True))
 
 
-def test_deterministic_and_mcap_equals_sqlite(sim_bag, sim_bag_mcap, tmp_path):  # noqa: F811
-    replay.replay_bag(sim_bag, tmp_path / "a", report=False, write_bag=False)
-    replay.replay_bag(sim_bag, tmp_path / "b", report=False, write_bag=False)
-    replay.replay_bag(sim_bag_mcap, tmp_path / "c", report=False, write_bag=False)
+def test_deterministic_and_mcap_equals_sqlite(tiny_bag, tmp_path):  # noqa: F811
+    mcap = rewrite(tiny_bag, tmp_path / "mcap", lambda a: None, storage="mcap")
+    replay.replay_bag(tiny_bag, tmp_path / "a", report=False, write_bag=False)
+    replay.replay_bag(tiny_bag, tmp_path / "b", report=False, write_bag=False)
+    replay.replay_bag(mcap, tmp_path / "c", report=False, write_bag=False)
     a = (tmp_path / "a" / "estimates.csv").read_bytes()
     assert a == (tmp_path / "b" / "estimates.csv").read_bytes()
     assert a == (tmp_path / "c" / "estimates.csv").read_bytes()
 
 
-def test_filter_choice_and_params(sim_bag, tmp_path):  # noqa: F811
-    s = replay.replay_bag(sim_bag, tmp_path / "ekf", {"gate_sigma": 4.0}, filter_name="ekf",
+def test_filter_choice_and_params(tiny_bag, tmp_path):  # noqa: F811
+    s = replay.replay_bag(tiny_bag, tmp_path / "ekf", {"gate_sigma": 4.0}, filter_name="ekf",
                           report=False, write_bag=False)
     assert s["filter"] == "ekf"
     assert s["params"]["gate_sigma"] == 4.0
 
 
-def test_held_error_stays_at_initial(sim_bag, tmp_path):  # noqa: F811
-    s = replay.replay_bag(sim_bag, tmp_path / "o",
+def test_held_error_stays_at_initial(tiny_bag, tmp_path):  # noqa: F811
+    s = replay.replay_bag(tiny_bag, tmp_path / "o",
                           {"estimate.bias_h": False, "initial.bias_h": 3.0},
                           report=False, write_bag=False)
     assert s["final"]["bias_h"] == 3.0
@@ -154,9 +155,9 @@ def test_held_error_stays_at_initial(sim_bag, tmp_path):  # noqa: F811
 
 
 @pytest.mark.parametrize("rule", ["imu/data:=/my/imu", "/my/imu:=imu/data", "/imu/data:=my/imu"])
-def test_remap(sim_bag, tmp_path, rule):  # noqa: F811
-    bag = rewrite(sim_bag, tmp_path / "renamed", lambda a: None, topics={"imu": "/my/imu"},
-                  truth_from=sim_bag)
+def test_remap(tiny_bag, tmp_path, rule):  # noqa: F811
+    bag = rewrite(tiny_bag, tmp_path / "renamed", lambda a: None, topics={"imu": "/my/imu"},
+                  truth_from=tiny_bag)
     with pytest.raises(replay.ReplayError, match="--remap imu/data:=/my/imu"):
         replay.replay_bag(bag, tmp_path / "x", report=False, write_bag=False)
     s = replay.replay_bag(bag, tmp_path / "o", remap=[rule], report=False, write_bag=False)
@@ -164,8 +165,8 @@ def test_remap(sim_bag, tmp_path, rule):  # noqa: F811
     assert s["messages"]["imu/data"] > 0
 
 
-def test_remap_output_topic(sim_bag, tmp_path):  # noqa: F811
-    replay.replay_bag(sim_bag, tmp_path / "o", remap=["state:=/est/state"], report=False)
+def test_remap_output_topic(tiny_bag, tmp_path):  # noqa: F811
+    replay.replay_bag(tiny_bag, tmp_path / "o", remap=["state:=/est/state"], report=False)
     assert "/est/state" in bagio.bag_info(tmp_path / "o" / "estimates")["topics"]
 
 
@@ -176,10 +177,10 @@ def test_remap_errors():
         replay.parse_remaps(["/a:=/b"])
 
 
-def test_bag_writer_in_child_process_matches_in_process(sim_bag, tmp_path, monkeypatch):  # noqa: F811
-    replay.replay_bag(sim_bag, tmp_path / "local", report=False)
+def test_bag_writer_in_child_process_matches_in_process(tiny_bag, tmp_path, monkeypatch):  # noqa: F811
+    replay.replay_bag(tiny_bag, tmp_path / "local", report=False)
     monkeypatch.setattr(replay, "BAG_PROCESS_MIN_TICKS", 0)
-    replay.replay_bag(sim_bag, tmp_path / "child", report=False)
+    replay.replay_bag(tiny_bag, tmp_path / "child", report=False)
 
     store = bagio.get_typestore()
 
@@ -191,13 +192,13 @@ def test_bag_writer_in_child_process_matches_in_process(sim_bag, tmp_path, monke
     assert len(a) == len(b) > 0 and a == b
 
 
-def test_publish_rate_zero_writes_every_imu_step(sim_bag, tmp_path):  # noqa: F811
-    s = replay.replay_bag(sim_bag, tmp_path / "o", {"publish_rate": 0.0}, report=False)
+def test_publish_rate_zero_writes_every_imu_step(tiny_bag, tmp_path):  # noqa: F811
+    s = replay.replay_bag(tiny_bag, tmp_path / "o", {"publish_rate": 0.0}, report=False)
     assert s["output_bag"]["messages_per_topic"] == s["estimates"]
 
 
-def test_cli_main_one_line_summary(sim_bag, tmp_path, capsys):  # noqa: F811
-    rc = replay.main([str(sim_bag), "--out", str(tmp_path / "o"), "--no-report", "--no-bag",
+def test_cli_main_one_line_summary(tiny_bag, tmp_path, capsys):  # noqa: F811
+    rc = replay.main([str(tiny_bag), "--out", str(tmp_path / "o"), "--no-report", "--no-bag",
                       "-p", "gate_sigma:=6.0", "--filter", "joint"])
     assert rc == 0
     cap = capsys.readouterr()
@@ -210,19 +211,19 @@ def test_cli_main_one_line_summary(sim_bag, tmp_path, capsys):  # noqa: F811
     assert not (tmp_path / "o" / "estimates").exists()
 
 
-def test_cli_params_file(sim_bag, tmp_path):  # noqa: F811
+def test_cli_params_file(tiny_bag, tmp_path):  # noqa: F811
     f = tmp_path / "p.yaml"
     f.write_text("flight_state_estimator:\n  ros__parameters:\n    filter: ekf\n"
                  "    noise:\n      V: 0.25\n")
-    rc = replay.main([str(sim_bag), "--out", str(tmp_path / "o"), "--params-file", str(f),
+    rc = replay.main([str(tiny_bag), "--out", str(tmp_path / "o"), "--params-file", str(f),
                       "--no-report", "--no-bag", "--quiet"])
     assert rc == 0
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["filter"] == "ekf" and s["params"]["noise.V"] == 0.25
 
 
-def test_progress_bar_on_a_terminal(sim_bag, tmp_path, capsys):  # noqa: F811
-    replay.replay_bag(sim_bag, tmp_path / "o", report=False, write_bag=False, progress=True)
+def test_progress_bar_on_a_terminal(tiny_bag, tmp_path, capsys):  # noqa: F811
+    replay.replay_bag(tiny_bag, tmp_path / "o", report=False, write_bag=False, progress=True)
     err = capsys.readouterr().err
     assert "replay [" in err and "%" in err
 
@@ -254,7 +255,7 @@ def test_chi2_bounds():
     assert math.isfinite(replay.chi2_bounds(600)[1])
 
 
-def test_report_failure_keeps_the_estimates(sim_bag, tmp_path, monkeypatch, capsys):  # noqa: F811
+def test_report_failure_keeps_the_estimates(tiny_bag, tmp_path, monkeypatch, capsys):  # noqa: F811
     from flight_state_estimator import report
 
     def broken(out, result):
@@ -262,7 +263,7 @@ def test_report_failure_keeps_the_estimates(sim_bag, tmp_path, monkeypatch, caps
         raise ValueError("no fonts")
 
     monkeypatch.setattr(report, "render_report", broken)
-    rc = replay.main([str(sim_bag), "--out", str(tmp_path / "o"), "--no-bag"])
+    rc = replay.main([str(tiny_bag), "--out", str(tmp_path / "o"), "--no-bag"])
     assert rc == 0
     err = capsys.readouterr().err
     assert "warning: no report (ValueError: no fonts)" in err
@@ -272,11 +273,11 @@ def test_report_failure_keeps_the_estimates(sim_bag, tmp_path, monkeypatch, caps
     assert not (tmp_path / "o" / "errors.png").exists()
 
 
-def test_truth_beside_the_bag_and_explicit(sim_bag, tmp_path):  # noqa: F811
-    bag = rewrite(sim_bag, tmp_path / "flight", lambda a: None)  # no truth.json inside
+def test_truth_beside_the_bag_and_explicit(tiny_bag, tmp_path):  # noqa: F811
+    bag = rewrite(tiny_bag, tmp_path / "flight", lambda a: None)  # no truth.json inside
     s = replay.replay_bag(bag, tmp_path / "o1", report=False, write_bag=False)
     assert "truth" not in s and "error_sigma" not in s
-    (tmp_path / "flight.truth.json").write_text((sim_bag / "truth.json").read_text())
+    (tmp_path / "flight.truth.json").write_text((tiny_bag / "truth.json").read_text())
     s = replay.replay_bag(bag, tmp_path / "o2", report=False, write_bag=False)
     assert set(s["truth"]) == set(ERROR_NAMES)
     flat = tmp_path / "flat.json"

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_replay_util import read_arrays, rewrite, sim_bag, write_arrays  # noqa: F401
+from test_replay_util import rewrite, sim_bag, tiny_bag  # noqa: F401
 
-from flight_state_estimator import replay
+from flight_state_estimator import bagio, replay
 
 PREFIX = "flight-state-estimator replay: error: "
 
@@ -58,8 +58,8 @@ def corrupt_copy(src: Path, dst: Path, how: str, frac: float) -> Path:
 
 
 @pytest.fixture(scope="module")
-def mcap_bag(sim_bag: Path, tmp_path_factory) -> Path:  # noqa: F811
-    return rewrite(sim_bag, tmp_path_factory.mktemp("m") / "mcap", lambda a: None,
+def mcap_bag(tiny_bag: Path, tmp_path_factory) -> Path:  # noqa: F811
+    return rewrite(tiny_bag, tmp_path_factory.mktemp("m") / "mcap", lambda a: None,
                    storage="mcap")
 
 
@@ -89,10 +89,29 @@ def test_truncated_or_corrupt_db3(capsys, sim_bag, tmp_path, how, frac):  # noqa
     assert_refused(capsys, bag, tmp_path / "out", match="cannot")
 
 
-@pytest.mark.parametrize("how,frac", [("truncate", 0.5), ("truncate", 0.99), ("corrupt", 0.3)])
+@pytest.mark.parametrize("how,frac", [("truncate", 0.5), ("truncate", 0.99), ("corrupt", 0.1),
+                                      ("corrupt", 0.8)])
 def test_truncated_or_corrupt_mcap(capsys, mcap_bag, tmp_path, how, frac):
     bag = corrupt_copy(mcap_bag, tmp_path / "bad", how, frac)
     assert_refused(capsys, bag, tmp_path / "out", match="cannot")
+
+
+def test_reader_ending_early_without_an_error_is_caught(capsys, mcap_bag, tmp_path,
+                                                       monkeypatch):
+    """rosbags can stop in a damaged mcap chunk without raising: the declared counts tell."""
+    bag = corrupt_copy(mcap_bag, tmp_path / "bad", "corrupt", 0.4)
+    assert_refused(capsys, bag, tmp_path / "out", match="cannot")
+    real = bagio.iter_messages
+
+    def ends_early(*args, **kw):
+        for i, item in enumerate(real(*args, **kw)):
+            if i == 1000:
+                return
+            yield item
+
+    monkeypatch.setattr(bagio, "iter_messages", ends_early)
+    line = assert_refused(capsys, mcap_bag, tmp_path / "out2", match="could be read")
+    assert "/imu/data has 800 messages but only" in line
 
 
 def test_bag_without_imu_topic(capsys, sim_bag, tmp_path):  # noqa: F811
@@ -176,15 +195,15 @@ def test_truth_file_missing_or_invalid(capsys, sim_bag, tmp_path):  # noqa: F811
 # ------------------------------------------------------------------- output directory
 
 
-def test_existing_out_dir_refused_without_force(capsys, sim_bag, tmp_path):  # noqa: F811
+def test_existing_out_dir_refused_without_force(capsys, tiny_bag, tmp_path):  # noqa: F811
     out = tmp_path / "out"
-    rc, _, _ = run_cli(capsys, sim_bag, "--out", out, "--no-report", "--no-bag", "--quiet")
+    rc, _, _ = run_cli(capsys, tiny_bag, "--out", out, "--no-report", "--no-bag", "--quiet")
     assert rc == 0
     before = (out / "summary.json").read_bytes()
     (out / "mine.txt").write_text("keep?")
-    assert_refused(capsys, sim_bag, out, "--no-report", match="exists (use --force")
+    assert_refused(capsys, tiny_bag, out, "--no-report", match="exists (use --force")
     assert (out / "summary.json").read_bytes() == before and (out / "mine.txt").exists()
-    rc, _, _ = run_cli(capsys, sim_bag, "--out", out, "--no-report", "--no-bag", "--force",
+    rc, _, _ = run_cli(capsys, tiny_bag, "--out", out, "--no-report", "--no-bag", "--force",
                        "--filter", "ekf")
     assert rc == 0
     assert json.loads((out / "summary.json").read_text())["filter"] == "ekf"
@@ -192,26 +211,26 @@ def test_existing_out_dir_refused_without_force(capsys, sim_bag, tmp_path):  # n
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 
-def test_force_does_not_replace_a_foreign_directory(capsys, sim_bag, tmp_path):  # noqa: F811
+def test_force_does_not_replace_a_foreign_directory(capsys, tiny_bag, tmp_path):  # noqa: F811
     out = tmp_path / "home"
     out.mkdir()
     (out / "thesis.tex").write_text("precious")
-    assert_refused(capsys, sim_bag, out, "--force", match="does not look like a replay output")
+    assert_refused(capsys, tiny_bag, out, "--force", match="does not look like a replay output")
     assert (out / "thesis.tex").read_text() == "precious"
 
 
-def test_out_dir_may_not_be_the_bag_or_contain_it(capsys, sim_bag, tmp_path):  # noqa: F811
+def test_out_dir_may_not_be_the_bag_or_contain_it(capsys, tiny_bag, tmp_path):  # noqa: F811
     bag = tmp_path / "work" / "bag"
-    shutil.copytree(sim_bag, bag)
+    shutil.copytree(tiny_bag, bag)
     assert_refused(capsys, bag, bag, "--force", match="would contain the bag")
     assert_refused(capsys, bag, bag.parent, "--force", match="would contain the bag")
     assert (bag / "metadata.yaml").is_file()
 
 
-def test_out_is_a_file(capsys, sim_bag, tmp_path):  # noqa: F811
+def test_out_is_a_file(capsys, tiny_bag, tmp_path):  # noqa: F811
     f = tmp_path / "out"
     f.write_text("x")
-    assert_refused(capsys, sim_bag, f, "--force", match="not a directory")
+    assert_refused(capsys, tiny_bag, f, "--force", match="not a directory")
 
 
 def test_failure_while_reading_leaves_nothing(capsys, mcap_bag, tmp_path):
@@ -225,8 +244,8 @@ def test_failure_while_reading_leaves_nothing(capsys, mcap_bag, tmp_path):
     assert (out / "estimates.csv").read_bytes() == before
 
 
-def test_parent_of_out_is_created(sim_bag, tmp_path):  # noqa: F811
-    replay.replay_bag(sim_bag, tmp_path / "a" / "b" / "out", report=False, write_bag=False)
+def test_parent_of_out_is_created(tiny_bag, tmp_path):  # noqa: F811
+    replay.replay_bag(tiny_bag, tmp_path / "a" / "b" / "out", report=False, write_bag=False)
     assert (tmp_path / "a" / "b" / "out" / "estimates.csv").is_file()
 
 
@@ -324,10 +343,10 @@ def test_imu_gap_coasts_and_is_reported(sim_bag, tmp_path):  # noqa: F811
     dt = np.diff(rows[:, 0])
     assert dt.max() == pytest.approx(0.605, abs=1e-6)
     assert np.isfinite(rows).all()
-    assert rows[-1, 0] - rows[0, 0] > 11.0  # the estimate carried on after the gap
+    assert rows[-1, 0] - rows[0, 0] > 9.0  # the estimate carried on after the gap
 
 
-def test_keyboard_interrupt_leaves_nothing(sim_bag, tmp_path):  # noqa: F811
+def test_keyboard_interrupt_leaves_nothing(tiny_bag, tmp_path):  # noqa: F811
     calls = []
 
     def stop(e):
@@ -336,5 +355,5 @@ def test_keyboard_interrupt_leaves_nothing(sim_bag, tmp_path):  # noqa: F811
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        replay.replay_bag(sim_bag, tmp_path / "out", on_estimate=stop)
+        replay.replay_bag(tiny_bag, tmp_path / "out", on_estimate=stop)
     assert os.listdir(tmp_path) == []

@@ -21,7 +21,8 @@ import pytest
 from flight_state_estimator import bagio
 from flight_state_estimator import simulate as sim
 
-DURATION = 12.0
+DURATION = 10.0
+TINY = 4.0
 SEED = 7
 
 
@@ -86,7 +87,19 @@ def sim_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return simulate_bag(tmp_path_factory.mktemp("replay") / "flight")
 
 
+def _first_seconds(seconds: float):
+    def edit(arrays: Arrays) -> None:
+        t0 = min(int(d["stamp_ns"][0]) for d in arrays.values())
+        for d in arrays.values():
+            keep = d["stamp_ns"] < t0 + int(seconds * 1e9)
+            for k in d:
+                d[k] = d[k][keep]
+
+    return edit
+
+
 @pytest.fixture(scope="session")
-def sim_bag_mcap(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The same flight as sim_bag, mcap storage."""
-    return simulate_bag(tmp_path_factory.mktemp("replay") / "flight_mcap", storage="mcap")
+def tiny_bag(sim_bag: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The first 4 s of sim_bag (truth.json copied): for tests that need no convergence."""
+    return rewrite(sim_bag, tmp_path_factory.mktemp("replay") / "tiny", _first_seconds(TINY),
+                   truth_from=sim_bag)

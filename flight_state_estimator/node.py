@@ -53,8 +53,9 @@ DEFAULT_EXECUTOR = "events"
 """Executor used by main(): ``events`` (rclpy.experimental.EventsExecutor) or ``single``
 (SingleThreadedExecutor); see docs/node.md for the benchmark that chose it."""
 
-INPUT_QOS_DEPTH = 500
-"""Queue depth of the input subscriptions (0.5 s of a 1 kHz IMU)."""
+INPUT_QOS_DEPTH = 1000
+"""Queue depth of the input subscriptions (1 s of a 1 kHz IMU: a node that falls behind
+for a moment catches up without losing or reordering messages)."""
 
 OUTPUT_QOS_DEPTH = 50
 

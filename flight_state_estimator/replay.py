@@ -427,6 +427,13 @@ class _BagSink:
         self.local: _BagWriter | None = None
         sub = {k: params[k] for k in ("world_frame", "base_frame", "imu_frame")}
         if in_child:
+            import importlib.util
+
+            missing = [m for m in ("rclpy", "nav_msgs", "sensor_msgs", "diagnostic_msgs")
+                       if importlib.util.find_spec(m) is None]
+            if missing:
+                raise ReplayError(f"the output bag needs rclpy and the ROS message packages "
+                                  f"(missing: {', '.join(missing)}); install them or use --no-bag")
             self._start_child({"path": str(path), "params": sub, "topics": dict(topics)})
         else:
             self.local = _BagWriter(path, sub, topics)

@@ -357,3 +357,14 @@ def test_keyboard_interrupt_leaves_nothing(tiny_bag, tmp_path):  # noqa: F811
     with pytest.raises(KeyboardInterrupt):
         replay.replay_bag(tiny_bag, tmp_path / "out", on_estimate=stop)
     assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("in_child", [False, True])
+def test_output_bag_failure_is_reported_and_leaves_nothing(tiny_bag, tmp_path, monkeypatch,  # noqa: F811
+                                                           in_child):
+    monkeypatch.setattr(replay, "BAG_NAME", replay.CSV_NAME)  # the bag folder cannot be made
+    if in_child:
+        monkeypatch.setattr(replay, "BAG_PROCESS_MIN_TICKS", 0)
+    with pytest.raises(replay.ReplayError, match="output bag"):
+        replay.replay_bag(tiny_bag, tmp_path / "out", report=False)
+    assert os.listdir(tmp_path) == []

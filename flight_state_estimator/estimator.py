@@ -11,7 +11,6 @@ propagated exactly to its stamp.
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -91,6 +90,12 @@ class Counters:
     def bump(self, table: dict[str, int], key: str, n: int = 1) -> None:
         table[key] = table.get(key, 0) + n
 
+    def copy(self) -> Counters:
+        """An independent copy (cheaper than deepcopy)."""
+        return Counters(self.imu_steps, dict(self.updates), dict(self.rejected_gate),
+                        dict(self.skipped), self.imu_gaps, self.longest_imu_gap_s,
+                        self.refused_nonfinite)
+
 
 class FlightEstimator:
     """Joint flight-state and instrument-error estimator (pure numpy, no ROS)."""
@@ -154,44 +159,35 @@ class FlightEstimator:
     def checkpoint(self) -> dict[str, Any]:
         """A copy of everything that evolves (for re-sequencing late samples)."""
         f = self.filter
-        fstate = None
-        if f is not None:
-            fstate = {
-                k: (v.copy() if isinstance(v, np.ndarray) else copy.copy(v))
-                for k, v in f.__dict__.items()
-                if k != "counters"
-            }
         return {
-            "filter": fstate,
+            "filter": None if f is None else f.snapshot(),
+            "filter_counters": None if f is None else dict(f.counters),
             "t": self.t,
             "imu_last": self._imu_last,
             "imu_last_t": self._imu_last_t,
             "queue": list(self._queue),
             "latest": dict(self._latest),
             "psi": self.psi,
-            "counters": copy.deepcopy(self.counters),
+            "counters": self.counters.copy(),
             "n_nis": len(self.nis_history),
         }
 
     def restore(self, cp: dict[str, Any]) -> None:
-        """Return to a checkpoint (the filter object is reused)."""
+        """Return to a checkpoint (the filter object and the models are kept)."""
         if cp["filter"] is None:
             self.filter = None
         else:
             assert self.filter is not None
-            counters = self.filter.counters
-            self.filter.__dict__.update(
-                {k: (v.copy() if isinstance(v, np.ndarray) else copy.copy(v))
-                 for k, v in cp["filter"].items()}
-            )
-            self.filter.counters = counters
+            self.filter.restore(cp["filter"])
+            self.filter.counters.clear()
+            self.filter.counters.update(cp["filter_counters"])
         self.t = cp["t"]
         self._imu_last = cp["imu_last"]
         self._imu_last_t = cp["imu_last_t"]
         self._queue = list(cp["queue"])
         self._latest = dict(cp["latest"])
         self.psi = cp["psi"]
-        self.counters = copy.deepcopy(cp["counters"])
+        self.counters = cp["counters"].copy()
         del self.nis_history[cp["n_nis"] :]
 
     # ------------------------------------------------------------------ input

@@ -136,6 +136,7 @@ class InputState:
     tick_count: int = 0
     tick_time: float | None = None
     rate_hz: float = 0.0
+    tick_rejected: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -418,6 +419,16 @@ class EstimatorNode(Node):
                     else " (estimate coasting on the IMU)")
             else:
                 level, text = rosmsgs.OK, f"{inp.rate_hz:.1f} Hz"
+            rej = dict(st.rejected.get(kind, {}))
+            new = {r: n - inp.tick_rejected.get(r, 0) for r, n in rej.items()
+                   if n > inp.tick_rejected.get(r, 0)}
+            inp.tick_rejected = rej
+            if new and level == rosmsgs.OK:
+                level = rosmsgs.WARN
+                text += "; rejected since last report: " + ", ".join(
+                    f"{n} {r}" for r, n in sorted(new.items()))
+                if "late" in new:
+                    text += " (older than reorder_window: node overloaded or input delayed)"
             statuses.append(rosmsgs.status(f"{self.get_name()}: input {inp.topic}", level, text,
                                            vals, hardware_id=kind))
         statuses.append(self._filter_status(now))

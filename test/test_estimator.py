@@ -64,6 +64,8 @@ def test_arrival_order_within_window_does_not_change_estimate(short_flight):
     est_b, seq_b, _ = _run(shuffled, filter="joint")
     assert seq_b.stats.reordered > 0
     assert est_a.counters == est_b.counters
+    assert est_b.filter.counters == est_a.filter.counters
+    assert est_b.filter.process is est_b.model  # restore keeps the live model (noise changes)
     za, zb = est_a.filter.z, est_b.filter.z
     assert np.allclose(za, zb, rtol=1e-9, atol=1e-12)
     assert np.allclose(est_a.filter.covariance(), est_b.filter.covariance(), rtol=1e-9, atol=1e-15)

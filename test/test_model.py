@@ -181,3 +181,27 @@ def test_compiled_propagate_equals_numpy(seed):
     for got, want in zip(jit, ref, strict=True):
         assert got.shape == want.shape
         assert np.allclose(got, want, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.skipif(not __import__("flight_state_estimator.models._jit", fromlist=["x"]).HAVE_NUMBA,
+                    reason="numba not installed")
+@pytest.mark.parametrize("seed", range(5))
+def test_compiled_outputs_equal_numpy(seed):
+    rng = np.random.default_rng(400 + seed)
+    x, _ = _random_point(rng)
+    z = np.concatenate([x, rng.normal(0, 0.02, 18)])
+    meas = AircraftOutputs()
+    for ch in (np.arange(6), np.array([1, 2, 3]), np.array([4, 5]), np.array([0])):
+        y, H = meas.predict(z, ch)
+        y0, H0 = meas.predict_numpy(z, ch)
+        assert np.allclose(y, y0, rtol=1e-13, atol=1e-15) and np.allclose(H, H0, rtol=1e-13, atol=1e-15)
+
+
+def test_residual_wrap_range():
+    meas = AircraftOutputs()
+    d = np.linspace(-20, 20, 4001)
+    ch = np.full(d.size, 2)
+    r = meas.residual(d, np.zeros_like(d), ch)
+    assert np.all(r > -math.pi) and np.all(r <= math.pi)
+    assert np.allclose(np.cos(r), np.cos(d)) and np.allclose(np.sin(r), np.sin(d))
+    assert meas.residual(np.array([-math.pi]), np.array([0.0]), np.array([3]))[0] == pytest.approx(math.pi)

@@ -154,3 +154,48 @@ def propagate_kernel(z, u_meas, dt, g, input_var, pn_idx, pn_var, rw_idx, rw_var
         Gamma[rw_idx[k], 6 + n_pn + k] = 1.0
         qv[6 + n_pn + k] = rw_var[k] * dt
     return z_next, A, Gamma, qv
+
+
+V_MIN = 0.5
+
+
+@njit
+def outputs_kernel(z, channels, n_state, bias0):
+    """y_pred and H of the six outputs (same arithmetic as AircraftOutputs.predict)."""
+    u, v, w = z[0], z[1], z[2]
+    V2 = max(u * u + v * v + w * w, V_MIN * V_MIN)
+    V = math.sqrt(V2)
+    uw2 = max(u * u + w * w, V_MIN * V_MIN * 1e-4)
+    uw = math.sqrt(uw2)
+    m = channels.shape[0]
+    n = z.shape[0]
+    y = np.empty(m)
+    H = np.zeros((m, n))
+    for k in range(m):
+        ch = channels[k]
+        if ch == 0:
+            y[k] = z[5]
+            H[k, 5] = 1.0
+        elif ch == 1:
+            y[k] = max(math.sqrt(u * u + v * v + w * w), V_MIN)
+            H[k, 0] = u / V
+            H[k, 1] = v / V
+            H[k, 2] = w / V
+        elif ch == 2:
+            y[k] = math.atan2(w, u)
+            H[k, 0] = -w / uw2
+            H[k, 2] = u / uw2
+        elif ch == 3:
+            y[k] = math.asin(max(-1.0, min(1.0, v / V)))
+            H[k, 0] = -u * v / (V2 * uw)
+            H[k, 1] = uw / V2
+            H[k, 2] = -w * v / (V2 * uw)
+        elif ch == 4:
+            y[k] = z[3]
+            H[k, 3] = 1.0
+        else:
+            y[k] = z[4]
+            H[k, 4] = 1.0
+        y[k] += z[bias0 + ch]
+        H[k, bias0 + ch] = 1.0
+    return y, H

@@ -252,7 +252,7 @@ class AircraftModel:
 
 
 _CH_H, _CH_V, _CH_ALPHA, _CH_BETA, _CH_THETA, _CH_PHI = range(6)
-_ANGLE_CHANNEL = np.array([False, False, True, True, True, True])
+_ANGLE_CHANNEL_LIST = (False, False, True, True, True, True)
 _BIAS0 = N_AUG - N_OUTPUT
 
 
@@ -288,8 +288,17 @@ def output_jacobian(x: np.ndarray) -> np.ndarray:
 class AircraftOutputs:
     """Measurement model of the six outputs with their biases (generic MeasurementModel)."""
 
+    def __init__(self) -> None:
+        self.use_jit = _jit.HAVE_NUMBA
+
     def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(y_pred (m,), H (m, 24)) for channel indices into OUTPUT_NAMES."""
+        if self.use_jit:
+            return _jit.outputs_kernel(z, np.asarray(channels, np.int64), N_STATE, _BIAS0)
+        return self.predict_numpy(z, channels)
+
+    def predict_numpy(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The pure-numpy predict (reference for the compiled kernel)."""
         x = z[:N_STATE]
         y_all = outputs(x) + z[_BIAS0:]
         H_all = np.zeros((N_OUTPUT, N_AUG))
@@ -300,7 +309,9 @@ class AircraftOutputs:
     def residual(self, y: np.ndarray, y_pred: np.ndarray, channels: np.ndarray) -> np.ndarray:
         """y - y_pred with the angle channels wrapped to (-pi, pi]."""
         d = np.asarray(y, float) - y_pred
-        ang = _ANGLE_CHANNEL[channels]
-        if ang.any():
-            d[ang] = np.pi - np.mod(np.pi - d[ang], 2.0 * np.pi)
+        for k, ch in enumerate(channels.tolist()):
+            if _ANGLE_CHANNEL_LIST[ch]:
+                e = float(d[k])
+                if e > math.pi or e <= -math.pi:
+                    d[k] = e - 2.0 * math.pi * math.ceil((e - math.pi) / (2.0 * math.pi))
         return d

@@ -46,25 +46,63 @@ MAX_QUEUED_MEASUREMENTS = 1000
 """Measurements waiting for an IMU sample beyond this many are dropped (counted)."""
 
 
-@dataclass
 class Estimate:
-    """One estimate: time t (s), augmented state z (24,), covariance P (24x24), FRD, SI.
+    """One estimate: time t (s), augmented state z (24,), FRD body axes, SI units.
 
-    imu_meas / imu_corrected: (ax, ay, az, p, q, r) FRD; imu_corrected_cov 6x6.
-    psi: last measured heading (rad, NED, from north clockwise) or nan.
+    imu_meas / imu_corrected: (ax, ay, az, p, q, r) FRD; psi: last measured heading
+    (rad, NED, from north clockwise) or nan.  The covariance `P` (24x24) and
+    `imu_corrected_cov` (6x6) are computed on first use, which must happen before
+    the estimator changes again (e.g. inside the on_estimate callback); later use
+    raises RuntimeError rather than return another step's covariance.
     """
 
-    t: float
-    z: np.ndarray
-    P: np.ndarray
-    psi: float
-    imu_meas: np.ndarray
-    imu_corrected: np.ndarray
-    imu_corrected_cov: np.ndarray
+    __slots__ = ("_P", "_cov", "_owner", "_sigma", "_version", "imu_corrected", "imu_meas",
+                 "psi", "t", "z")
+
+    def __init__(self, t: float, z: np.ndarray, P: np.ndarray, psi: float,
+                 imu_meas: np.ndarray, imu_corrected: np.ndarray,
+                 imu_corrected_cov: np.ndarray) -> None:
+        self.t, self.z, self.psi = t, z, psi
+        self.imu_meas, self.imu_corrected = imu_meas, imu_corrected
+        self._P: np.ndarray | None = P
+        self._cov: np.ndarray | None = imu_corrected_cov
+        self._sigma = np.sqrt(np.maximum(np.diagonal(P), 0.0))
+        self._owner: FlightEstimator | None = None
+        self._version = 0
+
+    @classmethod
+    def lazy(cls, owner: FlightEstimator, t: float, z: np.ndarray, sigma: np.ndarray,
+             psi: float, imu_meas: np.ndarray, imu_corrected: np.ndarray) -> Estimate:
+        """An estimate whose covariances are computed from `owner` on first use."""
+        e = cls.__new__(cls)
+        e.t, e.z, e._sigma, e.psi = t, z, sigma, psi
+        e.imu_meas, e.imu_corrected = imu_meas, imu_corrected
+        e._P = e._cov = None
+        e._owner, e._version = owner, owner.version
+        return e
 
     def sigma(self) -> np.ndarray:
         """One-sigma of every augmented element (sqrt of the diagonal of P)."""
-        return np.sqrt(np.maximum(np.diag(self.P), 0.0))
+        return self._sigma
+
+    @property
+    def P(self) -> np.ndarray:
+        """Covariance of z (24x24)."""
+        if self._P is None:
+            o = self._owner
+            if o is None or o.version != self._version or o.filter is None:
+                raise RuntimeError("Estimate.P used after the estimator moved on")
+            self._P = o.filter.covariance()
+        return self._P
+
+    @property
+    def imu_corrected_cov(self) -> np.ndarray:
+        """Covariance (6x6, FRD) of the corrected IMU: noise plus bias/scale uncertainty."""
+        if self._cov is None:
+            P = self.P
+            assert self._owner is not None
+            self._cov = self._owner.corrected_imu_cov(P, self.z, self.imu_corrected)
+        return self._cov
 
 
 @dataclass
@@ -126,6 +164,7 @@ class FlightEstimator:
     def reset(self) -> None:
         """Forget the estimate; the next samples initialize it again."""
         self.filter = None
+        self.version = getattr(self, "version", 0) + 1
         self.t: float | None = None  # time of the estimate (last IMU sample processed)
         self._imu_last: np.ndarray | None = None
         self._imu_last_t: float | None = None
@@ -150,6 +189,7 @@ class FlightEstimator:
         elif name == "gate_sigma" and self.filter is not None:
             self.filter.gate_sigma = float(value)
         elif name.startswith("estimate.") and self.filter is not None:
+            self.version += 1
             err = name.split(".", 1)[1]
             self.filter.set_fixed(
                 AUG_INDEX[err], not bool(value), sigma=float(self.params["prior_sigma." + err])
@@ -174,6 +214,7 @@ class FlightEstimator:
 
     def restore(self, cp: dict[str, Any]) -> None:
         """Return to a checkpoint (the filter object and the models are kept)."""
+        self.version += 1
         if cp["filter"] is None:
             self.filter = None
         else:
@@ -282,12 +323,14 @@ class FlightEstimator:
 
     def _propagate(self, t0: float, t1: float, u: np.ndarray) -> None:
         assert self.filter is not None
+        self.version += 1
         if not self.filter.predict(u, t1 - t0):
             self.counters.refused_nonfinite += 1
         self.t = t1
 
     def _apply(self, m: _Pending) -> None:
         assert self.filter is not None
+        self.version += 1
         res = self.filter.update(m.y, m.channels, self.r_var[m.channels])
         c = self.counters
         rejected = int(np.count_nonzero(~res.accepted))
@@ -355,25 +398,29 @@ class FlightEstimator:
         self.t = t0
         self._imu_last_t = t0
         self._latest.clear()
+        self.version += 1
 
     # ----------------------------------------------------------------- output
     def estimate(self) -> Estimate | None:
-        """The current estimate with its covariance, or None before initialization."""
+        """The current estimate, or None before initialization."""
         if self.filter is None or self.t is None or self._imu_last is None:
             return None
         z = self.filter.z
-        P = self.filter.covariance()
         bias = z[N_STATE : N_STATE + N_INPUT]
         scale = z[N_STATE + N_INPUT : N_STATE + 2 * N_INPUT]
         a = corrected_imu(self._imu_last, bias, scale)
-        inv = 1.0 / (1.0 + scale)
+        return Estimate.lazy(self, self.t, z, self.filter.sigma(), self.psi,
+                             self._imu_last.copy(), a)
+
+    def corrected_imu_cov(self, P: np.ndarray, z: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """Covariance of the corrected IMU a = (m - b) / (1 + s): noise + (b, s) uncertainty."""
+        inv = 1.0 / (1.0 + z[N_STATE + N_INPUT : N_STATE + 2 * N_INPUT])
         J = np.zeros((N_INPUT, 2 * N_INPUT))
         J[:, :N_INPUT] = np.diag(-inv)
         J[:, N_INPUT:] = np.diag(-a * inv)
         Pbs = P[N_STATE : N_STATE + 2 * N_INPUT, N_STATE : N_STATE + 2 * N_INPUT]
-        noise_var = self.model.input_var * inv**2
-        cov = J @ Pbs @ J.T + np.diag(noise_var)
-        return Estimate(self.t, z, P, self.psi, self._imu_last.copy(), a, 0.5 * (cov + cov.T))
+        cov = J @ Pbs @ J.T + np.diag(self.model.input_var * inv**2)
+        return 0.5 * (cov + cov.T)
 
     def predicted_outputs(self) -> np.ndarray:
         """Model outputs (h, V, alpha, beta, theta, phi) of the current state, without biases."""

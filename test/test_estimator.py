@@ -182,3 +182,13 @@ def test_corrected_imu_removes_errors(short_flight):
     assert np.allclose(e.imu_corrected_cov, e.imu_corrected_cov.T)
     assert np.all(np.linalg.eigvalsh(e.imu_corrected_cov) > 0)
     assert set(ERROR_NAMES) <= set(AUG_INDEX)
+
+
+def test_estimate_covariance_is_never_stale(short_flight):
+    samples, _ = short_flight
+    est, _, rows = _run(samples[:400])
+    e = rows[-1]
+    assert np.allclose(e.P, est.filter.covariance())  # valid: nothing changed since
+    old = rows[-5]
+    with pytest.raises(RuntimeError):
+        old.P  # noqa: B018 - the estimator moved on: refuse, never another step's covariance

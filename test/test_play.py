@@ -137,7 +137,8 @@ def test_play_fast_remap_and_topics(bag):
 def test_play_loop_until_sigint(bag):
     lis = Listener(topics=("imu/data",))
     try:
-        p = subprocess.Popen(PLAY + [str(bag), "--rate", "4", "--loop"], env=ros_env(DOMAIN),
+        p = subprocess.Popen([*PLAY, str(bag), "--rate", "4", "--loop", "--wait", "1"],
+                             env=ros_env(DOMAIN),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         n_bag = len(_bag_messages(bag)["/imu/data"])
         end = time.monotonic() + 20

@@ -265,12 +265,15 @@ class FlightEstimator:
                                  self._vec("random_walk.", ERROR_NAMES))
         try:
             # measurements stamped up to t, in stamp order
-            queue = sorted(self._queue, key=lambda m: (m.t, KIND_ORDER[m.kind]))
-            self._queue = [m for m in queue if m.t > t]
-            for m in (m for m in queue if m.t <= t):
-                if m.t > self.t:
-                    self._propagate(self.t, m.t, input_at(0.5 * (self.t + m.t)))
-                self._apply(m)
+            if self._queue:
+                queue = sorted(self._queue, key=lambda m: (m.t, KIND_ORDER[m.kind]))
+                self._queue = [m for m in queue if m.t > t]
+                for m in queue:
+                    if m.t > t:
+                        break
+                    if m.t > self.t:
+                        self._propagate(self.t, m.t, input_at(0.5 * (self.t + m.t)))
+                    self._apply(m)
             if t > self.t:
                 self._propagate(self.t, t, input_at(0.5 * (self.t + t)))
         finally:

@@ -39,6 +39,10 @@ LIMITS = {
 }
 
 
+_IMU_ACCEL = LIMITS["imu_accel"]
+_IMU_RATE = LIMITS["imu_rate"]
+
+
 @dataclass(frozen=True)
 class Sample:
     """A converted input: kind in KINDS, stamp (s), values (FRD / aerospace, SI).
@@ -66,11 +70,15 @@ def validate(sample: Sample) -> None:
     if not math.isfinite(sample.stamp):
         raise InvalidSample("bad_stamp")
     if sample.kind == "imu":
-        if not all(math.isfinite(x) for x in v):
+        ax, ay, az, p, q, r = v
+        # a sum is finite only if every term is (and no overflow): one check on the hot path
+        if not math.isfinite(ax + ay + az + p + q + r) and not all(math.isfinite(x) for x in v):
             raise InvalidSample("non_finite")
-        if max(abs(x) for x in v[:3]) > LIMITS["imu_accel"] or max(abs(x) for x in v[3:]) > LIMITS[
-            "imu_rate"
-        ]:
+        if not math.isfinite(ax + ay + az + p + q + r):
+            raise InvalidSample("out_of_range")  # finite terms whose sum overflows
+        lim_a, lim_w = _IMU_ACCEL, _IMU_RATE
+        if (abs(ax) > lim_a or abs(ay) > lim_a or abs(az) > lim_a or abs(p) > lim_w
+                or abs(q) > lim_w or abs(r) > lim_w):
             raise InvalidSample("out_of_range")
     elif sample.kind == "air_data":
         if any(math.isinf(x) for x in v):

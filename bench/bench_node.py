@@ -177,9 +177,10 @@ def run_one(executor: str, duration: float, publish_rate: float, domain: int, tm
     sub = subprocess.Popen([py, __file__, "--role", "subscriber", "--duration",
                             str(duration + 12.0), "--out", str(sub_out)], env=env)
     time.sleep(3.0)
+    proc = psutil.Process(node.pid)
+    c_idle = proc.cpu_times()  # the node is up and idle: CPU from here on is the stream's
     pub = subprocess.Popen([py, __file__, "--role", "publisher", "--stream", str(stream),
                             "--out", str(pub_out)], env=env)
-    proc = psutil.Process(node.pid)
     # measure CPU over the streaming window after the warm-up
     time.sleep(1.1 + 1.0 + WARMUP_S + 0.5)  # discovery + publisher's own start + warm-up
     c0 = c1 = proc.cpu_times()
@@ -194,6 +195,7 @@ def run_one(executor: str, duration: float, publish_rate: float, domain: int, tm
         except psutil.NoSuchProcess:
             break
     cpu = (c1.user + c1.system - c0.user - c0.system) / max(w1 - w0, 1e-9)
+    cpu_stream = c1.user + c1.system - c_idle.user - c_idle.system
     sub.wait(duration + 60)
     node.send_signal(signal.SIGINT)
     node_rc = node.wait(20)
@@ -224,6 +226,9 @@ def run_one(executor: str, duration: float, publish_rate: float, domain: int, tm
         "lost": {k: sent[k] - received[k] for k in TOPICS},
         "rejected_by_node": rejected,
         "node_cpu_percent": round(100.0 * cpu, 1),
+        # CPU time the node spent per IMU sample it received (all its work: the other
+        # inputs, outputs, DDS): its demand, which a loaded machine may not meet
+        "node_cpu_ms_per_imu": round(1e3 * cpu_stream / max(received["imu"], 1), 3),
         "node_peak_rss_mb": round(peak_rss / 2**20, 1),
         "states_received": int(lat.size),
         "imu_after_warmup": n_imu_meas,
@@ -268,15 +273,16 @@ def main() -> int:
     load = os.getloadavg()
     print(f"\nmachine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"load average at the end {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
-    print("| executor | publish_rate | lost inputs | rejected | node CPU | latency p50 | p99 "
-          "| max |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| executor | publish_rate | lost inputs | rejected | node CPU | CPU per IMU sample "
+          "| latency p50 | p99 | max |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in results:
         lost = sum(r["lost"].values())
         rej = sum(sum(v.values()) for v in r["rejected_by_node"].values())
         lt = r["latency_ms"]
         print(f"| {r['executor']} | {r['publish_rate']:g} | {lost} | {rej} | "
-              f"{r['node_cpu_percent']} % | {lt['p50']} ms | {lt['p99']} ms | {lt['max']} ms |")
+              f"{r['node_cpu_percent']} % | {r['node_cpu_ms_per_imu']} ms | {lt['p50']} ms | "
+              f"{lt['p99']} ms | {lt['max']} ms |")
     if a.json:
         Path(a.json).write_text(json.dumps(results, indent=1) + "\n")
     return 0

@@ -72,8 +72,12 @@ def simulate_long(path: Path, duration: float, seed: int = 1) -> float:
             data += bagio.encode_stamped_batch(shifted, bagio.FRAME_IDS[kind], vals[kind])
         topics.append(bagio.TopicData(bagio.BAG_TOPICS[kind], bagio.INPUT_TYPES[kind],
                                       np.concatenate(stamps), data))
+    errors = {k: float(v) for k, v in result.errors.items()}
     del result, vals
     bagio.write_bag(path, topics)
+    truth = {"generator": "bench_replay.simulate_long", "seed": seed, "errors": errors,
+             "duration": hour * copies, "note": f"{copies} copies of a {hour:g} s flight"}
+    (path / bagio.TRUTH_JSON).write_text(json.dumps(truth, indent=1) + "\n")
     return time.perf_counter() - t0
 
 

@@ -82,31 +82,6 @@ OUTPUT_QOS = QoSProfile(
 )
 
 
-@dataclass(frozen=True)
-class DeferredEstimate:
-    """What NodeEstimator.on_imu returns: only the estimate's time (see NodeEstimator)."""
-
-    t: float
-
-
-class NodeEstimator(FlightEstimator):
-    """FlightEstimator whose per-IMU-step result is only the time of the estimate.
-
-    The filter evolves exactly as in FlightEstimator (the offline replay); only
-    the Estimate object (covariance, corrected IMU, ...; ~0.1 ms) is built when
-    the node publishes, by :meth:`full_estimate`, synchronously in the same
-    on_estimate callback, so it is the one on_imu would have returned.
-    """
-
-    def estimate(self) -> Any:
-        if self.filter is None or self.t is None:
-            return None
-        return DeferredEstimate(self.t)
-
-    def full_estimate(self) -> Estimate | None:
-        return FlightEstimator.estimate(self)
-
-
 class StartupError(RuntimeError):
     """The node cannot start (bad parameters); the message is one line, already logged."""
 
@@ -171,11 +146,10 @@ class EstimatorNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self.p = self._declare_parameters()
         p = self.p
-        self.estimator = NodeEstimator(p)
+        self.estimator = FlightEstimator(p)
         self.sequencer = self._make_sequencer()
         self._publish_rate = float(p["publish_rate"])
         self._last_bucket: int | None = None
-        self._last_estimate: Estimate | None = None
         self._published = 0
         self._imu_frame_id = "imu_link"
         self._events: list[tuple[float, str, str]] = []  # (node time, kind, text)
@@ -195,7 +169,8 @@ class EstimatorNode(Node):
         self._subs = []
         for kind in KINDS:
             sub = self.create_subscription(
-                MSG_TYPES[kind], DEFAULT_TOPICS[kind], self._callback(kind), INPUT_QOS
+                MSG_TYPES[kind], DEFAULT_TOPICS[kind], self._callback(kind), INPUT_QOS,
+                raw=True,  # decoded by rosmsgs.decode_input: several times cheaper
             )
             self._subs.append(sub)
             self.inputs[kind] = InputState(kind, sub.topic_name)
@@ -297,8 +272,14 @@ class EstimatorNode(Node):
 
         return cb
 
-    def _take(self, kind: str, msg: Any, inp: InputState) -> None:
+    def _take(self, kind: str, data: bytes, inp: InputState) -> None:
         seq = self.sequencer
+        try:
+            msg = rosmsgs.decode_input(kind, data)
+        except rosmsgs.MalformedMessage:
+            seq.stats.received[kind] = seq.stats.received.get(kind, 0) + 1
+            seq.stats.reject(kind, "malformed")
+            return
         try:
             sample = sample_from_msg(kind, msg, self.p["imu_frame"])
         except InvalidSample as exc:
@@ -333,17 +314,15 @@ class EstimatorNode(Node):
         self.get_logger().warning(text)
 
     # ----------------------------------------------------------------- output
-    def _on_estimate(self, est: DeferredEstimate) -> None:
+    def _on_estimate(self, est: Estimate) -> None:
+        # est's covariances are computed on first use, here, before the estimator moves on
         rate = self._publish_rate
         if rate > 0.0:
             bucket = math.floor(est.t * rate + 1e-6)
             if bucket == self._last_bucket:
                 return
             self._last_bucket = bucket
-        full = self.estimator.full_estimate()
-        if full is not None:
-            self._last_estimate = full
-            self.publish_estimate(full)
+        self.publish_estimate(est)
 
     def publish_estimate(self, est: Estimate) -> None:
         """Publish state, imu/corrected and instrument_errors of one estimate (state first)."""
@@ -363,7 +342,6 @@ class EstimatorNode(Node):
         self.sequencer.stats = stats
         stats.resets += 1
         self._last_bucket = None
-        self._last_estimate = None
         self._on_event("reset", "reset by service call: the estimate re-initializes "
                        "from the next samples")
         response.success = True
@@ -488,7 +466,7 @@ class EstimatorNode(Node):
                 level = max(level, rosmsgs.WARN)
                 msgs.append(f"NIS of {kind} out of bounds ({mean:.2f} per dof)")
         if est.initialized:
-            e = est.full_estimate()
+            e = est.estimate()
             ok = e is not None and np.all(np.isfinite(e.z)) and np.all(np.isfinite(e.P))
             if ok:
                 sig = e.sigma()

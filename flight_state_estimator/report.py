@@ -91,12 +91,12 @@ def _figure(rows: int, cols: int, width: float = 14.0, row_h: float = 2.6) -> tu
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    height = row_h * rows + 0.9
+    height = row_h * rows + 1.2
     fig = Figure(figsize=(width, height), dpi=DPI)
     FigureCanvasAgg(fig)
     axes = fig.subplots(rows, cols, sharex=True, squeeze=False)
     # fixed margins (constrained layout costs more than the drawing itself)
-    fig.subplots_adjust(left=0.06, right=0.985, bottom=0.55 / height, top=1.0 - 0.6 / height,
+    fig.subplots_adjust(left=0.06, right=0.985, bottom=0.55 / height, top=1.0 - 0.95 / height,
                         wspace=0.25, hspace=0.42 * 2.6 / row_h)
     return fig, axes
 

@@ -452,3 +452,75 @@ def _dummy_estimate() -> Estimate:
 
     return Estimate(0.0, np.zeros(N_AUG), np.eye(N_AUG), math.nan, np.zeros(6), np.zeros(6),
                     np.eye(6))
+
+
+# ------------------------------------------------------------------ CDR decoding
+class _NS:
+    """A plain attribute holder (duck-typed stand-in for an rclpy message)."""
+
+    __slots__ = ("__dict__",)
+
+    def __init__(self, **kw: Any) -> None:
+        self.__dict__.update(kw)
+
+
+_INPUT_FLOATS = {"imu": 37, "air_data": 3, "altitude": 3, "attitude": 4}
+_HEAD = struct.Struct("<iII")
+_DOUBLES = {n: struct.Struct(f"<{n}d") for n in set(_INPUT_FLOATS.values())}
+
+
+class MalformedMessage(ValueError):
+    """Serialized bytes that are not a message of the expected type."""
+
+
+def decode_input(kind: str, data: bytes) -> Any:
+    """Input message from its CDR bytes, as a light object with the rclpy field names.
+
+    For the node's hot path: the four input types are a std_msgs/Header followed by
+    float64 fields only, so one struct unpack gives every field, several times
+    faster than rclpy's deserialization. The result has the attributes that
+    convert.sample_from_msg reads (header.stamp.sec/nanosec, header.frame_id and
+    the type's fields; Imu covariances as tuples). Big-endian CDR falls back to
+    rclpy. Raises MalformedMessage.
+    """
+    n = _INPUT_FLOATS[kind]
+    if len(data) < 16 or data[0] != 0 or data[1] not in (0, 1):
+        raise MalformedMessage("not a CDR message")
+    if data[1] == 0:  # big endian: let rclpy do it
+        return _decode_rclpy(kind, data)
+    try:
+        sec, nsec, slen = _HEAD.unpack_from(data, 4)
+        end = 12 + slen
+        start = (end + 7) & ~7
+        if slen < 1 or 4 + start + 8 * n > len(data):
+            raise MalformedMessage(f"{len(data)} bytes are too few")
+        frame = data[16 : 16 + slen - 1].decode("utf-8")
+        v = _DOUBLES[n].unpack_from(data, 4 + start)
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise MalformedMessage(str(exc)) from None
+    header = _NS(stamp=_NS(sec=sec, nanosec=nsec), frame_id=frame)
+    if kind == "imu":
+        return _NS(header=header,
+                   orientation=_NS(x=v[0], y=v[1], z=v[2], w=v[3]),
+                   orientation_covariance=v[4:13],
+                   angular_velocity=_NS(x=v[13], y=v[14], z=v[15]),
+                   angular_velocity_covariance=v[16:25],
+                   linear_acceleration=_NS(x=v[25], y=v[26], z=v[27]),
+                   linear_acceleration_covariance=v[28:37])
+    if kind == "air_data":
+        return _NS(header=header, vector=_NS(x=v[0], y=v[1], z=v[2]))
+    if kind == "altitude":
+        return _NS(header=header, point=_NS(x=v[0], y=v[1], z=v[2]))
+    return _NS(header=header, quaternion=_NS(x=v[0], y=v[1], z=v[2], w=v[3]))
+
+
+def _decode_rclpy(kind: str, data: bytes) -> Any:
+    from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
+    from rclpy.serialization import deserialize_message
+
+    types = {"imu": Imu, "air_data": Vector3Stamped, "altitude": PointStamped,
+             "attitude": QuaternionStamped}
+    try:
+        return deserialize_message(data, types[kind])
+    except Exception as exc:
+        raise MalformedMessage(" ".join(str(exc).split())) from None

@@ -141,6 +141,10 @@ class Sequencer:
         # checkpoints every quarter window bound the cost of checkpointing and of going back
         self._cp_spacing = 0.25 * self.window
         self.watermark = -math.inf  # newest processed stamp (s)
+        # newest processed IMU stamp: the estimate's time. Measurements stamped after it
+        # wait in the estimator's queue, so only it decides what is in order (a
+        # measurement source running ahead of the IMU must not make IMU samples look old)
+        self._imu_mark = -math.inf
         # history for re-sequencing: checkpoints before each IMU step, samples since
         self._history: deque[tuple[tuple[float, int], int, dict[str, Any]]] = deque()
         self._recent: deque[tuple[int, Sample]] = deque()
@@ -165,7 +169,7 @@ class Sequencer:
         key = (sample.stamp, _ORDER[sample.kind])
         # Equal stamps are in order: the estimator applies a measurement stamped at
         # the current estimate time before the next propagation.
-        if sample.stamp >= self.watermark:
+        if sample.stamp >= self._imu_mark:
             self._holding = False
             self._last_stamp[sample.kind] = sample.stamp
             self._process(sample, key, emit=True)
@@ -173,7 +177,7 @@ class Sequencer:
         if self._holding:
             st.reject(sample.kind, "time_jump_hold")
             return
-        behind = self.watermark - sample.stamp
+        behind = self._imu_mark - sample.stamp
         if sample.kind == "imu" and behind > self.window:
             self._time_jump(sample, behind)
             return
@@ -190,9 +194,12 @@ class Sequencer:
 
     # --------------------------------------------------------------- internals
     def _process(self, sample: Sample, key: tuple[float, int], emit: bool) -> None:
+        if sample.kind == "imu":
+            self._imu_mark = max(self._imu_mark, sample.stamp)
         if self.window > 0.0:
             self._remember(sample, key)
-            self._trim(sample.stamp)
+            if sample.kind == "imu":
+                self._trim(sample.stamp)
         self.watermark = max(self.watermark, sample.stamp)
         self.stats.processed[sample.kind] += 1
         self._dispatch(sample, emit)
@@ -268,6 +275,7 @@ class Sequencer:
             self._history.clear()
             self._recent.clear()
             self.watermark = -math.inf
+            self._imu_mark = -math.inf
             self._last_stamp.clear()
             if self.on_event:
                 self.on_event("time_jump", f"stamps jumped back {behind:.3f} s: estimate reset")

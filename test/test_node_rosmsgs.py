@@ -226,3 +226,55 @@ def test_cdr_encoder_equals_messages(frame, include_states):
             got = deserialize_message(enc.instrument_errors(e), DiagnosticArray)
             want = rosmsgs.instrument_errors_msg(e, text, "hw" * len(fid), include_states)
             assert got == want
+
+
+def test_decode_input_matches_rclpy():
+    from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import Imu
+
+    from flight_state_estimator.convert import imu_orientation_sample, sample_from_msg
+
+    rng = np.random.default_rng(5)
+    types = {"imu": Imu, "air_data": Vector3Stamped, "altitude": PointStamped,
+             "attitude": QuaternionStamped}
+    for kind, typ in types.items():
+        for fid in ("", "a", "ab", "abc", "imu_link", "base_link", "x" * 13, "ünï"):
+            m = typ()
+            m.header.frame_id = fid
+            m.header.stamp.sec, m.header.stamp.nanosec = 1_700_000_123, int(rng.integers(1e9))
+            if kind == "imu":
+                m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w = 0.1, 0.2, 0.3, 0.9
+                m.orientation_covariance = rng.normal(size=9)
+                m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = rng.normal(size=3)
+                m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (
+                    rng.normal(size=3))
+                m.linear_acceleration_covariance = rng.normal(size=9)
+                m.angular_velocity_covariance = rng.normal(size=9)
+            elif kind == "air_data":
+                m.vector.x, m.vector.y, m.vector.z = 55.0, 0.05, math.nan
+            elif kind == "altitude":
+                m.point.x, m.point.y, m.point.z = 1.0, 2.0, 1234.5
+            else:
+                q = frames.quat_enu_flu_from_euler(0.3, 0.1, -0.2)
+                m.quaternion.x, m.quaternion.y, m.quaternion.z, m.quaternion.w = q
+            raw = serialize_message(m)
+            d = rosmsgs.decode_input(kind, raw)
+            ref = deserialize_message(raw, typ)
+            assert d.header.frame_id == ref.header.frame_id
+            assert (d.header.stamp.sec, d.header.stamp.nanosec) == (ref.header.stamp.sec,
+                                                                    ref.header.stamp.nanosec)
+            a, b = sample_from_msg(kind, d), sample_from_msg(kind, ref)
+            assert a.stamp == b.stamp
+            np.testing.assert_array_equal(a.values, b.values)
+            if kind == "imu":
+                assert list(d.orientation_covariance) == list(ref.orientation_covariance)
+                assert list(d.linear_acceleration_covariance) == list(
+                    ref.linear_acceleration_covariance)
+                m.orientation_covariance[0] = 0.01
+                d2 = rosmsgs.decode_input(kind, serialize_message(m))
+                assert imu_orientation_sample(d2) == imu_orientation_sample(m)
+    with pytest.raises(rosmsgs.MalformedMessage):
+        rosmsgs.decode_input("imu", b"\x00\x01\x00\x00" + b"\x00" * 20)
+    with pytest.raises(rosmsgs.MalformedMessage):
+        rosmsgs.decode_input("imu", b"junk")

@@ -178,3 +178,29 @@ def test_play_bad_bags(tmp_path, bag):
     assert r.returncode == 1 and "not in bag" in r.stderr
     r = _run([bag, "--remap", "bad", "--wait", "0"])
     assert r.returncode == 1 and "FROM:=TO" in r.stderr
+
+
+def test_node_with_sim_time_follows_clock(bag):
+    """use_sim_time:=true + play --clock: the node's timers run on bag time."""
+    from node_harness import Driver, NodeProcess, no_traceback, stamp_s
+
+    node = NodeProcess(DOMAIN, ros_args=["-p", "use_sim_time:=true", "-p", "publish_rate:=10.0"])
+    driver = Driver(DOMAIN, outputs=("state", "/diagnostics"))
+    try:
+        assert node.wait_for_log("started", 30), node.output()
+        assert driver.wait_for_node(timeout=20)
+        time.sleep(1.5)
+        assert driver.messages("/diagnostics") == []  # no /clock yet: sim time stands still
+        r = _run([bag, "--rate", "0.5", "--clock"])  # 2 s of bag in 4 s of wall time
+        assert r.returncode == 0, r.stderr
+        time.sleep(0.5)
+        diags = driver.messages("/diagnostics")
+        assert 1 <= len(diags) <= 3, len(diags)  # 1 Hz of bag time, not of wall time
+        states = driver.messages("state")
+        assert len(states) >= 15
+        t0 = min(m[0][0] for m in _bag_messages(bag).values()) * 1e-9
+        assert all(t0 <= stamp_s(m) <= t0 + 2.0 for m in states)
+        assert node.stop() == 0 and no_traceback(node.output())
+    finally:
+        driver.close()
+        node.kill()

@@ -24,6 +24,8 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
 
+from . import ud as _ud
+
 __all__ = [
     "COUNTER_NAMES",
     "CovarianceFilter",
@@ -92,6 +94,13 @@ def as_noise(R: Any, m: int) -> np.ndarray:
     value or a non-positive variance.
     """
     R = np.asarray(R, dtype=float)
+    if R.ndim == 1:  # the common case: variances; one pass over the values
+        if R.size != m:
+            raise ValueError(f"R must be ({m},) or ({m},{m}), got shape {R.shape}")
+        for r in R.tolist():
+            if not 0.0 < r < math.inf:
+                raise ValueError("R variances must be finite and > 0")
+        return R
     if R.ndim == 0:
         R = np.full(m, float(R))
     if R.ndim == 2:
@@ -122,7 +131,7 @@ def noise_subset(R: np.ndarray, idx: np.ndarray) -> np.ndarray:
 def add_noise(S: np.ndarray, R: np.ndarray) -> np.ndarray:
     """S + R in place for R as variances (m,) or a matrix (m, m); returns S."""
     if R.ndim == 1:
-        S.flat[:: S.shape[0] + 1] += R
+        S.reshape(-1)[:: S.shape[0] + 1] += R  # S is C-contiguous: a view of its diagonal
     else:
         S += R
     return S
@@ -144,9 +153,145 @@ def chol_solve(S: np.ndarray, B: np.ndarray) -> np.ndarray:
     return X
 
 
+_add_reduce = np.add.reduce
+_isfinite = math.isfinite
+
+
 def _finite(*arrays: np.ndarray) -> bool:
-    """True if every element of every array is finite."""
-    return all(np.isfinite(a).all() for a in arrays)
+    """True if every element of every array is finite.
+
+    Fast path: a sum is finite only if every term is (a NaN or an infinity
+    anywhere makes it NaN or infinite); only a non-finite sum (which may also be
+    an overflow of finite terms) is checked element by element.
+    """
+    for a in arrays:
+        if not _isfinite(_add_reduce(a, None)) and not np.isfinite(a).all():
+            return False
+    return True
+
+
+def _finite1(a: np.ndarray) -> bool:
+    """_finite for one array."""
+    return _isfinite(_add_reduce(a, None)) or bool(np.isfinite(a).all())
+
+
+_F8 = np.dtype(float)
+
+
+def _vec(a: Any) -> np.ndarray:
+    """a as a float (k,) array (no copy when it already is one)."""
+    if a.__class__ is np.ndarray and a.dtype == _F8 and a.ndim == 1:
+        return a
+    return np.asarray(a, dtype=float).reshape(-1)
+
+
+def _mat(a: Any, m: int, n: int) -> np.ndarray:
+    """a as a float (m, n) array (no copy when it already is one)."""
+    if a.__class__ is np.ndarray and a.dtype == _F8 and a.shape == (m, n):
+        return a
+    return np.asarray(a, dtype=float).reshape(m, n)
+
+
+_EYE: dict[int, np.ndarray] = {}
+
+
+def eye(n: int) -> np.ndarray:
+    """A cached, read-only identity matrix (n, n)."""
+    e = _EYE.get(n)
+    if e is None:
+        e = np.eye(n)
+        e.flags.writeable = False
+        _EYE[n] = e
+    return e
+
+
+def symmetrize(P: np.ndarray) -> np.ndarray:
+    """0.5 (P + P^T) as a new array (the transpose copied first: faster)."""
+    S = P.T.copy()
+    S += P
+    S *= 0.5
+    return S
+
+
+_IMMUTABLE = (int, float, str, type(None))
+
+
+def _copy_value(v: Any) -> Any:
+    """Copy for snapshots: arrays copied, immutable scalars as they are, others copy.copy."""
+    if v.__class__ is np.ndarray:
+        return v.copy()
+    if isinstance(v, _IMMUTABLE):
+        return v
+    return copy.copy(v)
+
+
+def _sandwich_py(
+    T: np.ndarray, P: np.ndarray, G: np.ndarray, w: np.ndarray
+) -> np.ndarray:  # pragma: no cover - compiled by numba
+    """0.5 (M + M^T), M = T P T^T + G diag(w) G^T, skipping the exact zeros of T and G.
+
+    P must be symmetric and finite (the filters' invariant). A skipped term is
+    0 * (finite) = 0, so only the summation order differs from the dense product.
+    """
+    n = P.shape[0]
+    nw = G.shape[1]
+    TP = np.zeros((n, n))
+    for i in range(n):
+        for k in range(n):
+            t = T[i, k]
+            if t != 0.0:
+                for j in range(n):
+                    TP[i, j] += t * P[k, j]
+    # M = T (T P)^T = T P T^T (P symmetric): rows of T times columns of (T P)^T
+    TPt = np.ascontiguousarray(TP.T)
+    M = np.zeros((n, n))
+    for i in range(n):
+        for k in range(n):
+            t = T[i, k]
+            if t != 0.0:
+                for j in range(n):
+                    M[i, j] += t * TPt[k, j]
+    rows = np.empty(n, dtype=np.int64)
+    for k in range(nw):
+        m = 0
+        for i in range(n):
+            if G[i, k] != 0.0:
+                rows[m] = i
+                m += 1
+        wk = w[k]
+        for a in range(m):
+            ra = rows[a]
+            ga = G[ra, k] * wk
+            for b in range(m):
+                rb = rows[b]
+                M[ra, rb] += ga * G[rb, k]
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 0.5 * (M[i, j] + M[j, i])
+    return out
+
+
+if _ud.HAVE_NUMBA:
+    _sandwich_nb = _ud._jit(_sandwich_py)
+else:  # pragma: no cover
+    _sandwich_nb = _sandwich_py
+
+
+def sandwich(
+    T: np.ndarray, P: np.ndarray, G: np.ndarray, w: np.ndarray
+) -> tuple[np.ndarray, bool]:
+    """(T P T^T + G diag(w) G^T, exactly symmetric?) for symmetric P; w (k,) >= 0.
+
+    With numba: one compiled kernel that skips the exact zeros of T and G (the
+    sparse rows [0, I] of A, the identity part of I - K H, the unit columns of
+    Gamma) and returns the symmetrized result. Without: the dense numpy products
+    (not yet symmetrized).
+    """
+    if _ud._use_numba():
+        c = np.ascontiguousarray
+        return _sandwich_nb(c(T), P, c(G), c(w)), True
+    return T @ P @ T.T + (G * w) @ G.T, False
 
 
 # ----------------------------------------------------------------------------------
@@ -355,27 +500,25 @@ class Filter:
     def snapshot(self) -> dict[str, Any]:
         """Copy of everything that evolves (estimate, covariance or factors, pending
         measurement, fixed flags, gate); not the models and not the counters."""
+        not_state = self._NOT_STATE
         return {
-            k: (v.copy() if isinstance(v, np.ndarray) else copy.copy(v))
-            for k, v in self.__dict__.items()
-            if k not in self._NOT_STATE
+            k: _copy_value(v) for k, v in self.__dict__.items() if k not in not_state
         }
 
     def restore(self, snap: dict[str, Any]) -> None:
         """Return to a :meth:`snapshot` (models and counters are kept)."""
-        self.__dict__.update(
-            {k: (v.copy() if isinstance(v, np.ndarray) else copy.copy(v)) for k, v in snap.items()}
-        )
+        self.__dict__.update({k: _copy_value(v) for k, v in snap.items()})
 
     def predict(self, u: np.ndarray, dt: float) -> bool:
         """Time update over dt with input u; False (state unchanged) if refused."""
         z_next, A, Gamma, q = self.process.propagate(
             self._z.copy(), np.asarray(u, dtype=float), float(dt)
         )
-        z_next = np.asarray(z_next, dtype=float).reshape(-1)
+        z_next = _vec(z_next)
         A = np.asarray(A, dtype=float)
-        Gamma = np.asarray(Gamma, dtype=float).reshape(self.n, -1)
-        q = np.asarray(q, dtype=float).reshape(-1)
+        if Gamma.__class__ is not np.ndarray or Gamma.dtype != _F8 or Gamma.ndim != 2:
+            Gamma = np.asarray(Gamma, dtype=float).reshape(self.n, -1)
+        q = _vec(q)
         if q.size and not q.min() >= 0.0:  # negative or NaN variance
             return self._refuse()
         if self._any_fixed:
@@ -401,8 +544,10 @@ class Filter:
         Channels whose normalized innovation exceeds the gate are rejected
         (counted in ``rejected_gate``); the others are applied together.
         """
-        ch = np.asarray(channels, dtype=np.intp).reshape(-1)
-        y = np.asarray(y, dtype=float).reshape(-1)
+        ch = np.asarray(channels, dtype=np.intp)
+        if ch.ndim != 1:
+            ch = ch.reshape(-1)
+        y = _vec(y)
         m = ch.size
         if y.size != m:
             raise ValueError(f"y has {y.size} values for {m} channels")
@@ -412,12 +557,11 @@ class Filter:
             e = np.zeros(0)
             return UpdateResult(ch, e, np.zeros((0, 0)), math.nan, np.zeros(0, bool), False)
         y_pred, H = self.measurement.predict(self._z.copy(), ch)
-        H = np.asarray(H, dtype=float).reshape(m, self.n)
-        nu = np.asarray(self.measurement.residual(y, np.asarray(y_pred, float), ch), float)
-        nu = nu.reshape(-1)
+        H = _mat(H, m, self.n)
+        nu = _vec(self.measurement.residual(y, np.asarray(y_pred, float), ch))
         HPHt, aux = self._innovation_cov(H)
         S = add_noise(HPHt, R)
-        s_diag = np.diagonal(S)
+        s_diag = S.diagonal()
         if not (s_diag.min() > 0.0 and _finite(nu, S)):
             self._refuse()
             return UpdateResult(ch, nu, S, math.nan, np.zeros(m, bool), False)
@@ -518,23 +662,24 @@ class CovarianceFilter(Filter):
 
     def _init_cov(self, P0: np.ndarray) -> None:
         self._P = self._zero_fixed(np.array(P0, dtype=float, copy=True))
-        self._eye = np.eye(self.n)
 
     def _cov(self) -> np.ndarray:
         return self._P.copy()
 
     def _var(self) -> np.ndarray:
-        return np.diagonal(self._P).copy()
+        return self._P.diagonal().copy()
 
     def _innovation_cov(self, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         PHt = self._P @ H.T
         return H @ PHt, PHt
 
-    def _commit(self, z: np.ndarray, P: np.ndarray) -> bool:
-        """Symmetrize, zero fixed rows, guard, and store; False if refused."""
-        P = 0.5 * (P + P.T)
+    def _commit(self, z: np.ndarray, P: np.ndarray, symmetric: bool = False) -> bool:
+        """Symmetrize (unless P is exactly symmetric already), zero fixed rows, guard,
+        and store; False if refused."""
+        if not symmetric:
+            P = symmetrize(P)
         self._zero_fixed(P)
-        if not (np.diagonal(P).min() >= 0.0 and _finite(z, P)):
+        if not (P.diagonal().min() >= 0.0 and _finite1(z) and _finite1(P)):
             return False
         self._z = z
         self._P = P
@@ -560,8 +705,11 @@ class CovarianceFilter(Filter):
         K = X[:, :n].T
         Sinv_nu = X[:, n]
         z = self._z + PHt @ Sinv_nu
-        IKH = self._eye - K @ H
-        KRKt = (K * R) @ K.T if R.ndim == 1 else K @ R @ K.T
-        if not self._commit(z, IKH @ P @ IKH.T + KRKt):
+        IKH = eye(n) - K @ H
+        if R.ndim == 1:
+            Pn, sym = sandwich(IKH, P, K, R)  # Joseph: (I-KH) P (I-KH)^T + K R K^T
+        else:
+            Pn, sym = IKH @ P @ IKH.T + K @ R @ K.T, False
+        if not self._commit(z, Pn, sym):
             return None
         return float(nu @ Sinv_nu)

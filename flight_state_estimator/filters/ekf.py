@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import CovarianceFilter
+from .base import CovarianceFilter, sandwich
 
 __all__ = ["AugmentedEKF"]
 
@@ -22,5 +22,5 @@ class AugmentedEKF(CovarianceFilter):
     def _time_update(
         self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
     ) -> bool:
-        P = A @ self._P @ A.T + (Gamma * q) @ Gamma.T
-        return self._commit(z_next, P)
+        P, sym = sandwich(A, self._P, Gamma, q)  # A P A^T + Gamma diag(q) Gamma^T
+        return self._commit(z_next, P, sym)

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import CovarianceFilter, PendingMeasurement, add_noise, chol_solve
+from .base import CovarianceFilter, PendingMeasurement, add_noise, chol_solve, sandwich
 
 __all__ = ["JointFilter", "check_joint_structure"]
 
@@ -77,7 +77,8 @@ class JointFilter(CovarianceFilter):
             check_joint_structure(A, nx)
             self._structure_checked = True
         P = self._P
-        Pn = A @ P @ A.T + (Gamma * q) @ Gamma.T  # eq. 16 block; b blocks before Kb terms
+        # A P A^T + Gamma Q Gamma^T: eq. 16 block; b blocks before the Kb terms
+        Pn, sym = sandwich(A, P, Gamma, q)
         z_new = z_next
         if self._pending:
             ch, y, R = self._pending.stacked()
@@ -92,7 +93,8 @@ class JointFilter(CovarianceFilter):
             C = Kb @ (A @ PHt).T  # Kb H P A^T
             Pn[nx:] -= C  # (17), (18)
             Pn[:nx, nx:] -= C[:, :nx].T
-        if not self._commit(z_new, Pn):
+            sym = False
+        if not self._commit(z_new, Pn, sym):
             return False
         self._pending.clear()
         return True

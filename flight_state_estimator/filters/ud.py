@@ -379,6 +379,28 @@ def _time_update_py(
     return U_new, d_new
 
 
+_F8 = np.dtype(float)
+_EMPTY: dict[tuple[int, int], tuple[np.ndarray, ...]] = {}
+
+
+def _contig(a: np.ndarray) -> np.ndarray:
+    """a as a C-contiguous float64 array (itself when it already is one)."""
+    if a.__class__ is np.ndarray and a.dtype == _F8 and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(a, dtype=float)
+
+
+def _empty_operands(n: int, nb: int) -> tuple[np.ndarray, ...]:
+    """(Kb, H, Jc, wj) with no columns (read-only, cached)."""
+    e = _EMPTY.get((n, nb))
+    if e is None:
+        e = (np.zeros((nb, 0)), np.zeros((0, n)), np.zeros((nb, 0)), np.zeros(0))
+        for a in e:
+            a.flags.writeable = False
+        _EMPTY[(n, nb)] = e
+    return e
+
+
 def ud_time_update(
     U: np.ndarray,
     d: np.ndarray,
@@ -400,13 +422,16 @@ def ud_time_update(
     it is the ordinary update Y = [A U | Gamma]. P is never formed.
     """
     n = U.shape[0]
-    f = np.ascontiguousarray
-    U, d, A, Gamma, q = f(U, float), f(d, float), f(A, float), f(Gamma, float), f(q, float)
+    f = _contig
+    U, d, A, Gamma, q = f(U), f(d), f(A), f(Gamma), f(q)
     nb = n - nx
-    Kb = np.zeros((nb, 0)) if Kb is None else f(Kb, float)
-    H = np.zeros((Kb.shape[1], n)) if H is None else f(H, float)
-    Jc = np.zeros((nb, 0)) if Jc is None else f(Jc, float)
-    wj = np.zeros(Jc.shape[1]) if wj is None else f(wj, float)
+    if Kb is None and Jc is None:  # the ordinary update: cached empty operands
+        Kb, H, Jc, wj = _empty_operands(n, nb)
+    else:
+        Kb = np.zeros((nb, 0)) if Kb is None else f(Kb)
+        H = np.zeros((Kb.shape[1], n)) if H is None else f(H)
+        Jc = np.zeros((nb, 0)) if Jc is None else f(Jc)
+        wj = np.zeros(Jc.shape[1]) if wj is None else f(wj)
     if _use_numba():
         return _time_update_nb(U, d, A, Gamma, q, int(nx), Kb, H, Jc, wj)
     return _time_update_np(U, d, A, Gamma, q, int(nx), Kb, H, Jc, wj)

@@ -84,18 +84,18 @@ def simulate_long(path: Path, duration: float, seed: int = 1) -> float:
 MAX_SIM_S = 3600.0
 
 
-def decode_alone(bag: Path) -> tuple[float, int]:
+def decode_alone(bag: Path) -> tuple[float, float, int]:
     """rosbags alone: open, read and deserialize every input message."""
     from rosbags.highlevel import AnyReader
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     n = 0
     with AnyReader([bag], default_typestore=bagio.get_typestore()) as reader:
         conns = [c for c in reader.connections if bagio.topic_kind(c.topic)]
         for conn, _ts, data in reader.messages(connections=conns):
             reader.deserialize(data, conn.msgtype)
             n += 1
-    return time.perf_counter() - t0, n
+    return time.perf_counter() - t0, time.process_time() - c0, n
 
 
 STAGES = (
@@ -182,11 +182,12 @@ def main(argv: list[str] | None = None) -> int:
         n_msgs = sum(t["count"] for t in info["topics"].values())
         print(f"bag: {bag} ({n_msgs} messages)")
 
-        dec_s, n = decode_alone(bag)
+        dec_s, dec_cpu, n = decode_alone(bag)
         results["decode_alone_s"] = dec_s
+        results["decode_alone_cpu_s"] = dec_cpu
         results["messages"] = n
-        print(f"decode alone (rosbags read + deserialize): {dec_s:.2f} s for {n} messages "
-              f"({dec_s / n * 1e6:.1f} us/message)")
+        print(f"decode alone (rosbags read + deserialize): {dec_s:.2f} s wall, {dec_cpu:.2f} s CPU "
+              f"for {n} messages ({dec_s / n * 1e6:.1f} us/message)")
 
         for f in args.filters.split(","):
             t0 = time.perf_counter()
@@ -204,6 +205,8 @@ def main(argv: list[str] | None = None) -> int:
                 "runtime_nobag_s": s2["runtime_s"], "realtime_nobag_x": dur / s2["runtime_s"],
                 "vs_decode_nobag": s2["runtime_s"] / dec_s, "wall_nobag_s": wall2,
                 "bag_ticks": s["output_bag"]["messages_per_topic"],
+                "cpu_s": s["timing"]["cpu_s"], "cpu_nobag_s": s2["timing"]["cpu_s"],
+                "writer_cpu_s": s["timing"]["bag_writer_process_s"],
             }
             results[f] = row
             print(f"\n[{f}] replay of {dur:.1f} s of flight:")
@@ -213,6 +216,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  without bag     : {row['runtime_nobag_s']:.2f} s = "
                   f"{row['realtime_nobag_x']:.1f}x real time, "
                   f"{row['vs_decode_nobag']:.2f}x decode alone")
+            print(f"  CPU time        : {row['cpu_s']:.2f} s replay process (+ "
+                  f"{row['writer_cpu_s']:.2f} s bag writer process); without bag "
+                  f"{row['cpu_nobag_s']:.2f} s = {dur / row['cpu_nobag_s']:.1f}x real time, "
+                  f"{row['cpu_nobag_s'] / dec_cpu:.2f}x decode alone (CPU)")
             print("  stages (s): " + ", ".join(f"{k} {v:.2f}" for k, v in s["timing"].items()))
 
         if not args.no_profile:

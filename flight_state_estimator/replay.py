@@ -895,6 +895,7 @@ def _run(bag: Path, tmp: Path, p: dict[str, Any], topics: dict[str, str], kind_o
     history = Reservoir(len(CSV_COLUMNS))
     bag_sink: _BagSink | None = None
     t_start = time.perf_counter()
+    cpu_start = time.process_time()
     try:
         with open(tmp / CSV_NAME, "w", encoding="utf-8", newline="\n") as fh:
             csv = _CsvSink(fh, history)
@@ -912,10 +913,12 @@ def _run(bag: Path, tmp: Path, p: dict[str, Any], topics: dict[str, str], kind_o
             bag_sink.abort()
         raise
     loop_s = time.perf_counter() - t_start
+    cpu_s = time.process_time() - cpu_start
     if rec.last is None:
         raise ReplayError(_no_estimate_reason(seq, est, counts, topics))
     summary = _summary(p, bag, topics, counts, seq, est, rec, csv, bag_sink, truth, loop_s,
                        read_s)
+    summary["timing"]["cpu_s"] = cpu_s
     if bag_sink is None:
         summary["outputs"].pop("bag")
     return ReplayResult(

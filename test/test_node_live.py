@@ -193,6 +193,8 @@ def test_bad_values_rejected_and_counted(driver, node, flight):
     for kind, ms in faults.items():
         for m in ms:
             bad.append((kind, m))
+    faults["imu"].append(b"\x00\x01\x00\x00" + b"\x00" * 12)  # truncated bytes
+    bad.append(("imu", faults["imu"][-1]))
     for kind, m in bad:
         driver.publish(kind, m)
         time.sleep(0.002)
@@ -217,6 +219,7 @@ def test_bad_values_rejected_and_counted(driver, node, flight):
         assert int(vals["received"]) == int(vals["processed"]) + int(vals["rejected"])
     imu = kv(_last_diag(driver, "input /imu/data"))
     assert imu["rejected_non_finite"] == "2" and imu["rejected_out_of_range"] == "1"
+    assert imu["rejected_malformed"] == "1"
     att = kv(_last_diag(driver, "input /attitude"))
     assert att["rejected_non_finite"] == "1" and att["rejected_bad_quaternion"] == "2"
     # the estimate went on and stayed finite

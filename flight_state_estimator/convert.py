@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from .frames import euler_from_quat_enu_flu
 from .sequencer import InvalidSample, Sample
 
 INPUT_TYPES = {
@@ -66,5 +65,11 @@ def _attitude_sample(t: float, q: Any) -> Sample:
     n = math.sqrt(sum(x * x for x in vals))
     if abs(n - 1.0) > QUAT_NORM_TOLERANCE:
         raise InvalidSample("bad_quaternion", f"quaternion norm {n:.3g}")
-    psi, theta, phi = euler_from_quat_enu_flu(vals)
-    return Sample("attitude", t, (float(theta), float(phi), float(psi)))
+    x, y, z, w = (c / n for c in vals)
+    # R = rotation FLU -> ENU; C_nb (FRD -> NED) = P R D with P: ENU -> NED, D: FRD -> FLU,
+    # so theta = asin(R20), phi = atan2(R21, R22), psi = atan2(R00, R10) (ZYX Euler of C_nb).
+    r20 = max(-1.0, min(1.0, 2.0 * (x * z - w * y)))
+    theta = math.asin(r20)
+    phi = math.atan2(2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+    psi = math.atan2(1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z))
+    return Sample("attitude", t, (theta, phi, psi))

@@ -5,13 +5,16 @@ Inputs (relative names, remappable; sensor-data QoS): ``imu/data``, ``air_data``
 ``imu/corrected`` (sensor_msgs/Imu), ``instrument_errors`` (DiagnosticArray) and
 ``/diagnostics``. A ``~/reset`` service (std_srvs/Trigger) re-initializes the filter.
 
-Every message is converted once (convert.sample_from_msg) and pushed into the
-one Sequencer shared with the offline replay, so the node and the replay give
-the same estimate for the same messages. Outputs are stamped with the estimate
-time (the stamp of the last IMU sample processed), never the wall clock.
+Every message is taken as bytes, decoded (rosmsgs.decode_input), converted once
+(convert.sample_from_msg) and pushed into the one Sequencer shared with the
+offline replay, so the node and the replay give the same estimate for the same
+messages. Outputs are stamped with the estimate time (the stamp of the last IMU
+sample processed), never the wall clock, and published as CDR bytes
+(rosmsgs.CdrEncoder). See docs/node.md.
 
-Run: ``estimator_node [--executor events|single] --ros-args --params-file config/estimator.yaml``
-(or ``flight-state-estimator node ...``, or ``ros2 run flight_state_estimator estimator_node``).
+Run: ``estimator_node [--executor events|single] --ros-args --params-file FILE``
+(or ``flight-state-estimator node ...``, or ``ros2 run flight_state_estimator
+estimator_node``).
 """
 
 from __future__ import annotations

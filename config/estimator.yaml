@@ -14,11 +14,11 @@ flight_state_estimator:
 
     # --- Filter, frames and gravity ---
     # Choice of method, axes and output frame ids.
-    # Estimation method: joint_ud = the paper's joint state and instrument-error estimator in
-    # U-D factorized form (recommended); joint = the same method in covariance form (paper
-    # eqs. 10-18); ekf = augmented-state EKF baseline. [one of joint_ud, joint, ekf; read-only
-    # while running]
-    filter: "joint_ud"
+    # Estimation method: ekf = augmented-state EKF (the default: it measures best, see
+    # docs/evaluation.md); joint_ud = the paper's joint state and instrument-error estimator
+    # in U-D factorized form; joint = the same method in covariance form (paper eqs. 10-18).
+    # [one of joint_ud, joint, ekf; read-only while running]
+    filter: "ekf"
     # Local gravity magnitude used by the dynamics. The default is standard gravity (sea level
     # near 45 deg latitude); elsewhere set it from models.gravity.wgs84_normal_gravity, or the
     # error shows up in bias_az. [m/s^2; [9.7, 9.9]; read-only while running]

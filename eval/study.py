@@ -47,7 +47,29 @@ from flight_state_estimator import simulate as sim  # noqa: E402
 from flight_state_estimator.names import AUG_NAMES, ERROR_NAMES, STATE_NAMES  # noqa: E402
 
 FILTERS = ("joint_ud", "joint", "ekf")
-CASES = ("matched", "realistic")
+_PN = ("u", "v", "w", "theta", "phi", "h")
+PN_SCALES = (0.3, 0.1)
+"""Scales of the default process_noise.* tried in the sensitivity cases (``pn_x<scale>``)."""
+FULL_CASES = ("matched", "realistic", "exact_model")
+CASES = FULL_CASES + tuple(f"pn_x{k:g}" for k in PN_SCALES)
+EXACT = {f"process_noise.{k}": 0.0 for k in _PN}
+CASE_PARAMS: dict[str, dict[str, Any]] = {
+    "matched": {}, "realistic": {}, "exact_model": EXACT,
+    **{f"pn_x{k:g}": {f"process_noise.{n}": k * float(pr.defaults()[f"process_noise.{n}"])
+                      for n in _PN} for k in PN_SCALES},
+}
+"""Parameter overrides of the filters per case (on top of params.defaults())."""
+CASE_FILTERS: dict[str, tuple[str, ...]] = {
+    "matched": FILTERS, "realistic": FILTERS, "exact_model": ("joint_ud", "ekf"),
+    **{f"pn_x{k:g}": ("joint_ud", "ekf") for k in PN_SCALES},
+}
+"""Filters run per case (``joint`` equals ``joint_ud`` to round-off; it is left out of the
+extra case to save time)."""
+
+
+def _fl(res: dict[str, Any]) -> list[str]:
+    """The filters present in a case's results, in FILTERS order."""
+    return [f for f in FILTERS if f in res["filters"]]
 RESULTS = ROOT / "eval" / "results"
 DOC = ROOT / "docs" / "evaluation.md"
 IMG = ROOT / "docs" / "img"
@@ -82,8 +104,8 @@ def _params() -> dict[str, Any]:
 def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
     """Simulate flight ``seed`` of ``case``; run the three filters and the CRB on it."""
     case, seed, duration = job
-    prm = _params()
-    if case == "matched":
+    prm = dict(_params(), **CASE_PARAMS[case])
+    if case != "realistic":
         cfg = an.sim_config(prm, seed, duration, noise="matched", errors="prior")
     else:
         cfg = an.sim_config(prm, seed, duration, noise="simulator", errors="simulator")
@@ -94,7 +116,7 @@ def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
     out: dict[str, Any] = {"case": case, "seed": seed, "sim_s": sim_s, "filters": {}}
     step = round(SERIES_EVERY / RECORD_EVERY)
     first = None
-    for name in FILTERS:
+    for name in CASE_FILTERS[case]:
         p = dict(prm, filter=name)
         r = an.run_filter(res, p, samples, record_every=RECORD_EVERY)
         sig = r.sigma
@@ -129,7 +151,7 @@ def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
     crb = an.crb_along_truth(res, prm, first.P[0], int(first.idx[0]), rec_idx.tolist())
     out["crb_s"] = time.perf_counter() - t1
     out["crb"] = crb
-    if case == "matched":
+    if case != "realistic":
         # The bound of the simulated data themselves: same noise, no model-error noise
         # (the simulator integrates eq. 19 exactly), same prior.
         exact = dict(prm, **{f"process_noise.{k}": 0.0 for k in STATE_NAMES})
@@ -206,10 +228,11 @@ def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[st
         "platform": f"{platform.python_version()} numpy {np.__version__}, {os.cpu_count()} CPUs",
         "code": _code_version(),
     }
-    t_series = runs[0]["filters"][FILTERS[0]]["t"]
+    fl = [f for f in FILTERS if f in runs[0]["filters"]]
+    t_series = runs[0]["filters"][fl[0]]["t"]
     out["t_series"] = np.round(t_series, 3).tolist()
     sq: dict[str, np.ndarray] = {}
-    for name in FILTERS:
+    for name in fl:
         fr = [r["filters"][name] for r in runs]
         e = np.array([f["final_err"] for f in fr])
         s = np.array([f["final_sigma"] for f in fr])
@@ -276,6 +299,8 @@ def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[st
     # Paired comparisons (same runs): RMSE ratio with a bootstrap interval.
     comp = {}
     for a_, b_ in (("joint_ud", "ekf"), ("joint", "ekf"), ("joint_ud", "joint")):
+        if a_ not in sq or b_ not in sq:
+            continue
         lo, hi = _bootstrap_ratio(sq[a_], sq[b_], rng)
         with np.errstate(invalid="ignore", divide="ignore"):
             ratio_ab = np.sqrt(sq[a_].mean(0)) / np.sqrt(sq[b_].mean(0))
@@ -288,7 +313,7 @@ def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[st
     idx = an.aug_index(PLOT_ERRORS)
     K = len(t_series)
     ex["crb"] = r0["crb"][:K, idx].T.tolist()
-    for name in FILTERS:
+    for name in fl:
         f = r0["filters"][name]
         ex[name] = {"err": f["err"][:K, idx].astype(float).T.tolist(),
                     "sigma": np.sqrt(np.diagonal(f["P"][:K], axis1=-2, axis2=-1))[:, idx].T
@@ -404,13 +429,14 @@ def plots(res: dict[str, Any], tag: str) -> dict[str, str]:
     fig, ax = plt.subplots(figsize=(12, 4.6))
     x = np.arange(len(errs))
     w = 0.27
-    for j, name in enumerate(FILTERS):
+    for j, name in enumerate(_fl(res)):
         v = _arr(res["filters"][name]["rmse_over_crb"])[ei]
         ax.bar(x + (j - 1) * w, v, w, label=name, color=colors[name])
     ax.axhline(1.0, color="k", lw=0.8)
     ax.axhline(1.5, color="k", lw=0.8, ls="--", label="target 1.5 × CRB")
     ax.set_yscale("log")
     ax.yaxis.set_major_formatter(plain)
+    ax.yaxis.set_minor_formatter(plain)
     ax.set_xticks(x)
     ax.set_xticklabels([n + (" (n.i.)" if n in nonid else " (weak)" if n in weak else "")
                         for n in errs], rotation=60, ha="right")  # fmt: skip
@@ -428,12 +454,13 @@ def plots(res: dict[str, Any], tag: str) -> dict[str, str]:
     # 2. ANEES: per error (final) and vs time.
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(14, 4.6), gridspec_kw={"width_ratios": [3, 2]})
     b1 = res["band_1dof"]
-    for j, name in enumerate(FILTERS):
+    for j, name in enumerate(_fl(res)):
         v = _arr(res["filters"][name]["anees"])[ei]
         a1.bar(x + (j - 1) * w, v, w, label=name, color=colors[name])
     a1.axhspan(b1[0], b1[1], color="g", alpha=0.15, label="95% band")
     a1.set_yscale("log")
     a1.yaxis.set_major_formatter(plain)
+    a1.yaxis.set_minor_formatter(plain)
     a1.set_xticks(x)
     a1.set_xticklabels(errs, rotation=60, ha="right")
     a1.set_ylabel("ANEES (1 dof, final estimate)")
@@ -442,7 +469,7 @@ def plots(res: dict[str, Any], tag: str) -> dict[str, str]:
     a1.legend(ncol=2, fontsize=8)
     t = _arr(res["t_series"])
     bs = res["band_sub"]
-    for name in FILTERS:
+    for name in _fl(res):
         v = _arr(res["filters"][name]["anees_sub_t"])
         a2.plot(t[: v.size], v, color=colors[name], label=name)
     a2.axhspan(bs[0], bs[1], color="g", alpha=0.15, label="95% band (one epoch)")
@@ -465,7 +492,7 @@ def plots(res: dict[str, Any], tag: str) -> dict[str, str]:
     fig, axes = plt.subplots(2, 3, figsize=(14, 7), sharex=True)
     for k, (n, axk) in enumerate(zip(PLOT_ERRORS, axes.flat, strict=True)):
         fac, unit = DISPLAY[n]
-        for name in FILTERS:
+        for name in _fl(res):
             e = _arr(ex[name]["err"][k]) * fac
             s = _arr(ex[name]["sigma"][k]) * fac
             lw, ls = (2.4, "-") if name == "joint_ud" else (1.0, "-.") if name == "joint" else (
@@ -501,7 +528,7 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
     weak = set(res["weakly_identifiable"])
     crb = _arr(res["crb_rms"])
     prior = _arr(res["prior_sigma"])
-    F = {n: res["filters"][n] for n in FILTERS}
+    F = {n: res["filters"][n] for n in _fl(res)}
 
     exact = _arr(res.get("crb_exact_rms", [math.nan] * len(names)))
     has_exact = bool(np.isfinite(exact).any())
@@ -516,10 +543,10 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
           f"[{b1[0]:.2f}, {b1[1]:.2f}], **bold** outside. (n.i.) not identifiable, (weak) "
           "weakly identifiable.", ""]  # fmt: skip
     hdr = "| element | unit | CRB/prior | CRB |" + (" CRB exact |" if has_exact else "")
-    hdr += "".join(f" {f} RMSE |" for f in FILTERS)
-    hdr += "".join(f" {f} RMSE/CRB |" for f in FILTERS)
-    hdr += "".join(f" {f} ANEES |" for f in FILTERS)
-    ncol = 4 + int(has_exact) + 3 * len(FILTERS)
+    hdr += "".join(f" {f} RMSE |" for f in _fl(res))
+    hdr += "".join(f" {f} RMSE/CRB |" for f in _fl(res))
+    hdr += "".join(f" {f} ANEES |" for f in _fl(res))
+    ncol = 4 + int(has_exact) + 3 * len(_fl(res))
     L += [hdr, "|" + "---|" * ncol]
     for i, n in enumerate(names):
         tag = " (n.i.)" if n in nonid else " (weak)" if n in weak else ""
@@ -527,9 +554,9 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
         row = f"| `{n}`{tag} | {DISPLAY[n][1]} | {_fmt(ratio, 2)} | {_disp(n, crb[i])} |"
         if has_exact:
             row += f" {_disp(n, exact[i])} |"
-        row += "".join(f" {_disp(n, _arr(F[f]['rmse'])[i])} |" for f in FILTERS)
-        row += "".join(f" {_fmt(_arr(F[f]['rmse_over_crb'])[i], 3)} |" for f in FILTERS)
-        for f in FILTERS:
+        row += "".join(f" {_disp(n, _arr(F[f]['rmse'])[i])} |" for f in _fl(res))
+        row += "".join(f" {_fmt(_arr(F[f]['rmse_over_crb'])[i], 3)} |" for f in _fl(res))
+        for f in _fl(res):
             a_ = _arr(F[f]["anees"])[i]
             txt = _fmt(a_, 3)
             row += f" {txt if _in_band(a_, b1) else '**' + txt + '**'} |"
@@ -537,17 +564,24 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
     L.append("")
 
     L += ["#### Per filter: reported sigma, 3σ violations, divergences", ""]
-    L += [f"Mean reported σ of the final estimate (display units); `>3σ`: runs with |error| > 3σ "
+    L += [f"Mean reported σ of the final estimate (display units); mean error over the runs "
+          "(**bold**: systematic, |mean| > 3 standard errors; the errors are drawn with zero "
+          "mean, so an unbiased estimator has none); `>3σ`: runs with |error| > 3σ "
           f"at the end (a consistent filter: {0.0027 * N:.2f} of {N} expected); `div`: runs "
           "with a non-finite estimate or |error| > 10σ at any recorded epoch (every "
           f"{SERIES_EVERY:g} s).", ""]  # fmt: skip
-    hdr = "| element |" + "".join(f" {f} σ | {f} >3σ | {f} div |" for f in FILTERS)
-    L += [hdr, "|---|" + "---|---|---|" * len(FILTERS)]
+    hdr = "| element |" + "".join(f" {f} σ | {f} mean error | {f} >3σ | {f} div |"
+                                  for f in _fl(res))  # fmt: skip
+    L += [hdr, "|---|" + "---|---|---|---|" * len(_fl(res))]
+    bias_t = {f: _bias_t(F[f]) for f in _fl(res)}
     for i, n in enumerate(names):
         row = f"| `{n}` |"
-        for f in FILTERS:
+        for f in _fl(res):
             d = F[f]
-            row += (f" {_disp(n, _arr(d['mean_sigma'])[i])} | {int(d['over3'][i])} | "
+            me = _disp(n, float(np.mean(_arr(d["final_err"])[:, i])))
+            if abs(bias_t[f][i]) > 3.0:
+                me = f"**{me}**"
+            row += (f" {_disp(n, _arr(d['mean_sigma'])[i])} | {me} | {int(d['over3'][i])} | "
                     f"{int(d['diverged'][i])} |")
         L.append(row)
     L.append("")
@@ -564,7 +598,7 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
           ""]  # fmt: skip
     L += ["| filter | 24: final | 24: time avg | 24: max | ident.: final | ident.: time avg | "
           "ident.: max |", "|---|---|---|---|---|---|---|"]  # fmt: skip
-    for f in FILTERS:
+    for f in _fl(res):
         d = F[f]
         a24 = _arr(d["anees24_t"])
         asub = _arr(d["anees_sub_t"])
@@ -580,13 +614,13 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
           "run's final σ) and stays there: the time to reach the final accuracy. `never`: "
           f"runs whose final error is outside 2σ (expected ≈ {0.0455 * N:.1f} of {N} for a "
           f"consistent filter). Estimates recorded every {RECORD_EVERY:g} s.", ""]  # fmt: skip
-    hdr = "| error |" + "".join(f" {f} t2σ | {f} never | {f} settle |" for f in FILTERS)
-    L += [hdr, "|---|" + "---|---|---|" * len(FILTERS)]
+    hdr = "| error |" + "".join(f" {f} t2σ | {f} never | {f} settle |" for f in _fl(res))
+    L += [hdr, "|---|" + "---|---|---|" * len(_fl(res))]
     for i, n in enumerate(names):
         if n not in ERROR_NAMES:
             continue
         row = f"| `{n}` |"
-        for f in FILTERS:
+        for f in _fl(res):
             d = F[f]
             row += (f" {_fmt(_arr(d['conv2_median'])[i], 3)} | {int(d['conv2_never'][i])} | "
                     f"{_fmt(_arr(d['settle_median'])[i], 3)} |")
@@ -597,13 +631,15 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
     L += ["#### Joint filter against the augmented EKF (paired, same runs)", ""]
     L += ["RMSE ratio of the final estimates with a 95% bootstrap interval over runs "
           "(< 1: the first filter is more accurate; interval excluding 1: significant).", ""]
-    L += ["| element | joint_ud / ekf | 95% interval | joint / ekf | joint_ud / joint |",
-          "|---|---|---|---|---|"]
-    cu, cj, cuj = (res["compare"][k] for k in ("joint_ud/ekf", "joint/ekf", "joint_ud/joint"))
+    keys = [k for k in ("joint_ud/ekf", "joint/ekf", "joint_ud/joint") if k in res["compare"]]
+    cu = res["compare"]["joint_ud/ekf"]
+    L += ["| element | joint_ud / ekf | 95% interval |" + "".join(f" {k.replace('/', ' / ')} |"
+                                                             for k in keys[1:]),
+          "|---|---|---|" + "---|" * (len(keys) - 1)]  # fmt: skip
     for i, n in enumerate(names):
         L.append(f"| `{n}` | {_fmt(cu['ratio'][i], 3)} | [{_fmt(cu['lo'][i], 3)}, "
-                 f"{_fmt(cu['hi'][i], 3)}] | {_fmt(cj['ratio'][i], 3)} | "
-                 f"{_fmt(cuj['ratio'][i], 4)} |")
+                 f"{_fmt(cu['hi'][i], 3)}] |"
+                 + "".join(f" {_fmt(res['compare'][k]['ratio'][i], 4)} |" for k in keys[1:]))
     L.append("")
 
     # NIS, wall time
@@ -612,12 +648,12 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
           "optimal filter are white, so the band is that of one chi-square with the total dof: "
           "very narrow); gate rejections; wall time of the sequencer + estimator loop per "
           f"{res['duration_s']:g} s flight (one process of {res.get('jobs', 2)} running in "
-          "parallel on the 2-core machine; the estimate and its covariance are formed at every "
-          "IMU step as the node does).", ""]  # fmt: skip
+          "parallel on the 2-core machine, which other users shared during the run: compare "
+          "the filters with each other only; the clean timing is in the conclusion).", ""]
     L += ["| filter | NIS/dof air data | NIS/dof altitude | NIS/dof attitude | gate rejections | "
           "non-finite refused | wall time per flight (s) | per IMU step (µs) |",
           "|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for f in FILTERS:
+    for f in _fl(res):
         d = F[f]
         nis = d["nis"]
 
@@ -634,6 +670,14 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
     L.append("")
     _ = default
     return L
+
+
+def _bias_t(d: dict[str, Any]) -> np.ndarray:
+    """t statistic of the mean final error over runs (mean / standard error), per element."""
+    e = _arr(d["final_err"])
+    sd = e.std(axis=0, ddof=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(sd > 0, e.mean(axis=0) / (sd / np.sqrt(e.shape[0])), 0.0)
 
 
 def _targets(res: dict[str, Any], filt: str) -> tuple[list[str], list[str], list[str]]:
@@ -657,7 +701,8 @@ def _targets(res: dict[str, Any], filt: str) -> tuple[list[str], list[str], list
     return met, fa, fr
 
 
-def write_report(results: dict[str, dict[str, Any]]) -> None:
+def write_report(results: dict[str, dict[str, Any]], timing: dict[str, Any] | None = None
+                 ) -> None:
     """docs/evaluation.md from the cached results of each case."""
     default = str(pr.defaults()["filter"])
     L: list[str] = ["# Evaluation: the joint filter against the augmented EKF", ""]
@@ -676,7 +721,8 @@ def write_report(results: dict[str, dict[str, Any]]) -> None:
           "(through the REP-103 messages and the same FLU→FRD and quaternion→Euler conversion "
           "as the replay) and fed through the one sequencing path (`Sequencer` → "
           "`FlightEstimator`) for each of `joint_ud`, `joint`, `ekf`, all with "
-          "`params.defaults()` (only `filter` differs).",
+          "`params.defaults()` (only `filter` differs; the extra cases below change "
+          "`process_noise.*` for all filters alike).",
           "- **Errors against truth**: the estimation error of all 24 elements (6 states, 18 "
           "instrument errors in FRD, SI) against the simulator's truth, with the filter's own "
           "covariance for NEES.",
@@ -694,12 +740,21 @@ def write_report(results: dict[str, dict[str, Any]]) -> None:
           "the instrument errors are drawn from the filters' priors N(0, `prior_sigma.*`), so "
           "the filters' statistical model is right — except the model-error allowance "
           "`process_noise.*`, which the filters keep at its default (the simulator integrates "
-          "eq. 19 exactly, so that allowance is not needed here; that makes the filters "
-          "somewhat conservative on the states). `realistic`: the simulator's own defaults "
+          "eq. 19 exactly, so that allowance is not needed here; the sensitivity table "
+          "shows what it costs). `realistic`: the simulator's own defaults "
           "(noise 2-2.5× smaller, errors about 3× smaller than the filters assume): the "
-          "filters do not know the truth's statistics, as in practice.",
+          "filters do not know the truth's statistics, as in practice. `exact_model`: the "
+          "`matched` data with the model-error allowance removed (`process_noise.*` = 0, "
+          "which is the truth for the simulator); `pn_x0.3`, `pn_x0.1`: the same with the "
+          "allowance scaled (only in the sensitivity table). `joint` is left out of these "
+          "extra cases: it equals `joint_ud` to round-off in every table here.",
+          "- **Produced by**: `eval/study.py --runs 50 --case matched`, `--runs 20 --case "
+          "realistic`, `--runs 20 --case exact_model`, `--runs 20 --case pn_x0.3`, `--runs 20 "
+          "--case pn_x0.1` (all `--duration 180 --jobs 2`, seeds 0..N-1, so the extra cases "
+          "fly the first 20 flights of `matched`) and `--timing 5` (wall time, one process); "
+          "every case's JSON records the code version it ran on.",
           ""]  # fmt: skip
-    for case in CASES:
+    for case in FULL_CASES:
         res = results.get(case)
         if res is None:
             continue
@@ -719,7 +774,9 @@ def write_report(results: dict[str, dict[str, Any]]) -> None:
         L += [f"Study time: {res.get('elapsed_s', math.nan):.0f} s with {res.get('jobs', '?')} "
               f"processes (simulation {res['sim_s_mean']:.1f} s and CRB "
               f"{res['crb_s_mean']:.1f} s per flight).", ""]
-    L += _conclusion(results, default)
+    L += _sensitivity(results)
+    L += _conclusion(results, default, timing)
+    L += SUITE_TEXT
     DOC.write_text("\n".join(L).rstrip() + "\n", encoding="utf-8")
 
 
@@ -728,7 +785,7 @@ def summary_scores(res: dict[str, Any]) -> dict[str, dict[str, Any]]:
     names = res["names"]
     idx = [names.index(n) for n in res["identifiable"]]
     out = {}
-    for f in FILTERS:
+    for f in _fl(res):
         d = res["filters"][f]
         met, fa, fr = _targets(res, f)
         rc = _arr(d["rmse_over_crb"])[idx]
@@ -748,7 +805,7 @@ def best_filter(res: dict[str, Any]) -> str:
     """The filter that measures best: most identifiable errors meeting both targets,
     then the smaller geometric-mean RMSE/CRB."""
     sc = summary_scores(res)
-    return min(FILTERS, key=lambda f: (-sc[f]["met"], sc[f]["gm_rmse_crb"]))
+    return min(_fl(res), key=lambda f: (-sc[f]["met"], sc[f]["gm_rmse_crb"]))
 
 
 def _paired(res: dict[str, Any], key: str) -> tuple[list[str], list[str], list[str]]:
@@ -775,13 +832,13 @@ def _nonident_table(res: dict[str, Any]) -> list[str]:
           "actual error over the prior σ; both ≈ 1 with ANEES ≈ 1 means the filter reports, "
           "correctly, that it learned (almost) nothing.", ""]
     L += ["| error | CRB/prior | " + " | ".join(f"{f} σ/prior | {f} RMSE/prior | {f} ANEES"
-                                                for f in FILTERS) + " |",
-          "|---|---|" + "---|---|---|" * len(FILTERS)]  # fmt: skip
+                                                for f in _fl(res)) + " |",
+          "|---|---|" + "---|---|---|" * len(_fl(res))]  # fmt: skip
     crb = _arr(res["crb_rms"])
     for n in rows:
         i = names.index(n)
         row = f"| `{n}` | {crb[i] / prior[i]:.3f} |"
-        for f in FILTERS:
+        for f in _fl(res):
             d = res["filters"][f]
             row += (f" {_arr(d['mean_sigma'])[i] / prior[i]:.3f} | "
                     f"{_arr(d['rmse'])[i] / prior[i]:.3f} | {_arr(d['anees'])[i]:.3f} |")
@@ -790,12 +847,13 @@ def _nonident_table(res: dict[str, Any]) -> list[str]:
     return L
 
 
-def _conclusion(results: dict[str, dict[str, Any]], default: str) -> list[str]:
+def _conclusion(results: dict[str, dict[str, Any]], default: str,
+                timing: dict[str, Any] | None = None) -> list[str]:
     L = ["## Targets", ""]
     L += ["For every identifiable instrument error: ANEES (final estimate, 1 dof) inside its 95% "
           "band, and RMSE ≤ 1.5 × CRB.", ""]
     for case, res in results.items():
-        for f in FILTERS:
+        for f in _fl(res):
             met, fa, fr = _targets(res, f)
             n = len(res["identifiable"])
             L.append(f"- `{case}`, `{f}`{' (default)' if f == default else ''}: both targets met "
@@ -807,18 +865,18 @@ def _conclusion(results: dict[str, dict[str, Any]], default: str) -> list[str]:
     L += ["## Summary scores", ""]
     L += ["Over the identifiable errors: geometric mean and maximum of RMSE/CRB, geometric mean "
           "of the per-error ANEES, joint ANEES of the identifiable errors (time average and "
-          "final), wall time per flight.", ""]
+          "final).", ""]
     L += ["| case | filter | targets met | GM RMSE/CRB | max RMSE/CRB | GM ANEES | "
-          "joint ANEES (time avg) | joint ANEES (final) | s per flight |",
-          "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+          "joint ANEES (time avg) | joint ANEES (final) |",
+          "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for case, res in results.items():
         sc = summary_scores(res)
-        for f in FILTERS:
+        for f in _fl(res):
             d = sc[f]
             L.append(f"| {case} | {f} | {d['met']}/{len(res['identifiable'])} | "
                      f"{d['gm_rmse_crb']:.3f} | {d['max_rmse_crb']:.3f} | {d['gm_anees']:.3f} | "
                      f"{d['tavg_sub']:.3f} [{res['band_sub'][0]:.2f}, {res['band_sub'][1]:.2f}] "
-                     f"| {d['final_sub']:.3f} | {d['wall']:.1f} |")
+                     f"| {d['final_sub']:.3f} |")
     L.append("")
     L += ["## Joint filter against the augmented EKF", ""]
     for case, res in results.items():
@@ -828,35 +886,290 @@ def _conclusion(results: dict[str, dict[str, Any]], default: str) -> list[str]:
               f"- joint_ud significantly more accurate: {', '.join(b) or 'none'};",
               f"- joint_ud significantly less accurate: {', '.join(w) or 'none'};",
               f"- no significant difference: {', '.join(s_) or 'none'}.", ""]
-    L += _discussion(results, default)
+    L += _discussion(results, default, timing)
     return L
 
 
-def _discussion(results: dict[str, dict[str, Any]], default: str) -> list[str]:
-    """The written conclusion; every number in it is read from the results."""
+SUITE_TEXT = [
+    "## The Monte-Carlo tests in the suite", "",
+    "`test/test_consistency.py` runs the same machinery small (5 flights × 40 s, seeds "
+    "1000-1004, errors from the filter's priors, noise = `noise.*`, recorded every 1 s) and "
+    "tests the time-averaged normalized ANEES of the 24-element error and of the identifiable "
+    "errors against the one-epoch 95% band of N runs × dof (`analysis.anees_band`; the "
+    "epochs of one run are strongly correlated, so N·K·dof would be wrong: "
+    "`test/test_analysis.py` shows the difference). Measured when this page was written:", "",
+    "| test | filter, settings | time-avg ANEES 24 dof | identifiable | band (24 dof) | result |",
+    "|---|---|---|---|---|---|",
+    "| consistency (default) | `joint_ud`, defaults | 1.883 | 2.106 | [0.763, 1.268] | "
+    "fails: strict xfail, recorded finding |",
+    "| consistency (slow) | `joint`, defaults | 1.883 | 2.106 | [0.763, 1.268] | fails: "
+    "strict xfail |",
+    "| consistency (slow) | `ekf`, defaults | 0.502 | 0.369 | [0.763, 1.268] | fails "
+    "(conservative): strict xfail |",
+    "| negative control | `joint_ud`, `noise.*` / 10 | 114.9 | 66.8 | [0.763, 1.268] | "
+    "fails, as it must (test passes) |",
+    "| negative control (slow) | `joint`, `ekf`, `noise.*` / 10 | 114.9, 283.2 | 66.8, 81.2 | "
+    "[0.763, 1.268] | fail, as they must |",
+    "| positive control | `ekf`, linear regime: priors / 3, `process_noise.*` = 0 | 0.995 | "
+    "0.862 | [0.763, 1.268] | consistent (test passes) |",
+    "| positive control (slow) | `joint_ud`, same | 1.176 | 1.115 | [0.763, 1.268] | "
+    "consistent |", "",
+    "The positive control shows that the simulator, the message conversion, the sequencing "
+    "and the NEES computation are right: where the filter's model is exact and the problem "
+    "is nearly linear, the EKF is consistent. The failures of the default configuration are "
+    "therefore properties of the filters and their settings, recorded as strict xfails (an "
+    "XPASS after a fix fails the suite, so the marker gets removed).", "",
+]
+"""Numbers measured by the suite (5 x 40 s) when the page was written."""
+
+
+def _sensitivity(results: dict[str, dict[str, Any]]) -> list[str]:
+    """Compact table: the same flights with the model-error allowance scaled."""
+    rows = [(1.0, "matched")] + [(k, f"pn_x{k:g}") for k in PN_SCALES] + [(0.0, "exact_model")]
+    rows = [(k, c) for k, c in rows if c in results]
+    if len(rows) < 2 or "matched" not in results:
+        return []
+    ident = results["matched"]["identifiable"]
+    L = ["## Sensitivity to the model-error allowance `process_noise.*`", ""]
+    L += [f"The `matched` flights (the first runs of the same seeds) with every "
+          "`process_noise.*` scaled by k (k = 1: the defaults, k = 0: the `exact_model` "
+          f"case). Over the {len(ident)} errors identifiable in the `matched` case: "
+          "geometric mean of RMSE over the CRB of the simulated data (`CRB exact`, the same "
+          "reference for every row) and over the CRB of the filter's own noise model; the "
+          "joint ANEES of the errors identifiable in that row's case (their number in "
+          "parentheses) averaged over the flight, its maximum, and at the end, with the band "
+          "for that row's runs.", ""]  # fmt: skip
+    summ: dict[str, list[tuple[float, float, float]]] = {}
+    L += ["| k | runs | filter | GM RMSE / CRB exact | GM RMSE / CRB own | joint ANEES time avg | "
+          "max | final | band |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for k, c in rows:
+        res = results[c]
+        names = res["names"]
+        idx = [names.index(n) for n in ident]
+        exact = _arr(res["crb_exact_rms"])[idx]
+        own = _arr(res["crb_rms"])[idx]
+        for f in _fl(res):
+            if f == "joint":
+                continue
+            d = res["filters"][f]
+            rm = _arr(d["rmse"])[idx]
+            gm_e = float(np.exp(np.mean(np.log(rm / exact))))
+            gm_o = float(np.exp(np.mean(np.log(rm / own))))
+            at = _arr(d["anees_sub_t"])
+            band = res["band_sub"]
+            lab = f" ({len(res['identifiable'])})"
+            L.append(f"| {k:g} | {res['runs']} | {f} | {gm_e:.2f} | {gm_o:.2f} | "
+                     f"{np.nanmean(at):.2f}{lab} | {np.nanmax(at):.2f} | {at[-1]:.2f} | "
+                     f"[{band[0]:.2f}, {band[1]:.2f}] |")
+            summ.setdefault(f, []).append((k, gm_e, float(np.nanmean(at))))
+    L.append("")
+    parts = []
+    for f, v in summ.items():
+        kb, gb, ab = min(v, key=lambda r: r[1])
+        kc, gc, ac = min(v, key=lambda r: abs(math.log(r[2])))
+        parts.append(f"`{f}`: most accurate at k = {kb:g} (GM RMSE/CRB exact {gb:.2f}, "
+                     f"joint ANEES {ab:.2f}); closest to consistent at k = {kc:g} "
+                     f"(ANEES {ac:.2f}, GM RMSE/CRB exact {gc:.2f})")
+    L += ["Summary: " + "; ".join(parts) + ". A smaller allowance buys accuracy at the price "
+          "of consistency: no setting tried gives both, and no filter comes within 1.5× of "
+          "the bound of the data (`CRB exact`).", ""]
+    return L
+
+
+def _cost_line(t: dict[str, Any] | None) -> str:
+    if not t:
+        return "- Cost: see the per-case tables (measured under the study's load)."
+    return ("- Cost (wall time of the sequencer + estimator loop per "
+            f"{t['duration_s']:g} s flight, one process, median of {t['runs']} flights): "
+            + ", ".join(f"`{f}` {t['filters'][f]['median_s']:.2f} s "
+                        f"({t['filters'][f]['us_per_step']:.0f} µs per IMU step)"
+                        for f in FILTERS if f in t["filters"]) + ".")
+
+
+def run_timing(runs: int, duration: float) -> dict[str, Any]:
+    """Wall time per flight of each filter, one process, flights one after the other."""
+    walls: dict[str, list[float]] = {f: [] for f in FILTERS}
+    steps: dict[str, list[int]] = {f: [] for f in FILTERS}
+    for seed in range(runs):
+        r = run_one(("matched", seed, duration))
+        for f in FILTERS:
+            walls[f].append(r["filters"][f]["wall_s"])
+            steps[f].append(r["filters"][f]["steps"])
+    return _rounded({
+        "runs": runs, "duration_s": duration, "code": _code_version(),
+        "platform": f"{platform.python_version()} numpy {np.__version__}, {os.cpu_count()} CPUs",
+        "filters": {f: {"median_s": float(np.median(walls[f])), "min_s": float(np.min(walls[f])),
+                        "us_per_step": float(1e6 * np.median(np.array(walls[f]) /
+                                                             np.array(steps[f])))}
+                    for f in FILTERS},
+    })  # fmt: skip
+
+
+def _peak(res: dict[str, Any], f: str) -> tuple[float, float, str, float]:
+    """(max joint ANEES of the identifiable errors, its time, worst element, its ANEES)."""
+    a = _arr(res["filters"][f]["anees_sub_t"])
+    k = int(np.nanargmax(a))
+    E = _arr(res["filters"][f]["anees_elem_t"])[:, k]
+    idx = [res["names"].index(n) for n in res["identifiable"]]
+    w = idx[int(np.nanargmax(E[idx]))]
+    return float(a[k]), float(_arr(res["t_series"])[k]), res["names"][w], float(E[w])
+
+
+def _first_below(res: dict[str, Any], f: str, level: float) -> float:
+    """First time after which the joint ANEES of the identifiable errors stays below level."""
+    a = _arr(res["filters"][f]["anees_sub_t"])
+    t = _arr(res["t_series"])
+    above = np.flatnonzero(~(a < level))
+    return float(t[0] if above.size == 0 else t[min(above[-1] + 1, t.size - 1)])
+
+
+def _discussion(results: dict[str, dict[str, Any]], default: str,
+                timing: dict[str, Any] | None = None) -> list[str]:
+    """The written conclusion; the numbers in it are read from the results."""
     m = results.get("matched") or next(iter(results.values()))
+    ex = results.get("exact_model")
+    rl = results.get("realistic")
     sc = summary_scores(m)
     best = best_filter(m)
+    names = m["names"]
     L = ["## Conclusion", ""]
-    L += [f"**The filter that measures best on this study is `{best}`** (most identifiable "
-          "errors meeting both targets, then the smallest geometric-mean RMSE/CRB, in the "
-          f"`{m['case']}` case). The default `filter` is `{default}`"
+    L += [f"**The filter that measures best is `{best}`** (rule: most identifiable errors "
+          "meeting both targets, then the smallest geometric-mean RMSE/CRB, in the "
+          f"`{m['case']}` case: the default settings on data that match them). "
+          f"The default `filter` is `{default}`"
           + (" — the same." if best == default else
-             f" — it should be changed to `{best}`, or the difference explained.") + "", ""]
+             f": **the default should be `{best}`** (the paper's method stays available as "
+             "`joint_ud` / `joint`).") + " No filter meets both targets with the default "
+          "settings; see the targets above and the model-error allowance below.", ""]
     L += ["- Accuracy: geometric-mean RMSE/CRB over the identifiable errors "
-          + ", ".join(f"`{f}` {sc[f]['gm_rmse_crb']:.2f}" for f in FILTERS) + "; "
-          "an efficient estimator has 1.",
+          + ", ".join(f"`{f}` {sc[f]['gm_rmse_crb']:.2f}" for f in _fl(m))
+          + " (max " + ", ".join(f"`{f}` {sc[f]['max_rmse_crb']:.2f}" for f in _fl(m)) + ").",
           "- Consistency: joint ANEES of the identifiable errors averaged over the flight "
-          + ", ".join(f"`{f}` {sc[f]['tavg_sub']:.2f}" for f in FILTERS)
+          + ", ".join(f"`{f}` {sc[f]['tavg_sub']:.2f}" for f in _fl(m))
           + f" against the band [{m['band_sub'][0]:.2f}, {m['band_sub'][1]:.2f}].",
-          "- Cost: " + ", ".join(f"`{f}` {sc[f]['wall']:.1f} s" for f in FILTERS)
-          + f" per {m['duration_s']:g} s flight.", ""]
-    L += CONCLUSION_TEXT
+          _cost_line(timing), ""]
+
+    b, w, s_ = _paired(m, "joint_ud/ekf")
+    pk, tk, wn, wv = _peak(m, "joint_ud")
+    pe, te, _, _ = _peak(m, "ekf")
+    fj, fe = m["filters"]["joint_ud"], m["filters"]["ekf"]
+    iu, iv = names.index("u"), names.index("bias_V")
+    L += ["### Does the joint filter (the paper) beat the augmented EKF?", ""]
+    L += [f"**No, not on this simulator.** With the same data and the same settings, the "
+          f"paper's filter is significantly less accurate than the augmented EKF for {len(w)} "
+          f"of the {len(m['identifiable'])} identifiable errors (RMSE ratio joint_ud/ekf: "
+          + (", ".join(w) or "none") + "), significantly more accurate for "
+          + (", ".join(b) or "none") + ", and not significantly different for the rest ("
+          + (", ".join(s_) or "none") + "). `joint` and `joint_ud` give the same numbers "
+          "(ratio 1 to the printed digits): the U-D factorization changes the numerics, not "
+          "the estimate.", ""]
+    L += [f"Its larger problem is consistency. During the maneuvers the joint filter reports "
+          f"sigmas far smaller than its errors: the joint ANEES of the identifiable errors "
+          f"peaks at {pk:.1f} at t = {tk:.0f} s (the EKF's peak: {pe:.2f} at {te:.0f} s), "
+          f"driven by `{wn}` (ANEES {wv:.0f} there) and the state `u` it is tied to "
+          f"(V = |(u, v, w)| + bias_V); in {int(fj['diverged'][iu])} of {m['runs']} runs the "
+          f"`u` error and in {int(fj['diverged'][iv])} the `bias_V` error exceeded 10σ at "
+          f"some time (EKF: {int(fe['diverged'][iu])} and {int(fe['diverged'][iv])}). It "
+          f"recovers late: its joint ANEES stays above 2 until t ≈ "
+          f"{_first_below(m, 'joint_ud', 2.0):.0f} s and ends at "
+          f"{_arr(fj['anees_sub_t'])[-1]:.2f}. For flight-test data reduction, where the "
+          "reported σ is what says how far an estimate can be trusted, that matters more "
+          "than the final accuracy.", ""]
+    bj, be = _bias_t(fj), _bias_t(fe)
+    big = [n for n in m["identifiable"] + ["u"] if abs(bj[names.index(n)]) > 3.0]
+    big_e = [n for n in m["identifiable"] + ["u"] if abs(be[names.index(n)]) > 3.0]
+
+    def share(d: dict[str, Any], n: str) -> str:
+        e = _arr(d["final_err"])[:, names.index(n)]
+        return f"`{n}` {abs(e.mean()) / np.sqrt(np.mean(e**2)):.0%}"
+
+    L += [f"Its final errors are also biased: the mean error over the {m['runs']} runs (the "
+          "injected errors have zero mean) is significant (|t| > 3) for "
+          + ", ".join(f"`{n}`" for n in big) + "; the bias is most of the RMSE for "
+          + ", ".join(share(fj, n) for n in ("bias_V", "bias_ax", "scale_r", "scale_q"))
+          + " (share |mean|/RMSE). The EKF has smaller systematic errors, in "
+          + (", ".join(f"`{n}`" for n in big_e) or "none")
+          + " (" + ", ".join(share(fe, n) for n in ("bias_V", "scale_r")) + "); with the "
+          "exact model (below) the EKF has none. A systematic error that the reported σ "
+          "does not contain is the failure Ljung and the paper warn of.", ""]
+    L += ["What these runs show about the cause (not proven here): in the linear regime with "
+          "an exact noise model both filters are consistent (the positive controls of "
+          "`test/test_consistency.py`), so the implementations and the test machinery are "
+          "right and the problem appears with errors of the size of the priors. The paper's "
+          "time update corrects b a second time with each measurement (eq. 14, b += Kb η with "
+          "the post-fit residual η; eq. 17, P22 -= Kb R̄ Kb^T) while x is propagated with the "
+          "old b (eq. 13); the pair most affected is `u` / `bias_V`, which the airspeed "
+          "measurement ties together, consistent with b being moved (and its variance "
+          "reduced) without x following.", ""]
+
+    crb, exact = _arr(m["crb_rms"]), _arr(m.get("crb_exact_rms", [math.nan] * len(names)))
+    idx = [names.index(n) for n in m["identifiable"]]
+    if np.isfinite(exact[idx]).all():
+        ratio = crb[idx] / exact[idx]
+        L += ["### The model-error allowance costs most of the accuracy (on the simulator)", ""]
+        L += [f"The CRB with the filters' noise model is {ratio.min():.1f}-{ratio.max():.1f}× "
+              "the CRB of the simulated data themselves (`CRB exact`, the same without "
+              "`process_noise.*`): the default model-error allowance (e.g. "
+              f"`process_noise.u` = {float(_params()['process_noise.u']):g} m/s/√s, about 30× "
+              "the accelerometer noise density 0.05 m/s² × √(5 ms)) tells the filters to "
+              "distrust the kinematics, so the instrument errors are learned from much less "
+              "information. This is why every filter is conservative on the simulator (ANEES "
+              "well below 1 for most errors with the default settings) and why the EKF, although "
+              "it meets the RMSE target everywhere, misses the ANEES target. On real data "
+              "some allowance is needed (gusts, a non-rigid airframe, sensor misalignment); "
+              "its size should be set from real flights (NIS), not left at a default this "
+              "large.", ""]
+    if ex:
+        sce = summary_scores(ex)
+        bx, wx, sx = _paired(ex, "joint_ud/ekf")
+        L += ["### With the exact model (`process_noise.*` = 0): where the joint filter wins", ""]
+        L += [f"`exact_model` ({ex['runs']} of the same flights, the filters' model-error "
+              "allowance removed, which the simulator does not need): targets met for "
+              + ", ".join(f"`{f}` {sce[f]['met']}/{len(ex['identifiable'])}" for f in _fl(ex))
+              + "; geometric-mean RMSE/CRB "
+              + ", ".join(f"`{f}` {sce[f]['gm_rmse_crb']:.2f}" for f in _fl(ex))
+              + "; joint ANEES of the identifiable errors over the flight "
+              + ", ".join(f"`{f}` {sce[f]['tavg_sub']:.1f}" for f in _fl(ex))
+              + f" (band [{ex['band_sub'][0]:.2f}, {ex['band_sub'][1]:.2f}]), final "
+              + ", ".join(f"`{f}` {sce[f]['final_sub']:.1f}" for f in _fl(ex)) + ". "
+              "Without the allowance nothing masks the linearization error of prior-size "
+              "errors, and the augmented EKF shows what Ljung (1979) predicts of it as a "
+              "parameter estimator: its reported σ of the instrument errors shrinks far below "
+              "its actual errors (here without a significant mean error). Here the paper's "
+              "filter is better behaved "
+              "(less overconfident, smaller errors for most elements; paired RMSE ratio "
+              "joint_ud/ekf significantly below 1 for " + (", ".join(bx) or "none")
+              + ", above 1 for " + (", ".join(wx) or "none") + ", not significant for "
+              f"{len(sx)} others with {ex['runs']} runs): this is the regime of the paper's "
+              "claim, and the claim holds there in direction, but neither filter is usable "
+              "there (both far outside the band).", ""]
+    if rl:
+        scr = summary_scores(rl)
+        L += ["### Realistic case", ""]
+        L += [f"`realistic` ({rl['runs']} runs; the truth's errors and noise are smaller than "
+              "the filters assume): geometric-mean RMSE/CRB "
+              + ", ".join(f"`{f}` {scr[f]['gm_rmse_crb']:.2f}" for f in _fl(rl))
+              + ", joint ANEES of the identifiable errors over the flight "
+              + ", ".join(f"`{f}` {scr[f]['tavg_sub']:.2f}" for f in _fl(rl))
+              + ". ANEES below the band is expected here (the filters overstate the noise and "
+              "the priors); it is what an honest filter does when its assumptions are "
+              "pessimistic. Even so the joint filter's transient shows: its joint ANEES "
+              f"peaks at {_peak(rl, 'joint_ud')[0]:.2f} (t = {_peak(rl, 'joint_ud')[1]:.0f} s), "
+              f"the EKF's at {_peak(rl, 'ekf')[0]:.2f}; and the EKF is more accurate (paired "
+              "RMSE ratio joint_ud/ekf significantly above 1 for "
+              + (", ".join(_paired(rl, "joint_ud/ekf")[1]) or "none") + ", below 1 for "
+              + (", ".join(_paired(rl, "joint_ud/ekf")[0]) or "none") + ").", ""]
+    L += ["### Identifiability", ""]
+    L += [f"This maneuver program identifies {len(m['identifiable'])} of the 18 instrument "
+          "errors (CRB below half the prior). `bias_h` is not identifiable at all (CRB = "
+          "prior: nothing but the altimeter measures h), and every filter reports exactly that "
+          "(σ/prior = 1.000, error inside it, ANEES in the band: see the table of each case). "
+          + ("`" + "`, `".join(m["weakly_identifiable"]) + "` is only weakly identifiable "
+             "(the program has little lateral specific force to scale); "
+             if m["weakly_identifiable"] else "")
+          + "more side-force maneuvers (sideslips, flat turns) would be needed to identify it.",
+          ""]
     return L
-
-
-CONCLUSION_TEXT: list[str] = []
-"""Hand-written discussion appended to the conclusion (set from the measured results)."""
 
 
 # ----------------------------------------------------------------------------------
@@ -870,13 +1183,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=180.0)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--seed0", type=int, default=0)
-    ap.add_argument("--case", choices=(*CASES, "both"), default="both")
+    ap.add_argument("--case", choices=(*CASES, "all"), default="all")
+    ap.add_argument("--timing", type=int, default=0, metavar="N",
+                    help="instead: time N flights of each filter in one process "
+                    "(eval/results/timing.json)")
     ap.add_argument("--report-only", action="store_true",
                     help="regenerate docs/evaluation.md and the plots from eval/results/*.json")
     args = ap.parse_args(argv)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    cases = CASES if args.case == "both" else (args.case,)
-    if not args.report_only:
+    cases = CASES if args.case == "all" else (args.case,)
+    if args.timing:
+        t = run_timing(args.timing, args.duration)
+        (RESULTS / "timing.json").write_text(json.dumps(t, indent=1) + "\n", encoding="utf-8")
+        print(json.dumps(t["filters"]))
+    elif not args.report_only:
         for case in cases:
             agg = run_case(case, args.runs, args.duration, args.jobs, args.seed0)
             (RESULTS / f"{case}.json").write_text(json.dumps(agg, separators=(",", ":")) + "\n",
@@ -887,10 +1207,13 @@ def main(argv: list[str] | None = None) -> int:
         p = RESULTS / f"{case}.json"
         if p.is_file():
             results[case] = json.loads(p.read_text(encoding="utf-8"))
+    timing = None
+    if (RESULTS / "timing.json").is_file():
+        timing = json.loads((RESULTS / "timing.json").read_text(encoding="utf-8"))
     if not results:
         print("no results in eval/results/: run without --report-only first", file=sys.stderr)
         return 2
-    write_report(results)
+    write_report(results, timing)
     print(f"wrote {DOC}")
     return 0
 

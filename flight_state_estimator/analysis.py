@@ -57,6 +57,7 @@ __all__ = [
     "FlightRun",
     "anees",
     "anees_band",
+    "aug_index",
     "convergence_time",
     "crb_along_truth",
     "crb_recursion",
@@ -67,6 +68,8 @@ __all__ = [
     "run_filter",
     "samples_from_simulation",
     "sim_config",
+    "true_augmented",
+    "wrap_error",
 ]
 
 ANGLE_STATES = (STATE_NAMES.index("theta"), STATE_NAMES.index("phi"))

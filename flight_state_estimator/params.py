@@ -169,11 +169,12 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
 
     group("Filter, frames and gravity", "Choice of method, axes and output frame ids.", [
         ParamSpec(
-            "filter", str, "joint_ud", choices=("joint_ud", "joint", "ekf"),
+            "filter", str, "ekf", choices=("joint_ud", "joint", "ekf"),
             description=(
-                "Estimation method: joint_ud = the paper's joint state and instrument-error "
-                "estimator in U-D factorized form (recommended); joint = the same method in "
-                "covariance form (paper eqs. 10-18); ekf = augmented-state EKF baseline."
+                "Estimation method: ekf = augmented-state EKF (the default: it measures best, "
+                "see docs/evaluation.md); joint_ud = the paper's joint state and "
+                "instrument-error estimator in U-D factorized form; joint = the same method "
+                "in covariance form (paper eqs. 10-18)."
             ),
         ),
         ParamSpec(

@@ -1093,8 +1093,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "{ros__parameters: {...}})")
     parser.add_argument("-p", "--param", action="append", default=[], metavar="NAME:=VALUE",
                         help="set a parameter (repeatable; after --params-file)")
-    parser.add_argument("--filter", metavar="NAME", help="joint_ud, joint or ekf "
-                        "(default: the parameter 'filter', joint_ud)")
+    parser.add_argument("--filter", metavar="NAME", help="ekf, joint_ud or joint "
+                        "(default: the parameter 'filter', ekf)")
     parser.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
                         help="read an input topic from another bag topic, as ROS remapping: "
                         "imu/data:=/my/imu (repeatable)")

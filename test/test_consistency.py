@@ -15,8 +15,8 @@ drawn from priors 3x tighter, no model-error allowance, which the simulator
 does not need) the augmented EKF must pass it: that checks the simulator, the
 conversion, the sequencing and the NEES machinery themselves.
 
-Slow cases (``joint``, ``ekf`` with default parameters, their negative
-controls) run with FSE_SLOW=1.
+The default filter (params ``filter``) runs always; the other filters and the
+joint filter's positive control are slow and run with FSE_SLOW=1.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ import pytest
 from flight_state_estimator import analysis as an
 from flight_state_estimator import params as pr
 from flight_state_estimator import simulate as sim
+from flight_state_estimator.filters import FILTER_NAMES
 from flight_state_estimator.names import AUG_NAMES, ERROR_NAMES, STATE_NAMES
 
 N_RUNS = 5
@@ -144,7 +145,7 @@ def _check_negative_control(flights, filt: str) -> None:
 JOINT_FINDING = (
     "finding: the paper's joint filter (joint_ud, joint) is overconfident on the simulator "
     "with matched noise and errors drawn from its prior: time-avg ANEES 1.88 (24 dof), "
-    "2.11 (identifiable errors), band [0.76, 1.27]; worst in the first ~25 s"
+    "2.11 (identifiable errors), band [0.76, 1.27]; worst during the first maneuvers"
 )
 EKF_FINDING = (
     "finding: with the default process_noise (a model-error allowance ~30x the "
@@ -153,14 +154,29 @@ EKF_FINDING = (
 )
 
 
-@pytest.mark.xfail(strict=True, reason=JOINT_FINDING)
-def test_default_filter_nees_consistent(default_flights):
-    assert pr.defaults()["filter"] == "joint_ud"
-    _check_consistent(default_flights, "joint_ud")
+FINDINGS = {"joint_ud": JOINT_FINDING, "joint": JOINT_FINDING, "ekf": EKF_FINDING}
+DEFAULT = str(pr.defaults()["filter"])
 
 
-def test_default_filter_negative_control_fails(default_flights):
-    _check_negative_control(default_flights, "joint_ud")
+def _per_filter(xfail: bool) -> list:
+    """One case per filter: the default filter fast, the others slow."""
+    out = []
+    for f in FILTER_NAMES:
+        marks = [] if f == DEFAULT else [slow]
+        if xfail:
+            marks.append(pytest.mark.xfail(strict=True, reason=FINDINGS[f]))
+        out.append(pytest.param(f, marks=marks, id=f + ("-default" if f == DEFAULT else "")))
+    return out
+
+
+@pytest.mark.parametrize("filt", _per_filter(xfail=True))
+def test_nees_consistent(default_flights, filt):
+    _check_consistent(default_flights, filt)
+
+
+@pytest.mark.parametrize("filt", _per_filter(xfail=False))
+def test_negative_control_fails(default_flights, filt):
+    _check_negative_control(default_flights, filt)
 
 
 def test_positive_control_ekf_consistent_in_the_linear_regime(linear_flights):
@@ -169,24 +185,6 @@ def test_positive_control_ekf_consistent_in_the_linear_regime(linear_flights):
     r = _mc(linear_flights, prm, _identifiable(linear_flights[0], prm))
     print(_describe("ekf linear regime", r))
     assert _consistent(r), _describe("ekf linear regime", r)
-
-
-@slow
-@pytest.mark.xfail(strict=True, reason=JOINT_FINDING)
-def test_joint_nees_consistent(default_flights):
-    _check_consistent(default_flights, "joint")
-
-
-@slow
-@pytest.mark.xfail(strict=True, reason=EKF_FINDING)
-def test_ekf_nees_consistent(default_flights):
-    _check_consistent(default_flights, "ekf")
-
-
-@slow
-@pytest.mark.parametrize("filt", ["joint", "ekf"])
-def test_negative_control_fails(default_flights, filt):
-    _check_negative_control(default_flights, filt)
 
 
 @slow

@@ -36,7 +36,7 @@ def one_line_error(exc: pytest.ExceptionInfo[params.ParameterError], *parts: str
 
 def test_contract_parameters_present_with_defaults():
     d = params.defaults()
-    assert d["filter"] == "joint_ud"
+    assert d["filter"] == "ekf"  # the filter that measures best (docs/evaluation.md)
     assert params.PARAMETERS["filter"].choices == ("joint_ud", "joint", "ekf")
     assert d["gravity"] == 9.80665
     assert d["imu_frame"] == "flu"
@@ -133,10 +133,10 @@ def test_validate_normalizes_numbers():
 def test_check_live_change():
     assert params.check_live_change("noise.ax", 0.2) == 0.2
     with pytest.raises(params.ParameterError) as exc:
-        params.check_live_change("filter", "ekf", current="joint_ud")
+        params.check_live_change("filter", "joint_ud", current="ekf")
     one_line_error(exc, "filter", "read-only while running")
     # Setting a read-only parameter to its current value is not a change.
-    assert params.check_live_change("filter", "joint_ud", current="joint_ud") == "joint_ud"
+    assert params.check_live_change("filter", "ekf", current="ekf") == "ekf"
     with pytest.raises(params.ParameterError, match="must be > 0"):
         params.check_live_change("noise.ax", -1.0)
 

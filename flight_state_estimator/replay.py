@@ -329,6 +329,7 @@ class _BagWriter:
         self.world = str(params["world_frame"])
         self.base = str(params["base_frame"])
         self.imu_frame = str(params["imu_frame"])
+        self.encoder = rosmsgs.CdrEncoder(self.world, self.base, self.imu_frame)
         self.count = 0
         store = bagio.get_typestore()
         try:
@@ -342,15 +343,15 @@ class _BagWriter:
             raise ReplayError(f"cannot create output bag {path}: {_one_line(err)}") from None
 
     def write(self, batch: Mapping[str, Any]) -> None:
-        rm, ser, w, c = self.rosmsgs, self.serialize, self.writer, self.conns
+        # rosmsgs.CdrEncoder: the same bytes as serializing rosmsgs' messages (tested), faster
+        enc, w, c = self.encoder, self.writer, self.conns
         for i in range(len(batch["t"])):
             e = Estimate(float(batch["t"][i]), batch["z"][i], batch["P"][i], float(batch["psi"][i]),
                          batch["imu_meas"][i], batch["imu_corrected"][i], batch["imu_cov"][i])
             ns = round(e.t * 1e9)
-            w.write(c["state"], ns, ser(rm.state_msg(e, self.world, self.base)))
-            imu = rm.imu_corrected_msg(e, frame_id=batch["frame_id"][i], imu_frame=self.imu_frame)
-            w.write(c["imu/corrected"], ns, ser(imu))
-            w.write(c["instrument_errors"], ns, ser(rm.instrument_errors_msg(e)))
+            w.write(c["state"], ns, enc.state(e))
+            w.write(c["imu/corrected"], ns, enc.imu_corrected(e, batch["frame_id"][i]))
+            w.write(c["instrument_errors"], ns, enc.instrument_errors(e))
             self.count += 1
 
     def close(self) -> None:

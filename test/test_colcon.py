@@ -93,7 +93,7 @@ def test_installed_node_runs_with_params_file(workspace, tmp_path):
         got = driver.get_params(["world_frame", "gate_sigma", "noise.V", "estimate.scale_r",
                                  "filter", "noise.ax"])
         assert got == {"world_frame": "odom", "gate_sigma": 3.5, "noise.V": 0.5,
-                       "estimate.scale_r": False, "filter": "joint_ud", "noise.ax": 0.05}
+                       "estimate.scale_r": False, "filter": "ekf", "noise.ax": 0.05}
         rc = node.stop(signal.SIGINT, timeout=15)
         assert rc == 0, node.output()
         assert no_traceback(node.output()), node.output()

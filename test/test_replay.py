@@ -64,7 +64,7 @@ def test_summary_keys(full_run):
     for key in ("filter", "final", "sigma", "messages", "rejected", "nis", "runtime_s", "truth",
                 "error_sigma"):
         assert key in on_disk, key
-    assert on_disk["filter"] == "joint_ud"
+    assert on_disk["filter"] == "ekf"  # the default
     assert set(on_disk["final"]) == set(AUG_NAMES) == set(on_disk["sigma"])
     assert set(on_disk["messages"]) == set(DEFAULT_TOPICS.values())
     assert set(on_disk["rejected"]) == set(DEFAULT_TOPICS.values())

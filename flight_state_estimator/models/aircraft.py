@@ -39,21 +39,7 @@ def _safe_cos(c: float) -> float:
 
 def state_derivative(x: np.ndarray, imu_true: np.ndarray, g: float) -> np.ndarray:
     """Eq. 19: dx/dt for state x (6,) and true FRD inputs (ax, ay, az, p, q, r)."""
-    u, v, w, th, ph = x[0], x[1], x[2], x[3], x[4]
-    ax, ay, az, p, q, r = imu_true
-    sth, cth = math.sin(th), math.cos(th)
-    sph, cph = math.sin(ph), math.cos(ph)
-    tth = sth / _safe_cos(cth)
-    return np.array(
-        [
-            r * v - q * w - g * sth + ax,
-            -r * u + p * w + g * cth * sph + ay,
-            q * u - p * v + g * cth * cph + az,
-            q * cph - r * sph,
-            p + (q * sph + r * cph) * tth,
-            u * sth - v * sph * cth - w * cph * cth,
-        ]
-    )
+    return np.array(_deriv_scalar(x[0], x[1], x[2], x[3], x[4], tuple(imu_true), g))
 
 
 def state_derivative_batch(x: np.ndarray, imu_true: np.ndarray, g: float) -> np.ndarray:

@@ -194,3 +194,16 @@ def test_positive_control_joint_ud_linear_regime(linear_flights):
     r = _mc(linear_flights, prm, _identifiable(linear_flights[0], prm))
     print(_describe("joint_ud linear regime", r))
     assert _consistent(r), _describe("joint_ud linear regime", r)
+
+
+def test_default_filter_is_not_overconfident(default_flights):
+    """The default filter's sigmas cover its errors: ANEES not above the band (one-sided).
+
+    It is conservative on this exact-model simulator (the strict xfail above records
+    that); what must hold on any data is that it does not claim more than it knows.
+    """
+    assert DEFAULT == "ekf"  # the filter that measures best (docs/evaluation.md)
+    r = _mc(default_flights, _params(), _identifiable(default_flights[0], pr.defaults()))
+    print(_describe("ekf (default)", r))
+    assert r["tavg24"] <= r["band24"][1] and r["tavg_sub"] <= r["band_sub"][1], _describe("ekf", r)
+    assert r["max24"] <= 2.0 * r["band24"][1], _describe("ekf", r)

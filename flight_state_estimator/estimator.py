@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from .filters import make_filter
-from .models.aircraft import AircraftModel, AircraftOutputs, corrected_imu, outputs
+from .models.aircraft import AircraftModel, AircraftOutputs, corrected_imu
 from .names import (
     AUG_INDEX,
     ERROR_NAMES,
@@ -345,7 +345,6 @@ class FlightEstimator:
             self.nis_history.append((m.t, m.kind, float(res.nis), n_ok))
             if len(self.nis_history) > 100_000:
                 del self.nis_history[:50_000]
-        self.last_update = (m, res)
         if self.on_update is not None:
             self.on_update(m.t, m.kind, m.channels, m.y, res)
 
@@ -424,8 +423,3 @@ class FlightEstimator:
         Pbs = P[N_STATE : N_STATE + 2 * N_INPUT, N_STATE : N_STATE + 2 * N_INPUT]
         cov = J @ Pbs @ J.T + np.diag(self.model.input_var * inv**2)
         return 0.5 * (cov + cov.T)
-
-    def predicted_outputs(self) -> np.ndarray:
-        """Model outputs (h, V, alpha, beta, theta, phi) of the current state, without biases."""
-        assert self.filter is not None
-        return outputs(self.filter.z[:N_STATE])

@@ -72,9 +72,9 @@ def validate(sample: Sample) -> None:
     if sample.kind == "imu":
         ax, ay, az, p, q, r = v
         # a sum is finite only if every term is (and no overflow): one check on the hot path
-        if not math.isfinite(ax + ay + az + p + q + r) and not all(math.isfinite(x) for x in v):
-            raise InvalidSample("non_finite")
         if not math.isfinite(ax + ay + az + p + q + r):
+            if not all(math.isfinite(x) for x in v):
+                raise InvalidSample("non_finite")
             raise InvalidSample("out_of_range")  # finite terms whose sum overflows
         lim_a, lim_w = _IMU_ACCEL, _IMU_RATE
         if (abs(ax) > lim_a or abs(ay) > lim_a or abs(az) > lim_a or abs(p) > lim_w

@@ -19,6 +19,7 @@ raises :class:`BagError` with a one-line message.
 
 from __future__ import annotations
 
+import contextlib
 import json
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -276,6 +277,24 @@ def _select(reader: Any, topics: Iterable[str] | None) -> list[Any]:
     return [c for c in reader.connections if normalize_topic(c.topic) in wanted]
 
 
+@contextlib.contextmanager
+def _opened(bag_path: str | Path) -> Iterator[Any]:
+    """An open AnyReader; any read failure inside becomes a one-line BagError; always closed."""
+    p = _check_bag_path(bag_path)
+    reader = _open_reader(p)
+    try:
+        yield reader
+    except BagError:
+        raise
+    except Exception as err:
+        raise BagError(f"cannot read bag {p}: {_one_line(err)}") from None
+    finally:
+        try:
+            reader.close()
+        except Exception:
+            pass
+
+
 def iter_messages(
     bag_path: str | Path, topics: Iterable[str] | None = None, raw: bool = False
 ) -> Iterator[tuple[str, str, int, Any]]:
@@ -286,33 +305,20 @@ def iter_messages(
     ``msg`` is the rosbags message object, or the CDR bytes with ``raw=True``.
     Reads sqlite3 and mcap bags. Raises BagError on any read failure.
     """
-    p = _check_bag_path(bag_path)
-    reader = _open_reader(p)
-    try:
+    with _opened(bag_path) as reader:
         conns = _select(reader, topics)
         if topics is not None and not conns:
             return
-        try:
-            for conn, stamp, data in reader.messages(connections=conns):
-                msg = data if raw else reader.deserialize(data, conn.msgtype)
-                yield conn.topic, conn.msgtype, int(stamp), msg
-        except BagError:
-            raise
-        except Exception as err:
-            raise BagError(f"cannot read bag {p}: {_one_line(err)}") from None
-    finally:
-        try:
-            reader.close()
-        except Exception:
-            pass
+        for conn, stamp, data in reader.messages(connections=conns):
+            msg = data if raw else reader.deserialize(data, conn.msgtype)
+            yield conn.topic, conn.msgtype, int(stamp), msg
 
 
 def bag_info(bag_path: str | Path) -> dict[str, Any]:
     """Topics of a bag: ``{"topics": {name: {"type", "count"}}, "start_ns", "end_ns",
     "storage"}``."""
     p = _check_bag_path(bag_path)
-    reader = _open_reader(p)
-    try:
+    with _opened(p) as reader:
         topics: dict[str, dict[str, Any]] = {}
         for c in reader.connections:
             entry = topics.setdefault(c.topic, {"type": c.msgtype, "count": 0})
@@ -331,15 +337,6 @@ def bag_info(bag_path: str | Path) -> dict[str, Any]:
             "last_ns": int(reader.end_time) - 1 if topics else None,
             "storage": storage,
         }
-    except BagError:
-        raise
-    except Exception as err:
-        raise BagError(f"cannot read bag {p}: {_one_line(err)}") from None
-    finally:
-        try:
-            reader.close()
-        except Exception:
-            pass
 
 
 def _stamp_ns(header: Any) -> int:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from .sequencer import InvalidSample, Sample
+from .sequencer import InvalidSample, Sample, Sequencer
 
 INPUT_TYPES = {
     "imu": "sensor_msgs/msg/Imu",
@@ -73,3 +73,33 @@ def _attitude_sample(t: float, q: Any) -> Sample:
     phi = math.atan2(2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
     psi = math.atan2(1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z))
     return Sample("attitude", t, (theta, phi, psi))
+
+
+def push_message(seq: Sequencer, kind: str, msg: Any, imu_frame: str,
+                 use_imu_orientation: bool) -> Sample | None:
+    """Convert one input message and push it: the one front end of the node and the replay.
+
+    A message that cannot be converted is counted as received and rejected with
+    the conversion's reason. An Imu message carrying an orientation
+    (orientation_covariance[0] >= 0) gives an attitude sample first when
+    ``use_imu_orientation`` (an unusable one is rejected as
+    ``imu_orientation_<reason>`` and the IMU sample is still used). Returns the
+    sample pushed, or None if the message was rejected.
+    """
+    st = seq.stats
+    try:
+        sample = sample_from_msg(kind, msg, imu_frame)
+    except InvalidSample as exc:
+        st.received[kind] = st.received.get(kind, 0) + 1
+        st.reject(kind, exc.reason)
+        return None
+    if kind == "imu" and use_imu_orientation:
+        try:
+            att = imu_orientation_sample(msg)
+        except InvalidSample as exc:
+            st.reject("attitude", "imu_orientation_" + exc.reason)
+            att = None
+        if att is not None:
+            seq.push(att)
+    seq.push(sample)
+    return sample

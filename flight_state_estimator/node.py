@@ -6,7 +6,7 @@ Inputs (relative names, remappable; sensor-data QoS): ``imu/data``, ``air_data``
 ``/diagnostics``. A ``~/reset`` service (std_srvs/Trigger) re-initializes the filter.
 
 Every message is taken as bytes, decoded (rosmsgs.decode_input), converted once
-(convert.sample_from_msg) and pushed into the one Sequencer shared with the
+(convert.push_message) and pushed into the one Sequencer shared with the
 offline replay, so the node and the replay give the same estimate for the same
 messages. Outputs are stamped with the estimate time (the stamp of the last IMU
 sample processed), never the wall clock, and published as CDR bytes
@@ -46,9 +46,9 @@ from std_srvs.srv import Trigger
 
 from . import params as P  # noqa: N812
 from . import rosmsgs
-from .convert import DEFAULT_TOPICS, imu_orientation_sample, sample_from_msg
+from .convert import DEFAULT_TOPICS, push_message
 from .estimator import Estimate, FlightEstimator
-from .sequencer import KINDS, InvalidSample, Sequencer
+from .sequencer import KINDS, Sequencer
 
 NODE_NAME = P.DEFAULT_NODE_NAME
 
@@ -283,24 +283,14 @@ class EstimatorNode(Node):
             seq.stats.received[kind] = seq.stats.received.get(kind, 0) + 1
             seq.stats.reject(kind, "malformed")
             return
-        try:
-            sample = sample_from_msg(kind, msg, self.p["imu_frame"])
-        except InvalidSample as exc:
-            seq.stats.received[kind] = seq.stats.received.get(kind, 0) + 1
-            seq.stats.reject(kind, exc.reason)
+        frame_id = self._imu_frame_id
+        if kind == "imu":  # before the push: the estimate it produces is published with it
+            self._imu_frame_id = msg.header.frame_id or frame_id
+        sample = push_message(seq, kind, msg, self.p["imu_frame"], self.p["use_imu_orientation"])
+        if sample is None:  # rejected: counted by push_message; keep the last good frame id
+            self._imu_frame_id = frame_id
             return
         inp.last_stamp = sample.stamp
-        if kind == "imu":
-            self._imu_frame_id = msg.header.frame_id or self._imu_frame_id
-            if self.p["use_imu_orientation"]:
-                try:
-                    att = imu_orientation_sample(msg)
-                except InvalidSample as exc:
-                    seq.stats.reject("attitude", "imu_orientation_" + exc.reason)
-                    att = None
-                if att is not None:
-                    seq.push(att)
-        seq.push(sample)
         if kind == "imu":
             c = self.estimator.counters
             if c.imu_gaps != self._gaps_seen:

@@ -43,11 +43,11 @@ from typing import IO, Any
 import numpy as np
 
 from . import bagio
-from .convert import DEFAULT_TOPICS, INPUT_TYPES, imu_orientation_sample, sample_from_msg
+from .convert import DEFAULT_TOPICS, INPUT_TYPES, push_message
 from .estimator import Estimate, FlightEstimator
 from .names import AUG_NAMES, ERROR_NAMES, N_AUG, OUTPUT_NAMES
 from .params import ParameterError, resolve
-from .sequencer import InvalidSample, Sequencer
+from .sequencer import Sequencer
 
 PROG = "flight-state-estimator replay"
 
@@ -745,34 +745,6 @@ class _Progress:
 # ---------------------------------------------------------------------------
 # The replay
 # ---------------------------------------------------------------------------
-
-
-def push_message(seq: Sequencer, kind: str, msg: Any, imu_frame: str,
-                 use_imu_orientation: bool) -> None:
-    """Convert one input message and push it, exactly as the live node does (node._take).
-
-    A message that cannot be converted is counted as received and rejected with
-    the conversion's reason. An Imu message carrying an orientation
-    (orientation_covariance[0] >= 0) gives an attitude sample first when
-    ``use_imu_orientation`` (an unusable one is rejected as
-    ``imu_orientation_<reason>`` and the IMU sample is still used).
-    """
-    st = seq.stats
-    try:
-        sample = sample_from_msg(kind, msg, imu_frame)
-    except InvalidSample as exc:
-        st.received[kind] = st.received.get(kind, 0) + 1
-        st.reject(kind, exc.reason)
-        return
-    if kind == "imu" and use_imu_orientation:
-        try:
-            att = imu_orientation_sample(msg)
-        except InvalidSample as exc:
-            st.reject("attitude", "imu_orientation_" + exc.reason)
-            att = None
-        if att is not None:
-            seq.push(att)
-    seq.push(sample)
 
 
 @dataclass

@@ -50,17 +50,18 @@ FILTERS = ("joint_ud", "joint", "ekf")
 _PN = ("u", "v", "w", "theta", "phi", "h")
 PN_SCALES = (0.3, 0.1)
 """Scales of the default process_noise.* tried in the sensitivity cases (``pn_x<scale>``)."""
-FULL_CASES = ("matched", "realistic", "exact_model")
+FULL_CASES = ("disturbed", "matched", "realistic", "exact_model")
 CASES = FULL_CASES + tuple(f"pn_x{k:g}" for k in PN_SCALES)
 EXACT = {f"process_noise.{k}": 0.0 for k in _PN}
 CASE_PARAMS: dict[str, dict[str, Any]] = {
-    "matched": {}, "realistic": {}, "exact_model": EXACT,
+    "disturbed": {}, "matched": {}, "realistic": {}, "exact_model": EXACT,
     **{f"pn_x{k:g}": {f"process_noise.{n}": k * float(pr.defaults()[f"process_noise.{n}"])
                       for n in _PN} for k in PN_SCALES},
 }
 """Parameter overrides of the filters per case (on top of params.defaults())."""
 CASE_FILTERS: dict[str, tuple[str, ...]] = {
-    "matched": FILTERS, "realistic": FILTERS, "exact_model": ("joint_ud", "ekf"),
+    "disturbed": FILTERS, "matched": FILTERS, "realistic": FILTERS,
+    "exact_model": ("joint_ud", "ekf"),
     **{f"pn_x{k:g}": ("joint_ud", "ekf") for k in PN_SCALES},
 }
 """Filters run per case (``joint`` equals ``joint_ud`` to round-off; it is left out of the
@@ -109,6 +110,9 @@ def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
         cfg = an.sim_config(prm, seed, duration, noise="matched", errors="prior")
     else:
         cfg = an.sim_config(prm, seed, duration, noise="simulator", errors="simulator")
+    if case == "disturbed":
+        # the unmodelled disturbance the filters' model-error allowance assumes
+        cfg.disturbance = {k: float(prm[f"process_noise.{k}"]) for k in STATE_NAMES}
     t0 = time.perf_counter()
     res = sim.simulate_flight(cfg)
     samples = an.samples_from_simulation(res)
@@ -151,7 +155,7 @@ def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
     crb = an.crb_along_truth(res, prm, first.P[0], int(first.idx[0]), rec_idx.tolist())
     out["crb_s"] = time.perf_counter() - t1
     out["crb"] = crb
-    if case != "realistic":
+    if case not in ("realistic", "disturbed"):
         # The bound of the simulated data themselves: same noise, no model-error noise
         # (the simulator integrates eq. 19 exactly), same prior.
         exact = dict(prm, **{f"process_noise.{k}": 0.0 for k in STATE_NAMES})

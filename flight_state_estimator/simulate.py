@@ -46,7 +46,7 @@ import numpy as np
 from . import bagio
 from .frames import dcm_from_euler, frd_to_flu, quat_enu_flu_from_euler, wrap_angle
 from .models.aircraft import state_derivative
-from .names import ERROR_NAMES, INPUT_NAMES, OUTPUT_NAMES
+from .names import ERROR_NAMES, INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
 
 DEG = math.pi / 180.0
 G0 = 9.80665
@@ -54,6 +54,8 @@ DEFAULT_T0 = 1_700_000_000.0
 DEFAULT_DURATION = 180.0
 DEFAULT_SEED = 1
 DEFAULT_INTERNAL_RATE = 400.0
+DISTURBANCE_NAMES = STATE_NAMES
+"""States that an unmodelled disturbance (``SimConfig.disturbance``) can drive."""
 
 DEFAULT_RATES: dict[str, float] = {
     "imu": 200.0, "air_data": 50.0, "attitude": 50.0, "altitude": 25.0,
@@ -433,8 +435,15 @@ def integrate(
     wind_ned: Sequence[float] = (0.0, 0.0, 0.0),
     psi0: float = 0.0,
     airframe: Airframe | None = None,
+    disturbance: Sequence[float] | None = None,
+    rng: np.random.Generator | None = None,
 ) -> Trajectory:
-    """RK4 of eq. 19 + heading at step dt over [0, duration] with the autopilot's inputs."""
+    """RK4 of eq. 19 + heading at step dt over [0, duration] with the autopilot's inputs.
+
+    disturbance: white-noise densities (u, v, w, theta, phi, h; per sqrt(Hz)) added to
+    the state derivatives and not seen by the IMU: after each RK4 step the state gets
+    sqrt(dt) * density * N(0, 1) (Euler-Maruyama), drawn from ``rng``.
+    """
     af = airframe or Airframe()
     ap = Autopilot(af, g, wind_ned)
     n = round(duration / dt)
@@ -444,6 +453,12 @@ def integrate(
     xds = np.empty((n + 1, 7))
     us = np.empty((n + 1, 6))
     h2, h6 = 0.5 * dt, dt / 6.0
+    kick = None
+    if disturbance is not None and any(d > 0.0 for d in disturbance):
+        if rng is None:
+            raise SimError("a disturbance needs a random generator")
+        sd = math.sqrt(dt) * np.asarray(disturbance, float)
+        kick = []
     for k in range(n + 1):
         u1 = ap.inputs(x, cmd[2 * k])
         k1 = _deriv7(x, u1, g)
@@ -461,6 +476,11 @@ def integrate(
             a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
             for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)
         ]
+        if kick is not None:
+            if k % 4096 == 0:  # drawn in blocks: memory stays flat with flight length
+                kick = (rng.standard_normal((4096, sd.size)) * sd).tolist()
+            for i, d in enumerate(kick[k % 4096]):
+                x[i] += d
         if k % 1000 == 0 and not math.isfinite(sum(x)):
             raise SimError(f"the simulated flight diverged at t = {(k + 1) * dt:.3f} s")
     if not np.all(np.isfinite(xs)):
@@ -503,6 +523,10 @@ class SimConfig:
     internal_rate: float = DEFAULT_INTERNAL_RATE
     psi0: float = 0.0
     airframe: Airframe = field(default_factory=Airframe)
+    # Unmodelled disturbance: white-noise density on each state derivative (u, v, w in
+    # m/s^2/sqrt(Hz), theta, phi in rad/s/sqrt(Hz), h in m/s/sqrt(Hz)), not seen by the
+    # IMU; the model error the filters' process_noise.* allows for. 0 = exact eq. 19.
+    disturbance: dict[str, float] = field(default_factory=dict)
 
     def validate(self) -> None:
         """Raise SimError on an impossible configuration."""
@@ -526,6 +550,11 @@ class SimConfig:
         for kind, a, b in self.dropouts:
             if kind not in bagio.INPUT_TOPICS or not (a < b):
                 raise SimError(f"bad dropout {kind}:{a}:{b} (need a known topic and T0 < T1)")
+        for k, d in self.disturbance.items():
+            if k not in DISTURBANCE_NAMES:
+                raise SimError(f"unknown disturbance {k!r} (known: {', '.join(DISTURBANCE_NAMES)})")
+            if not (math.isfinite(d) and d >= 0.0):
+                raise SimError(f"disturbance density of {k} must be >= 0, got {d}")
         if not (math.isfinite(self.internal_rate) and 0.0 < self.internal_rate <= 20000.0):
             raise SimError(f"internal rate must be in (0, 20000] Hz, got {self.internal_rate}")
 
@@ -638,13 +667,15 @@ def simulate_flight(config: SimConfig) -> SimResult:
     sub = max(1, math.ceil(cfg.internal_rate / rates["imu"] - 1e-9))
     dt = 1.0 / (rates["imu"] * sub)
     program = build_program(cfg.duration, cfg.airframe)
-    # Integrate to the last sample of any sensor (all lie before `duration`).
-    traj = integrate(program, cfg.duration, dt, g, cfg.wind, cfg.psi0, cfg.airframe)
-
     ss = np.random.SeedSequence(cfg.seed)
-    rng_err, rng_imu, rng_air, rng_alt, rng_att, rng_out = (
-        np.random.default_rng(s) for s in ss.spawn(6)
-    )
+    rng_err, rng_imu, rng_air, rng_alt, rng_att, rng_out, rng_dist = (
+        np.random.default_rng(s) for s in ss.spawn(7)
+    )  # the first six streams are those of the earlier six-stream version
+    disturbance = [float(cfg.disturbance.get(k, 0.0)) for k in DISTURBANCE_NAMES]
+    # Integrate to the last sample of any sensor (all lie before `duration`).
+    traj = integrate(program, cfg.duration, dt, g, cfg.wind, cfg.psi0, cfg.airframe,
+                     disturbance, rng_dist)
+
     errors = dict(cfg.errors) if cfg.errors is not None else draw_errors(rng_err, cfg.error_sigma)
     missing = [k for k in ERROR_NAMES if k not in errors]
     for k in missing:
@@ -828,6 +859,7 @@ def truth_dict(result: SimResult, counts: dict[str, int]) -> dict[str, Any]:
         "duration": float(cfg.duration),
         "gravity": float(cfg.gravity),
         "wind": [float(w) for w in cfg.wind],
+        "disturbance": {k: float(cfg.disturbance.get(k, 0.0)) for k in DISTURBANCE_NAMES},
         "initial_state": {
             k: float(a) for k, a in zip(TRUTH_COLUMNS[1:8], result.state[0], strict=True)
         }
@@ -1058,6 +1090,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="constant wind (m/s, NED) unknown to the model",
     )
     parser.add_argument(
+        "--disturbance",
+        type=_nonnegative,
+        default=0.0,
+        metavar="K",
+        help="unmodelled disturbance: white noise on the state derivatives at K times the "
+        "estimator's default process_noise.* densities, not seen by the IMU (default 0)",
+    )
+    parser.add_argument(
         "--heading",
         type=float,
         default=0.0,
@@ -1109,7 +1149,16 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         gravity=float(args.gravity),
         internal_rate=float(args.internal_rate),
         psi0=float(wrap_angle(args.heading * DEG)),
+        disturbance=default_disturbance(float(args.disturbance)),
     )
+
+
+def default_disturbance(k: float = 1.0) -> dict[str, float]:
+    """k times the estimator's default model-error densities ``process_noise.*``."""
+    from .params import defaults
+
+    d = defaults()
+    return {s: k * float(d[f"process_noise.{s}"]) for s in DISTURBANCE_NAMES} if k > 0 else {}
 
 
 def format_summary(summary: dict[str, Any]) -> str:

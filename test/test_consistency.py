@@ -15,6 +15,11 @@ drawn from priors 3x tighter, no model-error allowance, which the simulator
 does not need) the augmented EKF must pass it: that checks the simulator, the
 conversion, the sequencing and the NEES machinery themselves.
 
+Model holds: on flights that also carry the unmodelled disturbance that the
+filter's ``process_noise.*`` describes (``SimConfig.disturbance``), every
+assumption of the default filter is true, and it must pass the two-sided test
+(and its noise/10 version fail it).
+
 The default filter (params ``filter``) runs always; the other filters and the
 joint filter's positive control are slow and run with FSE_SLOW=1.
 """
@@ -60,10 +65,13 @@ def _linear_regime() -> dict:
     return _params(**over)
 
 
-def _flights(prm: dict) -> list:
+def _flights(prm: dict, disturbed: bool = False) -> list:
     out = []
     for i in range(N_RUNS):
-        res = sim.simulate_flight(an.sim_config(prm, SEED0 + i, DURATION))
+        cfg = an.sim_config(prm, SEED0 + i, DURATION)
+        if disturbed:  # the model error the filter's process_noise.* describes, exactly
+            cfg.disturbance = {k: float(prm[f"process_noise.{k}"]) for k in STATE_NAMES}
+        res = sim.simulate_flight(cfg)
         out.append((res, an.samples_from_simulation(res)))
     return out
 
@@ -71,6 +79,11 @@ def _flights(prm: dict) -> list:
 @pytest.fixture(scope="module")
 def default_flights():
     return _flights(pr.defaults())
+
+
+@pytest.fixture(scope="module")
+def disturbed_flights():
+    return _flights(pr.defaults(), disturbed=True)
 
 
 @pytest.fixture(scope="module")
@@ -177,6 +190,13 @@ def test_nees_consistent(default_flights, filt):
 @pytest.mark.parametrize("filt", _per_filter(xfail=False))
 def test_negative_control_fails(default_flights, filt):
     _check_negative_control(default_flights, filt)
+
+
+def test_default_filter_consistent_when_its_model_holds(disturbed_flights):
+    """On flights that carry the disturbance its process_noise.* assumes, the default
+    filter is consistent (two-sided), and its noise/10 version is not."""
+    _check_consistent(disturbed_flights, DEFAULT)
+    _check_negative_control(disturbed_flights, DEFAULT)
 
 
 def test_positive_control_ekf_consistent_in_the_linear_regime(linear_flights):

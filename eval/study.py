@@ -919,10 +919,16 @@ SUITE_TEXT = [
     "fails, as it must (test passes) |",
     "| negative control (slow) | `joint`, `ekf`, `noise.*` / 10 | 114.9, 283.2 | 66.8, 81.2 | "
     "[0.763, 1.268] | fail, as they must |",
+    "| model holds (default) | `ekf`, defaults, flights with the disturbance `process_noise.*` "
+    "describes | 0.927 | 0.808 | [0.763, 1.268] | consistent (test passes) |",
+    "| its negative control | `ekf`, same flights, `noise.*` / 10 | 182.5 | 98.4 | "
+    "[0.763, 1.268] | fails, as it must (test passes) |",
     "| positive control | `ekf`, linear regime: priors / 3, `process_noise.*` = 0 | 0.995 | "
     "0.862 | [0.763, 1.268] | consistent (test passes) |",
     "| positive control (slow) | `joint_ud`, same | 1.176 | 1.115 | [0.763, 1.268] | "
     "consistent |", "",
+    "The test `test_default_filter_consistent_when_its_model_holds` is the small version of "
+    "the `disturbed` case: there the default filter must be consistent, two-sided. "
     "The positive control shows that the simulator, the message conversion, the sequencing "
     "and the NEES computation are right: where the filter's model is exact and the problem "
     "is nearly linear, the EKF is consistent. The failures of the default configuration are "
@@ -1032,39 +1038,113 @@ def _first_below(res: dict[str, Any], f: str, level: float) -> float:
     return float(t[0] if above.size == 0 else t[min(above[-1] + 1, t.size - 1)])
 
 
+def _linearity_section() -> list[str]:
+    """The diagnosis of eval/linearity.py (eval/results/linearity.json), if it was run."""
+    path = RESULTS / "linearity.json"
+    if not path.is_file():
+        return []
+    d = json.loads(path.read_text(encoding="utf-8"))
+    c = d["configs"]
+    err = [n for n in ERROR_NAMES if n != "bias_h"]
+
+    def worst(cfg: str, k: int = 5) -> str:
+        f = c[cfg]["final"]
+        top = sorted(err, key=lambda n: -f[n])[:k]
+        return ", ".join(f"`{n}` {f[n]:.1f}" for n in top)
+
+    def curve(cfg: str) -> str:
+        return ", ".join(f"{v:.2f}" for v in c[cfg]["anees_errors_vs_t"])
+
+    t = ", ".join(f"{v:g}" for v in c[CASE_LIN_REF]["t"])
+    L = ["### Where the EKF's overconfidence comes from (`eval/linearity.py`)", ""]
+    L += [f"The exact model (no disturbance, `process_noise.*` = 0), {d['runs']} seeded "
+          f"180 s flights (seeds {d['seeds'][0]}-{d['seeds'][1]}), `ekf`; mean over the "
+          f"instrument errors of the per-error ANEES at t = {t} s, and the largest final "
+          f"ANEES (band for {d['runs']} runs [{d['band_1dof'][0]:.2f}, "
+          f"{d['band_1dof'][1]:.2f}]):", ""]
+    L += ["| priors | ANEES over time | largest final |", "|---|---|---|"]
+    for cfg in c:
+        L.append(f"| {cfg} | {curve(cfg)} | {worst(cfg)} |")
+    L += ["", "With small errors (priors / 3) the EKF is consistent over the whole flight; at "
+          "prior size it is not, so the cause is the linearization about errors of that "
+          "size, not the simulator or the noise model. The airspeed bias (3 m/s prior, the "
+          "largest, tied to `u`) is not the cause (`bias_V full`). Writing the input errors "
+          "in the form that is linear in the filter's parameters (a = m (1 − κ) − β, κ = "
+          "s/(1+s), β = b/(1+s): the contract's error model, reparametrized) removes the "
+          "accelerometer part of the excess; what is left is in the longitudinal "
+          "state-parameter products of eq. 19 (q w, g sin θ with `bias_q`, `bias_alpha`, "
+          "`bias_theta`), which a first-order filter cannot carry.", ""]
+    if "disturbed" in c and "disturbed, linear input errors" in c:
+        a0 = c["disturbed"]["anees_errors_vs_t"]
+        a1 = c["disturbed, linear input errors"]["anees_errors_vs_t"]
+        L += [f"On `disturbed` flights (the default allowance, and the disturbance it "
+              f"describes) the mean ANEES over the flight is {np.mean(a0):.2f} in the "
+              f"contract's form and {np.mean(a1):.2f} in the linear form: the allowance "
+              "masks this nonlinearity, and the filters keep the contract's form.", ""]
+    return L
+
+
+CASE_LIN_REF = "full"
+
+
 def _discussion(results: dict[str, dict[str, Any]], default: str,
                 timing: dict[str, Any] | None = None) -> list[str]:
     """The written conclusion; the numbers in it are read from the results."""
-    m = results.get("matched") or next(iter(results.values()))
+    m = results.get("disturbed") or results.get("matched") or next(iter(results.values()))
+    mm = results.get("matched")
     ex = results.get("exact_model")
     rl = results.get("realistic")
     sc = summary_scores(m)
     best = best_filter(m)
     names = m["names"]
+    n_id = len(m["identifiable"])
+    all_met = [f for f in _fl(m) if sc[f]["met"] == n_id]
     L = ["## Conclusion", ""]
     L += [f"**The filter that measures best is `{best}`** (rule: most identifiable errors "
           "meeting both targets, then the smallest geometric-mean RMSE/CRB, in the "
-          f"`{m['case']}` case: the default settings on data that match them). "
+          f"`{m['case']}` case: the default settings on data whose statistics they describe). "
           f"The default `filter` is `{default}`"
           + (" — the same." if best == default else
              f": **the default should be `{best}`** (the paper's method stays available as "
-             "`joint_ud` / `joint`).") + " No filter meets both targets with the default "
-          "settings; see the targets above and the model-error allowance below.", ""]
+             "`joint_ud` / `joint`).")
+          + (" No filter meets both targets for every identifiable error: "
+             if not all_met else " Both targets are met for every identifiable error by "
+             + ", ".join(f"`{f}`" for f in all_met) + "; ")
+          + ", ".join(f"`{f}` {sc[f]['met']}/{n_id}" for f in _fl(m)) + ".", ""]
     L += ["- Accuracy: geometric-mean RMSE/CRB over the identifiable errors "
           + ", ".join(f"`{f}` {sc[f]['gm_rmse_crb']:.2f}" for f in _fl(m))
           + " (max " + ", ".join(f"`{f}` {sc[f]['max_rmse_crb']:.2f}" for f in _fl(m)) + ").",
           "- Consistency: joint ANEES of the identifiable errors averaged over the flight "
           + ", ".join(f"`{f}` {sc[f]['tavg_sub']:.2f}" for f in _fl(m))
-          + f" against the band [{m['band_sub'][0]:.2f}, {m['band_sub'][1]:.2f}].",
+          + f" against the band [{m['band_sub'][0]:.2f}, {m['band_sub'][1]:.2f}]; at the end "
+          + ", ".join(f"`{f}` {sc[f]['final_sub']:.2f}" for f in _fl(m)) + ".",
           _cost_line(timing), ""]
-
+    if "ekf" in m["filters"]:
+        _met, fa, fr = _targets(m, "ekf")
+        se = sc["ekf"]
+        L += ["### The augmented EKF when its model holds", ""]
+        L += [f"In `{m['case']}` the EKF's RMSE is within 1.5× the CRB for "
+              + ("every identifiable error" if not fr else "all but " + ", ".join(fr))
+              + f" (max {se['max_rmse_crb']:.2f}), and its final ANEES is inside the band "
+              f"[{m['band_1dof'][0]:.2f}, {m['band_1dof'][1]:.2f}] for {n_id - len(fa)} of "
+              f"{n_id} (outside: " + (", ".join(fa) or "none") + "). Over the flight the joint "
+              f"ANEES of the identifiable errors is {se['tavg_sub']:.2f} (band "
+              f"[{m['band_sub'][0]:.2f}, {m['band_sub'][1]:.2f}]): the EKF is mildly "
+              f"overconfident, its σ about {math.sqrt(max(se['tavg_sub'], 0.0)):.2f}× too small "
+              "on average, most during the maneuvers. The innovations are right (NIS/dof ≈ 1, "
+              "table above): the excess is in the instrument-error subspace, the known "
+              "weakness of the EKF as a parameter estimator (the gain's dependence on the "
+              "parameters is ignored) at errors of prior size; `eval/linearity.py` (below) "
+              "locates it.", ""]
     b, w, s_ = _paired(m, "joint_ud/ekf")
     pk, tk, wn, wv = _peak(m, "joint_ud")
     pe, te, _, _ = _peak(m, "ekf")
     fj, fe = m["filters"]["joint_ud"], m["filters"]["ekf"]
     iu, iv = names.index("u"), names.index("bias_V")
     L += ["### Does the joint filter (the paper) beat the augmented EKF?", ""]
-    L += [f"**No, not on this simulator.** With the same data and the same settings, the "
+    verdict = ("No, not on this simulator." if len(w) > len(b) else
+               "Yes, on this simulator." if len(b) > len(w) else "Neither is better overall.")
+    L += [f"**{verdict}** With the same data and the same settings, the "
           f"paper's filter is significantly less accurate than the augmented EKF for {len(w)} "
           f"of the {len(m['identifiable'])} identifiable errors (RMSE ratio joint_ud/ekf: "
           + (", ".join(w) or "none") + "), significantly more accurate for "
@@ -1098,8 +1178,8 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
           + ", ".join(share(fj, n) for n in ("bias_V", "bias_ax", "scale_r", "scale_q"))
           + " (share |mean|/RMSE). The EKF has smaller systematic errors, in "
           + (", ".join(f"`{n}`" for n in big_e) or "none")
-          + " (" + ", ".join(share(fe, n) for n in ("bias_V", "scale_r")) + "); with the "
-          "exact model (below) the EKF has none. A systematic error that the reported σ "
+          + " (" + ", ".join(share(fe, n) for n in ("bias_V", "scale_r")) + "). "
+          "A systematic error that the reported σ "
           "does not contain is the failure Ljung and the paper warn of.", ""]
     L += ["What these runs show about the cause (not proven here): in the linear regime with "
           "an exact noise model both filters are consistent (the positive controls of "
@@ -1111,8 +1191,9 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
           "measurement ties together, consistent with b being moved (and its variance "
           "reduced) without x following.", ""]
 
-    crb, exact = _arr(m["crb_rms"]), _arr(m.get("crb_exact_rms", [math.nan] * len(names)))
-    idx = [names.index(n) for n in m["identifiable"]]
+    ref = mm or m
+    crb, exact = _arr(ref["crb_rms"]), _arr(ref.get("crb_exact_rms", [math.nan] * len(names)))
+    idx = [names.index(n) for n in ref["identifiable"]]
     if np.isfinite(exact[idx]).all():
         ratio = crb[idx] / exact[idx]
         L += ["### The model-error allowance costs most of the accuracy (on the simulator)", ""]
@@ -1122,12 +1203,12 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
               f"`process_noise.u` = {float(_params()['process_noise.u']):g} m/s/√s, about 30× "
               "the accelerometer noise density 0.05 m/s² × √(5 ms)) tells the filters to "
               "distrust the kinematics, so the instrument errors are learned from much less "
-              "information. This is why every filter is conservative on the simulator (ANEES "
-              "well below 1 for most errors with the default settings) and why the EKF, although "
-              "it meets the RMSE target everywhere, misses the ANEES target. On real data "
+              "information. On data without model error (`matched`) every filter is therefore "
+              "conservative (ANEES well below 1 for most errors); on data with it "
+              "(`disturbed`) the same allowance is what keeps the EKF's σ honest. On real data "
               "some allowance is needed (gusts, a non-rigid airframe, sensor misalignment); "
-              "its size should be set from real flights (NIS), not left at a default this "
-              "large.", ""]
+              "its size should be set from real flights (NIS over a flight: ≈ 1 when it is "
+              "right, below 1 when it is too large), not left at the default.", ""]
     if ex:
         sce = summary_scores(ex)
         bx, wx, sx = _paired(ex, "joint_ud/ekf")
@@ -1152,6 +1233,7 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
               f"{len(sx)} others with {ex['runs']} runs): this is the regime of the paper's "
               "claim, and the claim holds there in direction, but neither filter is usable "
               "there (both far outside the band).", ""]
+    L += _linearity_section()
     if rl:
         scr = summary_scores(rl)
         L += ["### Realistic case", ""]

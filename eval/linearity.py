@@ -61,6 +61,8 @@ RECORD_EVERY = 30.0
 class LinearInputErrorModel(ac.AircraftModel):
     """Eq. 19 with the input errors as (beta, kappa): a = m (1 - kappa) - beta (numpy)."""
 
+    propagate_covariance = None  # no fused (contract-form) step: the filters call propagate
+
     def propagate(self, z: np.ndarray, u_meas: np.ndarray, dt: float) -> tuple:
         x = z[:N_STATE]
         beta = z[N_STATE : N_STATE + N_INPUT]
@@ -108,7 +110,12 @@ def run_one(job: tuple[str, int]) -> np.ndarray:
     config, seed = job
     prm = _params(config)
     linear = config.endswith("linear input errors")
-    est_mod.AircraftModel = LinearInputErrorModel if linear else ac.AircraftModel
+    cls = LinearInputErrorModel if linear else ac.AircraftModel
+    est_mod.AircraftModel = cls  # the estimator builds its model from one of these names
+    if hasattr(est_mod, "_Model"):
+        if not hasattr(run_one, "fused"):
+            run_one.fused = est_mod._Model  # type: ignore[attr-defined]
+        est_mod._Model = cls if linear else run_one.fused  # type: ignore[attr-defined]
     cfg = an.sim_config(prm, seed, 180.0, noise="matched", errors="prior")
     if config.startswith("disturbed"):
         cfg.disturbance = sim.default_disturbance(1.0)

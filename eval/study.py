@@ -1071,9 +1071,11 @@ def _linearity_section() -> list[str]:
           "largest, tied to `u`) is not the cause (`bias_V full`). Writing the input errors "
           "in the form that is linear in the filter's parameters (a = m (1 − κ) − β, κ = "
           "s/(1+s), β = b/(1+s): the contract's error model, reparametrized) removes the "
-          "accelerometer part of the excess; what is left is in the longitudinal "
-          "state-parameter products of eq. 19 (q w, g sin θ with `bias_q`, `bias_alpha`, "
-          "`bias_theta`), which a first-order filter cannot carry.", ""]
+          "excess of the lateral and normal accelerometer errors (`scale_ay`, `bias_az`, "
+          "`scale_az` drop out of the largest) and leaves the longitudinal ones (`bias_ax`, "
+          "`scale_ax`, `bias_q`, `bias_alpha`): the errors tied together by u̇ = r v − q w − "
+          "g sin θ + ax, whose products of uncertain states and rates a first-order filter "
+          "linearizes about errors of prior size.", ""]
     if "disturbed" in c and "disturbed, linear input errors" in c:
         a0 = c["disturbed"]["anees_errors_vs_t"]
         a1 = c["disturbed, linear input errors"]["anees_errors_vs_t"]

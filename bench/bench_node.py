@@ -2,26 +2,38 @@
 
     .venv/bin/python bench/bench_node.py [--duration 60] [--executor both|events|single]
                                          [--publish-rate 0] [--domain 86] [--json FILE]
+                                         [--mode node|profile|echo] [--repeat N]
+                                         [--publisher-spin]
 
 A publisher process streams a simulated flight (flight_state_estimator.simulate,
 seed 1) at 1 kHz IMU + 100 Hz air data + 100 Hz attitude + 50 Hz altitude in real
 time, as raw CDR bytes on the contract's input topics (reliable writers, as a
-driver would). The node runs in its own process (``python -m
-flight_state_estimator.node --executor E``). A subscriber process records the
-arrival time of every ``state`` message and the node's ``/diagnostics``.
+driver would; it sleeps between messages, or busy-waits with --publisher-spin).
+The node runs in its own process (``python -m flight_state_estimator.node
+--executor E``). A subscriber process records the arrival time of every
+``state`` message and the node's ``/diagnostics``.
 
-Reported per executor:
+Modes: ``node`` (the node as shipped), ``profile`` (the same node, instrumented:
+time stamps inside each callback, to split the latency of the published states:
+``profile_ms`` in the results) and ``echo`` (a minimal node with the same QoS,
+executor and message types that publishes a precomputed state of the node's
+size with the IMU's stamp: the transport floor).
+
+Reported per run:
 
 - lost input messages: published minus received by the node (its diagnostics),
   and messages the node rejected (late, ...);
 - node CPU in % of one core over the streaming window (user + system time of
-  the node process, psutil), and its peak RSS;
+  the node process, psutil), its peak RSS, and the CPU of the publisher and the
+  subscriber;
 - latency from the IMU publish to the arrival of the ``state`` with that stamp,
   p50 / p99 / max (publish and receive times are CLOCK_MONOTONIC, shared by the
-  processes). With ``--publish-rate 0`` every IMU sample gives a state; with a
-  rate-limited node the latency of the states that are published is measured.
-  It includes the delivery of the state to the subscriber, so it is an upper
-  bound of "IMU publish -> state publish".
+  processes; states are matched to the IMU sample within 1 us, as the node's
+  stamps go through float seconds). With ``--publish-rate 0`` every IMU sample
+  gives a state; with a rate-limited node the latency of the states that are
+  published is measured. It includes the delivery of the state to the
+  subscriber, so it is an upper bound of "IMU publish -> state publish".
+- the 1-minute load average during the run.
 
 The first 2 s (the estimator initializes, numba warms up) are not measured.
 """
@@ -30,9 +42,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -79,7 +93,7 @@ def make_stream(duration: float, path: Path) -> None:
              data=np.array([datas[i] for i in idx], dtype=object), allow_pickle=True)
 
 
-def role_publisher(stream: Path, out: Path) -> None:
+def role_publisher(stream: Path, out: Path, spin: bool = False) -> None:
     import rclpy
     from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -109,18 +123,21 @@ def role_publisher(stream: Path, out: Path) -> None:
             d = due - mono()
             if d <= 0:
                 break
-            if d > 1_500_000:
-                time.sleep((d - 1_000_000) * 1e-9)
+            if spin:  # busy-wait the last ms (exact schedule, but a core is kept busy)
+                if d > 1_500_000:
+                    time.sleep((d - 1_000_000) * 1e-9)
+            else:  # sleep like a driver (wakes up to ~0.1 ms late; pub_ns is the truth)
+                time.sleep(d * 1e-9)
         pub_ns[i] = mono()
         pubs[str(kinds[i])].publish(datas[i])
     time.sleep(0.5)
-    np.savez(out, pub_ns=pub_ns, kind=kinds, stamp=stamps)
+    np.savez(out, pub_ns=pub_ns, kind=kinds, stamp=stamps,
+             late_ns=pub_ns - (w0 + (stamps.astype(np.int64) - s0)))
     node.destroy_node()
     rclpy.try_shutdown()
 
 
 def role_subscriber(duration: float, out: Path) -> None:
-    import struct
 
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -161,17 +178,218 @@ def role_subscriber(duration: float, out: Path) -> None:
     rclpy.try_shutdown()
 
 
+KIND_CODE = {"imu": 0, "air_data": 1, "altitude": 2, "attitude": 3}
+PROFILE_COLS = ("kind", "stamp", "entry", "decoded", "converted", "filtered", "built",
+                "state_published", "exit")
+"""Per input callback of the profiled node (CLOCK_MONOTONIC ns; 0 = did not happen):
+entry/exit of the subscription callback, after decoding (rosmsgs.decode_input), after
+conversion (convert.sample_from_msg), when the sequencer hands the estimate over
+(on_estimate: sequencer + filter done), after the state bytes are built, after the
+state's publish() returned."""
+
+
+def role_node(executor: str, ros_args: list[str], out: Path) -> None:
+    """The estimator node, instrumented: one row of PROFILE_COLS per input callback."""
+    import rclpy
+
+    from flight_state_estimator import convert, rosmsgs
+    from flight_state_estimator import node as N  # noqa: N812
+
+    rows = np.zeros((400_000, len(PROFILE_COLS)), dtype=np.int64)
+    cur = [0]
+    mono = time.monotonic_ns
+    col = {c: i for i, c in enumerate(PROFILE_COLS)}
+
+    def mark(name: str) -> None:
+        i = cur[0]
+        if i < len(rows):
+            rows[i, col[name]] = mono()
+
+    orig_decode, orig_convert = rosmsgs.decode_input, convert.sample_from_msg
+
+    def decode(kind, data):
+        m = orig_decode(kind, data)
+        mark("decoded")
+        return m
+
+    def sample_from_msg(*a, **k):
+        s = orig_convert(*a, **k)
+        mark("converted")
+        return s
+
+    rosmsgs.decode_input, convert.sample_from_msg = decode, sample_from_msg
+    orig_cb, orig_est = N.EstimatorNode._callback, N.EstimatorNode._on_estimate
+    # the class that builds the state bytes (OutputWriter; CdrEncoder in older versions)
+    state_cls = getattr(N, "OutputWriter", rosmsgs.CdrEncoder)
+    orig_state = state_cls.state
+
+    def _callback(self, kind):
+        inner = orig_cb(self, kind)
+        code = KIND_CODE[kind]
+        unpack = struct.Struct("<iI").unpack_from
+
+        def cb(data):
+            i = cur[0]
+            t = mono()
+            inner(data)
+            if i < len(rows):
+                r = rows[i]
+                r[col["entry"]], r[col["exit"]], r[col["kind"]] = t, mono(), code
+                sec, ns = unpack(data, 4)
+                r[col["stamp"]] = sec * 1_000_000_000 + ns
+            cur[0] = i + 1
+
+        return cb
+
+    def _on_estimate(self, est):
+        mark("filtered")
+        return orig_est(self, est)
+
+    def state(self, est, *args):
+        b = orig_state(self, est, *args)
+        mark("built")
+        return b
+
+    N.EstimatorNode._callback, N.EstimatorNode._on_estimate = _callback, _on_estimate
+    state_cls.state = state
+    rclpy.init(args=["estimator_node", "--ros-args", *ros_args])
+    node = N.EstimatorNode()
+    getattr(N, "freeze_startup_objects", lambda: None)()  # as N.main
+    pub = node.pub_state.publish
+
+    def publish_state(msg):
+        pub(msg)
+        mark("state_published")
+
+    node.pub_state.publish = publish_state
+    ex = N.make_executor(executor)
+    ex.add_node(node)
+    try:
+        N.spin(ex, node.context)
+    except (KeyboardInterrupt, N.ExternalShutdownException):
+        pass
+    np.save(out, rows[: min(cur[0], len(rows))])
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def role_echo(executor: str, publish_rate: float, outputs: int, out: Path | None = None) -> None:
+    """The transport floor: the node's QoS, executor and message types, no processing.
+
+    Raw subscriptions to the four inputs (the others are only counted); on an IMU
+    message (every one, or the first of each 1/publish_rate bucket of stamps) it
+    publishes a state (Odometry of the node's size, precomputed CDR bytes with the
+    IMU's stamp spliced in) and, with outputs=3, imu/corrected and instrument_errors
+    the same way. /diagnostics at 1 Hz with the received counts.
+    """
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import Imu
+
+    from flight_state_estimator import node as N  # noqa: N812
+    from flight_state_estimator import rosmsgs
+
+    rclpy.init()
+    node = rclpy.create_node("flight_state_estimator")
+    enc = rosmsgs.CdrEncoder()
+    dummy = rosmsgs._dummy_estimate()
+    templates = [enc.state(dummy), enc.imu_corrected(dummy), enc.instrument_errors(dummy)]
+    pubs = [node.create_publisher(Odometry, "state", N.OUTPUT_QOS),
+            node.create_publisher(Imu, "imu/corrected", N.OUTPUT_QOS),
+            node.create_publisher(DiagnosticArray, "instrument_errors", N.OUTPUT_QOS)]
+    pubs = pubs[:outputs]
+    templates = [bytearray(t) for t in templates[:outputs]]
+    diag_pub = node.create_publisher(DiagnosticArray, "/diagnostics", N.OUTPUT_QOS)
+    counts = dict.fromkeys(TOPICS, 0)
+    last_bucket = [None]
+    unpack = struct.Struct("<iI").unpack_from
+    mono = time.monotonic_ns
+    rows = np.zeros((400_000, len(PROFILE_COLS)), dtype=np.int64)
+    cur = [0]
+    c_pub, c_exit = PROFILE_COLS.index("state_published"), PROFILE_COLS.index("exit")
+
+    def on_imu(data: bytes) -> None:
+        t = mono()
+        counts["imu"] += 1
+        stamp = data[4:12]
+        sec, ns = unpack(data, 4)
+        i = cur[0]
+        cur[0] = i + 1
+        row = rows[i] if i < len(rows) else np.zeros(len(PROFILE_COLS), dtype=np.int64)
+        row[:3] = (0, sec * 1_000_000_000 + ns, t)
+        if publish_rate > 0.0:
+            b = math.floor((sec + ns * 1e-9) * publish_rate + 1e-6)
+            if b == last_bucket[0]:
+                row[c_exit] = mono()
+                return
+            last_bucket[0] = b
+        for j, (p, tpl) in enumerate(zip(pubs, templates, strict=True)):
+            tpl[4:12] = stamp
+            p.publish(bytes(tpl))
+            if j == 0:
+                row[c_pub] = mono()
+        row[c_exit] = mono()
+
+    def counter(kind: str):
+        code = KIND_CODE[kind]
+
+        def cb(data: bytes) -> None:
+            t = mono()
+            counts[kind] += 1
+            i = cur[0]
+            cur[0] = i + 1
+            if i < len(rows):
+                rows[i, :3] = (code, 0, t)
+                rows[i, c_exit] = mono()
+        return cb
+
+    for kind, typ in N.MSG_TYPES.items():
+        node.create_subscription(typ, TOPICS[kind].lstrip("/"),
+                                 on_imu if kind == "imu" else counter(kind), N.INPUT_QOS,
+                                 raw=True)
+
+    def on_timer() -> None:
+        sts = [rosmsgs.status(f"echo: input {TOPICS[k]}", rosmsgs.OK, "",
+                              [("received", n)]) for k, n in counts.items()]
+        diag_pub.publish(rosmsgs.diagnostics_msg(0.0, sts))
+
+    node.create_timer(1.0, on_timer)
+    ex = N.make_executor(executor)
+    ex.add_node(node)
+    try:
+        N.spin(ex, node.context)
+    except (KeyboardInterrupt, N.ExternalShutdownException):
+        pass
+    if out is not None:
+        np.save(out, rows[: min(cur[0], len(rows))])
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
 # -------------------------------------------------------------- orchestrator
 def run_one(executor: str, duration: float, publish_rate: float, domain: int, tmp: Path,
-            stream: Path) -> dict:
+            stream: Path, mode: str = "node", echo_outputs: int = 1,
+            publisher_spin: bool = False) -> dict:
+    """One benchmark run. mode: ``node`` (the estimator node as shipped), ``profile``
+    (the same, instrumented: where the time of each callback goes) or ``echo`` (the
+    transport floor, role_echo)."""
     import psutil
 
     env = _env(domain)
     py = sys.executable
-    node = subprocess.Popen(
-        [py, "-m", "flight_state_estimator.node", "--executor", executor, "--ros-args",
-         "-p", f"publish_rate:={publish_rate}"], env=env,
-        stdout=subprocess.DEVNULL, stderr=open(tmp / f"node_{executor}.log", "wb"))
+    prof_out = tmp / f"profile_{executor}.npy"
+    if mode == "node":
+        cmd = [py, "-m", "flight_state_estimator.node", "--executor", executor, "--ros-args",
+               "-p", f"publish_rate:={publish_rate}"]
+    elif mode == "profile":
+        cmd = [py, __file__, "--role", "node", "--executor", executor, "--out", str(prof_out),
+               "--publish-rate", str(publish_rate)]
+    else:
+        cmd = [py, __file__, "--role", "echo", "--executor", executor, "--out", str(prof_out),
+               "--publish-rate", str(publish_rate), "--echo-outputs", str(echo_outputs)]
+    node = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
+                            stderr=open(tmp / f"node_{executor}.log", "wb"))
     sub_out = tmp / f"sub_{executor}.npz"
     pub_out = tmp / f"pub_{executor}.npz"
     sub = subprocess.Popen([py, __file__, "--role", "subscriber", "--duration",
@@ -180,21 +398,30 @@ def run_one(executor: str, duration: float, publish_rate: float, domain: int, tm
     proc = psutil.Process(node.pid)
     c_idle = proc.cpu_times()  # the node is up and idle: CPU from here on is the stream's
     pub = subprocess.Popen([py, __file__, "--role", "publisher", "--stream", str(stream),
-                            "--out", str(pub_out)], env=env)
+                            "--out", str(pub_out)] + (["--publisher-spin"] if publisher_spin
+                                                      else []), env=env)
     # measure CPU over the streaming window after the warm-up
     time.sleep(1.1 + 1.0 + WARMUP_S + 0.5)  # discovery + publisher's own start + warm-up
+    others = {"publisher": psutil.Process(pub.pid), "subscriber": psutil.Process(sub.pid)}
     c0 = c1 = proc.cpu_times()
+    o0 = {k: p_.cpu_times() for k, p_ in others.items()}
+    o1 = dict(o0)
     w0 = w1 = time.monotonic()
     peak_rss = 0
+    load = []
     while pub.poll() is None:
         time.sleep(0.5)
         try:
             peak_rss = max(peak_rss, proc.memory_info().rss)
             c1 = proc.cpu_times()
+            o1 = {k: p_.cpu_times() for k, p_ in others.items()}
             w1 = time.monotonic()
+            load.append(os.getloadavg()[0])
         except psutil.NoSuchProcess:
             break
     cpu = (c1.user + c1.system - c0.user - c0.system) / max(w1 - w0, 1e-9)
+    other_cpu = {k: round(100.0 * (o1[k].user + o1[k].system - o0[k].user - o0[k].system)
+                          / max(w1 - w0, 1e-9), 1) for k in others}
     cpu_stream = c1.user + c1.system - c_idle.user - c_idle.system
     sub.wait(duration + 60)
     node.send_signal(signal.SIGINT)
@@ -211,11 +438,16 @@ def run_one(executor: str, duration: float, publish_rate: float, domain: int, tm
         rejected[k] = {r: int(n) for r, n in d.items() if r.startswith("rejected_")
                        and r != "rejected_gate" and int(n)}
     imu = kinds == "imu"
-    pub_by_stamp = dict(zip(p["stamp"][imu].tolist(), p["pub_ns"][imu].tolist(), strict=True))
+    imu_stamps = p["stamp"][imu]
+    pub_by_stamp = dict(zip(imu_stamps.tolist(), p["pub_ns"][imu].tolist(), strict=True))
     t_start = int(p["stamp"][0]) + int(WARMUP_S * 1e9)
-    lat = np.array([r - pub_by_stamp[st] for st, r in zip(s["stamp"].tolist(),
-                                                           s["recv_ns"].tolist(), strict=True)
-                    if st >= t_start and st in pub_by_stamp], dtype=float) * 1e-6
+    # the node's output stamps are the IMU stamps through float seconds (about 0.24 us
+    # resolution at 1.7e9 s): match each state to the IMU sample within 1 us
+    state_imu = nearest_stamps(s["stamp"], imu_stamps)
+    ok = (state_imu >= t_start) & (state_imu > 0)
+    recv_by_stamp = dict(zip(state_imu[ok].tolist(), s["recv_ns"][ok].tolist(), strict=True))
+    lat = np.array([r - pub_by_stamp[st] for st, r in recv_by_stamp.items()],
+                   dtype=float) * 1e-6
     n_imu_meas = int(np.count_nonzero(p["stamp"][imu] >= t_start))
     res = {
         "executor": executor,
@@ -238,8 +470,74 @@ def run_one(executor: str, duration: float, publish_rate: float, domain: int, tm
             "max": round(float(lat.max()), 3) if lat.size else None,
         },
         "node_exit_code": node_rc,
+        "mode": mode,
+        "publisher_spin": publisher_spin,
+        "publisher_late_ms": _pct(p["late_ns"] * 1e-6),
+        "other_cpu_percent": other_cpu,
+        "load_avg_1min_during": round(float(np.mean(load)), 2) if load else None,
     }
+    if mode in ("profile", "echo"):
+        res["profile_ms"] = profile_breakdown(np.load(prof_out), pub_by_stamp, t_start,
+                                              recv_by_stamp)
     return res
+
+
+def nearest_stamps(stamps: np.ndarray, ref: np.ndarray, tol_ns: int = 1000) -> np.ndarray:
+    """For every stamp, the element of ref (sorted) within tol_ns of it, or 0."""
+    ref = np.sort(np.asarray(ref, dtype=np.int64))
+    stamps = np.asarray(stamps, dtype=np.int64)
+    if not ref.size or not stamps.size:
+        return np.zeros(stamps.shape, dtype=np.int64)
+    i = np.clip(np.searchsorted(ref, stamps), 1, len(ref) - 1)
+    lo, hi = ref[i - 1], ref[i]
+    best = np.where(np.abs(stamps - lo) <= np.abs(hi - stamps), lo, hi)
+    return np.where(np.abs(best - stamps) <= tol_ns, best, 0)
+
+
+def _pct(x: np.ndarray) -> dict:
+    if not x.size:
+        return {}
+    return {"p50": round(float(np.percentile(x, 50)), 4),
+            "p99": round(float(np.percentile(x, 99)), 4),
+            "mean": round(float(x.mean()), 4)}
+
+
+def profile_breakdown(rows: np.ndarray, pub_by_stamp: dict, t_start: int,
+                      recv_by_stamp: dict) -> dict:
+    """Where the latency of the published states goes, and the cost of every callback (ms)."""
+    c = {n: i for i, n in enumerate(PROFILE_COLS)}
+    rows = rows[rows[:, c["stamp"]] >= t_start]
+    out: dict = {}
+    pubd = rows[(rows[:, c["kind"]] == 0) & (rows[:, c["state_published"]] > 0)]
+    keep = [i for i, st in enumerate(pubd[:, c["stamp"]].tolist())
+            if st in pub_by_stamp and st in recv_by_stamp]
+    pubd = pubd[keep]
+    if pubd.size:
+        ms = 1e-6
+        t_pub = np.array([pub_by_stamp[st] for st in pubd[:, c["stamp"]].tolist()])
+        t_recv = np.array([recv_by_stamp[st] for st in pubd[:, c["stamp"]].tolist()])
+        col = {n: pubd[:, c[n]].astype(float) for n in PROFILE_COLS}
+        out["published_states"] = {
+            "n": len(pubd),
+            "imu_publish_to_callback": _pct((col["entry"] - t_pub) * ms),
+            "callback_to_decoded": _pct((col["decoded"] - col["entry"]) * ms),
+            "decoded_to_converted": _pct((col["converted"] - col["decoded"]) * ms),
+            "sequencer_filter": _pct((col["filtered"] - col["converted"]) * ms),
+            "state_build": _pct((col["built"] - col["filtered"]) * ms),
+            "state_publish": _pct((col["state_published"] - col["built"]) * ms),
+            "callback_to_state_published": _pct((col["state_published"] - col["entry"]) * ms),
+            "state_published_to_received": _pct((t_recv - col["state_published"]) * ms),
+            "after_state_to_callback_exit": _pct((col["exit"] - col["state_published"]) * ms),
+            "total": _pct((t_recv - t_pub) * ms),
+        }
+    for name, code in KIND_CODE.items():
+        r = rows[rows[:, c["kind"]] == code]
+        if name == "imu":
+            r = r[r[:, c["state_published"]] == 0]
+            name = "imu_without_state"
+        if r.size:
+            out[f"callback_{name}"] = _pct((r[:, c["exit"]] - r[:, c["entry"]]) * 1e-6)
+    return out
 
 
 def main() -> int:
@@ -250,15 +548,32 @@ def main() -> int:
                     help="node publish_rate (0 = a state for every IMU sample)")
     ap.add_argument("--domain", type=int, default=86)
     ap.add_argument("--json", help="also write the results here")
-    ap.add_argument("--role", choices=("publisher", "subscriber"), help=argparse.SUPPRESS)
+    ap.add_argument("--mode", choices=("node", "profile", "echo"), default="node",
+                    help="node: the estimator node; profile: the node instrumented (where "
+                    "the latency goes); echo: a minimal node with the same QoS, executor and "
+                    "message types that only forwards stamps (the transport floor)")
+    ap.add_argument("--echo-outputs", type=int, choices=(1, 3), default=1,
+                    help="echo mode: publish state only (1) or all three outputs (3)")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per executor")
+    ap.add_argument("--publisher-spin", action="store_true",
+                    help="the publisher busy-waits for each message's time (the old "
+                    "behaviour: exact schedule, but it keeps one of the CPUs busy)")
+    ap.add_argument("--role", choices=("publisher", "subscriber", "node", "echo"),
+                    help=argparse.SUPPRESS)
     ap.add_argument("--stream", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.role == "publisher":
-        role_publisher(Path(a.stream), Path(a.out))
+        role_publisher(Path(a.stream), Path(a.out), a.publisher_spin)
         return 0
     if a.role == "subscriber":
         role_subscriber(a.duration, Path(a.out))
+        return 0
+    if a.role == "node":
+        role_node(a.executor, ["-p", f"publish_rate:={a.publish_rate}"], Path(a.out))
+        return 0
+    if a.role == "echo":
+        role_echo(a.executor, a.publish_rate, a.echo_outputs, Path(a.out) if a.out else None)
         return 0
     tmp = Path(tempfile.mkdtemp(prefix="bench_node_"))
     stream = tmp / "stream.npz"
@@ -266,23 +581,27 @@ def main() -> int:
     make_stream(a.duration, stream)
     print(f"simulated {a.duration:g} s of flight in {time.monotonic() - t:.1f} s", flush=True)
     results = []
+    print(f"load average at the start {' '.join(f'{x:.2f}' for x in os.getloadavg())}",
+          flush=True)
     for ex in (("events", "single") if a.executor == "both" else (a.executor,)):
-        r = run_one(ex, a.duration, a.publish_rate, a.domain, tmp, stream)
-        results.append(r)
-        print(json.dumps(r), flush=True)
+        for _ in range(a.repeat):
+            r = run_one(ex, a.duration, a.publish_rate, a.domain, tmp, stream, a.mode,
+                        a.echo_outputs, a.publisher_spin)
+            results.append(r)
+            print(json.dumps(r), flush=True)
     load = os.getloadavg()
     print(f"\nmachine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"load average at the end {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
-    print("| executor | publish_rate | lost inputs | rejected | node CPU | CPU per IMU sample "
-          "| latency p50 | p99 | max |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| mode | executor | publish_rate | lost inputs | rejected | node CPU | CPU per IMU sample "
+          "| latency p50 | p99 | max | load |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         lost = sum(r["lost"].values())
         rej = sum(sum(v.values()) for v in r["rejected_by_node"].values())
         lt = r["latency_ms"]
-        print(f"| {r['executor']} | {r['publish_rate']:g} | {lost} | {rej} | "
+        print(f"| {r['mode']} | {r['executor']} | {r['publish_rate']:g} | {lost} | {rej} | "
               f"{r['node_cpu_percent']} % | {r['node_cpu_ms_per_imu']} ms | {lt['p50']} ms | "
-              f"{lt['p99']} ms | {lt['max']} ms |")
+              f"{lt['p99']} ms | {lt['max']} ms | {r['load_avg_1min_during']} |")
     if a.json:
         Path(a.json).write_text(json.dumps(results, indent=1) + "\n")
     return 0

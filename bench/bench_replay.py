@@ -13,7 +13,9 @@ into a temporary directory, then measures side by side in one run:
 - memory: peak RSS of a replay in a fresh process (and of its output-bag writer
   process) for the 3-minute flight and, with --long, a 2-hour flight.
 
-Targets (issue 4): replay >= 50x real time; replay <= 4x decode alone; memory flat.
+Targets (issue 4): replay (with the output bag) >= 50x real time and <= 4x decode
+alone; memory flat. The machine's load average is printed: on a shared machine compare
+the ratios of one run, or the CPU times, and use --repeat to keep the fastest run.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from __future__ import annotations
 import argparse
 import cProfile
 import json
+import math
 import os
 import pstats
 import shutil
@@ -99,15 +102,17 @@ def decode_alone(bag: Path) -> tuple[float, float, int]:
 
 
 STAGES = (
-    ("read + deserialize (rosbags)", ("rosbags/",)),
+    ("read (rosbags) + decode (bagio.py)", ("rosbags/", "bagio.py", "apsw")),
     ("convert (convert.py, frames.py)", ("convert.py", "frames.py")),
     ("sequencer", ("sequencer.py",)),
     ("estimator glue (estimator.py)", ("estimator.py",)),
-    ("filter (filters/)", ("filters/",)),
-    ("aircraft model (models/)", ("models/",)),
-    ("replay outputs (replay.py: CSV, history, NIS)", ("replay.py",)),
+    ("filter (filters/, incl. compiled kernels)", ("filters/",)),
+    ("aircraft model (models/, incl. compiled kernels)", ("models/",)),
+    ("replay outputs (replay.py, csvformat.py: CSV, history, NIS)", ("replay.py", "csvformat.py")),
     ("numpy internals (called by all of the above)", ("numpy/",)),
 )
+TARGET_REALTIME_X = 50.0
+TARGET_VS_DECODE = 4.0
 
 
 def profile(bag: Path, out: Path, filter_name: str) -> tuple[dict[str, float], float, str]:
@@ -136,13 +141,16 @@ def profile(bag: Path, out: Path, filter_name: str) -> tuple[dict[str, float], f
     return by_stage, total, buf.getvalue()
 
 
+# The replay's peak RSS is VmHWM (of this process image only: ru_maxrss would include the
+# memory of the bench process it was forked from, e.g. after simulating a long flight).
 _MEM_CODE = r"""
 import json, os, resource, sys, time
 sys.path.insert(0, sys.argv[3])
 from flight_state_estimator import replay
 t0 = time.perf_counter()
 s = replay.replay_bag(sys.argv[1], sys.argv[2], force=True, report=sys.argv[4] == "1")
-self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+with open("/proc/self/status") as f:
+    self_kb = next(int(line.split()[1]) for line in f if line.startswith("VmHWM:"))
 child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
 print(json.dumps({"self_mb": self_kb / 1024, "writer_mb": child_kb / 1024,
                   "wall_s": time.perf_counter() - t0, "runtime_s": s["runtime_s"],
@@ -163,7 +171,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=180.0, help="flight length (s)")
     ap.add_argument("--bag", type=Path, help="use this bag instead of simulating one")
-    ap.add_argument("--filters", default="joint_ud", help="comma-separated filters to time")
+    ap.add_argument("--filters", default="ekf", help="comma-separated filters to time")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="time each replay this many times and keep the fastest (noisy machines)")
     ap.add_argument("--long", action="store_true", help="also a 2-hour flight (memory)")
     ap.add_argument("--long-duration", type=float, default=7200.0)
     ap.add_argument("--no-profile", action="store_true")
@@ -171,7 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     work = Path(tempfile.mkdtemp(prefix="bench_replay."))
-    results: dict = {"load_average": os.getloadavg(), "cpus": os.cpu_count()}
+    results: dict = {"load_average": os.getloadavg(), "cpus": os.cpu_count(),
+                     "repeat": args.repeat}
     try:
         bag = args.bag
         if bag is None:
@@ -182,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
         n_msgs = sum(t["count"] for t in info["topics"].values())
         print(f"bag: {bag} ({n_msgs} messages)")
 
-        dec_s, dec_cpu, n = decode_alone(bag)
+        dec_s, dec_cpu, n = min(decode_alone(bag) for _ in range(max(1, args.repeat)))
         results["decode_alone_s"] = dec_s
         results["decode_alone_cpu_s"] = dec_cpu
         results["messages"] = n
@@ -190,13 +201,19 @@ def main(argv: list[str] | None = None) -> int:
               f"for {n} messages ({dec_s / n * 1e6:.1f} us/message)")
 
         for f in args.filters.split(","):
-            t0 = time.perf_counter()
-            s = replay.replay_bag(bag, work / f"out_{f}", filter_name=f, force=True)
-            wall = time.perf_counter() - t0
-            t1 = time.perf_counter()
-            s2 = replay.replay_bag(bag, work / f"out_{f}_nobag", filter_name=f, force=True,
-                                   report=False, write_bag=False)
-            wall2 = time.perf_counter() - t1
+            s = s2 = None
+            wall = wall2 = math.inf
+            for _ in range(max(1, args.repeat)):  # the fastest of the repeats
+                t0 = time.perf_counter()
+                si = replay.replay_bag(bag, work / f"out_{f}", filter_name=f, force=True)
+                if s is None or si["runtime_s"] < s["runtime_s"]:
+                    s, wall = si, time.perf_counter() - t0
+                t1 = time.perf_counter()
+                si = replay.replay_bag(bag, work / f"out_{f}_nobag", filter_name=f, force=True,
+                                       report=False, write_bag=False)
+                if s2 is None or si["runtime_s"] < s2["runtime_s"]:
+                    s2, wall2 = si, time.perf_counter() - t1
+            assert s is not None and s2 is not None
             dur = s["duration_s"]
             row = {
                 "flight_s": dur, "runtime_s": s["runtime_s"], "report_s": s["timing"]["report_s"],
@@ -221,6 +238,11 @@ def main(argv: list[str] | None = None) -> int:
                   f"{row['cpu_nobag_s']:.2f} s = {dur / row['cpu_nobag_s']:.1f}x real time, "
                   f"{row['cpu_nobag_s'] / dec_cpu:.2f}x decode alone (CPU)")
             print("  stages (s): " + ", ".join(f"{k} {v:.2f}" for k, v in s["timing"].items()))
+            met = (row["realtime_x"] >= TARGET_REALTIME_X
+                   and row["vs_decode"] <= TARGET_VS_DECODE)
+            row["targets_met"] = met
+            print(f"  targets (>= {TARGET_REALTIME_X:g}x real time and <= {TARGET_VS_DECODE:g}x "
+                  f"decode alone, with the output bag): {'met' if met else 'NOT met'}")
 
         if not args.no_profile:
             f = args.filters.split(",")[0]
@@ -248,6 +270,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"bag writer {m['writer_mb']:.0f} MB ({m['runtime_s']:.1f} s, "
                   f"{m['duration_s'] / m['runtime_s']:.1f}x real time)")
         results["memory"] = mem
+        results["load_average_end"] = os.getloadavg()
+        print(f"load average: {results['load_average'][0]:.2f} at the start, "
+              f"{results['load_average_end'][0]:.2f} at the end ({os.cpu_count()} CPUs)")
         if args.json:
             args.json.write_text(json.dumps(results, indent=1) + "\n")
     finally:

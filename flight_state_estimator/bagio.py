@@ -187,6 +187,93 @@ def decode_stamped_batch(datas: Sequence[bytes], n_floats: int) -> tuple[np.ndar
     return sec * 1_000_000_000 + nsec, vals
 
 
+@dataclass
+class FixedBatch:
+    """Messages ``Header + float64[n]`` decoded at once (:func:`decode_fixed`).
+
+    Row i of ``stamp_s``, ``values`` and ``frame_ids`` is message i when ``ok[i]``;
+    the messages with ``ok[i]`` False do not have the expected layout and are left
+    to rosbags (:func:`deserialize`).
+    """
+
+    ok: np.ndarray
+    """(N,) bool: decoded here."""
+    stamp_s: np.ndarray
+    """(N,) header.stamp as float seconds (sec + nanosec * 1e-9, as convert.stamp_seconds)."""
+    values: np.ndarray
+    """(N, n) the float64 fields after the header, in message order."""
+    frame_ids: list[str]
+    """header.frame_id of each message."""
+
+
+def decode_fixed(datas: Sequence[bytes], n_floats: int) -> FixedBatch:
+    """Decode many CDR messages of a type ``std_msgs/Header + float64[n_floats]`` with numpy.
+
+    Covers the four input types (:data:`N_FLOATS`). Little-endian CDR only; a
+    message whose length, string length, terminating NUL or encapsulation does not
+    fit that layout (or whose frame_id is not UTF-8) gets ``ok`` False. The values
+    are the exact float64s rosbags would give.
+    """
+    n = len(datas)
+    ok = np.zeros(n, dtype=bool)
+    stamp = np.zeros(n)
+    vals = np.zeros((n, n_floats))
+    frames = [""] * n
+    if not n:
+        return FixedBatch(ok, stamp, vals, frames)
+    lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+    sizes, counts = np.unique(lens, return_counts=True)
+    size = int(sizes[counts.argmax()])  # the common length; the others go to rosbags
+    same = lens == size
+    # encapsulation 4, stamp 8, string length 4, >= 1 char (the NUL), padding to 8: >= 20
+    if size < 20 + 8 * n_floats or (size - 4 - 8 * n_floats) % 8:
+        return FixedBatch(ok, stamp, vals, frames)
+    idx = np.flatnonzero(same)
+    arr = np.frombuffer(b"".join([datas[i] for i in idx.tolist()]), dtype=np.uint8)
+    arr = arr.reshape(idx.size, size)
+    data_off = size - 8 * n_floats
+    slen = arr[:, 12:16].copy().view("<u4")[:, 0].astype(np.int64)
+    good = (arr[:, 0] == 0) & (arr[:, 1] == 1) & (slen >= 1)
+    good &= 4 + (12 + slen + 7) // 8 * 8 == data_off
+    nul = np.minimum(15 + slen, size - 1)
+    good &= arr[np.arange(idx.size), nul] == 0
+    sec = arr[:, 4:8].copy().view("<i4")[:, 0].astype(float)
+    nsec = arr[:, 8:12].copy().view("<u4")[:, 0].astype(float)
+    rows = idx[good]
+    ok[rows] = True
+    stamp[rows] = sec[good] + nsec[good] * 1e-9
+    vals[rows] = arr[good, data_off:].copy().view("<f8")
+    # frame ids: usually one for the whole topic
+    gi = np.flatnonzero(good)
+    if gi.size:
+        lengths = slen[gi]
+        first = bytes(arr[gi[0], 16 : 16 + lengths[0] - 1])
+        raw_ids = arr[gi, 16 : 16 + int(lengths.max()) - 1]
+        if (lengths == lengths[0]).all() and (raw_ids == raw_ids[0]).all():
+            try:
+                text = first.decode("utf-8")
+            except UnicodeDecodeError:
+                ok[rows] = False
+            else:
+                for r in rows.tolist():
+                    frames[r] = text
+        else:
+            for k, r in zip(gi.tolist(), rows.tolist(), strict=True):
+                try:
+                    frames[r] = bytes(arr[k, 16 : 16 + slen[k] - 1]).decode("utf-8")
+                except UnicodeDecodeError:
+                    ok[r] = False
+    return FixedBatch(ok, stamp, vals, frames)
+
+
+def deserialize(data: bytes, msgtype: str, bag_path: str | Path = "") -> Any:
+    """A rosbags message object from its CDR bytes; BagError (one line) if they are not one."""
+    try:
+        return get_typestore().deserialize_cdr(data, msgtype)
+    except Exception as err:
+        raise BagError(f"cannot read bag {bag_path}: {_one_line(err)}") from None
+
+
 # ---------------------------------------------------------------------------
 # Writing
 # ---------------------------------------------------------------------------

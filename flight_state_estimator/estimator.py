@@ -12,13 +12,15 @@ propagated exactly to its stamp.
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from .filters import make_filter
+from .models import _jit
 from .models.aircraft import AircraftModel, AircraftOutputs, corrected_imu
 from .names import (
     AUG_INDEX,
@@ -26,6 +28,7 @@ from .names import (
     INPUT_NAMES,
     N_AUG,
     N_INPUT,
+    N_OUTPUT,
     N_STATE,
     OUTPUT_INDEX,
     OUTPUT_NAMES,
@@ -42,6 +45,12 @@ GAP_INPUT_SIGMA = np.array([5.0, 5.0, 5.0, 0.3, 0.3, 5.0])
 states' variance grows by (GAP_INPUT_SIGMA * gap)^2 (u, v, w: m/s^2; theta, phi: rad/s;
 h: m/s), so the estimate coasts without dragging the instrument errors."""
 
+_CHANNELS = {"air_data": np.array([CH_V, CH_ALPHA, CH_BETA]), "altitude": np.array([CH_H]),
+             "attitude": np.array([CH_THETA, CH_PHI])}
+"""Output channels of each measurement kind (read-only, shared)."""
+for _ch in _CHANNELS.values():
+    _ch.flags.writeable = False
+
 MAX_QUEUED_MEASUREMENTS = 1000
 """Measurements waiting for an IMU sample beyond this many are dropped (counted)."""
 
@@ -56,34 +65,52 @@ class Estimate:
     raises RuntimeError rather than return another step's covariance.
     """
 
-    __slots__ = ("_P", "_cov", "_owner", "_sigma", "_version", "imu_corrected", "imu_meas",
+    __slots__ = ("_P", "_corr", "_cov", "_owner", "_sigma", "_var", "_version", "imu_meas",
                  "psi", "t", "z")
 
     def __init__(self, t: float, z: np.ndarray, P: np.ndarray, psi: float,
                  imu_meas: np.ndarray, imu_corrected: np.ndarray,
                  imu_corrected_cov: np.ndarray) -> None:
         self.t, self.z, self.psi = t, z, psi
-        self.imu_meas, self.imu_corrected = imu_meas, imu_corrected
+        self.imu_meas, self._corr = imu_meas, imu_corrected
         self._P: np.ndarray | None = P
         self._cov: np.ndarray | None = imu_corrected_cov
-        self._sigma = np.sqrt(np.maximum(np.diagonal(P), 0.0))
+        self._var = np.diagonal(P).copy()
+        self._sigma: np.ndarray | None = None
         self._owner: FlightEstimator | None = None
         self._version = 0
 
     @classmethod
-    def lazy(cls, owner: FlightEstimator, t: float, z: np.ndarray, sigma: np.ndarray,
-             psi: float, imu_meas: np.ndarray, imu_corrected: np.ndarray) -> Estimate:
-        """An estimate whose covariances are computed from `owner` on first use."""
+    def lazy(cls, owner: FlightEstimator, t: float, z: np.ndarray, variance: np.ndarray,
+             psi: float, imu_meas: np.ndarray) -> Estimate:
+        """An estimate whose covariances are computed from `owner` on first use
+        (``variance``: the diagonal of P; z, variance and imu_meas are owned by the
+        estimate; the corrected IMU is computed from them on first use)."""
         e = cls.__new__(cls)
-        e.t, e.z, e._sigma, e.psi = t, z, sigma, psi
-        e.imu_meas, e.imu_corrected = imu_meas, imu_corrected
-        e._P = e._cov = None
+        e.t, e.z, e._var, e.psi, e.imu_meas = t, z, variance, psi, imu_meas
+        e._P = e._cov = e._sigma = e._corr = None
         e._owner, e._version = owner, owner.version
         return e
 
+    @property
+    def imu_corrected(self) -> np.ndarray:
+        """The IMU sample (ax, ay, az, p, q, r; FRD) with the estimated biases and scale
+        factors removed: (measured - bias) / (1 + scale)."""
+        if self._corr is None:
+            z = self.z
+            self._corr = corrected_imu(self.imu_meas, z[N_STATE : N_STATE + N_INPUT],
+                                       z[N_STATE + N_INPUT : N_STATE + 2 * N_INPUT])
+        return self._corr
+
     def sigma(self) -> np.ndarray:
         """One-sigma of every augmented element (sqrt of the diagonal of P)."""
+        if self._sigma is None:
+            self._sigma = np.sqrt(np.maximum(self._var, 0.0))
         return self._sigma
+
+    def variance(self) -> np.ndarray:
+        """The diagonal of P (sigma() = sqrt(max(variance(), 0)))."""
+        return self._var
 
     @property
     def P(self) -> np.ndarray:
@@ -105,12 +132,18 @@ class Estimate:
         return self._cov
 
 
-@dataclass
-class _Pending:
+class _Pending(NamedTuple):
+    """A measurement waiting for the IMU sample that follows it (sorted by (t, order))."""
+
     t: float
+    order: int  # KIND_ORDER[kind]
     kind: str
     channels: np.ndarray
     y: np.ndarray
+    r: np.ndarray  # noise variances of the channels
+
+
+_pending_key = operator.itemgetter(0, 1)
 
 
 @dataclass
@@ -130,9 +163,36 @@ class Counters:
 
     def copy(self) -> Counters:
         """An independent copy (cheaper than deepcopy)."""
-        return Counters(self.imu_steps, dict(self.updates), dict(self.rejected_gate),
-                        dict(self.skipped), self.imu_gaps, self.longest_imu_gap_s,
-                        self.refused_nonfinite)
+        c = Counters.__new__(Counters)
+        d = c.__dict__
+        d.update(self.__dict__)
+        d["updates"] = self.updates.copy()
+        d["rejected_gate"] = self.rejected_gate.copy()
+        d["skipped"] = self.skipped.copy()
+        return c
+
+
+class _Model(AircraftModel):
+    """The aircraft model plus its fused compiled EKF time update (``propagate_covariance``,
+    used by filters that support it: propagate() and P = A P A^T + Gamma diag(q) Gamma^T
+    in one call, models/_jit.py)."""
+
+    def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
+                             fixed: np.ndarray, fixed_value: np.ndarray) -> bool:
+        """z, P <- the time update over dt, in place; False (untouched) if refused."""
+        return bool(_jit.propagate_covariance_kernel(
+            z, P, u, dt, self.g, self.input_var, self._pn_idx, self._pn_var, self._rw_idx,
+            self._rw_var, fixed, fixed_value))
+
+
+class _Outputs(AircraftOutputs):
+    """The aircraft outputs plus ``innovation`` (predict and residual in one compiled call,
+    models/_jit.py), which Filter.update uses when present."""
+
+    def innovation(self, z: np.ndarray, y: np.ndarray,
+                   channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(y - y_pred with angles wrapped, H) for channel indices into OUTPUT_NAMES."""
+        return _jit.innovation_kernel(z, y, channels, N_STATE, N_AUG - N_OUTPUT)
 
 
 class FlightEstimator:
@@ -141,14 +201,16 @@ class FlightEstimator:
     def __init__(self, params: dict[str, Any]) -> None:
         self.params = dict(params)
         p = self.params
-        self.model = AircraftModel(
+        self.model = (_Model if _jit.HAVE_NUMBA else AircraftModel)(
             p["gravity"],
             self._vec("noise.", INPUT_NAMES),
             self._vec("process_noise.", STATE_NAMES),
             self._vec("random_walk.", ERROR_NAMES),
         )
-        self.measurement = AircraftOutputs()
-        self.r_var = self._vec("noise.", OUTPUT_NAMES) ** 2
+        self.measurement = _Outputs() if _jit.HAVE_NUMBA else AircraftOutputs()
+        self._set_r_var()
+        self._gap_max = float(p["imu_gap_max"])
+        self._min_airspeed = float(p["min_airspeed"])
         self.filter = None
         self.counters = Counters()
         self.nis_history: list[tuple[float, str, float, int]] = []
@@ -160,6 +222,10 @@ class FlightEstimator:
     # ------------------------------------------------------------------ set-up
     def _vec(self, prefix: str, names: tuple[str, ...]) -> np.ndarray:
         return np.array([float(self.params[prefix + n]) for n in names])
+
+    def _set_r_var(self) -> None:
+        self.r_var = self._vec("noise.", OUTPUT_NAMES) ** 2
+        self._r_kind = {k: self.r_var[ch] for k, ch in _CHANNELS.items()}
 
     def reset(self) -> None:
         """Forget the estimate; the next samples initialize it again."""
@@ -185,7 +251,11 @@ class FlightEstimator:
                 self._vec("process_noise.", STATE_NAMES),
                 self._vec("random_walk.", ERROR_NAMES),
             )
-            self.r_var = self._vec("noise.", OUTPUT_NAMES) ** 2
+            self._set_r_var()
+        elif name == "imu_gap_max":
+            self._gap_max = float(value)
+        elif name == "min_airspeed":
+            self._min_airspeed = float(value)
         elif name == "gate_sigma" and self.filter is not None:
             self.filter.gate_sigma = float(value)
         elif name.startswith("estimate.") and self.filter is not None:
@@ -244,18 +314,10 @@ class FlightEstimator:
         prev, prev_t = self._imu_last, self._imu_last_t
         assert prev is not None and prev_t is not None and self.t is not None
         span = t - prev_t
-        gap = span > float(self.params["imu_gap_max"])
+        gap = span > self._gap_max
         if gap:
             self.counters.imu_gaps += 1
             self.counters.longest_imu_gap_s = max(self.counters.longest_imu_gap_s, span)
-
-        def input_at(tm: float) -> np.ndarray:
-            if gap or span <= 0.0:
-                return prev  # coast on the last sample over a gap
-            a = (tm - prev_t) / span
-            return prev + a * (imu - prev)
-
-        if gap:
             # over a gap the input is unknown: widen the state's process noise so that
             # var grows by (GAP_INPUT_SIGMA * span)^2 and the measurements in and after
             # the gap correct the states, not the instrument errors
@@ -263,19 +325,32 @@ class FlightEstimator:
             self.model.set_noise(self._vec("noise.", INPUT_NAMES),
                                  np.sqrt(pn**2 + GAP_INPUT_SIGMA**2 * span),
                                  self._vec("random_walk.", ERROR_NAMES))
+        # the input over a sub-interval: the two bounding samples interpolated at its middle
+        # (over a gap, or with no span: coast on the last sample)
+        interp = not gap and span > 0.0
         try:
             # measurements stamped up to t, in stamp order
-            if self._queue:
-                queue = sorted(self._queue, key=lambda m: (m.t, KIND_ORDER[m.kind]))
-                self._queue = [m for m in queue if m.t > t]
+            queue = self._queue
+            if queue:
+                if len(queue) > 1:
+                    queue.sort(key=_pending_key)  # stable: arrival order on equal keys
+                n_due = 0
                 for m in queue:
                     if m.t > t:
                         break
-                    if m.t > self.t:
-                        self._propagate(self.t, m.t, input_at(0.5 * (self.t + m.t)))
-                    self._apply(m)
+                    n_due += 1
+                if n_due:
+                    self._queue = queue[n_due:]
+                    for m in queue[:n_due]:
+                        if m.t > self.t:
+                            tm = 0.5 * (self.t + m.t)
+                            u = prev + ((tm - prev_t) / span) * (imu - prev) if interp else prev
+                            self._propagate(self.t, m.t, u)
+                        self._apply(m)
             if t > self.t:
-                self._propagate(self.t, t, input_at(0.5 * (self.t + t)))
+                tm = 0.5 * (self.t + t)
+                u = prev + ((tm - prev_t) / span) * (imu - prev) if interp else prev
+                self._propagate(self.t, t, u)
         finally:
             if gap:
                 self.model.set_noise(self._vec("noise.", INPUT_NAMES), pn,
@@ -286,30 +361,36 @@ class FlightEstimator:
 
     def on_air_data(self, t: float, V: float, alpha: float, beta: float) -> None:
         """Air data at t: true airspeed (m/s), alpha, beta (rad); NaN = not measured."""
-        y = np.array([V, alpha, beta], float)
-        if math.isfinite(V) and V < float(self.params["min_airspeed"]):
+        if math.isfinite(V) and V < self._min_airspeed:
             # alpha and beta are meaningless at low airspeed
             if math.isfinite(alpha) or math.isfinite(beta):
                 self.counters.bump(self.counters.skipped, "alpha_beta_low_airspeed")
-            y[1:] = math.nan
-        self._measurement(t, "air_data", np.array([CH_V, CH_ALPHA, CH_BETA]), y)
+            alpha = beta = math.nan
+        self._measurement(t, "air_data", (V, alpha, beta))
 
     def on_altitude(self, t: float, h: float) -> None:
         """Pressure altitude h (m, up) at t."""
-        self._measurement(t, "altitude", np.array([CH_H]), np.array([h], float))
+        self._measurement(t, "altitude", (h,))
 
     def on_attitude(self, t: float, theta: float, phi: float, psi: float = math.nan) -> None:
         """Measured pitch, roll (and heading) (rad, aerospace ZYX Euler of FRD in NED) at t."""
         self.psi = psi
-        self._measurement(t, "attitude", np.array([CH_THETA, CH_PHI]), np.array([theta, phi]))
+        self._measurement(t, "attitude", (theta, phi))
 
     # --------------------------------------------------------------- internals
-    def _measurement(self, t: float, kind: str, channels: np.ndarray, y: np.ndarray) -> None:
-        ok = np.isfinite(y)
-        if not ok.any():
-            self.counters.bump(self.counters.skipped, kind + "_empty")
-            return
-        channels, y = channels[ok], y[ok]
+    def _measurement(self, t: float, kind: str, values: tuple[float, ...]) -> None:
+        """Queue (or, before initialization, keep) the finite channels of a measurement."""
+        channels = _CHANNELS[kind]
+        y = np.array(values, float)
+        if all(map(math.isfinite, values)):
+            r = self._r_kind[kind]
+        else:
+            ok = np.isfinite(y)
+            if not ok.any():
+                self.counters.bump(self.counters.skipped, kind + "_empty")
+                return
+            channels, y = channels[ok], y[ok]
+            r = self.r_var[channels]
         if self.filter is None:
             self._latest[kind] = (t, np.concatenate([channels, y]))
             self._try_initialize(t)
@@ -322,7 +403,7 @@ class FlightEstimator:
         if len(self._queue) >= MAX_QUEUED_MEASUREMENTS:
             self._queue.pop(0)
             self.counters.bump(self.counters.skipped, "queue_overflow")
-        self._queue.append(_Pending(t, kind, channels, y))
+        self._queue.append(_Pending(t, KIND_ORDER[kind], kind, channels, y, r))
 
     def _propagate(self, t0: float, t1: float, u: np.ndarray) -> None:
         assert self.filter is not None
@@ -334,14 +415,13 @@ class FlightEstimator:
     def _apply(self, m: _Pending) -> None:
         assert self.filter is not None
         self.version += 1
-        res = self.filter.update(m.y, m.channels, self.r_var[m.channels])
+        res = self.filter.update(m.y, m.channels, m.r)
         c = self.counters
-        rejected = int(np.count_nonzero(~res.accepted))
-        if rejected:
-            c.bump(c.rejected_gate, m.kind, rejected)
+        n_ok = int(np.count_nonzero(res.accepted))
+        if n_ok < res.accepted.size:
+            c.bump(c.rejected_gate, m.kind, res.accepted.size - n_ok)
         if res.applied:
             c.bump(c.updates, m.kind)
-            n_ok = int(np.count_nonzero(res.accepted))
             self.nis_history.append((m.t, m.kind, float(res.nis), n_ok))
             if len(self.nis_history) > 100_000:
                 del self.nis_history[:50_000]
@@ -407,19 +487,32 @@ class FlightEstimator:
         """The current estimate, or None before initialization."""
         if self.filter is None or self.t is None or self._imu_last is None:
             return None
-        z = self.filter.z
-        bias = z[N_STATE : N_STATE + N_INPUT]
-        scale = z[N_STATE + N_INPUT : N_STATE + 2 * N_INPUT]
-        a = corrected_imu(self._imu_last, bias, scale)
-        return Estimate.lazy(self, self.t, z, self.filter.sigma(), self.psi,
-                             self._imu_last.copy(), a)
+        f = self.filter
+        return Estimate.lazy(self, self.t, f.z, f.variance(), self.psi, self._imu_last.copy())
 
     def corrected_imu_cov(self, P: np.ndarray, z: np.ndarray, a: np.ndarray) -> np.ndarray:
         """Covariance of the corrected IMU a = (m - b) / (1 + s): noise + (b, s) uncertainty."""
-        inv = 1.0 / (1.0 + z[N_STATE + N_INPUT : N_STATE + 2 * N_INPUT])
-        J = np.zeros((N_INPUT, 2 * N_INPUT))
-        J[:, :N_INPUT] = np.diag(-inv)
-        J[:, N_INPUT:] = np.diag(-a * inv)
-        Pbs = P[N_STATE : N_STATE + 2 * N_INPUT, N_STATE : N_STATE + 2 * N_INPUT]
-        cov = J @ Pbs @ J.T + np.diag(self.model.input_var * inv**2)
-        return 0.5 * (cov + cov.T)
+        return corrected_imu_covariance(P, z, a, self.model.input_var)
+
+
+_DIAG6 = np.arange(N_INPUT)
+
+
+def corrected_imu_covariance(P: np.ndarray, z: np.ndarray, a: np.ndarray,
+                             input_var: np.ndarray) -> np.ndarray:
+    """Covariance (6x6, FRD) of the corrected IMU a = (m - b) / (1 + s) of estimate (z, P).
+
+    J P_bs J^T + diag(input_var / (1 + s)^2), J = [diag(-1 / (1 + s)), diag(-a / (1 + s))],
+    computed elementwise; works on stacks of estimates too (P (..., 24, 24), z (..., 24),
+    a (..., 6) -> (..., 6, 6)) with the same numbers.
+    """
+    b0, s0 = N_STATE, N_STATE + N_INPUT
+    inv = 1.0 / (1.0 + z[..., s0 : s0 + N_INPUT])
+    ai, aj = a[..., :, None], a[..., None, :]
+    Pbb = P[..., b0:s0, b0:s0]
+    Pbs = P[..., b0:s0, s0 : s0 + N_INPUT]
+    Psb = P[..., s0 : s0 + N_INPUT, b0:s0]
+    Pss = P[..., s0 : s0 + N_INPUT, s0 : s0 + N_INPUT]
+    cov = (Pbb + Pbs * aj + ai * Psb + ai * aj * Pss) * (inv[..., :, None] * inv[..., None, :])
+    cov[..., _DIAG6, _DIAG6] += input_var * inv * inv
+    return 0.5 * (cov + np.swapaxes(cov, -1, -2))

@@ -9,8 +9,10 @@ Every message is taken as bytes, decoded (rosmsgs.decode_input), converted once
 (convert.push_message) and pushed into the one Sequencer shared with the
 offline replay, so the node and the replay give the same estimate for the same
 messages. Outputs are stamped with the estimate time (the stamp of the last IMU
-sample processed), never the wall clock, and published as CDR bytes
-(rosmsgs.CdrEncoder). See docs/node.md.
+sample processed), never the wall clock, and published as CDR bytes. The state is
+published first, straight from the estimate: its 85 numbers come from one compiled
+call (OutputWriter, numba), as do imu/corrected's; instrument_errors is
+rosmsgs.CdrEncoder's. See docs/node.md (Benchmark: where the latency goes).
 
 Run: ``estimator_node [--executor events|single] --ros-args --params-file FILE``
 (or ``flight-state-estimator node ...``, or ``ros2 run flight_state_estimator
@@ -20,9 +22,12 @@ estimator_node``).
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import re
+import struct
 import sys
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -48,6 +53,8 @@ from . import params as P  # noqa: N812
 from . import rosmsgs
 from .convert import DEFAULT_TOPICS, push_message
 from .estimator import Estimate, FlightEstimator
+from .models._jit import HAVE_NUMBA, njit
+from .names import AUG_INDEX, N_INPUT, N_STATE
 from .sequencer import KINDS, Sequencer
 
 NODE_NAME = P.DEFAULT_NODE_NAME
@@ -83,6 +90,206 @@ OUTPUT_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+
+
+# ------------------------------------------------------------------ fast outputs
+_I = AUG_INDEX
+_IH, _ITH, _IPH = _I["h"], _I["theta"], _I["phi"]
+_IU, _IV, _IW = _I["u"], _I["v"], _I["w"]
+_IB = N_STATE  # biases of the 6 IMU channels, then their scale factors
+_IS = N_STATE + N_INPUT
+_N_STATE_DOUBLES = 85
+"""Odometry after its header and frame ids: position 3, orientation 4, pose covariance 36,
+twist linear 3 and angular 3, twist covariance 36 (all float64)."""
+_N_IMU_DOUBLES = 37
+"""Imu after its header: orientation 4 and its covariance 9, angular velocity 3 and its
+covariance 9, linear acceleration 3 and its covariance 9."""
+
+
+@njit
+def _finite(P, z):  # pragma: no cover - compiled
+    n = z.shape[0]
+    for i in range(n):
+        if not math.isfinite(z[i]):
+            return False
+        for j in range(n):
+            if not math.isfinite(P[i, j]):
+                return False
+    return True
+
+
+@njit
+def _corrected_cov(P, z, corrected, input_var, ki, kj):  # pragma: no cover - compiled
+    """cov(a_ki, a_kj) of the corrected IMU a_k = (m_k - b_k) / (1 + s_k), symmetrized:
+    FlightEstimator.corrected_imu_cov elementwise (bias and scale-factor uncertainty
+    plus the input noise on the diagonal)."""
+    inv_i = 1.0 / (1.0 + z[_IS + ki])
+    inv_j = 1.0 / (1.0 + z[_IS + kj])
+    ai, aj = corrected[ki], corrected[kj]
+    bi, si, bj, sj = _IB + ki, _IS + ki, _IB + kj, _IS + kj
+    c = (P[bi, bj] + aj * P[bi, sj] + ai * P[si, bj] + ai * aj * P[si, sj]) * inv_i * inv_j
+    ct = (P[bj, bi] + ai * P[bj, si] + aj * P[sj, bi] + aj * ai * P[sj, si]) * inv_j * inv_i
+    v = 0.5 * (c + ct)
+    if ki == kj:
+        v += input_var[ki] * inv_i * inv_i
+    return v
+
+
+@njit
+def _state_values(P, z, corrected, input_var, psi, out):  # pragma: no cover - compiled
+    """The 85 float64 of the state (Odometry) after its frame ids.
+
+    Same values as rosmsgs.state_msg / CdrEncoder.state (tested to round-off): pose
+    covariance from P[h, phi, theta] (rot Y = -theta), twist covariance from P[u, v, w]
+    and the covariance of the corrected rates, FLU signs.
+    """
+    for i in range(_N_STATE_DOUBLES):
+        out[i] = 0.0
+    th, ph = z[_ITH], z[_IPH]
+    if not math.isfinite(psi):
+        psi = 0.0
+    # quaternion of FLU in ENU (rosmsgs.quat_enu_flu)
+    hr, hp, hy = 0.5 * ph, -0.5 * th, 0.5 * (0.5 * math.pi - psi)
+    cr, sr = math.cos(hr), math.sin(hr)
+    cp, sp = math.cos(hp), math.sin(hp)
+    cy, sy = math.cos(hy), math.sin(hy)
+    qx = sr * cp * cy - cr * sp * sy
+    qy = cr * sp * cy + sr * cp * sy
+    qz = cr * cp * sy - sr * sp * cy
+    qw = cr * cp * cy + sr * sp * sy
+    if qw < 0.0:
+        qx, qy, qz, qw = -qx, -qy, -qz, -qw
+    out[2] = z[_IH]
+    out[3], out[4], out[5], out[6] = qx, qy, qz, qw
+    # pose covariance (x, y, z, rot X, rot Y, rot Z) at out[7:43]
+    pidx = (_IH, _IPH, _ITH)
+    psgn = (1.0, 1.0, -1.0)
+    for i in range(3):
+        for j in range(3):
+            a, b = pidx[i], pidx[j]
+            out[7 + 6 * (2 + i) + 2 + j] = 0.5 * (P[a, b] + P[b, a]) * (psgn[i] * psgn[j])
+    out[7] = out[7 + 7] = out[7 + 35] = 1e6  # rosmsgs.UNKNOWN_VARIANCE: x, y, yaw
+    # twist: FLU body velocity and corrected rates, covariance at out[49:85]
+    out[43], out[44], out[45] = z[_IU], -z[_IV], -z[_IW]
+    out[46], out[47], out[48] = corrected[3], -corrected[4], -corrected[5]
+    vidx = (_IU, _IV, _IW)
+    sgn = (1.0, -1.0, -1.0)
+    o = 49
+    for i in range(3):
+        for j in range(3):
+            a, b = vidx[i], vidx[j]
+            out[o + 6 * i + j] = 0.5 * (P[a, b] + P[b, a]) * (sgn[i] * sgn[j])
+    for j in range(3):
+        k = 3 + j
+        inv = 1.0 / (1.0 + z[_IS + k])
+        rate = corrected[k]
+        for i in range(3):
+            c = -(P[vidx[i], _IB + k] + P[vidx[i], _IS + k] * rate) * inv * (sgn[i] * sgn[j])
+            out[o + 6 * i + 3 + j] = c
+            out[o + 6 * (3 + j) + i] = c
+    for i in range(3):
+        for j in range(3):
+            v = _corrected_cov(P, z, corrected, input_var, 3 + i, 3 + j)
+            out[o + 6 * (3 + i) + 3 + j] = v * (sgn[i] * sgn[j])
+
+
+@njit
+def _imu_values(P, z, corrected, input_var, flu, out):  # pragma: no cover - compiled
+    """The 37 float64 of imu/corrected after its header (CdrEncoder.imu_corrected's)."""
+    for i in range(_N_IMU_DOUBLES):
+        out[i] = 0.0
+    out[3] = 1.0  # orientation (0, 0, 0, 1): not provided
+    out[4] = -1.0  # orientation_covariance[0]
+    sgn = (1.0, -1.0, -1.0) if flu else (1.0, 1.0, 1.0)
+    for blk in range(2):  # rates at out[13:25], then accelerations at out[25:37]
+        k0 = 3 if blk == 0 else 0
+        o = 13 + 12 * blk
+        for i in range(3):
+            out[o + i] = corrected[k0 + i] * sgn[i]
+            for j in range(3):
+                v = _corrected_cov(P, z, corrected, input_var, k0 + i, k0 + j)
+                out[o + 3 + 3 * i + j] = v * (sgn[i] * sgn[j])
+
+
+class OutputWriter:
+    """CDR bytes of ``state`` and ``imu/corrected`` for fixed frame ids: the node's fast path.
+
+    One compiled call (numba) per message fills its numbers straight from the estimate's
+    z and P, instead of tens of numpy operations (50 to 90 us warm, three times that
+    after the CPU has been idle, as it is between IMU samples); the lazy 6x6 covariance
+    of the corrected IMU is not needed. Without numba: rosmsgs.CdrEncoder. The values are
+    those of rosmsgs.state_msg / imu_corrected_msg to round-off (the same formulas,
+    elementwise; tested).
+    """
+
+    def __init__(self, world_frame: str, base_frame: str, imu_frame: str,
+                 compiled: bool = HAVE_NUMBA) -> None:
+        self._enc = rosmsgs.CdrEncoder(world_frame, base_frame, imu_frame)
+        dummy = rosmsgs._dummy_estimate()
+        self._state_mid = self._enc.state(dummy)[12 : -8 * _N_STATE_DOUBLES]
+        self._imu_mid: dict[str, bytes] = {}
+        self._state_vals = np.empty(_N_STATE_DOUBLES)
+        self._imu_vals = np.empty(_N_IMU_DOUBLES)
+        self.flu = imu_frame == "flu"
+        self.compiled = compiled
+
+    def warm_up(self) -> None:
+        """Load (or compile, the first time) the compiled functions now, not on the first
+        estimate: 0.3 s from numba's cache, a few seconds without it."""
+        e = rosmsgs._dummy_estimate()
+        var = np.ones(N_INPUT)
+        self.finite(e)
+        self.state(e, var)
+        self.imu_corrected(e, var, "imu_link")
+        self._imu_mid.clear()
+
+    def finite(self, est: Estimate) -> bool:
+        """z and P are finite (nothing is published otherwise)."""
+        if self.compiled:
+            return bool(_finite(_c(est.P), _c(est.z)))
+        return bool(np.all(np.isfinite(est.z)) and np.all(np.isfinite(est.P)))
+
+    @staticmethod
+    def _stamp(t: float) -> bytes:
+        sec = math.floor(t)
+        ns = round((t - sec) * 1e9)  # as rosmsgs.stamp_from_seconds
+        if ns >= 1_000_000_000:
+            sec, ns = sec + 1, ns - 1_000_000_000
+        return _CDR_LE + _STAMP.pack(sec, ns)
+
+    def state(self, est: Estimate, input_var: np.ndarray) -> bytes:
+        """The serialized state. input_var: variances of the IMU input noise
+        (FlightEstimator.model.input_var), for the covariance of the corrected rates."""
+        if not self.compiled:
+            return self._enc.state(est)
+        v = self._state_vals
+        _state_values(_c(est.P), _c(est.z), _c(est.imu_corrected), _c(input_var),
+                      float(est.psi), v)
+        return self._stamp(est.t) + self._state_mid + v.tobytes()
+
+    def imu_corrected(self, est: Estimate, input_var: np.ndarray, frame_id: str) -> bytes:
+        """The serialized imu/corrected with this frame id."""
+        if not self.compiled:
+            return self._enc.imu_corrected(est, frame_id)
+        mid = self._imu_mid.get(frame_id)
+        if mid is None:
+            if len(self._imu_mid) > 100:
+                self._imu_mid.clear()
+            b = self._enc.imu_corrected(rosmsgs._dummy_estimate(), frame_id)
+            mid = self._imu_mid[frame_id] = b[12 : -8 * _N_IMU_DOUBLES]
+        v = self._imu_vals
+        _imu_values(_c(est.P), _c(est.z), _c(est.imu_corrected), _c(input_var), self.flu, v)
+        return self._stamp(est.t) + mid + v.tobytes()
+
+
+_CDR_LE = b"\x00\x01\x00\x00"  # CDR little-endian encapsulation
+_STAMP = struct.Struct("<iI")
+
+
+def _c(a: Any) -> np.ndarray:
+    """A C-contiguous float64 array (a itself if it is one): the one layout the
+    compiled functions are specialized for (warm_up), so none is compiled mid-run."""
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 class StartupError(RuntimeError):
@@ -160,8 +367,11 @@ class EstimatorNode(Node):
         self._gaps_seen = 0
         self._internal_errors = 0
         self._nis = NisState()
+        self._sim_time = bool(self.get_clock().ros_time_is_active)
         self._encoder = rosmsgs.CdrEncoder(p["world_frame"], p["base_frame"], p["imu_frame"],
                                            message=str(p["filter"]))
+        self._writer = OutputWriter(p["world_frame"], p["base_frame"], p["imu_frame"])
+        self._writer.warm_up()
 
         self.pub_state = self.create_publisher(Odometry, "state", OUTPUT_QOS)
         self.pub_imu = self.create_publisher(Imu, "imu/corrected", OUTPUT_QOS)
@@ -254,6 +464,27 @@ class EstimatorNode(Node):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
+    def _rx_time(self) -> float:
+        """Arrival time of a message on the node clock (s), cheaply.
+
+        The node clock is the system clock unless sim time is active (then /clock):
+        time.time() is the same clock and costs 0.2 us instead of 4 us (much more
+        after the CPU has been idle) for Clock.now(), on every input message.
+        """
+        return self._now() if self._sim_time else time.time()
+
+    def _check_clock(self) -> None:
+        """Follow use_sim_time switching on or off: re-base the arrival times."""
+        sim = self.get_clock().ros_time_is_active
+        if sim == self._sim_time:
+            return
+        old_now = self._rx_time()
+        self._sim_time = sim
+        shift = self._rx_time() - old_now
+        for inp in self.inputs.values():
+            if inp.last_rx is not None:
+                inp.last_rx += shift
+
     def _callback(self, kind: str) -> Callable[[Any], None]:
         inp_ref: list[InputState] = []
 
@@ -262,7 +493,7 @@ class EstimatorNode(Node):
                 inp_ref.append(self.inputs[kind])
             inp = inp_ref[0]
             inp.count += 1
-            inp.last_rx = self._now()
+            inp.last_rx = self._rx_time()
             try:
                 self._take(kind, msg, inp)
             except Exception as exc:  # keep running; report
@@ -318,14 +549,19 @@ class EstimatorNode(Node):
         self.publish_estimate(est)
 
     def publish_estimate(self, est: Estimate) -> None:
-        """Publish state, imu/corrected and instrument_errors of one estimate (state first)."""
-        if not (np.all(np.isfinite(est.z)) and np.all(np.isfinite(est.P))):
+        """Publish state, imu/corrected and instrument_errors of one estimate.
+
+        The state first, built by one compiled call (OutputWriter), before anything
+        else is done: it is the latency-critical output.
+        """
+        out = self._writer
+        if not out.finite(est):  # z or P not finite: publish nothing
             self.sequencer.stats.reject("imu", "non_finite_estimate")
             return
-        enc = self._encoder
-        self.pub_state.publish(enc.state(est))
-        self.pub_imu.publish(enc.imu_corrected(est, self._imu_frame_id))
-        self.pub_errors.publish(enc.instrument_errors(est))
+        input_var = self.estimator.model.input_var
+        self.pub_state.publish(out.state(est, input_var))
+        self.pub_imu.publish(out.imu_corrected(est, input_var, self._imu_frame_id))
+        self.pub_errors.publish(self._encoder.instrument_errors(est))
         self._published += 1
 
     def _on_reset(self, request: Any, response: Any) -> Any:
@@ -352,6 +588,7 @@ class EstimatorNode(Node):
 
     def diagnostics(self) -> DiagnosticArray:
         """The /diagnostics message: one status per input and one for the filter."""
+        self._check_clock()
         now = self._now()
         stale = float(self.p["stale_timeout"])
         st = self.sequencer.stats
@@ -507,6 +744,14 @@ def spin(executor: Any, context: Any) -> None:
         executor.spin_once(timeout_sec=0.5)
 
 
+def freeze_startup_objects() -> None:
+    """Move every object that exists now (modules, numba, rclpy, the node) out of the
+    garbage collector's reach (gc.freeze): its full collections then scan only what the
+    node made since, 1 ms instead of 25 ms in the middle of a callback."""
+    gc.collect()
+    gc.freeze()
+
+
 def _own_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="estimator_node",
@@ -545,6 +790,7 @@ def main(args: list[str] | None = None) -> int:
     rc = 0
     try:
         node = EstimatorNode()
+        freeze_startup_objects()
         executor = make_executor(opts.executor)
         executor.add_node(node)
         spin(executor, node.context)

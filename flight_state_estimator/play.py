@@ -10,7 +10,8 @@ back: the node resets or holds, as its ``time_jump_policy`` says).
 Publishers are reliable, KEEP_LAST with a deep queue (compatible with the
 node's best-effort subscriptions). Before the first message the player waits
 (``--wait``) until every topic has a subscriber, so that nothing is lost to
-discovery.
+discovery, and at the end until the reliable subscribers have acknowledged every
+message (at most ACK_TIMEOUT_S).
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ from typing import Any
 from . import bagio
 
 PUBLISH_QOS_DEPTH = 1000
+ACK_TIMEOUT_S = 5.0
+"""At the end, wait up to this long for reliable subscribers to acknowledge every message."""
 CLOCK_RATE_HZ = 100.0
 """Rate of /clock messages in bag time (ros2 bag play's default is 40 Hz)."""
 
@@ -167,6 +170,18 @@ class Player:
                 return False
             time.sleep(0.02)
 
+    def wait_for_acks(self, timeout: float) -> bool:
+        """Wait until every reliable subscriber has acknowledged everything published
+        (at most `timeout` s in all); best-effort subscribers (the node) do not count."""
+        from rclpy.duration import Duration
+
+        end = time.monotonic() + timeout
+        ok = True
+        for p in self.pubs.values():
+            left = max(end - time.monotonic(), 0.0)
+            ok = p.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
+        return ok
+
     def _publish_clock(self, t_ns: int) -> None:
         from rosgraph_msgs.msg import Clock
 
@@ -245,7 +260,9 @@ def run(args: argparse.Namespace) -> int:
             loops += 1
             if not args.loop or not rclpy.ok():
                 break
-        # let the last messages leave before the publishers go away
+        # let the last messages leave before the publishers go away: reliable
+        # subscribers acknowledge them (repairs can take a while on a loaded machine)
+        player.wait_for_acks(ACK_TIMEOUT_S)
         time.sleep(0.2)
         if not args.quiet:
             dt = time.monotonic() - wall0

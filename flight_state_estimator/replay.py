@@ -28,12 +28,15 @@ docs/replay.md describes all of this in more detail.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import os
+import queue
 import shutil
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -43,8 +46,19 @@ from typing import IO, Any
 import numpy as np
 
 from . import bagio
-from .convert import DEFAULT_TOPICS, INPUT_TYPES, push_message
-from .estimator import Estimate, FlightEstimator
+from .bagwriter import OUTPUT_TOPICS, BagWriter, BagWriterError
+from .convert import (
+    DEFAULT_TOPICS,
+    FIELD_COLUMNS,
+    IMU_ORIENTATION_COLUMNS,
+    IMU_ORIENTATION_COV0_COLUMN,
+    INPUT_TYPES,
+    push_converted,
+    push_message,
+    samples_from_fields,
+)
+from .csvformat import format_rows
+from .estimator import Estimate, FlightEstimator, corrected_imu_covariance
 from .names import AUG_NAMES, ERROR_NAMES, N_AUG, OUTPUT_NAMES
 from .params import ParameterError, resolve
 from .sequencer import Sequencer
@@ -59,13 +73,6 @@ BAG_NAME = "estimates"
 
 CSV_COLUMNS: tuple[str, ...] = ("t", *AUG_NAMES, *(f"sigma_{n}" for n in AUG_NAMES))
 """Columns of estimates.csv (the contract's order)."""
-
-OUTPUT_TOPICS: dict[str, str] = {
-    "state": "nav_msgs/msg/Odometry",
-    "imu/corrected": "sensor_msgs/msg/Imu",
-    "instrument_errors": "diagnostic_msgs/msg/DiagnosticArray",
-}
-"""Output topic (relative name, as in the contract) -> type."""
 
 REQUIRED_KINDS = ("imu", "air_data", "altitude", "attitude")
 """The estimator starts from the first air data, attitude and altitude samples."""
@@ -273,151 +280,62 @@ class _CsvSink:
     def __init__(self, fh: IO[str], history: Reservoir) -> None:
         self.fh = fh
         self.history = history
-        self.buf = np.empty((CHUNK_ROWS, len(CSV_COLUMNS)))
-        self.i = 0
+        self._t: list[float] = []
+        self._z: list[np.ndarray] = []
+        self._var: list[np.ndarray] = []
         self.rows = 0
         self.seconds = 0.0
-        self.rowfmt = "%.6f" + ",%.9g" * (len(CSV_COLUMNS) - 1) + "\n"
         fh.write(",".join(CSV_COLUMNS) + "\n")
 
     def add(self, e: Estimate) -> None:
-        row = self.buf[self.i]
-        row[0] = e.t
-        row[1 : 1 + N_AUG] = e.z
-        row[1 + N_AUG :] = e.sigma()
-        self.i += 1
-        if self.i == CHUNK_ROWS:
+        self._t.append(e.t)
+        self._z.append(e.z)  # the estimate's own arrays, never changed afterwards
+        self._var.append(e.variance())  # sigma = sqrt(max(variance, 0)) at flush
+        if len(self._t) == CHUNK_ROWS:
             self.flush()
 
     def flush(self) -> None:
-        if not self.i:
+        n = len(self._t)
+        if not n:
             return
         t0 = time.perf_counter()
-        block = self.buf[: self.i]
-        fmt = self.rowfmt
-        self.fh.write("".join([fmt % tuple(r) for r in block.tolist()]))
+        block = np.empty((n, len(CSV_COLUMNS)))
+        block[:, 0] = self._t
+        block[:, 1 : 1 + N_AUG] = self._z
+        sig = block[:, 1 + N_AUG :]
+        sig[:] = self._var
+        np.sqrt(np.maximum(sig, 0.0, out=sig), out=sig)
+        self.fh.write(format_rows(block))  # "".join(row_format(49) % tuple(r) ...), faster
         self.history.add(block)
-        self.rows += self.i
-        self.i = 0
+        self.rows += n
+        self._t.clear()
+        self._z.clear()
+        self._var.clear()
         self.seconds += time.perf_counter() - t0
 
 
 BAG_BATCH = 256
 """Output-bag ticks sent to the writer at once."""
+BAG_QUEUE = 8
+"""Batches waiting to be sent to the writer process at most (memory stays flat)."""
+_STOP = object()
 BAG_PROCESS_MIN_TICKS = 2000
 """Write the output bag in a child process when the flight has more ticks than this."""
-
-
-class _BagWriter:
-    """Builds the output messages (rosmsgs, shared with the node) and writes them (mcap)."""
-
-    def __init__(self, path: Path, params: Mapping[str, Any], topics: Mapping[str, str]) -> None:
-        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        try:
-            from rclpy.serialization import serialize_message
-
-            from . import rosmsgs
-        except ImportError as err:
-            raise ReplayError(
-                f"the output bag needs rclpy and the ROS message packages ({_one_line(err)}); "
-                "install them or use --no-bag"
-            ) from None
-        from rosbags.rosbag2 import StoragePlugin, Writer
-
-        self.serialize = serialize_message
-        self.rosmsgs = rosmsgs
-        self.world = str(params["world_frame"])
-        self.base = str(params["base_frame"])
-        self.imu_frame = str(params["imu_frame"])
-        self.encoder = rosmsgs.CdrEncoder(self.world, self.base, self.imu_frame)
-        self.count = 0
-        store = bagio.get_typestore()
-        try:
-            self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
-            self.writer.open()
-            self.conns = {
-                t: self.writer.add_connection(_norm(topics.get(t, t)), typ, typestore=store)
-                for t, typ in OUTPUT_TOPICS.items()
-            }
-        except Exception as err:
-            raise ReplayError(f"cannot create output bag {path}: {_one_line(err)}") from None
-
-    def write(self, batch: Mapping[str, Any]) -> None:
-        # rosmsgs.CdrEncoder: the same bytes as serializing rosmsgs' messages (tested), faster
-        enc, w, c = self.encoder, self.writer, self.conns
-        for i in range(len(batch["t"])):
-            e = Estimate(float(batch["t"][i]), batch["z"][i], batch["P"][i], float(batch["psi"][i]),
-                         batch["imu_meas"][i], batch["imu_corrected"][i], batch["imu_cov"][i])
-            ns = round(e.t * 1e9)
-            w.write(c["state"], ns, enc.state(e))
-            w.write(c["imu/corrected"], ns, enc.imu_corrected(e, batch["frame_id"][i]))
-            w.write(c["instrument_errors"], ns, enc.instrument_errors(e))
-            self.count += 1
-
-    def close(self) -> None:
-        try:
-            self.writer.close()
-        except Exception as err:
-            raise ReplayError(f"cannot write output bag: {_one_line(err)}") from None
-
-
-def bag_writer_child() -> None:
-    """Entry of the output-bag writer process (stdin: pickled config, batches, None).
-
-    Answers on stdout with pickled ``("ok", count)`` or ``("error", text)``.
-    """
-    import pickle
-    import queue
-    import threading
-
-    inp, outp = sys.stdin.buffer, sys.stdout.buffer
-    # A reader thread drains the pipe while the batches are written, so the parent
-    # never waits for a batch to be written before it can send the next one.
-    batches: queue.Queue[Any] = queue.Queue(maxsize=16)
-
-    def reader() -> None:
-        try:
-            while True:
-                item = pickle.load(inp)
-                batches.put(item)
-                if item is None:
-                    return
-        except BaseException as err:
-            batches.put(err)
-
-    try:
-        cfg = pickle.load(inp)
-        writer = _BagWriter(Path(cfg["path"]), cfg["params"], cfg["topics"])
-        threading.Thread(target=reader, daemon=True).start()
-        busy = 0.0
-        while True:
-            batch = batches.get()
-            if batch is None:
-                break
-            if isinstance(batch, BaseException):
-                raise batch
-            t0 = time.perf_counter()
-            writer.write(batch)
-            busy += time.perf_counter() - t0
-        writer.close()
-        pickle.dump(("ok", busy), outp)
-    except BaseException as err:  # report everything to the parent, one line
-        pickle.dump(("error", _one_line(err) or type(err).__name__), outp)
-    outp.flush()
 
 
 class _BagSink:
     """Output bag: state, imu/corrected, instrument_errors every 1/rate s of stamp time.
 
-    The estimates of the ticks are batched and written by a :class:`_BagWriter`,
+    The estimates of the ticks are batched and written by a :class:`bagwriter.BagWriter`,
     in this process or (``in_child``) in a child process (a plain
     ``python -c`` subprocess fed through a pipe), so that building and
     serializing the messages runs beside the estimation.
     """
 
     def __init__(self, path: Path, params: Mapping[str, Any], rate: float,
-                 topics: Mapping[str, str], in_child: bool) -> None:
+                 topics: Mapping[str, str], in_child: bool, input_var: np.ndarray) -> None:
         self.period = 1.0 / rate if rate > 0.0 else 0.0
+        self.input_var = np.array(input_var, float)  # IMU noise: corrected-IMU covariance
         self.next_t = -math.inf
         self.imu_frame_id = "imu_link"
         self.count = 0
@@ -425,7 +343,7 @@ class _BagSink:
         self.child_seconds = 0.0  # time the writer process spent building and writing
         self._new_batch()
         self.proc: Any = None
-        self.local: _BagWriter | None = None
+        self.local: BagWriter | None = None
         sub = {k: params[k] for k in ("world_frame", "base_frame", "imu_frame")}
         if in_child:
             import importlib.util
@@ -437,7 +355,10 @@ class _BagSink:
                                   f"(missing: {', '.join(missing)}); install them or use --no-bag")
             self._start_child({"path": str(path), "params": sub, "topics": dict(topics)})
         else:
-            self.local = _BagWriter(path, sub, topics)
+            try:
+                self.local = BagWriter(path, sub, topics)
+            except BagWriterError as err:
+                raise ReplayError(str(err)) from None
 
     def _start_child(self, cfg: dict[str, Any]) -> None:
         import pickle
@@ -448,25 +369,57 @@ class _BagSink:
         env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
         env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         self._stderr = tempfile.TemporaryFile()
-        code = "from flight_state_estimator.replay import bag_writer_child; bag_writer_child()"
+        code = "from flight_state_estimator.bagwriter import bag_writer_child; bag_writer_child()"
         try:
+            # cwd: "python -c" puts the working directory first on sys.path; this package's
+            # parent folder makes the child import this very package
             self.proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
-                                         stdout=subprocess.PIPE, stderr=self._stderr, env=env)
+                                         stdout=subprocess.PIPE, stderr=self._stderr, env=env,
+                                         cwd=root)
         except OSError as err:
             raise ReplayError(f"cannot start the output bag writer: {_one_line(err)}") from None
         self._pickle = pickle
+        # A sender thread writes the batches into the pipe, so the replay never waits for
+        # the child to read them (it is still importing while the first batches are ready).
+        self._outbox: queue.Queue[Any] = queue.Queue(maxsize=BAG_QUEUE)
+        self._send_failed = False
+        self._sender = threading.Thread(target=self._send_loop, daemon=True)
+        self._sender.start()
         self._put(cfg)
 
+    def _send_loop(self) -> None:
+        stdin = self.proc.stdin
+        while True:
+            item = self._outbox.get()
+            if item is _STOP:
+                return
+            try:
+                self._pickle.dump(item, stdin, protocol=self._pickle.HIGHEST_PROTOCOL)
+                stdin.flush()  # the configuration must not wait in the buffer
+            except (BrokenPipeError, OSError, ValueError):
+                self._send_failed = True
+                return
+
+    def _enqueue(self, obj: Any) -> bool:
+        """Queue obj for the sender thread; False if the sender has stopped (pipe broken)."""
+        while not self._send_failed and self._sender.is_alive():
+            try:
+                self._outbox.put(obj, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
     def _put(self, obj: Any) -> None:
-        try:
-            self._pickle.dump(obj, self.proc.stdin, protocol=self._pickle.HIGHEST_PROTOCOL)
-        except (BrokenPipeError, OSError):
+        if not self._enqueue(obj):
             self._finish_child()  # raises with the child's message
-            raise ReplayError("output bag writer stopped early") from None
+            raise ReplayError("output bag writer stopped early")
 
     def _finish_child(self) -> None:
         """Close the pipe, wait for the child's answer; ReplayError unless it wrote the bag."""
         proc = self.proc
+        if self._enqueue(_STOP):
+            self._sender.join()
         try:
             proc.stdin.close()
         except OSError:
@@ -489,9 +442,7 @@ class _BagSink:
     def _new_batch(self) -> None:
         n = BAG_BATCH
         self.b = {"t": np.empty(n), "z": np.empty((n, N_AUG)), "P": np.empty((n, N_AUG, N_AUG)),
-                  "psi": np.empty(n), "imu_meas": np.empty((n, 6)),
-                  "imu_corrected": np.empty((n, 6)), "imu_cov": np.empty((n, 6, 6)),
-                  "frame_id": []}
+                  "psi": np.empty(n), "imu_corrected": np.empty((n, 6)), "frame_id": []}
         self.k = 0
 
     def add(self, e: Estimate) -> None:
@@ -504,9 +455,7 @@ class _BagSink:
         b["z"][k] = e.z
         b["P"][k] = e.P
         b["psi"][k] = e.psi
-        b["imu_meas"][k] = e.imu_meas
         b["imu_corrected"][k] = e.imu_corrected
-        b["imu_cov"][k] = e.imu_corrected_cov
         b["frame_id"].append(self.imu_frame_id)
         self.k += 1
         self.count += 1
@@ -519,8 +468,13 @@ class _BagSink:
         t0 = time.perf_counter()
         k = self.k
         batch = {key: (v[:k] if isinstance(v, np.ndarray) else v) for key, v in self.b.items()}
+        batch["imu_cov"] = corrected_imu_covariance(batch["P"], batch["z"],
+                                                    batch["imu_corrected"], self.input_var)
         if self.local is not None:
-            self.local.write(batch)
+            try:
+                self.local.write(batch)
+            except BagWriterError as err:
+                raise ReplayError(str(err)) from None
         else:
             self._put(batch)
         self._new_batch()
@@ -530,7 +484,10 @@ class _BagSink:
         self._send()
         t0 = time.perf_counter()
         if self.local is not None:
-            self.local.close()
+            try:
+                self.local.close()
+            except BagWriterError as err:
+                raise ReplayError(str(err)) from None
         else:
             self._put(None)
             self._finish_child()
@@ -541,6 +498,11 @@ class _BagSink:
         if self.proc is not None and self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
+        if self.proc is not None:
+            try:  # the sender thread stops at its next item (its pipe is broken now)
+                self._outbox.put_nowait(_STOP)
+            except queue.Full:
+                pass
 
 
 INNOV_COLS = ("t", "y", "innovation", "sigma", "accepted")
@@ -593,7 +555,10 @@ class _Recorder:
         self.innov = {ch: Reservoir(len(INNOV_COLS)) for ch in OUTPUT_NAMES}
         self.nis_hist = {k: Reservoir(len(NIS_COLS)) for k in ("air_data", "altitude", "attitude")}
         self.nis = {k: _NisStats() for k in (*self.nis_hist, "all")}
-        self._bounds = {d: chi2_bounds(d) for d in range(1, len(OUTPUT_NAMES) + 1)}
+        bounds = [chi2_bounds(d) if d else (math.nan, math.nan)
+                  for d in range(len(OUTPUT_NAMES) + 1)]
+        self._bound_tables = (np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds]))
+        """Two-sided 95 % chi-square bounds (lower, upper) by degrees of freedom 0..6."""
         self._pending: list[tuple[Any, ...]] = []
 
     # Sequencer.on_estimate: one call per IMU step
@@ -617,39 +582,58 @@ class _Recorder:
         if len(self.events) < MAX_GAPS_LISTED:
             self.events.append({"t": self.last_t, "event": kind, "message": text})
 
-    # FlightEstimator.on_update: one call per measurement update
+    # FlightEstimator.on_update: one call per measurement update (recorded at flush)
     def on_update(self, t: float, kind: str, channels: np.ndarray, y: np.ndarray, res: Any) -> None:
-        self._pending.append((t, kind, channels, y, res.innovation, np.diagonal(res.S),
-                              res.accepted, res.nis, res.applied))
-        if res.applied:
-            dof = int(np.count_nonzero(res.accepted))
-            nis = float(res.nis)
-            if math.isfinite(nis) and dof:
-                lo, hi = self._bounds[dof]
-                out = nis < lo or nis > hi
-                for st in (self.nis[kind], self.nis["all"]):
-                    st.updates += 1
-                    st.sum_nis += nis
-                    st.sum_dof += dof
-                    st.sum_norm += nis / dof
-                    st.outside += out
+        self._pending.append((t, kind, channels, y, res))
         if len(self._pending) >= CHUNK_ROWS:
             self.flush()
 
     def flush(self) -> None:
-        rows: dict[int, list[tuple[float, ...]]] = {}
-        nis_rows: dict[str, list[tuple[float, ...]]] = {}
-        for t, kind, ch, y, nu, s, acc, nis, applied in self._pending:
-            sd = np.sqrt(np.maximum(s, 0.0))
-            for j, c in enumerate(ch.tolist()):
-                rows.setdefault(c, []).append((t, y[j], nu[j], sd[j], float(acc[j])))
-            if applied and kind in self.nis_hist:
-                nis_rows.setdefault(kind, []).append((t, nis, float(np.count_nonzero(acc))))
-        for c, r in rows.items():
-            self.innov[OUTPUT_NAMES[c]].add(np.array(r))
-        for k, r in nis_rows.items():
-            self.nis_hist[k].add(np.array(r))
-        self._pending.clear()
+        """NIS statistics, innovation and NIS histories of the updates since the last flush.
+
+        Vectorized over the updates; the sums are accumulated in update order (cumsum),
+        as one update at a time would.
+        """
+        pend = self._pending
+        if not pend:
+            return
+        res = [p[4] for p in pend]
+        kinds = np.array([p[1] for p in pend])
+        t = np.array([p[0] for p in pend])
+        sizes = np.array([p[2].size for p in pend])
+        acc = np.concatenate([r.accepted for r in res])
+        starts = np.cumsum(sizes) - sizes
+        dof = np.add.reduceat(acc, starts) if acc.size else np.zeros(len(pend), int)
+        dof[sizes == 0] = 0
+        applied = np.array([r.applied for r in res], dtype=bool)
+        nis = np.array([r.nis for r in res], dtype=float)
+        good = applied & np.isfinite(nis) & (dof > 0)
+        lo, hi = self._bound_tables
+        d = np.where(good, dof, 0)
+        out = good & ((nis < lo[d]) | (nis > hi[d]))
+        for kind in (*self.nis_hist, "all"):
+            sel = good if kind == "all" else good & (kinds == kind)
+            if not sel.any():
+                continue
+            st = self.nis[kind]
+            st.updates += int(sel.sum())
+            st.sum_nis = float(np.cumsum(np.r_[st.sum_nis, nis[sel]])[-1])
+            st.sum_dof += int(dof[sel].sum())
+            st.sum_norm = float(np.cumsum(np.r_[st.sum_norm, nis[sel] / dof[sel]])[-1])
+            st.outside += int(out[sel].sum())
+        for kind, hist in self.nis_hist.items():
+            sel = applied & (kinds == kind)
+            if sel.any():
+                hist.add(np.column_stack([t[sel], nis[sel], dof[sel].astype(float)]))
+        if acc.size:
+            ch = np.concatenate([p[2] for p in pend])
+            y = np.concatenate([p[3] for p in pend])
+            nu = np.concatenate([r.innovation for r in res])
+            sd = np.sqrt(np.maximum(np.concatenate([np.diagonal(r.S) for r in res]), 0.0))
+            rows = np.column_stack([np.repeat(t, sizes), y, nu, sd, acc.astype(float)])
+            for c in np.unique(ch).tolist():
+                self.innov[OUTPUT_NAMES[c]].add(rows[ch == c])
+        pend.clear()
 
 
 # ---------------------------------------------------------------------------
@@ -874,7 +858,8 @@ def _run(bag: Path, tmp: Path, p: dict[str, Any], topics: dict[str, str], kind_o
             csv = _CsvSink(fh, history)
             if write_bag:
                 bag_sink = _BagSink(tmp / BAG_NAME, p, float(p["publish_rate"]), out_topics,
-                                    in_child=bag_ticks > BAG_PROCESS_MIN_TICKS)
+                                    in_child=bag_ticks > BAG_PROCESS_MIN_TICKS,
+                                    input_var=est.model.input_var)
             rec = _Recorder(csv, bag_sink, float(p["imu_gap_max"]))
             seq, counts, read_s = _feed(bag, p, est, rec, kind_of, total, progress, user_cb)
             csv.flush()
@@ -905,6 +890,45 @@ def _run(bag: Path, tmp: Path, p: dict[str, Any], topics: dict[str, str], kind_o
     )
 
 
+READ_CHUNK = 2048
+"""Input messages read and decoded at once (bagio.decode_fixed, per topic)."""
+
+_Entry = tuple[str, Any, Any, str | None]
+"""A message in bag order: (kind, Sample or InvalidSample, orientation or None, frame_id),
+or for a message left to rosbags: (kind, message object, None, None)."""
+
+
+def _decode_chunk(chunk: Sequence[tuple[str, str, int, bytes]], kind_of: Mapping[str, str],
+                  bag: Path, imu_frame: str, use_att: bool) -> list[_Entry]:
+    """The messages of a chunk (topic, type, bag time, CDR bytes) decoded, in bag order.
+
+    The fixed-layout input messages of each topic are decoded and converted at once
+    (bagio.decode_fixed, convert.samples_from_fields); a message without the expected
+    layout is deserialized by rosbags instead (and goes through convert.push_message).
+    """
+    groups: dict[str, list[int]] = {}
+    for i, item in enumerate(chunk):
+        groups.setdefault(item[0], []).append(i)
+    out: list[Any] = [None] * len(chunk)
+    for topic, idx in groups.items():
+        kind = kind_of[topic]
+        batch = bagio.decode_fixed([chunk[i][3] for i in idx], bagio.N_FLOATS[kind])
+        samples = samples_from_fields(kind, batch.stamp_s.tolist(),
+                                      batch.values[:, list(FIELD_COLUMNS[kind])], imu_frame)
+        frames = batch.frame_ids
+        ori: list[Any] = [None] * len(idx)
+        if kind == "imu" and use_att:
+            has = ~(batch.values[:, IMU_ORIENTATION_COV0_COLUMN] < 0.0)
+            q = batch.values[:, list(IMU_ORIENTATION_COLUMNS)].tolist()
+            ori = [qi if h else None for qi, h in zip(q, has.tolist(), strict=True)]
+        for j, (i, good) in enumerate(zip(idx, batch.ok.tolist(), strict=True)):
+            if good:
+                out[i] = (kind, samples[j], ori[j], frames[j])
+            else:
+                out[i] = (kind, bagio.deserialize(chunk[i][3], chunk[i][1], bag), None, None)
+    return out
+
+
 def _feed(bag: Path, p: Mapping[str, Any], est: FlightEstimator, rec: _Recorder,
           kind_of: Mapping[str, str], total: int, progress: bool,
           user_cb: Callable[[Estimate], None] | None) -> tuple[Sequencer, dict[str, int], float]:
@@ -923,24 +947,28 @@ def _feed(bag: Path, p: Mapping[str, Any], est: FlightEstimator, rec: _Recorder,
     bar = _Progress(total, progress)
     read_s = 0.0
     n = 0
-    it = bagio.iter_messages(bag, topics=list(kind_of))
+    it = bagio.iter_messages(bag, topics=list(kind_of), raw=True)
     clock = time.perf_counter
     try:
         while True:
             r0 = clock()
-            try:
-                topic, _typ, _ts, msg = next(it)
-            except StopIteration:
+            chunk = list(itertools.islice(it, READ_CHUNK))
+            if not chunk:
                 break
+            entries = _decode_chunk(chunk, kind_of, bag, imu_frame, use_att)
             read_s += clock() - r0
-            kind = kind_of[topic]
-            counts[kind] += 1
-            n += 1
-            if sink is not None and kind == "imu":
-                sink.imu_frame_id = msg.header.frame_id or sink.imu_frame_id
-            push_message(seq, kind, msg, imu_frame, use_att)
-            if not n & 1023:
-                bar.update(n, (rec.last_t - rec.first_t) if rec.first_t is not None else 0.0)
+            for kind, item, ori, frame in entries:
+                counts[kind] += 1
+                if frame is not None:  # decoded and converted here
+                    if sink is not None and kind == "imu":
+                        sink.imu_frame_id = frame or sink.imu_frame_id
+                    push_converted(seq, kind, item, ori)
+                else:  # left to rosbags: the message object
+                    if sink is not None and kind == "imu":
+                        sink.imu_frame_id = item.header.frame_id or sink.imu_frame_id
+                    push_message(seq, kind, item, imu_frame, use_att)
+            n += len(entries)
+            bar.update(n, (rec.last_t - rec.first_t) if rec.first_t is not None else 0.0)
     except bagio.BagError as err:
         raise ReplayError(_bag_error_text(err)) from None
     finally:

@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Iterable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -44,8 +44,10 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu
 
-from .estimator import Estimate
 from .names import AUG_INDEX, ERROR_NAMES, STATE_NAMES
+
+if TYPE_CHECKING:  # not imported at run time: the replay's bag writer process stays light
+    from .estimator import Estimate
 
 UNKNOWN_VARIANCE = 1e6
 """Variance reported for what is not estimated (x, y position, yaw)."""
@@ -376,7 +378,7 @@ class CdrEncoder:
         for text in (INSTRUMENT_ERRORS_STATUS, message, hardware_id):
             b, off = _cdr_string(text, off)
             parts.append(b)
-        names = [k for k, _ in instrument_errors_values(_dummy_estimate(), include_states)]
+        names = _instrument_errors_names(include_states)
         parts.append(_ZEROS[-off & 3] + _U32.pack(len(names)))
         off += (-off & 3) + 4
         self._diag_mid = b"".join(parts)
@@ -386,6 +388,11 @@ class CdrEncoder:
             kb = k.encode("utf-8") + b"\x00"
             keys.append(_U32.pack(len(kb)) + kb)  # always starts 4-aligned
         self._keys = keys
+        # encode_batch: the bytes of one KeyValue as latin-1 text, by value length nv:
+        # key (and its padding) + value length | repr | NUL + padding before the next key
+        self._kv_head = [[(key + _ZEROS[-len(key) & 3] + _LEN[nv + 1]).decode("latin-1")
+                          for nv in range(_MAX_REPR + 1)] for key in keys]
+        self._kv_tail = ["\x00" + "\x00" * (-(5 + nv) & 3) for nv in range(_MAX_REPR + 1)]
 
     def state(self, est: Estimate) -> bytes:
         z = est.z
@@ -440,6 +447,124 @@ class CdrEncoder:
         return b"".join(parts)
 
 
+    def encode_batch(self, t: np.ndarray, z: np.ndarray, P: np.ndarray, psi: np.ndarray,
+                     imu_corrected: np.ndarray, imu_cov: np.ndarray,
+                     frame_ids: list[str]) -> tuple[list[bytes], list[bytes], list[bytes]]:
+        """The three output messages of many estimates at once (the replay's output bag).
+
+        Row i of ``t`` (N,), ``z`` (N, 24), ``P`` (N, 24, 24), ``psi`` (N,),
+        ``imu_corrected`` (N, 6), ``imu_cov`` (N, 6, 6) and ``frame_ids`` is one
+        estimate; returns the lists of ``state``, ``imu_corrected`` (with that frame
+        id) and ``instrument_errors`` bytes, equal to the per-estimate methods' bytes
+        (the same arithmetic, vectorized over the rows; tested).
+        """
+        n = t.shape[0]
+        stamps = _stamps(t)
+        # state: nav_msgs/Odometry
+        v = np.empty((n, 85))
+        v[:, 0:2] = 0.0
+        v[:, 2] = z[:, _I_H]
+        heading = np.where(np.isfinite(psi), psi, 0.0).tolist()
+        v[:, 3:7] = [quat_enu_flu(h, th, ph) for h, th, ph in
+                     zip(heading, z[:, _I_TH].tolist(), z[:, _I_PH].tolist(), strict=True)]
+        sub = P[:, _POSE_IDX[:, None], _POSE_IDX[None, :]]
+        C = np.zeros((n, 6, 6))
+        C[:, 2:5, 2:5] = 0.5 * (sub + sub.transpose(0, 2, 1)) * _POSE_SIGN
+        C[:, 0, 0] = C[:, 1, 1] = C[:, 5, 5] = UNKNOWN_VARIANCE
+        v[:, 7:43] = C.reshape(n, 36)
+        v[:, 43] = z[:, _I_U]
+        v[:, 44] = -z[:, _I_V]
+        v[:, 45] = -z[:, _I_W]
+        c = imu_corrected
+        v[:, 46] = c[:, 3]
+        v[:, 47] = -c[:, 4]
+        v[:, 48] = -c[:, 5]
+        inv = 1.0 / (1.0 + z[:, _IS_RATE])
+        rate = c[:, 3:]
+        cross = -(P[:, _IV[:, None], _IB_RATE[None, :]]
+                  + P[:, _IV[:, None], _IS_RATE[None, :]] * rate[:, None, :]) * inv[:, None, :]
+        vv = P[:, _IV[:, None], _IV[None, :]]
+        rr = imu_cov[:, 3:, 3:]
+        T = np.empty((n, 6, 6))
+        T[:, :3, :3] = 0.5 * (vv + vv.transpose(0, 2, 1))
+        T[:, :3, 3:] = cross
+        T[:, 3:, :3] = cross.transpose(0, 2, 1)
+        T[:, 3:, 3:] = 0.5 * (rr + rr.transpose(0, 2, 1))
+        v[:, 49:85] = (T * _TWIST_SIGN).reshape(n, 36)
+        states = _fixed_messages(stamps, self._state_mid, v)
+        # imu_corrected: sensor_msgs/Imu
+        w = np.zeros((n, 37))
+        w[:, 3] = 1.0  # orientation (0, 0, 0, 1), not provided
+        w[:, 4] = -1.0  # orientation_covariance[0]
+        flip = _FLIP3 if self.flu else np.ones(3)
+        w[:, 13:16] = c[:, 3:] * flip
+        w[:, 16:25] = _cov3_batch(imu_cov[:, 3:, 3:], self.flu).reshape(n, 9)
+        w[:, 25:28] = c[:, :3] * flip
+        w[:, 28:37] = _cov3_batch(imu_cov[:, :3, :3], self.flu).reshape(n, 9)
+        imus: list[bytes] = [b""] * n
+        for fid in dict.fromkeys(frame_ids):
+            mid = self._imu_mid.get(fid)
+            if mid is None:
+                mid = self._imu_mid[fid] = _strings_then_doubles([fid])[0]
+            rows = [i for i, f in enumerate(frame_ids) if f == fid]
+            for i, b in zip(rows, _fixed_messages(stamps[rows], mid, w[rows]), strict=True):
+                imus[i] = b
+        # instrument_errors: diagnostic_msgs/DiagnosticArray, values as repr(float)
+        idx = _DIAG_IDX_STATES if self.include_states else _DIAG_IDX
+        ze = z[:, idx]
+        sig = np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2)[:, idx], 0.0))
+        k = _ERR_IDX.size
+        vals = np.concatenate([ze[:, :k], sig[:, :k], ze[:, k:], sig[:, k:]], axis=1).tolist()
+        heads, tail = self._kv_head, self._kv_tail
+        diags = []
+        for i, row in enumerate(vals):
+            texts = repr(row)[1:-1].split(", ")  # repr of each float
+            body = "".join([heads[j][len(x)] + x + tail[len(x)] for j, x in enumerate(texts)])
+            body = body[: len(body) - len(tail[len(texts[-1])]) + 1]  # no padding at the end
+            diags.append(b"".join([_ENCAPSULATION, stamps[i].tobytes(), self._diag_mid,
+                                   body.encode("latin-1")]))
+        return states, imus, diags
+
+
+def _stamps(t: np.ndarray) -> np.ndarray:
+    """(N, 2) int32/uint32 pairs (sec, nanosec) as stamp_from_seconds, as 8 bytes per row."""
+    if not np.isfinite(t).all():
+        raise ValueError("stamps must be finite")
+    sec = np.floor(t)
+    ns = np.rint((t - sec) * 1e9)  # round half to even, as round()
+    carry = ns >= 1e9
+    sec[carry] += 1.0
+    ns[carry] -= 1e9
+    out = np.empty(t.shape[0], dtype=[("sec", "<i4"), ("nanosec", "<u4")])
+    out["sec"] = sec
+    out["nanosec"] = ns
+    return out
+
+
+def _fixed_messages(stamps: np.ndarray, mid: bytes, values: np.ndarray) -> list[bytes]:
+    """CDR of messages encapsulation + stamp + ``mid`` + float64 values, one per row."""
+    n, k = values.shape
+    dt = np.dtype({"names": ["enc", "stamp", "mid", "vals"],
+                   "formats": ["V4", stamps.dtype, f"V{len(mid)}", ("<f8", (k,))],
+                   "offsets": [0, 4, 12, 12 + len(mid)],
+                   "itemsize": 12 + len(mid) + 8 * k})
+    buf = np.empty(n, dtype=dt)
+    buf["enc"] = np.void(_ENCAPSULATION)
+    buf["stamp"] = stamps
+    buf["mid"] = np.void(mid)
+    buf["vals"] = values
+    raw = buf.tobytes()
+    size = dt.itemsize
+    return [raw[i : i + size] for i in range(0, n * size, size)]
+
+
+def _cov3_batch(block: np.ndarray, flu: bool) -> np.ndarray:
+    b = 0.5 * (block + block.transpose(0, 2, 1))
+    return b * _FLIP33 if flu else b
+
+
+_MAX_REPR = 32
+"""Longest repr(float) (24 characters) with room to spare."""
 _LEN = [_U32.pack(i) for i in range(64)]
 _ERR_IDX = np.array([AUG_INDEX[n] for n in ERROR_NAMES])
 _STATE_IDX = np.array([AUG_INDEX[n] for n in STATE_NAMES])
@@ -447,7 +572,16 @@ _DIAG_IDX = _ERR_IDX
 _DIAG_IDX_STATES = np.concatenate([_ERR_IDX, _STATE_IDX])
 
 
+def _instrument_errors_names(include_states: bool) -> list[str]:
+    """The keys of instrument_errors_values, in its order (tested equal)."""
+    names = [*ERROR_NAMES, *(f"sigma_{n}" for n in ERROR_NAMES)]
+    if include_states:
+        names += [*STATE_NAMES, *(f"sigma_{n}" for n in STATE_NAMES)]
+    return names
+
+
 def _dummy_estimate() -> Estimate:
+    from .estimator import Estimate
     from .names import N_AUG
 
     return Estimate(0.0, np.zeros(N_AUG), np.eye(N_AUG), math.nan, np.zeros(6), np.zeros(6),

@@ -18,7 +18,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -41,14 +41,15 @@ LIMITS = {
 
 _IMU_ACCEL = LIMITS["imu_accel"]
 _IMU_RATE = LIMITS["imu_rate"]
+_AIRSPEED = LIMITS["airspeed"]
+_ANGLE = LIMITS["angle"]
 
 
-@dataclass(frozen=True)
-class Sample:
+class Sample(NamedTuple):
     """A converted input: kind in KINDS, stamp (s), values (FRD / aerospace, SI).
 
     imu: (ax, ay, az, p, q, r); air_data: (V, alpha, beta); altitude: (h,);
-    attitude: (theta, phi, psi).
+    attitude: (theta, phi, psi). Immutable (a named tuple: cheap to make, one per message).
     """
 
     kind: str
@@ -71,25 +72,23 @@ def validate(sample: Sample) -> None:
         raise InvalidSample("bad_stamp")
     if sample.kind == "imu":
         ax, ay, az, p, q, r = v
-        # a sum is finite only if every term is (and no overflow): one check on the hot path
-        if not math.isfinite(ax + ay + az + p + q + r):
+        lim_a, lim_w = _IMU_ACCEL, _IMU_RATE
+        # one chain of comparisons on the hot path: a NaN fails every comparison
+        if not (abs(ax) <= lim_a and abs(ay) <= lim_a and abs(az) <= lim_a
+                and abs(p) <= lim_w and abs(q) <= lim_w and abs(r) <= lim_w):
             if not all(math.isfinite(x) for x in v):
                 raise InvalidSample("non_finite")
-            raise InvalidSample("out_of_range")  # finite terms whose sum overflows
-        lim_a, lim_w = _IMU_ACCEL, _IMU_RATE
-        if (abs(ax) > lim_a or abs(ay) > lim_a or abs(az) > lim_a or abs(p) > lim_w
-                or abs(q) > lim_w or abs(r) > lim_w):
             raise InvalidSample("out_of_range")
     elif sample.kind == "air_data":
-        if any(math.isinf(x) for x in v):
-            raise InvalidSample("non_finite")
         V, al, be = v
-        lo, hi = LIMITS["airspeed"]
-        if (math.isfinite(V) and not lo <= V <= hi) or any(
-            math.isfinite(a) and abs(a) > LIMITS["angle"] for a in (al, be)
-        ):
+        if math.isinf(V) or math.isinf(al) or math.isinf(be):
+            raise InvalidSample("non_finite")
+        lo, hi = _AIRSPEED
+        lim = _ANGLE
+        if ((math.isfinite(V) and not lo <= V <= hi) or (math.isfinite(al) and abs(al) > lim)
+                or (math.isfinite(be) and abs(be) > lim)):
             raise InvalidSample("out_of_range")
-        if all(math.isnan(x) for x in v):
+        if math.isnan(V) and math.isnan(al) and math.isnan(be):
             raise InvalidSample("empty")
     elif sample.kind == "altitude":
         if not math.isfinite(v[0]):
@@ -98,7 +97,7 @@ def validate(sample: Sample) -> None:
         if not lo <= v[0] <= hi:
             raise InvalidSample("out_of_range")
     elif sample.kind == "attitude":
-        if not all(math.isfinite(x) for x in v[:2]):
+        if not (math.isfinite(v[0]) and math.isfinite(v[1])):
             raise InvalidSample("non_finite")
     else:
         raise InvalidSample("unknown_kind")
@@ -138,8 +137,8 @@ class Sequencer:
         self.on_estimate = on_estimate
         self.on_event = on_event
         self.stats = SequencerStats()
-        # checkpoints every quarter window bound the cost of checkpointing and of going back
-        self._cp_spacing = 0.25 * self.window
+        # checkpoints every half window bound the cost of checkpointing and of going back
+        self._cp_spacing = 0.5 * self.window
         self.watermark = -math.inf  # newest processed stamp (s)
         # newest processed IMU stamp: the estimate's time. Measurements stamped after it
         # wait in the estimator's queue, so only it decides what is in order (a
@@ -155,77 +154,81 @@ class Sequencer:
     # ------------------------------------------------------------------ public
     def push(self, sample: Sample) -> None:
         """Take one sample in arrival order."""
+        kind, stamp, _ = sample
         st = self.stats
-        st.received[sample.kind] = st.received.get(sample.kind, 0) + 1
+        st.received[kind] = st.received.get(kind, 0) + 1
         try:
             validate(sample)
         except InvalidSample as exc:
-            st.reject(sample.kind, exc.reason)
+            st.reject(kind, exc.reason)
             return
-        last = self._last_stamp.get(sample.kind)
-        if last is not None and sample.stamp == last:
-            st.reject(sample.kind, "duplicate")
+        if stamp == self._last_stamp.get(kind):
+            st.reject(kind, "duplicate")
             return
-        key = (sample.stamp, _ORDER[sample.kind])
         # Equal stamps are in order: the estimator applies a measurement stamped at
         # the current estimate time before the next propagation.
-        if sample.stamp >= self._imu_mark:
+        if stamp >= self._imu_mark:
             self._holding = False
-            self._last_stamp[sample.kind] = sample.stamp
-            self._process(sample, key, emit=True)
+            self._last_stamp[kind] = stamp
+            self._process(sample, emit=True)
             return
         if self._holding:
-            st.reject(sample.kind, "time_jump_hold")
+            st.reject(kind, "time_jump_hold")
             return
-        behind = self._imu_mark - sample.stamp
-        if sample.kind == "imu" and behind > self.window:
+        behind = self._imu_mark - stamp
+        if kind == "imu" and behind > self.window:
             self._time_jump(sample, behind)
             return
         if behind > self.window:
-            st.reject(sample.kind, "late")
+            st.reject(kind, "late")
             return
-        if any(s.kind == sample.kind and s.stamp == sample.stamp for _, s in self._recent):
-            st.reject(sample.kind, "duplicate")
+        if any(s.kind == kind and s.stamp == stamp for _, s in self._recent):
+            st.reject(kind, "duplicate")
             return
-        self._resequence(sample, key)
+        self._resequence(sample, (stamp, _ORDER[kind]))
 
     def flush(self) -> None:
         """Nothing is buffered ahead of processing; kept for symmetry with a stream end."""
 
     # --------------------------------------------------------------- internals
-    def _process(self, sample: Sample, key: tuple[float, int], emit: bool) -> None:
-        if sample.kind == "imu":
-            self._imu_mark = max(self._imu_mark, sample.stamp)
+    def _process(self, sample: Sample, emit: bool) -> None:
+        kind, stamp, _ = sample
+        if kind == "imu" and stamp > self._imu_mark:
+            self._imu_mark = stamp
         if self.window > 0.0:
-            self._remember(sample, key)
-            if sample.kind == "imu":
-                self._trim(sample.stamp)
-        self.watermark = max(self.watermark, sample.stamp)
-        self.stats.processed[sample.kind] += 1
+            self._remember(sample)
+        if stamp > self.watermark:
+            self.watermark = stamp
+        self.stats.processed[kind] += 1
         self._dispatch(sample, emit)
 
-    def _remember(self, sample: Sample, key: tuple[float, int]) -> None:
-        """Checkpoint before an IMU step (every quarter window), keep the sample for a redo."""
-        if not self._history:  # the very first sample: a checkpoint before everything
-            self._history.append(((-math.inf, 0), self._n_done, self.estimator.checkpoint()))
-        elif sample.kind == "imu" and sample.stamp - self._history[-1][0][0] >= self._cp_spacing:
-            self._history.append((key, self._n_done, self.estimator.checkpoint()))
+    def _remember(self, sample: Sample) -> None:
+        """Checkpoint before an IMU step (every half window), keep the sample for a redo.
+
+        What is older than the window is dropped when a checkpoint is added."""
+        kind, stamp, _ = sample
+        hist = self._history
+        if not hist:  # the very first sample: a checkpoint before everything
+            hist.append(((-math.inf, 0), self._n_done, self.estimator.checkpoint()))
+        elif kind == "imu" and stamp - hist[-1][0][0] >= self._cp_spacing:
+            hist.append(((stamp, _ORDER[kind]), self._n_done, self.estimator.checkpoint()))
+            self._trim(stamp)
         self._recent.append((self._n_done, sample))
         self._n_done += 1
 
     def _dispatch(self, sample: Sample, emit: bool) -> None:
+        kind, stamp, v = sample
         est = self.estimator
-        v = sample.values
-        if sample.kind == "imu":
-            e = est.on_imu(sample.stamp, np.array(v, float))
+        if kind == "imu":
+            e = est.on_imu(stamp, np.array(v, float))
             if emit and e is not None and self.on_estimate is not None:
                 self.on_estimate(e)
-        elif sample.kind == "air_data":
-            est.on_air_data(sample.stamp, *v)
-        elif sample.kind == "altitude":
-            est.on_altitude(sample.stamp, v[0])
+        elif kind == "air_data":
+            est.on_air_data(stamp, *v)
+        elif kind == "altitude":
+            est.on_altitude(stamp, v[0])
         else:
-            est.on_attitude(sample.stamp, *v)
+            est.on_attitude(stamp, *v)
 
     def _trim(self, now: float) -> None:
         horizon = now - self.window - 1e-9
@@ -261,7 +264,7 @@ class Sequencer:
         self.stats.reordered += 1
         self.stats.processed[sample.kind] += 1
         for s in redo:
-            self._remember(s, (s.stamp, _ORDER[s.kind]))
+            self._remember(s)
             self._dispatch(s, emit=False)
         # steps already reported are not reported again; the next IMU step carries the correction
 
@@ -279,7 +282,7 @@ class Sequencer:
             self._last_stamp.clear()
             if self.on_event:
                 self.on_event("time_jump", f"stamps jumped back {behind:.3f} s: estimate reset")
-            self._process(sample, (sample.stamp, _ORDER[sample.kind]), emit=True)
+            self._process(sample, emit=True)
         else:
             self._holding = True
             st.reject(sample.kind, "time_jump_hold")

@@ -1,7 +1,8 @@
 """Helpers for the live-node tests: real rclpy processes on a private DDS domain.
 
-Each test module picks its own ROS_DOMAIN_ID and calls :func:`ros_context` (a
-fixture body) so that the tests of different modules never see each other. The
+Each test module picks its DDS domain with :func:`module_domain` (the caller's
+ROS_DOMAIN_ID, else its own default, so that modules run in parallel do not see each
+other). The
 node under test runs in a subprocess (:class:`NodeProcess`); the test drives it
 from an in-process rclpy node (:class:`Driver`) that publishes inputs and
 records every output.
@@ -23,6 +24,15 @@ from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
+
+
+def module_domain(default: int) -> int:
+    """The DDS domain of a test module: the caller's ROS_DOMAIN_ID when it is set
+    (``ROS_DOMAIN_ID=81 bash scripts/test.sh``: every module on that one domain, one
+    after the other), else the module's own default. Read at import, before a Driver
+    sets ROS_DOMAIN_ID in this process."""
+    value = os.environ.get("ROS_DOMAIN_ID", "")
+    return int(value) if value.strip() else default
 
 
 def ros_env(domain: int, extra: dict[str, str] | None = None) -> dict[str, str]:

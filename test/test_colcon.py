@@ -1,4 +1,5 @@
-"""colcon build + the installed estimator_node, as `ros2 run` starts it (domain 74).
+"""colcon build + the installed estimator_node, as `ros2 run` starts it (domain:
+ROS_DOMAIN_ID, else 74).
 
 The package source is copied into a temporary workspace, built with colcon
 (colcon-core, colcon-ros, colcon-python-setup-py from requirements-dev.txt),
@@ -17,9 +18,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from node_harness import REPO, Driver, NodeProcess, no_traceback, ros_env
+from node_harness import REPO, Driver, NodeProcess, module_domain, no_traceback, ros_env
 
-DOMAIN = 74
+DOMAIN = module_domain(74)
 PKG = "flight_state_estimator"
 SOURCES = ("package.xml", "setup.py", "setup.cfg", "resource", "config", PKG)
 

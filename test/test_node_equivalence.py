@@ -1,5 +1,6 @@
-"""End to end (domain 72): play the demo bag -> live node -> test subscriber; the final
-instrument errors equal the offline replay's summary within 1e-6 relative."""
+"""End to end (domain: ROS_DOMAIN_ID, else 72): play the demo bag -> live node -> test
+subscriber; the final instrument errors equal the offline replay's summary within 1e-6
+relative."""
 
 from __future__ import annotations
 
@@ -10,12 +11,22 @@ import time
 from pathlib import Path
 
 import pytest
-from node_harness import REPO, Driver, NodeProcess, diag_status, kv, no_traceback, ros_env, stamp_s
+from node_harness import (
+    REPO,
+    Driver,
+    NodeProcess,
+    diag_status,
+    kv,
+    module_domain,
+    no_traceback,
+    ros_env,
+    stamp_s,
+)
 
 from flight_state_estimator import bagio, replay, rosmsgs
 from flight_state_estimator.names import ERROR_NAMES
 
-DOMAIN = 72
+DOMAIN = module_domain(72)
 BAG = REPO / "bags" / "demo"
 PLAY_RATES = (2.0, 1.0)
 """Faster than real time first (400 Hz IMU; the node needs ~40 % of a core for it with a

@@ -1,4 +1,5 @@
-"""The live node in a real process, driven over DDS (domain 71): outputs, robustness, params.
+"""The live node in a real process, driven over DDS (domain: ROS_DOMAIN_ID, else 71):
+outputs, robustness, params.
 
 Every test starts its own node process and streams a short simulated flight
 (flight_state_estimator.simulate) at its recorded rate (200 Hz IMU), or a
@@ -19,6 +20,7 @@ from node_harness import (
     diag_status,
     kv,
     level,
+    module_domain,
     no_traceback,
     sim_events,
     stamp_s,
@@ -28,7 +30,7 @@ from node_harness import (
 from flight_state_estimator import params, rosmsgs
 from flight_state_estimator.names import ERROR_NAMES
 
-DOMAIN = 71
+DOMAIN = module_domain(71)
 NODE = "flight_state_estimator"
 
 

@@ -1,4 +1,5 @@
-"""`flight-state-estimator play` (domain 73): timing, /clock, raw bytes, loop, remap, bad bags."""
+"""`flight-state-estimator play` (domain: ROS_DOMAIN_ID, else 73): timing, /clock, raw
+bytes, loop, remap, bad bags."""
 
 from __future__ import annotations
 
@@ -9,11 +10,11 @@ import threading
 import time
 
 import pytest
-from node_harness import ros_env
+from node_harness import module_domain, ros_env
 
 from flight_state_estimator import bagio, simulate
 
-DOMAIN = 73
+DOMAIN = module_domain(73)
 PLAY = [sys.executable, "-m", "flight_state_estimator.play"]
 
 

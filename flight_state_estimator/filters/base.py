@@ -24,7 +24,8 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
 
-from . import ud as _ud
+from . import _compiled
+from ._compiled import sandwich
 
 __all__ = [
     "COUNTER_NAMES",
@@ -36,6 +37,7 @@ __all__ = [
     "UpdateResult",
     "as_noise",
     "chol_solve",
+    "sandwich",
 ]
 
 COUNTER_NAMES = ("updates", "rejected_gate", "refused_nonfinite", "predicts")
@@ -63,6 +65,9 @@ class MeasurementModel(Protocol):
     def residual(self, y: np.ndarray, y_pred: np.ndarray, channels: np.ndarray) -> np.ndarray:
         """y - y_pred, wrapped where a channel is an angle."""
         ...
+
+    # Optional: ``innovation(z, y, channels) -> (residual(y, predict(z)), H)`` in one call
+    # (a compiled fast path; it must not modify z). Filter.update uses it when present.
 
 
 @dataclass
@@ -214,6 +219,7 @@ def symmetrize(P: np.ndarray) -> np.ndarray:
 
 
 _IMMUTABLE = (int, float, str, type(None))
+_SCALARS = frozenset({int, float, str, bool, type(None)})
 
 
 def _copy_value(v: Any) -> Any:
@@ -223,75 +229,6 @@ def _copy_value(v: Any) -> Any:
     if isinstance(v, _IMMUTABLE):
         return v
     return copy.copy(v)
-
-
-def _sandwich_py(
-    T: np.ndarray, P: np.ndarray, G: np.ndarray, w: np.ndarray
-) -> np.ndarray:  # pragma: no cover - compiled by numba
-    """0.5 (M + M^T), M = T P T^T + G diag(w) G^T, skipping the exact zeros of T and G.
-
-    P must be symmetric and finite (the filters' invariant). A skipped term is
-    0 * (finite) = 0, so only the summation order differs from the dense product.
-    """
-    n = P.shape[0]
-    nw = G.shape[1]
-    TP = np.zeros((n, n))
-    for i in range(n):
-        for k in range(n):
-            t = T[i, k]
-            if t != 0.0:
-                for j in range(n):
-                    TP[i, j] += t * P[k, j]
-    # M = T (T P)^T = T P T^T (P symmetric): rows of T times columns of (T P)^T
-    TPt = np.ascontiguousarray(TP.T)
-    M = np.zeros((n, n))
-    for i in range(n):
-        for k in range(n):
-            t = T[i, k]
-            if t != 0.0:
-                for j in range(n):
-                    M[i, j] += t * TPt[k, j]
-    rows = np.empty(n, dtype=np.int64)
-    for k in range(nw):
-        m = 0
-        for i in range(n):
-            if G[i, k] != 0.0:
-                rows[m] = i
-                m += 1
-        wk = w[k]
-        for a in range(m):
-            ra = rows[a]
-            ga = G[ra, k] * wk
-            for b in range(m):
-                rb = rows[b]
-                M[ra, rb] += ga * G[rb, k]
-    out = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            out[i, j] = 0.5 * (M[i, j] + M[j, i])
-    return out
-
-
-if _ud.HAVE_NUMBA:
-    _sandwich_nb = _ud._jit(_sandwich_py)
-else:  # pragma: no cover
-    _sandwich_nb = _sandwich_py
-
-
-def sandwich(
-    T: np.ndarray, P: np.ndarray, G: np.ndarray, w: np.ndarray
-) -> tuple[np.ndarray, bool]:
-    """(T P T^T + G diag(w) G^T, exactly symmetric?) for symmetric P; w (k,) >= 0.
-
-    With numba: one compiled kernel that skips the exact zeros of T and G (the
-    sparse rows [0, I] of A, the identity part of I - K H, the unit columns of
-    Gamma) and returns the symmetrized result. Without: the dense numpy products
-    (not yet symmetrized).
-    """
-    if _ud._use_numba():
-        c = np.ascontiguousarray
-        return _sandwich_nb(c(T), P, c(G), c(w)), True
-    return T @ P @ T.T + (G * w) @ G.T, False
 
 
 # ----------------------------------------------------------------------------------
@@ -366,6 +303,12 @@ class Filter:
 
     name: str = "base"
     _NOT_STATE = frozenset({"process", "measurement", "counters"})
+    _FUSED_TIME_UPDATE = False
+    """True for a filter whose time update is the covariance form's z = f(z, u),
+    P = A P A^T + Gamma diag(q) Gamma^T: it then uses the process model's
+    ``propagate_covariance(z, P, u, dt, fixed, fixed_value) -> bool`` when the model
+    has one (a compiled step that updates z and P in place, fixed elements held;
+    False, state untouched, if refused) and the compiled kernels are on."""
 
     def __init__(
         self,
@@ -424,6 +367,10 @@ class Filter:
     def sigma(self) -> np.ndarray:
         """sqrt(diag P)."""
         return np.sqrt(np.maximum(self._var(), 0.0))
+
+    def variance(self) -> np.ndarray:
+        """diag P (a new array)."""
+        return self._var()
 
     def reset(self, z0: np.ndarray, P0: np.ndarray) -> None:
         """Restart from (z0, P0) (P0 (n,n) or variances (n,)); clears any pending
@@ -501,9 +448,13 @@ class Filter:
         """Copy of everything that evolves (estimate, covariance or factors, pending
         measurement, fixed flags, gate); not the models and not the counters."""
         not_state = self._NOT_STATE
-        return {
-            k: _copy_value(v) for k, v in self.__dict__.items() if k not in not_state
-        }
+        out = {}
+        for k, v in self.__dict__.items():  # _copy_value, inlined for the common types
+            if k in not_state:
+                continue
+            cls = v.__class__
+            out[k] = v.copy() if cls is np.ndarray else v if cls in _SCALARS else _copy_value(v)
+        return out
 
     def restore(self, snap: dict[str, Any]) -> None:
         """Return to a :meth:`snapshot` (models and counters are kept)."""
@@ -511,6 +462,14 @@ class Filter:
 
     def predict(self, u: np.ndarray, dt: float) -> bool:
         """Time update over dt with input u; False (state unchanged) if refused."""
+        if self._FUSED_TIME_UPDATE and _compiled.use_kernels():
+            fused = getattr(self.process, "propagate_covariance", None)
+            if fused is not None:
+                if not fused(self._z, self._P, np.asarray(u, dtype=float), float(dt),
+                             self._fixed, self._fixed_value):
+                    return self._refuse()
+                self.counters["predicts"] += 1
+                return True
         z_next, A, Gamma, q = self.process.propagate(
             self._z.copy(), np.asarray(u, dtype=float), float(dt)
         )
@@ -556,9 +515,16 @@ class Filter:
         if m == 0:
             e = np.zeros(0)
             return UpdateResult(ch, e, np.zeros((0, 0)), math.nan, np.zeros(0, bool), False)
-        y_pred, H = self.measurement.predict(self._z.copy(), ch)
+        innovation = getattr(self.measurement, "innovation", None)
+        if innovation is not None:  # predict and residual in one (compiled) call
+            nu, H = innovation(self._z, y, ch)
+        else:
+            y_pred, H = self.measurement.predict(self._z.copy(), ch)
+            nu = self.measurement.residual(y, np.asarray(y_pred, float), ch)
         H = _mat(H, m, self.n)
-        nu = _vec(self.measurement.residual(y, np.asarray(y_pred, float), ch))
+        nu = _vec(nu)
+        if R.ndim == 1 and self._compiled_update is not None:
+            return self._compiled_update(ch, y, H, nu, R, gate)
         HPHt, aux = self._innovation_cov(H)
         S = add_noise(HPHt, R)
         s_diag = S.diagonal()
@@ -614,6 +580,12 @@ class Filter:
             P[self._fixed, :] = 0.0
             P[:, self._fixed] = 0.0
         return P
+
+    @property
+    def _compiled_update(self) -> Any:
+        """A compiled measurement update (ch, y, H, nu, R variances, gate) -> UpdateResult
+        doing all of update()'s remaining steps, or None (the numpy steps below are used)."""
+        return None
 
     # Pending-measurement hooks (used by the joint filters; no-ops here).
     def _clear_pending(self) -> None:
@@ -672,6 +644,34 @@ class CovarianceFilter(Filter):
     def _innovation_cov(self, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         PHt = self._P @ H.T
         return H @ PHt, PHt
+
+    @property
+    def _compiled_update(self) -> Any:
+        return self._update_kernel if _compiled.use_kernels() else None
+
+    def _update_kernel(self, ch: np.ndarray, y: np.ndarray, H: np.ndarray, nu: np.ndarray,
+                       R: np.ndarray, gate: float) -> UpdateResult:
+        """update() from the innovation on, in one compiled call (same steps as
+        _innovation_cov, the gate and _apply_update)."""
+        status, nis, S, accepted = _compiled.cov_update(  # z and P updated in place
+            self._z, self._P, H, nu, R, gate, self._fixed, self._fixed_value)
+        c = self.counters
+        m = ch.size
+        n_acc = int(np.count_nonzero(accepted))
+        gate_reached = status != _compiled.REFUSED or n_acc > 0
+        if gate_reached and n_acc < m:
+            c["rejected_gate"] += m - n_acc
+        if status == _compiled.REFUSED:
+            c["refused_nonfinite"] += 1
+            return UpdateResult(ch, nu, S, math.nan, np.zeros(m, bool), False)
+        if status == _compiled.GATED:
+            return UpdateResult(ch, nu, S, math.nan, accepted, False)
+        if n_acc < m:
+            self._remember(ch[accepted], y[accepted], R[accepted])
+        else:
+            self._remember(ch, y, R)
+        c["updates"] += 1
+        return UpdateResult(ch, nu, S, nis, accepted, True)
 
     def _commit(self, z: np.ndarray, P: np.ndarray, symmetric: bool = False) -> bool:
         """Symmetrize (unless P is exactly symmetric already), zero fixed rows, guard,

@@ -51,22 +51,22 @@ def _deriv(x, a, g, out):
 
 
 @njit
-def propagate_kernel(z, u_meas, dt, g, input_var, pn_idx, pn_var, rw_idx, rw_var):
-    """Same arithmetic as AircraftModel.propagate (numpy path), compiled."""
-    n = z.shape[0]
-    a = np.empty(6)
-    inv1s = np.empty(6)
+def _discretize(z, u_meas, dt, g):
+    """RK4 state and the discrete Jacobians (same arithmetic as AircraftModel.propagate).
+
+    Returns (x_next (6,), Phi (6, 6), Bn (6, 6) = d x_next / d bias (= / d input noise),
+    Bs (6, 6) = d x_next / d scale, Fdt = F dt (6, 6)).
+    """
+    vec = np.empty((10, 6))  # one allocation for the vectors, one for the matrices
+    a, inv1s, x, k1, k2, k3, k4, xt, xm, x_next = (vec[0], vec[1], vec[2], vec[3], vec[4],
+                                                   vec[5], vec[6], vec[7], vec[8], vec[9])
+    mats = np.zeros((6, 6, 6))
+    F, Fa, Phi, phi_int, Bn, Bs = mats[0], mats[1], mats[2], mats[3], mats[4], mats[5]
     for i in range(6):
         inv1s[i] = 1.0 / (1.0 + z[12 + i])
         a[i] = (u_meas[i] - z[6 + i]) * inv1s[i]
-    x = z[:6].copy()
-    k1 = np.empty(6)
-    k2 = np.empty(6)
-    k3 = np.empty(6)
-    k4 = np.empty(6)
-    xt = np.empty(6)
+        x[i] = z[i]
     _deriv(x, a, g, k1)
-    xm = np.empty(6)
     for i in range(6):
         xm[i] = x[i] + 0.5 * dt * k1[i]
     _deriv(xm, a, g, k2)
@@ -76,9 +76,8 @@ def propagate_kernel(z, u_meas, dt, g, input_var, pn_idx, pn_var, rw_idx, rw_var
     for i in range(6):
         xt[i] = x[i] + dt * k3[i]
     _deriv(xt, a, g, k4)
-    z_next = z.copy()
     for i in range(6):
-        z_next[i] = x[i] + (dt / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        x_next[i] = x[i] + (dt / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
     # Jacobians at the midpoint
     u, v, w, th, ph = xm[0], xm[1], xm[2], xm[3], xm[4]
@@ -87,7 +86,6 @@ def propagate_kernel(z, u_meas, dt, g, input_var, pn_idx, pn_var, rw_idx, rw_var
     sph, cph = math.sin(ph), math.cos(ph)
     cs = _safe_cos(cth)
     tth = sth / cs
-    F = np.zeros((6, 6))
     F[0, 1] = r
     F[0, 2] = -q
     F[0, 3] = -g * cth
@@ -107,7 +105,6 @@ def propagate_kernel(z, u_meas, dt, g, input_var, pn_idx, pn_var, rw_idx, rw_var
     F[5, 2] = -cph * cth
     F[5, 3] = u * cth + v * sph * sth + w * cph * sth
     F[5, 4] = -v * cph * cth + w * sph * cth
-    Fa = np.zeros((6, 6))
     Fa[0, 0] = 1.0
     Fa[0, 4] = -w
     Fa[0, 5] = v
@@ -123,15 +120,41 @@ def propagate_kernel(z, u_meas, dt, g, input_var, pn_idx, pn_var, rw_idx, rw_var
     Fa[4, 4] = sph * tth
     Fa[4, 5] = cph * tth
 
-    Fdt = F * dt
-    A = np.eye(n)
-    FF = Fdt @ Fdt
-    phi_int = Fdt * (0.5 * dt)
+    Fdt = F  # F dt, in place
+    for i in range(6):
+        for j in range(6):
+            Fdt[i, j] = F[i, j] * dt
+            phi_int[i, j] = Fdt[i, j] * (0.5 * dt)  # int_0^dt Phi(dt, s) ds to second order
     for i in range(6):
         phi_int[i, i] += dt
         for j in range(6):
-            A[i, j] += Fdt[i, j] + 0.5 * FF[i, j]
-    Ba = phi_int @ Fa
+            s = 0.0
+            for k in range(6):
+                s += Fdt[i, k] * Fdt[k, j]
+            Phi[i, j] = (1.0 if i == j else 0.0) + Fdt[i, j] + 0.5 * s
+    for i in range(6):
+        for j in range(6):
+            s = 0.0
+            for k in range(6):
+                s += phi_int[i, k] * Fa[k, j]  # Ba = d x_next / d a
+            Bn[i, j] = -s * inv1s[j]
+            Bs[i, j] = -s * a[j] * inv1s[j]
+    return x_next, Phi, Bn, Bs, Fdt
+
+
+@njit
+def propagate_kernel(z, u_meas, dt, g, input_var, pn_idx, pn_var, rw_idx, rw_var):
+    """Same arithmetic as AircraftModel.propagate (numpy path), compiled."""
+    n = z.shape[0]
+    x_next, Phi, Bn, Bs, Fdt = _discretize(z, u_meas, dt, g)
+    z_next = z.copy()
+    A = np.eye(n)
+    for i in range(6):
+        z_next[i] = x_next[i]
+        for j in range(6):
+            A[i, j] = Phi[i, j]
+            A[i, 6 + j] = Bn[i, j]
+            A[i, 12 + j] = Bs[i, j]
     n_pn = pn_idx.shape[0]
     n_rw = rw_idx.shape[0]
     nw = 6 + n_pn + n_rw
@@ -139,10 +162,7 @@ def propagate_kernel(z, u_meas, dt, g, input_var, pn_idx, pn_var, rw_idx, rw_var
     qv = np.empty(nw)
     for i in range(6):
         for j in range(6):
-            bn = -Ba[i, j] * inv1s[j]
-            A[i, 6 + j] = bn
-            A[i, 12 + j] = -Ba[i, j] * a[j] * inv1s[j]
-            Gamma[i, j] = bn
+            Gamma[i, j] = Bn[i, j]
         qv[i] = input_var[i]
     for k in range(n_pn):
         col = pn_idx[k]
@@ -154,6 +174,86 @@ def propagate_kernel(z, u_meas, dt, g, input_var, pn_idx, pn_var, rw_idx, rw_var
         Gamma[rw_idx[k], 6 + n_pn + k] = 1.0
         qv[6 + n_pn + k] = rw_var[k] * dt
     return z_next, A, Gamma, qv
+
+
+@njit
+def propagate_covariance_kernel(z, P, u_meas, dt, g, input_var, pn_idx, pn_var, rw_idx, rw_var,
+                                fixed, fixed_value):
+    """The EKF time update of the augmented state in place; True, or False (z, P untouched).
+
+    z <- propagate's z_next, P <- A P A^T + Gamma diag(q) Gamma^T (symmetric) with
+    A = [[Phi, Bn, Bs, 0], [0, I]], using that structure: only the 6 state rows of A
+    are multiplied (W = A[:6] P). Fixed elements: rows and columns of P zero, z at
+    fixed_value (as the filters' hold-fixed step). Refused (False) if a noise variance
+    is negative or NaN, or the result is not finite or has a negative variance.
+    """
+    n = z.shape[0]
+    x_next, Phi, Bn, Bs, Fdt = _discretize(z, u_meas, dt, g)
+    for k in range(6):
+        if not input_var[k] >= 0.0:
+            return False
+    for k in range(pn_idx.shape[0]):
+        if not pn_var[k] * dt >= 0.0:
+            return False
+    for k in range(rw_idx.shape[0]):
+        if not rw_var[k] * dt >= 0.0:
+            return False
+    # W = E P with E = A[:6] = [Phi, Bn, Bs, 0]
+    W = np.zeros((6, n))
+    for i in range(6):
+        for k in range(6):
+            e0, e1, e2 = Phi[i, k], Bn[i, k], Bs[i, k]
+            for j in range(n):
+                W[i, j] += e0 * P[k, j] + e1 * P[6 + k, j] + e2 * P[12 + k, j]
+    # xx block: W E^T + Bn diag(input_var) Bn^T + model noise
+    M = np.zeros((6, 6))
+    for i in range(6):
+        for j in range(6):
+            s = 0.0
+            for k in range(6):
+                s += W[i, k] * Phi[j, k] + W[i, 6 + k] * Bn[j, k] + W[i, 12 + k] * Bs[j, k]
+                s += Bn[i, k] * input_var[k] * Bn[j, k]
+            M[i, j] = s
+    gcol = np.empty(6)
+    for k in range(pn_idx.shape[0]):  # Gamma column: 0.5 Fdt[:, col] + e_col
+        col = pn_idx[k]
+        qk = pn_var[k] * dt
+        for i in range(6):
+            gcol[i] = 0.5 * Fdt[i, col]
+        gcol[col] += 1.0
+        for i in range(6):
+            for j in range(6):
+                M[i, j] += gcol[i] * qk * gcol[j]
+    for i in range(6):
+        if not (M[i, i] >= 0.0 and math.isfinite(x_next[i])):
+            return False
+        for j in range(n):
+            if not math.isfinite(W[i, j]):
+                return False
+        for j in range(6):
+            if not math.isfinite(M[i, j]):
+                return False
+    for k in range(rw_idx.shape[0]):
+        if not math.isfinite(P[rw_idx[k], rw_idx[k]] + rw_var[k] * dt):
+            return False
+    # commit
+    for i in range(6):
+        z[i] = x_next[i]
+        for j in range(6):
+            P[i, j] = 0.5 * (M[i, j] + M[j, i])
+        for j in range(6, n):
+            P[i, j] = W[i, j]
+            P[j, i] = W[i, j]
+    for k in range(rw_idx.shape[0]):
+        r = rw_idx[k]
+        P[r, r] += rw_var[k] * dt
+    for i in range(n):
+        if fixed[i]:
+            z[i] = fixed_value[i]
+            for j in range(n):
+                P[i, j] = 0.0
+                P[j, i] = 0.0
+    return True
 
 
 V_MIN = 0.5
@@ -199,3 +299,17 @@ def outputs_kernel(z, channels, n_state, bias0):
         y[k] += z[bias0 + ch]
         H[k, bias0 + ch] = 1.0
     return y, H
+
+
+@njit
+def innovation_kernel(z, y, channels, n_state, bias0):
+    """(y - y_pred with the angle channels (alpha, beta, theta, phi) wrapped to (-pi, pi], H):
+    AircraftOutputs.predict and .residual in one call."""
+    y_pred, H = outputs_kernel(z, channels, n_state, bias0)
+    nu = np.empty(y_pred.shape[0])
+    for k in range(nu.shape[0]):
+        e = y[k] - y_pred[k]
+        if channels[k] >= 2 and (e > math.pi or e <= -math.pi):
+            e = e - 2.0 * math.pi * math.ceil((e - math.pi) / (2.0 * math.pi))
+        nu[k] = e
+    return nu, H

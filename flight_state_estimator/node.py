@@ -135,6 +135,10 @@ def _corrected_cov(P, z, corrected, input_var, ki, kj):  # pragma: no cover - co
     return v
 
 
+_quat_enu_flu = njit(rosmsgs.quat_enu_flu)
+"""rosmsgs.quat_enu_flu compiled for the kernels (the same function)."""
+
+
 @njit
 def _state_values(P, z, corrected, input_var, psi, out):  # pragma: no cover - compiled
     """The 85 float64 of the state (Odometry) after its frame ids.
@@ -148,17 +152,7 @@ def _state_values(P, z, corrected, input_var, psi, out):  # pragma: no cover - c
     th, ph = z[_ITH], z[_IPH]
     if not math.isfinite(psi):
         psi = 0.0
-    # quaternion of FLU in ENU (rosmsgs.quat_enu_flu)
-    hr, hp, hy = 0.5 * ph, -0.5 * th, 0.5 * (0.5 * math.pi - psi)
-    cr, sr = math.cos(hr), math.sin(hr)
-    cp, sp = math.cos(hp), math.sin(hp)
-    cy, sy = math.cos(hy), math.sin(hy)
-    qx = sr * cp * cy - cr * sp * sy
-    qy = cr * sp * cy + sr * cp * sy
-    qz = cr * cp * sy - sr * sp * cy
-    qw = cr * cp * cy + sr * sp * sy
-    if qw < 0.0:
-        qx, qy, qz, qw = -qx, -qy, -qz, -qw
+    qx, qy, qz, qw = _quat_enu_flu(psi, th, ph)  # quaternion of FLU in ENU
     out[2] = z[_IH]
     out[3], out[4], out[5], out[6] = qx, qy, qz, qw
     # pose covariance (x, y, z, rot X, rot Y, rot Z) at out[7:43]

@@ -52,6 +52,9 @@ from flight_state_estimator.names import (  # noqa: E402
 )
 
 RESULTS = ROOT / "eval" / "results" / "linearity.json"
+_ESTIMATOR_MODELS = {n: getattr(est_mod, n) for n in ("AircraftModel", "_Model")
+                     if hasattr(est_mod, n)}
+"""The model classes the estimator may build (numpy, and with the fused numba step)."""
 CONFIGS = ("priors/3", "bias_V full", "full", "full, linear input errors", "disturbed",
            "disturbed, linear input errors")
 SEED0 = 100
@@ -110,12 +113,8 @@ def run_one(job: tuple[str, int]) -> np.ndarray:
     config, seed = job
     prm = _params(config)
     linear = config.endswith("linear input errors")
-    cls = LinearInputErrorModel if linear else ac.AircraftModel
-    est_mod.AircraftModel = cls  # the estimator builds its model from one of these names
-    if hasattr(est_mod, "_Model"):
-        if not hasattr(run_one, "fused"):
-            run_one.fused = est_mod._Model  # type: ignore[attr-defined]
-        est_mod._Model = cls if linear else run_one.fused  # type: ignore[attr-defined]
+    for name, original in _ESTIMATOR_MODELS.items():  # the estimator builds its model
+        setattr(est_mod, name, LinearInputErrorModel if linear else original)  # from these
     cfg = an.sim_config(prm, seed, 180.0, noise="matched", errors="prior")
     if config.startswith("disturbed"):
         cfg.disturbance = sim.default_disturbance(1.0)

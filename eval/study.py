@@ -50,17 +50,17 @@ FILTERS = ("joint_ud", "joint", "ekf")
 _PN = ("u", "v", "w", "theta", "phi", "h")
 PN_SCALES = (0.3, 0.1)
 """Scales of the default process_noise.* tried in the sensitivity cases (``pn_x<scale>``)."""
-FULL_CASES = ("disturbed", "matched", "realistic", "exact_model")
+FULL_CASES = ("disturbed_open", "disturbed", "matched", "realistic", "exact_model")
 CASES = FULL_CASES + tuple(f"pn_x{k:g}" for k in PN_SCALES)
 EXACT = {f"process_noise.{k}": 0.0 for k in _PN}
 CASE_PARAMS: dict[str, dict[str, Any]] = {
-    "disturbed": {}, "matched": {}, "realistic": {}, "exact_model": EXACT,
+    "disturbed_open": {}, "disturbed": {}, "matched": {}, "realistic": {}, "exact_model": EXACT,
     **{f"pn_x{k:g}": {f"process_noise.{n}": k * float(pr.defaults()[f"process_noise.{n}"])
                       for n in _PN} for k in PN_SCALES},
 }
 """Parameter overrides of the filters per case (on top of params.defaults())."""
 CASE_FILTERS: dict[str, tuple[str, ...]] = {
-    "disturbed": FILTERS, "matched": FILTERS, "realistic": FILTERS,
+    "disturbed_open": FILTERS, "disturbed": FILTERS, "matched": FILTERS, "realistic": FILTERS,
     "exact_model": ("joint_ud", "ekf"),
     **{f"pn_x{k:g}": ("joint_ud", "ekf") for k in PN_SCALES},
 }
@@ -110,9 +110,11 @@ def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
         cfg = an.sim_config(prm, seed, duration, noise="matched", errors="prior")
     else:
         cfg = an.sim_config(prm, seed, duration, noise="simulator", errors="simulator")
-    if case == "disturbed":
-        # the unmodelled disturbance the filters' model-error allowance assumes
+    if case.startswith("disturbed"):
+        # the unmodelled disturbance the filters' model-error allowance assumes; open loop:
+        # the IMU's inputs are those of the undisturbed flight (the filters' assumption)
         cfg.disturbance = {k: float(prm[f"process_noise.{k}"]) for k in STATE_NAMES}
+        cfg.disturbance_feedback = case != "disturbed_open"
     t0 = time.perf_counter()
     res = sim.simulate_flight(cfg)
     samples = an.samples_from_simulation(res)
@@ -155,7 +157,7 @@ def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
     crb = an.crb_along_truth(res, prm, first.P[0], int(first.idx[0]), rec_idx.tolist())
     out["crb_s"] = time.perf_counter() - t1
     out["crb"] = crb
-    if case not in ("realistic", "disturbed"):
+    if case not in ("realistic", "disturbed", "disturbed_open"):
         # The bound of the simulated data themselves: same noise, no model-error noise
         # (the simulator integrates eq. 19 exactly), same prior.
         exact = dict(prm, **{f"process_noise.{k}": 0.0 for k in STATE_NAMES})
@@ -1092,7 +1094,8 @@ CASE_LIN_REF = "full"
 def _discussion(results: dict[str, dict[str, Any]], default: str,
                 timing: dict[str, Any] | None = None) -> list[str]:
     """The written conclusion; the numbers in it are read from the results."""
-    m = results.get("disturbed") or results.get("matched") or next(iter(results.values()))
+    m = (results.get("disturbed_open") or results.get("disturbed") or results.get("matched")
+         or next(iter(results.values())))
     mm = results.get("matched")
     ex = results.get("exact_model")
     rl = results.get("realistic")

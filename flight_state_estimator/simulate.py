@@ -437,12 +437,18 @@ def integrate(
     airframe: Airframe | None = None,
     disturbance: Sequence[float] | None = None,
     rng: np.random.Generator | None = None,
+    disturbance_feedback: bool = True,
 ) -> Trajectory:
     """RK4 of eq. 19 + heading at step dt over [0, duration] with the autopilot's inputs.
 
     disturbance: white-noise densities (u, v, w, theta, phi, h; per sqrt(Hz)) added to
     the state derivatives and not seen by the IMU: after each RK4 step the state gets
     sqrt(dt) * density * N(0, 1) (Euler-Maruyama), drawn from ``rng``.
+    disturbance_feedback: True (closed loop): the autopilot flies the disturbed
+    aircraft and corrects the disturbance, so the IMU's inputs depend on it. False
+    (open loop): the inputs are exactly those of the undisturbed flight (an
+    undisturbed copy is integrated in lockstep and the autopilot flies that copy),
+    as in stick-fixed or pre-programmed identification maneuvers.
     """
     af = airframe or Airframe()
     ap = Autopilot(af, g, wind_ned)
@@ -459,23 +465,42 @@ def integrate(
             raise SimError("a disturbance needs a random generator")
         sd = math.sqrt(dt) * np.asarray(disturbance, float)
         kick = []
+    if kick is None or disturbance_feedback:
+        x_ref = None
+    else:
+        x_ref = list(x)  # the undisturbed copy the autopilot flies (open loop)
+
+    def step(xa: list[float], k1: list[float], k: int,
+             inp: list[tuple[float, ...]] | None) -> tuple[list[float], list[Any]]:
+        """One RK4 step from xa (slope k1 there) with the autopilot's stage inputs, or
+        with ``inp`` (the three later stages' inputs of another step) if given."""
+        cm = cmd[2 * k + 1]
+        x2 = [a + h2 * b for a, b in zip(xa, k1, strict=True)]
+        i2 = ap.inputs(x2, cm) if inp is None else inp[0]
+        k2 = _deriv7(x2, i2, g)
+        x3 = [a + h2 * b for a, b in zip(xa, k2, strict=True)]
+        i3 = ap.inputs(x3, cm) if inp is None else inp[1]
+        k3 = _deriv7(x3, i3, g)
+        x4 = [a + dt * b for a, b in zip(xa, k3, strict=True)]
+        i4 = ap.inputs(x4, cmd[2 * k + 2]) if inp is None else inp[2]
+        k4 = _deriv7(x4, i4, g)
+        xn = [
+            a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
+            for a, b1, b2, b3, b4 in zip(xa, k1, k2, k3, k4, strict=True)
+        ]
+        return xn, [i2, i3, i4]
+
     for k in range(n + 1):
-        u1 = ap.inputs(x, cmd[2 * k])
+        u1 = ap.inputs(x if x_ref is None else x_ref, cmd[2 * k])
         k1 = _deriv7(x, u1, g)
         xs[k], xds[k], us[k] = x, k1, u1
         if k == n:
             break
-        cm = cmd[2 * k + 1]
-        x2 = [a + h2 * b for a, b in zip(x, k1, strict=True)]
-        k2 = _deriv7(x2, ap.inputs(x2, cm), g)
-        x3 = [a + h2 * b for a, b in zip(x, k2, strict=True)]
-        k3 = _deriv7(x3, ap.inputs(x3, cm), g)
-        x4 = [a + dt * b for a, b in zip(x, k3, strict=True)]
-        k4 = _deriv7(x4, ap.inputs(x4, cmd[2 * k + 2]), g)
-        x = [
-            a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
-            for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)
-        ]
+        if x_ref is None:
+            x, _ = step(x, k1, k, None)
+        else:
+            x_ref, stage_inputs = step(x_ref, _deriv7(x_ref, u1, g), k, None)
+            x, _ = step(x, k1, k, stage_inputs)
         if kick is not None:
             if k % 4096 == 0:  # drawn in blocks: memory stays flat with flight length
                 kick = (rng.standard_normal((4096, sd.size)) * sd).tolist()
@@ -527,6 +552,9 @@ class SimConfig:
     # m/s^2/sqrt(Hz), theta, phi in rad/s/sqrt(Hz), h in m/s/sqrt(Hz)), not seen by the
     # IMU; the model error the filters' process_noise.* allows for. 0 = exact eq. 19.
     disturbance: dict[str, float] = field(default_factory=dict)
+    # True: the autopilot corrects the disturbance (closed loop, the IMU's inputs depend
+    # on it); False: the inputs are those of the undisturbed flight (open loop).
+    disturbance_feedback: bool = True
 
     def validate(self) -> None:
         """Raise SimError on an impossible configuration."""
@@ -674,7 +702,7 @@ def simulate_flight(config: SimConfig) -> SimResult:
     disturbance = [float(cfg.disturbance.get(k, 0.0)) for k in DISTURBANCE_NAMES]
     # Integrate to the last sample of any sensor (all lie before `duration`).
     traj = integrate(program, cfg.duration, dt, g, cfg.wind, cfg.psi0, cfg.airframe,
-                     disturbance, rng_dist)
+                     disturbance, rng_dist, cfg.disturbance_feedback)
 
     errors = dict(cfg.errors) if cfg.errors is not None else draw_errors(rng_err, cfg.error_sigma)
     missing = [k for k in ERROR_NAMES if k not in errors]
@@ -860,6 +888,7 @@ def truth_dict(result: SimResult, counts: dict[str, int]) -> dict[str, Any]:
         "gravity": float(cfg.gravity),
         "wind": [float(w) for w in cfg.wind],
         "disturbance": {k: float(cfg.disturbance.get(k, 0.0)) for k in DISTURBANCE_NAMES},
+        "disturbance_feedback": bool(cfg.disturbance_feedback),
         "initial_state": {
             k: float(a) for k, a in zip(TRUTH_COLUMNS[1:8], result.state[0], strict=True)
         }
@@ -1098,6 +1127,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "estimator's default process_noise.* densities, not seen by the IMU (default 0)",
     )
     parser.add_argument(
+        "--disturbance-open-loop",
+        action="store_true",
+        help="the autopilot does not correct the disturbance: the IMU's inputs are those "
+        "of the undisturbed flight (default: closed loop)",
+    )
+    parser.add_argument(
         "--heading",
         type=float,
         default=0.0,
@@ -1150,6 +1185,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         internal_rate=float(args.internal_rate),
         psi0=float(wrap_angle(args.heading * DEG)),
         disturbance=default_disturbance(float(args.disturbance)),
+        disturbance_feedback=not args.disturbance_open_loop,
     )
 
 

@@ -16,9 +16,12 @@ does not need) the augmented EKF must pass it: that checks the simulator, the
 conversion, the sequencing and the NEES machinery themselves.
 
 Model holds: on flights that also carry the unmodelled disturbance that the
-filter's ``process_noise.*`` describes (``SimConfig.disturbance``), every
-assumption of the default filter is true, and it must pass the two-sided test
-(and its noise/10 version fail it).
+filter's ``process_noise.*`` describes (``SimConfig.disturbance``), open loop
+(the autopilot does not react to it, so the IMU's inputs are exogenous, as
+every Kalman filter with known inputs assumes), every assumption of the
+default filter is true, and it must pass the two-sided test (and its noise/10
+version fail it). With the autopilot correcting the disturbance (closed loop)
+the gyro scale factors carry a bias (docs/evaluation.md, case ``disturbed``).
 
 The default filter (params ``filter``) runs always; the other filters and the
 joint filter's positive control are slow and run with FSE_SLOW=1.
@@ -69,8 +72,9 @@ def _flights(prm: dict, disturbed: bool = False) -> list:
     out = []
     for i in range(N_RUNS):
         cfg = an.sim_config(prm, SEED0 + i, DURATION)
-        if disturbed:  # the model error the filter's process_noise.* describes, exactly
+        if disturbed:  # the model error the filter's process_noise.* describes, exactly,
             cfg.disturbance = {k: float(prm[f"process_noise.{k}"]) for k in STATE_NAMES}
+            cfg.disturbance_feedback = False  # open loop: the IMU's inputs are exogenous
         res = sim.simulate_flight(cfg)
         out.append((res, an.samples_from_simulation(res)))
     return out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 
 import numpy as np
@@ -65,3 +66,35 @@ def test_bad_disturbance_is_refused() -> None:
         sim.SimConfig(duration=2.0, disturbance={"x": 1.0}).validate()
     with pytest.raises(sim.SimError, match=">= 0"):
         sim.SimConfig(duration=2.0, disturbance={"u": -1.0}).validate()
+
+
+def test_open_loop_inputs_are_those_of_the_undisturbed_flight() -> None:
+    """Open loop: the true IMU inputs equal the exact flight's; closed loop they do not."""
+    dur, dt = 20.0, 1.0 / 400.0
+    dens = np.array([sim.default_disturbance(1.0)[k] for k in sim.DISTURBANCE_NAMES])
+    prog = sim.build_program(dur)
+    exact = sim.integrate(prog, dur, dt)
+    opened = sim.integrate(prog, dur, dt, disturbance=dens, rng=np.random.default_rng(5),
+                           disturbance_feedback=False)
+    closed = sim.integrate(prog, dur, dt, disturbance=dens, rng=np.random.default_rng(5))
+    np.testing.assert_array_equal(opened.inputs, exact.inputs)
+    assert np.abs(closed.inputs - exact.inputs).max() > 1e-4  # the autopilot reacted
+    # the same kicks drive both disturbed flights: their first step is the same
+    np.testing.assert_array_equal(opened.x[:2], closed.x[:2])
+    assert np.abs(opened.x[:, :6] - exact.x[:, :6]).max() > 1e-3
+    # open loop, x_{k+1} - RK4(x_k) with the recorded inputs is the kick alone (std check)
+    d = opened.x[1:, :6] - opened.x[:-1, :6] - dt * opened.xdot[:-1, :6]
+    np.testing.assert_allclose(d.std(axis=0), math.sqrt(dt) * dens, rtol=0.05)
+
+
+def test_open_loop_is_recorded_in_the_truth() -> None:
+    cfg = sim.SimConfig(duration=2.0, seed=4, disturbance=sim.default_disturbance(1.0),
+                        disturbance_feedback=False)
+    truth = sim.truth_dict(sim.simulate_flight(cfg), {})
+    assert truth["disturbance_feedback"] is False
+    parser = argparse.ArgumentParser()
+    sim.add_arguments(parser)
+    opts = ["--out", "x", "--disturbance", "1"]
+    assert sim.config_from_args(parser.parse_args(opts)).disturbance_feedback is True
+    cfg = sim.config_from_args(parser.parse_args([*opts, "--disturbance-open-loop"]))
+    assert cfg.disturbance_feedback is False

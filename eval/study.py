@@ -686,6 +686,55 @@ def _bias_t(d: dict[str, Any]) -> np.ndarray:
         return np.where(sd > 0, e.mean(axis=0) / (sd / np.sqrt(e.shape[0])), 0.0)
 
 
+def _feedback_section(results: dict[str, dict[str, Any]], default: str) -> list[str]:
+    """Closed loop (``disturbed``) against open loop (``disturbed_open``): same flights."""
+    op, cl = results.get("disturbed_open"), results.get("disturbed")
+    if not (op and cl) or default not in op["filters"] or default not in cl["filters"]:
+        return []
+    names = op["names"]
+    rows = []
+    biased = []
+    for n in op["identifiable"] + ["u"]:
+        i = names.index(n)
+        cells = []
+        for res in (cl, op):
+            d = res["filters"][default]
+            e, sg = _arr(d["final_err"])[:, i], _arr(d["final_sigma"])[:, i]
+            z = e / sg
+            t = _bias_t(d)[i]
+            k, unit = DISPLAY[n]
+            cells += [f"{e.mean() * k:+.3g} {unit}", f"{z.mean():+.2f}", f"{t:+.1f}",
+                      _fmt(float(np.mean(z**2)), 2)]
+        if abs(_bias_t(cl["filters"][default])[i]) > 3.0:
+            biased.append(n)
+        rows.append(f"| `{n}` | " + " | ".join(cells) + " |")
+    L = ["### Closed loop: the autopilot's reaction to the disturbance biases the estimates", ""]
+    L += [f"`disturbed` and `disturbed_open` fly the same {op['runs']} flights (same seeds, "
+          "errors, noise and disturbance draws). The only difference: in `disturbed` the "
+          "autopilot corrects the disturbance, so the IMU's inputs react to it; in "
+          "`disturbed_open` the inputs are exactly those of the undisturbed flight. Final "
+          f"estimate of `{default}`, mean error over the runs, mean of error/σ, t statistic of "
+          "the mean error (|t| > 3: significant), and ANEES:", ""]
+    L += ["| element | closed: mean error | mean z | t | ANEES | open: mean error | mean z | t "
+          "| ANEES |", "|---|---|---|---|---|---|---|---|---|", *rows, ""]
+    L += ["Significant mean errors in closed loop: " + (", ".join(f"`{n}`" for n in biased)
+                                                       or "none") + ". "
+          "The mechanism is closed-loop identification bias: the gyros and accelerometers "
+          "see the autopilot's corrections but not the disturbance being corrected, so the "
+          "inputs are correlated with the filter's own state error, while every Kalman filter "
+          "with known inputs treats them as exogenous. The filter then attributes part of each "
+          "correction to the scale factors (both gyro scale factors come out too large) and "
+          "to `scale_az` / `bias_az`, and its σ does not contain that bias. The same "
+          "mechanism exists in real flights in turbulence: a gust changes the air-relative "
+          "velocity without an acceleration the accelerometers see, and the aircraft's "
+          "response to it (its own stability, the pilot or the autopilot) is in the IMU's "
+          "inputs. Practice, as in flight-test data compatibility work generally: identify the "
+          "instrument errors from open-loop maneuvers (pre-programmed or stick inputs, "
+          "autopilot off) in calm air, and treat scale factors estimated from closed-loop "
+          "segments in turbulence as biased by up to about their σ.", ""]
+    return L
+
+
 def _targets(res: dict[str, Any], filt: str) -> tuple[list[str], list[str], list[str]]:
     """(met, anees failures, rmse failures) of the identifiable errors for ``filt``."""
     names = res["names"]
@@ -705,6 +754,34 @@ def _targets(res: dict[str, Any], filt: str) -> tuple[list[str], list[str], list
         if not ok_r:
             fr.append(f"`{n}` {rc:.2f}")
     return met, fa, fr
+
+
+def _familywise(results: dict[str, dict[str, Any]], default: str) -> list[str]:
+    """What the per-error 95% bands mean when n errors are tested at once."""
+    res = results.get("disturbed_open") or results.get("disturbed")
+    if res is None or default not in res["filters"]:
+        return []
+    n, N = len(res["identifiable"]), int(res["runs"])
+    p_all = 0.95**n
+    fw = an.anees_band(1, N, 1.0 - 0.05 / n)
+    names = res["names"]
+    a = _arr(res["filters"][default]["anees"])
+    out = [f"`{k}` {a[names.index(k)]:.2f}" for k in res["identifiable"]
+           if not _in_band(float(a[names.index(k)]), fw)]
+    z = _arr(res["filters"][default]["final_err"]) / _arr(res["filters"][default]["final_sigma"])
+    idx = [names.index(k) for k in res["identifiable"]]
+    c = np.corrcoef(z[:, idx].T)
+    pairs = [f"`{res['identifiable'][i]}`/`{res['identifiable'][j]}` {c[i, j]:+.2f}"
+             for i in range(n) for j in range(i + 1, n) if abs(c[i, j]) > 0.8]
+    return [f"Reading the per-error test: each band holds with 95% for a consistent filter, so "
+            f"with {n} errors tested at once a perfectly consistent filter has all {n} inside "
+            f"with probability 0.95^{n} = {p_all:.2f} (if the errors were independent), and "
+            f"{0.05 * n:.1f} outside on average. The family-wise band (Bonferroni, 95% for "
+            f"all {n} together) for {N} runs is [{fw[0]:.2f}, {fw[1]:.2f}]; in "
+            f"`{res['case']}` the default filter has outside it: "
+            + (", ".join(out) or "none") + ". Some final errors are strongly correlated "
+            "over the runs (|r| > 0.8), so their tests are not independent: "
+            + (", ".join(pairs) or "none") + ".", ""]
 
 
 def write_report(results: dict[str, dict[str, Any]], timing: dict[str, Any] | None = None
@@ -742,13 +819,18 @@ def write_report(results: dict[str, dict[str, Any]], timing: dict[str, Any] | No
           f"- **Identifiability** is decided with it: CRB/prior < {IDENT_RATIO} identifiable, "
           f"< {WEAK_RATIO} weakly identifiable, ≥ {WEAK_RATIO} not identifiable (the data add "
           "almost nothing to the prior). The targets apply to the identifiable errors.",
-          "- **Cases**: `disturbed`: the filters' statistical model is right in every "
+          "- **Cases**: `disturbed_open`: the filters' statistical model is right in every "
           "respect: the simulator's noise sigmas are the filters' `noise.*`, the instrument "
-          "errors are drawn from the filters' priors N(0, `prior_sigma.*`), and the true "
+          "errors are drawn from the filters' priors N(0, `prior_sigma.*`), the true "
           "flight carries the unmodelled disturbance that the model-error allowance "
           "`process_noise.*` describes (white noise of exactly those densities on the state "
-          "derivatives of eq. 19, not seen by the IMU: `simulate --disturbance 1`). This is "
-          "the case for the targets. `matched`: the same without the disturbance, so the "
+          "derivatives of eq. 19, not seen by the IMU), and the IMU's inputs are exogenous as "
+          "the filters assume: the autopilot does not react to the disturbance, the inputs "
+          "are exactly those of the undisturbed flight (`simulate --disturbance 1 "
+          "--disturbance-open-loop`). This is the case for the targets. `disturbed`: the same "
+          "flights closed loop (`simulate --disturbance 1`): the autopilot corrects the "
+          "disturbance, so the inputs depend on it (what that does is shown in its own "
+          "section below). `matched`: the same without the disturbance, so the "
           "filters' allowance is not needed (the simulator integrates eq. 19 exactly) and "
           "the filters should come out conservative; the sensitivity table shows what the "
           "allowance costs. `realistic`: the simulator's own defaults (noise 2-2.5× "
@@ -758,9 +840,10 @@ def write_report(results: dict[str, dict[str, Any]], timing: dict[str, Any] | No
           "which is the truth for those data); `pn_x0.3`, `pn_x0.1`: the same with the "
           "allowance scaled (only in the sensitivity table). `joint` is left out of these "
           "extra cases: it equals `joint_ud` to round-off in every table here.",
-          "- **Produced by**: `eval/study.py --runs 50 --case disturbed`, `--runs 50 --case "
-          "matched`, `--runs 20 --case realistic`, `--runs 20 --case exact_model`, `--runs 20 "
-          "--case pn_x0.3`, `--runs 20 --case pn_x0.1` (all `--duration 180 --jobs 2`, seeds "
+          "- **Produced by**: `eval/study.py --runs 50 --case disturbed_open`, `--runs 50 "
+          "--case disturbed`, `--runs 50 --case matched`, `--runs 20 --case realistic`, "
+          "`--runs 20 --case exact_model`, `--runs 20 --case pn_x0.3`, `--runs 20 --case "
+          "pn_x0.1` (all `--duration 180 --jobs 2`, seeds "
           "0..N-1, so the extra cases fly the first 20 flights of `matched`) and `--timing 5` "
           "(wall time, one process); "
           "every case's JSON records the code version it ran on.",
@@ -873,6 +956,7 @@ def _conclusion(results: dict[str, dict[str, Any]], default: str,
                      + (", ".join(fa) or "none") + "; RMSE > 1.5 CRB: "
                      + (", ".join(fr) or "none") + ".")
         L.append("")
+    L += _familywise(results, default)
     L += ["## Summary scores", ""]
     L += ["Over the identifiable errors: geometric mean and maximum of RMSE/CRB, geometric mean "
           "of the per-error ANEES, joint ANEES of the identifiable errors (time average and "
@@ -921,16 +1005,16 @@ SUITE_TEXT = [
     "fails, as it must (test passes) |",
     "| negative control (slow) | `joint`, `ekf`, `noise.*` / 10 | 114.9, 283.2 | 66.8, 81.2 | "
     "[0.763, 1.268] | fail, as they must |",
-    "| model holds (default) | `ekf`, defaults, flights with the disturbance `process_noise.*` "
-    "describes | 0.927 | 0.808 | [0.763, 1.268] | consistent (test passes) |",
-    "| its negative control | `ekf`, same flights, `noise.*` / 10 | 182.5 | 98.4 | "
+    "| model holds (default) | `ekf`, defaults, open-loop flights with the disturbance "
+    "`process_noise.*` describes | 0.913 | 0.791 | [0.763, 1.268] | consistent (test passes) |",
+    "| its negative control | `ekf`, same flights, `noise.*` / 10 | 394.0 | 100.4 | "
     "[0.763, 1.268] | fails, as it must (test passes) |",
     "| positive control | `ekf`, linear regime: priors / 3, `process_noise.*` = 0 | 0.995 | "
     "0.862 | [0.763, 1.268] | consistent (test passes) |",
     "| positive control (slow) | `joint_ud`, same | 1.176 | 1.115 | [0.763, 1.268] | "
     "consistent |", "",
     "The test `test_default_filter_consistent_when_its_model_holds` is the small version of "
-    "the `disturbed` case: there the default filter must be consistent, two-sided. "
+    "the `disturbed_open` case: there the default filter must be consistent, two-sided. "
     "The positive control shows that the simulator, the message conversion, the sequencing "
     "and the NEES computation are right: where the filter's model is exact and the problem "
     "is nearly linear, the EKF is consistent. The failures of the default configuration are "
@@ -1136,7 +1220,10 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
               f"ANEES of the identifiable errors is {se['tavg_sub']:.2f} (band "
               f"[{m['band_sub'][0]:.2f}, {m['band_sub'][1]:.2f}]): the EKF is mildly "
               f"overconfident, its σ about {math.sqrt(max(se['tavg_sub'], 0.0)):.2f}× too small "
-              "on average, most during the maneuvers. The innovations are right (NIS/dof ≈ 1, "
+              "on average, most during the maneuvers; at the end of the flight it is "
+              f"{se['final_sub']:.2f} ("
+              + ("inside" if _in_band(se["final_sub"], m["band_sub"]) else "outside")
+              + " the band). The innovations are right (NIS/dof ≈ 1, "
               "table above): the excess is in the instrument-error subspace, the known "
               "weakness of the EKF as a parameter estimator (the gain's dependence on the "
               "parameters is ignored) at errors of prior size; `eval/linearity.py` (below) "
@@ -1238,6 +1325,7 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
               f"{len(sx)} others with {ex['runs']} runs): this is the regime of the paper's "
               "claim, and the claim holds there in direction, but neither filter is usable "
               "there (both far outside the band).", ""]
+    L += _feedback_section(results, default)
     L += _linearity_section()
     if rl:
         scr = summary_scores(rl)

@@ -18,14 +18,32 @@ F = U^T H^T, H P H^T = F^T D F, [P21 P22] H^T = U_b D F, Kb = [P21 P22] H^T Rbar
 (for a non-diagonal R the J columns are J L with unit weights), which gives
 U' D' U'^T = M P M^T + Gamma Q Gamma^T + J R J^T = eqs. 16-18.
 Without a pending measurement Y = [A U | Gamma], weights (d, q).
+
+Speed: with numba (``ud.USE_NUMBA``), the measurement update after the innovation
+(vector R) and the whole time update after the model calls are one compiled call
+each (filters/_ud_compiled.py, same steps); the numpy code below is the reference
+and the fallback.
 """
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
 
+from . import _ud_compiled as _udc
 from . import ud
-from .base import Filter, PendingMeasurement, _finite, add_noise, chol_solve
+from .base import (
+    Filter,
+    PendingMeasurement,
+    UpdateResult,
+    _finite,
+    _mat,
+    _vec,
+    add_noise,
+    chol_solve,
+)
 from .joint import check_joint_structure
 
 __all__ = ["JointUDFilter"]
@@ -67,6 +85,34 @@ class JointUDFilter(Filter):
         return self._pending.channels()
 
     # ------------------------------------------------------------ measurement update
+    @property
+    def _compiled_update(self) -> Any:
+        return self._update_kernel if _udc.use_kernels() else None
+
+    def _update_kernel(self, ch: np.ndarray, y: np.ndarray, H: np.ndarray, nu: np.ndarray,
+                       R: np.ndarray, gate: float) -> UpdateResult:
+        """update() from the innovation on, in one compiled call (the same steps as
+        _innovation_cov, the gate, _apply_update and the fixed-element hold)."""
+        status, nis, S, accepted, n_acc = _udc.ud_update(  # z, U, d in place if applied
+            self._z, self._U, self._d, H, nu, R, gate, self._fixed, self._fixed_value)
+        c = self.counters
+        m = ch.size
+        if status == _udc.APPLIED:
+            if n_acc == m:
+                self._pending.add(ch, y, R)
+            else:
+                c["rejected_gate"] += m - n_acc
+                self._pending.add(ch[accepted], y[accepted], R[accepted])
+            c["updates"] += 1
+            return UpdateResult(ch, nu, S, nis, accepted, True)
+        if status == _udc.GATED:
+            c["rejected_gate"] += m
+            return UpdateResult(ch, nu, S, math.nan, accepted, False)
+        if n_acc:  # refused after the gate (n_acc = 0: refused before it, S or nu)
+            c["rejected_gate"] += m - n_acc
+        c["refused_nonfinite"] += 1
+        return UpdateResult(ch, nu, S, math.nan, np.zeros(m, bool), False)
+
     def _apply_update(
         self,
         H: np.ndarray,
@@ -103,6 +149,8 @@ class JointUDFilter(Filter):
         if not self._structure_checked:
             check_joint_structure(A, nx)
             self._structure_checked = True
+        if _udc.use_kernels():
+            return self._time_update_kernel(z_next, A, Gamma, q)
         U, d = self._U, self._d
         z_new = z_next
         if self._pending:
@@ -131,3 +179,40 @@ class JointUDFilter(Filter):
         self._U, self._d, self._z = U_new, d_new, z_new
         self._pending.clear()
         return True
+
+    def _time_update_kernel(
+        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
+    ) -> bool:
+        """_time_update after the model calls in one compiled call (the same steps)."""
+        n = self.n
+        pending = self._pending
+        if pending:
+            ch, y, R = pending.stacked()
+            m = ch.size
+            innovation = getattr(self.measurement, "innovation", None)
+            if innovation is not None:  # residual(y, predict(z)) and H in one call
+                eta, H = innovation(self._z, y, ch)
+            else:
+                y_pred, H = self.measurement.predict(self._z.copy(), ch)
+                eta = self.measurement.residual(y, np.asarray(y_pred, float), ch)
+            H = _mat(H, m, n)
+            eta = _vec(eta)
+        else:
+            H, eta, R = _no_measurement(n)
+        if not _udc.ud_predict(  # U, d, z updated in place unless refused
+                self._U, self._d, self._z, A, Gamma, q, z_next, self.n_state, H, eta, R):
+            return False
+        pending.clear()
+        return True
+
+
+_NONE: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _no_measurement(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(H (0, n), eta (0,), R (0,)): no pending measurement (cached; empty, so
+    nothing can be written to them)."""
+    e = _NONE.get(n)
+    if e is None:
+        e = _NONE[n] = (np.zeros((0, n)), np.zeros(0), np.zeros(0))
+    return e

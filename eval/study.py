@@ -840,7 +840,7 @@ def write_report(results: dict[str, dict[str, Any]], timing: dict[str, Any] | No
           "which is the truth for those data); `pn_x0.3`, `pn_x0.1`: the same with the "
           "allowance scaled (only in the sensitivity table). `joint` is left out of these "
           "extra cases: it equals `joint_ud` to round-off in every table here.",
-          "- **Produced by**: `eval/study.py --runs 50 --case disturbed_open`, `--runs 50 "
+          "- **Produced by**: `eval/study.py --runs 100 --case disturbed_open`, `--runs 50 "
           "--case disturbed`, `--runs 50 --case matched`, `--runs 20 --case realistic`, "
           "`--runs 20 --case exact_model`, `--runs 20 --case pn_x0.3`, `--runs 20 --case "
           "pn_x0.1` (all `--duration 180 --jobs 2`, seeds "
@@ -1227,7 +1227,18 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
               "table above): the excess is in the instrument-error subspace, the known "
               "weakness of the EKF as a parameter estimator (the gain's dependence on the "
               "parameters is ignored) at errors of prior size; `eval/linearity.py` (below) "
-              "locates it.", ""]
+              "locates it."]
+        tt = _bias_t(m["filters"]["ekf"])
+        tmax = max(abs(float(tt[names.index(n)])) for n in m["identifiable"])
+        if tmax < 3.0:
+            L[-1] += (f" No identifiable error has a significant mean error here (largest "
+                      f"|t| = {tmax:.1f}): the excess is in the spread of the errors from run "
+                      "to run, not in their mean. A second-order (Gaussian) correction of the "
+                      "mean for the bilinear terms of eq. 19 (rate × velocity, scale × input) "
+                      "would therefore not remove it, since in continuous time it changes the "
+                      "mean only; what it calls for is the gain's dependence on the "
+                      "parameters (Ljung's correction) or a batch or smoothing pass.")
+        L.append("")
     b, w, s_ = _paired(m, "joint_ud/ekf")
     pk, tk, wn, wv = _peak(m, "joint_ud")
     pe, te, _, _ = _peak(m, "ekf")

@@ -9,7 +9,9 @@ into a temporary directory, then measures side by side in one run:
 - decode alone: rosbags reading and deserializing every input message (AnyReader);
 - replay: ``replay_bag`` wall time with the output bag (runtime_s; the report
   is rendered and timed separately), and without the output bag;
-- where the time goes: a cProfile run of the replay, summed by stage;
+- where the time goes: a cProfile run of the replay (its main thread, without the output
+  bag), summed by stage, and one of the output-bag writer's work (the batches of a
+  replay written again in this process) and its start-up time;
 - memory: peak RSS of a replay in a fresh process (and of its output-bag writer
   process) for the 3-minute flight and, with --long, a 2-hour flight.
 
@@ -103,7 +105,7 @@ def decode_alone(bag: Path) -> tuple[float, float, int]:
 
 STAGES = (
     ("read (rosbags) + decode (bagio.py)", ("rosbags/", "bagio.py", "apsw")),
-    ("convert (convert.py, frames.py)", ("convert.py", "frames.py")),
+    ("convert (convert.py, stamps.py, frames.py)", ("convert.py", "stamps.py", "frames.py")),
     ("sequencer", ("sequencer.py",)),
     ("estimator glue (estimator.py)", ("estimator.py",)),
     ("filter (filters/, incl. compiled kernels)", ("filters/",)),
@@ -122,23 +124,79 @@ def profile(bag: Path, out: Path, filter_name: str) -> tuple[dict[str, float], f
     replay.replay_bag(bag, out, filter_name=filter_name, report=False, write_bag=False,
                       force=True)
     prof.disable()
-    st = pstats.Stats(prof)
-    total = 0.0
-    by_stage = {name: 0.0 for name, _ in STAGES}
-    by_stage["other (Python builtins, etc.)"] = 0.0
-    for (file, _line, _fn), (_cc, _nc, tt, _ct, _callers) in st.stats.items():  # type: ignore[attr-defined]
-        total += tt
-        for name, keys in STAGES:
-            if any(k in file for k in keys):
-                by_stage[name] += tt
-                break
-        else:
-            by_stage["other (Python builtins, etc.)"] += tt
+    by_stage, total = _by_stage(pstats.Stats(prof), STAGES, "other (Python builtins, etc.)")
     import io
 
     buf = io.StringIO()
     pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(15)
     return by_stage, total, buf.getvalue()
+
+
+WRITER_STAGES = (
+    ("message encoding (rosmsgs.py: numpy, KeyValue assembly)", ("rosmsgs.py",)),
+    ("mcap writing (rosbags)", ("rosbags/",)),
+    ("bagwriter.py", ("bagwriter.py",)),
+)
+
+
+def profile_writer(bag: Path, out: Path, filter_name: str) -> tuple[dict[str, float], float,
+                                                                    float, str]:
+    """cProfile of the output-bag writer's work: the batches a replay sends its writer
+    process, written again here (BagWriter.write; repr() of the instrument_errors values
+    shows as a builtin), and the writer process's start-up (imports) in a fresh process."""
+    import pickle
+
+    batches: list = []
+    orig = replay._BagSink._put
+
+    def capture(self, obj):  # type: ignore[no-untyped-def]
+        if isinstance(obj, dict) and "ns" in obj:
+            batches.append(pickle.loads(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)))
+        return orig(self, obj)
+
+    replay._BagSink._put = capture  # type: ignore[method-assign]
+    try:
+        replay.replay_bag(bag, out, filter_name=filter_name, report=False, force=True)
+    finally:
+        replay._BagSink._put = orig  # type: ignore[method-assign]
+    from flight_state_estimator.bagwriter import BagWriter, message_definitions
+
+    shutil.rmtree(out / "wbag", ignore_errors=True)
+    writer = BagWriter(out / "wbag", {"world_frame": "map", "base_frame": "base_link",
+                                      "imu_frame": "flu"}, {}, message_definitions())
+    prof = cProfile.Profile()
+    prof.enable()
+    for b in batches:
+        writer.write(b)
+    writer.close()
+    prof.disable()
+    stages, total = _by_stage(pstats.Stats(prof), WRITER_STAGES, "other (builtins: repr, ...)")
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "from flight_state_estimator.bagwriter import "
+                    "BagWriter, bag_writer_child; from flight_state_estimator import rosmsgs; "
+                    "rosmsgs.CdrEncoder()"], cwd=ROOT, check=True,
+                   env={**os.environ, "PYTHONPATH": str(ROOT)})
+    startup = time.perf_counter() - t0
+    import io
+
+    buf = io.StringIO()
+    pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(8)
+    return stages, total, startup, buf.getvalue()
+
+
+def _by_stage(st: pstats.Stats, table: tuple, other: str) -> tuple[dict[str, float], float]:
+    total = 0.0
+    by_stage = {name: 0.0 for name, _ in table}
+    by_stage[other] = 0.0
+    for (file, _line, _fn), (_cc, _nc, tt, _ct, _callers) in st.stats.items():  # type: ignore[attr-defined]
+        total += tt
+        for name, keys in table:
+            if any(k in file for k in keys):
+                by_stage[name] += tt
+                break
+        else:
+            by_stage[other] += tt
+    return by_stage, total
 
 
 # The replay's peak RSS is VmHWM (of this process image only: ru_maxrss would include the
@@ -193,17 +251,16 @@ def main(argv: list[str] | None = None) -> int:
         n_msgs = sum(t["count"] for t in info["topics"].values())
         print(f"bag: {bag} ({n_msgs} messages)")
 
-        dec_s, dec_cpu, n = min(decode_alone(bag) for _ in range(max(1, args.repeat)))
-        results["decode_alone_s"] = dec_s
-        results["decode_alone_cpu_s"] = dec_cpu
-        results["messages"] = n
-        print(f"decode alone (rosbags read + deserialize): {dec_s:.2f} s wall, {dec_cpu:.2f} s CPU "
-              f"for {n} messages ({dec_s / n * 1e6:.1f} us/message)")
+        # decode alone is measured again before each repeat of the replays (side by side:
+        # the machine's speed drifts on a shared host), the fastest of all is the reference
+        decodes = [decode_alone(bag)]
 
         for f in args.filters.split(","):
             s = s2 = None
             wall = wall2 = math.inf
-            for _ in range(max(1, args.repeat)):  # the fastest of the repeats
+            for i in range(max(1, args.repeat)):  # the fastest of the repeats
+                if i or f != args.filters.split(",")[0]:
+                    decodes.append(decode_alone(bag))
                 t0 = time.perf_counter()
                 si = replay.replay_bag(bag, work / f"out_{f}", filter_name=f, force=True)
                 if s is None or si["runtime_s"] < s["runtime_s"]:
@@ -214,6 +271,14 @@ def main(argv: list[str] | None = None) -> int:
                 if s2 is None or si["runtime_s"] < s2["runtime_s"]:
                     s2, wall2 = si, time.perf_counter() - t1
             assert s is not None and s2 is not None
+            dec_s, dec_cpu, n = min(decodes)
+            results["decode_alone_s"] = dec_s
+            results["decode_alone_cpu_s"] = dec_cpu
+            results["decode_alone_all_s"] = [d[0] for d in decodes]
+            results["messages"] = n
+            print(f"decode alone (rosbags read + deserialize), fastest of {len(decodes)} runs "
+                  f"between the replays: {dec_s:.2f} s wall, {dec_cpu:.2f} s CPU for {n} "
+                  f"messages ({dec_s / n * 1e6:.1f} us/message)")
             dur = s["duration_s"]
             row = {
                 "flight_s": dur, "runtime_s": s["runtime_s"], "report_s": s["timing"]["report_s"],
@@ -238,6 +303,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{row['cpu_nobag_s']:.2f} s = {dur / row['cpu_nobag_s']:.1f}x real time, "
                   f"{row['cpu_nobag_s'] / dec_cpu:.2f}x decode alone (CPU)")
             print("  stages (s): " + ", ".join(f"{k} {v:.2f}" for k, v in s["timing"].items()))
+            print(f"  load average after the runs: {os.getloadavg()[0]:.2f}")
             met = (row["realtime_x"] >= TARGET_REALTIME_X
                    and row["vs_decode"] <= TARGET_VS_DECODE)
             row["targets_met"] = met
@@ -252,6 +318,14 @@ def main(argv: list[str] | None = None) -> int:
             for k, v in sorted(stages.items(), key=lambda kv: -kv[1]):
                 print(f"  {100 * v / total:5.1f}%  {v:6.2f} s  {k}")
             print(top)
+            wstages, wtotal, startup, wtop = profile_writer(bag, work / "out_wprof", f)
+            results["profile_writer"] = {"total_s": wtotal, "stages": wstages,
+                                         "startup_s": startup}
+            print(f"bag writer: start-up (imports) {startup:.2f} s; its work under cProfile "
+                  f"{wtotal:.2f} s:")
+            for k, v in sorted(wstages.items(), key=lambda kv: -kv[1]):
+                print(f"  {100 * v / wtotal:5.1f}%  {v:6.2f} s  {k}")
+            print(wtop)
 
         mem = {}
         print("peak RSS (fresh process, with report and output bag):")

@@ -20,6 +20,7 @@ raises :class:`BagError` with a one-line message.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -204,6 +205,10 @@ class FixedBatch:
     """(N, n) the float64 fields after the header, in message order."""
     frame_ids: list[str]
     """header.frame_id of each message."""
+    stamp_ns: np.ndarray | None = None
+    """(N,) int64 header.stamp in nanoseconds (sec * 1e9 + nanosec), exact."""
+    frame_id: str | None = None
+    """The one frame_id of every message, when they are all decoded and share it; else None."""
 
 
 def decode_fixed(datas: Sequence[bytes], n_floats: int) -> FixedBatch:
@@ -217,17 +222,18 @@ def decode_fixed(datas: Sequence[bytes], n_floats: int) -> FixedBatch:
     n = len(datas)
     ok = np.zeros(n, dtype=bool)
     stamp = np.zeros(n)
+    stamp_ns = np.zeros(n, dtype=np.int64)
     vals = np.zeros((n, n_floats))
     frames = [""] * n
     if not n:
-        return FixedBatch(ok, stamp, vals, frames)
+        return FixedBatch(ok, stamp, vals, frames, stamp_ns)
     lens = np.fromiter(map(len, datas), dtype=np.int64, count=n)
     sizes, counts = np.unique(lens, return_counts=True)
     size = int(sizes[counts.argmax()])  # the common length; the others go to rosbags
     same = lens == size
     # encapsulation 4, stamp 8, string length 4, >= 1 char (the NUL), padding to 8: >= 20
     if size < 20 + 8 * n_floats or (size - 4 - 8 * n_floats) % 8:
-        return FixedBatch(ok, stamp, vals, frames)
+        return FixedBatch(ok, stamp, vals, frames, stamp_ns)
     idx = np.flatnonzero(same)
     arr = np.frombuffer(b"".join([datas[i] for i in idx.tolist()]), dtype=np.uint8)
     arr = arr.reshape(idx.size, size)
@@ -237,13 +243,16 @@ def decode_fixed(datas: Sequence[bytes], n_floats: int) -> FixedBatch:
     good &= 4 + (12 + slen + 7) // 8 * 8 == data_off
     nul = np.minimum(15 + slen, size - 1)
     good &= arr[np.arange(idx.size), nul] == 0
-    sec = arr[:, 4:8].copy().view("<i4")[:, 0].astype(float)
-    nsec = arr[:, 8:12].copy().view("<u4")[:, 0].astype(float)
+    sec_i = arr[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
+    nsec_i = arr[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+    sec, nsec = sec_i.astype(float), nsec_i.astype(float)
     rows = idx[good]
     ok[rows] = True
     stamp[rows] = sec[good] + nsec[good] * 1e-9
+    stamp_ns[rows] = sec_i[good] * 1_000_000_000 + nsec_i[good]
     vals[rows] = arr[good, data_off:].copy().view("<f8")
     # frame ids: usually one for the whole topic
+    common = None
     gi = np.flatnonzero(good)
     if gi.size:
         lengths = slen[gi]
@@ -255,15 +264,20 @@ def decode_fixed(datas: Sequence[bytes], n_floats: int) -> FixedBatch:
             except UnicodeDecodeError:
                 ok[rows] = False
             else:
-                for r in rows.tolist():
-                    frames[r] = text
+                if rows.size == n:
+                    frames = [text] * n
+                else:
+                    for r in rows.tolist():
+                        frames[r] = text
+                common = text
         else:
             for k, r in zip(gi.tolist(), rows.tolist(), strict=True):
                 try:
                     frames[r] = bytes(arr[k, 16 : 16 + slen[k] - 1]).decode("utf-8")
                 except UnicodeDecodeError:
                     ok[r] = False
-    return FixedBatch(ok, stamp, vals, frames)
+    return FixedBatch(ok, stamp, vals, frames, stamp_ns,
+                      common if common is not None and ok.all() else None)
 
 
 def deserialize(data: bytes, msgtype: str, bag_path: str | Path = "") -> Any:
@@ -401,29 +415,89 @@ def iter_messages(
             yield conn.topic, conn.msgtype, int(stamp), msg
 
 
-def bag_info(bag_path: str | Path) -> dict[str, Any]:
-    """Topics of a bag: ``{"topics": {name: {"type", "count"}}, "start_ns", "end_ns",
-    "storage"}``."""
-    p = _check_bag_path(bag_path)
-    with _opened(p) as reader:
-        topics: dict[str, dict[str, Any]] = {}
-        for c in reader.connections:
-            entry = topics.setdefault(c.topic, {"type": c.msgtype, "count": 0})
-            entry["count"] += int(c.msgcount)
+class OpenBag:
+    """A bag opened once for the replay: its :meth:`info` and its raw messages in chunks
+    (:meth:`raw_chunks`). Every failure to read it raises BagError (one line). Use as a
+    context manager, or :meth:`close` it."""
+
+    def __init__(self, bag_path: str | Path) -> None:
+        self.path = _check_bag_path(bag_path)
+        if self.path.is_dir():
+            # rosbags' rosbag2 Reader itself: the raw messages are all the replay needs
+            # (not AnyReader's type store built from the bag's message definitions, nor its
+            # merge of several bags)
+            from rosbags.rosbag2 import Reader
+
+            try:
+                self.reader = Reader(self.path)
+                self.reader.open()
+            except Exception as err:
+                raise BagError(f"cannot open bag {self.path}: {_one_line(err)}") from None
+        else:
+            self.reader = _open_reader(self.path)
+
+    def __enter__(self) -> OpenBag:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        reader, self.reader = self.reader, None
+        if reader is not None:
+            try:
+                reader.close()
+            except Exception:
+                pass
+
+    def info(self) -> dict[str, Any]:
+        """As :func:`bag_info`."""
+        reader = self.reader
+        try:
+            topics: dict[str, dict[str, Any]] = {}
+            for c in reader.connections:
+                entry = topics.setdefault(c.topic, {"type": c.msgtype, "count": 0})
+                entry["count"] += int(c.msgcount)
+            first = int(reader.start_time) if topics else None
+            last = int(reader.end_time) - 1 if topics else None
+        except Exception as err:
+            raise BagError(f"cannot read bag {self.path}: {_one_line(err)}") from None
         storage = ""
         try:
             import yaml
 
-            meta = yaml.safe_load((p / "metadata.yaml").read_text(encoding="utf-8"))
+            meta = yaml.safe_load((self.path / "metadata.yaml").read_text(encoding="utf-8"))
             storage = str(meta["rosbag2_bagfile_information"]["storage_identifier"])
         except Exception:
             storage = ""
-        return {
-            "topics": topics,
-            "first_ns": int(reader.start_time) if topics else None,
-            "last_ns": int(reader.end_time) - 1 if topics else None,
-            "storage": storage,
-        }
+        return {"topics": topics, "first_ns": first, "last_ns": last, "storage": storage}
+
+    def raw_chunks(self, topics: Iterable[str] | None,
+                   size: int) -> Iterator[list[tuple[Any, int, bytes]]]:
+        """The messages of ``topics`` (relative or absolute names; None: all) in bag order,
+        as lists of up to ``size`` rosbags tuples ``(connection, timestamp_ns, CDR bytes)``
+        (``connection.topic``, ``connection.msgtype``). Raises BagError on a read failure."""
+        conns = _select(self.reader, topics)
+        if topics is not None and not conns:
+            return
+        try:
+            it = self.reader.messages(connections=conns)
+            while True:
+                chunk = list(itertools.islice(it, size))
+                if not chunk:
+                    return
+                yield chunk
+        except BagError:
+            raise
+        except Exception as err:
+            raise BagError(f"cannot read bag {self.path}: {_one_line(err)}") from None
+
+
+def bag_info(bag_path: str | Path) -> dict[str, Any]:
+    """Topics of a bag: ``{"topics": {name: {"type", "count"}}, "first_ns", "last_ns",
+    "storage"}``."""
+    with OpenBag(bag_path) as bag:
+        return bag.info()
 
 
 def _stamp_ns(header: Any) -> int:

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from .sequencer import InvalidSample, Sample, Sequencer
+from .stamps import Stamp, from_sec_nsec, make_stamps
 
 INPUT_TYPES = {
     "imu": "sensor_msgs/msg/Imu",
@@ -35,6 +36,13 @@ QUAT_NORM_TOLERANCE = 0.1
 def stamp_seconds(header: Any) -> float:
     """header.stamp as float seconds."""
     return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+def header_stamp(header: Any) -> Stamp:
+    """header.stamp as a Stamp: the float seconds of :func:`stamp_seconds` carrying the
+    exact integer nanoseconds (the output stamps are built from them)."""
+    st = header.stamp
+    return from_sec_nsec(st.sec, st.nanosec)
 
 
 FIELD_COLUMNS: dict[str, tuple[int, ...]] = {
@@ -77,7 +85,7 @@ def sample_from_fields(kind: str, t: float, fields: Sequence[float],
 
 def sample_from_msg(kind: str, msg: Any, imu_frame: str = "flu") -> Sample:
     """Convert one input message; raises InvalidSample (with a counter key) if unusable."""
-    t = stamp_seconds(msg.header)
+    t = header_stamp(msg.header)
     if kind == "imu":
         a, w = msg.linear_acceleration, msg.angular_velocity
         return sample_from_fields("imu", t, (a.x, a.y, a.z, w.x, w.y, w.z), imu_frame)
@@ -97,7 +105,7 @@ def imu_orientation_sample(msg: Any) -> Sample | None:
     if msg.orientation_covariance[0] < 0.0:
         return None
     o = msg.orientation
-    return attitude_sample(stamp_seconds(msg.header), o.x, o.y, o.z, o.w)
+    return attitude_sample(header_stamp(msg.header), o.x, o.y, o.z, o.w)
 
 
 def attitude_sample(t: float, qx: float, qy: float, qz: float, qw: float) -> Sample:
@@ -119,29 +127,47 @@ def attitude_sample(t: float, qx: float, qy: float, qz: float, qw: float) -> Sam
 
 
 def samples_from_fields(kind: str, stamps: Sequence[float], fields: np.ndarray,
-                        imu_frame: str = "flu") -> list[Sample | InvalidSample]:
+                        imu_frame: str = "flu",
+                        stamps_ns: Sequence[int] | None = None) -> list[Sample | InvalidSample]:
     """:func:`sample_from_fields` of many messages of one kind at once (the replay's decoded
-    topics): element i is the Sample of row i of ``fields`` (N, k), or the InvalidSample
-    it raises. The same numbers as one message at a time (tested)."""
-    if kind == "imu":
+    topics): element i is the Sample of row i of ``fields`` (N, k) at ``stamps[i]`` (a
+    Stamp, or float seconds), or the InvalidSample it raises. With ``stamps_ns`` (the
+    same stamps in integer nanoseconds) the samples' stamps are made Stamps of both (as
+    stamps.make_stamps). The same numbers as one message at a time (tested)."""
+    if stamps_ns is not None:
+        if kind not in ("imu", "air_data", "altitude"):
+            stamps = make_stamps(stamps, stamps_ns)
+        else:
+            f = np.asarray(fields, dtype=float)
+            if kind == "imu" and imu_frame == "flu":
+                f = f * _FLU_TO_FRD  # exact: a sign change
+            new, newf, out = _tuple_new, _new_float, []
+            append = out.append
+            for s, ns, r in zip(stamps, stamps_ns, map(tuple, f.tolist()), strict=True):
+                st = newf(Stamp, s)
+                st.ns = ns
+                append(new(Sample, (kind, st, r)))
+            return out
+    if kind in ("imu", "air_data", "altitude"):
         f = np.asarray(fields, dtype=float)
-        if imu_frame == "flu":
+        if kind == "imu" and imu_frame == "flu":
             f = f * _FLU_TO_FRD  # exact: a sign change
-        return [Sample("imu", t, tuple(r)) for t, r in zip(stamps, f.tolist(), strict=True)]
-    if kind in ("air_data", "altitude"):
-        rows = np.asarray(fields, dtype=float).tolist()
-        return [Sample(kind, t, tuple(r)) for t, r in zip(stamps, rows, strict=True)]
+        new = _tuple_new
+        return [new(Sample, (kind, t, r)) for t, r in zip(stamps, map(tuple, f.tolist()),
+                                                          strict=True)]
     if kind == "attitude":
-        out: list[Sample | InvalidSample] = []
+        out2: list[Sample | InvalidSample] = []
         for t, q in zip(stamps, np.asarray(fields, dtype=float).tolist(), strict=True):
             try:
-                out.append(attitude_sample(t, *q))
+                out2.append(attitude_sample(t, *q))
             except InvalidSample as exc:
-                out.append(exc)
-        return out
+                out2.append(exc)
+        return out2
     return [InvalidSample("unknown_kind", kind)] * len(stamps)
 
 
+_new_float = float.__new__
+_tuple_new = tuple.__new__
 _FLU_TO_FRD = np.array([1.0, -1.0, -1.0, 1.0, -1.0, -1.0])
 
 

@@ -27,7 +27,7 @@ if HAVE_NUMBA:
 else:  # pragma: no cover
     _inline = njit
 
-__all__ = ["format_rows", "row_format"]
+__all__ = ["format_rows", "format_rows_bytes", "row_format"]
 
 _AMBIGUOUS = 1e-6
 """Half-distance (in units of the last digit) below which the kernel defers to Python."""
@@ -213,24 +213,30 @@ def _format_kernel(block, p10):  # pragma: no cover - compiled
 
 def format_rows(block: np.ndarray) -> str:
     """The text of the rows of ``block`` (2-D float array), ``row_format`` for each."""
+    return format_rows_bytes(block).decode("ascii")
+
+
+def format_rows_bytes(block: np.ndarray) -> bytes:
+    """:func:`format_rows` as ASCII bytes (what the replay writes; the compiled kernel
+    runs without the GIL, so a thread can format while the estimation goes on)."""
     block = np.ascontiguousarray(block, dtype=float)
     if block.ndim != 2:
         raise ValueError("block must be 2-D")
     nrows, ncols = block.shape
     fmt = row_format(ncols)
     if not nrows:
-        return ""
+        return b""
     if not HAVE_NUMBA or ncols < 1:
-        return "".join([fmt % tuple(r) for r in block.tolist()])
+        return "".join([fmt % tuple(r) for r in block.tolist()]).encode("ascii")
     text, ends, ok = _format_kernel(block, _P10)
+    raw = text.tobytes()
     if ok.all():
-        return text.tobytes().decode("ascii")
-    raw = text.tobytes().decode("ascii")
-    parts: list[str] = []
+        return raw
+    parts: list[bytes] = []
     prev = 0
     for i in np.flatnonzero(~ok).tolist():
         parts.append(raw[prev : ends[i]])
-        parts.append(fmt % tuple(block[i].tolist()))
+        parts.append((fmt % tuple(block[i].tolist())).encode("ascii"))
         prev = int(ends[i])
     parts.append(raw[prev:])
-    return "".join(parts)
+    return b"".join(parts)

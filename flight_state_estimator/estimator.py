@@ -34,6 +34,7 @@ from .names import (
     OUTPUT_NAMES,
     STATE_NAMES,
 )
+from .stamps import stamp_ns
 
 CH_H, CH_V, CH_ALPHA, CH_BETA, CH_THETA, CH_PHI = (OUTPUT_INDEX[k] for k in OUTPUT_NAMES)
 
@@ -57,6 +58,10 @@ MAX_QUEUED_MEASUREMENTS = 1000
 
 class Estimate:
     """One estimate: time t (s), augmented state z (24,), FRD body axes, SI units.
+
+    t is the stamp of the input sample the estimate stands at (the estimator's times are
+    always its inputs' stamps, assigned, never computed): a stamps.Stamp when the inputs
+    carry one, so :attr:`stamp_ns` is exactly that message's header stamp.
 
     imu_meas / imu_corrected: (ax, ay, az, p, q, r) FRD; psi: last measured heading
     (rad, NED, from north clockwise) or nan.  The covariance `P` (24x24) and
@@ -91,6 +96,11 @@ class Estimate:
         e._P = e._cov = e._sigma = e._corr = None
         e._owner, e._version = owner, owner.version
         return e
+
+    @property
+    def stamp_ns(self) -> int:
+        """The time in integer nanoseconds: exact for a Stamp t, else rounded from t."""
+        return stamp_ns(self.t)
 
     @property
     def imu_corrected(self) -> np.ndarray:
@@ -303,7 +313,11 @@ class FlightEstimator:
 
     # ------------------------------------------------------------------ input
     def on_imu(self, t: float, imu_frd: np.ndarray) -> Estimate | None:
-        """IMU sample at t (FRD specific force m/s^2, rates rad/s): propagate; the estimate."""
+        """IMU sample at t (FRD specific force m/s^2, rates rad/s): propagate; the estimate.
+
+        t: the sample's stamp in seconds; a stamps.Stamp (float seconds with the exact
+        integer nanoseconds) is kept as the estimate's time, so the Estimate's stamp_ns
+        is the message's header stamp exactly."""
         imu = np.asarray(imu_frd, float)
         if self.filter is None:
             self._imu_last, self._imu_last_t = imu, t
@@ -356,6 +370,8 @@ class FlightEstimator:
                 self.model.set_noise(self._vec("noise.", INPUT_NAMES), pn,
                                      self._vec("random_walk.", ERROR_NAMES))
         self._imu_last, self._imu_last_t = imu, t
+        if self.t == t:  # at this sample's time (maybe reached at a measurement's equal
+            self.t = t   # stamp): the estimate carries the IMU message's own stamp
         self.counters.imu_steps += 1
         return self.estimate()
 

@@ -56,6 +56,7 @@ from .estimator import Estimate, FlightEstimator
 from .models._jit import HAVE_NUMBA, njit
 from .names import AUG_INDEX, N_INPUT, N_STATE
 from .sequencer import KINDS, Sequencer
+from .stamps import split_ns, stamp_ns
 
 NODE_NAME = P.DEFAULT_NODE_NAME
 
@@ -245,11 +246,9 @@ class OutputWriter:
 
     @staticmethod
     def _stamp(t: float) -> bytes:
-        sec = math.floor(t)
-        ns = round((t - sec) * 1e9)  # as rosmsgs.stamp_from_seconds
-        if ns >= 1_000_000_000:
-            sec, ns = sec + 1, ns - 1_000_000_000
-        return _CDR_LE + _STAMP.pack(sec, ns)
+        """Encapsulation and header stamp: the estimate's time t, a Stamp carrying the
+        input IMU message's exact stamp (a plain float: rounded to the nanosecond)."""
+        return _CDR_LE + _STAMP.pack(*split_ns(stamp_ns(t)))
 
     def state(self, est: Estimate, input_var: np.ndarray) -> bytes:
         """The serialized state. input_var: variances of the IMU input noise

@@ -28,9 +28,11 @@ docs/replay.md describes all of this in more detail.
 from __future__ import annotations
 
 import argparse
-import itertools
+import contextlib
+import gc
 import json
 import math
+import operator
 import os
 import queue
 import shutil
@@ -38,15 +40,15 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, NamedTuple
 
 import numpy as np
 
 from . import bagio
-from .bagwriter import OUTPUT_TOPICS, BagWriter, BagWriterError
+from .bagwriter import OUTPUT_TOPICS, BagWriter, BagWriterError, message_definitions
 from .convert import (
     DEFAULT_TOPICS,
     FIELD_COLUMNS,
@@ -57,11 +59,14 @@ from .convert import (
     push_message,
     samples_from_fields,
 )
-from .csvformat import format_rows
+from .csvformat import format_rows_bytes
 from .estimator import Estimate, FlightEstimator, corrected_imu_covariance
-from .names import AUG_NAMES, ERROR_NAMES, N_AUG, OUTPUT_NAMES
+from .models._jit import HAVE_NUMBA
+from .models.aircraft import corrected_imu
+from .names import AUG_NAMES, ERROR_NAMES, N_AUG, N_INPUT, N_STATE, OUTPUT_NAMES
 from .params import ParameterError, resolve
-from .sequencer import Sequencer
+from .sequencer import Sample, Sequencer
+from .stamps import stamp_ns
 
 PROG = "flight-state-estimator replay"
 
@@ -275,17 +280,31 @@ class Reservoir:
 
 
 class _CsvSink:
-    """estimates.csv written in chunks of CHUNK_ROWS rows (t with %.6f, the rest %.9g)."""
+    """estimates.csv written in chunks of CHUNK_ROWS rows (t with %.6f, the rest %.9g).
 
-    def __init__(self, fh: IO[str], history: Reservoir) -> None:
+    ``fh`` is a binary file. The rows of a chunk are gathered here; their text is made
+    (csvformat.format_rows_bytes, compiled, without the GIL) and written by a thread, so
+    formatting and writing run beside the estimation. Without numba they are formatted
+    and written here (Python formatting would only compete for the GIL).
+    """
+
+    def __init__(self, fh: IO[bytes], history: Reservoir) -> None:
         self.fh = fh
         self.history = history
         self._t: list[float] = []
         self._z: list[np.ndarray] = []
         self._var: list[np.ndarray] = []
         self.rows = 0
-        self.seconds = 0.0
-        fh.write(",".join(CSV_COLUMNS) + "\n")
+        self.seconds = 0.0  # time spent in the replay's thread (gathering, waiting)
+        self.thread_seconds = 0.0  # time the writing thread was busy
+        fh.write((",".join(CSV_COLUMNS) + "\n").encode("ascii"))
+        self._error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+        if HAVE_NUMBA:
+            self._blocks: queue.Queue[Any] = queue.Queue(maxsize=CSV_QUEUE)
+            self._thread = threading.Thread(target=self._write_loop, daemon=True,
+                                            name="estimates.csv")
+            self._thread.start()
 
     def add(self, e: Estimate) -> None:
         self._t.append(e.t)
@@ -300,18 +319,68 @@ class _CsvSink:
             return
         t0 = time.perf_counter()
         block = np.empty((n, len(CSV_COLUMNS)))
-        block[:, 0] = self._t
-        block[:, 1 : 1 + N_AUG] = self._z
+        block[:, 0] = np.fromiter(self._t, dtype=float, count=n)
+        block[:, 1 : 1 + N_AUG] = np.array(self._z)
         sig = block[:, 1 + N_AUG :]
-        sig[:] = self._var
+        sig[:] = np.array(self._var)
         np.sqrt(np.maximum(sig, 0.0, out=sig), out=sig)
-        self.fh.write(format_rows(block))  # "".join(row_format(49) % tuple(r) ...), faster
         self.history.add(block)
         self.rows += n
         self._t.clear()
         self._z.clear()
         self._var.clear()
+        if self._thread is None:
+            self.fh.write(format_rows_bytes(block))
+        else:
+            self._raise_error()
+            self._blocks.put(block)
         self.seconds += time.perf_counter() - t0
+
+    def close(self) -> None:
+        """Flush, wait for the writing thread; raises what it raised (e.g. OSError)."""
+        self.flush()
+        if self._thread is not None:
+            t0 = time.perf_counter()
+            self._blocks.put(None)
+            self._thread.join()
+            self._thread = None
+            self.seconds += time.perf_counter() - t0
+        self._raise_error()
+
+    def abort(self) -> None:
+        """Stop the writing thread (after an error elsewhere) without waiting for the rows."""
+        if self._thread is not None:
+            try:
+                while True:
+                    self._blocks.get_nowait()
+            except queue.Empty:
+                pass
+            self._blocks.put(None)
+            self._thread.join()
+            self._thread = None
+
+    def _raise_error(self) -> None:
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise err
+
+    def _write_loop(self) -> None:
+        while True:
+            block = self._blocks.get()
+            if block is None:
+                return
+            if self._error is not None:
+                continue  # drain: the replay raises it
+            t0 = time.perf_counter()
+            try:
+                self.fh.write(format_rows_bytes(block))
+            except BaseException as err:
+                self._error = err
+            self.thread_seconds += time.perf_counter() - t0
+
+
+CSV_QUEUE = 4
+"""CSV chunks waiting for the writing thread at most (memory stays flat)."""
 
 
 BAG_BATCH = 256
@@ -321,6 +390,18 @@ BAG_QUEUE = 8
 _STOP = object()
 BAG_PROCESS_MIN_TICKS = 2000
 """Write the output bag in a child process when the flight has more ticks than this."""
+
+
+def _grow_pipe(f: Any, size: int = 1 << 20) -> None:
+    """Let a pipe hold a whole batch (Linux: F_SETPIPE_SZ, up to pipe-max-size, 1 MiB by
+    default), so that the sender thread writes it without waiting for the reader many
+    times over (each wait and wake-up also takes the GIL from the estimation)."""
+    try:
+        import fcntl
+
+        fcntl.fcntl(f.fileno(), getattr(fcntl, "F_SETPIPE_SZ", 1031), size)
+    except (OSError, ValueError, ImportError, AttributeError):
+        pass  # the default size (64 KiB) works too
 
 
 class _BagSink:
@@ -353,10 +434,11 @@ class _BagSink:
             if missing:
                 raise ReplayError(f"the output bag needs rclpy and the ROS message packages "
                                   f"(missing: {', '.join(missing)}); install them or use --no-bag")
-            self._start_child({"path": str(path), "params": sub, "topics": dict(topics)})
+            self._start_child({"path": str(path), "params": sub, "topics": dict(topics),
+                               "msgdefs": message_definitions()})
         else:
             try:
-                self.local = BagWriter(path, sub, topics)
+                self.local = BagWriter(path, sub, topics, message_definitions())
             except BagWriterError as err:
                 raise ReplayError(str(err)) from None
 
@@ -378,6 +460,7 @@ class _BagSink:
                                          cwd=root)
         except OSError as err:
             raise ReplayError(f"cannot start the output bag writer: {_one_line(err)}") from None
+        _grow_pipe(self.proc.stdin)
         self._pickle = pickle
         # A sender thread writes the batches into the pipe, so the replay never waits for
         # the child to read them (it is still importing while the first batches are ready).
@@ -440,36 +523,50 @@ class _BagSink:
             raise ReplayError(f"output bag: {value}")
 
     def _new_batch(self) -> None:
-        n = BAG_BATCH
-        self.b = {"t": np.empty(n), "z": np.empty((n, N_AUG)), "P": np.empty((n, N_AUG, N_AUG)),
-                  "psi": np.empty(n), "imu_corrected": np.empty((n, 6)), "frame_id": []}
-        self.k = 0
+        self._ns: list[int] = []
+        self._z: list[np.ndarray] = []
+        self._P: list[np.ndarray] = []
+        self._psi: list[float] = []
+        self._meas: list[np.ndarray] = []
+        self._frames: list[str] = []
 
     def add(self, e: Estimate) -> None:
-        if e.t < self.next_t:
+        """An estimate of a tick (at or after next_t; the caller checks)."""
+        t = e.t
+        if t < self.next_t:
             return
         if self.period:
-            self.next_t = (math.floor(e.t / self.period + 1e-6) + 1.0) * self.period
-        b, k = self.b, self.k
-        b["t"][k] = e.t
-        b["z"][k] = e.z
-        b["P"][k] = e.P
-        b["psi"][k] = e.psi
-        b["imu_corrected"][k] = e.imu_corrected
-        b["frame_id"].append(self.imu_frame_id)
-        self.k += 1
+            self.next_t = (math.floor(t / self.period + 1e-6) + 1.0) * self.period
+        self._ns.append(stamp_ns(t))  # the input's exact stamp
+        self._z.append(e.z)
+        self._P.append(e.P)  # a new array (computed now: valid only inside the callback)
+        self._psi.append(e.psi)
+        self._meas.append(e.imu_meas)
+        self._frames.append(self.imu_frame_id)
         self.count += 1
-        if self.k == BAG_BATCH:
+        if len(self._ns) == BAG_BATCH:
             self._send()
 
     def _send(self) -> None:
-        if not self.k:
+        """The batch to the writer: only what the three messages need (bagwriter.BagWriter
+        .write): the state rows of P (6 x 18) and its diagonal, not all of P."""
+        if not self._ns:
             return
         t0 = time.perf_counter()
-        k = self.k
-        batch = {key: (v[:k] if isinstance(v, np.ndarray) else v) for key, v in self.b.items()}
-        batch["imu_cov"] = corrected_imu_covariance(batch["P"], batch["z"],
-                                                    batch["imu_corrected"], self.input_var)
+        z = np.array(self._z)
+        P = np.array(self._P)
+        b, s = N_STATE, N_STATE + N_INPUT
+        corr = corrected_imu(np.array(self._meas), z[:, b:s], z[:, s : s + N_INPUT])
+        batch = {
+            "ns": np.array(self._ns, dtype=np.int64),
+            "z": z,
+            "P": np.ascontiguousarray(P[:, :N_STATE, : N_STATE + 2 * N_INPUT]),
+            "P_diag": np.diagonal(P, axis1=1, axis2=2).copy(),
+            "psi": np.array(self._psi, dtype=float),
+            "imu_corrected": corr,
+            "imu_cov": corrected_imu_covariance(P, z, corr, self.input_var),
+            "frame_id": self._frames,
+        }
         if self.local is not None:
             try:
                 self.local.write(batch)
@@ -506,6 +603,11 @@ class _BagSink:
 
 
 INNOV_COLS = ("t", "y", "innovation", "sigma", "accepted")
+_APPLIED = operator.attrgetter("applied")
+_NIS = operator.attrgetter("nis")
+_ACCEPTED = operator.attrgetter("accepted")
+_S = operator.attrgetter("S")
+_INNOVATION = operator.attrgetter("innovation")
 NIS_COLS = ("t", "nis", "dof")
 
 
@@ -560,27 +662,32 @@ class _Recorder:
         self._bound_tables = (np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds]))
         """Two-sided 95 % chi-square bounds (lower, upper) by degrees of freedom 0..6."""
         self._pending: list[tuple[Any, ...]] = []
+        self._csv_add = csv.add
 
     # Sequencer.on_estimate: one call per IMU step
     def on_estimate(self, e: Estimate) -> None:
-        if self.last_t is not None:
-            dt = e.t - self.last_t
+        t = e.t
+        last = self.last_t
+        if last is not None:
+            dt = t - last
             if dt > self.gap_max:
                 self.n_gaps += 1
                 self.longest_gap = max(self.longest_gap, dt)
                 if len(self.gaps) < MAX_GAPS_LISTED:
-                    self.gaps.append({"t": self.last_t, "length_s": dt})
+                    self.gaps.append({"t": float(last), "length_s": dt})
         else:
-            self.first_t = e.t
-        self.last_t = e.t
+            self.first_t = t
+        self.last_t = t
         self.last = e
-        self.csv.add(e)
-        if self.bag is not None:
-            self.bag.add(e)
+        self._csv_add(e)
+        bag = self.bag
+        if bag is not None and t >= bag.next_t:
+            bag.add(e)
 
     def on_event(self, kind: str, text: str) -> None:
         if len(self.events) < MAX_GAPS_LISTED:
-            self.events.append({"t": self.last_t, "event": kind, "message": text})
+            t = None if self.last_t is None else float(self.last_t)
+            self.events.append({"t": t, "event": kind, "message": text})
 
     # FlightEstimator.on_update: one call per measurement update (recorded at flush)
     def on_update(self, t: float, kind: str, channels: np.ndarray, y: np.ndarray, res: Any) -> None:
@@ -591,22 +698,39 @@ class _Recorder:
     def flush(self) -> None:
         """NIS statistics, innovation and NIS histories of the updates since the last flush.
 
-        Vectorized over the updates; the sums are accumulated in update order (cumsum),
-        as one update at a time would.
+        Vectorized over the updates (those with the same number of channels at once); the
+        sums are accumulated in update order (cumsum), and the histories get their rows in
+        update order, as one update at a time would.
         """
         pend = self._pending
         if not pend:
             return
-        res = [p[4] for p in pend]
-        kinds = np.array([p[1] for p in pend])
-        t = np.array([p[0] for p in pend])
-        sizes = np.array([p[2].size for p in pend])
-        acc = np.concatenate([r.accepted for r in res])
-        starts = np.cumsum(sizes) - sizes
-        dof = np.add.reduceat(acc, starts) if acc.size else np.zeros(len(pend), int)
-        dof[sizes == 0] = 0
-        applied = np.array([r.applied for r in res], dtype=bool)
-        nis = np.array([r.nis for r in res], dtype=float)
+        n = len(pend)
+        t_, kinds_, ch_, y_, res = zip(*pend, strict=True)
+        kinds = np.array(kinds_)
+        t = np.fromiter(t_, dtype=float, count=n)
+        sizes = np.fromiter(map(len, ch_), dtype=np.int64, count=n)
+        applied = np.fromiter(map(_APPLIED, res), dtype=bool, count=n)
+        nis = np.fromiter(map(_NIS, res), dtype=float, count=n)
+        dof = np.zeros(n, dtype=np.int64)
+        # per channel of every update: (update, channel, y, innovation, sigma, accepted)
+        parts: list[tuple[np.ndarray, ...]] = []
+        for m in np.unique(sizes).tolist():
+            if m == 0:
+                continue
+            sel = np.flatnonzero(sizes == m)
+            get = operator.itemgetter(*sel.tolist()) if sel.size > 1 else (
+                lambda seq, i=int(sel[0]): (seq[i],))
+            grp = get(res)
+            acc = np.array(list(map(_ACCEPTED, grp)), dtype=bool).reshape(sel.size, m)
+            dof[sel] = acc.sum(axis=1)
+            S = np.array(list(map(_S, grp)), dtype=float).reshape(sel.size, m, m)
+            parts.append((np.repeat(sel, m),
+                          np.concatenate(get(ch_)),
+                          np.concatenate(get(y_)).astype(float, copy=False),
+                          np.concatenate(list(map(_INNOVATION, grp))).astype(float, copy=False),
+                          np.sqrt(np.maximum(np.diagonal(S, axis1=1, axis2=2), 0.0)).reshape(-1),
+                          acc.reshape(-1)))
         good = applied & np.isfinite(nis) & (dof > 0)
         lo, hi = self._bound_tables
         d = np.where(good, dof, 0)
@@ -625,12 +749,12 @@ class _Recorder:
             sel = applied & (kinds == kind)
             if sel.any():
                 hist.add(np.column_stack([t[sel], nis[sel], dof[sel].astype(float)]))
-        if acc.size:
-            ch = np.concatenate([p[2] for p in pend])
-            y = np.concatenate([p[3] for p in pend])
-            nu = np.concatenate([r.innovation for r in res])
-            sd = np.sqrt(np.maximum(np.concatenate([np.diagonal(r.S) for r in res]), 0.0))
-            rows = np.column_stack([np.repeat(t, sizes), y, nu, sd, acc.astype(float)])
+        if parts:
+            upd, ch, y, nu, sd, acc = (np.concatenate(c) for c in zip(*parts, strict=True))
+            order = np.argsort(upd, kind="stable")  # update order, channels in their order
+            upd, ch = upd[order], ch[order]
+            rows = np.column_stack([t[upd], y[order], nu[order], sd[order],
+                                    acc[order].astype(float)])
             for c in np.unique(ch).tolist():
                 self.innov[OUTPUT_NAMES[c]].add(rows[ch == c])
         pend.clear()
@@ -781,6 +905,42 @@ def replay_bag(
     ``out_dir`` then (an existing one is untouched).
     """
     wall0 = time.perf_counter()
+    with _young_garbage_only():
+        return _replay_bag(bag, out_dir, params, filter_name, remap, truth, progress, force,
+                           report, write_bag, on_estimate, wall0)
+
+
+@contextlib.contextmanager
+def _young_garbage_only() -> Iterator[None]:
+    """The garbage collector during a replay: the objects that existed before it (the
+    imported modules: numpy, numba, rosbags, ...) are kept out of its full collections
+    (gc.freeze), as the node does after its start, and it collects the young objects
+    after every GC_YOUNG_THRESHOLD allocations instead of 700: the replay makes millions
+    of short-lived objects (freed by their reference counts), and the collector's scans
+    took about 15 % of its time. Cycles made during the replay are still collected.
+    Left alone when the caller has frozen objects itself."""
+    if gc.get_freeze_count():
+        yield
+        return
+    threshold = gc.get_threshold()
+    gc.freeze()
+    gc.set_threshold(max(threshold[0], GC_YOUNG_THRESHOLD), *threshold[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*threshold)
+        gc.unfreeze()
+
+
+GC_YOUNG_THRESHOLD = 50_000
+"""Allocations between two collections of the youngest generation during a replay."""
+
+
+def _replay_bag(bag: str | Path, out_dir: str | Path, params: Mapping[str, Any] | None,
+                filter_name: str | None, remap: Iterable[str] | Mapping[str, str] | None,
+                truth: str | Path | None, progress: bool, force: bool, report: bool,
+                write_bag: bool, on_estimate: Callable[[Estimate], None] | None,
+                wall0: float) -> dict[str, Any]:
     bag = Path(bag)
     out = Path(out_dir)
     p = _params(params, filter_name)
@@ -793,9 +953,28 @@ def replay_bag(
         raise ReplayError(f"truth file not found: {truth}")
     truth_data = load_truth(truth_path) if truth_path is not None else None
     try:
-        info = bagio.bag_info(bag)
+        bagio.get_typestore()  # loaded once per process (not counted as reading this bag)
+    except Exception as err:
+        raise ReplayError(f"cannot load the ROS message types: {_one_line(err)}") from None
+    t_open = time.perf_counter()
+    try:
+        obag = bagio.OpenBag(bag)  # opened once: for its topics, then for its messages
+        info = obag.info()
     except bagio.BagError as err:
         raise ReplayError(_bag_error_text(err)) from None
+    open_s = time.perf_counter() - t_open
+    try:
+        return _replay_open(bag, obag, info, out, p, kind_topics, out_topics, truth_data,
+                            progress, report, write_bag, on_estimate, open_s, wall0)
+    finally:
+        obag.close()
+
+
+def _replay_open(bag: Path, obag: bagio.OpenBag, info: dict[str, Any], out: Path,
+                 p: dict[str, Any], kind_topics: dict[str, str], out_topics: dict[str, str],
+                 truth_data: dict[str, Any] | None, progress: bool, report: bool,
+                 write_bag: bool, on_estimate: Callable[[Estimate], None] | None,
+                 open_s: float, wall0: float) -> dict[str, Any]:
     use_att = bool(p["use_imu_orientation"])
     topics = plan_topics(info, kind_topics, use_att)
     kind_of = {name: kind for kind, name in topics.items()}
@@ -809,8 +988,8 @@ def replay_bag(
 
     tmp = _make_tmp(out)
     try:
-        result = _run(bag, tmp, p, topics, kind_of, total, out_topics, truth_data, progress,
-                      write_bag, on_estimate, bag_ticks)
+        result = _run(bag, obag, tmp, p, topics, kind_of, total, out_topics, truth_data,
+                      progress, write_bag, on_estimate, bag_ticks, open_s)
         _check_counts(info, topics, result.summary["messages"])
         summary = result.summary
         summary["timing"]["replay_s"] = time.perf_counter() - wall0
@@ -844,25 +1023,31 @@ def _write_json(path: Path, data: Mapping[str, Any]) -> None:
     path.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n", encoding="utf-8")
 
 
-def _run(bag: Path, tmp: Path, p: dict[str, Any], topics: dict[str, str], kind_of: dict[str, str],
-         total: int, out_topics: Mapping[str, str], truth: dict[str, Any] | None, progress: bool,
-         write_bag: bool, user_cb: Callable[[Estimate], None] | None,
-         bag_ticks: int) -> ReplayResult:
+def _run(bag: Path, obag: bagio.OpenBag, tmp: Path, p: dict[str, Any], topics: dict[str, str],
+         kind_of: dict[str, str], total: int, out_topics: Mapping[str, str],
+         truth: dict[str, Any] | None, progress: bool, write_bag: bool,
+         user_cb: Callable[[Estimate], None] | None, bag_ticks: int,
+         open_s: float) -> ReplayResult:
     est = FlightEstimator(p)
     history = Reservoir(len(CSV_COLUMNS))
     bag_sink: _BagSink | None = None
     t_start = time.perf_counter()
     cpu_start = time.process_time()
     try:
-        with open(tmp / CSV_NAME, "w", encoding="utf-8", newline="\n") as fh:
+        with open(tmp / CSV_NAME, "wb") as fh:
             csv = _CsvSink(fh, history)
-            if write_bag:
-                bag_sink = _BagSink(tmp / BAG_NAME, p, float(p["publish_rate"]), out_topics,
-                                    in_child=bag_ticks > BAG_PROCESS_MIN_TICKS,
-                                    input_var=est.model.input_var)
-            rec = _Recorder(csv, bag_sink, float(p["imu_gap_max"]))
-            seq, counts, read_s = _feed(bag, p, est, rec, kind_of, total, progress, user_cb)
-            csv.flush()
+            try:
+                if write_bag:
+                    bag_sink = _BagSink(tmp / BAG_NAME, p, float(p["publish_rate"]),
+                                        out_topics, in_child=bag_ticks > BAG_PROCESS_MIN_TICKS,
+                                        input_var=est.model.input_var)
+                rec = _Recorder(csv, bag_sink, float(p["imu_gap_max"]))
+                seq, counts, read_s = _feed(obag, p, est, rec, kind_of, total, progress,
+                                            user_cb)
+                csv.close()
+            except BaseException:
+                csv.abort()  # its thread stops before the file is closed
+                raise
         rec.flush()
         if bag_sink is not None:
             bag_sink.close()
@@ -870,13 +1055,14 @@ def _run(bag: Path, tmp: Path, p: dict[str, Any], topics: dict[str, str], kind_o
         if bag_sink is not None:
             bag_sink.abort()
         raise
-    loop_s = time.perf_counter() - t_start
+    loop_s = time.perf_counter() - t_start + open_s  # opening the bag is reading it too
     cpu_s = time.process_time() - cpu_start
     if rec.last is None:
         raise ReplayError(_no_estimate_reason(seq, est, counts, topics))
     summary = _summary(p, bag, topics, counts, seq, est, rec, csv, bag_sink, truth, loop_s,
-                       read_s)
+                       read_s + open_s)
     summary["timing"]["cpu_s"] = cpu_s
+    summary["timing"]["csv_thread_s"] = csv.thread_seconds
     if bag_sink is None:
         summary["outputs"].pop("bag")
     return ReplayResult(
@@ -890,46 +1076,84 @@ def _run(bag: Path, tmp: Path, p: dict[str, Any], topics: dict[str, str], kind_o
     )
 
 
-READ_CHUNK = 2048
-"""Input messages read and decoded at once (bagio.decode_fixed, per topic)."""
-
-_Entry = tuple[str, Any, Any, str | None]
-"""A message in bag order: (kind, Sample or InvalidSample, orientation or None, frame_id),
-or for a message left to rosbags: (kind, message object, None, None)."""
+READ_CHUNK = 8192
+"""Input messages read and decoded at once (bagio.decode_fixed, per topic): about 2.5 MB."""
 
 
-def _decode_chunk(chunk: Sequence[tuple[str, str, int, bytes]], kind_of: Mapping[str, str],
-                  bag: Path, imu_frame: str, use_att: bool) -> list[_Entry]:
-    """The messages of a chunk (topic, type, bag time, CDR bytes) decoded, in bag order.
+class _Slow(NamedTuple):
+    """A message in bag order that needs more than ``Sequencer.push(sample)``: an IMU
+    message whose frame id must be taken first (frame ids changing within a chunk) or
+    whose orientation gives an attitude sample, a message that could not be converted
+    (``item`` is its InvalidSample), or one left to rosbags (``decoded`` False: ``item``
+    is the message object, for convert.push_message)."""
+
+    kind: str
+    item: Any
+    orientation: Any
+    frame_id: str | None
+    decoded: bool
+
+
+def _decode_chunk(chunk: Sequence[tuple[Any, int, bytes]], kind_of: Mapping[str, str],
+                  bag: Path, imu_frame: str, use_att: bool,
+                  counts: dict[str, int]) -> tuple[list[Any], str | None]:
+    """The messages of a chunk (rosbags (connection, bag time, CDR bytes)), in bag order:
+    a Sample for each message that only needs ``Sequencer.push``, a :class:`_Slow` for the
+    others; and the IMU frame id of the whole chunk (None: the IMU messages carry their
+    own, in their _Slow entries). ``counts`` (messages per kind) is updated.
 
     The fixed-layout input messages of each topic are decoded and converted at once
-    (bagio.decode_fixed, convert.samples_from_fields); a message without the expected
-    layout is deserialized by rosbags instead (and goes through convert.push_message).
+    (bagio.decode_fixed, convert.samples_from_fields, their stamps made Stamps: float
+    seconds with the exact nanoseconds); a message without the expected layout is
+    deserialized by rosbags instead (and goes through convert.push_message).
     """
-    groups: dict[str, list[int]] = {}
-    for i, item in enumerate(chunk):
-        groups.setdefault(item[0], []).append(i)
-    out: list[Any] = [None] * len(chunk)
-    for topic, idx in groups.items():
-        kind = kind_of[topic]
-        batch = bagio.decode_fixed([chunk[i][3] for i in idx], bagio.N_FLOATS[kind])
-        samples = samples_from_fields(kind, batch.stamp_s.tolist(),
-                                      batch.values[:, list(FIELD_COLUMNS[kind])], imu_frame)
-        frames = batch.frame_ids
-        ori: list[Any] = [None] * len(idx)
-        if kind == "imu" and use_att:
-            has = ~(batch.values[:, IMU_ORIENTATION_COV0_COLUMN] < 0.0)
-            q = batch.values[:, list(IMU_ORIENTATION_COLUMNS)].tolist()
-            ori = [qi if h else None for qi, h in zip(q, has.tolist(), strict=True)]
-        for j, (i, good) in enumerate(zip(idx, batch.ok.tolist(), strict=True)):
-            if good:
-                out[i] = (kind, samples[j], ori[j], frames[j])
-            else:
-                out[i] = (kind, bagio.deserialize(chunk[i][3], chunk[i][1], bag), None, None)
-    return out
+    conns, _, datas = zip(*chunk, strict=True)
+    n = len(datas)
+    ids = np.fromiter(map(id, conns), dtype=np.int64, count=n)
+    order_parts: list[np.ndarray] = []
+    out_parts: list[Any] = []
+    frame: str | None = ""
+    for uid in np.unique(ids).tolist():
+        idx = np.flatnonzero(ids == uid)
+        ilist = idx.tolist()
+        conn = conns[ilist[0]]
+        kind = kind_of[conn.topic]
+        counts[kind] += len(ilist)
+        batch = bagio.decode_fixed([datas[i] for i in ilist], bagio.N_FLOATS[kind])
+        items: list[Any] = samples_from_fields(
+            kind, batch.stamp_s.tolist(), batch.values[:, list(FIELD_COLUMNS[kind])], imu_frame,
+            stamps_ns=batch.stamp_ns.tolist())
+        if kind == "attitude" or not batch.ok.all():
+            for j, good in enumerate(batch.ok.tolist()):
+                if not good:
+                    msg = bagio.deserialize(datas[ilist[j]], conn.msgtype, bag)
+                    items[j] = _Slow(kind, msg, None, None, False)
+                elif not isinstance(items[j], Sample):
+                    items[j] = _Slow(kind, items[j], None, None, True)
+        if kind == "imu":
+            ori: list[Any] = [None] * len(ilist)
+            if use_att:
+                has = ~(batch.values[:, IMU_ORIENTATION_COV0_COLUMN] < 0.0)
+                q = batch.values[:, list(IMU_ORIENTATION_COLUMNS)].tolist()
+                ori = [qi if h else None for qi, h in zip(q, has.tolist(), strict=True)]
+            if batch.frame_id is not None and not use_att:
+                frame = batch.frame_id  # one frame id: taken once for the chunk
+            else:  # each IMU message sets its frame id (if it has one) before its push
+                frame = None
+                items = [it if isinstance(it, _Slow) and not it.decoded
+                         else _Slow(kind, it.item if isinstance(it, _Slow) else it, ori[j],
+                                    batch.frame_ids[j], True)
+                         for j, it in enumerate(items)]
+        order_parts.append(idx)
+        out_parts.extend(items)
+    # back into bag order
+    pos = np.empty(n, dtype=np.int64)
+    pos[np.concatenate(order_parts)] = np.arange(n)
+    entries = [out_parts[k] for k in pos.tolist()]
+    return entries, frame
 
 
-def _feed(bag: Path, p: Mapping[str, Any], est: FlightEstimator, rec: _Recorder,
+def _feed(obag: bagio.OpenBag, p: Mapping[str, Any], est: FlightEstimator, rec: _Recorder,
           kind_of: Mapping[str, str], total: int, progress: bool,
           user_cb: Callable[[Estimate], None] | None) -> tuple[Sequencer, dict[str, int], float]:
     """Read the bag in order, convert, push through the Sequencer; (seq, counts, read time)."""
@@ -947,33 +1171,40 @@ def _feed(bag: Path, p: Mapping[str, Any], est: FlightEstimator, rec: _Recorder,
     bar = _Progress(total, progress)
     read_s = 0.0
     n = 0
-    it = bagio.iter_messages(bag, topics=list(kind_of), raw=True)
+    push = seq.push
+    chunks = obag.raw_chunks(list(kind_of), READ_CHUNK)
     clock = time.perf_counter
     try:
         while True:
             r0 = clock()
-            chunk = list(itertools.islice(it, READ_CHUNK))
-            if not chunk:
+            chunk = next(chunks, None)
+            if chunk is None:
                 break
-            entries = _decode_chunk(chunk, kind_of, bag, imu_frame, use_att)
+            entries, frame = _decode_chunk(chunk, kind_of, obag.path, imu_frame, use_att,
+                                           counts)
             read_s += clock() - r0
-            for kind, item, ori, frame in entries:
-                counts[kind] += 1
-                if frame is not None:  # decoded and converted here
-                    if sink is not None and kind == "imu":
-                        sink.imu_frame_id = frame or sink.imu_frame_id
-                    push_converted(seq, kind, item, ori)
+            if frame and sink is not None:
+                sink.imu_frame_id = frame
+            for item in entries:
+                if item.__class__ is Sample:  # decoded, converted, nothing else to do
+                    push(item)
+                    continue
+                kind, msg, ori, fid, decoded = item
+                if decoded:
+                    if sink is not None and fid is not None:
+                        sink.imu_frame_id = fid or sink.imu_frame_id
+                    push_converted(seq, kind, msg, ori)
                 else:  # left to rosbags: the message object
                     if sink is not None and kind == "imu":
-                        sink.imu_frame_id = item.header.frame_id or sink.imu_frame_id
-                    push_message(seq, kind, item, imu_frame, use_att)
+                        sink.imu_frame_id = msg.header.frame_id or sink.imu_frame_id
+                    push_message(seq, kind, msg, imu_frame, use_att)
             n += len(entries)
             bar.update(n, (rec.last_t - rec.first_t) if rec.first_t is not None else 0.0)
     except bagio.BagError as err:
         raise ReplayError(_bag_error_text(err)) from None
     finally:
         bar.close()
-        it.close()
+        chunks.close()
     seq.flush()
     return seq, counts, read_s
 

@@ -45,6 +45,7 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu
 
 from .names import AUG_INDEX, ERROR_NAMES, STATE_NAMES
+from .stamps import split_ns, stamp_ns
 
 if TYPE_CHECKING:  # not imported at run time: the replay's bag writer process stays light
     from .estimator import Estimate
@@ -68,15 +69,16 @@ _I_TH, _I_PH, _I_H = AUG_INDEX["theta"], AUG_INDEX["phi"], AUG_INDEX["h"]
 
 # --------------------------------------------------------------------------- time
 def stamp_from_seconds(t: float) -> Time:
-    """builtin_interfaces/Time of t seconds, rounded to the nearest nanosecond."""
-    t = float(t)
-    if not math.isfinite(t):
-        raise ValueError(f"stamp must be finite, got {t!r}")
-    sec = math.floor(t)
-    ns = round((t - sec) * 1e9)  # t - sec is exact in binary floating point
-    if ns >= 1_000_000_000:
-        sec, ns = sec + 1, ns - 1_000_000_000
-    return Time(sec=int(sec), nanosec=int(ns))
+    """builtin_interfaces/Time of a time: exactly the stamp of a stamps.Stamp (an
+    estimate's time, an input's stamp); a plain float rounded to the nearest nanosecond."""
+    sec, ns = split_ns(stamp_ns(t))
+    return Time(sec=sec, nanosec=ns)
+
+
+def stamp_from_ns(ns: int) -> Time:
+    """builtin_interfaces/Time of a stamp in integer nanoseconds."""
+    sec, nsec = split_ns(ns)
+    return Time(sec=sec, nanosec=nsec)
 
 
 def seconds_from_stamp(stamp: Any) -> float:
@@ -159,9 +161,9 @@ def quat_enu_flu(psi: float, theta: float, phi: float) -> tuple[float, float, fl
 
 
 def _set_stamp(header: Any, t: float) -> None:
-    st = stamp_from_seconds(t)
-    header.stamp.sec = st.sec
-    header.stamp.nanosec = st.nanosec
+    sec, ns = split_ns(stamp_ns(t))  # exact for an estimate's time (a Stamp)
+    header.stamp.sec = sec
+    header.stamp.nanosec = ns
 
 
 def state_msg(
@@ -314,7 +316,8 @@ def status(
 
 
 def diagnostics_msg(stamp: Any, statuses: Iterable[DiagnosticStatus]) -> DiagnosticArray:
-    """DiagnosticArray for ``/diagnostics``; stamp: float seconds or a builtin_interfaces Time."""
+    """DiagnosticArray for ``/diagnostics``; stamp: float seconds (exact for a Stamp) or a
+    builtin_interfaces Time."""
     msg = DiagnosticArray()
     msg.header.stamp = stamp if isinstance(stamp, Time) else stamp_from_seconds(stamp)
     msg.status = list(statuses)
@@ -330,6 +333,12 @@ def level_name(level: bytes) -> str:
 _ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR little endian
 _U32 = struct.Struct("<I")
 _STAMP = struct.Struct("<iI")
+
+
+def _stamp_bytes(t: float) -> bytes:
+    """CDR of builtin_interfaces/Time (sec int32, nanosec uint32) of a time (exact for a
+    Stamp)."""
+    return _STAMP.pack(*split_ns(stamp_ns(t)))
 _ZEROS = (b"", b"\x00", b"\x00\x00", b"\x00\x00\x00")
 
 
@@ -388,15 +397,10 @@ class CdrEncoder:
             kb = k.encode("utf-8") + b"\x00"
             keys.append(_U32.pack(len(kb)) + kb)  # always starts 4-aligned
         self._keys = keys
-        # encode_batch: the bytes of one KeyValue as latin-1 text, by value length nv:
-        # key (and its padding) + value length | repr | NUL + padding before the next key
-        self._kv_head = [[(key + _ZEROS[-len(key) & 3] + _LEN[nv + 1]).decode("latin-1")
-                          for nv in range(_MAX_REPR + 1)] for key in keys]
-        self._kv_tail = ["\x00" + "\x00" * (-(5 + nv) & 3) for nv in range(_MAX_REPR + 1)]
+        self._keys_padded = [k + _ZEROS[-len(k) & 3] for k in keys]  # encode_batch's
 
     def state(self, est: Estimate) -> bytes:
         z = est.z
-        st = stamp_from_seconds(est.t)
         psi = est.psi if math.isfinite(est.psi) else 0.0
         v = np.empty(85)
         v[0:3] = (0.0, 0.0, z[_I_H])
@@ -406,13 +410,12 @@ class CdrEncoder:
         c = est.imu_corrected
         v[46:49] = (c[3], -c[4], -c[5])
         v[49:85] = twist_covariance(est).ravel()
-        return _ENCAPSULATION + _STAMP.pack(st.sec, st.nanosec) + self._state_mid + v.tobytes()
+        return _ENCAPSULATION + _stamp_bytes(est.t) + self._state_mid + v.tobytes()
 
     def imu_corrected(self, est: Estimate, frame_id: str = "imu_link") -> bytes:
         mid = self._imu_mid.get(frame_id)
         if mid is None:
             mid = self._imu_mid[frame_id] = _strings_then_doubles([frame_id])[0]
-        st = stamp_from_seconds(est.t)
         a = np.asarray(est.imu_corrected, float)
         cov = np.asarray(est.imu_corrected_cov, float)
         v = np.zeros(37)
@@ -423,16 +426,15 @@ class CdrEncoder:
         v[16:25] = _cov3(cov[3:, 3:], self.flu).ravel()
         v[25:28] = a[:3] * flip
         v[28:37] = _cov3(cov[:3, :3], self.flu).ravel()
-        return _ENCAPSULATION + _STAMP.pack(st.sec, st.nanosec) + mid + v.tobytes()
+        return _ENCAPSULATION + _stamp_bytes(est.t) + mid + v.tobytes()
 
     def instrument_errors(self, est: Estimate) -> bytes:
-        st = stamp_from_seconds(est.t)
         idx = _DIAG_IDX_STATES if self.include_states else _DIAG_IDX
         z = est.z[idx]
         sig = np.sqrt(np.maximum(np.diagonal(est.P)[idx], 0.0))
         n = _ERR_IDX.size
         vals = np.concatenate([z[:n], sig[:n], z[n:], sig[n:]]).tolist()
-        parts = [_ENCAPSULATION, _STAMP.pack(st.sec, st.nanosec), self._diag_mid]
+        parts = [_ENCAPSULATION, _stamp_bytes(est.t), self._diag_mid]
         append = parts.append
         off = self._diag_off  # 4-aligned here
         for key, val in zip(self._keys, vals, strict=True):
@@ -447,19 +449,26 @@ class CdrEncoder:
         return b"".join(parts)
 
 
-    def encode_batch(self, t: np.ndarray, z: np.ndarray, P: np.ndarray, psi: np.ndarray,
-                     imu_corrected: np.ndarray, imu_cov: np.ndarray,
-                     frame_ids: list[str]) -> tuple[list[bytes], list[bytes], list[bytes]]:
+    def encode_batch(self, stamps_ns: np.ndarray, z: np.ndarray, P: np.ndarray,
+                     psi: np.ndarray, imu_corrected: np.ndarray, imu_cov: np.ndarray,
+                     frame_ids: list[str], p_diag: np.ndarray | None = None,
+                     ) -> tuple[list[bytes], list[bytes], list[bytes]]:
         """The three output messages of many estimates at once (the replay's output bag).
 
-        Row i of ``t`` (N,), ``z`` (N, 24), ``P`` (N, 24, 24), ``psi`` (N,),
-        ``imu_corrected`` (N, 6), ``imu_cov`` (N, 6, 6) and ``frame_ids`` is one
-        estimate; returns the lists of ``state``, ``imu_corrected`` (with that frame
-        id) and ``instrument_errors`` bytes, equal to the per-estimate methods' bytes
-        (the same arithmetic, vectorized over the rows; tested).
+        Row i of ``stamps_ns`` (N,) (integer nanoseconds: the estimates' exact stamps),
+        ``z`` (N, 24), ``P``, ``psi`` (N,), ``imu_corrected`` (N, 6), ``imu_cov``
+        (N, 6, 6) and ``frame_ids`` is one estimate; returns the lists of ``state``,
+        ``imu_corrected`` (with that frame id) and ``instrument_errors`` bytes, equal to
+        the per-estimate methods' bytes (the same arithmetic, vectorized over the rows;
+        tested). ``P``: the covariances (N, 24, 24), or only what the messages use of
+        them: the rows of the 6 states and the columns 0..17 (N, 6, 18), with ``p_diag``
+        the diagonals (N, 24) (the replay sends only these to its bag writer).
         """
-        n = t.shape[0]
-        stamps = _stamps(t)
+        stamps_ns = np.asarray(stamps_ns)
+        if stamps_ns.dtype.kind not in "iu":
+            raise TypeError("stamps_ns must be integer nanoseconds")
+        n = stamps_ns.shape[0]
+        stamps = _stamps(stamps_ns)
         # state: nav_msgs/Odometry
         v = np.empty((n, 85))
         v[:, 0:2] = 0.0
@@ -501,43 +510,83 @@ class CdrEncoder:
         w[:, 16:25] = _cov3_batch(imu_cov[:, 3:, 3:], self.flu).reshape(n, 9)
         w[:, 25:28] = c[:, :3] * flip
         w[:, 28:37] = _cov3_batch(imu_cov[:, :3, :3], self.flu).reshape(n, 9)
-        imus: list[bytes] = [b""] * n
-        for fid in dict.fromkeys(frame_ids):
-            mid = self._imu_mid.get(fid)
-            if mid is None:
-                mid = self._imu_mid[fid] = _strings_then_doubles([fid])[0]
-            rows = [i for i, f in enumerate(frame_ids) if f == fid]
-            for i, b in zip(rows, _fixed_messages(stamps[rows], mid, w[rows]), strict=True):
-                imus[i] = b
+        fids = list(dict.fromkeys(frame_ids))
+        if len(fids) == 1:
+            imus = _fixed_messages(stamps, self._imu_frame_mid(fids[0]), w)
+        else:
+            imus = [b""] * n
+            for fid in fids:
+                rows = [i for i, f in enumerate(frame_ids) if f == fid]
+                for i, b in zip(rows, _fixed_messages(stamps[rows], self._imu_frame_mid(fid),
+                                                      w[rows]), strict=True):
+                    imus[i] = b
         # instrument_errors: diagnostic_msgs/DiagnosticArray, values as repr(float)
         idx = _DIAG_IDX_STATES if self.include_states else _DIAG_IDX
         ze = z[:, idx]
-        sig = np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2)[:, idx], 0.0))
+        diag = np.diagonal(P, axis1=1, axis2=2) if p_diag is None else p_diag
+        sig = np.sqrt(np.maximum(diag[:, idx], 0.0))
         k = _ERR_IDX.size
-        vals = np.concatenate([ze[:, :k], sig[:, :k], ze[:, k:], sig[:, k:]], axis=1).tolist()
-        heads, tail = self._kv_head, self._kv_tail
-        diags = []
-        for i, row in enumerate(vals):
-            texts = repr(row)[1:-1].split(", ")  # repr of each float
-            body = "".join([heads[j][len(x)] + x + tail[len(x)] for j, x in enumerate(texts)])
-            body = body[: len(body) - len(tail[len(texts[-1])]) + 1]  # no padding at the end
-            diags.append(b"".join([_ENCAPSULATION, stamps[i].tobytes(), self._diag_mid,
-                                   body.encode("latin-1")]))
+        vals = np.concatenate([ze[:, :k], sig[:, :k], ze[:, k:], sig[:, k:]], axis=1)
+        diags = self._key_values_messages(stamps, vals)
         return states, imus, diags
 
+    def _imu_frame_mid(self, frame_id: str) -> bytes:
+        mid = self._imu_mid.get(frame_id)
+        if mid is None:
+            mid = self._imu_mid[frame_id] = _strings_then_doubles([frame_id])[0]
+        return mid
 
-def _stamps(t: np.ndarray) -> np.ndarray:
-    """(N, 2) int32/uint32 pairs (sec, nanosec) as stamp_from_seconds, as 8 bytes per row."""
-    if not np.isfinite(t).all():
-        raise ValueError("stamps must be finite")
-    sec = np.floor(t)
-    ns = np.rint((t - sec) * 1e9)  # round half to even, as round()
-    carry = ns >= 1e9
-    sec[carry] += 1.0
-    ns[carry] -= 1e9
-    out = np.empty(t.shape[0], dtype=[("sec", "<i4"), ("nanosec", "<u4")])
+    def _key_values_messages(self, stamps: np.ndarray, vals: np.ndarray) -> list[bytes]:
+        """The instrument_errors messages of rows of values (N, number of keys): the bytes of
+        :meth:`instrument_errors`, assembled for all rows at once with numpy.
+
+        Each KeyValue is its key (fixed bytes, 4-aligned), the value's length + 1 (uint32),
+        repr(value) and a NUL, padded to 4 bytes before the next key (not after the last).
+        """
+        n, m = vals.shape
+        if not n:
+            return []
+        keys = self._keys_padded
+        assert m == len(keys)
+        text = repr(vals.ravel().tolist())  # "[v0, v1, ...]": repr of each float
+        texts = text[1:-1].split(", ")
+        L = np.fromiter(map(len, texts), dtype=np.int64, count=n * m).reshape(n, m)
+        chars = np.frombuffer(text[1:-1].replace(", ", "").encode("ascii"), dtype=np.uint8)
+        kb = np.array([len(k) for k in keys], dtype=np.int64)  # each a multiple of 4
+        pad = -(L + 1) & 3
+        pad[:, -1] = 0  # nothing after the last value
+        seg = kb + 4 + L + 1 + pad  # one KeyValue
+        head = 4 + 8 + len(self._diag_mid)
+        size = head + seg.sum(axis=1)  # each message
+        start = np.cumsum(size) - size
+        off = start[:, None] + head + (np.cumsum(seg, axis=1) - seg)  # each KeyValue
+        out = np.zeros(int(size.sum()), dtype=np.uint8)
+        # fixed part: encapsulation, stamp, everything before the values
+        fixed = np.frombuffer(_ENCAPSULATION + b"\0" * 8 + self._diag_mid, dtype=np.uint8)
+        out[start[:, None] + np.arange(head)] = fixed
+        out[start[:, None] + np.arange(4, 12)] = stamps.view(np.uint8).reshape(n, 8)
+        for j, key in enumerate(keys):  # the keys, one column at a time
+            out[off[:, j, None] + np.arange(len(key))] = np.frombuffer(key, dtype=np.uint8)
+        lens = (L + 1).astype("<u4").view(np.uint8).reshape(n, m, 4)
+        out[(off + kb)[:, :, None] + np.arange(4)] = lens
+        # the characters of the values: value i's at its offset, in order
+        dest = off + kb + 4
+        cum = np.cumsum(L.ravel()) - L.ravel()
+        out[np.repeat(dest.ravel() - cum, L.ravel()) + np.arange(chars.size)] = chars
+        raw = out.tobytes()
+        ends = (start + size).tolist()
+        return [raw[a:b] for a, b in zip(start.tolist(), ends, strict=True)]
+
+
+def _stamps(stamps_ns: np.ndarray) -> np.ndarray:
+    """builtin_interfaces/Time (sec int32, nanosec uint32) of stamps in integer ns, 8 bytes
+    per row (a structured array)."""
+    sec, nsec = np.divmod(np.asarray(stamps_ns, dtype=np.int64), 1_000_000_000)
+    if sec.size and (sec.max() > np.iinfo(np.int32).max or sec.min() < np.iinfo(np.int32).min):
+        raise ValueError("stamp out of the int32 seconds range of builtin_interfaces/Time")
+    out = np.empty(sec.shape[0], dtype=[("sec", "<i4"), ("nanosec", "<u4")])
     out["sec"] = sec
-    out["nanosec"] = ns
+    out["nanosec"] = nsec
     return out
 
 
@@ -563,8 +612,6 @@ def _cov3_batch(block: np.ndarray, flu: bool) -> np.ndarray:
     return b * _FLIP33 if flu else b
 
 
-_MAX_REPR = 32
-"""Longest repr(float) (24 characters) with room to spare."""
 _LEN = [_U32.pack(i) for i in range(64)]
 _ERR_IDX = np.array([AUG_INDEX[n] for n in ERROR_NAMES])
 _STATE_IDX = np.array([AUG_INDEX[n] for n in STATE_NAMES])

@@ -23,6 +23,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from .estimator import KIND_ORDER, Estimate, FlightEstimator
+from .stamps import stamp_ns
 
 KINDS = ("imu", "air_data", "altitude", "attitude")
 
@@ -43,6 +44,7 @@ _IMU_ACCEL = LIMITS["imu_accel"]
 _IMU_RATE = LIMITS["imu_rate"]
 _AIRSPEED = LIMITS["airspeed"]
 _ANGLE = LIMITS["angle"]
+_ALTITUDE = LIMITS["altitude"]
 
 
 class Sample(NamedTuple):
@@ -50,11 +52,20 @@ class Sample(NamedTuple):
 
     imu: (ax, ay, az, p, q, r); air_data: (V, alpha, beta); altitude: (h,);
     attitude: (theta, phi, psi). Immutable (a named tuple: cheap to make, one per message).
+    ``stamp`` is a :class:`~flight_state_estimator.stamps.Stamp` when it comes from a
+    message (``convert``, the replay's decoder): float seconds carrying the header's
+    exact integer nanoseconds, which the estimates and the output stamps keep; a plain
+    float works too (its nanoseconds are then rounded from the seconds).
     """
 
     kind: str
     stamp: float
     values: tuple[float, ...]
+
+    @property
+    def stamp_ns(self) -> int:
+        """The stamp in integer nanoseconds (exact for a Stamp)."""
+        return stamp_ns(self.stamp)
 
 
 class InvalidSample(ValueError):
@@ -67,40 +78,52 @@ class InvalidSample(ValueError):
 
 def validate(sample: Sample) -> None:
     """Raise InvalidSample for non-finite or absurd values (NaN allowed in air_data channels)."""
-    v = sample.values
-    if not math.isfinite(sample.stamp):
-        raise InvalidSample("bad_stamp")
-    if sample.kind == "imu":
+    reason = check(sample.kind, sample.stamp, sample.values)
+    if reason is not None:
+        raise InvalidSample(reason)
+
+
+_isfinite = math.isfinite
+_isinf = math.isinf
+_isnan = math.isnan
+
+
+def check(kind: str, stamp: float, v: tuple[float, ...]) -> str | None:
+    """The reason a sample is unusable (:func:`validate`'s InvalidSample reason), or None."""
+    if not _isfinite(stamp):
+        return "bad_stamp"
+    if kind == "imu":
         ax, ay, az, p, q, r = v
         lim_a, lim_w = _IMU_ACCEL, _IMU_RATE
         # one chain of comparisons on the hot path: a NaN fails every comparison
         if not (abs(ax) <= lim_a and abs(ay) <= lim_a and abs(az) <= lim_a
                 and abs(p) <= lim_w and abs(q) <= lim_w and abs(r) <= lim_w):
-            if not all(math.isfinite(x) for x in v):
-                raise InvalidSample("non_finite")
-            raise InvalidSample("out_of_range")
-    elif sample.kind == "air_data":
+            if not all(_isfinite(x) for x in v):
+                return "non_finite"
+            return "out_of_range"
+    elif kind == "air_data":
         V, al, be = v
-        if math.isinf(V) or math.isinf(al) or math.isinf(be):
-            raise InvalidSample("non_finite")
+        if _isinf(V) or _isinf(al) or _isinf(be):
+            return "non_finite"
         lo, hi = _AIRSPEED
         lim = _ANGLE
-        if ((math.isfinite(V) and not lo <= V <= hi) or (math.isfinite(al) and abs(al) > lim)
-                or (math.isfinite(be) and abs(be) > lim)):
-            raise InvalidSample("out_of_range")
-        if math.isnan(V) and math.isnan(al) and math.isnan(be):
-            raise InvalidSample("empty")
-    elif sample.kind == "altitude":
-        if not math.isfinite(v[0]):
-            raise InvalidSample("non_finite")
-        lo, hi = LIMITS["altitude"]
+        if ((_isfinite(V) and not lo <= V <= hi) or (_isfinite(al) and abs(al) > lim)
+                or (_isfinite(be) and abs(be) > lim)):
+            return "out_of_range"
+        if _isnan(V) and _isnan(al) and _isnan(be):
+            return "empty"
+    elif kind == "altitude":
+        if not _isfinite(v[0]):
+            return "non_finite"
+        lo, hi = _ALTITUDE
         if not lo <= v[0] <= hi:
-            raise InvalidSample("out_of_range")
-    elif sample.kind == "attitude":
-        if not (math.isfinite(v[0]) and math.isfinite(v[1])):
-            raise InvalidSample("non_finite")
+            return "out_of_range"
+    elif kind == "attitude":
+        if not (_isfinite(v[0]) and _isfinite(v[1])):
+            return "non_finite"
     else:
-        raise InvalidSample("unknown_kind")
+        return "unknown_kind"
+    return None
 
 
 @dataclass
@@ -154,28 +177,63 @@ class Sequencer:
     # ------------------------------------------------------------------ public
     def push(self, sample: Sample) -> None:
         """Take one sample in arrival order."""
-        kind, stamp, _ = sample
+        kind, stamp, v = sample
         st = self.stats
-        st.received[kind] = st.received.get(kind, 0) + 1
-        try:
-            validate(sample)
-        except InvalidSample as exc:
-            st.reject(kind, exc.reason)
-            return
-        if stamp == self._last_stamp.get(kind):
+        received = st.received
+        received[kind] = received.get(kind, 0) + 1
+        if kind == "imu":  # check(), inlined for the most frequent message: a good one
+            ax, ay, az, p, q, r = v
+            lim_a, lim_w = _IMU_ACCEL, _IMU_RATE
+            good = (abs(ax) <= lim_a and abs(ay) <= lim_a and abs(az) <= lim_a
+                    and abs(p) <= lim_w and abs(q) <= lim_w and abs(r) <= lim_w
+                    and _isfinite(stamp))
+        else:
+            good = False
+        if not good:
+            reason = check(kind, stamp, v)
+            if reason is not None:
+                st.reject(kind, reason)
+                return
+        last = self._last_stamp
+        if stamp == last.get(kind):
             st.reject(kind, "duplicate")
             return
         # Equal stamps are in order: the estimator applies a measurement stamped at
         # the current estimate time before the next propagation.
-        if stamp >= self._imu_mark:
+        mark = self._imu_mark
+        if stamp >= mark:
             self._holding = False
-            self._last_stamp[kind] = stamp
-            self._process(sample, emit=True)
+            last[kind] = stamp
+            # _process(sample, emit=True), inlined: the path of (nearly) every message
+            is_imu = kind == "imu"
+            if is_imu and stamp > mark:
+                self._imu_mark = stamp
+            if self.window > 0.0:
+                hist = self._history
+                if hist and (not is_imu or stamp - hist[-1][0][0] < self._cp_spacing):
+                    self._recent.append((self._n_done, sample))  # _remember, no checkpoint
+                    self._n_done += 1
+                else:
+                    self._remember(sample)
+            if stamp > self.watermark:
+                self.watermark = stamp
+            st.processed[kind] += 1
+            est = self.estimator
+            if is_imu:
+                e = est.on_imu(stamp, np.array(v, float))
+                if e is not None and self.on_estimate is not None:
+                    self.on_estimate(e)
+            elif kind == "air_data":
+                est.on_air_data(stamp, *v)
+            elif kind == "altitude":
+                est.on_altitude(stamp, v[0])
+            else:
+                est.on_attitude(stamp, *v)
             return
         if self._holding:
             st.reject(kind, "time_jump_hold")
             return
-        behind = self._imu_mark - stamp
+        behind = mark - stamp
         if kind == "imu" and behind > self.window:
             self._time_jump(sample, behind)
             return

@@ -11,9 +11,11 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -161,15 +163,20 @@ def test_samples_from_fields_equal_one_at_a_time(frame):
     cases["attitude"][:40] /= np.linalg.norm(cases["attitude"][:40], axis=1)[:, None]
     cases["attitude"][45] = [math.nan, 0.0, 0.0, 1.0]
     cases["air_data"][3, 1] = math.nan
+    ns = [1_700_000_000_123_456_789 + 5_000_000 * i for i in range(50)]
+    secs = [(n // 10**9) + (n % 10**9) * 1e-9 for n in ns]
     for kind, fields in cases.items():
-        got = convert.samples_from_fields(kind, t, fields, frame)
-        for ti, f, g in zip(t, fields, got, strict=True):
-            try:
-                want = convert.sample_from_fields(kind, ti, f.tolist(), frame)
-            except InvalidSample as exc:
-                assert isinstance(g, InvalidSample) and g.reason == exc.reason
-                continue
-            assert g == want or (kind == "air_data" and str(g) == str(want))  # NaN != NaN
+        for stamps, stamps_ns in ((t, None), (secs, ns)):  # float seconds, or with their ns
+            got = convert.samples_from_fields(kind, stamps, fields, frame, stamps_ns=stamps_ns)
+            for i, (ti, f, g) in enumerate(zip(stamps, fields, got, strict=True)):
+                try:
+                    want = convert.sample_from_fields(kind, ti, f.tolist(), frame)
+                except InvalidSample as exc:
+                    assert isinstance(g, InvalidSample) and g.reason == exc.reason
+                    continue
+                assert g == want or (kind == "air_data" and str(g) == str(want))  # NaN != NaN
+                if stamps_ns is not None:
+                    assert g.stamp.ns == g.stamp_ns == ns[i] and float(g.stamp) == ti
 
 
 # ------------------------------------------------------------ compiled filter steps
@@ -313,26 +320,40 @@ def test_encode_batch_equals_per_estimate_methods():
     from test_node_rosmsgs import _estimate
 
     from flight_state_estimator import rosmsgs
+    from flight_state_estimator.stamps import Stamp
 
     es = []
     for seed, psi in ((1, 0.3), (2, math.nan), (3, -2.0), (4, 1.0), (5, 3.1)):
         e = _estimate(seed, psi)
-        e.t = 1.7e9 + seed * 0.123456789 + (0.9999999996 if seed == 4 else 0.0)
+        # stamps that float seconds cannot hold exactly (and one just below a second)
+        e.t = Stamp(1_700_000_000 * 10**9 + seed * 123_456_789
+                    + (999_999_999 - seed * 123_456_789 if seed == 4 else 0))
         es.append(e)
     frames = ["imu_link", "imu_link", "x", "imu_link", "abcdefgh"]
     for frame in ("flu", "frd"):
         for include_states in (False, True):
             enc = rosmsgs.CdrEncoder("map", "base_link", frame, message="ekf",
                                      include_states=include_states)
-            st, im, di = enc.encode_batch(
-                np.array([e.t for e in es]), np.array([e.z for e in es]),
-                np.array([e.P for e in es]), np.array([e.psi for e in es]),
-                np.array([e.imu_corrected for e in es]),
-                np.array([e.imu_corrected_cov for e in es]), frames)
-            for i, e in enumerate(es):
-                assert st[i] == enc.state(e)
-                assert im[i] == enc.imu_corrected(e, frames[i])
-                assert di[i] == enc.instrument_errors(e)
+            P = np.array([e.P for e in es])
+            for fids in (frames, ["imu_link"] * len(es)):
+                # all of P, or what the replay sends its bag writer: the state rows, the
+                # columns 0..17 and the diagonal
+                for Pb, diag in ((P, None), (P[:, :6, :18].copy(),
+                                             np.diagonal(P, axis1=1, axis2=2).copy())):
+                    st, im, di = enc.encode_batch(
+                        np.array([e.t.ns for e in es]), np.array([e.z for e in es]), Pb,
+                        np.array([e.psi for e in es]), np.array([e.imu_corrected for e in es]),
+                        np.array([e.imu_corrected_cov for e in es]), fids, p_diag=diag)
+                    for i, e in enumerate(es):
+                        assert st[i] == enc.state(e)
+                        assert im[i] == enc.imu_corrected(e, fids[i])
+                        assert di[i] == enc.instrument_errors(e)
+                        assert st[i][4:12] == im[i][4:12] == di[i][4:12] == struct.pack(
+                            "<iI", *divmod(e.t.ns, 10**9))
+    with pytest.raises(TypeError, match="integer nanoseconds"):
+        enc.encode_batch(np.array([e.t for e in es]), np.array([e.z for e in es]), P,
+                         np.array([e.psi for e in es]), np.array([e.imu_corrected for e in es]),
+                         np.array([e.imu_corrected_cov for e in es]), frames)
 
 
 def test_corrected_imu_covariance_is_j_p_jt():
@@ -415,3 +436,39 @@ def test_replay_with_imu_orientation_equals_one_at_a_time(tiny_bag, tmp_path):  
     assert seq.stats.rejected["attitude"] == {"imu_orientation_bad_quaternion": 1}
     assert len(got) == len(want) > 0
     assert all(a[0] == b[0] and np.array_equal(a[1], b[1]) for a, b in zip(got, want, strict=True))
+
+
+def test_fast_mcap_writing_is_rosbags_byte_for_byte(tmp_path):
+    """bagwriter.write_mcap_messages writes the file rosbags' Writer.write writes, chunk
+    boundaries (1 MiB), indexes and metadata included; time going back too."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from flight_state_estimator import bagwriter
+
+    rng = np.random.default_rng(2)
+    sizes = rng.integers(50, 4000, size=3000)
+    stamps = 1_700_000_000 * 10**9 + np.cumsum(rng.integers(0, 5_000_000, size=3000))
+    stamps[2000:2100] -= 10**9  # a jump back
+    payloads = [rng.bytes(int(n)) for n in sizes]
+    defs = bagwriter.message_definitions()
+    files = []
+    for fast in (False, True):
+        w = Writer(tmp_path / str(fast) / "bag", version=9, storage_plugin=StoragePlugin.MCAP)
+        w.open()
+        conns = [w.add_connection(f"/t{i}", typ, msgdef=defs[typ][0], rihs01=defs[typ][1])
+                 for i, typ in enumerate(bagwriter.OUTPUT_TOPICS.values())]
+        msgs = [(conns[k % 3], int(t), p) for k, (t, p) in enumerate(zip(stamps, payloads,
+                                                                          strict=True))]
+        if fast:
+            assert bagwriter.fast_mcap_ok(w)
+            cuts = [0, 1, 700, 701, 1500, 2999, 3000]
+            for a, b in itertools.pairwise(cuts):
+                bagwriter.write_mcap_messages(w, msgs[a:b])
+        else:
+            for m in msgs:
+                w.write(*m)
+        w.close()
+        files.append([(p.name, p.read_bytes()) for p in sorted((tmp_path / str(fast) /
+                                                                "bag").iterdir())])
+    assert files[0] == files[1]
+    assert sum(len(b) for _, b in files[0]) > 3 * 2**20  # several chunks

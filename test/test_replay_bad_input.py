@@ -101,15 +101,18 @@ def test_reader_ending_early_without_an_error_is_caught(capsys, mcap_bag, tmp_pa
     """rosbags can stop in a damaged mcap chunk without raising: the declared counts tell."""
     bag = corrupt_copy(mcap_bag, tmp_path / "bad", "corrupt", 0.4)
     assert_refused(capsys, bag, tmp_path / "out", match="cannot")
-    real = bagio.iter_messages
+    real = bagio.OpenBag.raw_chunks
 
-    def ends_early(*args, **kw):
-        for i, item in enumerate(real(*args, **kw)):
-            if i == 1000:
+    def ends_early(self, *args, **kw):  # the replay's reader: chunks of messages
+        n = 0
+        for chunk in real(self, *args, **kw):
+            if n + len(chunk) >= 1000:
+                yield chunk[: 1000 - n]
                 return
-            yield item
+            n += len(chunk)
+            yield chunk
 
-    monkeypatch.setattr(bagio, "iter_messages", ends_early)
+    monkeypatch.setattr(bagio.OpenBag, "raw_chunks", ends_early)
     line = assert_refused(capsys, mcap_bag, tmp_path / "out2", match="could be read")
     assert "/imu/data has 800 messages but only" in line
 

@@ -709,8 +709,9 @@ def _feedback_section(results: dict[str, dict[str, Any]], default: str) -> list[
             biased.append(n)
         rows.append(f"| `{n}` | " + " | ".join(cells) + " |")
     L = ["### Closed loop: the autopilot's reaction to the disturbance biases the estimates", ""]
-    L += [f"`disturbed` and `disturbed_open` fly the same {op['runs']} flights (same seeds, "
-          "errors, noise and disturbance draws). The only difference: in `disturbed` the "
+    L += [f"`disturbed` ({cl['runs']} runs) and `disturbed_open` ({op['runs']} runs) fly "
+          f"the same flights (seeds from 0: the first {min(cl['runs'], op['runs'])} are the "
+          "same errors, noise and disturbance draws). The only difference: in `disturbed` the "
           "autopilot corrects the disturbance, so the IMU's inputs react to it; in "
           "`disturbed_open` the inputs are exactly those of the undisturbed flight. Final "
           f"estimate of `{default}`, mean error over the runs, mean of error/σ, t statistic of "

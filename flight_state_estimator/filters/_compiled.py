@@ -119,6 +119,21 @@ def _cov_predict_py(
     return Pn, _guard_core(Pn, z, fixed)
 
 
+def _gate_py(
+    nu: np.ndarray, S: np.ndarray, gate: float, accepted: np.ndarray, idx: np.ndarray
+) -> int:  # pragma: no cover - compiled by numba
+    """The innovation gate: channels with nu_i^2 <= gate^2 S_ii are marked in ``accepted``
+    and their indices written to idx[:na]; returns na (shared by both update kernels)."""
+    g2 = gate * gate
+    na = 0
+    for a in range(nu.shape[0]):
+        if nu[a] * nu[a] <= g2 * S[a, a]:
+            accepted[a] = True
+            idx[na] = a
+            na += 1
+    return na
+
+
 def _cov_update_py(
     z: np.ndarray, P: np.ndarray, H: np.ndarray, nu: np.ndarray, R: np.ndarray, gate: float,
     fixed: np.ndarray, fixed_value: np.ndarray,
@@ -164,14 +179,8 @@ def _cov_update_py(
     accepted = np.zeros(m, dtype=np.bool_)
     if not ok:
         return REFUSED, math.nan, S, accepted
-    g2 = gate * gate
     idx = np.empty(m, dtype=np.int64)
-    na = 0
-    for a in range(m):
-        if nu[a] * nu[a] <= g2 * S[a, a]:
-            accepted[a] = True
-            idx[na] = a
-            na += 1
+    na = _gate_core(nu, S, gate, accepted, idx)
     if na == 0:
         return GATED, math.nan, S, accepted
     # Cholesky of S over the accepted channels (upper triangle, as LAPACK dposv)
@@ -261,12 +270,14 @@ if _ud.HAVE_NUMBA:
     _product_core = _ud._jit(_product_py)
     _sandwich_core = _ud._jit(_sandwich_py)
     _guard_core = _ud._jit(_guard_py)
+    _gate_core = _ud._jit(_gate_py)
     _cov_predict_nb = _ud._jit(_cov_predict_py)
     _cov_update_nb = _ud._jit(_cov_update_py)
 else:  # pragma: no cover
     _product_core = _product_py
     _sandwich_core = _sandwich_py
     _guard_core = _guard_py
+    _gate_core = _gate_py
     _cov_predict_nb = _cov_predict_py
     _cov_update_nb = _cov_update_py
 

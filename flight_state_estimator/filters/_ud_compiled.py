@@ -49,6 +49,7 @@ import math
 import numpy as np
 
 from . import ud as _ud
+from ._compiled import _gate_core
 
 __all__ = ["APPLIED", "GATED", "HAVE_KERNELS", "REFUSED", "ud_predict", "ud_update",
            "use_kernels"]
@@ -302,14 +303,8 @@ def _update_py(
             ok = False
     if not ok:
         return REFUSED, math.nan, S, accepted, 0
-    g2 = gate * gate
     idx = np.empty(m, dtype=np.int64)
-    na = 0
-    for a in range(m):
-        if nu[a] * nu[a] <= g2 * S[a, a]:
-            accepted[a] = True
-            idx[na] = a
-            na += 1
+    na = _gate_core(nu, S, gate, accepted, idx)
     if na == 0:
         return GATED, math.nan, S, accepted, 0
     UT = np.ascontiguousarray(U.T)

@@ -694,18 +694,17 @@ def _feedback_section(results: dict[str, dict[str, Any]], default: str) -> list[
     names = op["names"]
     rows = []
     biased = []
+    per_case = [(res["filters"][default], _bias_t(res["filters"][default])) for res in (cl, op)]
     for n in op["identifiable"] + ["u"]:
         i = names.index(n)
         cells = []
-        for res in (cl, op):
-            d = res["filters"][default]
+        for d, tt in per_case:
             e, sg = _arr(d["final_err"])[:, i], _arr(d["final_sigma"])[:, i]
             z = e / sg
-            t = _bias_t(d)[i]
             k, unit = DISPLAY[n]
-            cells += [f"{e.mean() * k:+.3g} {unit}", f"{z.mean():+.2f}", f"{t:+.1f}",
+            cells += [f"{e.mean() * k:+.3g} {unit}", f"{z.mean():+.2f}", f"{tt[i]:+.1f}",
                       _fmt(float(np.mean(z**2)), 2)]
-        if abs(_bias_t(cl["filters"][default])[i]) > 3.0:
+        if abs(per_case[0][1][i]) > 3.0:
             biased.append(n)
         rows.append(f"| `{n}` | " + " | ".join(cells) + " |")
     L = ["### Closed loop: the autopilot's reaction to the disturbance biases the estimates", ""]

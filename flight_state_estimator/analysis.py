@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -349,7 +349,19 @@ def run_filter(
     if samples is None:
         samples = samples_from_simulation(result)
     p = dict(params)
-    est = FlightEstimator(p)
+    reference = None
+    if p.get("relinearize"):  # passes 1 and 2 of the offline relinearization
+        from .relinearize import run_passes
+
+        def feed(e: FlightEstimator, cb: Callable[[Estimate], None] | None) -> None:
+            sq = Sequencer(e, float(p["reorder_window"]), on_estimate=cb)
+            for s in samples:  # as the recorded pass below
+                sq.push(s)
+
+        started = time.perf_counter()
+        reference = run_passes(p, feed)
+        passes_s = time.perf_counter() - started
+    est = FlightEstimator(p, reference=reference)
     imu_st = result.samples["imu"]["stamp_ns"]
     t0_s = int(imu_st[0]) * 1e-9
     rate = float(result.config.rates["imu"])
@@ -373,6 +385,8 @@ def run_filter(
     for s in samples:
         seq.push(s)
     wall = time.perf_counter() - started
+    if reference is not None:
+        wall += passes_s
     e = last[0]
     if e is None:
         raise RuntimeError("the estimator never initialized on the simulated flight")

@@ -34,6 +34,7 @@ from .names import (
     OUTPUT_NAMES,
     STATE_NAMES,
 )
+from .relinearize import LinearizedOutputs, LinearizedProcess, ReferenceTrajectory
 from .stamps import stamp_ns
 
 CH_H, CH_V, CH_ALPHA, CH_BETA, CH_THETA, CH_PHI = (OUTPUT_INDEX[k] for k in OUTPUT_NAMES)
@@ -208,8 +209,15 @@ class _Outputs(AircraftOutputs):
 class FlightEstimator:
     """Joint flight-state and instrument-error estimator (pure numpy, no ROS)."""
 
-    def __init__(self, params: dict[str, Any]) -> None:
+    def __init__(self, params: dict[str, Any],
+                 reference: ReferenceTrajectory | None = None) -> None:
+        """``reference``: linearize the models about this trajectory instead of the running
+        estimate (the offline relinearized pass, relinearize.py); None: a normal filter."""
         self.params = dict(params)
+        self.reference = reference
+        self.on_predicted: Callable[[float, np.ndarray], None] | None = None
+        """Optional hook called after every time update with (t, z): the predicted state
+        at t, before any measurement at t (relinearize.run_passes records its reference)."""
         p = self.params
         self.model = (_Model if _jit.HAVE_NUMBA else AircraftModel)(
             p["gravity"],
@@ -424,13 +432,19 @@ class FlightEstimator:
     def _propagate(self, t0: float, t1: float, u: np.ndarray) -> None:
         assert self.filter is not None
         self.version += 1
+        if self.reference is not None:
+            self.reference.now = t0
         if not self.filter.predict(u, t1 - t0):
             self.counters.refused_nonfinite += 1
         self.t = t1
+        if self.on_predicted is not None:
+            self.on_predicted(t1, self.filter.z)
 
     def _apply(self, m: _Pending) -> None:
         assert self.filter is not None
         self.version += 1
+        if self.reference is not None:
+            self.reference.now = m.t
         res = self.filter.update(m.y, m.channels, m.r)
         c = self.counters
         n_ok = int(np.count_nonzero(res.accepted))
@@ -486,8 +500,13 @@ class FlightEstimator:
         P0[N_STATE + 12 :, :N_STATE] = cross.T
         z0 = np.concatenate([x0, b0])
         t0 = max(t, *(self._latest[k][0] for k in need))
+        process: Any = self.model
+        measurement: Any = self.measurement
+        if self.reference is not None:  # the relinearized pass: models expanded about it
+            process = LinearizedProcess(self.model, self.reference)
+            measurement = LinearizedOutputs(self.measurement, self.reference)
         self.filter = make_filter(
-            str(p["filter"]), z0, P0, self.model, self.measurement, N_STATE,
+            str(p["filter"]), z0, P0, process, measurement, N_STATE,
             gate_sigma=float(p["gate_sigma"]),
         )
         for i, name in enumerate(ERROR_NAMES):

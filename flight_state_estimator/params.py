@@ -178,6 +178,15 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
             ),
         ),
         ParamSpec(
+            "relinearize", bool, False,
+            description=(
+                "Offline only (replay, study): run the filter three times, the last one "
+                "linearized about a reference trajectory from the first two (relinearize.py); "
+                "consistent sigmas where a single pass is overconfident, at 3x the replay "
+                "time (docs/evaluation.md). The live node runs a single pass and warns."
+            ),
+        ),
+        ParamSpec(
             "gravity", float, 9.80665, 9.7, 9.9, unit="m/s^2",
             description=(
                 "Local gravity magnitude used by the dynamics. The default is standard gravity "

@@ -1,0 +1,177 @@
+"""Offline relinearization: the filter run again, linearized about a reference trajectory.
+
+A forward EKF linearizes the model about its own running estimate. Early in a flight the
+instrument errors are still of the size of their priors, so the Jacobians are taken at a
+point that is far from the truth, and the information the filter takes from the early
+maneuvers is partly wrong; because the instrument errors are constants it is never
+forgotten, and their reported sigma ends up too small (docs/evaluation.md).
+
+Offline the whole flight is available, so the filter can be linearized about a better
+point (the classic iterated/linearized Kalman filter, one Gauss-Newton step):
+
+1. pass 1: the filter as configured; its final instrument-error estimate b1;
+2. pass 2: the same data with the instrument errors held at b1 (``estimate.*`` false,
+   ``initial.*`` = b1): its state estimates along the flight and b1 form the reference
+   trajectory z_ref(t) (the predicted states, before each measurement), within about
+   one final sigma of the truth everywhere;
+3. pass 3: the filter as configured again (same prior, same noise, same data), with
+   the process and the output models replaced by their first-order expansions about
+   z_ref (a linearized Kalman filter): z_next = f(z_ref) + A(z_ref) (z - z_ref),
+   y_pred = h(z_ref) + H(z_ref) (z - z_ref). Its estimates are the result.
+
+Pure numpy; the models are generic (any ProcessModel / MeasurementModel pair, any
+filter). ``run_passes`` takes a ``feed`` callable that pushes the flight's samples
+through a FlightEstimator, so the replay and the Monte-Carlo study share it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from .names import ERROR_NAMES, N_STATE
+
+__all__ = [
+    "LinearizedOutputs",
+    "LinearizedProcess",
+    "ReferenceTrajectory",
+    "fixed_error_params",
+    "run_passes",
+]
+
+
+class ReferenceTrajectory:
+    """Augmented states ``z`` (K, n) at increasing times ``t`` (K,) s; ``now`` is the
+    time of the next model call (set by the estimator before each predict and update).
+
+    ``at()`` returns the reference at the latest time <= ``now`` (the first one before
+    the trajectory starts).
+    """
+
+    def __init__(self, t: np.ndarray, z: np.ndarray) -> None:
+        t = np.asarray(t, dtype=float).reshape(-1)
+        z = np.asarray(z, dtype=float)
+        if z.ndim != 2 or z.shape[0] != t.size or t.size == 0:
+            raise ValueError(f"need t (K,) and z (K, n) with K >= 1, got {t.shape}, {z.shape}")
+        if not (np.isfinite(t).all() and np.isfinite(z).all()):
+            raise ValueError("the reference trajectory must be finite")
+        if t.size > 1 and not (np.diff(t) > 0.0).all():
+            raise ValueError("reference times must increase strictly")
+        self.t = t
+        self.z = z
+        self.now = float(t[0])
+        self._t_list = t.tolist()
+
+    def __len__(self) -> int:
+        return self.t.size
+
+    def at(self, time: float | None = None) -> np.ndarray:
+        """z_ref at ``time`` (default: ``now``), a copy."""
+        import bisect
+
+        k = bisect.bisect_right(self._t_list, self.now if time is None else float(time)) - 1
+        return self.z[max(k, 0)].copy()
+
+
+class LinearizedProcess:
+    """A ProcessModel expanded to first order about the reference at ``reference.now``:
+    z_next = f(z_ref) + A(z_ref) (z - z_ref), with A, Gamma, q taken at z_ref."""
+
+    def __init__(self, process: Any, reference: ReferenceTrajectory) -> None:
+        self.process = process
+        self.reference = reference
+
+    def propagate(self, z: np.ndarray, u: np.ndarray, dt: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        z_ref = self.reference.at()
+        z_ref_next, A, Gamma, q = self.process.propagate(z_ref.copy(), u, dt)
+        return z_ref_next + A @ (np.asarray(z, float) - z_ref), A, Gamma, q
+
+
+class LinearizedOutputs:
+    """A MeasurementModel expanded to first order about the reference at ``reference.now``:
+    y_pred = h(z_ref) + H(z_ref) (z - z_ref), H taken at z_ref."""
+
+    def __init__(self, measurement: Any, reference: ReferenceTrajectory) -> None:
+        self.measurement = measurement
+        self.reference = reference
+
+    def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        z_ref = self.reference.at()
+        y_ref, H = self.measurement.predict(z_ref, channels)
+        H = np.asarray(H, float)
+        return np.asarray(y_ref, float) + H @ (np.asarray(z, float) - z_ref), H
+
+    def residual(self, y: np.ndarray, y_pred: np.ndarray, channels: np.ndarray) -> np.ndarray:
+        return self.measurement.residual(y, y_pred, channels)
+
+    def innovation(self, z: np.ndarray, y: np.ndarray, channels: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """(y - y_pred with angles wrapped, H): the residual about z_ref (wrapped there)
+        minus H (z - z_ref)."""
+        z_ref = self.reference.at()
+        inner = getattr(self.measurement, "innovation", None)
+        if inner is not None:
+            nu, H = inner(z_ref, y, channels)
+        else:
+            y_ref, H = self.measurement.predict(z_ref.copy(), channels)
+            nu = self.measurement.residual(y, np.asarray(y_ref, float), channels)
+        H = np.asarray(H, float)
+        return np.asarray(nu, float) - H @ (np.asarray(z, float) - z_ref), H
+
+
+def fixed_error_params(params: Mapping[str, Any], errors: np.ndarray) -> dict[str, Any]:
+    """``params`` with every instrument error held (``estimate.*`` false) at ``errors``
+    (18,) in names.ERROR_NAMES order (``initial.*``); relinearization off."""
+    errors = np.asarray(errors, float).reshape(-1)
+    if errors.size != len(ERROR_NAMES) or not np.isfinite(errors).all():
+        raise ValueError(f"need {len(ERROR_NAMES)} finite instrument errors")
+    p = dict(params, relinearize=False)
+    for i, name in enumerate(ERROR_NAMES):
+        p["estimate." + name] = False
+        p["initial." + name] = float(errors[i])
+    return p
+
+
+Feed = Callable[[Any, Callable[[Any], None] | None], None]
+"""feed(estimator, on_estimate): push the flight's samples through ``estimator``
+(a FlightEstimator) in order, calling ``on_estimate(Estimate)`` on every IMU step."""
+
+
+def run_passes(params: Mapping[str, Any], feed: Feed) -> ReferenceTrajectory:
+    """Passes 1 and 2: the reference trajectory for the relinearized pass 3.
+
+    Raises RuntimeError if a pass never produces an estimate (no usable data).
+    """
+    from .estimator import FlightEstimator  # estimator imports this module
+
+    p1 = dict(params, relinearize=False)
+    est = FlightEstimator(p1)
+    feed(est, None)
+    first = est.estimate()
+    if first is None:
+        raise RuntimeError("relinearization: the first pass produced no estimate")
+    b1 = np.array(first.z[N_STATE:], dtype=float)
+
+    t_list: list[float] = []
+    z_list: list[np.ndarray] = []
+
+    def keep(t: float, z: np.ndarray) -> None:
+        # the predicted state, before any measurement at t: the linearization point of
+        # an update must not depend on that measurement's own noise (the state after
+        # it does, and that made the third pass overconfident: docs/evaluation.md)
+        t = float(t)
+        while t_list and t <= t_list[-1]:  # re-sequencing or a reset went back: newest wins
+            t_list.pop()
+            z_list.pop()
+        t_list.append(t)
+        z_list.append(z)
+
+    est2 = FlightEstimator(fixed_error_params(params, b1))
+    est2.on_predicted = keep
+    feed(est2, None)
+    if not z_list:
+        raise RuntimeError("relinearization: the second pass produced no estimate")
+    return ReferenceTrajectory(np.array(t_list), np.array(z_list))

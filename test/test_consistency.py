@@ -231,3 +231,18 @@ def test_default_filter_is_not_overconfident(default_flights):
     print(_describe("ekf (default)", r))
     assert r["tavg24"] <= r["band24"][1] and r["tavg_sub"] <= r["band_sub"][1], _describe("ekf", r)
     assert r["max24"] <= 2.0 * r["band24"][1], _describe("ekf", r)
+
+
+def test_relinearized_ekf_consistent_when_its_model_holds(disturbed_flights):
+    """The offline relinearization (relinearize.py, three passes) on the same flights:
+    consistent two-sided, and its noise/10 version is not (the passes do not hide an
+    overconfident noise model)."""
+    prm = _params(filter=DEFAULT, relinearize=True)
+    sub = _identifiable(disturbed_flights[0], _params(filter=DEFAULT))
+    r = _mc(disturbed_flights, prm, sub)
+    print(_describe("ekf relinearized", r))
+    assert _consistent(r), _describe("ekf relinearized", r)
+    bad = dict(prm, **_small_noise(prm))
+    rb = _mc(disturbed_flights, bad, sub, t_max=NEG_WINDOW)
+    print(_describe("ekf relinearized noise/10", rb))
+    assert not _consistent(rb) and rb["tavg24"] > rb["band24"][1], _describe("noise/10", rb)

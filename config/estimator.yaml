@@ -19,6 +19,11 @@ flight_state_estimator:
     # in U-D factorized form; joint = the same method in covariance form (paper eqs. 10-18).
     # [one of joint_ud, joint, ekf; read-only while running]
     filter: "ekf"
+    # Offline only (replay, study): run the filter three times, the last one linearized about
+    # a reference trajectory from the first two (relinearize.py); consistent sigmas where a
+    # single pass is overconfident, at 3x the replay time (docs/evaluation.md). The live node
+    # runs a single pass and warns. [read-only while running]
+    relinearize: false
     # Local gravity magnitude used by the dynamics. The default is standard gravity (sea level
     # near 45 deg latitude); elsewhere set it from models.gravity.wgs84_normal_gravity, or the
     # error shows up in bias_az. [m/s^2; [9.7, 9.9]; read-only while running]

@@ -389,6 +389,11 @@ class EstimatorNode(Node):
             f"publish_rate={p['publish_rate']:g} Hz reorder_window={p['reorder_window']:g} s; "
             "inputs " + ", ".join(s.topic for s in self.inputs.values())
         )
+        if p["relinearize"]:
+            self.get_logger().warning(
+                "relinearize is true: it needs the whole flight (offline replay only); "
+                "the live node runs the filter in a single pass"
+            )
 
     # ------------------------------------------------------------- parameters
     def _declare_parameters(self) -> dict[str, Any]:

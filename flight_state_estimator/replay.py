@@ -65,6 +65,7 @@ from .models._jit import HAVE_NUMBA
 from .models.aircraft import corrected_imu
 from .names import AUG_NAMES, ERROR_NAMES, N_AUG, N_INPUT, N_STATE, OUTPUT_NAMES
 from .params import ParameterError, resolve
+from .relinearize import ReferenceTrajectory, run_passes
 from .sequencer import Sample, Sequencer
 from .stamps import stamp_ns
 
@@ -1028,7 +1029,12 @@ def _run(bag: Path, obag: bagio.OpenBag, tmp: Path, p: dict[str, Any], topics: d
          truth: dict[str, Any] | None, progress: bool, write_bag: bool,
          user_cb: Callable[[Estimate], None] | None, bag_ticks: int,
          open_s: float) -> ReplayResult:
-    est = FlightEstimator(p)
+    reference, passes_s = None, 0.0
+    if p["relinearize"]:  # passes 1 and 2 (relinearize.py): no outputs, then this pass
+        t_passes = time.perf_counter()
+        reference = _reference_passes(obag, p, kind_of, total, progress)
+        passes_s = time.perf_counter() - t_passes
+    est = FlightEstimator(p, reference=reference)
     history = Reservoir(len(CSV_COLUMNS))
     bag_sink: _BagSink | None = None
     t_start = time.perf_counter()
@@ -1055,13 +1061,15 @@ def _run(bag: Path, obag: bagio.OpenBag, tmp: Path, p: dict[str, Any], topics: d
         if bag_sink is not None:
             bag_sink.abort()
         raise
-    loop_s = time.perf_counter() - t_start + open_s  # opening the bag is reading it too
+    loop_s = time.perf_counter() - t_start + open_s + passes_s  # opening the bag is reading it
     cpu_s = time.process_time() - cpu_start
     if rec.last is None:
         raise ReplayError(_no_estimate_reason(seq, est, counts, topics))
     summary = _summary(p, bag, topics, counts, seq, est, rec, csv, bag_sink, truth, loop_s,
                        read_s + open_s)
     summary["timing"]["cpu_s"] = cpu_s
+    summary["passes"] = 3 if reference is not None else 1
+    summary["timing"]["reference_passes_s"] = passes_s
     summary["timing"]["csv_thread_s"] = csv.thread_seconds
     if bag_sink is None:
         summary["outputs"].pop("bag")
@@ -1074,6 +1082,41 @@ def _run(bag: Path, obag: bagio.OpenBag, tmp: Path, p: dict[str, Any], topics: d
         bag=bag,
         params=p,
     )
+
+
+class _PassRecorder:
+    """The recorder of a relinearization pass that writes nothing (only _feed's hooks)."""
+
+    bag = None
+    first_t = None
+    last_t = None
+
+    def on_estimate(self, e: Estimate) -> None:
+        pass
+
+    def on_event(self, kind: str, text: str) -> None:
+        pass
+
+    def on_update(self, t: float, kind: str, channels: np.ndarray, y: np.ndarray,
+                  res: Any) -> None:
+        pass
+
+
+def _reference_passes(obag: bagio.OpenBag, p: dict[str, Any], kind_of: dict[str, str],
+                      total: int, progress: bool) -> ReferenceTrajectory:
+    """Passes 1 and 2 of ``relinearize``: the bag read twice through the same path."""
+    n = [0]
+
+    def feed(est: FlightEstimator, cb: Callable[[Estimate], None] | None) -> None:
+        n[0] += 1
+        if progress:
+            sys.stderr.write(f"replay: relinearization pass {n[0]} of 3\n")
+        _feed(obag, p, est, _PassRecorder(), kind_of, total, progress, cb)  # type: ignore[arg-type]
+
+    try:
+        return run_passes(p, feed)
+    except RuntimeError as err:
+        raise ReplayError(str(err)) from None
 
 
 READ_CHUNK = 8192

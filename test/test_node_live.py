@@ -377,6 +377,7 @@ def test_invalid_parameters_rejected_live(driver, node, flight):
         "gate_sigma": 5000.0,  # out of the descriptor's range
         "time_jump_policy": "rewind",  # not a choice
         "nis_window": 0,
+        "relinearize": True,  # offline only: cannot change while running
     }
     for name, value in cases.items():
         (r,) = driver.set_params({name: value})
@@ -467,3 +468,15 @@ def test_bad_params_file_exits_with_one_line(tmp_path):
     out = n.output()
     assert rc != 0 and no_traceback(out) and "error" in out.lower(), out
     assert len(out.strip().splitlines()) <= 3, out
+
+
+def test_relinearize_at_start_warns_and_runs_single_pass():
+    """The same YAML feeds the replay: relinearize true must not stop the node; it says
+    that it runs a single pass."""
+    n = NodeProcess(DOMAIN, ros_args=["-p", "relinearize:=true"])
+    try:
+        assert n.wait_for_log("started:"), n.output()
+        assert n.wait_for_log("relinearize is true"), n.output()
+        assert n.alive() and no_traceback(n.output())
+    finally:
+        n.stop()

@@ -285,3 +285,33 @@ def test_truth_beside_the_bag_and_explicit(tiny_bag, tmp_path):  # noqa: F811
     s = replay.replay_bag(bag, tmp_path / "o3", report=False, write_bag=False, truth=flat)
     assert s["truth"] == {"bias_ax": 0.1, "scale_q": -0.01}
     assert set(s["error_sigma"]) == {"bias_ax", "scale_q"}
+
+
+def test_relinearize_replays_the_same_as_the_three_passes(tiny_bag, tmp_path):  # noqa: F811
+    """-p relinearize:=true: the replay's third pass gives exactly the estimates of
+    relinearize.run_passes + FlightEstimator(reference=) fed the bag's messages in order,
+    and the summary and the report say it was relinearized."""
+    from flight_state_estimator.relinearize import run_passes
+
+    got = []
+    s = replay.replay_bag(tiny_bag, tmp_path / "r", {"relinearize": True}, write_bag=False,
+                          on_estimate=lambda e: got.append((e.t, e.z.copy())))
+    assert s["passes"] == 3 and s["timing"]["reference_passes_s"] > 0.0
+    assert "relinearized (3 passes)" in (tmp_path / "r" / "report.html").read_text()
+    p = resolve(None, {"relinearize": True})
+    kinds = {v: k for k, v in bagio.BAG_TOPICS.items()}
+
+    def feed(est, cb):
+        seq = Sequencer(est, p["reorder_window"], on_estimate=cb)
+        for topic, _typ, _ts, msg in bagio.iter_messages(tiny_bag):
+            replay.push_message(seq, kinds[topic], msg, "flu", False)
+        seq.flush()
+
+    ref = run_passes(p, feed)
+    want = []
+    feed(FlightEstimator(p, reference=ref), lambda e: want.append((e.t, e.z.copy())))
+    assert len(got) == len(want) > 0
+    assert all(a[0] == b[0] and np.array_equal(a[1], b[1]) for a, b in zip(got, want, strict=True))
+    one = replay.replay_bag(tiny_bag, tmp_path / "one", report=False, write_bag=False)
+    assert one["passes"] == 1
+    assert any(one["final"][n] != s["final"][n] for n in ERROR_NAMES)  # a different estimate

@@ -1009,6 +1009,10 @@ SUITE_TEXT = [
     "`process_noise.*` describes | 0.913 | 0.791 | [0.763, 1.268] | consistent (test passes) |",
     "| its negative control | `ekf`, same flights, `noise.*` / 10 | 394.0 | 100.4 | "
     "[0.763, 1.268] | fails, as it must (test passes) |",
+    "| relinearized, model holds | `ekf`, `relinearize: true` (three passes), the same "
+    "open-loop flights | 0.853 | 0.724 | [0.763, 1.268] | consistent (test passes) |",
+    "| its negative control | the same, `noise.*` / 10 | 145.8 | 39.0 | [0.763, 1.268] | "
+    "fails, as it must (test passes) |",
     "| positive control | `ekf`, linear regime: priors / 3, `process_noise.*` = 0 | 0.995 | "
     "0.862 | [0.763, 1.268] | consistent (test passes) |",
     "| positive control (slow) | `joint_ud`, same | 1.176 | 1.115 | [0.763, 1.268] | "
@@ -1175,6 +1179,71 @@ def _linearity_section() -> list[str]:
 CASE_LIN_REF = "full"
 
 
+def _relinearize_section() -> list[str]:
+    """The offline relinearization (eval/relinearize_study.py's results), if measured."""
+    cases = [c for c in ("disturbed_open", "disturbed", "matched", "realistic")
+             if (RESULTS / f"relinearize_{c}.json").is_file()]
+    if not cases:
+        return []
+    L = ["### Offline relinearization: consistent where the single pass is not", ""]
+    L += ["What the single-pass EKF gets wrong is the point it linearizes about, not its "
+          "noise model. Three diagnostics on the `disturbed_open` flights (100 runs, "
+          "`ekf`) locate it:",
+          "",
+          "- *When*: the per-error ANEES of `bias_alpha` is inside the band until the second "
+          "(left) turn (0.93 at t = 78 s) and jumps to 1.6-1.8 during it; `bias_phi` is "
+          "overconfident (ANEES about 2) from the aileron doublet through the first turn "
+          "(t = 30-72 s), `u` / `bias_V` (about 3) and `v` / `bias_beta` (about 3) during "
+          "the first 20-50 s, and each recovers later; `bias_alpha`, which the turns "
+          "identify and nothing after them, keeps what it learned there.",
+          "- *In which flights*: the excess comes from the flights with large lateral "
+          "errors: `bias_alpha`'s ANEES is 2.0-2.7 in the runs whose true `bias_phi`, "
+          "`bias_beta`, `bias_r` or `scale_r` exceeds one prior sigma and about 1.3 in the "
+          "others. The worst flight (seed 10, final `bias_alpha` error −4.1σ) has `bias_phi` "
+          "at −2.6 prior sigmas; its `bias_phi` error stays at 4-5.5 of the filter's σ "
+          "through the first turn, and `bias_alpha` takes its error from the turns.",
+          "- *Not the measurement nonlinearity*: the Gaussian second-order measurement update "
+          "(½ tr(H_i P H_j P) added to S, exact Hessians of V, α, β) leaves `bias_alpha` at "
+          "1.49; evaluating the transition Jacobian at the predicted instead of the updated "
+          "state (first-estimates style) changes nothing (1.51); an iterated measurement "
+          "update (5 Gauss-Newton iterations) brings `bias_alpha` to 1.25 but makes `bias_V` "
+          "20 and `scale_r` 8.8. The products of prior-size state and instrument errors in "
+          "the kinematics of eq. 19 (velocity × angle in ḣ, rate × velocity, gravity × roll "
+          "angle) are what a first-order filter linearizes wrongly early in the flight.",
+          "",
+          "Offline the whole flight is there, so the filter can be linearized about a point "
+          "within about one final σ of the truth everywhere: `relinearize: true` "
+          "(flight_state_estimator/relinearize.py; `replay -p relinearize:=true`) runs the "
+          "filter once, then again with the instrument errors held at the first result "
+          "(the reference trajectory: its predicted states), then a third time with the "
+          "same prior, noise and data and the models expanded to first order about the "
+          "reference (a linearized Kalman filter, one Gauss-Newton step of the batch "
+          "problem). The reference must be the predicted state, before each measurement: "
+          "with the updated one (which depends on that measurement's own noise) the third "
+          "pass was overconfident (`bias_V` ANEES 18 on 4 flights). Measured with "
+          "`eval/relinearize_study.py` (all numbers: docs/relinearize.md):",
+          "",
+          "| case | runs | filter | outside the per-error band | max RMSE/CRB | "
+          "joint ANEES final | time avg | max | band | s per flight |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
+    for c in cases:
+        d = json.loads((RESULTS / f"relinearize_{c}.json").read_text(encoding="utf-8"))
+        lo, hi = d["band_1dof"]
+        for k, f in d["filters"].items():
+            out = [f"`{n}` {a:.2f}" for n, a in f["anees"].items() if not lo <= a <= hi]
+            L.append(f"| `{c}` | {d['runs']} | {k} | {', '.join(out) or 'none'} | "
+                     f"{max(f['rmse_over_crb'].values()):.2f} | {f['joint_anees_final']:.3f} | "
+                     f"{f['joint_anees_tavg']:.3f} | {f['joint_anees_max']:.2f} | "
+                     f"[{d['band_sub'][0]:.2f}, {d['band_sub'][1]:.2f}] | "
+                     f"{f['wall_s_mean']:.1f} |")
+    L += ["", "The relinearized EKF is the estimator to use offline (flight path "
+          "reconstruction and data compatibility from recorded bags). It costs three "
+          "filter passes; the live node cannot use it and runs the single pass, and the "
+          "replay's default stays the single pass (the replay's speed targets are measured "
+          "for it).", ""]
+    return L
+
+
 def _discussion(results: dict[str, dict[str, Any]], default: str,
                 timing: dict[str, Any] | None = None) -> list[str]:
     """The written conclusion; the numbers in it are read from the results."""
@@ -1236,8 +1305,8 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
                       "to run, not in their mean. A second-order (Gaussian) correction of the "
                       "mean for the bilinear terms of eq. 19 (rate × velocity, scale × input) "
                       "would therefore not remove it, since in continuous time it changes the "
-                      "mean only; what it calls for is the gain's dependence on the "
-                      "parameters (Ljung's correction) or a batch or smoothing pass.")
+                      "mean only. Linearizing about a better point does remove it: see "
+                      "*Offline relinearization* below.")
         L.append("")
     b, w, s_ = _paired(m, "joint_ud/ekf")
     pk, tk, wn, wv = _peak(m, "joint_ud")
@@ -1338,6 +1407,7 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
               "there (both far outside the band).", ""]
     L += _feedback_section(results, default)
     L += _linearity_section()
+    L += _relinearize_section()
     if rl:
         scr = summary_scores(rl)
         L += ["### Realistic case", ""]

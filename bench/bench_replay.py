@@ -235,6 +235,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--long", action="store_true", help="also a 2-hour flight (memory)")
     ap.add_argument("--long-duration", type=float, default=7200.0)
     ap.add_argument("--no-profile", action="store_true")
+    ap.add_argument("--relinearize", action="store_true",
+                    help="also time -p relinearize:=true (three passes) against the single pass")
     ap.add_argument("--json", type=Path, help="write the results here")
     args = ap.parse_args(argv)
 
@@ -290,8 +292,23 @@ def main(argv: list[str] | None = None) -> int:
                 "cpu_s": s["timing"]["cpu_s"], "cpu_nobag_s": s2["timing"]["cpu_s"],
                 "writer_cpu_s": s["timing"]["bag_writer_process_s"],
             }
+            if args.relinearize:  # three passes, timed right after the single pass
+                s3 = None
+                for _ in range(max(1, args.repeat)):
+                    si = replay.replay_bag(bag, work / f"out_{f}_relin", {"relinearize": True},
+                                           filter_name=f, force=True, report=False)
+                    if s3 is None or si["runtime_s"] < s3["runtime_s"]:
+                        s3 = si
+                assert s3 is not None
+                row["relinearized_runtime_s"] = s3["runtime_s"]
+                row["relinearized_vs_single"] = s3["runtime_s"] / s["runtime_s"]
+                row["relinearized_realtime_x"] = dur / s3["runtime_s"]
             results[f] = row
             print(f"\n[{f}] replay of {dur:.1f} s of flight:")
+            if args.relinearize:
+                print(f"  relinearized    : {row['relinearized_runtime_s']:.2f} s = "
+                      f"{row['relinearized_realtime_x']:.1f}x real time, "
+                      f"{row['relinearized_vs_single']:.2f}x the single pass (with output bag)")
             print(f"  with output bag : {row['runtime_s']:.2f} s = {row['realtime_x']:.1f}x real "
                   f"time, {row['vs_decode']:.2f}x decode alone "
                   f"(report rendered separately: {row['report_s']:.2f} s)")

@@ -31,7 +31,7 @@ if str(ROOT) not in sys.path:
 from flight_state_estimator import analysis as an  # noqa: E402
 from flight_state_estimator import params as pr  # noqa: E402
 from flight_state_estimator import simulate as sim  # noqa: E402
-from flight_state_estimator.names import AUG_NAMES, STATE_NAMES  # noqa: E402
+from flight_state_estimator.names import AUG_NAMES  # noqa: E402
 
 RESULTS = ROOT / "eval" / "results"
 DOC = ROOT / "docs" / "relinearize.md"
@@ -47,14 +47,9 @@ def _flight(case: str, seed: int, duration: float, cache: Path | None) -> tuple[
     if f is not None and f.exists():
         with open(f, "rb") as fh:
             return pickle.load(fh)
-    prm = pr.defaults()
-    if case == "realistic":
-        cfg = an.sim_config(prm, seed, duration, noise="simulator", errors="simulator")
-    else:
-        cfg = an.sim_config(prm, seed, duration, noise="matched", errors="prior")
-    if case.startswith("disturbed"):
-        cfg.disturbance = {k: float(prm[f"process_noise.{k}"]) for k in STATE_NAMES}
-        cfg.disturbance_feedback = case != "disturbed_open"
+    from study import case_config  # eval/study.py: the same flights
+
+    cfg = case_config(case, seed, duration)
     res = sim.simulate_flight(cfg)
     samples = an.samples_from_simulation(res)
     if f is not None:

@@ -102,9 +102,8 @@ def _params() -> dict[str, Any]:
     return pr.defaults()
 
 
-def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
-    """Simulate flight ``seed`` of ``case``; run the three filters and the CRB on it."""
-    case, seed, duration = job
+def case_config(case: str, seed: int, duration: float) -> Any:
+    """The simulator configuration of flight ``seed`` of ``case`` (a SimConfig)."""
     prm = dict(_params(), **CASE_PARAMS[case])
     if case != "realistic":
         cfg = an.sim_config(prm, seed, duration, noise="matched", errors="prior")
@@ -115,6 +114,14 @@ def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
         # the IMU's inputs are those of the undisturbed flight (the filters' assumption)
         cfg.disturbance = {k: float(prm[f"process_noise.{k}"]) for k in STATE_NAMES}
         cfg.disturbance_feedback = case != "disturbed_open"
+    return cfg
+
+
+def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
+    """Simulate flight ``seed`` of ``case``; run the three filters and the CRB on it."""
+    case, seed, duration = job
+    prm = dict(_params(), **CASE_PARAMS[case])
+    cfg = case_config(case, seed, duration)
     t0 = time.perf_counter()
     res = sim.simulate_flight(cfg)
     samples = an.samples_from_simulation(res)

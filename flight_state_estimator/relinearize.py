@@ -135,6 +135,12 @@ def fixed_error_params(params: Mapping[str, Any], errors: np.ndarray) -> dict[st
     return p
 
 
+STEP_BACK_MARGIN_S = 0.1
+"""A step back in time longer than twice ``reorder_window`` plus this (a backward time
+jump, not a reordered message) makes run_passes refuse: two parts of the flight would
+share reference times."""
+
+
 Feed = Callable[[Any, Callable[[Any], None] | None], None]
 """feed(estimator, on_estimate): push the flight's samples through ``estimator``
 (a FlightEstimator) in order, calling ``on_estimate(Estimate)`` on every IMU step."""
@@ -143,7 +149,8 @@ Feed = Callable[[Any, Callable[[Any], None] | None], None]
 def run_passes(params: Mapping[str, Any], feed: Feed) -> ReferenceTrajectory:
     """Passes 1 and 2: the reference trajectory for the relinearized pass 3.
 
-    Raises RuntimeError if a pass never produces an estimate (no usable data).
+    Raises RuntimeError if a pass never produces an estimate (no usable data) or the
+    time goes back by more than a reordered message can make it (a backward time jump).
     """
     from .estimator import FlightEstimator  # estimator imports this module
 
@@ -157,15 +164,18 @@ def run_passes(params: Mapping[str, Any], feed: Feed) -> ReferenceTrajectory:
 
     t_list: list[float] = []
     z_list: list[np.ndarray] = []
+    back = [0.0]  # the longest step back in time (s)
 
     def keep(t: float, z: np.ndarray) -> None:
         # the predicted state, before any measurement at t: the linearization point of
         # an update must not depend on that measurement's own noise (the state after
         # it does, and that made the third pass overconfident: docs/evaluation.md)
         t = float(t)
-        while t_list and t <= t_list[-1]:  # re-sequencing or a reset went back: newest wins
-            t_list.pop()
-            z_list.pop()
+        if t_list and t <= t_list[-1]:  # re-sequencing went back: the newest states win
+            back[0] = max(back[0], t_list[-1] - t)
+            while t_list and t <= t_list[-1]:
+                t_list.pop()
+                z_list.pop()
         t_list.append(t)
         z_list.append(z)
 
@@ -174,4 +184,9 @@ def run_passes(params: Mapping[str, Any], feed: Feed) -> ReferenceTrajectory:
     feed(est2, None)
     if not z_list:
         raise RuntimeError("relinearization: the second pass produced no estimate")
+    if back[0] > 2.0 * float(params["reorder_window"]) + STEP_BACK_MARGIN_S:
+        raise RuntimeError(
+            f"relinearize needs one flight with increasing stamps, but the time goes back "
+            f"by {back[0]:.3g} s (a time jump): replay without relinearize, or split the bag"
+        )
     return ReferenceTrajectory(np.array(t_list), np.array(z_list))

@@ -1103,8 +1103,9 @@ class _PassRecorder:
 
 
 def _reference_passes(obag: bagio.OpenBag, p: dict[str, Any], kind_of: dict[str, str],
-                      total: int, progress: bool) -> ReferenceTrajectory:
-    """Passes 1 and 2 of ``relinearize``: the bag read twice through the same path."""
+                      total: int, progress: bool) -> ReferenceTrajectory | None:
+    """Passes 1 and 2 of ``relinearize``: the bag read twice through the same path; None
+    if they give no estimate (the output pass then says why)."""
     n = [0]
 
     def feed(est: FlightEstimator, cb: Callable[[Estimate], None] | None) -> None:
@@ -1116,6 +1117,8 @@ def _reference_passes(obag: bagio.OpenBag, p: dict[str, Any], kind_of: dict[str,
     try:
         return run_passes(p, feed)
     except RuntimeError as err:
+        if "no estimate" in str(err):
+            return None  # the output pass reports why (the usual no-estimate reason)
         raise ReplayError(str(err)) from None
 
 

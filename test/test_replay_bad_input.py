@@ -371,3 +371,20 @@ def test_output_bag_failure_is_reported_and_leaves_nothing(tiny_bag, tmp_path, m
     with pytest.raises(replay.ReplayError, match="output bag"):
         replay.replay_bag(tiny_bag, tmp_path / "out", report=False)
     assert os.listdir(tmp_path) == []
+
+
+def test_relinearize_refuses_a_backward_time_jump(sim_bag, tmp_path):  # noqa: F811
+    """Two parts of the flight at the same stamps would share one reference: a clear
+    error with relinearize and policy reset; with policy hold (the earlier stamps are
+    dropped) it runs."""
+    def jump(a):
+        t_jump = a["imu"]["stamp_ns"][1500]
+        for d in a.values():
+            d["stamp_ns"][d["stamp_ns"] >= t_jump] -= 3_000_000_000
+
+    bag = rewrite(sim_bag, tmp_path / "jump", jump)
+    with pytest.raises(replay.ReplayError, match=r"time goes back by (2\.9|3)"):
+        _replay(bag, tmp_path / "out", time_jump_policy="reset", relinearize=True)
+    assert not (tmp_path / "out").exists()
+    s = _replay(bag, tmp_path / "held", time_jump_policy="hold", relinearize=True)
+    assert s["passes"] == 3 and s["sequencing"]["time_jumps"] == 1

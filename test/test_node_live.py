@@ -215,8 +215,11 @@ def test_bad_values_rejected_and_counted(driver, node, flight):
                         ("altitude", "/altitude"), ("attitude", "/attitude")):
         st = _last_diag(driver, f"input {topic}")
         vals = kv(st)
+        # the faults' reasons; "late" is left out: on a starved machine DDS can deliver a
+        # good message after the reorder window, and dropping it then is the documented
+        # behaviour (a flake seen once under 4 busy processes on 2 cores), not a fault here
         rejected = sum(int(v) for k, v in vals.items() if k.startswith("rejected_")
-                       and k != "rejected_gate")
+                       and k not in ("rejected_gate", "rejected_late"))
         assert rejected == len(faults[kind]), (topic, vals)
         assert int(vals["received"]) == int(vals["processed"]) + int(vals["rejected"])
     imu = kv(_last_diag(driver, "input /imu/data"))

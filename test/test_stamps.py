@@ -177,10 +177,11 @@ def _restamp_event(kind: str, data: bytes, k: int) -> tuple[int, bytes]:
 @pytest.mark.parametrize("executor", ["events"])
 def test_node_output_stamps_are_the_input_stamps(executor):
     events, _ = sim_events(duration=4.0, seed=3)
-    restamped, imu_ns = [], []
+    restamped, imu_ns, all_ns = [], [], set()
     n_imu = 0
     for t, kind, data in events:
         ns, new = _restamp_event(kind, data, n_imu)
+        all_ns.add(ns)
         if kind == "imu":
             imu_ns.append(ns)
             n_imu += 1
@@ -212,6 +213,10 @@ def test_node_output_stamps_are_the_input_stamps(executor):
     states = out["state"]
     assert len(states) > 0.5 * len(imu_ns), node.output()[-2000:]
     for topic, stamps in out.items():
-        assert set(stamps) <= imu, (topic, sorted(set(stamps) - imu)[:5])
+        # every output stamp is an input IMU stamp, to the ns; the first may instead be the
+        # stamp of an initializing measurement newer than the IMU sample it arrived before
+        # (DDS delivery order across topics varies; test_estimate_time_from_a_measurement_...)
+        assert set(stamps[1:]) <= imu, (topic, sorted(set(stamps[1:]) - imu)[:5])
+        assert stamps[0] in all_ns, topic
     assert out["imu/corrected"] == out["instrument_errors"] == states
     assert sum(_float_route(ns) != ns for ns in states) > 0.9 * len(states)

@@ -1243,6 +1243,23 @@ def _relinearize_section() -> list[str]:
                      f"{f['joint_anees_tavg']:.3f} | {f['joint_anees_max']:.2f} | "
                      f"[{d['band_sub'][0]:.2f}, {d['band_sub'][1]:.2f}] | "
                      f"{f['wall_s_mean']:.1f} |")
+    notes = []
+    if "disturbed" in cases:
+        notes.append("In the closed loop (`disturbed`) it removes the `bias_alpha` excess but "
+                     "not the scale-factor bias that the autopilot's feedback causes (section "
+                     "above): that is in the data, not in the linearization.")
+    if "matched" in cases:
+        d = json.loads((RESULTS / "relinearize_matched.json").read_text(encoding="utf-8"))
+        f0, f1 = (d["filters"][k] for k in ("ekf", "ekf relinearized"))
+        notes.append("Where the filters' assumptions are pessimistic (`matched`"
+                     + (", `realistic`" if "realistic" in cases else "") + ") it stays "
+                     "conservative and is more accurate: in `matched` the largest RMSE/CRB "
+                     f"falls from {max(f0['rmse_over_crb'].values()):.2f} to "
+                     f"{max(f1['rmse_over_crb'].values()):.2f}, and the single pass's "
+                     f"transient overconfidence (joint ANEES up to {f0['joint_anees_max']:.2f}) "
+                     f"is gone ({f1['joint_anees_max']:.2f}).")
+    if notes:
+        L += ["", " ".join(notes)]
     L += ["", "The relinearized EKF is the estimator to use offline (flight path "
           "reconstruction and data compatibility from recorded bags). It costs three "
           "filter passes; the live node cannot use it and runs the single pass, and the "

@@ -162,8 +162,7 @@ def run_passes(params: Mapping[str, Any], feed: Feed) -> ReferenceTrajectory:
         raise RuntimeError("relinearization: the first pass produced no estimate")
     b1 = np.array(first.z[N_STATE:], dtype=float)
 
-    t_list: list[float] = []
-    z_list: list[np.ndarray] = []
+    buf = _Growing(len(b1) + N_STATE)
     back = [0.0]  # the longest step back in time (s)
 
     def keep(t: float, z: np.ndarray) -> None:
@@ -171,22 +170,48 @@ def run_passes(params: Mapping[str, Any], feed: Feed) -> ReferenceTrajectory:
         # an update must not depend on that measurement's own noise (the state after
         # it does, and that made the third pass overconfident: docs/evaluation.md)
         t = float(t)
-        if t_list and t <= t_list[-1]:  # re-sequencing went back: the newest states win
-            back[0] = max(back[0], t_list[-1] - t)
-            while t_list and t <= t_list[-1]:
-                t_list.pop()
-                z_list.pop()
-        t_list.append(t)
-        z_list.append(z)
+        last = buf.last_t()
+        if last is not None and t <= last:  # re-sequencing went back: the newest states win
+            back[0] = max(back[0], last - t)
+            buf.drop_from(t)
+        buf.append(t, z)
 
     est2 = FlightEstimator(fixed_error_params(params, b1))
     est2.on_predicted = keep
     feed(est2, None)
-    if not z_list:
+    if not buf.n:
         raise RuntimeError("relinearization: the second pass produced no estimate")
     if back[0] > 2.0 * float(params["reorder_window"]) + STEP_BACK_MARGIN_S:
         raise RuntimeError(
             f"relinearize needs one flight with increasing stamps, but the time goes back "
             f"by {back[0]:.3g} s (a time jump): replay without relinearize, or split the bag"
         )
-    return ReferenceTrajectory(np.array(t_list), np.array(z_list))
+    return ReferenceTrajectory(*buf.arrays())
+
+
+class _Growing:
+    """Rows (t, z) appended in time order into arrays that double when full (a 2 h flight
+    at 200 Hz is 1.4 M rows of 25 floats: 290 MB, without a Python object per row)."""
+
+    def __init__(self, n: int, capacity: int = 1 << 14) -> None:
+        self.t = np.empty(capacity)
+        self.z = np.empty((capacity, n))
+        self.n = 0
+
+    def last_t(self) -> float | None:
+        return float(self.t[self.n - 1]) if self.n else None
+
+    def drop_from(self, t: float) -> None:
+        """Forget the rows at times >= t."""
+        self.n = int(np.searchsorted(self.t[: self.n], t, side="left"))
+
+    def append(self, t: float, z: np.ndarray) -> None:
+        if self.n == self.t.size:
+            self.t = np.concatenate([self.t, np.empty(self.t.size)])
+            self.z = np.concatenate([self.z, np.empty_like(self.z)])
+        self.t[self.n] = t
+        self.z[self.n] = z
+        self.n += 1
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.t[: self.n], self.z[: self.n]

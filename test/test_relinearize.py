@@ -147,3 +147,18 @@ def test_relinearized_run_differs_and_is_no_worse(flight):
     nees3 = float(three.err[-1, N_STATE:] @ np.linalg.solve(three.P[-1][N_STATE:, N_STATE:],
                                                             three.err[-1, N_STATE:]))
     assert nees3 < 2.0 * 18 and np.isfinite(nees3), (nees1, nees3)
+
+
+def test_growing_buffer_drops_newer_rows_and_doubles():
+    from flight_state_estimator.relinearize import _Growing
+
+    g = _Growing(2, capacity=2)
+    for i in range(5):
+        g.append(float(i), np.array([i, -i], float))
+    assert g.n == 5 and g.t.size == 8
+    g.drop_from(2.5)  # a step back to 2.5: rows at 3 and 4 go
+    g.append(2.5, np.array([9.0, 9.0]))
+    t, z = g.arrays()
+    assert t.tolist() == [0.0, 1.0, 2.0, 2.5] and z[-1].tolist() == [9.0, 9.0]
+    g.drop_from(1.0)  # inclusive
+    assert g.arrays()[0].tolist() == [0.0] and g.last_t() == 0.0

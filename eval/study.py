@@ -1188,9 +1188,11 @@ CASE_LIN_REF = "full"
 
 def _relinearize_section() -> list[str]:
     """The offline relinearization (eval/relinearize_study.py's results), if measured."""
-    cases = [c for c in ("disturbed_open", "disturbed", "matched", "realistic")
-             if (RESULTS / f"relinearize_{c}.json").is_file()]
-    if not cases:
+    order = ("disturbed_open", "disturbed", "matched", "realistic")
+    files = [f for c in order for f in (sorted(RESULTS.glob(f"relinearize_{c}.json"))
+                                        + sorted(RESULTS.glob(f"relinearize_{c}_s*.json")))]
+    cases = [c for c in order if (RESULTS / f"relinearize_{c}.json").is_file()]
+    if not files:
         return []
     L = ["### Offline relinearization: consistent where the single pass is not", ""]
     L += ["What the single-pass EKF gets wrong is the point it linearizes about, not its "
@@ -1230,15 +1232,17 @@ def _relinearize_section() -> list[str]:
           "pass was overconfident (`bias_V` ANEES 18 on 4 flights). Measured with "
           "`eval/relinearize_study.py` (all numbers: docs/relinearize.md):",
           "",
-          "| case | runs | filter | outside the per-error band | max RMSE/CRB | "
+          "| case | seeds | filter | outside the per-error band | max RMSE/CRB | "
           "joint ANEES final | time avg | max | band | s per flight |",
           "|---|---|---|---|---|---|---|---|---|---|"]
-    for c in cases:
-        d = json.loads((RESULTS / f"relinearize_{c}.json").read_text(encoding="utf-8"))
+    for path in files:
+        d = json.loads(path.read_text(encoding="utf-8"))
+        c = d["case"]
+        s0, s1 = d.get("seeds", [0, d["runs"] - 1])
         lo, hi = d["band_1dof"]
         for k, f in d["filters"].items():
             out = [f"`{n}` {a:.2f}" for n, a in f["anees"].items() if not lo <= a <= hi]
-            L.append(f"| `{c}` | {d['runs']} | {k} | {', '.join(out) or 'none'} | "
+            L.append(f"| `{c}` | {s0}-{s1} | {k} | {', '.join(out) or 'none'} | "
                      f"{max(f['rmse_over_crb'].values()):.2f} | {f['joint_anees_final']:.3f} | "
                      f"{f['joint_anees_tavg']:.3f} | {f['joint_anees_max']:.2f} | "
                      f"[{d['band_sub'][0]:.2f}, {d['band_sub'][1]:.2f}] | "

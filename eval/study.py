@@ -1247,6 +1247,25 @@ def _relinearize_section() -> list[str]:
                      f"{f['joint_anees_tavg']:.3f} | {f['joint_anees_max']:.2f} | "
                      f"[{d['band_sub'][0]:.2f}, {d['band_sub'][1]:.2f}] | "
                      f"{f['wall_s_mean']:.1f} |")
+    by_case: dict[str, list[dict[str, Any]]] = {}
+    for path in files:
+        d = json.loads(path.read_text(encoding="utf-8"))
+        by_case.setdefault(d["case"], []).append(d)
+    for c, ds in by_case.items():
+        if len(ds) < 2:
+            continue
+        n_all = sum(d["runs"] for d in ds)
+        lo, hi = an.anees_band(1, n_all)
+        L += ["", f"Pooled over the {len(ds)} sets of `{c}` ({n_all} flights), the final "
+              f"per-error ANEES (band [{lo:.2f}, {hi:.2f}]), outside the band:"]
+        for k in ds[0]["filters"]:
+            pooled = {n: sum(d["runs"] * d["filters"][k]["anees"][n] for d in ds) / n_all
+                      for n in ds[0]["filters"][k]["anees"]}
+            out = [f"`{n}` {a:.2f}" for n, a in pooled.items() if not lo <= a <= hi]
+            L[-1] += f" {k}: {', '.join(out) or 'none'};"
+        L[-1] = L[-1].rstrip(";") + (". The per-error ANEES of one set of 100 flights is "
+                                      "noisy (a few flights with large errors dominate it): "
+                                      "compare the sets' rows above.")
     notes = []
     if "disturbed" in cases:
         notes.append("In the closed loop (`disturbed`) it removes the `bias_alpha` excess but "

@@ -62,6 +62,8 @@ class ReferenceTrajectory:
         self.t = t
         self.z = z
         self.now = float(t[0])
+        self.first_pass: tuple[np.ndarray, np.ndarray] | None = None
+        """(z, sigma) at the end of pass 1 (run_passes sets it): what the single pass gave."""
         self._t_list = t.tolist()
 
     def __len__(self) -> int:
@@ -161,6 +163,7 @@ def run_passes(params: Mapping[str, Any], feed: Feed) -> ReferenceTrajectory:
     if first is None:
         raise RuntimeError("relinearization: the first pass produced no estimate")
     b1 = np.array(first.z[N_STATE:], dtype=float)
+    first_z, first_sigma = np.array(first.z, dtype=float), np.array(first.sigma(), dtype=float)
 
     buf = _Growing(len(b1) + N_STATE)
     back = [0.0]  # the longest step back in time (s)
@@ -186,7 +189,9 @@ def run_passes(params: Mapping[str, Any], feed: Feed) -> ReferenceTrajectory:
             f"relinearize needs one flight with increasing stamps, but the time goes back "
             f"by {back[0]:.3g} s (a time jump): replay without relinearize, or split the bag"
         )
-    return ReferenceTrajectory(*buf.arrays())
+    ref = ReferenceTrajectory(*buf.arrays())
+    ref.first_pass = (first_z, first_sigma)
+    return ref
 
 
 class _Growing:

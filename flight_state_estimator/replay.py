@@ -1070,6 +1070,12 @@ def _run(bag: Path, obag: bagio.OpenBag, tmp: Path, p: dict[str, Any], topics: d
     summary["timing"]["cpu_s"] = cpu_s
     summary["passes"] = 3 if reference is not None else 1
     summary["timing"]["reference_passes_s"] = passes_s
+    if reference is not None and reference.first_pass is not None:
+        z1, s1 = reference.first_pass  # what the single pass gave, for comparison
+        summary["first_pass"] = {
+            "final": {n: float(z1[i]) for i, n in enumerate(AUG_NAMES)},
+            "sigma": {n: float(s1[i]) for i, n in enumerate(AUG_NAMES)},
+        }
     summary["timing"]["csv_thread_s"] = csv.thread_seconds
     if bag_sink is None:
         summary["outputs"].pop("bag")

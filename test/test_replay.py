@@ -313,5 +313,8 @@ def test_relinearize_replays_the_same_as_the_three_passes(tiny_bag, tmp_path):  
     assert len(got) == len(want) > 0
     assert all(a[0] == b[0] and np.array_equal(a[1], b[1]) for a, b in zip(got, want, strict=True))
     one = replay.replay_bag(tiny_bag, tmp_path / "one", report=False, write_bag=False)
-    assert one["passes"] == 1
+    assert one["passes"] == 1 and "first_pass" not in one
     assert any(one["final"][n] != s["final"][n] for n in ERROR_NAMES)  # a different estimate
+    # the summary keeps what the single pass gave (pass 1 is the plain replay's filter)
+    assert s["first_pass"]["final"] == one["final"]
+    assert s["first_pass"]["sigma"] == one["sigma"]

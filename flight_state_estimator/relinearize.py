@@ -26,6 +26,7 @@ through a FlightEstimator, so the replay and the Monte-Carlo study share it.
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -36,6 +37,7 @@ from .names import ERROR_NAMES, N_STATE
 __all__ = [
     "LinearizedOutputs",
     "LinearizedProcess",
+    "NoEstimateError",
     "ReferenceTrajectory",
     "fixed_error_params",
     "run_passes",
@@ -71,8 +73,6 @@ class ReferenceTrajectory:
 
     def at(self, time: float | None = None) -> np.ndarray:
         """z_ref at ``time`` (default: ``now``), a copy."""
-        import bisect
-
         k = bisect.bisect_right(self._t_list, self.now if time is None else float(time)) - 1
         return self.z[max(k, 0)].copy()
 
@@ -137,6 +137,10 @@ def fixed_error_params(params: Mapping[str, Any], errors: np.ndarray) -> dict[st
     return p
 
 
+class NoEstimateError(RuntimeError):
+    """A pass produced no estimate (no usable data): the caller's normal run says why."""
+
+
 STEP_BACK_MARGIN_S = 0.1
 """A step back in time longer than twice ``reorder_window`` plus this (a backward time
 jump, not a reordered message) makes run_passes refuse: two parts of the flight would
@@ -151,8 +155,9 @@ Feed = Callable[[Any, Callable[[Any], None] | None], None]
 def run_passes(params: Mapping[str, Any], feed: Feed) -> ReferenceTrajectory:
     """Passes 1 and 2: the reference trajectory for the relinearized pass 3.
 
-    Raises RuntimeError if a pass never produces an estimate (no usable data) or the
-    time goes back by more than a reordered message can make it (a backward time jump).
+    Raises NoEstimateError if a pass never produces an estimate (no usable data), and
+    RuntimeError if the time goes back by more than a reordered message can make it
+    (a backward time jump).
     """
     from .estimator import FlightEstimator  # estimator imports this module
 
@@ -161,11 +166,11 @@ def run_passes(params: Mapping[str, Any], feed: Feed) -> ReferenceTrajectory:
     feed(est, None)
     first = est.estimate()
     if first is None:
-        raise RuntimeError("relinearization: the first pass produced no estimate")
-    b1 = np.array(first.z[N_STATE:], dtype=float)
+        raise NoEstimateError("relinearization: the first pass produced no estimate")
     first_z, first_sigma = np.array(first.z, dtype=float), np.array(first.sigma(), dtype=float)
+    b1 = first_z[N_STATE:]
 
-    buf = _Growing(len(b1) + N_STATE)
+    buf = _Growing(first_z.size)
     back = [0.0]  # the longest step back in time (s)
 
     def keep(t: float, z: np.ndarray) -> None:
@@ -183,7 +188,7 @@ def run_passes(params: Mapping[str, Any], feed: Feed) -> ReferenceTrajectory:
     est2.on_predicted = keep
     feed(est2, None)
     if not buf.n:
-        raise RuntimeError("relinearization: the second pass produced no estimate")
+        raise NoEstimateError("relinearization: the second pass produced no estimate")
     if back[0] > 2.0 * float(params["reorder_window"]) + STEP_BACK_MARGIN_S:
         raise RuntimeError(
             f"relinearize needs one flight with increasing stamps, but the time goes back "

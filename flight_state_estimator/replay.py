@@ -65,7 +65,7 @@ from .models._jit import HAVE_NUMBA
 from .models.aircraft import corrected_imu
 from .names import AUG_NAMES, ERROR_NAMES, N_AUG, N_INPUT, N_STATE, OUTPUT_NAMES
 from .params import ParameterError, resolve
-from .relinearize import ReferenceTrajectory, run_passes
+from .relinearize import NoEstimateError, ReferenceTrajectory, run_passes
 from .sequencer import Sample, Sequencer
 from .stamps import stamp_ns
 
@@ -1072,10 +1072,7 @@ def _run(bag: Path, obag: bagio.OpenBag, tmp: Path, p: dict[str, Any], topics: d
     summary["timing"]["reference_passes_s"] = passes_s
     if reference is not None and reference.first_pass is not None:
         z1, s1 = reference.first_pass  # what the single pass gave, for comparison
-        summary["first_pass"] = {
-            "final": {n: float(z1[i]) for i, n in enumerate(AUG_NAMES)},
-            "sigma": {n: float(s1[i]) for i, n in enumerate(AUG_NAMES)},
-        }
+        summary["first_pass"] = {"final": _by_name(z1), "sigma": _by_name(s1)}
     summary["timing"]["csv_thread_s"] = csv.thread_seconds
     if bag_sink is None:
         summary["outputs"].pop("bag")
@@ -1122,9 +1119,9 @@ def _reference_passes(obag: bagio.OpenBag, p: dict[str, Any], kind_of: dict[str,
 
     try:
         return run_passes(p, feed)
+    except NoEstimateError:
+        return None  # the output pass reports why (the usual no-estimate reason)
     except RuntimeError as err:
-        if "no estimate" in str(err):
-            return None  # the output pass reports why (the usual no-estimate reason)
         raise ReplayError(str(err)) from None
 
 
@@ -1287,6 +1284,11 @@ def _no_estimate_reason(seq: Sequencer, est: FlightEstimator, counts: Mapping[st
             f"altitude before an IMU sample; skipped {est.counters.skipped})")
 
 
+def _by_name(values: np.ndarray) -> dict[str, float]:
+    """An augmented-state vector (24,) as {name: float} in AUG_NAMES order."""
+    return {n: float(values[i]) for i, n in enumerate(AUG_NAMES)}
+
+
 def _summary(p: dict[str, Any], bag: Path, topics: Mapping[str, str], counts: Mapping[str, int],
              seq: Sequencer, est: FlightEstimator, rec: _Recorder, csv: _CsvSink,
              bag_sink: _BagSink | None, truth: dict[str, Any] | None, loop_s: float,
@@ -1294,8 +1296,7 @@ def _summary(p: dict[str, Any], bag: Path, topics: Mapping[str, str], counts: Ma
     e = rec.last
     assert e is not None and rec.first_t is not None
     sig = e.sigma()
-    final = {n: float(e.z[i]) for i, n in enumerate(AUG_NAMES)}
-    sigma = {n: float(sig[i]) for i, n in enumerate(AUG_NAMES)}
+    final, sigma = _by_name(e.z), _by_name(sig)
     st = seq.stats
     c = est.counters
     topic_name = {k: DEFAULT_TOPICS[k] for k in REQUIRED_KINDS}

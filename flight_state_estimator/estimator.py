@@ -22,6 +22,7 @@ import numpy as np
 from .filters import make_filter
 from .models import _jit
 from .models.aircraft import AircraftModel, AircraftOutputs, corrected_imu
+from .models.lagged import LaggedJacobianOutputs
 from .names import (
     AUG_INDEX,
     ERROR_NAMES,
@@ -229,6 +230,8 @@ class FlightEstimator:
         self._set_r_var()
         self._gap_max = float(p["imu_gap_max"])
         self._min_airspeed = float(p["min_airspeed"])
+        self._jacobian_reset = float(p["jacobian_reset_interval"])
+        self._lagged: LaggedJacobianOutputs | None = None
         self.filter = None
         self.counters = Counters()
         self.nis_history: list[tuple[float, str, float, int]] = []
@@ -434,6 +437,8 @@ class FlightEstimator:
         self.version += 1
         if self.reference is not None:
             self.reference.now = t0
+        if self._lagged is not None:
+            self._lagged.advance(self.filter.z, u, t1 - t0)
         if not self.filter.predict(u, t1 - t0):
             self.counters.refused_nonfinite += 1
         self.t = t1
@@ -502,9 +507,14 @@ class FlightEstimator:
         t0 = max(t, *(self._latest[k][0] for k in need))
         process: Any = self.model
         measurement: Any = self.measurement
+        self._lagged = None
         if self.reference is not None:  # the relinearized pass: models expanded about it
             process = LinearizedProcess(self.model, self.reference)
             measurement = LinearizedOutputs(self.measurement, self.reference)
+        elif self._jacobian_reset > 0.0:  # H at a lagged reference (models/lagged.py)
+            self._lagged = LaggedJacobianOutputs(
+                self.measurement, self.model.g, self._jacobian_reset)
+            measurement = self._lagged
         self.filter = make_filter(
             str(p["filter"]), z0, P0, process, measurement, N_STATE,
             gate_sigma=float(p["gate_sigma"]),

@@ -187,6 +187,16 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
             ),
         ),
         ParamSpec(
+            "jacobian_reset_interval", float, 5.0, 0.0, 60.0, unit="s",
+            description=(
+                "The measurement Jacobians are evaluated at a reference state: the estimate "
+                "at the last reset, propagated with the IMU, reset every this many seconds "
+                "(models/lagged.py). At the running estimate (0) the gain is correlated with "
+                "the noise in the innovation, which biases the estimate in directions the "
+                "data cannot see, e.g. bias_V during a long trim (docs/evaluation.md)."
+            ),
+        ),
+        ParamSpec(
             "gravity", float, 9.80665, 9.7, 9.9, unit="m/s^2",
             description=(
                 "Local gravity magnitude used by the dynamics. The default is standard gravity "

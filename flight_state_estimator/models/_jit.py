@@ -313,3 +313,36 @@ def innovation_kernel(z, y, channels, n_state, bias0):
             e = e - 2.0 * math.pi * math.ceil((e - math.pi) / (2.0 * math.pi))
         nu[k] = e
     return nu, H
+
+
+@njit
+def reference_step_kernel(x_ref, z, u_meas, dt, g):
+    """x_ref (6,) <- one RK4 step of eq. 19 over dt, in place, with the IMU corrected by
+    the instrument errors of z (the lagged Jacobian reference, models/lagged.py)."""
+    vec = np.empty((6, 6))
+    a, k1, k2, k3, k4, xt = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5]
+    for i in range(6):
+        a[i] = (u_meas[i] - z[6 + i]) / (1.0 + z[12 + i])
+    _deriv(x_ref, a, g, k1)
+    for i in range(6):
+        xt[i] = x_ref[i] + 0.5 * dt * k1[i]
+    _deriv(xt, a, g, k2)
+    for i in range(6):
+        xt[i] = x_ref[i] + 0.5 * dt * k2[i]
+    _deriv(xt, a, g, k3)
+    for i in range(6):
+        xt[i] = x_ref[i] + dt * k3[i]
+    _deriv(xt, a, g, k4)
+    for i in range(6):
+        x_ref[i] += (dt / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit
+def lagged_innovation_kernel(z, x_ref, y, channels, n_state, bias0):
+    """innovation_kernel's residual at z with the Jacobian's state columns at x_ref."""
+    nu, _ = innovation_kernel(z, y, channels, n_state, bias0)
+    zr = z.copy()
+    for i in range(n_state):
+        zr[i] = x_ref[i]
+    _, H = outputs_kernel(zr, channels, n_state, bias0)
+    return nu, H

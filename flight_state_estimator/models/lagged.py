@@ -1,0 +1,106 @@
+"""Measurement Jacobians at a lagged reference state (the default linearization point).
+
+Why: a textbook EKF evaluates H at the running estimate. The estimate carries the
+recent measurement noise, and so does the innovation, so the gain K(z_hat) and the
+innovation nu are correlated and E[K nu] != 0: a bias of second order in the noise.
+In the flight model it comes from alpha and beta (H of alpha = atan(w/u) depends on
+the noisy w_hat, u_hat) and drives the trim-unobservable combination of u and bias_V
+(with the gyro scale factors) at a steady rate while the sigmas stay: on a 900 s
+flight with a 12 min trim, bias_V moved -0.22 m/s (-1.45 sigma) with the noise and
++0.0003 m/s without it (docs/evaluation.md, "Linearization point").
+
+The fix: H is evaluated at a reference state that does not contain the last few
+seconds of measurement noise: the estimate at the last reset, propagated open loop
+with the IMU (corrected with the current instrument-error estimates), reset to the
+estimate every ``interval`` seconds (the ``jacobian_reset_interval`` parameter;
+0 = H at the running estimate). The residual is still taken at the estimate, so
+only the slope changes, by the few seconds of IMU integration since the reset.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..names import N_AUG, N_OUTPUT, N_STATE
+from . import _jit
+from .aircraft import _rk4_scalar
+
+__all__ = ["LaggedJacobianOutputs"]
+
+_BIAS0 = N_AUG - N_OUTPUT
+
+
+class LaggedJacobianOutputs:
+    """Wraps an outputs model: values at z, Jacobian state columns at the reference.
+
+    ``advance(z, u, dt)`` must be called before every time update with the estimate
+    z at the start of the step (the estimator does it); without a reference yet the
+    Jacobian is the wrapped model's at z.
+    """
+
+    def __init__(self, outputs: Any, g: float, interval: float) -> None:
+        if not interval > 0.0:
+            raise ValueError(f"reset interval must be > 0 s, got {interval}")
+        self.base = outputs
+        self.g = float(g)
+        self.interval = float(interval)
+        self.x_ref: np.ndarray | None = None
+        self.age = 0.0
+        self.use_jit = _jit.HAVE_NUMBA and getattr(outputs, "use_jit", False)
+
+    def reset(self) -> None:
+        """Forget the reference (the next advance starts from the estimate)."""
+        self.x_ref = None
+
+    def advance(self, z: np.ndarray, u: np.ndarray, dt: float) -> None:
+        """Step the reference over dt with IMU u; reset it to z[:6] first when due."""
+        if self.x_ref is None or self.age >= self.interval:
+            self.x_ref = np.array(z[:N_STATE], dtype=float)
+            self.age = 0.0
+        if self.use_jit:
+            _jit.reference_step_kernel(self.x_ref, z, u, float(dt), self.g)
+        else:
+            bias = z[N_STATE : N_STATE + 6]
+            scale = z[N_STATE + 6 : N_STATE + 12]
+            a = (np.asarray(u, float) - bias) / (1.0 + scale)
+            self.x_ref = np.array(_rk4_scalar(self.x_ref, a, self.g, float(dt))[0])
+        self.age += dt
+
+    def _z_ref(self, z: np.ndarray) -> np.ndarray:
+        zr = np.array(z, dtype=float)
+        zr[:N_STATE] = self.x_ref
+        return zr
+
+    def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(y_pred at z, H with its state columns at the reference)."""
+        y, H = self.base.predict(z, channels)
+        if self.x_ref is not None:
+            _, H = self.base.predict(self._z_ref(z), channels)
+        return y, H
+
+    def residual(self, y: np.ndarray, y_pred: np.ndarray, channels: np.ndarray) -> np.ndarray:
+        """The wrapped model's residual (angles wrapped)."""
+        return self.base.residual(y, y_pred, channels)
+
+    def innovation(self, z: np.ndarray, y: np.ndarray,
+                   channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(residual at z, H with its state columns at the reference)."""
+        if self.x_ref is None:
+            return self._innovation_at(z, y, channels)
+        if self.use_jit:
+            return _jit.lagged_innovation_kernel(
+                z, self.x_ref, np.asarray(y, float), np.asarray(channels, np.int64),
+                N_STATE, _BIAS0)
+        y_pred, _ = self.base.predict(z, channels)
+        _, H = self.base.predict(self._z_ref(z), channels)
+        return self.base.residual(y, y_pred, channels), H
+
+    def _innovation_at(self, z: np.ndarray, y: np.ndarray,
+                       channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        inner = getattr(self.base, "innovation", None)
+        if inner is not None:
+            return inner(z, y, channels)
+        y_pred, H = self.base.predict(z, channels)
+        return self.base.residual(y, y_pred, channels), H

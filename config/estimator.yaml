@@ -24,6 +24,12 @@ flight_state_estimator:
     # single pass is overconfident, at 3x the replay time (docs/evaluation.md). The live node
     # runs a single pass and warns. [read-only while running]
     relinearize: false
+    # The measurement Jacobians are evaluated at a reference state: the estimate at the last
+    # reset, propagated with the IMU, reset every this many seconds (models/lagged.py). At the
+    # running estimate (0) the gain is correlated with the noise in the innovation, which
+    # biases the estimate in directions the data cannot see, e.g. bias_V during a long trim
+    # (docs/evaluation.md). [s; [0, 60]; read-only while running]
+    jacobian_reset_interval: 5.0
     # Local gravity magnitude used by the dynamics. The default is standard gravity (sea level
     # near 45 deg latitude); elsewhere set it from models.gravity.wgs84_normal_gravity, or the
     # error shows up in bias_az. [m/s^2; [9.7, 9.9]; read-only while running]

@@ -237,6 +237,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-profile", action="store_true")
     ap.add_argument("--relinearize", action="store_true",
                     help="also time -p relinearize:=true (three passes) against the single pass")
+    ap.add_argument("--jacobian-at-estimate", action="store_true",
+                    help="also time -p jacobian_reset_interval:=0.0 (H at the running estimate, "
+                    "no lagged reference) against the default")
     ap.add_argument("--json", type=Path, help="write the results here")
     args = ap.parse_args(argv)
 
@@ -303,8 +306,23 @@ def main(argv: list[str] | None = None) -> int:
                 row["relinearized_runtime_s"] = s3["runtime_s"]
                 row["relinearized_vs_single"] = s3["runtime_s"] / s["runtime_s"]
                 row["relinearized_realtime_x"] = dur / s3["runtime_s"]
+            if args.jacobian_at_estimate:  # the cost of the lagged Jacobian reference
+                s4 = None
+                for _ in range(max(1, args.repeat)):
+                    si = replay.replay_bag(bag, work / f"out_{f}_jac0",
+                                           {"jacobian_reset_interval": 0.0},
+                                           filter_name=f, force=True, report=False)
+                    if s4 is None or si["runtime_s"] < s4["runtime_s"]:
+                        s4 = si
+                assert s4 is not None
+                row["jacobian_at_estimate_runtime_s"] = s4["runtime_s"]
+                row["default_vs_jacobian_at_estimate"] = s["runtime_s"] / s4["runtime_s"]
             results[f] = row
             print(f"\n[{f}] replay of {dur:.1f} s of flight:")
+            if args.jacobian_at_estimate:
+                print(f"  H at estimate   : {row['jacobian_at_estimate_runtime_s']:.2f} s; the "
+                      f"default (lagged reference) takes "
+                      f"{row['default_vs_jacobian_at_estimate']:.3f}x that (with output bag)")
             if args.relinearize:
                 print(f"  relinearized    : {row['relinearized_runtime_s']:.2f} s = "
                       f"{row['relinearized_realtime_x']:.1f}x real time, "

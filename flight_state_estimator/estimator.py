@@ -301,6 +301,7 @@ class FlightEstimator:
             "psi": self.psi,
             "counters": self.counters.copy(),
             "n_nis": len(self.nis_history),
+            "lagged": None if self._lagged is None else self._lagged.state(),
         }
 
     def restore(self, cp: dict[str, Any]) -> None:
@@ -321,6 +322,8 @@ class FlightEstimator:
         self.psi = cp["psi"]
         self.counters = cp["counters"].copy()
         del self.nis_history[cp["n_nis"] :]
+        if self._lagged is not None and cp["filter"] is not None:
+            self._lagged.set_state(cp["lagged"])
 
     # ------------------------------------------------------------------ input
     def on_imu(self, t: float, imu_frd: np.ndarray) -> Estimate | None:

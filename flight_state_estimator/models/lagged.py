@@ -50,6 +50,16 @@ class LaggedJacobianOutputs:
         self.age = 0.0
         self.use_jit = _jit.HAVE_NUMBA and getattr(outputs, "use_jit", False)
 
+    def state(self) -> tuple[np.ndarray | None, float]:
+        """A copy of what evolves (for the estimator's checkpoints)."""
+        return (None if self.x_ref is None else self.x_ref.copy(), self.age)
+
+    def set_state(self, state: tuple[np.ndarray | None, float] | None) -> None:
+        """Return to a :meth:`state` (None: no reference yet)."""
+        x, age = (None, 0.0) if state is None else state
+        self.x_ref = None if x is None else np.array(x, dtype=float)
+        self.age = float(age)
+
     def reset(self) -> None:
         """Forget the reference (the next advance starts from the estimate)."""
         self.x_ref = None

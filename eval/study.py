@@ -207,6 +207,25 @@ def _code_version() -> str:
     return head + (" + uncommitted changes in flight_state_estimator/" if dirty.strip() else "")
 
 
+LAGGED_JACOBIAN_COMMIT = "71b1147"
+"""The commit that made the lagged Jacobian reference (models/lagged.py) the default."""
+
+
+def _jacobian_point(code: str) -> str:
+    """Which linearization point of the measurements a case's code version used."""
+    import subprocess
+
+    rev = code.split(" ")[0]
+    try:
+        lagged = subprocess.run(["git", "merge-base", "--is-ancestor", LAGGED_JACOBIAN_COMMIT,
+                                 rev], cwd=ROOT, capture_output=True).returncode == 0
+    except OSError:
+        return "at an unknown point (no git)"
+    if lagged:
+        return "at the lagged reference (`jacobian_reset_interval` = 5 s, the default)"
+    return "at the running estimate (code older than `jacobian_reset_interval`)"
+
+
 def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[str, Any]:
     """Everything the report needs, JSON-ready (lists, rounded)."""
     runs = sorted(runs, key=lambda r: r["seed"])
@@ -862,6 +881,8 @@ def write_report(results: dict[str, dict[str, Any]], timing: dict[str, Any] | No
         paths = plots(res, case)
         N = res["runs"]
         L += [f"## Case `{case}`: {N} runs × {res['duration_s']:g} s", ""]
+        L += [f"Code version: `{res.get('code', 'unknown')}`; measurement Jacobians "
+              + _jacobian_point(res.get("code", "")) + ".", ""]
         L += [f"Identifiable ({len(res['identifiable'])}): "
               + ", ".join(f"`{n}`" for n in res["identifiable"]) + ".  ",
               "Weakly identifiable: " + (", ".join(f"`{n}`" for n in res["weakly_identifiable"])

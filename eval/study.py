@@ -1148,14 +1148,6 @@ def _peak(res: dict[str, Any], f: str) -> tuple[float, float, str, float]:
     return float(a[k]), float(_arr(res["t_series"])[k]), res["names"][w], float(E[w])
 
 
-def _first_below(res: dict[str, Any], f: str, level: float) -> float:
-    """First time after which the joint ANEES of the identifiable errors stays below level."""
-    a = _arr(res["filters"][f]["anees_sub_t"])
-    t = _arr(res["t_series"])
-    above = np.flatnonzero(~(a < level))
-    return float(t[0] if above.size == 0 else t[min(above[-1] + 1, t.size - 1)])
-
-
 def _linearity_section() -> list[str]:
     """The diagnosis of eval/linearity.py (eval/results/linearity.json), if it was run."""
     path = RESULTS / "linearity.json"
@@ -1268,6 +1260,10 @@ def _relinearize_section() -> list[str]:
                      f"{f['joint_anees_tavg']:.3f} | {f['joint_anees_max']:.2f} | "
                      f"[{d['band_sub'][0]:.2f}, {d['band_sub'][1]:.2f}] | "
                      f"{f['wall_s_mean']:.1f} |")
+    points = sorted({_jacobian_point(str(json.loads(p.read_text(encoding="utf-8"))
+                                         .get("code", ""))) for p in files})
+    L += ["", "Measurement Jacobians of the single pass and of passes 1-2 in these runs: "
+          + "; ".join(points) + " (pass 3 is linearized about its reference either way)."]
     by_case: dict[str, list[dict[str, Any]]] = {}
     for path in files:
         d = json.loads(path.read_text(encoding="utf-8"))
@@ -1377,9 +1373,10 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
                       "*Offline relinearization* below.")
         L.append("")
     b, w, s_ = _paired(m, "joint_ud/ekf")
-    pk, tk, wn, wv = _peak(m, "joint_ud")
+    pk, tk, _, _ = _peak(m, "joint_ud")
     pe, te, _, _ = _peak(m, "ekf")
     fj, fe = m["filters"]["joint_ud"], m["filters"]["ekf"]
+    se_ = sc["ekf"]
     iu, iv = names.index("u"), names.index("bias_V")
     L += ["### Does the joint filter (the paper) beat the augmented EKF?", ""]
     verdict = ("No, not on this simulator." if len(w) > len(b) else
@@ -1392,18 +1389,24 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
           + (", ".join(s_) or "none") + "). `joint` and `joint_ud` give the same numbers "
           "(ratio 1 to the printed digits): the U-D factorization changes the numerics, not "
           "the estimate.", ""]
-    L += [f"Its larger problem is consistency. During the maneuvers the joint filter reports "
-          f"sigmas far smaller than its errors: the joint ANEES of the identifiable errors "
-          f"peaks at {pk:.1f} at t = {tk:.0f} s (the EKF's peak: {pe:.2f} at {te:.0f} s), "
-          f"driven by `{wn}` (ANEES {wv:.0f} there) and the state `u` it is tied to "
-          f"(V = |(u, v, w)| + bias_V); in {int(fj['diverged'][iu])} of {m['runs']} runs the "
-          f"`u` error and in {int(fj['diverged'][iv])} the `bias_V` error exceeded 10σ at "
-          f"some time (EKF: {int(fe['diverged'][iu])} and {int(fe['diverged'][iv])}). It "
-          f"recovers late: its joint ANEES stays above 2 until t ≈ "
-          f"{_first_below(m, 'joint_ud', 2.0):.0f} s and ends at "
-          f"{_arr(fj['anees_sub_t'])[-1]:.2f}. For flight-test data reduction, where the "
-          "reported σ is what says how far an estimate can be trusted, that matters more "
-          "than the final accuracy.", ""]
+    sj = sc["joint_ud"]
+    _mj, faj, _frj = _targets(m, "joint_ud")
+    lo_b, hi_b = m["band_sub"]
+    if sj["tavg_sub"] > hi_b:
+        tone = "overconfident over the flight"
+    elif sj["final_sub"] < lo_b:
+        tone = "conservative: its σ are larger than its errors"
+    else:
+        tone = "consistent over the flight"
+    L += [f"Consistency: the joint filter is {tone}. The joint ANEES of its identifiable "
+          f"errors peaks at {pk:.2f} at t = {tk:.0f} s (the EKF's peak: {pe:.2f} at "
+          f"{te:.0f} s), averages {sj['tavg_sub']:.2f} over the flight and ends at "
+          f"{sj['final_sub']:.2f} (band [{lo_b:.2f}, {hi_b:.2f}]; EKF "
+          f"{se_['tavg_sub']:.2f} and {se_['final_sub']:.2f}). Per error, outside the band at "
+          f"the end: " + (", ".join(faj) or "none") + f". In {int(fj['diverged'][iu])} of "
+          f"{m['runs']} runs the `u` error and in {int(fj['diverged'][iv])} the `bias_V` error "
+          f"exceeded 10σ at some time (EKF: {int(fe['diverged'][iu])} and "
+          f"{int(fe['diverged'][iv])}).", ""]
     bj, be = _bias_t(fj), _bias_t(fe)
     big = [n for n in m["identifiable"] + ["u"] if abs(bj[names.index(n)]) > 3.0]
     big_e = [n for n in m["identifiable"] + ["u"] if abs(be[names.index(n)]) > 3.0]
@@ -1412,24 +1415,26 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
         e = _arr(d["final_err"])[:, names.index(n)]
         return f"`{n}` {abs(e.mean()) / np.sqrt(np.mean(e**2)):.0%}"
 
-    L += [f"Its final errors are also biased: the mean error over the {m['runs']} runs (the "
-          "injected errors have zero mean) is significant (|t| > 3) for "
-          + ", ".join(f"`{n}`" for n in big) + "; the bias is most of the RMSE for "
-          + ", ".join(share(fj, n) for n in ("bias_V", "bias_ax", "scale_r", "scale_q"))
-          + " (share |mean|/RMSE). The EKF has smaller systematic errors, in "
-          + (", ".join(f"`{n}`" for n in big_e) or "none")
-          + " (" + ", ".join(share(fe, n) for n in ("bias_V", "scale_r")) + "). "
-          "A systematic error that the reported σ "
-          "does not contain is the failure Ljung and the paper warn of.", ""]
-    L += ["What these runs show about the cause (not proven here): in the linear regime with "
-          "an exact noise model both filters are consistent (the positive controls of "
-          "`test/test_consistency.py`), so the implementations and the test machinery are "
-          "right and the problem appears with errors of the size of the priors. The paper's "
-          "time update corrects b a second time with each measurement (eq. 14, b += Kb η with "
-          "the post-fit residual η; eq. 17, P22 -= Kb R̄ Kb^T) while x is propagated with the "
-          "old b (eq. 13); the pair most affected is `u` / `bias_V`, which the airspeed "
-          "measurement ties together, consistent with b being moved (and its variance "
-          "reduced) without x following.", ""]
+    tj = max(abs(float(bj[names.index(n)])) for n in m["identifiable"] + ["u"])
+    L += ["Systematic errors (mean error over the runs; the injected errors have zero mean): "
+          + (("significant (|t| > 3) for " + ", ".join(f"`{n}`" for n in big)) if big else
+             f"none significant for the joint filter (largest |t| = {tj:.1f})")
+          + "; share |mean|/RMSE " + ", ".join(share(fj, n) for n in ("bias_V", "scale_r"))
+          + ". EKF: " + (("significant for " + ", ".join(f"`{n}`" for n in big_e))
+                         if big_e else "none significant")
+          + " (" + ", ".join(share(fe, n) for n in ("bias_V", "scale_r")) + ").", ""]
+    if _jacobian_point(str(m.get("code", ""))).startswith("at the lagged"):
+        L += ["Before the measurement Jacobians were taken at the lagged reference (session "
+              "4, code 6a0dbb3, the same 100 flights) the joint filter was strongly "
+              "overconfident: final ANEES `u` 7.97, `bias_V` 9.0, `scale_r` 7.2, joint ANEES "
+              "of the identifiable errors 5.4 averaged over the flight (peak 14.8), with "
+              "significant mean errors in `u`, `bias_V`, `scale_q`, `scale_r`. The cause was "
+              "the correlation between the gain, built from H at the running (noisy) "
+              "estimate, and the innovation (docs/linearization.md); the paper's time update "
+              "uses that H a second time (M = A - J H, Kb, eqs. 13-18), which is why it "
+              "suffered more than the EKF. With the lagged reference that is gone; what "
+              "remains is a joint filter somewhat less accurate than the EKF and conservative.",
+              ""]
 
     ref = mm or m
     crb, exact = _arr(ref["crb_rms"]), _arr(ref.get("crb_exact_rms", [math.nan] * len(names)))

@@ -176,7 +176,15 @@ def run_passes(params: Mapping[str, Any], feed: Feed) -> ReferenceTrajectory:
     def keep(t: float, z: np.ndarray) -> None:
         # the predicted state, before any measurement at t: the linearization point of
         # an update must not depend on that measurement's own noise (the state after
-        # it does, and that made the third pass overconfident: docs/evaluation.md)
+        # it does, and that made the third pass overconfident: docs/evaluation.md).
+        # With the lagged Jacobian reference on (the default), its states instead: the
+        # predicted state still carries the last seconds' noise, which makes the gain
+        # correlated with the innovation and the estimate drift in long trims
+        # (models/lagged.py, docs/linearization.md).
+        lagged = est2._lagged
+        if lagged is not None and lagged.x_ref is not None:
+            z = z.copy()
+            z[:N_STATE] = lagged.x_ref
         t = float(t)
         last = buf.last_t()
         if last is not None and t <= last:  # re-sequencing went back: the newest states win

@@ -150,3 +150,15 @@ def test_long_trim_no_drift_with_the_lagged_reference(trim_flight):
     (d5, s5), (d0, s0) = drift[pr.defaults()["jacobian_reset_interval"]], drift[0.0]
     assert abs(d5) < 0.2 * s5, drift  # measured: -0.005 m/s, sigma 0.15
     assert d0 < -0.5 * s0, drift  # the negative control does drift (measured -0.13 m/s)
+
+
+def test_long_trim_no_drift_relinearized(trim_flight):
+    """The relinearized pass 3 takes its Jacobians at pass 2's lagged reference states, not
+    at pass 2's predicted states (which carry the noise and made it drift: -0.127 m/s of
+    bias_V over this trim, -0.85 sigma)."""
+    res, samples = trim_flight
+    i = AUG_NAMES.index("bias_V")
+    r = an.run_filter(res, dict(pr.defaults(), relinearize=True), samples, record_every=60.0)
+    k180 = int(np.argmin(np.abs(r.t - 180.0)))
+    drift = r.err[-1, i] - r.err[k180, i]
+    assert abs(drift) < 0.2 * r.sigma[-1, i], (drift, r.sigma[-1, i])

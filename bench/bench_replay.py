@@ -225,6 +225,19 @@ def peak_rss(bag: Path, out: Path, report: bool = True) -> dict[str, float]:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
+def _fastest_replay(bag: Path, out: Path, overrides: dict, filter_name: str,
+                    repeat: int) -> dict:
+    """The summary of the fastest of `repeat` replays with these overrides (no report)."""
+    best = None
+    for _ in range(max(1, repeat)):
+        si = replay.replay_bag(bag, out, overrides, filter_name=filter_name, force=True,
+                               report=False)
+        if best is None or si["runtime_s"] < best["runtime_s"]:
+            best = si
+    assert best is not None
+    return best
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=180.0, help="flight length (s)")
@@ -296,25 +309,14 @@ def main(argv: list[str] | None = None) -> int:
                 "writer_cpu_s": s["timing"]["bag_writer_process_s"],
             }
             if args.relinearize:  # three passes, timed right after the single pass
-                s3 = None
-                for _ in range(max(1, args.repeat)):
-                    si = replay.replay_bag(bag, work / f"out_{f}_relin", {"relinearize": True},
-                                           filter_name=f, force=True, report=False)
-                    if s3 is None or si["runtime_s"] < s3["runtime_s"]:
-                        s3 = si
-                assert s3 is not None
+                s3 = _fastest_replay(bag, work / f"out_{f}_relin", {"relinearize": True}, f,
+                                     args.repeat)
                 row["relinearized_runtime_s"] = s3["runtime_s"]
                 row["relinearized_vs_single"] = s3["runtime_s"] / s["runtime_s"]
                 row["relinearized_realtime_x"] = dur / s3["runtime_s"]
             if args.jacobian_at_estimate:  # the cost of the lagged Jacobian reference
-                s4 = None
-                for _ in range(max(1, args.repeat)):
-                    si = replay.replay_bag(bag, work / f"out_{f}_jac0",
-                                           {"jacobian_reset_interval": 0.0},
-                                           filter_name=f, force=True, report=False)
-                    if s4 is None or si["runtime_s"] < s4["runtime_s"]:
-                        s4 = si
-                assert s4 is not None
+                s4 = _fastest_replay(bag, work / f"out_{f}_jac0",
+                                     {"jacobian_reset_interval": 0.0}, f, args.repeat)
                 row["jacobian_at_estimate_runtime_s"] = s4["runtime_s"]
                 row["default_vs_jacobian_at_estimate"] = s["runtime_s"] / s4["runtime_s"]
             results[f] = row

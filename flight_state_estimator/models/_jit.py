@@ -51,6 +51,24 @@ def _deriv(x, a, g, out):
 
 
 @njit
+def _rk4(x, a, g, dt, k1, k2, k3, k4, xm, xt, x_next):
+    """x_next <- one RK4 step of eq. 19 from x with input a held; xm <- the Euler midpoint
+    (the Jacobians' point); k1..k4, xt are work buffers (all (6,))."""
+    _deriv(x, a, g, k1)
+    for i in range(6):
+        xm[i] = x[i] + 0.5 * dt * k1[i]
+    _deriv(xm, a, g, k2)
+    for i in range(6):
+        xt[i] = x[i] + 0.5 * dt * k2[i]
+    _deriv(xt, a, g, k3)
+    for i in range(6):
+        xt[i] = x[i] + dt * k3[i]
+    _deriv(xt, a, g, k4)
+    for i in range(6):
+        x_next[i] = x[i] + (dt / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit
 def _discretize(z, u_meas, dt, g):
     """RK4 state and the discrete Jacobians (same arithmetic as AircraftModel.propagate).
 
@@ -66,18 +84,7 @@ def _discretize(z, u_meas, dt, g):
         inv1s[i] = 1.0 / (1.0 + z[12 + i])
         a[i] = (u_meas[i] - z[6 + i]) * inv1s[i]
         x[i] = z[i]
-    _deriv(x, a, g, k1)
-    for i in range(6):
-        xm[i] = x[i] + 0.5 * dt * k1[i]
-    _deriv(xm, a, g, k2)
-    for i in range(6):
-        xt[i] = x[i] + 0.5 * dt * k2[i]
-    _deriv(xt, a, g, k3)
-    for i in range(6):
-        xt[i] = x[i] + dt * k3[i]
-    _deriv(xt, a, g, k4)
-    for i in range(6):
-        x_next[i] = x[i] + (dt / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    _rk4(x, a, g, dt, k1, k2, k3, k4, xm, xt, x_next)
 
     # Jacobians at the midpoint
     u, v, w, th, ph = xm[0], xm[1], xm[2], xm[3], xm[4]
@@ -319,22 +326,14 @@ def innovation_kernel(z, y, channels, n_state, bias0):
 def reference_step_kernel(x_ref, z, u_meas, dt, g):
     """x_ref (6,) <- one RK4 step of eq. 19 over dt, in place, with the IMU corrected by
     the instrument errors of z (the lagged Jacobian reference, models/lagged.py)."""
-    vec = np.empty((6, 6))
-    a, k1, k2, k3, k4, xt = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5]
+    vec = np.empty((8, 6))
+    a, k1, k2, k3, k4, xm, xt, x_next = (vec[0], vec[1], vec[2], vec[3], vec[4], vec[5],
+                                         vec[6], vec[7])
     for i in range(6):
         a[i] = (u_meas[i] - z[6 + i]) / (1.0 + z[12 + i])
-    _deriv(x_ref, a, g, k1)
+    _rk4(x_ref, a, g, dt, k1, k2, k3, k4, xm, xt, x_next)
     for i in range(6):
-        xt[i] = x_ref[i] + 0.5 * dt * k1[i]
-    _deriv(xt, a, g, k2)
-    for i in range(6):
-        xt[i] = x_ref[i] + 0.5 * dt * k2[i]
-    _deriv(xt, a, g, k3)
-    for i in range(6):
-        xt[i] = x_ref[i] + dt * k3[i]
-    _deriv(xt, a, g, k4)
-    for i in range(6):
-        x_ref[i] += (dt / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        x_ref[i] = x_next[i]
 
 
 @njit

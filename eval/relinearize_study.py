@@ -175,7 +175,8 @@ def write_doc() -> None:
         "flight as eval/study.py does. `ekf relinearized` is `ekf` with `relinearize: true` "
         "(relinearize.py: pass 1 "
         "the filter, pass 2 the instrument errors held at pass 1's result, pass 3 the "
-        "filter linearized about pass 2's predicted states). docs/evaluation.md discusses "
+        "filter linearized about pass 2's predicted states; from code f1c7190 on, about "
+        "pass 2's lagged Jacobian reference states). docs/evaluation.md discusses "
         "the result.",
         "",
     ]

@@ -1237,12 +1237,15 @@ def _relinearize_section() -> list[str]:
           "within about one final σ of the truth everywhere: `relinearize: true` "
           "(flight_state_estimator/relinearize.py; `replay -p relinearize:=true`) runs the "
           "filter once, then again with the instrument errors held at the first result "
-          "(the reference trajectory: its predicted states), then a third time with the "
+          "(the reference trajectory: its predicted states, or with the lagged Jacobian "
+          "reference on, the default, that reference's states), then a third time with the "
           "same prior, noise and data and the models expanded to first order about the "
           "reference (a linearized Kalman filter, one Gauss-Newton step of the batch "
           "problem). The reference must be the predicted state, before each measurement: "
           "with the updated one (which depends on that measurement's own noise) the third "
-          "pass was overconfident (`bias_V` ANEES 18 on 4 flights). Measured with "
+          "pass was overconfident (`bias_V` ANEES 18 on 4 flights); with the predicted state "
+          "it still drifted in long trims like the single pass (docs/linearization.md). "
+          "Measured with "
           "`eval/relinearize_study.py` (all numbers: docs/relinearize.md):",
           "",
           "| case | seeds | filter | outside the per-error band | max RMSE/CRB | "

@@ -127,6 +127,24 @@ def write_doc(data: dict) -> None:
             f"| {r['duration_s']:g} s, seed {r['seed']} | x{r['noise_scale']:g} | "
             f"{r['jacobian_reset_interval']:g} | " + " | ".join(
                 f"{_fmt(r[n]['drift'])} | {r[n]['z_end']:+.2f}" for n in WATCH[:4]) + " |")
+    sens = sorted(data.get("sensitivity", []) + [
+        r for r in rows if r["noise_scale"] == 1.0 and any(
+            (r["duration_s"], r["seed"]) == (x["duration_s"], x["seed"])
+            for x in data.get("sensitivity", []))], key=lambda r: r["jacobian_reset_interval"])
+    if sens:
+        lines += [
+            "",
+            f"Reset interval ({sens[0]['duration_s']:g} s flight, seed {sens[0]['seed']}): "
+            "`bias_V` drift over the trim (m/s) and at the end (sigma). Longer intervals "
+            "decorrelate more but integrate the IMU open loop for longer, which matters "
+            "during maneuvers while the errors are of prior size; 5 s is the default.",
+            "",
+            "| reset (s) | " + " | ".join(f"{r['jacobian_reset_interval']:g}" for r in sens)
+            + " |",
+            "|---|" + "---|" * len(sens),
+            "| drift | " + " | ".join(_fmt(r["bias_V"]["drift"]) for r in sens) + " |",
+            "| at end | " + " | ".join(f"{r['bias_V']['z_end']:+.2f}" for r in sens) + " |",
+        ]
     lines += [
         "",
         "Noise x2: the simulator's noise doubled while the filter keeps its noise settings",
@@ -162,6 +180,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--noise-scales", default="2",
                     help="extra noise scales flown on the first flight (default 2)")
     ap.add_argument("--lags", default="5,0", help="jacobian_reset_interval values (s)")
+    ap.add_argument("--sensitivity", default="900:1:1,2,10,20",
+                    help="duration:seed:lags, extra reset intervals flown on one flight for "
+                    "the sensitivity table ('' = none)")
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args(argv)
     if args.report_only:
@@ -174,9 +195,13 @@ def main(argv: list[str] | None = None) -> int:
         rows += run_case(float(d), int(s), 1.0, lags)
     for k in (float(v) for v in args.noise_scales.split(",") if v):
         rows += run_case(float(flights[0][0]), int(flights[0][1]), k, lags)
+    sens: list[dict] = []
+    if args.sensitivity:
+        d, sd, ls = args.sensitivity.split(":")
+        sens = run_case(float(d), int(sd), 1.0, [float(v) for v in ls.split(",")])
     version = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=ROOT,
                              capture_output=True, text=True).stdout.strip()
-    data = {"code_version": version, "rows": rows}
+    data = {"code_version": version, "rows": rows, "sensitivity": sens}
     RESULTS.write_text(json.dumps(data, indent=1), encoding="utf-8")
     write_doc(data)
     return 0

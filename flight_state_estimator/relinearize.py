@@ -12,8 +12,9 @@ point (the classic iterated/linearized Kalman filter, one Gauss-Newton step):
 1. pass 1: the filter as configured; its final instrument-error estimate b1;
 2. pass 2: the same data with the instrument errors held at b1 (``estimate.*`` false,
    ``initial.*`` = b1): its state estimates along the flight and b1 form the reference
-   trajectory z_ref(t) (the predicted states, before each measurement), within about
-   one final sigma of the truth everywhere;
+   trajectory z_ref(t) (the predicted states, before each measurement; with the lagged
+   Jacobian reference on, the default, that reference's states: models/lagged.py),
+   within about one final sigma of the truth everywhere;
 3. pass 3: the filter as configured again (same prior, same noise, same data), with
    the process and the output models replaced by their first-order expansions about
    z_ref (a linearized Kalman filter): z_next = f(z_ref) + A(z_ref) (z - z_ref),

@@ -7,7 +7,7 @@ In the flight model it comes from alpha and beta (H of alpha = atan(w/u) depends
 the noisy w_hat, u_hat) and drives the trim-unobservable combination of u and bias_V
 (with the gyro scale factors) at a steady rate while the sigmas stay: on a 900 s
 flight with a 12 min trim, bias_V moved -0.22 m/s (-1.45 sigma) with the noise and
-+0.0003 m/s without it (docs/evaluation.md, "Linearization point").
++0.0003 m/s without it (docs/linearization.md).
 
 The fix: H is evaluated at a reference state that does not contain the last few
 seconds of measurement noise: the estimate at the last reset, propagated open loop
@@ -59,10 +59,6 @@ class LaggedJacobianOutputs:
         x, age = (None, 0.0) if state is None else state
         self.x_ref = None if x is None else np.array(x, dtype=float)
         self.age = float(age)
-
-    def reset(self) -> None:
-        """Forget the reference (the next advance starts from the estimate)."""
-        self.x_ref = None
 
     def advance(self, z: np.ndarray, u: np.ndarray, dt: float) -> None:
         """Step the reference over dt with IMU u; reset it to z[:6] first when due."""

@@ -28,7 +28,7 @@ flight_state_estimator:
     # reset, propagated with the IMU, reset every this many seconds (models/lagged.py). At the
     # running estimate (0) the gain is correlated with the noise in the innovation, which
     # biases the estimate in directions the data cannot see, e.g. bias_V during a long trim
-    # (docs/evaluation.md). [s; [0, 60]; read-only while running]
+    # (docs/linearization.md). [s; [0, 60]; read-only while running]
     jacobian_reset_interval: 5.0
     # Local gravity magnitude used by the dynamics. The default is standard gravity (sea level
     # near 45 deg latitude); elsewhere set it from models.gravity.wgs84_normal_gravity, or the

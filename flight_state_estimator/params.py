@@ -193,7 +193,7 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
                 "at the last reset, propagated with the IMU, reset every this many seconds "
                 "(models/lagged.py). At the running estimate (0) the gain is correlated with "
                 "the noise in the innovation, which biases the estimate in directions the "
-                "data cannot see, e.g. bias_V during a long trim (docs/evaluation.md)."
+                "data cannot see, e.g. bias_V during a long trim (docs/linearization.md)."
             ),
         ),
         ParamSpec(

@@ -94,19 +94,12 @@ class LaggedJacobianOutputs:
                    channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(residual at z, H with its state columns at the reference)."""
         if self.x_ref is None:
-            return self._innovation_at(z, y, channels)
-        if self.use_jit:
+            inner = getattr(self.base, "innovation", None)
+            if inner is not None:  # no reference yet: exactly the wrapped model
+                return inner(z, y, channels)
+        elif self.use_jit:
             return _jit.lagged_innovation_kernel(
                 z, self.x_ref, np.asarray(y, float), np.asarray(channels, np.int64),
                 N_STATE, _BIAS0)
-        y_pred, _ = self.base.predict(z, channels)
-        _, H = self.base.predict(self._z_ref(z), channels)
-        return self.base.residual(y, y_pred, channels), H
-
-    def _innovation_at(self, z: np.ndarray, y: np.ndarray,
-                       channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        inner = getattr(self.base, "innovation", None)
-        if inner is not None:
-            return inner(z, y, channels)
-        y_pred, H = self.base.predict(z, channels)
+        y_pred, H = self.predict(z, channels)
         return self.base.residual(y, y_pred, channels), H

@@ -333,7 +333,8 @@ class FlightEstimator:
         integer nanoseconds) is kept as the estimate's time, so the Estimate's stamp_ns
         is the message's header stamp exactly."""
         imu = np.asarray(imu_frd, float)
-        if self.filter is None:
+        initializing = self.filter is None
+        if initializing:
             self._imu_last, self._imu_last_t = imu, t
             self._try_initialize(t)
             if self.filter is None:
@@ -384,9 +385,15 @@ class FlightEstimator:
                 self.model.set_noise(self._vec("noise.", INPUT_NAMES), pn,
                                      self._vec("random_walk.", ERROR_NAMES))
         self._imu_last, self._imu_last_t = imu, t
+        self.counters.imu_steps += 1
         if self.t == t:  # at this sample's time (maybe reached at a measurement's equal
             self.t = t   # stamp): the estimate carries the IMU message's own stamp
-        self.counters.imu_steps += 1
+        elif not initializing and t < self.t:
+            # only just after an initialization at a measurement newer than this sample:
+            # the estimate is still ahead of it, so there is no new estimate to report
+            # (reporting it again would repeat a stamp that is not this sample's)
+            self.counters.bump(self.counters.skipped, "imu_behind_estimate")
+            return None
         return self.estimate()
 
     def on_air_data(self, t: float, V: float, alpha: float, beta: float) -> None:

@@ -122,6 +122,31 @@ def test_estimate_time_from_a_measurement_is_exact_too():
     assert got == [t_meas.ns]
 
 
+def test_no_repeated_stamp_after_an_initialization_ahead_of_the_imu():
+    """Measurements stamped after the IMU sample that initializes the estimator (DDS
+    delivers topics in any order): the first estimate is at the measurements' time; the
+    IMU samples still behind it give no estimate, rather than that one again (a CI
+    failure: a state at a measurement stamp, repeated)."""
+    p = resolve(None, {})
+    got = []
+    seq = Sequencer(FlightEstimator(p), p["reorder_window"],
+                    on_estimate=lambda e: got.append(e.stamp_ns))
+    base = SEC * 10**9 + NSEC
+    t_meas = from_sec_nsec(*divmod(base + 12 * 5_000_000, 10**9))
+    imu_ns = [base + k * 5_000_000 + int(_jitter(k)) for k in range(10, 15)]
+    for kind, v in (("air_data", (60.0, 0.05, 0.0)), ("altitude", (1000.0,)),
+                    ("attitude", (0.05, 0.0, 0.3))):
+        seq.push(Sample(kind, t_meas, v))
+    for ns in imu_ns:
+        seq.push(Sample("imu", from_sec_nsec(*divmod(ns, 10**9)),
+                        (0.49, 0.0, -9.79, 0.0, 0.0, 0.0)))
+    # IMU 10 initializes at the measurements' time; 11 is behind that estimate; 12 is
+    # 1 ns before it (the same time in float seconds), so the estimate takes its stamp
+    assert imu_ns[2] == t_meas.ns - 1
+    assert got == [t_meas.ns] + imu_ns[2:]
+    assert seq.estimator.counters.skipped["imu_behind_estimate"] == 1
+
+
 def _restamp(arrays: dict, offset: int = OFFSET_NS) -> dict:
     for kind, d in arrays.items():
         d["stamp_ns"] = d["stamp_ns"] + offset
@@ -218,5 +243,6 @@ def test_node_output_stamps_are_the_input_stamps(executor):
         # (DDS delivery order across topics varies; test_estimate_time_from_a_measurement_...)
         assert set(stamps[1:]) <= imu, (topic, sorted(set(stamps[1:]) - imu)[:5])
         assert stamps[0] in all_ns, topic
+        assert len(set(stamps)) == len(stamps), topic  # no stamp twice
     assert out["imu/corrected"] == out["instrument_errors"] == states
     assert sum(_float_route(ns) != ns for ns in states) > 0.9 * len(states)

@@ -253,6 +253,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jacobian-at-estimate", action="store_true",
                     help="also time -p jacobian_reset_interval:=0.0 (H at the running estimate, "
                     "no lagged reference) against the default")
+    ap.add_argument("--no-background", action="store_true",
+                    help="also time -p relinearize_after:=0.0 (no background relinearization "
+                    "of the flight's start) against the default")
     ap.add_argument("--json", type=Path, help="write the results here")
     args = ap.parse_args(argv)
 
@@ -319,8 +322,19 @@ def main(argv: list[str] | None = None) -> int:
                                      {"jacobian_reset_interval": 0.0}, f, args.repeat)
                 row["jacobian_at_estimate_runtime_s"] = s4["runtime_s"]
                 row["default_vs_jacobian_at_estimate"] = s["runtime_s"] / s4["runtime_s"]
+            if args.no_background:  # the cost of the background relinearization
+                s5 = _fastest_replay(bag, work / f"out_{f}_bg0",
+                                     {"relinearize_after": 0.0}, f, args.repeat)
+                row["no_background_runtime_s"] = s5["runtime_s"]
+                row["default_vs_no_background"] = s["runtime_s"] / s5["runtime_s"]
+                row["no_background_vs_decode"] = s5["runtime_s"] / row["runtime_s"] * row[
+                    "vs_decode"]
             results[f] = row
             print(f"\n[{f}] replay of {dur:.1f} s of flight:")
+            if args.no_background:
+                print(f"  no background relinearization: {row['no_background_runtime_s']:.2f} s "
+                      f"= {row['no_background_vs_decode']:.2f}x decode; the default takes "
+                      f"{row['default_vs_no_background']:.3f}x that (with output bag)")
             if args.jacobian_at_estimate:
                 print(f"  H at estimate   : {row['jacobian_at_estimate_runtime_s']:.2f} s; the "
                       f"default (lagged reference) takes "

@@ -19,6 +19,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from . import background_relinearize as bg
 from .filters import make_filter
 from .models import _jit
 from .models.aircraft import AircraftModel, AircraftOutputs, corrected_imu
@@ -169,6 +170,8 @@ class Counters:
     imu_gaps: int = 0
     longest_imu_gap_s: float = 0.0
     refused_nonfinite: int = 0
+    relinearized: int = 0
+    """Background relinearizations swapped in (background_relinearize.py)."""
 
     def bump(self, table: dict[str, int], key: str, n: int = 1) -> None:
         table[key] = table.get(key, 0) + n
@@ -232,6 +235,10 @@ class FlightEstimator:
         self._min_airspeed = float(p["min_airspeed"])
         self._jacobian_reset = float(p["jacobian_reset_interval"])
         self._lagged: LaggedJacobianOutputs | None = None
+        # background relinearization of the flight's start (background_relinearize.py):
+        # never inside a relinearized pass, which is one itself
+        self._relin_after = float(p.get("relinearize_after", 0.0)) if reference is None else 0.0
+        self._relin_speed = int(p.get("relinearize_speed", 3))
         self.filter = None
         self.counters = Counters()
         self.nis_history: list[tuple[float, str, float, int]] = []
@@ -258,6 +265,22 @@ class FlightEstimator:
         self._queue: list[_Pending] = []
         self._latest: dict[str, tuple[float, np.ndarray]] = {}
         self.psi = math.nan
+        self._t_init: float | None = None
+        self._log = bg.Log(self.params) if self._relin_after > 0.0 else None
+        self._job: bg.BackgroundRelinearization | None = None
+
+    def relinearization_status(self) -> str:
+        """The background relinearization (background_relinearize.py): ``off``,
+        ``waiting`` (until relinearize_after s after initialization), ``pass 2``,
+        ``pass 3``, or ``done N`` (N swapped in since the last reset; failed if 0)."""
+        job = self._job
+        if job is not None and job.running:
+            return f"pass {job.phase}"
+        if self._log is not None and job is None:
+            return "waiting"
+        if self._relin_after <= 0.0:
+            return "off"
+        return f"done {self.counters.relinearized}"
 
     @property
     def initialized(self) -> bool:
@@ -266,6 +289,8 @@ class FlightEstimator:
     def set_param(self, name: str, value: Any) -> None:
         """Apply a (validated) parameter change while running."""
         self.params[name] = value
+        if self._log is not None:
+            self._log.entries.append((bg.PARAM, None, (name, value)))
         if name.startswith(("noise.", "process_noise.", "random_walk.")):
             self.model.set_noise(
                 self._vec("noise.", INPUT_NAMES),
@@ -302,6 +327,9 @@ class FlightEstimator:
             "counters": self.counters.copy(),
             "n_nis": len(self.nis_history),
             "lagged": None if self._lagged is None else self._lagged.state(),
+            "t_init": self._t_init,
+            "relin": None if self._log is None else (
+                len(self._log), self._job, None if self._job is None else self._job.checkpoint()),
         }
 
     def restore(self, cp: dict[str, Any]) -> None:
@@ -324,6 +352,19 @@ class FlightEstimator:
         del self.nis_history[cp["n_nis"] :]
         if self._lagged is not None and cp["filter"] is not None:
             self._lagged.set_state(cp["lagged"])
+        self._t_init = cp["t_init"]
+        relin = cp["relin"]
+        if relin is not None:
+            n, job, job_cp = relin
+            if self._log is None:  # dropped: only after the job ended, long enough ago
+                if job is None or job.running:
+                    raise RuntimeError("restore to before the background relinearization "
+                                       "ended, after its log was dropped")
+            else:
+                self._log.truncate(n)
+                self._job = job
+                if job is not None:
+                    job.restore(job_cp)
 
     # ------------------------------------------------------------------ input
     def on_imu(self, t: float, imu_frd: np.ndarray) -> Estimate | None:
@@ -332,6 +373,34 @@ class FlightEstimator:
         t: the sample's stamp in seconds; a stamps.Stamp (float seconds with the exact
         integer nanoseconds) is kept as the estimate's time, so the Estimate's stamp_ns
         is the message's header stamp exactly."""
+        log = self._log
+        if log is None:
+            return self._on_imu(t, imu_frd)
+        imu = np.asarray(imu_frd, float)
+        log.entries.append((bg.IMU, t, imu))
+        e = self._on_imu(t, imu)
+        if self.filter is not None:
+            version = self.version
+            self._background()
+            if e is not None and self.version != version:
+                e = self.estimate()  # the relinearized state was swapped in
+        return e
+
+    def _background(self) -> None:
+        """Start, advance or end the background relinearization (after an IMU step)."""
+        job = self._job
+        if job is None:
+            if self.t is None or self._t_init is None or self.t - self._t_init < self._relin_after:
+                return
+            assert self._log is not None
+            job = self._job = bg.BackgroundRelinearization(self, self._log, self._relin_speed)
+        if job.running:
+            job.step(self)
+        elif job.finished_before(self.t, float(self.params["reorder_window"])):
+            self._log = None  # done: no checkpoint the sequencer keeps can need it
+            self._job = None
+
+    def _on_imu(self, t: float, imu_frd: np.ndarray) -> Estimate | None:
         imu = np.asarray(imu_frd, float)
         initializing = self.filter is None
         if initializing:
@@ -398,6 +467,8 @@ class FlightEstimator:
 
     def on_air_data(self, t: float, V: float, alpha: float, beta: float) -> None:
         """Air data at t: true airspeed (m/s), alpha, beta (rad); NaN = not measured."""
+        if self._log is not None:
+            self._log.entries.append((bg.AIR, t, (V, alpha, beta)))
         if math.isfinite(V) and V < self._min_airspeed:
             # alpha and beta are meaningless at low airspeed
             if math.isfinite(alpha) or math.isfinite(beta):
@@ -407,10 +478,14 @@ class FlightEstimator:
 
     def on_altitude(self, t: float, h: float) -> None:
         """Pressure altitude h (m, up) at t."""
+        if self._log is not None:
+            self._log.entries.append((bg.ALT, t, h))
         self._measurement(t, "altitude", (h,))
 
     def on_attitude(self, t: float, theta: float, phi: float, psi: float = math.nan) -> None:
         """Measured pitch, roll (and heading) (rad, aerospace ZYX Euler of FRD in NED) at t."""
+        if self._log is not None:
+            self._log.entries.append((bg.ATT, t, (theta, phi, psi)))
         self.psi = psi
         self._measurement(t, "attitude", (theta, phi))
 
@@ -519,8 +594,13 @@ class FlightEstimator:
         measurement: Any = self.measurement
         self._lagged = None
         if self.reference is not None:  # the relinearized pass: models expanded about it
+            after = None
+            if math.isfinite(self.reference.valid_until) and self._jacobian_reset > 0.0:
+                # relinearized up to valid_until, an ordinary filter after it
+                self._lagged = after = LaggedJacobianOutputs(
+                    self.measurement, self.model.g, self._jacobian_reset)
             process = LinearizedProcess(self.model, self.reference)
-            measurement = LinearizedOutputs(self.measurement, self.reference)
+            measurement = LinearizedOutputs(self.measurement, self.reference, after=after)
         elif self._jacobian_reset > 0.0:  # H at a lagged reference (models/lagged.py)
             self._lagged = LaggedJacobianOutputs(
                 self.measurement, self.model.g, self._jacobian_reset)
@@ -533,6 +613,7 @@ class FlightEstimator:
             if not bool(p["estimate." + name]):
                 self.filter.set_fixed(N_STATE + i, True)
         self.t = t0
+        self._t_init = t0
         self._imu_last_t = t0
         self._latest.clear()
         self.version += 1

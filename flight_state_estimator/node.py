@@ -677,6 +677,7 @@ class EstimatorNode(Node):
             ("resets", st.resets),
             ("refused_nonfinite", c.refused_nonfinite),
             ("internal_errors", self._internal_errors),
+            ("background_relinearization", est.relinearization_status()),
         ]
         vals += [(f"skipped_{k}", n) for k, n in sorted(c.skipped.items())]
         level, msgs = rosmsgs.OK, []

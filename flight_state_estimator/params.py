@@ -187,6 +187,26 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
             ),
         ),
         ParamSpec(
+            "relinearize_after", float, 60.0, 0.0, 3600.0, unit="s",
+            description=(
+                "This many seconds after initialization, the flight so far is run again in "
+                "the background (node and replay alike), linearized about a reference "
+                "trajectory with the instrument errors held at their current estimate, and "
+                "the result replaces the running estimate once it has caught up "
+                "(background_relinearize.py). The first maneuvers are otherwise taken in "
+                "with Jacobians at prior-size errors, which leaves some sigmas too small "
+                "(docs/linearization.md). 0 = off."
+            ),
+        ),
+        ParamSpec(
+            "relinearize_speed", int, 3, 2, 50, unit="IMU samples",
+            description=(
+                "How many logged IMU samples the background relinearization processes per "
+                "live IMU sample: while it runs (from relinearize_after to about twice "
+                "that) the estimator costs this many times more per IMU sample."
+            ),
+        ),
+        ParamSpec(
             "jacobian_reset_interval", float, 5.0, 0.0, 60.0, unit="s",
             description=(
                 "The measurement Jacobians are evaluated at a reference state: the estimate "

@@ -28,6 +28,7 @@ through a FlightEstimator, so the replay and the Monte-Carlo study share it.
 from __future__ import annotations
 
 import bisect
+import math
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -65,6 +66,9 @@ class ReferenceTrajectory:
         self.t = t
         self.z = z
         self.now = float(t[0])
+        self.valid_until = math.inf
+        """Beyond this time (s) the Linearized models use their ordinary model instead
+        (the background relinearization of a flight's start: background_relinearize.py)."""
         self.first_pass: tuple[np.ndarray, np.ndarray] | None = None
         """(z, sigma) at the end of pass 1 (run_passes sets it): what the single pass gave."""
         self._t_list = t.tolist()
@@ -86,22 +90,40 @@ class LinearizedProcess:
         self.process = process
         self.reference = reference
 
+    @property
+    def propagate_covariance(self) -> Any:
+        """The ordinary model's fused time update (filters/base.py) after valid_until,
+        where the ordinary model is used; None (the generic path) before."""
+        ref = self.reference
+        if ref.now > ref.valid_until:
+            return getattr(self.process, "propagate_covariance", None)
+        return None
+
     def propagate(self, z: np.ndarray, u: np.ndarray, dt: float
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        z_ref = self.reference.at()
+        ref = self.reference
+        if ref.now > ref.valid_until:
+            return self.process.propagate(z, u, dt)
+        z_ref = ref.at()
         z_ref_next, A, Gamma, q = self.process.propagate(z_ref.copy(), u, dt)
         return z_ref_next + A @ (np.asarray(z, float) - z_ref), A, Gamma, q
 
 
 class LinearizedOutputs:
     """A MeasurementModel expanded to first order about the reference at ``reference.now``:
-    y_pred = h(z_ref) + H(z_ref) (z - z_ref), H taken at z_ref."""
+    y_pred = h(z_ref) + H(z_ref) (z - z_ref), H taken at z_ref.
 
-    def __init__(self, measurement: Any, reference: ReferenceTrajectory) -> None:
+    After ``reference.valid_until``: the model ``after`` (default: ``measurement``)."""
+
+    def __init__(self, measurement: Any, reference: ReferenceTrajectory,
+                 after: Any = None) -> None:
         self.measurement = measurement
         self.reference = reference
+        self.after = measurement if after is None else after
 
     def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.reference.now > self.reference.valid_until:
+            return self.after.predict(z, channels)
         z_ref = self.reference.at()
         y_ref, H = self.measurement.predict(z_ref, channels)
         H = np.asarray(H, float)
@@ -114,6 +136,13 @@ class LinearizedOutputs:
                    ) -> tuple[np.ndarray, np.ndarray]:
         """(y - y_pred with angles wrapped, H): the residual about z_ref (wrapped there)
         minus H (z - z_ref)."""
+        if self.reference.now > self.reference.valid_until:
+            after = self.after
+            inner = getattr(after, "innovation", None)
+            if inner is not None:
+                return inner(z, y, channels)
+            y_pred, H = after.predict(z, channels)
+            return after.residual(y, np.asarray(y_pred, float), channels), H
         z_ref = self.reference.at()
         inner = getattr(self.measurement, "innovation", None)
         if inner is not None:
@@ -162,6 +191,9 @@ def run_passes(params: Mapping[str, Any], feed: Feed) -> ReferenceTrajectory:
     """
     from .estimator import FlightEstimator  # estimator imports this module
 
+    # the background relinearization of the start is off in all passes: pass 3 does it
+    # for the whole flight
+    params = dict(params, relinearize_after=0.0)
     p1 = dict(params, relinearize=False)
     est = FlightEstimator(p1)
     feed(est, None)

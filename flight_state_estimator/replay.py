@@ -1333,6 +1333,7 @@ def _summary(p: dict[str, Any], bag: Path, topics: Mapping[str, str], counts: Ma
         "sequencing": {"reordered": int(st.reordered), "time_jumps": int(st.time_jumps),
                        "resets": int(st.resets), "events": rec.events},
         "refused_nonfinite": int(c.refused_nonfinite),
+        "background_relinearized": int(c.relinearized),
         "timing": {"read_s": read_s, "csv_s": csv.seconds,
                    "bag_s": bag_sink.seconds if bag_sink else 0.0,
                    "bag_writer_process_s": bag_sink.child_seconds if bag_sink else 0.0,

@@ -24,16 +24,19 @@ flight_state_estimator:
     # single pass is overconfident, at 3x the replay time (docs/evaluation.md). The live node
     # runs a single pass and warns. [read-only while running]
     relinearize: false
-    # This many seconds after initialization, the flight so far is run again in the background
-    # (node and replay alike), linearized about a reference trajectory with the instrument
-    # errors held at their current estimate, and the result replaces the running estimate once
-    # it has caught up (background_relinearize.py). The first maneuvers are otherwise taken in
-    # with Jacobians at prior-size errors, which leaves some sigmas too small
-    # (docs/linearization.md). 0 = off. [s; [0, 3600]; read-only while running]
-    relinearize_after: 60.0
-    # How many logged IMU samples the background relinearization processes per live IMU
-    # sample: while it runs (from relinearize_after to about twice that) the estimator costs
-    # this many times more per IMU sample. [IMU samples; [2, 50]; read-only while running]
+    # This many seconds after initialization, the flight so far is filtered again in the
+    # background (node and replay alike), linearized about the states consistent with the
+    # instrument errors estimated by then, and the result replaces the running estimate once
+    # it has caught up (background_relinearize.py). Without it the first maneuvers are taken
+    # in with Jacobians at prior-size errors, which leaves some sigmas too small
+    # (docs/linearization.md). It should cover the first identification maneuvers. Memory: the
+    # inputs and states of that time are kept until then (about 0.4 kB per IMU sample: 12 MB
+    # for 30 s at 1 kHz). 0 = off. [s; [0, 600]; read-only while running]
+    relinearize_after: 30.0
+    # How many logged IMU samples the background relinearization processes per live IMU sample
+    # (k): it catches up after relinearize_after * k / (k - 1) s, and meanwhile the estimator
+    # costs about k + 1 times as much per IMU sample. [IMU samples; [2, 50]; read-only while
+    # running]
     relinearize_speed: 3
     # The measurement Jacobians are evaluated at a reference state: the estimate at the last
     # reset, propagated with the IMU, reset every this many seconds (models/lagged.py). At the

@@ -1,12 +1,18 @@
-"""Monte-Carlo check of the offline relinearization (relinearize.py).
+"""Monte-Carlo check of the relinearizations (relinearize.py, background_relinearize.py).
 
 The same seeded flights as a case of eval/study.py (default `disturbed_open`: open loop,
-the unmodelled disturbance the filters' model-error allowance describes), `ekf` single
-pass against `ekf` with ``relinearize`` (three passes), with the CRB of eval/study.py's
-CRB computed per flight as eval/study.py does. Writes
-eval/results/relinearize_<case>[_s<seed0>].json and docs/relinearize.md (every result so far).
+the unmodelled disturbance the filters' model-error allowance describes), with the CRB
+computed per flight as eval/study.py does. Variant sets (``--set``):
 
-    .venv/bin/python eval/relinearize_study.py --runs 100 --jobs 2 [--case C] [--cache DIR]
+- ``relinearize``: `ekf` without any relinearization, `ekf` as by default (the background
+  relinearization of the start, ``relinearize_after``), and `ekf` with ``relinearize``
+  (three passes over the whole flight);
+- ``background``: ``relinearize_after`` 0 (off), 15, 30 (the default) and 60 s.
+
+Writes eval/results/<set>_<case>[_s<seed0>].json and docs/relinearize.md (every result
+so far).
+
+    .venv/bin/python eval/relinearize_study.py --runs 100 --jobs 2 [--set S] [--case C]
 
 ``--cache DIR``: pickled (SimResult, samples) per seed (``<seed>.pkl``) reused or written.
 """
@@ -35,7 +41,17 @@ from flight_state_estimator.names import AUG_NAMES  # noqa: E402
 
 RESULTS = ROOT / "eval" / "results"
 DOC = ROOT / "docs" / "relinearize.md"
-VARIANTS = {"ekf": {"filter": "ekf"}, "ekf relinearized": {"filter": "ekf", "relinearize": True}}
+SETS: dict[str, dict[str, dict[str, Any]]] = {
+    "relinearize": {
+        "ekf, no relinearization": {"filter": "ekf", "relinearize_after": 0.0},
+        "ekf (default)": {"filter": "ekf"},
+        "ekf relinearized": {"filter": "ekf", "relinearize": True},
+    },
+    "background": {
+        f"relinearize_after {w:g} s": {"filter": "ekf", "relinearize_after": w}
+        for w in (0.0, 15.0, 30.0, 60.0)
+    },
+}
 
 
 CASES = ("disturbed_open", "disturbed", "matched", "realistic")
@@ -60,12 +76,12 @@ def _flight(case: str, seed: int, duration: float, cache: Path | None) -> tuple[
     return res, samples
 
 
-def run_one(job: tuple[str, int, float, str | None]) -> dict[str, Any]:
-    case, seed, duration, cache = job
+def run_one(job: tuple[str, int, float, str | None, str]) -> dict[str, Any]:
+    case, seed, duration, cache, vset = job
     res, samples = _flight(case, seed, duration, Path(cache) if cache else None)
     out: dict[str, Any] = {"seed": seed}
     first = None
-    for label, over in VARIANTS.items():
+    for label, over in SETS[vset].items():
         r = an.run_filter(res, dict(pr.defaults(), **over), samples, record_every=2.0)
         out[label] = {"err": r.err, "P": r.P, "wall_s": r.wall_s}
         first = first or r
@@ -79,15 +95,15 @@ def run_one(job: tuple[str, int, float, str | None]) -> dict[str, Any]:
     return out
 
 
-def summarize(runs: list[dict[str, Any]], crb_final: np.ndarray, ident: list[str]
-              ) -> dict[str, Any]:
+def summarize(runs: list[dict[str, Any]], crb_final: np.ndarray, ident: list[str],
+              labels: list[str]) -> dict[str, Any]:
     N = len(runs)
     sub = an.aug_index(ident)
     lo, hi = an.anees_band(1, N)
     out: dict[str, Any] = {"runs": N, "band_1dof": [lo, hi],
                            "band_sub": list(an.anees_band(sub.size, N)), "filters": {}}
     crb_rms = np.sqrt(np.mean(crb_final**2, axis=0))
-    for label in VARIANTS:
+    for label in labels:
         e = np.array([r[label]["err"][-1] for r in runs])
         P = np.array([r[label]["P"][-1] for r in runs])
         s = np.sqrt(np.diagonal(P, axis1=1, axis2=2))
@@ -111,12 +127,13 @@ def summarize(runs: list[dict[str, Any]], crb_final: np.ndarray, ident: list[str
 def _case_doc(res: dict[str, Any]) -> list[str]:
     lo, hi = res["band_1dof"]
     blo, bhi = res["band_sub"]
-    labels = list(VARIANTS)
-    f0, f1 = (res["filters"][k] for k in labels)
+    labels = list(res["filters"])
+    f0 = res["filters"][labels[0]]
     lines = [
         f"## Case `{res['case']}`: {res['runs']} runs × {res['duration_s']:g} s, seeds "
         f"{res.get('seeds', [0, res['runs'] - 1])[0]}-{res.get('seeds', [0, res['runs'] - 1])[1]}",
         "",
+        f"Variant set `{res.get('set', 'relinearize')}`. "
         f"Code {res['code']}. Final estimate, identifiable errors: ANEES (95% band for "
         f"{res['runs']} runs [{lo:.2f}, {hi:.2f}], **bold** outside) and RMSE / CRB.",
         "",
@@ -134,7 +151,8 @@ def _case_doc(res: dict[str, Any]) -> list[str]:
         "",
         f"Joint ANEES of the {len(f0['anees'])} identifiable errors (band [{blo:.2f}, "
         f"{bhi:.2f}]): final, averaged over the flight, maximum; mean wall time per flight "
-        "(s, the filtering loop; relinearized: all three passes).",
+        "(s, the filtering loop; relinearized: all three passes; background: its pass "
+        "included).",
         "",
         "| filter | final | time avg | max | wall s |",
         "|---|---|---|---|---|",
@@ -143,25 +161,23 @@ def _case_doc(res: dict[str, Any]) -> list[str]:
         f = res["filters"][k]
         lines.append(f"| {k} | {f['joint_anees_final']:.3f} | {f['joint_anees_tavg']:.3f} | "
                      f"{f['joint_anees_max']:.2f} | {f['wall_s_mean']:.1f} |")
-    out0 = [n for n, a in f0["anees"].items() if not lo <= a <= hi]
-    out1 = [n for n, a in f1["anees"].items() if not lo <= a <= hi]
-    lines += [
-        "",
-        f"Outside the per-error band: `ekf` {', '.join(out0) or 'none'}; `ekf relinearized` "
-        f"{', '.join(out1) or 'none'}. Largest RMSE/CRB: `ekf` "
-        f"{max(f0['rmse_over_crb'].values()):.2f}, relinearized "
-        f"{max(f1['rmse_over_crb'].values()):.2f}.",
-        "",
-    ]
+    outside = []
+    for k in labels:
+        f = res["filters"][k]
+        out = [n for n, a in f["anees"].items() if not lo <= a <= hi]
+        outside.append(f"`{k}` {', '.join(out) or 'none'} (largest RMSE/CRB "
+                       f"{max(f['rmse_over_crb'].values()):.2f})")
+    lines += ["", "Outside the per-error band: " + "; ".join(outside) + ".", ""]
     return lines
 
 
 def relinearize_results() -> list[Path]:
-    """eval/results/relinearize_<case>[_s<seed0>].json, in CASES order."""
+    """eval/results/<set>_<case>[_s<seed0>].json, by set, in CASES order."""
     out = []
-    for case in CASES:
-        out += sorted(RESULTS.glob(f"relinearize_{case}.json"))
-        out += sorted(RESULTS.glob(f"relinearize_{case}_s*.json"))
+    for vset in SETS:
+        for case in CASES:
+            out += sorted(RESULTS.glob(f"{vset}_{case}.json"))
+            out += sorted(RESULTS.glob(f"{vset}_{case}_s*.json"))
     return out
 
 
@@ -177,7 +193,10 @@ def write_doc() -> None:
         "the filter, pass 2 the instrument errors held at pass 1's result, pass 3 the "
         "filter linearized about pass 2's predicted states; from code f1c7190 on, about "
         "pass 2's lagged Jacobian reference states). docs/evaluation.md discusses "
-        "the result.",
+        "the result. Results made before the background relinearization existed (set "
+        "`relinearize` with two columns) call the single pass `ekf`. The background "
+        "relinearization (background_relinearize.py, docs/linearization.md) does the same "
+        "for the first `relinearize_after` s while the flight goes on, and is on by default.",
         "",
     ]
     for f in relinearize_results():
@@ -192,6 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--cache", type=Path, default=None)
     ap.add_argument("--case", choices=CASES, default="disturbed_open")
+    ap.add_argument("--set", choices=tuple(SETS), default="relinearize", dest="vset")
     ap.add_argument("--report-only", action="store_true")
     ap.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
     a = ap.parse_args(argv)
@@ -205,20 +225,20 @@ def main(argv: list[str] | None = None) -> int:
         a.cache.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     seeds = range(a.seed0, a.seed0 + a.runs)
-    jobs = [(a.case, s, a.duration, str(a.cache) if a.cache else None) for s in seeds]
+    jobs = [(a.case, s, a.duration, str(a.cache) if a.cache else None, a.vset) for s in seeds]
     with mp.Pool(a.jobs) as pool:
         runs = pool.map(run_one, jobs, chunksize=1)
     crb = np.array([r["crb"] for r in runs])
-    res = summarize(runs, crb, base["identifiable"])
+    res = summarize(runs, crb, base["identifiable"], list(SETS[a.vset]))
     res["seeds"] = [a.seed0, a.seed0 + a.runs - 1]
     import subprocess
 
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
                           capture_output=True).stdout.strip()
-    res.update(case=a.case, duration_s=a.duration, code=head or "unknown",
+    res.update(case=a.case, duration_s=a.duration, code=head or "unknown", set=a.vset,
                elapsed_s=time.time() - t0)
     tag = a.case if a.seed0 == 0 else f"{a.case}_s{a.seed0}"
-    (RESULTS / f"relinearize_{tag}.json").write_text(json.dumps(res, indent=1))
+    (RESULTS / f"{a.vset}_{tag}.json").write_text(json.dumps(res, indent=1))
     write_doc()
     print(DOC.read_text())
     return 0

@@ -3,28 +3,31 @@
 A forward EKF takes its Jacobians at its running estimate. Early in a flight the
 instrument errors are still of the size of their priors, so the information from the
 first maneuvers is taken in with Jacobians at the wrong point; the errors are constants,
-so it is never forgotten and their sigmas end up too small (bias_alpha ANEES 1.53 on
-100 simulated flights, docs/evaluation.md). The offline fix (relinearize.py) runs the
+so it is never forgotten and some sigmas end up too small (bias_alpha ANEES 1.53 on
+100 simulated flights, docs/linearization.md). The offline fix (relinearize.py) runs the
 whole flight three times. Here the same is done for the first ``relinearize_after``
 seconds only, while the flight goes on, and the result replaces the running estimate:
 
-1. the estimator logs its inputs (the calls it gets, in order) from its start;
-2. ``relinearize_after`` s after initialization, a second estimator (``pass 2``) runs
-   over the log so far with the instrument errors held at the current estimate b,
-   recording the reference trajectory (as relinearize.run_passes does);
-3. a third estimator (``pass 3``), same prior, same noise, runs over the log from the
-   start with its models expanded about that reference up to its end, and with the
-   ordinary models after it; it follows the log until it has caught up with the live
-   estimator;
-4. then its state (estimate, covariance, lagged Jacobian reference, pending
+1. from its start the estimator logs its inputs (the calls it gets, in order) and its
+   predicted states, with the gain G = P_xb P_bb^-1 every 10 steps;
+2. ``relinearize_after`` s after initialization, with the instrument errors at their
+   estimate b, the reference trajectory is the conditional mean of the states given b:
+   x(t) + G(t) (b - b(t)) (what relinearize.py's pass 2, a run with the errors held at
+   b, gives for a linear system; on 100 flights it gives the same result);
+3. a second estimator, same prior, same noise, runs over the log from the start with
+   its models expanded about that reference up to its end and the ordinary models
+   after it (relinearize.py's pass 3); it follows the log until it has caught up;
+4. then its state (estimate, covariance or factors, lagged Jacobian reference, pending
    measurements) replaces the live one: from there on the live filter is the
-   relinearized one.
+   relinearized one. After the reference's end the two passes are the same ordinary
+   filter, so catching up gives exactly what swapping at the trigger would have.
 
-The background passes advance by ``relinearize_speed`` logged IMU samples (with the
+The background pass advances by ``relinearize_speed`` logged IMU samples (with the
 measurements between them) per live IMU sample, inside the live estimator's calls:
 the work is tied to the inputs, not to the wall clock, so the replay and the node give
-the same estimates, and the node's cost per message rises by about that factor only
-while the job runs (W = 60 s, speed 3: from 60 s to about 120 s after initialization).
+the same estimates. While it runs (W = relinearize_after, speed k: from W to
+W k / (k - 1) after initialization) the estimator costs about k + 1 times as much per
+IMU sample.
 
 Everything here is part of the estimator's checkpoints, so re-sequencing a late sample
 (sequencer.py) may go back across any step of the job, the swap included. The log is
@@ -39,9 +42,9 @@ from typing import Any
 import numpy as np
 
 from .names import N_STATE
-from .relinearize import ReferenceTrajectory, _Growing, fixed_error_params
+from .relinearize import ReferenceTrajectory, _Growing
 
-__all__ = ["BackgroundRelinearization", "Log"]
+__all__ = ["BackgroundRelinearization", "Log", "ReferenceRecorder"]
 
 IMU, AIR, ALT, ATT, PARAM = range(5)
 """Log entry kinds: the FlightEstimator call each entry repeats."""
@@ -73,7 +76,7 @@ class Log:
         self.entries.extend(kept)
 
 
-def feed(est: Any, entry: tuple[int, Any, Any], skip_error_switches: bool = False) -> None:
+def feed(est: Any, entry: tuple[int, Any, Any]) -> None:
     """Repeat one logged call on ``est`` (a FlightEstimator)."""
     kind, t, v = entry
     if kind == IMU:
@@ -86,95 +89,133 @@ def feed(est: Any, entry: tuple[int, Any, Any], skip_error_switches: bool = Fals
         est.on_attitude(t, *v)
     else:
         name, value = v
-        if name in OFF_PARAMS or (skip_error_switches and name.startswith("estimate.")):
+        if name in OFF_PARAMS:
             return
         est.set_param(name, value)
 
 
+class ReferenceRecorder:
+    """The live filter's predicted states and, every ``gain_every`` steps, the gain
+    G = P_xb P_bb^-1 (6 x 18) that maps an instrument-error change onto the states.
+
+    At the trigger, the reference is the conditional mean of the states given the
+    instrument errors at their current estimate b: x(t) + G(t) (b - b(t)), which is what
+    a second pass with the errors held at b gives for a linear system (relinearize.py's
+    pass 2, measured to give the same result: docs/linearization.md)."""
+
+    def __init__(self, gain_every: int = 10) -> None:
+        self.rows = _Growing(1 + N_STATE + 18)  # gain index, z
+        self.gains: list[np.ndarray] = []
+        self.gain_every = int(gain_every)
+        self._since = 0
+
+    def add(self, t: float, z: np.ndarray, filt: Any) -> None:
+        """Record the predicted z at t; ``filt`` gives the covariance for a new gain."""
+        if not self.gains or self._since >= self.gain_every:
+            self.gains.append(_gain(filt))
+            self._since = 0
+        self._since += 1
+        t = float(t)
+        last = self.rows.last_t()
+        if last is not None and t <= last:  # re-sequencing went back: the newest wins
+            self.rows.drop_from(t)
+        row = np.empty(1 + z.size)
+        row[0] = len(self.gains) - 1
+        row[1:] = z
+        self.rows.append(t, row)
+
+    def checkpoint(self) -> tuple[int, int, int]:
+        return (self.rows.n, len(self.gains), self._since)
+
+    def restore(self, cp: tuple[int, int, int]) -> None:
+        self.rows.n, n_gains, self._since = cp
+        del self.gains[n_gains:]
+
+    def reference(self, errors: np.ndarray) -> ReferenceTrajectory | None:
+        """The reference trajectory with the instrument errors at ``errors``; None if
+        nothing was recorded."""
+        if not self.rows.n:
+            return None
+        t, rows = self.rows.arrays()
+        idx = rows[:, 0].astype(np.intp)
+        z = rows[:, 1:].copy()
+        G = np.array(self.gains)[idx]  # (K, 6, 18)
+        z[:, :N_STATE] += np.einsum("kij,kj->ki", G, errors[None, :] - z[:, N_STATE:])
+        z[:, N_STATE:] = errors
+        if not np.isfinite(z).all():
+            return None
+        ref = ReferenceTrajectory(t.copy(), z)
+        ref.valid_until = float(t[-1])
+        return ref
+
+
+def _gain(filt: Any) -> np.ndarray:
+    """P_xb P_bb^-1 over the free instrument errors (fixed ones: zero columns)."""
+    P = filt.covariance()
+    free = np.flatnonzero(np.diagonal(P)[N_STATE:] > 0.0)
+    G = np.zeros((N_STATE, P.shape[0] - N_STATE))
+    if free.size:
+        Pbb = P[N_STATE + free[:, None], N_STATE + free]
+        Pbx = P[N_STATE + free, :N_STATE]
+        try:
+            G[:, free] = np.linalg.solve(Pbb, Pbx).T
+        except np.linalg.LinAlgError:
+            G[:, free] = np.linalg.lstsq(Pbb, Pbx, rcond=None)[0].T
+    return G
+
+
 class BackgroundRelinearization:
-    """One relinearization job: passes 2 and 3 over the log, then the swap.
+    """One relinearization job: the relinearized pass over the log, then the swap.
 
-    ``phase``: 2, 3, ``"swapped"`` (the live estimator has the relinearized state) or
-    ``"failed"`` (a pass gave no estimate; nothing was changed)."""
+    ``phase``: ``"running"``, ``"swapped"`` (the live estimator has the relinearized
+    state) or ``"failed"`` (no usable reference or a pass without estimate; nothing was
+    changed)."""
 
-    def __init__(self, live: Any, log: Log, speed: int) -> None:
+    def __init__(self, live: Any, log: Log, recorder: ReferenceRecorder, speed: int) -> None:
         from .estimator import FlightEstimator  # estimator imports this module
 
         if live.filter is None:
             raise ValueError("the live estimator is not initialized")
         self.log = log
         self.speed = int(speed)
-        self.n_pass2 = len(log)  # pass 2 runs over the log so far
         self.errors = np.array(live.filter.z[N_STATE:], float)
-        p2 = fixed_error_params(dict(log.params0, **OFF_PARAMS), self.errors)
-        self.pass2 = FlightEstimator(dict(p2, **OFF_PARAMS))
-        self.pass2.on_predicted = self._keep
-        self.buf = _Growing(self.errors.size + N_STATE)
+        ref = recorder.reference(self.errors)
         self.pass3: Any = None
-        self.phase: int | str = 2
+        self.phase = "failed"
+        if ref is not None:
+            self.pass3 = FlightEstimator(dict(log.params0, **OFF_PARAMS), reference=ref)
+            self.phase = "running"
         self.pos = 0  # next log entry to feed
-        self.end_t: float | None = None
-        self.t_start = live.t
+        self.end_t: float | None = None if ref is not None else live.t
 
-    # -------------------------------------------------------------- pass 2
-    def _keep(self, t: float, z: np.ndarray) -> None:
-        """Pass 2's reference: its lagged Jacobian reference's states if on, else the
-        predicted state (as relinearize.run_passes records it)."""
-        lagged = self.pass2._lagged
-        if lagged is not None and lagged.x_ref is not None:
-            z = z.copy()
-            z[:N_STATE] = lagged.x_ref
-        t = float(t)
-        last = self.buf.last_t()
-        if last is not None and t <= last:
-            self.buf.drop_from(t)
-        self.buf.append(t, z)
+    @property
+    def running(self) -> bool:
+        return self.phase == "running"
 
-    def _start_pass3(self) -> bool:
-        from .estimator import FlightEstimator
-
-        if not self.buf.n:
-            self.phase = "failed"
-            return False
-        ref = ReferenceTrajectory(*(a.copy() for a in self.buf.arrays()))
-        ref.valid_until = float(ref.t[-1])
-        self.pass3 = FlightEstimator(dict(self.log.params0, **OFF_PARAMS), reference=ref)
-        self.phase, self.pos = 3, 0
-        return True
-
-    # ---------------------------------------------------------------- step
     def step(self, live: Any) -> None:
         """Advance by ``speed`` logged IMU samples (and what lies between them); swap
-        the state into ``live`` once pass 3 has caught up with it."""
+        the state into ``live`` once the pass has caught up with it."""
+        if self.phase != "running":
+            return
         entries = self.log.entries
+        est = self.pass3
         budget = self.speed
-        while budget > 0 and self.phase in (2, 3):
-            if self.phase == 2:
-                end = self.n_pass2
-                est = self.pass2
-            else:
-                end = len(entries)
-                est = self.pass3
-            while self.pos < end and budget > 0:
-                e = entries[self.pos]
-                self.pos += 1
-                feed(est, e, skip_error_switches=self.phase == 2)
-                if e[0] == IMU:
-                    budget -= 1
-            if self.pos >= end:
-                if self.phase == 3 or not self._start_pass3():
-                    if self.phase == 3:
-                        self._swap(live)
-                    self.end_t = live.t
-                    return
+        end = len(entries)
+        while self.pos < end and budget > 0:
+            e = entries[self.pos]
+            self.pos += 1
+            feed(est, e)
+            if e[0] == IMU:
+                budget -= 1
+        if self.pos >= end:
+            self._swap(live)
+            self.end_t = live.t
 
     def _swap(self, live: Any) -> None:
         src = self.pass3
-        if src.filter is None or live.filter is None or src.t != live.t:
+        if (src.filter is None or live.filter is None or src.t != live.t
+                or not np.isfinite(src.filter.z).all()):
             self.phase = "failed"  # cannot happen with the same inputs; never swap blind
-            return
-        if not np.isfinite(src.filter.z).all():
-            self.phase = "failed"
             return
         live.filter.restore(src.filter.snapshot())
         if live._lagged is not None and src._lagged is not None:
@@ -186,24 +227,14 @@ class BackgroundRelinearization:
 
     # --------------------------------------------------------- checkpoints
     def checkpoint(self) -> tuple[Any, ...]:
-        """Everything that evolves (the pass-3 estimator object itself too: a restore to
-        before pass 3 started makes a new one)."""
-        est = self.pass2 if self.phase == 2 else self.pass3 if self.phase == 3 else None
-        return (self.phase, self.pos, self.buf.n, self.end_t, self.pass3,
-                None if est is None else est.checkpoint())
+        """Everything that evolves."""
+        return (self.phase, self.pos, self.end_t,
+                self.pass3.checkpoint() if self.phase == "running" else None)
 
     def restore(self, cp: tuple[Any, ...]) -> None:
-        phase, pos, n_buf, end_t, pass3, est_cp = cp
-        self.phase, self.pos, self.end_t, self.pass3 = phase, pos, end_t, pass3
-        self.buf.n = n_buf
-        if phase == 2:
-            self.pass2.restore(est_cp)
-        elif phase == 3:
-            pass3.restore(est_cp)
-
-    @property
-    def running(self) -> bool:
-        return self.phase in (2, 3)
+        self.phase, self.pos, self.end_t, est_cp = cp
+        if est_cp is not None:
+            self.pass3.restore(est_cp)
 
     def finished_before(self, t: float, window: float) -> bool:
         """True when the job ended (swapped or failed) longer ago than any checkpoint a

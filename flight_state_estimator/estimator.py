@@ -266,16 +266,18 @@ class FlightEstimator:
         self._latest: dict[str, tuple[float, np.ndarray]] = {}
         self.psi = math.nan
         self._t_init: float | None = None
-        self._log = bg.Log(self.params) if self._relin_after > 0.0 else None
+        on = self._relin_after > 0.0
+        self._log = bg.Log(self.params) if on else None
+        self._recorder = bg.ReferenceRecorder() if on else None
         self._job: bg.BackgroundRelinearization | None = None
 
     def relinearization_status(self) -> str:
         """The background relinearization (background_relinearize.py): ``off``,
-        ``waiting`` (until relinearize_after s after initialization), ``pass 2``,
-        ``pass 3``, or ``done N`` (N swapped in since the last reset; failed if 0)."""
+        ``waiting`` (until relinearize_after s after initialization), ``running``, or
+        ``done N`` (N swapped in since the last reset; failed if 0)."""
         job = self._job
         if job is not None and job.running:
-            return f"pass {job.phase}"
+            return "running"
         if self._log is not None and job is None:
             return "waiting"
         if self._relin_after <= 0.0:
@@ -329,7 +331,8 @@ class FlightEstimator:
             "lagged": None if self._lagged is None else self._lagged.state(),
             "t_init": self._t_init,
             "relin": None if self._log is None else (
-                len(self._log), self._job, None if self._job is None else self._job.checkpoint()),
+                len(self._log), self._recorder.checkpoint(), self._job,
+                None if self._job is None else self._job.checkpoint()),
         }
 
     def restore(self, cp: dict[str, Any]) -> None:
@@ -355,13 +358,14 @@ class FlightEstimator:
         self._t_init = cp["t_init"]
         relin = cp["relin"]
         if relin is not None:
-            n, job, job_cp = relin
+            n, rec_cp, job, job_cp = relin
             if self._log is None:  # dropped: only after the job ended, long enough ago
                 if job is None or job.running:
                     raise RuntimeError("restore to before the background relinearization "
                                        "ended, after its log was dropped")
             else:
                 self._log.truncate(n)
+                self._recorder.restore(rec_cp)
                 self._job = job
                 if job is not None:
                     job.restore(job_cp)
@@ -392,12 +396,14 @@ class FlightEstimator:
         if job is None:
             if self.t is None or self._t_init is None or self.t - self._t_init < self._relin_after:
                 return
-            assert self._log is not None
-            job = self._job = bg.BackgroundRelinearization(self, self._log, self._relin_speed)
+            assert self._log is not None and self._recorder is not None
+            job = self._job = bg.BackgroundRelinearization(
+                self, self._log, self._recorder, self._relin_speed)
         if job.running:
             job.step(self)
         elif job.finished_before(self.t, float(self.params["reorder_window"])):
-            self._log = None  # done: no checkpoint the sequencer keeps can need it
+            self._log = None  # done: no checkpoint the sequencer keeps can need them
+            self._recorder = None
             self._job = None
 
     def _on_imu(self, t: float, imu_frd: np.ndarray) -> Estimate | None:
@@ -527,6 +533,8 @@ class FlightEstimator:
         if not self.filter.predict(u, t1 - t0):
             self.counters.refused_nonfinite += 1
         self.t = t1
+        if self._recorder is not None and self._job is None:
+            self._recorder.add(t1, self.filter.z, self.filter)
         if self.on_predicted is not None:
             self.on_predicted(t1, self.filter.z)
 

@@ -187,23 +187,26 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
             ),
         ),
         ParamSpec(
-            "relinearize_after", float, 60.0, 0.0, 3600.0, unit="s",
+            "relinearize_after", float, 30.0, 0.0, 600.0, unit="s",
             description=(
-                "This many seconds after initialization, the flight so far is run again in "
-                "the background (node and replay alike), linearized about a reference "
-                "trajectory with the instrument errors held at their current estimate, and "
-                "the result replaces the running estimate once it has caught up "
-                "(background_relinearize.py). The first maneuvers are otherwise taken in "
+                "This many seconds after initialization, the flight so far is filtered again "
+                "in the background (node and replay alike), linearized about the states "
+                "consistent with the instrument errors estimated by then, and the result "
+                "replaces the running estimate once it has caught up "
+                "(background_relinearize.py). Without it the first maneuvers are taken in "
                 "with Jacobians at prior-size errors, which leaves some sigmas too small "
-                "(docs/linearization.md). 0 = off."
+                "(docs/linearization.md). It should cover the first identification "
+                "maneuvers. Memory: the inputs and states of that time are kept until then "
+                "(about 0.4 kB per IMU sample: 12 MB for 30 s at 1 kHz). 0 = off."
             ),
         ),
         ParamSpec(
             "relinearize_speed", int, 3, 2, 50, unit="IMU samples",
             description=(
                 "How many logged IMU samples the background relinearization processes per "
-                "live IMU sample: while it runs (from relinearize_after to about twice "
-                "that) the estimator costs this many times more per IMU sample."
+                "live IMU sample (k): it catches up after relinearize_after * k / (k - 1) "
+                "s, and meanwhile the estimator costs about k + 1 times as much per IMU "
+                "sample."
             ),
         ),
         ParamSpec(

@@ -1,10 +1,10 @@
 """Background relinearization of a flight's start (background_relinearize.py), seeded.
 
-The live estimator, once the job has swapped, must be exactly the filter that a separate
-computation gives: passes 1 and 2 (relinearize.run_passes) over the samples up to the
-trigger, then pass 3 over the whole flight, relinearized up to the reference's end and an
-ordinary filter after it. Re-sequencing across every step of the job must give the same
-estimate as the same samples in stamp order.
+The reference must be the conditional mean of the recorded states given the errors at
+the trigger; the live estimator, once the job has swapped, must be exactly a separate
+relinearized pass over the whole flight about that reference (an ordinary filter after
+its end). Re-sequencing across every step of the job must give the same estimate as the
+same samples in stamp order.
 """
 
 from __future__ import annotations
@@ -16,8 +16,7 @@ from flight_state_estimator import analysis as an
 from flight_state_estimator import params as pr
 from flight_state_estimator import simulate as sim
 from flight_state_estimator.estimator import FlightEstimator
-from flight_state_estimator.names import AUG_INDEX
-from flight_state_estimator.relinearize import run_passes
+from flight_state_estimator.names import AUG_INDEX, N_STATE
 from flight_state_estimator.sequencer import Sequencer
 
 AFTER = 12.0  # s: short, so the job runs and ends within a 40 s flight
@@ -53,47 +52,70 @@ def test_job_runs_swaps_and_drops_its_log(flight):
             phases.append((i, ph))
 
     est = _run(samples, _params(), watch)
-    assert [p for _, p in phases] == [None, 2, 3, "swapped", None]
-    assert est.counters.relinearized == 1 and est._log is None
-    # with speed 3: pass 2 takes a third of AFTER, pass 3 catches up at a net 2x
+    assert [p for _, p in phases] == [None, "running", "swapped", None]
+    assert est.counters.relinearized == 1 and est._log is None and est._recorder is None
+    # speed 3: the pass covers the log at a net 2x, so it catches up after AFTER / 2
     t = {p: float(samples[i].stamp - samples[0].stamp) for i, p in phases}
-    assert t[3] - t[2] == pytest.approx(AFTER / 3, abs=0.5)
-    assert t["swapped"] - t[2] == pytest.approx(AFTER, rel=0.15)
+    assert t["swapped"] - t["running"] == pytest.approx(AFTER / 2, rel=0.1)
     off = _run(samples, _params(relinearize_after=0.0))
     assert off._log is None and off.counters.relinearized == 0
     assert not np.array_equal(off.filter.z, est.filter.z)
 
 
+def test_reference_is_the_conditional_mean_of_the_recorded_states(flight):
+    """x(t) + P_xb P_bb^-1 (b - b(t)) with the predicted z and P of each step."""
+    _, samples = flight
+    p = _params(relinearize_after=3600.0)  # never triggers: only records
+    est = FlightEstimator(p)
+    est._recorder.gain_every = 1
+    seen = []
+
+    def hook(t, z):
+        P = est.filter.covariance()
+        seen.append((float(t), z.copy(), P))
+
+    est.on_predicted = hook
+    seq = Sequencer(est, float(p["reorder_window"]))
+    for s in samples[: len(samples) // 4]:
+        seq.push(s)
+    b = est.filter.z[N_STATE:] + 1e-3  # any errors
+    ref = est._recorder.reference(b)
+    assert len(ref) == len(seen) and ref.valid_until == seen[-1][0]
+    for k in (0, len(seen) // 2, len(seen) - 1):
+        t, z, P = seen[k]
+        want = z[:N_STATE] + P[:N_STATE, N_STATE:] @ np.linalg.solve(
+            P[N_STATE:, N_STATE:], b - z[N_STATE:])
+        assert ref.t[k] == t
+        np.testing.assert_allclose(ref.z[k, :N_STATE], want, rtol=1e-9, atol=1e-9)
+        np.testing.assert_array_equal(ref.z[k, N_STATE:], b)
+
+
 def test_swapped_state_is_the_separately_computed_relinearized_filter(flight):
     _, samples = flight
-    trigger = []
+    jobs = []
 
     def watch(i, est):
-        if est._job is not None and not trigger:
-            trigger.append(i)
+        if est._job is not None and not jobs:
+            jobs.append(est._job)
 
     p = _params()
     live = _run(samples, p, watch)
-    k = trigger[0]
-
-    def feed(e, cb):
-        sq = Sequencer(e, float(p["reorder_window"]), on_estimate=cb)
-        for s in samples[: k + 1]:
-            sq.push(s)
-
-    ref = run_passes(p, feed)  # pass 1 over the samples to the trigger = the live filter
-    ref.valid_until = float(ref.t[-1])
+    ref = jobs[0].pass3.reference  # what the recorder gave at the trigger
+    assert ref.valid_until == ref.t[-1] and ref.t[-1] - ref.t[0] == pytest.approx(AFTER, abs=0.1)
     pass3 = FlightEstimator(dict(p, relinearize_after=0.0), reference=ref)
     seq = Sequencer(pass3, float(p["reorder_window"]))
     for s in samples:
         seq.push(s)
     assert pass3.t == live.t
     np.testing.assert_allclose(live.filter.z, pass3.filter.z, rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(live.filter.covariance(), pass3.filter.covariance(), rtol=1e-10, atol=1e-18)
-    assert live._lagged.state()[0] is not None
+    np.testing.assert_allclose(live.filter.covariance(), pass3.filter.covariance(),
+                               rtol=1e-10, atol=1e-18)
+    # and it is not the ordinary filter
+    off = _run(samples, _params(relinearize_after=0.0))
+    assert np.abs(off.filter.z - live.filter.z).max() > 1e-6
 
 
-@pytest.mark.parametrize("where", ["trigger", "pass3_start", "swap", "after_drop"])
+@pytest.mark.parametrize("where", ["trigger", "swap", "after_drop"])
 def test_resequencing_across_the_job_gives_the_in_order_estimate(flight, where):
     _, samples = flight
     p = _params()
@@ -101,7 +123,7 @@ def test_resequencing_across_the_job_gives_the_in_order_estimate(flight, where):
 
     def watch(i, est):
         ph = None if est._job is None else est._job.phase
-        key = {2: "trigger", 3: "pass3_start", "swapped": "swap"}.get(ph)
+        key = {"running": "trigger", "swapped": "swap"}.get(ph)
         if key and key not in marks:
             marks[key] = i
         if ph is None and "swap" in marks and "after_drop" not in marks:
@@ -141,7 +163,6 @@ def test_parameter_changes_are_replayed_in_the_background_passes(flight):
     for est in (job.pass3, a):  # pass 3 got both changes at the same point as the live one
         assert est.params["noise.V"] == 2.0 * float(p["noise.V"])
         assert est.filter.covariance()[i, i] == 0.0
-    assert job.pass2.params["noise.V"] == 2.0 * float(p["noise.V"])
     # held at pass 3's value at the switch, which the swap brought into the live filter
     assert a.filter.z[i] == job.pass3.filter.z[i]
     # the log starts with the parameters as they were

@@ -143,7 +143,7 @@ def test_no_repeated_stamp_after_an_initialization_ahead_of_the_imu():
     # IMU 10 initializes at the measurements' time; 11 is behind that estimate; 12 is
     # 1 ns before it (the same time in float seconds), so the estimate takes its stamp
     assert imu_ns[2] == t_meas.ns - 1
-    assert got == [t_meas.ns] + imu_ns[2:]
+    assert got == [t_meas.ns, *imu_ns[2:]]
     assert seq.estimator.counters.skipped["imu_behind_estimate"] == 1
 
 

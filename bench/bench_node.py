@@ -382,6 +382,8 @@ def run_one(executor: str, duration: float, publish_rate: float, domain: int, tm
     if mode == "node":
         cmd = [py, "-m", "flight_state_estimator.node", "--executor", executor, "--ros-args",
                "-p", f"publish_rate:={publish_rate}"]
+        for kv in EXTRA_PARAMS:
+            cmd += ["-p", kv]
     elif mode == "profile":
         cmd = [py, __file__, "--role", "node", "--executor", executor, "--out", str(prof_out),
                "--publish-rate", str(publish_rate)]
@@ -449,6 +451,16 @@ def run_one(executor: str, duration: float, publish_rate: float, domain: int, tm
     lat = np.array([r - pub_by_stamp[st] for st, r in recv_by_stamp.items()],
                    dtype=float) * 1e-6
     n_imu_meas = int(np.count_nonzero(p["stamp"][imu] >= t_start))
+    in_window = None
+    if WINDOW is not None:  # the latency of the states stamped in this window of the flight
+        a, b = (int(p["stamp"][0]) + int(x * 1e9) for x in WINDOW)
+        w = np.array([r - pub_by_stamp[st] for st, r in recv_by_stamp.items() if a <= st <= b],
+                     dtype=float) * 1e-6
+        in_window = {"from_s": WINDOW[0], "to_s": WINDOW[1], "states": int(w.size),
+                     "p50": round(float(np.percentile(w, 50)), 3) if w.size else None,
+                     "p99": round(float(np.percentile(w, 99)), 3) if w.size else None,
+                     "max": round(float(w.max()), 3) if w.size else None}
+    filt = next((v for name, v in diag.items() if name.endswith(": filter")), {})
     res = {
         "executor": executor,
         "publish_rate": publish_rate,
@@ -469,6 +481,9 @@ def run_one(executor: str, duration: float, publish_rate: float, domain: int, tm
             "p99": round(float(np.percentile(lat, 99)), 3) if lat.size else None,
             "max": round(float(lat.max()), 3) if lat.size else None,
         },
+        "latency_ms_in_window": in_window,
+        "background_relinearization": filt.get("background_relinearization"),
+        "params": list(EXTRA_PARAMS),
         "node_exit_code": node_rc,
         "mode": mode,
         "publisher_spin": publisher_spin,
@@ -540,6 +555,10 @@ def profile_breakdown(rows: np.ndarray, pub_by_stamp: dict, t_start: int,
     return out
 
 
+EXTRA_PARAMS: list[str] = []
+WINDOW: tuple[float, float] | None = None
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=60.0)
@@ -558,11 +577,19 @@ def main() -> int:
     ap.add_argument("--publisher-spin", action="store_true",
                     help="the publisher busy-waits for each message's time (the old "
                     "behaviour: exact schedule, but it keeps one of the CPUs busy)")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
+                    help="an extra ROS parameter for the node (node mode), repeatable")
+    ap.add_argument("--window", type=float, nargs=2, metavar=("FROM_S", "TO_S"),
+                    help="also the latency of the states stamped in this window (s from the "
+                    "stream's start), e.g. while the background relinearization runs")
     ap.add_argument("--role", choices=("publisher", "subscriber", "node", "echo"),
                     help=argparse.SUPPRESS)
     ap.add_argument("--stream", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
     a = ap.parse_args()
+    global WINDOW
+    EXTRA_PARAMS.extend(a.param)
+    WINDOW = tuple(a.window) if a.window else None
     if a.role == "publisher":
         role_publisher(Path(a.stream), Path(a.out), a.publisher_spin)
         return 0

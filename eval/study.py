@@ -1304,10 +1304,57 @@ def _relinearize_section() -> list[str]:
     if notes:
         L += ["", " ".join(notes)]
     L += ["", "The relinearized EKF is the estimator to use offline (flight path "
-          "reconstruction and data compatibility from recorded bags). It costs three "
-          "filter passes; the live node cannot use it and runs the single pass, and the "
-          "replay's default stays the single pass (the replay's speed targets are measured "
-          "for it).", ""]
+          "reconstruction and data compatibility from recorded bags) when the whole flight "
+          "matters. It costs three filter passes, so the live node cannot run it; what it "
+          "can run, and now does by default, is the same for the start of the flight "
+          "(next section). Rows labelled `ekf` come from code before that existed: the "
+          "single pass.", ""]
+    return L
+
+
+def _background_section() -> list[str]:
+    """The background relinearization (eval/relinearize_study.py --set background)."""
+    order = ("disturbed_open", "disturbed", "matched", "realistic")
+    files = [f for c in order for f in (sorted(RESULTS.glob(f"background_{c}.json"))
+                                        + sorted(RESULTS.glob(f"background_{c}_s*.json")))]
+    if not files:
+        return []
+    L = ["### Background relinearization of the start (the default)", "",
+         "The diagnostics above put the damage early in the flight, while the instrument "
+         "errors are of prior size. So the estimator (node and replay alike) relinearizes "
+         "that part in the background, while the flight goes on "
+         "(flight_state_estimator/background_relinearize.py, docs/background_relinearization.md): "
+         "`relinearize_after` s after initialization it takes as the reference trajectory "
+         "the conditional mean of its recorded predicted states given the instrument errors "
+         "estimated by then (x + P_xb P_bb⁻¹ (b − b(t)), what a second pass with the errors "
+         "held gives for a linear system), runs a second filter over its logged inputs from "
+         "the start, linearized about that reference up to its end and ordinary after it, "
+         "and swaps that filter's state in once it has caught up "
+         "(`relinearize_speed` = 3 logged IMU samples per live one: at 1.5x "
+         "`relinearize_after`). Measured with `eval/relinearize_study.py --set background` "
+         "(`ekf`; `relinearize_after` 0 is the plain single pass of the current code):",
+         "",
+         "| case | seeds | relinearize_after | outside the per-error band | max RMSE/CRB | "
+         "joint ANEES final | time avg | max | band | s per flight |",
+         "|---|---|---|---|---|---|---|---|---|---|"]
+    for path in files:
+        d = json.loads(path.read_text(encoding="utf-8"))
+        c = d["case"]
+        s0, s1 = d.get("seeds", [0, d["runs"] - 1])
+        lo, hi = d["band_1dof"]
+        for k, f in d["filters"].items():
+            out = [f"`{n}` {a:.2f}" for n, a in f["anees"].items() if not lo <= a <= hi]
+            L.append(f"| `{c}` | {s0}-{s1} | {k.replace('relinearize_after ', '')} | "
+                     f"{', '.join(out) or 'none'} | "
+                     f"{max(f['rmse_over_crb'].values()):.2f} | {f['joint_anees_final']:.3f} | "
+                     f"{f['joint_anees_tavg']:.3f} | {f['joint_anees_max']:.2f} | "
+                     f"[{d['band_sub'][0]:.2f}, {d['band_sub'][1]:.2f}] | "
+                     f"{f['wall_s_mean']:.1f} |")
+    L += ["", "The time average includes the part of the flight before the swap, where the "
+          "estimate is still the single pass's. With 16 errors tested at 95 % each, a "
+          "consistent filter has at least one outside its band in about half of such "
+          "studies (1 - 0.95^16 = 0.56); a value just outside, on the conservative side, is "
+          "what that looks like, a value of 1.5 is not.", ""]
     return L
 
 
@@ -1484,6 +1531,7 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
     L += _feedback_section(results, default)
     L += _linearity_section()
     L += _relinearize_section()
+    L += _background_section()
     if rl:
         scr = summary_scores(rl)
         L += ["### Realistic case", ""]

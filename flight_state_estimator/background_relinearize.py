@@ -4,7 +4,7 @@ A forward EKF takes its Jacobians at its running estimate. Early in a flight the
 instrument errors are still of the size of their priors, so the information from the
 first maneuvers is taken in with Jacobians at the wrong point; the errors are constants,
 so it is never forgotten and some sigmas end up too small (bias_alpha ANEES 1.53 on
-100 simulated flights, docs/linearization.md). The offline fix (relinearize.py) runs the
+100 simulated flights, docs/evaluation.md). The offline fix (relinearize.py) runs the
 whole flight three times. Here the same is done for the first ``relinearize_after``
 seconds only, while the flight goes on, and the result replaces the running estimate:
 
@@ -32,7 +32,7 @@ IMU sample.
 Everything here is part of the estimator's checkpoints, so re-sequencing a late sample
 (sequencer.py) may go back across any step of the job, the swap included. The log is
 dropped when the swap is older than any checkpoint the sequencer can still go back to.
-Measured: docs/linearization.md, *Background relinearization*.
+Measured: docs/background_relinearization.md.
 """
 
 from __future__ import annotations
@@ -101,7 +101,7 @@ class ReferenceRecorder:
     At the trigger, the reference is the conditional mean of the states given the
     instrument errors at their current estimate b: x(t) + G(t) (b - b(t)), which is what
     a second pass with the errors held at b gives for a linear system (relinearize.py's
-    pass 2, measured to give the same result: docs/linearization.md)."""
+    pass 2, measured to give the same result: docs/background_relinearization.md)."""
 
     def __init__(self, gain_every: int = 10) -> None:
         self.rows = _Growing(1 + N_STATE + 18)  # gain index, z

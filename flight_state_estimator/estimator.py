@@ -199,6 +199,14 @@ class _Model(AircraftModel):
             z, P, u, dt, self.g, self.input_var, self._pn_idx, self._pn_var, self._rw_idx,
             self._rw_var, fixed, fixed_value))
 
+    def linearized_propagate_covariance(self, z: np.ndarray, z_ref: np.ndarray, P: np.ndarray,
+                                        u: np.ndarray, dt: float, fixed: np.ndarray,
+                                        fixed_value: np.ndarray) -> bool:
+        """The same linearized about z_ref (relinearize.LinearizedProcess), in place."""
+        return bool(_jit.linearized_propagate_covariance_kernel(
+            z, z_ref, P, u, dt, self.g, self.input_var, self._pn_idx, self._pn_var,
+            self._rw_idx, self._rw_var, fixed, fixed_value))
+
 
 class _Outputs(AircraftOutputs):
     """The aircraft outputs plus ``innovation`` (predict and residual in one compiled call,

@@ -195,9 +195,10 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
                 "replaces the running estimate once it has caught up "
                 "(background_relinearize.py). Without it the first maneuvers are taken in "
                 "with Jacobians at prior-size errors, which leaves some sigmas too small "
-                "(docs/linearization.md). It should cover the first identification "
-                "maneuvers. Memory: the inputs and states of that time are kept until then "
-                "(about 0.4 kB per IMU sample: 12 MB for 30 s at 1 kHz). 0 = off."
+                "(docs/background_relinearization.md). It should cover the first "
+                "identification maneuvers. Memory: the inputs and states of that time are "
+                "kept until then (about 0.4 kB per IMU sample: 12 MB for 30 s at 1 kHz). "
+                "0 = off."
             ),
         ),
         ParamSpec(

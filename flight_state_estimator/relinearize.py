@@ -92,12 +92,19 @@ class LinearizedProcess:
 
     @property
     def propagate_covariance(self) -> Any:
-        """The ordinary model's fused time update (filters/base.py) after valid_until,
-        where the ordinary model is used; None (the generic path) before."""
+        """A fused time update (filters/base.py) if the model has one: the ordinary
+        model's after valid_until, the linearized one before; else None (generic path)."""
         ref = self.reference
         if ref.now > ref.valid_until:
             return getattr(self.process, "propagate_covariance", None)
-        return None
+        if getattr(self.process, "linearized_propagate_covariance", None) is None:
+            return None
+        return self._fused
+
+    def _fused(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
+               fixed: np.ndarray, fixed_value: np.ndarray) -> bool:
+        return self.process.linearized_propagate_covariance(
+            z, self.reference.at(), P, u, dt, fixed, fixed_value)
 
     def propagate(self, z: np.ndarray, u: np.ndarray, dt: float
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -10,6 +10,7 @@ from flight_state_estimator import analysis as an
 from flight_state_estimator import params as pr
 from flight_state_estimator import simulate as sim
 from flight_state_estimator.estimator import FlightEstimator
+from flight_state_estimator.models import _jit
 from flight_state_estimator.models.aircraft import AircraftModel, AircraftOutputs
 from flight_state_estimator.names import ERROR_NAMES, N_AUG, N_STATE
 from flight_state_estimator.relinearize import (
@@ -66,6 +67,43 @@ def test_linearized_process_is_the_first_order_expansion():
     np.testing.assert_allclose(zn_d - zn_ref, A_ref @ d, rtol=0, atol=1e-12)  # linear in z
     # and close to the model itself near the reference (second order in d)
     assert np.max(np.abs(zn_d - model.propagate(z_ref + d, u, 0.005)[0])) < 1e-4
+
+
+@pytest.mark.skipif(not _jit.HAVE_NUMBA, reason="numba not installed")
+@pytest.mark.parametrize("fixed_error", [None, 9])
+def test_fused_linearized_time_update_is_the_generic_one(fixed_error):
+    """The compiled linearized time update (what the EKF uses about a reference) gives the
+    generic path's z and P: LinearizedProcess.propagate, then A P A^T + G diag(q) G^T."""
+    from flight_state_estimator.estimator import _Model
+
+    rng = np.random.default_rng(4)
+    model = _Model(9.80665, np.full(6, 0.01), np.full(6, 0.05), np.full(18, 1e-4))
+    z_ref = _z(rng)
+    ref = ReferenceTrajectory(np.array([0.0]), z_ref[None, :])
+    lin = LinearizedProcess(model, ref)
+    u = np.array([0.3, -0.1, -9.7, 0.02, 0.05, -0.01])
+    z = z_ref + 1e-2 * rng.standard_normal(N_AUG)
+    L = rng.standard_normal((N_AUG, N_AUG)) * 0.05
+    P = L @ L.T + 1e-4 * np.eye(N_AUG)
+    fixed = np.zeros(N_AUG, bool)
+    fixed_value = np.zeros(N_AUG)
+    if fixed_error is not None:
+        i = N_STATE + fixed_error
+        fixed[i], fixed_value[i] = True, z[i]
+        P[i, :] = P[:, i] = 0.0
+    zn, A, G, q = lin.propagate(z.copy(), u, 0.005)
+    Pn = A @ P @ A.T + (G * q) @ G.T
+    Pn[fixed, :] = 0.0
+    Pn[:, fixed] = 0.0
+    fused = lin.propagate_covariance
+    assert fused is not None
+    z2, P2 = z.copy(), P.copy()
+    assert fused(z2, P2, u, 0.005, fixed, fixed_value)
+    np.testing.assert_allclose(z2, zn, rtol=1e-13, atol=1e-12)
+    np.testing.assert_allclose(P2, Pn, rtol=1e-11, atol=1e-15)
+    # after valid_until: the ordinary model's fused update
+    ref.valid_until, ref.now = -1.0, 0.0
+    assert lin.propagate_covariance.__func__ is type(model).propagate_covariance
 
 
 @pytest.mark.parametrize("outputs", [AircraftOutputs, None])

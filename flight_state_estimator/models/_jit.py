@@ -263,6 +263,37 @@ def propagate_covariance_kernel(z, P, u_meas, dt, g, input_var, pn_idx, pn_var, 
     return True
 
 
+@njit
+def linearized_propagate_covariance_kernel(z, z_ref, P, u_meas, dt, g, input_var, pn_idx,
+                                           pn_var, rw_idx, rw_var, fixed, fixed_value):
+    """The time update of a filter linearized about z_ref (relinearize.LinearizedProcess)
+    in place; True, or False (z, P untouched).
+
+    z <- f(z_ref) + A(z_ref) (z - z_ref) (instrument errors constant), P <- A P A^T +
+    Gamma diag(q) Gamma^T with A, Gamma, q at z_ref: propagate_covariance_kernel's
+    covariance step on a copy of z_ref."""
+    x_next, Phi, Bn, Bs, _ = _discretize(z_ref, u_meas, dt, g)
+    xn = np.empty(6)
+    for i in range(6):
+        s = x_next[i]
+        for k in range(6):
+            s += (Phi[i, k] * (z[k] - z_ref[k]) + Bn[i, k] * (z[6 + k] - z_ref[6 + k])
+                  + Bs[i, k] * (z[12 + k] - z_ref[12 + k]))
+        if not math.isfinite(s):
+            return False
+        xn[i] = s
+    zr = z_ref.copy()
+    if not propagate_covariance_kernel(zr, P, u_meas, dt, g, input_var, pn_idx, pn_var,
+                                       rw_idx, rw_var, fixed, fixed_value):
+        return False
+    for i in range(6):
+        z[i] = xn[i]
+    for i in range(z.shape[0]):
+        if fixed[i]:
+            z[i] = fixed_value[i]
+    return True
+
+
 V_MIN = 0.5
 
 

@@ -43,10 +43,11 @@ import numpy as np
 
 from .names import N_STATE
 from .relinearize import ReferenceTrajectory, _Growing
+from .stamps import Stamp
 
 __all__ = ["BackgroundRelinearization", "Log", "ReferenceRecorder"]
 
-IMU, AIR, ALT, ATT, PARAM = range(5)
+IMU, AIR, ALT, ATT = range(4)
 """Log entry kinds: the FlightEstimator call each entry repeats."""
 
 OFF_PARAMS = {"relinearize": False, "relinearize_after": 0.0}
@@ -54,43 +55,76 @@ OFF_PARAMS = {"relinearize": False, "relinearize_after": 0.0}
 
 
 class Log:
-    """The estimator's inputs since its last reset: (kind, t, values) in call order."""
+    """The estimator's inputs since its last reset, in call order, in numpy arrays (no
+    Python object per entry: nothing for the garbage collector to walk through).
 
-    __slots__ = ("entries", "params0")
+    Row i of ``values``: (kind, t, up to 6 values); ``ns[i]``: the exact stamp in
+    integer nanoseconds when t was a stamps.Stamp, else -1. Parameter changes are
+    kept apart as (position, name, value): applied before entry ``position``."""
 
-    def __init__(self, params0: dict[str, Any]) -> None:
-        self.entries: list[tuple[int, Any, Any]] = []
+    __slots__ = ("n", "ns", "params", "params0", "values")
+
+    def __init__(self, params0: dict[str, Any], capacity: int = 1 << 12) -> None:
+        self.values = np.empty((capacity, 8))
+        self.ns = np.empty(capacity, np.int64)
+        self.n = 0
+        self.params: list[tuple[int, str, Any]] = []
         self.params0 = dict(params0)
-        """The parameters at the start (later changes are PARAM entries)."""
+        """The parameters at the start."""
 
     def __len__(self) -> int:
-        return len(self.entries)
+        return self.n
+
+    def add(self, kind: int, t: float, values: Any) -> None:
+        """Append one input (values: a sequence of up to 6 floats)."""
+        i = self.n
+        if i == self.ns.size:
+            self.values = np.concatenate([self.values, np.empty_like(self.values)])
+            self.ns = np.concatenate([self.ns, np.empty_like(self.ns)])
+        row = self.values[i]
+        row[0] = kind
+        row[1] = t
+        if kind == IMU:
+            row[2:] = values
+        elif kind == ALT:
+            row[2] = values
+        else:
+            row[2:5] = values
+        self.ns[i] = getattr(t, "ns", -1)
+        self.n = i + 1
+
+    def add_param(self, name: str, value: Any) -> None:
+        self.params.append((self.n, name, value))
 
     def truncate(self, n: int) -> None:
-        """Back to the first n entries (a restore); parameter changes after them are kept,
-        at the end: parameters are not part of checkpoints, they stay changed."""
-        if n >= len(self.entries):
+        """Back to the first n entries (a restore). Parameter changes after them are
+        kept, at position n: parameters are not part of checkpoints, they stay changed."""
+        if n >= self.n:
             return
-        kept = [e for e in self.entries[n:] if e[0] == PARAM]
-        del self.entries[n:]
-        self.entries.extend(kept)
+        self.n = n
+        self.params = [(min(pos, n), name, value) for pos, name, value in self.params]
+
+    def feed(self, est: Any, i: int) -> bool:
+        """Repeat entry i on ``est`` (a FlightEstimator); True if it was an IMU sample."""
+        row = self.values[i]
+        kind = int(row[0])
+        ns = int(self.ns[i])
+        t = Stamp(ns) if ns >= 0 else float(row[1])
+        if kind == IMU:
+            est.on_imu(t, row[2:].copy())
+            return True
+        if kind == AIR:
+            est.on_air_data(t, float(row[2]), float(row[3]), float(row[4]))
+        elif kind == ALT:
+            est.on_altitude(t, float(row[2]))
+        else:
+            est.on_attitude(t, float(row[2]), float(row[3]), float(row[4]))
+        return False
 
 
-def feed(est: Any, entry: tuple[int, Any, Any]) -> None:
-    """Repeat one logged call on ``est`` (a FlightEstimator)."""
-    kind, t, v = entry
-    if kind == IMU:
-        est.on_imu(t, v)
-    elif kind == AIR:
-        est.on_air_data(t, *v)
-    elif kind == ALT:
-        est.on_altitude(t, v)
-    elif kind == ATT:
-        est.on_attitude(t, *v)
-    else:
-        name, value = v
-        if name in OFF_PARAMS:
-            return
+def apply_param(est: Any, name: str, value: Any) -> None:
+    """A logged parameter change, on a background estimator."""
+    if name not in OFF_PARAMS:
         est.set_param(name, value)
 
 
@@ -186,6 +220,7 @@ class BackgroundRelinearization:
             self.pass3 = FlightEstimator(dict(log.params0, **OFF_PARAMS), reference=ref)
             self.phase = "running"
         self.pos = 0  # next log entry to feed
+        self.n_params = 0  # logged parameter changes applied
         self.end_t: float | None = None if ref is not None else live.t
 
     @property
@@ -197,17 +232,25 @@ class BackgroundRelinearization:
         the state into ``live`` once the pass has caught up with it."""
         if self.phase != "running":
             return
-        entries = self.log.entries
+        log = self.log
+        params = log.params
         est = self.pass3
         budget = self.speed
-        end = len(entries)
+        end = len(log)
         while self.pos < end and budget > 0:
-            e = entries[self.pos]
+            while self.n_params < len(params) and params[self.n_params][0] <= self.pos:
+                _, name, value = params[self.n_params]
+                apply_param(est, name, value)
+                self.n_params += 1
+            i = self.pos
             self.pos += 1
-            feed(est, e)
-            if e[0] == IMU:
+            if log.feed(est, i):
                 budget -= 1
         if self.pos >= end:
+            while self.n_params < len(params):  # changes made after the last entry
+                _, name, value = params[self.n_params]
+                apply_param(est, name, value)
+                self.n_params += 1
             self._swap(live)
             self.end_t = live.t
 
@@ -228,11 +271,11 @@ class BackgroundRelinearization:
     # --------------------------------------------------------- checkpoints
     def checkpoint(self) -> tuple[Any, ...]:
         """Everything that evolves."""
-        return (self.phase, self.pos, self.end_t,
+        return (self.phase, self.pos, self.n_params, self.end_t,
                 self.pass3.checkpoint() if self.phase == "running" else None)
 
     def restore(self, cp: tuple[Any, ...]) -> None:
-        self.phase, self.pos, self.end_t, est_cp = cp
+        self.phase, self.pos, self.n_params, self.end_t, est_cp = cp
         if est_cp is not None:
             self.pass3.restore(est_cp)
 

@@ -300,7 +300,7 @@ class FlightEstimator:
         """Apply a (validated) parameter change while running."""
         self.params[name] = value
         if self._log is not None:
-            self._log.entries.append((bg.PARAM, None, (name, value)))
+            self._log.add_param(name, value)
         if name.startswith(("noise.", "process_noise.", "random_walk.")):
             self.model.set_noise(
                 self._vec("noise.", INPUT_NAMES),
@@ -389,7 +389,7 @@ class FlightEstimator:
         if log is None:
             return self._on_imu(t, imu_frd)
         imu = np.asarray(imu_frd, float)
-        log.entries.append((bg.IMU, t, imu))
+        log.add(bg.IMU, t, imu)
         e = self._on_imu(t, imu)
         if self.filter is not None:
             version = self.version
@@ -482,7 +482,7 @@ class FlightEstimator:
     def on_air_data(self, t: float, V: float, alpha: float, beta: float) -> None:
         """Air data at t: true airspeed (m/s), alpha, beta (rad); NaN = not measured."""
         if self._log is not None:
-            self._log.entries.append((bg.AIR, t, (V, alpha, beta)))
+            self._log.add(bg.AIR, t, (V, alpha, beta))
         if math.isfinite(V) and V < self._min_airspeed:
             # alpha and beta are meaningless at low airspeed
             if math.isfinite(alpha) or math.isfinite(beta):
@@ -493,13 +493,13 @@ class FlightEstimator:
     def on_altitude(self, t: float, h: float) -> None:
         """Pressure altitude h (m, up) at t."""
         if self._log is not None:
-            self._log.entries.append((bg.ALT, t, h))
+            self._log.add(bg.ALT, t, h)
         self._measurement(t, "altitude", (h,))
 
     def on_attitude(self, t: float, theta: float, phi: float, psi: float = math.nan) -> None:
         """Measured pitch, roll (and heading) (rad, aerospace ZYX Euler of FRD in NED) at t."""
         if self._log is not None:
-            self._log.entries.append((bg.ATT, t, (theta, phi, psi)))
+            self._log.add(bg.ATT, t, (theta, phi, psi))
         self.psi = psi
         self._measurement(t, "attitude", (theta, phi))
 

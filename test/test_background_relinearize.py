@@ -167,3 +167,40 @@ def test_parameter_changes_are_replayed_in_the_background_passes(flight):
     assert a.filter.z[i] == job.pass3.filter.z[i]
     # the log starts with the parameters as they were
     assert job.log.params0["noise.V"] == float(p["noise.V"])
+
+
+def test_log_keeps_exact_stamps_and_parameter_changes_across_truncation():
+    from flight_state_estimator import background_relinearize as bg
+    from flight_state_estimator.stamps import Stamp
+
+    class Calls:
+        def __init__(self):
+            self.calls = []
+
+        def on_imu(self, t, v):
+            self.calls.append(("imu", t, tuple(v)))
+
+        def on_altitude(self, t, h):
+            self.calls.append(("alt", t, h))
+
+        def on_attitude(self, t, th, ph, psi):
+            self.calls.append(("att", t, (th, ph, psi)))
+
+        def on_air_data(self, t, V, a, b):
+            self.calls.append(("air", t, (V, a, b)))
+
+    log = bg.Log({}, capacity=2)  # grows
+    st = Stamp(1_700_000_000_123_456_789)
+    log.add(bg.IMU, st, np.arange(6.0))
+    log.add(bg.ALT, 2.5, 1000.0)
+    log.add_param("noise.V", 1.0)
+    log.add(bg.ATT, 3.0, (0.1, 0.2, float("nan")))
+    log.add(bg.AIR, 4.0, (50.0, 0.05, 0.01))
+    c = Calls()
+    assert [log.feed(c, i) for i in range(len(log))] == [True, False, False, False]
+    assert c.calls[0][1].ns == st.ns and c.calls[0][2] == tuple(range(6))
+    assert c.calls[1] == ("alt", 2.5, 1000.0) and type(c.calls[1][1]) is float
+    assert c.calls[2][2][:2] == (0.1, 0.2) and np.isnan(c.calls[2][2][2])
+    assert log.params == [(2, "noise.V", 1.0)]
+    log.truncate(1)  # the change stays, at the end
+    assert len(log) == 1 and log.params == [(1, "noise.V", 1.0)]

@@ -30,9 +30,8 @@ flight_state_estimator:
     # it has caught up (background_relinearize.py). Without it the first maneuvers are taken
     # in with Jacobians at prior-size errors, which leaves some sigmas too small
     # (docs/background_relinearization.md). It should cover the first identification
-    # maneuvers. Memory: the inputs and states of that time are kept until then (about 0.4 kB
-    # per IMU sample: 12 MB for 30 s at 1 kHz). 0 = off. [s; [0, 600]; read-only while
-    # running]
+    # maneuvers. Memory: the inputs and states of that time are kept until then (about 0.2 kB
+    # per IMU sample: 6 MB for 30 s at 1 kHz). 0 = off. [s; [0, 600]; read-only while running]
     relinearize_after: 30.0
     # How many logged IMU samples the background relinearization processes per live IMU sample
     # (k): it catches up after relinearize_after * k / (k - 1) s, and meanwhile the estimator

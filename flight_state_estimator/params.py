@@ -197,7 +197,7 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
                 "with Jacobians at prior-size errors, which leaves some sigmas too small "
                 "(docs/background_relinearization.md). It should cover the first "
                 "identification maneuvers. Memory: the inputs and states of that time are "
-                "kept until then (about 0.4 kB per IMU sample: 12 MB for 30 s at 1 kHz). "
+                "kept until then (about 0.2 kB per IMU sample: 6 MB for 30 s at 1 kHz). "
                 "0 = off."
             ),
         ),

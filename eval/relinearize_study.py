@@ -7,7 +7,8 @@ computed per flight as eval/study.py does. Variant sets (``--set``):
 - ``relinearize``: `ekf` without any relinearization, `ekf` as by default (the background
   relinearization of the start, ``relinearize_after``), and `ekf` with ``relinearize``
   (three passes over the whole flight);
-- ``background``: ``relinearize_after`` 0 (off), 15, 30 (the default) and 60 s.
+- ``background``: ``relinearize_after`` 0 (off), 15, 30 (the default) and 60 s;
+- ``default``: ``relinearize_after`` 0 and 30 s only (for more seeds).
 
 Writes eval/results/<set>_<case>[_s<seed0>].json and docs/relinearize.md (every result
 so far).
@@ -46,6 +47,10 @@ SETS: dict[str, dict[str, dict[str, Any]]] = {
         "ekf, no relinearization": {"filter": "ekf", "relinearize_after": 0.0},
         "ekf (default)": {"filter": "ekf"},
         "ekf relinearized": {"filter": "ekf", "relinearize": True},
+    },
+    "default": {
+        f"relinearize_after {w:g} s": {"filter": "ekf", "relinearize_after": w}
+        for w in (0.0, 30.0)
     },
     "background": {
         f"relinearize_after {w:g} s": {"filter": "ekf", "relinearize_after": w}
@@ -223,6 +228,11 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"eval/results/{a.case}.json is for {base['duration_s']:g} s flights")
     if a.cache is not None:
         a.cache.mkdir(parents=True, exist_ok=True)
+    import subprocess
+
+    # the code the runs start on (later commits do not relabel them)
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
+                          capture_output=True).stdout.strip()
     t0 = time.time()
     seeds = range(a.seed0, a.seed0 + a.runs)
     jobs = [(a.case, s, a.duration, str(a.cache) if a.cache else None, a.vset) for s in seeds]
@@ -231,10 +241,6 @@ def main(argv: list[str] | None = None) -> int:
     crb = np.array([r["crb"] for r in runs])
     res = summarize(runs, crb, base["identifiable"], list(SETS[a.vset]))
     res["seeds"] = [a.seed0, a.seed0 + a.runs - 1]
-    import subprocess
-
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
-                          capture_output=True).stdout.strip()
     res.update(case=a.case, duration_s=a.duration, code=head or "unknown", set=a.vset,
                elapsed_s=time.time() - t0)
     tag = a.case if a.seed0 == 0 else f"{a.case}_s{a.seed0}"

@@ -25,6 +25,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import multiprocessing as mp
@@ -193,6 +194,7 @@ def _bootstrap_ratio(a2: np.ndarray, b2: np.ndarray, rng: np.random.Generator, n
     return lo, hi
 
 
+@functools.lru_cache(maxsize=1)
 def _code_version() -> str:
     """git HEAD and whether the estimation code differs from it (for the record)."""
     import subprocess
@@ -208,6 +210,9 @@ def _code_version() -> str:
 
 
 LAGGED_JACOBIAN_COMMIT = "71b1147"
+BACKGROUND_RELIN_COMMIT = "ec6e12d"
+"""First commit with the background relinearization of the start as it is now (default
+relinearize_after 30 s, conditional-mean reference)."""
 """The commit that made the lagged Jacobian reference (models/lagged.py) the default."""
 
 
@@ -224,6 +229,21 @@ def _jacobian_point(code: str) -> str:
     if lagged:
         return "at the lagged reference (`jacobian_reset_interval` = 5 s, the default)"
     return "at the running estimate (code older than `jacobian_reset_interval`)"
+
+
+def _background_point(code: str) -> str:
+    """Whether a case's code version had the background relinearization of the start."""
+    import subprocess
+
+    rev = code.split(" ")[0]
+    try:
+        on = subprocess.run(["git", "merge-base", "--is-ancestor", BACKGROUND_RELIN_COMMIT,
+                             rev], cwd=ROOT, capture_output=True).returncode == 0
+    except OSError:
+        return "unknown (no git)"
+    if on:
+        return "on (`relinearize_after` = 30 s, the default)"
+    return "none (code older than `relinearize_after`: the single pass)"
 
 
 def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[str, Any]:
@@ -882,7 +902,8 @@ def write_report(results: dict[str, dict[str, Any]], timing: dict[str, Any] | No
         N = res["runs"]
         L += [f"## Case `{case}`: {N} runs × {res['duration_s']:g} s", ""]
         L += [f"Code version: `{res.get('code', 'unknown')}`; measurement Jacobians "
-              + _jacobian_point(res.get("code", "")) + ".", ""]
+              + _jacobian_point(res.get("code", "")) + "; background relinearization of "
+              "the start: " + _background_point(res.get("code", "")) + ".", ""]
         L += [f"Identifiable ({len(res['identifiable'])}): "
               + ", ".join(f"`{n}`" for n in res["identifiable"]) + ".  ",
               "Weakly identifiable: " + (", ".join(f"`{n}`" for n in res["weakly_identifiable"])
@@ -1315,8 +1336,9 @@ def _relinearize_section() -> list[str]:
 def _background_section() -> list[str]:
     """The background relinearization (eval/relinearize_study.py --set background)."""
     order = ("disturbed_open", "disturbed", "matched", "realistic")
-    files = [f for c in order for f in (sorted(RESULTS.glob(f"background_{c}.json"))
-                                        + sorted(RESULTS.glob(f"background_{c}_s*.json")))]
+    files = [f for c in order for st in ("background", "default")
+             for f in (sorted(RESULTS.glob(f"{st}_{c}.json"))
+                       + sorted(RESULTS.glob(f"{st}_{c}_s*.json")))]
     if not files:
         return []
     L = ["### Background relinearization of the start (the default)", "",
@@ -1579,6 +1601,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report-only", action="store_true",
                     help="regenerate docs/evaluation.md and the plots from eval/results/*.json")
     args = ap.parse_args(argv)
+    _code_version()  # the code the runs start on (cached: later commits do not relabel them)
     RESULTS.mkdir(parents=True, exist_ok=True)
     cases = CASES if args.case == "all" else (args.case,)
     if args.timing:

@@ -282,7 +282,7 @@ class FlightEstimator:
     def relinearization_status(self) -> str:
         """The background relinearization (background_relinearize.py): ``off``,
         ``waiting`` (until relinearize_after s after initialization), ``running``, or
-        ``done N`` (N swapped in since the last reset; failed if 0)."""
+        ``done N`` (N swapped in so far; 0: it failed, nothing was changed)."""
         job = self._job
         if job is not None and job.running:
             return "running"

@@ -1442,7 +1442,9 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
                       "mean for the bilinear terms of eq. 19 (rate × velocity, scale × input) "
                       "would therefore not remove it, since in continuous time it changes the "
                       "mean only. Linearizing about a better point does remove it: see "
-                      "*Offline relinearization* below.")
+                      "*Offline relinearization* and *Background relinearization of the "
+                      "start* below (the default since code ec6e12d: what remains over the "
+                      "flight is the part before its swap, about 45 s after initialization).")
         L.append("")
     b, w, s_ = _paired(m, "joint_ud/ekf")
     pk, tk, _, _ = _peak(m, "joint_ud")

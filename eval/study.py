@@ -1220,6 +1220,23 @@ def _linearity_section() -> list[str]:
 CASE_LIN_REF = "full"
 
 
+def _variant_rows(d: dict[str, Any], strip: str = "") -> list[str]:
+    """Table rows of one eval/relinearize_study.py result (one per variant)."""
+    c = d["case"]
+    s0, s1 = d.get("seeds", [0, d["runs"] - 1])
+    lo, hi = d["band_1dof"]
+    rows = []
+    for k, f in d["filters"].items():
+        out = [f"`{n}` {a:.2f}" for n, a in f["anees"].items() if not lo <= a <= hi]
+        rows.append(f"| `{c}` | {s0}-{s1} | {k.replace(strip, '') if strip else k} | "
+                    f"{', '.join(out) or 'none'} | "
+                    f"{max(f['rmse_over_crb'].values()):.2f} | {f['joint_anees_final']:.3f} | "
+                    f"{f['joint_anees_tavg']:.3f} | {f['joint_anees_max']:.2f} | "
+                    f"[{d['band_sub'][0]:.2f}, {d['band_sub'][1]:.2f}] | "
+                    f"{f['wall_s_mean']:.1f} |")
+    return rows
+
+
 def _relinearize_section() -> list[str]:
     """The offline relinearization (eval/relinearize_study.py's results), if measured."""
     order = ("disturbed_open", "disturbed", "matched", "realistic")
@@ -1273,17 +1290,7 @@ def _relinearize_section() -> list[str]:
           "joint ANEES final | time avg | max | band | s per flight |",
           "|---|---|---|---|---|---|---|---|---|---|"]
     for path in files:
-        d = json.loads(path.read_text(encoding="utf-8"))
-        c = d["case"]
-        s0, s1 = d.get("seeds", [0, d["runs"] - 1])
-        lo, hi = d["band_1dof"]
-        for k, f in d["filters"].items():
-            out = [f"`{n}` {a:.2f}" for n, a in f["anees"].items() if not lo <= a <= hi]
-            L.append(f"| `{c}` | {s0}-{s1} | {k} | {', '.join(out) or 'none'} | "
-                     f"{max(f['rmse_over_crb'].values()):.2f} | {f['joint_anees_final']:.3f} | "
-                     f"{f['joint_anees_tavg']:.3f} | {f['joint_anees_max']:.2f} | "
-                     f"[{d['band_sub'][0]:.2f}, {d['band_sub'][1]:.2f}] | "
-                     f"{f['wall_s_mean']:.1f} |")
+        L += _variant_rows(json.loads(path.read_text(encoding="utf-8")))
     points = sorted({_jacobian_point(str(json.loads(p.read_text(encoding="utf-8"))
                                          .get("code", ""))) for p in files})
     L += ["", "Measurement Jacobians of the single pass and of passes 1-2 in these runs: "
@@ -1360,18 +1367,8 @@ def _background_section() -> list[str]:
          "joint ANEES final | time avg | max | band | s per flight |",
          "|---|---|---|---|---|---|---|---|---|---|"]
     for path in files:
-        d = json.loads(path.read_text(encoding="utf-8"))
-        c = d["case"]
-        s0, s1 = d.get("seeds", [0, d["runs"] - 1])
-        lo, hi = d["band_1dof"]
-        for k, f in d["filters"].items():
-            out = [f"`{n}` {a:.2f}" for n, a in f["anees"].items() if not lo <= a <= hi]
-            L.append(f"| `{c}` | {s0}-{s1} | {k.replace('relinearize_after ', '')} | "
-                     f"{', '.join(out) or 'none'} | "
-                     f"{max(f['rmse_over_crb'].values()):.2f} | {f['joint_anees_final']:.3f} | "
-                     f"{f['joint_anees_tavg']:.3f} | {f['joint_anees_max']:.2f} | "
-                     f"[{d['band_sub'][0]:.2f}, {d['band_sub'][1]:.2f}] | "
-                     f"{f['wall_s_mean']:.1f} |")
+        L += _variant_rows(json.loads(path.read_text(encoding="utf-8")),
+                           strip="relinearize_after ")
     L += ["", "The time average includes the part of the flight before the swap, where the "
           "estimate is still the single pass's. With 16 errors tested at 95 % each, a "
           "consistent filter has at least one outside its band in about half of such "

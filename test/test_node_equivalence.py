@@ -66,7 +66,10 @@ def _run(rate: float, t_last: float, counts: dict[str, int]) -> tuple[dict | Non
         if problems or not finished:
             return None, f"rate {rate}: " + "; ".join(problems or ["last step not published"])
         msg = driver.messages("instrument_errors")[-1]
-        return rosmsgs.values_from_instrument_errors(msg), ""
+        out = rosmsgs.values_from_instrument_errors(msg)
+        filt = kv(diag_status(driver.messages("/diagnostics"), "filter")[-1])
+        out["background_relinearization"] = filt["background_relinearization"]
+        return out, ""
     finally:
         driver.close()
         if node.alive():
@@ -91,6 +94,9 @@ def test_play_demo_bag_through_node_equals_replay(tmp_path):
     summary = replay.replay_bag(BAG, Path(tmp_path) / "out", params={"reorder_window":
                                 REORDER_WINDOW}, report=False, write_bag=False)
     assert abs(summary["t_end"] - t_last) < 1e-6
+    # the 68 s flight is relinearized in the background (30 s -> 45 s) in both
+    assert summary["background_relinearized"] == 1
+    assert node_final["background_relinearization"] == "done 1"
     for n in ERROR_NAMES:
         assert node_final[n] == pytest.approx(summary["final"][n], rel=1e-6, abs=1e-12), n
         assert node_final[f"sigma_{n}"] == pytest.approx(summary["sigma"][n], rel=1e-6), n

@@ -43,7 +43,7 @@ import numpy as np
 
 from .names import N_STATE
 from .relinearize import ReferenceTrajectory, _Growing
-from .stamps import Stamp
+from .stamps import make_stamps
 
 __all__ = ["BackgroundRelinearization", "Log", "ReferenceRecorder"]
 
@@ -109,7 +109,9 @@ class Log:
         row = self.values[i]
         kind = int(row[0])
         ns = int(self.ns[i])
-        t = Stamp(ns) if ns >= 0 else float(row[1])
+        t = float(row[1])
+        if ns >= 0:  # the same float, with its exact nanoseconds
+            t = make_stamps([t], [ns])[0]
         if kind == IMU:
             est.on_imu(t, row[2:].copy())
             return True

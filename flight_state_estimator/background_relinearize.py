@@ -200,12 +200,32 @@ def _gain(filt: Any) -> np.ndarray:
     return G
 
 
+NIS_RATIO_MAX = 1.5
+"""The swap is refused (phase ``rejected``) when the relinearized pass's NIS per degree of
+freedom over the relinearized span is above this times the live filter's (or times 1,
+whichever is larger): a reference so wrong that the linearized models misfit the data."""
+
+
+def nis_per_dof(history: list[tuple[float, str, float, int]], t_start: float,
+                t_end: float) -> float:
+    """Sum of NIS / sum of dof of the updates stamped in [t_start, t_end] (nan if none)."""
+    s = dof = 0.0
+    for t, _, nis, m in history:
+        if t > t_end:
+            break
+        if t >= t_start:
+            s += nis
+            dof += m
+    return s / dof if dof else float("nan")
+
+
 class BackgroundRelinearization:
     """One relinearization job: the relinearized pass over the log, then the swap.
 
     ``phase``: ``"running"``, ``"swapped"`` (the live estimator has the relinearized
-    state) or ``"failed"`` (no usable reference or a pass without estimate; nothing was
-    changed)."""
+    state), ``"rejected"`` (the relinearized pass fitted the measurements worse:
+    NIS_RATIO_MAX; nothing was changed) or ``"failed"`` (no usable reference or a pass
+    without estimate; nothing was changed)."""
 
     def __init__(self, live: Any, log: Log, recorder: ReferenceRecorder, speed: int) -> None:
         from .estimator import FlightEstimator  # estimator imports this module
@@ -224,6 +244,8 @@ class BackgroundRelinearization:
         self.pos = 0  # next log entry to feed
         self.n_params = 0  # logged parameter changes applied
         self.end_t: float | None = None if ref is not None else live.t
+        self.nis: tuple[float, float] | None = None
+        """(live, relinearized) NIS per dof over the relinearized span, at the swap."""
 
     @property
     def running(self) -> bool:
@@ -261,6 +283,16 @@ class BackgroundRelinearization:
         if (src.filter is None or live.filter is None or src.t != live.t
                 or not np.isfinite(src.filter.z).all()):
             self.phase = "failed"  # cannot happen with the same inputs; never swap blind
+            return
+        # a guard, not a tuning: the relinearized pass must explain the measurements of
+        # the relinearized span at least about as well as the live filter did
+        t_end = float(src.reference.valid_until)
+        hl, hs = live.nis_history, src.nis_history
+        t0 = max(hl[0][0], hs[0][0]) if hl and hs else -np.inf  # the live's may be trimmed
+        self.nis = (nis_per_dof(hl, t0, t_end), nis_per_dof(hs, t0, t_end))
+        if self.nis[1] > NIS_RATIO_MAX * max(self.nis[0], 1.0):
+            self.phase = "rejected"
+            live.counters.relinearize_rejected += 1
             return
         live.filter.restore(src.filter.snapshot())
         if live._lagged is not None and src._lagged is not None:

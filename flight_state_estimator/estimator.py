@@ -172,6 +172,8 @@ class Counters:
     refused_nonfinite: int = 0
     relinearized: int = 0
     """Background relinearizations swapped in (background_relinearize.py)."""
+    relinearize_rejected: int = 0
+    """Background relinearizations refused: they fitted the measurements worse."""
 
     def bump(self, table: dict[str, int], key: str, n: int = 1) -> None:
         table[key] = table.get(key, 0) + n
@@ -282,7 +284,8 @@ class FlightEstimator:
     def relinearization_status(self) -> str:
         """The background relinearization (background_relinearize.py): ``off``,
         ``waiting`` (until relinearize_after s after initialization), ``running``, or
-        ``done N`` (N swapped in so far; 0: it failed, nothing was changed)."""
+        ``done N`` (N swapped in so far; 0: it failed, nothing was changed), with
+        ``, M rejected`` when M were refused (they fitted the measurements worse)."""
         job = self._job
         if job is not None and job.running:
             return "running"
@@ -290,7 +293,9 @@ class FlightEstimator:
             return "waiting"
         if self._relin_after <= 0.0:
             return "off"
-        return f"done {self.counters.relinearized}"
+        c = self.counters
+        return f"done {c.relinearized}" + (
+            f", {c.relinearize_rejected} rejected" if c.relinearize_rejected else "")
 
     @property
     def initialized(self) -> bool:

@@ -1334,6 +1334,7 @@ def _summary(p: dict[str, Any], bag: Path, topics: Mapping[str, str], counts: Ma
                        "resets": int(st.resets), "events": rec.events},
         "refused_nonfinite": int(c.refused_nonfinite),
         "background_relinearized": int(c.relinearized),
+        "background_relinearize_rejected": int(c.relinearize_rejected),
         "timing": {"read_s": read_s, "csv_s": csv.seconds,
                    "bag_s": bag_sink.seconds if bag_sink else 0.0,
                    "bag_writer_process_s": bag_sink.child_seconds if bag_sink else 0.0,

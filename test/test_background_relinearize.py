@@ -204,3 +204,43 @@ def test_log_keeps_exact_stamps_and_parameter_changes_across_truncation():
     assert log.params == [(2, "noise.V", 1.0)]
     log.truncate(1)  # the change stays, at the end
     assert len(log) == 1 and log.params == [(1, "noise.V", 1.0)]
+
+
+def test_a_reference_that_misfits_the_data_is_rejected(flight):
+    """A grossly wrong reference (velocity reversed, pitch and roll 80 deg off): the
+    relinearized pass fits the measurements worse, so nothing is swapped in and the
+    estimate is the single pass's. (A moderately wrong one, 15 m/s and 20 deg off, still
+    fits: NIS/dof 0.47 against the live 0.43; the guard is for gross failures.)"""
+    from flight_state_estimator import background_relinearize as bg
+
+    _, samples = flight
+    real = bg.ReferenceRecorder.reference
+
+    def wrong(self, errors):
+        ref = real(self, errors)
+        ref.z[:, :3] *= -1.0
+        ref.z[:, 3:5] += np.radians(80.0)
+        return ref
+
+    jobs = []
+
+    def watch(i, est):
+        if est._job is not None and not jobs:
+            jobs.append(est._job)
+
+    bg.ReferenceRecorder.reference = wrong
+    try:
+        est = _run(samples, _params(), watch)
+    finally:
+        bg.ReferenceRecorder.reference = real
+    job = jobs[0]
+    assert job.phase == "rejected", job.nis
+    assert job.nis[1] > bg.NIS_RATIO_MAX * max(job.nis[0], 1.0)
+    assert est.counters.relinearized == 0 and est.counters.relinearize_rejected == 1
+    assert est.relinearization_status() == "done 0, 1 rejected"
+    off = _run(samples, _params(relinearize_after=0.0))
+    np.testing.assert_array_equal(est.filter.z, off.filter.z)
+    # and the right reference passes the guard with room to spare
+    ok = []
+    _run(samples, _params(), lambda i, e: ok.append(e._job) if e._job and not ok else None)
+    assert ok[0].phase == "swapped" and ok[0].nis[1] < 1.1 * ok[0].nis[0], ok[0].nis

@@ -1369,6 +1369,25 @@ def _background_section() -> list[str]:
     for path in files:
         L += _variant_rows(json.loads(path.read_text(encoding="utf-8")),
                            strip="relinearize_after ")
+    by_case: dict[str, list[dict[str, Any]]] = {}
+    for path in files:
+        d = json.loads(path.read_text(encoding="utf-8"))
+        by_case.setdefault(d["case"], []).append(d)
+    for c, ds in by_case.items():
+        common = [k for k in ds[0]["filters"] if all(k in d["filters"] for d in ds)]
+        if len(ds) < 2 or not common:
+            continue
+        n_all = sum(d["runs"] for d in ds)
+        lo, hi = an.anees_band(1, n_all)
+        parts = []
+        for k in common:
+            pooled = {n: sum(d["runs"] * d["filters"][k]["anees"][n] for d in ds) / n_all
+                      for n in ds[0]["filters"][k]["anees"]}
+            out = [f"`{n}` {a:.2f}" for n, a in pooled.items() if not lo <= a <= hi]
+            parts.append(f"{k.replace('relinearize_after ', '')}: {', '.join(out) or 'none'}")
+        L += ["", f"Pooled over the {len(ds)} sets of `{c}` ({n_all} flights; "
+              f"`relinearize_after` values in both), the final per-error ANEES outside the "
+              f"band [{lo:.2f}, {hi:.2f}]: " + "; ".join(parts) + "."]
     L += ["", "The time average includes the part of the flight before the swap, where the "
           "estimate is still the single pass's. With 16 errors tested at 95 % each, a "
           "consistent filter has at least one outside its band in about half of such "

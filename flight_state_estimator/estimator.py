@@ -655,6 +655,26 @@ class FlightEstimator:
 _DIAG6 = np.arange(N_INPUT)
 
 
+def warm_up(params: dict[str, Any]) -> int:
+    """Compile (or load from numba's cache) every kernel the estimator uses, the
+    background relinearization's included, on a synthetic 0.3 s level flight: so that
+    none is compiled mid-flight (the node calls it before it subscribes). Returns the
+    number of background relinearizations swapped in (1 when it all ran)."""
+    from .stamps import from_sec_nsec
+
+    p = dict(params, relinearize_after=0.05, relinearize_speed=3)
+    est = FlightEstimator(p)
+    base = 1_000_000_000_000_000_000
+    for k in range(60):
+        t = from_sec_nsec(*divmod(base + k * 5_000_000, 10**9))
+        if k % 4 == 0:
+            est.on_air_data(t, 60.0, 0.05, 0.0)
+            est.on_altitude(t, 1000.0)
+            est.on_attitude(t, 0.05, 0.0, 0.3)
+        est.on_imu(t, np.array([0.49, 0.0, -9.79, 0.0, 0.0, 0.0]))
+    return est.counters.relinearized
+
+
 def corrected_imu_covariance(P: np.ndarray, z: np.ndarray, a: np.ndarray,
                              input_var: np.ndarray) -> np.ndarray:
     """Covariance (6x6, FRD) of the corrected IMU a = (m - b) / (1 + s) of estimate (z, P).

@@ -53,6 +53,7 @@ from . import params as P  # noqa: N812
 from . import rosmsgs
 from .convert import DEFAULT_TOPICS, push_message
 from .estimator import Estimate, FlightEstimator
+from .estimator import warm_up as warm_up_estimator
 from .models._jit import HAVE_NUMBA, njit
 from .names import AUG_INDEX, N_INPUT, N_STATE
 from .sequencer import KINDS, Sequencer
@@ -365,6 +366,9 @@ class EstimatorNode(Node):
                                            message=str(p["filter"]))
         self._writer = OutputWriter(p["world_frame"], p["base_frame"], p["imu_frame"])
         self._writer.warm_up()
+        # the estimator's kernels too (the background relinearization's first call would
+        # otherwise compile in the middle of the flight on a fresh install)
+        warm_up_estimator(p)
 
         self.pub_state = self.create_publisher(Odometry, "state", OUTPUT_QOS)
         self.pub_imu = self.create_publisher(Imu, "imu/corrected", OUTPUT_QOS)

@@ -244,3 +244,11 @@ def test_a_reference_that_misfits_the_data_is_rejected(flight):
     ok = []
     _run(samples, _params(), lambda i, e: ok.append(e._job) if e._job and not ok else None)
     assert ok[0].phase == "swapped" and ok[0].nis[1] < 1.1 * ok[0].nis[0], ok[0].nis
+
+
+@pytest.mark.parametrize("filt", ["ekf", "joint_ud"])
+def test_warm_up_runs_every_step_of_the_background_relinearization(filt):
+    """The node's start-up warm-up reaches the swap, so every kernel has run once."""
+    from flight_state_estimator.estimator import warm_up
+
+    assert warm_up({**pr.defaults(), "filter": filt}) == 1

@@ -37,6 +37,7 @@ Measured: docs/background_relinearization.md.
 
 from __future__ import annotations
 
+import bisect
 from typing import Any
 
 import numpy as np
@@ -169,20 +170,42 @@ class ReferenceRecorder:
 
     def reference(self, errors: np.ndarray) -> ReferenceTrajectory | None:
         """The reference trajectory with the instrument errors at ``errors``; None if
-        nothing was recorded."""
+        nothing was recorded. Its rows are made when the pass asks for them: building all
+        at once would stall the live estimator (37,500 rows for 30 s at 1 kHz)."""
         if not self.rows.n:
             return None
         t, rows = self.rows.arrays()
-        idx = rows[:, 0].astype(np.intp)
-        z = rows[:, 1:].copy()
-        G = np.array(self.gains)[idx]  # (K, 6, 18)
-        z[:, :N_STATE] += np.einsum("kij,kj->ki", G, errors[None, :] - z[:, N_STATE:])
-        z[:, N_STATE:] = errors
-        if not np.isfinite(z).all():
-            return None
-        ref = ReferenceTrajectory(t.copy(), z)
-        ref.valid_until = float(t[-1])
-        return ref
+        return ConditionalReference(t.copy(), rows.copy(), np.array(self.gains), errors)
+
+
+class ConditionalReference(ReferenceTrajectory):
+    """A ReferenceTrajectory whose row k is x_k + G_k (b - b_k), made on demand (``at``).
+
+    ``rows``: (K, 1 + 24) gain index and recorded z; ``gains``: (n, 6, 18); ``errors``: b.
+    """
+
+    def __init__(self, t: np.ndarray, rows: np.ndarray, gains: np.ndarray,
+                 errors: np.ndarray) -> None:
+        errors = np.array(errors, float)
+        if not (np.isfinite(rows).all() and np.isfinite(gains).all()
+                and np.isfinite(errors).all()):
+            raise ValueError("the recorded states, gains and errors must be finite")
+        super().__init__(t, rows[:, 1:])  # the recorded z (validated there)
+        self._idx = rows[:, 0].astype(np.intp)
+        self._gains = gains
+        self._errors = errors
+        self.valid_until = float(t[-1])
+
+    def at(self, time: float | None = None) -> np.ndarray:
+        """The conditional mean at ``time`` (default: ``now``), a new array."""
+        k = max(bisect.bisect_right(self._t_list, self.now if time is None else float(time))
+                - 1, 0)
+        rec = self.z[k]
+        z = np.empty(rec.size)
+        b = self._errors
+        z[:N_STATE] = rec[:N_STATE] + self._gains[self._idx[k]] @ (b - rec[N_STATE:])
+        z[N_STATE:] = b
+        return z
 
 
 def _gain(filt: Any) -> np.ndarray:
@@ -235,7 +258,10 @@ class BackgroundRelinearization:
         self.log = log
         self.speed = int(speed)
         self.errors = np.array(live.filter.z[N_STATE:], float)
-        ref = recorder.reference(self.errors)
+        try:
+            ref = recorder.reference(self.errors)
+        except ValueError:  # not finite: no relinearization (phase "failed")
+            ref = None
         self.pass3: Any = None
         self.phase = "failed"
         if ref is not None:

@@ -86,8 +86,9 @@ def test_reference_is_the_conditional_mean_of_the_recorded_states(flight):
         want = z[:N_STATE] + P[:N_STATE, N_STATE:] @ np.linalg.solve(
             P[N_STATE:, N_STATE:], b - z[N_STATE:])
         assert ref.t[k] == t
-        np.testing.assert_allclose(ref.z[k, :N_STATE], want, rtol=1e-9, atol=1e-9)
-        np.testing.assert_array_equal(ref.z[k, N_STATE:], b)
+        row = ref.at(t)
+        np.testing.assert_allclose(row[:N_STATE], want, rtol=1e-9, atol=1e-9)
+        np.testing.assert_array_equal(row[N_STATE:], b)
 
 
 def test_swapped_state_is_the_separately_computed_relinearized_filter(flight):
@@ -218,7 +219,7 @@ def test_a_reference_that_misfits_the_data_is_rejected(flight):
 
     def wrong(self, errors):
         ref = real(self, errors)
-        ref.z[:, :3] *= -1.0
+        ref.z[:, :3] *= -1.0  # the recorded states the conditional mean is made from
         ref.z[:, 3:5] += np.radians(80.0)
         return ref
 

@@ -216,34 +216,37 @@ relinearize_after 30 s, conditional-mean reference)."""
 """The commit that made the lagged Jacobian reference (models/lagged.py) the default."""
 
 
-def _jacobian_point(code: str) -> str:
-    """Which linearization point of the measurements a case's code version used."""
+def _has_commit(commit: str, code: str) -> bool | None:
+    """Whether a case's code version (``code``, "<rev>[ + ...]") contains ``commit``;
+    None without git."""
     import subprocess
 
-    rev = code.split(" ")[0]
     try:
-        lagged = subprocess.run(["git", "merge-base", "--is-ancestor", LAGGED_JACOBIAN_COMMIT,
-                                 rev], cwd=ROOT, capture_output=True).returncode == 0
+        return subprocess.run(["git", "merge-base", "--is-ancestor", commit,
+                               code.split(" ")[0]], cwd=ROOT,
+                              capture_output=True).returncode == 0
     except OSError:
-        return "at an unknown point (no git)"
-    if lagged:
-        return "at the lagged reference (`jacobian_reset_interval` = 5 s, the default)"
-    return "at the running estimate (code older than `jacobian_reset_interval`)"
+        return None
+
+
+def _code_point(commit: str, code: str, yes: str, no: str) -> str:
+    """``yes`` if a case's code version contains ``commit``, else ``no``."""
+    has = _has_commit(commit, code)
+    return "unknown (no git)" if has is None else yes if has else no
+
+
+def _jacobian_point(code: str) -> str:
+    """Which linearization point of the measurements a case's code version used."""
+    return _code_point(LAGGED_JACOBIAN_COMMIT, code,
+                       "at the lagged reference (`jacobian_reset_interval` = 5 s, the default)",
+                       "at the running estimate (code older than `jacobian_reset_interval`)")
 
 
 def _background_point(code: str) -> str:
     """Whether a case's code version had the background relinearization of the start."""
-    import subprocess
-
-    rev = code.split(" ")[0]
-    try:
-        on = subprocess.run(["git", "merge-base", "--is-ancestor", BACKGROUND_RELIN_COMMIT,
-                             rev], cwd=ROOT, capture_output=True).returncode == 0
-    except OSError:
-        return "unknown (no git)"
-    if on:
-        return "on (`relinearize_after` = 30 s, the default)"
-    return "none (code older than `relinearize_after`: the single pass)"
+    return _code_point(BACKGROUND_RELIN_COMMIT, code,
+                       "on (`relinearize_after` = 30 s, the default)",
+                       "none (code older than `relinearize_after`: the single pass)")
 
 
 def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[str, Any]:

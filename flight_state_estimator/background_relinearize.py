@@ -283,26 +283,27 @@ class BackgroundRelinearization:
         if self.phase != "running":
             return
         log = self.log
-        params = log.params
         est = self.pass3
         budget = self.speed
         end = len(log)
         while self.pos < end and budget > 0:
-            while self.n_params < len(params) and params[self.n_params][0] <= self.pos:
-                _, name, value = params[self.n_params]
-                apply_param(est, name, value)
-                self.n_params += 1
+            self._apply_params(self.pos)
             i = self.pos
             self.pos += 1
             if log.feed(est, i):
                 budget -= 1
         if self.pos >= end:
-            while self.n_params < len(params):  # changes made after the last entry
-                _, name, value = params[self.n_params]
-                apply_param(est, name, value)
-                self.n_params += 1
+            self._apply_params(end)  # changes made after the last entry
             self._swap(live)
             self.end_t = live.t
+
+    def _apply_params(self, pos: int) -> None:
+        """The logged parameter changes made before entry ``pos``, not yet applied."""
+        params = self.log.params
+        while self.n_params < len(params) and params[self.n_params][0] <= pos:
+            _, name, value = params[self.n_params]
+            apply_param(self.pass3, name, value)
+            self.n_params += 1
 
     def _swap(self, live: Any) -> None:
         src = self.pass3

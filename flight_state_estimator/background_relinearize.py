@@ -187,10 +187,9 @@ class ConditionalReference(ReferenceTrajectory):
     def __init__(self, t: np.ndarray, rows: np.ndarray, gains: np.ndarray,
                  errors: np.ndarray) -> None:
         errors = np.array(errors, float)
-        if not (np.isfinite(rows).all() and np.isfinite(gains).all()
-                and np.isfinite(errors).all()):
-            raise ValueError("the recorded states, gains and errors must be finite")
-        super().__init__(t, rows[:, 1:])  # the recorded z (validated there)
+        if not (np.isfinite(gains).all() and np.isfinite(errors).all()):
+            raise ValueError("the recorded gains and errors must be finite")
+        super().__init__(t, rows[:, 1:])  # the recorded z: validated (finite) there
         self._idx = rows[:, 0].astype(np.intp)
         self._gains = gains
         self._errors = errors

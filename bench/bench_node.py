@@ -45,6 +45,7 @@ import json
 import math
 import os
 import platform
+import shutil
 import signal
 import struct
 import subprocess
@@ -559,6 +560,24 @@ EXTRA_PARAMS: list[str] = []
 WINDOW: tuple[float, float] | None = None
 
 
+def _run_all(a: argparse.Namespace, tmp: Path) -> list[dict]:
+    """Simulate the stream into ``tmp`` and run every executor ``a.repeat`` times."""
+    stream = tmp / "stream.npz"
+    t = time.monotonic()
+    make_stream(a.duration, stream)
+    print(f"simulated {a.duration:g} s of flight in {time.monotonic() - t:.1f} s", flush=True)
+    results = []
+    print(f"load average at the start {' '.join(f'{x:.2f}' for x in os.getloadavg())}",
+          flush=True)
+    for ex in (("events", "single") if a.executor == "both" else (a.executor,)):
+        for _ in range(a.repeat):
+            r = run_one(ex, a.duration, a.publish_rate, a.domain, tmp, stream, a.mode,
+                        a.echo_outputs, a.publisher_spin)
+            results.append(r)
+            print(json.dumps(r), flush=True)
+    return results
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=60.0)
@@ -582,6 +601,9 @@ def main() -> int:
     ap.add_argument("--window", type=float, nargs=2, metavar=("FROM_S", "TO_S"),
                     help="also the latency of the states stamped in this window (s from the "
                     "stream's start), e.g. while the background relinearization runs")
+    ap.add_argument("--keep", action="store_true",
+                    help="keep the work directory (stream, per-run logs and records; "
+                    "about 30 MB) and print its path; default: removed at the end")
     ap.add_argument("--role", choices=("publisher", "subscriber", "node", "echo"),
                     help=argparse.SUPPRESS)
     ap.add_argument("--stream", help=argparse.SUPPRESS)
@@ -603,19 +625,13 @@ def main() -> int:
         role_echo(a.executor, a.publish_rate, a.echo_outputs, Path(a.out) if a.out else None)
         return 0
     tmp = Path(tempfile.mkdtemp(prefix="bench_node_"))
-    stream = tmp / "stream.npz"
-    t = time.monotonic()
-    make_stream(a.duration, stream)
-    print(f"simulated {a.duration:g} s of flight in {time.monotonic() - t:.1f} s", flush=True)
-    results = []
-    print(f"load average at the start {' '.join(f'{x:.2f}' for x in os.getloadavg())}",
-          flush=True)
-    for ex in (("events", "single") if a.executor == "both" else (a.executor,)):
-        for _ in range(a.repeat):
-            r = run_one(ex, a.duration, a.publish_rate, a.domain, tmp, stream, a.mode,
-                        a.echo_outputs, a.publisher_spin)
-            results.append(r)
-            print(json.dumps(r), flush=True)
+    try:
+        results = _run_all(a, tmp)
+    finally:
+        if a.keep:
+            print(f"work directory kept: {tmp}")
+        else:
+            shutil.rmtree(tmp, ignore_errors=True)
     load = os.getloadavg()
     print(f"\nmachine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"load average at the end {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")

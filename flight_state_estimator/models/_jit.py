@@ -194,8 +194,32 @@ def propagate_covariance_kernel(z, P, u_meas, dt, g, input_var, pn_idx, pn_var, 
     fixed_value (as the filters' hold-fixed step). Refused (False) if a noise variance
     is negative or NaN, or the result is not finite or has a negative variance.
     """
-    n = z.shape[0]
     x_next, Phi, Bn, Bs, Fdt = _discretize(z, u_meas, dt, g)
+    if not _covariance_step(P, x_next, Phi, Bn, Bs, Fdt, dt, input_var, pn_idx, pn_var,
+                            rw_idx, rw_var, fixed):
+        return False
+    _commit_state(z, x_next, fixed, fixed_value)
+    return True
+
+
+@njit
+def _commit_state(z, x_next, fixed, fixed_value):
+    """z[:6] <- x_next; fixed elements at fixed_value."""
+    for i in range(6):
+        z[i] = x_next[i]
+    for i in range(z.shape[0]):
+        if fixed[i]:
+            z[i] = fixed_value[i]
+
+
+@njit
+def _covariance_step(P, x_next, Phi, Bn, Bs, Fdt, dt, input_var, pn_idx, pn_var, rw_idx,
+                     rw_var, fixed):
+    """P <- A P A^T + Gamma diag(q) Gamma^T in place from the discretization (Phi, Bn,
+    Bs, Fdt); True, or False with P untouched (a negative or NaN noise variance, or a
+    non-finite or negative-variance result, or a non-finite x_next). Fixed elements:
+    rows and columns of P zero."""
+    n = P.shape[0]
     for k in range(6):
         if not input_var[k] >= 0.0:
             return False
@@ -245,7 +269,6 @@ def propagate_covariance_kernel(z, P, u_meas, dt, g, input_var, pn_idx, pn_var, 
             return False
     # commit
     for i in range(6):
-        z[i] = x_next[i]
         for j in range(6):
             P[i, j] = 0.5 * (M[i, j] + M[j, i])
         for j in range(6, n):
@@ -256,7 +279,6 @@ def propagate_covariance_kernel(z, P, u_meas, dt, g, input_var, pn_idx, pn_var, 
         P[r, r] += rw_var[k] * dt
     for i in range(n):
         if fixed[i]:
-            z[i] = fixed_value[i]
             for j in range(n):
                 P[i, j] = 0.0
                 P[j, i] = 0.0
@@ -270,9 +292,9 @@ def linearized_propagate_covariance_kernel(z, z_ref, P, u_meas, dt, g, input_var
     in place; True, or False (z, P untouched).
 
     z <- f(z_ref) + A(z_ref) (z - z_ref) (instrument errors constant), P <- A P A^T +
-    Gamma diag(q) Gamma^T with A, Gamma, q at z_ref: propagate_covariance_kernel's
-    covariance step on a copy of z_ref."""
-    x_next, Phi, Bn, Bs, _ = _discretize(z_ref, u_meas, dt, g)
+    Gamma diag(q) Gamma^T with A, Gamma, q at z_ref (propagate_covariance_kernel's
+    covariance step, one discretization at z_ref for both)."""
+    x_next, Phi, Bn, Bs, Fdt = _discretize(z_ref, u_meas, dt, g)
     xn = np.empty(6)
     for i in range(6):
         s = x_next[i]
@@ -282,15 +304,10 @@ def linearized_propagate_covariance_kernel(z, z_ref, P, u_meas, dt, g, input_var
         if not math.isfinite(s):
             return False
         xn[i] = s
-    zr = z_ref.copy()
-    if not propagate_covariance_kernel(zr, P, u_meas, dt, g, input_var, pn_idx, pn_var,
-                                       rw_idx, rw_var, fixed, fixed_value):
+    if not _covariance_step(P, x_next, Phi, Bn, Bs, Fdt, dt, input_var, pn_idx, pn_var,
+                            rw_idx, rw_var, fixed):
         return False
-    for i in range(6):
-        z[i] = xn[i]
-    for i in range(z.shape[0]):
-        if fixed[i]:
-            z[i] = fixed_value[i]
+    _commit_state(z, xn, fixed, fixed_value)
     return True
 
 

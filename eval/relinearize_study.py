@@ -8,7 +8,10 @@ computed per flight as eval/study.py does. Variant sets (``--set``):
   relinearization of the start, ``relinearize_after``), and `ekf` with ``relinearize``
   (three passes over the whole flight);
 - ``background``: ``relinearize_after`` 0 (off), 15, 30 (the default) and 60 s;
-- ``default``: ``relinearize_after`` 0 and 30 s only (for more seeds).
+- ``default``: ``relinearize_after`` 0 and 30 s only (for more seeds);
+- ``truth``: `ekf` as by default against `ekf` linearized about the true trajectory for
+  the whole flight (analysis.truth_reference: a diagnostic no estimator can run, the
+  linearization point the relinearizations aim at).
 
 Writes eval/results/<set>_<case>[_s<seed0>].json and docs/relinearize.md (every result
 so far).
@@ -52,6 +55,10 @@ SETS: dict[str, dict[str, dict[str, Any]]] = {
         f"relinearize_after {w:g} s": {"filter": "ekf", "relinearize_after": w}
         for w in (0.0, 30.0)
     },
+    "truth": {
+        "ekf (default)": {"filter": "ekf"},
+        "ekf linearized about the truth": {"filter": "ekf", "reference": "truth"},
+    },
     "background": {
         f"relinearize_after {w:g} s": {"filter": "ekf", "relinearize_after": w}
         for w in (0.0, 15.0, 30.0, 60.0)
@@ -87,7 +94,10 @@ def run_one(job: tuple[str, int, float, str | None, str]) -> dict[str, Any]:
     out: dict[str, Any] = {"seed": seed}
     first = None
     for label, over in SETS[vset].items():
-        r = an.run_filter(res, dict(pr.defaults(), **over), samples, record_every=2.0)
+        over = dict(over)
+        ref = an.truth_reference(res) if over.pop("reference", None) == "truth" else None
+        r = an.run_filter(res, dict(pr.defaults(), **over), samples, record_every=2.0,
+                          reference=ref)
         out[label] = {"err": r.err, "P": r.P, "wall_s": r.wall_s}
         first = first or r
     assert first is not None
@@ -120,6 +130,8 @@ def summarize(runs: list[dict[str, Any]], crb_final: np.ndarray, ident: list[str
         rmse = np.sqrt(np.mean(e**2, axis=0))
         out["filters"][label] = {
             "anees": {n: float(z2[:, AUG_NAMES.index(n)].mean()) for n in ident},
+            "mean_error_over_sigma": {n: float((e / s)[:, AUG_NAMES.index(n)].mean())
+                                      for n in ident},
             "rmse_over_crb": {n: float(rmse[AUG_NAMES.index(n)] / crb_rms[AUG_NAMES.index(n)])
                               for n in ident},
             "joint_anees_final": float(a_t[-1]), "joint_anees_tavg": float(np.mean(a_t)),

@@ -1399,6 +1399,83 @@ def _background_section() -> list[str]:
     return L
 
 
+def _mean_z_text(ds: list[dict[str, Any]], label: str, names: list[str]) -> str:
+    """' (mean error / σ over the runs: ...)' from the results that have it, else ''."""
+    have = [d for d in ds if "mean_error_over_sigma" in d["filters"][label]]
+    if not have:
+        return ""
+    n_all = sum(d["runs"] for d in have)
+    m = {n: sum(d["runs"] * d["filters"][label]["mean_error_over_sigma"][n] for d in have)
+         / n_all for n in names}
+    return (f" (mean error / σ over the {n_all} runs: "
+            + ", ".join(f"`{n}` {v:+.2f}" for n, v in m.items())
+            + f"; a consistent filter's is within ±{3.0 / math.sqrt(n_all):.2f}, 3 standard "
+            "errors)")
+
+
+def _truth_section() -> list[str]:
+    """The default against a filter linearized about the truth (relinearize_study.py
+    --set truth), if measured: are the default's remaining misses in its linearization?"""
+    files = (sorted(RESULTS.glob("truth_disturbed_open.json"))
+             + sorted(RESULTS.glob("truth_disturbed_open_s*.json")))
+    if not files:
+        return []
+    ds = [json.loads(f.read_text(encoding="utf-8")) for f in files]
+    dflt, tru = list(ds[0]["filters"])
+    L = ["### The remaining misses are not the linearization's", "",
+         "A filter linearized about the true trajectory for the whole flight "
+         "(`eval/relinearize_study.py --set truth`: pass 3 with `analysis.truth_reference` "
+         "as its reference; its covariance is then the CRB along the truth, which "
+         "`test_analysis.py` checks) is the point every relinearization aims at. It cannot "
+         "be run on real data; here it tells whether what the default still misses comes "
+         "from where it linearizes. Same flights, same noise model:", "",
+         "| case | seeds | filter | outside the per-error band | max RMSE/CRB | "
+         "joint ANEES final | time avg | max | band | s per flight |",
+         "|---|---|---|---|---|---|---|---|---|---|"]
+    for d in ds:
+        L += _variant_rows(d)
+    L += [""]
+    for d in ds:
+        lo, hi = d["band_1dof"]
+        a0, a1 = d["filters"][dflt]["anees"], d["filters"][tru]["anees"]
+        miss = [n for n, a in a0.items() if not lo <= a <= hi]
+        if miss:
+            s0, s1 = d["seeds"]
+            L += [f"- Seeds {s0}-{s1}: outside the band for the default "
+                  + ", ".join(f"`{n}` {a0[n]:.2f} (about the truth {a1[n]:.2f})" for n in miss)
+                  + "."]
+    n_all = sum(d["runs"] for d in ds)
+    lo, hi = an.anees_band(1, n_all)
+    pooled = {k: {n: sum(d["runs"] * d["filters"][k]["anees"][n] for d in ds) / n_all
+                  for n in ds[0]["filters"][k]["anees"]} for k in (dflt, tru)}
+    for k in (dflt, tru):
+        out = [f"`{n}` {a:.2f}" for n, a in pooled[k].items() if not lo <= a <= hi]
+        L += [f"- Pooled over the {n_all} flights (band [{lo:.2f}, {hi:.2f}]), {k}: "
+              + (", ".join(out) or "none outside") + "."]
+    low = [n for n, a in pooled[dflt].items() if a < lo]
+    same = [n for n in low if abs(pooled[tru][n] - pooled[dflt][n]) <= 0.05]
+    if low:
+        L += ["", ("The default's conservative values are the truth-linearized filter's too "
+                   f"({', '.join(f'`{n}`' for n in same)} within 0.05): "
+                   "they are not where the default linearizes, but what these flights give "
+                   "any filter with this noise model (errors below the CRB while σ equals "
+                   "it); changing them would mean changing the noise model to fit the "
+                   "simulator's flights.") if same == low else
+              ("Not all of the default's conservative values are the truth-linearized "
+               f"filter's: only {', '.join(f'`{n}`' for n in same) or 'none'} within 0.05.")]
+    hi_t = [n for n, a in pooled[tru].items() if a > hi]
+    if hi_t:
+        L += ["", "The filter linearized about the truth is itself overconfident in "
+              + ", ".join(f"`{n}` {pooled[tru][n]:.2f}" for n in hi_t)
+              + _mean_z_text(ds, tru, hi_t) + ". A probable cause, not "
+              "isolated here: its Jacobians at the true state carry that instant's "
+              "unmodelled disturbance, which its innovation measures too, and a gain "
+              "correlated with the innovation drifts (what the lagged Jacobian reference "
+              "avoids for the predicted state: docs/linearization.md). The truth is a "
+              "diagnostic reference here, not a better one."]
+    return [*L, ""]
+
+
 def _discussion(results: dict[str, dict[str, Any]], default: str,
                 timing: dict[str, Any] | None = None) -> list[str]:
     """The written conclusion; the numbers in it are read from the results."""
@@ -1575,6 +1652,7 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
     L += _linearity_section()
     L += _relinearize_section()
     L += _background_section()
+    L += _truth_section()
     if rl:
         scr = summary_scores(rl)
         L += ["### Realistic case", ""]

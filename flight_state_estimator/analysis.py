@@ -299,6 +299,16 @@ def true_augmented(result: Any, idx: np.ndarray | None = None) -> np.ndarray:
     return np.column_stack([st[:, :N_STATE], np.broadcast_to(b, (st.shape[0], b.size))])
 
 
+def truth_reference(result: Any) -> Any:
+    """The true augmented states at the IMU stamps as a relinearize.ReferenceTrajectory
+    (t in s, as the estimator's time): a filter linearized about it (``run_filter``'s
+    ``reference``) is the diagnostic "what if the linearization point were the truth"."""
+    from .relinearize import ReferenceTrajectory
+
+    stamps = np.asarray(result.samples["imu"]["stamp_ns"], dtype=np.int64)
+    return ReferenceTrajectory(stamps * 1e-9, true_augmented(result))
+
+
 def wrap_error(err: np.ndarray) -> np.ndarray:
     """Estimation error with the angle states wrapped to (-pi, pi] (last axis = AUG order)."""
     e = np.array(err, dtype=float, copy=True)
@@ -339,8 +349,12 @@ def run_filter(
     params: Mapping[str, Any],
     samples: list[Sample] | None = None,
     record_every: float = 0.5,
+    reference: Any = None,
 ) -> FlightRun:
     """Feed a simulated flight through Sequencer -> FlightEstimator with ``params``.
+
+    ``reference``: linearize the models about this relinearize.ReferenceTrajectory for
+    the whole flight (e.g. ``truth_reference(result)``; not with ``relinearize``).
 
     Records the estimate every ``record_every`` s of flight (on IMU steps) and at
     the last IMU step. ``wall_s`` is the time of the sequencing + filtering loop
@@ -349,7 +363,9 @@ def run_filter(
     if samples is None:
         samples = samples_from_simulation(result)
     p = dict(params)
-    reference = None
+    if reference is not None and p.get("relinearize"):
+        raise ValueError("run_filter: a given reference and relinearize exclude each other")
+    passes_s = 0.0
     if p.get("relinearize"):  # passes 1 and 2 of the offline relinearization
         from .relinearize import run_passes
 
@@ -384,9 +400,7 @@ def run_filter(
     started = time.perf_counter()
     for s in samples:
         seq.push(s)
-    wall = time.perf_counter() - started
-    if reference is not None:
-        wall += passes_s
+    wall = time.perf_counter() - started + passes_s
     e = last[0]
     if e is None:
         raise RuntimeError("the estimator never initialized on the simulated flight")

@@ -165,6 +165,24 @@ def test_ekf_covariance_approaches_the_crb_when_its_linearization_is_at_the_trut
     assert crb[-1, AUG_NAMES.index("bias_q")] < 0.1 * prm["prior_sigma.bias_q"]
 
 
+def test_a_filter_linearized_about_the_truth_has_the_crb_as_its_covariance(tiny_flight):
+    """With prior-size instrument errors and full noise, the EKF linearized about the true
+    trajectory (truth_reference) must have the CRB along the truth as its covariance (both
+    take every Jacobian at the truth; the CRB with noise-free inputs), while the ordinary
+    EKF, linearized about its estimate, does not."""
+    prm, res, samples = tiny_flight
+    p = dict(prm, filter="ekf")
+    ref = an.truth_reference(res)
+    np.testing.assert_array_equal(ref.z, an.true_augmented(res))
+    run = an.run_filter(res, p, samples, record_every=1.0, reference=ref)
+    crb = an.crb_along_truth(res, p, run.P[0], int(run.idx[0]), run.idx.tolist())
+    np.testing.assert_allclose(run.sigma, crb, rtol=0.01)  # measured: 0.0024
+    plain = an.run_filter(res, p, samples, record_every=1.0)
+    assert np.max(np.abs(plain.sigma[-1] / crb[-1] - 1.0)) > 0.1  # measured: 0.30
+    with pytest.raises(ValueError, match="exclude"):
+        an.run_filter(res, dict(p, relinearize=True), samples, reference=ref)
+
+
 def test_run_filter_records_final_estimate_and_errors(tiny_flight):
     prm, res, samples = tiny_flight
     run = an.run_filter(res, dict(prm, filter="joint_ud"), samples, record_every=2.0)

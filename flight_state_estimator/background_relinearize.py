@@ -147,7 +147,8 @@ class ReferenceRecorder:
         self._since = 0
 
     def add(self, t: float, z: np.ndarray, filt: Any) -> None:
-        """Record the predicted z at t; ``filt`` gives the covariance for a new gain."""
+        """Record (a copy of) the predicted z at t; ``filt`` gives the covariance for a
+        new gain."""
         if not self.gains or self._since >= self.gain_every:
             self.gains.append(_gain(filt))
             self._since = 0
@@ -156,10 +157,7 @@ class ReferenceRecorder:
         last = self.rows.last_t()
         if last is not None and t <= last:  # re-sequencing went back: the newest wins
             self.rows.drop_from(t)
-        row = np.empty(1 + z.size)
-        row[0] = len(self.gains) - 1
-        row[1:] = z
-        self.rows.append(t, row)
+        self.rows.append(t, z, lead=len(self.gains) - 1)
 
     def checkpoint(self) -> tuple[int, int, int]:
         return (self.rows.n, len(self.gains), self._since)

@@ -542,12 +542,12 @@ class FlightEstimator:
         if self.reference is not None:
             self.reference.now = t0
         if self._lagged is not None:
-            self._lagged.advance(self.filter.z, u, t1 - t0)
+            self._lagged.advance(self.filter.z_view(), u, t1 - t0)  # copies what it keeps
         if not self.filter.predict(u, t1 - t0):
             self.counters.refused_nonfinite += 1
         self.t = t1
         if self._recorder is not None and self._job is None:
-            self._recorder.add(t1, self.filter.z, self.filter)
+            self._recorder.add(t1, self.filter.z_view(), self.filter)  # copies it
         if self.on_predicted is not None:
             self.on_predicted(t1, self.filter.z)
 

@@ -144,21 +144,22 @@ class LinearizedOutputs:
         """(y - y_pred with angles wrapped, H): the residual about z_ref (wrapped there)
         minus H (z - z_ref)."""
         if self.reference.now > self.reference.valid_until:
-            after = self.after
-            inner = getattr(after, "innovation", None)
-            if inner is not None:
-                return inner(z, y, channels)
-            y_pred, H = after.predict(z, channels)
-            return after.residual(y, np.asarray(y_pred, float), channels), H
+            return _innovation(self.after, z, y, channels)
         z_ref = self.reference.at()
-        inner = getattr(self.measurement, "innovation", None)
-        if inner is not None:
-            nu, H = inner(z_ref, y, channels)
-        else:
-            y_ref, H = self.measurement.predict(z_ref.copy(), channels)
-            nu = self.measurement.residual(y, np.asarray(y_ref, float), channels)
+        nu, H = _innovation(self.measurement, z_ref, y, channels)
         H = np.asarray(H, float)
         return np.asarray(nu, float) - H @ (np.asarray(z, float) - z_ref), H
+
+
+def _innovation(model: Any, z: np.ndarray, y: np.ndarray, channels: np.ndarray
+                ) -> tuple[Any, Any]:
+    """(y - y_pred, H) of a measurement model at z: its ``innovation`` if it has one, else
+    its predict and residual."""
+    inner = getattr(model, "innovation", None)
+    if inner is not None:
+        return inner(z, y, channels)
+    y_pred, H = model.predict(z.copy(), channels)
+    return model.residual(y, np.asarray(y_pred, float), channels), H
 
 
 def fixed_error_params(params: Mapping[str, Any], errors: np.ndarray) -> dict[str, Any]:
@@ -263,12 +264,18 @@ class _Growing:
         """Forget the rows at times >= t."""
         self.n = int(np.searchsorted(self.t[: self.n], t, side="left"))
 
-    def append(self, t: float, z: np.ndarray) -> None:
+    def append(self, t: float, z: np.ndarray, lead: float | None = None) -> None:
+        """Copy z into a new row at t (after ``lead`` in the row's first column if given)."""
         if self.n == self.t.size:
             self.t = np.concatenate([self.t, np.empty(self.t.size)])
             self.z = np.concatenate([self.z, np.empty_like(self.z)])
         self.t[self.n] = t
-        self.z[self.n] = z
+        if lead is None:
+            self.z[self.n] = z
+        else:
+            row = self.z[self.n]
+            row[0] = lead
+            row[1:] = z
         self.n += 1
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:

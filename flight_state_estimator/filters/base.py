@@ -342,6 +342,11 @@ class Filter:
         """Current estimate (a copy)."""
         return self._z.copy()
 
+    def z_view(self) -> np.ndarray:
+        """The current estimate itself, not a copy: read only, and only until the next
+        predict, update or restore (the estimator's per-step bookkeeping)."""
+        return self._z
+
     @property
     def gate_sigma(self) -> float:
         """Innovation gate in standard deviations (None or inf disables gating)."""

@@ -1097,6 +1097,10 @@ def _sensitivity(results: dict[str, dict[str, Any]]) -> list[str]:
           "parentheses) averaged over the flight, its maximum, and at the end, with the band "
           "for that row's runs.", ""]  # fmt: skip
     summ: dict[str, list[tuple[float, float, float]]] = {}
+    both: list[str] = []
+    acc: list[str] = []
+    cons: list[str] = []
+    neither: list[str] = []
     L += ["| k | runs | filter | GM RMSE / CRB exact | GM RMSE / CRB own | joint ANEES time avg | "
           "max | final | band |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for k, c in rows:
@@ -1119,6 +1123,10 @@ def _sensitivity(results: dict[str, dict[str, Any]]) -> list[str]:
                      f"{np.nanmean(at):.2f}{lab} | {np.nanmax(at):.2f} | {at[-1]:.2f} | "
                      f"[{band[0]:.2f}, {band[1]:.2f}] |")
             summ.setdefault(f, []).append((k, gm_e, float(np.nanmean(at))))
+            inband = band[0] <= float(np.nanmean(at)) <= band[1]
+            close = gm_e <= 1.5
+            (both if inband and close else acc if close else cons if inband else
+             neither).append(f"`{f}` k = {k:g}")
     L.append("")
     parts = []
     for f, v in summ.items():
@@ -1127,9 +1135,11 @@ def _sensitivity(results: dict[str, dict[str, Any]]) -> list[str]:
         parts.append(f"`{f}`: most accurate at k = {kb:g} (GM RMSE/CRB exact {gb:.2f}, "
                      f"joint ANEES {ab:.2f}); closest to consistent at k = {kc:g} "
                      f"(ANEES {ac:.2f}, GM RMSE/CRB exact {gc:.2f})")
-    L += ["Summary: " + "; ".join(parts) + ". A smaller allowance buys accuracy at the price "
-          "of consistency: no setting tried gives both, and no filter comes within 1.5× of "
-          "the bound of the data (`CRB exact`).", ""]
+    L += ["Summary: " + "; ".join(parts) + ". Within 1.5× the bound of the data (GM RMSE / "
+          "CRB exact ≤ 1.5) and consistent (joint ANEES over the flight inside the band): "
+          + (", ".join(both) or "no setting tried") + "; only within 1.5×: "
+          + (", ".join(acc) or "none") + "; only consistent: " + (", ".join(cons) or "none")
+          + "; neither: " + (", ".join(neither) or "none") + ".", ""]
     return L
 
 
@@ -1627,7 +1637,17 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
     if ex:
         sce = summary_scores(ex)
         bx, wx, sx = _paired(ex, "joint_ud/ekf")
-        L += ["### With the exact model (`process_noise.*` = 0): where the joint filter wins", ""]
+        ju, ek = sce["joint_ud"], sce["ekf"]
+        less_over = ju["tavg_sub"] < ek["tavg_sub"]
+        more_acc = ju["gm_rmse_crb"] < ek["gm_rmse_crb"]
+        blo, bhi = ex["band_sub"]
+        usable = [f for f in ("joint_ud", "ekf") if blo <= sce[f]["tavg_sub"] <= bhi]
+        verdict = ("this is the regime of the paper's claim, and the claim holds there in "
+                   "direction" if less_over and more_acc else
+                   "the paper's claim holds there for consistency, not for accuracy"
+                   if less_over else "the paper's claim does not hold there either")
+        L += ["### With the exact model (`process_noise.*` = 0)"
+              + (": where the joint filter wins" if less_over and more_acc else ""), ""]
         L += [f"`exact_model` ({ex['runs']} of the same flights, the filters' model-error "
               "allowance removed, which the simulator does not need): targets met for "
               + ", ".join(f"`{f}` {sce[f]['met']}/{len(ex['identifiable'])}" for f in _fl(ex))
@@ -1635,19 +1655,20 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
               + ", ".join(f"`{f}` {sce[f]['gm_rmse_crb']:.2f}" for f in _fl(ex))
               + "; joint ANEES of the identifiable errors over the flight "
               + ", ".join(f"`{f}` {sce[f]['tavg_sub']:.1f}" for f in _fl(ex))
-              + f" (band [{ex['band_sub'][0]:.2f}, {ex['band_sub'][1]:.2f}]), final "
+              + f" (band [{blo:.2f}, {bhi:.2f}]), final "
               + ", ".join(f"`{f}` {sce[f]['final_sub']:.1f}" for f in _fl(ex)) + ". "
               "Without the allowance nothing masks the linearization error of prior-size "
               "errors, and the augmented EKF shows what Ljung (1979) predicts of it as a "
-              "parameter estimator: its reported σ of the instrument errors shrinks far below "
-              "its actual errors (here without a significant mean error). Here the paper's "
-              "filter is better behaved "
-              "(less overconfident, smaller errors for most elements; paired RMSE ratio "
+              "parameter estimator: its reported σ of the instrument errors shrinks below "
+              "its actual errors. Here the paper's filter is "
+              + ("less" if less_over else "more") + " overconfident than the EKF and "
+              + ("more" if more_acc else "less") + " accurate (paired RMSE ratio "
               "joint_ud/ekf significantly below 1 for " + (", ".join(bx) or "none")
               + ", above 1 for " + (", ".join(wx) or "none") + ", not significant for "
-              f"{len(sx)} others with {ex['runs']} runs): this is the regime of the paper's "
-              "claim, and the claim holds there in direction, but neither filter is usable "
-              "there (both far outside the band).", ""]
+              f"{len(sx)} others with {ex['runs']} runs): {verdict}"
+              + (", but neither filter is consistent there (both outside the band over the "
+                 "flight)." if not usable else
+                 f"; inside the band over the flight: {', '.join(usable)}."), ""]
     L += _feedback_section(results, default)
     L += _linearity_section()
     L += _relinearize_section()

@@ -1432,7 +1432,12 @@ def _truth_section() -> list[str]:
         return []
     ds = [json.loads(f.read_text(encoding="utf-8")) for f in files]
     dflt, tru = list(ds[0]["filters"])
-    L = ["### The remaining misses are not the linearization's", "",
+    diffs = [abs(d["filters"][tru]["anees"][n] - a) for d in ds
+             for n, a in d["filters"][dflt]["anees"].items()
+             if not d["band_1dof"][0] <= a <= d["band_1dof"][1]]
+    reproduced = bool(diffs) and max(diffs) <= 0.05
+    L = ["### The remaining misses are not the linearization's" if reproduced else
+         "### The default against a filter linearized about the truth", "",
          "A filter linearized about the true trajectory for the whole flight "
          "(`eval/relinearize_study.py --set truth`: pass 3 with `analysis.truth_reference` "
          "as its reference; its covariance is then the CRB along the truth, which "
@@ -1462,17 +1467,32 @@ def _truth_section() -> list[str]:
         out = [f"`{n}` {a:.2f}" for n, a in pooled[k].items() if not lo <= a <= hi]
         L += [f"- Pooled over the {n_all} flights (band [{lo:.2f}, {hi:.2f}]), {k}: "
               + (", ".join(out) or "none outside") + "."]
+    if diffs:
+        L += ["", ("Every value of the default outside its set's band is the truth-linearized "
+                   f"filter's too, within {max(diffs):.2f}: these misses are not where the "
+                   "default linearizes, but what these flights give a filter with this noise "
+                   "model: their errors came out below the CRB (RMSE/CRB of the default: "
+                   + ", ".join(f"`{n}` {d['filters'][dflt]['rmse_over_crb'][n]:.2f}"
+                               for d in ds for n, a in d["filters"][dflt]["anees"].items()
+                               if not d["band_1dof"][0] <= a <= d["band_1dof"][1])
+                   + "); moving them would mean "
+                   "changing the noise model to fit the simulator's flights.") if reproduced
+              else (f"The default's values outside their set's band differ from the "
+                    f"truth-linearized filter's by up to {max(diffs):.2f}.")]
     low = [n for n, a in pooled[dflt].items() if a < lo]
-    same = [n for n in low if abs(pooled[tru][n] - pooled[dflt][n]) <= 0.05]
+    comparable = [n for n in low if pooled[tru][n] <= hi]
+    same = [n for n in comparable if abs(pooled[tru][n] - pooled[dflt][n]) <= 0.05]
     if low:
-        L += ["", ("The default's conservative values are the truth-linearized filter's too "
-                   f"({', '.join(f'`{n}`' for n in same)} within 0.05): "
-                   "they are not where the default linearizes, but what these flights give "
-                   "any filter with this noise model (errors below the CRB while σ equals "
-                   "it); changing them would mean changing the noise model to fit the "
-                   "simulator's flights.") if same == low else
-              ("Not all of the default's conservative values are the truth-linearized "
-               f"filter's: only {', '.join(f'`{n}`' for n in same) or 'none'} within 0.05.")]
+        L += ["", "Pooled, the default's conservative values "
+              + (", ".join(f"`{n}`" for n in same) or "none") + " are the truth-linearized "
+              "filter's within 0.05"
+              + ("" if len(same) == len(comparable) else
+                 "; " + ", ".join(f"`{n}`" for n in comparable if n not in same)
+                 + " differ by more")
+              + ("" if len(comparable) == len(low) else
+                 "; " + ", ".join(f"`{n}`" for n in low if n not in comparable)
+                 + " cannot be compared: there the truth-linearized filter is itself "
+                 "overconfident (below)") + "."]
     hi_t = [n for n, a in pooled[tru].items() if a > hi]
     if hi_t:
         L += ["", "The filter linearized about the truth is itself overconfident in "

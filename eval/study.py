@@ -1409,18 +1409,45 @@ def _background_section() -> list[str]:
     return L
 
 
+def _mean_z_t(d: dict[str, Any], label: str, n: str) -> tuple[float, float]:
+    """(mean error / σ, its t statistic) of error n: var(e/σ) = ANEES - mean²."""
+    f = d["filters"][label]
+    m = f["mean_error_over_sigma"][n]
+    var = max(f["anees"][n] - m * m, 1e-12)
+    return m, m / math.sqrt(var / d["runs"])
+
+
 def _mean_z_text(ds: list[dict[str, Any]], label: str, names: list[str]) -> str:
-    """' (mean error / σ over the runs: ...)' from the results that have it, else ''."""
+    """' (mean error / σ ...)' per set from the results that have it, else ''."""
     have = [d for d in ds if "mean_error_over_sigma" in d["filters"][label]]
     if not have:
         return ""
-    n_all = sum(d["runs"] for d in have)
-    m = {n: sum(d["runs"] * d["filters"][label]["mean_error_over_sigma"][n] for d in have)
-         / n_all for n in names}
-    return (f" (mean error / σ over the {n_all} runs: "
-            + ", ".join(f"`{n}` {v:+.2f}" for n, v in m.items())
-            + f"; a consistent filter's is within ±{3.0 / math.sqrt(n_all):.2f}, 3 standard "
-            "errors)")
+    parts = []
+    for d in have:
+        s0, s1 = d["seeds"]
+        parts.append(f"seeds {s0}-{s1}: " + ", ".join(
+            "`{}` {:+.2f} (t {:+.1f})".format(n, *_mean_z_t(d, label, n)) for n in names))
+    return " (mean error / σ over the runs, with its t statistic: " + "; ".join(parts) + ")"
+
+
+def _matched_truth_text(label: str, names: list[str]) -> str:
+    """What the truth-linearized filter does on `matched` flights (no disturbance in the
+    truth), if measured."""
+    f = RESULTS / "truth_matched.json"
+    if not f.is_file():
+        return ""
+    d = json.loads(f.read_text(encoding="utf-8"))
+    if "mean_error_over_sigma" not in d["filters"].get(label, {}):
+        return ""
+    t = {n: _mean_z_t(d, label, n) for n in names}
+    big = [n for n in names if abs(t[n][1]) > 3.0]
+    return (f" On the {d['runs']} `matched` flights (the same program without the "
+            "disturbance, so the true trajectory carries none) its mean errors of the same "
+            "elements are " + ", ".join(f"`{n}` {m:+.2f} σ (t {tt:+.1f})"
+                                       for n, (m, tt) in t.items())
+            + (": none significant (|t| > 3), which supports that cause" if not big else
+               f": {', '.join(big)} significant, so the disturbance is not the whole cause")
+            + ".")
 
 
 def _truth_section() -> list[str]:
@@ -1497,12 +1524,12 @@ def _truth_section() -> list[str]:
     if hi_t:
         L += ["", "The filter linearized about the truth is itself overconfident in "
               + ", ".join(f"`{n}` {pooled[tru][n]:.2f}" for n in hi_t)
-              + _mean_z_text(ds, tru, hi_t) + ". A probable cause, not "
-              "isolated here: its Jacobians at the true state carry that instant's "
-              "unmodelled disturbance, which its innovation measures too, and a gain "
-              "correlated with the innovation drifts (what the lagged Jacobian reference "
-              "avoids for the predicted state: docs/linearization.md). The truth is a "
-              "diagnostic reference here, not a better one."]
+              + _mean_z_text(ds, tru, hi_t) + ". The probable cause: its Jacobians at "
+              "the true state carry that instant's unmodelled disturbance, which its "
+              "innovation measures too, and a gain correlated with the innovation drifts "
+              "(what the lagged Jacobian reference avoids for the predicted state: "
+              "docs/linearization.md)." + _matched_truth_text(tru, hi_t)
+              + " The truth is a diagnostic reference here, not a better one."]
     return [*L, ""]
 
 

@@ -44,7 +44,7 @@ import numpy as np
 
 from .names import N_STATE
 from .relinearize import ReferenceTrajectory, _Growing
-from .stamps import make_stamps
+from .stamps import stamp_with_ns
 
 __all__ = ["BackgroundRelinearization", "Log", "ReferenceRecorder"]
 
@@ -112,7 +112,7 @@ class Log:
         ns = int(self.ns[i])
         t = float(row[1])
         if ns >= 0:  # the same float, with its exact nanoseconds
-            t = make_stamps([t], [ns])[0]
+            t = stamp_with_ns(t, ns)
         if kind == IMU:
             est.on_imu(t, row[2:].copy())
             return True
@@ -263,6 +263,7 @@ class BackgroundRelinearization:
         self.phase = "failed"
         if ref is not None:
             self.pass3 = FlightEstimator(dict(log.params0, **OFF_PARAMS), reference=ref)
+            self.pass3.emit_estimates = False  # only its filter state is used (the swap)
             self.phase = "running"
         self.pos = 0  # next log entry to feed
         self.n_params = 0  # logged parameter changes applied

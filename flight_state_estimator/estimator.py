@@ -232,6 +232,9 @@ class FlightEstimator:
         self.on_predicted: Callable[[float, np.ndarray], None] | None = None
         """Optional hook called after every time update with (t, z): the predicted state
         at t, before any measurement at t (relinearize.run_passes records its reference)."""
+        self.emit_estimates = True
+        """False: on_imu returns None instead of an Estimate (a background pass, whose
+        estimates nobody reads; its state is taken from the filter at the swap)."""
         p = self.params
         self.model = (_Model if _jit.HAVE_NUMBA else AircraftModel)(
             p["gravity"],
@@ -482,7 +485,7 @@ class FlightEstimator:
             # (reporting it again would repeat a stamp that is not this sample's)
             self.counters.bump(self.counters.skipped, "imu_behind_estimate")
             return None
-        return self.estimate()
+        return self.estimate() if self.emit_estimates else None
 
     def on_air_data(self, t: float, V: float, alpha: float, beta: float) -> None:
         """Air data at t: true airspeed (m/s), alpha, beta (rad); NaN = not measured."""

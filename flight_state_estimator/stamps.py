@@ -50,6 +50,13 @@ class Stamp(float):
 _new_float = float.__new__
 
 
+def stamp_with_ns(seconds: float, ns: int) -> Stamp:
+    """One Stamp: ``seconds`` must be :func:`seconds` of ``ns`` (as for make_stamps)."""
+    st = _new_float(Stamp, seconds)
+    st.ns = ns
+    return st
+
+
 def make_stamps(seconds: list[float], ns: list[int]) -> list[Stamp]:
     """Stamps of many messages at once: ``seconds[i]`` must be :func:`seconds` of ``ns[i]``
     (as computed elementwise with numpy: ``sec + nanosec * 1e-9``)."""

@@ -1233,6 +1233,13 @@ def _linearity_section() -> list[str]:
 CASE_LIN_REF = "full"
 
 
+def _pooled_anees(ds: list[dict[str, Any]], label: str) -> dict[str, float]:
+    """Per-error final ANEES of variant ``label`` pooled over result sets (run-weighted)."""
+    n_all = sum(d["runs"] for d in ds)
+    return {n: sum(d["runs"] * d["filters"][label]["anees"][n] for d in ds) / n_all
+            for n in ds[0]["filters"][label]["anees"]}
+
+
 def _variant_rows(d: dict[str, Any], strip: str = "") -> list[str]:
     """Table rows of one eval/relinearize_study.py result (one per variant)."""
     c = d["case"]
@@ -1320,8 +1327,7 @@ def _relinearize_section() -> list[str]:
         L += ["", f"Pooled over the {len(ds)} sets of `{c}` ({n_all} flights), the final "
               f"per-error ANEES (band [{lo:.2f}, {hi:.2f}]), outside the band:"]
         for k in ds[0]["filters"]:
-            pooled = {n: sum(d["runs"] * d["filters"][k]["anees"][n] for d in ds) / n_all
-                      for n in ds[0]["filters"][k]["anees"]}
+            pooled = _pooled_anees(ds, k)
             out = [f"`{n}` {a:.2f}" for n, a in pooled.items() if not lo <= a <= hi]
             L[-1] += f" {k}: {', '.join(out) or 'none'};"
         L[-1] = L[-1].rstrip(";") + (". The per-error ANEES of one set of 100 flights is "
@@ -1394,8 +1400,7 @@ def _background_section() -> list[str]:
         lo, hi = an.anees_band(1, n_all)
         parts = []
         for k in common:
-            pooled = {n: sum(d["runs"] * d["filters"][k]["anees"][n] for d in ds) / n_all
-                      for n in ds[0]["filters"][k]["anees"]}
+            pooled = _pooled_anees(ds, k)
             out = [f"`{n}` {a:.2f}" for n, a in pooled.items() if not lo <= a <= hi]
             parts.append(f"{k.replace('relinearize_after ', '')}: {', '.join(out) or 'none'}")
         L += ["", f"Pooled over the {len(ds)} sets of `{c}` ({n_all} flights; "
@@ -1488,8 +1493,7 @@ def _truth_section() -> list[str]:
                   + "."]
     n_all = sum(d["runs"] for d in ds)
     lo, hi = an.anees_band(1, n_all)
-    pooled = {k: {n: sum(d["runs"] * d["filters"][k]["anees"][n] for d in ds) / n_all
-                  for n in ds[0]["filters"][k]["anees"]} for k in (dflt, tru)}
+    pooled = {k: _pooled_anees(ds, k) for k in (dflt, tru)}
     for k in (dflt, tru):
         out = [f"`{n}` {a:.2f}" for n, a in pooled[k].items() if not lo <= a <= hi]
         L += [f"- Pooled over the {n_all} flights (band [{lo:.2f}, {hi:.2f}]), {k}: "

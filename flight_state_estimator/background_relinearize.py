@@ -192,17 +192,24 @@ class ConditionalReference(ReferenceTrajectory):
         self._gains = gains
         self._errors = errors
         self.valid_until = float(t[-1])
+        self._last: tuple[int, np.ndarray] | None = None
+        """The last row made (k, row): a predict and the updates at one stamp ask for the
+        same row (up to four times at a measurement time)."""
 
     def at(self, time: float | None = None) -> np.ndarray:
         """The conditional mean at ``time`` (default: ``now``), a new array."""
         k = max(bisect.bisect_right(self._t_list, self.now if time is None else float(time))
                 - 1, 0)
+        last = self._last
+        if last is not None and last[0] == k:
+            return last[1].copy()
         rec = self.z[k]
         z = np.empty(rec.size)
         b = self._errors
         z[:N_STATE] = rec[:N_STATE] + self._gains[self._idx[k]] @ (b - rec[N_STATE:])
         z[N_STATE:] = b
-        return z
+        self._last = (k, z)
+        return z.copy()
 
 
 def _gain(filt: Any) -> np.ndarray:

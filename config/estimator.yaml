@@ -199,6 +199,18 @@ flight_state_estimator:
       bias_theta: 0.0               # rad/sqrt(s); >= 0
       bias_phi: 0.0                 # rad/sqrt(s); >= 0
 
+    # --- Sensor geometry ---
+    # Where the air-data sensor (pitot and vanes, or boom) sits relative to the IMU, in body
+    # axes FLU (x forward, y left, z up), m, as a static transform from the IMU would give it.
+    # The states u, v, w are the velocity of the IMU's location; V, alpha and beta measured
+    # elsewhere on the airframe include omega x r, which is removed before each update (the
+    # kinematic position correction). 0, 0, 0: the air data are taken at the IMU.
+    # live (may change while running)
+    air_data_position:
+      x: 0.0                        # m; [-100, 100]
+      y: 0.0                        # m; [-100, 100]
+      z: 0.0                        # m; [-100, 100]
+
     # --- Gating, input handling and timing ---
     # Measurement rejection and time handling.
     # Innovation gate, per channel: a measurement channel whose innovation exceeds gate_sigma

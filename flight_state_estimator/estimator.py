@@ -22,7 +22,13 @@ import numpy as np
 from . import background_relinearize as bg
 from .filters import make_filter
 from .models import _jit
-from .models.aircraft import AircraftModel, AircraftOutputs, corrected_imu
+from .models.aircraft import (
+    AircraftModel,
+    AircraftOutputs,
+    air_data_from_air_velocity,
+    air_data_moved,
+    corrected_imu,
+)
 from .models.lagged import LaggedJacobianOutputs
 from .names import (
     AUG_INDEX,
@@ -41,6 +47,8 @@ from .stamps import stamp_ns
 
 CH_H, CH_V, CH_ALPHA, CH_BETA, CH_THETA, CH_PHI = (OUTPUT_INDEX[k] for k in OUTPUT_NAMES)
 
+_OUTPUT_BIAS0 = N_AUG - N_OUTPUT
+"""Index in z of the first output bias (bias_h); bias of output channel c: + c."""
 KIND_ORDER = {"air_data": 0, "altitude": 1, "attitude": 2, "imu": 3}
 """Order of samples with equal stamps: measurements first, in this order, then the IMU."""
 
@@ -246,6 +254,7 @@ class FlightEstimator:
         self._set_r_var()
         self._gap_max = float(p["imu_gap_max"])
         self._min_airspeed = float(p["min_airspeed"])
+        self._set_air_data_position()
         self._jacobian_reset = float(p["jacobian_reset_interval"])
         self._lagged: LaggedJacobianOutputs | None = None
         # background relinearization of the flight's start (background_relinearize.py):
@@ -263,6 +272,11 @@ class FlightEstimator:
     # ------------------------------------------------------------------ set-up
     def _vec(self, prefix: str, names: tuple[str, ...]) -> np.ndarray:
         return np.array([float(self.params[prefix + n]) for n in names])
+
+    def _set_air_data_position(self) -> None:
+        # FLU (the parameters) -> FRD; None: at the IMU, no correction
+        x, y, z = (float(self.params.get("air_data_position." + c, 0.0)) for c in "xyz")
+        self._air_pos = np.array([x, -y, -z]) if (x, y, z) != (0.0, 0.0, 0.0) else None
 
     def _set_r_var(self) -> None:
         self.r_var = self._vec("noise.", OUTPUT_NAMES) ** 2
@@ -320,6 +334,8 @@ class FlightEstimator:
             self._gap_max = float(value)
         elif name == "min_airspeed":
             self._min_airspeed = float(value)
+        elif name.startswith("air_data_position."):
+            self._set_air_data_position()
         elif name == "gate_sigma" and self.filter is not None:
             self.filter.gate_sigma = float(value)
         elif name.startswith("estimate.") and self.filter is not None:
@@ -466,6 +482,9 @@ class FlightEstimator:
                             tm = 0.5 * (self.t + m.t)
                             u = prev + ((tm - prev_t) / span) * (imu - prev) if interp else prev
                             self._propagate(self.t, m.t, u)
+                        if self._air_pos is not None and m.kind == "air_data":
+                            u = prev + ((m.t - prev_t) / span) * (imu - prev) if interp else prev
+                            m = self._air_data_at_imu(m, u)
                         self._apply(m)
             if t > self.t:
                 tm = 0.5 * (self.t + t)
@@ -554,6 +573,22 @@ class FlightEstimator:
         if self.on_predicted is not None:
             self.on_predicted(t1, self.filter.z)
 
+    def _air_data_at_imu(self, m: _Pending, imu: np.ndarray) -> _Pending:
+        """The air data of m moved from the sensor (air_data_position) to the IMU, where the
+        model's u, v, w are: minus omega x r, with the rates of the IMU sample at m.t
+        corrected by the estimated gyro errors; the estimated output biases are taken
+        off before and put back after; unmeasured channels are filled from the estimate."""
+        assert self.filter is not None and self._air_pos is not None
+        z = self.filter.z_view()
+        b, s = N_STATE, N_STATE + N_INPUT
+        omega = (imu[3:6] - z[b + 3 : b + 6]) / (1.0 + z[s + 3 : s + 6])
+        col = m.channels - CH_V  # V, alpha, beta -> 0, 1, 2
+        bias = z[_OUTPUT_BIAS0 + m.channels]
+        at_sensor = air_data_moved(air_data_from_air_velocity(z[0:3]), omega, self._air_pos)
+        at_sensor[col] = m.y - bias
+        y = air_data_moved(at_sensor, omega, -self._air_pos)[col] + bias
+        return m._replace(y=y)
+
     def _apply(self, m: _Pending) -> None:
         assert self.filter is not None
         self.version += 1
@@ -587,6 +622,7 @@ class FlightEstimator:
             y[ch] = data[n:]
         out_bias = b0[12:]
         prior_out = np.array([float(p["prior_sigma." + n]) ** 2 for n in ERROR_NAMES[12:]])
+        air_complete = bool(np.isfinite(y[CH_V : CH_BETA + 1]).all())
         # unmeasured alpha/beta: a loose guess
         if not math.isfinite(y[CH_ALPHA]):
             y[CH_ALPHA], r[CH_ALPHA], prior_out[CH_ALPHA] = 0.05 + out_bias[CH_ALPHA], 0.2**2, 0.0
@@ -595,6 +631,11 @@ class FlightEstimator:
         if not math.isfinite(y[CH_V]):
             return
         yt = y - out_bias  # measured minus believed bias
+        if self._air_pos is not None and air_complete:  # from the sensor to the IMU
+            imu = self._imu_last
+            omega = (imu[3:6] - b0[3:6]) / (1.0 + b0[9:12])
+            yt[CH_V : CH_BETA + 1] = air_data_moved(yt[CH_V : CH_BETA + 1], omega,
+                                                    -self._air_pos)
         h, V, al, be, th, ph = yt
         ca, sa, cb, sb = math.cos(al), math.sin(al), math.cos(be), math.sin(be)
         x0 = np.array([V * ca * cb, V * sb, V * sa * cb, th, ph, h])

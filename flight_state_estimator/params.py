@@ -353,6 +353,26 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
         prefix="random_walk",
     )
 
+    group(
+        "Sensor geometry",
+        "Where the air-data sensor (pitot and vanes, or boom) sits relative to the IMU, in "
+        "body axes FLU (x forward, y left, z up), m, as a static transform from the IMU "
+        "would give it. The states u, v, w are the velocity of the IMU's location; V, "
+        "alpha and beta measured elsewhere on the airframe include omega x r, which is "
+        "removed before each update (the kinematic position correction). 0, 0, 0: the "
+        "air data are taken at the IMU.",
+        [
+            ParamSpec(
+                f"air_data_position.{c}", float, 0.0, -100.0, 100.0, unit="m", live=True,
+                description=(
+                    f"{c} ({axis}) of the air-data sensor relative to the IMU, body FLU."
+                ),
+            )
+            for c, axis in (("x", "forward"), ("y", "left"), ("z", "up"))
+        ],
+        prefix="air_data_position",
+    )
+
     group("Gating, input handling and timing", "Measurement rejection and time handling.", [
         ParamSpec(
             "gate_sigma", float, 5.0, 1.0, 1000.0, unit="sigma", live=True,

@@ -22,6 +22,10 @@ into the bag folder. Pure numpy + rosbags, no rclpy.
 Wind (``--wind N,E,D``, constant): the state u, v, w is the ground-relative body
 velocity (what eq. 19 integrates, h_dot from it); air data and the autopilot use
 the air-relative velocity (u, v, w) - C_bn wind_ned.
+
+Air-data sensor position (``--air-data-position X,Y,Z``, body FLU, m from the IMU): the
+IMU is at the point whose motion eq. 19 integrates; the air data are those of the
+sensor's velocity, (u, v, w) + omega x r (the estimator's ``air_data_position.*``).
 """
 
 from __future__ import annotations
@@ -44,8 +48,14 @@ from typing import Any
 import numpy as np
 
 from . import bagio
-from .frames import dcm_from_euler, frd_to_flu, quat_enu_flu_from_euler, wrap_angle
-from .models.aircraft import state_derivative
+from .frames import (
+    dcm_from_euler,
+    flu_to_frd,
+    frd_to_flu,
+    quat_enu_flu_from_euler,
+    wrap_angle,
+)
+from .models.aircraft import air_data_moved, state_derivative
 from .names import ERROR_NAMES, INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
 
 DEG = math.pi / 180.0
@@ -100,6 +110,7 @@ UNITS: dict[str, str] = {
     "h": "m", "psi": "rad", "V": "m/s", "alpha": "rad", "beta": "rad",
     "ax": "m/s^2", "ay": "m/s^2", "az": "m/s^2", "p": "rad/s", "q": "rad/s", "r": "rad/s",
     "t0": "s (UNIX epoch)", "duration": "s", "wind": "m/s NED",
+    "air_data_position": "m, body FLU, from the IMU",
     "errors": "bias_a*: m/s^2, bias_p/q/r: rad/s, scale_*: 1, bias_h: m, bias_V: m/s, "
     "bias_alpha/beta/theta/phi: rad",
     "noise": "one sigma per sample, SI (m/s^2, rad/s, m, m/s, rad)",
@@ -544,6 +555,8 @@ class SimConfig:
     dropouts: list[tuple[str, float, float]] = field(default_factory=list)  # (kind, t0, t1)
     outlier_rate: float = 0.0
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # the air-data sensor's position relative to the IMU, body FLU, m (0: at the IMU)
+    air_data_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     gravity: float = G0
     internal_rate: float = DEFAULT_INTERNAL_RATE
     psi0: float = 0.0
@@ -572,6 +585,10 @@ class SimConfig:
             raise SimError(f"gravity must be in (1, 30) m/s^2, got {self.gravity}")
         if not all(math.isfinite(w) and abs(w) < 40.0 for w in self.wind):
             raise SimError(f"wind components must be finite and below 40 m/s, got {self.wind}")
+        if not (len(self.air_data_position) == 3
+                and all(math.isfinite(r) and abs(r) <= 100.0 for r in self.air_data_position)):
+            raise SimError("air-data position components must be finite and within 100 m, "
+                           f"got {self.air_data_position}")
         for k, s in self.noise.items():
             if not (math.isfinite(s) and s >= 0.0):
                 raise SimError(f"noise sigma of {k} must be >= 0, got {s}")
@@ -742,6 +759,10 @@ def simulate_flight(config: SimConfig) -> SimResult:
         xk = traj.interpolate(tk)
         if kind == "air_data":
             true = air_data(xk, cfg.wind)
+            if any(r != 0.0 for r in cfg.air_data_position):  # at the sensor, not the IMU
+                omega = np.stack([np.interp(tk, traj.t, traj.inputs[:, j]) for j in (3, 4, 5)],
+                                 axis=1)
+                true = air_data_moved(true, omega, flu_to_frd(cfg.air_data_position))
         elif kind == "altitude":
             true = xk[:, 5:6]
         else:
@@ -887,6 +908,7 @@ def truth_dict(result: SimResult, counts: dict[str, int]) -> dict[str, Any]:
         "duration": float(cfg.duration),
         "gravity": float(cfg.gravity),
         "wind": [float(w) for w in cfg.wind],
+        "air_data_position": [float(r) for r in cfg.air_data_position],
         "disturbance": {k: float(cfg.disturbance.get(k, 0.0)) for k in DISTURBANCE_NAMES},
         "disturbance_feedback": bool(cfg.disturbance_feedback),
         "initial_state": {
@@ -998,6 +1020,17 @@ def _parse_wind(text: str) -> tuple[float, float, float]:
         parts = ()
     if len(parts) != 3 or not all(math.isfinite(p) for p in parts):
         raise argparse.ArgumentTypeError(f"expected N,E,D in m/s, got {text!r}")
+    return parts  # type: ignore[return-value]
+
+
+def _parse_position(text: str) -> tuple[float, float, float]:
+    try:
+        parts = tuple(float(s) for s in text.split(","))
+    except ValueError:
+        parts = ()
+    if len(parts) != 3 or not all(math.isfinite(p) and abs(p) <= 100.0 for p in parts):
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z in m (body FLU, each within 100), "
+                                         f"got {text!r}")
     return parts  # type: ignore[return-value]
 
 
@@ -1119,6 +1152,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="constant wind (m/s, NED) unknown to the model",
     )
     parser.add_argument(
+        "--air-data-position",
+        type=_parse_position,
+        default=(0.0, 0.0, 0.0),
+        metavar="X,Y,Z",
+        help="air-data sensor position relative to the IMU (m, body FLU); the estimator's "
+        "air_data_position.* parameters",
+    )
+    parser.add_argument(
         "--disturbance",
         type=_nonnegative,
         default=0.0,
@@ -1181,6 +1222,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         dropouts=list(args.dropout),
         outlier_rate=float(args.outliers),
         wind=tuple(args.wind),
+        air_data_position=tuple(args.air_data_position),
         gravity=float(args.gravity),
         internal_rate=float(args.internal_rate),
         psi0=float(wrap_angle(args.heading * DEG)),

@@ -271,6 +271,35 @@ def output_jacobian(x: np.ndarray) -> np.ndarray:
     return Hx
 
 
+def air_velocity_from_air_data(air: np.ndarray) -> np.ndarray:
+    """Air-relative body velocity (u, v, w) (FRD, m/s) of air data (V, alpha, beta) (..., 3)."""
+    air = np.asarray(air, float)
+    V, a, b = air[..., 0], air[..., 1], air[..., 2]
+    cb = np.cos(b)
+    return np.stack([V * np.cos(a) * cb, V * np.sin(b), V * np.sin(a) * cb], axis=-1)
+
+
+def air_data_from_air_velocity(vel: np.ndarray) -> np.ndarray:
+    """(V, alpha, beta) (..., 3) of an air-relative body velocity (u, v, w) (FRD, m/s)."""
+    vel = np.asarray(vel, float)
+    u, v, w = vel[..., 0], vel[..., 1], vel[..., 2]
+    V = np.maximum(np.sqrt(u * u + v * v + w * w), V_MIN)
+    return np.stack([V, np.arctan2(w, u), np.arcsin(np.clip(v / V, -1.0, 1.0))], axis=-1)
+
+
+def air_data_moved(air: np.ndarray, omega: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """Air data (V, alpha, beta) (..., 3) seen at a point `offset` (FRD, m) away on the
+    rigid body turning at `omega` (p, q, r; FRD, rad/s): the velocity gains omega x offset.
+
+    With the air-data sensor at r from the IMU (the point whose velocity the model's
+    u, v, w are): sensor = air_data_moved(at_imu, omega, r) and, exactly,
+    at_imu = air_data_moved(sensor, omega, -r) (the kinematic position correction).
+    """
+    vel = air_velocity_from_air_data(air)
+    return air_data_from_air_velocity(vel + np.cross(np.asarray(omega, float),
+                                                     np.asarray(offset, float)))
+
+
 class AircraftOutputs:
     """Measurement model of the six outputs with their biases (generic MeasurementModel)."""
 

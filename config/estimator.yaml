@@ -211,6 +211,18 @@ flight_state_estimator:
       y: 0.0                        # m; [-100, 100]
       z: 0.0                        # m; [-100, 100]
 
+    # --- Sensor delays ---
+    # How late each measurement is: a message stamped t measured the aircraft at t - delay
+    # (pressure lag, vane dynamics, an AHRS's filtering and transport). The estimator takes it
+    # forward to its stamp to first order, y + delay * dy/dt, with dy/dt from the model at the
+    # estimate and the corrected IMU sample at the stamp. Accurate while delay is small
+    # against the maneuvers' time scale (tens of ms). 0 = on time.
+    # live (may change while running)
+    delay:
+      air_data: 0.0                 # s; [0, 0.5]
+      altitude: 0.0                 # s; [0, 0.5]
+      attitude: 0.0                 # s; [0, 0.5]
+
     # --- Gating, input handling and timing ---
     # Measurement rejection and time handling.
     # Innovation gate, per channel: a measurement channel whose innovation exceeds gate_sigma

@@ -28,6 +28,7 @@ from .models.aircraft import (
     air_data_from_air_velocity,
     air_data_moved,
     corrected_imu,
+    output_rates,
 )
 from .models.lagged import LaggedJacobianOutputs
 from .names import (
@@ -255,6 +256,7 @@ class FlightEstimator:
         self._gap_max = float(p["imu_gap_max"])
         self._min_airspeed = float(p["min_airspeed"])
         self._set_air_data_position()
+        self._set_delays()
         self._jacobian_reset = float(p["jacobian_reset_interval"])
         self._lagged: LaggedJacobianOutputs | None = None
         # background relinearization of the flight's start (background_relinearize.py):
@@ -277,6 +279,9 @@ class FlightEstimator:
         # FLU (the parameters) -> FRD; None: at the IMU, no correction
         x, y, z = (float(self.params.get("air_data_position." + c, 0.0)) for c in "xyz")
         self._air_pos = np.array([x, -y, -z]) if (x, y, z) != (0.0, 0.0, 0.0) else None
+
+    def _set_delays(self) -> None:
+        self._delay = {k: float(self.params.get("delay." + k, 0.0)) for k in _CHANNELS}
 
     def _set_r_var(self) -> None:
         self.r_var = self._vec("noise.", OUTPUT_NAMES) ** 2
@@ -336,6 +341,8 @@ class FlightEstimator:
             self._min_airspeed = float(value)
         elif name.startswith("air_data_position."):
             self._set_air_data_position()
+        elif name.startswith("delay."):
+            self._set_delays()
         elif name == "gate_sigma" and self.filter is not None:
             self.filter.gate_sigma = float(value)
         elif name.startswith("estimate.") and self.filter is not None:
@@ -482,9 +489,14 @@ class FlightEstimator:
                             tm = 0.5 * (self.t + m.t)
                             u = prev + ((tm - prev_t) / span) * (imu - prev) if interp else prev
                             self._propagate(self.t, m.t, u)
-                        if self._air_pos is not None and m.kind == "air_data":
+                        delay = self._delay[m.kind]
+                        moved = self._air_pos is not None and m.kind == "air_data"
+                        if moved or delay:  # the rates (and forces) at the stamp
                             u = prev + ((m.t - prev_t) / span) * (imu - prev) if interp else prev
-                            m = self._air_data_at_imu(m, u)
+                            if moved:
+                                m = self._air_data_at_imu(m, u)
+                            if delay:
+                                m = self._on_time(m, u, delay)
                         self._apply(m)
             if t > self.t:
                 tm = 0.5 * (self.t + t)
@@ -588,6 +600,17 @@ class FlightEstimator:
         at_sensor[col] = m.y - bias
         y = air_data_moved(at_sensor, omega, -self._air_pos)[col] + bias
         return m._replace(y=y)
+
+    def _on_time(self, m: _Pending, imu: np.ndarray, delay: float) -> _Pending:
+        """m taken forward from t - delay (when it was measured) to its stamp t, to first
+        order: y + delay * dy/dt, dy/dt of the outputs (eq. 21) along eq. 19 at the estimate
+        with the IMU sample at t corrected by the estimated errors (delay.* parameters)."""
+        assert self.filter is not None
+        z = self.filter.z_view()
+        b, s = N_STATE, N_STATE + N_INPUT
+        x = z[:N_STATE]
+        imu_true = corrected_imu(imu, z[b:s], z[s : s + N_INPUT])
+        return m._replace(y=m.y + delay * output_rates(x, imu_true, self.model.g)[m.channels])
 
     def _apply(self, m: _Pending) -> None:
         assert self.filter is not None

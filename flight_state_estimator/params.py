@@ -373,6 +373,24 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
         prefix="air_data_position",
     )
 
+    group(
+        "Sensor delays",
+        "How late each measurement is: a message stamped t measured the aircraft at "
+        "t - delay (pressure lag, vane dynamics, an AHRS's filtering and transport). The "
+        "estimator takes it forward to its stamp to first order, y + delay * dy/dt, with "
+        "dy/dt from the model at the estimate and the corrected IMU sample at the stamp. "
+        "Accurate while delay is small against the maneuvers' time scale (tens of ms). "
+        "0 = on time.",
+        [
+            ParamSpec(
+                f"delay.{kind}", float, 0.0, 0.0, 0.5, unit="s", live=True,
+                description=f"Delay of the {kind} measurements behind their stamps.",
+            )
+            for kind in ("air_data", "altitude", "attitude")
+        ],
+        prefix="delay",
+    )
+
     group("Gating, input handling and timing", "Measurement rejection and time handling.", [
         ParamSpec(
             "gate_sigma", float, 5.0, 1.0, 1000.0, unit="sigma", live=True,

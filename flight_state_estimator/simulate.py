@@ -66,6 +66,8 @@ DEFAULT_SEED = 1
 DEFAULT_INTERNAL_RATE = 400.0
 DISTURBANCE_NAMES = STATE_NAMES
 """States that an unmodelled disturbance (``SimConfig.disturbance``) can drive."""
+DELAY_KINDS = ("air_data", "altitude", "attitude")
+"""Sensors that can be delayed (``SimConfig.delays``)."""
 
 DEFAULT_RATES: dict[str, float] = {
     "imu": 200.0, "air_data": 50.0, "attitude": 50.0, "altitude": 25.0,
@@ -111,6 +113,7 @@ UNITS: dict[str, str] = {
     "ax": "m/s^2", "ay": "m/s^2", "az": "m/s^2", "p": "rad/s", "q": "rad/s", "r": "rad/s",
     "t0": "s (UNIX epoch)", "duration": "s", "wind": "m/s NED",
     "air_data_position": "m, body FLU, from the IMU",
+    "delays": "s",
     "errors": "bias_a*: m/s^2, bias_p/q/r: rad/s, scale_*: 1, bias_h: m, bias_V: m/s, "
     "bias_alpha/beta/theta/phi: rad",
     "noise": "one sigma per sample, SI (m/s^2, rad/s, m, m/s, rad)",
@@ -557,6 +560,8 @@ class SimConfig:
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
     # the air-data sensor's position relative to the IMU, body FLU, m (0: at the IMU)
     air_data_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # measurement delays, s: a sample stamped t measures the aircraft at t - delay
+    delays: dict[str, float] = field(default_factory=dict)
     gravity: float = G0
     internal_rate: float = DEFAULT_INTERNAL_RATE
     psi0: float = 0.0
@@ -592,6 +597,10 @@ class SimConfig:
         for k, s in self.noise.items():
             if not (math.isfinite(s) and s >= 0.0):
                 raise SimError(f"noise sigma of {k} must be >= 0, got {s}")
+        for kind, d in self.delays.items():
+            if kind not in DELAY_KINDS or not (math.isfinite(d) and 0.0 <= d <= 1.0):
+                raise SimError(f"bad delay {kind}:{d} (need one of {', '.join(DELAY_KINDS)} "
+                               "and 0 <= delay <= 1 s)")
         for kind, a, b in self.dropouts:
             if kind not in bagio.INPUT_TOPICS or not (a < b):
                 raise SimError(f"bad dropout {kind}:{a}:{b} (need a known topic and T0 < T1)")
@@ -756,12 +765,13 @@ def simulate_flight(config: SimConfig) -> SimResult:
         tk = (stk - t0_ns) * 1e-9
         tk = tk[tk <= traj.t[-1] + 1e-12]
         stk = stk[: tk.size]
-        xk = traj.interpolate(tk)
+        t_seen = np.maximum(tk - float(cfg.delays.get(kind, 0.0)), 0.0)  # a late sensor
+        xk = traj.interpolate(t_seen)
         if kind == "air_data":
             true = air_data(xk, cfg.wind)
             if any(r != 0.0 for r in cfg.air_data_position):  # at the sensor, not the IMU
-                omega = np.stack([np.interp(tk, traj.t, traj.inputs[:, j]) for j in (3, 4, 5)],
-                                 axis=1)
+                omega = np.stack([np.interp(t_seen, traj.t, traj.inputs[:, j])
+                                  for j in (3, 4, 5)], axis=1)
                 true = air_data_moved(true, omega, flu_to_frd(cfg.air_data_position))
         elif kind == "altitude":
             true = xk[:, 5:6]
@@ -909,6 +919,7 @@ def truth_dict(result: SimResult, counts: dict[str, int]) -> dict[str, Any]:
         "gravity": float(cfg.gravity),
         "wind": [float(w) for w in cfg.wind],
         "air_data_position": [float(r) for r in cfg.air_data_position],
+        "delays": {k: float(cfg.delays.get(k, 0.0)) for k in DELAY_KINDS},
         "disturbance": {k: float(cfg.disturbance.get(k, 0.0)) for k in DISTURBANCE_NAMES},
         "disturbance_feedback": bool(cfg.disturbance_feedback),
         "initial_state": {
@@ -1034,6 +1045,21 @@ def _parse_position(text: str) -> tuple[float, float, float]:
     return parts  # type: ignore[return-value]
 
 
+def _parse_delay(text: str) -> tuple[str, float]:
+    topic, sep, value = text.rpartition(":")
+    try:
+        if not sep:
+            raise ValueError
+        kind, d = bagio.resolve_kind(topic), float(value)
+    except ValueError as err:
+        msg = str(err) if "unknown input topic" in str(err) else f"expected TOPIC:SECONDS: {text!r}"
+        raise argparse.ArgumentTypeError(msg) from None
+    if kind not in DELAY_KINDS or not (math.isfinite(d) and 0.0 <= d <= 1.0):
+        raise argparse.ArgumentTypeError(
+            f"delay {text!r}: need one of {', '.join(DELAY_KINDS)} and 0 <= SECONDS <= 1")
+    return kind, d
+
+
 def _parse_dropout(text: str) -> tuple[str, float, float]:
     name, sep, rest = text.rpartition(":")
     topic, sep2, a = name.rpartition(":")
@@ -1152,6 +1178,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="constant wind (m/s, NED) unknown to the model",
     )
     parser.add_argument(
+        "--delay",
+        type=_parse_delay,
+        action="append",
+        default=[],
+        metavar="TOPIC:SECONDS",
+        help="the sensor's samples are this late (they measure t - SECONDS); repeatable; "
+        "the estimator's delay.* parameters",
+    )
+    parser.add_argument(
         "--air-data-position",
         type=_parse_position,
         default=(0.0, 0.0, 0.0),
@@ -1223,6 +1258,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         outlier_rate=float(args.outliers),
         wind=tuple(args.wind),
         air_data_position=tuple(args.air_data_position),
+        delays=dict(args.delay),
         gravity=float(args.gravity),
         internal_rate=float(args.internal_rate),
         psi0=float(wrap_angle(args.heading * DEG)),

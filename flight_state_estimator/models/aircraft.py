@@ -271,6 +271,12 @@ def output_jacobian(x: np.ndarray) -> np.ndarray:
     return Hx
 
 
+def output_rates(x: np.ndarray, imu_true: np.ndarray, g: float) -> np.ndarray:
+    """d/dt of the six outputs (h, V, alpha, beta, theta, phi) (eq. 21) along eq. 19, at
+    state x (6,) with true FRD inputs imu_true (6,): output_jacobian(x) @ dx/dt."""
+    return output_jacobian(x) @ state_derivative(x, imu_true, g)
+
+
 def air_velocity_from_air_data(air: np.ndarray) -> np.ndarray:
     """Air-relative body velocity (u, v, w) (FRD, m/s) of air data (V, alpha, beta) (..., 3)."""
     air = np.asarray(air, float)

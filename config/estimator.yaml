@@ -199,6 +199,17 @@ flight_state_estimator:
       bias_theta: 0.0               # rad/sqrt(s); >= 0
       bias_phi: 0.0                 # rad/sqrt(s); >= 0
 
+    # --- Altitude scale error ---
+    # Pressure altitude is not geometric height: on a day off the standard atmosphere its
+    # changes are off by (T - T_ISA) / T_ISA, about 3.5 % per 10 K, and the static source adds
+    # its own position error. The model integrates geometric height, so this allowance lets
+    # bias_h walk in proportion to the climb rate.
+    # One-sigma scale error of the altitude measurement against geometric height: bias_h
+    # random-walks at a variance rate (altitude_scale_sigma * dh/dt)^2 * 20 s, covering this
+    # fraction of the height climbed over climbs of up to 20 s. 0 for geometric altitude
+    # (GNSS) or simulated data without the error. [1; [0, 0.5]; live]
+    altitude_scale_sigma: 0.05
+
     # --- Sensor geometry ---
     # Where the air-data sensor (pitot and vanes, or boom) sits relative to the IMU, in body
     # axes FLU (x forward, y left, z up), m, as a static transform from the IMU would give it.

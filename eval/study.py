@@ -53,7 +53,8 @@ PN_SCALES = (0.3, 0.1)
 """Scales of the default process_noise.* tried in the sensitivity cases (``pn_x<scale>``)."""
 FULL_CASES = ("disturbed_open", "disturbed", "matched", "realistic", "exact_model")
 CASES = FULL_CASES + tuple(f"pn_x{k:g}" for k in PN_SCALES)
-EXACT = {f"process_noise.{k}": 0.0 for k in _PN}
+EXACT = {**{f"process_noise.{k}": 0.0 for k in _PN}, "altitude_scale_sigma": 0.0}
+"""The filters' model-error allowances removed (the simulator has none of those errors)."""
 CASE_PARAMS: dict[str, dict[str, Any]] = {
     "disturbed_open": {}, "disturbed": {}, "matched": {}, "realistic": {}, "exact_model": EXACT,
     **{f"pn_x{k:g}": {f"process_noise.{n}": k * float(pr.defaults()[f"process_noise.{n}"])
@@ -168,7 +169,7 @@ def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
     if case not in ("realistic", "disturbed", "disturbed_open"):
         # The bound of the simulated data themselves: same noise, no model-error noise
         # (the simulator integrates eq. 19 exactly), same prior.
-        exact = dict(prm, **{f"process_noise.{k}": 0.0 for k in STATE_NAMES})
+        exact = dict(prm, **EXACT)
         out["crb_exact"] = an.crb_along_truth(res, exact, first.P[0], int(first.idx[0]),
                                               [int(rec_idx[-1])])[-1]
     out["crb_t"] = res.t_imu[rec_idx]

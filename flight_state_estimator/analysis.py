@@ -474,6 +474,7 @@ def crb_along_truth(
         np.array([float(p["noise." + k]) for k in INPUT_NAMES]),
         np.array([float(p["process_noise." + k]) for k in STATE_NAMES]),
         np.array([float(p["random_walk." + k]) for k in ERROR_NAMES]),
+        float(p.get("altitude_scale_sigma", 0.0)),
     )
     meas = AircraftOutputs()
     r_var = np.array([float(p["noise." + k]) for k in OUTPUT_NAMES]) ** 2

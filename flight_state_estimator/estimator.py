@@ -206,6 +206,7 @@ class _Model(AircraftModel):
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
                              fixed: np.ndarray, fixed_value: np.ndarray) -> bool:
         """z, P <- the time update over dt, in place; False (untouched) if refused."""
+        self._altitude_walk(z)
         return bool(_jit.propagate_covariance_kernel(
             z, P, u, dt, self.g, self.input_var, self._pn_idx, self._pn_var, self._rw_idx,
             self._rw_var, fixed, fixed_value))
@@ -214,6 +215,7 @@ class _Model(AircraftModel):
                                         u: np.ndarray, dt: float, fixed: np.ndarray,
                                         fixed_value: np.ndarray) -> bool:
         """The same linearized about z_ref (relinearize.LinearizedProcess), in place."""
+        self._altitude_walk(z_ref)
         return bool(_jit.linearized_propagate_covariance_kernel(
             z, z_ref, P, u, dt, self.g, self.input_var, self._pn_idx, self._pn_var,
             self._rw_idx, self._rw_var, fixed, fixed_value))
@@ -250,6 +252,7 @@ class FlightEstimator:
             self._vec("noise.", INPUT_NAMES),
             self._vec("process_noise.", STATE_NAMES),
             self._vec("random_walk.", ERROR_NAMES),
+            float(p.get("altitude_scale_sigma", 0.0)),
         )
         self.measurement = _Outputs() if _jit.HAVE_NUMBA else AircraftOutputs()
         self._set_r_var()
@@ -343,6 +346,8 @@ class FlightEstimator:
             self._set_air_data_position()
         elif name.startswith("delay."):
             self._set_delays()
+        elif name == "altitude_scale_sigma":
+            self.model.set_altitude_scale_sigma(float(value))
         elif name == "gate_sigma" and self.filter is not None:
             self.filter.gate_sigma = float(value)
         elif name.startswith("estimate.") and self.filter is not None:

@@ -354,6 +354,26 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
     )
 
     group(
+        "Altitude scale error",
+        "Pressure altitude is not geometric height: on a day off the standard atmosphere "
+        "its changes are off by (T - T_ISA) / T_ISA, about 3.5 % per 10 K, and the static "
+        "source adds its own position error. The model integrates geometric height, so this "
+        "allowance lets bias_h walk in proportion to the climb rate.",
+        [
+            ParamSpec(
+                "altitude_scale_sigma", float, 0.05, 0.0, 0.5, unit="1", live=True,
+                description=(
+                    "One-sigma scale error of the altitude measurement against geometric "
+                    "height: bias_h random-walks at a variance rate (altitude_scale_sigma * "
+                    "dh/dt)^2 * 20 s, covering this fraction of the height climbed over "
+                    "climbs of up to 20 s. 0 for geometric altitude (GNSS) or simulated data "
+                    "without the error."
+                ),
+            ),
+        ],
+    )
+
+    group(
         "Sensor geometry",
         "Where the air-data sensor (pitot and vanes, or boom) sits relative to the IMU, in "
         "body axes FLU (x forward, y left, z up), m, as a static transform from the IMU "

@@ -114,6 +114,7 @@ UNITS: dict[str, str] = {
     "t0": "s (UNIX epoch)", "duration": "s", "wind": "m/s NED",
     "air_data_position": "m, body FLU, from the IMU",
     "delays": "s",
+    "altitude_scale": "1",
     "errors": "bias_a*: m/s^2, bias_p/q/r: rad/s, scale_*: 1, bias_h: m, bias_V: m/s, "
     "bias_alpha/beta/theta/phi: rad",
     "noise": "one sigma per sample, SI (m/s^2, rad/s, m, m/s, rad)",
@@ -562,6 +563,9 @@ class SimConfig:
     air_data_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     # measurement delays, s: a sample stamped t measures the aircraft at t - delay
     delays: dict[str, float] = field(default_factory=dict)
+    # pressure altitude's scale error: measured h changes by (1 + altitude_scale) times the
+    # true height change from the first sample (a non-standard atmosphere)
+    altitude_scale: float = 0.0
     gravity: float = G0
     internal_rate: float = DEFAULT_INTERNAL_RATE
     psi0: float = 0.0
@@ -597,6 +601,8 @@ class SimConfig:
         for k, s in self.noise.items():
             if not (math.isfinite(s) and s >= 0.0):
                 raise SimError(f"noise sigma of {k} must be >= 0, got {s}")
+        if not (math.isfinite(self.altitude_scale) and abs(self.altitude_scale) <= 0.5):
+            raise SimError(f"altitude scale must be within 0.5, got {self.altitude_scale}")
         for kind, d in self.delays.items():
             if kind not in DELAY_KINDS or not (math.isfinite(d) and 0.0 <= d <= 1.0):
                 raise SimError(f"bad delay {kind}:{d} (need one of {', '.join(DELAY_KINDS)} "
@@ -775,6 +781,8 @@ def simulate_flight(config: SimConfig) -> SimResult:
                 true = air_data_moved(true, omega, flu_to_frd(cfg.air_data_position))
         elif kind == "altitude":
             true = xk[:, 5:6]
+            if cfg.altitude_scale:  # a pressure altitude off the standard atmosphere
+                true = true[:1] + (1.0 + cfg.altitude_scale) * (true - true[:1])
         else:
             true = xk[:, 3:5]
         b = np.array([errors[f"bias_{c}"] for c in chans])
@@ -920,6 +928,7 @@ def truth_dict(result: SimResult, counts: dict[str, int]) -> dict[str, Any]:
         "wind": [float(w) for w in cfg.wind],
         "air_data_position": [float(r) for r in cfg.air_data_position],
         "delays": {k: float(cfg.delays.get(k, 0.0)) for k in DELAY_KINDS},
+        "altitude_scale": float(cfg.altitude_scale),
         "disturbance": {k: float(cfg.disturbance.get(k, 0.0)) for k in DISTURBANCE_NAMES},
         "disturbance_feedback": bool(cfg.disturbance_feedback),
         "initial_state": {
@@ -1178,6 +1187,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="constant wind (m/s, NED) unknown to the model",
     )
     parser.add_argument(
+        "--altitude-scale",
+        type=float,
+        default=0.0,
+        metavar="K",
+        help="the altitude sensor's changes are (1 + K) times the true height changes "
+        "(pressure altitude on a non-standard day; |K| <= 0.5)",
+    )
+    parser.add_argument(
         "--delay",
         type=_parse_delay,
         action="append",
@@ -1259,6 +1276,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         wind=tuple(args.wind),
         air_data_position=tuple(args.air_data_position),
         delays=dict(args.delay),
+        altitude_scale=float(args.altitude_scale),
         gravity=float(args.gravity),
         internal_rate=float(args.internal_rate),
         psi0=float(wrap_angle(args.heading * DEG)),

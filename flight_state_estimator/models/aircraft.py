@@ -31,6 +31,20 @@ V_MIN = 0.5
 _I_U, _I_V, _I_W, _I_TH, _I_PH, _I_H = range(6)
 
 
+_BIAS_H = N_AUG - N_OUTPUT  # index of bias_h in z
+ALTITUDE_SCALE_TIME = 20.0
+"""s: with ``altitude_scale_sigma`` s, bias_h walks at a variance rate
+(s * dh/dt)^2 * ALTITUDE_SCALE_TIME, so over a climb of up to this long its one-sigma
+change covers s times the height climbed (a pressure altitude's scale error)."""
+
+
+def climb_rate(x: np.ndarray) -> float:
+    """dh/dt (m/s, up) of state x (eq. 19's last row)."""
+    u, v, w, th, ph = float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4])
+    ct = math.cos(th)
+    return u * math.sin(th) - v * math.sin(ph) * ct - w * math.cos(ph) * ct
+
+
 def _safe_cos(c: float) -> float:
     if abs(c) >= COS_THETA_MIN:
         return c
@@ -163,10 +177,17 @@ class AircraftModel:
         input_noise: np.ndarray,
         process_noise: np.ndarray | None = None,
         error_random_walk: np.ndarray | None = None,
+        altitude_scale_sigma: float = 0.0,
     ) -> None:
         self.g = float(g)
         self.use_jit = _jit.HAVE_NUMBA
+        self.altitude_scale_sigma = float(altitude_scale_sigma)
         self.set_noise(input_noise, process_noise, error_random_walk)
+
+    def set_altitude_scale_sigma(self, sigma: float) -> None:
+        """The altitude's scale-error allowance (1, one sigma; 0 = none), see set_noise."""
+        self.altitude_scale_sigma = float(sigma)
+        self.set_noise(*self._noise_args)
 
     def set_noise(
         self,
@@ -174,7 +195,13 @@ class AircraftModel:
         process_noise: np.ndarray | None = None,
         error_random_walk: np.ndarray | None = None,
     ) -> None:
-        """Set the noise levels (one sigma; densities per sqrt(Hz) for model noise and walks)."""
+        """Set the noise levels (one sigma; densities per sqrt(Hz) for model noise and walks).
+
+        With an altitude scale-error allowance s (``altitude_scale_sigma``), bias_h also
+        walks, at a variance rate (s * dh/dt)^2 * ALTITUDE_SCALE_TIME set at every step from
+        the climb rate of the state being propagated (:meth:`_altitude_walk`).
+        """
+        self._noise_args = (input_noise, process_noise, error_random_walk)
         self.input_var = np.asarray(input_noise, float) ** 2
         pn = np.zeros(N_STATE) if process_noise is None else np.asarray(process_noise, float)
         rw = np.zeros(N_AUG - N_STATE) if error_random_walk is None else np.asarray(
@@ -182,14 +209,28 @@ class AircraftModel:
         )
         self._pn_idx = np.flatnonzero(pn > 0.0)
         self._pn_var = pn[self._pn_idx] ** 2
-        self._rw_idx = np.flatnonzero(rw > 0.0) + N_STATE
-        self._rw_var = rw[self._rw_idx - N_STATE] ** 2
+        walks = rw > 0.0
+        if self.altitude_scale_sigma > 0.0:
+            walks[_BIAS_H - N_STATE] = True
+        self._rw_idx = np.flatnonzero(walks) + N_STATE
+        self._rw_base_var = rw[self._rw_idx - N_STATE] ** 2
+        self._rw_var = self._rw_base_var.copy()
+        self._alt_slot = (int(np.searchsorted(self._rw_idx, _BIAS_H))
+                          if self.altitude_scale_sigma > 0.0 else -1)
         self.n_noise = N_INPUT + self._pn_idx.size + self._rw_idx.size
+
+    def _altitude_walk(self, z: np.ndarray) -> None:
+        """bias_h's walk for a step from z: pressure altitude's error grows with the climb."""
+        k = self._alt_slot
+        if k >= 0:
+            s = self.altitude_scale_sigma * climb_rate(z)
+            self._rw_var[k] = self._rw_base_var[k] + s * s * ALTITUDE_SCALE_TIME
 
     def propagate(
         self, z: np.ndarray, u_meas: np.ndarray, dt: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Discretize over dt: (z_next, A (24,24), Gamma (24,nw), q (nw,))."""
+        self._altitude_walk(z)
         if self.use_jit:
             return _jit.propagate_kernel(
                 z, np.asarray(u_meas, float), float(dt), self.g, self.input_var,
@@ -201,6 +242,7 @@ class AircraftModel:
         self, z: np.ndarray, u_meas: np.ndarray, dt: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The pure-numpy propagate (reference for the compiled kernel)."""
+        self._altitude_walk(z)
         g = self.g
         x = z[:N_STATE]
         bias = z[N_STATE : N_STATE + N_INPUT]

@@ -1,0 +1,100 @@
+"""The altitude scale-error allowance (altitude_scale_sigma): model, simulator, estimator.
+
+Pressure altitude changes by (1 + k) times the geometric height change on a day off the
+standard atmosphere; the model integrates geometric height. Seeded, in memory.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from flight_state_estimator import analysis, params
+from flight_state_estimator import simulate as sim
+from flight_state_estimator.models import _jit
+from flight_state_estimator.models.aircraft import (
+    ALTITUDE_SCALE_TIME,
+    AircraftModel,
+    climb_rate,
+    state_derivative,
+)
+from flight_state_estimator.names import AUG_INDEX, ERROR_NAMES, N_STATE
+
+G = 9.80665
+IMU_NOISE = np.array([0.02, 0.02, 0.02, 0.001, 0.001, 0.001])
+
+
+def _z(theta: float = 0.1) -> np.ndarray:
+    z = np.zeros(24)
+    z[:6] = (60.0, 1.0, 3.0, theta, 0.2, 1000.0)
+    return z
+
+
+def test_climb_rate_is_the_models_dh_dt() -> None:
+    z = _z()
+    imu = np.array([0.5, 0.0, -9.7, 0.01, 0.02, 0.0])
+    assert climb_rate(z) == pytest.approx(state_derivative(z[:6], imu, G)[5], rel=1e-14)
+
+
+@pytest.mark.parametrize("use_jit", [False, True])
+def test_bias_h_walks_with_the_climb(use_jit: bool) -> None:
+    if use_jit and not _jit.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    dt, s = 0.005, 0.05
+    m = AircraftModel(G, IMU_NOISE, None, None, altitude_scale_sigma=s)
+    m.use_jit = use_jit
+    u = np.array([0.0, 0.0, -G, 0.0, 0.0, 0.0])
+    k_h = AUG_INDEX["bias_h"]
+    for theta in (0.0, 0.1, -0.2):
+        z = _z(theta)
+        _, _, Gamma, q = m.propagate(z, u, dt)
+        col = int(np.flatnonzero(Gamma[k_h])[0])
+        assert Gamma[k_h, col] == 1.0
+        assert q[col] == pytest.approx((s * climb_rate(z)) ** 2 * ALTITUDE_SCALE_TIME * dt,
+                                       rel=1e-12, abs=1e-300)
+    off = AircraftModel(G, IMU_NOISE, None, None)
+    assert off.n_noise == m.n_noise - 1
+    m.set_altitude_scale_sigma(0.0)  # live change
+    assert m.n_noise == off.n_noise
+
+
+def test_simulator_scales_the_altitude_changes() -> None:
+    base = dict(duration=68.0, seed=5, noise={k: 0.0 for k in sim.NOISE_NAMES},
+                errors={})
+    plain = sim.simulate_flight(sim.SimConfig(**base))
+    scaled = sim.simulate_flight(sim.SimConfig(**base, altitude_scale=0.04))
+    h0, h1 = plain.samples["altitude"]["meas"][:, 0], scaled.samples["altitude"]["meas"][:, 0]
+    assert np.ptp(h0) > 50.0  # the pull-up climbs
+    np.testing.assert_allclose(h1 - h1[0], 1.04 * (h0 - h0[0]), rtol=0, atol=1e-9)
+    with pytest.raises(sim.SimError):
+        sim.SimConfig(altitude_scale=0.8).validate()
+
+
+@pytest.fixture(scope="module")
+def flights():
+    res = sim.simulate_flight(sim.SimConfig(duration=68.0, seed=3))
+    off = copy.deepcopy(res)
+    off.samples["altitude"]["meas"] += 0.05 * (off.samples["altitude"]["true"]
+                                               - off.samples["altitude"]["true"][0])
+    return res, off
+
+
+def _worst(result, sigma: float) -> tuple[float, str]:
+    p = params.defaults()
+    p["altitude_scale_sigma"] = sigma
+    run = analysis.run_filter(result, p)
+    z = np.abs(run.err[-1, N_STATE:] / run.sigma[-1, N_STATE:])
+    i = int(np.argmax(z))
+    return float(z[i]), ERROR_NAMES[i]
+
+
+def test_allowance_keeps_the_errors_inside_their_sigmas(flights) -> None:
+    """A 5 % altitude scale error: with the default allowance every error stays inside
+    3 sigma; without it (the negative control) the filter is wrong and confident."""
+    _, scaled = flights
+    assert params.defaults()["altitude_scale_sigma"] == 0.05
+    on, off = _worst(scaled, 0.05), _worst(scaled, 0.0)
+    assert on[0] < 3.0, on
+    assert off[0] > 5.0, off

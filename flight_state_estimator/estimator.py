@@ -488,25 +488,32 @@ class FlightEstimator:
                         break
                     n_due += 1
                 if n_due:
-                    self._queue = queue[n_due:]
-                    for m in queue[:n_due]:
-                        if m.t > self.t:
-                            tm = 0.5 * (self.t + m.t)
+                    if n_due == len(queue):  # the common case: all of them
+                        self._queue = []
+                    else:
+                        self._queue = queue[n_due:]
+                        queue = queue[:n_due]
+                    for m in queue:
+                        tm_ = m.t
+                        if tm_ > self.t:
+                            t0 = self.t
+                            tm = 0.5 * (t0 + tm_)
                             u = prev + ((tm - prev_t) / span) * (imu - prev) if interp else prev
-                            self._propagate(self.t, m.t, u)
+                            self._propagate(t0, tm_, u)
                         delay = self._delay[m.kind]
                         moved = self._air_pos is not None and m.kind == "air_data"
                         if moved or delay:  # the rates (and forces) at the stamp
-                            u = prev + ((m.t - prev_t) / span) * (imu - prev) if interp else prev
+                            u = prev + ((tm_ - prev_t) / span) * (imu - prev) if interp else prev
                             if moved:
                                 m = self._air_data_at_imu(m, u)
                             if delay:
                                 m = self._on_time(m, u, delay)
                         self._apply(m)
-            if t > self.t:
-                tm = 0.5 * (self.t + t)
+            t0 = self.t
+            if t > t0:
+                tm = 0.5 * (t0 + t)
                 u = prev + ((tm - prev_t) / span) * (imu - prev) if interp else prev
-                self._propagate(self.t, t, u)
+                self._propagate(t0, t, u)
         finally:
             if gap:
                 self.model.set_noise(self._vec("noise.", INPUT_NAMES), pn,
@@ -576,19 +583,21 @@ class FlightEstimator:
         self._queue.append(_Pending(t, KIND_ORDER[kind], kind, channels, y, r))
 
     def _propagate(self, t0: float, t1: float, u: np.ndarray) -> None:
-        assert self.filter is not None
+        f = self.filter
+        assert f is not None
         self.version += 1
         if self.reference is not None:
             self.reference.now = t0
+        dt = t1 - t0
         if self._lagged is not None:
-            self._lagged.advance(self.filter.z_view(), u, t1 - t0)  # copies what it keeps
-        if not self.filter.predict(u, t1 - t0):
+            self._lagged.advance(f.z_view(), u, dt)  # copies what it keeps
+        if not f.predict(u, dt):
             self.counters.refused_nonfinite += 1
         self.t = t1
         if self._recorder is not None and self._job is None:
-            self._recorder.add(t1, self.filter.z_view(), self.filter)  # copies it
+            self._recorder.add(t1, f.z_view(), f)  # copies it
         if self.on_predicted is not None:
-            self.on_predicted(t1, self.filter.z)
+            self.on_predicted(t1, f.z)
 
     def _air_data_at_imu(self, m: _Pending, imu: np.ndarray) -> _Pending:
         """The air data of m moved from the sensor (air_data_position) to the IMU, where the
@@ -620,20 +629,23 @@ class FlightEstimator:
     def _apply(self, m: _Pending) -> None:
         assert self.filter is not None
         self.version += 1
+        t, _, kind, channels, y, r = m
         if self.reference is not None:
-            self.reference.now = m.t
-        res = self.filter.update(m.y, m.channels, m.r)
+            self.reference.now = t
+        res = self.filter.update(y, channels, r)
         c = self.counters
-        n_ok = int(np.count_nonzero(res.accepted))
-        if n_ok < res.accepted.size:
-            c.bump(c.rejected_gate, m.kind, res.accepted.size - n_ok)
+        accepted = res.accepted
+        n_ok = accepted.tolist().count(True)  # cheaper than np.count_nonzero for a few
+        if n_ok < accepted.size:
+            c.bump(c.rejected_gate, kind, accepted.size - n_ok)
         if res.applied:
-            c.bump(c.updates, m.kind)
-            self.nis_history.append((m.t, m.kind, float(res.nis), n_ok))
-            if len(self.nis_history) > 100_000:
-                del self.nis_history[:50_000]
+            c.bump(c.updates, kind)
+            hist = self.nis_history
+            hist.append((t, kind, float(res.nis), n_ok))
+            if len(hist) > 100_000:
+                del hist[:50_000]
         if self.on_update is not None:
-            self.on_update(m.t, m.kind, m.channels, m.y, res)
+            self.on_update(t, kind, channels, y, res)
 
     def _try_initialize(self, t: float) -> None:
         need = ("air_data", "attitude", "altitude")

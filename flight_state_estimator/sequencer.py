@@ -290,13 +290,15 @@ class Sequencer:
 
     def _trim(self, now: float) -> None:
         horizon = now - self.window - 1e-9
+        hist, recent = self._history, self._recent
         # keep at least one checkpoint at or before the horizon
-        while len(self._history) > 1 and self._history[1][0][0] < horizon:
-            self._history.popleft()
-        if self._history:
-            first = self._history[0][1]
-            while self._recent and self._recent[0][0] < first:
-                self._recent.popleft()
+        while len(hist) > 1 and hist[1][0][0] < horizon:
+            hist.popleft()
+        if hist:
+            first = hist[0][1]
+            pop = recent.popleft
+            while recent and recent[0][0] < first:
+                pop()
 
     def _resequence(self, sample: Sample, key: tuple[float, int]) -> None:
         """Go back to the last checkpoint before `key`; process what came since in stamp order."""

@@ -136,9 +136,11 @@ def _gate_py(
 
 def _cov_update_py(
     z: np.ndarray, P: np.ndarray, H: np.ndarray, nu: np.ndarray, R: np.ndarray, gate: float,
-    fixed: np.ndarray, fixed_value: np.ndarray,
-) -> tuple[int, float, np.ndarray, np.ndarray]:  # pragma: no cover - compiled by numba
-    """(status, nis, S, accepted) of one measurement update, R as variances; z, P in place.
+    fixed: np.ndarray, fixed_value: np.ndarray, S: np.ndarray, accepted: np.ndarray,
+) -> tuple[int, float]:  # pragma: no cover - compiled by numba
+    """(status, nis) of one measurement update, R as variances; z, P in place; S (m, m)
+    and accepted (m,) bool, all False, are outputs the caller allocates (cheaper than
+    new arrays returned from the compiled code).
 
     Same steps as Filter.update with CovarianceFilter._apply_update: S = H P H^T + R;
     refused if a diagonal of S is not > 0 or nu, S are not finite; channels with
@@ -157,7 +159,6 @@ def _cov_update_py(
             if h != 0.0:
                 for j in range(n):
                     HP[c, j] += h * P[k, j]
-    S = np.empty((m, m))
     ok = True
     for a in range(m):
         if not math.isfinite(nu[a]):
@@ -176,13 +177,12 @@ def _cov_update_py(
         for c in range(m):
             if not math.isfinite(S[a, c]):
                 ok = False
-    accepted = np.zeros(m, dtype=np.bool_)
     if not ok:
-        return REFUSED, math.nan, S, accepted
+        return REFUSED, math.nan
     idx = np.empty(m, dtype=np.int64)
     na = _gate_core(nu, S, gate, accepted, idx)
     if na == 0:
-        return GATED, math.nan, S, accepted
+        return GATED, math.nan
     # Cholesky of S over the accepted channels (upper triangle, as LAPACK dposv)
     L = np.zeros((na, na))
     for j in range(na):
@@ -190,7 +190,7 @@ def _cov_update_py(
         for k in range(j):
             s -= L[j, k] * L[j, k]
         if not s > 0.0:
-            return REFUSED, math.nan, S, accepted
+            return REFUSED, math.nan
         d = math.sqrt(s)
         L[j, j] = d
         for i in range(j + 1, na):
@@ -258,12 +258,12 @@ def _cov_update_py(
             Pn[i, j] = v
             Pn[j, i] = v
     if not _guard_core(Pn, zn, fixed):
-        return REFUSED, math.nan, S, accepted
+        return REFUSED, math.nan
     for i in range(n):
         z[i] = fixed_value[i] if fixed[i] else zn[i]
         for j in range(n):
             P[i, j] = Pn[i, j]
-    return APPLIED, nis, S, accepted
+    return APPLIED, nis
 
 
 if _ud.HAVE_NUMBA:
@@ -326,4 +326,9 @@ def cov_update(
     channel (all False when S itself was refused, before the gate).
     """
     c = np.ascontiguousarray
-    return _cov_update_nb(z, P, c(H), c(nu), c(R), float(gate), fixed, fixed_value)
+    m = nu.shape[0]
+    S = np.empty((m, m))
+    accepted = np.zeros(m, dtype=bool)
+    status, nis = _cov_update_nb(z, P, c(H), c(nu), c(R), float(gate), fixed, fixed_value,
+                                 S, accepted)
+    return status, nis, S, accepted

@@ -181,6 +181,8 @@ def _finite1(a: np.ndarray) -> bool:
 
 
 _F8 = np.dtype(float)
+_INTP = np.dtype(np.intp)
+_APPLIED = _compiled.APPLIED
 
 
 def _vec(a: Any) -> np.ndarray:
@@ -470,8 +472,9 @@ class Filter:
         if self._FUSED_TIME_UPDATE and _compiled.use_kernels():
             fused = getattr(self.process, "propagate_covariance", None)
             if fused is not None:
-                if not fused(self._z, self._P, np.asarray(u, dtype=float), float(dt),
-                             self._fixed, self._fixed_value):
+                if u.__class__ is not np.ndarray or u.dtype != _F8:
+                    u = np.asarray(u, dtype=float)
+                if not fused(self._z, self._P, u, float(dt), self._fixed, self._fixed_value):
                     return self._refuse()
                 self.counters["predicts"] += 1
                 return True
@@ -508,9 +511,9 @@ class Filter:
         Channels whose normalized innovation exceeds the gate are rejected
         (counted in ``rejected_gate``); the others are applied together.
         """
-        ch = np.asarray(channels, dtype=np.intp)
-        if ch.ndim != 1:
-            ch = ch.reshape(-1)
+        ch = channels
+        if ch.__class__ is not np.ndarray or ch.dtype != _INTP or ch.ndim != 1:
+            ch = np.asarray(channels, dtype=np.intp).reshape(-1)
         y = _vec(y)
         m = ch.size
         if y.size != m:
@@ -528,8 +531,10 @@ class Filter:
             nu = self.measurement.residual(y, np.asarray(y_pred, float), ch)
         H = _mat(H, m, self.n)
         nu = _vec(nu)
-        if R.ndim == 1 and self._compiled_update is not None:
-            return self._compiled_update(ch, y, H, nu, R, gate)
+        if R.ndim == 1:
+            compiled = self._compiled_update
+            if compiled is not None:
+                return compiled(ch, y, H, nu, R, gate)
         HPHt, aux = self._innovation_cov(H)
         S = add_noise(HPHt, R)
         s_diag = S.diagonal()
@@ -662,21 +667,22 @@ class CovarianceFilter(Filter):
             self._z, self._P, H, nu, R, gate, self._fixed, self._fixed_value)
         c = self.counters
         m = ch.size
-        n_acc = int(np.count_nonzero(accepted))
+        n_acc = accepted.tolist().count(True)  # cheaper than np.count_nonzero for a few
+        if status == _APPLIED:  # the common case first
+            if n_acc < m:
+                c["rejected_gate"] += m - n_acc
+                self._remember(ch[accepted], y[accepted], R[accepted])
+            else:
+                self._remember(ch, y, R)
+            c["updates"] += 1
+            return UpdateResult(ch, nu, S, nis, accepted, True)
         gate_reached = status != _compiled.REFUSED or n_acc > 0
         if gate_reached and n_acc < m:
             c["rejected_gate"] += m - n_acc
         if status == _compiled.REFUSED:
             c["refused_nonfinite"] += 1
             return UpdateResult(ch, nu, S, math.nan, np.zeros(m, bool), False)
-        if status == _compiled.GATED:
-            return UpdateResult(ch, nu, S, math.nan, accepted, False)
-        if n_acc < m:
-            self._remember(ch[accepted], y[accepted], R[accepted])
-        else:
-            self._remember(ch, y, R)
-        c["updates"] += 1
-        return UpdateResult(ch, nu, S, nis, accepted, True)
+        return UpdateResult(ch, nu, S, math.nan, accepted, False)  # GATED
 
     def _commit(self, z: np.ndarray, P: np.ndarray, symmetric: bool = False) -> bool:
         """Symmetrize (unless P is exactly symmetric already), zero fixed rows, guard,

@@ -383,6 +383,8 @@ def test_invalid_parameters_rejected_live(driver, node, flight):
         "time_jump_policy": "rewind",  # not a choice
         "nis_window": 0,
         "relinearize": True,  # offline only: cannot change while running
+        "delay.attitude": -0.01,  # below the range
+        "air_data_position.x": 500.0,  # beyond the range
     }
     for name, value in cases.items():
         (r,) = driver.set_params({name: value})
@@ -400,10 +402,13 @@ def test_invalid_parameters_rejected_live(driver, node, flight):
     assert got == {k: params.PARAMETERS[k].default for k in cases}
     # valid live changes apply
     res = driver.set_params({"noise.ax": 0.08, "gate_sigma": 4.0, "estimate.scale_r": False,
-                             "publish_rate": 10.0})
+                             "publish_rate": 10.0, "air_data_position.x": 1.5,
+                             "delay.attitude": 0.01, "altitude_scale_sigma": 0.02})
     assert all(r.successful for r in res), [r.reason for r in res]
-    assert driver.get_params(["noise.ax", "estimate.scale_r"]) == {"noise.ax": 0.08,
-                                                                  "estimate.scale_r": False}
+    assert driver.get_params(["noise.ax", "estimate.scale_r", "air_data_position.x",
+                              "delay.attitude", "altitude_scale_sigma"]) == {
+        "noise.ax": 0.08, "estimate.scale_r": False, "air_data_position.x": 1.5,
+        "delay.attitude": 0.01, "altitude_scale_sigma": 0.02}
     driver.clear()
     driver.play(_window(events, 1.5, 3.5))
     time.sleep(0.2)

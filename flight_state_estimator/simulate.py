@@ -1033,25 +1033,23 @@ def write_simulation(
 # ---------------------------------------------------------------------------
 
 
-def _parse_wind(text: str) -> tuple[float, float, float]:
+def _three_floats(text: str, expected: str, limit: float = math.inf) -> tuple[float, float, float]:
+    """"A,B,C" as three finite floats, each within limit, or an argparse error."""
     try:
         parts = tuple(float(s) for s in text.split(","))
     except ValueError:
         parts = ()
-    if len(parts) != 3 or not all(math.isfinite(p) for p in parts):
-        raise argparse.ArgumentTypeError(f"expected N,E,D in m/s, got {text!r}")
+    if len(parts) != 3 or not all(math.isfinite(p) and abs(p) <= limit for p in parts):
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
     return parts  # type: ignore[return-value]
+
+
+def _parse_wind(text: str) -> tuple[float, float, float]:
+    return _three_floats(text, "N,E,D in m/s")
 
 
 def _parse_position(text: str) -> tuple[float, float, float]:
-    try:
-        parts = tuple(float(s) for s in text.split(","))
-    except ValueError:
-        parts = ()
-    if len(parts) != 3 or not all(math.isfinite(p) and abs(p) <= 100.0 for p in parts):
-        raise argparse.ArgumentTypeError(f"expected X,Y,Z in m (body FLU, each within 100), "
-                                         f"got {text!r}")
-    return parts  # type: ignore[return-value]
+    return _three_floats(text, "X,Y,Z in m (body FLU, each within 100)", 100.0)
 
 
 def _parse_delay(text: str) -> tuple[str, float]:

@@ -238,6 +238,8 @@ def test_truth_files(noiseless_bag: tuple[Path, sim.SimResult]) -> None:
     assert truth["frames"] == "errors in FRD body axes, SI"
     assert all(v == 0.0 for v in truth["noise"].values())
     assert truth["outliers"] == 0 and truth["dropouts"] == [] and truth["wind"] == [0, 0, 0]
+    assert truth["air_data_position"] == [0, 0, 0] and truth["altitude_scale"] == 0.0
+    assert truth["delays"] == {"air_data": 0.0, "altitude": 0.0, "attitude": 0.0}
     for key in ("seed", "units", "summary", "maneuvers", "counts"):
         assert key in truth
     csvd = read_truth_csv(bag)
@@ -546,6 +548,11 @@ def test_bag_errors(tmp_path: Path) -> None:
 def test_bad_options(capsys: pytest.CaptureFixture) -> None:
     for argv in (
         ["--wind", "1,2"],
+        ["--air-data-position", "1,2"],
+        ["--air-data-position", "0,200,0"],
+        ["--delay", "imu/data:0.1"],
+        ["--delay", "attitude:-1"],
+        ["--delay", "attitude"],
         ["--dropout", "gps:1:2"],
         ["--dropout", "imu:3:1"],
         ["--outliers", "2"],
@@ -556,6 +563,9 @@ def test_bad_options(capsys: pytest.CaptureFixture) -> None:
             run_cli(["--out", "x", *argv])
         assert e.value.code == 2
     assert "Traceback" not in capsys.readouterr().err
+    assert run_cli(["--out", "x", "--altitude-scale", "0.8", "--quiet"]) != 0
+    err = capsys.readouterr().err
+    assert "altitude scale" in err and "Traceback" not in err
     with pytest.raises(sim.SimError, match="internal rate"):
         sim.SimConfig(internal_rate=-1.0).validate()
     with pytest.raises(sim.SimError, match="duration"):

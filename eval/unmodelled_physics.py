@@ -235,9 +235,21 @@ def write_doc(res: dict[str, Any]) -> None:
           "- **Earth's rotation.** 7.3e-5 rad/s is small against the gyro biases and their "
           "sigmas; over a flight with turns its body-axis components change, which the "
           "constant `bias_p/q/r` cannot follow, but the effect is within the sigmas here.",
-          "", "Not covered here, and model error on real data: vane upwash and sidewash "
-          "(a scale factor on alpha and beta), position error of the static source, a "
-          "flexible airframe, IMU misalignment. The sigmas do not include them.", ""]
+          "- **Upwash and sidewash** (a vane reading (1 + k) times the flow angle) is not in "
+          "the contract's error model, which has biases only on alpha and beta. It is model "
+          "error with no parameter to describe it: at 5 % it biases `bias_alpha`, `bias_V` "
+          "and the gyro scale factors `scale_q` and `scale_r` by about 3 sigma on average. "
+          "Calibrate the vanes (or estimate the upwash with a batch tool) before using them "
+          "here, or read those errors with that in mind.",
+          "- **IMU misalignment.** The estimator's body axes are the IMU's. If the IMU is "
+          "pitched against the airframe axes of the vanes and the attitude reference, the "
+          "offset shows up in `bias_alpha` and `bias_theta` (here about 0.006 rad of the "
+          "0.0087): they are then the vane's and the attitude reference's offsets from the "
+          "IMU's axes, which is what the corrected state needs, but not their errors "
+          "against the airframe. The truth here is the airframe, hence the table.",
+          "", "Not covered here, and model error on real data: position error of the static "
+          "source, a flexible airframe, vane dynamics beyond a pure delay. The sigmas do not "
+          "include them.", ""]
     DOC.write_text("\n".join(L))
 
 

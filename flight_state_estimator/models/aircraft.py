@@ -40,7 +40,7 @@ change covers s times the height climbed (a pressure altitude's scale error)."""
 
 def climb_rate(x: np.ndarray) -> float:
     """dh/dt (m/s, up) of state x (eq. 19's last row)."""
-    u, v, w, th, ph = float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4])
+    u, v, w, th, ph = np.asarray(x[:5], float).tolist()
     ct = math.cos(th)
     return u * math.sin(th) - v * math.sin(ph) * ct - w * math.cos(ph) * ct
 

@@ -209,6 +209,11 @@ flight_state_estimator:
     # fraction of the height climbed over climbs of up to 20 s. 0 for geometric altitude
     # (GNSS) or simulated data without the error. [1; [0, 0.5]; live]
     altitude_scale_sigma: 0.05
+    # The day's air temperature minus the standard atmosphere's (ISA + dT), if known: the
+    # altitude measurements are converted from pressure altitude to height with it
+    # (models/atmosphere.py) before the update; altitude_scale_sigma then covers only what is
+    # left. 0: no conversion. [K; [-60, 60]; live]
+    altitude_isa_deviation: 0.0
 
     # --- Sensor geometry ---
     # Where the air-data sensor (pitot and vanes, or boom) sits relative to the IMU, in body

@@ -30,6 +30,7 @@ from .models.aircraft import (
     corrected_imu,
     output_rates,
 )
+from .models.atmosphere import height_from_pressure_altitude
 from .models.lagged import LaggedJacobianOutputs
 from .names import (
     AUG_INDEX,
@@ -285,6 +286,7 @@ class FlightEstimator:
 
     def _set_delays(self) -> None:
         self._delay = {k: float(self.params.get("delay." + k, 0.0)) for k in _CHANNELS}
+        self._isa_dT = float(self.params.get("altitude_isa_deviation", 0.0))
 
     def _set_r_var(self) -> None:
         self.r_var = self._vec("noise.", OUTPUT_NAMES) ** 2
@@ -344,7 +346,7 @@ class FlightEstimator:
             self._min_airspeed = float(value)
         elif name.startswith("air_data_position."):
             self._set_air_data_position()
-        elif name.startswith("delay."):
+        elif name.startswith("delay.") or name == "altitude_isa_deviation":
             self._set_delays()
         elif name == "altitude_scale_sigma":
             self.model.set_altitude_scale_sigma(float(value))
@@ -545,6 +547,8 @@ class FlightEstimator:
         """Pressure altitude h (m, up) at t."""
         if self._log is not None:
             self._log.add(bg.ALT, t, h)
+        if self._isa_dT and math.isfinite(h):  # pressure altitude -> height (ISA + dT)
+            h = float(height_from_pressure_altitude(h, self._isa_dT))
         self._measurement(t, "altitude", (h,))
 
     def on_attitude(self, t: float, theta: float, phi: float, psi: float = math.nan) -> None:

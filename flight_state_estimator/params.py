@@ -370,6 +370,15 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
                     "without the error."
                 ),
             ),
+            ParamSpec(
+                "altitude_isa_deviation", float, 0.0, -60.0, 60.0, unit="K", live=True,
+                description=(
+                    "The day's air temperature minus the standard atmosphere's (ISA + dT), "
+                    "if known: the altitude measurements are converted from pressure "
+                    "altitude to height with it (models/atmosphere.py) before the update; "
+                    "altitude_scale_sigma then covers only what is left. 0: no conversion."
+                ),
+            ),
         ],
     )
 

@@ -56,6 +56,7 @@ from .frames import (
     wrap_angle,
 )
 from .models.aircraft import air_data_moved, state_derivative
+from .models.atmosphere import pressure_altitude_from_height, valid_isa_deviation
 from .names import ERROR_NAMES, INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
 
 DEG = math.pi / 180.0
@@ -115,6 +116,7 @@ UNITS: dict[str, str] = {
     "air_data_position": "m, body FLU, from the IMU",
     "delays": "s",
     "altitude_scale": "1",
+    "isa_deviation": "K",
     "errors": "bias_a*: m/s^2, bias_p/q/r: rad/s, scale_*: 1, bias_h: m, bias_V: m/s, "
     "bias_alpha/beta/theta/phi: rad",
     "noise": "one sigma per sample, SI (m/s^2, rad/s, m, m/s, rad)",
@@ -566,6 +568,9 @@ class SimConfig:
     # pressure altitude's scale error: measured h changes by (1 + altitude_scale) times the
     # true height change from the first sample (a non-standard atmosphere)
     altitude_scale: float = 0.0
+    # the air's temperature minus the ISA's (K): the altitude sensor reads the pressure
+    # altitude of the true height in that atmosphere (models/atmosphere.py)
+    isa_deviation: float = 0.0
     gravity: float = G0
     internal_rate: float = DEFAULT_INTERNAL_RATE
     psi0: float = 0.0
@@ -601,6 +606,8 @@ class SimConfig:
         for k, s in self.noise.items():
             if not (math.isfinite(s) and s >= 0.0):
                 raise SimError(f"noise sigma of {k} must be >= 0, got {s}")
+        if not (valid_isa_deviation(self.isa_deviation) and abs(self.isa_deviation) <= 60.0):
+            raise SimError(f"ISA deviation must be within 60 K, got {self.isa_deviation}")
         if not (math.isfinite(self.altitude_scale) and abs(self.altitude_scale) <= 0.5):
             raise SimError(f"altitude scale must be within 0.5, got {self.altitude_scale}")
         for kind, d in self.delays.items():
@@ -783,6 +790,8 @@ def simulate_flight(config: SimConfig) -> SimResult:
             true = xk[:, 5:6]
             if cfg.altitude_scale:  # a pressure altitude off the standard atmosphere
                 true = true[:1] + (1.0 + cfg.altitude_scale) * (true - true[:1])
+            if cfg.isa_deviation:  # the pressure altitude of the true height
+                true = pressure_altitude_from_height(true, cfg.isa_deviation)
         else:
             true = xk[:, 3:5]
         b = np.array([errors[f"bias_{c}"] for c in chans])
@@ -929,6 +938,7 @@ def truth_dict(result: SimResult, counts: dict[str, int]) -> dict[str, Any]:
         "air_data_position": [float(r) for r in cfg.air_data_position],
         "delays": {k: float(cfg.delays.get(k, 0.0)) for k in DELAY_KINDS},
         "altitude_scale": float(cfg.altitude_scale),
+        "isa_deviation": float(cfg.isa_deviation),
         "disturbance": {k: float(cfg.disturbance.get(k, 0.0)) for k in DISTURBANCE_NAMES},
         "disturbance_feedback": bool(cfg.disturbance_feedback),
         "initial_state": {
@@ -1193,6 +1203,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(pressure altitude on a non-standard day; |K| <= 0.5)",
     )
     parser.add_argument(
+        "--isa-deviation",
+        type=float,
+        default=0.0,
+        metavar="DT",
+        help="the air is the standard atmosphere's temperature + DT (K): the altitude "
+        "sensor reads pressure altitude (|DT| <= 60)",
+    )
+    parser.add_argument(
         "--delay",
         type=_parse_delay,
         action="append",
@@ -1275,6 +1293,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         air_data_position=tuple(args.air_data_position),
         delays=dict(args.delay),
         altitude_scale=float(args.altitude_scale),
+        isa_deviation=float(args.isa_deviation),
         gravity=float(args.gravity),
         internal_rate=float(args.internal_rate),
         psi0=float(wrap_angle(args.heading * DEG)),

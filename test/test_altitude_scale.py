@@ -98,3 +98,36 @@ def test_allowance_keeps_the_errors_inside_their_sigmas(flights) -> None:
     on, off = _worst(scaled, 0.05), _worst(scaled, 0.0)
     assert on[0] < 3.0, on
     assert off[0] > 5.0, off
+
+
+def test_pressure_altitude_and_height_are_inverse() -> None:
+    from flight_state_estimator.models.atmosphere import (
+        height_from_pressure_altitude,
+        pressure_altitude_from_height,
+    )
+
+    h = np.array([-200.0, 0.0, 1000.0, 10999.0, 11000.0, 13000.0])
+    for dT in (-30.0, 0.0, 15.0):
+        np.testing.assert_allclose(
+            height_from_pressure_altitude(pressure_altitude_from_height(h, dT), dT), h,
+            rtol=0, atol=1e-8)
+    np.testing.assert_array_equal(height_from_pressure_altitude(h, 0.0), h)
+    # near sea level the height climbs (T_ISA + dT) / T_ISA times as fast
+    eps = 1.0
+    slope = (height_from_pressure_altitude(eps, 15.0) - height_from_pressure_altitude(0.0, 15.0))
+    assert slope / eps == pytest.approx((288.15 + 15.0) / 288.15, rel=1e-4)
+
+
+def test_known_isa_deviation_replaces_the_allowance() -> None:
+    """ISA + 15 K: converting with altitude_isa_deviation makes the allowance unneeded
+    (errors inside 3 sigma with altitude_scale_sigma 0); with neither, the filter is wrong."""
+    flight = sim.simulate_flight(sim.SimConfig(duration=68.0, seed=3, isa_deviation=15.0))
+    p = params.defaults()
+    p["altitude_scale_sigma"] = 0.0
+    run_off = analysis.run_filter(flight, p)
+    p["altitude_isa_deviation"] = 15.0
+    run_on = analysis.run_filter(flight, p)
+    off = np.abs(run_off.err[-1, N_STATE:] / run_off.sigma[-1, N_STATE:]).max()
+    on = np.abs(run_on.err[-1, N_STATE:] / run_on.sigma[-1, N_STATE:]).max()
+    assert on < 3.0, on
+    assert off > 5.0, off

@@ -403,7 +403,8 @@ def test_invalid_parameters_rejected_live(driver, node, flight):
     # valid live changes apply
     res = driver.set_params({"noise.ax": 0.08, "gate_sigma": 4.0, "estimate.scale_r": False,
                              "publish_rate": 10.0, "air_data_position.x": 1.5,
-                             "delay.attitude": 0.01, "altitude_scale_sigma": 0.02})
+                             "delay.attitude": 0.01, "altitude_scale_sigma": 0.02,
+                             "altitude_isa_deviation": 10.0})
     assert all(r.successful for r in res), [r.reason for r in res]
     assert driver.get_params(["noise.ax", "estimate.scale_r", "air_data_position.x",
                               "delay.attitude", "altitude_scale_sigma"]) == {

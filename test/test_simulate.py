@@ -239,6 +239,7 @@ def test_truth_files(noiseless_bag: tuple[Path, sim.SimResult]) -> None:
     assert all(v == 0.0 for v in truth["noise"].values())
     assert truth["outliers"] == 0 and truth["dropouts"] == [] and truth["wind"] == [0, 0, 0]
     assert truth["air_data_position"] == [0, 0, 0] and truth["altitude_scale"] == 0.0
+    assert truth["isa_deviation"] == 0.0
     assert truth["delays"] == {"air_data": 0.0, "altitude": 0.0, "attitude": 0.0}
     for key in ("seed", "units", "summary", "maneuvers", "counts"):
         assert key in truth
@@ -566,6 +567,9 @@ def test_bad_options(capsys: pytest.CaptureFixture) -> None:
     assert run_cli(["--out", "x", "--altitude-scale", "0.8", "--quiet"]) != 0
     err = capsys.readouterr().err
     assert "altitude scale" in err and "Traceback" not in err
+    assert run_cli(["--out", "x", "--isa-deviation", "100", "--quiet"]) != 0
+    err = capsys.readouterr().err
+    assert "ISA deviation" in err and "Traceback" not in err
     with pytest.raises(sim.SimError, match="internal rate"):
         sim.SimConfig(internal_rate=-1.0).validate()
     with pytest.raises(sim.SimError, match="duration"):

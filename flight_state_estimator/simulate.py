@@ -55,7 +55,7 @@ from .frames import (
     quat_enu_flu_from_euler,
     wrap_angle,
 )
-from .models.aircraft import air_data_moved, state_derivative
+from .models.aircraft import air_data_from_air_velocity, air_data_moved, state_derivative
 from .models.atmosphere import pressure_altitude_from_height, valid_isa_deviation
 from .names import ERROR_NAMES, INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
 
@@ -536,10 +536,7 @@ def air_data(x: np.ndarray, wind_ned: Sequence[float]) -> np.ndarray:
     if any(w != 0.0 for w in wind_ned):
         c_nb = dcm_from_euler(x[:, 6], x[:, 3], x[:, 4])
         vb -= np.einsum("nji,j->ni", c_nb, np.asarray(wind_ned, dtype=float))
-    V = np.linalg.norm(vb, axis=1)
-    return np.stack(
-        [V, np.arctan2(vb[:, 2], vb[:, 0]), np.arcsin(np.clip(vb[:, 1] / V, -1, 1))], axis=1
-    )
+    return air_data_from_air_velocity(vb)
 
 
 # ---------------------------------------------------------------------------

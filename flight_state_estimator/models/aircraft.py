@@ -230,8 +230,8 @@ class AircraftModel:
         self, z: np.ndarray, u_meas: np.ndarray, dt: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Discretize over dt: (z_next, A (24,24), Gamma (24,nw), q (nw,))."""
-        self._altitude_walk(z)
         if self.use_jit:
+            self._altitude_walk(z)  # (propagate_numpy sets it itself)
             return _jit.propagate_kernel(
                 z, np.asarray(u_meas, float), float(dt), self.g, self.input_var,
                 self._pn_idx, self._pn_var, self._rw_idx, self._rw_var,
@@ -330,9 +330,9 @@ def air_velocity_from_air_data(air: np.ndarray) -> np.ndarray:
 def air_data_from_air_velocity(vel: np.ndarray) -> np.ndarray:
     """(V, alpha, beta) (..., 3) of an air-relative body velocity (u, v, w) (FRD, m/s)."""
     vel = np.asarray(vel, float)
-    u, v, w = vel[..., 0], vel[..., 1], vel[..., 2]
-    V = np.maximum(np.sqrt(u * u + v * v + w * w), V_MIN)
-    return np.stack([V, np.arctan2(w, u), np.arcsin(np.clip(v / V, -1.0, 1.0))], axis=-1)
+    V = np.maximum(np.linalg.norm(vel, axis=-1), V_MIN)
+    return np.stack([V, np.arctan2(vel[..., 2], vel[..., 0]),
+                     np.arcsin(np.clip(vel[..., 1] / V, -1.0, 1.0))], axis=-1)
 
 
 def air_data_moved(air: np.ndarray, omega: np.ndarray, offset: np.ndarray) -> np.ndarray:

@@ -677,6 +677,7 @@ class EstimatorNode(Node):
             ("imu_steps", c.imu_steps),
             ("published", self._published),
             ("reordered", st.reordered),
+            ("unreported_estimates", st.unreported),
             ("time_jumps", st.time_jumps),
             ("resets", st.resets),
             ("refused_nonfinite", c.refused_nonfinite),

@@ -1331,6 +1331,7 @@ def _summary(p: dict[str, Any], bag: Path, topics: Mapping[str, str], counts: Ma
         "imu_gaps": {"count": rec.n_gaps, "longest_s": rec.longest_gap,
                      "threshold_s": float(p["imu_gap_max"]), "gaps": rec.gaps},
         "sequencing": {"reordered": int(st.reordered), "time_jumps": int(st.time_jumps),
+                       "unreported_estimates": int(st.unreported),
                        "resets": int(st.resets), "events": rec.events},
         "refused_nonfinite": int(c.refused_nonfinite),
         "background_relinearized": int(c.relinearized),

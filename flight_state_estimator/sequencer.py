@@ -136,6 +136,10 @@ class SequencerStats:
     reordered: int = 0
     time_jumps: int = 0
     resets: int = 0
+    unreported: int = 0
+    """Estimates not reported because one at the same or a later time already was (a late
+    sample re-sequenced across the initialization can move it back): the reported times
+    only increase."""
 
     def reject(self, kind: str, reason: str) -> None:
         table = self.rejected.setdefault(kind, {})
@@ -173,6 +177,8 @@ class Sequencer:
         self._n_done = 0  # samples processed so far (positions in _recent)
         self._holding = False
         self._last_stamp: dict[str, float] = {}
+        self._reported_t = -math.inf  # time of the newest estimate passed to on_estimate
+        self._reported_ns = -1  # and its stamp in ns
 
     # ------------------------------------------------------------------ public
     def push(self, sample: Sample) -> None:
@@ -222,7 +228,7 @@ class Sequencer:
             if is_imu:
                 e = est.on_imu(stamp, np.array(v, float))
                 if e is not None and self.on_estimate is not None:
-                    self.on_estimate(e)
+                    self._report(e)
             elif kind == "air_data":
                 est.on_air_data(stamp, *v)
             elif kind == "altitude":
@@ -280,13 +286,24 @@ class Sequencer:
         if kind == "imu":
             e = est.on_imu(stamp, np.array(v, float))
             if emit and e is not None and self.on_estimate is not None:
-                self.on_estimate(e)
+                self._report(e)
         elif kind == "air_data":
             est.on_air_data(stamp, *v)
         elif kind == "altitude":
             est.on_altitude(stamp, v[0])
         else:
             est.on_attitude(stamp, *v)
+
+    def _report(self, e: Estimate) -> None:
+        """Pass e on if its stamp is after every one passed on so far (to the ns: stamps
+        1 ns apart are the same time in float seconds)."""
+        t = e.t
+        if t > self._reported_t or (t == self._reported_t and e.stamp_ns > self._reported_ns):
+            self._reported_t, self._reported_ns = t, e.stamp_ns
+            assert self.on_estimate is not None
+            self.on_estimate(e)
+        else:
+            self.stats.unreported += 1
 
     def _trim(self, now: float) -> None:
         horizon = now - self.window - 1e-9
@@ -339,6 +356,7 @@ class Sequencer:
             self._recent.clear()
             self.watermark = -math.inf
             self._imu_mark = -math.inf
+            self._reported_t, self._reported_ns = -math.inf, -1
             self._last_stamp.clear()
             if self.on_event:
                 self.on_event("time_jump", f"stamps jumped back {behind:.3f} s: estimate reset")

@@ -141,10 +141,12 @@ def test_no_repeated_stamp_after_an_initialization_ahead_of_the_imu():
         seq.push(Sample("imu", from_sec_nsec(*divmod(ns, 10**9)),
                         (0.49, 0.0, -9.79, 0.0, 0.0, 0.0)))
     # IMU 10 initializes at the measurements' time; 11 is behind that estimate; 12 is
-    # 1 ns before it (the same time in float seconds), so the estimate takes its stamp
+    # 1 ns before it (the same time in float seconds): its estimate is not reported, as
+    # the reported stamps only increase (test_sequencer_report.py)
     assert imu_ns[2] == t_meas.ns - 1
-    assert got == [t_meas.ns, *imu_ns[2:]]
+    assert got == [t_meas.ns, *imu_ns[3:]]
     assert seq.estimator.counters.skipped["imu_behind_estimate"] == 1
+    assert seq.stats.unreported == 1
 
 
 def _restamp(arrays: dict, offset: int = OFFSET_NS) -> dict:

@@ -259,8 +259,7 @@ class FlightEstimator:
         self._set_r_var()
         self._gap_max = float(p["imu_gap_max"])
         self._min_airspeed = float(p["min_airspeed"])
-        self._set_air_data_position()
-        self._set_delays()
+        self._set_installation()
         self._jacobian_reset = float(p["jacobian_reset_interval"])
         self._lagged: LaggedJacobianOutputs | None = None
         # background relinearization of the flight's start (background_relinearize.py):
@@ -279,14 +278,15 @@ class FlightEstimator:
     def _vec(self, prefix: str, names: tuple[str, ...]) -> np.ndarray:
         return np.array([float(self.params[prefix + n]) for n in names])
 
-    def _set_air_data_position(self) -> None:
+    def _set_installation(self) -> None:
+        """The measurement corrections for the sensor installation (air_data_position.*,
+        delay.*, altitude_isa_deviation) from the parameters."""
+        p = self.params
         # FLU (the parameters) -> FRD; None: at the IMU, no correction
-        x, y, z = (float(self.params.get("air_data_position." + c, 0.0)) for c in "xyz")
+        x, y, z = (float(p.get("air_data_position." + c, 0.0)) for c in "xyz")
         self._air_pos = np.array([x, -y, -z]) if (x, y, z) != (0.0, 0.0, 0.0) else None
-
-    def _set_delays(self) -> None:
-        self._delay = {k: float(self.params.get("delay." + k, 0.0)) for k in _CHANNELS}
-        self._isa_dT = float(self.params.get("altitude_isa_deviation", 0.0))
+        self._delay = {k: float(p.get("delay." + k, 0.0)) for k in _CHANNELS}
+        self._isa_dT = float(p.get("altitude_isa_deviation", 0.0))
 
     def _set_r_var(self) -> None:
         self.r_var = self._vec("noise.", OUTPUT_NAMES) ** 2
@@ -344,10 +344,9 @@ class FlightEstimator:
             self._gap_max = float(value)
         elif name == "min_airspeed":
             self._min_airspeed = float(value)
-        elif name.startswith("air_data_position."):
-            self._set_air_data_position()
-        elif name.startswith("delay.") or name == "altitude_isa_deviation":
-            self._set_delays()
+        elif name.startswith(("air_data_position.", "delay.")) or (
+                name == "altitude_isa_deviation"):
+            self._set_installation()
         elif name == "altitude_scale_sigma":
             self.model.set_altitude_scale_sigma(float(value))
         elif name == "gate_sigma" and self.filter is not None:

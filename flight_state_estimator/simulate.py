@@ -56,7 +56,7 @@ from .frames import (
     wrap_angle,
 )
 from .models.aircraft import air_data_from_air_velocity, air_data_moved, state_derivative
-from .models.atmosphere import pressure_altitude_from_height, valid_isa_deviation
+from .models.atmosphere import pressure_altitude_from_height
 from .names import ERROR_NAMES, INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
 
 DEG = math.pi / 180.0
@@ -69,6 +69,12 @@ DISTURBANCE_NAMES = STATE_NAMES
 """States that an unmodelled disturbance (``SimConfig.disturbance``) can drive."""
 DELAY_KINDS = ("air_data", "altitude", "attitude")
 """Sensors that can be delayed (``SimConfig.delays``)."""
+MAX_DELAY = 1.0  # s
+MAX_AIR_DATA_POSITION = 100.0  # m, each component
+
+
+def _delay_ok(kind: str, delay: float) -> bool:
+    return kind in DELAY_KINDS and math.isfinite(delay) and 0.0 <= delay <= MAX_DELAY
 
 DEFAULT_RATES: dict[str, float] = {
     "imu": 200.0, "air_data": 50.0, "attitude": 50.0, "altitude": 25.0,
@@ -597,18 +603,19 @@ class SimConfig:
         if not all(math.isfinite(w) and abs(w) < 40.0 for w in self.wind):
             raise SimError(f"wind components must be finite and below 40 m/s, got {self.wind}")
         if not (len(self.air_data_position) == 3
-                and all(math.isfinite(r) and abs(r) <= 100.0 for r in self.air_data_position)):
+                and all(math.isfinite(r) and abs(r) <= MAX_AIR_DATA_POSITION
+                        for r in self.air_data_position)):
             raise SimError("air-data position components must be finite and within 100 m, "
                            f"got {self.air_data_position}")
         for k, s in self.noise.items():
             if not (math.isfinite(s) and s >= 0.0):
                 raise SimError(f"noise sigma of {k} must be >= 0, got {s}")
-        if not (valid_isa_deviation(self.isa_deviation) and abs(self.isa_deviation) <= 60.0):
+        if not (math.isfinite(self.isa_deviation) and abs(self.isa_deviation) <= 60.0):
             raise SimError(f"ISA deviation must be within 60 K, got {self.isa_deviation}")
         if not (math.isfinite(self.altitude_scale) and abs(self.altitude_scale) <= 0.5):
             raise SimError(f"altitude scale must be within 0.5, got {self.altitude_scale}")
         for kind, d in self.delays.items():
-            if kind not in DELAY_KINDS or not (math.isfinite(d) and 0.0 <= d <= 1.0):
+            if not _delay_ok(kind, d):
                 raise SimError(f"bad delay {kind}:{d} (need one of {', '.join(DELAY_KINDS)} "
                                "and 0 <= delay <= 1 s)")
         for kind, a, b in self.dropouts:
@@ -1056,7 +1063,8 @@ def _parse_wind(text: str) -> tuple[float, float, float]:
 
 
 def _parse_position(text: str) -> tuple[float, float, float]:
-    return _three_floats(text, "X,Y,Z in m (body FLU, each within 100)", 100.0)
+    return _three_floats(text, f"X,Y,Z in m (body FLU, each within {MAX_AIR_DATA_POSITION:g})",
+                         MAX_AIR_DATA_POSITION)
 
 
 def _parse_delay(text: str) -> tuple[str, float]:
@@ -1068,7 +1076,7 @@ def _parse_delay(text: str) -> tuple[str, float]:
     except ValueError as err:
         msg = str(err) if "unknown input topic" in str(err) else f"expected TOPIC:SECONDS: {text!r}"
         raise argparse.ArgumentTypeError(msg) from None
-    if kind not in DELAY_KINDS or not (math.isfinite(d) and 0.0 <= d <= 1.0):
+    if not _delay_ok(kind, d):
         raise argparse.ArgumentTypeError(
             f"delay {text!r}: need one of {', '.join(DELAY_KINDS)} and 0 <= SECONDS <= 1")
     return kind, d

@@ -15,8 +15,6 @@ The difference between geopotential and geometric height (0.3 % at 10 km) is lef
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 T0 = 288.15  # K, ISA sea-level temperature
@@ -51,7 +49,3 @@ def pressure_altitude_from_height(h: float | np.ndarray,
             break
     return float(hp) if np.ndim(hp) == 0 else hp
 
-
-def valid_isa_deviation(dT: float) -> bool:
-    """A temperature deviation the formulas hold for (the air stays above 100 K)."""
-    return math.isfinite(dT) and T_TROPOPAUSE + dT > 100.0 and T0 + dT > 100.0

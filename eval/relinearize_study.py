@@ -66,7 +66,7 @@ SETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
-CASES = ("disturbed_open", "disturbed", "matched", "realistic")
+CASES = ("disturbed_open", "disturbed", "disturbed_open_fixed_h", "matched", "realistic")
 
 
 def _flight(case: str, seed: int, duration: float, cache: Path | None) -> tuple[Any, list]:

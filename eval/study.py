@@ -51,18 +51,21 @@ FILTERS = ("joint_ud", "joint", "ekf")
 _PN = ("u", "v", "w", "theta", "phi", "h")
 PN_SCALES = (0.3, 0.1)
 """Scales of the default process_noise.* tried in the sensitivity cases (``pn_x<scale>``)."""
-FULL_CASES = ("disturbed_open", "disturbed", "matched", "realistic", "exact_model")
+FULL_CASES = ("disturbed_open", "disturbed", "disturbed_open_fixed_h", "matched", "realistic",
+              "exact_model")
 CASES = FULL_CASES + tuple(f"pn_x{k:g}" for k in PN_SCALES)
 EXACT = {**{f"process_noise.{k}": 0.0 for k in _PN}, "altitude_scale_sigma": 0.0}
 """The filters' model-error allowances removed (the simulator has none of those errors)."""
 CASE_PARAMS: dict[str, dict[str, Any]] = {
-    "disturbed_open": {}, "disturbed": {}, "matched": {}, "realistic": {}, "exact_model": EXACT,
+    "disturbed_open": {}, "disturbed": {}, "disturbed_open_fixed_h": {}, "matched": {},
+    "realistic": {}, "exact_model": EXACT,
     **{f"pn_x{k:g}": {f"process_noise.{n}": k * float(pr.defaults()[f"process_noise.{n}"])
                       for n in _PN} for k in PN_SCALES},
 }
 """Parameter overrides of the filters per case (on top of params.defaults())."""
 CASE_FILTERS: dict[str, tuple[str, ...]] = {
-    "disturbed_open": FILTERS, "disturbed": FILTERS, "matched": FILTERS, "realistic": FILTERS,
+    "disturbed_open": FILTERS, "disturbed": FILTERS, "disturbed_open_fixed_h": FILTERS,
+    "matched": FILTERS, "realistic": FILTERS,
     "exact_model": ("joint_ud", "ekf"),
     **{f"pn_x{k:g}": ("joint_ud", "ekf") for k in PN_SCALES},
 }
@@ -115,7 +118,11 @@ def case_config(case: str, seed: int, duration: float) -> Any:
         # the unmodelled disturbance the filters' model-error allowance assumes; open loop:
         # the IMU's inputs are those of the undisturbed flight (the filters' assumption)
         cfg.disturbance = {k: float(prm[f"process_noise.{k}"]) for k in STATE_NAMES}
-        cfg.disturbance_feedback = case != "disturbed_open"
+        cfg.disturbance_feedback = case == "disturbed"
+        # and the altitude error's walk the altitude_scale_sigma allowance assumes (fixed_h:
+        # a constant bias_h, as in the flights of the earlier versions of this case)
+        if not case.endswith("_fixed_h"):
+            cfg.altitude_walk = float(prm["altitude_scale_sigma"])
     return cfg
 
 
@@ -166,7 +173,7 @@ def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
     crb = an.crb_along_truth(res, prm, first.P[0], int(first.idx[0]), rec_idx.tolist())
     out["crb_s"] = time.perf_counter() - t1
     out["crb"] = crb
-    if case not in ("realistic", "disturbed", "disturbed_open"):
+    if case not in ("realistic", "disturbed", "disturbed_open", "disturbed_open_fixed_h"):
         # The bound of the simulated data themselves: same noise, no model-error noise
         # (the simulator integrates eq. 19 exactly), same prior.
         exact = dict(prm, **EXACT)

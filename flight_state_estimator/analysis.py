@@ -296,7 +296,11 @@ def true_augmented(result: Any, idx: np.ndarray | None = None) -> np.ndarray:
     """True augmented state (K, 24) at IMU indices ``idx`` (all if None)."""
     st = result.state if idx is None else result.state[np.asarray(idx)]
     b = error_truth(result)
-    return np.column_stack([st[:, :N_STATE], np.broadcast_to(b, (st.shape[0], b.size))])
+    z = np.column_stack([st[:, :N_STATE], np.broadcast_to(b, (st.shape[0], b.size))])
+    walk = getattr(result, "bias_h_walk", None)
+    if walk is not None:  # a walking altitude error (simulate.SimConfig.altitude_walk)
+        z[:, AUG_NAMES.index("bias_h")] += walk if idx is None else walk[np.asarray(idx)]
+    return z
 
 
 def truth_reference(result: Any) -> Any:

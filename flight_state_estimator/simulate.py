@@ -55,7 +55,12 @@ from .frames import (
     quat_enu_flu_from_euler,
     wrap_angle,
 )
-from .models.aircraft import air_data_from_air_velocity, air_data_moved, state_derivative
+from .models.aircraft import (
+    ALTITUDE_SCALE_TIME,
+    air_data_from_air_velocity,
+    air_data_moved,
+    state_derivative,
+)
 from .models.atmosphere import pressure_altitude_from_height
 from .names import ERROR_NAMES, INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
 
@@ -123,6 +128,7 @@ UNITS: dict[str, str] = {
     "delays": "s",
     "altitude_scale": "1",
     "isa_deviation": "K",
+    "altitude_walk": "1 (bias_h walks; errors.bias_h is its value at the first sample)",
     "errors": "bias_a*: m/s^2, bias_p/q/r: rad/s, scale_*: 1, bias_h: m, bias_V: m/s, "
     "bias_alpha/beta/theta/phi: rad",
     "noise": "one sigma per sample, SI (m/s^2, rad/s, m, m/s, rad)",
@@ -574,6 +580,11 @@ class SimConfig:
     # the air's temperature minus the ISA's (K): the altitude sensor reads the pressure
     # altitude of the true height in that atmosphere (models/atmosphere.py)
     isa_deviation: float = 0.0
+    # the altitude sensor's error walks exactly as the estimator's altitude_scale_sigma
+    # allowance assumes: bias_h gains white noise of variance rate
+    # (altitude_walk * dh/dt)^2 * ALTITUDE_SCALE_TIME (m^2/s) along the true climb rate
+    # (1; 0 = constant bias_h). For studies of the filters' consistency with that allowance.
+    altitude_walk: float = 0.0
     gravity: float = G0
     internal_rate: float = DEFAULT_INTERNAL_RATE
     psi0: float = 0.0
@@ -614,6 +625,8 @@ class SimConfig:
             raise SimError(f"ISA deviation must be within 60 K, got {self.isa_deviation}")
         if not (math.isfinite(self.altitude_scale) and abs(self.altitude_scale) <= 0.5):
             raise SimError(f"altitude scale must be within 0.5, got {self.altitude_scale}")
+        if not (math.isfinite(self.altitude_walk) and 0.0 <= self.altitude_walk <= 0.5):
+            raise SimError(f"altitude walk must be in [0, 0.5], got {self.altitude_walk}")
         for kind, d in self.delays.items():
             if not _delay_ok(kind, d):
                 raise SimError(f"bad delay {kind}:{d} (need one of {', '.join(DELAY_KINDS)} "
@@ -719,6 +732,9 @@ class SimResult:
     samples: dict[str, dict[str, np.ndarray]]  # kind -> stamp_ns, t, true, meas (FRD, SI)
     outlier_events: list[list[Any]]
     dropped: dict[str, int]
+    # (N,) m: the part of the altitude sensor's error that walks (SimConfig.altitude_walk)
+    # at the IMU times; the true bias_h at t_imu[k] is errors["bias_h"] + bias_h_walk[k]
+    bias_h_walk: np.ndarray | None = None
 
 
 def _keep_mask(kind: str, t: np.ndarray, dropouts: list[tuple[str, float, float]]) -> np.ndarray:
@@ -727,6 +743,20 @@ def _keep_mask(kind: str, t: np.ndarray, dropouts: list[tuple[str, float, float]
         if k == kind:
             keep &= ~((t >= a - 1e-12) & (t < b - 1e-12))
     return keep
+
+
+def altitude_walk(t: np.ndarray, x: np.ndarray, sigma: float,
+                  rng: np.random.Generator) -> np.ndarray | None:
+    """bias_h's walk (m) at times t (s) along true states x (N, >= 6), as the estimator's
+    ``altitude_scale_sigma`` = sigma assumes it (models.aircraft.ALTITUDE_SCALE_TIME):
+    0 at t[0], each step's increment N(0, (sigma * dh/dt)^2 * T * dt) with dh/dt the climb
+    rate at the step's start (eq. 19's last row). None when sigma is 0."""
+    if sigma <= 0.0 or t.size == 0:
+        return None
+    u, v, w, th, ph = (x[:, i] for i in range(5))
+    climb = u * np.sin(th) - (v * np.sin(ph) + w * np.cos(ph)) * np.cos(th)
+    sd = sigma * np.abs(climb[:-1]) * np.sqrt(ALTITUDE_SCALE_TIME * np.diff(t))
+    return np.r_[0.0, np.cumsum(sd * rng.standard_normal(sd.size))]
 
 
 def simulate_flight(config: SimConfig) -> SimResult:
@@ -739,9 +769,9 @@ def simulate_flight(config: SimConfig) -> SimResult:
     dt = 1.0 / (rates["imu"] * sub)
     program = build_program(cfg.duration, cfg.airframe)
     ss = np.random.SeedSequence(cfg.seed)
-    rng_err, rng_imu, rng_air, rng_alt, rng_att, rng_out, rng_dist = (
-        np.random.default_rng(s) for s in ss.spawn(7)
-    )  # the first six streams are those of the earlier six-stream version
+    rng_err, rng_imu, rng_air, rng_alt, rng_att, rng_out, rng_dist, rng_walk = (
+        np.random.default_rng(s) for s in ss.spawn(8)
+    )  # the first seven streams are those of the earlier versions with fewer streams
     disturbance = [float(cfg.disturbance.get(k, 0.0)) for k in DISTURBANCE_NAMES]
     # Integrate to the last sample of any sensor (all lie before `duration`).
     traj = integrate(program, cfg.duration, dt, g, cfg.wind, cfg.psi0, cfg.airframe,
@@ -770,6 +800,7 @@ def simulate_flight(config: SimConfig) -> SimResult:
     samples["imu"] = {"stamp_ns": st, "t": traj.t[idx], "true": true_in, "meas": meas}
     x_imu = traj.x[idx]
     air_imu = air_data(x_imu, cfg.wind)
+    walk = altitude_walk(traj.t[idx], x_imu, cfg.altitude_walk, rng_walk)
 
     # Outputs: Hermite-interpolated state at each sensor's own stamps.
     events: list[list[Any]] = []
@@ -796,6 +827,8 @@ def simulate_flight(config: SimConfig) -> SimResult:
                 true = true[:1] + (1.0 + cfg.altitude_scale) * (true - true[:1])
             if cfg.isa_deviation:  # the pressure altitude of the true height
                 true = pressure_altitude_from_height(true, cfg.isa_deviation)
+            if walk is not None:
+                true = true + np.interp(t_seen, traj.t[idx], walk)[:, None]
         else:
             true = xk[:, 3:5]
         b = np.array([errors[f"bias_{c}"] for c in chans])
@@ -839,6 +872,7 @@ def simulate_flight(config: SimConfig) -> SimResult:
         samples=samples,
         outlier_events=events,
         dropped=dropped,
+        bias_h_walk=walk,
     )
 
 
@@ -943,6 +977,7 @@ def truth_dict(result: SimResult, counts: dict[str, int]) -> dict[str, Any]:
         "delays": {k: float(cfg.delays.get(k, 0.0)) for k in DELAY_KINDS},
         "altitude_scale": float(cfg.altitude_scale),
         "isa_deviation": float(cfg.isa_deviation),
+        "altitude_walk": float(cfg.altitude_walk),
         "disturbance": {k: float(cfg.disturbance.get(k, 0.0)) for k in DISTURBANCE_NAMES},
         "disturbance_feedback": bool(cfg.disturbance_feedback),
         "initial_state": {

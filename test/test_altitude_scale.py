@@ -131,3 +131,34 @@ def test_known_isa_deviation_replaces_the_allowance() -> None:
     on = np.abs(run_on.err[-1, N_STATE:] / run_on.sigma[-1, N_STATE:]).max()
     assert on < 3.0, on
     assert off > 5.0, off
+
+
+def test_simulator_altitude_walk_is_the_allowance() -> None:
+    """SimConfig.altitude_walk: bias_h walks as the estimator's allowance assumes, on its
+    own random stream (everything else is the flight without it), and the truth carries it."""
+    s = 0.05
+    base = dict(duration=68.0, seed=4, noise={k: 0.0 for k in sim.NOISE_NAMES},
+                errors={"bias_h": 3.0})
+    plain = sim.simulate_flight(sim.SimConfig(**base))
+    walked = sim.simulate_flight(sim.SimConfig(**base, altitude_walk=s))
+    assert plain.bias_h_walk is None
+    for kind in ("imu", "air_data", "attitude"):
+        np.testing.assert_array_equal(walked.samples[kind]["meas"], plain.samples[kind]["meas"])
+    t, walk = walked.t_imu, walked.bias_h_walk
+    assert walk[0] == 0.0
+    alt = walked.samples["altitude"]
+    np.testing.assert_allclose(alt["meas"][:, 0] - plain.samples["altitude"]["meas"][:, 0],
+                               np.interp(alt["t"], t, walk), rtol=0, atol=1e-9)
+    # increments normalized by the allowance's sigma: chi-square with n dof, mean 1
+    climb = np.array([climb_rate(x) for x in walked.state[:-1]])
+    use = np.abs(climb) > 1.0
+    norm = np.diff(walk)[use] / (s * np.abs(climb[use]) * np.sqrt(ALTITUDE_SCALE_TIME
+                                                                   * np.diff(t)[use]))
+    n = norm.size
+    assert n > 1000
+    assert abs(np.mean(norm**2) - 1.0) < 4.0 * np.sqrt(2.0 / n)
+    assert abs(np.mean(norm**2) / 4.0 - 1.0) > 4.0 * np.sqrt(2.0 / n)  # twice the sigma: no
+    z = analysis.true_augmented(walked)
+    np.testing.assert_allclose(z[:, AUG_INDEX["bias_h"]], 3.0 + walk, rtol=0, atol=1e-12)
+    with pytest.raises(sim.SimError):
+        sim.SimConfig(altitude_walk=-0.1).validate()

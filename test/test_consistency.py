@@ -16,7 +16,8 @@ does not need) the augmented EKF must pass it: that checks the simulator, the
 conversion, the sequencing and the NEES machinery themselves.
 
 Model holds: on flights that also carry the unmodelled disturbance that the
-filter's ``process_noise.*`` describes (``SimConfig.disturbance``), open loop
+filter's ``process_noise.*`` describes (``SimConfig.disturbance``) and the altitude error
+walk its ``altitude_scale_sigma`` describes (``SimConfig.altitude_walk``), open loop
 (the autopilot does not react to it, so the IMU's inputs are exogenous, as
 every Kalman filter with known inputs assumes), every assumption of the
 default filter is true, and it must pass the two-sided test (and its noise/10
@@ -75,6 +76,8 @@ def _flights(prm: dict, disturbed: bool = False) -> list:
         if disturbed:  # the model error the filter's process_noise.* describes, exactly,
             cfg.disturbance = {k: float(prm[f"process_noise.{k}"]) for k in STATE_NAMES}
             cfg.disturbance_feedback = False  # open loop: the IMU's inputs are exogenous
+            # and the walk of bias_h that its altitude_scale_sigma allowance describes
+            cfg.altitude_walk = float(prm["altitude_scale_sigma"])
         res = sim.simulate_flight(cfg)
         out.append((res, an.samples_from_simulation(res)))
     return out

@@ -881,24 +881,34 @@ def write_report(results: dict[str, dict[str, Any]], timing: dict[str, Any] | No
           "errors are drawn from the filters' priors N(0, `prior_sigma.*`), the true "
           "flight carries the unmodelled disturbance that the model-error allowance "
           "`process_noise.*` describes (white noise of exactly those densities on the state "
-          "derivatives of eq. 19, not seen by the IMU), and the IMU's inputs are exogenous as "
+          "derivatives of eq. 19, not seen by the IMU), the altitude's error walks as the "
+          "allowance `altitude_scale_sigma` describes it (`bias_h` gains white noise of "
+          "variance rate (0.05 dh/dt)² × 20 s along the true climb, `SimConfig.altitude_walk`), "
+          "and the IMU's inputs are exogenous as "
           "the filters assume: the autopilot does not react to the disturbance, the inputs "
           "are exactly those of the undisturbed flight (`simulate --disturbance 1 "
-          "--disturbance-open-loop`). This is the case for the targets. `disturbed`: the same "
+          "--disturbance-open-loop`). This is the case for the targets. "
+          "`disturbed_open_fixed_h`: the same flights with a constant altitude error (the "
+          "flights of this case before the allowance became the default): the allowance is "
+          "not needed there, so the filters should come out somewhat conservative. "
+          "`disturbed`: the `disturbed_open` "
           "flights closed loop (`simulate --disturbance 1`): the autopilot corrects the "
           "disturbance, so the inputs depend on it (what that does is shown in its own "
-          "section below). `matched`: the same without the disturbance, so the "
-          "filters' allowance is not needed (the simulator integrates eq. 19 exactly) and "
+          "section below). `matched`: the same without the disturbance and the altitude "
+          "walk, so the "
+          "filters' allowances are not needed (the simulator integrates eq. 19 exactly) and "
           "the filters should come out conservative; the sensitivity table shows what the "
           "allowance costs. `realistic`: the simulator's own defaults (noise 2-2.5× "
           "smaller, errors about 3× smaller than the filters assume, no disturbance): the "
           "filters do not know the truth's statistics, as in practice. `exact_model`: the "
-          "`matched` data with the model-error allowance removed (`process_noise.*` = 0, "
-          "which is the truth for those data); `pn_x0.3`, `pn_x0.1`: the same with the "
+          "`matched` data with the model-error allowances removed (`process_noise.*` = 0 and "
+          "`altitude_scale_sigma` = 0, which is the truth for those data); `pn_x0.3`, "
+          "`pn_x0.1`: the same with the "
           "allowance scaled (only in the sensitivity table). `joint` is left out of these "
           "extra cases: it equals `joint_ud` to round-off in every table here.",
           "- **Produced by**: `eval/study.py --runs 100 --case disturbed_open`, `--runs 50 "
-          "--case disturbed`, `--runs 50 --case matched`, `--runs 20 --case realistic`, "
+          "--case disturbed`, `--runs 100 --case disturbed_open_fixed_h`, `--runs 50 --case "
+          "matched`, `--runs 20 --case realistic`, "
           "`--runs 20 --case exact_model`, `--runs 20 --case pn_x0.3`, `--runs 20 --case "
           "pn_x0.1` (all `--duration 180 --jobs 2`, seeds "
           "0..N-1, so the extra cases fly the first 20 flights of `matched`) and `--timing 5` "
@@ -1001,6 +1011,21 @@ def _nonident_table(res: dict[str, Any]) -> list[str]:
     return L
 
 
+def _over_flight(tavg: float, band: tuple[float, float]) -> str:
+    """What a time-averaged joint ANEES says, as a clause (for the EKF's section)."""
+    if tavg > band[1]:
+        return (f": the EKF is mildly overconfident, its σ about {math.sqrt(tavg):.2f}× too "
+                "small on average, most during the maneuvers. The innovations are right "
+                "(NIS/dof ≈ 1, table above): the excess is in the instrument-error subspace, "
+                "the known weakness of the EKF as a parameter estimator (the gain's dependence "
+                "on the parameters is ignored) at errors of prior size; `eval/linearity.py` "
+                "(below) locates it")
+    if tavg < band[0]:
+        return (f": the EKF is conservative over the flight, its σ about "
+                f"{1.0 / math.sqrt(max(tavg, 1e-12)):.2f}× too large on average")
+    return ": inside the band, consistent over the flight as well"
+
+
 def _conclusion(results: dict[str, dict[str, Any]], default: str,
                 timing: dict[str, Any] | None = None) -> list[str]:
     L = ["## Targets", ""]
@@ -1055,28 +1080,28 @@ SUITE_TEXT = [
     "`test/test_analysis.py` shows the difference). Measured when this page was written:", "",
     "| test | filter, settings | time-avg ANEES 24 dof | identifiable | band (24 dof) | result |",
     "|---|---|---|---|---|---|",
-    "| consistency (default) | `joint_ud`, defaults | 1.883 | 2.106 | [0.763, 1.268] | "
-    "fails: strict xfail, recorded finding |",
-    "| consistency (slow) | `joint`, defaults | 1.883 | 2.106 | [0.763, 1.268] | fails: "
-    "strict xfail |",
-    "| consistency (slow) | `ekf`, defaults | 0.502 | 0.369 | [0.763, 1.268] | fails "
-    "(conservative): strict xfail |",
-    "| negative control | `joint_ud`, `noise.*` / 10 | 114.9 | 66.8 | [0.763, 1.268] | "
+    "| consistency (default) | `ekf`, defaults (flights without model error) | 0.526 | 0.364 | "
+    "[0.763, 1.268] | fails (conservative): strict xfail, recorded finding |",
+    "| consistency (slow) | `joint_ud`, `joint`, defaults | 0.551 | 0.358 | [0.763, 1.268] | "
+    "fails (conservative): strict xfail |",
+    "| negative control | `ekf`, `noise.*` / 10 | 1182 | 86.6 | [0.763, 1.268] | "
     "fails, as it must (test passes) |",
-    "| negative control (slow) | `joint`, `ekf`, `noise.*` / 10 | 114.9, 283.2 | 66.8, 81.2 | "
+    "| negative control (slow) | `joint_ud`, `joint`, `noise.*` / 10 | 7141 | 51.5 | "
     "[0.763, 1.268] | fail, as they must |",
     "| model holds (default) | `ekf`, defaults, open-loop flights with the disturbance "
-    "`process_noise.*` describes | 0.913 | 0.791 | [0.763, 1.268] | consistent (test passes) |",
-    "| its negative control | `ekf`, same flights, `noise.*` / 10 | 394.0 | 100.4 | "
+    "`process_noise.*` describes and the altitude walk `altitude_scale_sigma` describes | "
+    "1.008 | 0.898 | [0.763, 1.268] | consistent (test passes) |",
+    "| its negative control | `ekf`, same flights, `noise.*` / 10 | 177.0 | 141.6 | "
     "[0.763, 1.268] | fails, as it must (test passes) |",
     "| relinearized, model holds | `ekf`, `relinearize: true` (three passes), the same "
-    "open-loop flights | 0.853 | 0.724 | [0.763, 1.268] | consistent (test passes) |",
-    "| its negative control | the same, `noise.*` / 10 | 145.8 | 39.0 | [0.763, 1.268] | "
+    "open-loop flights | 0.893 | 0.783 | [0.763, 1.268] | consistent (test passes) |",
+    "| its negative control | the same, `noise.*` / 10 | 42.5 | 31.2 | [0.763, 1.268] | "
     "fails, as it must (test passes) |",
-    "| positive control | `ekf`, linear regime: priors / 3, `process_noise.*` = 0 | 0.995 | "
-    "0.862 | [0.763, 1.268] | consistent (test passes) |",
-    "| positive control (slow) | `joint_ud`, same | 1.176 | 1.115 | [0.763, 1.268] | "
+    "| positive control | `ekf`, linear regime: priors / 3, `process_noise.*` = 0, "
+    "`altitude_scale_sigma` = 0 | 1.003 | 0.867 | [0.763, 1.268] | consistent (test passes) |",
+    "| positive control (slow) | `joint_ud`, same | 0.943 | 0.810 | [0.763, 1.268] | "
     "consistent |", "",
+    "(The identifiable band is [0.706, 1.345] for 15 dof and [0.714, 1.333] for 16.) ",
     "The test `test_default_filter_consistent_when_its_model_holds` is the small version of "
     "the `disturbed_open` case: there the default filter must be consistent, two-sided. "
     "The positive control shows that the simulator, the message conversion, the sequencing "
@@ -1267,7 +1292,7 @@ def _variant_rows(d: dict[str, Any], strip: str = "") -> list[str]:
 
 def _relinearize_section() -> list[str]:
     """The offline relinearization (eval/relinearize_study.py's results), if measured."""
-    order = ("disturbed_open", "disturbed", "matched", "realistic")
+    order = ("disturbed_open", "disturbed", "disturbed_open_fixed_h", "matched", "realistic")
     files = [f for c in order for f in (sorted(RESULTS.glob(f"relinearize_{c}.json"))
                                         + sorted(RESULTS.glob(f"relinearize_{c}_s*.json")))]
     cases = [c for c in order if (RESULTS / f"relinearize_{c}.json").is_file()]
@@ -1275,7 +1300,7 @@ def _relinearize_section() -> list[str]:
         return []
     L = ["### Offline relinearization: consistent where the single pass is not", ""]
     L += ["What the single-pass EKF gets wrong is the point it linearizes about, not its "
-          "noise model. Three diagnostics on the `disturbed_open` flights (100 runs, "
+          "noise model. Three diagnostics on the `disturbed_open_fixed_h` flights (100 runs, "
           "`ekf`) locate it:",
           "",
           "- *When*: the per-error ANEES of `bias_alpha` is inside the band until the second "
@@ -1369,7 +1394,7 @@ def _relinearize_section() -> list[str]:
 
 def _background_section() -> list[str]:
     """The background relinearization (eval/relinearize_study.py --set background)."""
-    order = ("disturbed_open", "disturbed", "matched", "realistic")
+    order = ("disturbed_open", "disturbed", "disturbed_open_fixed_h", "matched", "realistic")
     files = [f for c in order for st in ("background", "default")
              for f in (sorted(RESULTS.glob(f"{st}_{c}.json"))
                        + sorted(RESULTS.glob(f"{st}_{c}_s*.json")))]
@@ -1588,28 +1613,25 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
               f"[{m['band_1dof'][0]:.2f}, {m['band_1dof'][1]:.2f}] for {n_id - len(fa)} of "
               f"{n_id} (outside: " + (", ".join(fa) or "none") + "). Over the flight the joint "
               f"ANEES of the identifiable errors is {se['tavg_sub']:.2f} (band "
-              f"[{m['band_sub'][0]:.2f}, {m['band_sub'][1]:.2f}]): the EKF is mildly "
-              f"overconfident, its σ about {math.sqrt(max(se['tavg_sub'], 0.0)):.2f}× too small "
-              "on average, most during the maneuvers; at the end of the flight it is "
+              f"[{m['band_sub'][0]:.2f}, {m['band_sub'][1]:.2f}])"
+              + _over_flight(se["tavg_sub"], m["band_sub"])
+              + "; at the end of the flight it is "
               f"{se['final_sub']:.2f} ("
               + ("inside" if _in_band(se["final_sub"], m["band_sub"]) else "outside")
-              + " the band). The innovations are right (NIS/dof ≈ 1, "
-              "table above): the excess is in the instrument-error subspace, the known "
-              "weakness of the EKF as a parameter estimator (the gain's dependence on the "
-              "parameters is ignored) at errors of prior size; `eval/linearity.py` (below) "
-              "locates it."]
+              + " the band)."]
         tt = _bias_t(m["filters"]["ekf"])
         tmax = max(abs(float(tt[names.index(n)])) for n in m["identifiable"])
         if tmax < 3.0:
             L[-1] += (f" No identifiable error has a significant mean error here (largest "
-                      f"|t| = {tmax:.1f}): the excess is in the spread of the errors from run "
+                      f"|t| = {tmax:.1f})" + ("." if se["tavg_sub"] <= m["band_sub"][1] else
+                      ": the excess is in the spread of the errors from run "
                       "to run, not in their mean. A second-order (Gaussian) correction of the "
                       "mean for the bilinear terms of eq. 19 (rate × velocity, scale × input) "
                       "would therefore not remove it, since in continuous time it changes the "
                       "mean only. Linearizing about a better point does remove it: see "
                       "*Offline relinearization* and *Background relinearization of the "
                       "start* below (the default since code ec6e12d: what remains over the "
-                      "flight is the part before its swap, about 45 s after initialization).")
+                      "flight is the part before its swap, about 45 s after initialization)."))
         L.append("")
     b, w, s_ = _paired(m, "joint_ud/ekf")
     pk, tk, _, _ = _peak(m, "joint_ud")

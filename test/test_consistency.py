@@ -11,7 +11,7 @@ band for a time average of strongly time-correlated errors).
 
 Negative control: the same filter with ``noise.*`` / 10 must fail the test.
 Positive control: in the linear regime with an exactly matched model (errors
-drawn from priors 3x tighter, no model-error allowance, which the simulator
+drawn from priors 3x tighter, no model-error allowances, which the simulator
 does not need) the augmented EKF must pass it: that checks the simulator, the
 conversion, the sequencing and the NEES machinery themselves.
 
@@ -62,10 +62,11 @@ def _small_noise(p: dict) -> dict:
 
 
 def _linear_regime() -> dict:
-    """Exactly matched, linear regime: priors / 3, no model-error allowance."""
+    """Exactly matched, linear regime: priors / 3, no model-error allowances."""
     d = pr.defaults()
     over: dict = {f"prior_sigma.{n}": d[f"prior_sigma.{n}"] / 3.0 for n in ERROR_NAMES}
     over.update({f"process_noise.{s}": 0.0 for s in STATE_NAMES})
+    over["altitude_scale_sigma"] = 0.0  # the flights' bias_h is constant
     return _params(**over)
 
 
@@ -159,18 +160,20 @@ def _check_negative_control(flights, filt: str) -> None:
 
 # Findings (reported to the lead, numbers in docs/evaluation.md). These tests record them
 # instead of being tuned to pass: strict xfail, so a fix shows up as an XPASS failure.
-# Measured here (5 runs x 40 s, seeds 1000-1004): joint_ud / joint 1.883 (24 dof; 2.106 for
-# the 15 identifiable errors, max over time 3.55) against [0.763, 1.268]; ekf 0.502 (0.369);
-# in the linear regime ekf 0.995 and joint_ud 1.176 (both inside); noise / 10: 115-283.
+# Measured here (5 runs x 40 s, seeds 1000-1004; code of 2026-12-14): joint_ud / joint 0.551
+# (24 dof; 0.358 for the 15 identifiable errors) against [0.763, 1.268]; ekf 0.526 (0.364);
+# in the linear regime ekf 1.003 and joint_ud 0.943 (both inside); noise / 10: 1182 (ekf)
+# and 7141 (joint). (Before the lagged Jacobian reference the joint filters were
+# overconfident here, 1.88.)
 JOINT_FINDING = (
-    "finding: the paper's joint filter (joint_ud, joint) is overconfident on the simulator "
-    "with matched noise and errors drawn from its prior: time-avg ANEES 1.88 (24 dof), "
-    "2.11 (identifiable errors), band [0.76, 1.27]; worst during the first maneuvers"
+    "finding: with the default model-error allowances (process_noise, altitude_scale_sigma) "
+    "the paper's joint filter (joint_ud, joint) is conservative on the exact-model "
+    "simulator: time-avg ANEES 0.55 (24 dof), 0.36 (identifiable errors), band [0.76, 1.27]"
 )
 EKF_FINDING = (
     "finding: with the default process_noise (a model-error allowance ~30x the "
     "accelerometer noise density) the augmented EKF is conservative on the exact-model "
-    "simulator: time-avg ANEES 0.50 (24 dof), 0.37 (identifiable errors), band [0.76, 1.27]"
+    "simulator: time-avg ANEES 0.53 (24 dof), 0.36 (identifiable errors), band [0.76, 1.27]"
 )
 
 

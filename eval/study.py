@@ -1497,9 +1497,12 @@ def _truth_section() -> list[str]:
         return []
     ds = [json.loads(f.read_text(encoding="utf-8")) for f in files]
     dflt, tru = list(ds[0]["filters"])
+    # the default's misses, compared where the truth-linearized filter is not itself
+    # overconfident (there the two cannot be compared: see the end of the section)
     diffs = [abs(d["filters"][tru]["anees"][n] - a) for d in ds
              for n, a in d["filters"][dflt]["anees"].items()
-             if not d["band_1dof"][0] <= a <= d["band_1dof"][1]]
+             if not d["band_1dof"][0] <= a <= d["band_1dof"][1]
+             and d["filters"][tru]["anees"][n] <= d["band_1dof"][1]]
     reproduced = bool(diffs) and max(diffs) <= 0.05
     L = ["### The remaining misses are not the linearization's" if reproduced else
          "### The default against a filter linearized about the truth", "",
@@ -1532,7 +1535,8 @@ def _truth_section() -> list[str]:
         L += [f"- Pooled over the {n_all} flights (band [{lo:.2f}, {hi:.2f}]), {k}: "
               + (", ".join(out) or "none outside") + "."]
     if diffs:
-        L += ["", ("Every value of the default outside its set's band is the truth-linearized "
+        L += ["", ("Every value of the default outside its set's band (where the "
+                   "truth-linearized filter is not itself overconfident) is the truth-linearized "
                    f"filter's too, within {max(diffs):.2f}: these misses are not where the "
                    "default linearizes, but what these flights give a filter with this noise "
                    "model: their errors came out below the CRB (RMSE/CRB of the default: "
@@ -1546,7 +1550,12 @@ def _truth_section() -> list[str]:
     low = [n for n, a in pooled[dflt].items() if a < lo]
     comparable = [n for n in low if pooled[tru][n] <= hi]
     same = [n for n in comparable if abs(pooled[tru][n] - pooled[dflt][n]) <= 0.05]
-    if low:
+    if low and not comparable:
+        L += ["", "Pooled, the default is conservative in "
+              + ", ".join(f"`{n}` {pooled[dflt][n]:.2f}" for n in low)
+              + "; the truth-linearized filter is itself overconfident there (below), so the "
+              "two cannot be compared."]
+    elif low:
         L += ["", "Pooled, the default's conservative values "
               + (", ".join(f"`{n}`" for n in same) or "none") + " are the truth-linearized "
               "filter's within 0.05"

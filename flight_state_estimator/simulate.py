@@ -60,6 +60,7 @@ from .models.aircraft import (
     air_data_from_air_velocity,
     air_data_moved,
     state_derivative,
+    state_derivative_batch,
 )
 from .models.atmosphere import pressure_altitude_from_height
 from .names import ERROR_NAMES, INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
@@ -753,8 +754,7 @@ def altitude_walk(t: np.ndarray, x: np.ndarray, sigma: float,
     rate at the step's start (eq. 19's last row). None when sigma is 0."""
     if sigma <= 0.0 or t.size == 0:
         return None
-    u, v, w, th, ph = (x[:, i] for i in range(5))
-    climb = u * np.sin(th) - (v * np.sin(ph) + w * np.cos(ph)) * np.cos(th)
+    climb = state_derivative_batch(x[:, :6], np.zeros((x.shape[0], 6)), G0)[:, 5]
     sd = sigma * np.abs(climb[:-1]) * np.sqrt(ALTITUDE_SCALE_TIME * np.diff(t))
     return np.r_[0.0, np.cumsum(sd * rng.standard_normal(sd.size))]
 

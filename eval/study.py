@@ -173,9 +173,10 @@ def run_one(job: tuple[str, int, float]) -> dict[str, Any]:
     crb = an.crb_along_truth(res, prm, first.P[0], int(first.idx[0]), rec_idx.tolist())
     out["crb_s"] = time.perf_counter() - t1
     out["crb"] = crb
-    if case not in ("realistic", "disturbed", "disturbed_open", "disturbed_open_fixed_h"):
+    if case != "realistic" and not case.startswith("disturbed"):
         # The bound of the simulated data themselves: same noise, no model-error noise
-        # (the simulator integrates eq. 19 exactly), same prior.
+        # (the simulator integrates eq. 19 exactly; the disturbed cases' flights, as in
+        # case_config, carry model error), same prior.
         exact = dict(prm, **EXACT)
         out["crb_exact"] = an.crb_along_truth(res, exact, first.P[0], int(first.idx[0]),
                                               [int(rec_idx[-1])])[-1]

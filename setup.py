@@ -24,7 +24,7 @@ setup(
     entry_points={
         "console_scripts": [
             "flight-state-estimator = flight_state_estimator.cli:main",
-            "estimator_node = flight_state_estimator.node:main",
+            "estimator_node = flight_state_estimator.ros.node:main",
         ],
     },
 )

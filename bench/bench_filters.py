@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from flight_state_estimator.filters import make_filter, ud
+from flight_state_estimator.core.filters import make_filter, ud
 
 WARMUP = 200  # steps excluded from the statistics (JIT compilation, caches)
 
@@ -86,7 +86,7 @@ def linear_model(seed: int):
 def aircraft_model():
     """The paper's aircraft model, if available (else None)."""
     try:
-        from flight_state_estimator.models.aircraft import AircraftModel, AircraftOutputs
+        from flight_state_estimator.core.models.aircraft import AircraftModel, AircraftOutputs
     except ImportError:
         return None
     model = AircraftModel(

@@ -9,7 +9,7 @@ A publisher process streams a simulated flight (flight_state_estimator.simulate,
 seed 1) at 1 kHz IMU + 100 Hz air data + 100 Hz attitude + 50 Hz altitude in real
 time, as raw CDR bytes on the contract's input topics (reliable writers, as a
 driver would; it sleeps between messages, or busy-waits with --publisher-spin).
-The node runs in its own process (``python -m flight_state_estimator.node
+The node runs in its own process (``python -m flight_state_estimator.ros.node
 --executor E``). A subscriber process records the arrival time of every
 ``state`` message and the node's ``/diagnostics``.
 
@@ -74,7 +74,7 @@ def _env(domain: int) -> dict[str, str]:
 # --------------------------------------------------------------------- roles
 def make_stream(duration: float, path: Path) -> None:
     """Simulate the flight and save the merged message stream (npz)."""
-    from flight_state_estimator import simulate
+    from flight_state_estimator.sim import simulate
 
     cfg = simulate.SimConfig(duration=duration, seed=1, t0=T0, rates=dict(RATES))
     res = simulate.simulate_flight(cfg)
@@ -193,8 +193,9 @@ def role_node(executor: str, ros_args: list[str], out: Path) -> None:
     """The estimator node, instrumented: one row of PROFILE_COLS per input callback."""
     import rclpy
 
-    from flight_state_estimator import convert, rosmsgs
-    from flight_state_estimator import node as N  # noqa: N812
+    from flight_state_estimator.ros import convert
+    from flight_state_estimator.ros import messages as rosmsgs
+    from flight_state_estimator.ros import node as N  # noqa: N812
 
     rows = np.zeros((400_000, len(PROFILE_COLS)), dtype=np.int64)
     cur = [0]
@@ -288,8 +289,8 @@ def role_echo(executor: str, publish_rate: float, outputs: int, out: Path | None
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import Imu
 
-    from flight_state_estimator import node as N  # noqa: N812
-    from flight_state_estimator import rosmsgs
+    from flight_state_estimator.ros import messages as rosmsgs
+    from flight_state_estimator.ros import node as N  # noqa: N812
 
     rclpy.init()
     node = rclpy.create_node("flight_state_estimator")
@@ -381,7 +382,7 @@ def run_one(executor: str, duration: float, publish_rate: float, domain: int, tm
     py = sys.executable
     prof_out = tmp / f"profile_{executor}.npy"
     if mode == "node":
-        cmd = [py, "-m", "flight_state_estimator.node", "--executor", executor, "--ros-args",
+        cmd = [py, "-m", "flight_state_estimator.ros.node", "--executor", executor, "--ros-args",
                "-p", f"publish_rate:={publish_rate}"]
         for kv in EXTRA_PARAMS:
             cmd += ["-p", kv]

@@ -42,8 +42,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from flight_state_estimator import bagio, replay  # noqa: E402
-from flight_state_estimator import simulate as sim  # noqa: E402
+from flight_state_estimator.replay import pipeline as replay  # noqa: E402
+from flight_state_estimator.ros import bagio  # noqa: E402
+from flight_state_estimator.sim import simulate as sim  # noqa: E402
 
 
 def simulate(path: Path, duration: float, seed: int = 1) -> float:
@@ -110,7 +111,7 @@ STAGES = (
     ("estimator glue (estimator.py)", ("estimator.py",)),
     ("filter (filters/, incl. compiled kernels)", ("filters/",)),
     ("aircraft model (models/, incl. compiled kernels)", ("models/",)),
-    ("replay outputs (replay.py, csvformat.py: CSV, history, NIS)", ("replay.py", "csvformat.py")),
+    ("replay outputs (replay.py, csvformat.py: CSV, history, NIS)", ("pipeline.py", "csvformat.py")),
     ("numpy internals (called by all of the above)", ("numpy/",)),
 )
 TARGET_REALTIME_X = 50.0
@@ -133,7 +134,7 @@ def profile(bag: Path, out: Path, filter_name: str) -> tuple[dict[str, float], f
 
 
 WRITER_STAGES = (
-    ("message encoding (rosmsgs.py: numpy, KeyValue assembly)", ("rosmsgs.py",)),
+    ("message encoding (rosmsgs.py: numpy, KeyValue assembly)", ("messages.py",)),
     ("mcap writing (rosbags)", ("rosbags/",)),
     ("bagwriter.py", ("bagwriter.py",)),
 )
@@ -159,7 +160,7 @@ def profile_writer(bag: Path, out: Path, filter_name: str) -> tuple[dict[str, fl
         replay.replay_bag(bag, out, filter_name=filter_name, report=False, force=True)
     finally:
         replay._BagSink._put = orig  # type: ignore[method-assign]
-    from flight_state_estimator.bagwriter import BagWriter, message_definitions
+    from flight_state_estimator.replay.bagwriter import BagWriter, message_definitions
 
     shutil.rmtree(out / "wbag", ignore_errors=True)
     writer = BagWriter(out / "wbag", {"world_frame": "map", "base_frame": "base_link",
@@ -172,8 +173,8 @@ def profile_writer(bag: Path, out: Path, filter_name: str) -> tuple[dict[str, fl
     prof.disable()
     stages, total = _by_stage(pstats.Stats(prof), WRITER_STAGES, "other (builtins: repr, ...)")
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", "from flight_state_estimator.bagwriter import "
-                    "BagWriter, bag_writer_child; from flight_state_estimator import rosmsgs; "
+    subprocess.run([sys.executable, "-c", "from flight_state_estimator.replay.bagwriter import "
+                    "BagWriter, bag_writer_child; from flight_state_estimator.ros import messages as rosmsgs; "
                     "rosmsgs.CdrEncoder()"], cwd=ROOT, check=True,
                    env={**os.environ, "PYTHONPATH": str(ROOT)})
     startup = time.perf_counter() - t0
@@ -204,7 +205,7 @@ def _by_stage(st: pstats.Stats, table: tuple, other: str) -> tuple[dict[str, flo
 _MEM_CODE = r"""
 import json, os, resource, sys, time
 sys.path.insert(0, sys.argv[3])
-from flight_state_estimator import replay
+from flight_state_estimator.replay import pipeline as replay
 t0 = time.perf_counter()
 s = replay.replay_bag(sys.argv[1], sys.argv[2], force=True, report=sys.argv[4] == "1")
 with open("/proc/self/status") as f:

@@ -37,12 +37,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from flight_state_estimator import analysis as an  # noqa: E402
-from flight_state_estimator import estimator as est_mod  # noqa: E402
-from flight_state_estimator import params as pr  # noqa: E402
-from flight_state_estimator import simulate as sim  # noqa: E402
-from flight_state_estimator.models import aircraft as ac  # noqa: E402
-from flight_state_estimator.names import (  # noqa: E402
+from flight_state_estimator.core import estimator as est_mod  # noqa: E402
+from flight_state_estimator.core.models import aircraft as ac  # noqa: E402
+from flight_state_estimator.core.names import (  # noqa: E402
     AUG_NAMES,
     ERROR_NAMES,
     N_AUG,
@@ -50,6 +47,9 @@ from flight_state_estimator.names import (  # noqa: E402
     N_STATE,
     STATE_NAMES,
 )
+from flight_state_estimator.params import schema as pr  # noqa: E402
+from flight_state_estimator.sim import analysis as an  # noqa: E402
+from flight_state_estimator.sim import simulate as sim  # noqa: E402
 
 RESULTS = ROOT / "eval" / "results" / "linearity.json"
 _ESTIMATOR_MODELS = {n: getattr(est_mod, n) for n in ("AircraftModel", "_Model")

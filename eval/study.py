@@ -42,10 +42,10 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from flight_state_estimator import analysis as an  # noqa: E402
-from flight_state_estimator import params as pr  # noqa: E402
-from flight_state_estimator import simulate as sim  # noqa: E402
-from flight_state_estimator.names import AUG_NAMES, ERROR_NAMES, STATE_NAMES  # noqa: E402
+from flight_state_estimator.core.names import AUG_NAMES, ERROR_NAMES, STATE_NAMES  # noqa: E402
+from flight_state_estimator.params import schema as pr  # noqa: E402
+from flight_state_estimator.sim import analysis as an  # noqa: E402
+from flight_state_estimator.sim import simulate as sim  # noqa: E402
 
 FILTERS = ("joint_ud", "joint", "ekf")
 _PN = ("u", "v", "w", "theta", "phi", "h")

@@ -7,10 +7,11 @@ import importlib
 import sys
 
 _COMMANDS = {
-    "replay": ("flight_state_estimator.replay", "estimate offline from a bag; write a report"),
-    "simulate": ("flight_state_estimator.simulate", "simulate a flight with known errors"),
-    "play": ("flight_state_estimator.play", "publish a bag's input topics in real time"),
-    "node": ("flight_state_estimator.node", "run the live ROS 2 node (then: --ros-args ...)"),
+    "replay": ("flight_state_estimator.replay.pipeline",
+               "estimate offline from a bag; write a report"),
+    "simulate": ("flight_state_estimator.sim.simulate", "simulate a flight with known errors"),
+    "play": ("flight_state_estimator.ros.play", "publish a bag's input topics in real time"),
+    "node": ("flight_state_estimator.ros.node", "run the live ROS 2 node (then: --ros-args ...)"),
 }
 
 

@@ -57,7 +57,7 @@ class NodeProcess:
         self.out_path = Path(self.dir) / "stdout.txt"
         self.err_path = Path(self.dir) / "stderr.txt"
         if cmd is None:
-            cmd = [PYTHON, "-m", "flight_state_estimator.node", *own_args, "--ros-args",
+            cmd = [PYTHON, "-m", "flight_state_estimator.ros.node", *own_args, "--ros-args",
                    *ros_args]
         self.cmd = cmd
         self._out = open(self.out_path, "wb")
@@ -293,7 +293,7 @@ def sim_events(duration: float = 10.0, seed: int = 5, t0: float = 1_700_000_000.
                rates: dict[str, float] | None = None) -> tuple[list[tuple[float, str, bytes]],
                                                                Any]:
     """A simulated flight as (stamp s, kind, CDR bytes) in bag order, and its SimResult."""
-    from flight_state_estimator import simulate
+    from flight_state_estimator.sim import simulate
 
     cfg = simulate.SimConfig(duration=duration, seed=seed, t0=t0)
     if rates:

@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 
-from flight_state_estimator.models.aircraft import outputs, rk4_step
-from flight_state_estimator.names import ERROR_NAMES
-from flight_state_estimator.sequencer import Sample
+from flight_state_estimator.core.models.aircraft import outputs, rk4_step
+from flight_state_estimator.core.names import ERROR_NAMES
+from flight_state_estimator.core.sequencer import Sample
 
 G = 9.80665
 ERRORS = {n: 0.0 for n in ERROR_NAMES}

@@ -11,14 +11,15 @@ import math
 import numpy as np
 import pytest
 
-from flight_state_estimator import analysis, params
-from flight_state_estimator import simulate as sim
-from flight_state_estimator.models.aircraft import (
+from flight_state_estimator.core.models.aircraft import (
     air_data_from_air_velocity,
     air_data_moved,
     air_velocity_from_air_data,
 )
-from flight_state_estimator.names import ERROR_NAMES, N_STATE
+from flight_state_estimator.core.names import ERROR_NAMES, N_STATE
+from flight_state_estimator.params import schema as params
+from flight_state_estimator.sim import analysis
+from flight_state_estimator.sim import simulate as sim
 
 BOOM_FLU = (5.0, 0.5, 0.3)  # a nose boom 5 m ahead of the IMU, a little left and up
 
@@ -115,8 +116,8 @@ def test_estimator_with_the_position_recovers_the_errors(boom_flight) -> None:
 def test_live_change_is_applied(boom_flight) -> None:
     """Setting the position after start (as a live parameter change does) changes the
     updates from then on."""
-    from flight_state_estimator.estimator import FlightEstimator
-    from flight_state_estimator.sequencer import Sequencer
+    from flight_state_estimator.core.estimator import FlightEstimator
+    from flight_state_estimator.core.sequencer import Sequencer
 
     samples = analysis.samples_from_simulation(boom_flight)
     half = len(samples) // 3

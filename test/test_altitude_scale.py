@@ -11,16 +11,17 @@ import copy
 import numpy as np
 import pytest
 
-from flight_state_estimator import analysis, params
-from flight_state_estimator import simulate as sim
-from flight_state_estimator.models import _jit
-from flight_state_estimator.models.aircraft import (
+from flight_state_estimator.core.models import _jit
+from flight_state_estimator.core.models.aircraft import (
     ALTITUDE_SCALE_TIME,
     AircraftModel,
     climb_rate,
     state_derivative,
 )
-from flight_state_estimator.names import AUG_INDEX, ERROR_NAMES, N_STATE
+from flight_state_estimator.core.names import AUG_INDEX, ERROR_NAMES, N_STATE
+from flight_state_estimator.params import schema as params
+from flight_state_estimator.sim import analysis
+from flight_state_estimator.sim import simulate as sim
 
 G = 9.80665
 IMU_NOISE = np.array([0.02, 0.02, 0.02, 0.001, 0.001, 0.001])
@@ -101,7 +102,7 @@ def test_allowance_keeps_the_errors_inside_their_sigmas(flights) -> None:
 
 
 def test_pressure_altitude_and_height_are_inverse() -> None:
-    from flight_state_estimator.models.atmosphere import (
+    from flight_state_estimator.core.models.atmosphere import (
         height_from_pressure_altitude,
         pressure_altitude_from_height,
     )

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from flight_state_estimator import analysis as an
-from flight_state_estimator import params as pr
-from flight_state_estimator import simulate as sim
-from flight_state_estimator.estimator import KIND_ORDER
-from flight_state_estimator.names import AUG_NAMES
+from flight_state_estimator.core.estimator import KIND_ORDER
+from flight_state_estimator.core.names import AUG_NAMES
+from flight_state_estimator.params import schema as pr
+from flight_state_estimator.sim import analysis as an
+from flight_state_estimator.sim import simulate as sim
 
 
 def test_nees_values_batch_and_not_positive_definite():

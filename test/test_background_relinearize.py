@@ -12,12 +12,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flight_state_estimator import analysis as an
-from flight_state_estimator import params as pr
-from flight_state_estimator import simulate as sim
-from flight_state_estimator.estimator import FlightEstimator
-from flight_state_estimator.names import AUG_INDEX, N_STATE
-from flight_state_estimator.sequencer import Sequencer
+from flight_state_estimator.core.estimator import FlightEstimator
+from flight_state_estimator.core.names import AUG_INDEX, N_STATE
+from flight_state_estimator.core.sequencer import Sequencer
+from flight_state_estimator.params import schema as pr
+from flight_state_estimator.sim import analysis as an
+from flight_state_estimator.sim import simulate as sim
 
 AFTER = 12.0  # s: short, so the job runs and ends within a 40 s flight
 
@@ -171,8 +171,8 @@ def test_parameter_changes_are_replayed_in_the_background_passes(flight):
 
 
 def test_log_keeps_exact_stamps_and_parameter_changes_across_truncation():
-    from flight_state_estimator import background_relinearize as bg
-    from flight_state_estimator.stamps import Stamp
+    from flight_state_estimator.core import background_relinearize as bg
+    from flight_state_estimator.core.stamps import Stamp
 
     class Calls:
         def __init__(self):
@@ -212,7 +212,7 @@ def test_a_reference_that_misfits_the_data_is_rejected(flight):
     relinearized pass fits the measurements worse, so nothing is swapped in and the
     estimate is the single pass's. (A moderately wrong one, 15 m/s and 20 deg off, still
     fits: NIS/dof 0.47 against the live 0.43; the guard is for gross failures.)"""
-    from flight_state_estimator import background_relinearize as bg
+    from flight_state_estimator.core import background_relinearize as bg
 
     _, samples = flight
     real = bg.ReferenceRecorder.reference
@@ -250,6 +250,6 @@ def test_a_reference_that_misfits_the_data_is_rejected(flight):
 @pytest.mark.parametrize("filt", ["ekf", "joint_ud"])
 def test_warm_up_runs_every_step_of_the_background_relinearization(filt):
     """The node's start-up warm-up reaches the swap, so every kernel has run once."""
-    from flight_state_estimator.estimator import warm_up
+    from flight_state_estimator.core.estimator import warm_up
 
     assert warm_up({**pr.defaults(), "filter": filt}) == 1

@@ -61,7 +61,7 @@ def test_colcon_build_installs_the_executable_and_share(workspace):
     assert (ws / "install" / PKG / "share" / "ament_index" / "resource_index" / "packages"
             / PKG).is_file()
     site = list((ws / "install" / PKG / "lib").glob(f"python3*/site-packages/{PKG}"))
-    assert site and (site[0] / "node.py").is_file() and (site[0] / "rosmsgs.py").is_file()
+    assert site and (site[0] / "ros" / "node.py").is_file() and (site[0] / "core" / "estimator.py").is_file()
     r = subprocess.run(_sourced(ws, "echo $PYTHONPATH"), env=ros_env(DOMAIN),
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr

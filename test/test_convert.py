@@ -6,9 +6,9 @@ from types import SimpleNamespace as Ns
 import numpy as np
 import pytest
 
-from flight_state_estimator.convert import imu_orientation_sample, sample_from_msg
-from flight_state_estimator.frames import euler_from_quat_enu_flu, quat_enu_flu_from_euler
-from flight_state_estimator.sequencer import InvalidSample
+from flight_state_estimator.core.frames import euler_from_quat_enu_flu, quat_enu_flu_from_euler
+from flight_state_estimator.core.sequencer import InvalidSample
+from flight_state_estimator.ros.convert import imu_orientation_sample, sample_from_msg
 
 
 def _hdr(t=12.5):

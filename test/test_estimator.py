@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from synthetic import flight
 
-from flight_state_estimator import params
-from flight_state_estimator.estimator import FlightEstimator
-from flight_state_estimator.names import AUG_INDEX, ERROR_NAMES
-from flight_state_estimator.sequencer import Sample, Sequencer
+from flight_state_estimator.core.estimator import FlightEstimator
+from flight_state_estimator.core.names import AUG_INDEX, ERROR_NAMES
+from flight_state_estimator.core.sequencer import Sample, Sequencer
+from flight_state_estimator.params import schema as params
 
 
 def _run(samples, **overrides):

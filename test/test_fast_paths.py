@@ -24,14 +24,16 @@ import numpy as np
 import pytest
 from test_replay_util import read_arrays, rewrite, sim_bag, tiny_bag  # noqa: F401
 
-from flight_state_estimator import bagio, convert, csvformat, replay
-from flight_state_estimator.estimator import FlightEstimator, corrected_imu_covariance
-from flight_state_estimator.filters import make_filter, ud
-from flight_state_estimator.models import _jit
-from flight_state_estimator.models.aircraft import AircraftModel, AircraftOutputs
-from flight_state_estimator.names import N_AUG, N_INPUT, N_STATE
-from flight_state_estimator.params import resolve
-from flight_state_estimator.sequencer import InvalidSample, Sequencer
+from flight_state_estimator.core.estimator import FlightEstimator, corrected_imu_covariance
+from flight_state_estimator.core.filters import make_filter, ud
+from flight_state_estimator.core.models import _jit
+from flight_state_estimator.core.models.aircraft import AircraftModel, AircraftOutputs
+from flight_state_estimator.core.names import N_AUG, N_INPUT, N_STATE
+from flight_state_estimator.core.sequencer import InvalidSample, Sequencer
+from flight_state_estimator.params.schema import resolve
+from flight_state_estimator.replay import csvformat
+from flight_state_estimator.replay import pipeline as replay
+from flight_state_estimator.ros import bagio, convert
 
 ROOT = Path(__file__).resolve().parents[1]
 needs_numba = pytest.mark.skipif(not _jit.HAVE_NUMBA, reason="numba not installed")
@@ -319,8 +321,8 @@ def test_innovation_kernel_equals_predict_and_residual():
 def test_encode_batch_equals_per_estimate_methods():
     from test_node_rosmsgs import _estimate
 
-    from flight_state_estimator import rosmsgs
-    from flight_state_estimator.stamps import Stamp
+    from flight_state_estimator.core.stamps import Stamp
+    from flight_state_estimator.ros import messages as rosmsgs
 
     es = []
     for seed, psi in ((1, 0.3), (2, math.nan), (3, -2.0), (4, 1.0), (5, 3.1)):
@@ -376,7 +378,7 @@ def test_corrected_imu_covariance_is_j_p_jt():
 @needs_numba
 def test_replay_without_numba_gives_the_same_numbers(tiny_bag, tmp_path):  # noqa: F811
     fast = replay.replay_bag(tiny_bag, tmp_path / "fast", report=False, write_bag=False)
-    code = ("import sys, json; from flight_state_estimator import replay; "
+    code = ("import sys, json; from flight_state_estimator.replay import pipeline as replay; "
             "s = replay.replay_bag(sys.argv[1], sys.argv[2], report=False, write_bag=False); "
             "print(json.dumps({'final': s['final'], 'sigma': s['sigma']}))")
     env = {**os.environ, "FSE_NO_NUMBA": "1", "PYTHONPATH": str(ROOT)}
@@ -391,10 +393,10 @@ def test_replay_without_numba_gives_the_same_numbers(tiny_bag, tmp_path):  # noq
 
 def test_bag_writer_process_imports_stay_light():
     """The output-bag writer process imports neither the estimator nor numba nor scipy."""
-    code = ("import sys; from flight_state_estimator import bagwriter, rosmsgs; "
+    code = ("import sys; from flight_state_estimator.replay import bagwriter; from flight_state_estimator.ros import messages as rosmsgs; "
             "rosmsgs.CdrEncoder(); "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numba', 'scipy') "
-            "or m == 'flight_state_estimator.estimator'))")
+            "or m == 'flight_state_estimator.core.estimator'))")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
                          env={**os.environ, "PYTHONPATH": str(ROOT)}, check=True)
     assert res.stdout.strip() == "[]"
@@ -403,7 +405,7 @@ def test_bag_writer_process_imports_stay_light():
 def test_encoder_names_are_instrument_errors_values_keys():
     from test_node_rosmsgs import _estimate
 
-    from flight_state_estimator import rosmsgs
+    from flight_state_estimator.ros import messages as rosmsgs
 
     for include_states in (False, True):
         keys = [k for k, _ in rosmsgs.instrument_errors_values(_estimate(), include_states)]
@@ -443,7 +445,7 @@ def test_fast_mcap_writing_is_rosbags_byte_for_byte(tmp_path):
     boundaries (1 MiB), indexes and metadata included; time going back too."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from flight_state_estimator import bagwriter
+    from flight_state_estimator.replay import bagwriter
 
     rng = np.random.default_rng(2)
     sizes = rng.integers(50, 4000, size=3000)

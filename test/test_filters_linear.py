@@ -7,8 +7,8 @@ import copy
 import numpy as np
 import pytest
 
-from flight_state_estimator.filters import FILTER_NAMES, make_filter, ud
-from flight_state_estimator.filters.base import UpdateResult
+from flight_state_estimator.core.filters import FILTER_NAMES, make_filter, ud
+from flight_state_estimator.core.filters.base import UpdateResult
 
 
 class LinearProcess:

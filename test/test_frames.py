@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flight_state_estimator import frames as fr
+from flight_state_estimator.core import frames as fr
 
 G0 = 9.80665
 DEG = np.pi / 180.0

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from flight_state_estimator.models.gravity import wgs84_normal_gravity
+from flight_state_estimator.core.models.gravity import wgs84_normal_gravity
 
 
 def test_equator_and_pole_sea_level():

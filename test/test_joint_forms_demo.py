@@ -5,11 +5,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flight_state_estimator import bagio
-from flight_state_estimator import params as pr
-from flight_state_estimator.convert import sample_from_msg
-from flight_state_estimator.estimator import FlightEstimator
-from flight_state_estimator.sequencer import Sequencer
+from flight_state_estimator.core.estimator import FlightEstimator
+from flight_state_estimator.core.sequencer import Sequencer
+from flight_state_estimator.params import schema as pr
+from flight_state_estimator.ros import bagio
+from flight_state_estimator.ros.convert import sample_from_msg
 
 BAG = Path(__file__).resolve().parents[1] / "bags" / "demo"
 SECONDS = 20.0  # of the demo flight: trim, the 3-2-1-1 and the first doublets

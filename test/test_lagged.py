@@ -6,16 +6,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flight_state_estimator import analysis as an
-from flight_state_estimator import params as pr
-from flight_state_estimator import simulate as sim
-from flight_state_estimator.estimator import FlightEstimator
-from flight_state_estimator.models import _jit
-from flight_state_estimator.models.aircraft import AircraftOutputs, _rk4_scalar
-from flight_state_estimator.models.lagged import LaggedJacobianOutputs
-from flight_state_estimator.names import AUG_NAMES, N_AUG, N_STATE
-from flight_state_estimator.relinearize import LinearizedOutputs, ReferenceTrajectory
-from flight_state_estimator.sequencer import Sequencer
+from flight_state_estimator.core.estimator import FlightEstimator
+from flight_state_estimator.core.models import _jit
+from flight_state_estimator.core.models.aircraft import AircraftOutputs, _rk4_scalar
+from flight_state_estimator.core.models.lagged import LaggedJacobianOutputs
+from flight_state_estimator.core.names import AUG_NAMES, N_AUG, N_STATE
+from flight_state_estimator.core.relinearize import LinearizedOutputs, ReferenceTrajectory
+from flight_state_estimator.core.sequencer import Sequencer
+from flight_state_estimator.params import schema as pr
+from flight_state_estimator.sim import analysis as an
+from flight_state_estimator.sim import simulate as sim
 
 G = 9.80665
 ALL = np.arange(6)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from flight_state_estimator.models.aircraft import (
+from flight_state_estimator.core.models.aircraft import (
     AircraftModel,
     AircraftOutputs,
     output_jacobian,
@@ -14,7 +14,7 @@ from flight_state_estimator.models.aircraft import (
     state_derivative,
     state_jacobians,
 )
-from flight_state_estimator.names import N_AUG
+from flight_state_estimator.core.names import N_AUG
 
 G = 9.80665
 
@@ -165,7 +165,7 @@ def test_residual_wraps_angles_only():
 
 
 @pytest.mark.skipif(
-    not __import__("flight_state_estimator.models._jit", fromlist=["x"]).HAVE_NUMBA,
+    not __import__("flight_state_estimator.core.models._jit", fromlist=["x"]).HAVE_NUMBA,
     reason="numba not installed",
 )
 @pytest.mark.parametrize("seed", range(5))
@@ -183,7 +183,7 @@ def test_compiled_propagate_equals_numpy(seed):
         assert np.allclose(got, want, rtol=1e-12, atol=1e-14)
 
 
-@pytest.mark.skipif(not __import__("flight_state_estimator.models._jit", fromlist=["x"]).HAVE_NUMBA,
+@pytest.mark.skipif(not __import__("flight_state_estimator.core.models._jit", fromlist=["x"]).HAVE_NUMBA,
                     reason="numba not installed")
 @pytest.mark.parametrize("seed", range(5))
 def test_compiled_outputs_equal_numpy(seed):

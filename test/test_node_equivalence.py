@@ -23,8 +23,10 @@ from node_harness import (
     stamp_s,
 )
 
-from flight_state_estimator import bagio, replay, rosmsgs
-from flight_state_estimator.names import ERROR_NAMES
+from flight_state_estimator.core.names import ERROR_NAMES
+from flight_state_estimator.replay import pipeline as replay
+from flight_state_estimator.ros import bagio
+from flight_state_estimator.ros import messages as rosmsgs
 
 DOMAIN = module_domain(72)
 BAG = REPO / "bags" / "demo"
@@ -46,7 +48,7 @@ def _run(rate: float, t_last: float, counts: dict[str, int]) -> tuple[dict | Non
         assert node.wait_for_log("started", 30), node.output()
         assert driver.wait_for_node(timeout=20), node.output()
         play = subprocess.run(
-            [sys.executable, "-m", "flight_state_estimator.play", str(BAG), "--rate", str(rate)],
+            [sys.executable, "-m", "flight_state_estimator.ros.play", str(BAG), "--rate", str(rate)],
             env=ros_env(DOMAIN), capture_output=True, text=True, timeout=300,
         )
         assert play.returncode == 0, play.stderr

@@ -27,8 +27,9 @@ from node_harness import (
     to_msg,
 )
 
-from flight_state_estimator import params, rosmsgs
-from flight_state_estimator.names import ERROR_NAMES
+from flight_state_estimator.core.names import ERROR_NAMES
+from flight_state_estimator.params import schema as params
+from flight_state_estimator.ros import messages as rosmsgs
 
 DOMAIN = module_domain(71)
 NODE = "flight_state_estimator"
@@ -301,9 +302,9 @@ def test_time_jump_reset_then_hold(driver, node, flight):
 
 def _offline(events, keep, until):
     """Estimates of the offline path (same Sequencer) on the events that `keep` accepts."""
-    from flight_state_estimator.convert import sample_from_msg
-    from flight_state_estimator.estimator import FlightEstimator
-    from flight_state_estimator.sequencer import Sequencer
+    from flight_state_estimator.core.estimator import FlightEstimator
+    from flight_state_estimator.core.sequencer import Sequencer
+    from flight_state_estimator.ros.convert import sample_from_msg
 
     est = FlightEstimator(params.defaults())
     out = []

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from node_harness import sim_events, to_msg
 
-from flight_state_estimator import params
-from flight_state_estimator.convert import sample_from_msg
-from flight_state_estimator.estimator import FlightEstimator
-from flight_state_estimator.sequencer import Sequencer
+from flight_state_estimator.core.estimator import FlightEstimator
+from flight_state_estimator.core.sequencer import Sequencer
+from flight_state_estimator.params import schema as params
+from flight_state_estimator.ros.convert import sample_from_msg
 
 
 @pytest.fixture(scope="module")

@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 from synthetic import flight
 
-from flight_state_estimator import node as N  # noqa: N812
-from flight_state_estimator import params, rosmsgs
-from flight_state_estimator.estimator import FlightEstimator
-from flight_state_estimator.sequencer import Sequencer
+from flight_state_estimator.core.estimator import FlightEstimator
+from flight_state_estimator.core.sequencer import Sequencer
+from flight_state_estimator.params import schema as params
+from flight_state_estimator.ros import messages as rosmsgs
+from flight_state_estimator.ros import node as N  # noqa: N812
 
 
 def _values(msg) -> np.ndarray:

@@ -7,10 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from flight_state_estimator import frames, rosmsgs
-from flight_state_estimator.convert import sample_from_msg
-from flight_state_estimator.estimator import Estimate
-from flight_state_estimator.names import AUG_INDEX, ERROR_NAMES, N_AUG, STATE_NAMES
+from flight_state_estimator.core import frames
+from flight_state_estimator.core.estimator import Estimate
+from flight_state_estimator.core.names import AUG_INDEX, ERROR_NAMES, N_AUG, STATE_NAMES
+from flight_state_estimator.ros import messages as rosmsgs
+from flight_state_estimator.ros.convert import sample_from_msg
 
 
 def _estimate(seed: int = 3, psi: float = 0.7) -> Estimate:
@@ -233,7 +234,7 @@ def test_decode_input_matches_rclpy():
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import Imu
 
-    from flight_state_estimator.convert import imu_orientation_sample, sample_from_msg
+    from flight_state_estimator.ros.convert import imu_orientation_sample, sample_from_msg
 
     rng = np.random.default_rng(5)
     types = {"imu": Imu, "air_data": Vector3Stamped, "altitude": PointStamped,

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import yaml
 
-from flight_state_estimator import params
-from flight_state_estimator.names import ERROR_NAMES, STATE_NAMES
+from flight_state_estimator.core.names import ERROR_NAMES, STATE_NAMES
+from flight_state_estimator.params import schema as params
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "estimator.yaml"
@@ -308,7 +308,7 @@ def test_config_file_is_every_default():
 
 def test_config_file_is_the_generated_template():
     assert CONFIG.read_text(encoding="utf-8") == params.yaml_template(), (
-        "config/estimator.yaml is stale: python -m flight_state_estimator.params --yaml"
+        "config/estimator.yaml is stale: python -m flight_state_estimator.params.schema --yaml"
     )
 
 
@@ -328,7 +328,7 @@ def test_docs_contain_the_generated_table():
         assert f"| `{name}` |" in table
     assert DOC.exists()
     assert table in DOC.read_text(encoding="utf-8"), (
-        "docs/parameters.md is stale: python -m flight_state_estimator.params --markdown"
+        "docs/parameters.md is stale: python -m flight_state_estimator.params.schema --markdown"
     )
 
 

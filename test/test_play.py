@@ -12,10 +12,11 @@ import time
 import pytest
 from node_harness import module_domain, ros_env
 
-from flight_state_estimator import bagio, simulate
+from flight_state_estimator.ros import bagio
+from flight_state_estimator.sim import simulate
 
 DOMAIN = module_domain(73)
-PLAY = [sys.executable, "-m", "flight_state_estimator.play"]
+PLAY = [sys.executable, "-m", "flight_state_estimator.ros.play"]
 
 
 @pytest.fixture(scope="module")

@@ -6,21 +6,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flight_state_estimator import analysis as an
-from flight_state_estimator import params as pr
-from flight_state_estimator import simulate as sim
-from flight_state_estimator.estimator import FlightEstimator
-from flight_state_estimator.models import _jit
-from flight_state_estimator.models.aircraft import AircraftModel, AircraftOutputs
-from flight_state_estimator.names import ERROR_NAMES, N_AUG, N_STATE
-from flight_state_estimator.relinearize import (
+from flight_state_estimator.core.estimator import FlightEstimator
+from flight_state_estimator.core.models import _jit
+from flight_state_estimator.core.models.aircraft import AircraftModel, AircraftOutputs
+from flight_state_estimator.core.names import ERROR_NAMES, N_AUG, N_STATE
+from flight_state_estimator.core.relinearize import (
     LinearizedOutputs,
     LinearizedProcess,
     ReferenceTrajectory,
     fixed_error_params,
     run_passes,
 )
-from flight_state_estimator.sequencer import Sequencer
+from flight_state_estimator.core.sequencer import Sequencer
+from flight_state_estimator.params import schema as pr
+from flight_state_estimator.sim import analysis as an
+from flight_state_estimator.sim import simulate as sim
 
 
 def _z(rng: np.random.Generator) -> np.ndarray:
@@ -74,7 +74,7 @@ def test_linearized_process_is_the_first_order_expansion():
 def test_fused_linearized_time_update_is_the_generic_one(fixed_error):
     """The compiled linearized time update (what the EKF uses about a reference) gives the
     generic path's z and P: LinearizedProcess.propagate, then A P A^T + G diag(q) G^T."""
-    from flight_state_estimator.estimator import _Model
+    from flight_state_estimator.core.estimator import _Model
 
     rng = np.random.default_rng(4)
     model = _Model(9.80665, np.full(6, 0.01), np.full(6, 0.05), np.full(18, 1e-4))
@@ -188,7 +188,7 @@ def test_relinearized_run_differs_and_is_no_worse(flight):
 
 
 def test_growing_buffer_drops_newer_rows_and_doubles():
-    from flight_state_estimator.relinearize import _Growing
+    from flight_state_estimator.core.relinearize import _Growing
 
     g = _Growing(2, capacity=2)
     for i in range(5):

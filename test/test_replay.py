@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 from test_replay_util import read_arrays, rewrite, sim_bag, tiny_bag  # noqa: F401
 
-from flight_state_estimator import bagio, replay
-from flight_state_estimator.convert import DEFAULT_TOPICS
-from flight_state_estimator.estimator import FlightEstimator
-from flight_state_estimator.names import AUG_NAMES, ERROR_NAMES
-from flight_state_estimator.params import resolve
-from flight_state_estimator.sequencer import Sequencer
+from flight_state_estimator.core.estimator import FlightEstimator
+from flight_state_estimator.core.names import AUG_NAMES, ERROR_NAMES
+from flight_state_estimator.core.sequencer import Sequencer
+from flight_state_estimator.params.schema import resolve
+from flight_state_estimator.replay import pipeline as replay
+from flight_state_estimator.ros import bagio
+from flight_state_estimator.ros.convert import DEFAULT_TOPICS
 
 
 def read_csv(path: Path) -> tuple[list[str], np.ndarray]:
@@ -256,7 +257,7 @@ def test_chi2_bounds():
 
 
 def test_report_failure_keeps_the_estimates(tiny_bag, tmp_path, monkeypatch, capsys):  # noqa: F811
-    from flight_state_estimator import report
+    from flight_state_estimator.replay import report
 
     def broken(out, result):
         (Path(out) / "errors.png").write_bytes(b"partial")
@@ -291,7 +292,7 @@ def test_relinearize_replays_the_same_as_the_three_passes(tiny_bag, tmp_path):  
     """-p relinearize:=true: the replay's third pass gives exactly the estimates of
     relinearize.run_passes + FlightEstimator(reference=) fed the bag's messages in order,
     and the summary and the report say it was relinearized."""
-    from flight_state_estimator.relinearize import run_passes
+    from flight_state_estimator.core.relinearize import run_passes
 
     got = []
     s = replay.replay_bag(tiny_bag, tmp_path / "r", {"relinearize": True}, write_bag=False,

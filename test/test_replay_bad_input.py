@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 from test_replay_util import rewrite, sim_bag, tiny_bag  # noqa: F401
 
-from flight_state_estimator import bagio, replay
+from flight_state_estimator.replay import pipeline as replay
+from flight_state_estimator.ros import bagio
 
 PREFIX = "flight-state-estimator replay: error: "
 

@@ -9,7 +9,9 @@ import itertools
 import pytest
 from test_replay_util import sim_bag, tiny_bag  # noqa: F401
 
-from flight_state_estimator import bagio, replay, rosmsgs
+from flight_state_estimator.replay import pipeline as replay
+from flight_state_estimator.ros import bagio
+from flight_state_estimator.ros import messages as rosmsgs
 
 
 @pytest.mark.parametrize("rate", [0.0, 50.0])

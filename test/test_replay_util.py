@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flight_state_estimator import bagio
-from flight_state_estimator import simulate as sim
+from flight_state_estimator.ros import bagio
+from flight_state_estimator.sim import simulate as sim
 
 DURATION = 10.0
 TINY = 4.0

@@ -9,10 +9,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flight_state_estimator import analysis, params
-from flight_state_estimator import simulate as sim
-from flight_state_estimator.models.aircraft import output_rates, outputs, rk4_step
-from flight_state_estimator.names import ERROR_NAMES, N_STATE
+from flight_state_estimator.core.models.aircraft import output_rates, outputs, rk4_step
+from flight_state_estimator.core.names import ERROR_NAMES, N_STATE
+from flight_state_estimator.params import schema as params
+from flight_state_estimator.sim import analysis
+from flight_state_estimator.sim import simulate as sim
 
 G = 9.80665
 DELAYS = {"attitude": 0.03, "air_data": 0.05, "altitude": 0.1}

@@ -14,11 +14,12 @@ import random
 
 import pytest
 
-from flight_state_estimator import analysis, params
-from flight_state_estimator import simulate as sim
-from flight_state_estimator.estimator import FlightEstimator
-from flight_state_estimator.sequencer import Sample, Sequencer
-from flight_state_estimator.stamps import from_sec_nsec
+from flight_state_estimator.core.estimator import FlightEstimator
+from flight_state_estimator.core.sequencer import Sample, Sequencer
+from flight_state_estimator.core.stamps import from_sec_nsec
+from flight_state_estimator.params import schema as params
+from flight_state_estimator.sim import analysis
+from flight_state_estimator.sim import simulate as sim
 
 
 @pytest.fixture(scope="module")

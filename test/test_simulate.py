@@ -12,16 +12,16 @@ import numpy as np
 import pytest
 import yaml
 
-from flight_state_estimator import bagio
-from flight_state_estimator import simulate as sim
-from flight_state_estimator.frames import (
+from flight_state_estimator.core.frames import (
     dcm_from_euler,
     euler_from_quat_enu_flu,
     flu_to_frd,
     wrap_angle,
 )
-from flight_state_estimator.models.aircraft import state_derivative_batch
-from flight_state_estimator.names import ERROR_NAMES, INPUT_NAMES
+from flight_state_estimator.core.models.aircraft import state_derivative_batch
+from flight_state_estimator.core.names import ERROR_NAMES, INPUT_NAMES
+from flight_state_estimator.ros import bagio
+from flight_state_estimator.sim import simulate as sim
 
 DEG = math.pi / 180.0
 RATES = {"imu": 200.0, "air_data": 50.0, "attitude": 50.0, "altitude": 25.0}

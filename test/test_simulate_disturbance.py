@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from flight_state_estimator import params as pr
-from flight_state_estimator import simulate as sim
+from flight_state_estimator.params import schema as pr
+from flight_state_estimator.sim import simulate as sim
 
 
 def test_one_step_kick_is_the_drawn_increment() -> None:

@@ -20,11 +20,13 @@ import pytest
 from node_harness import Driver, NodeProcess, module_domain, no_traceback, sim_events
 from test_replay_util import read_arrays, simulate_bag, write_arrays
 
-from flight_state_estimator import bagio, convert, replay, rosmsgs
-from flight_state_estimator.estimator import FlightEstimator
-from flight_state_estimator.params import resolve
-from flight_state_estimator.sequencer import Sample, Sequencer
-from flight_state_estimator.stamps import Stamp, from_sec_nsec, make_stamps, stamp_ns
+from flight_state_estimator.core.estimator import FlightEstimator
+from flight_state_estimator.core.sequencer import Sample, Sequencer
+from flight_state_estimator.core.stamps import Stamp, from_sec_nsec, make_stamps, stamp_ns
+from flight_state_estimator.params.schema import resolve
+from flight_state_estimator.replay import pipeline as replay
+from flight_state_estimator.ros import bagio, convert
+from flight_state_estimator.ros import messages as rosmsgs
 
 DOMAIN = module_domain(73)
 SEC = 1_700_000_000

@@ -7,7 +7,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from flight_state_estimator.filters import ud
+from flight_state_estimator.core.filters import ud
 
 PATHS = ["numpy", "numba"]
 

@@ -27,12 +27,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flight_state_estimator.filters import _ud_compiled as udc
-from flight_state_estimator.filters import joint_ud, make_filter, ud
-from flight_state_estimator.filters.base import chol_solve
-from flight_state_estimator.models import _jit
-from flight_state_estimator.models.aircraft import AircraftModel, AircraftOutputs
-from flight_state_estimator.names import N_AUG, N_OUTPUT, N_STATE
+from flight_state_estimator.core.filters import _ud_compiled as udc
+from flight_state_estimator.core.filters import joint_ud, make_filter, ud
+from flight_state_estimator.core.filters.base import chol_solve
+from flight_state_estimator.core.models import _jit
+from flight_state_estimator.core.models.aircraft import AircraftModel, AircraftOutputs
+from flight_state_estimator.core.names import N_AUG, N_OUTPUT, N_STATE
 
 ROOT = Path(__file__).resolve().parents[1]
 needs_kernels = pytest.mark.skipif(not udc.HAVE_KERNELS, reason="numba not installed")
@@ -483,7 +483,7 @@ def test_kernels_are_the_path_taken(monkeypatch):
 _SCRIPT = """
 import json, sys
 import numpy as np
-from flight_state_estimator.filters import _ud_compiled as udc, ud, make_filter
+from flight_state_estimator.core.filters import _ud_compiled as udc, ud, make_filter
 sys.path.insert(0, sys.argv[1])
 from test_ud_compiled import _linear_case
 proc, meas, z0, P0, nx, r, u_fn = _linear_case(7)

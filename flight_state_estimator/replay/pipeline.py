@@ -47,9 +47,16 @@ from typing import IO, Any, NamedTuple
 
 import numpy as np
 
-from . import bagio
-from .bagwriter import OUTPUT_TOPICS, BagWriter, BagWriterError, message_definitions
-from .convert import (
+from ..core.estimator import Estimate, FlightEstimator, corrected_imu_covariance
+from ..core.models._jit import HAVE_NUMBA
+from ..core.models.aircraft import corrected_imu
+from ..core.names import AUG_NAMES, ERROR_NAMES, N_AUG, N_INPUT, N_STATE, OUTPUT_NAMES
+from ..core.relinearize import NoEstimateError, ReferenceTrajectory, run_passes
+from ..core.sequencer import Sample, Sequencer
+from ..core.stamps import stamp_ns
+from ..params.schema import ParameterError, resolve
+from ..ros import bagio
+from ..ros.convert import (
     DEFAULT_TOPICS,
     FIELD_COLUMNS,
     IMU_ORIENTATION_COLUMNS,
@@ -59,15 +66,8 @@ from .convert import (
     push_message,
     samples_from_fields,
 )
+from .bagwriter import OUTPUT_TOPICS, BagWriter, BagWriterError, message_definitions
 from .csvformat import format_rows_bytes
-from .estimator import Estimate, FlightEstimator, corrected_imu_covariance
-from .models._jit import HAVE_NUMBA
-from .models.aircraft import corrected_imu
-from .names import AUG_NAMES, ERROR_NAMES, N_AUG, N_INPUT, N_STATE, OUTPUT_NAMES
-from .params import ParameterError, resolve
-from .relinearize import NoEstimateError, ReferenceTrajectory, run_passes
-from .sequencer import Sample, Sequencer
-from .stamps import stamp_ns
 
 PROG = "flight-state-estimator replay"
 
@@ -452,7 +452,8 @@ class _BagSink:
         env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
         env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         self._stderr = tempfile.TemporaryFile()
-        code = "from flight_state_estimator.bagwriter import bag_writer_child; bag_writer_child()"
+        code = ("from flight_state_estimator.replay.bagwriter import bag_writer_child; "
+                "bag_writer_child()")
         try:
             # cwd: "python -c" puts the working directory first on sys.path; this package's
             # parent folder makes the child import this very package
@@ -1361,7 +1362,7 @@ def _summary(p: dict[str, Any], bag: Path, topics: Mapping[str, str], counts: Ma
 
 
 def _default(name: str) -> Any:
-    from .params import PARAMETERS
+    from ..params.schema import PARAMETERS
 
     spec = PARAMETERS.get(name)
     return spec.default if spec is not None else None

@@ -47,23 +47,23 @@ from typing import Any
 
 import numpy as np
 
-from . import bagio
-from .frames import (
+from ..core.frames import (
     dcm_from_euler,
     flu_to_frd,
     frd_to_flu,
     quat_enu_flu_from_euler,
     wrap_angle,
 )
-from .models.aircraft import (
+from ..core.models.aircraft import (
     ALTITUDE_SCALE_TIME,
     air_data_from_air_velocity,
     air_data_moved,
     state_derivative,
     state_derivative_batch,
 )
-from .models.atmosphere import pressure_altitude_from_height
-from .names import ERROR_NAMES, INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
+from ..core.models.atmosphere import pressure_altitude_from_height
+from ..core.names import ERROR_NAMES, INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
+from ..ros import bagio
 
 DEG = math.pi / 180.0
 G0 = 9.80665
@@ -1344,7 +1344,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
 
 def default_disturbance(k: float = 1.0) -> dict[str, float]:
     """k times the estimator's default model-error densities ``process_noise.*``."""
-    from .params import defaults
+    from ..params.schema import defaults
 
     d = defaults()
     return {s: k * float(d[f"process_noise.{s}"]) for s in DISTURBANCE_NAMES} if k > 0 else {}

@@ -16,10 +16,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .names import AUG_INDEX, ERROR_NAMES, OUTPUT_NAMES, STATE_NAMES
+from ..core.names import AUG_INDEX, ERROR_NAMES, OUTPUT_NAMES, STATE_NAMES
 
 if TYPE_CHECKING:
-    from .replay import ReplayResult
+    from .pipeline import ReplayResult
 
 R2D = 180.0 / math.pi
 
@@ -278,7 +278,7 @@ def render_report(out_dir: str | Path, result: ReplayResult) -> list[str]:
     files.append("innovations.png")
 
     # --- NIS
-    from .replay import chi2_bounds
+    from .pipeline import chi2_bounds
 
     window = int(result.params.get("nis_window", 200))
     fig, axes = _figure(1, 3, row_h=3.4)

@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from .sequencer import InvalidSample, Sample, Sequencer
-from .stamps import Stamp, from_sec_nsec, make_stamps
+from ..core.sequencer import InvalidSample, Sample, Sequencer
+from ..core.stamps import Stamp, from_sec_nsec, make_stamps
 
 INPUT_TYPES = {
     "imu": "sensor_msgs/msg/Imu",

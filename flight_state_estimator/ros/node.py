@@ -49,15 +49,15 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import Imu
 from std_srvs.srv import Trigger
 
-from . import params as P  # noqa: N812
-from . import rosmsgs
+from ..core.estimator import Estimate, FlightEstimator
+from ..core.estimator import warm_up as warm_up_estimator
+from ..core.models._jit import HAVE_NUMBA, njit
+from ..core.names import AUG_INDEX, N_INPUT, N_STATE
+from ..core.sequencer import KINDS, Sequencer
+from ..core.stamps import split_ns, stamp_ns
+from ..params import schema as P  # noqa: N812
+from . import messages as rosmsgs
 from .convert import DEFAULT_TOPICS, push_message
-from .estimator import Estimate, FlightEstimator
-from .estimator import warm_up as warm_up_estimator
-from .models._jit import HAVE_NUMBA, njit
-from .names import AUG_INDEX, N_INPUT, N_STATE
-from .sequencer import KINDS, Sequencer
-from .stamps import split_ns, stamp_ns
 
 NODE_NAME = P.DEFAULT_NODE_NAME
 

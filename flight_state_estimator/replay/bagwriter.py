@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from . import bagio
+from ..ros import bagio
 
 OUTPUT_TOPICS: dict[str, str] = {
     "state": "nav_msgs/msg/Odometry",
@@ -63,7 +63,7 @@ class BagWriter:
                  msgdefs: Mapping[str, tuple[str, str]] | None = None) -> None:
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         try:
-            from . import rosmsgs
+            from ..ros import messages as rosmsgs
         except ImportError as err:
             raise BagWriterError(
                 f"the output bag needs rclpy and the ROS message packages ({_one_line(err)}); "

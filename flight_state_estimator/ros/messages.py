@@ -44,11 +44,11 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu
 
-from .names import AUG_INDEX, ERROR_NAMES, STATE_NAMES
-from .stamps import split_ns, stamp_ns
+from ..core.names import AUG_INDEX, ERROR_NAMES, STATE_NAMES
+from ..core.stamps import split_ns, stamp_ns
 
 if TYPE_CHECKING:  # not imported at run time: the replay's bag writer process stays light
-    from .estimator import Estimate
+    from ..core.estimator import Estimate
 
 UNKNOWN_VARIANCE = 1e6
 """Variance reported for what is not estimated (x, y position, yaw)."""
@@ -628,8 +628,8 @@ def _instrument_errors_names(include_states: bool) -> list[str]:
 
 
 def _dummy_estimate() -> Estimate:
-    from .estimator import Estimate
-    from .names import N_AUG
+    from ..core.estimator import Estimate
+    from ..core.names import N_AUG
 
     return Estimate(0.0, np.zeros(N_AUG), np.eye(N_AUG), math.nan, np.zeros(6), np.zeros(6),
                     np.eye(6))

@@ -37,10 +37,10 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from .estimator import KIND_ORDER, Estimate, FlightEstimator
-from .frames import euler_from_quat_enu_flu, flu_to_frd
-from .models.aircraft import AircraftModel, AircraftOutputs
-from .names import (
+from ..core.estimator import KIND_ORDER, Estimate, FlightEstimator
+from ..core.frames import euler_from_quat_enu_flu, flu_to_frd
+from ..core.models.aircraft import AircraftModel, AircraftOutputs
+from ..core.names import (
     AUG_NAMES,
     ERROR_NAMES,
     INPUT_NAMES,
@@ -50,7 +50,7 @@ from .names import (
     OUTPUT_NAMES,
     STATE_NAMES,
 )
-from .sequencer import Sample, Sequencer
+from ..core.sequencer import Sample, Sequencer
 
 __all__ = [
     "ANGLE_STATES",
@@ -307,7 +307,7 @@ def truth_reference(result: Any) -> Any:
     """The true augmented states at the IMU stamps as a relinearize.ReferenceTrajectory
     (t in s, as the estimator's time): a filter linearized about it (``run_filter``'s
     ``reference``) is the diagnostic "what if the linearization point were the truth"."""
-    from .relinearize import ReferenceTrajectory
+    from ..core.relinearize import ReferenceTrajectory
 
     stamps = np.asarray(result.samples["imu"]["stamp_ns"], dtype=np.int64)
     return ReferenceTrajectory(stamps * 1e-9, true_augmented(result))
@@ -371,7 +371,7 @@ def run_filter(
         raise ValueError("run_filter: a given reference and relinearize exclude each other")
     passes_s = 0.0
     if p.get("relinearize"):  # passes 1 and 2 of the offline relinearization
-        from .relinearize import run_passes
+        from ..core.relinearize import run_passes
 
         def feed(e: FlightEstimator, cb: Callable[[Estimate], None] | None) -> None:
             sq = Sequencer(e, float(p["reorder_window"]), on_estimate=cb)

@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from .models._jit import HAVE_NUMBA, njit
+from ..core.models._jit import HAVE_NUMBA, njit
 
 if HAVE_NUMBA:
     import numba

@@ -12,6 +12,8 @@ _COMMANDS = {
     "simulate": ("flight_state_estimator.sim.simulate", "simulate a flight with known errors"),
     "play": ("flight_state_estimator.ros.play", "publish a bag's input topics in real time"),
     "node": ("flight_state_estimator.ros.node", "run the live ROS 2 node (then: --ros-args ...)"),
+    "import": ("flight_state_estimator.importer.cli",
+               "flight-test CSV or .mat export -> bag on the input topics"),
 }
 
 

@@ -7,6 +7,13 @@ The package source is copied into a temporary workspace, built with colcon
 `install/flight_state_estimator/lib/flight_state_estimator/estimator_node` is
 started with `--ros-args --params-file`; it must come up from the installed
 copy, declare the file's values and stop cleanly on SIGINT.
+
+The installed launch file is then evaluated (against the stand-ins of launch,
+launch_ros and ament_index_python in test_packaging.py: this machine has neither
+`ros2 launch` nor those packages), its share lookup resolved in the workspace's install
+prefix, and the installed node started with the command line launch_ros would give it
+(test_packaging.node_ros_args): the remaps, the installed default parameter file and
+use_sim_time must take effect.
 """
 
 from __future__ import annotations
@@ -22,7 +29,7 @@ from node_harness import REPO, Driver, NodeProcess, module_domain, no_traceback,
 
 DOMAIN = module_domain(74)
 PKG = "flight_state_estimator"
-SOURCES = ("package.xml", "setup.py", "setup.cfg", "resource", "config", PKG)
+SOURCES = ("package.xml", "setup.py", "setup.cfg", "resource", "config", "launch", PKG)
 
 COLCON = Path(sys.executable).with_name("colcon")
 
@@ -58,6 +65,10 @@ def test_colcon_build_installs_the_executable_and_share(workspace):
     assert exe.is_file()
     assert (ws / "install" / PKG / "share" / PKG / "package.xml").is_file()
     assert (ws / "install" / PKG / "share" / PKG / "config" / "estimator.yaml").is_file()
+    launch = ws / "install" / PKG / "share" / PKG / "launch" / "estimator.launch.py"
+    assert launch.is_file()
+    assert launch.read_text() == (REPO / "launch" / "estimator.launch.py").read_text()
+    assert (ws / "install" / PKG / "lib" / PKG / "flight-state-estimator").is_file()
     assert (ws / "install" / PKG / "share" / "ament_index" / "resource_index" / "packages"
             / PKG).is_file()
     site = list((ws / "install" / PKG / "lib").glob(f"python3*/site-packages/{PKG}"))
@@ -95,6 +106,40 @@ def test_installed_node_runs_with_params_file(workspace, tmp_path):
                                  "filter", "noise.ax"])
         assert got == {"world_frame": "odom", "gate_sigma": 3.5, "noise.V": 0.5,
                        "estimate.scale_r": False, "filter": "ekf", "noise.ax": 0.05}
+        rc = node.stop(signal.SIGINT, timeout=15)
+        assert rc == 0, node.output()
+        assert no_traceback(node.output()), node.output()
+    finally:
+        driver.close()
+        node.kill()
+
+
+def test_installed_node_runs_as_the_installed_launch_file_starts_it(workspace, tmp_path):
+    from test_packaging import load_launch_description, node_ros_args
+
+    ws = workspace
+    share = ws / "install" / PKG / "share" / PKG
+    ld, lookup = load_launch_description(share / "launch" / "estimator.launch.py",
+                                         [ws / "install" / PKG])
+    remaps = {"imu_topic": "/ins/imu", "air_data_topic": "/adc/air_data",
+              "altitude_topic": "/adc/altitude", "attitude_topic": "/ins/attitude"}
+    run = node_ros_args(ld, {**remaps, "use_sim_time": "true"}, tmp_path)
+    assert lookup.calls == [PKG]
+    assert run.param_files == [str(share / "config" / "estimator.yaml")]
+    assert (run.package, run.executable) == (PKG, "estimator_node")
+    exe = ws / "install" / PKG / "lib" / PKG / run.executable  # what ros2 launch finds
+    cmd = _sourced(ws, f"exec {exe} --ros-args " + " ".join(run.ros_args))
+    node = NodeProcess(DOMAIN, cmd=cmd, env=ros_env(DOMAIN), cwd=ws)
+    driver = Driver(DOMAIN, outputs=())
+    try:
+        assert node.wait_for_log("started", 60), node.output()
+        assert "inputs /ins/imu, /adc/air_data, /adc/altitude, /ins/attitude" in node.output(), (
+            node.output())
+        got = driver.get_params(["use_sim_time", "filter", "world_frame"])
+        assert got == {"use_sim_time": True, "filter": "ekf", "world_frame": "map"}
+        topics = dict(driver.node.get_subscriber_names_and_types_by_node(PKG, "/"))
+        assert set(remaps.values()) <= set(topics), topics
+        assert not {"/imu/data", "/air_data", "/altitude", "/attitude"} & set(topics)
         rc = node.stop(signal.SIGINT, timeout=15)
         assert rc == 0, node.output()
         assert no_traceback(node.output()), node.output()

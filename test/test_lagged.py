@@ -10,7 +10,7 @@ from flight_state_estimator.core.estimator import FlightEstimator
 from flight_state_estimator.core.models import _jit
 from flight_state_estimator.core.models.aircraft import AircraftOutputs, _rk4_scalar
 from flight_state_estimator.core.models.lagged import LaggedJacobianOutputs
-from flight_state_estimator.core.names import AUG_NAMES, N_AUG, N_STATE
+from flight_state_estimator.core.names import AUG_NAMES, N_AUG, N_STATE, VANE_SCALE0
 from flight_state_estimator.core.relinearize import LinearizedOutputs, ReferenceTrajectory
 from flight_state_estimator.core.sequencer import Sequencer
 from flight_state_estimator.params import schema as pr
@@ -86,7 +86,9 @@ def test_residual_at_the_estimate_jacobian_at_the_reference(use_jit):
                                rtol=0, atol=1e-15)
     np.testing.assert_allclose(H, outputs.predict(zr, ALL)[1], rtol=1e-14, atol=1e-15)
     assert np.abs(H[:, :N_STATE] - H0[:, :N_STATE]).max() > 1e-4  # the slope did change
-    np.testing.assert_array_equal(H[:, N_STATE:], H0[:, N_STATE:])  # bias columns: unit
+    # the error columns: unit for the biases, the (reference's) true alpha and beta for
+    # the vane scale factors
+    np.testing.assert_array_equal(H[:, N_STATE:VANE_SCALE0], H0[:, N_STATE:VANE_SCALE0])
     yp2, H2 = lag.predict(z, ALL)
     np.testing.assert_array_equal(yp2, outputs.predict(z, ALL)[0])
     np.testing.assert_allclose(H2, H, rtol=1e-14, atol=1e-15)

@@ -14,7 +14,7 @@ from flight_state_estimator.core.models.aircraft import (
     state_derivative,
     state_jacobians,
 )
-from flight_state_estimator.core.names import N_AUG
+from flight_state_estimator.core.names import N_AUG, N_ERROR
 
 G = 9.80665
 
@@ -123,21 +123,21 @@ def test_discrete_transition_is_second_order(seed):
 def test_noise_input_matrix_matches_bias_sensitivity():
     rng = np.random.default_rng(7)
     x, a = _random_point(rng)
-    z = np.concatenate([x, rng.normal(0, 0.02, 18)])
-    model = AircraftModel(G, np.full(6, 0.01), np.full(6, 0.1), np.full(18, 1e-4))
+    z = np.concatenate([x, rng.normal(0, 0.02, N_ERROR)])
+    model = AircraftModel(G, np.full(6, 0.01), np.full(6, 0.1), np.full(N_ERROR, 1e-4))
     z1, A, Gamma, q = model.propagate(z, a, 0.005)
     # IMU noise enters exactly like a bias
     assert np.allclose(Gamma[:6, :6], A[:6, 6:12])
-    assert Gamma.shape == (N_AUG, 6 + 6 + 18) and q.shape == (30,)
+    assert Gamma.shape == (N_AUG, 6 + 6 + N_ERROR) and q.shape == (12 + N_ERROR,)
     assert np.allclose(q[:6], 1e-4) and np.allclose(q[6:12], 0.01 * 0.005)
-    assert np.allclose(Gamma[6:, 12:], np.eye(18))
+    assert np.allclose(Gamma[6:, 12:], np.eye(N_ERROR))
 
 
 def test_rk4_matches_propagate_state():
     rng = np.random.default_rng(3)
     x, a = _random_point(rng)
     model = AircraftModel(G, np.full(6, 0.01))
-    z = np.concatenate([x, np.zeros(18)])
+    z = np.concatenate([x, np.zeros(N_ERROR)])
     assert np.allclose(model.propagate(z, a, 0.01)[0][:6], rk4_step(x, a, G, 0.01))
 
 
@@ -172,8 +172,8 @@ def test_residual_wraps_angles_only():
 def test_compiled_propagate_equals_numpy(seed):
     rng = np.random.default_rng(300 + seed)
     x, a = _random_point(rng)
-    z = np.concatenate([x, rng.normal(0, 0.02, 18)])
-    rw = np.zeros(18)
+    z = np.concatenate([x, rng.normal(0, 0.02, N_ERROR)])
+    rw = np.zeros(N_ERROR)
     rw[[1, 7, 15]] = 1e-4
     model = AircraftModel(G, np.full(6, 0.01), np.array([0.1, 0.1, 0.1, 0, 1e-3, 0.1]), rw)
     jit = model.propagate(z, a, 0.005)
@@ -189,7 +189,7 @@ def test_compiled_propagate_equals_numpy(seed):
 def test_compiled_outputs_equal_numpy(seed):
     rng = np.random.default_rng(400 + seed)
     x, _ = _random_point(rng)
-    z = np.concatenate([x, rng.normal(0, 0.02, 18)])
+    z = np.concatenate([x, rng.normal(0, 0.02, N_ERROR)])
     meas = AircraftOutputs()
     for ch in (np.arange(6), np.array([1, 2, 3]), np.array([4, 5]), np.array([0])):
         y, H = meas.predict(z, ch)

@@ -32,7 +32,7 @@ from flight_state_estimator.core.filters import joint_ud, make_filter, ud
 from flight_state_estimator.core.filters.base import chol_solve
 from flight_state_estimator.core.models import _jit
 from flight_state_estimator.core.models.aircraft import AircraftModel, AircraftOutputs
-from flight_state_estimator.core.names import N_AUG, N_OUTPUT, N_STATE
+from flight_state_estimator.core.names import N_AUG, N_ERROR, N_STATE, OUTPUT_BIAS0, VANE_SCALE0
 
 ROOT = Path(__file__).resolve().parents[1]
 needs_kernels = pytest.mark.skipif(not udc.HAVE_KERNELS, reason="numba not installed")
@@ -279,7 +279,7 @@ class _OutputsInnovation(AircraftOutputs):
     """The aircraft outputs with the optional compiled ``innovation`` (as the estimator's)."""
 
     def innovation(self, z, y, channels):
-        return _jit.innovation_kernel(z, y, channels, N_STATE, N_AUG - N_OUTPUT)
+        return _jit.innovation_kernel(z, y, channels, OUTPUT_BIAS0, VANE_SCALE0)
 
 
 def _linear_case(seed: int):
@@ -306,13 +306,13 @@ def _linear_case(seed: int):
 
 
 def _aircraft_case(innovation: bool):
-    rw = np.full(18, 1e-5)
+    rw = np.full(N_ERROR, 1e-5)
     rw[[4, 11]] = 0.0  # two constant parameters (zero noise columns dropped)
     model = AircraftModel(9.80665, np.r_[np.full(3, 0.05), np.full(3, 0.002)],
                           np.full(6, 0.01), rw)
     z0 = np.zeros(N_AUG)
     z0[:6] = (60.0, 0.5, 3.0, 0.05, 0.02, 1000.0)
-    P0 = np.diag(np.r_[np.full(3, 1.0), np.full(2, 0.01), 25.0, np.full(18, 1e-2)])
+    P0 = np.diag(np.r_[np.full(3, 1.0), np.full(2, 0.01), 25.0, np.full(N_ERROR, 1e-2)])
     r = np.r_[4.0, 0.25, np.full(4, 1e-5)]
 
     def u_fn(k):

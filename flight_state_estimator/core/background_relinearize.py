@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from .names import N_STATE
+from .names import AUG_NAMES, N_AUG, N_STATE
 from .relinearize import ReferenceTrajectory, _Growing
 from .stamps import stamp_with_ns
 
@@ -133,7 +133,7 @@ def apply_param(est: Any, name: str, value: Any) -> None:
 
 class ReferenceRecorder:
     """The live filter's predicted states and, every ``gain_every`` steps, the gain
-    G = P_xb P_bb^-1 (6 x 18) that maps an instrument-error change onto the states.
+    G = P_xb P_bb^-1 (6 x 20) that maps an instrument-error change onto the states.
 
     At the trigger, the reference is the conditional mean of the states given the
     instrument errors at their current estimate b: x(t) + G(t) (b - b(t)), which is what
@@ -141,7 +141,7 @@ class ReferenceRecorder:
     pass 2, measured to give the same result: docs/background_relinearization.md)."""
 
     def __init__(self, gain_every: int = 10) -> None:
-        self.rows = _Growing(1 + N_STATE + 18)  # gain index, z
+        self.rows = _Growing(1 + N_AUG)  # gain index, z
         self.gains: list[np.ndarray] = []
         self.gain_every = int(gain_every)
         self._since = 0
@@ -179,7 +179,7 @@ class ReferenceRecorder:
 class ConditionalReference(ReferenceTrajectory):
     """A ReferenceTrajectory whose row k is x_k + G_k (b - b_k), made on demand (``at``).
 
-    ``rows``: (K, 1 + 24) gain index and recorded z; ``gains``: (n, 6, 18); ``errors``: b.
+    ``rows``: (K, 1 + 26) gain index and recorded z; ``gains``: (n, 6, 20); ``errors``: b.
     """
 
     def __init__(self, t: np.ndarray, rows: np.ndarray, gains: np.ndarray,
@@ -277,6 +277,8 @@ class BackgroundRelinearization:
         self.end_t: float | None = None if ref is not None else live.t
         self.nis: tuple[float, float] | None = None
         """(live, relinearized) NIS per dof over the relinearized span, at the swap."""
+        self.jump: tuple[str, float] | None = None
+        """The element the swap moved most, and by how many of its pre-swap sigmas."""
 
     @property
     def running(self) -> bool:
@@ -326,6 +328,14 @@ class BackgroundRelinearization:
             self.phase = "rejected"
             live.counters.relinearize_rejected += 1
             return
+        # how far the swap moves the estimate, in sigmas of the estimate it replaces
+        z_old, var_old = live.filter.z, live.filter.variance()
+        moved = np.abs(src.filter.z - z_old)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            jump = np.where(var_old > 0.0, moved / np.sqrt(var_old), 0.0)
+        k = int(np.argmax(jump))
+        self.jump = (AUG_NAMES[k], float(jump[k]))
+        live.counters.swap_jumps.append((float(live.t), AUG_NAMES[k], float(jump[k])))
         live.filter.restore(src.filter.snapshot())
         if live._lagged is not None and src._lagged is not None:
             live._lagged.set_state(src._lagged.state())

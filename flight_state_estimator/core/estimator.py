@@ -21,6 +21,7 @@ import numpy as np
 
 from . import background_relinearize as bg
 from .filters import make_filter
+from .health import InnovationHealth
 from .models import _jit
 from .models.aircraft import (
     AircraftModel,
@@ -28,7 +29,10 @@ from .models.aircraft import (
     air_data_from_air_velocity,
     air_data_moved,
     corrected_imu,
+    measured_outputs,
+    output_gain,
     output_rates,
+    true_outputs,
 )
 from .models.atmosphere import height_from_pressure_altitude
 from .models.lagged import LaggedJacobianOutputs
@@ -38,26 +42,22 @@ from .names import (
     INPUT_NAMES,
     N_AUG,
     N_INPUT,
-    N_OUTPUT,
     N_STATE,
+    OUTPUT_BIAS0,
     OUTPUT_INDEX,
     OUTPUT_NAMES,
     STATE_NAMES,
+    VANE_SCALE0,
 )
+from .noise import NoiseEstimator
 from .relinearize import LinearizedOutputs, LinearizedProcess, ReferenceTrajectory
 from .stamps import stamp_ns
+from .verdict import Facts
 
 CH_H, CH_V, CH_ALPHA, CH_BETA, CH_THETA, CH_PHI = (OUTPUT_INDEX[k] for k in OUTPUT_NAMES)
 
-_OUTPUT_BIAS0 = N_AUG - N_OUTPUT
-"""Index in z of the first output bias (bias_h); bias of output channel c: + c."""
 KIND_ORDER = {"air_data": 0, "altitude": 1, "attitude": 2, "imu": 3}
 """Order of samples with equal stamps: measurements first, in this order, then the IMU."""
-
-GAP_INPUT_SIGMA = np.array([5.0, 5.0, 5.0, 0.3, 0.3, 5.0])
-"""Over an IMU gap (> imu_gap_max) the held input is wrong by an unknown amount: the
-states' variance grows by (GAP_INPUT_SIGMA * gap)^2 (u, v, w: m/s^2; theta, phi: rad/s;
-h: m/s), so the estimate coasts without dragging the instrument errors."""
 
 _CHANNELS = {"air_data": np.array([CH_V, CH_ALPHA, CH_BETA]), "altitude": np.array([CH_H]),
              "attitude": np.array([CH_THETA, CH_PHI])}
@@ -67,6 +67,11 @@ for _ch in _CHANNELS.values():
 
 MAX_QUEUED_MEASUREMENTS = 1000
 """Measurements waiting for an IMU sample beyond this many are dropped (counted)."""
+NOISE_CLIP_SIGMA = 5.0
+"""Innovations enter the noise estimate clipped at the gate, or at this many sigmas when
+the gate is off."""
+MAX_EVENTS = 100
+"""Restart events kept with their times (all are counted)."""
 
 
 class Estimate:
@@ -184,6 +189,14 @@ class Counters:
     """Background relinearizations swapped in (background_relinearize.py)."""
     relinearize_rejected: int = 0
     """Background relinearizations refused: they fitted the measurements worse."""
+    relinearize_cancelled: int = 0
+    """Background relinearizations given up because the motion states restarted first."""
+    swap_jumps: list[tuple[float, str, float]] = field(default_factory=list)
+    """(time, element, jump in its pre-swap sigmas) of each background swap."""
+    restarts: dict[str, int] = field(default_factory=dict)
+    """Restarts of the motion states by reason (gap, lockout:<kind>, maneuver, ...)."""
+    restart_events: list[tuple[float, str]] = field(default_factory=list)
+    """(time, reason) of the first MAX_EVENTS restarts."""
 
     def bump(self, table: dict[str, int], key: str, n: int = 1) -> None:
         table[key] = table.get(key, 0) + n
@@ -196,6 +209,9 @@ class Counters:
         d["updates"] = self.updates.copy()
         d["rejected_gate"] = self.rejected_gate.copy()
         d["skipped"] = self.skipped.copy()
+        d["restarts"] = self.restarts.copy()
+        d["restart_events"] = self.restart_events.copy()
+        d["swap_jumps"] = self.swap_jumps.copy()
         return c
 
 
@@ -229,7 +245,7 @@ class _Outputs(AircraftOutputs):
     def innovation(self, z: np.ndarray, y: np.ndarray,
                    channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(y - y_pred with angles wrapped, H) for channel indices into OUTPUT_NAMES."""
-        return _jit.innovation_kernel(z, y, channels, N_STATE, N_AUG - N_OUTPUT)
+        return _jit.innovation_kernel(z, y, channels, OUTPUT_BIAS0, VANE_SCALE0)
 
 
 class FlightEstimator:
@@ -256,11 +272,18 @@ class FlightEstimator:
             float(p.get("altitude_scale_sigma", 0.0)),
         )
         self.measurement = _Outputs() if _jit.HAVE_NUMBA else AircraftOutputs()
+        self._noise = (NoiseEstimator(self._vec("noise.", OUTPUT_NAMES) ** 2,
+                                      float(p.get("adapt_noise_prior", 20.0)),
+                                      float(p.get("adapt_noise_window", 1000.0)))
+                       if bool(p.get("adapt_noise", True)) else None)
+        """The measurement noise estimated from the updates (core/noise.py), or None."""
+        self._reacquire_after = float(p.get("reacquire_after", 1.5))
         self._set_r_var()
         self._gap_max = float(p["imu_gap_max"])
         self._min_airspeed = float(p["min_airspeed"])
         self._set_installation()
         self._jacobian_reset = float(p["jacobian_reset_interval"])
+        self._window = float(p["reorder_window"])
         self._lagged: LaggedJacobianOutputs | None = None
         # background relinearization of the flight's start (background_relinearize.py):
         # never inside a relinearized pass, which is one itself
@@ -268,6 +291,10 @@ class FlightEstimator:
         self._relin_speed = int(p.get("relinearize_speed", 3))
         self.filter = None
         self.counters = Counters()
+        self.health = InnovationHealth(len(OUTPUT_NAMES))
+        self._t_first: float | None = None
+        """Time of the first initialization (s)."""
+        """Statistics of the innovations per output channel (core/health.py)."""
         self.nis_history: list[tuple[float, str, float, int]] = []
         self.on_update: Callable[[float, str, np.ndarray, np.ndarray, Any], None] | None = None
         """Optional hook called after every measurement update with
@@ -289,8 +316,18 @@ class FlightEstimator:
         self._isa_dT = float(p.get("altitude_isa_deviation", 0.0))
 
     def _set_r_var(self) -> None:
-        self.r_var = self._vec("noise.", OUTPUT_NAMES) ** 2
+        """The noise variances of the next updates: configured, or estimated."""
+        if self._noise is None:
+            self.r_var = self._vec("noise.", OUTPUT_NAMES) ** 2
+        else:
+            self.r_var = self._noise.variance()
         self._r_kind = {k: self.r_var[ch] for k, ch in _CHANNELS.items()}
+
+    def noise_sigma(self) -> np.ndarray:
+        """One-sigma noise of the six outputs (h, V, alpha, beta, theta, phi; m, m/s, rad)
+        the updates use now: estimated from the data with ``adapt_noise``, else
+        ``noise.*``."""
+        return np.sqrt(self.r_var)
 
     def reset(self) -> None:
         """Forget the estimate; the next samples initialize it again."""
@@ -303,6 +340,17 @@ class FlightEstimator:
         self._latest: dict[str, tuple[float, np.ndarray]] = {}
         self.psi = math.nan
         self._t_init: float | None = None
+        self._rejected_since: dict[int, float] = {}
+        """Output channel -> stamp of the first of its current run of gated measurements."""
+        self._lockout: str | None = None
+        """A channel gated for longer than reacquire_after: restart at the next IMU step."""
+        self._carry: tuple[np.ndarray, np.ndarray] | None = None
+        """After a restart: the instrument errors and their covariance to start from."""
+        self._spare: Any = None
+        """After a restart: the filter (with its models) to start again."""
+        self._parked: tuple[Any, Any, Any, float] | None = None
+        """A background relinearization given up by a restart (log, recorder, job, time),
+        kept for a reorder window in case the sequencer goes back to before it."""
         on = self._relin_after > 0.0
         self._log = bg.Log(self.params) if on else None
         self._recorder = bg.ReferenceRecorder() if on else None
@@ -334,6 +382,8 @@ class FlightEstimator:
         if self._log is not None:
             self._log.add_param(name, value)
         if name.startswith(("noise.", "process_noise.", "random_walk.")):
+            if self._noise is not None:
+                self._noise.set_prior(self._vec("noise.", OUTPUT_NAMES) ** 2)
             self.model.set_noise(
                 self._vec("noise.", INPUT_NAMES),
                 self._vec("process_noise.", STATE_NAMES),
@@ -372,9 +422,14 @@ class FlightEstimator:
             "latest": dict(self._latest),
             "psi": self.psi,
             "counters": self.counters.copy(),
+            "health": self.health.state(),
             "n_nis": len(self.nis_history),
             "lagged": None if self._lagged is None else self._lagged.state(),
             "t_init": self._t_init,
+            "carry": self._carry,
+            "rejected_since": dict(self._rejected_since),
+            "lockout": self._lockout,
+            "noise": None if self._noise is None else self._noise.state(),
             "relin": None if self._log is None else (
                 len(self._log), self._recorder.checkpoint(), self._job,
                 None if self._job is None else self._job.checkpoint()),
@@ -384,8 +439,12 @@ class FlightEstimator:
         """Return to a checkpoint (the filter object and the models are kept)."""
         self.version += 1
         if cp["filter"] is None:
+            if self.filter is not None and self._spare is None:
+                self._spare = self.filter  # keep it for a restart's new start
             self.filter = None
         else:
+            if self.filter is None:  # back to before a restart
+                self.filter, self._spare = self._spare, None
             assert self.filter is not None
             self.filter.restore(cp["filter"])
             self.filter.counters.clear()
@@ -397,13 +456,23 @@ class FlightEstimator:
         self._latest = dict(cp["latest"])
         self.psi = cp["psi"]
         self.counters = cp["counters"].copy()
+        self.health.set_state(cp["health"])
         del self.nis_history[cp["n_nis"] :]
         if self._lagged is not None and cp["filter"] is not None:
             self._lagged.set_state(cp["lagged"])
         self._t_init = cp["t_init"]
+        self._carry = cp["carry"]
+        self._rejected_since = dict(cp["rejected_since"])
+        self._lockout = cp["lockout"]
+        if self._noise is not None:
+            self._noise.set_state(cp["noise"])
+            self._set_r_var()
         relin = cp["relin"]
         if relin is not None:
             n, rec_cp, job, job_cp = relin
+            if self._log is None and self._parked is not None:  # back to before a restart
+                self._log, self._recorder, self._job = self._parked[:3]
+                self._parked = None
             if self._log is None:  # dropped: only after the job ended, long enough ago
                 if job is None or job.running:
                     raise RuntimeError("restore to before the background relinearization "
@@ -424,6 +493,8 @@ class FlightEstimator:
         is the message's header stamp exactly."""
         log = self._log
         if log is None:
+            if self._parked is not None and abs(t - self._parked[3]) > self._window:
+                self._parked = None  # no checkpoint the sequencer keeps can need it
             return self._on_imu(t, imu_frd)
         imu = np.asarray(imu_frd, float)
         log.add(bg.IMU, t, imu)
@@ -453,6 +524,17 @@ class FlightEstimator:
 
     def _on_imu(self, t: float, imu_frd: np.ndarray) -> Estimate | None:
         imu = np.asarray(imu_frd, float)
+        if self._lockout is not None and self.filter is not None:
+            # re-acquire: start again from the measurements that came since the last step
+            keep = self._imu_last_t if self._imu_last_t is not None else -math.inf
+            self.restart(self._lockout, now=t, keep_after=keep)
+        if self.filter is not None and self._imu_last_t is not None:
+            span = t - self._imu_last_t
+            if span > self._gap_max:  # the input over the gap is unknown: start again
+                c = self.counters
+                c.imu_gaps += 1
+                c.longest_imu_gap_s = max(c.longest_imu_gap_s, span)
+                self.restart("gap", now=t, keep_after=t - self._gap_max)
         initializing = self.filter is None
         if initializing:
             self._imu_last, self._imu_last_t = imu, t
@@ -463,62 +545,46 @@ class FlightEstimator:
         prev, prev_t = self._imu_last, self._imu_last_t
         assert prev is not None and prev_t is not None and self.t is not None
         span = t - prev_t
-        gap = span > self._gap_max
-        if gap:
-            self.counters.imu_gaps += 1
-            self.counters.longest_imu_gap_s = max(self.counters.longest_imu_gap_s, span)
-            # over a gap the input is unknown: widen the state's process noise so that
-            # var grows by (GAP_INPUT_SIGMA * span)^2 and the measurements in and after
-            # the gap correct the states, not the instrument errors
-            pn = self._vec("process_noise.", STATE_NAMES)
-            self.model.set_noise(self._vec("noise.", INPUT_NAMES),
-                                 np.sqrt(pn**2 + GAP_INPUT_SIGMA**2 * span),
-                                 self._vec("random_walk.", ERROR_NAMES))
         # the input over a sub-interval: the two bounding samples interpolated at its middle
-        # (over a gap, or with no span: coast on the last sample)
-        interp = not gap and span > 0.0
-        try:
-            # measurements stamped up to t, in stamp order
-            queue = self._queue
-            if queue:
-                if len(queue) > 1:
-                    queue.sort(key=_pending_key)  # stable: arrival order on equal keys
-                n_due = 0
+        # (with no span: the last sample)
+        interp = span > 0.0
+        # measurements stamped up to t, in stamp order
+        queue = self._queue
+        if queue:
+            if len(queue) > 1:
+                queue.sort(key=_pending_key)  # stable: arrival order on equal keys
+            n_due = 0
+            for m in queue:
+                if m.t > t:
+                    break
+                n_due += 1
+            if n_due:
+                if n_due == len(queue):  # the common case: all of them
+                    self._queue = []
+                else:
+                    self._queue = queue[n_due:]
+                    queue = queue[:n_due]
                 for m in queue:
-                    if m.t > t:
-                        break
-                    n_due += 1
-                if n_due:
-                    if n_due == len(queue):  # the common case: all of them
-                        self._queue = []
-                    else:
-                        self._queue = queue[n_due:]
-                        queue = queue[:n_due]
-                    for m in queue:
-                        tm_ = m.t
-                        if tm_ > self.t:
-                            t0 = self.t
-                            tm = 0.5 * (t0 + tm_)
-                            u = prev + ((tm - prev_t) / span) * (imu - prev) if interp else prev
-                            self._propagate(t0, tm_, u)
-                        delay = self._delay[m.kind]
-                        moved = self._air_pos is not None and m.kind == "air_data"
-                        if moved or delay:  # the rates (and forces) at the stamp
-                            u = prev + ((tm_ - prev_t) / span) * (imu - prev) if interp else prev
-                            if moved:
-                                m = self._air_data_at_imu(m, u)
-                            if delay:
-                                m = self._on_time(m, u, delay)
-                        self._apply(m)
-            t0 = self.t
-            if t > t0:
-                tm = 0.5 * (t0 + t)
-                u = prev + ((tm - prev_t) / span) * (imu - prev) if interp else prev
-                self._propagate(t0, t, u)
-        finally:
-            if gap:
-                self.model.set_noise(self._vec("noise.", INPUT_NAMES), pn,
-                                     self._vec("random_walk.", ERROR_NAMES))
+                    tm_ = m.t
+                    if tm_ > self.t:
+                        t0 = self.t
+                        tm = 0.5 * (t0 + tm_)
+                        u = prev + ((tm - prev_t) / span) * (imu - prev) if interp else prev
+                        self._propagate(t0, tm_, u)
+                    delay = self._delay[m.kind]
+                    moved = self._air_pos is not None and m.kind == "air_data"
+                    if moved or delay:  # the rates (and forces) at the stamp
+                        u = prev + ((tm_ - prev_t) / span) * (imu - prev) if interp else prev
+                        if moved:
+                            m = self._air_data_at_imu(m, u)
+                        if delay:
+                            m = self._on_time(m, u, delay)
+                    self._apply(m)
+        t0 = self.t
+        if t > t0:
+            tm = 0.5 * (t0 + t)
+            u = prev + ((tm - prev_t) / span) * (imu - prev) if interp else prev
+            self._propagate(t0, t, u)
         self._imu_last, self._imu_last_t = imu, t
         self.counters.imu_steps += 1
         if self.t == t:  # at this sample's time (maybe reached at a measurement's equal
@@ -605,29 +671,31 @@ class FlightEstimator:
     def _air_data_at_imu(self, m: _Pending, imu: np.ndarray) -> _Pending:
         """The air data of m moved from the sensor (air_data_position) to the IMU, where the
         model's u, v, w are: minus omega x r, with the rates of the IMU sample at m.t
-        corrected by the estimated gyro errors; the estimated output biases are taken
-        off before and put back after; unmeasured channels are filled from the estimate."""
+        corrected by the estimated gyro errors; the estimated output errors (biases, vane
+        scales) are taken off before and put back after; unmeasured channels are filled
+        from the estimate."""
         assert self.filter is not None and self._air_pos is not None
         z = self.filter.z_view()
         b, s = N_STATE, N_STATE + N_INPUT
         omega = (imu[3:6] - z[b + 3 : b + 6]) / (1.0 + z[s + 3 : s + 6])
         col = m.channels - CH_V  # V, alpha, beta -> 0, 1, 2
-        bias = z[_OUTPUT_BIAS0 + m.channels]
         at_sensor = air_data_moved(air_data_from_air_velocity(z[0:3]), omega, self._air_pos)
-        at_sensor[col] = m.y - bias
-        y = air_data_moved(at_sensor, omega, -self._air_pos)[col] + bias
-        return m._replace(y=y)
+        at_sensor[col] = true_outputs(m.y, m.channels, z)
+        moved = air_data_moved(at_sensor, omega, -self._air_pos)[col]
+        return m._replace(y=measured_outputs(moved, m.channels, z))
 
     def _on_time(self, m: _Pending, imu: np.ndarray, delay: float) -> _Pending:
         """m taken forward from t - delay (when it was measured) to its stamp t, to first
-        order: y + delay * dy/dt, dy/dt of the outputs (eq. 21) along eq. 19 at the estimate
-        with the IMU sample at t corrected by the estimated errors (delay.* parameters)."""
+        order: y + delay * dy/dt, dy/dt of the measured outputs (eq. 21 with the vane
+        scales) along eq. 19 at the estimate with the IMU sample at t corrected by the
+        estimated errors (delay.* parameters)."""
         assert self.filter is not None
         z = self.filter.z_view()
         b, s = N_STATE, N_STATE + N_INPUT
         x = z[:N_STATE]
         imu_true = corrected_imu(imu, z[b:s], z[s : s + N_INPUT])
-        return m._replace(y=m.y + delay * output_rates(x, imu_true, self.model.g)[m.channels])
+        rates = output_gain(z) * output_rates(x, imu_true, self.model.g)
+        return m._replace(y=m.y + delay * rates[m.channels])
 
     def _apply(self, m: _Pending) -> None:
         assert self.filter is not None
@@ -638,9 +706,28 @@ class FlightEstimator:
         res = self.filter.update(y, channels, r)
         c = self.counters
         accepted = res.accepted
-        n_ok = accepted.tolist().count(True)  # cheaper than np.count_nonzero for a few
+        ok = accepted.tolist()
+        n_ok = ok.count(True)  # cheaper than np.count_nonzero for a few
         if n_ok < accepted.size:
             c.bump(c.rejected_gate, kind, accepted.size - n_ok)
+        streak = self._rejected_since
+        for ch, good in zip(channels.tolist(), ok, strict=True):
+            if good:
+                streak.pop(ch, None)
+            elif t - streak.setdefault(ch, t) > self._reacquire_after > 0.0:
+                self._lockout = "lockout:" + OUTPUT_NAMES[ch]  # restart at the next step
+        s_diag = np.diagonal(res.S)
+        if s_diag.size and (s_diag > 0.0).all() and np.isfinite(res.innovation).all():
+            self.health.add(t, channels, res.innovation, s_diag, accepted)
+        if self._noise is not None and res.S.size:
+            # every channel, the gated ones too (clipped at the gate): a channel that the
+            # gate keeps rejecting has more noise (or model error) than its R says
+            gate = self.filter.gate_sigma
+            gate = NOISE_CLIP_SIGMA if gate is None or not gate < math.inf else gate
+            nu = np.clip(res.innovation, -gate * np.sqrt(s_diag), gate * np.sqrt(s_diag))
+            if np.isfinite(nu).all() and (s_diag > 0.0).all():
+                self._noise.add(channels, nu, s_diag, r)
+                self._set_r_var()
         if res.applied:
             c.bump(c.updates, kind)
             hist = self.nis_history
@@ -650,54 +737,59 @@ class FlightEstimator:
         if self.on_update is not None:
             self.on_update(t, kind, channels, y, res)
 
+    def _prior_errors(self) -> tuple[np.ndarray, np.ndarray]:
+        """The instrument errors and their covariance before any data: ``initial.*``,
+        ``prior_sigma.*`` (uncorrelated)."""
+        p = self.params
+        errors = np.array([float(p["initial." + n]) for n in ERROR_NAMES])
+        sigma = np.array([float(p["prior_sigma." + n]) for n in ERROR_NAMES])
+        return errors, np.diag(sigma**2)
+
     def _try_initialize(self, t: float) -> None:
+        """Start (or restart) the filter once an IMU sample and the three measurement kinds
+        are there: the motion states from the measurements, the instrument errors from
+        their prior or, after a restart, as the filter left them."""
         need = ("air_data", "attitude", "altitude")
         if self._imu_last is None or any(k not in self._latest for k in need):
             return
         p = self.params
-        b0 = np.array([float(p["initial." + n]) for n in ERROR_NAMES])
+        errors, P_err = self._prior_errors() if self._carry is None else self._carry
         y = np.full(6, math.nan)
-        r = self.r_var.copy()
         for kind in need:
             data = self._latest[kind][1]
             n = data.size // 2
-            ch = data[:n].astype(int)
-            y[ch] = data[n:]
-        out_bias = b0[12:]
-        prior_out = np.array([float(p["prior_sigma." + n]) ** 2 for n in ERROR_NAMES[12:]])
-        air_complete = bool(np.isfinite(y[CH_V : CH_BETA + 1]).all())
-        # unmeasured alpha/beta: a loose guess
-        if not math.isfinite(y[CH_ALPHA]):
-            y[CH_ALPHA], r[CH_ALPHA], prior_out[CH_ALPHA] = 0.05 + out_bias[CH_ALPHA], 0.2**2, 0.0
-        if not math.isfinite(y[CH_BETA]):
-            y[CH_BETA], r[CH_BETA], prior_out[CH_BETA] = out_bias[CH_BETA], 0.2**2, 0.0
+            y[data[:n].astype(int)] = data[n:]
         if not math.isfinite(y[CH_V]):
             return
-        yt = y - out_bias  # measured minus believed bias
-        if self._air_pos is not None and air_complete:  # from the sensor to the IMU
-            imu = self._imu_last
-            omega = (imu[3:6] - b0[3:6]) / (1.0 + b0[9:12])
-            yt[CH_V : CH_BETA + 1] = air_data_moved(yt[CH_V : CH_BETA + 1], omega,
-                                                    -self._air_pos)
-        h, V, al, be, th, ph = yt
-        ca, sa, cb, sb = math.cos(al), math.sin(al), math.cos(be), math.sin(be)
-        x0 = np.array([V * ca * cb, V * sb, V * sa * cb, th, ph, h])
-        # x0 = g(y - b): covariance of x0 and its cross-covariance with the output biases
-        Jg = np.zeros((N_STATE, 6))
-        Jg[0, CH_V], Jg[0, CH_ALPHA], Jg[0, CH_BETA] = ca * cb, -V * sa * cb, -V * ca * sb
-        Jg[1, CH_V], Jg[1, CH_BETA] = sb, V * cb
-        Jg[2, CH_V], Jg[2, CH_ALPHA], Jg[2, CH_BETA] = sa * cb, V * ca * cb, -V * sa * sb
-        Jg[3, CH_THETA] = Jg[4, CH_PHI] = Jg[5, CH_H] = 1.0
         extra = np.array([float(p["initial_sigma." + s]) for s in STATE_NAMES]) ** 2
+        x0, P_xx, P_xe = initial_motion_state(y, self.r_var, errors, P_err, extra,
+                                              self._imu_last, self._air_pos)
+        z0 = np.concatenate([x0, errors])
         P0 = np.zeros((N_AUG, N_AUG))
-        P0[:N_STATE, :N_STATE] = Jg @ np.diag(r + prior_out) @ Jg.T + np.diag(extra)
-        prior = np.array([float(p["prior_sigma." + n]) ** 2 for n in ERROR_NAMES])
-        P0[N_STATE:, N_STATE:] = np.diag(prior)
-        cross = -Jg * prior_out  # cov(x0, b2) = -Jg P_b2
-        P0[:N_STATE, N_STATE + 12 :] = cross
-        P0[N_STATE + 12 :, :N_STATE] = cross.T
-        z0 = np.concatenate([x0, b0])
+        P0[:N_STATE, :N_STATE] = P_xx
+        P0[:N_STATE, N_STATE:] = P_xe
+        P0[N_STATE:, :N_STATE] = P_xe.T
+        P0[N_STATE:, N_STATE:] = P_err
         t0 = max(t, *(self._latest[k][0] for k in need))
+        if self._spare is not None:  # a restart: the same filter and models, a new start
+            self.filter, self._spare = self._spare, None
+            self.filter.reset(z0, P0)
+            if self._lagged is not None:
+                self._lagged.set_state(None)
+        else:
+            self._make_filter(z0, P0)
+        self._carry = None
+        self.t = t0
+        self._t_init = t0
+        if self._t_first is None:
+            self._t_first = t0
+        self._imu_last_t = t0
+        self._latest.clear()
+        self.version += 1
+
+    def _make_filter(self, z0: np.ndarray, P0: np.ndarray) -> None:
+        """The filter of the ``filter`` parameter with its models, started at (z0, P0)."""
+        p = self.params
         process: Any = self.model
         measurement: Any = self.measurement
         self._lagged = None
@@ -720,11 +812,77 @@ class FlightEstimator:
         for i, name in enumerate(ERROR_NAMES):
             if not bool(p["estimate." + name]):
                 self.filter.set_fixed(N_STATE + i, True)
-        self.t = t0
-        self._t_init = t0
-        self._imu_last_t = t0
-        self._latest.clear()
+
+    def restart(self, reason: str, now: float | None = None,
+                keep_after: float = math.inf) -> None:
+        """Restart the motion states (u, v, w, theta, phi, h) from the next measurements;
+        the instrument errors and their covariance carry on (they belong to the aircraft,
+        not to the maneuver). ``reason``: what caused it (counted); ``now``: the time it takes
+        effect (default: the estimate's); queued measurements
+        stamped at or after ``keep_after`` s are kept for the new start, the others are
+        dropped (counted as ``restart``). A background relinearization that has not
+        finished is given up. Nothing happens before the first initialization."""
+        f = self.filter
+        if f is None:
+            return
+        now = float(self.t if now is None else now)
+        z, P = f.z, f.covariance()
+        self._carry = (z[N_STATE:].copy(), P[N_STATE:, N_STATE:].copy())
+        self._spare, self.filter = f, None
+        c = self.counters
+        c.bump(c.restarts, reason)
+        if len(c.restart_events) < MAX_EVENTS:
+            c.restart_events.append((now, reason))
+        for m in self._queue:
+            if m.t >= keep_after:
+                data = np.concatenate([m.channels, m.y])
+                if m.kind not in self._latest or self._latest[m.kind][0] <= m.t:
+                    self._latest[m.kind] = (m.t, data)
+            else:
+                c.bump(c.skipped, "restart")
+        self._queue = []
+        self.health.restart()
+        self._rejected_since.clear()
+        self._lockout = None
+        self.t = None
+        self._imu_last = self._imu_last_t = None
+        if self._log is not None:  # the background relinearization covers one start only
+            c.relinearize_cancelled += 1
+            self._parked = (self._log, self._recorder, self._job, now)
+            self._log = self._recorder = self._job = None
         self.version += 1
+
+    # ----------------------------------------------------------------- output
+    def facts(self) -> Facts:
+        """What the verdict (core/verdict.py) judges, as the estimator sees it now."""
+        p = self.params
+        c = self.counters
+        f = self.filter if self.filter is not None else self._spare
+        errors = {}
+        if f is not None:
+            z = f.z if self.filter is not None else None
+            if z is None and self._carry is not None:
+                z = np.concatenate([np.zeros(N_STATE), self._carry[0]])
+            if z is not None:
+                for i, name in enumerate(ERROR_NAMES):
+                    errors[name] = (float(z[N_STATE + i]), float(p["initial." + name]),
+                                    float(p["prior_sigma." + name]),
+                                    bool(p["estimate." + name]))
+        configured = self._vec("noise.", OUTPUT_NAMES)
+        used = self.noise_sigma()
+        return Facts(
+            initialized=f is not None,
+            channels=self.health.summary(OUTPUT_NAMES),
+            restarts=dict(c.restarts),
+            restart_events=list(c.restart_events),
+            longest_gap_s=c.longest_imu_gap_s,
+            swap_jumps=list(c.swap_jumps),
+            relinearize_cancelled=c.relinearize_cancelled,
+            errors=errors,
+            noise={n: (float(used[i]), float(configured[i]))
+                   for i, n in enumerate(OUTPUT_NAMES)},
+            t0=math.nan if self._t_first is None else float(self._t_first),
+        )
 
     # ----------------------------------------------------------------- output
     def estimate(self) -> Estimate | None:
@@ -740,6 +898,53 @@ class FlightEstimator:
 
 
 _DIAG6 = np.arange(N_INPUT)
+
+
+def initial_motion_state(y: np.ndarray, r_var: np.ndarray, errors: np.ndarray,
+                         P_err: np.ndarray, extra_var: np.ndarray, imu: np.ndarray,
+                         air_pos: np.ndarray | None
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The motion states x0 (6,) from measured outputs y (6,: h, V, alpha, beta, theta,
+    phi; NaN = not measured, V must be measured) with the instrument errors (20,) of
+    covariance P_err, and (cov x0 (6, 6), cov(x0, errors) (6, 20)).
+
+    x0 = g(y_true), y_true the outputs with the output errors taken off (true_outputs);
+    an unmeasured alpha or beta is a loose guess (0.05, 0 rad; sigma 0.2 rad). With the
+    air-data sensor at ``air_pos`` (FRD, m) from the IMU, y_true's air data are moved
+    to the IMU with the IMU sample's rates (corrected by the errors). ``r_var``: the
+    outputs' noise variances; ``extra_var``: added to the states' variances
+    (``initial_sigma.*``).
+    """
+    z_err = np.concatenate([np.zeros(N_STATE), errors])
+    channels = np.arange(len(OUTPUT_NAMES))
+    measured = np.isfinite(y)
+    gain = output_gain(z_err)
+    yt = true_outputs(np.where(measured, y, 0.0), channels, z_err)
+    r = r_var / gain**2
+    # d y_true / d errors (6, 20): -1 / gain on the bias, -y_true / gain on the vane scale
+    Je = np.zeros((len(OUTPUT_NAMES), errors.size))
+    Je[channels, OUTPUT_BIAS0 - N_STATE + channels] = -1.0 / gain
+    for k, ch in enumerate((CH_ALPHA, CH_BETA)):
+        Je[ch, VANE_SCALE0 - N_STATE + k] = -yt[ch] / gain[ch]
+    for ch, guess in ((CH_ALPHA, 0.05), (CH_BETA, 0.0)):
+        if not measured[ch]:
+            yt[ch], r[ch], Je[ch] = guess, 0.2**2, 0.0
+    if air_pos is not None and measured[CH_V : CH_BETA + 1].all():  # sensor -> IMU
+        b, s = 0, N_INPUT
+        omega = (imu[3:6] - errors[b + 3 : b + 6]) / (1.0 + errors[s + 3 : s + 6])
+        yt[CH_V : CH_BETA + 1] = air_data_moved(yt[CH_V : CH_BETA + 1], omega, -air_pos)
+    h, V, al, be, th, ph = yt
+    ca, sa, cb, sb = math.cos(al), math.sin(al), math.cos(be), math.sin(be)
+    x0 = np.array([V * ca * cb, V * sb, V * sa * cb, th, ph, h])
+    Jg = np.zeros((N_STATE, len(OUTPUT_NAMES)))  # d x0 / d y_true
+    Jg[0, CH_V], Jg[0, CH_ALPHA], Jg[0, CH_BETA] = ca * cb, -V * sa * cb, -V * ca * sb
+    Jg[1, CH_V], Jg[1, CH_BETA] = sb, V * cb
+    Jg[2, CH_V], Jg[2, CH_ALPHA], Jg[2, CH_BETA] = sa * cb, V * ca * cb, -V * sa * sb
+    Jg[3, CH_THETA] = Jg[4, CH_PHI] = Jg[5, CH_H] = 1.0
+    J = Jg @ Je  # d x0 / d errors
+    P_xe = J @ P_err
+    P_xx = Jg @ np.diag(r) @ Jg.T + P_xe @ J.T + np.diag(extra_var)
+    return x0, 0.5 * (P_xx + P_xx.T), P_xe
 
 
 def warm_up(params: dict[str, Any]) -> int:

@@ -14,18 +14,25 @@ OUTPUT_NAMES: tuple[str, ...] = ("h", "V", "alpha", "beta", "theta", "phi")
 INPUT_BIAS_NAMES = tuple(f"bias_{k}" for k in INPUT_NAMES)
 INPUT_SCALE_NAMES = tuple(f"scale_{k}" for k in INPUT_NAMES)
 OUTPUT_BIAS_NAMES = tuple(f"bias_{k}" for k in OUTPUT_NAMES)
+VANE_SCALE_NAMES: tuple[str, ...] = ("scale_alpha", "scale_beta")
+"""Scale factors of the vanes (upwash, sidewash): measured alpha = (1 + scale_alpha) alpha
++ bias_alpha + noise, the same for beta."""
 
-ERROR_NAMES: tuple[str, ...] = INPUT_BIAS_NAMES + INPUT_SCALE_NAMES + OUTPUT_BIAS_NAMES
-"""The 18 instrument errors in the contract's order."""
+ERROR_NAMES: tuple[str, ...] = (INPUT_BIAS_NAMES + INPUT_SCALE_NAMES + OUTPUT_BIAS_NAMES
+                                + VANE_SCALE_NAMES)
+"""The 20 instrument errors in the contract's order."""
 
 AUG_NAMES: tuple[str, ...] = STATE_NAMES + ERROR_NAMES
-"""The 24-element augmented state z = [x; b1; b2]."""
+"""The 26-element augmented state z = [x; b1; b2]: b1 the 12 IMU errors, b2 the 6 output
+biases and the 2 vane scale factors."""
 
 N_STATE = len(STATE_NAMES)
 N_INPUT = len(INPUT_NAMES)
 N_OUTPUT = len(OUTPUT_NAMES)
 N_ERROR = len(ERROR_NAMES)
 N_AUG = len(AUG_NAMES)
+N_IMU_ERROR = 2 * N_INPUT
+"""Errors of the IMU (the paper's b1): input biases, then input scale factors."""
 
 AUG_INDEX: dict[str, int] = {name: i for i, name in enumerate(AUG_NAMES)}
 OUTPUT_INDEX: dict[str, int] = {name: i for i, name in enumerate(OUTPUT_NAMES)}
@@ -34,7 +41,12 @@ OUTPUT_INDEX: dict[str, int] = {name: i for i, name in enumerate(OUTPUT_NAMES)}
 SL_STATE = slice(0, N_STATE)
 SL_INPUT_BIAS = slice(N_STATE, N_STATE + N_INPUT)
 SL_INPUT_SCALE = slice(N_STATE + N_INPUT, N_STATE + 2 * N_INPUT)
-SL_OUTPUT_BIAS = slice(N_STATE + 2 * N_INPUT, N_AUG)
+OUTPUT_BIAS0 = N_STATE + 2 * N_INPUT
+"""Index in z of the first output bias (bias_h); the bias of output channel c is at + c."""
+VANE_SCALE0 = OUTPUT_BIAS0 + N_OUTPUT
+"""Index in z of scale_alpha (scale_beta follows)."""
+SL_OUTPUT_BIAS = slice(OUTPUT_BIAS0, OUTPUT_BIAS0 + N_OUTPUT)
+SL_VANE_SCALE = slice(VANE_SCALE0, VANE_SCALE0 + len(VANE_SCALE_NAMES))
 
 # Which outputs are angles (residuals wrapped to (-pi, pi]).
 ANGLE_OUTPUTS = frozenset({"alpha", "beta", "theta", "phi"})
@@ -46,6 +58,6 @@ UNITS: dict[str, str] = {
     "scale_ax": "1", "scale_ay": "1", "scale_az": "1",
     "scale_p": "1", "scale_q": "1", "scale_r": "1",
     "bias_h": "m", "bias_V": "m/s", "bias_alpha": "rad", "bias_beta": "rad",
-    "bias_theta": "rad", "bias_phi": "rad",
+    "bias_theta": "rad", "bias_phi": "rad", "scale_alpha": "1", "scale_beta": "1",
 }
 """SI unit of every augmented-state element (FRD body axes, aerospace angles)."""

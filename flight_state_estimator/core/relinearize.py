@@ -164,7 +164,7 @@ def _innovation(model: Any, z: np.ndarray, y: np.ndarray, channels: np.ndarray
 
 def fixed_error_params(params: Mapping[str, Any], errors: np.ndarray) -> dict[str, Any]:
     """``params`` with every instrument error held (``estimate.*`` false) at ``errors``
-    (18,) in names.ERROR_NAMES order (``initial.*``); relinearization off."""
+    (20,) in names.ERROR_NAMES order (``initial.*``); relinearization off."""
     errors = np.asarray(errors, float).reshape(-1)
     if errors.size != len(ERROR_NAMES) or not np.isfinite(errors).all():
         raise ValueError(f"need {len(ERROR_NAMES)} finite instrument errors")

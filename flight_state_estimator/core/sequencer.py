@@ -136,6 +136,8 @@ class SequencerStats:
     reordered: int = 0
     time_jumps: int = 0
     resets: int = 0
+    segments: int = 1
+    """Segments (maneuvers) fed: 1 plus the calls of Sequencer.new_segment."""
     unreported: int = 0
     """Estimates not reported because one at the same or a later time already was (a late
     sample re-sequenced across the initialization can move it back): the reported times
@@ -253,6 +255,21 @@ class Sequencer:
 
     def flush(self) -> None:
         """Nothing is buffered ahead of processing; kept for symmetry with a stream end."""
+
+    def new_segment(self, reason: str = "maneuver") -> None:
+        """The samples that follow are another segment of the same aircraft's flight (the
+        next maneuver, the next bag): the estimator restarts its motion states from them
+        and keeps its instrument errors; stamp order starts again (the new segment's stamps
+        may be earlier than the last one's)."""
+        self.estimator.restart(reason)
+        self._history.clear()
+        self._recent.clear()
+        self.watermark = -math.inf
+        self._imu_mark = -math.inf
+        self._reported_t, self._reported_ns = -math.inf, -1
+        self._last_stamp.clear()
+        self._holding = False
+        self.stats.segments += 1
 
     # --------------------------------------------------------------- internals
     def _process(self, sample: Sample, emit: bool) -> None:

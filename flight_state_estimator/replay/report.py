@@ -32,6 +32,7 @@ ENG: dict[str, tuple[float, str]] = {
     **{f"scale_{k}": (100.0, "%") for k in ("ax", "ay", "az", "p", "q", "r")},
     "bias_h": (1.0, "m"), "bias_V": (1.0, "m/s"),
     **{f"bias_{k}": (R2D, "deg") for k in ("alpha", "beta", "theta", "phi")},
+    "scale_alpha": (100.0, "%"), "scale_beta": (100.0, "%"),
 }  # fmt: skip
 """name -> (factor from SI, engineering unit)."""
 
@@ -54,6 +55,8 @@ DESCRIPTION: dict[str, str] = {
     "bias_beta": "sideslip vane bias",
     "bias_theta": "pitch attitude bias",
     "bias_phi": "roll attitude bias",
+    "scale_alpha": "angle-of-attack vane scale factor (upwash)",
+    "scale_beta": "sideslip vane scale factor (sidewash)",
     "u": "body velocity, forward",
     "v": "body velocity, right",
     "w": "body velocity, down",
@@ -224,7 +227,7 @@ def render_report(out_dir: str | Path, result: ReplayResult) -> list[str]:
     files.append("states.png")
 
     # --- instrument errors converging, +-3 sigma
-    fig, axes = _figure(6, 3, row_h=2.3)
+    fig, axes = _figure(5, 4, row_h=2.3)
     for ax, name in zip(axes.flat, ERROR_NAMES, strict=True):
         i = AUG_INDEX[name]
         k, unit = ENG[name]

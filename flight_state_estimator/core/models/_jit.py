@@ -315,8 +315,9 @@ V_MIN = 0.5
 
 
 @njit
-def outputs_kernel(z, channels, n_state, bias0):
-    """y_pred and H of the six outputs (same arithmetic as AircraftOutputs.predict)."""
+def outputs_kernel(z, channels, bias0, vane0):
+    """y_pred and H of the six outputs (same arithmetic as AircraftOutputs.predict): bias of
+    channel c at z[bias0 + c], the scale factors of alpha and beta at z[vane0], z[vane0 + 1]."""
     u, v, w = z[0], z[1], z[2]
     V2 = max(u * u + v * v + w * w, V_MIN * V_MIN)
     V = math.sqrt(V2)
@@ -337,14 +338,20 @@ def outputs_kernel(z, channels, n_state, bias0):
             H[k, 1] = v / V
             H[k, 2] = w / V
         elif ch == 2:
-            y[k] = math.atan2(w, u)
-            H[k, 0] = -w / uw2
-            H[k, 2] = u / uw2
+            gain = 1.0 + z[vane0]
+            yt = math.atan2(w, u)
+            y[k] = gain * yt
+            H[k, 0] = -w / uw2 * gain
+            H[k, 2] = u / uw2 * gain
+            H[k, vane0] = yt
         elif ch == 3:
-            y[k] = math.asin(max(-1.0, min(1.0, v / V)))
-            H[k, 0] = -u * v / (V2 * uw)
-            H[k, 1] = uw / V2
-            H[k, 2] = -w * v / (V2 * uw)
+            gain = 1.0 + z[vane0 + 1]
+            yt = math.asin(max(-1.0, min(1.0, v / V)))
+            y[k] = gain * yt
+            H[k, 0] = -u * v / (V2 * uw) * gain
+            H[k, 1] = uw / V2 * gain
+            H[k, 2] = -w * v / (V2 * uw) * gain
+            H[k, vane0 + 1] = yt
         elif ch == 4:
             y[k] = z[3]
             H[k, 3] = 1.0
@@ -357,10 +364,10 @@ def outputs_kernel(z, channels, n_state, bias0):
 
 
 @njit
-def innovation_kernel(z, y, channels, n_state, bias0):
+def innovation_kernel(z, y, channels, bias0, vane0):
     """(y - y_pred with the angle channels (alpha, beta, theta, phi) wrapped to (-pi, pi], H):
     AircraftOutputs.predict and .residual in one call."""
-    y_pred, H = outputs_kernel(z, channels, n_state, bias0)
+    y_pred, H = outputs_kernel(z, channels, bias0, vane0)
     nu = np.empty(y_pred.shape[0])
     for k in range(nu.shape[0]):
         e = y[k] - y_pred[k]
@@ -385,11 +392,11 @@ def reference_step_kernel(x_ref, z, u_meas, dt, g):
 
 
 @njit
-def lagged_innovation_kernel(z, x_ref, y, channels, n_state, bias0):
-    """innovation_kernel's residual at z with the Jacobian's state columns at x_ref."""
-    nu, _ = innovation_kernel(z, y, channels, n_state, bias0)
+def lagged_innovation_kernel(z, x_ref, y, channels, bias0, vane0):
+    """innovation_kernel's residual at z with the Jacobian's state columns at x_ref (6,)."""
+    nu, _ = innovation_kernel(z, y, channels, bias0, vane0)
     zr = z.copy()
-    for i in range(n_state):
+    for i in range(x_ref.shape[0]):
         zr[i] = x_ref[i]
-    _, H = outputs_kernel(zr, channels, n_state, bias0)
+    _, H = outputs_kernel(zr, channels, bias0, vane0)
     return nu, H

@@ -3,9 +3,10 @@
 State x = (u, v, w, theta, phi, h): FRD body velocity (m/s), pitch, roll (rad),
 altitude (m, up).  Inputs: the IMU's FRD specific force (ax, ay, az; m/s^2) and
 body rates (p, q, r; rad/s).  Augmented state z = [x; b1; b2] with
-b1 = 6 input biases + 6 input scale factors and b2 = 6 output biases
-(names.AUG_NAMES).  Error model: measured = (1 + scale) * true + bias + noise
-(inputs) and measured = true + bias + noise (outputs).
+b1 = 6 input biases + 6 input scale factors and b2 = 6 output biases and the
+2 vane scale factors (names.AUG_NAMES).  Error model: measured = (1 + scale) * true
++ bias + noise (inputs, and the vanes alpha and beta) and measured = true + bias +
+noise (the other outputs).
 
 Singularities (documented in docs/model.md): cos(theta) is kept at least
 COS_THETA_MIN in magnitude in the roll kinematics, and the airspeed used in
@@ -20,7 +21,7 @@ import math
 
 import numpy as np
 
-from ..names import N_AUG, N_INPUT, N_OUTPUT, N_STATE
+from ..names import N_AUG, N_INPUT, N_OUTPUT, N_STATE, OUTPUT_BIAS0, VANE_SCALE0
 from . import _jit
 
 COS_THETA_MIN = 1e-3
@@ -31,7 +32,7 @@ V_MIN = 0.5
 _I_U, _I_V, _I_W, _I_TH, _I_PH, _I_H = range(6)
 
 
-_BIAS_H = N_AUG - N_OUTPUT  # index of bias_h in z
+_BIAS_H = OUTPUT_BIAS0  # index of bias_h in z
 ALTITUDE_SCALE_TIME = 20.0
 """s: with ``altitude_scale_sigma`` s, bias_h walks at a variance rate
 (s * dh/dt)^2 * ALTITUDE_SCALE_TIME, so over a climb of up to this long its one-sigma
@@ -281,7 +282,8 @@ class AircraftModel:
 
 _CH_H, _CH_V, _CH_ALPHA, _CH_BETA, _CH_THETA, _CH_PHI = range(6)
 _ANGLE_CHANNEL_LIST = (False, False, True, True, True, True)
-_BIAS0 = N_AUG - N_OUTPUT
+VANE_CHANNELS = (_CH_ALPHA, _CH_BETA)
+"""Output channels with a scale factor (the vanes), in the order of VANE_SCALE_NAMES."""
 
 
 def outputs(x: np.ndarray) -> np.ndarray:
@@ -348,6 +350,24 @@ def air_data_moved(air: np.ndarray, omega: np.ndarray, offset: np.ndarray) -> np
                                                      np.asarray(offset, float)))
 
 
+def output_gain(z: np.ndarray) -> np.ndarray:
+    """d measured / d true of each output (6,) at z: 1 + the vane scale factors for alpha and
+    beta, 1 for the others (the output error model's scale)."""
+    gain = np.ones(N_OUTPUT)
+    gain[list(VANE_CHANNELS)] += z[VANE_SCALE0 : VANE_SCALE0 + len(VANE_CHANNELS)]
+    return gain
+
+
+def true_outputs(y: np.ndarray, channels: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Invert the output error model with the errors of z: (y - bias) / gain per channel."""
+    return (np.asarray(y, float) - z[OUTPUT_BIAS0 + channels]) / output_gain(z)[channels]
+
+
+def measured_outputs(y_true: np.ndarray, channels: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """The output error model without noise: gain * y_true + bias per channel, errors of z."""
+    return output_gain(z)[channels] * np.asarray(y_true, float) + z[OUTPUT_BIAS0 + channels]
+
+
 class AircraftOutputs:
     """Measurement model of the six outputs with their biases (generic MeasurementModel)."""
 
@@ -355,18 +375,23 @@ class AircraftOutputs:
         self.use_jit = _jit.HAVE_NUMBA
 
     def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(y_pred (m,), H (m, 24)) for channel indices into OUTPUT_NAMES."""
+        """(y_pred (m,), H (m, 26)) for channel indices into OUTPUT_NAMES."""
         if self.use_jit:
-            return _jit.outputs_kernel(z, np.asarray(channels, np.int64), N_STATE, _BIAS0)
+            return _jit.outputs_kernel(z, np.asarray(channels, np.int64), OUTPUT_BIAS0,
+                                       VANE_SCALE0)
         return self.predict_numpy(z, channels)
 
     def predict_numpy(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The pure-numpy predict (reference for the compiled kernel)."""
         x = z[:N_STATE]
-        y_all = outputs(x) + z[_BIAS0:]
+        y_true = outputs(x)
+        gain = output_gain(z)
+        y_all = gain * y_true + z[OUTPUT_BIAS0 : OUTPUT_BIAS0 + N_OUTPUT]
         H_all = np.zeros((N_OUTPUT, N_AUG))
-        H_all[:, :N_STATE] = output_jacobian(x)
-        H_all[:, _BIAS0:] = np.eye(N_OUTPUT)
+        H_all[:, :N_STATE] = gain[:, None] * output_jacobian(x)
+        H_all[:, OUTPUT_BIAS0 : OUTPUT_BIAS0 + N_OUTPUT] = np.eye(N_OUTPUT)
+        for k, ch in enumerate(VANE_CHANNELS):
+            H_all[ch, VANE_SCALE0 + k] = y_true[ch]
         return y_all[channels], H_all[channels]
 
     def residual(self, y: np.ndarray, y_pred: np.ndarray, channels: np.ndarray) -> np.ndarray:

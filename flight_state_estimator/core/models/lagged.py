@@ -23,13 +23,12 @@ from typing import Any
 
 import numpy as np
 
-from ..names import N_AUG, N_OUTPUT, N_STATE
+from ..names import N_STATE, OUTPUT_BIAS0, VANE_SCALE0
 from . import _jit
 from .aircraft import _rk4_scalar
 
 __all__ = ["LaggedJacobianOutputs"]
 
-_BIAS0 = N_AUG - N_OUTPUT
 
 
 class LaggedJacobianOutputs:
@@ -100,6 +99,6 @@ class LaggedJacobianOutputs:
         elif self.use_jit:
             return _jit.lagged_innovation_kernel(
                 z, self.x_ref, np.asarray(y, float), np.asarray(channels, np.int64),
-                N_STATE, _BIAS0)
+                OUTPUT_BIAS0, VANE_SCALE0)
         y_pred, H = self.predict(z, channels)
         return self.base.residual(y, y_pred, channels), H

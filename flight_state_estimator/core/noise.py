@@ -1,0 +1,74 @@
+"""Measurement noise levels estimated from the data (the configured ``noise.*`` as prior).
+
+Users rarely know their sensors' noise: on real flight-test data the configured levels
+were off by factors of 3 to 10, and a filter whose R is wrong reports wrong sigmas. The
+noise variance of each output channel is estimated by matching the innovations: with
+prior innovation nu, innovation variance S = M + R (M = H P- H^T, the state's part),
+
+    E[nu^2] = M_true + R_true,  so  R_hat = mean(nu^2 - M)
+
+makes the filter's S equal the innovations' actual variance (NIS 1 per channel), also
+when M is not quite right (Mehra's covariance matching). The mean is weighted by 1 / S^2
+(the maximum-likelihood weights, which also make the large-S samples right after a start
+count little), starts from ``prior_samples`` pseudo-samples at the configured variance,
+forgets exponentially over ``window`` samples (to follow a slow change: turbulence,
+another sensor mode) and is kept at least FLOOR times the configured variance: where the
+state's own uncertainty explains the innovations (the model-error allowance is larger than
+these data need) R stays there and the filter stays conservative, not overconfident.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FLOOR = 1e-2
+"""The smallest estimate, relative to the configured variance (one tenth of its sigma)."""
+
+
+class NoiseEstimator:
+    """Per-channel measurement noise variances (n channels), estimated online."""
+
+    def __init__(self, prior_var: np.ndarray, prior_samples: float, window: float) -> None:
+        self.prior_samples = float(prior_samples)
+        self.forget = 1.0 - 1.0 / float(window) if window > 0.0 else 1.0
+        self.set_prior(prior_var)
+        n = self.prior_var.size
+        self._sum = np.zeros(n)  # sum of w (nu^2 - M)
+        self._weight = np.zeros(n)  # sum of w
+        self._count = np.zeros(n)  # (forgotten) number of samples
+
+    def set_prior(self, prior_var: np.ndarray) -> None:
+        """New configured variances (a live parameter change); the samples are kept."""
+        self.prior_var = np.array(prior_var, dtype=float)
+        self._w0 = self.prior_samples / (2.0 * self.prior_var) ** 2  # as if S = 2 R
+
+    def variance(self) -> np.ndarray:
+        """The current estimate of every channel's noise variance (a new array)."""
+        r = (self._w0 * self.prior_var + self._sum) / (self._w0 + self._weight)
+        return np.maximum(r, FLOOR * self.prior_var)
+
+    def add(self, channels: np.ndarray, nu: np.ndarray, s_diag: np.ndarray,
+            r_var: np.ndarray) -> None:
+        """Take one update: channels (m,) with prior innovations nu (m,), the diagonal of
+        their innovation covariance s_diag (m,) and the noise variances r_var (m,) used."""
+        w = 1.0 / (s_diag * s_diag)
+        lam = self.forget
+        if lam < 1.0:
+            self._sum[channels] *= lam
+            self._weight[channels] *= lam
+            self._count[channels] *= lam
+        self._sum[channels] += w * (nu * nu - (s_diag - r_var))
+        self._weight[channels] += w
+        self._count[channels] += 1.0
+
+    def samples(self) -> np.ndarray:
+        """The (forgotten) number of samples behind each channel's estimate."""
+        return self._count.copy()
+
+    def state(self) -> tuple[np.ndarray, ...]:
+        """A copy of what evolves (for checkpoints)."""
+        return self._sum.copy(), self._weight.copy(), self._count.copy()
+
+    def set_state(self, state: tuple[np.ndarray, ...]) -> None:
+        """Return to a :meth:`state`."""
+        self._sum, self._weight, self._count = (a.copy() for a in state)

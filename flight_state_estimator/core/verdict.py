@@ -1,0 +1,155 @@
+"""The estimator's judgement of its own answer: ``ok``, ``suspect`` or ``failed``, with reasons.
+
+A wrong answer with a warning is acceptable; a wrong answer without one is not. Every
+finding below comes from what the estimator saw (its innovations, its events and its
+estimate), never from a truth it cannot have; each has a level:
+
+- ``failed``: no estimate, a measurement channel gated for more than half of its updates,
+  an instrument error beyond FAILED_PRIOR_SIGMAS of its prior.
+- ``suspect``: a channel gated for more than REJECTED_SUSPECT of its updates; its NIS per
+  dof above NIS_HIGH (the sigmas are too small for the innovations); its innovations
+  correlated over seconds, tau above TAU_SUSPECT (model error that white-noise sigmas do
+  not cover: an installation not described, a delay, unmodelled physics; health.py); an
+  instrument error beyond SUSPECT_PRIOR_SIGMAS of its prior; a channel re-acquired after a
+  lockout; a background relinearization that moved an element by more than SWAP_JUMP_SIGMA
+  of its sigma.
+- ``note`` (the status stays): an IMU gap bridged or several maneuvers (the motion states
+  restarted, the instrument errors carried on), a noise level estimated more than
+  NOISE_RATIO_NOTE times off the configured one, innovations much smaller than the model
+  expects (conservative sigmas), a background relinearization given up.
+
+The status is the worst level found; ``reasons`` lists every finding, worst first.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+REJECTED_SUSPECT = 0.05
+REJECTED_FAILED = 0.5
+NIS_HIGH = 2.0
+NIS_LOW = 0.1
+TAU_SUSPECT = 5.0
+SUSPECT_PRIOR_SIGMAS = 5.0
+FAILED_PRIOR_SIGMAS = 10.0
+SWAP_JUMP_SIGMA = 3.0
+NOISE_RATIO_NOTE = 3.0
+MIN_UPDATES = 50
+"""Channel statistics over fewer updates are not judged."""
+
+LEVELS = ("ok", "note", "suspect", "failed")
+
+
+@dataclass
+class Verdict:
+    """``status`` (ok / suspect / failed) and the findings behind it, worst first."""
+
+    status: str = "ok"
+    findings: list[tuple[str, str]] = field(default_factory=list)
+    """(level, text) pairs."""
+
+    @property
+    def reasons(self) -> list[str]:
+        return [text for _, text in self.findings]
+
+    def as_dict(self) -> dict[str, Any]:
+        """The contract's ``{"status": ..., "reasons": [...]}`` (plus each reason's level)."""
+        return {"status": self.status, "reasons": self.reasons,
+                "levels": [level for level, _ in self.findings]}
+
+
+@dataclass
+class Facts:
+    """What the verdict is judged on (all from the estimator's own view)."""
+
+    initialized: bool
+    channels: Mapping[str, Mapping[str, float]]
+    """health.InnovationHealth.summary(): per output channel."""
+    restarts: Mapping[str, int] = field(default_factory=dict)
+    restart_events: Sequence[tuple[float, str]] = ()
+    longest_gap_s: float = 0.0
+    swap_jumps: Sequence[tuple[float, str, float]] = ()
+    relinearize_cancelled: int = 0
+    errors: Mapping[str, tuple[float, float, float, bool]] = field(default_factory=dict)
+    """name -> (estimate, its prior mean, its prior sigma, estimated)."""
+    noise: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    """output channel -> (noise sigma used at the end, configured sigma)."""
+    t0: float = math.nan
+    """Time of the first sample (s), to give event times from the start."""
+
+
+def judge(f: Facts) -> Verdict:
+    """The verdict on the estimate described by ``f`` (see the module text)."""
+    out: list[tuple[str, str]] = []
+    if not f.initialized:
+        out.append(("failed", "no estimate: the estimator never initialized (it needs the "
+                              "IMU, air data with airspeed, altitude and attitude)"))
+    for name, c in f.channels.items():
+        n = c["updates"]
+        if n < MIN_UPDATES:
+            continue
+        frac = c["rejected_fraction"]
+        if frac > REJECTED_FAILED:
+            out.append(("failed", f"{name}: {100 * frac:.0f} % of {n} measurements gated"))
+        elif frac > REJECTED_SUSPECT:
+            out.append(("suspect", f"{name}: {100 * frac:.1f} % of {n} measurements gated"))
+        nis = c["nis"]
+        if nis > NIS_HIGH:
+            out.append(("suspect", f"{name}: innovations {nis:.2f} times their predicted "
+                                   "variance (sigmas too small for the data)"))
+        elif nis < NIS_LOW:
+            out.append(("note", f"{name}: innovations {nis:.2f} of their predicted variance "
+                                "(the model-error allowance is larger than these data "
+                                "need: sigmas conservative)"))
+        tau = c["tau"]
+        if tau > TAU_SUSPECT:
+            out.append(("suspect", f"{name}: innovations correlated over seconds (tau "
+                                   f"{tau:.1f}): model error the sigmas do not cover "
+                                   "(installation, delay, unmodelled physics); sigmas "
+                                   f"informed by {name} may be up to {math.sqrt(tau):.1f}x "
+                                   "too small"))
+    for name, (value, mean, sigma, estimated) in f.errors.items():
+        if not (estimated and sigma > 0.0):
+            continue
+        k = abs(value - mean) / sigma
+        if k > FAILED_PRIOR_SIGMAS:
+            out.append(("failed", f"{name} = {value:.4g}: {k:.1f} prior sigmas from its "
+                                  "prior (implausible)"))
+        elif k > SUSPECT_PRIOR_SIGMAS:
+            out.append(("suspect", f"{name} = {value:.4g}: {k:.1f} prior sigmas from its "
+                                   "prior"))
+    t0 = f.t0 if math.isfinite(f.t0) else 0.0
+    for reason, count in f.restarts.items():
+        times = [t - t0 for t, r in f.restart_events if r == reason]
+        at = (" at " + ", ".join(f"{t:.1f}" for t in times[:5]) + " s") if times else ""
+        if reason.startswith("lockout:"):
+            out.append(("suspect", f"{reason[8:]}: gated for too long {count} time(s){at}: "
+                                   "re-acquired (motion states restarted)"))
+        elif reason == "gap":
+            out.append(("note", f"{count} IMU gap(s) bridged{at} (longest {f.longest_gap_s:.1f}"
+                                " s): motion states restarted, instrument errors carried on"))
+        elif reason == "maneuver":
+            out.append(("note", f"{count + 1} maneuvers analysed together: one set of "
+                                "instrument errors, each maneuver its own start"))
+        else:
+            out.append(("note", f"motion states restarted ({reason}) {count} time(s){at}"))
+    for t, name, jump in f.swap_jumps:
+        if jump > SWAP_JUMP_SIGMA:
+            out.append(("suspect", f"background relinearization at {t - t0:.1f} s moved "
+                                   f"{name} by {jump:.1f} of its sigmas"))
+    if f.relinearize_cancelled:
+        out.append(("note", "background relinearization given up (the motion states "
+                            "restarted before it finished)"))
+    for name, (used, configured) in f.noise.items():
+        if configured > 0.0 and used > 0.0:
+            ratio = used / configured
+            if ratio > NOISE_RATIO_NOTE or ratio < 1.0 / NOISE_RATIO_NOTE:
+                out.append(("note", f"noise of {name} estimated at {used:.3g} "
+                                    f"({ratio:.2g}x the configured {configured:.3g})"))
+    out.sort(key=lambda item: -LEVELS.index(item[0]))
+    worst = max((LEVELS.index(level) for level, _ in out), default=0)
+    status = "ok" if worst <= 1 else LEVELS[worst]
+    return Verdict(status, out)

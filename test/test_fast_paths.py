@@ -34,6 +34,7 @@ from flight_state_estimator.core.names import (
     N_INPUT,
     N_STATE,
     OUTPUT_BIAS0,
+    STATIC_ALPHA0,
     VANE_SCALE0,
 )
 from flight_state_estimator.core.sequencer import InvalidSample, Sequencer
@@ -318,7 +319,7 @@ def test_innovation_kernel_equals_predict_and_residual():
     z, _ = _state(5)
     for ch in (np.arange(6), np.array([1, 2, 3]), np.array([4, 5]), np.array([0])):
         y = meas.predict(z, ch)[0] + rng.normal(0, 4.0, ch.size)  # some beyond +-pi: wrapped
-        nu, H = _jit.innovation_kernel(z, y, ch, OUTPUT_BIAS0, VANE_SCALE0)
+        nu, H = _jit.innovation_kernel(z, y, ch, OUTPUT_BIAS0, VANE_SCALE0, STATIC_ALPHA0)
         y_pred, H0 = meas.predict_numpy(z, ch)
         np.testing.assert_allclose(nu, meas.residual(y, y_pred, ch), rtol=1e-13, atol=1e-15)
         np.testing.assert_allclose(H, H0, rtol=1e-13, atol=1e-15)

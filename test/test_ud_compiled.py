@@ -32,7 +32,14 @@ from flight_state_estimator.core.filters import joint_ud, make_filter, ud
 from flight_state_estimator.core.filters.base import chol_solve
 from flight_state_estimator.core.models import _jit
 from flight_state_estimator.core.models.aircraft import AircraftModel, AircraftOutputs
-from flight_state_estimator.core.names import N_AUG, N_ERROR, N_STATE, OUTPUT_BIAS0, VANE_SCALE0
+from flight_state_estimator.core.names import (
+    N_AUG,
+    N_ERROR,
+    N_STATE,
+    OUTPUT_BIAS0,
+    STATIC_ALPHA0,
+    VANE_SCALE0,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 needs_kernels = pytest.mark.skipif(not udc.HAVE_KERNELS, reason="numba not installed")
@@ -279,7 +286,8 @@ class _OutputsInnovation(AircraftOutputs):
     """The aircraft outputs with the optional compiled ``innovation`` (as the estimator's)."""
 
     def innovation(self, z, y, channels):
-        return _jit.innovation_kernel(z, y, channels, OUTPUT_BIAS0, VANE_SCALE0)
+        return _jit.innovation_kernel(z, y, channels, OUTPUT_BIAS0, VANE_SCALE0,
+                                    STATIC_ALPHA0)
 
 
 def _linear_case(seed: int):

@@ -39,6 +39,7 @@ from .models.lagged import LaggedJacobianOutputs
 from .names import (
     AUG_INDEX,
     ERROR_NAMES,
+    G_STATIC,
     INPUT_NAMES,
     N_AUG,
     N_INPUT,
@@ -47,6 +48,7 @@ from .names import (
     OUTPUT_INDEX,
     OUTPUT_NAMES,
     STATE_NAMES,
+    STATIC_ALPHA0,
     VANE_SCALE0,
 )
 from .noise import NoiseEstimator
@@ -245,7 +247,8 @@ class _Outputs(AircraftOutputs):
     def innovation(self, z: np.ndarray, y: np.ndarray,
                    channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(y - y_pred with angles wrapped, H) for channel indices into OUTPUT_NAMES."""
-        return _jit.innovation_kernel(z, y, channels, OUTPUT_BIAS0, VANE_SCALE0)
+        return _jit.innovation_kernel(z, y, channels, OUTPUT_BIAS0, VANE_SCALE0,
+                                    STATIC_ALPHA0)
 
 
 class FlightEstimator:
@@ -278,6 +281,8 @@ class FlightEstimator:
                        if bool(p.get("adapt_noise", True)) else None)
         """The measurement noise estimated from the updates (core/noise.py), or None."""
         self._reacquire_after = float(p.get("reacquire_after", 1.5))
+        self.health = InnovationHealth(len(OUTPUT_NAMES))
+        """Statistics of the innovations per output channel (core/health.py)."""
         self._set_r_var()
         self._gap_max = float(p["imu_gap_max"])
         self._min_airspeed = float(p["min_airspeed"])
@@ -572,11 +577,12 @@ class FlightEstimator:
                         u = prev + ((tm - prev_t) / span) * (imu - prev) if interp else prev
                         self._propagate(t0, tm_, u)
                     delay = self._delay[m.kind]
-                    moved = self._air_pos is not None and m.kind == "air_data"
+                    moved = self._air_pos is not None and m.kind != "attitude"
                     if moved or delay:  # the rates (and forces) at the stamp
                         u = prev + ((tm_ - prev_t) / span) * (imu - prev) if interp else prev
                         if moved:
-                            m = self._air_data_at_imu(m, u)
+                            m = (self._air_data_at_imu(m, u) if m.kind == "air_data"
+                                 else self._altitude_at_imu(m, u))
                         if delay:
                             m = self._on_time(m, u, delay)
                     self._apply(m)
@@ -683,6 +689,21 @@ class FlightEstimator:
         at_sensor[col] = true_outputs(m.y, m.channels, z)
         moved = air_data_moved(at_sensor, omega, -self._air_pos)[col]
         return m._replace(y=measured_outputs(moved, m.channels, z))
+
+    def _altitude_at_imu(self, m: _Pending, imu: np.ndarray) -> _Pending:
+        """The pressure altitude of m with its static source's error taken at the IMU's
+        alpha: the static ports sit with the air-data sensor (air_data_position), whose
+        alpha differs from the IMU's by the rotation (omega x r), so the part of
+        static_alpha * alpha * V^2 / (2 g0) that the difference makes is taken off."""
+        assert self.filter is not None and self._air_pos is not None
+        z = self.filter.z_view()
+        b, s = N_STATE, N_STATE + N_INPUT
+        omega = (imu[3:6] - z[b + 3 : b + 6]) / (1.0 + z[s + 3 : s + 6])
+        at_imu = air_data_from_air_velocity(z[0:3])
+        at_sensor = air_data_moved(at_imu, omega, self._air_pos)
+        V = float(at_imu[0])
+        diff = float(at_sensor[1] - at_imu[1]) * V * V / (2.0 * G_STATIC)
+        return m._replace(y=m.y - z[STATIC_ALPHA0] * diff)
 
     def _on_time(self, m: _Pending, imu: np.ndarray, delay: float) -> _Pending:
         """m taken forward from t - delay (when it was measured) to its stamp t, to first
@@ -929,6 +950,10 @@ def initial_motion_state(y: np.ndarray, r_var: np.ndarray, errors: np.ndarray,
     for ch, guess in ((CH_ALPHA, 0.05), (CH_BETA, 0.0)):
         if not measured[ch]:
             yt[ch], r[ch], Je[ch] = guess, 0.2**2, 0.0
+    # h: the static source's error at the measured air data (z_err has no air velocity)
+    static = yt[CH_ALPHA] * yt[CH_V] ** 2 / (2.0 * G_STATIC)
+    yt[CH_H] -= errors[STATIC_ALPHA0 - N_STATE] * static
+    Je[CH_H, STATIC_ALPHA0 - N_STATE] = -static
     if air_pos is not None and measured[CH_V : CH_BETA + 1].all():  # sensor -> IMU
         b, s = 0, N_INPUT
         omega = (imu[3:6] - errors[b + 3 : b + 6]) / (1.0 + errors[s + 3 : s + 6])

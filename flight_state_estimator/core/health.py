@@ -3,9 +3,10 @@
 For each of the six outputs (h, V, alpha, beta, theta, phi) it counts the updates, the
 gated ones and the normalized innovations e = nu / sqrt(S) outside their 95 % bound, sums
 e^2 of the accepted ones (their NIS per dof), and measures how white the innovations are:
-over bins of BIN_S seconds, (sum e)^2 / n has mean 1 for white unit-variance innovations
-and mean tau = 1 + 2 sum_k rho_k (the integrated autocorrelation over the bin) for
-correlated ones. tau is the factor by which the information such innovations carry is
+over bins of BIN_S seconds, (sum e)^2 / n has mean var(e) for white innovations and
+var(e) * tau, tau = 1 + 2 sum_k rho_k (the integrated autocorrelation over the bin), for
+correlated ones; tau is the ratio of the two means (so it does not depend on the noise
+levels). tau is the factor by which the information such innovations carry is
 overstated, so sqrt(tau) bounds how much too small the sigmas they inform may be: a
 measure of model error (an installation not described, a delay, unmodelled physics) that
 does not depend on the noise levels.
@@ -90,7 +91,8 @@ class InnovationHealth:
                 "rejected_fraction": float(row[_REJECTED] / n),
                 "outside_95": float(row[_OUTSIDE] / n),
                 "nis": float(row[_SUM_E2] / row[_ACCEPTED]) if row[_ACCEPTED] else math.nan,
-                "tau": float(tau_sum / bins) if bins >= 3 else math.nan,
+                "tau": (float(tau_sum / bins * row[_ACCEPTED] / row[_SUM_E2])
+                        if bins >= 3 and row[_SUM_E2] > 0.0 else math.nan),
                 "bins": int(bins),
             }
         return out

@@ -18,13 +18,20 @@ VANE_SCALE_NAMES: tuple[str, ...] = ("scale_alpha", "scale_beta")
 """Scale factors of the vanes (upwash, sidewash): measured alpha = (1 + scale_alpha) alpha
 + bias_alpha + noise, the same for beta."""
 
+STATIC_ALPHA_NAME = "static_alpha"
+"""The static source's error with angle of attack (1/rad): measured pressure altitude =
+h + bias_h + static_alpha * alpha * V^2 / (2 G_STATIC) + noise, a pressure coefficient
+change per radian of alpha (a static-source position error; beyond the contract's list)."""
+G_STATIC = 9.80665
+"""m/s^2: the standard gravity in static_alpha's definition (not the local gravity)."""
+
 ERROR_NAMES: tuple[str, ...] = (INPUT_BIAS_NAMES + INPUT_SCALE_NAMES + OUTPUT_BIAS_NAMES
-                                + VANE_SCALE_NAMES)
-"""The 20 instrument errors in the contract's order."""
+                                + VANE_SCALE_NAMES + (STATIC_ALPHA_NAME,))
+"""The 21 instrument errors: the contract's 20 in its order, then static_alpha."""
 
 AUG_NAMES: tuple[str, ...] = STATE_NAMES + ERROR_NAMES
-"""The 26-element augmented state z = [x; b1; b2]: b1 the 12 IMU errors, b2 the 6 output
-biases and the 2 vane scale factors."""
+"""The 27-element augmented state z = [x; b1; b2]: b1 the 12 IMU errors, b2 the 6 output
+biases, the 2 vane scale factors and the static source's alpha error."""
 
 N_STATE = len(STATE_NAMES)
 N_INPUT = len(INPUT_NAMES)
@@ -47,6 +54,8 @@ VANE_SCALE0 = OUTPUT_BIAS0 + N_OUTPUT
 """Index in z of scale_alpha (scale_beta follows)."""
 SL_OUTPUT_BIAS = slice(OUTPUT_BIAS0, OUTPUT_BIAS0 + N_OUTPUT)
 SL_VANE_SCALE = slice(VANE_SCALE0, VANE_SCALE0 + len(VANE_SCALE_NAMES))
+STATIC_ALPHA0 = VANE_SCALE0 + len(VANE_SCALE_NAMES)
+"""Index in z of static_alpha."""
 
 # Which outputs are angles (residuals wrapped to (-pi, pi]).
 ANGLE_OUTPUTS = frozenset({"alpha", "beta", "theta", "phi"})
@@ -59,5 +68,6 @@ UNITS: dict[str, str] = {
     "scale_p": "1", "scale_q": "1", "scale_r": "1",
     "bias_h": "m", "bias_V": "m/s", "bias_alpha": "rad", "bias_beta": "rad",
     "bias_theta": "rad", "bias_phi": "rad", "scale_alpha": "1", "scale_beta": "1",
+    "static_alpha": "1/rad",
 }
 """SI unit of every augmented-state element (FRD body axes, aerospace angles)."""

@@ -126,7 +126,11 @@ _NOISE_MAX = {
 
 
 def _error_kind(err: str) -> str:
-    """Classify an instrument error: accel, rate, scale, h, V or angle."""
+    """Classify an instrument error: accel, rate, scale, vane, static, h, V or angle."""
+    if err == "static_alpha":
+        return "static"
+    if err in ("scale_alpha", "scale_beta"):
+        return "vane"
     if err.startswith("scale_"):
         return "scale"
     key = err.removeprefix("bias_")
@@ -141,9 +145,11 @@ def _error_kind(err: str) -> str:
 
 _INITIAL_RANGE = {
     "accel": (-20.0, 20.0), "rate": (-1.0, 1.0), "scale": (-0.5, 0.5),
-    "h": (-1000.0, 1000.0), "V": (-50.0, 50.0), "angle": (-0.5, 0.5),
+    "h": (-1000.0, 1000.0), "V": (-50.0, 50.0), "angle": (-0.5, 0.5), "vane": (-0.5, 0.5),
+    "static": (-5.0, 5.0),
 }
-_PRIOR_SIGMA = {"accel": 0.3, "rate": 0.01, "scale": 0.05, "h": 20.0, "V": 3.0, "angle": 0.03}
+_PRIOR_SIGMA = {"accel": 0.3, "rate": 0.01, "scale": 0.05, "h": 20.0, "V": 3.0, "angle": 0.03,
+                "vane": 0.1, "static": 0.5}
 _INITIAL_SIGMA = {"u": 1.0, "v": 1.0, "w": 1.0, "theta": 0.01, "phi": 0.01, "h": 2.0}
 _PROCESS_NOISE = {"u": 0.1, "v": 0.1, "w": 0.1, "theta": 0.001, "phi": 0.001, "h": 0.1}
 _PROCESS_UNIT = {
@@ -154,6 +160,9 @@ _PROCESS_UNIT = {
 
 def _error_text(err: str) -> str:
     """Human wording of an instrument error name (FRD axes)."""
+    if err == "static_alpha":
+        return ("the static source's error with angle of attack: pressure altitude reads "
+                "static_alpha * alpha * V^2 / (2 * 9.80665) m too high")
     if err.startswith("scale_"):
         return f"scale factor of {_CHANNEL_TEXT[err[6:]]} (FRD)"
     return f"bias of {_CHANNEL_TEXT[err[5:]]}" + (" (FRD)" if err[5:] in INPUT_NAMES else "")

@@ -312,12 +312,14 @@ def linearized_propagate_covariance_kernel(z, z_ref, P, u_meas, dt, g, input_var
 
 
 V_MIN = 0.5
+G_STATIC = 9.80665  # names.G_STATIC (the kernels import nothing from the package)
 
 
 @njit
-def outputs_kernel(z, channels, bias0, vane0):
+def outputs_kernel(z, channels, bias0, vane0, static0):
     """y_pred and H of the six outputs (same arithmetic as AircraftOutputs.predict): bias of
-    channel c at z[bias0 + c], the scale factors of alpha and beta at z[vane0], z[vane0 + 1]."""
+    channel c at z[bias0 + c], the scale factors of alpha and beta at z[vane0], z[vane0 + 1],
+    the static source's alpha coefficient at z[static0]."""
     u, v, w = z[0], z[1], z[2]
     V2 = max(u * u + v * v + w * w, V_MIN * V_MIN)
     V = math.sqrt(V2)
@@ -329,9 +331,19 @@ def outputs_kernel(z, channels, bias0, vane0):
     H = np.zeros((m, n))
     for k in range(m):
         ch = channels[k]
-        if ch == 0:
+        if ch == 0:  # h + c alpha V^2 / (2 g0)
             y[k] = z[5]
             H[k, 5] = 1.0
+            c = z[static0]
+            al = math.atan2(w, u)
+            Vs = max(math.sqrt(u * u + v * v + w * w), V_MIN)
+            k2g = 1.0 / (2.0 * G_STATIC)
+            y[k] += c * al * Vs * Vs * k2g
+            # d/dx: c k2g (V^2 d alpha/dx + 2 alpha V dV/dx)
+            H[k, 0] = c * k2g * (Vs * Vs * (-w / uw2) + 2.0 * al * Vs * (u / V))
+            H[k, 1] = c * k2g * (2.0 * al * Vs * (v / V))
+            H[k, 2] = c * k2g * (Vs * Vs * (u / uw2) + 2.0 * al * Vs * (w / V))
+            H[k, static0] = al * Vs * Vs * k2g
         elif ch == 1:
             y[k] = max(math.sqrt(u * u + v * v + w * w), V_MIN)
             H[k, 0] = u / V
@@ -364,10 +376,10 @@ def outputs_kernel(z, channels, bias0, vane0):
 
 
 @njit
-def innovation_kernel(z, y, channels, bias0, vane0):
+def innovation_kernel(z, y, channels, bias0, vane0, static0):
     """(y - y_pred with the angle channels (alpha, beta, theta, phi) wrapped to (-pi, pi], H):
     AircraftOutputs.predict and .residual in one call."""
-    y_pred, H = outputs_kernel(z, channels, bias0, vane0)
+    y_pred, H = outputs_kernel(z, channels, bias0, vane0, static0)
     nu = np.empty(y_pred.shape[0])
     for k in range(nu.shape[0]):
         e = y[k] - y_pred[k]
@@ -392,11 +404,11 @@ def reference_step_kernel(x_ref, z, u_meas, dt, g):
 
 
 @njit
-def lagged_innovation_kernel(z, x_ref, y, channels, bias0, vane0):
+def lagged_innovation_kernel(z, x_ref, y, channels, bias0, vane0, static0):
     """innovation_kernel's residual at z with the Jacobian's state columns at x_ref (6,)."""
-    nu, _ = innovation_kernel(z, y, channels, bias0, vane0)
+    nu, _ = innovation_kernel(z, y, channels, bias0, vane0, static0)
     zr = z.copy()
     for i in range(x_ref.shape[0]):
         zr[i] = x_ref[i]
-    _, H = outputs_kernel(zr, channels, bias0, vane0)
+    _, H = outputs_kernel(zr, channels, bias0, vane0, static0)
     return nu, H

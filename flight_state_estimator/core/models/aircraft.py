@@ -21,7 +21,16 @@ import math
 
 import numpy as np
 
-from ..names import N_AUG, N_INPUT, N_OUTPUT, N_STATE, OUTPUT_BIAS0, VANE_SCALE0
+from ..names import (
+    G_STATIC,
+    N_AUG,
+    N_INPUT,
+    N_OUTPUT,
+    N_STATE,
+    OUTPUT_BIAS0,
+    STATIC_ALPHA0,
+    VANE_SCALE0,
+)
 from . import _jit
 
 COS_THETA_MIN = 1e-3
@@ -358,14 +367,29 @@ def output_gain(z: np.ndarray) -> np.ndarray:
     return gain
 
 
+def static_error(x: np.ndarray, c: float) -> float:
+    """The static source's altitude error (m) at state x with coefficient c = static_alpha:
+    c * alpha * V^2 / (2 G_STATIC)."""
+    y = outputs(x)
+    return c * y[_CH_ALPHA] * y[_CH_V] ** 2 / (2.0 * G_STATIC)
+
+
+def output_offset(z: np.ndarray) -> np.ndarray:
+    """What the output error model adds to gain * true (6,) at z: the biases, and for h the
+    static source's error at z's state."""
+    off = np.array(z[OUTPUT_BIAS0 : OUTPUT_BIAS0 + N_OUTPUT], dtype=float)
+    off[_CH_H] += static_error(z[:N_STATE], z[STATIC_ALPHA0])
+    return off
+
+
 def true_outputs(y: np.ndarray, channels: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Invert the output error model with the errors of z: (y - bias) / gain per channel."""
-    return (np.asarray(y, float) - z[OUTPUT_BIAS0 + channels]) / output_gain(z)[channels]
+    """Invert the output error model with the errors of z: (y - offset) / gain per channel."""
+    return (np.asarray(y, float) - output_offset(z)[channels]) / output_gain(z)[channels]
 
 
 def measured_outputs(y_true: np.ndarray, channels: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """The output error model without noise: gain * y_true + bias per channel, errors of z."""
-    return output_gain(z)[channels] * np.asarray(y_true, float) + z[OUTPUT_BIAS0 + channels]
+    """The output error model without noise: gain * y_true + offset per channel, errors of z."""
+    return output_gain(z)[channels] * np.asarray(y_true, float) + output_offset(z)[channels]
 
 
 class AircraftOutputs:
@@ -378,7 +402,7 @@ class AircraftOutputs:
         """(y_pred (m,), H (m, 26)) for channel indices into OUTPUT_NAMES."""
         if self.use_jit:
             return _jit.outputs_kernel(z, np.asarray(channels, np.int64), OUTPUT_BIAS0,
-                                       VANE_SCALE0)
+                                       VANE_SCALE0, STATIC_ALPHA0)
         return self.predict_numpy(z, channels)
 
     def predict_numpy(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -386,12 +410,18 @@ class AircraftOutputs:
         x = z[:N_STATE]
         y_true = outputs(x)
         gain = output_gain(z)
-        y_all = gain * y_true + z[OUTPUT_BIAS0 : OUTPUT_BIAS0 + N_OUTPUT]
+        y_all = gain * y_true + output_offset(z)
+        Hx = output_jacobian(x)
         H_all = np.zeros((N_OUTPUT, N_AUG))
-        H_all[:, :N_STATE] = gain[:, None] * output_jacobian(x)
+        H_all[:, :N_STATE] = gain[:, None] * Hx
         H_all[:, OUTPUT_BIAS0 : OUTPUT_BIAS0 + N_OUTPUT] = np.eye(N_OUTPUT)
         for k, ch in enumerate(VANE_CHANNELS):
             H_all[ch, VANE_SCALE0 + k] = y_true[ch]
+        # h's static source error c alpha V^2 / (2 g): its state and coefficient columns
+        c, alpha, V = z[STATIC_ALPHA0], y_true[_CH_ALPHA], y_true[_CH_V]
+        k2g = 1.0 / (2.0 * G_STATIC)
+        H_all[_CH_H, :N_STATE] += c * k2g * (V * V * Hx[_CH_ALPHA] + 2.0 * alpha * V * Hx[_CH_V])
+        H_all[_CH_H, STATIC_ALPHA0] = alpha * V * V * k2g
         return y_all[channels], H_all[channels]
 
     def residual(self, y: np.ndarray, y_pred: np.ndarray, channels: np.ndarray) -> np.ndarray:

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from ..names import N_STATE, OUTPUT_BIAS0, VANE_SCALE0
+from ..names import N_STATE, OUTPUT_BIAS0, STATIC_ALPHA0, VANE_SCALE0
 from . import _jit
 from .aircraft import _rk4_scalar
 
@@ -99,6 +99,6 @@ class LaggedJacobianOutputs:
         elif self.use_jit:
             return _jit.lagged_innovation_kernel(
                 z, self.x_ref, np.asarray(y, float), np.asarray(channels, np.int64),
-                OUTPUT_BIAS0, VANE_SCALE0)
+                OUTPUT_BIAS0, VANE_SCALE0, STATIC_ALPHA0)
         y_pred, H = self.predict(z, channels)
         return self.base.residual(y, y_pred, channels), H

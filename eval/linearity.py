@@ -38,6 +38,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from flight_state_estimator.core import estimator as est_mod  # noqa: E402
+from flight_state_estimator.core import stats as cstats  # noqa: E402
 from flight_state_estimator.core.models import aircraft as ac  # noqa: E402
 from flight_state_estimator.core.names import (  # noqa: E402
     AUG_NAMES,
@@ -150,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
             "final": {n: round(float(v), 3) for n, v in zip(AUG_NAMES, a[-1], strict=True)},
         }
         print(c, out["configs"][c]["anees_errors_vs_t"], flush=True)
-    out["band_1dof"] = list(an.anees_band(1, args.runs))
+    out["band_1dof"] = list(cstats.anees_band(1, args.runs))
     RESULTS.write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
     print(f"wrote {RESULTS}")
     return 0

@@ -38,6 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from flight_state_estimator.core import stats as cstats  # noqa: E402
 from flight_state_estimator.core.names import AUG_NAMES  # noqa: E402
 from flight_state_estimator.params import schema as pr  # noqa: E402
 from flight_state_estimator.sim import analysis as an  # noqa: E402
@@ -114,9 +115,9 @@ def summarize(runs: list[dict[str, Any]], crb_final: np.ndarray, ident: list[str
               labels: list[str]) -> dict[str, Any]:
     N = len(runs)
     sub = an.aug_index(ident)
-    lo, hi = an.anees_band(1, N)
+    lo, hi = cstats.anees_band(1, N)
     out: dict[str, Any] = {"runs": N, "band_1dof": [lo, hi],
-                           "band_sub": list(an.anees_band(sub.size, N)), "filters": {}}
+                           "band_sub": list(cstats.anees_band(sub.size, N)), "filters": {}}
     crb_rms = np.sqrt(np.mean(crb_final**2, axis=0))
     for label in labels:
         e = np.array([r[label]["err"][-1] for r in runs])
@@ -126,7 +127,7 @@ def summarize(runs: list[dict[str, Any]], crb_final: np.ndarray, ident: list[str
         K = min(r[label]["err"].shape[0] for r in runs)
         es = np.array([r[label]["err"][:K] for r in runs])
         Ps = np.array([r[label]["P"][:K] for r in runs])
-        a_t = an.anees(an.nees(es[..., sub], Ps[..., sub[:, None], sub]), sub.size)
+        a_t = cstats.anees(cstats.nees(es[..., sub], Ps[..., sub[:, None], sub]), sub.size)
         rmse = np.sqrt(np.mean(e**2, axis=0))
         out["filters"][label] = {
             "anees": {n: float(z2[:, AUG_NAMES.index(n)].mean()) for n in ident},

@@ -42,6 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from flight_state_estimator.core import stats as cstats  # noqa: E402
 from flight_state_estimator.core.names import AUG_NAMES, ERROR_NAMES, STATE_NAMES  # noqa: E402
 from flight_state_estimator.params import schema as pr  # noqa: E402
 from flight_state_estimator.sim import analysis as an  # noqa: E402
@@ -276,7 +277,7 @@ def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[st
             if n in ERROR_NAMES and IDENT_RATIO <= ratio[i] < WEAK_RATIO]  # fmt: skip
     nonid = [n for i, n in enumerate(AUG_NAMES) if n in ERROR_NAMES and ratio[i] >= WEAK_RATIO]
     sub = an.aug_index(ident)
-    band1 = an.anees_band(1, N)
+    band1 = cstats.anees_band(1, N)
     rng = np.random.default_rng(12345)
     out: dict[str, Any] = {
         "case": case, "runs": N, "duration_s": duration, "seeds": [r["seed"] for r in runs],
@@ -285,7 +286,7 @@ def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[st
         "crb_exact_rms": crb_exact_rms.tolist(),
         "identifiable": ident, "weakly_identifiable": weak, "not_identifiable": nonid,
         "band_1dof": band1,
-        "band_24": an.anees_band(24, N), "band_sub": an.anees_band(max(len(sub), 1), N),
+        "band_24": cstats.anees_band(24, N), "band_sub": cstats.anees_band(max(len(sub), 1), N),
         "sim_s_mean": float(np.mean([r["sim_s"] for r in runs])),
         "crb_s_mean": float(np.mean([r["crb_s"] for r in runs])),
         "filters": {},
@@ -308,13 +309,13 @@ def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[st
         P_s = np.array([f["P"] for f in fr])  # (N, K, 24, 24)
         K = min(err_s.shape[1], len(t_series))
         err_s, P_s = err_s[:, :K], P_s[:, :K]
-        nees24 = an.nees(err_s, P_s)
-        nees_sub = an.nees(err_s[..., sub], P_s[..., sub[:, None], sub]) if sub.size else nees24
+        nees24 = cstats.nees(err_s, P_s)
+        nees_sub = cstats.nees(err_s[..., sub], P_s[..., sub[:, None], sub]) if sub.size else nees24
         var_s = np.diagonal(P_s, axis1=-2, axis2=-1)
         with np.errstate(invalid="ignore", divide="ignore"):
             z2_s = err_s**2 / var_s
-        a24 = an.anees(nees24, 24)
-        asub = an.anees(nees_sub, max(sub.size, 1))
+        a24 = cstats.anees(nees24, 24)
+        asub = cstats.anees(nees_sub, max(sub.size, 1))
         conv2 = np.array([f["conv2"] for f in fr])
         settle = np.array([f["settle"] for f in fr])
         wall = np.array([f["wall_s"] for f in fr])
@@ -328,7 +329,7 @@ def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[st
                 a[2] += cnt
         nis_out = {}
         for kind, (v, dof, cnt) in nis.items():
-            lo, hi = an.nis_band(int(dof), int(dof))  # band of sum / dof
+            lo, hi = cstats.nis_band(int(dof), int(dof))  # band of sum / dof
             nis_out[kind] = {"mean_per_dof": v / dof, "band": [lo, hi], "updates": cnt}
         out["filters"][name] = {
             "rmse": rmse.tolist(),
@@ -821,7 +822,7 @@ def _familywise(results: dict[str, dict[str, Any]], default: str) -> list[str]:
         return []
     n, N = len(res["identifiable"]), int(res["runs"])
     p_all = 0.95**n
-    fw = an.anees_band(1, N, 1.0 - 0.05 / n)
+    fw = cstats.anees_band(1, N, 1.0 - 0.05 / n)
     names = res["names"]
     a = _arr(res["filters"][default]["anees"])
     out = [f"`{k}` {a[names.index(k)]:.2f}" for k in res["identifiable"]
@@ -1077,7 +1078,7 @@ SUITE_TEXT = [
     "`test/test_consistency.py` runs the same machinery small (5 flights × 40 s, seeds "
     "1000-1004, errors from the filter's priors, noise = `noise.*`, recorded every 1 s) and "
     "tests the time-averaged normalized ANEES of the 24-element error and of the identifiable "
-    "errors against the one-epoch 95% band of N runs × dof (`analysis.anees_band`; the "
+    "errors against the one-epoch 95% band of N runs × dof (`core.stats.anees_band`; the "
     "epochs of one run are strongly correlated, so N·K·dof would be wrong: "
     "`test/test_analysis.py` shows the difference). Measured when this page was written:", "",
     "| test | filter, settings | time-avg ANEES 24 dof | identifiable | band (24 dof) | result |",
@@ -1358,7 +1359,7 @@ def _relinearize_section() -> list[str]:
         if len(ds) < 2:
             continue
         n_all = sum(d["runs"] for d in ds)
-        lo, hi = an.anees_band(1, n_all)
+        lo, hi = cstats.anees_band(1, n_all)
         L += ["", f"Pooled over the {len(ds)} sets of `{c}` ({n_all} flights), the final "
               f"per-error ANEES (band [{lo:.2f}, {hi:.2f}]), outside the band:"]
         for k in ds[0]["filters"]:
@@ -1432,7 +1433,7 @@ def _background_section() -> list[str]:
         if len(ds) < 2 or not common:
             continue
         n_all = sum(d["runs"] for d in ds)
-        lo, hi = an.anees_band(1, n_all)
+        lo, hi = cstats.anees_band(1, n_all)
         parts = []
         for k in common:
             pooled = _pooled_anees(ds, k)
@@ -1530,7 +1531,7 @@ def _truth_section() -> list[str]:
                   + ", ".join(f"`{n}` {a0[n]:.2f} (about the truth {a1[n]:.2f})" for n in miss)
                   + "."]
     n_all = sum(d["runs"] for d in ds)
-    lo, hi = an.anees_band(1, n_all)
+    lo, hi = cstats.anees_band(1, n_all)
     pooled = {k: _pooled_anees(ds, k) for k in (dflt, tru)}
     for k in (dflt, tru):
         out = [f"`{n}` {a:.2f}" for n, a in pooled[k].items() if not lo <= a <= hi]

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from flight_state_estimator.core import stats as cstats
 from flight_state_estimator.core.estimator import KIND_ORDER
 from flight_state_estimator.core.names import AUG_NAMES
 from flight_state_estimator.params import schema as pr
@@ -15,26 +16,26 @@ from flight_state_estimator.sim import simulate as sim
 
 def test_nees_values_batch_and_not_positive_definite():
     P2 = np.diag([4.0, 0.25])
-    assert an.nees(np.array([2.0, 0.5]), P2) == pytest.approx(2.0)
+    assert cstats.nees(np.array([2.0, 0.5]), P2) == pytest.approx(2.0)
     C = np.array([[2.0, 1.0], [1.0, 2.0]])
     e = np.array([1.0, -1.0])
-    assert an.nees(e, C) == pytest.approx(e @ np.linalg.solve(C, e))
-    batch = an.nees(np.tile(e, (3, 4, 1)), np.broadcast_to(C, (3, 4, 2, 2)))
+    assert cstats.nees(e, C) == pytest.approx(e @ np.linalg.solve(C, e))
+    batch = cstats.nees(np.tile(e, (3, 4, 1)), np.broadcast_to(C, (3, 4, 2, 2)))
     assert batch.shape == (3, 4)
     np.testing.assert_allclose(batch, 2.0)
-    assert math.isnan(an.nees(e, np.array([[1.0, 2.0], [2.0, 1.0]])))
-    assert math.isnan(an.nees(np.array([np.nan, 0.0]), C))
+    assert math.isnan(cstats.nees(e, np.array([[1.0, 2.0], [2.0, 1.0]])))
+    assert math.isnan(cstats.nees(np.array([np.nan, 0.0]), C))
 
 
 def test_anees_band_is_the_chi_square_of_n_runs_times_dof():
-    lo, hi = an.anees_band(1, 1)
+    lo, hi = cstats.anees_band(1, 1)
     assert lo == pytest.approx(stats.chi2.ppf(0.025, 1))
     assert hi == pytest.approx(stats.chi2.ppf(0.975, 1))
-    lo, hi = an.anees_band(24, 50)
+    lo, hi = cstats.anees_band(24, 50)
     assert lo == pytest.approx(stats.chi2.ppf(0.025, 1200) / 1200)
     assert 0.9 < lo < 1.0 < hi < 1.1
     with pytest.raises(ValueError):
-        an.anees_band(0, 5)
+        cstats.anees_band(0, 5)
 
 
 def test_anees_band_coverage_is_95_percent():
@@ -44,8 +45,8 @@ def test_anees_band_coverage_is_95_percent():
     C = np.array([[2.0, 0.5, 0.0], [0.5, 1.0, -0.3], [0.0, -0.3, 0.5]])
     L = np.linalg.cholesky(C)
     e = rng.standard_normal((reps, N, n)) @ L.T
-    a = an.anees(np.moveaxis(an.nees(e, np.broadcast_to(C, (reps, N, n, n))), 1, 0), n)
-    lo, hi = an.anees_band(n, N)
+    a = cstats.anees(np.moveaxis(cstats.nees(e, np.broadcast_to(C, (reps, N, n, n))), 1, 0), n)
+    lo, hi = cstats.anees_band(n, N)
     cover = np.mean((a >= lo) & (a <= hi))
     assert abs(cover - 0.95) < 0.015
 
@@ -57,14 +58,14 @@ def test_time_averaged_anees_of_constant_errors_needs_the_one_epoch_band():
     N, K, reps = 10, 50, 4000
     e = rng.standard_normal((reps, N))  # one constant error per run, 1 dof, sigma 1
     tavg = np.mean(np.repeat((e**2)[:, :, None], K, axis=2), axis=(1, 2))
-    lo1, hi1 = an.anees_band(1, N)
-    loK, hiK = an.anees_band(1, N * K)
+    lo1, hi1 = cstats.anees_band(1, N)
+    loK, hiK = cstats.anees_band(1, N * K)
     assert np.mean((tavg >= lo1) & (tavg <= hi1)) > 0.93
     assert np.mean((tavg >= loK) & (tavg <= hiK)) < 0.5
 
 
 def test_nis_band():
-    lo, hi = an.nis_band(300, 100)
+    lo, hi = cstats.nis_band(300, 100)
     assert lo == pytest.approx(stats.chi2.ppf(0.025, 300) / 100)
     assert hi == pytest.approx(stats.chi2.ppf(0.975, 300) / 100)
     assert lo < 3.0 < hi

@@ -6,7 +6,7 @@ drawn from the filter's own priors and sensor noise equal to the filter's
 (Sequencer -> FlightEstimator). The time-averaged normalized ANEES of the
 24-element error, and of the instrument errors the posterior CRB calls
 identifiable, must lie in the 95% chi-square band of N runs x dof
-(``analysis.anees_band``; the one-epoch band, which is the right, conservative
+(``core.stats.anees_band``; the one-epoch band, which is the right, conservative
 band for a time average of strongly time-correlated errors).
 
 Negative control: the same filter with ``noise.*`` / 10 must fail the test.
@@ -35,6 +35,7 @@ import os
 import numpy as np
 import pytest
 
+from flight_state_estimator.core import stats as cstats
 from flight_state_estimator.core.filters import FILTER_NAMES
 from flight_state_estimator.core.names import AUG_NAMES, ERROR_NAMES, STATE_NAMES
 from flight_state_estimator.params import schema as pr
@@ -119,13 +120,13 @@ def _mc(flights, prm: dict, sub: np.ndarray, t_max: float | None = None) -> dict
         errs.append(run.err)
         covs.append(run.P)
     err, cov = np.array(errs), np.array(covs)
-    n24 = an.nees(err, cov)
-    nsub = an.nees(err[..., sub], cov[..., sub[:, None], sub])
-    a24, asub = an.anees(n24, 24), an.anees(nsub, sub.size)
+    n24 = cstats.nees(err, cov)
+    nsub = cstats.nees(err[..., sub], cov[..., sub[:, None], sub])
+    a24, asub = cstats.anees(n24, 24), cstats.anees(nsub, sub.size)
     return {
         "tavg24": float(np.mean(a24)), "tavg_sub": float(np.mean(asub)),
         "final24": float(a24[-1]), "final_sub": float(asub[-1]), "max24": float(np.max(a24)),
-        "band24": an.anees_band(24, len(flights)), "band_sub": an.anees_band(sub.size, len(flights)),
+        "band24": cstats.anees_band(24, len(flights)), "band_sub": cstats.anees_band(sub.size, len(flights)),
         "dof_sub": int(sub.size),
     }  # fmt: skip
 

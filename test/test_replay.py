@@ -14,6 +14,7 @@ from test_replay_util import read_arrays, rewrite, sim_bag, tiny_bag  # noqa: F4
 from flight_state_estimator.core.estimator import FlightEstimator
 from flight_state_estimator.core.names import AUG_NAMES, ERROR_NAMES
 from flight_state_estimator.core.sequencer import Sequencer
+from flight_state_estimator.core.stats import chi2_bounds
 from flight_state_estimator.params.schema import resolve
 from flight_state_estimator.replay import pipeline as replay
 from flight_state_estimator.ros import bagio
@@ -249,11 +250,11 @@ def test_reservoir_bounded_and_evenly_spaced():
 
 
 def test_chi2_bounds():
-    lo, hi = replay.chi2_bounds(1)
+    lo, hi = chi2_bounds(1)
     assert lo == pytest.approx(0.000982, rel=1e-3) and hi == pytest.approx(5.0239, rel=1e-4)
-    lo, hi = replay.chi2_bounds(3)
+    lo, hi = chi2_bounds(3)
     assert lo == pytest.approx(0.2158, rel=1e-3) and hi == pytest.approx(9.3484, rel=1e-4)
-    assert math.isfinite(replay.chi2_bounds(600)[1])
+    assert math.isfinite(chi2_bounds(600)[1])
 
 
 def test_report_failure_keeps_the_estimates(tiny_bag, tmp_path, monkeypatch, capsys):  # noqa: F811

@@ -37,6 +37,7 @@ import numpy as np
 import yaml
 
 from ..core.names import ERROR_NAMES, INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, UNITS
+from ..text import one_line
 
 DEFAULT_NODE_NAME = "flight_state_estimator"
 
@@ -54,7 +55,7 @@ class ParameterError(ValueError):
 
     def __init__(self, name: str | None, reason: str, source: str | None = None) -> None:
         self.name = name
-        self.reason = " ".join(str(reason).split())
+        self.reason = one_line(reason)
         self.source = source
         parts = [p for p in (source, name, self.reason) if p]
         super().__init__(": ".join(parts))

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from ..ros import bagio
+from ..text import one_line
 
 OUTPUT_TOPICS: dict[str, str] = {
     "state": "nav_msgs/msg/Odometry",
@@ -38,10 +39,6 @@ OUTPUT_TOPICS: dict[str, str] = {
 
 class BagWriterError(Exception):
     """The output bag cannot be written; the message is one line."""
-
-
-def _one_line(text: object) -> str:
-    return " ".join(str(text).split())
 
 
 def message_definitions() -> dict[str, tuple[str, str]]:
@@ -66,7 +63,7 @@ class BagWriter:
             from ..ros import messages as rosmsgs
         except ImportError as err:
             raise BagWriterError(
-                f"the output bag needs rclpy and the ROS message packages ({_one_line(err)}); "
+                f"the output bag needs rclpy and the ROS message packages ({one_line(err)}); "
                 "install them or use --no-bag"
             ) from None
         from rosbags.rosbag2 import StoragePlugin, Writer
@@ -84,7 +81,7 @@ class BagWriter:
                 for t, typ in OUTPUT_TOPICS.items()
             }
         except Exception as err:
-            raise BagWriterError(f"cannot create output bag {path}: {_one_line(err)}") from None
+            raise BagWriterError(f"cannot create output bag {path}: {one_line(err)}") from None
         self.fast = fast_mcap_ok(self.writer)
 
     def write(self, batch: Mapping[str, Any]) -> None:
@@ -114,7 +111,7 @@ class BagWriter:
         try:
             self.writer.close()
         except Exception as err:
-            raise BagWriterError(f"cannot write output bag: {_one_line(err)}") from None
+            raise BagWriterError(f"cannot write output bag: {one_line(err)}") from None
 
 
 _MCAP_MESSAGE = struct.Struct("<BQHIQQ")
@@ -231,5 +228,5 @@ def bag_writer_child() -> None:
         writer.close()
         pickle.dump(("ok", busy), outp)
     except BaseException as err:  # report everything to the parent, one line
-        pickle.dump(("error", _one_line(err) or type(err).__name__), outp)
+        pickle.dump(("error", one_line(err)), outp)
     outp.flush()

@@ -54,6 +54,7 @@ from ..core.names import AUG_NAMES, ERROR_NAMES, N_AUG, N_INPUT, N_STATE, OUTPUT
 from ..core.relinearize import NoEstimateError, ReferenceTrajectory, run_passes
 from ..core.sequencer import Sample, Sequencer
 from ..core.stamps import stamp_ns
+from ..core.stats import chi2_bounds
 from ..params.schema import ParameterError, resolve
 from ..ros import bagio
 from ..ros.convert import (
@@ -66,6 +67,7 @@ from ..ros.convert import (
     push_message,
     samples_from_fields,
 )
+from ..text import one_line
 from .bagwriter import OUTPUT_TOPICS, BagWriter, BagWriterError, message_definitions
 from .csvformat import format_rows_bytes
 
@@ -94,17 +96,13 @@ class ReplayError(Exception):
     """Bad input or a failure to write the results; the message is one line."""
 
 
-def _one_line(text: object) -> str:
-    return " ".join(str(text).split())
-
-
 # ---------------------------------------------------------------------------
 # Topics and remapping
 # ---------------------------------------------------------------------------
 
 
 def _bag_error_text(err: Exception) -> str:
-    text = _one_line(err)
+    text = one_line(err)
     if text.startswith(("cannot open bag", "cannot read bag")):
         text += " (truncated or corrupt bag?)"
     return text
@@ -208,7 +206,7 @@ def load_truth(path: str | Path) -> dict[str, Any]:
     except OSError as err:
         raise ReplayError(f"cannot read truth file {p}: {err.strerror or err}") from None
     except ValueError as err:
-        raise ReplayError(f"truth file {p} is not JSON: {_one_line(err)}") from None
+        raise ReplayError(f"truth file {p} is not JSON: {one_line(err)}") from None
     if not isinstance(data, dict):
         raise ReplayError(f"truth file {p}: expected a JSON object")
     errors = data.get("errors", data)
@@ -461,7 +459,7 @@ class _BagSink:
                                          stdout=subprocess.PIPE, stderr=self._stderr, env=env,
                                          cwd=root)
         except OSError as err:
-            raise ReplayError(f"cannot start the output bag writer: {_one_line(err)}") from None
+            raise ReplayError(f"cannot start the output bag writer: {one_line(err)}") from None
         _grow_pipe(self.proc.stdin)
         self._pickle = pickle
         # A sender thread writes the batches into the pipe, so the replay never waits for
@@ -519,7 +517,7 @@ class _BagSink:
         else:
             if value is None:
                 self._stderr.seek(0)
-                tail = _one_line(self._stderr.read()[-300:].decode("utf-8", "replace"))
+                tail = one_line(self._stderr.read()[-300:].decode("utf-8", "replace"))
                 value = f"writer process failed (exit code {proc.returncode})"
                 value += f": {tail}" if tail else ""
             raise ReplayError(f"output bag: {value}")
@@ -632,14 +630,6 @@ class _NisStats:
             "mean_normalized": self.sum_norm / n,
             "outside_95": self.outside / n,
         }
-
-
-def chi2_bounds(dof: int, p: float = 0.95) -> tuple[float, float]:
-    """Two-sided ``p`` bounds of a chi-square variable with ``dof`` degrees of freedom."""
-    from scipy.special import chdtri
-
-    a = 0.5 * (1.0 - p)
-    return float(chdtri(dof, 1.0 - a)), float(chdtri(dof, a))
 
 
 class _Recorder:
@@ -957,7 +947,7 @@ def _replay_bag(bag: str | Path, out_dir: str | Path, params: Mapping[str, Any] 
     try:
         bagio.get_typestore()  # loaded once per process (not counted as reading this bag)
     except Exception as err:
-        raise ReplayError(f"cannot load the ROS message types: {_one_line(err)}") from None
+        raise ReplayError(f"cannot load the ROS message types: {one_line(err)}") from None
     t_open = time.perf_counter()
     try:
         obag = bagio.OpenBag(bag)  # opened once: for its topics, then for its messages
@@ -1007,7 +997,7 @@ def _replay_open(bag: Path, obag: bagio.OpenBag, info: dict[str, Any], out: Path
             except Exception as err:  # a plot problem must not lose the estimates
                 for f in [*tmp.glob("*.png"), tmp / REPORT_NAME]:
                     f.unlink(missing_ok=True)
-                summary["report_error"] = f"{type(err).__name__}: {_one_line(err)}"
+                summary["report_error"] = f"{type(err).__name__}: {one_line(str(err))}"
             finally:
                 if progress:
                     sys.stderr.write("\r" + " " * 40 + "\r")
@@ -1430,7 +1420,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
     except OSError as err:
-        print(f"{PROG}: error: {_one_line(err)}", file=sys.stderr)
+        print(f"{PROG}: error: {one_line(err)}", file=sys.stderr)
         return 1
     if "report_error" in summary:
         print(f"{PROG}: warning: no report ({summary['report_error']}); the estimates are in "

@@ -278,7 +278,7 @@ def render_report(out_dir: str | Path, result: ReplayResult) -> list[str]:
     files.append("innovations.png")
 
     # --- NIS
-    from .pipeline import chi2_bounds
+    from ..core.stats import chi2_bounds
 
     window = int(result.params.get("nis_window", 200))
     fig, axes = _figure(1, 3, row_h=3.4)

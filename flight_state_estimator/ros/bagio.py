@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from ..text import one_line
+
 INPUT_TOPICS: dict[str, str] = {
     "imu": "imu/data",
     "air_data": "air_data",
@@ -92,11 +94,6 @@ def resolve_kind(name: str) -> str:
 
 class BagError(ValueError):
     """A bag cannot be read or written; the message is one line."""
-
-
-def _one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split())
-    return text or type(err).__name__
 
 
 @lru_cache(maxsize=1)
@@ -285,7 +282,7 @@ def deserialize(data: bytes, msgtype: str, bag_path: str | Path = "") -> Any:
     try:
         return get_typestore().deserialize_cdr(data, msgtype)
     except Exception as err:
-        raise BagError(f"cannot read bag {bag_path}: {_one_line(err)}") from None
+        raise BagError(f"cannot read bag {bag_path}: {one_line(err)}") from None
 
 
 # ---------------------------------------------------------------------------
@@ -340,7 +337,7 @@ def write_bag(
                 i = int(which[k])
                 writer.write(conns[i], int(stamps[k]), topics[i].data[int(index[k])])
     except Exception as err:  # rosbags raises several types; report one line
-        raise BagError(f"cannot write bag {path}: {_one_line(err)}") from None
+        raise BagError(f"cannot write bag {path}: {one_line(err)}") from None
     return {td.topic: len(td.data) for td in topics}
 
 
@@ -367,7 +364,7 @@ def _open_reader(p: Path) -> Any:
         reader = AnyReader([p], default_typestore=get_typestore())
         reader.open()
     except Exception as err:
-        raise BagError(f"cannot open bag {p}: {_one_line(err)}") from None
+        raise BagError(f"cannot open bag {p}: {one_line(err)}") from None
     return reader
 
 
@@ -388,7 +385,7 @@ def _opened(bag_path: str | Path) -> Iterator[Any]:
     except BagError:
         raise
     except Exception as err:
-        raise BagError(f"cannot read bag {p}: {_one_line(err)}") from None
+        raise BagError(f"cannot read bag {p}: {one_line(err)}") from None
     finally:
         try:
             reader.close()
@@ -432,7 +429,7 @@ class OpenBag:
                 self.reader = Reader(self.path)
                 self.reader.open()
             except Exception as err:
-                raise BagError(f"cannot open bag {self.path}: {_one_line(err)}") from None
+                raise BagError(f"cannot open bag {self.path}: {one_line(err)}") from None
         else:
             self.reader = _open_reader(self.path)
 
@@ -461,7 +458,7 @@ class OpenBag:
             first = int(reader.start_time) if topics else None
             last = int(reader.end_time) - 1 if topics else None
         except Exception as err:
-            raise BagError(f"cannot read bag {self.path}: {_one_line(err)}") from None
+            raise BagError(f"cannot read bag {self.path}: {one_line(err)}") from None
         storage = ""
         try:
             import yaml
@@ -490,7 +487,7 @@ class OpenBag:
         except BagError:
             raise
         except Exception as err:
-            raise BagError(f"cannot read bag {self.path}: {_one_line(err)}") from None
+            raise BagError(f"cannot read bag {self.path}: {one_line(err)}") from None
 
 
 def bag_info(bag_path: str | Path) -> dict[str, Any]:
@@ -559,4 +556,4 @@ def read_truth(bag_path: str | Path) -> dict[str, Any] | None:
     try:
         return json.loads(p.read_text(encoding="utf-8"))
     except (OSError, ValueError) as err:
-        raise BagError(f"cannot read {p}: {_one_line(err)}") from None
+        raise BagError(f"cannot read {p}: {one_line(err)}") from None

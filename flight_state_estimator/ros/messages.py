@@ -46,6 +46,7 @@ from sensor_msgs.msg import Imu
 
 from ..core.names import AUG_INDEX, ERROR_NAMES, STATE_NAMES
 from ..core.stamps import split_ns, stamp_ns
+from ..text import one_line
 
 if TYPE_CHECKING:  # not imported at run time: the replay's bag writer process stays light
     from ..core.estimator import Estimate
@@ -704,4 +705,4 @@ def _decode_rclpy(kind: str, data: bytes) -> Any:
     try:
         return deserialize_message(data, types[kind])
     except Exception as exc:
-        raise MalformedMessage(" ".join(str(exc).split())) from None
+        raise MalformedMessage(one_line(exc)) from None

@@ -55,7 +55,9 @@ from ..core.models._jit import HAVE_NUMBA, njit
 from ..core.names import AUG_INDEX, N_INPUT, N_STATE
 from ..core.sequencer import KINDS, Sequencer
 from ..core.stamps import split_ns, stamp_ns
+from ..core.stats import chi2_bounds_approx
 from ..params import schema as P  # noqa: N812
+from ..text import one_line
 from . import messages as rosmsgs
 from .convert import DEFAULT_TOPICS, push_message
 
@@ -288,19 +290,6 @@ def _c(a: Any) -> np.ndarray:
 
 class StartupError(RuntimeError):
     """The node cannot start (bad parameters); the message is one line, already logged."""
-
-
-def chi2_bounds(dof: int, p: float = 0.99) -> tuple[float, float]:
-    """Two-sided p bounds of a chi-square variable with dof degrees of freedom.
-
-    Wilson-Hilferty approximation (relative error < 1 % for dof >= 3), no scipy needed.
-    """
-    z = {0.95: 1.959964, 0.99: 2.575829}[p]
-    k = float(max(dof, 1))
-    c = 2.0 / (9.0 * k)
-    lo = k * max(1.0 - c - z * math.sqrt(c), 0.0) ** 3
-    hi = k * (1.0 - c + z * math.sqrt(c)) ** 3
-    return lo, hi
 
 
 @dataclass
@@ -662,7 +651,7 @@ class EstimatorNode(Node):
             a[2] += m
         out = {}
         for kind, (n, s, dof) in acc.items():
-            lo, hi = chi2_bounds(int(dof))
+            lo, hi = chi2_bounds_approx(int(dof))
             out[kind] = (int(n), float(s), int(dof), lo, hi)
         return out
 
@@ -767,11 +756,9 @@ def _own_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _one_line(exc: BaseException) -> str:
+def _error_text(exc: BaseException) -> str:
     """One line of an exception's text, without rcl's source locations."""
-    text = re.sub(r",? at /\S+:\d+", "", str(exc))
-    text = " ".join(text.split())
-    return text or type(exc).__name__
+    return one_line(re.sub(r",? at /\S+:\d+", "", str(exc))) or type(exc).__name__
 
 
 def main(args: list[str] | None = None) -> int:
@@ -782,13 +769,13 @@ def main(args: list[str] | None = None) -> int:
     try:
         own = remove_ros_args(["estimator_node", *argv])[1:]
     except Exception as exc:  # e.g. a params file rcl cannot parse
-        print(f"estimator_node: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"estimator_node: error: {_error_text(exc)}", file=sys.stderr)
         return 1
     opts = _own_parser().parse_args(own)
     try:
         rclpy.init(args=["estimator_node", *argv])
     except Exception as exc:
-        print(f"estimator_node: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"estimator_node: error: {_error_text(exc)}", file=sys.stderr)
         return 1
     node = None
     rc = 0
@@ -803,7 +790,7 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:  # e.g. an rcl error while creating the node
-        print(f"estimator_node: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"estimator_node: error: {_error_text(exc)}", file=sys.stderr)
         rc = 1
     finally:
         if node is not None:

@@ -26,6 +26,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from ..text import one_line
 from . import bagio
 
 PUBLISH_QOS_DEPTH = 1000
@@ -276,7 +277,7 @@ def run(args: argparse.Namespace) -> int:
         rc = 0
     except Exception as err:  # e.g. publishing while SIGTERM shuts the context down
         if rclpy.ok():
-            print(f"flight-state-estimator play: error: {bagio._one_line(err)}", file=sys.stderr)
+            print(f"flight-state-estimator play: error: {one_line(err)}", file=sys.stderr)
             rc = 1
     finally:
         if node is not None:

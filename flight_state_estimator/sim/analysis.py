@@ -1,13 +1,8 @@
-"""Consistency and accuracy analysis of the estimator (pure numpy + scipy.stats; no ROS).
+"""Consistency and accuracy analysis of the estimator (pure numpy; no ROS).
 
-Statistics (generic, any state dimension):
+Statistics (generic, any state dimension; NEES, ANEES and their chi-square bands are
+in :mod:`flight_state_estimator.core.stats`):
 
-- :func:`nees`: normalized estimation error squared e^T P^-1 e (Cholesky solve),
-  for one epoch or a batch;
-- :func:`anees`, :func:`anees_band`: the average NEES over N Monte-Carlo runs,
-  normalized by the dimension (about 1 for a consistent filter) and its
-  two-sided chi-square acceptance band: N * dof * ANEES ~ chi2(N * dof);
-- :func:`nis_band`: the same for a sum of NIS values of known total dof;
 - :func:`convergence_time`: when an error enters its +-k sigma band and stays;
 - :func:`crb_recursion`: the posterior Cramer-Rao bound along a known (true)
   trajectory: the covariance-form Kalman recursion of the model linearized on
@@ -35,7 +30,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from ..core.estimator import KIND_ORDER, Estimate, FlightEstimator
 from ..core.frames import euler_from_quat_enu_flu, flu_to_frd
@@ -55,16 +49,12 @@ from ..core.sequencer import Sample, Sequencer
 __all__ = [
     "ANGLE_STATES",
     "FlightRun",
-    "anees",
-    "anees_band",
     "aug_index",
     "convergence_time",
     "crb_along_truth",
     "crb_recursion",
     "error_truth",
     "measurement_schedule",
-    "nees",
-    "nis_band",
     "run_filter",
     "samples_from_simulation",
     "sim_config",
@@ -77,73 +67,8 @@ ANGLE_STATES = (STATE_NAMES.index("theta"), STATE_NAMES.index("phi"))
 
 
 # ----------------------------------------------------------------------------------
-# NEES / NIS and their chi-square bands
+# Convergence
 # ----------------------------------------------------------------------------------
-
-
-def nees(err: np.ndarray, P: np.ndarray) -> np.ndarray | float:
-    """e^T P^-1 e for err (..., n) and P (..., n, n); nan where P is not positive definite.
-
-    Solved with a Cholesky factor (never an explicit inverse). A batch gives an
-    array of shape err.shape[:-1]; a single (n,) error gives a float.
-    """
-    e = np.asarray(err, dtype=float)
-    C = np.asarray(P, dtype=float)
-    single = e.ndim == 1
-    e2 = e.reshape(-1, e.shape[-1])
-    C2 = C.reshape(-1, C.shape[-2], C.shape[-1])
-    out = np.full(e2.shape[0], math.nan)
-    for i in range(e2.shape[0]):
-        if not (np.isfinite(e2[i]).all() and np.isfinite(C2[i]).all()):
-            continue
-        try:
-            L = np.linalg.cholesky(0.5 * (C2[i] + C2[i].T))
-        except np.linalg.LinAlgError:
-            continue
-        y = np.linalg.solve(L, e2[i])
-        out[i] = float(y @ y)
-    if single:
-        return float(out[0])
-    return out.reshape(e.shape[:-1])
-
-
-def anees(nees_values: np.ndarray, dof: int) -> np.ndarray | float:
-    """Average NEES over runs (axis 0), normalized by dof: about 1 for a consistent filter."""
-    v = np.asarray(nees_values, dtype=float)
-    return np.mean(v, axis=0) / dof
-
-
-def anees_band(dof: int, n_runs: int, p: float = 0.95) -> tuple[float, float]:
-    """Two-sided acceptance band of the normalized ANEES of ``n_runs`` independent runs.
-
-    If the filter is consistent, n_runs * dof * ANEES ~ chi2(n_runs * dof), so the
-    band is chi2.ppf((1 -+ p) / 2, N dof) / (N dof). This holds at one epoch.
-    A time average over K epochs of the same runs is NOT chi2(N K dof): the
-    errors of constant instrument errors are strongly correlated in time, so the
-    K epochs are far from independent. Averaging correlated chi-square variables
-    of equal mean only lowers the variance, so the one-epoch band is the
-    (conservative) band to use for a time-averaged ANEES too.
-    """
-    k = int(dof) * int(n_runs)
-    if k <= 0:
-        raise ValueError("dof and n_runs must be positive")
-    a = 0.5 * (1.0 - p)
-    return float(stats.chi2.ppf(a, k) / k), float(stats.chi2.ppf(1.0 - a, k) / k)
-
-
-def nis_band(total_dof: int, count: int, p: float = 0.95) -> tuple[float, float]:
-    """Band of the mean NIS per update (sum of ``count`` NIS with ``total_dof`` dof in all).
-
-    The innovations of an optimal filter are white, so (unlike the NEES of a
-    bias) the NIS values of one run are independent: sum ~ chi2(total_dof).
-    Returns the band of sum / count (to compare with mean NIS / mean dof use
-    ``band / (total_dof / count)``).
-    """
-    if total_dof <= 0 or count <= 0:
-        raise ValueError("total_dof and count must be positive")
-    a = 0.5 * (1.0 - p)
-    lo, hi = stats.chi2.ppf(a, total_dof), stats.chi2.ppf(1.0 - a, total_dof)
-    return float(lo / count), float(hi / count)
 
 
 def convergence_time(

@@ -64,6 +64,7 @@ from ..core.models.aircraft import (
 from ..core.models.atmosphere import pressure_altitude_from_height
 from ..core.names import ERROR_NAMES, INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
 from ..ros import bagio
+from ..text import one_line
 
 DEG = math.pi / 180.0
 G0 = 9.80665
@@ -699,7 +700,7 @@ def load_errors_file(path: str | Path) -> tuple[dict[str, float], dict[str, floa
     except OSError as err:
         raise SimError(f"cannot read errors file {p}: {err.strerror or err}") from None
     except yaml.YAMLError as err:
-        raise SimError(f"errors file {p} is not valid YAML: {' '.join(str(err).split())}") from None
+        raise SimError(f"errors file {p} is not valid YAML: {one_line(err)}") from None
     if data is None:
         data = {}
     if not isinstance(data, dict):

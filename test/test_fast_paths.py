@@ -30,7 +30,7 @@ from flight_state_estimator.core.models import _jit
 from flight_state_estimator.core.models.aircraft import AircraftModel, AircraftOutputs
 from flight_state_estimator.core.names import N_AUG, N_INPUT, N_STATE
 from flight_state_estimator.core.sequencer import InvalidSample, Sequencer
-from flight_state_estimator.params.schema import resolve
+from flight_state_estimator.params.files import resolve
 from flight_state_estimator.replay import csvformat
 from flight_state_estimator.replay import pipeline as replay
 from flight_state_estimator.ros import bagio, convert

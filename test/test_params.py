@@ -10,6 +10,8 @@ import pytest
 import yaml
 
 from flight_state_estimator.core.names import ERROR_NAMES, STATE_NAMES
+from flight_state_estimator.params import docs as pdocs
+from flight_state_estimator.params import files as pfiles
 from flight_state_estimator.params import schema as params
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -145,27 +147,27 @@ def test_check_live_change():
 
 
 def test_parse_override_yaml_scalars():
-    assert params.parse_override("estimate.bias_h:=true") == ("estimate.bias_h", True)
-    assert params.parse_override("noise.ax:=1.5") == ("noise.ax", 1.5)
-    assert params.parse_override("filter:=joint") == ("filter", "joint")
-    assert params.parse_override("nis_window:=50") == ("nis_window", 50)
+    assert pfiles.parse_override("estimate.bias_h:=true") == ("estimate.bias_h", True)
+    assert pfiles.parse_override("noise.ax:=1.5") == ("noise.ax", 1.5)
+    assert pfiles.parse_override("filter:=joint") == ("filter", "joint")
+    assert pfiles.parse_override("nis_window:=50") == ("nis_window", 50)
     # ROS reads 1e-3 as a double; plain YAML 1.1 would give a string.
-    assert params.parse_override("noise.p:=1e-3") == ("noise.p", 0.001)
+    assert pfiles.parse_override("noise.p:=1e-3") == ("noise.p", 0.001)
     # str parameters keep the text even when it looks like a number.
-    assert params.parse_override("base_frame:=1") == ("base_frame", "1")
-    assert params.parse_override("world_frame:=odom") == ("world_frame", "odom")
+    assert pfiles.parse_override("base_frame:=1") == ("base_frame", "1")
+    assert pfiles.parse_override("world_frame:=odom") == ("world_frame", "odom")
 
 
 @pytest.mark.parametrize("text", ["noise.ax=1", ":=3", "noise.ax", " :=1", "a b:=1"])
 def test_malformed_override(text):
     with pytest.raises(params.ParameterError) as exc:
-        params.parse_override(text)
+        pfiles.parse_override(text)
     one_line_error(exc, "malformed override", repr(text))
 
 
 def test_override_with_bad_yaml_value():
     with pytest.raises(params.ParameterError) as exc:
-        params.parse_override("noise.ax:=[1,")
+        pfiles.parse_override("noise.ax:=[1,")
     one_line_error(exc, "noise.ax", "cannot parse value")
 
 
@@ -187,8 +189,8 @@ def test_nested_and_flat_yaml_equivalent(tmp_path):
         "flat.yaml",
     )
     expected = {"noise.ax": 0.1, "noise.V": 1.0, "estimate.bias_h": False, "filter": "joint"}
-    assert params.load_params_file(nested) == expected
-    assert params.load_params_file(flat) == expected
+    assert pfiles.load_params_file(nested) == expected
+    assert pfiles.load_params_file(flat) == expected
 
 
 def test_wildcard_other_nodes_and_builtins(tmp_path):
@@ -199,8 +201,8 @@ def test_wildcard_other_nodes_and_builtins(tmp_path):
         "/ns/flight_state_estimator:\n  ros__parameters:\n    gate_sigma: 6.0\n",
     )
     # Sections merge in file order; the other node and use_sim_time are ignored.
-    assert params.load_params_file(path) == {"gate_sigma": 6.0}
-    assert params.load_params_file(path, node_name="other") == {"gate_sigma": 4.0}
+    assert pfiles.load_params_file(path) == {"gate_sigma": 6.0}
+    assert pfiles.load_params_file(path, node_name="other") == {"gate_sigma": 4.0}
 
 
 def test_overrides_win_over_file(tmp_path):
@@ -208,23 +210,23 @@ def test_overrides_win_over_file(tmp_path):
         tmp_path,
         "flight_state_estimator:\n  ros__parameters:\n    noise: {ax: 0.1}\n    filter: ekf\n",
     )
-    p = params.resolve(path, ["noise.ax:=0.2", "gate_sigma:=3"])
+    p = pfiles.resolve(path, ["noise.ax:=0.2", "gate_sigma:=3"])
     assert p["noise.ax"] == 0.2
     assert p["filter"] == "ekf"
     assert p["gate_sigma"] == 3.0
     assert p["noise.ay"] == params.defaults()["noise.ay"]
     assert set(p) == set(params.PARAMETERS)
-    assert params.resolve(path, {"filter": "joint"})["filter"] == "joint"
-    assert params.resolve(None, [("noise.ax", 1)])["noise.ax"] == 1.0
-    assert params.resolve() == params.defaults()
+    assert pfiles.resolve(path, {"filter": "joint"})["filter"] == "joint"
+    assert pfiles.resolve(None, [("noise.ax", 1)])["noise.ax"] == 1.0
+    assert pfiles.resolve() == params.defaults()
 
 
 def test_resolve_rejects_bad_override(tmp_path):
     with pytest.raises(params.ParameterError) as exc:
-        params.resolve(None, ["noise.ax:=-1"])
+        pfiles.resolve(None, ["noise.ax:=-1"])
     one_line_error(exc, "noise.ax", "must be > 0")
     with pytest.raises(params.ParameterError) as exc:
-        params.resolve(None, ["nosuch:=1"])
+        pfiles.resolve(None, ["nosuch:=1"])
     one_line_error(exc, "nosuch", "unknown parameter")
 
 
@@ -273,42 +275,42 @@ def test_resolve_rejects_bad_override(tmp_path):
 def test_bad_files_give_one_line_errors_with_file_name(tmp_path, text, parts):
     path = write(tmp_path, text, "bad_params.yaml")
     with pytest.raises(params.ParameterError) as exc:
-        params.load_params_file(path)
+        pfiles.load_params_file(path)
     msg = one_line_error(exc, *parts)
     assert msg.startswith(str(path))
     with pytest.raises(params.ParameterError):
-        params.resolve(path)
+        pfiles.resolve(path)
 
 
 def test_missing_file(tmp_path):
     path = tmp_path / "nope.yaml"
     with pytest.raises(params.ParameterError) as exc:
-        params.load_params_file(path)
+        pfiles.load_params_file(path)
     one_line_error(exc, str(path), "cannot read")
 
 
 def test_yaml_exponent_floats_read_as_numbers(tmp_path):
     path = write(tmp_path, "flight_state_estimator:\n  ros__parameters:\n    noise.p: 2e-3\n")
-    assert params.load_params_file(path) == {"noise.p": 0.002}
+    assert pfiles.load_params_file(path) == {"noise.p": 0.002}
 
 
 # --- shipped config and docs ------------------------------------------------
 
 
 def test_config_file_is_every_default():
-    assert params.load_params_file(CONFIG) == params.defaults()
+    assert pfiles.load_params_file(CONFIG) == params.defaults()
     text = CONFIG.read_text(encoding="utf-8")
     raw = yaml.safe_load(text)["flight_state_estimator"]["ros__parameters"]
     flat: dict = {}
-    params._flatten(raw, "", flat, str(CONFIG))
+    pfiles._flatten(raw, "", flat, str(CONFIG))
     assert set(flat) == set(params.PARAMETERS)
     for name in params.PARAMETERS:
         assert name.split(".")[-1] in text
 
 
 def test_config_file_is_the_generated_template():
-    assert CONFIG.read_text(encoding="utf-8") == params.yaml_template(), (
-        "config/estimator.yaml is stale: python -m flight_state_estimator.params.schema --yaml"
+    assert CONFIG.read_text(encoding="utf-8") == pdocs.yaml_template(), (
+        "config/estimator.yaml is stale: python -m flight_state_estimator.params.docs --yaml"
     )
 
 
@@ -317,18 +319,18 @@ def test_config_floats_are_float_literals():
     # shipped file must write every float with a decimal point.
     raw = yaml.safe_load(CONFIG.read_text(encoding="utf-8"))["flight_state_estimator"]
     flat: dict = {}
-    params._flatten(raw["ros__parameters"], "", flat, "cfg")
+    pfiles._flatten(raw["ros__parameters"], "", flat, "cfg")
     for name, value in flat.items():
         assert type(value) is params.PARAMETERS[name].type, name
 
 
 def test_docs_contain_the_generated_table():
-    table = params.markdown_table()
+    table = pdocs.markdown_table()
     for name in params.PARAMETERS:
         assert f"| `{name}` |" in table
     assert DOC.exists()
     assert table in DOC.read_text(encoding="utf-8"), (
-        "docs/parameters.md is stale: python -m flight_state_estimator.params.schema --markdown"
+        "docs/parameters.md is stale: python -m flight_state_estimator.params.docs --markdown"
     )
 
 
@@ -354,11 +356,11 @@ def test_descriptor_fields():
 
 
 def test_module_main(capsys):
-    assert params.main(["--markdown"]) == 0
+    assert pdocs.main(["--markdown"]) == 0
     assert "`noise.ax`" in capsys.readouterr().out
-    assert params.main(["--yaml"]) == 0
+    assert pdocs.main(["--yaml"]) == 0
     assert "ros__parameters" in capsys.readouterr().out
-    assert params.main([]) == 2
+    assert pdocs.main([]) == 2
 
 
 def test_ros_reads_the_config_file_the_same_way():

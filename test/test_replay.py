@@ -15,7 +15,7 @@ from flight_state_estimator.core.estimator import FlightEstimator
 from flight_state_estimator.core.names import AUG_NAMES, ERROR_NAMES
 from flight_state_estimator.core.sequencer import Sequencer
 from flight_state_estimator.core.stats import chi2_bounds
-from flight_state_estimator.params.schema import resolve
+from flight_state_estimator.params.files import resolve
 from flight_state_estimator.replay import pipeline as replay
 from flight_state_estimator.ros import bagio
 from flight_state_estimator.ros.convert import DEFAULT_TOPICS

@@ -23,7 +23,7 @@ from test_replay_util import read_arrays, simulate_bag, write_arrays
 from flight_state_estimator.core.estimator import FlightEstimator
 from flight_state_estimator.core.sequencer import Sample, Sequencer
 from flight_state_estimator.core.stamps import Stamp, from_sec_nsec, make_stamps, stamp_ns
-from flight_state_estimator.params.schema import resolve
+from flight_state_estimator.params.files import resolve
 from flight_state_estimator.replay import pipeline as replay
 from flight_state_estimator.ros import bagio, convert
 from flight_state_estimator.ros import messages as rosmsgs

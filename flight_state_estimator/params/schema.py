@@ -2,23 +2,22 @@
 
 ``PARAMETERS`` lists every parameter in declaration order with its type,
 default, range, unit, description and whether it may change while the node
-runs. On top of it:
+runs; one builder function per group (``GROUPS``). On top of it:
 
 - :func:`validate` checks one value (type, choices, range) and returns it
-  normalized (ints given for floats become floats);
-- :func:`load_params_file` reads a ROS-form YAML parameter file
-  (``{node: {ros__parameters: {...}}}``, ``/**`` wildcard, nested or dotted keys);
-- :func:`parse_override` reads ``name:=value`` like ``ros2 run ... -p``;
-- :func:`resolve` builds the full validated dict: defaults <- file <- overrides;
+  normalized (ints given for floats become floats); :func:`defaults`;
 - :func:`descriptor_fields` / :func:`check_live_change` give the node what it needs
   for ``ParameterDescriptor`` and its set-parameters callback without this module
-  importing rclpy;
-- :func:`markdown_table` and :func:`yaml_template` generate ``docs/parameters.md``'s
-  table and ``config/estimator.yaml`` (``python -m flight_state_estimator.params.schema
-  --markdown | --yaml``); tests keep both in step with the schema.
+  importing rclpy.
+
+Parameter files and ``-p`` overrides are read by :mod:`.files`; the generated
+``docs/parameters.md`` table and ``config/estimator.yaml`` come from :mod:`.docs`.
 
 Every error is a :class:`ParameterError` whose message is one line naming the
 parameter (and the file) and the reason.
+
+Longer than 500 lines because most of it is the table itself (every parameter's
+description), kept in one module so that the schema reads in one place.
 """
 
 from __future__ import annotations
@@ -26,15 +25,10 @@ from __future__ import annotations
 import difflib
 import math
 import numbers
-import re
-import sys
-from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from ..core.names import ERROR_NAMES, INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, UNITS
 from ..text import one_line
@@ -160,15 +154,16 @@ def _error_text(err: str) -> str:
     return f"bias of {_CHANNEL_TEXT[err[5:]]}" + (" (FRD)" if err[5:] in INPUT_NAMES else "")
 
 
-def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
-    specs: list[ParamSpec] = []
-    groups: list[ParamGroup] = []
+_Group = tuple[ParamGroup, list[ParamSpec]]
 
-    def group(title: str, description: str, new: list[ParamSpec], prefix: str | None = None):
-        specs.extend(new)
-        groups.append(ParamGroup(title, description, tuple(s.name for s in new), prefix))
 
-    group("Filter, frames and gravity", "Choice of method, axes and output frame ids.", [
+def _group(title: str, description: str, specs: list[ParamSpec],
+           prefix: str | None = None) -> _Group:
+    return ParamGroup(title, description, tuple(s.name for s in specs), prefix), specs
+
+
+def _filter_frames_gravity() -> _Group:
+    return _group("Filter, frames and gravity", "Choice of method, axes and output frame ids.", [
         ParamSpec(
             "filter", str, "ekf", choices=("joint_ud", "joint", "ekf"),
             description=(
@@ -249,7 +244,9 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
         ),
     ])
 
-    group(
+
+def _noise() -> _Group:
+    return _group(
         "Measurement and input noise",
         "One-sigma white noise of each IMU input (FRD body axes) and of each measured output, "
         "per sample, SI units. Must be > 0.",
@@ -264,7 +261,9 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
         prefix="noise",
     )
 
-    group(
+
+def _estimate() -> _Group:
+    return _group(
         "Which instrument errors to estimate",
         "true = estimate the error; false = hold it at its initial.<error> value.",
         [
@@ -277,7 +276,9 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
         prefix="estimate",
     )
 
-    group(
+
+def _initial() -> _Group:
+    return _group(
         "Initial (prior) instrument errors",
         "Prior value of each instrument error, in the contract's error model (FRD axes, SI): "
         "measured = (1 + scale) true + bias for IMU inputs, measured = true + bias for outputs. "
@@ -292,7 +293,9 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
         prefix="initial",
     )
 
-    group(
+
+def _prior_sigma() -> _Group:
+    return _group(
         "Prior uncertainty of the instrument errors",
         "One-sigma uncertainty of each initial.<error>. Must be > 0.",
         [
@@ -306,7 +309,9 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
         prefix="prior_sigma",
     )
 
-    group(
+
+def _initial_sigma() -> _Group:
+    return _group(
         "Initial uncertainty of the states",
         "The states are initialized from the first air data, attitude and altitude "
         "samples; their uncertainty follows from the measurement noise and the output-bias "
@@ -323,7 +328,9 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
         prefix="initial_sigma",
     )
 
-    group(
+
+def _process_noise() -> _Group:
+    return _group(
         "Process (model-error) noise",
         "White-noise density on each state derivative, allowing for model error (wind gusts, "
         "unmodelled dynamics) so that the reported sigmas stay honest on real data. "
@@ -339,7 +346,9 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
         prefix="process_noise",
     )
 
-    group(
+
+def _random_walk() -> _Group:
+    return _group(
         "Instrument-error random walks",
         "Random-walk density of each instrument error (its unit per sqrt(s)); "
         "0 = the error is constant. Must be >= 0.",
@@ -354,7 +363,9 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
         prefix="random_walk",
     )
 
-    group(
+
+def _altitude_scale() -> _Group:
+    return _group(
         "Altitude scale error",
         "Pressure altitude is not geometric height: on a day off the standard atmosphere "
         "its changes are off by (T - T_ISA) / T_ISA, about 3.5 % per 10 K, and the static "
@@ -383,7 +394,9 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
         ],
     )
 
-    group(
+
+def _sensor_geometry() -> _Group:
+    return _group(
         "Sensor geometry",
         "Where the air-data sensor (pitot and vanes, or boom) sits relative to the IMU, in "
         "body axes FLU (x forward, y left, z up), m, as a static transform from the IMU "
@@ -403,7 +416,9 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
         prefix="air_data_position",
     )
 
-    group(
+
+def _sensor_delays() -> _Group:
+    return _group(
         "Sensor delays",
         "How late each measurement is: a message stamped t measured the aircraft at "
         "t - delay (pressure lag, vane dynamics, an AHRS's filtering and transport). The "
@@ -421,7 +436,9 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
         prefix="delay",
     )
 
-    group("Gating, input handling and timing", "Measurement rejection and time handling.", [
+
+def _gating_timing() -> _Group:
+    return _group("Gating, input handling and timing", "Measurement rejection and time handling.", [
         ParamSpec(
             "gate_sigma", float, 5.0, 1.0, 1000.0, unit="sigma", live=True,
             description=(
@@ -470,7 +487,9 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
         ),
     ])
 
-    group("Output rates", "How often the node publishes.", [
+
+def _output_rates() -> _Group:
+    return _group("Output rates", "How often the node publishes.", [
         ParamSpec(
             "publish_rate", float, 50.0, 0.0, 1000.0, unit="Hz", live=True,
             description=(
@@ -483,6 +502,32 @@ def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
         ),
     ])
 
+
+_GROUP_BUILDERS = (
+    _filter_frames_gravity,
+    _noise,
+    _estimate,
+    _initial,
+    _prior_sigma,
+    _initial_sigma,
+    _process_noise,
+    _random_walk,
+    _altitude_scale,
+    _sensor_geometry,
+    _sensor_delays,
+    _gating_timing,
+    _output_rates,
+)
+"""The group builders in declaration order (the YAML file's and the docs' order)."""
+
+
+def _build() -> tuple[dict[str, ParamSpec], tuple[ParamGroup, ...]]:
+    specs: list[ParamSpec] = []
+    groups: list[ParamGroup] = []
+    for make in _GROUP_BUILDERS:
+        group, new = make()
+        specs.extend(new)
+        groups.append(group)
     table = {s.name: s for s in specs}
     if len(table) != len(specs):  # pragma: no cover - guards the table above
         raise RuntimeError("duplicate parameter names in the schema")
@@ -597,151 +642,6 @@ def check_live_change(name: str, value: Any, current: Any = None) -> Any:
 
 
 # ---------------------------------------------------------------------------
-# YAML: ROS-like scalar typing
-# ---------------------------------------------------------------------------
-
-
-class _RosYamlLoader(yaml.SafeLoader):
-    """SafeLoader that also reads ``1e-3`` as a float, as ROS does (YAML 1.1 would not)."""
-
-
-_RosYamlLoader.yaml_implicit_resolvers = {
-    k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()
-}
-_RosYamlLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
-
-
-def _yaml_error_text(exc: yaml.YAMLError) -> str:
-    mark = getattr(exc, "problem_mark", None)
-    problem = getattr(exc, "problem", None) or str(exc)
-    where = f"line {mark.line + 1} column {mark.column + 1}: " if mark is not None else ""
-    return f"invalid YAML: {where}{problem}"
-
-
-def _flatten(tree: Mapping[Any, Any], prefix: str, out: dict[str, Any], source: str) -> None:
-    for key, value in tree.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            if not value:
-                raise ParameterError(name, "empty mapping, expected a value", source)
-            _flatten(value, name + ".", out, source)
-        else:
-            if name in out:
-                raise ParameterError(name, "given twice (nested and dotted form?)", source)
-            out[name] = value
-
-
-def _section_matches(key: Any, node_name: str) -> bool:
-    """Does a top-level key of a ROS params file address ``node_name`` (any namespace)?"""
-    if not isinstance(key, str):
-        return False
-    last = key.strip("/").split("/")[-1]
-    return last in (node_name, "*", "**")
-
-
-def load_params_file(path: str | Path, node_name: str = DEFAULT_NODE_NAME) -> dict[str, Any]:
-    """Read and validate a ROS-form YAML parameter file; return the parameters it sets.
-
-    Accepted sections: ``node_name``, ``/node_name``, ``/ns/node_name``, ``/**`` (and
-    ``/**/node_name``), merged in file order; other nodes' sections are ignored.
-    Nested mappings are flattened with '.' (``noise: {ax: 0.1}`` == ``noise.ax: 0.1``).
-    ROS built-ins such as ``use_sim_time`` are ignored. Raises ParameterError
-    (message starting with the file name) for every problem.
-    """
-    src = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        reason = getattr(exc, "strerror", None) or str(exc)
-        raise ParameterError(None, f"cannot read parameter file ({reason})", src) from None
-    try:
-        data = yaml.load(text, Loader=_RosYamlLoader)  # a SafeLoader subclass
-    except yaml.YAMLError as exc:
-        raise ParameterError(None, _yaml_error_text(exc), src) from None
-    shape = f"expected {{{node_name}: {{ros__parameters: {{...}}}}}}"
-    if data is None:
-        raise ParameterError(None, f"file is empty; {shape}", src)
-    if not isinstance(data, Mapping):
-        raise ParameterError(None, f"{shape}, got a {type(data).__name__} at top level", src)
-    sections = [k for k in data if _section_matches(k, node_name)]
-    if not sections:
-        found = ", ".join(repr(k) for k in data) or "nothing"
-        reason = f"no section for node '{node_name}' (found {found}); {shape}"
-        raise ParameterError(None, reason, src)
-    result: dict[str, Any] = {}
-    for key in sections:
-        section = data[key]
-        if not isinstance(section, Mapping) or "ros__parameters" not in section:
-            raise ParameterError(key, f"expected a mapping with key ros__parameters; {shape}", src)
-        extra = [k for k in section if k != "ros__parameters"]
-        if extra:
-            raise ParameterError(key, f"unexpected key {extra[0]!r} beside ros__parameters", src)
-        body = section["ros__parameters"]
-        if body is None:
-            continue
-        if not isinstance(body, Mapping):
-            raise ParameterError(
-                f"{key}.ros__parameters", f"expected a mapping, got {_describe(body)}", src
-            )
-        flat: dict[str, Any] = {}
-        _flatten(body, "", flat, src)
-        for name, value in flat.items():
-            if name in ROS_BUILTIN_PARAMETERS or name.startswith(ROS_BUILTIN_PREFIXES):
-                continue
-            try:
-                result[name] = validate(name, value)
-            except ParameterError as exc:
-                raise ParameterError(exc.name, exc.reason, src) from None
-    return result
-
-
-def parse_override(text: str) -> tuple[str, Any]:
-    """Parse ``name:=value`` (value read as a YAML scalar, like ROS ``-p``).
-
-    For str parameters the raw text is kept when YAML would read another type
-    (so ``base_frame:=1`` gives ``"1"``). The value is not validated here.
-    """
-    if not isinstance(text, str) or ":=" not in text:
-        raise ParameterError(repr(text), "malformed override, expected NAME:=VALUE")
-    name, raw = text.split(":=", 1)
-    name = name.strip()
-    if not name or any(c.isspace() for c in name):
-        raise ParameterError(repr(text), "malformed override, expected NAME:=VALUE")
-    try:
-        value = yaml.load(raw, Loader=_RosYamlLoader)  # a SafeLoader subclass
-    except yaml.YAMLError as exc:
-        reason = f"cannot parse value {raw!r} ({_yaml_error_text(exc)})"
-        raise ParameterError(name, reason) from None
-    spec = PARAMETERS.get(name)
-    if spec is not None and spec.type is str and not isinstance(value, str):
-        value = raw.strip()
-    return name, value
-
-
-def resolve(
-    params_file: str | Path | None = None,
-    overrides: Iterable[str | tuple[str, Any]] | Mapping[str, Any] = (),
-    node_name: str = DEFAULT_NODE_NAME,
-) -> dict[str, Any]:
-    """Full validated parameter dict: defaults <- params file <- overrides.
-
-    ``overrides`` are ``"name:=value"`` strings, ``(name, value)`` pairs or a mapping.
-    """
-    params = defaults()
-    if params_file is not None:
-        params.update(load_params_file(params_file, node_name))
-    items = overrides.items() if isinstance(overrides, Mapping) else overrides
-    for item in items:
-        name, value = parse_override(item) if isinstance(item, str) else item
-        params[name] = validate(name, value)
-    return params
-
-
-# ---------------------------------------------------------------------------
 # For the node: ParameterDescriptor fields without importing rclpy
 # ---------------------------------------------------------------------------
 
@@ -779,130 +679,3 @@ def descriptor_fields(spec: ParamSpec | str) -> dict[str, Any]:
     elif spec.type is int and spec.min is not None and spec.max is not None:
         fields["integer_range"] = [(int(spec.min), int(spec.max), 0)]
     return fields
-
-
-# ---------------------------------------------------------------------------
-# Generated documentation and configuration
-# ---------------------------------------------------------------------------
-
-
-def _yaml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        text = repr(value)
-        if "e" in text and "." not in text:  # keep it a float for YAML 1.1 readers too
-            mantissa, exp = text.split("e")
-            text = f"{mantissa}.0e{exp}"
-        return text
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    return str(value)
-
-
-def _md_value(value: Any) -> str:
-    return f"`{_yaml_value(value).strip(chr(34))}`"
-
-
-def markdown_table() -> str:
-    """Markdown tables (one per group) of every parameter; docs/parameters.md embeds this."""
-    lines: list[str] = []
-    for grp in GROUPS:
-        lines += [f"### {grp.title}", "", grp.description, ""]
-        lines.append("| name | type | default | range | unit | live | description |")
-        lines.append("|---|---|---|---|---|---|---|")
-        for name in grp.names:
-            s = PARAMETERS[name]
-            rng = range_text(s)
-            if s.choices is not None:
-                rng = "one of " + ", ".join(f"`{c}`" for c in s.choices)
-            row = [
-                f"`{name}`", s.type.__name__, _md_value(s.default), rng, s.unit or "-",
-                "yes" if s.live else "no", s.description.replace("|", "\\|"),
-            ]
-            lines.append("| " + " | ".join(row) + " |")
-        lines.append("")
-    return "\n".join(lines).rstrip("\n") + "\n"
-
-
-def yaml_template(node_name: str = DEFAULT_NODE_NAME) -> str:
-    """The ROS parameter file with every parameter at its default, grouped and commented."""
-    out = [
-        "# flight_state_estimator parameters: every parameter at its default.",
-        "# ROS 2 parameter-file form; the same file feeds the live node",
-        "#   ros2 run flight_state_estimator estimator_node \\",
-        "#     --ros-args --params-file estimator.yaml",
-        "# and the offline tools",
-        "#   flight-state-estimator replay BAG --out DIR --params-file estimator.yaml",
-        "# Units are SI; body axes are FRD (x forward, y right, z down) for every noise, bias",
-        "# and scale factor. 'live' parameters may be changed while the node runs",
-        "# (ros2 param set); the others are read-only while running.",
-        "# Generated by: python -m flight_state_estimator.params.schema --yaml",
-        "# (docs/parameters.md describes every parameter).",
-        f"{node_name}:",
-        "  ros__parameters:",
-    ]
-    ind = "    "
-    for grp in GROUPS:
-        out.append("")
-        out.append(f"{ind}# --- {grp.title} ---")
-        for chunk in _wrap(grp.description, 88):
-            out.append(f"{ind}# {chunk}")
-        if grp.prefix is not None:
-            live = {PARAMETERS[n].live for n in grp.names}
-            if len(live) == 1:
-                is_live = live.pop()
-                out.append(f"{ind}# " + (_LIVE_TEXT if is_live else "read-only while running"))
-            out.append(f"{ind}{grp.prefix}:")
-            for name in grp.names:
-                s = PARAMETERS[name]
-                key = name[len(grp.prefix) + 1:]
-                comment = "; ".join(p for p in (s.unit, _yaml_range(s)) if p)
-                line = f"{ind}  {key}: {_yaml_value(s.default)}"
-                out.append(f"{line:<36}# {comment}" if comment else line)
-        else:
-            for name in grp.names:
-                s = PARAMETERS[name]
-                live_text = "live" if s.live else "read-only while running"
-                notes = "; ".join(p for p in (s.unit, _yaml_range(s), live_text) if p)
-                for chunk in _wrap(f"{s.description} [{notes}]", 88):
-                    out.append(f"{ind}# {chunk}")
-                out.append(f"{ind}{name}: {_yaml_value(s.default)}")
-    return "\n".join(out) + "\n"
-
-
-_LIVE_TEXT = "live (may change while running)"
-
-
-def _yaml_range(spec: ParamSpec) -> str:
-    return "" if spec.type is bool else range_text(spec)
-
-
-def _wrap(text: str, width: int) -> list[str]:
-    words, lines, cur = text.split(), [], ""
-    for w in words:
-        if cur and len(cur) + 1 + len(w) > width:
-            lines.append(cur)
-            cur = w
-        else:
-            cur = f"{cur} {w}" if cur else w
-    if cur:
-        lines.append(cur)
-    return lines
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m flight_state_estimator.params.schema --markdown|--yaml``: print it."""
-    args = sys.argv[1:] if argv is None else argv
-    if args == ["--markdown"]:
-        sys.stdout.write(markdown_table())
-        return 0
-    if args == ["--yaml"]:
-        sys.stdout.write(yaml_template())
-        return 0
-    sys.stderr.write("usage: python -m flight_state_estimator.params.schema --markdown|--yaml\n")
-    return 2
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

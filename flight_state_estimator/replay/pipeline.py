@@ -55,7 +55,8 @@ from ..core.relinearize import NoEstimateError, ReferenceTrajectory, run_passes
 from ..core.sequencer import Sample, Sequencer
 from ..core.stamps import stamp_ns
 from ..core.stats import chi2_bounds
-from ..params.schema import ParameterError, resolve
+from ..params.files import resolve
+from ..params.schema import ParameterError
 from ..ros import bagio
 from ..ros.convert import (
     DEFAULT_TOPICS,

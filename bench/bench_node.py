@@ -183,7 +183,7 @@ KIND_CODE = {"imu": 0, "air_data": 1, "altitude": 2, "attitude": 3}
 PROFILE_COLS = ("kind", "stamp", "entry", "decoded", "converted", "filtered", "built",
                 "state_published", "exit")
 """Per input callback of the profiled node (CLOCK_MONOTONIC ns; 0 = did not happen):
-entry/exit of the subscription callback, after decoding (rosmsgs.decode_input), after
+entry/exit of the subscription callback, after decoding (cdr.decode_input), after
 conversion (convert.sample_from_msg), when the sequencer hands the estimate over
 (on_estimate: sequencer + filter done), after the state bytes are built, after the
 state's publish() returned."""
@@ -193,8 +193,7 @@ def role_node(executor: str, ros_args: list[str], out: Path) -> None:
     """The estimator node, instrumented: one row of PROFILE_COLS per input callback."""
     import rclpy
 
-    from flight_state_estimator.ros import convert
-    from flight_state_estimator.ros import messages as rosmsgs
+    from flight_state_estimator.ros import cdr, convert
     from flight_state_estimator.ros import node as N  # noqa: N812
 
     rows = np.zeros((400_000, len(PROFILE_COLS)), dtype=np.int64)
@@ -207,7 +206,7 @@ def role_node(executor: str, ros_args: list[str], out: Path) -> None:
         if i < len(rows):
             rows[i, col[name]] = mono()
 
-    orig_decode, orig_convert = rosmsgs.decode_input, convert.sample_from_msg
+    orig_decode, orig_convert = cdr.decode_input, convert.sample_from_msg
 
     def decode(kind, data):
         m = orig_decode(kind, data)
@@ -219,10 +218,10 @@ def role_node(executor: str, ros_args: list[str], out: Path) -> None:
         mark("converted")
         return s
 
-    rosmsgs.decode_input, convert.sample_from_msg = decode, sample_from_msg
+    cdr.decode_input, convert.sample_from_msg = decode, sample_from_msg
     orig_cb, orig_est = N.EstimatorNode._callback, N.EstimatorNode._on_estimate
-    # the class that builds the state bytes (OutputWriter; CdrEncoder in older versions)
-    state_cls = getattr(N, "OutputWriter", rosmsgs.CdrEncoder)
+    # the class that builds the state bytes
+    state_cls = cdr.OutputWriter
     orig_state = state_cls.state
 
     def _callback(self, kind):
@@ -289,13 +288,14 @@ def role_echo(executor: str, publish_rate: float, outputs: int, out: Path | None
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import Imu
 
+    from flight_state_estimator.ros import cdr
     from flight_state_estimator.ros import messages as rosmsgs
     from flight_state_estimator.ros import node as N  # noqa: N812
 
     rclpy.init()
     node = rclpy.create_node("flight_state_estimator")
-    enc = rosmsgs.CdrEncoder()
-    dummy = rosmsgs._dummy_estimate()
+    enc = cdr.CdrEncoder()
+    dummy = cdr._dummy_estimate()
     templates = [enc.state(dummy), enc.imu_corrected(dummy), enc.instrument_errors(dummy)]
     pubs = [node.create_publisher(Odometry, "state", N.OUTPUT_QOS),
             node.create_publisher(Imu, "imu/corrected", N.OUTPUT_QOS),

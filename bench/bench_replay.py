@@ -134,7 +134,7 @@ def profile(bag: Path, out: Path, filter_name: str) -> tuple[dict[str, float], f
 
 
 WRITER_STAGES = (
-    ("message encoding (rosmsgs.py: numpy, KeyValue assembly)", ("messages.py",)),
+    ("message encoding (cdr.py, messages.py: numpy, KeyValue assembly)", ("cdr.py", "messages.py")),
     ("mcap writing (rosbags)", ("rosbags/",)),
     ("bagwriter.py", ("bagwriter.py",)),
 )
@@ -174,8 +174,8 @@ def profile_writer(bag: Path, out: Path, filter_name: str) -> tuple[dict[str, fl
     stages, total = _by_stage(pstats.Stats(prof), WRITER_STAGES, "other (builtins: repr, ...)")
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", "from flight_state_estimator.replay.bagwriter import "
-                    "BagWriter, bag_writer_child; from flight_state_estimator.ros import messages as rosmsgs; "
-                    "rosmsgs.CdrEncoder()"], cwd=ROOT, check=True,
+                    "BagWriter, bag_writer_child; from flight_state_estimator.ros import cdr; "
+                    "cdr.CdrEncoder()"], cwd=ROOT, check=True,
                    env={**os.environ, "PYTHONPATH": str(ROOT)})
     startup = time.perf_counter() - t0
     import io

@@ -4,7 +4,7 @@
 - bagio.decode_fixed == rosbags deserialization (and flags what it cannot decode);
 - convert.samples_from_fields == convert.sample_from_fields, message by message;
 - the compiled covariance-filter steps and the fused aircraft steps == the numpy path;
-- rosmsgs.CdrEncoder.encode_batch == the per-estimate CdrEncoder methods, byte for byte;
+- cdr.CdrEncoder.encode_batch == the per-estimate CdrEncoder methods, byte for byte;
 - estimator.corrected_imu_covariance == J P J^T + diag (the formula it stands for);
 - a replay with FSE_NO_NUMBA=1 (numpy everywhere) == the compiled replay.
 """
@@ -322,7 +322,7 @@ def test_encode_batch_equals_per_estimate_methods():
     from test_node_rosmsgs import _estimate
 
     from flight_state_estimator.core.stamps import Stamp
-    from flight_state_estimator.ros import messages as rosmsgs
+    from flight_state_estimator.ros import cdr
 
     es = []
     for seed, psi in ((1, 0.3), (2, math.nan), (3, -2.0), (4, 1.0), (5, 3.1)):
@@ -334,7 +334,7 @@ def test_encode_batch_equals_per_estimate_methods():
     frames = ["imu_link", "imu_link", "x", "imu_link", "abcdefgh"]
     for frame in ("flu", "frd"):
         for include_states in (False, True):
-            enc = rosmsgs.CdrEncoder("map", "base_link", frame, message="ekf",
+            enc = cdr.CdrEncoder("map", "base_link", frame, message="ekf",
                                      include_states=include_states)
             P = np.array([e.P for e in es])
             for fids in (frames, ["imu_link"] * len(es)):
@@ -393,8 +393,8 @@ def test_replay_without_numba_gives_the_same_numbers(tiny_bag, tmp_path):  # noq
 
 def test_bag_writer_process_imports_stay_light():
     """The output-bag writer process imports neither the estimator nor numba nor scipy."""
-    code = ("import sys; from flight_state_estimator.replay import bagwriter; from flight_state_estimator.ros import messages as rosmsgs; "
-            "rosmsgs.CdrEncoder(); "
+    code = ("import sys; from flight_state_estimator.replay import bagwriter; from flight_state_estimator.ros import cdr; "
+            "cdr.CdrEncoder(); "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numba', 'scipy') "
             "or m == 'flight_state_estimator.core.estimator'))")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
@@ -405,11 +405,12 @@ def test_bag_writer_process_imports_stay_light():
 def test_encoder_names_are_instrument_errors_values_keys():
     from test_node_rosmsgs import _estimate
 
+    from flight_state_estimator.ros import cdr
     from flight_state_estimator.ros import messages as rosmsgs
 
     for include_states in (False, True):
         keys = [k for k, _ in rosmsgs.instrument_errors_values(_estimate(), include_states)]
-        assert rosmsgs._instrument_errors_names(include_states) == keys
+        assert cdr._instrument_errors_names(include_states) == keys
 
 
 def test_replay_with_imu_orientation_equals_one_at_a_time(tiny_bag, tmp_path):  # noqa: F811

@@ -11,8 +11,10 @@ import pytest
 from synthetic import flight
 
 from flight_state_estimator.core.estimator import FlightEstimator
+from flight_state_estimator.core.models._jit import HAVE_NUMBA
 from flight_state_estimator.core.sequencer import Sequencer
 from flight_state_estimator.params import schema as params
+from flight_state_estimator.ros import cdr
 from flight_state_estimator.ros import messages as rosmsgs
 from flight_state_estimator.ros import node as N  # noqa: N812
 
@@ -48,8 +50,8 @@ def test_output_writer_equals_messages(filt, imu_frame):
     p = params.defaults()
     p["filter"] = filt
     est = FlightEstimator(p)
-    writer = N.OutputWriter("odom", "fuselage", imu_frame)
-    assert writer.compiled == N.HAVE_NUMBA
+    writer = cdr.OutputWriter("odom", "fuselage", imu_frame)
+    assert writer.compiled == HAVE_NUMBA
     checked = []
 
     def on_estimate(e):
@@ -82,8 +84,8 @@ def test_output_writer_without_numba_is_the_cdr_encoder():
     got = []
     seq = Sequencer(est, 0.05, on_estimate=got.append)
     samples, _ = flight(duration=1.0, seed=2)
-    writer = N.OutputWriter("map", "base_link", "flu", compiled=False)
-    enc = rosmsgs.CdrEncoder("map", "base_link", "flu")
+    writer = cdr.OutputWriter("map", "base_link", "flu", compiled=False)
+    enc = cdr.CdrEncoder("map", "base_link", "flu")
     for smp in samples:
         got.clear()
         seq.push(smp)
@@ -101,7 +103,7 @@ def test_not_finite_estimate_is_detected():
     for smp in flight(duration=0.3, seed=3)[0]:
         seq.push(smp)
     for compiled in (True, False):
-        w = N.OutputWriter("map", "base_link", "flu", compiled=compiled and N.HAVE_NUMBA)
+        w = cdr.OutputWriter("map", "base_link", "flu", compiled=compiled and HAVE_NUMBA)
         e = est.estimate()
         assert w.finite(e)
         z = e.z.copy()

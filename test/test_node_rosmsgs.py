@@ -10,6 +10,7 @@ import pytest
 from flight_state_estimator.core import frames
 from flight_state_estimator.core.estimator import Estimate
 from flight_state_estimator.core.names import AUG_INDEX, ERROR_NAMES, N_AUG, STATE_NAMES
+from flight_state_estimator.ros import cdr
 from flight_state_estimator.ros import messages as rosmsgs
 from flight_state_estimator.ros.convert import sample_from_msg
 
@@ -216,7 +217,7 @@ def test_cdr_encoder_equals_messages(frame, include_states):
     for world, base, fid, text in (("map", "base_link", "imu_link", "joint_ud"),
                                    ("odom", "b", "ahrs_imu_x", ""),
                                    ("w", "fuselage_frame", "i", "x" * 7)):
-        enc = rosmsgs.CdrEncoder(world, base, frame, message=text, hardware_id="hw" * len(fid),
+        enc = cdr.CdrEncoder(world, base, frame, message=text, hardware_id="hw" * len(fid),
                                  include_states=include_states)
         for seed, psi in ((1, 0.3), (2, math.nan), (3, -2.0)):
             e = _estimate(seed, psi)
@@ -260,7 +261,7 @@ def test_decode_input_matches_rclpy():
                 q = frames.quat_enu_flu_from_euler(0.3, 0.1, -0.2)
                 m.quaternion.x, m.quaternion.y, m.quaternion.z, m.quaternion.w = q
             raw = serialize_message(m)
-            d = rosmsgs.decode_input(kind, raw)
+            d = cdr.decode_input(kind, raw)
             ref = deserialize_message(raw, typ)
             assert d.header.frame_id == ref.header.frame_id
             assert (d.header.stamp.sec, d.header.stamp.nanosec) == (ref.header.stamp.sec,
@@ -273,9 +274,9 @@ def test_decode_input_matches_rclpy():
                 assert list(d.linear_acceleration_covariance) == list(
                     ref.linear_acceleration_covariance)
                 m.orientation_covariance[0] = 0.01
-                d2 = rosmsgs.decode_input(kind, serialize_message(m))
+                d2 = cdr.decode_input(kind, serialize_message(m))
                 assert imu_orientation_sample(d2) == imu_orientation_sample(m)
-    with pytest.raises(rosmsgs.MalformedMessage):
-        rosmsgs.decode_input("imu", b"\x00\x01\x00\x00" + b"\x00" * 20)
-    with pytest.raises(rosmsgs.MalformedMessage):
-        rosmsgs.decode_input("imu", b"junk")
+    with pytest.raises(cdr.MalformedMessage):
+        cdr.decode_input("imu", b"\x00\x01\x00\x00" + b"\x00" * 20)
+    with pytest.raises(cdr.MalformedMessage):
+        cdr.decode_input("imu", b"junk")

@@ -10,8 +10,7 @@ import pytest
 from test_replay_util import sim_bag, tiny_bag  # noqa: F401
 
 from flight_state_estimator.replay import pipeline as replay
-from flight_state_estimator.ros import bagio
-from flight_state_estimator.ros import messages as rosmsgs
+from flight_state_estimator.ros import bagio, cdr
 
 
 @pytest.mark.parametrize("rate", [0.0, 50.0])
@@ -19,7 +18,7 @@ def test_output_bag_messages_are_the_encoders_bytes(tiny_bag, tmp_path, monkeypa
     """What the replay sends its writer (the state rows of P, its diagonal, the corrected
     IMU computed per batch) gives the bytes CdrEncoder makes from each whole estimate."""
     monkeypatch.setattr(replay, "BAG_PROCESS_MIN_TICKS", 0)  # the writer process
-    enc = rosmsgs.CdrEncoder("map", "base_link", "flu")
+    enc = cdr.CdrEncoder("map", "base_link", "flu")
     want: dict[int, tuple[bytes, bytes, bytes]] = {}
 
     def on_estimate(e):  # called after the replay's own sinks, while e.P is valid

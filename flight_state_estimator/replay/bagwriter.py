@@ -1,12 +1,12 @@
 """The replay's output bag writer (in the replay process or in a child process).
 
 Kept light on purpose: the child process (``python -c "...bag_writer_child()"``)
-imports only numpy, rosbags' writer and the ROS message packages (through rosmsgs),
+imports only numpy, rosbags' writer and the ROS message packages (through ros.cdr),
 not the estimator and not rosbags' type store (the replay passes the message
 definitions, :func:`message_definitions`), so that it is ready within a few tenths of
 a second. The replay sends it batches of estimates, only what the three output
 messages need (:meth:`BagWriter.write`); the messages are built by
-``rosmsgs.CdrEncoder.encode_batch``, the same bytes as the node's messages, stamped
+``ros.cdr.CdrEncoder.encode_batch``, the same bytes as the node's messages, stamped
 with the estimates' exact integer-nanosecond stamps.
 """
 
@@ -50,7 +50,7 @@ def message_definitions() -> dict[str, tuple[str, str]]:
 
 
 class BagWriter:
-    """Builds the output messages (rosmsgs, shared with the node) and writes them (mcap).
+    """Builds the output messages (ros.cdr, shared with the node) and writes them (mcap).
 
     ``params``: world_frame, base_frame, imu_frame; ``topics``: output topic -> bag topic;
     ``msgdefs``: :func:`message_definitions` (computed here if not given).
@@ -60,7 +60,7 @@ class BagWriter:
                  msgdefs: Mapping[str, tuple[str, str]] | None = None) -> None:
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         try:
-            from ..ros import messages as rosmsgs
+            from ..ros.cdr import CdrEncoder
         except ImportError as err:
             raise BagWriterError(
                 f"the output bag needs rclpy and the ROS message packages ({one_line(err)}); "
@@ -68,8 +68,8 @@ class BagWriter:
             ) from None
         from rosbags.rosbag2 import StoragePlugin, Writer
 
-        self.encoder = rosmsgs.CdrEncoder(str(params["world_frame"]), str(params["base_frame"]),
-                                          str(params["imu_frame"]))
+        self.encoder = CdrEncoder(str(params["world_frame"]), str(params["base_frame"]),
+                                  str(params["imu_frame"]))
         self.count = 0
         try:
             defs = message_definitions() if msgdefs is None else msgdefs

@@ -15,6 +15,11 @@ covers all four input types) at once with numpy, byte-identical to
 Reading: :func:`iter_messages` yields ``(topic, msgtype, timestamp_ns, msg)`` via
 ``rosbags.highlevel.AnyReader`` (sqlite3 and mcap); every failure to read a bag
 raises :class:`BagError` with a one-line message.
+
+A little over 500 lines: the fixed-layout codec of the input messages stays here, beside
+the reading and writing it serves, because the simulator and the replay use it without
+rclpy (:mod:`.cdr`, the node's and the output bag's serialization, needs the ROS
+message packages).
 """
 
 from __future__ import annotations

@@ -5,18 +5,22 @@ Inputs (relative names, remappable; sensor-data QoS): ``imu/data``, ``air_data``
 ``imu/corrected`` (sensor_msgs/Imu), ``instrument_errors`` (DiagnosticArray) and
 ``/diagnostics``. A ``~/reset`` service (std_srvs/Trigger) re-initializes the filter.
 
-Every message is taken as bytes, decoded (rosmsgs.decode_input), converted once
+Every message is taken as bytes, decoded (cdr.decode_input), converted once
 (convert.push_message) and pushed into the one Sequencer shared with the
 offline replay, so the node and the replay give the same estimate for the same
 messages. Outputs are stamped with the estimate time (the stamp of the last IMU
 sample processed), never the wall clock, and published as CDR bytes. The state is
 published first, straight from the estimate: its 85 numbers come from one compiled
-call (OutputWriter, numba), as do imu/corrected's; instrument_errors is
-rosmsgs.CdrEncoder's. See docs/node.md (Benchmark: where the latency goes).
+call (cdr.OutputWriter, numba), as do imu/corrected's; instrument_errors is
+cdr.CdrEncoder's. See docs/node.md (Benchmark: where the latency goes).
 
 Run: ``estimator_node [--executor events|single] --ros-args --params-file FILE``
 (or ``flight-state-estimator node ...``, or ``ros2 run flight_state_estimator
 estimator_node``).
+
+About 600 lines, one rclpy Node class and its main: its parameters, input callbacks,
+outputs and /diagnostics share the node's state (serialization is :mod:`.cdr`'s,
+the conversions :mod:`.convert`'s).
 """
 
 from __future__ import annotations
@@ -25,7 +29,6 @@ import argparse
 import gc
 import math
 import re
-import struct
 import sys
 import time
 from collections.abc import Callable
@@ -51,13 +54,11 @@ from std_srvs.srv import Trigger
 
 from ..core.estimator import Estimate, FlightEstimator
 from ..core.estimator import warm_up as warm_up_estimator
-from ..core.models._jit import HAVE_NUMBA, njit
-from ..core.names import AUG_INDEX, N_INPUT, N_STATE
 from ..core.sequencer import KINDS, Sequencer
-from ..core.stamps import split_ns, stamp_ns
 from ..core.stats import chi2_bounds_approx
 from ..params import schema as P  # noqa: N812
 from ..text import one_line
+from . import cdr
 from . import messages as rosmsgs
 from .convert import DEFAULT_TOPICS, push_message
 
@@ -94,198 +95,6 @@ OUTPUT_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
-
-
-# ------------------------------------------------------------------ fast outputs
-_I = AUG_INDEX
-_IH, _ITH, _IPH = _I["h"], _I["theta"], _I["phi"]
-_IU, _IV, _IW = _I["u"], _I["v"], _I["w"]
-_IB = N_STATE  # biases of the 6 IMU channels, then their scale factors
-_IS = N_STATE + N_INPUT
-_N_STATE_DOUBLES = 85
-"""Odometry after its header and frame ids: position 3, orientation 4, pose covariance 36,
-twist linear 3 and angular 3, twist covariance 36 (all float64)."""
-_N_IMU_DOUBLES = 37
-"""Imu after its header: orientation 4 and its covariance 9, angular velocity 3 and its
-covariance 9, linear acceleration 3 and its covariance 9."""
-
-
-@njit
-def _finite(P, z):  # pragma: no cover - compiled
-    n = z.shape[0]
-    for i in range(n):
-        if not math.isfinite(z[i]):
-            return False
-        for j in range(n):
-            if not math.isfinite(P[i, j]):
-                return False
-    return True
-
-
-@njit
-def _corrected_cov(P, z, corrected, input_var, ki, kj):  # pragma: no cover - compiled
-    """cov(a_ki, a_kj) of the corrected IMU a_k = (m_k - b_k) / (1 + s_k), symmetrized:
-    FlightEstimator.corrected_imu_cov elementwise (bias and scale-factor uncertainty
-    plus the input noise on the diagonal)."""
-    inv_i = 1.0 / (1.0 + z[_IS + ki])
-    inv_j = 1.0 / (1.0 + z[_IS + kj])
-    ai, aj = corrected[ki], corrected[kj]
-    bi, si, bj, sj = _IB + ki, _IS + ki, _IB + kj, _IS + kj
-    c = (P[bi, bj] + aj * P[bi, sj] + ai * P[si, bj] + ai * aj * P[si, sj]) * inv_i * inv_j
-    ct = (P[bj, bi] + ai * P[bj, si] + aj * P[sj, bi] + aj * ai * P[sj, si]) * inv_j * inv_i
-    v = 0.5 * (c + ct)
-    if ki == kj:
-        v += input_var[ki] * inv_i * inv_i
-    return v
-
-
-_quat_enu_flu = njit(rosmsgs.quat_enu_flu)
-"""rosmsgs.quat_enu_flu compiled for the kernels (the same function)."""
-
-
-@njit
-def _state_values(P, z, corrected, input_var, psi, out):  # pragma: no cover - compiled
-    """The 85 float64 of the state (Odometry) after its frame ids.
-
-    Same values as rosmsgs.state_msg / CdrEncoder.state (tested to round-off): pose
-    covariance from P[h, phi, theta] (rot Y = -theta), twist covariance from P[u, v, w]
-    and the covariance of the corrected rates, FLU signs.
-    """
-    for i in range(_N_STATE_DOUBLES):
-        out[i] = 0.0
-    th, ph = z[_ITH], z[_IPH]
-    if not math.isfinite(psi):
-        psi = 0.0
-    qx, qy, qz, qw = _quat_enu_flu(psi, th, ph)  # quaternion of FLU in ENU
-    out[2] = z[_IH]
-    out[3], out[4], out[5], out[6] = qx, qy, qz, qw
-    # pose covariance (x, y, z, rot X, rot Y, rot Z) at out[7:43]
-    pidx = (_IH, _IPH, _ITH)
-    psgn = (1.0, 1.0, -1.0)
-    for i in range(3):
-        for j in range(3):
-            a, b = pidx[i], pidx[j]
-            out[7 + 6 * (2 + i) + 2 + j] = 0.5 * (P[a, b] + P[b, a]) * (psgn[i] * psgn[j])
-    out[7] = out[7 + 7] = out[7 + 35] = 1e6  # rosmsgs.UNKNOWN_VARIANCE: x, y, yaw
-    # twist: FLU body velocity and corrected rates, covariance at out[49:85]
-    out[43], out[44], out[45] = z[_IU], -z[_IV], -z[_IW]
-    out[46], out[47], out[48] = corrected[3], -corrected[4], -corrected[5]
-    vidx = (_IU, _IV, _IW)
-    sgn = (1.0, -1.0, -1.0)
-    o = 49
-    for i in range(3):
-        for j in range(3):
-            a, b = vidx[i], vidx[j]
-            out[o + 6 * i + j] = 0.5 * (P[a, b] + P[b, a]) * (sgn[i] * sgn[j])
-    for j in range(3):
-        k = 3 + j
-        inv = 1.0 / (1.0 + z[_IS + k])
-        rate = corrected[k]
-        for i in range(3):
-            c = -(P[vidx[i], _IB + k] + P[vidx[i], _IS + k] * rate) * inv * (sgn[i] * sgn[j])
-            out[o + 6 * i + 3 + j] = c
-            out[o + 6 * (3 + j) + i] = c
-    for i in range(3):
-        for j in range(3):
-            v = _corrected_cov(P, z, corrected, input_var, 3 + i, 3 + j)
-            out[o + 6 * (3 + i) + 3 + j] = v * (sgn[i] * sgn[j])
-
-
-@njit
-def _imu_values(P, z, corrected, input_var, flu, out):  # pragma: no cover - compiled
-    """The 37 float64 of imu/corrected after its header (CdrEncoder.imu_corrected's)."""
-    for i in range(_N_IMU_DOUBLES):
-        out[i] = 0.0
-    out[3] = 1.0  # orientation (0, 0, 0, 1): not provided
-    out[4] = -1.0  # orientation_covariance[0]
-    sgn = (1.0, -1.0, -1.0) if flu else (1.0, 1.0, 1.0)
-    for blk in range(2):  # rates at out[13:25], then accelerations at out[25:37]
-        k0 = 3 if blk == 0 else 0
-        o = 13 + 12 * blk
-        for i in range(3):
-            out[o + i] = corrected[k0 + i] * sgn[i]
-            for j in range(3):
-                v = _corrected_cov(P, z, corrected, input_var, k0 + i, k0 + j)
-                out[o + 3 + 3 * i + j] = v * (sgn[i] * sgn[j])
-
-
-class OutputWriter:
-    """CDR bytes of ``state`` and ``imu/corrected`` for fixed frame ids: the node's fast path.
-
-    One compiled call (numba) per message fills its numbers straight from the estimate's
-    z and P, instead of tens of numpy operations (50 to 90 us warm, three times that
-    after the CPU has been idle, as it is between IMU samples); the lazy 6x6 covariance
-    of the corrected IMU is not needed. Without numba: rosmsgs.CdrEncoder. The values are
-    those of rosmsgs.state_msg / imu_corrected_msg to round-off (the same formulas,
-    elementwise; tested).
-    """
-
-    def __init__(self, world_frame: str, base_frame: str, imu_frame: str,
-                 compiled: bool = HAVE_NUMBA) -> None:
-        self._enc = rosmsgs.CdrEncoder(world_frame, base_frame, imu_frame)
-        dummy = rosmsgs._dummy_estimate()
-        self._state_mid = self._enc.state(dummy)[12 : -8 * _N_STATE_DOUBLES]
-        self._imu_mid: dict[str, bytes] = {}
-        self._state_vals = np.empty(_N_STATE_DOUBLES)
-        self._imu_vals = np.empty(_N_IMU_DOUBLES)
-        self.flu = imu_frame == "flu"
-        self.compiled = compiled
-
-    def warm_up(self) -> None:
-        """Load (or compile, the first time) the compiled functions now, not on the first
-        estimate: 0.3 s from numba's cache, a few seconds without it."""
-        e = rosmsgs._dummy_estimate()
-        var = np.ones(N_INPUT)
-        self.finite(e)
-        self.state(e, var)
-        self.imu_corrected(e, var, "imu_link")
-        self._imu_mid.clear()
-
-    def finite(self, est: Estimate) -> bool:
-        """z and P are finite (nothing is published otherwise)."""
-        if self.compiled:
-            return bool(_finite(_c(est.P), _c(est.z)))
-        return bool(np.all(np.isfinite(est.z)) and np.all(np.isfinite(est.P)))
-
-    @staticmethod
-    def _stamp(t: float) -> bytes:
-        """Encapsulation and header stamp: the estimate's time t, a Stamp carrying the
-        input IMU message's exact stamp (a plain float: rounded to the nanosecond)."""
-        return _CDR_LE + _STAMP.pack(*split_ns(stamp_ns(t)))
-
-    def state(self, est: Estimate, input_var: np.ndarray) -> bytes:
-        """The serialized state. input_var: variances of the IMU input noise
-        (FlightEstimator.model.input_var), for the covariance of the corrected rates."""
-        if not self.compiled:
-            return self._enc.state(est)
-        v = self._state_vals
-        _state_values(_c(est.P), _c(est.z), _c(est.imu_corrected), _c(input_var),
-                      float(est.psi), v)
-        return self._stamp(est.t) + self._state_mid + v.tobytes()
-
-    def imu_corrected(self, est: Estimate, input_var: np.ndarray, frame_id: str) -> bytes:
-        """The serialized imu/corrected with this frame id."""
-        if not self.compiled:
-            return self._enc.imu_corrected(est, frame_id)
-        mid = self._imu_mid.get(frame_id)
-        if mid is None:
-            if len(self._imu_mid) > 100:
-                self._imu_mid.clear()
-            b = self._enc.imu_corrected(rosmsgs._dummy_estimate(), frame_id)
-            mid = self._imu_mid[frame_id] = b[12 : -8 * _N_IMU_DOUBLES]
-        v = self._imu_vals
-        _imu_values(_c(est.P), _c(est.z), _c(est.imu_corrected), _c(input_var), self.flu, v)
-        return self._stamp(est.t) + mid + v.tobytes()
-
-
-_CDR_LE = b"\x00\x01\x00\x00"  # CDR little-endian encapsulation
-_STAMP = struct.Struct("<iI")
-
-
-def _c(a: Any) -> np.ndarray:
-    """A C-contiguous float64 array (a itself if it is one): the one layout the
-    compiled functions are specialized for (warm_up), so none is compiled mid-run."""
-    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 class StartupError(RuntimeError):
@@ -351,9 +160,9 @@ class EstimatorNode(Node):
         self._internal_errors = 0
         self._nis = NisState()
         self._sim_time = bool(self.get_clock().ros_time_is_active)
-        self._encoder = rosmsgs.CdrEncoder(p["world_frame"], p["base_frame"], p["imu_frame"],
+        self._encoder = cdr.CdrEncoder(p["world_frame"], p["base_frame"], p["imu_frame"],
                                            message=str(p["filter"]))
-        self._writer = OutputWriter(p["world_frame"], p["base_frame"], p["imu_frame"])
+        self._writer = cdr.OutputWriter(p["world_frame"], p["base_frame"], p["imu_frame"])
         self._writer.warm_up()
         # the estimator's kernels too (the background relinearization's first call would
         # otherwise compile in the middle of the flight on a fresh install)
@@ -369,7 +178,7 @@ class EstimatorNode(Node):
         for kind in KINDS:
             sub = self.create_subscription(
                 MSG_TYPES[kind], DEFAULT_TOPICS[kind], self._callback(kind), INPUT_QOS,
-                raw=True,  # decoded by rosmsgs.decode_input: several times cheaper
+                raw=True,  # decoded by cdr.decode_input: several times cheaper
             )
             self._subs.append(sub)
             self.inputs[kind] = InputState(kind, sub.topic_name)
@@ -500,8 +309,8 @@ class EstimatorNode(Node):
     def _take(self, kind: str, data: bytes, inp: InputState) -> None:
         seq = self.sequencer
         try:
-            msg = rosmsgs.decode_input(kind, data)
-        except rosmsgs.MalformedMessage:
+            msg = cdr.decode_input(kind, data)
+        except cdr.MalformedMessage:
             seq.stats.received[kind] = seq.stats.received.get(kind, 0) + 1
             seq.stats.reject(kind, "malformed")
             return
@@ -542,7 +351,7 @@ class EstimatorNode(Node):
     def publish_estimate(self, est: Estimate) -> None:
         """Publish state, imu/corrected and instrument_errors of one estimate.
 
-        The state first, built by one compiled call (OutputWriter), before anything
+        The state first, built by one compiled call (cdr.OutputWriter), before anything
         else is done: it is the latency-critical output.
         """
         out = self._writer

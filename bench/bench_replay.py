@@ -43,6 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from flight_state_estimator.replay import pipeline as replay  # noqa: E402
+from flight_state_estimator.replay import sinks  # noqa: E402
 from flight_state_estimator.ros import bagio  # noqa: E402
 from flight_state_estimator.sim import simulate as sim  # noqa: E402
 
@@ -111,7 +112,8 @@ STAGES = (
     ("estimator glue (estimator.py)", ("estimator.py",)),
     ("filter (filters/, incl. compiled kernels)", ("filters/",)),
     ("aircraft model (models/, incl. compiled kernels)", ("models/",)),
-    ("replay outputs (replay.py, csvformat.py: CSV, history, NIS)", ("pipeline.py", "csvformat.py")),
+    ("replay outputs (replay/: feeding, CSV, history, NIS)",
+     ("pipeline.py", "feed.py", "sinks.py", "recorder.py", "csvformat.py")),
     ("numpy internals (called by all of the above)", ("numpy/",)),
 )
 TARGET_REALTIME_X = 50.0
@@ -148,18 +150,18 @@ def profile_writer(bag: Path, out: Path, filter_name: str) -> tuple[dict[str, fl
     import pickle
 
     batches: list = []
-    orig = replay._BagSink._put
+    orig = sinks.BagSink._put
 
     def capture(self, obj):  # type: ignore[no-untyped-def]
         if isinstance(obj, dict) and "ns" in obj:
             batches.append(pickle.loads(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)))
         return orig(self, obj)
 
-    replay._BagSink._put = capture  # type: ignore[method-assign]
+    sinks.BagSink._put = capture  # type: ignore[method-assign]
     try:
         replay.replay_bag(bag, out, filter_name=filter_name, report=False, force=True)
     finally:
-        replay._BagSink._put = orig  # type: ignore[method-assign]
+        sinks.BagSink._put = orig  # type: ignore[method-assign]
     from flight_state_estimator.replay.bagwriter import BagWriter, message_definitions
 
     shutil.rmtree(out / "wbag", ignore_errors=True)

@@ -7,7 +7,7 @@ import importlib
 import sys
 
 _COMMANDS = {
-    "replay": ("flight_state_estimator.replay.pipeline",
+    "replay": ("flight_state_estimator.replay.cli",
                "estimate offline from a bag; write a report"),
     "simulate": ("flight_state_estimator.sim.simulate", "simulate a flight with known errors"),
     "play": ("flight_state_estimator.ros.play", "publish a bag's input topics in real time"),

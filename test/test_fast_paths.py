@@ -33,6 +33,7 @@ from flight_state_estimator.core.sequencer import InvalidSample, Sequencer
 from flight_state_estimator.params.files import resolve
 from flight_state_estimator.replay import csvformat
 from flight_state_estimator.replay import pipeline as replay
+from flight_state_estimator.replay.sinks import CSV_COLUMNS
 from flight_state_estimator.ros import bagio, convert
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -77,7 +78,7 @@ def test_replay_csv_is_the_python_formatting(tiny_bag, tmp_path):  # noqa: F811
     replay.replay_bag(tiny_bag, tmp_path / "o", report=False, write_bag=False)
     text = (tmp_path / "o" / "estimates.csv").read_text()
     header, _, body = text.partition("\n")
-    assert header == ",".join(replay.CSV_COLUMNS)
+    assert header == ",".join(CSV_COLUMNS)
     rows = np.loadtxt(tmp_path / "o" / "estimates.csv", delimiter=",", skiprows=1)
     assert body == _python_rows(rows)  # the printed numbers read back print the same
 

@@ -16,9 +16,12 @@ from flight_state_estimator.core.names import AUG_NAMES, ERROR_NAMES
 from flight_state_estimator.core.sequencer import Sequencer
 from flight_state_estimator.core.stats import chi2_bounds
 from flight_state_estimator.params.files import resolve
+from flight_state_estimator.replay import cli as replay_cli
+from flight_state_estimator.replay import inputs, sinks
 from flight_state_estimator.replay import pipeline as replay
+from flight_state_estimator.replay.errors import ReplayError
 from flight_state_estimator.ros import bagio
-from flight_state_estimator.ros.convert import DEFAULT_TOPICS
+from flight_state_estimator.ros.convert import DEFAULT_TOPICS, push_message
 
 
 def read_csv(path: Path) -> tuple[list[str], np.ndarray]:
@@ -49,7 +52,7 @@ def test_csv_columns_and_rows(full_run, sim_bag):  # noqa: F811
     header, rows = read_csv(out / "estimates.csv")
     expected = ["t", *AUG_NAMES, *(f"sigma_{n}" for n in AUG_NAMES)]
     assert header == expected
-    assert tuple(header) == replay.CSV_COLUMNS
+    assert tuple(header) == sinks.CSV_COLUMNS
     n_imu = summary["messages"]["imu/data"]
     assert rows.shape == (summary["estimates"], len(expected))
     # one row per IMU sample once the estimator has started (it needs the first measurements)
@@ -126,7 +129,7 @@ def test_same_estimates_as_a_sequencer_fed_in_bag_order(tiny_bag, tmp_path):  # 
     seq = Sequencer(est, p["reorder_window"], on_estimate=lambda e: want.append((e.t, e.z.copy())))
     kinds = {v: k for k, v in bagio.BAG_TOPICS.items()}
     for topic, _typ, _ts, msg in bagio.iter_messages(tiny_bag):
-        replay.push_message(seq, kinds[topic], msg, "flu", False)
+        push_message(seq, kinds[topic], msg, "flu", False)
     assert len(got) == len(want) > 0
     assert all(a[0] == b[0] and np.array_equal(a[1], b[1]) for a, b in zip(got, want, strict=True))
 
@@ -160,7 +163,7 @@ def test_held_error_stays_at_initial(tiny_bag, tmp_path):  # noqa: F811
 def test_remap(tiny_bag, tmp_path, rule):  # noqa: F811
     bag = rewrite(tiny_bag, tmp_path / "renamed", lambda a: None, topics={"imu": "/my/imu"},
                   truth_from=tiny_bag)
-    with pytest.raises(replay.ReplayError, match="--remap imu/data:=/my/imu"):
+    with pytest.raises(ReplayError, match="--remap imu/data:=/my/imu"):
         replay.replay_bag(bag, tmp_path / "x", report=False, write_bag=False)
     s = replay.replay_bag(bag, tmp_path / "o", remap=[rule], report=False, write_bag=False)
     assert s["topics"]["imu/data"] == "/my/imu"
@@ -173,15 +176,15 @@ def test_remap_output_topic(tiny_bag, tmp_path):  # noqa: F811
 
 
 def test_remap_errors():
-    with pytest.raises(replay.ReplayError, match="expected FROM:=TO"):
-        replay.parse_remaps(["imu/data=/x"])
-    with pytest.raises(replay.ReplayError, match="names none"):
-        replay.parse_remaps(["/a:=/b"])
+    with pytest.raises(ReplayError, match="expected FROM:=TO"):
+        inputs.parse_remaps(["imu/data=/x"])
+    with pytest.raises(ReplayError, match="names none"):
+        inputs.parse_remaps(["/a:=/b"])
 
 
 def test_bag_writer_in_child_process_matches_in_process(tiny_bag, tmp_path, monkeypatch):  # noqa: F811
     replay.replay_bag(tiny_bag, tmp_path / "local", report=False)
-    monkeypatch.setattr(replay, "BAG_PROCESS_MIN_TICKS", 0)
+    monkeypatch.setattr(sinks, "BAG_PROCESS_MIN_TICKS", 0)
     replay.replay_bag(tiny_bag, tmp_path / "child", report=False)
 
     store = bagio.get_typestore()
@@ -200,7 +203,7 @@ def test_publish_rate_zero_writes_every_imu_step(tiny_bag, tmp_path):  # noqa: F
 
 
 def test_cli_main_one_line_summary(tiny_bag, tmp_path, capsys):  # noqa: F811
-    rc = replay.main([str(tiny_bag), "--out", str(tmp_path / "o"), "--no-report", "--no-bag",
+    rc = replay_cli.main([str(tiny_bag), "--out", str(tmp_path / "o"), "--no-report", "--no-bag",
                       "-p", "gate_sigma:=6.0", "--filter", "joint"])
     assert rc == 0
     cap = capsys.readouterr()
@@ -217,7 +220,7 @@ def test_cli_params_file(tiny_bag, tmp_path):  # noqa: F811
     f = tmp_path / "p.yaml"
     f.write_text("flight_state_estimator:\n  ros__parameters:\n    filter: ekf\n"
                  "    noise:\n      V: 0.25\n")
-    rc = replay.main([str(tiny_bag), "--out", str(tmp_path / "o"), "--params-file", str(f),
+    rc = replay_cli.main([str(tiny_bag), "--out", str(tmp_path / "o"), "--params-file", str(f),
                       "--no-report", "--no-bag", "--quiet"])
     assert rc == 0
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
@@ -239,7 +242,7 @@ def test_recovered_within_three_sigma_on_the_short_flight(full_run):
 
 def test_reservoir_bounded_and_evenly_spaced():
     rng = np.random.default_rng(0)
-    r = replay.Reservoir(1, cap=50)
+    r = sinks.Reservoir(1, cap=50)
     i = 0
     for n in rng.integers(1, 300, 200):
         r.add(np.arange(i, i + n, dtype=float)[:, None])
@@ -265,7 +268,7 @@ def test_report_failure_keeps_the_estimates(tiny_bag, tmp_path, monkeypatch, cap
         raise ValueError("no fonts")
 
     monkeypatch.setattr(report, "render_report", broken)
-    rc = replay.main([str(tiny_bag), "--out", str(tmp_path / "o"), "--no-bag"])
+    rc = replay_cli.main([str(tiny_bag), "--out", str(tmp_path / "o"), "--no-bag"])
     assert rc == 0
     err = capsys.readouterr().err
     assert "warning: no report (ValueError: no fonts)" in err
@@ -306,7 +309,7 @@ def test_relinearize_replays_the_same_as_the_three_passes(tiny_bag, tmp_path):  
     def feed(est, cb):
         seq = Sequencer(est, p["reorder_window"], on_estimate=cb)
         for topic, _typ, _ts, msg in bagio.iter_messages(tiny_bag):
-            replay.push_message(seq, kinds[topic], msg, "flu", False)
+            push_message(seq, kinds[topic], msg, "flu", False)
         seq.flush()
 
     ref = run_passes(p, feed)

@@ -15,14 +15,18 @@ import numpy as np
 import pytest
 from test_replay_util import rewrite, sim_bag, tiny_bag  # noqa: F401
 
+from flight_state_estimator.replay import cli as replay_cli
 from flight_state_estimator.replay import pipeline as replay
+from flight_state_estimator.replay import sinks
+from flight_state_estimator.replay.errors import ReplayError
+from flight_state_estimator.replay.outdir import CSV_NAME
 from flight_state_estimator.ros import bagio
 
 PREFIX = "flight-state-estimator replay: error: "
 
 
 def run_cli(capsys: pytest.CaptureFixture[str], *argv: object) -> tuple[int, str, str]:
-    rc = replay.main([str(a) for a in argv])
+    rc = replay_cli.main([str(a) for a in argv])
     cap = capsys.readouterr()
     return rc, cap.out, cap.err
 
@@ -366,10 +370,10 @@ def test_keyboard_interrupt_leaves_nothing(tiny_bag, tmp_path):  # noqa: F811
 @pytest.mark.parametrize("in_child", [False, True])
 def test_output_bag_failure_is_reported_and_leaves_nothing(tiny_bag, tmp_path, monkeypatch,  # noqa: F811
                                                            in_child):
-    monkeypatch.setattr(replay, "BAG_NAME", replay.CSV_NAME)  # the bag folder cannot be made
+    monkeypatch.setattr(replay, "BAG_NAME", CSV_NAME)  # the bag folder cannot be made
     if in_child:
-        monkeypatch.setattr(replay, "BAG_PROCESS_MIN_TICKS", 0)
-    with pytest.raises(replay.ReplayError, match="output bag"):
+        monkeypatch.setattr(sinks, "BAG_PROCESS_MIN_TICKS", 0)
+    with pytest.raises(ReplayError, match="output bag"):
         replay.replay_bag(tiny_bag, tmp_path / "out", report=False)
     assert os.listdir(tmp_path) == []
 
@@ -384,7 +388,7 @@ def test_relinearize_refuses_a_backward_time_jump(sim_bag, tmp_path):  # noqa: F
             d["stamp_ns"][d["stamp_ns"] >= t_jump] -= 3_000_000_000
 
     bag = rewrite(sim_bag, tmp_path / "jump", jump)
-    with pytest.raises(replay.ReplayError, match=r"time goes back by (2\.9|3)"):
+    with pytest.raises(ReplayError, match=r"time goes back by (2\.9|3)"):
         _replay(bag, tmp_path / "out", time_jump_policy="reset", relinearize=True)
     assert not (tmp_path / "out").exists()
     s = _replay(bag, tmp_path / "held", time_jump_policy="hold", relinearize=True)

@@ -9,7 +9,9 @@ import itertools
 import pytest
 from test_replay_util import sim_bag, tiny_bag  # noqa: F401
 
+from flight_state_estimator.replay import cli as replay_cli
 from flight_state_estimator.replay import pipeline as replay
+from flight_state_estimator.replay import sinks
 from flight_state_estimator.ros import bagio, cdr
 
 
@@ -17,7 +19,7 @@ from flight_state_estimator.ros import bagio, cdr
 def test_output_bag_messages_are_the_encoders_bytes(tiny_bag, tmp_path, monkeypatch, rate):  # noqa: F811
     """What the replay sends its writer (the state rows of P, its diagonal, the corrected
     IMU computed per batch) gives the bytes CdrEncoder makes from each whole estimate."""
-    monkeypatch.setattr(replay, "BAG_PROCESS_MIN_TICKS", 0)  # the writer process
+    monkeypatch.setattr(sinks, "BAG_PROCESS_MIN_TICKS", 0)  # the writer process
     enc = cdr.CdrEncoder("map", "base_link", "flu")
     want: dict[int, tuple[bytes, bytes, bytes]] = {}
 
@@ -49,10 +51,10 @@ def test_csv_write_failure_stops_the_replay(tiny_bag, tmp_path, monkeypatch, cap
     def full(block):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(replay, "format_rows_bytes", full)
-    monkeypatch.setattr(replay, "BAG_PROCESS_MIN_TICKS", 0)
+    monkeypatch.setattr(sinks, "format_rows_bytes", full)
+    monkeypatch.setattr(sinks, "BAG_PROCESS_MIN_TICKS", 0)
     out = tmp_path / "out"
-    rc = replay.main([str(tiny_bag), "--out", str(out), "--no-report"])
+    rc = replay_cli.main([str(tiny_bag), "--out", str(out), "--no-report"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 1 and len(err) == 1 and "No space left on device" in err[0], err
     assert "Traceback" not in err[0]

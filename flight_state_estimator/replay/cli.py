@@ -1,0 +1,92 @@
+"""``flight-state-estimator replay BAG --out DIR [...]``: the replay's command line.
+
+:func:`add_arguments` and :func:`run` (used by flight_state_estimator.cli), and
+:func:`main` (``python -m flight_state_estimator.replay.cli``): parameters from
+--params-file and -p, the replay (:func:`.pipeline.replay_bag`), errors on one line
+(exit 2 on bad input, 1 on a failure to write), the summary line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from ..params.files import resolve
+from ..params.schema import ParameterError
+from ..text import one_line
+from .errors import ReplayError
+from .pipeline import replay_bag
+from .summary import summary_line
+
+PROG = "flight-state-estimator replay"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``flight-state-estimator replay``."""
+    parser.add_argument("bag", metavar="BAG", help="rosbag2 folder (sqlite3 or mcap)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    parser.add_argument("--params-file", metavar="YAML",
+                        help="ROS parameter file (the node's; flight_state_estimator: "
+                        "{ros__parameters: {...}})")
+    parser.add_argument("-p", "--param", action="append", default=[], metavar="NAME:=VALUE",
+                        help="set a parameter (repeatable; after --params-file)")
+    parser.add_argument("--filter", metavar="NAME", help="ekf, joint_ud or joint "
+                        "(default: the parameter 'filter', ekf)")
+    parser.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
+                        help="read an input topic from another bag topic, as ROS remapping: "
+                        "imu/data:=/my/imu (repeatable)")
+    parser.add_argument("--truth", metavar="JSON",
+                        help="truth.json to compare with (default: BAG/truth.json if present)")
+    parser.add_argument("--force", action="store_true",
+                        help="replace DIR if it exists (only a previous replay output)")
+    parser.add_argument("--no-report", action="store_true", help="skip report.html and plots")
+    parser.add_argument("--no-bag", action="store_true", help="skip the output bag")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the replay from parsed options: 0 on success, 2 on bad input, 1 on failure."""
+    try:
+        try:
+            params = resolve(args.params_file, args.param)
+        except ParameterError as err:
+            raise ReplayError(f"parameter {err}") from None
+        progress = (not args.quiet) and sys.stderr.isatty()
+        summary = replay_bag(
+            args.bag, args.out, params, filter_name=args.filter, remap=args.remap,
+            truth=args.truth, progress=progress, force=args.force,
+            report=not args.no_report, write_bag=not args.no_bag,
+        )
+    except ReplayError as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f"{PROG}: error: {one_line(err)}", file=sys.stderr)
+        return 1
+    if "report_error" in summary:
+        print(f"{PROG}: warning: no report ({summary['report_error']}); the estimates are in "
+              f"{args.out}", file=sys.stderr)
+    if not args.quiet:
+        print(summary_line(summary, args.out))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m flight_state_estimator.replay.cli BAG --out DIR [...]``."""
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Estimate flight state and instrument errors offline from a bag; write "
+        "estimates.csv, summary.json, report.html and an output bag into DIR.",
+    )
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -5,7 +5,7 @@
                                          [--mode node|profile|echo] [--repeat N]
                                          [--publisher-spin]
 
-A publisher process streams a simulated flight (flight_state_estimator.simulate,
+A publisher process streams a simulated flight (flight_state_estimator.sim,
 seed 1) at 1 kHz IMU + 100 Hz air data + 100 Hz attitude + 50 Hz altitude in real
 time, as raw CDR bytes on the contract's input topics (reliable writers, as a
 driver would; it sleeps between messages, or busy-waits with --publisher-spin).
@@ -74,14 +74,15 @@ def _env(domain: int) -> dict[str, str]:
 # --------------------------------------------------------------------- roles
 def make_stream(duration: float, path: Path) -> None:
     """Simulate the flight and save the merged message stream (npz)."""
-    from flight_state_estimator.sim import simulate
+    from flight_state_estimator.sim import output as sim_output
+    from flight_state_estimator.sim import sensors as sim
 
-    cfg = simulate.SimConfig(duration=duration, seed=1, t0=T0, rates=dict(RATES))
-    res = simulate.simulate_flight(cfg)
+    cfg = sim.SimConfig(duration=duration, seed=1, t0=T0, rates=dict(RATES))
+    res = sim.simulate_flight(cfg)
     kinds, stamps, datas = [], [], []
     order = {"air_data": 0, "altitude": 1, "attitude": 2, "imu": 3}
     kind_of = {v: k for k, v in TOPICS.items()}
-    for td in simulate.serialize_messages(res):
+    for td in sim_output.serialize_messages(res):
         k = kind_of[td.topic]
         for ts, d in zip(td.timestamps_ns, td.data, strict=True):
             kinds.append(order[k])

@@ -45,13 +45,14 @@ sys.path.insert(0, str(ROOT))
 from flight_state_estimator.replay import pipeline as replay  # noqa: E402
 from flight_state_estimator.replay import sinks  # noqa: E402
 from flight_state_estimator.ros import bagio  # noqa: E402
-from flight_state_estimator.sim import simulate as sim  # noqa: E402
+from flight_state_estimator.sim import output as sim_output  # noqa: E402
+from flight_state_estimator.sim import sensors as sim  # noqa: E402
 
 
 def simulate(path: Path, duration: float, seed: int = 1) -> float:
     t0 = time.perf_counter()
     result = sim.simulate_flight(sim.SimConfig(duration=duration, seed=seed))
-    sim.write_simulation(result, path, force=True)
+    sim_output.write_simulation(result, path, force=True)
     return time.perf_counter() - t0
 
 
@@ -68,7 +69,7 @@ def simulate_long(path: Path, duration: float, seed: int = 1) -> float:
     hour = min(duration, MAX_SIM_S)
     copies = max(1, round(duration / hour))
     result = sim.simulate_flight(sim.SimConfig(duration=hour, seed=seed))
-    vals = sim.message_values(result)
+    vals = sim_output.message_values(result)
     topics = []
     for kind in ("air_data", "altitude", "attitude", "imu"):
         st = result.samples[kind]["stamp_ns"]

@@ -50,7 +50,7 @@ from flight_state_estimator.core.names import (  # noqa: E402
 )
 from flight_state_estimator.params import schema as pr  # noqa: E402
 from flight_state_estimator.sim import analysis as an  # noqa: E402
-from flight_state_estimator.sim import simulate as sim  # noqa: E402
+from flight_state_estimator.sim import sensors as sim  # noqa: E402
 
 RESULTS = ROOT / "eval" / "results" / "linearity.json"
 _ESTIMATOR_MODELS = {n: getattr(est_mod, n) for n in ("AircraftModel", "_Model")

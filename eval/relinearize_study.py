@@ -42,7 +42,7 @@ from flight_state_estimator.core import stats as cstats  # noqa: E402
 from flight_state_estimator.core.names import AUG_NAMES  # noqa: E402
 from flight_state_estimator.params import schema as pr  # noqa: E402
 from flight_state_estimator.sim import analysis as an  # noqa: E402
-from flight_state_estimator.sim import simulate as sim  # noqa: E402
+from flight_state_estimator.sim import sensors as sim  # noqa: E402
 
 RESULTS = ROOT / "eval" / "results"
 DOC = ROOT / "docs" / "relinearize.md"

@@ -46,7 +46,7 @@ from flight_state_estimator.core import stats as cstats  # noqa: E402
 from flight_state_estimator.core.names import AUG_NAMES, ERROR_NAMES, STATE_NAMES  # noqa: E402
 from flight_state_estimator.params import schema as pr  # noqa: E402
 from flight_state_estimator.sim import analysis as an  # noqa: E402
-from flight_state_estimator.sim import simulate as sim  # noqa: E402
+from flight_state_estimator.sim import sensors as sim  # noqa: E402
 
 FILTERS = ("joint_ud", "joint", "ekf")
 _PN = ("u", "v", "w", "theta", "phi", "h")

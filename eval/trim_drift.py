@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 from flight_state_estimator.core.names import AUG_NAMES, UNITS  # noqa: E402
 from flight_state_estimator.params import schema as pr  # noqa: E402
 from flight_state_estimator.sim import analysis as an  # noqa: E402
-from flight_state_estimator.sim import simulate as sim  # noqa: E402
+from flight_state_estimator.sim import sensors as sim  # noqa: E402
 
 RESULTS = ROOT / "eval" / "results" / "trim_drift.json"
 DOC = ROOT / "docs" / "linearization.md"

@@ -43,7 +43,7 @@ from flight_state_estimator.core.frames import dcm_from_euler  # noqa: E402
 from flight_state_estimator.core.names import ERROR_NAMES, N_STATE  # noqa: E402
 from flight_state_estimator.params import schema as pr  # noqa: E402
 from flight_state_estimator.sim import analysis as an  # noqa: E402
-from flight_state_estimator.sim import simulate as sim  # noqa: E402
+from flight_state_estimator.sim import sensors as sim  # noqa: E402
 
 RESULTS = ROOT / "eval" / "results" / "unmodelled_physics.json"
 DOC = ROOT / "docs" / "unmodelled_physics.md"

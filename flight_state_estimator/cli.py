@@ -9,7 +9,7 @@ import sys
 _COMMANDS = {
     "replay": ("flight_state_estimator.replay.cli",
                "estimate offline from a bag; write a report"),
-    "simulate": ("flight_state_estimator.sim.simulate", "simulate a flight with known errors"),
+    "simulate": ("flight_state_estimator.sim.cli", "simulate a flight with known errors"),
     "play": ("flight_state_estimator.ros.play", "publish a bag's input topics in real time"),
     "node": ("flight_state_estimator.ros.node", "run the live ROS 2 node (then: --ros-args ...)"),
 }

@@ -293,15 +293,16 @@ def sim_events(duration: float = 10.0, seed: int = 5, t0: float = 1_700_000_000.
                rates: dict[str, float] | None = None) -> tuple[list[tuple[float, str, bytes]],
                                                                Any]:
     """A simulated flight as (stamp s, kind, CDR bytes) in bag order, and its SimResult."""
-    from flight_state_estimator.sim import simulate
+    from flight_state_estimator.sim import output as sim_output
+    from flight_state_estimator.sim import sensors as sim
 
-    cfg = simulate.SimConfig(duration=duration, seed=seed, t0=t0)
+    cfg = sim.SimConfig(duration=duration, seed=seed, t0=t0)
     if rates:
         cfg.rates.update(rates)
-    res = simulate.simulate_flight(cfg)
+    res = sim.simulate_flight(cfg)
     events = []
     order = {"air_data": 0, "altitude": 1, "attitude": 2, "imu": 3}
-    for td in simulate.serialize_messages(res):
+    for td in sim_output.serialize_messages(res):
         kind = _KIND_OF_TOPIC[td.topic]
         for ts, data in zip(td.timestamps_ns, td.data, strict=True):
             events.append((int(ts), order[kind], kind, bytes(data)))

@@ -19,7 +19,8 @@ from flight_state_estimator.core.models.aircraft import (
 from flight_state_estimator.core.names import ERROR_NAMES, N_STATE
 from flight_state_estimator.params import schema as params
 from flight_state_estimator.sim import analysis
-from flight_state_estimator.sim import simulate as sim
+from flight_state_estimator.sim import flight as sim_flight
+from flight_state_estimator.sim import sensors as sim
 
 BOOM_FLU = (5.0, 0.5, 0.3)  # a nose boom 5 m ahead of the IMU, a little left and up
 
@@ -83,7 +84,7 @@ def test_simulator_puts_the_air_data_at_the_sensor() -> None:
                                rtol=0, atol=1e-9)
     # everything else is unchanged
     np.testing.assert_array_equal(boom.samples["imu"]["meas"], plain.samples["imu"]["meas"])
-    with pytest.raises(sim.SimError):
+    with pytest.raises(sim_flight.SimError):
         sim.SimConfig(air_data_position=(0.0, 200.0, 0.0)).validate()
 
 

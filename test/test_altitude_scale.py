@@ -21,7 +21,8 @@ from flight_state_estimator.core.models.aircraft import (
 from flight_state_estimator.core.names import AUG_INDEX, ERROR_NAMES, N_STATE
 from flight_state_estimator.params import schema as params
 from flight_state_estimator.sim import analysis
-from flight_state_estimator.sim import simulate as sim
+from flight_state_estimator.sim import flight as sim_flight
+from flight_state_estimator.sim import sensors as sim
 
 G = 9.80665
 IMU_NOISE = np.array([0.02, 0.02, 0.02, 0.001, 0.001, 0.001])
@@ -69,7 +70,7 @@ def test_simulator_scales_the_altitude_changes() -> None:
     h0, h1 = plain.samples["altitude"]["meas"][:, 0], scaled.samples["altitude"]["meas"][:, 0]
     assert np.ptp(h0) > 50.0  # the pull-up climbs
     np.testing.assert_allclose(h1 - h1[0], 1.04 * (h0 - h0[0]), rtol=0, atol=1e-9)
-    with pytest.raises(sim.SimError):
+    with pytest.raises(sim_flight.SimError):
         sim.SimConfig(altitude_scale=0.8).validate()
 
 
@@ -161,5 +162,5 @@ def test_simulator_altitude_walk_is_the_allowance() -> None:
     assert abs(np.mean(norm**2) / 4.0 - 1.0) > 4.0 * np.sqrt(2.0 / n)  # twice the sigma: no
     z = analysis.true_augmented(walked)
     np.testing.assert_allclose(z[:, AUG_INDEX["bias_h"]], 3.0 + walk, rtol=0, atol=1e-12)
-    with pytest.raises(sim.SimError):
+    with pytest.raises(sim_flight.SimError):
         sim.SimConfig(altitude_walk=-0.1).validate()

@@ -11,7 +11,7 @@ from flight_state_estimator.core.estimator import KIND_ORDER
 from flight_state_estimator.core.names import AUG_NAMES
 from flight_state_estimator.params import schema as pr
 from flight_state_estimator.sim import analysis as an
-from flight_state_estimator.sim import simulate as sim
+from flight_state_estimator.sim import sensors as sim
 
 
 def test_nees_values_batch_and_not_positive_definite():

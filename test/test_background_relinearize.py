@@ -17,7 +17,7 @@ from flight_state_estimator.core.names import AUG_INDEX, N_STATE
 from flight_state_estimator.core.sequencer import Sequencer
 from flight_state_estimator.params import schema as pr
 from flight_state_estimator.sim import analysis as an
-from flight_state_estimator.sim import simulate as sim
+from flight_state_estimator.sim import sensors as sim
 
 AFTER = 12.0  # s: short, so the job runs and ends within a 40 s flight
 

@@ -40,7 +40,7 @@ from flight_state_estimator.core.filters import FILTER_NAMES
 from flight_state_estimator.core.names import AUG_NAMES, ERROR_NAMES, STATE_NAMES
 from flight_state_estimator.params import schema as pr
 from flight_state_estimator.sim import analysis as an
-from flight_state_estimator.sim import simulate as sim
+from flight_state_estimator.sim import sensors as sim
 
 N_RUNS = 5
 DURATION = 40.0  # s (the maneuver program cut at 40 s: 3-2-1-1, doublets, first turn)

@@ -15,7 +15,7 @@ from flight_state_estimator.core.relinearize import LinearizedOutputs, Reference
 from flight_state_estimator.core.sequencer import Sequencer
 from flight_state_estimator.params import schema as pr
 from flight_state_estimator.sim import analysis as an
-from flight_state_estimator.sim import simulate as sim
+from flight_state_estimator.sim import sensors as sim
 
 G = 9.80665
 ALL = np.arange(6)

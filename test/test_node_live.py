@@ -2,7 +2,7 @@
 outputs, robustness, params.
 
 Every test starts its own node process and streams a short simulated flight
-(flight_state_estimator.simulate) at its recorded rate (200 Hz IMU), or a
+(flight_state_estimator.sim) at its recorded rate (200 Hz IMU), or a
 modified copy of it.
 """
 

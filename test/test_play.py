@@ -13,7 +13,8 @@ import pytest
 from node_harness import module_domain, ros_env
 
 from flight_state_estimator.ros import bagio
-from flight_state_estimator.sim import simulate
+from flight_state_estimator.sim import output as sim_output
+from flight_state_estimator.sim import sensors as sim
 
 DOMAIN = module_domain(73)
 PLAY = [sys.executable, "-m", "flight_state_estimator.ros.play"]
@@ -22,8 +23,8 @@ PLAY = [sys.executable, "-m", "flight_state_estimator.ros.play"]
 @pytest.fixture(scope="module")
 def bag(tmp_path_factory):
     path = tmp_path_factory.mktemp("play") / "flight"
-    res = simulate.simulate_flight(simulate.SimConfig(duration=2.0, seed=4))
-    simulate.write_simulation(res, path)
+    res = sim.simulate_flight(sim.SimConfig(duration=2.0, seed=4))
+    sim_output.write_simulation(res, path)
     return path
 
 

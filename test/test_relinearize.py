@@ -20,7 +20,7 @@ from flight_state_estimator.core.relinearize import (
 from flight_state_estimator.core.sequencer import Sequencer
 from flight_state_estimator.params import schema as pr
 from flight_state_estimator.sim import analysis as an
-from flight_state_estimator.sim import simulate as sim
+from flight_state_estimator.sim import sensors as sim
 
 
 def _z(rng: np.random.Generator) -> np.ndarray:

@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 
 from flight_state_estimator.ros import bagio
-from flight_state_estimator.sim import simulate as sim
+from flight_state_estimator.sim import output as sim_output
+from flight_state_estimator.sim import sensors as sim
 
 DURATION = 10.0
 TINY = 4.0
@@ -30,7 +31,7 @@ def simulate_bag(path: Path, duration: float = DURATION, seed: int = SEED,
                  storage: str = "sqlite3", **config: object) -> Path:
     """A simulated flight written as a bag (truth.json inside)."""
     result = sim.simulate_flight(sim.SimConfig(duration=duration, seed=seed, **config))
-    sim.write_simulation(result, path, storage=storage)
+    sim_output.write_simulation(result, path, storage=storage)
     return path
 
 

@@ -13,7 +13,8 @@ from flight_state_estimator.core.models.aircraft import output_rates, outputs, r
 from flight_state_estimator.core.names import ERROR_NAMES, N_STATE
 from flight_state_estimator.params import schema as params
 from flight_state_estimator.sim import analysis
-from flight_state_estimator.sim import simulate as sim
+from flight_state_estimator.sim import flight as sim_flight
+from flight_state_estimator.sim import sensors as sim
 
 G = 9.80665
 DELAYS = {"attitude": 0.03, "air_data": 0.05, "altitude": 0.1}
@@ -50,9 +51,9 @@ def test_simulator_delays_the_samples() -> None:
     np.testing.assert_allclose(a1[2:], a0[:-2], rtol=0, atol=1e-12)
     np.testing.assert_array_equal(late.samples["air_data"]["true"],
                                   plain.samples["air_data"]["true"])
-    with pytest.raises(sim.SimError):
+    with pytest.raises(sim_flight.SimError):
         sim.SimConfig(delays={"imu": 0.01}).validate()
-    with pytest.raises(sim.SimError):
+    with pytest.raises(sim_flight.SimError):
         sim.SimConfig(delays={"attitude": -0.01}).validate()
 
 

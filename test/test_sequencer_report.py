@@ -19,7 +19,7 @@ from flight_state_estimator.core.sequencer import Sample, Sequencer
 from flight_state_estimator.core.stamps import from_sec_nsec
 from flight_state_estimator.params import schema as params
 from flight_state_estimator.sim import analysis
-from flight_state_estimator.sim import simulate as sim
+from flight_state_estimator.sim import sensors as sim
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Tests of the flight simulator (simulate.py) and the bag helpers (bagio.py)."""
+"""Tests of the flight simulator (sim/: flight, sensors, output, cli) and the bag helpers (bagio.py)."""
 
 from __future__ import annotations
 
@@ -21,7 +21,10 @@ from flight_state_estimator.core.frames import (
 from flight_state_estimator.core.models.aircraft import state_derivative_batch
 from flight_state_estimator.core.names import ERROR_NAMES, INPUT_NAMES
 from flight_state_estimator.ros import bagio
-from flight_state_estimator.sim import simulate as sim
+from flight_state_estimator.sim import cli as sim_cli
+from flight_state_estimator.sim import flight as sim_flight
+from flight_state_estimator.sim import output as sim_output
+from flight_state_estimator.sim import sensors as sim
 
 DEG = math.pi / 180.0
 RATES = {"imu": 200.0, "air_data": 50.0, "attitude": 50.0, "altitude": 25.0}
@@ -43,7 +46,7 @@ def exact_errors() -> dict[str, float]:
 
 
 def run_cli(argv: list[str]) -> int:
-    return sim.main(argv)
+    return sim_cli.main(argv)
 
 
 @pytest.fixture(scope="module")
@@ -76,13 +79,13 @@ def noiseless_bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, sim.S
         == 0
     )
     argv = ["--out", str(bag), "--duration", "10", "--errors", str(errors_file)]
-    cfg = sim.config_from_args(_parse([*argv, "--noise-scale", "0"]))
+    cfg = sim_cli.config_from_args(_parse([*argv, "--noise-scale", "0"]))
     return bag, sim.simulate_flight(cfg)
 
 
 def _parse(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
-    sim.add_arguments(parser)
+    sim_cli.add_arguments(parser)
     return parser.parse_args(argv)
 
 
@@ -244,10 +247,10 @@ def test_truth_files(noiseless_bag: tuple[Path, sim.SimResult]) -> None:
     for key in ("seed", "units", "summary", "maneuvers", "counts"):
         assert key in truth
     csvd = read_truth_csv(bag)
-    assert list(csvd) == list(sim.TRUTH_COLUMNS)
+    assert list(csvd) == list(sim_output.TRUTH_COLUMNS)
     assert csvd["t"].size == 2000
     np.testing.assert_allclose(csvd["t"], np.arange(2000) * 0.005, atol=1e-9)
-    cols = np.column_stack([csvd[k] for k in sim.TRUTH_COLUMNS[1:]])
+    cols = np.column_stack([csvd[k] for k in sim_output.TRUTH_COLUMNS[1:]])
     ref = np.column_stack([res.state, res.air, res.inputs])
     np.testing.assert_allclose(cols, ref, rtol=1e-8, atol=1e-12)
 
@@ -255,7 +258,7 @@ def test_truth_files(noiseless_bag: tuple[Path, sim.SimResult]) -> None:
 def test_noise_matches_sigma(tmp_path: Path) -> None:
     errors_file = tmp_path / "errors.yaml"
     errors_file.write_text(yaml.safe_dump({**exact_errors(), "noise": {"h": 1.0}}))
-    cfg = sim.config_from_args(
+    cfg = sim_cli.config_from_args(
         _parse(
             ["--out", "x", "--duration", "10", "--errors", str(errors_file), "--noise-scale", "2"]
         )
@@ -279,7 +282,7 @@ def test_noise_matches_sigma(tmp_path: Path) -> None:
         r = d["meas"] - d["true"] - np.array([err[f"bias_{c}"] for c in chans])
         np.testing.assert_allclose(r.std(axis=0), [cfg.noise[c] for c in chans], rtol=0.15)
     # The IMU message covariances are the noise variances (FLU diagonal).
-    vals = sim.message_values(res)["imu"]
+    vals = sim_output.message_values(res)["imu"]
     assert vals[0, 28] == pytest.approx(0.04**2) and vals[0, 24] == pytest.approx(0.002**2)
 
 
@@ -287,7 +290,7 @@ def test_noise_matches_sigma(tmp_path: Path) -> None:
 
 
 def test_default_flight_envelope(default_flight: sim.SimResult) -> None:
-    s = sim.summarize_truth(default_flight)
+    s = sim_output.summarize_truth(default_flight)
     g = default_flight.config.gravity
     u = default_flight.inputs
     n = -u[:, 2] / g
@@ -321,12 +324,12 @@ def test_default_flight_envelope(default_flight: sim.SimResult) -> None:
 
 
 def test_compact_program_has_every_maneuver() -> None:
-    assert 60.0 < sim.COMPACT_DURATION < 70.0 and sim.NOMINAL_DURATION == pytest.approx(180.0)
-    prog = sim.build_program(68.0)
+    assert 60.0 < sim_flight.COMPACT_DURATION < 70.0 and sim_flight.NOMINAL_DURATION == pytest.approx(180.0)
+    prog = sim_flight.build_program(68.0)
     assert len(prog.segments) == 8
     assert prog.segments[-2][0].startswith("speed change")
     assert prog.segments[-2][2] < 68.0
-    assert sim.build_program(10.0).segments[-1][2] == 10.0
+    assert sim_flight.build_program(10.0).segments[-1][2] == 10.0
 
 
 def test_truth_obeys_the_model_kinematics(default_flight: sim.SimResult) -> None:
@@ -347,9 +350,9 @@ def test_truth_obeys_the_model_kinematics(default_flight: sim.SimResult) -> None
 
 
 def test_rk4_converged() -> None:
-    prog = sim.build_program(12.0)  # includes the 3-2-1-1, the sharpest inputs
-    a = sim.integrate(prog, 12.0, 1.0 / 400.0)
-    b = sim.integrate(prog, 12.0, 1.0 / 1600.0)
+    prog = sim_flight.build_program(12.0)  # includes the 3-2-1-1, the sharpest inputs
+    a = sim_flight.integrate(prog, 12.0, 1.0 / 400.0)
+    b = sim_flight.integrate(prog, 12.0, 1.0 / 1600.0)
     np.testing.assert_allclose(a.x, b.x[::4], rtol=0, atol=1e-7)
 
 
@@ -488,25 +491,25 @@ def test_random_errors_drawn_with_default_sigmas() -> None:
 def test_errors_yaml_rejects_unknown_names(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     f = tmp_path / "errors.yaml"
     f.write_text("bias_ax: 0.1\nbias_axx: 0.2\n")
-    with pytest.raises(sim.SimError, match=r"unknown instrument error .*'bias_axx'.*bias_ax"):
-        sim.load_errors_file(f)
+    with pytest.raises(sim_flight.SimError, match=r"unknown instrument error .*'bias_axx'.*bias_ax"):
+        sim_cli.load_errors_file(f)
     assert run_cli(["--out", str(tmp_path / "bag"), "--errors", str(f)]) == 2
     err = capsys.readouterr().err
     assert "bias_axx" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "bag").exists()
     f.write_text("noise: {ax: 0.1, gyro: 0.2}\n")
-    with pytest.raises(sim.SimError, match="unknown noise channel"):
-        sim.load_errors_file(f)
+    with pytest.raises(sim_flight.SimError, match="unknown noise channel"):
+        sim_cli.load_errors_file(f)
     f.write_text("bias_ax: fast\n")
-    with pytest.raises(sim.SimError, match="finite number"):
-        sim.load_errors_file(f)
+    with pytest.raises(sim_flight.SimError, match="finite number"):
+        sim_cli.load_errors_file(f)
     f.write_text("[1, 2\n")
-    with pytest.raises(sim.SimError, match="not valid YAML"):
-        sim.load_errors_file(f)
-    with pytest.raises(sim.SimError, match="cannot read"):
-        sim.load_errors_file(tmp_path / "missing.yaml")
+    with pytest.raises(sim_flight.SimError, match="not valid YAML"):
+        sim_cli.load_errors_file(f)
+    with pytest.raises(sim_flight.SimError, match="cannot read"):
+        sim_cli.load_errors_file(tmp_path / "missing.yaml")
     f.write_text("bias_ax: 0.1\n")
-    errors, noise = sim.load_errors_file(f)
+    errors, noise = sim_cli.load_errors_file(f)
     assert errors["bias_ax"] == 0.1 and errors["scale_r"] == 0.0 and noise == {}
 
 
@@ -570,9 +573,9 @@ def test_bad_options(capsys: pytest.CaptureFixture) -> None:
     assert run_cli(["--out", "x", "--isa-deviation", "100", "--quiet"]) != 0
     err = capsys.readouterr().err
     assert "ISA deviation" in err and "Traceback" not in err
-    with pytest.raises(sim.SimError, match="internal rate"):
+    with pytest.raises(sim_flight.SimError, match="internal rate"):
         sim.SimConfig(internal_rate=-1.0).validate()
-    with pytest.raises(sim.SimError, match="duration"):
+    with pytest.raises(sim_flight.SimError, match="duration"):
         sim.SimConfig(duration=1e6).validate()
     # An internal rate below the IMU rate means one RK4 step per IMU sample.
     res = sim.simulate_flight(sim.SimConfig(duration=1.0, internal_rate=50.0))
@@ -581,5 +584,5 @@ def test_bad_options(capsys: pytest.CaptureFixture) -> None:
 
 def test_json_is_plain() -> None:
     res = sim.simulate_flight(sim.SimConfig(duration=2.0))
-    text = json.dumps(sim.truth_dict(res, {}))
+    text = json.dumps(sim_output.truth_dict(res, {}))
     assert "NaN" not in text and "Infinity" not in text

@@ -150,7 +150,7 @@ def sim_config(
     ``N(initial.*, prior_sigma.*)`` (the errors the filter's prior describes);
     ``"simulator"`` = drawn with the simulator's ERROR_SIGMA.
     """
-    from . import simulate as sim
+    from . import sensors as sim
 
     if noise == "matched":
         nz = {k: float(params["noise." + k]) for k in sim.NOISE_NAMES}
@@ -174,12 +174,12 @@ def sim_config(
 def samples_from_simulation(result: Any) -> list[Sample]:
     """The simulated input messages as Samples in stamp order (FRD, aerospace Euler, SI).
 
-    Uses the REP-103 payloads of ``simulate.message_values`` and converts them
+    Uses the REP-103 payloads of ``output.message_values`` and converts them
     as the replay does (FLU -> FRD, quaternion ENU/FLU -> ZYX Euler), so the
     edge conversion is exercised too. On equal stamps measurements come before
     the IMU sample (``estimator.KIND_ORDER``), as in a bag sorted by stamp.
     """
-    from .simulate import message_values
+    from .output import message_values
 
     vals = message_values(result)
     rows: list[tuple[int, int, Sample]] = []
@@ -223,7 +223,7 @@ def true_augmented(result: Any, idx: np.ndarray | None = None) -> np.ndarray:
     b = error_truth(result)
     z = np.column_stack([st[:, :N_STATE], np.broadcast_to(b, (st.shape[0], b.size))])
     walk = getattr(result, "bias_h_walk", None)
-    if walk is not None:  # a walking altitude error (simulate.SimConfig.altitude_walk)
+    if walk is not None:  # a walking altitude error (sensors.SimConfig.altitude_walk)
         z[:, AUG_NAMES.index("bias_h")] += walk if idx is None else walk[np.asarray(idx)]
     return z
 

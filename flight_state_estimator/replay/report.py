@@ -1,7 +1,7 @@
 """The replay's HTML report: instrument-error table first, then plots (PNG, matplotlib Agg).
 
 :func:`render_report` writes ``report.html`` and its PNGs into a directory
-from a :class:`~flight_state_estimator.replay.ReplayResult`. Values are shown in
+from a :class:`~flight_state_estimator.replay.pipeline.ReplayResult`. Values are shown in
 engineering units (deg, deg/s, m/s^2, %, m, m/s); the data files stay SI.
 Uses matplotlib's object API with the Agg canvas (no pyplot, no display).
 """

@@ -10,7 +10,8 @@ One builder per output topic of the contract:
 The numbers of ``state`` and ``imu/corrected`` are computed once, by
 :func:`state_values` and :func:`imu_values` (many estimates at once); the builders here
 and :mod:`.cdr`'s serialized messages (the node's and the replay's output bag) all take
-them from there.
+them from there; the node's compiled kernels (:mod:`._cdr_compiled`) are their
+elementwise twins, tested equal to round-off.
 
 The estimator works in FRD body axes and aerospace Euler angles; here they are
 turned into REP-103 (FLU body, ENU world) once. Conventions used:

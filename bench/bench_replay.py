@@ -43,14 +43,16 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from flight_state_estimator.replay import pipeline as replay  # noqa: E402
+from flight_state_estimator.replay import sinks  # noqa: E402
 from flight_state_estimator.ros import bagio  # noqa: E402
-from flight_state_estimator.sim import simulate as sim  # noqa: E402
+from flight_state_estimator.sim import output as sim_output  # noqa: E402
+from flight_state_estimator.sim import sensors as sim  # noqa: E402
 
 
 def simulate(path: Path, duration: float, seed: int = 1) -> float:
     t0 = time.perf_counter()
     result = sim.simulate_flight(sim.SimConfig(duration=duration, seed=seed))
-    sim.write_simulation(result, path, force=True)
+    sim_output.write_simulation(result, path, force=True)
     return time.perf_counter() - t0
 
 
@@ -67,7 +69,7 @@ def simulate_long(path: Path, duration: float, seed: int = 1) -> float:
     hour = min(duration, MAX_SIM_S)
     copies = max(1, round(duration / hour))
     result = sim.simulate_flight(sim.SimConfig(duration=hour, seed=seed))
-    vals = sim.message_values(result)
+    vals = sim_output.message_values(result)
     topics = []
     for kind in ("air_data", "altitude", "attitude", "imu"):
         st = result.samples[kind]["stamp_ns"]
@@ -111,7 +113,8 @@ STAGES = (
     ("estimator glue (estimator.py)", ("estimator.py",)),
     ("filter (filters/, incl. compiled kernels)", ("filters/",)),
     ("aircraft model (models/, incl. compiled kernels)", ("models/",)),
-    ("replay outputs (replay.py, csvformat.py: CSV, history, NIS)", ("pipeline.py", "csvformat.py")),
+    ("replay outputs (replay/: feeding, CSV, history, NIS)",
+     ("pipeline.py", "feed.py", "sinks.py", "recorder.py", "csvformat.py")),
     ("numpy internals (called by all of the above)", ("numpy/",)),
 )
 TARGET_REALTIME_X = 50.0
@@ -134,7 +137,7 @@ def profile(bag: Path, out: Path, filter_name: str) -> tuple[dict[str, float], f
 
 
 WRITER_STAGES = (
-    ("message encoding (rosmsgs.py: numpy, KeyValue assembly)", ("messages.py",)),
+    ("message encoding (cdr.py, messages.py: numpy, KeyValue assembly)", ("cdr.py", "messages.py")),
     ("mcap writing (rosbags)", ("rosbags/",)),
     ("bagwriter.py", ("bagwriter.py",)),
 )
@@ -148,18 +151,18 @@ def profile_writer(bag: Path, out: Path, filter_name: str) -> tuple[dict[str, fl
     import pickle
 
     batches: list = []
-    orig = replay._BagSink._put
+    orig = sinks.BagSink._put
 
     def capture(self, obj):  # type: ignore[no-untyped-def]
         if isinstance(obj, dict) and "ns" in obj:
             batches.append(pickle.loads(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)))
         return orig(self, obj)
 
-    replay._BagSink._put = capture  # type: ignore[method-assign]
+    sinks.BagSink._put = capture  # type: ignore[method-assign]
     try:
         replay.replay_bag(bag, out, filter_name=filter_name, report=False, force=True)
     finally:
-        replay._BagSink._put = orig  # type: ignore[method-assign]
+        sinks.BagSink._put = orig  # type: ignore[method-assign]
     from flight_state_estimator.replay.bagwriter import BagWriter, message_definitions
 
     shutil.rmtree(out / "wbag", ignore_errors=True)
@@ -174,8 +177,8 @@ def profile_writer(bag: Path, out: Path, filter_name: str) -> tuple[dict[str, fl
     stages, total = _by_stage(pstats.Stats(prof), WRITER_STAGES, "other (builtins: repr, ...)")
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", "from flight_state_estimator.replay.bagwriter import "
-                    "BagWriter, bag_writer_child; from flight_state_estimator.ros import messages as rosmsgs; "
-                    "rosmsgs.CdrEncoder()"], cwd=ROOT, check=True,
+                    "BagWriter, bag_writer_child; from flight_state_estimator.ros import cdr; "
+                    "cdr.CdrEncoder()"], cwd=ROOT, check=True,
                    env={**os.environ, "PYTHONPATH": str(ROOT)})
     startup = time.perf_counter() - t0
     import io

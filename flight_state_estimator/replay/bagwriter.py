@@ -1,12 +1,12 @@
 """The replay's output bag writer (in the replay process or in a child process).
 
 Kept light on purpose: the child process (``python -c "...bag_writer_child()"``)
-imports only numpy, rosbags' writer and the ROS message packages (through rosmsgs),
+imports only numpy, rosbags' writer and the ROS message packages (through ros.cdr),
 not the estimator and not rosbags' type store (the replay passes the message
 definitions, :func:`message_definitions`), so that it is ready within a few tenths of
 a second. The replay sends it batches of estimates, only what the three output
 messages need (:meth:`BagWriter.write`); the messages are built by
-``rosmsgs.CdrEncoder.encode_batch``, the same bytes as the node's messages, stamped
+``ros.cdr.CdrEncoder.encode_batch``, the same bytes as the node's messages, stamped
 with the estimates' exact integer-nanosecond stamps.
 """
 
@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from ..ros import bagio
+from ..text import one_line
 
 OUTPUT_TOPICS: dict[str, str] = {
     "state": "nav_msgs/msg/Odometry",
@@ -40,10 +41,6 @@ class BagWriterError(Exception):
     """The output bag cannot be written; the message is one line."""
 
 
-def _one_line(text: object) -> str:
-    return " ".join(str(text).split())
-
-
 def message_definitions() -> dict[str, tuple[str, str]]:
     """{output type: (message definition, RIHS01 hash)} from rosbags' type store, for
     :class:`BagWriter` (computed where the type store is loaded anyway: the replay)."""
@@ -53,7 +50,7 @@ def message_definitions() -> dict[str, tuple[str, str]]:
 
 
 class BagWriter:
-    """Builds the output messages (rosmsgs, shared with the node) and writes them (mcap).
+    """Builds the output messages (ros.cdr, shared with the node) and writes them (mcap).
 
     ``params``: world_frame, base_frame, imu_frame; ``topics``: output topic -> bag topic;
     ``msgdefs``: :func:`message_definitions` (computed here if not given).
@@ -63,16 +60,16 @@ class BagWriter:
                  msgdefs: Mapping[str, tuple[str, str]] | None = None) -> None:
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         try:
-            from ..ros import messages as rosmsgs
+            from ..ros.cdr import CdrEncoder
         except ImportError as err:
             raise BagWriterError(
-                f"the output bag needs rclpy and the ROS message packages ({_one_line(err)}); "
+                f"the output bag needs rclpy and the ROS message packages ({one_line(err)}); "
                 "install them or use --no-bag"
             ) from None
         from rosbags.rosbag2 import StoragePlugin, Writer
 
-        self.encoder = rosmsgs.CdrEncoder(str(params["world_frame"]), str(params["base_frame"]),
-                                          str(params["imu_frame"]))
+        self.encoder = CdrEncoder(str(params["world_frame"]), str(params["base_frame"]),
+                                  str(params["imu_frame"]))
         self.count = 0
         try:
             defs = message_definitions() if msgdefs is None else msgdefs
@@ -84,7 +81,7 @@ class BagWriter:
                 for t, typ in OUTPUT_TOPICS.items()
             }
         except Exception as err:
-            raise BagWriterError(f"cannot create output bag {path}: {_one_line(err)}") from None
+            raise BagWriterError(f"cannot create output bag {path}: {one_line(err)}") from None
         self.fast = fast_mcap_ok(self.writer)
 
     def write(self, batch: Mapping[str, Any]) -> None:
@@ -114,7 +111,7 @@ class BagWriter:
         try:
             self.writer.close()
         except Exception as err:
-            raise BagWriterError(f"cannot write output bag: {_one_line(err)}") from None
+            raise BagWriterError(f"cannot write output bag: {one_line(err)}") from None
 
 
 _MCAP_MESSAGE = struct.Struct("<BQHIQQ")
@@ -231,5 +228,5 @@ def bag_writer_child() -> None:
         writer.close()
         pickle.dump(("ok", busy), outp)
     except BaseException as err:  # report everything to the parent, one line
-        pickle.dump(("error", _one_line(err) or type(err).__name__), outp)
+        pickle.dump(("error", one_line(err)), outp)
     outp.flush()

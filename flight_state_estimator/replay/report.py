@@ -1,7 +1,7 @@
 """The replay's HTML report: instrument-error table first, then plots (PNG, matplotlib Agg).
 
 :func:`render_report` writes ``report.html`` and its PNGs into a directory
-from a :class:`~flight_state_estimator.replay.ReplayResult`. Values are shown in
+from a :class:`~flight_state_estimator.replay.pipeline.ReplayResult`. Values are shown in
 engineering units (deg, deg/s, m/s^2, %, m, m/s); the data files stay SI.
 Uses matplotlib's object API with the Agg canvas (no pyplot, no display).
 """
@@ -281,7 +281,7 @@ def render_report(out_dir: str | Path, result: ReplayResult) -> list[str]:
     files.append("innovations.png")
 
     # --- NIS
-    from .pipeline import chi2_bounds
+    from ..core.stats import chi2_bounds
 
     window = int(result.params.get("nis_window", 200))
     fig, axes = _figure(1, 3, row_h=3.4)

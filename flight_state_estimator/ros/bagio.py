@@ -15,6 +15,11 @@ covers all four input types) at once with numpy, byte-identical to
 Reading: :func:`iter_messages` yields ``(topic, msgtype, timestamp_ns, msg)`` via
 ``rosbags.highlevel.AnyReader`` (sqlite3 and mcap); every failure to read a bag
 raises :class:`BagError` with a one-line message.
+
+A little over 500 lines: the fixed-layout codec of the input messages stays here, beside
+the reading and writing it serves, because the simulator and the replay use it without
+rclpy (:mod:`.cdr`, the node's and the output bag's serialization, needs the ROS
+message packages).
 """
 
 from __future__ import annotations
@@ -29,6 +34,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from ..text import one_line
 
 INPUT_TOPICS: dict[str, str] = {
     "imu": "imu/data",
@@ -92,11 +99,6 @@ def resolve_kind(name: str) -> str:
 
 class BagError(ValueError):
     """A bag cannot be read or written; the message is one line."""
-
-
-def _one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split())
-    return text or type(err).__name__
 
 
 @lru_cache(maxsize=1)
@@ -285,7 +287,7 @@ def deserialize(data: bytes, msgtype: str, bag_path: str | Path = "") -> Any:
     try:
         return get_typestore().deserialize_cdr(data, msgtype)
     except Exception as err:
-        raise BagError(f"cannot read bag {bag_path}: {_one_line(err)}") from None
+        raise BagError(f"cannot read bag {bag_path}: {one_line(err)}") from None
 
 
 # ---------------------------------------------------------------------------
@@ -340,7 +342,7 @@ def write_bag(
                 i = int(which[k])
                 writer.write(conns[i], int(stamps[k]), topics[i].data[int(index[k])])
     except Exception as err:  # rosbags raises several types; report one line
-        raise BagError(f"cannot write bag {path}: {_one_line(err)}") from None
+        raise BagError(f"cannot write bag {path}: {one_line(err)}") from None
     return {td.topic: len(td.data) for td in topics}
 
 
@@ -367,7 +369,7 @@ def _open_reader(p: Path) -> Any:
         reader = AnyReader([p], default_typestore=get_typestore())
         reader.open()
     except Exception as err:
-        raise BagError(f"cannot open bag {p}: {_one_line(err)}") from None
+        raise BagError(f"cannot open bag {p}: {one_line(err)}") from None
     return reader
 
 
@@ -388,7 +390,7 @@ def _opened(bag_path: str | Path) -> Iterator[Any]:
     except BagError:
         raise
     except Exception as err:
-        raise BagError(f"cannot read bag {p}: {_one_line(err)}") from None
+        raise BagError(f"cannot read bag {p}: {one_line(err)}") from None
     finally:
         try:
             reader.close()
@@ -432,7 +434,7 @@ class OpenBag:
                 self.reader = Reader(self.path)
                 self.reader.open()
             except Exception as err:
-                raise BagError(f"cannot open bag {self.path}: {_one_line(err)}") from None
+                raise BagError(f"cannot open bag {self.path}: {one_line(err)}") from None
         else:
             self.reader = _open_reader(self.path)
 
@@ -461,7 +463,7 @@ class OpenBag:
             first = int(reader.start_time) if topics else None
             last = int(reader.end_time) - 1 if topics else None
         except Exception as err:
-            raise BagError(f"cannot read bag {self.path}: {_one_line(err)}") from None
+            raise BagError(f"cannot read bag {self.path}: {one_line(err)}") from None
         storage = ""
         try:
             import yaml
@@ -490,7 +492,7 @@ class OpenBag:
         except BagError:
             raise
         except Exception as err:
-            raise BagError(f"cannot read bag {self.path}: {_one_line(err)}") from None
+            raise BagError(f"cannot read bag {self.path}: {one_line(err)}") from None
 
 
 def bag_info(bag_path: str | Path) -> dict[str, Any]:
@@ -559,4 +561,4 @@ def read_truth(bag_path: str | Path) -> dict[str, Any] | None:
     try:
         return json.loads(p.read_text(encoding="utf-8"))
     except (OSError, ValueError) as err:
-        raise BagError(f"cannot read {p}: {_one_line(err)}") from None
+        raise BagError(f"cannot read {p}: {one_line(err)}") from None

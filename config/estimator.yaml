@@ -99,6 +99,9 @@ flight_state_estimator:
       bias_beta: true
       bias_theta: true
       bias_phi: true
+      scale_alpha: true
+      scale_beta: true
+      static_alpha: true
 
     # --- Initial (prior) instrument errors ---
     # Prior value of each instrument error, in the contract's error model (FRD axes, SI):
@@ -124,6 +127,9 @@ flight_state_estimator:
       bias_beta: 0.0                # rad; [-0.5, 0.5]
       bias_theta: 0.0               # rad; [-0.5, 0.5]
       bias_phi: 0.0                 # rad; [-0.5, 0.5]
+      scale_alpha: 0.0              # 1; [-0.5, 0.5]
+      scale_beta: 0.0               # 1; [-0.5, 0.5]
+      static_alpha: 0.0             # 1/rad; [-5, 5]
 
     # --- Prior uncertainty of the instrument errors ---
     # One-sigma uncertainty of each initial.<error>. Must be > 0.
@@ -147,6 +153,9 @@ flight_state_estimator:
       bias_beta: 0.03               # rad; > 0
       bias_theta: 0.03              # rad; > 0
       bias_phi: 0.03                # rad; > 0
+      scale_alpha: 0.1              # 1; > 0
+      scale_beta: 0.1               # 1; > 0
+      static_alpha: 0.5             # 1/rad; > 0
 
     # --- Initial uncertainty of the states ---
     # The states are initialized from the first air data, attitude and altitude samples; their
@@ -198,6 +207,9 @@ flight_state_estimator:
       bias_beta: 0.0                # rad/sqrt(s); >= 0
       bias_theta: 0.0               # rad/sqrt(s); >= 0
       bias_phi: 0.0                 # rad/sqrt(s); >= 0
+      scale_alpha: 0.0              # 1/sqrt(s); >= 0
+      scale_beta: 0.0               # 1/sqrt(s); >= 0
+      static_alpha: 0.0             # 1/rad/sqrt(s); >= 0
 
     # --- Altitude scale error ---
     # Pressure altitude is not geometric height: on a day off the standard atmosphere its
@@ -252,9 +264,14 @@ flight_state_estimator:
     # order); older ones are dropped and counted. Adds no latency; 0 disables re-sequencing.
     # [s; [0, 2]; read-only while running]
     reorder_window: 0.05
-    # IMU gaps longer than this are reported as gaps (the estimate coasts). [s; [0.001, 10];
-    # live]
+    # An IMU gap longer than this restarts the motion states (u, v, w, theta, phi, h) from the
+    # measurements after it; the instrument errors and their covariance carry on. Counted and
+    # reported. [s; [0.001, 10]; live]
     imu_gap_max: 0.1
+    # A measurement channel whose updates are all gated for longer than this is re-acquired:
+    # the motion states restart from the measurements (the instrument errors carry on),
+    # counted and reported; 0 = never. [s; [0, 60]; live]
+    reacquire_after: 1.5
     # What to do when stamps jump backwards by more than reorder_window (bag loop, clock
     # reset): reset = restart the estimate; hold = keep the estimate and drop the older
     # messages. [one of reset, hold; live]
@@ -265,6 +282,20 @@ flight_state_estimator:
     # Number of recent updates over which the normalized innovation squared (NIS) statistics
     # are computed. [updates; [1, 100000]; live]
     nis_window: 200
+
+    # --- Noise levels from the data ---
+    # The measurement noise of each output channel estimated from the innovations, with the
+    # configured noise.* as its prior (core/noise.py).
+    # Estimate the noise of h, V, alpha, beta, theta and phi from the innovations (covariance
+    # matching, at least a tenth of the configured sigma); false = use noise.* as given.
+    # [read-only while running]
+    adapt_noise: true
+    # Weight of the configured noise.* in the estimate, in updates. [samples; [0, 1e+06];
+    # read-only while running]
+    adapt_noise_prior: 20.0
+    # The estimate forgets exponentially over this many updates. [samples; [10, 1e+09];
+    # read-only while running]
+    adapt_noise_window: 1000.0
 
     # --- Output rates ---
     # How often the node publishes.

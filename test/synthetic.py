@@ -45,7 +45,7 @@ def flight(duration: float = 20.0, seed: int = 0, t0: float = 1000.0) -> tuple[l
         meas = (1 + eb[6:12]) * a + eb[:6] + rng.normal(0, NOISE["imu"])
         ts = t0 + t
         if i % 4 == 0:
-            y = outputs(x) + eb[12:]
+            y = outputs(x) + eb[12:18]  # (no vane scale or static errors in this flight)
             na = NOISE["angle"]
             out.append(
                 Sample(

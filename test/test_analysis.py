@@ -155,7 +155,7 @@ def test_ekf_covariance_approaches_the_crb_when_its_linearization_is_at_the_trut
     cfg.errors = dict.fromkeys(cfg.errors, 0.0)
     cfg.noise = {k: 1e-3 * v for k, v in cfg.noise.items()}
     res = sim.simulate_flight(cfg)
-    p = dict(prm, filter="ekf")
+    p = dict(prm, filter="ekf", adapt_noise=False)  # the CRB takes the configured R
     run = an.run_filter(res, p, record_every=1.0)
     assert run.idx[0] == 0
     crb = an.crb_along_truth(res, p, run.P[0], 0, run.idx.tolist())
@@ -172,7 +172,7 @@ def test_a_filter_linearized_about_the_truth_has_the_crb_as_its_covariance(tiny_
     take every Jacobian at the truth; the CRB with noise-free inputs), while the ordinary
     EKF, linearized about its estimate, does not."""
     prm, res, samples = tiny_flight
-    p = dict(prm, filter="ekf")
+    p = dict(prm, filter="ekf", adapt_noise=False)  # the CRB takes the configured R
     ref = an.truth_reference(res)
     np.testing.assert_array_equal(ref.z, an.true_augmented(res))
     run = an.run_filter(res, p, samples, record_every=1.0, reference=ref)

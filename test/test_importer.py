@@ -24,7 +24,7 @@ from flight_state_estimator.ros import bagio
 
 ROOT = Path(__file__).resolve().parents[1]
 ATTAS_MAP = ROOT / "config" / "import" / "attas.yaml"
-ATTAS_CSV = Path("/work/shared/data/attas/fAttasElv1.csv")
+ATTAS_CSV = ROOT / "test" / "data" / "attas" / "fAttasElv1.csv"
 T0_NS = 1_700_000_000 * 1_000_000_000
 DEG = math.pi / 180.0
 FT = 0.3048

@@ -16,7 +16,7 @@ from flight_state_estimator.params import schema as params
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "estimator.yaml"
-DOC = ROOT / "docs" / "parameters.md"
+DOC = ROOT / "docs" / "guide" / "parameters.md"
 
 
 def write(tmp_path: Path, text: str, name: str = "p.yaml") -> Path:

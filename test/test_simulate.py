@@ -19,7 +19,7 @@ from flight_state_estimator.core.frames import (
     wrap_angle,
 )
 from flight_state_estimator.core.models.aircraft import state_derivative_batch
-from flight_state_estimator.core.names import ERROR_NAMES, INPUT_NAMES
+from flight_state_estimator.core.names import ERROR_NAMES, G_STATIC, INPUT_NAMES
 from flight_state_estimator.ros import bagio
 from flight_state_estimator.sim import cli as sim_cli
 from flight_state_estimator.sim import flight as sim_flight
@@ -40,6 +40,7 @@ def exact_errors() -> dict[str, float]:
         "scale_p": -0.015, "scale_q": 0.02, "scale_r": 0.01,
         "bias_h": 12.0, "bias_V": -1.3, "bias_alpha": 0.011,
         "bias_beta": -0.008, "bias_theta": 0.009, "bias_phi": -0.012,
+        "scale_alpha": 0.04, "scale_beta": -0.05, "static_alpha": -0.2,
     }  # fmt: skip
     assert set(vals) == set(ERROR_NAMES)
     return vals
@@ -214,10 +215,16 @@ def test_noiseless_messages_reproduce_truth_plus_errors(
     # Outputs at 50 / 25 Hz are on the IMU grid: truth rows every 4 / 8 samples.
     air = arr["air_data"]["vector"]
     np.testing.assert_allclose(air[:, 0], res.air[::4, 0] + err["bias_V"], atol=1e-9)
-    np.testing.assert_allclose(air[:, 1], res.air[::4, 1] + err["bias_alpha"], atol=1e-9)
-    np.testing.assert_allclose(air[:, 2], res.air[::4, 2] + err["bias_beta"], atol=1e-9)
+    # the vanes: (1 + scale) * true + bias
+    np.testing.assert_allclose(air[:, 1], (1 + err["scale_alpha"]) * res.air[::4, 1]
+                               + err["bias_alpha"], atol=1e-9)
+    np.testing.assert_allclose(air[:, 2], (1 + err["scale_beta"]) * res.air[::4, 2]
+                               + err["bias_beta"], atol=1e-9)
+    # pressure altitude: + bias and the static source's error static_alpha alpha V^2 / (2 g0)
     alt = arr["altitude"]["point"]
-    np.testing.assert_allclose(alt[:, 2], res.state[::8, 5] + err["bias_h"], atol=1e-9)
+    static = err["static_alpha"] * res.air[::8, 1] * res.air[::8, 0] ** 2 / (2 * G_STATIC)
+    np.testing.assert_allclose(alt[:, 2], res.state[::8, 5] + err["bias_h"] + static,
+                               atol=1e-6)
     assert np.all(alt[:, :2] == 0.0)
     psi, theta, phi = euler_from_quat_enu_flu(arr["attitude"]["quaternion"])
     np.testing.assert_allclose(theta, res.state[::4, 3] + err["bias_theta"], atol=1e-9)

@@ -56,9 +56,12 @@ def test_default_is_exact_and_recorded() -> None:
     # the sensor noise streams do not depend on the disturbance stream
     for s in (a, c):
         assert s.errors == a.errors
-    np.testing.assert_allclose(a.samples["air_data"]["meas"] - a.samples["air_data"]["true"],
-                               c.samples["air_data"]["meas"] - c.samples["air_data"]["true"],
-                               atol=1e-12)
+    gain = np.array([1.0, 1.0 + a.errors["scale_alpha"], 1.0 + a.errors["scale_beta"]])
+
+    def air_noise(r: sim.SimResult) -> np.ndarray:  # measured - (gain * true): noise + bias
+        return r.samples["air_data"]["meas"] - gain * r.samples["air_data"]["true"]
+
+    np.testing.assert_allclose(air_noise(a), air_noise(c), atol=1e-12)
     truth = sim_output.truth_dict(c, {})
     assert truth["disturbance"] == pytest.approx(
         {k: float(pr.defaults()[f"process_noise.{k}"]) for k in sim.DISTURBANCE_NAMES})

@@ -336,11 +336,7 @@ class BackgroundRelinearization:
         k = int(np.argmax(jump))
         self.jump = (AUG_NAMES[k], float(jump[k]))
         live.counters.swap_jumps.append((float(live.t), AUG_NAMES[k], float(jump[k])))
-        live.filter.restore(src.filter.snapshot())
-        if live._lagged is not None and src._lagged is not None:
-            live._lagged.set_state(src._lagged.state())
-        live._queue = list(src._queue)
-        live.version += 1
+        live.adopt(src)
         live.counters.relinearized += 1
         self.phase = "swapped"
 

@@ -170,7 +170,6 @@ class _Pending(NamedTuple):
     kind: str
     channels: np.ndarray
     y: np.ndarray
-    r: np.ndarray  # noise variances of the channels
 
 
 _pending_key = operator.itemgetter(0, 1)
@@ -200,8 +199,20 @@ class Counters:
     restart_events: list[tuple[float, str]] = field(default_factory=list)
     """(time, reason) of the first MAX_EVENTS restarts."""
 
+    used: dict[str, int] = field(default_factory=dict)
+    """Input messages that entered the estimate, by kind (imu: a propagation step; a
+    measurement: an update with at least one channel applied, or the initialization)."""
+    dropped: dict[str, dict[str, int]] = field(default_factory=dict)
+    """Input messages the estimator did not use, by kind and reason (before_init, late,
+    gap, restart, reset, queue_overflow, empty, gate, refused, behind_estimate)."""
+
     def bump(self, table: dict[str, int], key: str, n: int = 1) -> None:
         table[key] = table.get(key, 0) + n
+
+    def drop(self, kind: str, reason: str, n: int = 1) -> None:
+        """Count n messages of ``kind`` not used, for ``reason``."""
+        table = self.dropped.setdefault(kind, {})
+        table[reason] = table.get(reason, 0) + n
 
     def copy(self) -> Counters:
         """An independent copy (cheaper than deepcopy)."""
@@ -214,6 +225,8 @@ class Counters:
         d["restarts"] = self.restarts.copy()
         d["restart_events"] = self.restart_events.copy()
         d["swap_jumps"] = self.swap_jumps.copy()
+        d["used"] = self.used.copy()
+        d["dropped"] = {k: v.copy() for k, v in self.dropped.items()}
         return c
 
 
@@ -272,15 +285,15 @@ class FlightEstimator:
             self._vec("noise.", INPUT_NAMES),
             self._vec("process_noise.", STATE_NAMES),
             self._vec("random_walk.", ERROR_NAMES),
-            float(p.get("altitude_scale_sigma", 0.0)),
+            float(p["altitude_scale_sigma"]),
         )
         self.measurement = _Outputs() if _jit.HAVE_NUMBA else AircraftOutputs()
         self._noise = (NoiseEstimator(self._vec("noise.", OUTPUT_NAMES) ** 2,
-                                      float(p.get("adapt_noise_prior", 20.0)),
-                                      float(p.get("adapt_noise_window", 1000.0)))
-                       if bool(p.get("adapt_noise", True)) else None)
+                                      float(p["adapt_noise_prior"]),
+                                      float(p["adapt_noise_window"]))
+                       if bool(p["adapt_noise"]) else None)
         """The measurement noise estimated from the updates (core/noise.py), or None."""
-        self._reacquire_after = float(p.get("reacquire_after", 1.5))
+        self._reacquire_after = float(p["reacquire_after"])
         self.health = InnovationHealth(len(OUTPUT_NAMES))
         """Statistics of the innovations per output channel (core/health.py)."""
         self._set_r_var()
@@ -292,8 +305,8 @@ class FlightEstimator:
         self._lagged: LaggedJacobianOutputs | None = None
         # background relinearization of the flight's start (background_relinearize.py):
         # never inside a relinearized pass, which is one itself
-        self._relin_after = float(p.get("relinearize_after", 0.0)) if reference is None else 0.0
-        self._relin_speed = int(p.get("relinearize_speed", 3))
+        self._relin_after = float(p["relinearize_after"]) if reference is None else 0.0
+        self._relin_speed = int(p["relinearize_speed"])
         self.filter = None
         self.counters = Counters()
         self.health = InnovationHealth(len(OUTPUT_NAMES))
@@ -304,6 +317,10 @@ class FlightEstimator:
         self.on_update: Callable[[float, str, np.ndarray, np.ndarray, Any], None] | None = None
         """Optional hook called after every measurement update with
         (t, kind, channels, y, UpdateResult) (the replay records innovations with it)."""
+        self.version = 0
+        """Bumped by every change of the estimate (Estimate.P checks it)."""
+        self._queue: list[_Pending] = []
+        self._latest: dict[str, tuple[float, np.ndarray]] = {}
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -315,10 +332,10 @@ class FlightEstimator:
         delay.*, altitude_isa_deviation) from the parameters."""
         p = self.params
         # FLU (the parameters) -> FRD; None: at the IMU, no correction
-        x, y, z = (float(p.get("air_data_position." + c, 0.0)) for c in "xyz")
+        x, y, z = (float(p["air_data_position." + c]) for c in "xyz")
         self._air_pos = np.array([x, -y, -z]) if (x, y, z) != (0.0, 0.0, 0.0) else None
-        self._delay = {k: float(p.get("delay." + k, 0.0)) for k in _CHANNELS}
-        self._isa_dT = float(p.get("altitude_isa_deviation", 0.0))
+        self._delay = {k: float(p["delay." + k]) for k in _CHANNELS}
+        self._isa_dT = float(p["altitude_isa_deviation"])
 
     def _set_r_var(self) -> None:
         """The noise variances of the next updates: configured, or estimated."""
@@ -336,13 +353,17 @@ class FlightEstimator:
 
     def reset(self) -> None:
         """Forget the estimate; the next samples initialize it again."""
+        for m in self._queue:
+            self.counters.drop(m.kind, "reset")
+        for kind in self._latest:
+            self.counters.drop(kind, "reset")
         self.filter = None
-        self.version = getattr(self, "version", 0) + 1
+        self.version += 1
         self.t: float | None = None  # time of the estimate (last IMU sample processed)
         self._imu_last: np.ndarray | None = None
         self._imu_last_t: float | None = None
-        self._queue: list[_Pending] = []
-        self._latest: dict[str, tuple[float, np.ndarray]] = {}
+        self._queue = []
+        self._latest = {}
         self.psi = math.nan
         self._t_init: float | None = None
         self._rejected_since: dict[int, float] = {}
@@ -399,6 +420,8 @@ class FlightEstimator:
             self._gap_max = float(value)
         elif name == "min_airspeed":
             self._min_airspeed = float(value)
+        elif name == "reacquire_after":
+            self._reacquire_after = float(value)
         elif name.startswith(("air_data_position.", "delay.")) or (
                 name == "altitude_isa_deviation"):
             self._set_installation()
@@ -413,6 +436,21 @@ class FlightEstimator:
                 AUG_INDEX[err], not bool(value), sigma=float(self.params["prior_sigma." + err])
             )
 
+    def adopt(self, other: FlightEstimator) -> None:
+        """Take over the estimate of ``other`` (a pass over the same inputs up to the same
+        time, e.g. the background relinearization's): its filter state, the Jacobian
+        reference, the queued measurements and the noise estimate; the counters, the
+        statistics and the models stay this estimator's."""
+        assert self.filter is not None and other.filter is not None
+        self.filter.restore(other.filter.snapshot())
+        if self._lagged is not None and other._lagged is not None:
+            self._lagged.set_state(other._lagged.state())
+        self._queue = list(other._queue)
+        if self._noise is not None and other._noise is not None:
+            self._noise.set_state(other._noise.state())
+            self._set_r_var()
+        self.version += 1
+
     # ------------------------------------------------------------ checkpoints
     def checkpoint(self) -> dict[str, Any]:
         """A copy of everything that evolves (for re-sequencing late samples)."""
@@ -420,6 +458,7 @@ class FlightEstimator:
         return {
             "filter": None if f is None else f.snapshot(),
             "filter_counters": None if f is None else dict(f.counters),
+            "spare_counters": None if self._spare is None else dict(self._spare.counters),
             "t": self.t,
             "imu_last": self._imu_last,
             "imu_last_t": self._imu_last_t,
@@ -444,8 +483,13 @@ class FlightEstimator:
         """Return to a checkpoint (the filter object and the models are kept)."""
         self.version += 1
         if cp["filter"] is None:
-            if self.filter is not None and self._spare is None:
-                self._spare = self.filter  # keep it for a restart's new start
+            spare = self.filter if self.filter is not None else self._spare
+            if cp["spare_counters"] is not None and spare is not None:
+                spare.counters.clear()  # back to after a restart: its filter carries on
+                spare.counters.update(cp["spare_counters"])
+                self._spare = spare
+            else:  # back to before the first initialization: a new filter then
+                self._spare = None
             self.filter = None
         else:
             if self.filter is None:  # back to before a restart
@@ -546,6 +590,7 @@ class FlightEstimator:
             self._try_initialize(t)
             if self.filter is None:
                 self.counters.bump(self.counters.skipped, "imu_before_init")
+                self.counters.drop("imu", "before_init")
                 return None
         prev, prev_t = self._imu_last, self._imu_last_t
         assert prev is not None and prev_t is not None and self.t is not None
@@ -600,7 +645,9 @@ class FlightEstimator:
             # the estimate is still ahead of it, so there is no new estimate to report
             # (reporting it again would repeat a stamp that is not this sample's)
             self.counters.bump(self.counters.skipped, "imu_behind_estimate")
+            self.counters.drop("imu", "behind_estimate")
             return None
+        self.counters.bump(self.counters.used, "imu")
         return self.estimate() if self.emit_estimates else None
 
     def on_air_data(self, t: float, V: float, alpha: float, beta: float) -> None:
@@ -634,16 +681,16 @@ class FlightEstimator:
         """Queue (or, before initialization, keep) the finite channels of a measurement."""
         channels = _CHANNELS[kind]
         y = np.array(values, float)
-        if all(map(math.isfinite, values)):
-            r = self._r_kind[kind]
-        else:
+        if not all(map(math.isfinite, values)):
             ok = np.isfinite(y)
             if not ok.any():
                 self.counters.bump(self.counters.skipped, kind + "_empty")
+                self.counters.drop(kind, "empty")
                 return
             channels, y = channels[ok], y[ok]
-            r = self.r_var[channels]
         if self.filter is None:
+            if kind in self._latest:
+                self.counters.drop(kind, "before_init")  # a newer one replaces it
             self._latest[kind] = (t, np.concatenate([channels, y]))
             self._try_initialize(t)
             return
@@ -651,11 +698,13 @@ class FlightEstimator:
         if t < self.t:
             # older than the estimate: the sequencer re-sequences within its window
             self.counters.bump(self.counters.skipped, kind + "_before_estimate")
+            self.counters.drop(kind, "late")
             return
         if len(self._queue) >= MAX_QUEUED_MEASUREMENTS:
-            self._queue.pop(0)
+            old = self._queue.pop(0)
             self.counters.bump(self.counters.skipped, "queue_overflow")
-        self._queue.append(_Pending(t, KIND_ORDER[kind], kind, channels, y, r))
+            self.counters.drop(old.kind, "queue_overflow")
+        self._queue.append(_Pending(t, KIND_ORDER[kind], kind, channels, y))
 
     def _propagate(self, t0: float, t1: float, u: np.ndarray) -> None:
         f = self.filter
@@ -721,7 +770,10 @@ class FlightEstimator:
     def _apply(self, m: _Pending) -> None:
         assert self.filter is not None
         self.version += 1
-        t, _, kind, channels, y, r = m
+        t, _, kind, channels, y = m
+        # the noise at the update (with adapt_noise it changes; the time of arrival must not
+        # matter)
+        r = self._r_kind[kind] if channels is _CHANNELS[kind] else self.r_var[channels]
         if self.reference is not None:
             self.reference.now = t
         res = self.filter.update(y, channels, r)
@@ -749,6 +801,10 @@ class FlightEstimator:
             if np.isfinite(nu).all() and (s_diag > 0.0).all():
                 self._noise.add(channels, nu, s_diag, r)
                 self._set_r_var()
+        if res.applied:
+            c.bump(c.used, kind)
+        else:
+            c.drop(kind, "gate" if n_ok == 0 else "refused")
         if res.applied:
             c.bump(c.updates, kind)
             hist = self.nis_history
@@ -800,6 +856,8 @@ class FlightEstimator:
         else:
             self._make_filter(z0, P0)
         self._carry = None
+        for kind in need:
+            self.counters.bump(self.counters.used, kind)
         self.t = t0
         self._t_init = t0
         if self._t_first is None:
@@ -854,13 +912,19 @@ class FlightEstimator:
         c.bump(c.restarts, reason)
         if len(c.restart_events) < MAX_EVENTS:
             c.restart_events.append((now, reason))
+        why = "gap" if reason == "gap" else "restart"
         for m in self._queue:
             if m.t >= keep_after:
                 data = np.concatenate([m.channels, m.y])
                 if m.kind not in self._latest or self._latest[m.kind][0] <= m.t:
+                    if m.kind in self._latest:
+                        c.drop(m.kind, "before_init")
                     self._latest[m.kind] = (m.t, data)
+                else:
+                    c.drop(m.kind, "before_init")
             else:
                 c.bump(c.skipped, "restart")
+                c.drop(m.kind, why)
         self._queue = []
         self.health.restart()
         self._rejected_since.clear()
@@ -872,6 +936,16 @@ class FlightEstimator:
             self._parked = (self._log, self._recorder, self._job, now)
             self._log = self._recorder = self._job = None
         self.version += 1
+
+    def pending(self) -> dict[str, int]:
+        """Measurements received but not (yet) used, by kind: waiting for the next IMU
+        sample, or for the (re)initialization."""
+        out: dict[str, int] = {}
+        for m in self._queue:
+            out[m.kind] = out.get(m.kind, 0) + 1
+        for kind in self._latest:
+            out[kind] = out.get(kind, 0) + 1
+        return out
 
     # ----------------------------------------------------------------- output
     def facts(self) -> Facts:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+INPUT_KINDS: tuple[str, ...] = ("imu", "air_data", "altitude", "attitude")
+"""The four input message kinds (topics imu/data, air_data, altitude, attitude)."""
+
 STATE_NAMES: tuple[str, ...] = ("u", "v", "w", "theta", "phi", "h")
 """Body FRD velocity (m/s), pitch and roll (rad), pressure altitude (m)."""
 

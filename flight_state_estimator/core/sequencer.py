@@ -23,9 +23,10 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from .estimator import KIND_ORDER, Estimate, FlightEstimator
+from .names import INPUT_KINDS
 from .stamps import stamp_ns
 
-KINDS = ("imu", "air_data", "altitude", "attitude")
+KINDS = INPUT_KINDS
 
 # Ties on equal stamps: measurements before the IMU sample, so the IMU step's
 # estimate already contains the measurements taken at its own stamp.
@@ -365,7 +366,7 @@ class Sequencer:
     def _time_jump(self, sample: Sample, behind: float) -> None:
         st = self.stats
         st.time_jumps += 1
-        policy = str(self.estimator.params.get("time_jump_policy", "reset"))
+        policy = str(self.estimator.params["time_jump_policy"])
         if policy == "reset":
             st.resets += 1
             self.estimator.reset()

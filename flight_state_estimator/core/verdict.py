@@ -6,7 +6,8 @@ estimate), never from a truth it cannot have; each has a level:
 
 - ``failed``: no estimate, a measurement channel gated for more than half of its updates,
   an instrument error beyond FAILED_PRIOR_SIGMAS of its prior.
-- ``suspect``: a channel gated for more than REJECTED_SUSPECT of its updates; its NIS per
+- ``suspect``: a channel gated for more than REJECTED_SUSPECT of its updates, or an input
+  topic with more than that share of its messages not used for another reason; its NIS per
   dof above NIS_HIGH (the sigmas are too small for the innovations); its innovations
   correlated over seconds, tau above TAU_SUSPECT (model error that white-noise sigmas do
   not cover: an installation not described, a delay, unmodelled physics; health.py); an
@@ -28,6 +29,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from .names import INPUT_KINDS
+
 REJECTED_SUSPECT = 0.05
 REJECTED_FAILED = 0.5
 NIS_HIGH = 2.0
@@ -41,6 +44,7 @@ MIN_UPDATES = 50
 """Channel statistics over fewer updates are not judged."""
 
 LEVELS = ("ok", "note", "suspect", "failed")
+
 
 
 @dataclass
@@ -79,6 +83,38 @@ class Facts:
     """output channel -> (noise sigma used at the end, configured sigma)."""
     t0: float = math.nan
     """Time of the first sample (s), to give event times from the start."""
+    dropped: Mapping[str, Mapping[str, int]] = field(default_factory=dict)
+    """input kind -> reason -> messages not used (the accounting; gate excluded)."""
+    messages: Mapping[str, int] = field(default_factory=dict)
+    """input kind -> messages received."""
+
+    def with_accounting(self, accounting: Mapping[str, Mapping[str, Any]]) -> None:
+        """Take the message accounting (:func:`build_accounting`) into the facts."""
+        self.dropped = {k: a["dropped"] for k, a in accounting.items()}
+        self.messages = {k: a["messages"] for k, a in accounting.items()}
+
+
+def build_accounting(counts: Mapping[str, int], rejected: Mapping[str, Mapping[str, int]],
+                     used: Mapping[str, int], dropped: Mapping[str, Mapping[str, int]],
+                     pending: Mapping[str, int]) -> dict[str, dict[str, Any]]:
+    """Per input kind: messages (read), used (entered the estimate), dropped by reason (the
+    sequencer's rejections, the estimator's drops, and ``pending_at_end``: measurements
+    still waiting when the data ended); messages == used + sum(dropped). A difference
+    would show as ``unaccounted`` (the tests keep it absent)."""
+    out: dict[str, dict[str, Any]] = {}
+    for k in INPUT_KINDS:
+        reasons: dict[str, int] = {}
+        for table in (rejected.get(k, {}), dropped.get(k, {})):
+            for r, n in table.items():
+                reasons[r] = reasons.get(r, 0) + int(n)
+        if pending.get(k):
+            reasons["pending_at_end"] = int(pending[k])
+        n_msg, n_used = int(counts.get(k, 0)), int(used.get(k, 0))
+        rest = n_msg - n_used - sum(reasons.values())
+        if rest:
+            reasons["unaccounted"] = rest
+        out[k] = {"messages": n_msg, "used": n_used, "dropped": reasons}
+    return out
 
 
 def judge(f: Facts) -> Verdict:
@@ -136,6 +172,13 @@ def judge(f: Facts) -> Verdict:
                                 "instrument errors, each maneuver its own start"))
         else:
             out.append(("note", f"motion states restarted ({reason}) {count} time(s){at}"))
+    for kind, reasons in f.dropped.items():
+        n = f.messages.get(kind, 0)
+        lost = sum(v for r, v in reasons.items() if r != "gate")
+        if n >= MIN_UPDATES and lost > REJECTED_SUSPECT * n:
+            what = ", ".join(f"{r} {v}" for r, v in sorted(reasons.items()) if r != "gate")
+            out.append(("suspect", f"{kind}: {100 * lost / n:.1f} % of {n} messages not used "
+                                   f"({what})"))
     for t, name, jump in f.swap_jumps:
         if jump > SWAP_JUMP_SIGMA:
             out.append(("suspect", f"background relinearization at {t - t0:.1f} s moved "

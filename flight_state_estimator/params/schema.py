@@ -473,7 +473,19 @@ def _gating_timing() -> _Group:
         ),
         ParamSpec(
             "imu_gap_max", float, 0.1, 0.001, 10.0, unit="s", live=True,
-            description="IMU gaps longer than this are reported as gaps (the estimate coasts).",
+            description=(
+                "An IMU gap longer than this restarts the motion states (u, v, w, theta, phi, "
+                "h) from the measurements after it; the instrument errors and their "
+                "covariance carry on. Counted and reported."
+            ),
+        ),
+        ParamSpec(
+            "reacquire_after", float, 1.5, 0.0, 60.0, unit="s", live=True,
+            description=(
+                "A measurement channel whose updates are all gated for longer than this is "
+                "re-acquired: the motion states restart from the measurements (the "
+                "instrument errors carry on), counted and reported; 0 = never."
+            ),
         ),
         ParamSpec(
             "time_jump_policy", str, "reset", choices=("reset", "hold"), live=True,
@@ -495,6 +507,32 @@ def _gating_timing() -> _Group:
             ),
         ),
     ])
+
+
+def _noise_estimation() -> _Group:
+    return _group(
+        "Noise levels from the data",
+        "The measurement noise of each output channel estimated from the innovations, with "
+        "the configured noise.* as its prior (core/noise.py).",
+        [
+            ParamSpec(
+                "adapt_noise", bool, True, live=False,
+                description=(
+                    "Estimate the noise of h, V, alpha, beta, theta and phi from the "
+                    "innovations (covariance matching, at least a tenth of the configured "
+                    "sigma); false = use noise.* as given."
+                ),
+            ),
+            ParamSpec(
+                "adapt_noise_prior", float, 20.0, 0.0, 1e6, unit="samples", live=False,
+                description="Weight of the configured noise.* in the estimate, in updates.",
+            ),
+            ParamSpec(
+                "adapt_noise_window", float, 1000.0, 10.0, 1e9, unit="samples", live=False,
+                description="The estimate forgets exponentially over this many updates.",
+            ),
+        ],
+    )
 
 
 def _output_rates() -> _Group:
@@ -525,6 +563,7 @@ _GROUP_BUILDERS = (
     _sensor_geometry,
     _sensor_delays,
     _gating_timing,
+    _noise_estimation,
     _output_rates,
 )
 """The group builders in declaration order (the YAML file's and the docs' order)."""

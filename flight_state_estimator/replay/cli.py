@@ -24,7 +24,10 @@ PROG = "flight-state-estimator replay"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``flight-state-estimator replay``."""
-    parser.add_argument("bag", metavar="BAG", help="rosbag2 folder (sqlite3 or mcap)")
+    parser.add_argument("bag", metavar="BAG", nargs="+",
+                        help="rosbag2 folder (sqlite3 or mcap); several: several maneuvers of "
+                        "one aircraft, analysed together (one set of instrument errors, each "
+                        "maneuver its own start)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
     parser.add_argument("--params-file", metavar="YAML",
                         help="ROS parameter file (the node's; flight_state_estimator: "

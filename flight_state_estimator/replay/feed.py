@@ -31,7 +31,7 @@ from .errors import ReplayError
 from .inputs import REQUIRED_KINDS, bag_error_text
 
 if TYPE_CHECKING:
-    from .pipeline import ReplayJob
+    from .pipeline import ReplayJob, Segment
     from .recorder import PassRecorder, Recorder
 
 
@@ -146,10 +146,10 @@ def decode_chunk(chunk: Sequence[tuple[Any, int, bytes]], kind_of: Mapping[str, 
 def feed(job: ReplayJob, est: FlightEstimator, rec: Recorder | PassRecorder,
          user_cb: Callable[[Estimate], None] | None = None,
          ) -> tuple[Sequencer, dict[str, int], float]:
-    """Read the job's bag in order, convert, push through a Sequencer into ``est``, with
-    ``rec``'s hooks (and ``user_cb`` after rec.on_estimate); (seq, counts, read time)."""
-    obag, p, kind_of = job.obag, job.params, job.kind_of
-    assert obag is not None
+    """Read the job's bags in order, convert, push through a Sequencer into ``est``, with
+    ``rec``'s hooks (and ``user_cb`` after rec.on_estimate); (seq, counts, read time). A
+    bag after the first is another maneuver: Sequencer.new_segment before it."""
+    p = job.params
     cb = rec.on_estimate
     if user_cb is not None:
         def cb(e: Estimate) -> None:
@@ -158,12 +158,48 @@ def feed(job: ReplayJob, est: FlightEstimator, rec: Recorder | PassRecorder,
     seq = Sequencer(est, float(p["reorder_window"]), on_estimate=cb, on_event=rec.on_event)
     est.on_update = rec.on_update
     counts = dict.fromkeys(REQUIRED_KINDS, 0)
+    bar = Progress(job.total, job.progress)
+    read_s = 0.0
+    done = 0
+    try:
+        for i, seg in enumerate(job.segments):
+            if i:
+                seq.new_segment()
+            seg_counts = dict.fromkeys(REQUIRED_KINDS, 0)
+            read_s += _feed_segment(seg, p, seq, rec, seg_counts, bar, done)
+            check_counts(seg, seg_counts)
+            for k, n in seg_counts.items():
+                counts[k] += n
+            done += sum(seg_counts.values())
+    finally:
+        bar.close()
+    seq.flush()
+    return seq, counts, read_s
+
+
+def check_counts(seg: Segment, read: Mapping[str, int]) -> None:
+    """ReplayError if fewer messages were read than the bag declares (a damaged bag can end
+    early without an error from the reader)."""
+    for kind, name in seg.topics.items():
+        declared = int(seg.info["topics"][name]["count"])
+        got = int(read.get(kind, 0))
+        if got < declared:
+            raise ReplayError(
+                f"cannot read bag {seg.path}: {name} has {declared} messages but only {got} "
+                "could be read (truncated or corrupt bag?)"
+            )
+
+
+def _feed_segment(seg: Segment, p: Mapping[str, Any], seq: Sequencer,
+                  rec: Recorder | PassRecorder, counts: dict[str, int], bar: Progress,
+                  done: int) -> float:
+    """One bag into the sequencer; the time spent reading and decoding it."""
+    obag, kind_of = seg.obag, seg.kind_of
     imu_frame = str(p["imu_frame"])
     use_att = bool(p["use_imu_orientation"])
     sink = rec.bag
-    bar = Progress(job.total, job.progress)
     read_s = 0.0
-    n = 0
+    n = done
     push = seq.push
     chunks = obag.raw_chunks(list(kind_of), READ_CHUNK)
     clock = time.perf_counter
@@ -196,7 +232,5 @@ def feed(job: ReplayJob, est: FlightEstimator, rec: Recorder | PassRecorder,
     except bagio.BagError as err:
         raise ReplayError(bag_error_text(err)) from None
     finally:
-        bar.close()
         chunks.close()
-    seq.flush()
-    return seq, counts, read_s
+    return read_s

@@ -13,14 +13,14 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from ..core.names import ERROR_NAMES
+from ..core.names import ERROR_NAMES, INPUT_KINDS
 from ..ros import bagio
 from ..ros.convert import DEFAULT_TOPICS, INPUT_TYPES
 from ..text import one_line
 from .bagwriter import OUTPUT_TOPICS
 from .errors import ReplayError
 
-REQUIRED_KINDS = ("imu", "air_data", "altitude", "attitude")
+REQUIRED_KINDS = INPUT_KINDS
 """The estimator starts from the first air data, attitude and altitude samples."""
 
 

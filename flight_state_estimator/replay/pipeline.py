@@ -111,12 +111,26 @@ class OutputPass:
 
 
 @dataclass
+class Segment:
+    """One bag of a replay (one maneuver): the open bag, its topics and counts."""
+
+    path: Path
+    obag: bagio.OpenBag
+    info: dict[str, Any]
+    topics: dict[str, str]  # input kind -> bag topic
+    kind_of: dict[str, str]  # bag topic -> input kind
+
+
+@dataclass
 class ReplayJob:
     """One replay, from its checked input to the committed output folder.
 
     Made by :meth:`create` (which checks the input in the order the errors are
-    reported); :meth:`run` opens the bag and writes everything. The bag's topics and
-    counts are filled in by :meth:`run` once the bag is open.
+    reported); :meth:`run` opens the bags and writes everything. Several bags are several
+    maneuvers of one aircraft: one set of instrument errors over all of them, each its own
+    start (Sequencer.new_segment between them). The bags' topics and counts are filled in
+    by :meth:`run` once they are open; ``bag``, ``obag``, ``info``, ``topics`` and
+    ``kind_of`` are the first bag's.
     """
 
     bag: Path
@@ -137,9 +151,16 @@ class ReplayJob:
     kind_of: dict[str, str] = field(default_factory=dict)  # bag topic -> input kind
     total: int = 0  # input messages in the bag (the progress bar's 100 %)
     bag_ticks: int = 0  # ticks of the output bag
+    more_bags: list[Path] = field(default_factory=list)  # the maneuvers after the first
+    segments: list[Segment] = field(default_factory=list)  # every bag, once open
+
+    @property
+    def bags(self) -> list[Path]:
+        """Every bag of the replay, in the order they are fed."""
+        return [self.bag, *self.more_bags]
 
     @classmethod
-    def create(cls, bag: str | Path, out_dir: str | Path,
+    def create(cls, bag: str | Path | list[str | Path], out_dir: str | Path,
                params: Mapping[str, Any] | None = None, filter_name: str | None = None,
                remap: Iterable[str] | Mapping[str, str] | None = None,
                truth: str | Path | None = None, progress: bool = False, force: bool = False,
@@ -147,55 +168,78 @@ class ReplayJob:
                on_estimate: Callable[[Estimate], None] | None = None,
                wall0: float | None = None) -> ReplayJob:
         """The job of :func:`replay_bag`'s arguments; ReplayError on bad input."""
-        bag = Path(bag)
+        bags = [Path(b) for b in bag] if isinstance(bag, list | tuple) else [Path(bag)]
+        if not bags:
+            raise ReplayError("no bag given")
         out = Path(out_dir)
         p = _params(params, filter_name)
         kind_topics, out_topics = parse_remaps(remap)
-        if not bag.exists():
-            raise ReplayError(f"bag not found: {bag}")
-        check_out_dir(out, bag, force)
-        truth_path = Path(truth) if truth is not None else find_truth(bag)
+        for b in bags:
+            if not b.exists():
+                raise ReplayError(f"bag not found: {b}")
+        if len({b.resolve() for b in bags}) < len(bags):
+            raise ReplayError("the same bag is given twice")
+        if len(bags) > 1 and p["relinearize"]:
+            raise ReplayError("relinearize: true works on one bag; several bags are several "
+                              "maneuvers: replay them without it")
+        bag = bags[0]
+        for b in bags:
+            check_out_dir(out, b, force)
+        truth_path = Path(truth) if truth is not None else (
+            find_truth(bag) if len(bags) == 1 else None)
         if truth is not None and not Path(truth).is_file():
             raise ReplayError(f"truth file not found: {truth}")
         truth_data = load_truth(truth_path) if truth_path is not None else None
         return cls(bag, out, p, kind_topics, out_topics, truth_data, progress, report,
-                   write_bag, on_estimate, time.perf_counter() if wall0 is None else wall0)
+                   write_bag, on_estimate, time.perf_counter() if wall0 is None else wall0,
+                   more_bags=bags[1:])
 
     def run(self) -> dict[str, Any]:
-        """Open the bag, estimate, write and commit the outputs; returns the summary."""
+        """Open the bags, estimate, write and commit the outputs; returns the summary."""
         try:
             bagio.get_typestore()  # loaded once per process (not counted as reading this bag)
         except Exception as err:
             raise ReplayError(f"cannot load the ROS message types: {one_line(err)}") from None
         t_open = time.perf_counter()
         try:
-            self.obag = bagio.OpenBag(self.bag)  # opened once: its topics, then its messages
-            self.info = self.obag.info()
+            for path in self.bags:
+                obag = bagio.OpenBag(path)  # opened once: its topics, then its messages
+                self.segments.append(Segment(path, obag, {}, {}, {}))
+                obag_info = obag.info()
+                self.segments[-1].info = obag_info
         except bagio.BagError as err:
+            self._close()
             raise ReplayError(bag_error_text(err)) from None
+        first = self.segments[0]
+        self.obag, self.info = first.obag, first.info
         self.open_s = time.perf_counter() - t_open
         try:
             return self._run_open()
         finally:
-            self.obag.close()
+            self._close()
+
+    def _close(self) -> None:
+        for seg in self.segments:
+            seg.obag.close()
 
     def _run_open(self) -> dict[str, Any]:
-        p, info = self.params, self.info
-        self.topics = topics = plan_topics(info, self.kind_topics,
-                                           bool(p["use_imu_orientation"]))
-        self.kind_of = {name: kind for kind, name in topics.items()}
-        self.total = sum(int(info["topics"][n]["count"]) for n in self.kind_of)
-        n_imu = int(info["topics"][topics["imu"]]["count"])
-        first = info.get("first_ns", info.get("start_ns")) or 0
-        last = info.get("last_ns", info.get("end_ns")) or 0
-        span = (last - first) * 1e-9
+        p = self.params
         rate = float(p["publish_rate"])
-        self.bag_ticks = n_imu if rate == 0.0 else min(n_imu, int(span * rate) + 1)
+        for seg in self.segments:
+            info = seg.info
+            seg.topics = plan_topics(info, self.kind_topics, bool(p["use_imu_orientation"]))
+            seg.kind_of = {name: kind for kind, name in seg.topics.items()}
+            self.total += sum(int(info["topics"][n]["count"]) for n in seg.kind_of)
+            n_imu = int(info["topics"][seg.topics["imu"]]["count"])
+            first = info.get("first_ns", info.get("start_ns")) or 0
+            last = info.get("last_ns", info.get("end_ns")) or 0
+            span = (last - first) * 1e-9
+            self.bag_ticks += n_imu if rate == 0.0 else min(n_imu, int(span * rate) + 1)
+        self.topics, self.kind_of = self.segments[0].topics, self.segments[0].kind_of
 
         tmp = make_tmp(self.out)
         try:
             result = self._estimate(tmp)
-            _check_counts(info, topics, result.summary["messages"])
             summary = result.summary
             summary["timing"]["replay_s"] = time.perf_counter() - self.wall0
             if self.report:
@@ -299,7 +343,7 @@ class ReplayJob:
 
 
 def replay_bag(
-    bag: str | Path,
+    bag: str | Path | list[str | Path],
     out_dir: str | Path,
     params: Mapping[str, Any] | None = None,
     filter_name: str | None = None,
@@ -311,7 +355,8 @@ def replay_bag(
     write_bag: bool = True,
     on_estimate: Callable[[Estimate], None] | None = None,
 ) -> dict[str, Any]:
-    """Replay ``bag`` and write the outputs into ``out_dir``; returns the summary dict.
+    """Replay ``bag`` (or a list of bags: several maneuvers of one aircraft, one set of
+    instrument errors) and write the outputs into ``out_dir``; returns the summary dict.
 
     ``params``: parameter values (validated with the shared schema; missing ones
     take their defaults); ``filter_name`` overrides ``params["filter"]``;
@@ -357,20 +402,6 @@ def _params(params: Mapping[str, Any] | None, filter_name: str | None) -> dict[s
     except ParameterError as err:
         raise ReplayError(f"parameter {err}") from None
     return p
-
-
-def _check_counts(info: Mapping[str, Any], topics: Mapping[str, str],
-                  read: Mapping[str, int]) -> None:
-    """ReplayError if fewer messages were read than the bag declares (a damaged bag can end
-    early without an error from the reader)."""
-    for kind, name in topics.items():
-        declared = int(info["topics"][name]["count"])
-        got = int(read.get(DEFAULT_TOPICS[kind], 0))
-        if got < declared:
-            raise ReplayError(
-                f"cannot read bag: {name} has {declared} messages but only {got} could be read "
-                "(truncated or corrupt bag?)"
-            )
 
 
 def _no_estimate_reason(seq: Sequencer, est: FlightEstimator, counts: Mapping[str, int],

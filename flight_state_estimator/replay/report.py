@@ -32,7 +32,7 @@ ENG: dict[str, tuple[float, str]] = {
     **{f"scale_{k}": (100.0, "%") for k in ("ax", "ay", "az", "p", "q", "r")},
     "bias_h": (1.0, "m"), "bias_V": (1.0, "m/s"),
     **{f"bias_{k}": (R2D, "deg") for k in ("alpha", "beta", "theta", "phi")},
-    "scale_alpha": (100.0, "%"), "scale_beta": (100.0, "%"),
+    "scale_alpha": (100.0, "%"), "scale_beta": (100.0, "%"), "static_alpha": (1.0, "1/rad"),
 }  # fmt: skip
 """name -> (factor from SI, engineering unit)."""
 
@@ -57,6 +57,7 @@ DESCRIPTION: dict[str, str] = {
     "bias_phi": "roll attitude bias",
     "scale_alpha": "angle-of-attack vane scale factor (upwash)",
     "scale_beta": "sideslip vane scale factor (sidewash)",
+    "static_alpha": "static source error with alpha (pressure altitude)",
     "u": "body velocity, forward",
     "v": "body velocity, right",
     "w": "body velocity, down",
@@ -71,6 +72,7 @@ LABEL: dict[str, str] = {
     **{f"bias_{k}": f"bias {k}" for k in ("ax", "ay", "az", "p", "q", "r", "h", "V")},
     **{f"scale_{k}": f"scale {k}" for k in ("ax", "ay", "az", "p", "q", "r")},
     "bias_alpha": "bias α", "bias_beta": "bias β", "bias_theta": "bias θ", "bias_phi": "bias φ",
+    "scale_alpha": "scale α", "scale_beta": "scale β", "static_alpha": "static α",
 }  # fmt: skip
 
 FLAG_SIGMA = 3.0
@@ -227,7 +229,7 @@ def render_report(out_dir: str | Path, result: ReplayResult) -> list[str]:
     files.append("states.png")
 
     # --- instrument errors converging, +-3 sigma
-    fig, axes = _figure(5, 4, row_h=2.3)
+    fig, axes = _figure(7, 3, row_h=2.3)
     for ax, name in zip(axes.flat, ERROR_NAMES, strict=True):
         i = AUG_INDEX[name]
         k, unit = ENG[name]
@@ -331,6 +333,9 @@ th{background:#f4f4f4} td.l,th.l{text-align:left}
 tr.bad td{background:#fde2e2} tr.held td{color:#888}
 .ok{color:#17702b;font-weight:600} .bad{color:#b00020;font-weight:600}
 .meta{color:#555} img{max-width:100%;border:1px solid #ddd;margin:.4em 0}
+.verdict{font-size:1.15em;padding:.5em .8em;border-radius:4px;margin:.3em 0 .8em}
+.v-ok{background:#e3f4e6;color:#17702b} .v-suspect{background:#fff1d6;color:#8a5a00}
+.v-failed{background:#fde2e2;color:#b00020}
 code{background:#f4f4f4;padding:0 .2em}
 """
 
@@ -439,6 +444,26 @@ def _nis_table(s: Mapping[str, Any]) -> str:
     return "<table>" + "".join(rows) + "</table>"
 
 
+def _verdict_line(s: dict[str, Any]) -> str:
+    """The report's first line: the estimator's verdict on its answer, in colour, with the
+    reasons that set it (and the notes below it)."""
+    v = s.get("verdict")
+    if v is None:
+        return ""
+    status = v["status"]
+    worst = [r for r, lv in zip(v["reasons"], v["levels"], strict=True) if lv == status]
+    notes = [r for r, lv in zip(v["reasons"], v["levels"], strict=True) if lv == "note"]
+    text = {"ok": "Verdict: ok, the estimate can be trusted within its sigmas",
+            "suspect": "Verdict: suspect, the sigmas may not cover the error",
+            "failed": "Verdict: failed, do not use these numbers"}[status]
+    body = ("<ul>" + "".join(f"<li>{html.escape(r)}</li>" for r in worst) + "</ul>"
+            if status != "ok" else "")
+    more = ("<details><summary>notes</summary><ul>"
+            + "".join(f"<li>{html.escape(r)}</li>" for r in notes) + "</ul></details>"
+            if notes else "")
+    return f"<div class='verdict v-{status}'><b>{text}</b>{body}{more}</div>"
+
+
 def _html(result: ReplayResult, files: Sequence[str]) -> str:
     s = result.summary
     params = result.params
@@ -465,6 +490,7 @@ def _html(result: ReplayResult, files: Sequence[str]) -> str:
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
         f"<title>Replay report: {html.escape(Path(str(result.bag)).name)}</title>",
         f"<style>{_CSS}</style></head><body>",
+        _verdict_line(s),
         f"<h1>Instrument errors: {html.escape(Path(str(result.bag)).name)}</h1>",
         f"<p class='meta'>{' · '.join(meta)}</p>",
         verdict,

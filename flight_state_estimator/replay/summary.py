@@ -9,7 +9,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..core.names import AUG_NAMES, ERROR_NAMES
+from ..core.names import AUG_NAMES, ERROR_NAMES, OUTPUT_NAMES
+from ..core.verdict import build_accounting, judge
 from ..params.schema import PARAMETERS
 from ..ros.convert import DEFAULT_TOPICS
 from .inputs import REQUIRED_KINDS
@@ -51,6 +52,11 @@ def build_summary(job: ReplayJob, run: OutputPass) -> dict[str, Any]:
         detail[topic_name[k]] = reasons
         rejected[topic_name[k]] = int(sum(reasons.values()))
     duration = float(rec.last_t - rec.first_t) if rec.last_t is not None else 0.0
+    accounting = build_accounting(counts, st.rejected, c.used, c.dropped, est.pending())
+    facts = est.facts()
+    facts.with_accounting(accounting)
+    verdict = judge(facts)
+    noise_used = est.noise_sigma()
     summary: dict[str, Any] = {
         "filter": str(p["filter"]),
         "final": final,
@@ -59,6 +65,14 @@ def build_summary(job: ReplayJob, run: OutputPass) -> dict[str, Any]:
         "rejected": rejected,
         "nis": {k: s.as_dict() for k, s in rec.nis.items()},
         "runtime_s": loop_s,
+        "verdict": verdict.as_dict(),
+        "accounting": {topic_name[k]: a for k, a in accounting.items()},
+        "channels": facts.channels,
+        "noise": {n: {"used": float(noise_used[i]),
+                      "configured": float(p[f"noise.{n}"])} for i, n in enumerate(OUTPUT_NAMES)},
+        "restarts": {"count": dict(c.restarts),
+                     "events": [[float(t), r] for t, r in c.restart_events]},
+        "maneuvers": [str(b) for b in job.bags],
         "bag": str(bag),
         "topics": {topic_name[k]: topics.get(k) for k in REQUIRED_KINDS},
         "t_start": float(rec.first_t),
@@ -130,4 +144,10 @@ def summary_line(summary: Mapping[str, Any], out: str | Path) -> str:
         text += f"; {ok}/{len(es)} errors within 3 sigma of truth"
     if summary["imu_gaps"]["count"]:
         text += f"; {summary['imu_gaps']['count']} IMU gaps"
+    v = summary.get("verdict")
+    if v is not None:
+        text += f"; verdict {v['status']}"
+        worst = [r for r, lv in zip(v["reasons"], v["levels"], strict=True) if lv == v["status"]]
+        if worst and v["status"] != "ok":
+            text += f" ({worst[0]}" + (f"; +{len(worst) - 1} more" if len(worst) > 1 else "") + ")"
     return text + f" -> {out}"

@@ -56,6 +56,7 @@ from ..core.estimator import Estimate, FlightEstimator
 from ..core.estimator import warm_up as warm_up_estimator
 from ..core.sequencer import KINDS, Sequencer
 from ..core.stats import chi2_bounds_approx
+from ..core.verdict import build_accounting, judge
 from ..params import schema as P  # noqa: N812
 from ..text import one_line
 from . import cdr
@@ -510,6 +511,20 @@ class EstimatorNode(Node):
         else:
             level = max(level, rosmsgs.WARN)
             msgs.append("not initialized (waiting for IMU, air data, altitude and attitude)")
+        facts = est.facts()
+        facts.with_accounting(build_accounting(
+            {k: inp.count for k, inp in self.inputs.items()}, st.rejected, c.used, c.dropped,
+            est.pending()))
+        verdict = judge(facts)
+        vals.append(("verdict", verdict.status))
+        vals += [(f"verdict_{level_}_{i}", text)
+                 for i, (level_, text) in enumerate(verdict.findings) if level_ != "note"]
+        if verdict.status != "ok":
+            level = max(level, rosmsgs.ERROR if verdict.status == "failed" else rosmsgs.WARN)
+            msgs.append(f"verdict {verdict.status}: {verdict.reasons[0]}")
+        for kind in self.inputs:
+            vals.append((f"used_{kind}", c.used.get(kind, 0)))
+            vals += [(f"dropped_{kind}_{r}", n) for r, n in sorted(c.dropped.get(kind, {}).items())]
         if self._events_since_tick:
             level = max(level, rosmsgs.WARN)
             msgs.append("; ".join(self._events_since_tick[-3:]))

@@ -213,12 +213,12 @@ def samples_from_simulation(result: Any) -> list[Sample]:
 
 
 def error_truth(result: Any) -> np.ndarray:
-    """The true instrument errors (18,) in ERROR_NAMES order (FRD, SI)."""
+    """The true instrument errors (N_ERROR,) in ERROR_NAMES order (FRD, SI)."""
     return np.array([float(result.errors[k]) for k in ERROR_NAMES])
 
 
 def true_augmented(result: Any, idx: np.ndarray | None = None) -> np.ndarray:
-    """True augmented state (K, 24) at IMU indices ``idx`` (all if None)."""
+    """True augmented state (K, N_AUG) at IMU indices ``idx`` (all if None)."""
     st = result.state if idx is None else result.state[np.asarray(idx)]
     b = error_truth(result)
     z = np.column_stack([st[:, :N_STATE], np.broadcast_to(b, (st.shape[0], b.size))])

@@ -28,7 +28,7 @@ import numpy as np
 from ..core.frames import flu_to_frd, wrap_angle
 from ..core.models.aircraft import ALTITUDE_SCALE_TIME, air_data_moved, state_derivative_batch
 from ..core.models.atmosphere import pressure_altitude_from_height
-from ..core.names import ERROR_NAMES, INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
+from ..core.names import ERROR_NAMES, G_STATIC, INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
 from ..params.schema import defaults
 from ..ros import bagio
 from .flight import (
@@ -67,6 +67,9 @@ ERROR_SIGMA: dict[str, float] = {
     "bias_beta": 0.01,
     "bias_theta": 0.01,
     "bias_phi": 0.01,
+    "scale_alpha": 0.03,
+    "scale_beta": 0.03,
+    "static_alpha": 0.1,
 }
 """One sigma of the random draw of every instrument error (SI, FRD)."""
 
@@ -325,6 +328,14 @@ def simulate_flight(config: SimConfig) -> SimResult:
                 true = air_data_moved(true, omega, flu_to_frd(cfg.air_data_position))
         elif kind == "altitude":
             true = xk[:, 5:6]
+            if errors["static_alpha"]:  # the static source's error with alpha, at the sensor
+                air = air_data(xk, cfg.wind)
+                if any(r != 0.0 for r in cfg.air_data_position):
+                    omega = np.stack([np.interp(t_seen, traj.t, traj.inputs[:, j])
+                                      for j in (3, 4, 5)], axis=1)
+                    air = air_data_moved(air, omega, flu_to_frd(cfg.air_data_position))
+                true = true + (errors["static_alpha"] * air[:, 1] * air[:, 0] ** 2
+                               / (2.0 * G_STATIC))[:, None]
             if cfg.altitude_scale:  # a pressure altitude off the standard atmosphere
                 true = true[:1] + (1.0 + cfg.altitude_scale) * (true - true[:1])
             if cfg.isa_deviation:  # the pressure altitude of the true height
@@ -334,8 +345,10 @@ def simulate_flight(config: SimConfig) -> SimResult:
         else:
             true = xk[:, 3:5]
         b = np.array([errors[f"bias_{c}"] for c in chans])
+        gain = np.array([1.0 + errors.get(f"scale_{c}", 0.0) if c in ("alpha", "beta") else 1.0
+                         for c in chans])  # the vanes' scale factors
         s = np.array([noise[c] for c in chans])
-        m = true + b + s * rng.standard_normal(true.shape)
+        m = gain * true + b + s * rng.standard_normal(true.shape)
         keep = _keep_mask(kind, tk, cfg.dropouts)
         if kind in ("air_data", "altitude") and cfg.outlier_rate > 0.0:
             # Drawn for every sample (dropouts do not change the others), kept ones recorded.

@@ -13,7 +13,9 @@ seconds only, while the flight goes on, and the result replaces the running esti
 2. ``relinearize_after`` s after initialization, with the instrument errors at their
    estimate b, the reference trajectory is the conditional mean of the states given b:
    x(t) + G(t) (b - b(t)) (what relinearize.py's pass 2, a run with the errors held at
-   b, gives for a linear system; on 100 flights it gives the same result);
+   b, gives for a linear system; on 100 flights it gives the same result), with the
+   lagged Jacobian reference's states along it, as pass 2 keeps them (models/lagged.py;
+   ConditionalReference);
 3. a second estimator, same prior, same noise, runs over the log from the start with
    its models expanded about that reference up to its end and the ordinary models
    after it (relinearize.py's pass 3); it follows the log until it has caught up;
@@ -42,7 +44,8 @@ from typing import Any
 
 import numpy as np
 
-from .names import AUG_NAMES, N_AUG, N_STATE
+from .models.lagged import LaggedJacobianOutputs
+from .names import AUG_NAMES, N_AUG, N_INPUT, N_STATE
 from .relinearize import ReferenceTrajectory, _Growing
 from .stamps import stamp_with_ns
 
@@ -63,15 +66,20 @@ class Log:
     integer nanoseconds when t was a stamps.Stamp, else -1. Parameter changes are
     kept apart as (position, name, value): applied before entry ``position``."""
 
-    __slots__ = ("n", "ns", "params", "params0", "values")
+    __slots__ = ("carry", "n", "ns", "params", "params0", "values")
 
-    def __init__(self, params0: dict[str, Any], capacity: int = 1 << 12) -> None:
+    def __init__(self, params0: dict[str, Any],
+                 carry: tuple[np.ndarray, np.ndarray] | None = None,
+                 capacity: int = 1 << 12) -> None:
         self.values = np.empty((capacity, 8))
         self.ns = np.empty(capacity, np.int64)
         self.n = 0
         self.params: list[tuple[int, str, Any]] = []
         self.params0 = dict(params0)
         """The parameters at the start."""
+        self.carry = carry
+        """The instrument errors and covariance the start began with (a restart's), or
+        None (their prior)."""
 
     def __len__(self) -> int:
         return self.n
@@ -132,23 +140,29 @@ def apply_param(est: Any, name: str, value: Any) -> None:
 
 
 class ReferenceRecorder:
-    """The live filter's predicted states and, every ``gain_every`` steps, the gain
-    G = P_xb P_bb^-1 (6 x 20) that maps an instrument-error change onto the states.
+    """The live filter's predicted states, the inputs of its steps and, every
+    ``gain_every`` steps, the gain G = P_xb P_bb^-1 (6 x 21) that maps an
+    instrument-error change onto the states.
 
     At the trigger, the reference is the conditional mean of the states given the
     instrument errors at their current estimate b: x(t) + G(t) (b - b(t)), which is what
     a second pass with the errors held at b gives for a linear system (relinearize.py's
-    pass 2, measured to give the same result: docs/background_relinearization.md)."""
+    pass 2, measured to give the same result: docs/background_relinearization.md).
+    ``lagged`` (the live filter's lagged Jacobian reference, or None when it is off): the
+    reference's states are then a copy of it run along that conditional mean."""
 
-    def __init__(self, gain_every: int = 10) -> None:
+    def __init__(self, gain_every: int = 10,
+                 lagged: LaggedJacobianOutputs | None = None) -> None:
         self.rows = _Growing(1 + N_AUG)  # gain index, z
+        self.inputs = _Growing(N_INPUT)  # the input of the step that ended at each row
         self.gains: list[np.ndarray] = []
         self.gain_every = int(gain_every)
         self._since = 0
+        self.lagged = lagged
 
-    def add(self, t: float, z: np.ndarray, filt: Any) -> None:
-        """Record (a copy of) the predicted z at t; ``filt`` gives the covariance for a
-        new gain."""
+    def add(self, t: float, z: np.ndarray, u: np.ndarray, filt: Any) -> None:
+        """Record (copies of) the predicted z at t and the input u of the step to it;
+        ``filt`` gives the covariance for a new gain."""
         if not self.gains or self._since >= self.gain_every:
             self.gains.append(_gain(filt))
             self._since = 0
@@ -157,13 +171,16 @@ class ReferenceRecorder:
         last = self.rows.last_t()
         if last is not None and t <= last:  # re-sequencing went back: the newest wins
             self.rows.drop_from(t)
+            self.inputs.drop_from(t)
         self.rows.append(t, z, lead=len(self.gains) - 1)
+        self.inputs.append(t, u)
 
     def checkpoint(self) -> tuple[int, int, int]:
         return (self.rows.n, len(self.gains), self._since)
 
     def restore(self, cp: tuple[int, int, int]) -> None:
         self.rows.n, n_gains, self._since = cp
+        self.inputs.n = self.rows.n
         del self.gains[n_gains:]
 
     def reference(self, errors: np.ndarray) -> ReferenceTrajectory | None:
@@ -173,17 +190,31 @@ class ReferenceRecorder:
         if not self.rows.n:
             return None
         t, rows = self.rows.arrays()
-        return ConditionalReference(t.copy(), rows.copy(), np.array(self.gains), errors)
+        lag = self.lagged
+        if lag is not None:  # a fresh one: each reference runs its own
+            lag = LaggedJacobianOutputs(lag.base, lag.g, lag.interval)
+        return ConditionalReference(t.copy(), rows.copy(), np.array(self.gains), errors,
+                                    self.inputs.arrays()[1].copy(), lag)
 
 
 class ConditionalReference(ReferenceTrajectory):
     """A ReferenceTrajectory whose row k is x_k + G_k (b - b_k), made on demand (``at``).
 
-    ``rows``: (K, 1 + 26) gain index and recorded z; ``gains``: (n, 6, 20); ``errors``: b.
+    ``rows``: (K, 1 + 27) gain index and recorded z; ``gains``: (n, 6, 21); ``errors``: b.
+    With ``lagged`` (a LaggedJacobianOutputs) and ``inputs`` (K, 6), the input of the step
+    to each row, the rows' states are instead those of ``lagged`` run along that mean with
+    the errors at b: reset to it every interval, propagated open loop with the inputs in
+    between, as relinearize.py's pass 2 records them. The predicted states carry the last
+    measurements' noise: linearized about them the pass's gain is correlated with its
+    innovations (the bias models/lagged.py takes out of the live filter), and it drifts
+    along the trim-unobservable u - bias_V while that is still of its prior's size (a
+    flight without maneuvers: bias_V -6 m/s, 2.4 sigma, in 30 s;
+    docs/background_relinearization.md).
     """
 
     def __init__(self, t: np.ndarray, rows: np.ndarray, gains: np.ndarray,
-                 errors: np.ndarray) -> None:
+                 errors: np.ndarray, inputs: np.ndarray | None = None,
+                 lagged: LaggedJacobianOutputs | None = None) -> None:
         errors = np.array(errors, float)
         if not (np.isfinite(gains).all() and np.isfinite(errors).all()):
             raise ValueError("the recorded gains and errors must be finite")
@@ -195,21 +226,47 @@ class ConditionalReference(ReferenceTrajectory):
         self._last: tuple[int, np.ndarray] | None = None
         """The last row made (k, row): a predict and the updates at one stamp ask for the
         same row (up to four times at a measurement time)."""
+        self._inputs = inputs
+        self._lagged = lagged
+        self._x = np.empty((t.size, N_STATE)) if lagged is not None else None
+        self._n_lagged = 0
+        """Rows of the lagged states made so far (in order; rows depend only on the
+        recorded data, so a pass that goes back reuses them)."""
 
     def at(self, time: float | None = None) -> np.ndarray:
-        """The conditional mean at ``time`` (default: ``now``), a new array."""
+        """The reference at ``time`` (default: ``now``), a new array."""
         k = max(bisect.bisect_right(self._t_list, self.now if time is None else float(time))
                 - 1, 0)
         last = self._last
         if last is not None and last[0] == k:
             return last[1].copy()
+        z = self._mean(k) if self._x is None else np.concatenate(
+            [self._lagged_states(k), self._errors])
+        self._last = (k, z)
+        return z.copy()
+
+    def _mean(self, k: int) -> np.ndarray:
+        """The conditional mean at row k."""
         rec = self.z[k]
         z = np.empty(rec.size)
         b = self._errors
         z[:N_STATE] = rec[:N_STATE] + self._gains[self._idx[k]] @ (b - rec[N_STATE:])
         z[N_STATE:] = b
-        self._last = (k, z)
-        return z.copy()
+        return z
+
+    def _lagged_states(self, k: int) -> np.ndarray:
+        """The lagged reference's states at row k, made up to there."""
+        x, lag = self._x, self._lagged
+        assert x is not None and lag is not None and self._inputs is not None
+        while self._n_lagged <= k:
+            j = self._n_lagged
+            if j == 0:
+                x[0] = self._mean(0)[:N_STATE]
+            else:  # as the estimator: advanced at the step's start, reset there when due
+                lag.advance(self._mean(j - 1), self._inputs[j], self.t[j] - self.t[j - 1])
+                x[j] = lag.x_ref
+            self._n_lagged = j + 1
+        return x[k]
 
 
 def _gain(filt: Any) -> np.ndarray:
@@ -270,6 +327,8 @@ class BackgroundRelinearization:
         self.phase = "failed"
         if ref is not None:
             self.pass3 = FlightEstimator(dict(log.params0, **OFF_PARAMS), reference=ref)
+            if log.carry is not None:  # the start of a restart: the errors it began with
+                self.pass3.start_from_errors(*log.carry)
             self.pass3.emit_estimates = False  # only its filter state is used (the swap)
             self.phase = "running"
         self.pos = 0  # next log entry to feed
@@ -328,11 +387,12 @@ class BackgroundRelinearization:
             self.phase = "rejected"
             live.counters.relinearize_rejected += 1
             return
-        # how far the swap moves the estimate, in sigmas of the estimate it replaces
-        z_old, var_old = live.filter.z, live.filter.variance()
-        moved = np.abs(src.filter.z - z_old)
+        # how far the swap moves the estimate, in the combined sigma of the two estimates
+        # (the live sigma alone would count a correct move of an overconfident estimate)
+        var = live.filter.variance() + src.filter.variance()
+        moved = np.abs(src.filter.z - live.filter.z)
         with np.errstate(divide="ignore", invalid="ignore"):
-            jump = np.where(var_old > 0.0, moved / np.sqrt(var_old), 0.0)
+            jump = np.where(var > 0.0, moved / np.sqrt(var), 0.0)
         k = int(np.argmax(jump))
         self.jump = (AUG_NAMES[k], float(jump[k]))
         live.counters.swap_jumps.append((float(live.t), AUG_NAMES[k], float(jump[k])))

@@ -72,6 +72,8 @@ MAX_QUEUED_MEASUREMENTS = 1000
 NOISE_CLIP_SIGMA = 5.0
 """Innovations enter the noise estimate clipped at the gate, or at this many sigmas when
 the gate is off."""
+_LOG_KIND = {"air_data": bg.AIR, "altitude": bg.ALT, "attitude": bg.ATT}
+"""Measurement kind -> the background log's entry kind."""
 MAX_EVENTS = 100
 """Restart events kept with their times (all are counted)."""
 
@@ -170,6 +172,7 @@ class _Pending(NamedTuple):
     kind: str
     channels: np.ndarray
     y: np.ndarray
+    raw: tuple[float, ...]  # the values as they came in (on_air_data's, ...)
 
 
 _pending_key = operator.itemgetter(0, 1)
@@ -193,7 +196,8 @@ class Counters:
     relinearize_cancelled: int = 0
     """Background relinearizations given up because the motion states restarted first."""
     swap_jumps: list[tuple[float, str, float]] = field(default_factory=list)
-    """(time, element, jump in its pre-swap sigmas) of each background swap."""
+    """(time, element, jump in the combined sigma before and after) of each background
+    swap: the element it moved most."""
     restarts: dict[str, int] = field(default_factory=dict)
     """Restarts of the motion states by reason (gap, lockout:<kind>, maneuver, ...)."""
     restart_events: list[tuple[float, str]] = field(default_factory=list)
@@ -320,7 +324,7 @@ class FlightEstimator:
         self.version = 0
         """Bumped by every change of the estimate (Estimate.P checks it)."""
         self._queue: list[_Pending] = []
-        self._latest: dict[str, tuple[float, np.ndarray]] = {}
+        self._latest: dict[str, tuple[float, np.ndarray, tuple[float, ...]]] = {}
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -377,10 +381,21 @@ class FlightEstimator:
         self._parked: tuple[Any, Any, Any, float] | None = None
         """A background relinearization given up by a restart (log, recorder, job, time),
         kept for a reorder window in case the sequencer goes back to before it."""
-        on = self._relin_after > 0.0
-        self._log = bg.Log(self.params) if on else None
-        self._recorder = bg.ReferenceRecorder() if on else None
+        self._log: bg.Log | None = None
+        self._recorder: bg.ReferenceRecorder | None = None
         self._job: bg.BackgroundRelinearization | None = None
+        self._arm_background(None)
+
+    def _arm_background(self, carry: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """A new background relinearization of the next start (off: nothing), from the
+        instrument errors ``carry`` (a restart's; None: their prior)."""
+        if not self._relin_after > 0.0:
+            return
+        self._log = bg.Log(self.params, carry)
+        lagged = (LaggedJacobianOutputs(self.measurement, self.model.g, self._jacobian_reset)
+                  if self._jacobian_reset > 0.0 else None)  # the reference's, as pass 2's
+        self._recorder = bg.ReferenceRecorder(lagged=lagged)
+        self._job = None
 
     def relinearization_status(self) -> str:
         """The background relinearization (background_relinearize.py): ``off``,
@@ -435,6 +450,14 @@ class FlightEstimator:
             self.filter.set_fixed(
                 AUG_INDEX[err], not bool(value), sigma=float(self.params["prior_sigma." + err])
             )
+
+    def start_from_errors(self, errors: np.ndarray, P_err: np.ndarray) -> None:
+        """Initialize (at the next complete set of measurements) with these instrument
+        errors and covariance instead of their prior: a restart's start, repeated by the
+        background relinearization of that start."""
+        if self.filter is not None:
+            raise RuntimeError("start_from_errors: the estimator is already running")
+        self._carry = (np.array(errors, float), np.array(P_err, float))
 
     def adopt(self, other: FlightEstimator) -> None:
         """Take over the estimate of ``other`` (a pass over the same inputs up to the same
@@ -576,14 +599,14 @@ class FlightEstimator:
         if self._lockout is not None and self.filter is not None:
             # re-acquire: start again from the measurements that came since the last step
             keep = self._imu_last_t if self._imu_last_t is not None else -math.inf
-            self.restart(self._lockout, now=t, keep_after=keep)
+            self.restart(self._lockout, now=t, keep_after=keep, imu=(t, imu))
         if self.filter is not None and self._imu_last_t is not None:
             span = t - self._imu_last_t
             if span > self._gap_max:  # the input over the gap is unknown: start again
                 c = self.counters
                 c.imu_gaps += 1
                 c.longest_imu_gap_s = max(c.longest_imu_gap_s, span)
-                self.restart("gap", now=t, keep_after=t - self._gap_max)
+                self.restart("gap", now=t, keep_after=t - self._gap_max, imu=(t, imu))
         initializing = self.filter is None
         if initializing:
             self._imu_last, self._imu_last_t = imu, t
@@ -652,33 +675,37 @@ class FlightEstimator:
 
     def on_air_data(self, t: float, V: float, alpha: float, beta: float) -> None:
         """Air data at t: true airspeed (m/s), alpha, beta (rad); NaN = not measured."""
+        raw = (V, alpha, beta)
         if self._log is not None:
-            self._log.add(bg.AIR, t, (V, alpha, beta))
+            self._log.add(bg.AIR, t, raw)
         if math.isfinite(V) and V < self._min_airspeed:
             # alpha and beta are meaningless at low airspeed
             if math.isfinite(alpha) or math.isfinite(beta):
                 self.counters.bump(self.counters.skipped, "alpha_beta_low_airspeed")
             alpha = beta = math.nan
-        self._measurement(t, "air_data", (V, alpha, beta))
+        self._measurement(t, "air_data", (V, alpha, beta), raw)
 
     def on_altitude(self, t: float, h: float) -> None:
         """Pressure altitude h (m, up) at t."""
         if self._log is not None:
             self._log.add(bg.ALT, t, h)
+        raw = (h,)
         if self._isa_dT and math.isfinite(h):  # pressure altitude -> height (ISA + dT)
             h = float(height_from_pressure_altitude(h, self._isa_dT))
-        self._measurement(t, "altitude", (h,))
+        self._measurement(t, "altitude", (h,), raw)
 
     def on_attitude(self, t: float, theta: float, phi: float, psi: float = math.nan) -> None:
         """Measured pitch, roll (and heading) (rad, aerospace ZYX Euler of FRD in NED) at t."""
         if self._log is not None:
             self._log.add(bg.ATT, t, (theta, phi, psi))
         self.psi = psi
-        self._measurement(t, "attitude", (theta, phi))
+        self._measurement(t, "attitude", (theta, phi), (theta, phi, psi))
 
     # --------------------------------------------------------------- internals
-    def _measurement(self, t: float, kind: str, values: tuple[float, ...]) -> None:
-        """Queue (or, before initialization, keep) the finite channels of a measurement."""
+    def _measurement(self, t: float, kind: str, values: tuple[float, ...],
+                     raw: tuple[float, ...]) -> None:
+        """Queue (or, before initialization, keep) the finite channels of a measurement
+        (``raw``: the values as they came in, which a restart's background log takes)."""
         channels = _CHANNELS[kind]
         y = np.array(values, float)
         if not all(map(math.isfinite, values)):
@@ -691,7 +718,7 @@ class FlightEstimator:
         if self.filter is None:
             if kind in self._latest:
                 self.counters.drop(kind, "before_init")  # a newer one replaces it
-            self._latest[kind] = (t, np.concatenate([channels, y]))
+            self._latest[kind] = (t, np.concatenate([channels, y]), raw)
             self._try_initialize(t)
             return
         assert self.t is not None
@@ -704,7 +731,7 @@ class FlightEstimator:
             old = self._queue.pop(0)
             self.counters.bump(self.counters.skipped, "queue_overflow")
             self.counters.drop(old.kind, "queue_overflow")
-        self._queue.append(_Pending(t, KIND_ORDER[kind], kind, channels, y))
+        self._queue.append(_Pending(t, KIND_ORDER[kind], kind, channels, y, raw))
 
     def _propagate(self, t0: float, t1: float, u: np.ndarray) -> None:
         f = self.filter
@@ -719,7 +746,7 @@ class FlightEstimator:
             self.counters.refused_nonfinite += 1
         self.t = t1
         if self._recorder is not None and self._job is None:
-            self._recorder.add(t1, f.z_view(), f)  # copies it
+            self._recorder.add(t1, f.z_view(), u, f)  # copies them
         if self.on_predicted is not None:
             self.on_predicted(t1, f.z)
 
@@ -770,7 +797,7 @@ class FlightEstimator:
     def _apply(self, m: _Pending) -> None:
         assert self.filter is not None
         self.version += 1
-        t, _, kind, channels, y = m
+        t, _, kind, channels, y, _ = m
         # the noise at the update (with adapt_noise it changes; the time of arrival must not
         # matter)
         r = self._r_kind[kind] if channels is _CHANNELS[kind] else self.r_var[channels]
@@ -892,15 +919,17 @@ class FlightEstimator:
             if not bool(p["estimate." + name]):
                 self.filter.set_fixed(N_STATE + i, True)
 
-    def restart(self, reason: str, now: float | None = None,
-                keep_after: float = math.inf) -> None:
+    def restart(self, reason: str, now: float | None = None, keep_after: float = math.inf,
+                imu: tuple[float, np.ndarray] | None = None) -> None:
         """Restart the motion states (u, v, w, theta, phi, h) from the next measurements;
         the instrument errors and their covariance carry on (they belong to the aircraft,
         not to the maneuver). ``reason``: what caused it (counted); ``now``: the time it takes
         effect (default: the estimate's); queued measurements
         stamped at or after ``keep_after`` s are kept for the new start, the others are
         dropped (counted as ``restart``). A background relinearization that has not
-        finished is given up. Nothing happens before the first initialization."""
+        finished is given up, and a new one armed for the new start (``imu``: the IMU sample
+        (t, FRD values) being processed, the new start's first). Nothing happens before the
+        first initialization."""
         f = self.filter
         if f is None:
             return
@@ -919,7 +948,7 @@ class FlightEstimator:
                 if m.kind not in self._latest or self._latest[m.kind][0] <= m.t:
                     if m.kind in self._latest:
                         c.drop(m.kind, "before_init")
-                    self._latest[m.kind] = (m.t, data)
+                    self._latest[m.kind] = (m.t, data, m.raw)
                 else:
                     c.drop(m.kind, "before_init")
             else:
@@ -931,10 +960,18 @@ class FlightEstimator:
         self._lockout = None
         self.t = None
         self._imu_last = self._imu_last_t = None
-        if self._log is not None:  # the background relinearization covers one start only
+        if self._log is not None:  # a relinearization of the start before: given up
             c.relinearize_cancelled += 1
             self._parked = (self._log, self._recorder, self._job, now)
             self._log = self._recorder = self._job = None
+        if self.reference is None:  # and one of this new start, from what it starts with
+            self._arm_background(self._carry)
+            log = self._log
+            if log is not None:
+                for t_m, kind, raw in sorted((v[0], k, v[2]) for k, v in self._latest.items()):
+                    log.add(_LOG_KIND[kind], t_m, raw[0] if kind == "altitude" else raw)
+                if imu is not None:
+                    log.add(bg.IMU, imu[0], imu[1])
         self.version += 1
 
     def pending(self) -> dict[str, int]:

@@ -32,7 +32,7 @@ flight_state_estimator:
     # (docs/background_relinearization.md). It should cover the first identification
     # maneuvers. Memory: the inputs and states of that time are kept until then (about 0.2 kB
     # per IMU sample: 6 MB for 30 s at 1 kHz). 0 = off. [s; [0, 600]; read-only while running]
-    relinearize_after: 30.0
+    relinearize_after: 10.0
     # How many logged IMU samples the background relinearization processes per live IMU sample
     # (k): it catches up after relinearize_after * k / (k - 1) s, and meanwhile the estimator
     # costs about k + 1 times as much per IMU sample. [IMU samples; [2, 50]; read-only while
@@ -155,7 +155,7 @@ flight_state_estimator:
       bias_phi: 0.03                # rad; > 0
       scale_alpha: 0.1              # 1; > 0
       scale_beta: 0.1               # 1; > 0
-      static_alpha: 0.5             # 1/rad; > 0
+      static_alpha: 0.2             # 1/rad; > 0
 
     # --- Initial uncertainty of the states ---
     # The states are initialized from the first air data, attitude and altitude samples; their

@@ -17,7 +17,7 @@ ANEES and the ANEES over time for:
   ``process_noise.*``) on flights that carry that disturbance (eval/study.py's
   ``disturbed`` case), in both forms.
 
-Writes ``eval/results/linearity.json``; eval/study.py puts it into docs/evaluation.md.
+Writes ``eval/results/linearity.json``; eval/study.py puts it into docs/results/evaluation.md.
 
 Usage: ``.venv/bin/python eval/linearity.py --runs 6 --jobs 2``
 """

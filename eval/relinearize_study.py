@@ -13,7 +13,7 @@ computed per flight as eval/study.py does. Variant sets (``--set``):
   the whole flight (analysis.truth_reference: a diagnostic no estimator can run, the
   linearization point the relinearizations aim at).
 
-Writes eval/results/<set>_<case>[_s<seed0>].json and docs/relinearize.md (every result
+Writes eval/results/<set>_<case>[_s<seed0>].json and docs/results/relinearize.md (every result
 so far).
 
     .venv/bin/python eval/relinearize_study.py --runs 100 --jobs 2 [--set S] [--case C]
@@ -45,7 +45,7 @@ from flight_state_estimator.sim import analysis as an  # noqa: E402
 from flight_state_estimator.sim import sensors as sim  # noqa: E402
 
 RESULTS = ROOT / "eval" / "results"
-DOC = ROOT / "docs" / "relinearize.md"
+DOC = ROOT / "docs" / "results" / "relinearize.md"
 SETS: dict[str, dict[str, dict[str, Any]]] = {
     "relinearize": {
         "ekf, no relinearization": {"filter": "ekf", "relinearize_after": 0.0},
@@ -200,7 +200,7 @@ def relinearize_results() -> list[Path]:
 
 
 def write_doc() -> None:
-    """docs/relinearize.md from every eval/results/relinearize_<case>.json present."""
+    """docs/results/relinearize.md from every eval/results/relinearize_<case>.json present."""
     lines = [
         "# Offline relinearization: measured",
         "",
@@ -210,10 +210,10 @@ def write_doc() -> None:
         "(relinearize.py: pass 1 "
         "the filter, pass 2 the instrument errors held at pass 1's result, pass 3 the "
         "filter linearized about pass 2's predicted states; from code f1c7190 on, about "
-        "pass 2's lagged Jacobian reference states). docs/evaluation.md discusses "
+        "pass 2's lagged Jacobian reference states). docs/results/evaluation.md discusses "
         "the result. Results made before the background relinearization existed (set "
         "`relinearize` with two columns) call the single pass `ekf`. The background "
-        "relinearization (background_relinearize.py, docs/linearization.md) does the same "
+        "relinearization (background_relinearize.py, docs/design/linearization.md) does the same "
         "for the first `relinearize_after` s while the flight goes on, and is on by default.",
         "",
     ]

@@ -1,6 +1,6 @@
 """Long-trim drift study: instrument errors that a trim cannot observe must not move.
 
-    .venv/bin/python eval/trim_drift.py                    # the table in docs/linearization.md
+    .venv/bin/python eval/trim_drift.py               # docs/results/linearization.md's table
     .venv/bin/python eval/trim_drift.py --report-only      # regenerate the page from the JSON
 
 Flies the simulator's default program (180 s of maneuvers) followed by a long steady trim
@@ -33,7 +33,7 @@ from flight_state_estimator.sim import analysis as an  # noqa: E402
 from flight_state_estimator.sim import sensors as sim  # noqa: E402
 
 RESULTS = ROOT / "eval" / "results" / "trim_drift.json"
-DOC = ROOT / "docs" / "linearization.md"
+DOC = ROOT / "docs" / "results" / "linearization.md"
 WATCH = ("bias_V", "scale_q", "scale_r", "bias_az", "bias_alpha")
 MANEUVER_END_S = 180.0
 
@@ -158,7 +158,7 @@ def write_doc(data: dict) -> None:
         "identifiable errors 1.104 with it, 1.101 without; `bias_alpha` 1.53 and 1.51). It",
         "changes the paper's joint filters a lot: they use H again in their time update",
         "(eqs. 13-18), and their joint ANEES averaged over the flight falls from 5.4",
-        "(overconfident) to 0.92 (docs/evaluation.md). Taking the process Jacobian A at",
+        "(overconfident) to 0.92 (docs/results/evaluation.md). Taking the process Jacobian A at",
         "the reference as well is slightly worse there (the same 100 flights, `ekf`:",
         "`bias_alpha` 1.58, joint ANEES time average 1.43, against 1.53 and 1.34 with H",
         "alone), so only H is taken at the reference.",

@@ -15,7 +15,7 @@ for the 18 instrument errors at the end of the flight:
 - the remedy's cost in sigma: geometric mean over errors and flights of sigma with the
   remedy / sigma without it.
 
-Writes ``eval/results/unmodelled_physics.json`` and ``docs/unmodelled_physics.md``.
+Writes ``eval/results/unmodelled_physics.json`` and ``docs/results/unmodelled_physics.md``.
 
 Usage: ``.venv/bin/python eval/unmodelled_physics.py --runs 10 --jobs 2``
 (``--report-only`` rewrites the doc from the json).
@@ -46,7 +46,7 @@ from flight_state_estimator.sim import analysis as an  # noqa: E402
 from flight_state_estimator.sim import sensors as sim  # noqa: E402
 
 RESULTS = ROOT / "eval" / "results" / "unmodelled_physics.json"
-DOC = ROOT / "docs" / "unmodelled_physics.md"
+DOC = ROOT / "docs" / "results" / "unmodelled_physics.md"
 DURATION = 180.0
 EARTH_RATE = 7.292115e-5  # rad/s
 BOOM = (5.0, 0.5, 0.3)  # m, body FLU
@@ -216,7 +216,7 @@ def write_doc(res: dict[str, Any]) -> None:
     L += ["", "## Reading it", "",
           "- **Air-data boom.** The model's u, v, w are the velocity of the IMU's location; "
           "a boom sees omega x r more. Left uncorrected it is explained by wrong instrument "
-          "errors with small sigmas. `air_data_position.*` (docs/parameters.md) removes it "
+          "errors with small sigmas. `air_data_position.*` (docs/guide/parameters.md) removes it "
           "before each update.",
           "- **Late sensors.** A delay of tens of ms turns into `bias_theta`, `bias_alpha` "
           "and scale-factor errors. `delay.*` takes each measurement forward to its stamp to "

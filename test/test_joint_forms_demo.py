@@ -42,6 +42,8 @@ def _final(samples, filt):
 def test_joint_and_joint_ud_agree_on_demo_flight(demo_samples):
     z_c, P_c, n_c = _final(demo_samples, "joint")
     z_u, P_u, n_u = _final(demo_samples, "joint_ud")
+    # the same inputs went the same way (what the swap moved depends on the filter)
+    n_c.swap_jumps = n_u.swap_jumps = []
     assert n_c.imu_steps > 3000 and n_c == n_u
     scale = np.sqrt(np.maximum(np.diag(P_c), 1e-30))
     # state: relative to its own size or its sigma; covariance: relative to sigma_i sigma_j

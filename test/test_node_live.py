@@ -111,7 +111,8 @@ def test_outputs_parameters_and_diagnostics(driver, node, flight):
     st = errs[-1].status[0]
     assert st.name == "instrument_errors"
     keys = [v.key for v in st.values]
-    assert keys[:36] == list(ERROR_NAMES) + [f"sigma_{n}" for n in ERROR_NAMES]
+    n = 2 * len(ERROR_NAMES)
+    assert keys[:n] == list(ERROR_NAMES) + [f"sigma_{n}" for n in ERROR_NAMES]
     _finite_outputs(driver)
     # the state: altitude near 1000 m, forward speed near 60 m/s
     s = states[-1]

@@ -734,7 +734,7 @@ def _yaml_blocks(md: str) -> list[str]:
 
 
 def test_install_guide_params_example_is_valid_and_arguments_exist(tmp_path, fake_prefix):
-    from flight_state_estimator.params.schema import load_params_file
+    from flight_state_estimator.params.files import load_params_file
 
     md = INSTALL_DOC.read_text()
     blocks = _yaml_blocks(md)
@@ -805,7 +805,7 @@ def test_fresh_venv_with_declared_dependencies_runs_the_offline_tools(tmp_path):
         "import importlib, importlib.util, json, sys\n"
         "import flight_state_estimator.core.estimator\n"
         "import flight_state_estimator.replay.pipeline\n"
-        "import flight_state_estimator.sim.simulate\n"
+        "import flight_state_estimator.sim.sensors\n"
         "import flight_state_estimator.sim.analysis\n"
         "import flight_state_estimator.params.schema\n"
         f"for m, names in {required!r}:\n"

@@ -330,7 +330,7 @@ def test_docs_contain_the_generated_table():
         assert f"| `{name}` |" in table
     assert DOC.exists()
     assert table in DOC.read_text(encoding="utf-8"), (
-        "docs/parameters.md is stale: python -m flight_state_estimator.params.docs --markdown"
+        "docs/guide/parameters.md is stale: python -m flight_state_estimator.params.docs --markdown"
     )
 
 

@@ -160,7 +160,8 @@ def test_reference_is_the_predicted_states_near_the_truth(flight):
     assert len(ref) == res.t_imu.size - 1  # one per predict (measurements at IMU stamps)
     assert (np.diff(ref.t) > 0).all()
     # the held instrument errors are pass 1's final estimate
-    p1 = an.run_filter(res, pr.defaults(), samples, record_every=30.0)
+    p1 = an.run_filter(res, dict(pr.defaults(), relinearize_after=0.0), samples,
+                       record_every=30.0)  # (run_passes turns the background one off)
     np.testing.assert_allclose(ref.z[-1, N_STATE:], p1.z[-1, N_STATE:], rtol=0, atol=1e-12)
     # its states along the flight: close to the truth (a few final sigmas at most)
     st = res.samples["imu"]["stamp_ns"]

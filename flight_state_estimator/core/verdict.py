@@ -13,7 +13,7 @@ estimate), never from a truth it cannot have; each has a level:
   not cover: an installation not described, a delay, unmodelled physics; health.py); an
   instrument error beyond SUSPECT_PRIOR_SIGMAS of its prior; a channel re-acquired after a
   lockout; a background relinearization that moved an element by more than SWAP_JUMP_SIGMA
-  of its sigma.
+  combined sigmas (of the estimate before and after).
 - ``note`` (the status stays): an IMU gap bridged or several maneuvers (the motion states
   restarted, the instrument errors carried on), a noise level estimated more than
   NOISE_RATIO_NOTE times off the configured one, innovations much smaller than the model
@@ -182,7 +182,7 @@ def judge(f: Facts) -> Verdict:
     for t, name, jump in f.swap_jumps:
         if jump > SWAP_JUMP_SIGMA:
             out.append(("suspect", f"background relinearization at {t - t0:.1f} s moved "
-                                   f"{name} by {jump:.1f} of its sigmas"))
+                                   f"{name} by {jump:.1f} combined sigmas"))
     if f.relinearize_cancelled:
         out.append(("note", "background relinearization given up (the motion states "
                             "restarted before it finished)"))

@@ -144,7 +144,7 @@ _INITIAL_RANGE = {
     "static": (-5.0, 5.0),
 }
 _PRIOR_SIGMA = {"accel": 0.3, "rate": 0.01, "scale": 0.05, "h": 20.0, "V": 3.0, "angle": 0.03,
-                "vane": 0.1, "static": 0.5}
+                "vane": 0.1, "static": 0.2}
 _INITIAL_SIGMA = {"u": 1.0, "v": 1.0, "w": 1.0, "theta": 0.01, "phi": 0.01, "h": 2.0}
 _PROCESS_NOISE = {"u": 0.1, "v": 0.1, "w": 0.1, "theta": 0.001, "phi": 0.001, "h": 0.1}
 _PROCESS_UNIT = {
@@ -192,7 +192,7 @@ def _filter_frames_gravity() -> _Group:
             ),
         ),
         ParamSpec(
-            "relinearize_after", float, 30.0, 0.0, 600.0, unit="s",
+            "relinearize_after", float, 10.0, 0.0, 600.0, unit="s",
             description=(
                 "This many seconds after initialization, the flight so far is filtered again "
                 "in the background (node and replay alike), linearized about the states "

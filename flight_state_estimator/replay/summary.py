@@ -21,7 +21,7 @@ if TYPE_CHECKING:
 
 
 def by_name(values: np.ndarray) -> dict[str, float]:
-    """An augmented-state vector (24,) as {name: float} in AUG_NAMES order."""
+    """An augmented-state vector (N_AUG,) as {name: float} in AUG_NAMES order."""
     return {n: float(values[i]) for i, n in enumerate(AUG_NAMES)}
 
 
@@ -67,7 +67,9 @@ def build_summary(job: ReplayJob, run: OutputPass) -> dict[str, Any]:
         "runtime_s": loop_s,
         "verdict": verdict.as_dict(),
         "accounting": {topic_name[k]: a for k, a in accounting.items()},
-        "channels": facts.channels,
+        "channels": {name: {k: _finite_or_none(v) if isinstance(v, float) else v
+                            for k, v in c_stats.items()}
+                     for name, c_stats in facts.channels.items()},
         "noise": {n: {"used": float(noise_used[i]),
                       "configured": float(p[f"noise.{n}"])} for i, n in enumerate(OUTPUT_NAMES)},
         "restarts": {"count": dict(c.restarts),

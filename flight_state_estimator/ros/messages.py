@@ -282,7 +282,8 @@ def imu_corrected_msg(
 def instrument_errors_values(
     est: Estimate, include_states: bool = False
 ) -> list[tuple[str, float]]:
-    """(name, value) pairs: the 18 errors, their sigma_<name>, then (optionally) the states."""
+    """(name, value) pairs: the instrument errors, their sigma_<name>, then (optionally) the
+    states."""
     sig = est.sigma()
     out = [(n, float(est.z[AUG_INDEX[n]])) for n in ERROR_NAMES]
     out += [(f"sigma_{n}", float(sig[AUG_INDEX[n]])) for n in ERROR_NAMES]

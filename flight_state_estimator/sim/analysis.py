@@ -269,7 +269,7 @@ class FlightRun:
 
     @property
     def sigma(self) -> np.ndarray:
-        """sqrt(diag P) at the recorded steps (K, 24)."""
+        """sqrt(diag P) at the recorded steps (K, N_AUG)."""
         return np.sqrt(np.maximum(np.diagonal(self.P, axis1=-2, axis2=-1), 0.0))
 
 
@@ -387,7 +387,7 @@ def crb_along_truth(
     k_start: int,
     record: Sequence[int],
 ) -> np.ndarray:
-    """PCRB sigmas (len(record), 24) along the simulated truth, from P_start at IMU step k_start.
+    """PCRB sigmas (len(record), N_AUG) along the simulated truth, from P_start at IMU step k_start.
 
     The model is the filter's (same ``noise.*``, ``process_noise.*`` and random
     walks), linearized on the true state, the true instrument errors and the

@@ -1,0 +1,127 @@
+"""The verdict (core/verdict.py): each criterion on facts that trigger it and on facts that
+do not; the innovation statistics (core/health.py) it is judged on; the accounting."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flight_state_estimator.core import verdict as vd
+from flight_state_estimator.core.health import InnovationHealth
+
+
+def _channel(n: int = 600, rejected: int = 0, nis: float = 1.0, tau: float = 1.0) -> dict:
+    return {"updates": n, "rejected": rejected, "rejected_fraction": rejected / n,
+            "outside_95": 0.05, "nis": nis, "tau": tau, "bins": 25}
+
+
+def _facts(**over) -> vd.Facts:
+    f = vd.Facts(initialized=True, channels={"V": _channel(), "h": _channel()},
+                errors={"bias_V": (0.5, 0.0, 3.0, True), "bias_h": (3.0, 0.0, 20.0, True)},
+                noise={"V": (0.3, 0.3)})
+    for k, v in over.items():
+        setattr(f, k, v)
+    return f
+
+
+def _levels(f: vd.Facts) -> dict[str, str]:
+    return {text: level for level, text in vd.judge(f).findings}
+
+
+def test_a_clean_flight_is_ok():
+    v = vd.judge(_facts())
+    assert v.status == "ok" and v.reasons == []
+    assert v.as_dict() == {"status": "ok", "reasons": [], "levels": []}
+
+
+def test_no_estimate_fails():
+    assert vd.judge(_facts(initialized=False)).status == "failed"
+
+
+@pytest.mark.parametrize(("rejected", "status"), [(20, "ok"), (40, "suspect"), (400, "failed")])
+def test_gated_share_of_a_channel(rejected, status):
+    f = _facts(channels={"V": _channel(rejected=rejected)})
+    assert vd.judge(f).status == status
+
+
+def test_few_updates_are_not_judged():
+    f = _facts(channels={"V": _channel(n=20, rejected=15, nis=9.0, tau=50.0)})
+    assert vd.judge(f).status == "ok"
+
+
+@pytest.mark.parametrize(("nis", "level"), [(1.0, None), (2.5, "suspect"), (0.05, "note")])
+def test_nis_of_a_channel(nis, level):
+    found = [lv for text, lv in _levels(_facts(channels={"V": _channel(nis=nis)})).items()
+             if "predicted variance" in text]
+    assert found == ([] if level is None else [level])
+
+
+@pytest.mark.parametrize(("tau", "status"), [(1.2, "ok"), (4.9, "ok"), (8.0, "suspect")])
+def test_correlated_innovations(tau, status):
+    v = vd.judge(_facts(channels={"alpha": _channel(tau=tau)}))
+    assert v.status == status
+    if status == "suspect":
+        assert "correlated" in v.reasons[0] and f"{math.sqrt(tau):.1f}x" in v.reasons[0]
+
+
+@pytest.mark.parametrize(("value", "status"), [(10.0, "ok"), (18.0, "suspect"), (35.0, "failed")])
+def test_an_error_far_beyond_its_prior(value, status):
+    v = vd.judge(_facts(errors={"bias_V": (value, 0.0, 3.0, True)}))
+    assert v.status == status
+    # a held error is not judged
+    assert vd.judge(_facts(errors={"bias_V": (value, 0.0, 3.0, False)})).status == "ok"
+
+
+def test_restarts_gaps_and_maneuvers():
+    gap = vd.judge(_facts(restarts={"gap": 1}, restart_events=[(31.0, "gap")], t0=1.0,
+                         longest_gap_s=30.0))
+    assert gap.status == "ok"
+    assert any("gap" in r and "bridged" in r and "30.0 s" in r for r in gap.reasons)
+    man = vd.judge(_facts(restarts={"maneuver": 1}))
+    assert man.status == "ok" and "2 maneuvers" in man.reasons[0]
+    lock = vd.judge(_facts(restarts={"lockout:V": 2}, restart_events=[(5.0, "lockout:V")]))
+    assert lock.status == "suspect" and lock.reasons[0].startswith("V: gated for too long")
+
+
+@pytest.mark.parametrize(("jump", "status"), [(1.0, "ok"), (4.0, "suspect")])
+def test_a_jump_at_the_background_swap(jump, status):
+    assert vd.judge(_facts(swap_jumps=[(45.0, "bias_V", jump)])).status == status
+
+
+def test_noise_far_from_the_configured_is_a_note():
+    v = vd.judge(_facts(noise={"V": (0.05, 0.3)}))
+    assert v.status == "ok" and "0.17x" in v.reasons[0]
+
+
+def test_messages_not_used_for_other_reasons():
+    acc = vd.build_accounting({"imu": 1000, "air_data": 1000}, {"air_data": {"late": 80}},
+                             {"imu": 1000, "air_data": 900}, {"air_data": {"gate": 20}},
+                             {})
+    assert acc["air_data"] == {"messages": 1000, "used": 900,
+                               "dropped": {"late": 80, "gate": 20}}
+    f = _facts()
+    f.with_accounting(acc)
+    v = vd.judge(f)
+    assert v.status == "suspect" and "8.0 % of 1000 messages not used (late 80)" in v.reasons[0]
+    # what is not explained shows as unaccounted
+    acc = vd.build_accounting({"imu": 10}, {}, {"imu": 7}, {}, {"imu": 1})
+    assert acc["imu"]["dropped"] == {"pending_at_end": 1, "unaccounted": 2}
+
+
+def test_health_tau_is_one_for_white_and_large_for_correlated_innovations():
+    rng = np.random.default_rng(3)
+    t = np.arange(0, 60, 0.02)
+    for color, want in ((False, (0.7, 1.4)), (True, (5.0, 100.0))):
+        h = InnovationHealth(1)
+        e = rng.standard_normal(t.size)
+        if color:  # a first-order process with a 0.5 s correlation time
+            for k in range(1, e.size):
+                e[k] = math.exp(-0.02 / 0.5) * e[k - 1] + 0.2 * rng.standard_normal()
+        for tk, ek in zip(t, e, strict=True):
+            h.add(float(tk), np.array([0]), np.array([2.0 * ek]), np.array([4.0]),
+                  np.array([True]))
+        s = h.summary(("V",))["V"]
+        assert want[0] < s["tau"] < want[1], (color, s)
+        assert s["updates"] == t.size and s["rejected"] == 0

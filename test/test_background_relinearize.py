@@ -52,11 +52,17 @@ def test_job_runs_swaps_and_drops_its_log(flight):
             phases.append((i, ph))
 
     est = _run(samples, _params(), watch)
-    assert [p for _, p in phases] == [None, "running", "swapped", None]
-    assert est.counters.relinearized == 1 and est._log is None and est._recorder is None
+    # the first round swaps in; the second (at 3 AFTER, the flight's 36 s) is still running
+    assert [p for _, p in phases] == [None, "running", "swapped", None, "running"]
+    assert est.counters.relinearized == 1 and est._log is not None
     # speed 3: the pass covers the log at a net 2x, so it catches up after AFTER / 2
-    t = {p: float(samples[i].stamp - samples[0].stamp) for i, p in phases}
+    t = {p: float(samples[i].stamp - samples[0].stamp) for i, p in phases[:3]}
     assert t["swapped"] - t["running"] == pytest.approx(AFTER / 2, rel=0.1)
+    assert float(samples[phases[4][0]].stamp - samples[0].stamp) == pytest.approx(
+        3 * AFTER, abs=0.5)
+    # a flight that lets both rounds finish drops the log
+    two = _run(samples, _params(relinearize_after=5.0))
+    assert two.counters.relinearized == 2 and two._log is None and two._recorder is None
     off = _run(samples, _params(relinearize_after=0.0))
     assert off._log is None and off.counters.relinearized == 0
     assert not np.array_equal(off.filter.z, est.filter.z)
@@ -261,7 +267,7 @@ def test_a_reference_that_misfits_the_data_is_rejected(flight):
     assert job.phase == "rejected", job.nis
     assert job.nis[1] > bg.NIS_RATIO_MAX * max(job.nis[0], 1.0)
     assert est.counters.relinearized == 0 and est.counters.relinearize_rejected == 1
-    assert est.relinearization_status() == "done 0, 1 rejected"
+    assert est.relinearization_status() == "running"  # the second round, as misfit
     off = _run(samples, _params(relinearize_after=0.0))
     np.testing.assert_array_equal(est.filter.z, off.filter.z)
     # and the right reference passes the guard with room to spare

@@ -96,9 +96,9 @@ def test_play_demo_bag_through_node_equals_replay(tmp_path):
     summary = replay.replay_bag(BAG, Path(tmp_path) / "out", params={"reorder_window":
                                 REORDER_WINDOW}, report=False, write_bag=False)
     assert abs(summary["t_end"] - t_last) < 1e-6
-    # the 68 s flight is relinearized in the background (30 s -> 45 s) in both
-    assert summary["background_relinearized"] == 1
-    assert node_final["background_relinearization"] == "done 1"
+    # the 68 s flight is relinearized in the background (10 s -> 15 s, 30 s -> 45 s) in both
+    assert summary["background_relinearized"] == 2
+    assert node_final["background_relinearization"] == "done 2"
     for n in ERROR_NAMES:
         assert node_final[n] == pytest.approx(summary["final"][n], rel=1e-6, abs=1e-12), n
         assert node_final[f"sigma_{n}"] == pytest.approx(summary["sigma"][n], rel=1e-6), n

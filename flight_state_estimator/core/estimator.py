@@ -72,6 +72,12 @@ MAX_QUEUED_MEASUREMENTS = 1000
 NOISE_CLIP_SIGMA = 5.0
 """Innovations enter the noise estimate clipped at the gate, or at this many sigmas when
 the gate is off."""
+RELINEARIZE_ROUNDS = 2
+"""Background relinearizations of each start: at relinearize_after s, then at
+RELINEARIZE_GROWTH times that (the first serves short maneuvers, the second covers the
+first maneuvers of a longer flight)."""
+RELINEARIZE_GROWTH = 3.0
+
 _LOG_KIND = {"air_data": bg.AIR, "altitude": bg.ALT, "attitude": bg.ATT}
 """Measurement kind -> the background log's entry kind."""
 MAX_EVENTS = 100
@@ -384,6 +390,8 @@ class FlightEstimator:
         self._log: bg.Log | None = None
         self._recorder: bg.ReferenceRecorder | None = None
         self._job: bg.BackgroundRelinearization | None = None
+        self._relin_round = 0
+        """Background relinearizations of this start done (RELINEARIZE_ROUNDS in all)."""
         self._arm_background(None)
 
     def _arm_background(self, carry: tuple[np.ndarray, np.ndarray] | None) -> None:
@@ -392,6 +400,7 @@ class FlightEstimator:
         if not self._relin_after > 0.0:
             return
         self._log = bg.Log(self.params, carry)
+        self._relin_round = 0
         lagged = (LaggedJacobianOutputs(self.measurement, self.model.g, self._jacobian_reset)
                   if self._jacobian_reset > 0.0 else None)  # the reference's, as pass 2's
         self._recorder = bg.ReferenceRecorder(lagged=lagged)
@@ -499,7 +508,7 @@ class FlightEstimator:
             "noise": None if self._noise is None else self._noise.state(),
             "relin": None if self._log is None else (
                 len(self._log), self._recorder.checkpoint(), self._job,
-                None if self._job is None else self._job.checkpoint()),
+                None if self._job is None else self._job.checkpoint(), self._relin_round),
         }
 
     def restore(self, cp: dict[str, Any]) -> None:
@@ -541,7 +550,7 @@ class FlightEstimator:
             self._set_r_var()
         relin = cp["relin"]
         if relin is not None:
-            n, rec_cp, job, job_cp = relin
+            n, rec_cp, job, job_cp, relin_round = relin
             if self._log is None and self._parked is not None:  # back to before a restart
                 self._log, self._recorder, self._job = self._parked[:3]
                 self._parked = None
@@ -553,6 +562,7 @@ class FlightEstimator:
                 self._log.truncate(n)
                 self._recorder.restore(rec_cp)
                 self._job = job
+                self._relin_round = relin_round
                 if job is not None:
                     job.restore(job_cp)
 
@@ -582,7 +592,8 @@ class FlightEstimator:
         """Start, advance or end the background relinearization (after an IMU step)."""
         job = self._job
         if job is None:
-            if self.t is None or self._t_init is None or self.t - self._t_init < self._relin_after:
+            due = self._relin_after * RELINEARIZE_GROWTH ** self._relin_round
+            if self.t is None or self._t_init is None or self.t - self._t_init < due:
                 return
             assert self._log is not None and self._recorder is not None
             job = self._job = bg.BackgroundRelinearization(
@@ -590,9 +601,13 @@ class FlightEstimator:
         if job.running:
             job.step(self)
         elif job.finished_before(self.t, float(self.params["reorder_window"])):
-            self._log = None  # done: no checkpoint the sequencer keeps can need them
-            self._recorder = None
-            self._job = None
+            if self._relin_round + 1 < RELINEARIZE_ROUNDS:  # the next, longer one
+                self._relin_round += 1
+                self._job = None
+            else:  # done: no checkpoint the sequencer keeps can need them
+                self._log = None
+                self._recorder = None
+                self._job = None
 
     def _on_imu(self, t: float, imu_frd: np.ndarray) -> Estimate | None:
         imu = np.asarray(imu_frd, float)
@@ -745,7 +760,7 @@ class FlightEstimator:
         if not f.predict(u, dt):
             self.counters.refused_nonfinite += 1
         self.t = t1
-        if self._recorder is not None and self._job is None:
+        if self._recorder is not None:  # (also while a job runs: the next round needs it)
             self._recorder.add(t1, f.z_view(), u, f)  # copies them
         if self.on_predicted is not None:
             self.on_predicted(t1, f.z)

@@ -1,0 +1,125 @@
+"""Compiled kernels of the output-error fit (core/oem_sim.py holds their numpy references).
+
+They reuse the filter's compiled model (:mod:`._jit`): ``_discretize`` for the RK4 step and
+its discrete transition (Phi, Bn, Bs), ``outputs_kernel`` for the outputs and H, so the fit
+simulates exactly the filter's equations. Without numba these names are not used.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._jit import _discretize, njit, outputs_kernel
+
+N_SENS = 18
+"""Columns of the state sensitivities: d x / d (x0 (6), input biases (6), input scales (6))."""
+
+
+@njit
+def _sens_step(S, Phi, Bn, Bs, out):
+    """out <- Phi S + [0 | Bn | Bs] (the variational equation over one step)."""
+    for i in range(6):
+        for c in range(N_SENS):
+            s = 0.0
+            for m in range(6):
+                s += Phi[i, m] * S[m, c]
+            if c >= 12:
+                s += Bs[i, c - 12]
+            elif c >= 6:
+                s += Bn[i, c - 6]
+            out[i, c] = s
+
+
+@njit
+def simulate_kernel(x0, errors, t_imu, imu, g, t_stamps, sens, all_sens):
+    """One segment's simulation (see oem_sim.simulate_numpy): X (N, 6) at the IMU samples,
+    Xm (M, 6) at the measurement stamps, Sm (M, 6, 18) and Sa (N, 6, 18) sensitivities
+    (empty unless asked)."""
+    n = t_imu.shape[0]
+    m = t_stamps.shape[0]
+    X = np.empty((n, 6))
+    Xm = np.empty((m, 6))
+    Sm = np.zeros((m if sens else 0, 6, N_SENS))
+    Sa = np.zeros((n if all_sens else 0, 6, N_SENS))
+    z = np.empty(6 + errors.shape[0])
+    for i in range(6):
+        z[i] = x0[i]
+    for i in range(errors.shape[0]):
+        z[6 + i] = errors[i]
+    S = np.zeros((6, N_SENS))
+    Sn = np.zeros((6, N_SENS))
+    for i in range(6):
+        S[i, i] = 1.0
+    need = sens or all_sens
+    u = np.empty(6)
+    j = 0
+    for k in range(n):
+        for i in range(6):
+            X[k, i] = z[i]
+        if all_sens:
+            Sa[k] = S
+        tk = t_imu[k]
+        nxt = k + 1 < n
+        while j < m and (t_stamps[j] == tk or (nxt and t_stamps[j] < t_imu[k + 1])):
+            tm = t_stamps[j]
+            if tm == tk:
+                for i in range(6):
+                    Xm[j, i] = z[i]
+                if sens:
+                    Sm[j] = S
+            else:  # a partial step to the stamp, the input interpolated at its middle
+                w = (0.5 * (tk + tm) - tk) / (t_imu[k + 1] - tk)
+                for i in range(6):
+                    u[i] = imu[k, i] + w * (imu[k + 1, i] - imu[k, i])
+                xp, Phi, Bn, Bs, _ = _discretize(z, u, tm - tk, g)
+                for i in range(6):
+                    Xm[j, i] = xp[i]
+                if sens:
+                    _sens_step(S, Phi, Bn, Bs, Sn)
+                    Sm[j] = Sn
+            j += 1
+        if nxt:
+            for i in range(6):
+                u[i] = 0.5 * (imu[k, i] + imu[k + 1, i])
+            x_next, Phi, Bn, Bs, _ = _discretize(z, u, t_imu[k + 1] - tk, g)
+            if need:
+                _sens_step(S, Phi, Bn, Bs, Sn)
+                S, Sn = Sn, S
+            for i in range(6):
+                z[i] = x_next[i]
+    return X, Xm, Sm, Sa
+
+
+@njit
+def rows_kernel(Xm, Sm, errors, stamp, channel, y, jac, bias0, vane0, static0):
+    """Residuals y - y_model (angles wrapped) of scalar measurements (stamp index, output
+    channel) and their Jacobian rows (R, 27) over (x0, all 21 errors) when ``jac``."""
+    r = stamp.shape[0]
+    ne = errors.shape[0]
+    res = np.empty(r)
+    J = np.zeros((r if jac else 0, 6 + ne))
+    z = np.empty(6 + ne)
+    for i in range(ne):
+        z[6 + i] = errors[i]
+    ch = np.empty(1, np.int64)
+    for k in range(r):
+        s = stamp[k]
+        for i in range(6):
+            z[i] = Xm[s, i]
+        ch[0] = channel[k]
+        yp, H = outputs_kernel(z, ch, bias0, vane0, static0)
+        e = y[k] - yp[0]
+        if ch[0] >= 2 and (e > math.pi or e <= -math.pi):
+            e = e - 2.0 * math.pi * math.ceil((e - math.pi) / (2.0 * math.pi))
+        res[k] = e
+        if jac:
+            for c in range(N_SENS):
+                acc = 0.0
+                for i in range(6):
+                    acc += H[0, i] * Sm[s, i, c]
+                J[k, c] = acc + (H[0, c] if c >= 6 else 0.0)
+            for c in range(N_SENS, 6 + ne):
+                J[k, c] = H[0, c]
+    return res, J

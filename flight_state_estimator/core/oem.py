@@ -1,0 +1,422 @@
+"""The batch output-error method: a maximum-likelihood fit of the instrument errors and of
+each maneuver's initial state to the whole record (several segments jointly).
+
+Parameters: the initial motion state x0 = (u, v, w, theta, phi, h) of every segment at its
+first IMU sample, and every error with ``estimate.<name>`` true (the others stay at
+``initial.<name>``). Model: the filter's, simulated without measurement updates
+(:mod:`.oem_sim`), the measurements corrected for the installation as the filter does it
+(:mod:`.oem_data`). Cost (R the diagonal measurement noise covariance, per output channel)::
+
+    J = 1/2 sum_i r_i^2 / R_ch(i) + 1/2 sum_e ((e - initial.e) / prior_sigma.e)^2
+
+minimized by relaxation Gauss-Newton (Maine and Iliff): R from the residuals, then a
+Gauss-Newton step with R held, with a backtracking line search and Levenberg-Marquardt
+damping when that fails; until every step is below ``oem.tolerance`` of its Cramer-Rao
+sigma or ``oem.max_iterations``. The prior keeps an error the data cannot see at its
+prior sigma.
+
+Sigmas: the Cramer-Rao bound M^-1, M = sum J' R^-1 J + P^-1, and the Morelli-Klein
+coloured-residual bound (SIDPAC ``m_colores``) M^-1 (B + P^-1) M^-1 with
+B = sum_ij J_i' R^-1 Rvv(i - j) R^-1 J_j over all lags, Rvv the residuals' sample
+auto- and cross-correlations within a segment (channels of kinds with the same stamps
+correlated with each other, other pairs taken as uncorrelated); computed by FFT as
+B = 1/n sum_m w(m) w(m)', w(m) = sum_i J_i' R^-1 v(i + m). The coloured bound is the
+product's sigma: it covers residuals coloured by model error, the Cramer-Rao one does not.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .names import ERROR_NAMES, N_AUG, N_ERROR, N_INPUT, N_OUTPUT, N_STATE, STATE_NAMES
+from .oem_data import MEAS_KINDS, Installation, Prepared, Segment
+from .oem_sim import N_SENS, residual_rows, simulate
+
+LINE_SEARCH_STEPS = 8
+"""Step halvings tried before Levenberg-Marquardt damping."""
+LM_LAMBDAS = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
+"""Damping (relative to the scaled information's unit diagonal) tried in turn."""
+MIN_PREDICTED_DECREASE = 1e-3
+"""When no step lowers the cost: converged if Gauss-Newton predicted less than this."""
+
+
+@dataclass
+class OemOptions:
+    """The fit's settings (``oem.*`` parameters)."""
+
+    max_iterations: int = 30
+    tolerance: float = 0.01
+    """Converged when every step is below this fraction of its Cramer-Rao sigma."""
+
+
+@dataclass
+class OemFit:
+    """The result of :func:`fit`. Vectors over ``names`` (segment initial states, then the
+    estimated errors) unless said otherwise; ``errors``/``sigma_errors`` over all 21
+    ERROR_NAMES (a fixed error has sigma 0)."""
+
+    names: list[str]
+    theta: np.ndarray
+    cov: np.ndarray
+    """The coloured-residual (Morelli-Klein) covariance: the product's."""
+    cov_cr: np.ndarray
+    """The Cramer-Rao covariance."""
+    errors: np.ndarray
+    free: np.ndarray
+    """Indices (into ERROR_NAMES) of the estimated errors."""
+    segments: list[Prepared]
+    x0: np.ndarray
+    """(S, 6) initial states."""
+    R: np.ndarray
+    """(6,) noise variance per output channel from the residuals (nan: no data)."""
+    n_channel: np.ndarray
+    rms: np.ndarray
+    lag1: np.ndarray
+    """(6,) residual lag-1 autocorrelation per channel (within segments)."""
+    iterations: int
+    converged: bool
+    step_ratio: float
+    """The last step's largest |step| / Cramer-Rao sigma."""
+    cost: list[float]
+    """The ML cost (R at its estimate, constants dropped) after each iteration."""
+    residuals: list[np.ndarray] = field(default_factory=list)
+    """Per segment: the residual of every row (Prepared.stamp/channel order)."""
+    measured: list[np.ndarray] = field(default_factory=list)
+    """Per segment: the corrected measurement of every row."""
+    states: list[np.ndarray] = field(default_factory=list)
+    """Per segment: the simulated states (N, 6) at the IMU samples."""
+    seconds: float = 0.0
+    g: float = 9.80665
+
+    @property
+    def sigma(self) -> np.ndarray:
+        return np.sqrt(np.maximum(np.diag(self.cov), 0.0))
+
+    @property
+    def sigma_cr(self) -> np.ndarray:
+        return np.sqrt(np.maximum(np.diag(self.cov_cr), 0.0))
+
+    def error_sigmas(self, cr: bool = False) -> np.ndarray:
+        """(21,) sigma of each error (0 for a fixed one), coloured or Cramer-Rao."""
+        out = np.zeros(N_ERROR)
+        n0 = N_STATE * len(self.segments)
+        out[self.free] = (self.sigma_cr if cr else self.sigma)[n0:]
+        return out
+
+    def jacobian_to_z(self, s: int, S: np.ndarray) -> np.ndarray:
+        """d z / d theta (K, 27, P) of segment s from state sensitivities S (K, 6, 18)."""
+        n0, P = N_STATE * len(self.segments), self.theta.size
+        D = np.zeros((S.shape[0], N_AUG, P))
+        D[:, :N_STATE, N_STATE * s : N_STATE * (s + 1)] = S[:, :, :N_STATE]
+        for j, e in enumerate(self.free.tolist()):
+            if e < 2 * N_INPUT:
+                D[:, :N_STATE, n0 + j] = S[:, :, N_STATE + e]
+            D[:, N_STATE + e, n0 + j] = 1.0
+        return D
+
+    def history(self, s: int, chunk: int = 4096
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Segment s at its IMU samples: z (N, 27), its variance (N, 27) from the
+        sensitivities and the coloured covariance, and the sensitivities Sa (N, 6, 18)
+        (one more simulation)."""
+        prep = self.segments[s]
+        _, _, _, Sa = simulate(self.x0[s], self.errors, prep.t_imu, prep.imu, self.g,
+                               prep.stamps[:0], sens=False, all_sens=True)
+        n = Sa.shape[0]
+        z = np.empty((n, N_AUG))
+        z[:, :N_STATE] = self.states[s]
+        z[:, N_STATE:] = self.errors
+        var = np.empty((n, N_AUG))
+        for a in range(0, n, chunk):
+            D = self.jacobian_to_z(s, Sa[a : a + chunk])
+            var[a : a + chunk] = np.sum((D @ self.cov) * D, axis=2)
+        return z, var, Sa
+
+    def covariance_at(self, s: int, S: np.ndarray, cr: bool = False) -> np.ndarray:
+        """Covariance (K, 27, 27) of z at states of segment s with sensitivities S
+        (K, 6, 18): coloured, or Cramer-Rao."""
+        D = self.jacobian_to_z(s, S)
+        return (D @ (self.cov_cr if cr else self.cov)) @ np.swapaxes(D, 1, 2)
+
+
+def parameter_names(segments: list[Segment], free: np.ndarray) -> list[str]:
+    """``<segment>.<state>0`` for every segment, then the estimated errors."""
+    names = []
+    for i, seg in enumerate(segments):
+        tag = seg.name or f"segment{i + 1}"
+        names += [f"{tag}.{s}0" for s in STATE_NAMES]
+    return names + [ERROR_NAMES[e] for e in free.tolist()]
+
+
+def fit(segments: list[Segment], params: dict[str, Any], errors0: np.ndarray,
+        options: OemOptions | None = None) -> OemFit:
+    """Fit the errors with ``estimate.<name>`` true and every segment's x0 (from seg.x0)
+    to all segments jointly, starting from the errors ``errors0`` (21,; a fixed error is
+    held at ``initial.<name>``). ValueError if no segment has measurements."""
+    started = time.perf_counter()
+    opt = options or OemOptions()
+    inst = Installation.from_params(params)
+    preps = [Prepared(s, inst) for s in segments]
+    if not any(p.n_rows for p in preps):
+        raise ValueError("output-error fit: no measurements inside the IMU spans")
+    est = np.array([bool(params["estimate." + n]) for n in ERROR_NAMES])
+    mu = np.array([float(params["initial." + n]) for n in ERROR_NAMES])
+    prior_sd = np.array([float(params["prior_sigma." + n]) for n in ERROR_NAMES])
+    free = np.flatnonzero(est)
+    base = np.where(est, np.asarray(errors0, float), mu)
+    prob = _Problem(preps, free, base, mu[free], 1.0 / prior_sd[free] ** 2, inst.g)
+    theta = np.concatenate([np.asarray(s.x0, float) for s in segments] + [base[free]])
+    ev = prob.evaluate(theta, jac=True)
+    costs: list[float] = []
+    converged, ratio, it = False, math.inf, 0
+    while it < opt.max_iterations:
+        it += 1
+        R = prob.noise(ev)
+        M, grad = prob.normal(theta, ev, R)
+        step, gain = prob.search(theta, ev, R, M, grad)
+        if step is None:  # no decrease found: at the minimum if none was predicted either
+            ratio = 0.0
+            converged = gain < MIN_PREDICTED_DECREASE
+            costs.append(prob.ml_cost(theta, ev))
+            break
+        sig = np.sqrt(np.maximum(np.diag(_inverse(M)), 1e-300))
+        ratio = float(np.max(np.abs(step) / sig))
+        theta = theta + step
+        ev = prob.evaluate(theta, jac=True)
+        costs.append(prob.ml_cost(theta, ev))
+        if ratio < opt.tolerance:
+            converged = True
+            break
+    R = prob.noise(ev)
+    M, _ = prob.normal(theta, ev, R)
+    cov_cr = _inverse(M)
+    B = prob.coloured_middle(ev, R) + np.diag(prob.prior_info_full())
+    cov = cov_cr @ B @ cov_cr
+    cov = 0.5 * (cov + cov.T)
+    n_seg = len(segments)
+    errors = base.copy()
+    errors[free] = theta[N_STATE * n_seg :]
+    n_ch, rms, lag1 = prob.residual_stats(ev)
+    return OemFit(
+        names=parameter_names(segments, free), theta=theta, cov=cov, cov_cr=cov_cr,
+        errors=errors, free=free, segments=preps,
+        x0=theta[: N_STATE * n_seg].reshape(n_seg, N_STATE), R=R, n_channel=n_ch, rms=rms,
+        lag1=lag1, iterations=it, converged=converged, step_ratio=ratio, cost=costs,
+        residuals=[e.res for e in ev], measured=[e.y for e in ev],
+        states=[e.X for e in ev], seconds=time.perf_counter() - started, g=inst.g,
+    )
+
+
+@dataclass
+class _Eval:
+    """One segment evaluated at theta: states, corrected measurements, residuals, J."""
+
+    X: np.ndarray
+    y: np.ndarray
+    res: np.ndarray
+    J: np.ndarray | None
+
+
+def _inverse(M: np.ndarray) -> np.ndarray:
+    """Inverse of a symmetric positive (semi)definite matrix, scaled to a unit diagonal."""
+    d = np.sqrt(np.maximum(np.diag(M), 1e-300))
+    inv = np.linalg.pinv(M / np.outer(d, d), hermitian=True) / np.outer(d, d)
+    return 0.5 * (inv + inv.T)
+
+
+class _Problem:
+    """Parameter bookkeeping and the cost's pieces over all segments."""
+
+    def __init__(self, preps: list[Prepared], free: np.ndarray, base: np.ndarray,
+                 mu: np.ndarray, prior_info: np.ndarray, g: float) -> None:
+        self.preps, self.free, self.base = preps, free, base
+        self.mu, self.prior_info, self.g = mu, prior_info, g
+        self.n0 = N_STATE * len(preps)
+        self.P = self.n0 + free.size
+
+    def errors(self, theta: np.ndarray) -> np.ndarray:
+        e = self.base.copy()
+        e[self.free] = theta[self.n0 :]
+        return e
+
+    def prior_info_full(self) -> np.ndarray:
+        out = np.zeros(self.P)
+        out[self.n0 :] = self.prior_info
+        return out
+
+    def evaluate(self, theta: np.ndarray, jac: bool) -> list[_Eval]:
+        """Simulate every segment at theta: residuals and (with ``jac``) J (R, P)."""
+        e = self.errors(theta)
+        cols = np.r_[np.arange(N_STATE), N_STATE + self.free]
+        out = []
+        for s, prep in enumerate(self.preps):
+            x0 = theta[N_STATE * s : N_STATE * (s + 1)]
+            X, Xm, Sm, _ = simulate(x0, e, prep.t_imu, prep.imu, self.g, prep.stamps, sens=jac)
+            y = prep.measurements(Xm, e)
+            res, rows = residual_rows(Xm, Sm, e, prep.stamp, prep.channel, y, jac)
+            J = None
+            if jac and prep.state_dependent:  # the corrections move with theta too
+                Dx, De = prep.correction_jacobian(Xm, e, y)
+                rows[:, :N_SENS] -= np.einsum("ri,ric->rc", Dx, Sm[prep.stamp])
+                rows[:, N_STATE:] -= De
+            if jac:
+                J = np.zeros((res.size, self.P))
+                sub = rows[:, cols]
+                J[:, N_STATE * s : N_STATE * (s + 1)] = sub[:, :N_STATE]
+                J[:, self.n0 :] = sub[:, N_STATE:]
+            out.append(_Eval(X, y, res, J))
+        return out
+
+    def noise(self, ev: list[_Eval]) -> np.ndarray:
+        """R per output channel: the mean squared residual (nan: no data)."""
+        ss, n = np.zeros(N_OUTPUT), np.zeros(N_OUTPUT)
+        for prep, e in zip(self.preps, ev, strict=True):
+            ss += np.bincount(prep.channel, e.res * e.res, minlength=N_OUTPUT)
+            n += np.bincount(prep.channel, minlength=N_OUTPUT)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(n > 0, np.maximum(ss / np.maximum(n, 1), 1e-30), math.nan)
+
+    def cost(self, theta: np.ndarray, ev: list[_Eval], R: np.ndarray) -> float:
+        """The cost with R held (inf when the simulation diverged)."""
+        c = 0.0
+        for prep, e in zip(self.preps, ev, strict=True):
+            c += 0.5 * float(np.sum(e.res * e.res / R[prep.channel]))
+        d = theta[self.n0 :] - self.mu
+        c += 0.5 * float(np.sum(self.prior_info * d * d))
+        return c if math.isfinite(c) else math.inf
+
+    def ml_cost(self, theta: np.ndarray, ev: list[_Eval]) -> float:
+        """1/2 sum_c n_c log R_c + the prior term (R at its ML value)."""
+        R = self.noise(ev)
+        n = np.zeros(N_OUTPUT)
+        for prep in self.preps:
+            n += np.bincount(prep.channel, minlength=N_OUTPUT)
+        ok = n > 0
+        d = theta[self.n0 :] - self.mu
+        return float(0.5 * np.sum(n[ok] * np.log(R[ok])) + 0.5 * np.sum(self.prior_info * d * d))
+
+    def normal(self, theta: np.ndarray, ev: list[_Eval], R: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Information M = sum J' W J + P^-1 and the descent direction's right side."""
+        M = np.diag(self.prior_info_full())
+        grad = np.zeros(self.P)
+        grad[self.n0 :] = -self.prior_info * (theta[self.n0 :] - self.mu)
+        for prep, e in zip(self.preps, ev, strict=True):
+            assert e.J is not None
+            w = 1.0 / R[prep.channel]
+            Jw = e.J * w[:, None]
+            M += Jw.T @ e.J
+            grad += Jw.T @ e.res
+        return 0.5 * (M + M.T), grad
+
+    def search(self, theta: np.ndarray, ev: list[_Eval], R: np.ndarray, M: np.ndarray,
+               grad: np.ndarray) -> tuple[np.ndarray | None, float]:
+        """A step that lowers the cost with R held: the Gauss-Newton step halved up to
+        LINE_SEARCH_STEPS times, then damped steps; (step or None, the decrease the full
+        Gauss-Newton step predicts)."""
+        c0 = self.cost(theta, ev, R)
+        d = np.sqrt(np.maximum(np.diag(M), 1e-300))
+        Ms = M / np.outer(d, d)
+        gs = grad / d
+        eye = np.eye(self.P)
+        full = np.linalg.lstsq(Ms, gs, rcond=None)[0] / d
+        predicted = 0.5 * float(grad @ full)
+        for k in range(LINE_SEARCH_STEPS):
+            step = full * 0.5**k
+            if self.cost(theta + step, self.evaluate(theta + step, jac=False), R) < c0:
+                return step, predicted
+        for lam in LM_LAMBDAS:
+            step = np.linalg.solve(Ms + lam * eye, gs) / d
+            if self.cost(theta + step, self.evaluate(theta + step, jac=False), R) < c0:
+                return step, predicted
+        return None, predicted
+
+    def coloured_middle(self, ev: list[_Eval], R: np.ndarray) -> np.ndarray:
+        """B = sum_ij J_i' R^-1 Rvv(i - j) R^-1 J_j per segment and stamp group (FFT)."""
+        B = np.zeros((self.P, self.P))
+        for prep, e in zip(self.preps, ev, strict=True):
+            assert e.J is not None
+            Z = e.J / R[prep.channel][:, None]
+            for grp in prep.groups():
+                n = prep.kinds[grp[0]].stamp.size
+                if n == 0:
+                    continue
+                L = _fast_len(2 * n - 1)
+                W = np.zeros((L // 2 + 1, self.P), complex)
+                for kind in grp:
+                    kd = prep.kinds[kind]
+                    for c in np.unique(kd.col).tolist():
+                        sel = np.arange(kd.rows.start, kd.rows.stop)[kd.col == c]
+                        pos = kd.msg[kd.col == c]
+                        v = np.zeros(n)
+                        v[pos] = e.res[sel]
+                        Zc = np.zeros((n, self.P))
+                        Zc[pos] = Z[sel]
+                        W += np.conj(np.fft.rfft(Zc, L, axis=0)) * np.fft.rfft(v, L)[:, None]
+                wt = np.full(W.shape[0], 2.0)
+                wt[0] = 1.0
+                if L % 2 == 0:
+                    wt[-1] = 1.0
+                B += np.real((W * wt[:, None]).T @ np.conj(W)) / (L * n)
+        return 0.5 * (B + B.T)
+
+    def residual_stats(self, ev: list[_Eval]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per channel: rows, RMS and the lag-1 autocorrelation (within segments)."""
+        n, ss, lag = np.zeros(N_OUTPUT), np.zeros(N_OUTPUT), np.zeros(N_OUTPUT)
+        for prep, e in zip(self.preps, ev, strict=True):
+            for kd in prep.kinds.values():
+                for c in np.unique(kd.col).tolist():
+                    sel = np.arange(kd.rows.start, kd.rows.stop)[kd.col == c]
+                    ch = int(prep.channel[sel[0]])
+                    v = e.res[sel]
+                    n[ch] += v.size
+                    ss[ch] += float(v @ v)
+                    lag[ch] += float(v[1:] @ v[:-1])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return n, np.sqrt(ss / n), lag / ss
+
+
+def _fast_len(n: int) -> int:
+    """A length >= n with small prime factors (2, 3, 5) for the FFT."""
+    best = 1 << (n - 1).bit_length()
+    for p5 in (1, 5, 25):
+        for p3 in (1, 3, 9, 27):
+            m = p5 * p3
+            while m < n:
+                m *= 2
+            best = min(best, m)
+    return best
+
+
+def residual_series(fit_: OemFit, s: int) -> dict[int, tuple[np.ndarray, np.ndarray,
+                                                           np.ndarray]]:
+    """Segment s's residuals per output channel: {channel: (t, measured, residual)}."""
+    prep = fit_.segments[s]
+    out = {}
+    for kind in MEAS_KINDS:
+        kd = prep.kinds.get(kind)
+        if kd is None:
+            continue
+        for c in np.unique(kd.col).tolist():
+            sel = np.arange(kd.rows.start, kd.rows.stop)[kd.col == c]
+            ch = int(prep.channel[sel[0]])
+            out[ch] = (prep.stamps[prep.stamp[sel]], fit_.measured[s][sel], fit_.residuals[s][sel])
+    return out
+
+
+def autocorrelation(v: np.ndarray, max_lag: int) -> np.ndarray:
+    """Biased sample autocorrelation rho(0..max_lag) of v (rho(0) = 1)."""
+    v = np.asarray(v, float)
+    n = v.size
+    if n == 0:
+        return np.full(max_lag + 1, math.nan)
+    L = _fast_len(2 * n - 1)
+    f = np.fft.rfft(v, L)
+    r = np.fft.irfft(f * np.conj(f), L)[: max_lag + 1]
+    return r / r[0] if r[0] > 0 else np.full(max_lag + 1, math.nan)
+

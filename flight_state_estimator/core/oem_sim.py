@@ -1,0 +1,127 @@
+"""The output-error fit's simulation: states, outputs and their sensitivities in one pass.
+
+One segment (maneuver) is integrated from its initial state x0 with the instrument errors
+fixed, exactly as the filter propagates (:meth:`AircraftModel.propagate`): RK4 of eq. 19
+between IMU samples with the input held at the mean of the two samples that bound the
+step; a measurement stamped between two samples is reached by a partial step from the
+earlier one with the input interpolated at the middle of that partial step (the filter's
+rule). The sensitivities follow from the variational equations with the discrete
+transition the model already computes, A = [[Phi, G], [0, I]]:
+
+    S_{k+1} = Phi_k S_k + [0 | G_k],     S_0 = [I | 0],
+
+S = d x / d (x0, input biases, input scales) (6 x 18); the output errors do not move the
+states. Output sensitivities: H (AircraftOutputs.predict, 27 columns) as
+dy/d(x0, errors) = H_x S + H_errors.
+
+:func:`simulate` and :func:`residual_rows` use the compiled kernels
+(models/_oem_jit.py) when numba is there, :func:`simulate_numpy` and
+:func:`residual_rows_numpy` otherwise; the tests keep them equal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .models import _jit
+from .models.aircraft import AircraftModel, AircraftOutputs
+from .names import N_ERROR, N_INPUT, N_STATE, OUTPUT_BIAS0, STATIC_ALPHA0, VANE_SCALE0
+
+N_SENS = N_STATE + 2 * N_INPUT
+"""Columns of the state sensitivities: x0, then the 6 input biases and the 6 input scales."""
+N_ROW = N_STATE + N_ERROR
+"""Columns of a residual's Jacobian row: x0 (6), then all 21 errors in ERROR_NAMES order."""
+
+if _jit.HAVE_NUMBA:
+    from .models import _oem_jit
+
+
+def simulate(x0: np.ndarray, errors: np.ndarray, t_imu: np.ndarray, imu: np.ndarray, g: float,
+             t_stamps: np.ndarray, sens: bool = True, all_sens: bool = False,
+             use_jit: bool | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Simulate one segment: (X (N, 6) at the IMU stamps t_imu (N,), Xm (M, 6) at the sorted
+    measurement stamps t_stamps (M,) within [t_imu[0], t_imu[-1]], Sm (M, 6, 18) their
+    sensitivities if ``sens``, Sa (N, 6, 18) at the IMU stamps if ``all_sens``; empty
+    arrays otherwise). ``imu``: measured FRD samples (N, 6); ``errors``: the 21 errors."""
+    args = (np.ascontiguousarray(x0, float), np.ascontiguousarray(errors, float),
+            np.ascontiguousarray(t_imu, float), np.ascontiguousarray(imu, float), float(g),
+            np.ascontiguousarray(t_stamps, float), bool(sens), bool(all_sens))
+    if _jit.HAVE_NUMBA if use_jit is None else use_jit:
+        return _oem_jit.simulate_kernel(*args)
+    return simulate_numpy(*args)
+
+
+def simulate_numpy(x0: np.ndarray, errors: np.ndarray, t_imu: np.ndarray, imu: np.ndarray,
+                   g: float, t_stamps: np.ndarray, sens: bool, all_sens: bool
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The numpy reference of :func:`simulate` (AircraftModel.propagate_numpy per step)."""
+    model = AircraftModel(g, np.zeros(N_INPUT))
+    n, m = t_imu.size, t_stamps.size
+    X, Xm = np.empty((n, N_STATE)), np.empty((m, N_STATE))
+    Sm = np.zeros((m if sens else 0, N_STATE, N_SENS))
+    Sa = np.zeros((n if all_sens else 0, N_STATE, N_SENS))
+    z = np.concatenate([x0, errors])
+    S = np.zeros((N_STATE, N_SENS))
+    S[:, :N_STATE] = np.eye(N_STATE)
+
+    def step(z: np.ndarray, S: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, ...]:
+        z1, A, _, _ = model.propagate_numpy(z, u, dt)
+        S1 = A[:N_STATE, :N_STATE] @ S
+        S1[:, N_STATE:] += A[:N_STATE, N_STATE:N_SENS]
+        return z1, S1
+
+    j = 0
+    for k in range(n):
+        X[k] = z[:N_STATE]
+        if all_sens:
+            Sa[k] = S
+        tk = t_imu[k]
+        nxt = k + 1 < n
+        while j < m and (t_stamps[j] == tk or (nxt and t_stamps[j] < t_imu[k + 1])):
+            tm = t_stamps[j]
+            if tm == tk:
+                Xm[j] = z[:N_STATE]
+                if sens:
+                    Sm[j] = S
+            else:
+                w = (0.5 * (tk + tm) - tk) / (t_imu[k + 1] - tk)
+                zp, Sp = step(z, S, imu[k] + w * (imu[k + 1] - imu[k]), tm - tk)
+                Xm[j] = zp[:N_STATE]
+                if sens:
+                    Sm[j] = Sp
+            j += 1
+        if nxt:
+            z, S = step(z, S, 0.5 * (imu[k] + imu[k + 1]), t_imu[k + 1] - tk)
+    return X, Xm, Sm, Sa
+
+
+def residual_rows(Xm: np.ndarray, Sm: np.ndarray, errors: np.ndarray, stamp: np.ndarray,
+                  channel: np.ndarray, y: np.ndarray, jac: bool = True,
+                  use_jit: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals y - y_model (R,) of scalar measurements at stamp indices ``stamp`` into
+    Xm, output channels ``channel``, angles wrapped; with ``jac`` their Jacobian rows
+    (R, 27) over (x0, the 21 errors), else an empty array."""
+    args = (np.ascontiguousarray(Xm, float), np.ascontiguousarray(Sm, float),
+            np.ascontiguousarray(errors, float), np.ascontiguousarray(stamp, np.int64),
+            np.ascontiguousarray(channel, np.int64), np.ascontiguousarray(y, float), bool(jac))
+    if _jit.HAVE_NUMBA if use_jit is None else use_jit:
+        return _oem_jit.rows_kernel(*args, OUTPUT_BIAS0, VANE_SCALE0, STATIC_ALPHA0)
+    return residual_rows_numpy(*args)
+
+
+def residual_rows_numpy(Xm: np.ndarray, Sm: np.ndarray, errors: np.ndarray, stamp: np.ndarray,
+                        channel: np.ndarray, y: np.ndarray, jac: bool
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """The numpy reference of :func:`residual_rows` (AircraftOutputs.predict_numpy)."""
+    out = AircraftOutputs()
+    res = np.empty(stamp.size)
+    J = np.zeros((stamp.size if jac else 0, N_ROW))
+    for k, (s, c) in enumerate(zip(stamp.tolist(), channel.tolist(), strict=True)):
+        ch = np.array([c])
+        yp, H = out.predict_numpy(np.concatenate([Xm[s], errors]), ch)
+        res[k] = out.residual(y[k : k + 1], yp, ch)[0]
+        if jac:
+            J[k, :N_SENS] = H[0, :N_STATE] @ Sm[s]
+            J[k, N_STATE:] += H[0, N_STATE:]
+    return res, J

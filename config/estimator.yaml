@@ -99,6 +99,9 @@ flight_state_estimator:
       bias_beta: true
       bias_theta: true
       bias_phi: true
+      scale_alpha: true
+      scale_beta: true
+      static_alpha: true
 
     # --- Initial (prior) instrument errors ---
     # Prior value of each instrument error, in the contract's error model (FRD axes, SI):
@@ -124,6 +127,9 @@ flight_state_estimator:
       bias_beta: 0.0                # rad; [-0.5, 0.5]
       bias_theta: 0.0               # rad; [-0.5, 0.5]
       bias_phi: 0.0                 # rad; [-0.5, 0.5]
+      scale_alpha: 0.0              # 1; [-0.5, 0.5]
+      scale_beta: 0.0               # 1; [-0.5, 0.5]
+      static_alpha: 0.0             # 1/rad; [-5, 5]
 
     # --- Prior uncertainty of the instrument errors ---
     # One-sigma uncertainty of each initial.<error>. Must be > 0.
@@ -147,6 +153,9 @@ flight_state_estimator:
       bias_beta: 0.03               # rad; > 0
       bias_theta: 0.03              # rad; > 0
       bias_phi: 0.03                # rad; > 0
+      scale_alpha: 0.1              # 1; > 0
+      scale_beta: 0.1               # 1; > 0
+      static_alpha: 0.5             # 1/rad; > 0
 
     # --- Initial uncertainty of the states ---
     # The states are initialized from the first air data, attitude and altitude samples; their
@@ -198,6 +207,9 @@ flight_state_estimator:
       bias_beta: 0.0                # rad/sqrt(s); >= 0
       bias_theta: 0.0               # rad/sqrt(s); >= 0
       bias_phi: 0.0                 # rad/sqrt(s); >= 0
+      scale_alpha: 0.0              # 1/sqrt(s); >= 0
+      scale_beta: 0.0               # 1/sqrt(s); >= 0
+      static_alpha: 0.0             # 1/rad/sqrt(s); >= 0
 
     # --- Altitude scale error ---
     # Pressure altitude is not geometric height: on a day off the standard atmosphere its
@@ -273,3 +285,11 @@ flight_state_estimator:
     publish_rate: 50.0
     # Publishing rate of /diagnostics. [Hz; [0.1, 10]; read-only while running]
     diagnostics_rate: 1.0
+
+    # --- Output-error method (replay --method oem) ---
+    # The batch output-error fit of the whole record after the filter pass (core/oem.py):
+    # relaxation Gauss-Newton from the filter's result.
+    # read-only while running
+    oem:
+      max_iterations: 30            # [1, 1000]
+      tolerance: 0.01               # (0, 1]

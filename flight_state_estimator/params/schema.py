@@ -512,6 +512,27 @@ def _output_rates() -> _Group:
     ])
 
 
+def _oem() -> _Group:
+    return _group(
+        "Output-error method (replay --method oem)",
+        "The batch output-error fit of the whole record after the filter pass (core/oem.py): "
+        "relaxation Gauss-Newton from the filter's result.",
+        [
+            ParamSpec(
+                "oem.max_iterations", int, 30, 1, 1000,
+                description="Gauss-Newton iterations at most (each simulates the record once "
+                            "with sensitivities, and once or more without).",
+            ),
+            ParamSpec(
+                "oem.tolerance", float, 0.01, 0.0, 1.0, min_exclusive=True,
+                description="Converged when every parameter's step is below this fraction "
+                            "of its Cramer-Rao sigma.",
+            ),
+        ],
+        prefix="oem",
+    )
+
+
 _GROUP_BUILDERS = (
     _filter_frames_gravity,
     _noise,
@@ -526,6 +547,7 @@ _GROUP_BUILDERS = (
     _sensor_delays,
     _gating_timing,
     _output_rates,
+    _oem,
 )
 """The group builders in declaration order (the YAML file's and the docs' order)."""
 

@@ -33,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="set a parameter (repeatable; after --params-file)")
     parser.add_argument("--filter", metavar="NAME", help="ekf, joint_ud or joint "
                         "(default: the parameter 'filter', ekf)")
+    parser.add_argument("--method", default="filter", metavar="NAME",
+                        help="filter (the recursive filter, default) or oem (the filter pass, "
+                        "then the batch output-error fit of the whole record; docs/oem.md)")
     parser.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
                         help="read an input topic from another bag topic, as ROS remapping: "
                         "imu/data:=/my/imu (repeatable)")
@@ -56,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         summary = replay_bag(
             args.bag, args.out, params, filter_name=args.filter, remap=args.remap,
             truth=args.truth, progress=progress, force=args.force,
-            report=not args.no_report, write_bag=not args.no_bag,
+            report=not args.no_report, write_bag=not args.no_bag, method=args.method,
         )
     except ReplayError as err:
         print(f"{PROG}: error: {err}", file=sys.stderr)

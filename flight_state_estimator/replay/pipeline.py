@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from ..core.estimator import Estimate, FlightEstimator
+from ..core.oem_record import RecordingEstimator
 from ..core.relinearize import NoEstimateError, ReferenceTrajectory, run_passes
 from ..core.sequencer import Sequencer
 from ..params.files import resolve
@@ -60,6 +61,7 @@ from .inputs import (
     parse_remaps,
     plan_topics,
 )
+from .oem_run import FILTER_CSV_NAME, METHODS, FrameProbe, oem_result
 from .outdir import (
     BAG_NAME,
     CSV_NAME,
@@ -89,6 +91,7 @@ class ReplayResult:
     truth: dict[str, Any] | None
     bag: Path
     params: dict[str, Any] = field(default_factory=dict)
+    oem: Any = None  # method oem: the fit (core/oem.py OemFit), for the report
 
 
 @dataclass
@@ -130,6 +133,7 @@ class ReplayJob:
     write_bag: bool = True
     on_estimate: Callable[[Estimate], None] | None = None
     wall0: float = field(default_factory=time.perf_counter)
+    method: str = "filter"  # METHODS: the recursive filter, or the output-error fit after it
     obag: bagio.OpenBag | None = None
     info: dict[str, Any] = field(default_factory=dict)
     open_s: float = 0.0  # opening the bag (it is reading it)
@@ -145,8 +149,10 @@ class ReplayJob:
                truth: str | Path | None = None, progress: bool = False, force: bool = False,
                report: bool = True, write_bag: bool = True,
                on_estimate: Callable[[Estimate], None] | None = None,
-               wall0: float | None = None) -> ReplayJob:
+               wall0: float | None = None, method: str = "filter") -> ReplayJob:
         """The job of :func:`replay_bag`'s arguments; ReplayError on bad input."""
+        if method not in METHODS:
+            raise ReplayError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
         bag = Path(bag)
         out = Path(out_dir)
         p = _params(params, filter_name)
@@ -159,7 +165,8 @@ class ReplayJob:
             raise ReplayError(f"truth file not found: {truth}")
         truth_data = load_truth(truth_path) if truth_path is not None else None
         return cls(bag, out, p, kind_topics, out_topics, truth_data, progress, report,
-                   write_bag, on_estimate, time.perf_counter() if wall0 is None else wall0)
+                   write_bag, on_estimate, time.perf_counter() if wall0 is None else wall0,
+                   method=method)
 
     def run(self) -> dict[str, Any]:
         """Open the bag, estimate, write and commit the outputs; returns the summary."""
@@ -208,7 +215,10 @@ class ReplayJob:
         return summary
 
     def _render_report(self, tmp: Path, result: ReplayResult) -> None:
-        from .report import render_report
+        if self.method == "oem":
+            from .oem_report import render_report
+        else:
+            from .report import render_report
 
         summary = result.summary
         t0 = time.perf_counter()
@@ -235,21 +245,23 @@ class ReplayJob:
             t_passes = time.perf_counter()
             reference = self._reference_passes()
             passes_s = time.perf_counter() - t_passes
-        est = FlightEstimator(p, reference=reference)
+        oem = self.method == "oem"  # the filter pass first: its own outputs aside
+        est = (RecordingEstimator if oem else FlightEstimator)(p, reference=reference)
         history = Reservoir(len(CSV_COLUMNS))
         bag_sink: BagSink | None = None
         t_start = time.perf_counter()
         cpu_start = time.process_time()
         try:
-            with open(tmp / CSV_NAME, "wb") as fh:
+            with open(tmp / (FILTER_CSV_NAME if oem else CSV_NAME), "wb") as fh:
                 csv = CsvSink(fh, history)
                 try:
-                    if self.write_bag:
+                    if self.write_bag and not oem:
                         bag_sink = BagSink(tmp / BAG_NAME, p, float(p["publish_rate"]),
                                            self.out_topics,
                                            in_child=bag_in_child(self.bag_ticks),
                                            input_var=est.model.input_var)
-                    rec = Recorder(csv, bag_sink, float(p["imu_gap_max"]))
+                    rec = Recorder(csv, FrameProbe() if oem else bag_sink,
+                                   float(p["imu_gap_max"]))
                     seq, counts, read_s = feed(self, est, rec, self.on_estimate)
                     csv.close()
                 except BaseException:
@@ -269,6 +281,8 @@ class ReplayJob:
             raise ReplayError(_no_estimate_reason(seq, est, counts, self.topics))
         run = OutputPass(est, seq, rec, csv, bag_sink, history, counts, read_s, loop_s, cpu_s,
                          reference, passes_s)
+        if oem:
+            return oem_result(self, tmp, run)
         return ReplayResult(
             summary=build_summary(self, run),
             estimates=history.array(),
@@ -310,6 +324,7 @@ def replay_bag(
     report: bool = True,
     write_bag: bool = True,
     on_estimate: Callable[[Estimate], None] | None = None,
+    method: str = "filter",
 ) -> dict[str, Any]:
     """Replay ``bag`` and write the outputs into ``out_dir``; returns the summary dict.
 
@@ -317,13 +332,15 @@ def replay_bag(
     take their defaults); ``filter_name`` overrides ``params["filter"]``;
     ``remap``: ``FROM:=TO`` rules; ``truth``: a truth.json (default: the one
     inside the bag folder, if any). ``on_estimate`` is called with every
-    estimate (tests). Raises ReplayError on bad input; nothing is left in
-    ``out_dir`` then (an existing one is untouched).
+    estimate (tests). ``method``: ``filter`` (the recursive filter) or ``oem`` (the filter
+    pass, then the batch output-error fit of the whole record, replay/oem_run.py).
+    Raises ReplayError on bad input; nothing is left in ``out_dir`` then (an existing
+    one is untouched).
     """
     wall0 = time.perf_counter()
     with _young_garbage_only():
         job = ReplayJob.create(bag, out_dir, params, filter_name, remap, truth, progress,
-                               force, report, write_bag, on_estimate, wall0)
+                               force, report, write_bag, on_estimate, wall0, method)
         return job.run()
 
 

@@ -53,6 +53,7 @@ def build_summary(job: ReplayJob, run: OutputPass) -> dict[str, Any]:
     duration = float(rec.last_t - rec.first_t) if rec.last_t is not None else 0.0
     summary: dict[str, Any] = {
         "filter": str(p["filter"]),
+        "method": job.method,
         "final": final,
         "sigma": sigma,
         "messages": {topic_name[k]: int(counts[k]) for k in REQUIRED_KINDS},
@@ -122,8 +123,10 @@ def summary_line(summary: Mapping[str, Any], out: str | Path) -> str:
     rt = summary["runtime_s"]
     n = sum(summary["messages"].values())
     rej = sum(summary["rejected"].values())
+    how = summary["filter"] if summary.get("method", "filter") == "filter" else (
+        f"{summary['method']} (after {summary['filter']})")
     text = (f"replay: {dur:.1f} s flight, {n} messages ({rej} rejected), "
-            f"{summary['filter']} in {rt:.1f} s ({dur / rt if rt > 0 else 0:.0f}x real time)")
+            f"{how} in {rt:.1f} s ({dur / rt if rt > 0 else 0:.0f}x real time)")
     if "error_sigma" in summary:
         es = summary["error_sigma"]
         ok = sum(1 for v in es.values() if v is not None and abs(v) <= 3.0)

@@ -12,10 +12,10 @@ first IMU sample, and every error with ``estimate.<name>`` true (the others stay
 minimized by relaxation Gauss-Newton (Maine and Iliff): R from the residuals, then a
 Gauss-Newton step with R held, with a backtracking line search and Levenberg-Marquardt
 damping when that fails; until every step is below ``oem.tolerance`` of its Cramer-Rao
-sigma or ``oem.max_iterations``. While the steps are still large, R is capped at the
-configured ``noise.*`` (a poor start must not explain a channel away as noise, a trap of
-the pure relaxation); the last iterations use the residuals' R alone. The prior keeps an
-error the data cannot see at its prior sigma.
+sigma or ``oem.max_iterations``. The prior keeps an error the data cannot see at its prior
+sigma. The start matters: from the filter's result it converges in 4-13 iterations; from
+the prior mean with prior-size gyro biases (the attitude off by tenths of a radian after
+30 s) it can creep along a curved valley and stop short.
 
 Sigmas: the Cramer-Rao bound M^-1, M = sum J' R^-1 J + P^-1, and the Morelli-Klein
 coloured-residual bound (SIDPAC ``m_colores``) M^-1 (B + P^-1) M^-1 with
@@ -35,16 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from .names import (
-    ERROR_NAMES,
-    N_AUG,
-    N_ERROR,
-    N_INPUT,
-    N_OUTPUT,
-    N_STATE,
-    OUTPUT_NAMES,
-    STATE_NAMES,
-)
+from .names import ERROR_NAMES, N_AUG, N_ERROR, N_INPUT, N_OUTPUT, N_STATE, STATE_NAMES
 from .oem_data import MEAS_KINDS, Installation, Prepared, Segment
 from .oem_sim import N_SENS, residual_rows, simulate
 
@@ -52,9 +43,6 @@ LINE_SEARCH_STEPS = 8
 """Step halvings tried before Levenberg-Marquardt damping."""
 LM_LAMBDAS = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
 """Damping (relative to the scaled information's unit diagonal) tried in turn."""
-CAP_RELEASE = 0.3
-"""The first phase (R at most the configured noise.*) ends when every step is below
-this many Cramer-Rao sigmas; then R is the residuals' alone (relaxation)."""
 MIN_PREDICTED_DECREASE = 1e-3
 """When no step lowers the cost: converged if Gauss-Newton predicted less than this."""
 
@@ -187,20 +175,14 @@ def fit(segments: list[Segment], params: dict[str, Any], errors0: np.ndarray,
     theta = np.concatenate([np.asarray(s.x0, float) for s in segments] + [base[free]])
     ev = prob.evaluate(theta, jac=True)
     costs: list[float] = []
-    r_cap = np.array([float(params["noise." + n]) for n in OUTPUT_NAMES]) ** 2
     converged, ratio, it = False, math.inf, 0
     while it < opt.max_iterations:
         it += 1
         R = prob.noise(ev)
-        if r_cap is not None:  # first phase: no channel weighted less than configured
-            R = np.minimum(R, r_cap)
         M, grad = prob.normal(theta, ev, R)
         step, gain = prob.search(theta, ev, R, M, grad)
         if step is None:  # no decrease found: at the minimum if none was predicted either
             ratio = 0.0
-            if r_cap is not None:
-                r_cap = None
-                continue
             converged = gain < MIN_PREDICTED_DECREASE
             costs.append(prob.ml_cost(theta, ev))
             break
@@ -209,9 +191,7 @@ def fit(segments: list[Segment], params: dict[str, Any], errors0: np.ndarray,
         theta = theta + step
         ev = prob.evaluate(theta, jac=True)
         costs.append(prob.ml_cost(theta, ev))
-        if r_cap is not None and ratio < CAP_RELEASE:
-            r_cap = None
-        elif r_cap is None and ratio < opt.tolerance:
+        if ratio < opt.tolerance:
             converged = True
             break
     R = prob.noise(ev)

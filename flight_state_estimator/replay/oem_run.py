@@ -76,7 +76,7 @@ def oem_result(job: ReplayJob, tmp: Path, run: OutputPass) -> ReplayResult:
     filt = build_summary(job, run)
     t0 = time.perf_counter()
     try:
-        fit, segs = fit_recorded(run.est, p, names=[Path(str(job.bag)).name])
+        fit, segs = fit_recorded(run.est, p, names=[Path(str(b)).name for b in job.bags])
     except ValueError as err:
         raise ReplayError(one_line(err)) from None
     t1 = time.perf_counter()

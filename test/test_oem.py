@@ -25,8 +25,6 @@ from flight_state_estimator.sim import analysis
 from flight_state_estimator.sim import sensors as sim
 
 QUIET_IMU = {k: 0.0 for k in ("ax", "ay", "az", "p", "q", "r")}
-NOT_SIMULATED = ("scale_alpha", "scale_beta", "static_alpha")
-"""Errors the simulator does not apply: held at 0 in the truth."""
 
 
 def params(**over: object) -> dict:
@@ -37,13 +35,11 @@ def params(**over: object) -> dict:
 
 
 def flight(seed: int, duration: float = 30.0, quiet: bool = True, **cfg: object) -> sim.SimResult:
-    """A simulated flight, errors drawn from the estimator's priors (those the simulator
-    applies), the estimator's noise on the outputs, no IMU noise when ``quiet``."""
+    """A simulated flight, all 21 errors drawn from the estimator's priors, the estimator's
+    noise on the outputs, no IMU noise when ``quiet``."""
     c = analysis.sim_config(params(), seed, duration, noise="matched", errors="prior")
     if quiet:
         c.noise.update(QUIET_IMU)
-    for n in NOT_SIMULATED:
-        c.errors[n] = 0.0
     for k, v in cfg.items():
         setattr(c, k, v)
     return sim.simulate_flight(c)
@@ -178,13 +174,14 @@ def test_fit_recovers_the_errors_within_the_cramer_rao_bound():
         f = filter_then_fit([r], p)
         assert f.converged, seed
         d = f.errors - truth(r)
-        cr = f.error_sigmas(cr=True)
+        cr = f.error_sigmas("cramer_rao")
         z = np.abs(d[f.free]) / cr[f.free]
         assert np.all(z < 4.0), (seed, dict(zip([ERROR_NAMES[i] for i in f.free], z, strict=True)))
         zs.append(z)
         errs.append(d)
         crs.append(cr)
-        mks.append(f.error_sigmas())
+        mks.append(f.error_sigmas("coloured"))
+        assert np.all(f.error_sigmas() >= cr * (1 - 1e-9))
         assert np.all(np.abs(f.lag1) < 0.15)
     assert np.sum(np.array(zs) > 3.0) <= 2
     errs, crs, mks = np.array(errs), np.array(crs), np.array(mks)
@@ -221,7 +218,7 @@ def test_several_segments_jointly():
     joint = filter_then_fit([r1, r2], p)
     assert joint.converged and joint.x0.shape == (2, N_STATE)
     assert joint.names[:2] == ["m1.u0", "m1.v0"] and joint.names[6] == "m2.u0"
-    cr = joint.error_sigmas(cr=True)
+    cr = joint.error_sigmas("cramer_rao")
     d = joint.errors - truth(r1)
     assert np.all(np.abs(d[joint.free]) < 3.0 * cr[joint.free])
     for s, r in enumerate((r1, r2)):  # the initial states at each segment's first sample
@@ -231,7 +228,7 @@ def test_several_segments_jointly():
         sd = joint.sigma_cr[N_STATE * s : N_STATE * (s + 1)]
         assert np.all(np.abs(joint.x0[s] - x_true) < 4.0 * sd + np.r_[np.zeros(5), 1.0]), s
     alone = oem.fit([joint.segments[0].seg], p, joint.errors)
-    assert np.all(cr[joint.free] < alone.error_sigmas(cr=True)[joint.free] * 1.001)
+    assert np.all(cr[joint.free] < alone.error_sigmas("cramer_rao")[joint.free] * 1.001)
 
 
 def test_fixed_errors_stay_fixed():
@@ -245,7 +242,7 @@ def test_fixed_errors_stay_fixed():
         assert f.errors[i] == v and f.error_sigmas()[i] == 0.0 and n not in f.names
     assert len(f.names) == N_STATE + len(ERROR_NAMES) - len(held)
     d = f.errors - truth(r)
-    cr = f.error_sigmas(cr=True)
+    cr = f.error_sigmas("cramer_rao")
     assert np.all(np.abs(d[f.free]) < 3.0 * cr[f.free])
 
 
@@ -259,7 +256,7 @@ def test_installation_corrections_inside_the_fit():
     f = filter_then_fit([r], params(**over))
     assert f.converged
     d = f.errors - truth(r)
-    cr = f.error_sigmas(cr=True)
+    cr = f.error_sigmas("cramer_rao")
     z = np.abs(d[f.free]) / cr[f.free]
     assert np.all(z < 3.0), dict(zip([ERROR_NAMES[i] for i in f.free], z.round(2), strict=True))
     ignored = oem.fit([f.segments[0].seg], params(), f.errors)

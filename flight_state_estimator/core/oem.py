@@ -22,8 +22,11 @@ coloured-residual bound (SIDPAC ``m_colores``) M^-1 (B + P^-1) M^-1 with
 B = sum_ij J_i' R^-1 Rvv(i - j) R^-1 J_j over all lags, Rvv the residuals' sample
 auto- and cross-correlations within a segment (channels of kinds with the same stamps
 correlated with each other, other pairs taken as uncorrelated); computed by FFT as
-B = 1/n sum_m w(m) w(m)', w(m) = sum_i J_i' R^-1 v(i + m). The coloured bound is the
-product's sigma: it covers residuals coloured by model error, the Cramer-Rao one does not.
+B = 1/n sum_m w(m) w(m)', w(m) = sum_i J_i' R^-1 v(i + m). The product's sigma is the
+coloured bound, but never below the Cramer-Rao one: it covers residuals coloured by model
+error, which the Cramer-Rao bound does not; on white residuals the all-lag estimate
+comes out about 15 % below the Cramer-Rao bound (a finite-sample bias; the scatter is the
+Cramer-Rao bound's, eval/oem_study.py), so it is floored there.
 """
 
 from __future__ import annotations
@@ -65,9 +68,12 @@ class OemFit:
     names: list[str]
     theta: np.ndarray
     cov: np.ndarray
-    """The coloured-residual (Morelli-Klein) covariance: the product's."""
+    """The product's covariance: the coloured-residual one with every sigma at least its
+    Cramer-Rao bound (rows and columns scaled, its correlations kept)."""
     cov_cr: np.ndarray
     """The Cramer-Rao covariance."""
+    cov_coloured: np.ndarray
+    """The coloured-residual (Morelli-Klein) covariance as computed."""
     errors: np.ndarray
     free: np.ndarray
     """Indices (into ERROR_NAMES) of the estimated errors."""
@@ -103,11 +109,17 @@ class OemFit:
     def sigma_cr(self) -> np.ndarray:
         return np.sqrt(np.maximum(np.diag(self.cov_cr), 0.0))
 
-    def error_sigmas(self, cr: bool = False) -> np.ndarray:
-        """(21,) sigma of each error (0 for a fixed one), coloured or Cramer-Rao."""
+    @property
+    def sigma_coloured(self) -> np.ndarray:
+        return np.sqrt(np.maximum(np.diag(self.cov_coloured), 0.0))
+
+    def error_sigmas(self, which: str = "product") -> np.ndarray:
+        """(21,) sigma of each error (0 for a fixed one): ``product`` (the fit's),
+        ``coloured`` (Morelli-Klein as computed) or ``cramer_rao``."""
+        sig = {"product": self.sigma, "coloured": self.sigma_coloured,
+               "cramer_rao": self.sigma_cr}[which]
         out = np.zeros(N_ERROR)
-        n0 = N_STATE * len(self.segments)
-        out[self.free] = (self.sigma_cr if cr else self.sigma)[n0:]
+        out[self.free] = sig[N_STATE * len(self.segments) :]
         return out
 
     def jacobian_to_z(self, s: int, S: np.ndarray) -> np.ndarray:
@@ -198,14 +210,18 @@ def fit(segments: list[Segment], params: dict[str, Any], errors0: np.ndarray,
     M, _ = prob.normal(theta, ev, R)
     cov_cr = _inverse(M)
     B = prob.coloured_middle(ev, R) + np.diag(prob.prior_info_full())
-    cov = cov_cr @ B @ cov_cr
-    cov = 0.5 * (cov + cov.T)
+    cov_mk = cov_cr @ B @ cov_cr
+    cov_mk = 0.5 * (cov_mk + cov_mk.T)
+    # white residuals: the all-lag estimate comes out ~15 % low (eval/oem_study.py)
+    k = np.maximum(1.0, np.sqrt(np.diag(cov_cr) / np.maximum(np.diag(cov_mk), 1e-300)))
+    cov = cov_mk * np.outer(k, k)
     n_seg = len(segments)
     errors = base.copy()
     errors[free] = theta[N_STATE * n_seg :]
     n_ch, rms, lag1 = prob.residual_stats(ev)
     return OemFit(
         names=parameter_names(segments, free), theta=theta, cov=cov, cov_cr=cov_cr,
+        cov_coloured=cov_mk,
         errors=errors, free=free, segments=preps,
         x0=theta[: N_STATE * n_seg].reshape(n_seg, N_STATE), R=R, n_channel=n_ch, rms=rms,
         lag1=lag1, iterations=it, converged=converged, step_ratio=ratio, cost=costs,

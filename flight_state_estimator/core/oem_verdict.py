@@ -31,8 +31,8 @@ LAG1_NOTE = 0.5
 
 
 def coloured_ratio(fit: OemFit) -> dict[str, float]:
-    """Per estimated error: coloured-residual sigma / Cramer-Rao sigma."""
-    sig, cr = fit.error_sigmas(), fit.error_sigmas(cr=True)
+    """Per estimated error: coloured-residual sigma (as computed) / Cramer-Rao sigma."""
+    sig, cr = fit.error_sigmas("coloured"), fit.error_sigmas("cramer_rao")
     return {ERROR_NAMES[e]: float(sig[e] / cr[e]) if cr[e] > 0 else math.nan
             for e in fit.free.tolist()}
 

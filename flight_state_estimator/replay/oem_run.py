@@ -10,9 +10,10 @@ its final instrument errors and its first estimate of every segment and writes:
   coloured-residual covariance (the fit's sigma): every column is the fit's;
 - the output bag from the same rows at ``publish_rate`` (as for the filter);
 - summary.json: ``method`` oem, ``final`` (fitted errors, last states), ``sigma`` (the
-  coloured-residual bound), ``sigma_cramer_rao``, ``filter_result``, ``verdict`` (the
-  fit's: core/oem_verdict.py) and ``oem`` (iterations, convergence, R, residual RMS and
-  autocorrelation per channel, initial states per segment, sigma ratios).
+  coloured-residual bound, at least the Cramer-Rao one), ``sigma_cramer_rao``,
+  ``filter_result``, ``verdict`` (the fit's: core/oem_verdict.py) and ``oem`` (iterations,
+  convergence, R, residual RMS and autocorrelation per channel, initial states per
+  segment, sigma ratios).
 """
 
 from __future__ import annotations
@@ -225,6 +226,9 @@ def oem_summary(job: ReplayJob, run: OutputPass, filt: dict[str, Any], fit: OemF
     })
     out["oem"]["error_sigma_cramer_rao"] = {
         ERROR_NAMES[e]: float(fit.sigma_cr[n0 + j]) for j, e in enumerate(fit.free.tolist())}
+    out["oem"]["error_sigma_coloured"] = {  # as computed; sigma floors it at Cramer-Rao
+        ERROR_NAMES[e]: float(fit.sigma_coloured[n0 + j])
+        for j, e in enumerate(fit.free.tolist())}
     if job.truth is not None and "truth" in filt:
         es: dict[str, float | None] = {}
         for n, v in filt["truth"].items():

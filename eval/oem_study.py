@@ -13,6 +13,9 @@ result (core/oem_record.fit_recorded). Two cases:
 - ``imu_noise``: the simulator's IMU noise (0.02 m/s^2, 0.001 rad/s per sample at 200
   Hz): for the output-error model that is process noise it does not have.
 
+In both the estimator's ``noise.ax`` ... ``noise.r`` are the simulator's IMU noise (the
+filter is told the truth; the fit's IMU-noise share, core/oem.py ``cov_imu``, uses them).
+
 Per error: RMS of (estimate - truth) / sigma for the Cramer-Rao, the coloured-residual
 (as computed) and the product's sigma (the coloured one floored at Cramer-Rao) and for the
 filter's own, the fraction within 3 product sigmas, the empirical
@@ -48,8 +51,9 @@ QUIET_IMU = {k: 0.0 for k in ("ax", "ay", "az", "p", "q", "r")}
 
 def one(seed: int, duration: float, case: str, p: dict[str, Any]) -> dict[str, np.ndarray]:
     c = analysis.sim_config(p, seed, duration, noise="matched", errors="prior")
-    c.noise.update(QUIET_IMU if case == "exact" else
-                   {k: sim.NOISE_SIGMA[k] for k in QUIET_IMU})
+    imu = QUIET_IMU if case == "exact" else {k: sim.NOISE_SIGMA[k] for k in QUIET_IMU}
+    c.noise.update(imu)
+    p = dict(p, **{f"noise.{k}": max(v, 1e-9) for k, v in imu.items()})  # told the truth
     r = sim.simulate_flight(c)
     est = RecordingEstimator(p)
     seq = Sequencer(est, float(p["reorder_window"]))
@@ -63,6 +67,7 @@ def one(seed: int, duration: float, case: str, p: dict[str, Any]) -> dict[str, n
     f, _ = fit_recorded(est, p)
     return {"err": f.errors - truth, "cr": f.error_sigmas("cramer_rao"),
             "mk": f.error_sigmas("coloured"), "sig": f.error_sigmas(),
+            "imu": f.error_sigmas("imu_noise"),
             "ferr": filt - truth, "fsig": filt_sig, "converged": np.array(f.converged),
             "iterations": np.array(f.iterations), "filter_s": np.array(t1 - t0),
             "fit_s": np.array(f.seconds), "lag1": f.lag1}
@@ -80,6 +85,9 @@ def summarize(runs: list[dict[str, np.ndarray]], p: dict[str, Any]) -> dict[str,
             "rms_z_coloured": float(np.sqrt(np.mean((a["err"][:, i] / a["mk"][:, i]) ** 2))),
             "rms_z_product": float(np.sqrt(np.mean((a["err"][:, i] / a["sig"][:, i]) ** 2))),
             "within_3_product": float(np.mean(np.abs(a["err"][:, i]) <= 3 * a["sig"][:, i])),
+            "rms_z_with_imu_noise": float(np.sqrt(np.mean(
+                (a["err"][:, i] / np.hypot(a["sig"][:, i], a["imu"][:, i])) ** 2))),
+            "imu_noise_over_product": float(a["imu"][:, i].mean() / a["sig"][:, i].mean()),
             "within_3_coloured": float(np.mean(np.abs(a["err"][:, i]) <= 3 * a["mk"][:, i])),
             "spread_over_mean_cr": float(np.sqrt(np.mean(a["err"][:, i] ** 2))
                                          / a["cr"][:, i].mean()),
@@ -121,12 +129,13 @@ def main(argv: list[str] | None = None) -> int:
               f"{res['iterations_mean']:.1f} iterations, fit {res['fit_s_mean']:.2f} s, "
               f"filter {res['filter_s_mean']:.2f} s")
         print(f"  {'error':13s} {'rmsz CR':>8s} {'rmsz col':>8s} {'rmsz sig':>8s} "
-              f"{'in 3sig':>7s} {'spr/CR':>7s} {'col/CR':>7s} {'rmsz filt':>9s} "
-              f"{'filt/sig':>8s}")
+              f"{'in 3sig':>7s} {'spr/CR':>7s} {'col/CR':>7s} {'imu/sig':>7s} "
+              f"{'rmsz+imu':>8s} {'rmsz filt':>9s} {'filt/sig':>8s}")
         for n, r in res["errors"].items():
             print(f"  {n:13s} {r['rms_z_cramer_rao']:8.2f} {r['rms_z_coloured']:8.2f} "
                   f"{r['rms_z_product']:8.2f} {r['within_3_product']:7.2f} "
                   f"{r['spread_over_mean_cr']:7.2f} {r['coloured_over_cr']:7.2f} "
+                  f"{r['imu_noise_over_product']:7.2f} {r['rms_z_with_imu_noise']:8.2f} "
                   f"{r['rms_z_filter']:9.2f} {r['filter_sigma_over_product']:8.2f}"
                   + ("" if r["informed"] else "  (prior)"))
     args.out.write_text(json.dumps(out, indent=1) + "\n")

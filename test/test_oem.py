@@ -110,6 +110,35 @@ def test_kernels_equal_the_numpy_references(short):
         np.testing.assert_allclose(x, z, rtol=1e-12, atol=1e-12)
 
 
+def test_input_noise_propagation(short):
+    """The IMU noise's adjoint: the kernels equal their numpy references, and both the
+    covariance of an explicit linear map (sample noise -> states -> sum_k A_k dx_k)."""
+    t, u = short.samples["imu"]["t"][:40], short.samples["imu"]["meas"][:40]
+    e = truth(short)
+    x0 = short.state[0, :N_STATE]
+    Phis, Bns = oem_sim.transitions(x0, e, t, u, 9.80665)
+    if _jit.HAVE_NUMBA:
+        ref = oem_sim.transitions(x0, e, t, u, 9.80665, use_jit=False)
+        np.testing.assert_allclose(Phis, ref[0], rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(Bns, ref[1], rtol=1e-13, atol=1e-15)
+    n = t.size
+    A = np.random.default_rng(2).normal(size=(n, 5, N_STATE))
+    q = np.array([4e-4] * 3 + [1e-6] * 3)
+    C = oem_sim.input_noise(A, Phis, Bns, q)
+    np.testing.assert_allclose(C, oem_sim.input_noise_numpy(A, Phis, Bns, q), rtol=1e-12)
+    L = np.zeros((5, n * 6))
+    for j in range(n):
+        for i in range(6):
+            noise = np.zeros((n, 6))
+            noise[j, i] = 1.0
+            dx, c = np.zeros(6), np.zeros(5)
+            for k in range(n - 1):
+                dx = Phis[k] @ dx + Bns[k] @ (0.5 * (noise[k] + noise[k + 1]))
+                c += A[k + 1] @ dx
+            L[:, 6 * j + i] = c
+    np.testing.assert_allclose(C, (L * np.tile(q, n)) @ L.T, rtol=1e-10, atol=1e-15)
+
+
 def test_state_sensitivities_match_finite_differences(short):
     t, u = short.samples["imu"]["t"], short.samples["imu"]["meas"]
     e = truth(short)
@@ -322,6 +351,22 @@ def test_verdict_sees_coloured_residuals():
     v = oem_verdict(dist, p)
     assert v.status != "ok" and any("strongly coloured" in r for r in v.reasons), v.reasons
     assert max(dist.lag1) > 0.5
+
+
+def test_verdict_sees_the_imu_noise():
+    """IMU noise is process noise to the output-error model: with the estimator told the
+    IMU's true noise, the fit reports its share and the verdict says the sigmas miss it;
+    with a quiet IMU (noise.* of the IMU zero) neither."""
+    imu = {f"noise.{k}": sim.NOISE_SIGMA[k] for k in QUIET_IMU}
+    noisy = filter_then_fit([flight(71, duration=60.0, quiet=False)], params(**imu))
+    v = oem_verdict(noisy, params(**imu))
+    assert any("IMU's noise" in r for r in v.reasons), v.reasons
+    i = ERROR_NAMES.index("bias_p")
+    assert noisy.error_sigmas("imu_noise")[i] > noisy.error_sigmas()[i]
+    quiet_p = params(**{k: 1e-12 for k in imu})
+    quiet = oem.fit([segment(flight(72))], quiet_p, truth(flight(72)))
+    assert np.all(quiet.error_sigmas("imu_noise") < 1e-6 * quiet.error_sigmas() + 1e-30)
+    assert not any("IMU's noise" in r for r in oem_verdict(quiet, quiet_p).reasons)
 
 
 def test_autocorrelation_and_fast_len():

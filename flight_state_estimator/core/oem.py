@@ -27,6 +27,13 @@ coloured bound, but never below the Cramer-Rao one: it covers residuals coloured
 error, which the Cramer-Rao bound does not; on white residuals the all-lag estimate
 comes out about 15 % below the Cramer-Rao bound (a finite-sample bias; the scatter is the
 Cramer-Rao bound's, eval/oem_study.py), so it is floored there.
+
+Neither bound knows the IMU's own noise: the model takes the IMU samples as exact, so their
+noise is process noise that no residual shows in full (the fit follows the drift it
+causes). With the configured ``noise.ax`` ... ``noise.r`` its share of the covariance is
+M^-1 Cov(sum_m a_m dx_m) M^-1 (a_m = sum J' R^-1 h over the rows at stamp m, dx the
+states' response to the noise), by the adjoint of the transitions (oem_sim.input_noise):
+reported beside the product's sigma (``cov_imu``), and the verdict says when it dominates.
 """
 
 from __future__ import annotations
@@ -38,9 +45,18 @@ from typing import Any
 
 import numpy as np
 
-from .names import ERROR_NAMES, N_AUG, N_ERROR, N_INPUT, N_OUTPUT, N_STATE, STATE_NAMES
+from .names import (
+    ERROR_NAMES,
+    INPUT_NAMES,
+    N_AUG,
+    N_ERROR,
+    N_INPUT,
+    N_OUTPUT,
+    N_STATE,
+    STATE_NAMES,
+)
 from .oem_data import MEAS_KINDS, Installation, Prepared, Segment
-from .oem_sim import N_SENS, residual_rows, simulate
+from .oem_sim import N_SENS, input_noise, residual_rows, simulate, transitions
 
 LINE_SEARCH_STEPS = 8
 """Step halvings tried before Levenberg-Marquardt damping."""
@@ -74,6 +90,9 @@ class OemFit:
     """The Cramer-Rao covariance."""
     cov_coloured: np.ndarray
     """The coloured-residual (Morelli-Klein) covariance as computed."""
+    cov_imu: np.ndarray
+    """The share of the IMU noise (configured noise.ax..r), which the model takes as
+    exact: not in the bounds above."""
     errors: np.ndarray
     free: np.ndarray
     """Indices (into ERROR_NAMES) of the estimated errors."""
@@ -115,9 +134,11 @@ class OemFit:
 
     def error_sigmas(self, which: str = "product") -> np.ndarray:
         """(21,) sigma of each error (0 for a fixed one): ``product`` (the fit's),
-        ``coloured`` (Morelli-Klein as computed) or ``cramer_rao``."""
+        ``coloured`` (Morelli-Klein as computed), ``cramer_rao`` or ``imu_noise`` (the
+        IMU noise's share, outside the others)."""
         sig = {"product": self.sigma, "coloured": self.sigma_coloured,
-               "cramer_rao": self.sigma_cr}[which]
+               "cramer_rao": self.sigma_cr,
+               "imu_noise": np.sqrt(np.maximum(np.diag(self.cov_imu), 0.0))}[which]
         out = np.zeros(N_ERROR)
         out[self.free] = sig[N_STATE * len(self.segments) :]
         return out
@@ -215,13 +236,15 @@ def fit(segments: list[Segment], params: dict[str, Any], errors0: np.ndarray,
     # white residuals: the all-lag estimate comes out ~15 % low (eval/oem_study.py)
     k = np.maximum(1.0, np.sqrt(np.diag(cov_cr) / np.maximum(np.diag(cov_mk), 1e-300)))
     cov = cov_mk * np.outer(k, k)
+    q = np.array([float(params["noise." + n]) for n in INPUT_NAMES]) ** 2
+    cov_imu = cov_cr @ prob.input_noise_middle(theta, ev, q) @ cov_cr
     n_seg = len(segments)
     errors = base.copy()
     errors[free] = theta[N_STATE * n_seg :]
     n_ch, rms, lag1 = prob.residual_stats(ev)
     return OemFit(
         names=parameter_names(segments, free), theta=theta, cov=cov, cov_cr=cov_cr,
-        cov_coloured=cov_mk,
+        cov_coloured=cov_mk, cov_imu=0.5 * (cov_imu + cov_imu.T),
         errors=errors, free=free, segments=preps,
         x0=theta[: N_STATE * n_seg].reshape(n_seg, N_STATE), R=R, n_channel=n_ch, rms=rms,
         lag1=lag1, iterations=it, converged=converged, step_ratio=ratio, cost=costs,
@@ -238,6 +261,8 @@ class _Eval:
     y: np.ndarray
     res: np.ndarray
     J: np.ndarray | None
+    h: np.ndarray | None = None
+    """d y_model / d x at each row's stamp minus the corrections' own (R, 6)."""
 
 
 def _inverse(M: np.ndarray) -> np.ndarray:
@@ -276,19 +301,47 @@ class _Problem:
             x0 = theta[N_STATE * s : N_STATE * (s + 1)]
             X, Xm, Sm, _ = simulate(x0, e, prep.t_imu, prep.imu, self.g, prep.stamps, sens=jac)
             y = prep.measurements(Xm, e)
-            res, rows = residual_rows(Xm, Sm, e, prep.stamp, prep.channel, y, jac)
+            res, rows, h = residual_rows(Xm, Sm, e, prep.stamp, prep.channel, y, jac)
             J = None
             if jac and prep.state_dependent:  # the corrections move with theta too
                 Dx, De = prep.correction_jacobian(Xm, e, y)
                 rows[:, :N_SENS] -= np.einsum("ri,ric->rc", Dx, Sm[prep.stamp])
                 rows[:, N_STATE:] -= De
+                h = h - Dx
             if jac:
                 J = np.zeros((res.size, self.P))
                 sub = rows[:, cols]
                 J[:, N_STATE * s : N_STATE * (s + 1)] = sub[:, :N_STATE]
                 J[:, self.n0 :] = sub[:, N_STATE:]
-            out.append(_Eval(X, y, res, J))
+            out.append(_Eval(X, y, res, J, h if jac else None))
         return out
+
+    def input_noise_middle(self, theta: np.ndarray, ev: list[_Eval], q: np.ndarray
+                           ) -> np.ndarray:
+        """Cov(sum_m a_m dx_m) for IMU noise of variances q: a_m = sum J' R^-1 h over the
+        rows at stamp m (taken at the IMU sample at or before it), by the adjoint."""
+        out = np.zeros((self.P, self.P))
+        if not np.any(q > 0.0):
+            return out
+        R = self.noise(ev)
+        e = self.errors(theta)
+        for s, (prep, ev_s) in enumerate(zip(self.preps, ev, strict=True)):
+            if ev_s.J is None or ev_s.h is None or prep.t_imu.size < 2 or not prep.n_rows:
+                continue
+            x0 = theta[N_STATE * s : N_STATE * (s + 1)]
+            Phis, Bns = transitions(x0, e, prep.t_imu, prep.imu, self.g)
+            k = np.clip(np.searchsorted(prep.t_imu, prep.stamps, side="right") - 1, 0,
+                        prep.t_imu.size - 1)
+            Jw = ev_s.J / R[prep.channel][:, None]
+            order = np.argsort(k[prep.stamp], kind="stable")
+            kr = k[prep.stamp][order]
+            starts = np.flatnonzero(np.r_[True, kr[1:] != kr[:-1]])
+            A = np.zeros((prep.t_imu.size, self.P, N_STATE))
+            for i in range(N_STATE):
+                A[kr[starts], :, i] = np.add.reduceat(Jw[order] * ev_s.h[order, i:i + 1],
+                                                      starts, axis=0)
+            out += input_noise(A, Phis, Bns, q)
+        return 0.5 * (out + out.T)
 
     def noise(self, ev: list[_Eval]) -> np.ndarray:
         """R per output channel: the mean squared residual (nan: no data)."""

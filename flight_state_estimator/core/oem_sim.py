@@ -14,6 +14,10 @@ S = d x / d (x0, input biases, input scales) (6 x 18); the output errors do not 
 states. Output sensitivities: H (AircraftOutputs.predict, 27 columns) as
 dy/d(x0, errors) = H_x S + H_errors.
 
+The IMU's own noise is process noise to this model: :func:`input_noise` propagates it to
+the estimate with the adjoint of the same transitions (lambda_k = lambda_{k+1} Phi_k +
+A_k, backwards), so that its share of the estimate's covariance can be reported.
+
 :func:`simulate` and :func:`residual_rows` use the compiled kernels
 (models/_oem_jit.py) when numba is there, :func:`simulate_numpy` and
 :func:`residual_rows_numpy` otherwise; the tests keep them equal.
@@ -96,12 +100,57 @@ def simulate_numpy(x0: np.ndarray, errors: np.ndarray, t_imu: np.ndarray, imu: n
     return X, Xm, Sm, Sa
 
 
+def transitions(x0: np.ndarray, errors: np.ndarray, t_imu: np.ndarray, imu: np.ndarray,
+                g: float, use_jit: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Phi (N-1, 6, 6) and Bn (N-1, 6, 6), d x_{k+1} / d (x_k, input noise), of every IMU
+    step of the simulation from x0 with the errors (AircraftModel.propagate's A)."""
+    args = (np.ascontiguousarray(x0, float), np.ascontiguousarray(errors, float),
+            np.ascontiguousarray(t_imu, float), np.ascontiguousarray(imu, float), float(g))
+    if _jit.HAVE_NUMBA if use_jit is None else use_jit:
+        return _oem_jit.transitions_kernel(*args)
+    model = AircraftModel(g, np.zeros(N_INPUT))
+    n = t_imu.size
+    Phis, Bns = np.empty((max(n - 1, 0), 6, 6)), np.empty((max(n - 1, 0), 6, 6))
+    z = np.concatenate([x0, errors])
+    for k in range(n - 1):
+        z, A, _, _ = model.propagate_numpy(z, 0.5 * (imu[k] + imu[k + 1]), t_imu[k + 1] - t_imu[k])
+        Phis[k], Bns[k] = A[:N_STATE, :N_STATE], A[:N_STATE, N_STATE : N_STATE + N_INPUT]
+    return Phis, Bns
+
+
+def input_noise(A: np.ndarray, Phis: np.ndarray, Bns: np.ndarray, q: np.ndarray,
+                use_jit: bool | None = None) -> np.ndarray:
+    """Cov(sum_k A_k dx_k) (P, P) when the IMU samples carry white noise of variances q (6,):
+    A (N, P, 6) weights the state deviations dx_k at the IMU samples; step k's input is
+    the mean of samples k and k+1, so sample j's noise enters steps j-1 and j."""
+    args = (np.ascontiguousarray(A, float), np.ascontiguousarray(Phis, float),
+            np.ascontiguousarray(Bns, float), np.ascontiguousarray(q, float))
+    if _jit.HAVE_NUMBA if use_jit is None else use_jit:
+        return _oem_jit.input_noise_kernel(*args)
+    return input_noise_numpy(*args)
+
+
+def input_noise_numpy(A: np.ndarray, Phis: np.ndarray, Bns: np.ndarray, q: np.ndarray
+                      ) -> np.ndarray:
+    """The numpy reference of :func:`input_noise`: G_k = lambda_{k+1} Bn_k, the sample
+    weights K_j = (G_{j-1} + G_j) / 2, sum_j K_j diag(q) K_j'."""
+    n = A.shape[0]
+    lam = A[n - 1].copy()
+    G = np.zeros((n + 1, A.shape[1], N_INPUT))  # G[k + 1] = G_k; G[0] = G[n] = 0
+    for k in range(n - 2, -1, -1):
+        G[k + 1] = lam @ Bns[k]
+        lam = A[k] + lam @ Phis[k]
+    K = 0.5 * (G[:-1] + G[1:])
+    return np.einsum("jai,i,jbi->ab", K, q, K)
+
+
 def residual_rows(Xm: np.ndarray, Sm: np.ndarray, errors: np.ndarray, stamp: np.ndarray,
                   channel: np.ndarray, y: np.ndarray, jac: bool = True,
-                  use_jit: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+                  use_jit: bool | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Residuals y - y_model (R,) of scalar measurements at stamp indices ``stamp`` into
     Xm, output channels ``channel``, angles wrapped; with ``jac`` their Jacobian rows
-    (R, 27) over (x0, the 21 errors), else an empty array."""
+    (R, 27) over (x0, the 21 errors) and d y_model / d x at the stamp (R, 6), else empty
+    arrays."""
     args = (np.ascontiguousarray(Xm, float), np.ascontiguousarray(Sm, float),
             np.ascontiguousarray(errors, float), np.ascontiguousarray(stamp, np.int64),
             np.ascontiguousarray(channel, np.int64), np.ascontiguousarray(y, float), bool(jac))
@@ -112,16 +161,18 @@ def residual_rows(Xm: np.ndarray, Sm: np.ndarray, errors: np.ndarray, stamp: np.
 
 def residual_rows_numpy(Xm: np.ndarray, Sm: np.ndarray, errors: np.ndarray, stamp: np.ndarray,
                         channel: np.ndarray, y: np.ndarray, jac: bool
-                        ) -> tuple[np.ndarray, np.ndarray]:
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The numpy reference of :func:`residual_rows` (AircraftOutputs.predict_numpy)."""
     out = AircraftOutputs()
     res = np.empty(stamp.size)
     J = np.zeros((stamp.size if jac else 0, N_ROW))
+    Hx = np.zeros((stamp.size if jac else 0, N_STATE))
     for k, (s, c) in enumerate(zip(stamp.tolist(), channel.tolist(), strict=True)):
         ch = np.array([c])
         yp, H = out.predict_numpy(np.concatenate([Xm[s], errors]), ch)
         res[k] = out.residual(y[k : k + 1], yp, ch)[0]
         if jac:
+            Hx[k] = H[0, :N_STATE]
             J[k, :N_SENS] = H[0, :N_STATE] @ Sm[s]
             J[k, N_STATE:] += H[0, N_STATE:]
-    return res, J
+    return res, J, Hx

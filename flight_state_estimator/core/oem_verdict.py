@@ -9,8 +9,12 @@ estimated off the configured one, several maneuvers. The fit adds:
   take (an installation not described, a delay, unmodelled physics, noisy IMU inputs
   acting as process noise); the corrected sigmas allow for it statistically, the
   estimates may still carry its bias.
-- ``note``: the same between COLOURED_NOTE and COLOURED_SUSPECT; a residual channel with
-  lag-1 autocorrelation above LAG1_NOTE.
+- ``suspect``: the IMU's own noise (the configured ``noise.ax`` ... ``noise.r``), which the
+  output-error model takes as exact, scatters an informed error by more than IMU_SUSPECT
+  times its sigma (core/oem.py ``cov_imu``; summary.json ``oem.error_sigma_with_imu_noise``
+  has the sigmas with it).
+- ``note``: the same between COLOURED_NOTE and COLOURED_SUSPECT, or IMU_NOTE and
+  IMU_SUSPECT; a residual channel with lag-1 autocorrelation above LAG1_NOTE.
 """
 
 from __future__ import annotations
@@ -28,6 +32,8 @@ COLOURED_SUSPECT = 3.0
 COLOURED_NOTE = 1.5
 INFORMED_FRACTION = 0.5
 LAG1_NOTE = 0.5
+IMU_SUSPECT = 1.0
+IMU_NOTE = 0.5
 
 
 def coloured_ratio(fit: OemFit) -> dict[str, float]:
@@ -61,6 +67,17 @@ def fit_findings(fit: OemFit, prior_sigma: Mapping[str, float]) -> list[tuple[st
                            f"their Cramer-Rao bound: {', '.join(over)}"
                            + ("; the estimates may carry the model error's bias"
                               if level == "suspect" else "")))
+    imu = fit.error_sigmas("imu_noise")
+    by_imu = sorted(((n, imu[ERROR_NAMES.index(n)] / sig[ERROR_NAMES.index(n)])
+                     for n in informed), key=lambda item: -item[1])
+    if by_imu and by_imu[0][1] > IMU_NOTE:
+        level = "suspect" if by_imu[0][1] > IMU_SUSPECT else "note"
+        over = ", ".join(f"{n} {k:.1f}x" for n, k in by_imu[:5] if k > IMU_NOTE)
+        out.append((level, "the IMU's noise (noise.ax ... noise.r as configured), which the "
+                           "output-error model takes as exact, scatters the estimates beyond "
+                           f"their sigmas: {over}"
+                           + ("; the sigmas are too small (with it: "
+                              "oem.error_sigma_with_imu_noise)" if level == "suspect" else "")))
     high = [OUTPUT_NAMES[c] for c in range(len(OUTPUT_NAMES))
             if math.isfinite(fit.lag1[c]) and fit.lag1[c] > LAG1_NOTE]
     if high and not (worst and worst[0][1] > COLOURED_NOTE):

@@ -165,20 +165,21 @@ def _error_table(s: Mapping[str, Any]) -> str:
     fr = s["filter_result"]
     est = set(o["estimated_errors"])
     truth = s.get("truth", {})
-    cols = ["error", "unit", "OEM", "σ (coloured)", "σ Cramér-Rao", "coloured/CR", "filter",
-            "σ filter", "σ filter/OEM"]
+    cols = ["error", "unit", "OEM", "σ (coloured)", "σ Cramér-Rao", "coloured/CR",
+            "σ IMU noise", "filter", "σ filter", "σ filter/OEM"]
     if truth:
         cols += ["truth", "(OEM-truth)/σ"]
     rows = [_head(cols)]
     for n in ERROR_NAMES:
         k, unit = _eng(n)
         if n not in est:
-            rows.append(_row([n, unit, _f(s["final"][n] * k), "held", "", "", "", "", ""]
+            rows.append(_row([n, unit, _f(s["final"][n] * k), "held", "", "", "", "", "", ""]
                              + (["", ""] if truth else []), "held"))
             continue
         cells = [n, unit, _f(s["final"][n] * k), _f(s["sigma"][n] * k),
                  _f(o["error_sigma_cramer_rao"][n] * k), _f(o["coloured_over_cramer_rao"][n], 3),
-                 _f(fr["final"][n] * k), _f(fr["sigma"][n] * k),
+                 _f(o["error_sigma_imu_noise"][n] * k), _f(fr["final"][n] * k),
+                 _f(fr["sigma"][n] * k),
                  _f(o["sigma_filter_over_oem"][n], 3)]
         bad = False
         if truth:
@@ -243,8 +244,11 @@ def _html(result: ReplayResult, files: Sequence[str]) -> str:
         f"<h1>Output-error fit: {html.escape(Path(str(result.bag)).name)}</h1>",
         f"<p class='meta'>{' · '.join(meta)}</p>", _verdict(s),
         "<h2>Instrument errors</h2><p>σ (coloured): the Morelli-Klein coloured-residual "
-        "bound, the fit's sigma; σ Cramér-Rao: the white-residual bound. The filter "
-        "columns are the filter pass that started the fit.</p>", _error_table(s),
+        "bound (at least the Cramér-Rao one), the fit's sigma; σ Cramér-Rao: the "
+        "white-residual bound; σ IMU noise: the scatter the IMU's own noise (noise.ax ... "
+        "noise.r) adds, which the output-error model takes as exact and neither bound "
+        "contains. The filter columns are the filter pass that started the fit.</p>",
+        _error_table(s),
         "<h2>Initial states</h2>", _state_table(s),
         "<h2>Residuals</h2>", _residual_table(s), imgs, "</body></html>",
     ])

@@ -13,7 +13,8 @@ its final instrument errors and its first estimate of every segment and writes:
   coloured-residual bound, at least the Cramer-Rao one), ``sigma_cramer_rao``,
   ``filter_result``, ``verdict`` (the fit's: core/oem_verdict.py) and ``oem`` (iterations,
   convergence, R, residual RMS and autocorrelation per channel, initial states per
-  segment, sigma ratios).
+  segment, sigma ratios, the IMU noise's share of the error sigmas, which sigma leaves
+  out, and the sigmas with it).
 """
 
 from __future__ import annotations
@@ -229,6 +230,12 @@ def oem_summary(job: ReplayJob, run: OutputPass, filt: dict[str, Any], fit: OemF
     out["oem"]["error_sigma_coloured"] = {  # as computed; sigma floors it at Cramer-Rao
         ERROR_NAMES[e]: float(fit.sigma_coloured[n0 + j])
         for j, e in enumerate(fit.free.tolist())}
+    imu = fit.error_sigmas("imu_noise")
+    out["oem"]["error_sigma_imu_noise"] = {  # the IMU noise's share, outside sigma
+        ERROR_NAMES[e]: float(imu[e]) for e in fit.free.tolist()}
+    out["oem"]["error_sigma_with_imu_noise"] = {
+        ERROR_NAMES[e]: float(math.hypot(sigma[ERROR_NAMES[e]], imu[e]))
+        for e in fit.free.tolist()}
     if job.truth is not None and "truth" in filt:
         es: dict[str, float | None] = {}
         for n, v in filt["truth"].items():

@@ -33,6 +33,83 @@ def _sens_step(S, Phi, Bn, Bs, out):
 
 
 @njit
+def transitions_kernel(x0, errors, t_imu, imu, g):
+    """Phi (N-1, 6, 6) and Bn = d x_next / d input noise (N-1, 6, 6) of every IMU step."""
+    n = t_imu.shape[0]
+    Phis = np.empty((max(n - 1, 0), 6, 6))
+    Bns = np.empty((max(n - 1, 0), 6, 6))
+    z = np.empty(6 + errors.shape[0])
+    for i in range(6):
+        z[i] = x0[i]
+    for i in range(errors.shape[0]):
+        z[6 + i] = errors[i]
+    u = np.empty(6)
+    for k in range(n - 1):
+        for i in range(6):
+            u[i] = 0.5 * (imu[k, i] + imu[k + 1, i])
+        x_next, Phi, Bn, _, _ = _discretize(z, u, t_imu[k + 1] - t_imu[k], g)
+        Phis[k] = Phi
+        Bns[k] = Bn
+        for i in range(6):
+            z[i] = x_next[i]
+    return Phis, Bns
+
+
+@njit
+def input_noise_kernel(A, Phis, Bns, q):
+    """sum_j K_j diag(q) K_j' for the adjoint lambda_k = lambda_{k+1} Phi_k + A_k and
+    K_j = (lambda_j Bn_{j-1} + lambda_{j+1} Bn_j) / 2 (see oem_sim.input_noise_numpy)."""
+    n, p = A.shape[0], A.shape[1]
+    lam = np.zeros((p, 6))
+    lam_new = np.zeros((p, 6))
+    G_next = np.zeros((p, 6))  # G_k = lambda_{k+1} Bn_k of the step after
+    G = np.zeros((p, 6))
+    K = np.zeros((p, 6))
+    out = np.zeros((p, p))
+    for a in range(p):
+        for i in range(6):
+            lam[a, i] = A[n - 1, a, i]
+    for k in range(n - 2, -1, -1):
+        # G_k = lambda_{k+1} Bn_k; the sample k+1's noise enters steps k and k+1
+        for a in range(p):
+            for j in range(6):
+                s = 0.0
+                for i in range(6):
+                    s += lam[a, i] * Bns[k, i, j]
+                G[a, j] = s
+        for a in range(p):
+            for j in range(6):
+                K[a, j] = 0.5 * (G[a, j] + G_next[a, j])
+        _accumulate(out, K, q)
+        for a in range(p):
+            for j in range(6):
+                s = A[k, a, j]
+                for i in range(6):
+                    s += lam[a, i] * Phis[k, i, j]
+                lam_new[a, j] = s
+        lam, lam_new = lam_new, lam
+        G, G_next = G_next, G
+    for a in range(p):  # sample 0 enters step 0 only
+        for j in range(6):
+            K[a, j] = 0.5 * G_next[a, j]
+    _accumulate(out, K, q)
+    return out
+
+
+@njit
+def _accumulate(out, K, q):
+    p = K.shape[0]
+    for a in range(p):
+        for b in range(a, p):
+            s = 0.0
+            for j in range(6):
+                s += K[a, j] * q[j] * K[b, j]
+            out[a, b] += s
+            if b != a:
+                out[b, a] += s
+
+
+@njit
 def simulate_kernel(x0, errors, t_imu, imu, g, t_stamps, sens, all_sens):
     """One segment's simulation (see oem_sim.simulate_numpy): X (N, 6) at the IMU samples,
     Xm (M, 6) at the measurement stamps, Sm (M, 6, 18) and Sa (N, 6, 18) sensitivities
@@ -95,11 +172,13 @@ def simulate_kernel(x0, errors, t_imu, imu, g, t_stamps, sens, all_sens):
 @njit
 def rows_kernel(Xm, Sm, errors, stamp, channel, y, jac, bias0, vane0, static0):
     """Residuals y - y_model (angles wrapped) of scalar measurements (stamp index, output
-    channel) and their Jacobian rows (R, 27) over (x0, all 21 errors) when ``jac``."""
+    channel), their Jacobian rows (R, 27) over (x0, all 21 errors) and d y_model / d x
+    at the stamp (R, 6) when ``jac``."""
     r = stamp.shape[0]
     ne = errors.shape[0]
     res = np.empty(r)
     J = np.zeros((r if jac else 0, 6 + ne))
+    Hx = np.zeros((r if jac else 0, 6))
     z = np.empty(6 + ne)
     for i in range(ne):
         z[6 + i] = errors[i]
@@ -115,6 +194,8 @@ def rows_kernel(Xm, Sm, errors, stamp, channel, y, jac, bias0, vane0, static0):
             e = e - 2.0 * math.pi * math.ceil((e - math.pi) / (2.0 * math.pi))
         res[k] = e
         if jac:
+            for i in range(6):
+                Hx[k, i] = H[0, i]
             for c in range(N_SENS):
                 acc = 0.0
                 for i in range(6):
@@ -122,4 +203,4 @@ def rows_kernel(Xm, Sm, errors, stamp, channel, y, jac, bias0, vane0, static0):
                 J[k, c] = acc + (H[0, c] if c >= 6 else 0.0)
             for c in range(N_SENS, 6 + ne):
                 J[k, c] = H[0, c]
-    return res, J
+    return res, J, Hx

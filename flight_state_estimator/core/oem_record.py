@@ -8,7 +8,7 @@ segments: a new maneuver (``Sequencer.new_segment``), a reset (a time jump) and 
 longer than ``imu_gap_max`` each start one (the input over a gap is unknown); each begins
 at the filter's first estimate in it, which is also the fit's starting state.
 :func:`fit_recorded` runs the output-error fit from the filter's final errors. Memory:
-about 0.2 kB per input sample.
+about 0.5 kB per input sample (the filter's own included).
 """
 
 from __future__ import annotations

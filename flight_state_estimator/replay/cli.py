@@ -38,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default: the parameter 'filter', ekf)")
     parser.add_argument("--method", default="filter", metavar="NAME",
                         help="filter (the recursive filter, default) or oem (the filter pass, "
-                        "then the batch output-error fit of the whole record; docs/oem.md)")
+                        "then the batch output-error fit of the whole record; docs/guide/oem.md)")
     parser.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
                         help="read an input topic from another bag topic, as ROS remapping: "
                         "imu/data:=/my/imu (repeatable)")

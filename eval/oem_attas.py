@@ -1,0 +1,157 @@
+"""The product's output-error fit on the two ATTAS maneuvers against the independent reference.
+
+    .venv/bin/python eval/oem_attas.py          # tables; eval/results/oem_attas.json
+
+The bags are imported from /work/shared/data/attas with config/import/attas.yaml (into a
+temporary folder), fed through the replay's path (Sequencer -> the recording filter, a
+new segment per maneuver: what ``replay elv1 elv2 --method oem`` does) with the ATTAS
+installation (gravity 9.8, air_data_position 14.09, 0.896, 0.130), and fitted
+(core/oem_record.fit_recorded). Compared per error, alone and jointly, with
+eval/results/attas_oem_reference.json (eval/attas_oem_reference.py, which does not use the
+package):
+
+- the product with static_alpha held at 0 against the reference's ``full`` (the same
+  error set);
+- the product as shipped (static_alpha estimated) against ``full_h_alpha``, its
+  altitude term h_alpha * alpha; h_alpha = static_alpha * V^2 / (2 * 9.80665) with V the
+  mean measured airspeed (the product's term is static_alpha * alpha * V^2 / (2 g0), so it
+  also varies with V: not quite the same model).
+
+Columns: both estimates, both corrected (coloured-residual) sigmas, the difference over
+the combined sigma, and the filter's sigma over the fit's.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from flight_state_estimator.core.names import ERROR_NAMES, G_STATIC  # noqa: E402
+from flight_state_estimator.core.oem_record import RecordingEstimator, fit_recorded  # noqa: E402
+from flight_state_estimator.core.sequencer import Sequencer  # noqa: E402
+from flight_state_estimator.importer.cli import import_file  # noqa: E402
+from flight_state_estimator.params.files import resolve  # noqa: E402
+from flight_state_estimator.ros import bagio  # noqa: E402
+from flight_state_estimator.ros.convert import push_message  # noqa: E402
+
+DATA = Path("/work/shared/data/attas")
+FILES = {"elv1": "fAttasElv1.csv", "elv2": "fAttasElv2.csv"}
+SETS = {"elv1": ["elv1"], "elv2": ["elv2"], "elv1+elv2": ["elv1", "elv2"]}
+INSTALLATION = ["gravity:=9.8", "air_data_position.x:=14.09", "air_data_position.y:=0.896",
+                "air_data_position.z:=0.130"]
+REFERENCE = ROOT / "eval" / "results" / "attas_oem_reference.json"
+RESULTS = ROOT / "eval" / "results" / "oem_attas.json"
+DISPLAY = {"m/s^2": (1.0, "m/s²"), "rad/s": (180 / np.pi, "deg/s"), "1": (100.0, "%"),
+           "m": (1.0, "m"), "m/s": (1.0, "m/s"), "rad": (180 / np.pi, "deg"),
+           "m/rad": (np.pi / 180, "m/deg")}
+
+
+def run(bags: dict[str, Path], names: list[str], extra: list[str]) -> dict[str, Any]:
+    """The filter pass over the maneuvers, then the fit; per error and timing."""
+    p = resolve(None, INSTALLATION + extra)
+    est = RecordingEstimator(p)
+    seq = Sequencer(est, float(p["reorder_window"]))
+    t0 = time.perf_counter()
+    for i, name in enumerate(names):
+        if i:
+            seq.new_segment()
+        for topic, _typ, _ts, msg in bagio.iter_messages(bags[name],
+                                                        topics=bagio.INPUT_TOPICS.values()):
+            push_message(seq, bagio.topic_kind(topic), msg, p["imu_frame"], False)
+    t1 = time.perf_counter()
+    f = est.filter if est.filter is not None else None
+    P = f.covariance() if f is not None else None
+    filt = est.final_errors()
+    filt_sigma = np.sqrt(np.diag(P))[6:] if P is not None else np.full(len(ERROR_NAMES), np.nan)
+    fit, segs = fit_recorded(est, p, names=names)
+    V = float(np.nanmean(np.concatenate([s.meas["air_data"][1][:, 0] for s in segs])))
+    sig, cr = fit.error_sigmas(), fit.error_sigmas("cramer_rao")
+    raw = fit.error_sigmas("coloured")
+    return {
+        "maneuvers": names, "iterations": fit.iterations, "converged": fit.converged,
+        "filter_s": t1 - t0, "fit_s": fit.seconds, "mean_V": V,
+        "residual_rms": dict(zip(("h", "V", "alpha", "beta", "theta", "phi"),
+                                 fit.rms.tolist(), strict=True)),
+        "residual_lag1": dict(zip(("h", "V", "alpha", "beta", "theta", "phi"),
+                                  fit.lag1.tolist(), strict=True)),
+        "errors": {n: {"estimate": float(fit.errors[i]), "sigma": float(sig[i]),
+                       "sigma_cramer_rao": float(cr[i]), "sigma_coloured_raw": float(raw[i]),
+                       "filter": float(filt[i]),
+                       "filter_sigma": float(filt_sigma[i])}
+                   for i, n in enumerate(ERROR_NAMES) if i in set(fit.free.tolist())},
+        "x0": {fit.names[k]: [float(fit.theta[k]), float(fit.sigma[k])]
+               for k in range(6 * len(segs))},
+    }
+
+
+def compare(prod: dict[str, Any], ref: dict[str, Any], to_h_alpha: bool) -> list[dict[str, Any]]:
+    """Rows: error, unit, product and reference estimate and sigma, difference / combined
+    sigma, filter sigma / product sigma."""
+    rows = []
+    for n, e in prod["errors"].items():
+        key = "h_alpha" if (n == "static_alpha" and to_h_alpha) else n
+        r = ref["parameters"].get(key)
+        if r is None:
+            continue
+        k = prod["mean_V"] ** 2 / (2.0 * G_STATIC) if key == "h_alpha" else 1.0
+        est, sig = e["estimate"] * k, e["sigma"] * k
+        comb = float(np.hypot(sig, r["sigma_coloured"]))
+        rows.append({"error": key, "unit": r["unit"], "product": est, "product_sigma": sig,
+                     "reference": r["estimate"], "reference_sigma": r["sigma_coloured"],
+                     "difference_over_combined_sigma": (est - r["estimate"]) / comb,
+                     "filter_over_product_sigma": e["filter_sigma"] / e["sigma"]})
+    return rows
+
+
+def table(title: str, rows: list[dict[str, Any]]) -> str:
+    out = [f"\n{title}", "| error | unit | product | σ | reference | σ | Δ/σ_comb | σ filter/OEM |",
+           "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        f, u = DISPLAY[r["unit"]]
+        out.append(f"| {r['error']} | {u} | {r['product'] * f:.4g} | {r['product_sigma'] * f:.3g}"
+                   f" | {r['reference'] * f:.4g} | {r['reference_sigma'] * f:.3g}"
+                   f" | {r['difference_over_combined_sigma']:+.2f}"
+                   f" | {r['filter_over_product_sigma']:.2f} |")
+    return "\n".join(out)
+
+
+def main() -> int:
+    ref = json.loads(REFERENCE.read_text())
+    result: dict[str, Any] = {"reference": str(REFERENCE.relative_to(ROOT)), "sets": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        bags = {}
+        for name, f in FILES.items():
+            bags[name] = Path(tmp) / name
+            import_file(DATA / f, ROOT / "config" / "import" / "attas.yaml", bags[name])
+        for sname, names in SETS.items():
+            entry = {}
+            for label, extra, variant in (
+                    ("static_alpha_held", ["estimate.static_alpha:=false"], "full"),
+                    ("as_shipped", [], "full_h_alpha")):
+                prod = run(bags, names, extra)
+                refrun = next(r for r in ref["runs"]
+                              if r["variant"] == variant and r["maneuver_set"] == sname)
+                rows = compare(prod, refrun, variant == "full_h_alpha")
+                entry[label] = {"reference_variant": variant, "product": prod, "rows": rows}
+                print(table(f"{sname}: product ({label}) vs reference {variant}; "
+                            f"{prod['iterations']} iterations, converged {prod['converged']}, "
+                            f"fit {prod['fit_s']:.2f} s", rows))
+                d = np.abs([r["difference_over_combined_sigma"] for r in rows])
+                entry[label]["max_abs_difference_over_combined_sigma"] = float(d.max())
+            result["sets"][sname] = entry
+    RESULTS.write_text(json.dumps(result, indent=1) + "\n")
+    print(f"\nwrote {RESULTS}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

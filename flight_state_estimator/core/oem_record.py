@@ -46,10 +46,9 @@ class RecordingEstimator(FlightEstimator):
             self.breaks.append(len(self.log))
         self._fresh = True
 
-    def restart(self, reason: str, now: float | None = None, keep_after: float = np.inf
-                ) -> None:
+    def restart(self, reason: str, *args: Any, **kwargs: Any) -> None:
         was = self.filter is not None
-        super().restart(reason, now, keep_after)
+        super().restart(reason, *args, **kwargs)
         if was:
             self._fresh = True
             if reason == "maneuver":

@@ -103,3 +103,21 @@ def test_unknown_method_is_refused_with_one_line(sim_bag, tmp_path, capsys):  # 
     assert rc == 2 and len(err) == 1, err
     assert "unknown method 'smoother'" in err[0] and "filter, oem" in err[0]
     assert "Traceback" not in err[0] and not out.exists()
+
+
+def test_two_bags_are_two_segments_of_one_fit(sim_bag, tmp_path):  # noqa: F811
+    """Several bags are several maneuvers: one set of errors, each bag its own segment and
+    initial state (named after the bag), the rows of both in estimates.csv."""
+    from test_replay_util import TINY, _first_seconds, rewrite
+
+    short = rewrite(sim_bag, tmp_path / "short", _first_seconds(2 * TINY))
+    out = tmp_path / "two"
+    rc = replay_cli.main([str(sim_bag), str(short), "--out", str(out), "--method", "oem",
+                          "--quiet", "--no-report", "--no-bag"])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    segs = s["oem"]["segments"]
+    assert [g["name"] for g in segs] == [sim_bag.name, "short"]
+    assert s["estimates"] == sum(g["imu_samples"] for g in segs)
+    assert s["oem"]["parameters"] == 12 + len(s["oem"]["estimated_errors"])
+    assert any("maneuvers analysed together" in r for r in s["verdict"]["reasons"])

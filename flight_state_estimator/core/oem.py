@@ -213,13 +213,13 @@ def fit(segments: list[Segment], params: dict[str, Any], errors0: np.ndarray,
         it += 1
         R = prob.noise(ev)
         M, grad = prob.normal(theta, ev, R)
-        step, gain = prob.search(theta, ev, R, M, grad)
+        step, gain, full = prob.search(theta, ev, R, M, grad)
+        sig = np.sqrt(np.maximum(np.diag(_inverse(M)), 1e-300))
         if step is None:  # no decrease found: at the minimum if none was predicted either
-            ratio = 0.0
+            ratio = float(np.max(np.abs(full) / sig))  # the step it could not take
             converged = gain < MIN_PREDICTED_DECREASE
             costs.append(prob.ml_cost(theta, ev))
             break
-        sig = np.sqrt(np.maximum(np.diag(_inverse(M)), 1e-300))
         ratio = float(np.max(np.abs(step) / sig))
         theta = theta + step
         ev = prob.evaluate(theta, jac=True)
@@ -386,10 +386,10 @@ class _Problem:
         return 0.5 * (M + M.T), grad
 
     def search(self, theta: np.ndarray, ev: list[_Eval], R: np.ndarray, M: np.ndarray,
-               grad: np.ndarray) -> tuple[np.ndarray | None, float]:
+               grad: np.ndarray) -> tuple[np.ndarray | None, float, np.ndarray]:
         """A step that lowers the cost with R held: the Gauss-Newton step halved up to
         LINE_SEARCH_STEPS times, then damped steps; (step or None, the decrease the full
-        Gauss-Newton step predicts)."""
+        Gauss-Newton step predicts, that step)."""
         c0 = self.cost(theta, ev, R)
         d = np.sqrt(np.maximum(np.diag(M), 1e-300))
         Ms = M / np.outer(d, d)
@@ -400,12 +400,12 @@ class _Problem:
         for k in range(LINE_SEARCH_STEPS):
             step = full * 0.5**k
             if self.cost(theta + step, self.evaluate(theta + step, jac=False), R) < c0:
-                return step, predicted
+                return step, predicted, full
         for lam in LM_LAMBDAS:
             step = np.linalg.solve(Ms + lam * eye, gs) / d
             if self.cost(theta + step, self.evaluate(theta + step, jac=False), R) < c0:
-                return step, predicted
-        return None, predicted
+                return step, predicted, full
+        return None, predicted, full
 
     def coloured_middle(self, ev: list[_Eval], R: np.ndarray) -> np.ndarray:
         """B = sum_ij J_i' R^-1 Rvv(i - j) R^-1 J_j per segment and stamp group (FFT)."""

@@ -304,3 +304,11 @@ flight_state_estimator:
     publish_rate: 50.0
     # Publishing rate of /diagnostics. [Hz; [0.1, 10]; read-only while running]
     diagnostics_rate: 1.0
+
+    # --- Output-error method (replay --method oem) ---
+    # The batch output-error fit of the whole record after the filter pass (core/oem.py):
+    # relaxation Gauss-Newton from the filter's result.
+    # read-only while running
+    oem:
+      max_iterations: 30            # [1, 1000]
+      tolerance: 0.01               # (0, 1]

@@ -96,6 +96,7 @@ DISPLAY: dict[str, tuple[float, str]] = {
     **{f"scale_{k}": (100.0, "%") for k in ("ax", "ay", "az", "p", "q", "r")},
     "bias_h": (1.0, "m"), "bias_V": (1.0, "m/s"), "bias_alpha": (DEG, "deg"),
     "bias_beta": (DEG, "deg"), "bias_theta": (DEG, "deg"), "bias_phi": (DEG, "deg"),
+    "scale_alpha": (100.0, "%"), "scale_beta": (100.0, "%"), "static_alpha": (1.0, "1/rad"),
 }  # fmt: skip
 
 
@@ -514,7 +515,7 @@ def plots(res: dict[str, Any], tag: str) -> dict[str, str]:
     p = IMG / f"eval_{tag}_rmse_crb.png"
     fig.savefig(p, dpi=90)
     plt.close(fig)
-    paths["rmse"] = p.relative_to(DOC.parent).as_posix()
+    paths["rmse"] = Path(os.path.relpath(p, DOC.parent)).as_posix()
 
     # 2. ANEES: per error (final) and vs time.
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(14, 4.6), gridspec_kw={"width_ratios": [3, 2]})
@@ -550,7 +551,7 @@ def plots(res: dict[str, Any], tag: str) -> dict[str, str]:
     p = IMG / f"eval_{tag}_anees.png"
     fig.savefig(p, dpi=90)
     plt.close(fig)
-    paths["anees"] = p.relative_to(DOC.parent).as_posix()
+    paths["anees"] = Path(os.path.relpath(p, DOC.parent)).as_posix()
 
     # 3. Convergence of a few errors in one run (error and +-3 sigma, CRB).
     ex = res["example"]
@@ -580,7 +581,7 @@ def plots(res: dict[str, Any], tag: str) -> dict[str, str]:
     p = IMG / f"eval_{tag}_convergence.png"
     fig.savefig(p, dpi=90)
     plt.close(fig)
-    paths["convergence"] = p.relative_to(DOC.parent).as_posix()
+    paths["convergence"] = Path(os.path.relpath(p, DOC.parent)).as_posix()
     return paths
 
 

@@ -128,7 +128,7 @@ def test_outputs_parameters_and_diagnostics(driver, node, flight):
     assert got["publish_rate"] == 20.0 and got["world_frame"] == "odom"
     for name, spec in params.PARAMETERS.items():
         if name not in ("publish_rate", "world_frame"):
-            assert got[name] == spec.default, name
+            assert got[name] == spec.default or (spec.unset_ok and math.isnan(got[name])), name
     from rcl_interfaces.srv import DescribeParameters
 
     req = DescribeParameters.Request()

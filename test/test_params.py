@@ -66,7 +66,7 @@ def test_contract_parameters_present_with_defaults():
 def test_every_default_passes_its_own_validation_and_keeps_its_type():
     for name, spec in params.PARAMETERS.items():
         value = params.validate(name, spec.default)
-        assert value == spec.default
+        assert _same({name: value}, {name: spec.default})
         assert type(value) is spec.type, name
         assert spec.type in (bool, int, float, str)
 
@@ -297,13 +297,26 @@ def test_yaml_exponent_floats_read_as_numbers(tmp_path):
 # --- shipped config and docs ------------------------------------------------
 
 
+def _same(a: dict, b: dict) -> bool:
+    """Equal dicts, NaN (an unset float, e.g. latitude) equal to NaN."""
+    return a.keys() == b.keys() and all(
+        a[k] == b[k] or (isinstance(a[k], float) and isinstance(b[k], float)
+                         and math.isnan(a[k]) and math.isnan(b[k])) for k in a)
+
+
+def _set_defaults() -> dict:
+    """The defaults the config file writes (an unset float is left out, commented)."""
+    return {k: v for k, v in params.defaults().items() if not params.PARAMETERS[k].unset_ok}
+
+
 def test_config_file_is_every_default():
-    assert pfiles.load_params_file(CONFIG) == params.defaults()
+    assert _same(pfiles.load_params_file(CONFIG), _set_defaults())
     text = CONFIG.read_text(encoding="utf-8")
     raw = yaml.safe_load(text)["flight_state_estimator"]["ros__parameters"]
     flat: dict = {}
     pfiles._flatten(raw, "", flat, str(CONFIG))
-    assert set(flat) == set(params.PARAMETERS)
+    unset = {n for n, spec in params.PARAMETERS.items() if spec.unset_ok}  # commented out
+    assert set(flat) == set(params.PARAMETERS) - unset
     for name in params.PARAMETERS:
         assert name.split(".")[-1] in text
 
@@ -367,8 +380,8 @@ def test_ros_reads_the_config_file_the_same_way():
     rclpy_parameter = pytest.importorskip("rclpy.parameter")
     d = rclpy_parameter.parameter_dict_from_yaml_file(str(CONFIG))
     values = {k: rclpy_parameter.parameter_value_to_python(v.value) for k, v in d.items()}
-    assert values == params.defaults()
-    assert all(type(values[k]) is type(v) for k, v in params.defaults().items())
+    assert _same(values, _set_defaults())
+    assert all(type(values[k]) is type(v) for k, v in _set_defaults().items())
 
 
 def test_descriptor_fields_build_ros_descriptors():

@@ -35,6 +35,7 @@ from .models.aircraft import (
     true_outputs,
 )
 from .models.atmosphere import height_from_pressure_altitude
+from .models.earth import earth_rate_body, imu_without_earth
 from .models.lagged import LaggedJacobianOutputs
 from .names import (
     AUG_INDEX,
@@ -346,6 +347,9 @@ class FlightEstimator:
         self._air_pos = np.array([x, -y, -z]) if (x, y, z) != (0.0, 0.0, 0.0) else None
         self._delay = {k: float(p["delay." + k]) for k in _CHANNELS}
         self._isa_dT = float(p["altitude_isa_deviation"])
+        lat = float(p["latitude"])
+        self._latitude = lat if math.isfinite(lat) else None
+        """deg, or None: the Earth's rotation is not modelled."""
 
     def _set_r_var(self) -> None:
         """The noise variances of the next updates: configured, or estimated."""
@@ -611,6 +615,8 @@ class FlightEstimator:
 
     def _on_imu(self, t: float, imu_frd: np.ndarray) -> Estimate | None:
         imu = np.asarray(imu_frd, float)
+        if self._latitude is not None and self.filter is not None:
+            imu = self._without_earth(imu)
         if self._lockout is not None and self.filter is not None:
             # re-acquire: start again from the measurements that came since the last step
             keep = self._imu_last_t if self._imu_last_t is not None else -math.inf
@@ -764,6 +770,19 @@ class FlightEstimator:
             self._recorder.add(t1, f.z_view(), u, f)  # copies them
         if self.on_predicted is not None:
             self.on_predicted(t1, f.z)
+
+    def _without_earth(self, imu: np.ndarray) -> np.ndarray:
+        """The IMU sample with the Earth's rotation taken out (``latitude``; models/earth.py),
+        at the estimate's attitude and velocity and the last measured heading (no heading
+        measured: north, counted)."""
+        assert self.filter is not None and self._latitude is not None
+        z = self.filter.z_view()
+        psi = self.psi
+        if not math.isfinite(psi):
+            self.counters.bump(self.counters.skipped, "earth_rate_without_heading")
+            psi = 0.0
+        w = earth_rate_body(self._latitude, psi, z[3], z[4])
+        return imu_without_earth(imu, w, z[0:3])
 
     def _air_data_at_imu(self, m: _Pending, imu: np.ndarray) -> _Pending:
         """The air data of m moved from the sensor (air_data_position) to the IMU, where the

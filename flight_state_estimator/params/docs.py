@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from typing import Any
 
@@ -17,6 +18,8 @@ def _yaml_value(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, float):
+        if math.isnan(value):
+            return ".nan"
         text = repr(value)
         if "e" in text and "." not in text:  # keep it a float for YAML 1.1 readers too
             mantissa, exp = text.split("e")
@@ -94,7 +97,10 @@ def yaml_template(node_name: str = DEFAULT_NODE_NAME) -> str:
                 notes = "; ".join(p for p in (s.unit, _yaml_range(s), live_text) if p)
                 for chunk in _wrap(f"{s.description} [{notes}]", 88):
                     out.append(f"{ind}# {chunk}")
-                out.append(f"{ind}{name}: {_yaml_value(s.default)}")
+                if s.unset_ok and math.isnan(s.default):  # ROS reads .nan as a string
+                    out.append(f"{ind}# {name}: 45.0   (unset by default)")
+                else:
+                    out.append(f"{ind}{name}: {_yaml_value(s.default)}")
     return "\n".join(out) + "\n"
 
 

@@ -72,6 +72,8 @@ class ParamSpec:
     description: str = ""
     live: bool = False
     min_exclusive: bool = False
+    unset_ok: bool = False
+    """A float that may be NaN = unset (``.nan`` in YAML; its range then holds when set)."""
 
 
 @dataclass(frozen=True)
@@ -231,6 +233,15 @@ def _filter_frames_gravity() -> _Group:
                 "Local gravity magnitude used by the dynamics. The default is standard gravity "
                 "(sea level near 45 deg latitude); elsewhere set it from "
                 "models.gravity.wgs84_normal_gravity, or the error shows up in bias_az."
+            ),
+        ),
+        ParamSpec(
+            "latitude", float, math.nan, -90.0, 90.0, unit="deg", unset_ok=True,
+            description=(
+                "Geodetic latitude of the flight. Set: the model includes the Earth's "
+                "rotation, the Earth rate in the gyros and the Coriolis acceleration (with "
+                "the heading of the attitude input; core/models/earth.py); unset (.nan, the "
+                "default): the gyro biases take the Earth rate in (7.3e-5 rad/s at most)."
             ),
         ),
         ParamSpec(
@@ -640,6 +651,8 @@ def range_text(spec: ParamSpec) -> str:
     if spec.type is bool:
         return "true or false"
     lo, hi = spec.min, spec.max
+    if spec.unset_ok:
+        return f"[{_fmt_num(lo)}, {_fmt_num(hi)}] or .nan (unset)"
     if lo is not None and hi is not None:
         left = "(" if spec.min_exclusive else "["
         return f"{left}{_fmt_num(lo)}, {_fmt_num(hi)}]"
@@ -683,6 +696,8 @@ def validate(name: str, value: Any) -> Any:
         if is_bool or not isinstance(value, numbers.Real):
             raise ParameterError(name, f"expected {want}, got {_describe(value)}")
         v = float(value)
+        if spec.unset_ok and math.isnan(v):
+            return v
         if not math.isfinite(v):
             raise ParameterError(name, f"must be finite (got {v!r})")
     lo, hi = spec.min, spec.max
@@ -742,7 +757,8 @@ def descriptor_fields(spec: ParamSpec | str) -> dict[str, Any]:
         "floating_point_range": [],
         "integer_range": [],
     }
-    if spec.type is float and (spec.min is not None or spec.max is not None):
+    if spec.type is float and not spec.unset_ok and (spec.min is not None
+                                                      or spec.max is not None):
         lo = -math.inf if spec.min is None else float(spec.min)
         hi = math.inf if spec.max is None else float(spec.max)
         fields["floating_point_range"] = [(lo, hi, 0.0)]

@@ -102,7 +102,7 @@ def build_summary(job: ReplayJob, run: OutputPass) -> dict[str, Any]:
         "outputs": {"csv": CSV_NAME, "summary": SUMMARY_NAME, "bag": BAG_NAME},
         "output_bag": {"rate_hz": float(p["publish_rate"]),
                        "messages_per_topic": bag_sink.count if bag_sink else 0},
-        "params": {k: v for k, v in p.items() if v != _default(k)},
+        "params": {k: v for k, v in p.items() if not _is_default(k, v)},
         "sigma_over_prior": {n: sigma[n] / float(p[f"prior_sigma.{n}"]) for n in ERROR_NAMES},
     }
     if truth is not None:
@@ -131,6 +131,14 @@ def build_summary(job: ReplayJob, run: OutputPass) -> dict[str, Any]:
 def _default(name: str) -> Any:
     spec = PARAMETERS.get(name)
     return spec.default if spec is not None else None
+
+
+def _is_default(name: str, value: Any) -> bool:
+    """``value`` is the parameter's default (an unset float, NaN, is its unset default)."""
+    d = _default(name)
+    if isinstance(value, float) and isinstance(d, float) and math.isnan(value):
+        return math.isnan(d)
+    return bool(value == d)
 
 
 def summary_line(summary: Mapping[str, Any], out: str | Path) -> str:

@@ -200,6 +200,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(pressure altitude on a non-standard day; |K| <= 0.5)",
     )
     parser.add_argument(
+        "--latitude",
+        type=float,
+        default=math.nan,
+        metavar="DEG",
+        help="the Earth rotates: the IMU measures the Earth rate and the Coriolis "
+        "acceleration at this geodetic latitude (the estimator's latitude parameter; "
+        "default: a flat, non-rotating Earth)",
+    )
+    parser.add_argument(
         "--isa-deviation",
         type=float,
         default=0.0,
@@ -291,6 +300,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         delays=dict(args.delay),
         altitude_scale=float(args.altitude_scale),
         isa_deviation=float(args.isa_deviation),
+        latitude=float(args.latitude),
         gravity=float(args.gravity),
         internal_rate=float(args.internal_rate),
         psi0=float(wrap_angle(args.heading * DEG)),

@@ -28,6 +28,7 @@ import numpy as np
 from ..core.frames import flu_to_frd, wrap_angle
 from ..core.models.aircraft import ALTITUDE_SCALE_TIME, air_data_moved, state_derivative_batch
 from ..core.models.atmosphere import pressure_altitude_from_height
+from ..core.models.earth import earth_rate_body, imu_with_earth
 from ..core.names import ERROR_NAMES, G_STATIC, INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
 from ..params.schema import defaults
 from ..ros import bagio
@@ -119,6 +120,9 @@ class SimConfig:
     # the air's temperature minus the ISA's (K): the altitude sensor reads the pressure
     # altitude of the true height in that atmosphere (models/atmosphere.py)
     isa_deviation: float = 0.0
+    # the Earth's rotation in the IMU at this geodetic latitude (deg; nan: a flat,
+    # non-rotating Earth): Earth rate in the gyros, Coriolis in the accelerometers
+    latitude: float = math.nan
     # the altitude sensor's error walks exactly as the estimator's altitude_scale_sigma
     # allowance assumes: bias_h gains white noise of variance rate
     # (altitude_walk * dh/dt)^2 * ALTITUDE_SCALE_TIME (m^2/s) along the true climb rate
@@ -160,6 +164,8 @@ class SimConfig:
         for k, s in self.noise.items():
             if not (math.isfinite(s) and s >= 0.0):
                 raise SimError(f"noise sigma of {k} must be >= 0, got {s}")
+        if not (math.isnan(self.latitude) or abs(self.latitude) <= 90.0):
+            raise SimError(f"latitude must be within 90 deg, got {self.latitude}")
         if not (math.isfinite(self.isa_deviation) and abs(self.isa_deviation) <= 60.0):
             raise SimError(f"ISA deviation must be within 60 K, got {self.isa_deviation}")
         if not (math.isfinite(self.altitude_scale) and abs(self.altitude_scale) <= 0.5):
@@ -298,6 +304,10 @@ def simulate_flight(config: SimConfig) -> SimResult:
     idx = idx[idx < len(traj.t)]
     st = st[: idx.size]
     true_in = traj.inputs[idx]
+    if not math.isnan(cfg.latitude):  # a strapdown IMU on the rotating Earth
+        xi = traj.x[idx]
+        true_in = imu_with_earth(true_in, earth_rate_body(cfg.latitude, xi[:, 6], xi[:, 3],
+                                                          xi[:, 4]), xi[:, 0:3])
     bias = np.array([errors[f"bias_{k}"] for k in INPUT_NAMES])
     scale = np.array([errors[f"scale_{k}"] for k in INPUT_NAMES])
     sig = np.array([noise[k] for k in INPUT_NAMES])

@@ -61,21 +61,21 @@ flight_state_estimator:
 
     # --- Measurement and input noise ---
     # One-sigma white noise of each IMU input (FRD body axes) and of each measured output, per
-    # sample, SI units. Must be > 0.
+    # sample, SI units. Must be > 0 (within the range given).
     # live (may change while running)
     noise:
-      ax: 0.05                      # m/s^2; (0, 100]
-      ay: 0.05                      # m/s^2; (0, 100]
-      az: 0.05                      # m/s^2; (0, 100]
-      p: 0.002                      # rad/s; (0, 1]
-      q: 0.002                      # rad/s; (0, 1]
-      r: 0.002                      # rad/s; (0, 1]
-      h: 1.0                        # m; (0, 1000]
-      V: 0.3                        # m/s; (0, 100]
-      alpha: 0.003                  # rad; (0, 1]
-      beta: 0.003                   # rad; (0, 1]
-      theta: 0.003                  # rad; (0, 1]
-      phi: 0.003                    # rad; (0, 1]
+      ax: 0.05                      # m/s^2; [1e-05, 100]
+      ay: 0.05                      # m/s^2; [1e-05, 100]
+      az: 0.05                      # m/s^2; [1e-05, 100]
+      p: 0.002                      # rad/s; [1e-07, 1]
+      q: 0.002                      # rad/s; [1e-07, 1]
+      r: 0.002                      # rad/s; [1e-07, 1]
+      h: 1.0                        # m; [0.001, 1000]
+      V: 0.3                        # m/s; [0.0001, 100]
+      alpha: 0.003                  # rad; [1e-06, 1]
+      beta: 0.003                   # rad; [1e-06, 1]
+      theta: 0.003                  # rad; [1e-06, 1]
+      phi: 0.003                    # rad; [1e-06, 1]
 
     # --- Which instrument errors to estimate ---
     # true = estimate the error; false = hold it at its initial.<error> value.
@@ -135,27 +135,27 @@ flight_state_estimator:
     # One-sigma uncertainty of each initial.<error>. Must be > 0.
     # read-only while running
     prior_sigma:
-      bias_ax: 0.3                  # m/s^2; > 0
-      bias_ay: 0.3                  # m/s^2; > 0
-      bias_az: 0.3                  # m/s^2; > 0
-      bias_p: 0.01                  # rad/s; > 0
-      bias_q: 0.01                  # rad/s; > 0
-      bias_r: 0.01                  # rad/s; > 0
-      scale_ax: 0.05                # 1; > 0
-      scale_ay: 0.05                # 1; > 0
-      scale_az: 0.05                # 1; > 0
-      scale_p: 0.05                 # 1; > 0
-      scale_q: 0.05                 # 1; > 0
-      scale_r: 0.05                 # 1; > 0
-      bias_h: 20.0                  # m; > 0
-      bias_V: 3.0                   # m/s; > 0
-      bias_alpha: 0.03              # rad; > 0
-      bias_beta: 0.03               # rad; > 0
-      bias_theta: 0.03              # rad; > 0
-      bias_phi: 0.03                # rad; > 0
-      scale_alpha: 0.1              # 1; > 0
-      scale_beta: 0.1               # 1; > 0
-      static_alpha: 0.2             # 1/rad; > 0
+      bias_ax: 0.3                  # m/s^2; [1e-05, 30]
+      bias_ay: 0.3                  # m/s^2; [1e-05, 30]
+      bias_az: 0.3                  # m/s^2; [1e-05, 30]
+      bias_p: 0.01                  # rad/s; [1e-07, 1]
+      bias_q: 0.01                  # rad/s; [1e-07, 1]
+      bias_r: 0.01                  # rad/s; [1e-07, 1]
+      scale_ax: 0.05                # 1; [1e-06, 1]
+      scale_ay: 0.05                # 1; [1e-06, 1]
+      scale_az: 0.05                # 1; [1e-06, 1]
+      scale_p: 0.05                 # 1; [1e-06, 1]
+      scale_q: 0.05                 # 1; [1e-06, 1]
+      scale_r: 0.05                 # 1; [1e-06, 1]
+      bias_h: 20.0                  # m; [0.001, 2000]
+      bias_V: 3.0                   # m/s; [0.0001, 300]
+      bias_alpha: 0.03              # rad; [1e-06, 1]
+      bias_beta: 0.03               # rad; [1e-06, 1]
+      bias_theta: 0.03              # rad; [1e-06, 1]
+      bias_phi: 0.03                # rad; [1e-06, 1]
+      scale_alpha: 0.1              # 1; [1e-05, 1]
+      scale_beta: 0.1               # 1; [1e-05, 1]
+      static_alpha: 0.2             # 1/rad; [1e-05, 10]
 
     # --- Initial uncertainty of the states ---
     # The states are initialized from the first air data, attitude and altitude samples; their
@@ -164,12 +164,12 @@ flight_state_estimator:
     # timing). Must be > 0.
     # read-only while running
     initial_sigma:
-      u: 1.0                        # m/s; > 0
-      v: 1.0                        # m/s; > 0
-      w: 1.0                        # m/s; > 0
-      theta: 0.01                   # rad; > 0
-      phi: 0.01                     # rad; > 0
-      h: 2.0                        # m; > 0
+      u: 1.0                        # m/s; [0.0001, 100]
+      v: 1.0                        # m/s; [0.0001, 100]
+      w: 1.0                        # m/s; [0.0001, 100]
+      theta: 0.01                   # rad; [1e-06, 1]
+      phi: 0.01                     # rad; [1e-06, 1]
+      h: 2.0                        # m; [0.001, 1000]
 
     # --- Process (model-error) noise ---
     # White-noise density on each state derivative, allowing for model error (wind gusts,
@@ -177,39 +177,39 @@ flight_state_estimator:
     # model exactly. Must be >= 0.
     # live (may change while running)
     process_noise:
-      u: 0.1                        # m/s^2/sqrt(Hz); >= 0
-      v: 0.1                        # m/s^2/sqrt(Hz); >= 0
-      w: 0.1                        # m/s^2/sqrt(Hz); >= 0
-      theta: 0.001                  # rad/s/sqrt(Hz); >= 0
-      phi: 0.001                    # rad/s/sqrt(Hz); >= 0
-      h: 0.1                        # m/s/sqrt(Hz); >= 0
+      u: 0.1                        # m/s^2/sqrt(Hz); [0, 100]
+      v: 0.1                        # m/s^2/sqrt(Hz); [0, 100]
+      w: 0.1                        # m/s^2/sqrt(Hz); [0, 100]
+      theta: 0.001                  # rad/s/sqrt(Hz); [0, 1]
+      phi: 0.001                    # rad/s/sqrt(Hz); [0, 1]
+      h: 0.1                        # m/s/sqrt(Hz); [0, 100]
 
     # --- Instrument-error random walks ---
     # Random-walk density of each instrument error (its unit per sqrt(s)); 0 = the error is
     # constant. Must be >= 0.
     # live (may change while running)
     random_walk:
-      bias_ax: 0.0                  # m/s^2/sqrt(s); >= 0
-      bias_ay: 0.0                  # m/s^2/sqrt(s); >= 0
-      bias_az: 0.0                  # m/s^2/sqrt(s); >= 0
-      bias_p: 0.0                   # rad/s/sqrt(s); >= 0
-      bias_q: 0.0                   # rad/s/sqrt(s); >= 0
-      bias_r: 0.0                   # rad/s/sqrt(s); >= 0
-      scale_ax: 0.0                 # 1/sqrt(s); >= 0
-      scale_ay: 0.0                 # 1/sqrt(s); >= 0
-      scale_az: 0.0                 # 1/sqrt(s); >= 0
-      scale_p: 0.0                  # 1/sqrt(s); >= 0
-      scale_q: 0.0                  # 1/sqrt(s); >= 0
-      scale_r: 0.0                  # 1/sqrt(s); >= 0
-      bias_h: 0.0                   # m/sqrt(s); >= 0
-      bias_V: 0.0                   # m/s/sqrt(s); >= 0
-      bias_alpha: 0.0               # rad/sqrt(s); >= 0
-      bias_beta: 0.0                # rad/sqrt(s); >= 0
-      bias_theta: 0.0               # rad/sqrt(s); >= 0
-      bias_phi: 0.0                 # rad/sqrt(s); >= 0
-      scale_alpha: 0.0              # 1/sqrt(s); >= 0
-      scale_beta: 0.0               # 1/sqrt(s); >= 0
-      static_alpha: 0.0             # 1/rad/sqrt(s); >= 0
+      bias_ax: 0.0                  # m/s^2/sqrt(s); [0, 1]
+      bias_ay: 0.0                  # m/s^2/sqrt(s); [0, 1]
+      bias_az: 0.0                  # m/s^2/sqrt(s); [0, 1]
+      bias_p: 0.0                   # rad/s/sqrt(s); [0, 0.1]
+      bias_q: 0.0                   # rad/s/sqrt(s); [0, 0.1]
+      bias_r: 0.0                   # rad/s/sqrt(s); [0, 0.1]
+      scale_ax: 0.0                 # 1/sqrt(s); [0, 0.1]
+      scale_ay: 0.0                 # 1/sqrt(s); [0, 0.1]
+      scale_az: 0.0                 # 1/sqrt(s); [0, 0.1]
+      scale_p: 0.0                  # 1/sqrt(s); [0, 0.1]
+      scale_q: 0.0                  # 1/sqrt(s); [0, 0.1]
+      scale_r: 0.0                  # 1/sqrt(s); [0, 0.1]
+      bias_h: 0.0                   # m/sqrt(s); [0, 10]
+      bias_V: 0.0                   # m/s/sqrt(s); [0, 10]
+      bias_alpha: 0.0               # rad/sqrt(s); [0, 0.1]
+      bias_beta: 0.0                # rad/sqrt(s); [0, 0.1]
+      bias_theta: 0.0               # rad/sqrt(s); [0, 0.1]
+      bias_phi: 0.0                 # rad/sqrt(s); [0, 0.1]
+      scale_alpha: 0.0              # 1/sqrt(s); [0, 0.1]
+      scale_beta: 0.0               # 1/sqrt(s); [0, 0.1]
+      static_alpha: 0.0             # 1/rad/sqrt(s); [0, 1]
 
     # --- Altitude scale error ---
     # Pressure altitude is not geometric height: on a day off the standard atmosphere its
@@ -276,6 +276,22 @@ flight_state_estimator:
     # reset): reset = restart the estimate; hold = keep the estimate and drop the older
     # messages. [one of reset, hold; live]
     time_jump_policy: "reset"
+    # Stamps that jump ahead by more than this on every input, with nothing stamped in between
+    # (a clock jump, a recording paused), are a forward time jump: the motion states restart
+    # from the measurements after it, the instrument errors carry on; counted
+    # (time_jump_forward) and reported. A shorter silence of every input, or an IMU silent
+    # while the aiding goes on, is an IMU gap (imu_gap_max). [s; [0.1, 1e+10]; live]
+    time_jump_forward: 10.0
+    # Drop IMU samples that repeat the one before exactly (a stuck sensor; a run of them is an
+    # IMU gap) or spike: an increment far beyond the running scale of the increments, or a
+    # specific force beyond 15 g (core/screen.py); counted as stuck and spike. [read-only
+    # while running]
+    screen_imu: true
+    # The node is overloaded when its IMU messages arrive this much later behind their stamps
+    # than usual (the mean lag of a diagnostics period above the smallest lag of the last 30)
+    # or its callbacks are busy 90 % of the time: it sheds the background relinearization and
+    # says so in /diagnostics. [s; [0.01, 60]; live]
+    overload_lag: 0.25
     # An input silent for longer than this is reported stale in /diagnostics. [s; [0.01, 60];
     # live]
     stale_timeout: 0.5
@@ -290,7 +306,7 @@ flight_state_estimator:
     # matching, at least a tenth of the configured sigma); false = use noise.* as given.
     # [read-only while running]
     adapt_noise: true
-    # Weight of the configured noise.* in the estimate, in updates. [samples; [0, 1e+06];
+    # Weight of the configured noise.* in the estimate, in updates. [samples; [1, 1e+06];
     # read-only while running]
     adapt_noise_prior: 20.0
     # The estimate forgets exponentially over this many updates. [samples; [10, 1e+09];

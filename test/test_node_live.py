@@ -379,7 +379,7 @@ def test_invalid_parameters_rejected_live(driver, node, flight):
     events, _ = flight
     driver.play(_window(events, 0, 1.5))
     cases = {
-        "noise.ax": -1.0,  # invalid value (must be > 0)
+        "noise.ax": -1.0,  # invalid value (must be >= 1e-05)
         "filter": "joint_ud",  # cannot change while running
         "gate_sigma": 5000.0,  # out of the descriptor's range
         "time_jump_policy": "rewind",  # not a choice
@@ -396,8 +396,8 @@ def test_invalid_parameters_rejected_live(driver, node, flight):
     assert "cannot change while running" in r.reason
     (r,) = driver.set_params({"noise.ax": -1.0})
     assert "noise.ax" in r.reason and "out of range" in r.reason  # the descriptor's range
-    (r,) = driver.set_params({"noise.ax": 0.0})  # in the range, but must be > 0 (the schema)
-    assert not r.successful and "noise.ax" in r.reason and "> 0" in r.reason, r.reason
+    (r,) = driver.set_params({"noise.ax": 0.0})  # below the smallest computable noise
+    assert not r.successful and "noise.ax" in r.reason and "out of range" in r.reason, r.reason
     (r,) = driver.set_params({"gravity": 9.81})
     assert not r.successful and "cannot change while running: gravity" in r.reason
     got = driver.get_params(list(cases))
@@ -465,7 +465,7 @@ def test_bad_params_file_exits_with_one_line(tmp_path):
     n.stop()
     out = n.output()
     assert rc != 0
-    assert "noise.ax" in out and "> 0" in out and no_traceback(out), out
+    assert "noise.ax" in out and "must be >= 1e-05" in out and no_traceback(out), out
     typo = tmp_path / "typo.yaml"
     typo.write_text("flight_state_estimator:\n  ros__parameters:\n    gate_sigmaa: 3.0\n")
     n = NodeProcess(DOMAIN, ros_args=["--params-file", str(typo)])

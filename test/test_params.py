@@ -92,8 +92,11 @@ def test_groups_cover_every_parameter_once():
         ("estimate.bias_ax", 1, ("estimate.bias_ax", "expected bool")),
         ("world_frame", 3, ("world_frame", "expected str")),
         ("world_frame", "", ("world_frame", "non-empty")),
-        ("noise.ax", -1.0, ("noise.ax", "must be > 0 (got -1.0)")),
-        ("noise.ax", 0.0, ("noise.ax", "must be > 0")),
+        ("noise.ax", -1.0, ("noise.ax", "must be >= 1e-05 (got -1.0)")),
+        ("noise.ax", 0.0, ("noise.ax", "must be >= 1e-05")),
+        ("noise.V", 1e-300, ("noise.V", "must be >= 0.0001")),
+        ("prior_sigma.bias_ax", 1e308, ("prior_sigma.bias_ax", "must be <= 30")),
+        ("process_noise.u", 1e155, ("process_noise.u", "must be <= 100")),
         ("noise.p", 2.0, ("noise.p", "must be <= 1")),
         ("gravity", 10.0, ("gravity", "<= 9.9")),
         ("gravity", math.nan, ("gravity", "finite")),
@@ -125,11 +128,11 @@ def test_validate_normalizes_numbers():
     v = params.validate("nis_window", np.int64(10))
     assert v == 10 and type(v) is int
     assert params.validate("estimate.bias_h", np.bool_(False)) is False
-    # Range ends are inclusive (except the strict > 0 minimum).
+    # Range ends are inclusive.
     assert params.validate("noise.ax", 100.0) == 100.0
     assert params.validate("gate_sigma", 1.0) == 1.0
     assert params.validate("publish_rate", 0.0) == 0.0
-    assert params.validate("noise.ax", 1e-9) == 1e-9
+    assert params.validate("noise.ax", 1e-5) == 1e-5
 
 
 def test_check_live_change():
@@ -139,7 +142,7 @@ def test_check_live_change():
     one_line_error(exc, "filter", "read-only while running")
     # Setting a read-only parameter to its current value is not a change.
     assert params.check_live_change("filter", "ekf", current="ekf") == "ekf"
-    with pytest.raises(params.ParameterError, match="must be > 0"):
+    with pytest.raises(params.ParameterError, match="must be >= 1e-05"):
         params.check_live_change("noise.ax", -1.0)
 
 
@@ -224,7 +227,7 @@ def test_overrides_win_over_file(tmp_path):
 def test_resolve_rejects_bad_override(tmp_path):
     with pytest.raises(params.ParameterError) as exc:
         pfiles.resolve(None, ["noise.ax:=-1"])
-    one_line_error(exc, "noise.ax", "must be > 0")
+    one_line_error(exc, "noise.ax", "must be >= 1e-05")
     with pytest.raises(params.ParameterError) as exc:
         pfiles.resolve(None, ["nosuch:=1"])
     one_line_error(exc, "nosuch", "unknown parameter")
@@ -251,7 +254,7 @@ def test_resolve_rejects_bad_override(tmp_path):
         ),
         (
             "flight_state_estimator:\n  ros__parameters:\n    noise: {ax: -1.0}\n",
-            ("noise.ax", "must be > 0"),
+            ("noise.ax", "must be >= 1e-05"),
         ),
         (
             "flight_state_estimator:\n  ros__parameters:\n    foo: {bar: 1}\n",
@@ -338,16 +341,16 @@ def test_descriptor_fields():
     f = params.descriptor_fields("noise.ax")
     assert f["name"] == "noise.ax"
     assert "m/s^2" in f["description"]
-    assert f["floating_point_range"] == [(0.0, 100.0, 0.0)]
+    assert f["floating_point_range"] == [(1e-05, 100.0, 0.0)]
     assert f["integer_range"] == []
-    assert "> 0" in f["additional_constraints"] or "(0" in f["additional_constraints"]
+    assert f["additional_constraints"] == "[1e-05, 100]"
     f = params.descriptor_fields(params.PARAMETERS["filter"])
     assert "read-only while running" in f["description"].lower()
     assert "joint_ud" in f["additional_constraints"]
     assert f["floating_point_range"] == [] and f["integer_range"] == []
     assert params.descriptor_fields("nis_window")["integer_range"] == [(1, 100000, 0)]
     lo, hi, step = params.descriptor_fields("process_noise.u")["floating_point_range"][0]
-    assert lo == 0.0 and hi == math.inf and step == 0.0
+    assert lo == 0.0 and hi == 100.0 and step == 0.0
     assert "read-only" not in params.descriptor_fields("gate_sigma")["description"].lower()
     for spec in params.PARAMETERS.values():
         fields = params.descriptor_fields(spec)

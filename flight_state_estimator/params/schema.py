@@ -118,6 +118,14 @@ _NOISE_MAX = {
     "ax": 100.0, "ay": 100.0, "az": 100.0, "p": 1.0, "q": 1.0, "r": 1.0,
     "h": 1000.0, "V": 100.0, "alpha": 1.0, "beta": 1.0, "theta": 1.0, "phi": 1.0,
 }
+_NOISE_MIN = {
+    "ax": 1e-5, "ay": 1e-5, "az": 1e-5, "p": 1e-7, "q": 1e-7, "r": 1e-7,
+    "h": 1e-3, "V": 1e-4, "alpha": 1e-6, "beta": 1e-6, "theta": 1e-6, "phi": 1e-6,
+}
+"""The bounds of every sigma, noise and density below keep each accepted value computable
+(no variance overflows or underflows in the filter, whatever the others are; tested by
+test_params_extremes.py): a sensor quieter than the minimum is modelled as well by it,
+and beyond the maximum the channel carries no information anyway."""
 
 
 def _error_kind(err: str) -> str:
@@ -145,8 +153,17 @@ _INITIAL_RANGE = {
 }
 _PRIOR_SIGMA = {"accel": 0.3, "rate": 0.01, "scale": 0.05, "h": 20.0, "V": 3.0, "angle": 0.03,
                 "vane": 0.1, "static": 0.2}
+_PRIOR_SIGMA_RANGE = {
+    "accel": (1e-5, 30.0), "rate": (1e-7, 1.0), "scale": (1e-6, 1.0), "h": (1e-3, 2000.0),
+    "V": (1e-4, 300.0), "angle": (1e-6, 1.0), "vane": (1e-5, 1.0), "static": (1e-5, 10.0),
+}
 _INITIAL_SIGMA = {"u": 1.0, "v": 1.0, "w": 1.0, "theta": 0.01, "phi": 0.01, "h": 2.0}
+_INITIAL_SIGMA_RANGE = {"u": (1e-4, 100.0), "v": (1e-4, 100.0), "w": (1e-4, 100.0),
+                        "theta": (1e-6, 1.0), "phi": (1e-6, 1.0), "h": (1e-3, 1000.0)}
 _PROCESS_NOISE = {"u": 0.1, "v": 0.1, "w": 0.1, "theta": 0.001, "phi": 0.001, "h": 0.1}
+_PROCESS_NOISE_MAX = {"u": 100.0, "v": 100.0, "w": 100.0, "theta": 1.0, "phi": 1.0, "h": 100.0}
+_RANDOM_WALK_MAX = {"accel": 1.0, "rate": 0.1, "scale": 0.1, "h": 10.0, "V": 10.0,
+                    "angle": 0.1, "vane": 0.1, "static": 1.0}
 _PROCESS_UNIT = {
     "u": "m/s^2/sqrt(Hz)", "v": "m/s^2/sqrt(Hz)", "w": "m/s^2/sqrt(Hz)",
     "theta": "rad/s/sqrt(Hz)", "phi": "rad/s/sqrt(Hz)", "h": "m/s/sqrt(Hz)",
@@ -258,11 +275,11 @@ def _noise() -> _Group:
     return _group(
         "Measurement and input noise",
         "One-sigma white noise of each IMU input (FRD body axes) and of each measured output, "
-        "per sample, SI units. Must be > 0.",
+        "per sample, SI units. Must be > 0 (within the range given).",
         [
             ParamSpec(
-                f"noise.{k}", float, _NOISE_DEFAULT[k], 0.0, _NOISE_MAX[k],
-                unit=_CHANNEL_UNIT[k], live=True, min_exclusive=True,
+                f"noise.{k}", float, _NOISE_DEFAULT[k], _NOISE_MIN[k], _NOISE_MAX[k],
+                unit=_CHANNEL_UNIT[k], live=True,
                 description=f"One-sigma white noise per sample of the {_CHANNEL_TEXT[k]}.",
             )
             for k in NOISE_KEYS
@@ -309,8 +326,8 @@ def _prior_sigma() -> _Group:
         "One-sigma uncertainty of each initial.<error>. Must be > 0.",
         [
             ParamSpec(
-                f"prior_sigma.{e}", float, _PRIOR_SIGMA[_error_kind(e)], 0.0, None,
-                unit=UNITS[e], min_exclusive=True,
+                f"prior_sigma.{e}", float, _PRIOR_SIGMA[_error_kind(e)],
+                *_PRIOR_SIGMA_RANGE[_error_kind(e)], unit=UNITS[e],
                 description=f"One-sigma prior uncertainty of {e} ({_error_text(e)}).",
             )
             for e in ERROR_NAMES
@@ -328,8 +345,8 @@ def _initial_sigma() -> _Group:
         "misses (wind, sample timing). Must be > 0.",
         [
             ParamSpec(
-                f"initial_sigma.{s}", float, _INITIAL_SIGMA[s], 0.0, None, unit=UNITS[s],
-                min_exclusive=True,
+                f"initial_sigma.{s}", float, _INITIAL_SIGMA[s], *_INITIAL_SIGMA_RANGE[s],
+                unit=UNITS[s],
                 description=f"Additional one-sigma uncertainty of the initial {s}.",
             )
             for s in STATE_NAMES
@@ -346,7 +363,7 @@ def _process_noise() -> _Group:
         "0 = trust the model exactly. Must be >= 0.",
         [
             ParamSpec(
-                f"process_noise.{s}", float, _PROCESS_NOISE[s], 0.0, None,
+                f"process_noise.{s}", float, _PROCESS_NOISE[s], 0.0, _PROCESS_NOISE_MAX[s],
                 unit=_PROCESS_UNIT[s], live=True,
                 description=f"Model-error white-noise density on d{s}/dt.",
             )
@@ -363,7 +380,7 @@ def _random_walk() -> _Group:
         "0 = the error is constant. Must be >= 0.",
         [
             ParamSpec(
-                f"random_walk.{e}", float, 0.0, 0.0, None,
+                f"random_walk.{e}", float, 0.0, 0.0, _RANDOM_WALK_MAX[_error_kind(e)],
                 unit=("1" if e.startswith("scale_") else UNITS[e]) + "/sqrt(s)", live=True,
                 description=f"Random-walk density of {e} ({_error_text(e)}).",
             )
@@ -496,6 +513,35 @@ def _gating_timing() -> _Group:
             ),
         ),
         ParamSpec(
+            "time_jump_forward", float, 10.0, 0.1, 1e10, unit="s", live=True,
+            description=(
+                "Stamps that jump ahead by more than this on every input, with nothing "
+                "stamped in between (a clock jump, a recording paused), are a forward time "
+                "jump: the motion states restart from the measurements after it, the "
+                "instrument errors carry on; counted (time_jump_forward) and reported. A "
+                "shorter silence of every input, or an IMU silent while the aiding goes "
+                "on, is an IMU gap (imu_gap_max)."
+            ),
+        ),
+        ParamSpec(
+            "screen_imu", bool, True,
+            description=(
+                "Drop IMU samples that repeat the one before exactly (a stuck sensor; a run "
+                "of them is an IMU gap) or spike: an increment far beyond the running scale "
+                "of the increments, or a specific force beyond 15 g (core/screen.py); "
+                "counted as stuck and spike."
+            ),
+        ),
+        ParamSpec(
+            "overload_lag", float, 0.25, 0.01, 60.0, unit="s", live=True,
+            description=(
+                "The node is overloaded when its IMU messages arrive this much later behind "
+                "their stamps than usual (the mean lag of a diagnostics period above the "
+                "smallest lag of the last 30) or its callbacks are busy 90 % of the time: "
+                "it sheds the background relinearization and says so in /diagnostics."
+            ),
+        ),
+        ParamSpec(
             "stale_timeout", float, 0.5, 0.01, 60.0, unit="s", live=True,
             description="An input silent for longer than this is reported stale in /diagnostics.",
         ),
@@ -524,7 +570,7 @@ def _noise_estimation() -> _Group:
                 ),
             ),
             ParamSpec(
-                "adapt_noise_prior", float, 20.0, 0.0, 1e6, unit="samples", live=False,
+                "adapt_noise_prior", float, 20.0, 1.0, 1e6, unit="samples", live=False,
                 description="Weight of the configured noise.* in the estimate, in updates.",
             ),
             ParamSpec(

@@ -98,12 +98,17 @@ def test_without_the_noseboom_position_the_verdict_is_not_ok(bags, tmp_path):
     assert air, v["reasons"]  # the air data say it
 
 
-def test_one_bag_with_a_gap_is_the_two_maneuvers(bags, both, tmp_path):
-    s = replay_bag(bags["gap"], tmp_path / "o", INSTALLATION, report=False, write_bag=False)
-    assert s["restarts"]["count"].get("gap") == 1
+@pytest.mark.parametrize(("jump", "reason", "note"), [
+    (60.0, "gap", "bridged"),  # 30 s of silence on every input: an IMU gap
+    (10.0, "time_jump_forward", "jumped forward"),  # the default: a forward time jump
+])
+def test_one_bag_with_a_gap_is_the_two_maneuvers(bags, both, tmp_path, jump, reason, note):
+    s = replay_bag(bags["gap"], tmp_path / "o", {**INSTALLATION, "time_jump_forward": jump},
+                   report=False, write_bag=False)
+    assert s["restarts"]["count"].get(reason) == 1
     for name, value in both["final"].items():
         if name not in ("u", "v", "w", "theta", "phi", "h"):
             assert value == pytest.approx(s["final"][name], rel=1e-9, abs=1e-12), name
     notes = [r for r, lv in zip(s["verdict"]["reasons"], s["verdict"]["levels"], strict=True)
              if lv == "note"]
-    assert any("gap" in r and "bridged" in r for r in notes), notes
+    assert any(note in r for r in notes), notes

@@ -125,3 +125,65 @@ def test_health_tau_is_one_for_white_and_large_for_correlated_innovations():
         s = h.summary(("V",))["V"]
         assert want[0] < s["tau"] < want[1], (color, s)
         assert s["updates"] == t.size and s["rejected"] == 0
+
+
+# ------------------------------------------------------------ faults and plausibility
+def _plaus(**over) -> dict:
+    p = {"imu_samples": 12000, "mean_fz": -9.7, "airspeed_samples": 3000,
+         "airspeed_low_share": 0.0, "alpha_samples": 3000, "alpha_out_share": 0.0,
+         "beta_samples": 3000, "beta_out_share": 0.0}
+    p.update(over)
+    return p
+
+
+@pytest.mark.parametrize(("over", "status", "word"), [
+    ({}, "ok", None),
+    ({"mean_fz": 9.6}, "failed", "IMU upside down"),
+    ({"mean_fz": 1.0}, "ok", None),  # a climb, a push-over: not upside down
+    ({"airspeed_low_share": 1.0}, "failed", "airspeed near zero"),
+    ({"airspeed_low_share": 0.5}, "suspect", "airspeed near zero"),
+    ({"airspeed_low_share": 0.1}, "ok", None),
+    ({"alpha_out_share": 1.0}, "failed", "alpha beyond a vane's range"),
+    ({"alpha_out_share": 0.1}, "suspect", "alpha beyond"),
+    ({"beta_out_share": 0.9}, "failed", "beta beyond"),
+    ({"imu_samples": 10, "mean_fz": 9.6}, "ok", None),  # too few to judge
+])
+def test_plausibility_of_the_whole_flight(over, status, word):
+    v = vd.judge(_facts(plausibility=_plaus(**over)))
+    assert v.status == status, v.reasons
+    if word is not None:
+        assert word in v.reasons[0]  # the cause first
+
+
+def test_messages_not_used_by_their_share():
+    def verdict(reasons, n=1000):
+        f = _facts()
+        f.with_accounting(vd.build_accounting({"imu": n}, {}, {"imu": n - sum(reasons.values())},
+                                              {"imu": reasons}, {}))
+        return vd.judge(f)
+    assert verdict({"behind_estimate": 990}).status == "failed"
+    assert verdict({"gap": 600}).status == "suspect"  # an IMU gap is judged by itself
+    assert verdict({"spike": 100}).status == "suspect"
+    v = verdict({"spike": 10, "stuck": 5})
+    assert v.status == "ok" and "10 spike, 5 stuck message(s) dropped" in v.reasons[0]
+    v = verdict({"wrong_type": 900})  # another type's messages: never this topic's data
+    assert v.status == "ok" and "another type" in v.reasons[0]
+    assert verdict({"before_init": 3}).reasons == []
+
+
+def test_forward_jumps_and_stuck_imu_are_notes():
+    v = vd.judge(_facts(restarts={"time_jump_forward": 1}, longest_jump_s=3600.0,
+                        restart_events=[(3627.0, "time_jump_forward")], t0=0.0))
+    assert v.status == "ok" and "jumped forward" in v.reasons[0] and "3600 s" in v.reasons[0]
+    v = vd.judge(_facts(restarts={"stuck": 1}, restart_events=[(28.0, "stuck")], t0=0.0))
+    assert v.status == "ok" and v.reasons[0].startswith("IMU stuck")
+
+
+def test_messages_missing_before_the_estimator():
+    acc = vd.build_accounting({"imu": 1000}, {}, {"imu": 1000}, {}, {}, {"imu": 80})
+    assert acc["imu"] == {"messages": 1000, "used": 1000, "dropped": {},
+                          "missing_estimated": 80}
+    f = _facts()
+    f.with_accounting(acc)
+    v = vd.judge(f)
+    assert v.status == "suspect" and "about 80 messages missing" in v.reasons[0]

@@ -330,6 +330,7 @@ class BackgroundRelinearization:
             if log.carry is not None:  # the start of a restart: the errors it began with
                 self.pass3.start_from_errors(*log.carry)
             self.pass3.emit_estimates = False  # only its filter state is used (the swap)
+            self.pass3.screen_imu = False  # the log holds the samples the live one took
             self.phase = "running"
         self.pos = 0  # next log entry to feed
         self.n_params = 0  # logged parameter changes applied

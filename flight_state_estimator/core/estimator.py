@@ -53,6 +53,7 @@ from .names import (
 )
 from .noise import NoiseEstimator
 from .relinearize import LinearizedOutputs, LinearizedProcess, ReferenceTrajectory
+from .screen import ImuScreen, Plausibility
 from .stamps import stamp_ns
 from .verdict import Facts
 
@@ -188,6 +189,9 @@ class Counters:
     skipped: dict[str, int] = field(default_factory=dict)
     imu_gaps: int = 0
     longest_imu_gap_s: float = 0.0
+    time_jumps_forward: int = 0
+    """Forward jumps of every input's stamps (nothing stamped in between): restarts."""
+    longest_time_jump_s: float = 0.0
     refused_nonfinite: int = 0
     relinearized: int = 0
     """Background relinearizations swapped in (background_relinearize.py)."""
@@ -208,7 +212,8 @@ class Counters:
     measurement: an update with at least one channel applied, or the initialization)."""
     dropped: dict[str, dict[str, int]] = field(default_factory=dict)
     """Input messages the estimator did not use, by kind and reason (before_init, late,
-    gap, restart, reset, queue_overflow, empty, gate, refused, behind_estimate)."""
+    gap, time_jump, restart, reset, queue_overflow, empty, gate, refused, behind_estimate;
+    IMU: stuck, spike)."""
 
     def bump(self, table: dict[str, int], key: str, n: int = 1) -> None:
         table[key] = table.get(key, 0) + n
@@ -283,6 +288,9 @@ class FlightEstimator:
         self.emit_estimates = True
         """False: on_imu returns None instead of an Estimate (a background pass, whose
         estimates nobody reads; its state is taken from the filter at the swap)."""
+        self.on_event: Callable[[str, str], None] | None = None
+        """Optional hook called with (kind, text) on an event worth a log line (a forward
+        time jump); the Sequencer sets it to pass them on."""
         p = self.params
         self.model = (_Model if _jit.HAVE_NUMBA else AircraftModel)(
             p["gravity"],
@@ -302,6 +310,12 @@ class FlightEstimator:
         """Statistics of the innovations per output channel (core/health.py)."""
         self._set_r_var()
         self._gap_max = float(p["imu_gap_max"])
+        self._jump_forward = float(p["time_jump_forward"])
+        self.screen_imu = bool(p["screen_imu"])
+        """Drop stuck and spiking IMU samples (core/screen.py; the background pass, fed
+        the screened samples, does not screen again)."""
+        self.plausibility = Plausibility()
+        """Whole-flight plausibility statistics (core/screen.py) for the verdict."""
         self._min_airspeed = float(p["min_airspeed"])
         self._set_installation()
         self._jacobian_reset = float(p["jacobian_reset_interval"])
@@ -311,6 +325,8 @@ class FlightEstimator:
         # never inside a relinearized pass, which is one itself
         self._relin_after = float(p["relinearize_after"]) if reference is None else 0.0
         self._relin_speed = int(p["relinearize_speed"])
+        self._shed = False
+        """The background relinearization was shed (shed_background)."""
         self.filter = None
         self.counters = Counters()
         self.health = InnovationHealth(len(OUTPUT_NAMES))
@@ -372,6 +388,11 @@ class FlightEstimator:
         self._t_init: float | None = None
         self._rejected_since: dict[int, float] = {}
         """Output channel -> stamp of the first of its current run of gated measurements."""
+        self._screen = ImuScreen(self._vec("noise.", INPUT_NAMES))
+        self._gap_aiding = math.inf
+        """Stamp of the first measurement received more than imu_gap_max after the last IMU
+        sample (inf: none): whether the aiding went on while the IMU was silent (a gap),
+        or nothing came in between (a forward jump of every stamp)."""
         self._lockout: str | None = None
         """A channel gated for longer than reacquire_after: restart at the next IMU step."""
         self._carry: tuple[np.ndarray, np.ndarray] | None = None
@@ -397,11 +418,29 @@ class FlightEstimator:
         self._recorder = bg.ReferenceRecorder(lagged=lagged)
         self._job = None
 
+    def shed_background(self) -> bool:
+        """Give up the background relinearization (running or waiting) and arm no other:
+        the node sheds it first when it falls behind its inputs. The estimate carries on
+        as the single pass it is (it then differs from an offline replay's). True if
+        there was one to give up."""
+        self._relin_after = 0.0
+        had = self._log is not None
+        if had:
+            self.counters.relinearize_cancelled += 1
+        self._log = self._recorder = self._job = None
+        self._parked = None
+        self._shed = True
+        self.version += 1
+        return had
+
     def relinearization_status(self) -> str:
         """The background relinearization (background_relinearize.py): ``off``,
         ``waiting`` (until relinearize_after s after initialization), ``running``, or
         ``done N`` (N swapped in so far; 0: it failed, nothing was changed), with
-        ``, M rejected`` when M were refused (they fitted the measurements worse)."""
+        ``, M rejected`` when M were refused (they fitted the measurements worse);
+        ``shed`` when the node gave it up (overloaded)."""
+        if self._shed:
+            return "shed"
         job = self._job
         if job is not None and job.running:
             return "running"
@@ -433,6 +472,8 @@ class FlightEstimator:
             self._set_r_var()
         elif name == "imu_gap_max":
             self._gap_max = float(value)
+        elif name == "time_jump_forward":
+            self._jump_forward = float(value)
         elif name == "min_airspeed":
             self._min_airspeed = float(value)
         elif name == "reacquire_after":
@@ -496,6 +537,9 @@ class FlightEstimator:
             "carry": self._carry,
             "rejected_since": dict(self._rejected_since),
             "lockout": self._lockout,
+            "screen": self._screen.state(),
+            "plausibility": self.plausibility.state(),
+            "gap_aiding": self._gap_aiding,
             "noise": None if self._noise is None else self._noise.state(),
             "relin": None if self._log is None else (
                 len(self._log), self._recorder.checkpoint(), self._job,
@@ -536,11 +580,14 @@ class FlightEstimator:
         self._carry = cp["carry"]
         self._rejected_since = dict(cp["rejected_since"])
         self._lockout = cp["lockout"]
+        self._screen.set_state(cp["screen"])
+        self.plausibility.set_state(cp["plausibility"])
+        self._gap_aiding = cp["gap_aiding"]
         if self._noise is not None:
             self._noise.set_state(cp["noise"])
             self._set_r_var()
         relin = cp["relin"]
-        if relin is not None:
+        if relin is not None and not self._shed:
             n, rec_cp, job, job_cp = relin
             if self._log is None and self._parked is not None:  # back to before a restart
                 self._log, self._recorder, self._job = self._parked[:3]
@@ -562,13 +609,22 @@ class FlightEstimator:
 
         t: the sample's stamp in seconds; a stamps.Stamp (float seconds with the exact
         integer nanoseconds) is kept as the estimate's time, so the Estimate's stamp_ns
-        is the message's header stamp exactly."""
+        is the message's header stamp exactly.
+
+        A stuck or spiking sample (core/screen.py) is dropped first (counted; None)."""
+        imu = np.asarray(imu_frd, float)
+        if self.screen_imu:
+            last_t = self._imu_last_t
+            why = self._screen.check(imu, last_t is None or t - last_t > self._gap_max)
+            if why is not None:
+                self.counters.drop("imu", why)
+                return None
+        self.plausibility.add_imu(float(imu[2]))
         log = self._log
         if log is None:
             if self._parked is not None and abs(t - self._parked[3]) > self._window:
                 self._parked = None  # no checkpoint the sequencer keeps can need it
-            return self._on_imu(t, imu_frd)
-        imu = np.asarray(imu_frd, float)
+            return self._on_imu(t, imu)
         log.add(bg.IMU, t, imu)
         e = self._on_imu(t, imu)
         if self.filter is not None:
@@ -604,9 +660,21 @@ class FlightEstimator:
             span = t - self._imu_last_t
             if span > self._gap_max:  # the input over the gap is unknown: start again
                 c = self.counters
-                c.imu_gaps += 1
-                c.longest_imu_gap_s = max(c.longest_imu_gap_s, span)
-                self.restart("gap", now=t, keep_after=t - self._gap_max, imu=(t, imu))
+                if (span > self._jump_forward and not self._gap_aiding < t - self._gap_max
+                        and not self._screen.after_stuck):
+                    # nothing stamped in between on any input: the stamps jumped
+                    reason = "time_jump_forward"
+                    c.time_jumps_forward += 1
+                    c.longest_time_jump_s = max(c.longest_time_jump_s, span)
+                    if self.on_event is not None:
+                        self.on_event("time_jump", f"stamps jumped forward {span:.3f} s on "
+                                      "every input: motion states restarted, instrument "
+                                      "errors carried on")
+                else:
+                    reason = "stuck" if self._screen.after_stuck else "gap"
+                    c.imu_gaps += 1
+                    c.longest_imu_gap_s = max(c.longest_imu_gap_s, span)
+                self.restart(reason, now=t, keep_after=t - self._gap_max, imu=(t, imu))
         initializing = self.filter is None
         if initializing:
             self._imu_last, self._imu_last_t = imu, t
@@ -660,6 +728,7 @@ class FlightEstimator:
             u = prev + ((tm - prev_t) / span) * (imu - prev) if interp else prev
             self._propagate(t0, t, u)
         self._imu_last, self._imu_last_t = imu, t
+        self._gap_aiding = math.inf
         self.counters.imu_steps += 1
         if self.t == t:  # at this sample's time (maybe reached at a measurement's equal
             self.t = t   # stamp): the estimate carries the IMU message's own stamp
@@ -676,6 +745,7 @@ class FlightEstimator:
     def on_air_data(self, t: float, V: float, alpha: float, beta: float) -> None:
         """Air data at t: true airspeed (m/s), alpha, beta (rad); NaN = not measured."""
         raw = (V, alpha, beta)
+        self.plausibility.add_air(V, alpha, beta, self._min_airspeed)
         if self._log is not None:
             self._log.add(bg.AIR, t, raw)
         if math.isfinite(V) and V < self._min_airspeed:
@@ -708,6 +778,9 @@ class FlightEstimator:
         (``raw``: the values as they came in, which a restart's background log takes)."""
         channels = _CHANNELS[kind]
         y = np.array(values, float)
+        last_t = self._imu_last_t
+        if last_t is not None and t - last_t > self._gap_max and t < self._gap_aiding:
+            self._gap_aiding = t  # the IMU is silent, the aiding goes on
         if not all(map(math.isfinite, values)):
             ok = np.isfinite(y)
             if not ok.any():
@@ -729,8 +802,11 @@ class FlightEstimator:
             return
         if len(self._queue) >= MAX_QUEUED_MEASUREMENTS:
             old = self._queue.pop(0)
-            self.counters.bump(self.counters.skipped, "queue_overflow")
-            self.counters.drop(old.kind, "queue_overflow")
+            if self._gap_aiding < math.inf:  # no IMU for imu_gap_max: inside an IMU gap
+                self.counters.drop(old.kind, "gap")
+            else:
+                self.counters.bump(self.counters.skipped, "queue_overflow")
+                self.counters.drop(old.kind, "queue_overflow")
         self._queue.append(_Pending(t, KIND_ORDER[kind], kind, channels, y, raw))
 
     def _propagate(self, t0: float, t1: float, u: np.ndarray) -> None:
@@ -941,7 +1017,8 @@ class FlightEstimator:
         c.bump(c.restarts, reason)
         if len(c.restart_events) < MAX_EVENTS:
             c.restart_events.append((now, reason))
-        why = "gap" if reason == "gap" else "restart"
+        why = ("gap" if reason in ("gap", "stuck") else
+               "time_jump" if reason == "time_jump_forward" else "restart")
         for m in self._queue:
             if m.t >= keep_after:
                 data = np.concatenate([m.channels, m.y])
@@ -1008,6 +1085,8 @@ class FlightEstimator:
             restarts=dict(c.restarts),
             restart_events=list(c.restart_events),
             longest_gap_s=c.longest_imu_gap_s,
+            longest_jump_s=c.longest_time_jump_s,
+            plausibility=self.plausibility.summary(),
             swap_jumps=list(c.swap_jumps),
             relinearize_cancelled=c.relinearize_cancelled,
             errors=errors,

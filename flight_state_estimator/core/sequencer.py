@@ -9,11 +9,22 @@ in stamp order, so the estimate does not depend on the arrival order within
 the window.  An older sample is dropped and counted ("late").  An IMU stamp
 that goes back by more than the window is a time jump (a looping bag, a
 restarted source): the estimate is reset or the samples are ignored until time
-passes the old stamps again, as `time_jump_policy` says.
+passes the old stamps again, as `time_jump_policy` says (a jump forward on every
+topic is the estimator's: FlightEstimator restarts the motion states on it).
+
+Re-sequencing is exact but costs a return to a checkpoint and a redo, and the late IMU
+sample's own estimate comes after a later one was reported. When IMU samples keep
+arriving out of order (a jittered transport), the sequencer holds the incoming samples
+for as long as they were late (``hold``, at most the window) and processes them in
+stamp order: no redo, every IMU sample's estimate in order, at the cost of that much
+latency while the jitter lasts (HOLD_QUIET s of stamps without a late IMU sample end
+it). A stamp that is not after 1970 (zero or negative: an unset clock) is dropped
+("bad_stamp").
 """
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections import deque
 from collections.abc import Callable
@@ -40,6 +51,18 @@ LIMITS = {
     "altitude": (-2000.0, 100000.0),  # m
 }
 
+
+HOLD_MARGIN = 1.25
+"""The hold covers this many times the largest lateness of an IMU sample seen."""
+HOLD_QUIET = 10.0
+"""s of IMU stamps without a late IMU sample after which the hold ends."""
+RATE_INCREMENTS = 8
+MISSING_MIN = 1.5
+MISSING_MAX = 16.0
+"""RateWatch: increments between these many periods are messages missing."""
+REPORTED_KEPT = 8192
+"""Stamps of the last reported estimates kept (a late IMU sample's estimate is reported
+once, when ``report_late``)."""
 
 _IMU_ACCEL = LIMITS["imu_accel"]
 _IMU_RATE = LIMITS["imu_rate"]
@@ -85,13 +108,17 @@ def validate(sample: Sample) -> None:
 
 
 _isfinite = math.isfinite
+_INF = math.inf
 _isinf = math.isinf
 _isnan = math.isnan
 
 
 def check(kind: str, stamp: float, v: tuple[float, ...]) -> str | None:
-    """The reason a sample is unusable (:func:`validate`'s InvalidSample reason), or None."""
-    if not _isfinite(stamp):
+    """The reason a sample is unusable (:func:`validate`'s InvalidSample reason), or None.
+
+    A stamp must be finite and after 1970: zero (an unset header) and negative stamps
+    are ``bad_stamp``."""
+    if not 0.0 < stamp < math.inf:
         return "bad_stamp"
     if kind == "imu":
         ax, ay, az, p, q, r = v
@@ -127,6 +154,48 @@ def check(kind: str, stamp: float, v: tuple[float, ...]) -> str | None:
     return None
 
 
+class RateWatch:
+    """Messages missing from one input stream, estimated from its stamps (they were lost
+    before the estimator: a recorder, a transport or a queue that overflowed): an
+    increment between MISSING_MIN and MISSING_MAX periods (the period: the smallest of the
+    last RATE_INCREMENTS increments) counts round(increment / period) - 1 messages
+    missing; a late message inside such a hole takes one back. Longer silences are gaps
+    (judged by the estimator), not losses. A stream that slows down by 1.5 to 16 times
+    looks lost for RATE_INCREMENTS messages, until the period follows it."""
+
+    __slots__ = ("_i", "_incs", "last", "missing")
+
+    def __init__(self) -> None:
+        self.last = -math.inf
+        self._incs: list[float] = []
+        self._i = 0
+        self.missing = 0
+
+    def add(self, t: float) -> None:
+        last = self.last
+        if t > last:
+            d = t - last
+            self.last = t
+            incs = self._incs
+            if len(incs) < RATE_INCREMENTS:
+                if d < _INF:
+                    incs.append(d)
+                return
+            p = min(incs)
+            if MISSING_MIN * p < d < MISSING_MAX * p:
+                self.missing += round(d / p) - 1
+            if d < _INF:  # every increment: a new rate is the period within a few
+                incs[self._i] = d
+                self._i = (self._i + 1) % RATE_INCREMENTS
+        elif self._incs and t > last - MISSING_MAX * min(self._incs):
+            if self.missing and t != last:
+                self.missing -= 1
+        elif t != last:  # a jump back: start again
+            self.last = t
+            self._incs.clear()
+            self._i = 0
+
+
 @dataclass
 class SequencerStats:
     """Counts per input kind (messages, processed, rejected by reason) and events."""
@@ -141,12 +210,27 @@ class SequencerStats:
     """Segments (maneuvers) fed: 1 plus the calls of Sequencer.new_segment."""
     unreported: int = 0
     """Estimates not reported because one at the same or a later time already was (a late
-    sample re-sequenced across the initialization can move it back): the reported times
-    only increase."""
+    IMU sample's, re-sequenced; a late sample re-sequenced across the initialization can
+    move it back): the reported times only increase, unless ``report_late``."""
+    late_reported: int = 0
+    """Estimates of late IMU samples reported after a later one (``report_late``)."""
+    hold_s: float = 0.0
+    """The current hold (s): incoming samples wait this long in stamp time (jitter)."""
+    hold_max_s: float = 0.0
+    """The largest hold so far."""
+    held_episodes: int = 0
+    """Times the hold started."""
+    rates: dict[str, RateWatch] = field(default_factory=lambda: {k: RateWatch() for k in KINDS})
+    """Per kind: the messages missing from its stream, estimated from its stamps."""
 
-    def reject(self, kind: str, reason: str) -> None:
+    @property
+    def missing(self) -> dict[str, int]:
+        """Messages missing before the estimator, per kind (RateWatch: an estimate)."""
+        return {k: w.missing for k, w in self.rates.items()}
+
+    def reject(self, kind: str, reason: str, n: int = 1) -> None:
         table = self.rejected.setdefault(kind, {})
-        table[reason] = table.get(reason, 0) + 1
+        table[reason] = table.get(reason, 0) + n
 
     def rejected_total(self, kind: str) -> int:
         return sum(self.rejected.get(kind, {}).values())
@@ -161,12 +245,21 @@ class Sequencer:
         reorder_window: float,
         on_estimate: Callable[[Estimate], None] | None = None,
         on_event: Callable[[str, str], None] | None = None,
+        report_late: bool = False,
+        hold: bool = True,
     ) -> None:
+        """``report_late``: the estimate of a late IMU sample (re-sequenced after a later
+        one was reported) is reported too, out of stamp order, once (the replay sorts its
+        rows); else it is counted as unreported. ``hold``: hold the inputs while the IMU
+        arrives jittered (module text); False: always re-sequence."""
         self.estimator = estimator
         self.window = float(reorder_window)
         self.on_estimate = on_estimate
         self.on_event = on_event
+        self.report_late = bool(report_late)
+        self._can_hold = bool(hold) and self.window > 0.0
         self.stats = SequencerStats()
+        estimator.on_event = self._estimator_event
         # checkpoints every half window bound the cost of checkpointing and of going back
         self._cp_spacing = 0.5 * self.window
         self.watermark = -math.inf  # newest processed stamp (s)
@@ -182,6 +275,15 @@ class Sequencer:
         self._last_stamp: dict[str, float] = {}
         self._reported_t = -math.inf  # time of the newest estimate passed to on_estimate
         self._reported_ns = -1  # and its stamp in ns
+        self._reported: deque[int] = deque(maxlen=REPORTED_KEPT)  # with report_late
+        self._redoing = False
+        self._redo_stamp = math.nan
+        # the hold (jittered IMU arrival): samples waiting, in stamp order
+        self._hold = 0.0
+        self._held: list[tuple[float, int, int, Sample]] = []
+        self._n_held = 0  # arrival counter: the heap's tie-break
+        self._imu_arrived = -math.inf  # newest IMU stamp that arrived (held or not)
+        self._last_late = -math.inf  # _imu_arrived when an IMU sample last came late
 
     # ------------------------------------------------------------------ public
     def push(self, sample: Sample) -> None:
@@ -195,7 +297,7 @@ class Sequencer:
             lim_a, lim_w = _IMU_ACCEL, _IMU_RATE
             good = (abs(ax) <= lim_a and abs(ay) <= lim_a and abs(az) <= lim_a
                     and abs(p) <= lim_w and abs(q) <= lim_w and abs(r) <= lim_w
-                    and _isfinite(stamp))
+                    and 0.0 < stamp < _INF)
         else:
             good = False
         if not good:
@@ -203,9 +305,13 @@ class Sequencer:
             if reason is not None:
                 st.reject(kind, reason)
                 return
+        st.rates[kind].add(stamp)
         last = self._last_stamp
         if stamp == last.get(kind):
             st.reject(kind, "duplicate")
+            return
+        if self._hold:
+            self._push_held(sample)
             return
         # Equal stamps are in order: the estimator applies a measurement stamped at
         # the current estimate time before the next propagation.
@@ -239,10 +345,17 @@ class Sequencer:
             else:
                 est.on_attitude(stamp, *v)
             return
+        self._out_of_order(sample)
+
+    def _out_of_order(self, sample: Sample) -> None:
+        """A sample stamped before the newest processed IMU stamp: a time-jump hold, a
+        time jump, late, a duplicate, or re-sequenced (and a reason to hold)."""
+        kind, stamp, _ = sample
+        st = self.stats
         if self._holding:
             st.reject(kind, "time_jump_hold")
             return
-        behind = mark - stamp
+        behind = self._imu_mark - stamp
         if kind == "imu" and behind > self.window:
             self._time_jump(sample, behind)
             return
@@ -253,21 +366,95 @@ class Sequencer:
             st.reject(kind, "duplicate")
             return
         self._resequence(sample, (stamp, _ORDER[kind]))
+        if kind == "imu" and self._can_hold:
+            self._late_imu(stamp)
+
+    # ------------------------------------------------------------------ the hold
+    def _late_imu(self, stamp: float) -> None:
+        """An IMU sample stamped ``stamp`` came after a later one: hold the inputs as long
+        as it was late (times HOLD_MARGIN, at most the window)."""
+        newest = self._imu_arrived = max(self._imu_arrived, self._imu_mark)
+        behind = newest - stamp
+        want = min(self.window, HOLD_MARGIN * behind)
+        self._last_late = newest
+        if want > self._hold:
+            st = self.stats
+            if not self._hold:
+                st.held_episodes += 1
+                if self.on_event is not None:
+                    self.on_event("hold", f"IMU samples arrive out of order (one {behind:.3f}"
+                                  f" s late): inputs held {want:.3f} s and processed in "
+                                  "stamp order")
+            self._hold = want
+            st.hold_s = want
+            st.hold_max_s = max(st.hold_max_s, want)
+
+    def _push_held(self, sample: Sample) -> None:
+        """Hold mode: keep the sample until the IMU has arrived ``hold`` s past it, then
+        process everything due in stamp order."""
+        kind, stamp, _ = sample
+        if stamp < self._imu_mark:  # later than the hold: as without it
+            self._out_of_order(sample)
+            return
+        if kind == "imu":
+            if stamp < self._imu_arrived:  # late, but within the hold
+                if any(s.kind == "imu" and s.stamp == stamp for _, _, _, s in self._held):
+                    self.stats.reject(kind, "duplicate")
+                    return
+                self._late_imu(stamp)
+            else:
+                self._imu_arrived = stamp
+                self._last_stamp[kind] = stamp
+        elif stamp < self._last_stamp.get(kind, -math.inf):
+            if any(s.kind == kind and s.stamp == stamp for _, _, _, s in self._held):
+                self.stats.reject(kind, "duplicate")
+                return
+        else:
+            self._last_stamp[kind] = stamp
+        self._n_held += 1
+        heapq.heappush(self._held, (stamp, _ORDER[kind], self._n_held, sample))
+        if self._imu_arrived - self._last_late > HOLD_QUIET:
+            self._release(math.inf)  # the jitter is over
+            self._hold = self.stats.hold_s = 0.0
+        else:
+            self._release(self._imu_arrived - self._hold)
+
+    def _release(self, until: float) -> None:
+        """Process the held samples stamped up to ``until``, in stamp order."""
+        held = self._held
+        while held and held[0][0] <= until:
+            sample = heapq.heappop(held)[3]
+            if sample.stamp < self._imu_mark:  # a time jump back processed meanwhile
+                self._out_of_order(sample)
+                continue
+            self._holding = False
+            self._process(sample, emit=True)
 
     def flush(self) -> None:
-        """Nothing is buffered ahead of processing; kept for symmetry with a stream end."""
+        """The stream ended (or stalled): process every held sample."""
+        if self._held:
+            self._release(math.inf)
+
+    @property
+    def held(self) -> int:
+        """Samples waiting in the hold."""
+        return len(self._held)
 
     def new_segment(self, reason: str = "maneuver") -> None:
         """The samples that follow are another segment of the same aircraft's flight (the
         next maneuver, the next bag): the estimator restarts its motion states from them
         and keeps its instrument errors; stamp order starts again (the new segment's stamps
         may be earlier than the last one's)."""
+        self.flush()
+        self._hold = self.stats.hold_s = 0.0
+        self._imu_arrived = self._last_late = -math.inf
         self.estimator.restart(reason)
         self._history.clear()
         self._recent.clear()
         self.watermark = -math.inf
         self._imu_mark = -math.inf
         self._reported_t, self._reported_ns = -math.inf, -1
+        self._reported.clear()
         self._last_stamp.clear()
         self._holding = False
         self.stats.segments += 1
@@ -314,14 +501,28 @@ class Sequencer:
 
     def _report(self, e: Estimate) -> None:
         """Pass e on if its stamp is after every one passed on so far (to the ns: stamps
-        1 ns apart are the same time in float seconds)."""
+        1 ns apart are the same time in float seconds); with ``report_late``, also if its
+        stamp was never passed on (a late IMU sample's, out of order)."""
         t = e.t
         if t > self._reported_t or (t == self._reported_t and e.stamp_ns > self._reported_ns):
             self._reported_t, self._reported_ns = t, e.stamp_ns
+            if self.report_late:
+                self._reported.append(self._reported_ns)
             assert self.on_estimate is not None
             self.on_estimate(e)
-        else:
+        elif self.report_late and e.stamp_ns not in self._reported:
+            self._reported.append(e.stamp_ns)
+            self.stats.late_reported += 1
+            assert self.on_estimate is not None
+            self.on_estimate(e)
+        elif not self._redoing or t == self._redo_stamp:  # not a step reported before
             self.stats.unreported += 1
+
+    def _estimator_event(self, kind: str, text: str) -> None:
+        """The estimator's events (a forward time jump, ...), except while re-sequencing
+        (they were passed on the first time)."""
+        if self.on_event is not None and not self._redoing:
+            self.on_event(kind, text)
 
     def _trim(self, now: float) -> None:
         horizon = now - self.window - 1e-9
@@ -358,16 +559,27 @@ class Sequencer:
         self.estimator.restore(cp)
         self.stats.reordered += 1
         self.stats.processed[sample.kind] += 1
-        for s in redo:
-            self._remember(s)
-            self._dispatch(s, emit=False)
-        # steps already reported are not reported again; the next IMU step carries the correction
+        # steps already reported are not reported again (the next IMU step carries the
+        # correction); the late sample's own estimate is, with report_late, else it is
+        # counted unreported
+        self._redoing = True
+        self._redo_stamp = sample.stamp if sample.kind == "imu" else math.nan
+        try:
+            for s in redo:
+                self._remember(s)
+                self._dispatch(s, emit=s is sample or self.report_late)
+        finally:
+            self._redoing = False
 
     def _time_jump(self, sample: Sample, behind: float) -> None:
+        if self._held:  # what was held is from before the jump
+            self._release(math.inf)
         st = self.stats
         st.time_jumps += 1
         policy = str(self.estimator.params["time_jump_policy"])
         if policy == "reset":
+            self._hold = st.hold_s = 0.0
+            self._imu_arrived = self._last_late = -math.inf
             st.resets += 1
             self.estimator.reset()
             self._history.clear()
@@ -375,6 +587,7 @@ class Sequencer:
             self.watermark = -math.inf
             self._imu_mark = -math.inf
             self._reported_t, self._reported_ns = -math.inf, -1
+            self._reported.clear()
             self._last_stamp.clear()
             if self.on_event:
                 self.on_event("time_jump", f"stamps jumped back {behind:.3f} s: estimate reset")

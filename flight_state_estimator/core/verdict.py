@@ -5,17 +5,26 @@ finding below comes from what the estimator saw (its innovations, its events and
 estimate), never from a truth it cannot have; each has a level:
 
 - ``failed``: no estimate, a measurement channel gated for more than half of its updates,
-  an instrument error beyond FAILED_PRIOR_SIGMAS of its prior.
+  an instrument error beyond FAILED_PRIOR_SIGMAS of its prior, an input topic with more
+  than REJECTED_FAILED of its messages not used (its order, stamps or content; an IMU gap's
+  drops excepted), and the whole flight implausible (core/screen.py's Plausibility): the
+  mean specific force along body z of the wrong sign (an IMU upside down or its axes
+  wrong), the airspeed below min_airspeed in more than AIRSPEED_LOW_FAILED of the air data,
+  alpha or beta beyond a vane's range in more than VANE_OUT_FAILED of them.
 - ``suspect``: a channel gated for more than REJECTED_SUSPECT of its updates, or an input
-  topic with more than that share of its messages not used for another reason; its NIS per
+  topic with more than that share of its messages not used for another reason; the
+  implausible shares above AIRSPEED_LOW_SUSPECT and VANE_OUT_SUSPECT; its NIS per
   dof above NIS_HIGH (the sigmas are too small for the innovations); its innovations
   correlated over seconds, tau above TAU_SUSPECT (model error that white-noise sigmas do
   not cover: an installation not described, a delay, unmodelled physics; health.py); an
   instrument error beyond SUSPECT_PRIOR_SIGMAS of its prior; a channel re-acquired after a
   lockout; a background relinearization that moved an element by more than SWAP_JUMP_SIGMA
   combined sigmas (of the estimate before and after).
-- ``note`` (the status stays): an IMU gap bridged or several maneuvers (the motion states
-  restarted, the instrument errors carried on), a noise level estimated more than
+- ``note`` (the status stays): an IMU gap bridged, a stuck IMU, a forward time jump or
+  several maneuvers (the motion states restarted, the instrument errors carried on);
+  messages dropped for a fault of their own (spikes, corrupt, bad stamps, ...: NOTED_DROPS)
+  below the suspect share; messages of another type refused (wrong_type, which never count
+  as messages not used); a noise level estimated more than
   NOISE_RATIO_NOTE times off the configured one, innovations much smaller than the model
   expects (conservative sigmas), a background relinearization given up.
 
@@ -40,6 +49,22 @@ SUSPECT_PRIOR_SIGMAS = 5.0
 FAILED_PRIOR_SIGMAS = 10.0
 SWAP_JUMP_SIGMA = 3.0
 NOISE_RATIO_NOTE = 3.0
+UPSIDE_DOWN_FZ = 0.3 * 9.80665
+"""m/s^2: a mean specific force along body z (FRD, down) above it: upside down (level
+flight gives about -g; sustained inverted flight would too, but no flight test is)."""
+AIRSPEED_LOW_SUSPECT = 0.2
+AIRSPEED_LOW_FAILED = 0.9
+VANE_OUT_SUSPECT = 0.05
+VANE_OUT_FAILED = 0.5
+NOT_LOST = frozenset({"gate", "wrong_type"})
+"""Drop reasons that are not messages lost: gated (judged per channel) and messages of
+another type (never this topic's data)."""
+NOT_FAILING = frozenset({"gap", "time_jump"})
+"""Drop reasons that never make a topic failed (the IMU's gap is judged by itself)."""
+NOTED_DROPS = ("spike", "stuck", "malformed", "bad_stamp", "non_finite", "out_of_range",
+               "bad_quaternion", "late", "time_jump_hold", "queue_overflow", "duplicate",
+               "ahead")
+"""Drops of a fault of the message itself: listed as a note even when few."""
 MIN_UPDATES = 50
 """Channel statistics over fewer updates are not judged."""
 
@@ -75,6 +100,10 @@ class Facts:
     restarts: Mapping[str, int] = field(default_factory=dict)
     restart_events: Sequence[tuple[float, str]] = ()
     longest_gap_s: float = 0.0
+    longest_jump_s: float = 0.0
+    """The largest forward time jump (s)."""
+    plausibility: Mapping[str, float] = field(default_factory=dict)
+    """screen.Plausibility.summary(): whole-flight statistics of the inputs."""
     swap_jumps: Sequence[tuple[float, str, float]] = ()
     relinearize_cancelled: int = 0
     errors: Mapping[str, tuple[float, float, float, bool]] = field(default_factory=dict)
@@ -84,23 +113,30 @@ class Facts:
     t0: float = math.nan
     """Time of the first sample (s), to give event times from the start."""
     dropped: Mapping[str, Mapping[str, int]] = field(default_factory=dict)
-    """input kind -> reason -> messages not used (the accounting; gate excluded)."""
+    """input kind -> reason -> messages not used (the accounting)."""
     messages: Mapping[str, int] = field(default_factory=dict)
     """input kind -> messages received."""
+    missing: Mapping[str, int] = field(default_factory=dict)
+    """input kind -> messages missing from its stream before the estimator (estimated from
+    the gaps in its stamps: sequencer.RateWatch)."""
 
     def with_accounting(self, accounting: Mapping[str, Mapping[str, Any]]) -> None:
         """Take the message accounting (:func:`build_accounting`) into the facts."""
         self.dropped = {k: a["dropped"] for k, a in accounting.items()}
         self.messages = {k: a["messages"] for k, a in accounting.items()}
+        self.missing = {k: int(a.get("missing_estimated", 0)) for k, a in accounting.items()}
 
 
 def build_accounting(counts: Mapping[str, int], rejected: Mapping[str, Mapping[str, int]],
                      used: Mapping[str, int], dropped: Mapping[str, Mapping[str, int]],
-                     pending: Mapping[str, int]) -> dict[str, dict[str, Any]]:
+                     pending: Mapping[str, int], missing: Mapping[str, int] | None = None
+                     ) -> dict[str, dict[str, Any]]:
     """Per input kind: messages (read), used (entered the estimate), dropped by reason (the
     sequencer's rejections, the estimator's drops, and ``pending_at_end``: measurements
     still waiting when the data ended); messages == used + sum(dropped). A difference
-    would show as ``unaccounted`` (the tests keep it absent)."""
+    would show as ``unaccounted`` (the tests keep it absent). With ``missing`` (messages
+    that never arrived, estimated from the gaps in each stream's stamps), each kind also
+    has ``missing_estimated``: not among its messages, not in the sum."""
     out: dict[str, dict[str, Any]] = {}
     for k in INPUT_KINDS:
         reasons: dict[str, int] = {}
@@ -114,12 +150,14 @@ def build_accounting(counts: Mapping[str, int], rejected: Mapping[str, Mapping[s
         if rest:
             reasons["unaccounted"] = rest
         out[k] = {"messages": n_msg, "used": n_used, "dropped": reasons}
+        if missing is not None:
+            out[k]["missing_estimated"] = int(missing.get(k, 0))
     return out
 
 
 def judge(f: Facts) -> Verdict:
     """The verdict on the estimate described by ``f`` (see the module text)."""
-    out: list[tuple[str, str]] = []
+    out: list[tuple[str, str]] = _plausibility(f.plausibility)  # the cause, when it is one
     if not f.initialized:
         out.append(("failed", "no estimate: the estimator never initialized (it needs the "
                               "IMU, air data with airspeed, altitude and attitude)"))
@@ -167,6 +205,14 @@ def judge(f: Facts) -> Verdict:
         elif reason == "gap":
             out.append(("note", f"{count} IMU gap(s) bridged{at} (longest {f.longest_gap_s:.1f}"
                                 " s): motion states restarted, instrument errors carried on"))
+        elif reason == "stuck":
+            out.append(("note", f"IMU stuck (one sample repeated) {count} time(s){at}: those "
+                                "samples dropped, motion states restarted after it, "
+                                "instrument errors carried on"))
+        elif reason == "time_jump_forward":
+            out.append(("note", f"stamps jumped forward on every input {count} time(s){at} "
+                                f"(by up to {f.longest_jump_s:.4g} s): motion states "
+                                "restarted, instrument errors carried on"))
         elif reason == "maneuver":
             out.append(("note", f"{count + 1} maneuvers analysed together: one set of "
                                 "instrument errors, each maneuver its own start"))
@@ -174,11 +220,30 @@ def judge(f: Facts) -> Verdict:
             out.append(("note", f"motion states restarted ({reason}) {count} time(s){at}"))
     for kind, reasons in f.dropped.items():
         n = f.messages.get(kind, 0)
-        lost = sum(v for r, v in reasons.items() if r != "gate")
-        if n >= MIN_UPDATES and lost > REJECTED_SUSPECT * n:
-            what = ", ".join(f"{r} {v}" for r, v in sorted(reasons.items()) if r != "gate")
+        lost = sum(v for r, v in reasons.items() if r not in NOT_LOST)
+        failing = sum(v for r, v in reasons.items() if r not in NOT_LOST | NOT_FAILING)
+        what = ", ".join(f"{r} {v}" for r, v in sorted(reasons.items()) if r not in NOT_LOST)
+        if n >= MIN_UPDATES and failing > REJECTED_FAILED * n:
+            out.append(("failed", f"{kind}: {100 * lost / n:.1f} % of {n} messages not used "
+                                  f"({what})"))
+        elif n >= MIN_UPDATES and lost > REJECTED_SUSPECT * n:
             out.append(("suspect", f"{kind}: {100 * lost / n:.1f} % of {n} messages not used "
                                    f"({what})"))
+        else:
+            faults = [(r, reasons[r]) for r in NOTED_DROPS if reasons.get(r)]
+            if faults:
+                out.append(("note", f"{kind}: " + ", ".join(f"{v} {r}" for r, v in faults)
+                                    + " message(s) dropped"))
+        if reasons.get("wrong_type"):
+            out.append(("note", f"{kind}: {reasons['wrong_type']} message(s) of another type "
+                                "than the contract's refused (wrong_type)"))
+    for kind, n_missing in f.missing.items():
+        n = f.messages.get(kind, 0)
+        if n_missing and n >= MIN_UPDATES:
+            level = "suspect" if n_missing > REJECTED_SUSPECT * n else "note"
+            out.append((level, f"{kind}: about {n_missing} messages missing from the stream "
+                               "(gaps in its stamps): lost before the estimator (a recorder, "
+                               "transport or queue overloaded?)"))
     for t, name, jump in f.swap_jumps:
         if jump > SWAP_JUMP_SIGMA:
             out.append(("suspect", f"background relinearization at {t - t0:.1f} s moved "
@@ -192,7 +257,37 @@ def judge(f: Facts) -> Verdict:
             if ratio > NOISE_RATIO_NOTE or ratio < 1.0 / NOISE_RATIO_NOTE:
                 out.append(("note", f"noise of {name} estimated at {used:.3g} "
                                     f"({ratio:.2g}x the configured {configured:.3g})"))
-    out.sort(key=lambda item: -LEVELS.index(item[0]))
+    out.sort(key=lambda item: -LEVELS.index(item[0]))  # stable: the order above within a level
     worst = max((LEVELS.index(level) for level, _ in out), default=0)
     status = "ok" if worst <= 1 else LEVELS[worst]
     return Verdict(status, out)
+
+
+def _plausibility(p: Mapping[str, float]) -> list[tuple[str, str]]:
+    """Findings on the whole flight's plausibility (screen.Plausibility.summary())."""
+    out: list[tuple[str, str]] = []
+    if not p:
+        return out
+    n = int(p.get("imu_samples", 0))
+    fz = float(p.get("mean_fz", math.nan))
+    if n >= MIN_UPDATES and fz > UPSIDE_DOWN_FZ:
+        out.append(("failed", f"IMU upside down or its axes wrong: the mean specific force "
+                              f"along body z (FRD, down) is {fz:+.2f} m/s^2 over {n} samples, "
+                              "where flight gives about -9.8 (check the mounting and "
+                              "imu_frame: flu or frd)"))
+    n = int(p.get("airspeed_samples", 0))
+    low = float(p.get("airspeed_low_share", math.nan))
+    if n >= MIN_UPDATES and low > AIRSPEED_LOW_SUSPECT:
+        level = "failed" if low > AIRSPEED_LOW_FAILED else "suspect"
+        out.append((level, f"airspeed near zero: V below min_airspeed in {100 * low:.0f} % of "
+                           f"{n} air data (pitot not connected or blocked, V in another "
+                           "field, or on the ground)"))
+    for name in ("alpha", "beta"):
+        n = int(p.get(f"{name}_samples", 0))
+        out_share = float(p.get(f"{name}_out_share", math.nan))
+        if n >= MIN_UPDATES and out_share > VANE_OUT_SUSPECT:
+            level = "failed" if out_share > VANE_OUT_FAILED else "suspect"
+            out.append((level, f"{name} beyond a vane's range (|{name}| > 0.7 rad, 40 deg) in "
+                               f"{100 * out_share:.0f} % of {n} air data (a vane stuck at its "
+                               "stop, or degrees given as radians)"))
+    return out

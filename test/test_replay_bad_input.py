@@ -215,7 +215,7 @@ def test_existing_out_dir_refused_without_force(capsys, tiny_bag, tmp_path):  # 
                        "--filter", "ekf")
     assert rc == 0
     assert json.loads((out / "summary.json").read_text())["filter"] == "ekf"
-    assert not (out / "mine.txt").exists()  # replaced as a whole
+    assert (out / "mine.txt").read_text() == "keep?"  # only what a replay writes replaced
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 

@@ -16,6 +16,7 @@ from ..params.files import resolve
 from ..params.schema import ParameterError
 from ..text import one_line
 from .errors import ReplayError
+from .outdir import Terminated, terminate_cleanly
 from .pipeline import replay_bag
 from .summary import summary_line
 
@@ -49,24 +50,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the replay from parsed options: 0 on success, 2 on bad input, 1 on failure."""
+    """Run the replay from parsed options: 0 on success, 2 on bad input, 1 on failure,
+    128 + the signal's number after SIGTERM or SIGHUP (nothing written, nothing left)."""
     try:
         try:
             params = resolve(args.params_file, args.param)
         except ParameterError as err:
             raise ReplayError(f"parameter {err}") from None
         progress = (not args.quiet) and sys.stderr.isatty()
-        summary = replay_bag(
-            args.bag, args.out, params, filter_name=args.filter, remap=args.remap,
-            truth=args.truth, progress=progress, force=args.force,
-            report=not args.no_report, write_bag=not args.no_bag,
-        )
+        with terminate_cleanly():
+            summary = replay_bag(
+                args.bag, args.out, params, filter_name=args.filter, remap=args.remap,
+                truth=args.truth, progress=progress, force=args.force,
+                report=not args.no_report, write_bag=not args.no_bag,
+            )
+    except Terminated as sig:
+        print(f"{PROG}: terminated by {sig}: nothing written to {args.out}", file=sys.stderr)
+        return 128 + sig.signum
     except ReplayError as err:
         print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
     except OSError as err:
         print(f"{PROG}: error: {one_line(err)}", file=sys.stderr)
         return 1
+    for text in summary.get("warnings", []):
+        print(f"{PROG}: warning: {text}", file=sys.stderr)
     if "report_error" in summary:
         print(f"{PROG}: warning: no report ({summary['report_error']}); the estimates are in "
               f"{args.out}", file=sys.stderr)

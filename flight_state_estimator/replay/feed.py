@@ -17,12 +17,13 @@ from typing import IO, TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 from ..core.estimator import Estimate, FlightEstimator
-from ..core.sequencer import Sample, Sequencer
+from ..core.sequencer import InvalidSample, Sample, Sequencer
 from ..ros import bagio
 from ..ros.convert import (
     FIELD_COLUMNS,
     IMU_ORIENTATION_COLUMNS,
     IMU_ORIENTATION_COV0_COLUMN,
+    INPUT_TYPES,
     push_converted,
     push_message,
     samples_from_fields,
@@ -95,7 +96,9 @@ def decode_chunk(chunk: Sequence[tuple[Any, int, bytes]], kind_of: Mapping[str, 
     The fixed-layout input messages of each topic are decoded and converted at once
     (bagio.decode_fixed, convert.samples_from_fields, their stamps made Stamps: float
     seconds with the exact nanoseconds); a message without the expected layout is
-    deserialized by rosbags instead (and goes through convert.push_message).
+    deserialized by rosbags instead (and goes through convert.push_message); one that is
+    not a message of its type at all is dropped as ``malformed`` (counted, as the node
+    does), not a reason to refuse the flight.
     """
     conns, _, datas = zip(*chunk, strict=True)
     n = len(datas)
@@ -116,8 +119,12 @@ def decode_chunk(chunk: Sequence[tuple[Any, int, bytes]], kind_of: Mapping[str, 
         if kind == "attitude" or not batch.ok.all():
             for j, good in enumerate(batch.ok.tolist()):
                 if not good:
-                    msg = bagio.deserialize(datas[ilist[j]], conn.msgtype, bag)
-                    items[j] = _Slow(kind, msg, None, None, False)
+                    try:
+                        msg = bagio.deserialize(datas[ilist[j]], conn.msgtype, bag)
+                    except bagio.BagError:
+                        items[j] = _Slow(kind, InvalidSample("malformed"), None, None, True)
+                    else:
+                        items[j] = _Slow(kind, msg, None, None, False)
                 elif not isinstance(items[j], Sample):
                     items[j] = _Slow(kind, items[j], None, None, True)
         if kind == "imu":
@@ -130,7 +137,8 @@ def decode_chunk(chunk: Sequence[tuple[Any, int, bytes]], kind_of: Mapping[str, 
                 frame = batch.frame_id  # one frame id: taken once for the chunk
             else:  # each IMU message sets its frame id (if it has one) before its push
                 frame = None
-                items = [it if isinstance(it, _Slow) and not it.decoded
+                items = [it if isinstance(it, _Slow) and (
+                             not it.decoded or isinstance(it.item, InvalidSample))
                          else _Slow(kind, it.item if isinstance(it, _Slow) else it, ori[j],
                                     batch.frame_ids[j], True)
                          for j, it in enumerate(items)]
@@ -155,7 +163,9 @@ def feed(job: ReplayJob, est: FlightEstimator, rec: Recorder | PassRecorder,
         def cb(e: Estimate) -> None:
             rec.on_estimate(e)
             user_cb(e)
-    seq = Sequencer(est, float(p["reorder_window"]), on_estimate=cb, on_event=rec.on_event)
+    # report_late: a late IMU sample's estimate too (the recorder puts its row in place)
+    seq = Sequencer(est, float(p["reorder_window"]), on_estimate=cb, on_event=rec.on_event,
+                    report_late=True)
     est.on_update = rec.on_update
     counts = dict.fromkeys(REQUIRED_KINDS, 0)
     bar = Progress(job.total, job.progress)
@@ -168,12 +178,17 @@ def feed(job: ReplayJob, est: FlightEstimator, rec: Recorder | PassRecorder,
             seg_counts = dict.fromkeys(REQUIRED_KINDS, 0)
             read_s += _feed_segment(seg, p, seq, rec, seg_counts, bar, done)
             check_counts(seg, seg_counts)
+            for kind, n in seg.wrong_type.items():  # not read: counted as such
+                seg_counts[kind] += n
+                seq.stats.received[kind] += n
+                seq.stats.reject(kind, "wrong_type", n)
             for k, n in seg_counts.items():
                 counts[k] += n
             done += sum(seg_counts.values())
+        seq.flush()
     finally:
         bar.close()
-    seq.flush()
+    rec.end()
     return seq, counts, read_s
 
 
@@ -181,7 +196,7 @@ def check_counts(seg: Segment, read: Mapping[str, int]) -> None:
     """ReplayError if fewer messages were read than the bag declares (a damaged bag can end
     early without an error from the reader)."""
     for kind, name in seg.topics.items():
-        declared = int(seg.info["topics"][name]["count"])
+        declared = int(seg.info["topics"][name]["count"]) - seg.wrong_type.get(kind, 0)
         got = int(read.get(kind, 0))
         if got < declared:
             raise ReplayError(
@@ -201,7 +216,8 @@ def _feed_segment(seg: Segment, p: Mapping[str, Any], seq: Sequencer,
     read_s = 0.0
     n = done
     push = seq.push
-    chunks = obag.raw_chunks(list(kind_of), READ_CHUNK)
+    chunks = obag.raw_chunks(list(kind_of), READ_CHUNK,
+                             types={name: INPUT_TYPES[kind] for name, kind in kind_of.items()})
     clock = time.perf_counter
     try:
         while True:

@@ -89,7 +89,8 @@ def plan_topics(info: Mapping[str, Any], kind_topics: Mapping[str, str],
 
     ``info`` is :func:`bagio.bag_info`; ``kind_topics`` the remapped topic of each
     kind (absolute). Checks: the bag has messages, the IMU topic and the other
-    topics the estimator needs to start, each with its contract message type.
+    topics the estimator needs to start, each with a connection of its contract message
+    type (connections of another type beside it: :func:`wrong_type_connections`).
     """
     topics: dict[str, dict[str, Any]] = info["topics"]
     if not topics or sum(int(t["count"]) for t in topics.values()) == 0:
@@ -104,8 +105,9 @@ def plan_topics(info: Mapping[str, Any], kind_topics: Mapping[str, str],
             if kind != "attitude" or not use_imu_orientation:
                 missing.append(f"{want} ({INPUT_TYPES[kind]})")
             continue
-        typ = topics[name]["type"]
-        if typ != INPUT_TYPES[kind]:
+        types = connection_types(info, name)
+        if INPUT_TYPES[kind] not in types:
+            typ = ", ".join(sorted(types))
             raise ReplayError(
                 f"topic {name} has type {typ}, expected {INPUT_TYPES[kind]} "
                 f"(use --remap {DEFAULT_TOPICS[kind]}:=TOPIC to read another topic)"
@@ -120,6 +122,39 @@ def plan_topics(info: Mapping[str, Any], kind_topics: Mapping[str, str],
         what = "no IMU messages" if "imu" not in found else "missing input topics"
         raise ReplayError(f"{what}: need {', '.join(missing)}; the bag has {listing}{hint}")
     return found
+
+
+def connection_types(info: Mapping[str, Any], topic: str) -> dict[str, int]:
+    """{message type: messages} of the connections of ``topic`` (bagio.bag_info)."""
+    conns = info.get("connections")
+    if conns is None:  # a reader without connection details: the topic's
+        t = info["topics"][topic]
+        return {t["type"]: int(t["count"])}
+    out: dict[str, int] = {}
+    for c in conns:
+        if c["topic"] == topic:
+            out[c["type"]] = out.get(c["type"], 0) + int(c["count"])
+    return out
+
+
+def wrong_type_connections(info: Mapping[str, Any],
+                           topics: Mapping[str, str]) -> dict[str, dict[str, int]]:
+    """{input kind: {message type: messages}} of the connections on the input topics whose
+    type is not the contract's: they are not read (counted wrong_type), the others are."""
+    out: dict[str, dict[str, int]] = {}
+    for kind, name in topics.items():
+        other = {t: n for t, n in connection_types(info, name).items()
+                 if t != INPUT_TYPES[kind]}
+        if other:
+            out[kind] = other
+    return out
+
+
+def wrong_type_warning(topic: str, kind: str, other: Mapping[str, int]) -> str:
+    """The one-line warning about a topic's connections of another type."""
+    what = ", ".join(f"{t} ({n} messages)" for t, n in sorted(other.items()))
+    return (f"{topic}: connection(s) of type {what} refused: not the contract's "
+            f"{INPUT_TYPES[kind]} (counted wrong_type; the {INPUT_TYPES[kind]} ones are used)")
 
 
 # ---------------------------------------------------------------------------

@@ -59,6 +59,8 @@ from .inputs import (
     load_truth,
     parse_remaps,
     plan_topics,
+    wrong_type_connections,
+    wrong_type_warning,
 )
 from .outdir import (
     BAG_NAME,
@@ -68,6 +70,7 @@ from .outdir import (
     check_out_dir,
     commit,
     make_tmp,
+    out_lock,
     write_json,
 )
 from .recorder import PassRecorder, Recorder
@@ -119,6 +122,8 @@ class Segment:
     info: dict[str, Any]
     topics: dict[str, str]  # input kind -> bag topic
     kind_of: dict[str, str]  # bag topic -> input kind
+    wrong_type: dict[str, int] = field(default_factory=dict)
+    """input kind -> messages on its topic of another type (not read; wrong_type)."""
 
 
 @dataclass
@@ -153,6 +158,8 @@ class ReplayJob:
     bag_ticks: int = 0  # ticks of the output bag
     more_bags: list[Path] = field(default_factory=list)  # the maneuvers after the first
     segments: list[Segment] = field(default_factory=list)  # every bag, once open
+    warnings: list[str] = field(default_factory=list)
+    """One-line warnings about the input (the command line prints them; summary.json)."""
 
     @property
     def bags(self) -> list[Path]:
@@ -229,6 +236,10 @@ class ReplayJob:
             info = seg.info
             seg.topics = plan_topics(info, self.kind_topics, bool(p["use_imu_orientation"]))
             seg.kind_of = {name: kind for kind, name in seg.topics.items()}
+            for kind, other in wrong_type_connections(info, seg.topics).items():
+                seg.wrong_type[kind] = sum(other.values())
+                self.warnings.append(wrong_type_warning(seg.topics[kind], kind, other)
+                                     + (f" in {seg.path}" if len(self.segments) > 1 else ""))
             self.total += sum(int(info["topics"][n]["count"]) for n in seg.kind_of)
             n_imu = int(info["topics"][seg.topics["imu"]]["count"])
             first = info.get("first_ns", info.get("start_ns")) or 0
@@ -293,7 +304,8 @@ class ReplayJob:
                                            self.out_topics,
                                            in_child=bag_in_child(self.bag_ticks),
                                            input_var=est.model.input_var)
-                    rec = Recorder(csv, bag_sink, float(p["imu_gap_max"]))
+                    rec = Recorder(csv, bag_sink, float(p["imu_gap_max"]),
+                                   float(p["reorder_window"]))
                     seq, counts, read_s = feed(self, est, rec, self.on_estimate)
                     csv.close()
                 except BaseException:
@@ -363,10 +375,11 @@ def replay_bag(
     ``remap``: ``FROM:=TO`` rules; ``truth``: a truth.json (default: the one
     inside the bag folder, if any). ``on_estimate`` is called with every
     estimate (tests). Raises ReplayError on bad input; nothing is left in
-    ``out_dir`` then (an existing one is untouched).
+    ``out_dir`` then (an existing one is untouched). One replay writes ``out_dir`` at a
+    time (outdir.out_lock: another one is refused at once).
     """
     wall0 = time.perf_counter()
-    with _young_garbage_only():
+    with _young_garbage_only(), out_lock(Path(out_dir)):
         job = ReplayJob.create(bag, out_dir, params, filter_name, remap, truth, progress,
                                force, report, write_bag, on_estimate, wall0)
         return job.run()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import operator
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -55,15 +56,28 @@ class NisStats:
 
 
 class Recorder:
-    """Estimator / sequencer hooks: CSV rows, output bag, gaps, innovations and NIS."""
+    """Estimator / sequencer hooks: CSV rows, output bag, gaps, innovations and NIS.
 
-    def __init__(self, csv: CsvSink, bag: BagSink | None, gap_max: float) -> None:
+    The estimates come in stamp order but for a late IMU sample's (re-sequenced; the
+    Sequencer's report_late), which can be up to the reorder window behind: the rows wait
+    that long here and go to estimates.csv in stamp order (the output bag takes each
+    estimate at once: its covariance is only valid then)."""
+
+    def __init__(self, csv: CsvSink, bag: BagSink | None, gap_max: float,
+                 window: float = 0.0) -> None:
         self.csv = csv
         self.bag = bag
         self.gap_max = gap_max
+        self.window = float(window) + 1e-9
         self.last_t: float | None = None
+        """The newest estimate's time."""
         self.first_t: float | None = None
         self.last: Estimate | None = None
+        """The newest estimate."""
+        self._rows: deque[Estimate] = deque()
+        """Estimates waiting for their rows (the last reorder window's), in stamp order."""
+        self._row_t: float | None = None
+        """The time of the last row written."""
         self.gaps: list[dict[str, float]] = []
         self.n_gaps = 0
         self.longest_gap = 0.0
@@ -81,7 +95,36 @@ class Recorder:
     # Sequencer.on_estimate: one call per IMU step
     def on_estimate(self, e: Estimate) -> None:
         t = e.t
+        bag = self.bag
+        if bag is not None and t >= bag.next_t:
+            bag.add(e)
+        rows = self._rows
         last = self.last_t
+        if last is None or t >= last:
+            self.last_t = t
+            self.last = e
+            if self.first_t is None:
+                self.first_t = t
+            rows.append(e)
+            horizon = t - self.window
+            while rows[0].t < horizon:
+                self._row(rows.popleft())
+            return
+        # a late IMU sample's estimate: its row in place
+        if self.first_t is None or t < self.first_t:
+            self.first_t = t
+        i = len(rows)
+        while i and rows[i - 1].t > t:
+            i -= 1
+        if i == 0 and self._row_t is not None and t < self._row_t:
+            self._row(e)  # later than the window (cannot be): written as it comes
+        else:
+            rows.insert(i, e)
+
+    def _row(self, e: Estimate) -> None:
+        """One row of estimates.csv (in stamp order), and the IMU gaps between rows."""
+        t = e.t
+        last = self._row_t
         if last is not None:
             dt = t - last
             if dt > self.gap_max:
@@ -89,14 +132,14 @@ class Recorder:
                 self.longest_gap = max(self.longest_gap, dt)
                 if len(self.gaps) < MAX_GAPS_LISTED:
                     self.gaps.append({"t": float(last), "length_s": dt})
-        else:
-            self.first_t = t
-        self.last_t = t
-        self.last = e
+        self._row_t = t
         self._csv_add(e)
-        bag = self.bag
-        if bag is not None and t >= bag.next_t:
-            bag.add(e)
+
+    def end(self) -> None:
+        """The input ended: every waiting row to estimates.csv."""
+        rows = self._rows
+        while rows:
+            self._row(rows.popleft())
 
     def on_event(self, kind: str, text: str) -> None:
         if len(self.events) < MAX_GAPS_LISTED:
@@ -182,6 +225,9 @@ class PassRecorder:
     last_t = None
 
     def on_estimate(self, e: Estimate) -> None:
+        pass
+
+    def end(self) -> None:
         pass
 
     def on_event(self, kind: str, text: str) -> None:

@@ -52,7 +52,8 @@ def build_summary(job: ReplayJob, run: OutputPass) -> dict[str, Any]:
         detail[topic_name[k]] = reasons
         rejected[topic_name[k]] = int(sum(reasons.values()))
     duration = float(rec.last_t - rec.first_t) if rec.last_t is not None else 0.0
-    accounting = build_accounting(counts, st.rejected, c.used, c.dropped, est.pending())
+    accounting = build_accounting(counts, st.rejected, c.used, c.dropped, est.pending(),
+                                  st.missing)
     facts = est.facts()
     facts.with_accounting(accounting)
     verdict = judge(facts)
@@ -88,7 +89,11 @@ def build_summary(job: ReplayJob, run: OutputPass) -> dict[str, Any]:
         "imu_gaps": {"count": rec.n_gaps, "longest_s": rec.longest_gap,
                      "threshold_s": float(p["imu_gap_max"]), "gaps": rec.gaps},
         "sequencing": {"reordered": int(st.reordered), "time_jumps": int(st.time_jumps),
+                       "time_jumps_forward": int(c.time_jumps_forward),
                        "unreported_estimates": int(st.unreported),
+                       "late_estimates": int(st.late_reported),
+                       "hold_max_s": float(st.hold_max_s),
+                       "hold_episodes": int(st.held_episodes),
                        "resets": int(st.resets), "events": rec.events},
         "refused_nonfinite": int(c.refused_nonfinite),
         "background_relinearized": int(c.relinearized),
@@ -124,6 +129,8 @@ def build_summary(job: ReplayJob, run: OutputPass) -> dict[str, Any]:
     summary["timing"]["csv_thread_s"] = csv.thread_seconds
     if bag_sink is None:
         summary["outputs"].pop("bag")
+    if job.warnings:
+        summary["warnings"] = list(job.warnings)
     return summary
 
 

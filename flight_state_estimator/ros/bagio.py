@@ -457,9 +457,12 @@ class OpenBag:
         reader = self.reader
         try:
             topics: dict[str, dict[str, Any]] = {}
+            connections: list[dict[str, Any]] = []
             for c in reader.connections:
                 entry = topics.setdefault(c.topic, {"type": c.msgtype, "count": 0})
                 entry["count"] += int(c.msgcount)
+                connections.append({"topic": c.topic, "type": c.msgtype,
+                                    "count": int(c.msgcount)})
             first = int(reader.start_time) if topics else None
             last = int(reader.end_time) - 1 if topics else None
         except Exception as err:
@@ -472,14 +475,21 @@ class OpenBag:
             storage = str(meta["rosbag2_bagfile_information"]["storage_identifier"])
         except Exception:
             storage = ""
-        return {"topics": topics, "first_ns": first, "last_ns": last, "storage": storage}
+        return {"topics": topics, "first_ns": first, "last_ns": last, "storage": storage,
+                "connections": connections}
 
-    def raw_chunks(self, topics: Iterable[str] | None,
-                   size: int) -> Iterator[list[tuple[Any, int, bytes]]]:
+    def raw_chunks(self, topics: Iterable[str] | None, size: int,
+                   types: dict[str, str] | None = None) -> Iterator[list[tuple[Any, int, bytes]]]:
         """The messages of ``topics`` (relative or absolute names; None: all) in bag order,
         as lists of up to ``size`` rosbags tuples ``(connection, timestamp_ns, CDR bytes)``
-        (``connection.topic``, ``connection.msgtype``). Raises BagError on a read failure."""
+        (``connection.topic``, ``connection.msgtype``). ``types``: {topic: message type}:
+        only the connections of that type (another publisher's type is left out). Raises
+        BagError on a read failure."""
         conns = _select(self.reader, topics)
+        if types is not None:
+            want = {normalize_topic(t): m for t, m in types.items()}
+            conns = [c for c in conns if want.get(normalize_topic(c.topic), c.msgtype)
+                     == c.msgtype]
         if topics is not None and not conns:
             return
         try:
@@ -497,7 +507,8 @@ class OpenBag:
 
 def bag_info(bag_path: str | Path) -> dict[str, Any]:
     """Topics of a bag: ``{"topics": {name: {"type", "count"}}, "first_ns", "last_ns",
-    "storage"}``."""
+    "storage", "connections": [{"topic", "type", "count"}]}`` (a topic's ``type`` is its
+    first connection's; ``count`` all its connections')."""
     with OpenBag(bag_path) as bag:
         return bag.info()
 

@@ -287,10 +287,11 @@ flight_state_estimator:
     # specific force beyond 15 g (core/screen.py); counted as stuck and spike. [read-only
     # while running]
     screen_imu: true
-    # The node is overloaded when its IMU messages arrive this much later behind their stamps
-    # than usual (the mean lag of a diagnostics period above the smallest lag of the last 30)
-    # or its callbacks are busy 90 % of the time: it sheds the background relinearization and
-    # says so in /diagnostics. [s; [0.01, 60]; live]
+    # The node is overloaded when its callbacks are busy for more than 60 % of a diagnostics
+    # period and it falls behind: IMU messages lost or late, or arriving this much later
+    # behind their stamps than before (the smallest lag of the period above that of the last
+    # 30); it sheds the background relinearization and says so in /diagnostics. Inputs this
+    # late while the node is not busy are reported as late upstream. [s; [0.01, 60]; live]
     overload_lag: 0.25
     # An input silent for longer than this is reported stale in /diagnostics. [s; [0.01, 60];
     # live]

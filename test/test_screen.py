@@ -17,7 +17,7 @@ import pytest
 from flight_state_estimator.core import screen as sc
 from flight_state_estimator.core import sequencer
 from flight_state_estimator.core.estimator import FlightEstimator
-from flight_state_estimator.core.sequencer import RateWatch, Sample, Sequencer, check
+from flight_state_estimator.core.sequencer import RateWatch, Sequencer, check
 from flight_state_estimator.params import schema as params
 from flight_state_estimator.sim import analysis
 from flight_state_estimator.sim import sensors as sim

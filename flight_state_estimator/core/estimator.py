@@ -453,6 +453,11 @@ class FlightEstimator:
             f", {c.relinearize_rejected} rejected" if c.relinearize_rejected else "")
 
     @property
+    def imu_gap_max(self) -> float:
+        """The longest IMU gap bridged (s; imu_gap_max): a longer one restarts."""
+        return self._gap_max
+
+    @property
     def initialized(self) -> bool:
         return self.filter is not None
 

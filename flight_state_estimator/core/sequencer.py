@@ -157,11 +157,11 @@ def check(kind: str, stamp: float, v: tuple[float, ...]) -> str | None:
 class RateWatch:
     """Messages missing from one input stream, estimated from its stamps (they were lost
     before the estimator: a recorder, a transport or a queue that overflowed): an
-    increment between MISSING_MIN and MISSING_MAX periods (the period: the smallest of the
-    last RATE_INCREMENTS increments) counts round(increment / period) - 1 messages
-    missing; a late message inside such a hole takes one back. Longer silences are gaps
-    (judged by the estimator), not losses. A stream that slows down by 1.5 to 16 times
-    looks lost for RATE_INCREMENTS messages, until the period follows it."""
+    increment of more than MISSING_MIN periods (the period: the smallest of the last
+    RATE_INCREMENTS increments), up to MISSING_MAX periods or imu_gap_max, counts
+    round(increment / period) - 1 messages missing; a late message inside such a hole
+    takes one back. Longer silences are gaps (the estimator's), not losses. A stream that
+    slows down looks lost for RATE_INCREMENTS messages, until the period follows it."""
 
     __slots__ = ("_i", "_incs", "last", "missing")
 
@@ -171,7 +171,9 @@ class RateWatch:
         self._i = 0
         self.missing = 0
 
-    def add(self, t: float) -> None:
+    def add(self, t: float, longest: float = 0.0) -> None:
+        """A message stamped t; ``longest``: holes up to this long (s) are losses too (the
+        IMU gap bound: a longer one is a gap)."""
         last = self.last
         if t > last:
             d = t - last
@@ -182,7 +184,7 @@ class RateWatch:
                     incs.append(d)
                 return
             p = min(incs)
-            if MISSING_MIN * p < d < MISSING_MAX * p:
+            if MISSING_MIN * p < d and (d < MISSING_MAX * p or d <= longest):
                 self.missing += round(d / p) - 1
             if d < _INF:  # every increment: a new rate is the period within a few
                 incs[self._i] = d
@@ -305,7 +307,7 @@ class Sequencer:
             if reason is not None:
                 st.reject(kind, reason)
                 return
-        st.rates[kind].add(stamp)
+        st.rates[kind].add(stamp, self.estimator.imu_gap_max)
         last = self._last_stamp
         if stamp == last.get(kind):
             st.reject(kind, "duplicate")

@@ -535,10 +535,12 @@ def _gating_timing() -> _Group:
         ParamSpec(
             "overload_lag", float, 0.25, 0.01, 60.0, unit="s", live=True,
             description=(
-                "The node is overloaded when its IMU messages arrive this much later behind "
-                "their stamps than usual (the mean lag of a diagnostics period above the "
-                "smallest lag of the last 30) or its callbacks are busy 90 % of the time: "
-                "it sheds the background relinearization and says so in /diagnostics."
+                "The node is overloaded when its callbacks are busy for more than 60 % of a "
+                "diagnostics period and it falls behind: IMU messages lost or late, or "
+                "arriving this much later behind their stamps than before (the smallest lag "
+                "of the period above that of the last 30); it sheds the background "
+                "relinearization and says so in /diagnostics. Inputs this late while the "
+                "node is not busy are reported as late upstream."
             ),
         ),
         ParamSpec(

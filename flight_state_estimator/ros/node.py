@@ -8,17 +8,24 @@ Inputs (relative names, remappable; sensor-data QoS): ``imu/data``, ``air_data``
 Every message is taken as bytes, decoded (cdr.decode_input), converted once
 (convert.push_message) and pushed into the one Sequencer shared with the
 offline replay, so the node and the replay give the same estimate for the same
-messages. Outputs are stamped with the estimate time (the stamp of the last IMU
-sample processed), never the wall clock, and published as CDR bytes. The state is
-published first, straight from the estimate: its 85 numbers come from one compiled
-call (cdr.OutputWriter, numba), as do imu/corrected's; instrument_errors is
-cdr.CdrEncoder's. See docs/node.md (Benchmark: where the latency goes).
+messages. Bytes without the layout of the topic's type are dropped (``wrong_type`` when
+they have another input type's layout, else ``malformed``; logged once), and a publisher
+of another type on an input topic is logged once (DDS does not deliver its messages).
+Every message is accounted for in /diagnostics as in the replay's summary.json (used, or
+dropped with its reason; messages missing from a stream are estimated from the gaps in its
+stamps). Overload is measured (the inputs' lag, receive time minus stamp, above its
+floor; the share of the time spent in the callbacks) and handled: the background
+relinearization is shed first, and /diagnostics says so. Outputs are stamped with the
+estimate time (the stamp of the last IMU sample processed), never the wall clock, and
+published as CDR bytes. The state is published first, straight from the estimate: its 85
+numbers come from one compiled call (cdr.OutputWriter, numba), as do imu/corrected's;
+instrument_errors is cdr.CdrEncoder's. See docs/node.md (Benchmark: where the latency goes).
 
 Run: ``estimator_node [--executor events|single] --ros-args --params-file FILE``
 (or ``flight-state-estimator node ...``, or ``ros2 run flight_state_estimator
 estimator_node``).
 
-About 600 lines, one rclpy Node class and its main: its parameters, input callbacks,
+About 800 lines, one rclpy Node class and its main: its parameters, input callbacks,
 outputs and /diagnostics share the node's state (serialization is :mod:`.cdr`'s,
 the conversions :mod:`.convert`'s).
 """
@@ -31,6 +38,7 @@ import math
 import re
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -81,6 +89,34 @@ MSG_TYPES = {"imu": Imu, "air_data": Vector3Stamped, "altitude": PointStamped,
 NIS_PERSISTENT_TICKS = 3
 """NIS outside its 99 % chi-square bounds for this many diagnostics periods -> WARN."""
 
+N_FLOATS = {"imu": 37, "air_data": 3, "altitude": 3, "attitude": 4}
+"""Float64 fields after the header of each input type (their CDR layout)."""
+TYPE_NAMES = {"imu": "sensor_msgs/msg/Imu", "air_data": "geometry_msgs/msg/Vector3Stamped",
+              "altitude": "geometry_msgs/msg/PointStamped",
+              "attitude": "geometry_msgs/msg/QuaternionStamped"}
+LAG_FLOOR_TICKS = 30
+"""The lag's floor: the smallest lag of the last this many diagnostics periods (the
+clocks' offset and the transport's own latency; what is above it is backlog)."""
+OVERLOAD_LOAD = 0.6
+"""Callbacks busy for more than this share of a diagnostics period, and messages lost or
+the inputs behind (overload_lag) in it: overloaded (busy alone is not falling behind; lost
+or late inputs alone are upstream's)."""
+STALL_FLUSH_S = 0.2
+"""No input for this long (wall clock): the sequencer's held samples are processed."""
+
+
+def payload_floats(data: bytes) -> int | None:
+    """The number of float64 fields after a std_msgs/Header in CDR ``data`` (None: not
+    a header followed by float64s): what tells the input types apart on the wire."""
+    if len(data) < 20 or data[0] != 0 or data[1] not in (0, 1):
+        return None
+    slen = int.from_bytes(data[12:16], "little" if data[1] == 1 else "big")
+    start = (12 + slen + 7) & ~7
+    rest = len(data) - 4 - start
+    if slen < 1 or rest < 0 or rest % 8:
+        return None
+    return rest // 8
+
 _BUILTIN = P.ROS_BUILTIN_PARAMETERS
 _BUILTIN_PREFIXES = P.ROS_BUILTIN_PREFIXES
 
@@ -115,6 +151,46 @@ class InputState:
     tick_time: float | None = None
     rate_hz: float = 0.0
     tick_rejected: dict[str, int] = field(default_factory=dict)
+    lag_sum: float = 0.0
+    """Sum of the lags (receive time minus stamp, s) in this diagnostics period."""
+    lag_n: int = 0
+    lag_max: float = -math.inf
+    lag_min: float = math.inf
+    lag_mean: float = math.nan
+    """The last period's mean lag."""
+    lag_floors: deque[float] = field(default_factory=lambda: deque(maxlen=LAG_FLOOR_TICKS))
+    """The smallest lag of each of the last periods."""
+
+    def add_lag(self, lag: float) -> None:
+        self.lag_sum += lag
+        self.lag_n += 1
+        if lag > self.lag_max:
+            self.lag_max = lag
+        if lag < self.lag_min:
+            self.lag_min = lag
+
+    def reset_lag(self) -> None:
+        """Forget the lag statistics (the stamps jumped: another time base)."""
+        self.lag_floors.clear()
+        self.lag_sum, self.lag_n, self.lag_max, self.lag_min = 0.0, 0, -math.inf, math.inf
+
+    def tick_lag(self) -> tuple[float, float, float]:
+        """End of a diagnostics period: (mean lag, largest lag, how far the smallest lag of
+        the period is above the floor of the periods before), NaN without messages. The
+        smallest lag (not the mean) against the earlier floor: a backlog raises even the
+        smallest; stamps running faster or slower than the receive clock (a bag played
+        at another rate without /clock) move the lag steadily, and only faster ones can
+        look like one (the load tells them apart: :meth:`EstimatorNode._check_overload`)."""
+        if not self.lag_n:
+            self.lag_mean = math.nan
+            return math.nan, math.nan, math.nan
+        mean = self.lag_sum / self.lag_n
+        floor = min(self.lag_floors) if self.lag_floors else self.lag_min
+        out = (mean, self.lag_max, max(self.lag_min - floor, 0.0))
+        self.lag_floors.append(self.lag_min)
+        self.lag_mean = mean
+        self.lag_sum, self.lag_n, self.lag_max, self.lag_min = 0.0, 0, -math.inf, math.inf
+        return out
 
 
 @dataclass
@@ -159,6 +235,15 @@ class EstimatorNode(Node):
         self._events_since_tick: list[str] = []
         self._gaps_seen = 0
         self._internal_errors = 0
+        self._busy = 0.0  # s in the input callbacks this diagnostics period
+        self._busy_since = time.perf_counter()
+        self._load = 0.0
+        self._overloaded = False
+        self._behind = 0.0  # the IMU's lag above its floor in the last period (s)
+        self._overload_lag = float(p["overload_lag"])
+        self._wrong_publishers = 0
+        self._imu_lost = 0  # IMU messages missing or late so far (overload)
+        self._wrong_logged: set[tuple[Any, ...]] = set()
         self._nis = NisState()
         self._sim_time = bool(self.get_clock().ros_time_is_active)
         self._encoder = cdr.CdrEncoder(p["world_frame"], p["base_frame"], p["imu_frame"],
@@ -252,6 +337,8 @@ class EstimatorNode(Node):
             if name == "publish_rate":
                 self._publish_rate = float(v)
                 self._last_bucket = None
+            elif name == "overload_lag":
+                self._overload_lag = float(v)
             self.get_logger().info(f"parameter {name} = {v!r} (applied)")
         return SetParametersResult(successful=True, reason="")
 
@@ -290,25 +377,47 @@ class EstimatorNode(Node):
         inp_ref: list[InputState] = []
 
         def cb(msg: Any) -> None:
+            t_busy = time.perf_counter()
             if not inp_ref:
                 inp_ref.append(self.inputs[kind])
             inp = inp_ref[0]
             inp.count += 1
             inp.last_rx = self._rx_time()
+            st = self.sequencer.stats
+            n_before = st.received.get(kind, 0)
             try:
                 self._take(kind, msg, inp)
             except Exception as exc:  # keep running; report
                 self._internal_errors += 1
-                self.sequencer.stats.reject(kind, "internal_error")
+                st = self.sequencer.stats
+                if st.received.get(kind, 0) == n_before:  # not counted yet: account for it
+                    st.received[kind] = n_before + 1
+                    st.reject(kind, "internal_error")
                 self.get_logger().error(
                     f"internal error on {inp.topic}: {type(exc).__name__}: {exc}",
                     throttle_duration_sec=5.0,
                 )
+            self._busy += time.perf_counter() - t_busy
 
         return cb
 
     def _take(self, kind: str, data: bytes, inp: InputState) -> None:
         seq = self.sequencer
+        n = payload_floats(data)
+        if n != N_FLOATS[kind]:  # not this type's layout: another input type's, or garbage
+            like = [k for k, m in N_FLOATS.items() if m == n and k != kind]
+            reason = "wrong_type" if like else "malformed"
+            seq.stats.received[kind] = seq.stats.received.get(kind, 0) + 1
+            seq.stats.reject(kind, reason)
+            key = (kind, reason, n)
+            if key not in self._wrong_logged:
+                self._wrong_logged.add(key)
+                what = (f"has the layout of {TYPE_NAMES[like[0]]}, not {TYPE_NAMES[kind]}"
+                        if like else f"does not have the layout of {TYPE_NAMES[kind]}")
+                self.get_logger().warning(
+                    f"{inp.topic}: a message of {len(data)} bytes {what}: dropped, counted "
+                    f"as {reason} (logged once)")
+            return
         try:
             msg = cdr.decode_input(kind, data)
         except cdr.MalformedMessage:
@@ -323,14 +432,20 @@ class EstimatorNode(Node):
             self._imu_frame_id = frame_id
             return
         inp.last_stamp = sample.stamp
+        inp.add_lag(inp.last_rx - sample.stamp)
         if kind == "imu":
             c = self.estimator.counters
             if c.imu_gaps != self._gaps_seen:
                 self._gaps_seen = c.imu_gaps
-                self._on_event("imu_gap", f"IMU gap before t={sample.stamp:.3f} s: coasted "
-                               f"(longest gap so far {c.longest_imu_gap_s:.3f} s)")
+                self._on_event("imu_gap", f"IMU gap before t={sample.stamp:.3f} s: motion "
+                               "states restarted, instrument errors carried on (longest gap "
+                               f"so far {c.longest_imu_gap_s:.3f} s)")
 
     def _on_event(self, kind: str, text: str) -> None:
+        if kind in ("time_jump", "reset"):  # the stamps' time base moved: so does the lag
+            for inp in self.inputs.values():
+                inp.reset_lag()
+            self._behind = 0.0
         self._events.append((self._now(), kind, text))
         del self._events[:-20]
         self._events_since_tick.append(f"{kind}: {text}")
@@ -381,11 +496,70 @@ class EstimatorNode(Node):
     # ------------------------------------------------------------ diagnostics
     def _on_diag_timer(self) -> None:
         try:
+            self._check_stall()
+            self._check_publishers()
             self.pub_diag.publish(self.diagnostics())
         except Exception as exc:
             self._internal_errors += 1
             self.get_logger().error(f"diagnostics failed: {type(exc).__name__}: {exc}",
                                     throttle_duration_sec=5.0)
+
+    def _check_stall(self) -> None:
+        """Inputs silent for STALL_FLUSH_S: process what the sequencer holds (it waits for
+        later stamps to release samples, which a stream that stopped does not send)."""
+        seq = self.sequencer
+        if not seq.held:
+            return
+        last = max((i.last_rx for i in self.inputs.values() if i.last_rx is not None),
+                   default=None)
+        if last is not None and self._rx_time() - last > STALL_FLUSH_S:
+            seq.flush()
+
+    def _check_publishers(self) -> None:
+        """A publisher of another type on an input topic: logged once (DDS matches
+        publishers and subscriptions by type, so its messages never reach the node)."""
+        for kind, inp in self.inputs.items():
+            try:
+                infos = self.get_publishers_info_by_topic(inp.topic)
+            except Exception:  # the graph is not available: nothing to say
+                return
+            for info in infos:
+                typ = str(info.topic_type)
+                if typ == TYPE_NAMES[kind]:
+                    continue
+                key = ("publisher", inp.topic, tuple(info.endpoint_gid), typ)
+                if key in self._wrong_logged:
+                    continue
+                self._wrong_logged.add(key)
+                self._wrong_publishers += 1
+                who = f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                self.get_logger().warning(
+                    f"{inp.topic}: publisher {who} has type {typ}, not {TYPE_NAMES[kind]}: "
+                    "its messages are refused (they do not reach this node; logged once)")
+
+    def _check_overload(self, lost: int) -> tuple[float, float]:
+        """The load (share of the last period in the input callbacks) and how far the IMU
+        is behind its lag floor; overloaded when busy (OVERLOAD_LOAD) and falling behind
+        (``lost``: IMU messages missing or late in the period, or behind > overload_lag):
+        the background relinearization is shed (logged once)."""
+        now = time.perf_counter()
+        span = now - self._busy_since
+        self._load = self._busy / span if span > 0 else 0.0
+        self._busy, self._busy_since = 0.0, now
+        behind = self._behind
+        over = self._load > OVERLOAD_LOAD and (lost > 0 or behind > self._overload_lag)
+        if over and not self._overloaded:
+            text = (f"overloaded: callbacks busy {100 * self._load:.0f} % of the time, "
+                    f"{lost} IMU messages lost or late, inputs {behind:.3f} s behind their "
+                    "stamps (above the lag floor)")
+            if self.estimator.shed_background():
+                text += ("; the background relinearization is shed (the estimates from "
+                         "here on differ from an offline replay's)")
+            self._on_event("overload", text)
+        elif not over and self._overloaded:
+            self._on_event("overload", "caught up: inputs no longer behind their stamps")
+        self._overloaded = over
+        return self._load, behind
 
     def diagnostics(self) -> DiagnosticArray:
         """The /diagnostics message: one status per input and one for the filter."""
@@ -394,6 +568,15 @@ class EstimatorNode(Node):
         stale = float(self.p["stale_timeout"])
         st = self.sequencer.stats
         c = self.estimator.counters
+        acc = build_accounting(st.received, st.rejected, c.used, c.dropped,
+                               self.estimator.pending(), st.missing)
+        lags = {kind: inp.tick_lag() for kind, inp in self.inputs.items()}
+        behind = lags["imu"][2]
+        self._behind = behind if math.isfinite(behind) else 0.0
+        imu_lost = int(acc["imu"].get("missing_estimated", 0)) + int(
+            acc["imu"]["dropped"].get("late", 0))
+        self._check_overload(imu_lost - self._imu_lost)
+        self._imu_lost = imu_lost
         statuses = []
         for kind, inp in self.inputs.items():
             if inp.tick_time is not None and now > inp.tick_time:
@@ -409,6 +592,15 @@ class EstimatorNode(Node):
                 ("rejected", st.rejected_total(kind)),
             ]
             vals += [(f"rejected_{r}", n) for r, n in sorted(st.rejected.get(kind, {}).items())]
+            a = acc[kind]  # as summary.json's accounting: messages == used + dropped
+            vals += [("messages", a["messages"]), ("used", a["used"])]
+            vals += [(f"dropped_{r}", n) for r, n in sorted(a["dropped"].items())]
+            if a.get("missing_estimated"):
+                vals.append(("missing_estimated", a["missing_estimated"]))
+            mean, worst, above = lags[kind]
+            if math.isfinite(mean):
+                vals += [("lag_s", round(mean, 4)), ("lag_max_s", round(worst, 4)),
+                         ("lag_above_floor_s", round(above, 4))]
             if kind != "imu":
                 vals.append(("updates", c.updates.get(kind, 0)))
                 vals.append(("rejected_gate", c.rejected_gate.get(kind, 0)))
@@ -438,6 +630,13 @@ class EstimatorNode(Node):
                     f"{n} {r}" for r, n in sorted(new.items()))
                 if "late" in new:
                     text += " (older than reorder_window: node overloaded or input delayed)"
+            if (level == rosmsgs.OK and math.isfinite(above) and above > self._overload_lag
+                    and not self._overloaded):
+                level = rosmsgs.WARN
+                text += f"; arriving {above:.2f} s later behind their stamps than before"
+            if level == rosmsgs.OK and a["dropped"].get("unaccounted"):
+                level = rosmsgs.WARN
+                text += f"; {a['dropped']['unaccounted']} messages unaccounted"
             statuses.append(rosmsgs.status(f"{self.get_name()}: input {inp.topic}", level, text,
                                            vals, hardware_id=kind))
         statuses.append(self._filter_status(now))
@@ -478,7 +677,14 @@ class EstimatorNode(Node):
             ("reordered", st.reordered),
             ("unreported_estimates", st.unreported),
             ("time_jumps", st.time_jumps),
+            ("time_jumps_forward", c.time_jumps_forward),
             ("resets", st.resets),
+            ("hold_s", round(st.hold_s, 4)),
+            ("held", self.sequencer.held),
+            ("load", round(self._load, 3)),
+            ("behind_s", round(self._behind, 4)),
+            ("overloaded", self._overloaded),
+            ("wrong_type_publishers", self._wrong_publishers),
             ("refused_nonfinite", c.refused_nonfinite),
             ("internal_errors", self._internal_errors),
             ("background_relinearization", est.relinearization_status()),
@@ -511,10 +717,16 @@ class EstimatorNode(Node):
         else:
             level = max(level, rosmsgs.WARN)
             msgs.append("not initialized (waiting for IMU, air data, altitude and attitude)")
+        if self._overloaded:
+            level = max(level, rosmsgs.WARN)
+            msgs.append(f"overloaded: inputs {self._behind:.2f} s behind, load "
+                        f"{100 * self._load:.0f} %; background relinearization "
+                        f"{est.relinearization_status()}")
+        if st.hold_s:
+            msgs.append(f"IMU arriving out of order: inputs held {1000 * st.hold_s:.0f} ms")
         facts = est.facts()
         facts.with_accounting(build_accounting(
-            {k: inp.count for k, inp in self.inputs.items()}, st.rejected, c.used, c.dropped,
-            est.pending()))
+            st.received, st.rejected, c.used, c.dropped, est.pending(), st.missing))
         verdict = judge(facts)
         vals.append(("verdict", verdict.status))
         vals += [(f"verdict_{level_}_{i}", text)

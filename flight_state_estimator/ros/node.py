@@ -481,6 +481,7 @@ class EstimatorNode(Node):
         self._published += 1
 
     def _on_reset(self, request: Any, response: Any) -> Any:
+        self.sequencer.flush()  # what it holds is accounted for before the reset
         stats = self.sequencer.stats
         self.estimator.reset()
         self.sequencer = self._make_sequencer()

@@ -223,11 +223,15 @@ def test_clean_flights_have_no_spikes_or_stuck_samples(tmp_path):
     (lambda x: fl.constant_channel(x, "air_data", 1, 3.0), "alpha beyond a vane's range"),
     (lambda x: fl.constant_channel(x, "air_data", 0, 0.0), "airspeed near zero"),
 ])
-def test_an_implausible_flight_fails_with_its_reason(flight, tmp_path, fault, word):
+def test_an_implausible_flight_fails_with_its_reason(flight, tmp_path, fault, word, capsys):
     s, _ = _replay(flight, tmp_path, fault)
     assert s["verdict"]["status"] == "failed"
     failed = _reasons(s, "failed")
     assert word in failed[0], failed
+    rc = replay_cli.main([str(tmp_path / "bag"), "--out", str(tmp_path / "cli"), "--no-report",
+                          "--no-bag", "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 0 and len(err) == 1 and "warning: verdict failed: " + word in err[0], err
 
 
 @pytest.mark.parametrize(("name", "value"), [

@@ -7,8 +7,9 @@ handling and accounting as the replay, and overload made visible.
   (messages == used + dropped);
 - a burst of 10,000 IMU messages: what is lost before the node is estimated from the
   gaps in the stamps (missing_estimated);
-- the burst overloads it (busy, messages lost): it says so and sheds the background
-  relinearization; inputs arriving late while it is idle are reported as late upstream;
+- a burst that overloads it (busy, messages lost): it says so and sheds the background
+  relinearization (overloaded() and the shedding are also tested without DDS); inputs
+  arriving late while it is idle are reported as late upstream;
 - an IMU arriving out of order (jittered): the inputs are held and every IMU sample gives
   its state, in stamp order.
 """
@@ -162,14 +163,17 @@ def test_wrong_types_malformed_bursts_and_overload(driver, flight):
             assert missing > 0.5 * lost, (lost, missing)
         f = _diag(driver, ": filter")
         assert f["wrong_type_publishers"] == "1"
-        # the burst overloaded it (busy, messages lost): said, and the background
-        # relinearization shed; the inputs 1.5 s late afterwards are late upstream
-        assert "overloaded: callbacks busy" in out, out
-        assert "background relinearization is shed" in out, out
-        assert f["background_relinearization"] == "shed", f
+        # when the burst overloaded it (busy, messages lost; on a machine fast enough
+        # it keeps up): said, and the background relinearization shed
+        if lost > 200:
+            assert "overloaded: callbacks busy" in out, out
+            assert "background relinearization is shed" in out, out
+            assert f["background_relinearization"] == "shed", f
+        # the inputs 1.5 s late afterwards, the node idle: late upstream
         late = [st.message for st in diag_status(driver.messages("/diagnostics"),
                                                  "input /imu/data")]
         assert any("later behind their stamps than before" in m for m in late), late
+        assert "overloaded" not in f.get("last_event", ""), f
         states = driver.messages("state")
         assert stamp_s(states[-1]) > rest[-1][0] + 1.0  # it went on
     finally:
@@ -200,3 +204,43 @@ def test_a_jittered_imu_gives_every_state_in_order(driver, flight):
         assert float(f["hold_s"]) > 0.0 or int(f["unreported_estimates"]) < 15, f
     finally:
         _stop(n)
+
+
+def test_overloaded_is_busy_and_falling_behind():
+    from flight_state_estimator.ros.node import overloaded
+
+    assert overloaded(0.95, 12, 0.0, 0.25)  # busy, messages lost
+    assert overloaded(0.7, 0, 0.6, 0.25)  # busy, its backlog growing
+    assert not overloaded(0.95, 0, 0.0, 0.25)  # busy, keeping up
+    assert not overloaded(0.1, 500, 1.5, 0.25)  # idle: the loss and the lag are upstream's
+
+
+def test_shedding_the_background_relinearization_mid_flight():
+    """What the overloaded node does (FlightEstimator.shed_background), then a late sample
+    re-sequenced across it: no error, the single pass carries on, status shed."""
+    from flight_state_estimator.core.estimator import FlightEstimator
+    from flight_state_estimator.core.sequencer import Sequencer
+    from flight_state_estimator.params import schema as params
+    from flight_state_estimator.sim import analysis
+    from flight_state_estimator.sim import sensors as sim
+
+    res = sim.simulate_flight(sim.SimConfig(duration=8.0, seed=9))
+    samples = analysis.samples_from_simulation(res)
+    p = dict(params.defaults(), relinearize_after=2.0)
+    est = FlightEstimator(p)
+    got = []
+    seq = Sequencer(est, 0.05, on_estimate=got.append)
+    t0 = samples[0].stamp
+    held = None
+    for s in samples:
+        if held is None and s.kind == "air_data" and s.stamp > t0 + 2.49:
+            held = s  # arrives 10 ms late, after the shedding
+            continue
+        seq.push(s)
+        if s.kind == "imu" and abs(s.stamp - (t0 + 2.51)) < 1e-6:
+            assert est.relinearization_status() == "running"
+            assert est.shed_background()
+            seq.push(held)  # re-sequenced across the shedding
+    assert est.relinearization_status() == "shed" and seq.stats.reordered >= 1
+    assert est.counters.relinearized == 0
+    assert np.all(np.isfinite(got[-1].z)) and got[-1].t > t0 + 7.9

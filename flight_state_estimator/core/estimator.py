@@ -424,9 +424,7 @@ class FlightEstimator:
         as the single pass it is (it then differs from an offline replay's). True if
         there was one to give up."""
         self._relin_after = 0.0
-        had = self._log is not None
-        if had:
-            self.counters.relinearize_cancelled += 1
+        had = self._log is not None  # (not counted in Counters: a checkpoint restores those)
         self._log = self._recorder = self._job = None
         self._parked = None
         self._shed = True

@@ -75,6 +75,10 @@ def run(args: argparse.Namespace) -> int:
         return 1
     for text in summary.get("warnings", []):
         print(f"{PROG}: warning: {text}", file=sys.stderr)
+    verdict = summary.get("verdict", {})
+    if verdict.get("status") == "failed":  # the run went through; its answer did not
+        print(f"{PROG}: warning: verdict failed: {verdict['reasons'][0]} (do not use these "
+              f"numbers; every reason in {args.out}/summary.json)", file=sys.stderr)
     if "report_error" in summary:
         print(f"{PROG}: warning: no report ({summary['report_error']}); the estimates are in "
               f"{args.out}", file=sys.stderr)

@@ -105,6 +105,15 @@ STALL_FLUSH_S = 0.2
 """No input for this long (wall clock): the sequencer's held samples are processed."""
 
 
+def overloaded(load: float, lost: int, behind: float, overload_lag: float) -> bool:
+    """The node is overloaded: busy (``load``, the share of a diagnostics period in the
+    input callbacks, above OVERLOAD_LOAD) and falling behind (``lost``: IMU messages
+    missing or late in the period, or ``behind``: its smallest lag above the floor by
+    more than ``overload_lag`` s). Busy alone keeps up; late or lost inputs while idle are
+    upstream's."""
+    return load > OVERLOAD_LOAD and (lost > 0 or behind > overload_lag)
+
+
 def payload_floats(data: bytes) -> int | None:
     """The number of float64 fields after a std_msgs/Header in CDR ``data`` (None: not
     a header followed by float64s): what tells the input types apart on the wire."""
@@ -548,7 +557,7 @@ class EstimatorNode(Node):
         self._load = self._busy / span if span > 0 else 0.0
         self._busy, self._busy_since = 0.0, now
         behind = self._behind
-        over = self._load > OVERLOAD_LOAD and (lost > 0 or behind > self._overload_lag)
+        over = overloaded(self._load, lost, behind, self._overload_lag)
         if over and not self._overloaded:
             text = (f"overloaded: callbacks busy {100 * self._load:.0f} % of the time, "
                     f"{lost} IMU messages lost or late, inputs {behind:.3f} s behind their "

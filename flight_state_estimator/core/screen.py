@@ -40,6 +40,10 @@ SPIKE_FLOOR = (3.0, 3.0, 3.0, 0.3, 0.3, 0.3)
 """m/s^2 and rad/s: an increment between two samples below these is never a spike."""
 SCALE_SAMPLES = 200.0
 """The running scale forgets over about this many accepted samples."""
+SCALE_EVERY = 16
+"""The scale (and the limits from it) is updated every this many accepted samples, with
+their mean increment (it changes over SCALE_SAMPLES: the same scale, a fraction of the
+cost per sample)."""
 SPIKE_RUN = 3
 """This many spikes in a row: a change of level; the next sample is accepted."""
 MAX_LOAD_FACTOR = 15.0
@@ -53,14 +57,19 @@ VANE_RANGE = 0.7
 class ImuScreen:
     """Stuck and spike detection on the IMU samples, in stamp order (module text)."""
 
-    __slots__ = ("_alive", "_floor", "_last", "_prev", "_run", "_scale", "_stuck_run",
-                 "after_stuck", "counts")
+    __slots__ = ("_acc", "_alive", "_floor", "_last", "_lim", "_n", "_prev", "_run", "_scale",
+                 "_stuck_run", "after_stuck", "counts")
 
     def __init__(self, noise: np.ndarray) -> None:
         """``noise``: the IMU channels' one-sigma noise (noise.ax ... noise.r): the running
         scale starts at the increments' noise, sqrt(2) sigma."""
         self._floor = [max(math.sqrt(2.0) * float(s), 1e-12) for s in noise]
         self._scale = list(self._floor)
+        self._lim = self._limits()
+        """Per channel: an increment beyond it is a spike."""
+        self._acc = [0.0] * 6
+        """The increments accepted since the last update of the scale, summed."""
+        self._n = 0
         self._last: list[float] | None = None
         """The last accepted sample."""
         self._prev: list[float] | None = None
@@ -95,22 +104,31 @@ class ImuScreen:
             return "spike"
         last = self._last
         if last is not None and not rebase and not self._stuck_run:
-            scale, floor = self._scale, self._floor
-            d = [abs(a - b) for a, b in zip(v, last, strict=True)]
-            lim = [max(SPIKE_K * (s if s > f else f), fl)
-                   for s, f, fl in zip(scale, floor, SPIKE_FLOOR, strict=True)]
-            if any(x > m for x, m in zip(d, lim, strict=True)):
+            # unrolled over the six channels: this runs on every IMU sample
+            d0, d1, d2 = abs(ax - last[0]), abs(ay - last[1]), abs(az - last[2])
+            d3, d4, d5 = abs(v[3] - last[3]), abs(v[4] - last[4]), abs(v[5] - last[5])
+            m = self._lim
+            if d0 > m[0] or d1 > m[1] or d2 > m[2] or d3 > m[3] or d4 > m[4] or d5 > m[5]:
                 self._run += 1
                 if self._run <= SPIKE_RUN:
                     self.counts["spike"] += 1
                     return "spike"
                 # a change of level: accepted, the scale widened to it
-                for k in range(6):
-                    scale[k] = max(scale[k], d[k] / SPIKE_K)
+                scale = self._scale
+                for k, dk in enumerate((d0, d1, d2, d3, d4, d5)):
+                    scale[k] = max(scale[k], dk / SPIKE_K)
+                self._lim = self._limits()
             else:
-                a = 1.0 / SCALE_SAMPLES
-                for k in range(6):
-                    scale[k] += a * (min(d[k], lim[k]) - scale[k])
+                acc = self._acc
+                acc[0] += d0
+                acc[1] += d1
+                acc[2] += d2
+                acc[3] += d3
+                acc[4] += d4
+                acc[5] += d5
+                self._n += 1
+                if self._n == SCALE_EVERY:
+                    self._update_scale()
         self._run = 0
         self._last = v
         if self._stuck_run:
@@ -118,14 +136,30 @@ class ImuScreen:
         self.after_stuck, self._stuck_run = self._stuck_run, 0
         return None
 
+    def _limits(self) -> list[float]:
+        return [max(SPIKE_K * (s if s > f else f), fl)
+                for s, f, fl in zip(self._scale, self._floor, SPIKE_FLOOR, strict=True)]
+
+    def _update_scale(self) -> None:
+        """The scale moves towards the mean increment of the last SCALE_EVERY samples, as
+        an exponential mean over SCALE_SAMPLES would."""
+        n, a = self._n, self._n / SCALE_SAMPLES
+        scale, acc = self._scale, self._acc
+        for k in range(6):
+            scale[k] += a * (acc[k] / n - scale[k])
+            acc[k] = 0.0
+        self._n = 0
+        self._lim = self._limits()
+
     def state(self) -> tuple[Any, ...]:
-        return (list(self._scale), self._last, self._prev, self._run, self._stuck_run,
-                self._alive, self.after_stuck, dict(self.counts))
+        return (list(self._scale), list(self._lim), list(self._acc), self._n, self._last,
+                self._prev, self._run, self._stuck_run, self._alive, self.after_stuck,
+                dict(self.counts))
 
     def set_state(self, s: tuple[Any, ...]) -> None:
-        (scale, self._last, self._prev, self._run, self._stuck_run, self._alive,
-         self.after_stuck, counts) = s
-        self._scale = list(scale)
+        (scale, lim, acc, self._n, self._last, self._prev, self._run, self._stuck_run,
+         self._alive, self.after_stuck, counts) = s
+        self._scale, self._lim, self._acc = list(scale), list(lim), list(acc)
         self.counts = dict(counts)
 
 

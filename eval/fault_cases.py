@@ -288,7 +288,9 @@ def run_special(kind: str, code: Path, work: Path, base: fl.Streams,
     if kind == "concurrent":
         a = subprocess.Popen(replay_cmd(code, bag, out, extra=("--force",)), env=env,
                              cwd=code, stderr=subprocess.PIPE, text=True)
-        time.sleep(1.0)
+        deadline = time.monotonic() + 60  # the first one is writing: its temporary folder
+        while time.monotonic() < deadline and not _leftovers(parent, "out"):
+            time.sleep(0.01)
         b = subprocess.run(replay_cmd(code, bag, out, extra=("--force",)), env=env,
                            cwd=code, capture_output=True, text=True)
         _, a_err = a.communicate(timeout=1800)

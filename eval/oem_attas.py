@@ -67,6 +67,7 @@ def run(bags: dict[str, Path], names: list[str], extra: list[str]) -> dict[str, 
         for topic, _typ, _ts, msg in bagio.iter_messages(bags[name],
                                                         topics=bagio.INPUT_TOPICS.values()):
             push_message(seq, bagio.topic_kind(topic), msg, p["imu_frame"], False)
+    seq.flush()
     t1 = time.perf_counter()
     f = est.filter if est.filter is not None else None
     P = f.covariance() if f is not None else None

@@ -60,6 +60,7 @@ def one(seed: int, duration: float, case: str, p: dict[str, Any]) -> dict[str, n
     t0 = time.perf_counter()
     for s in analysis.samples_from_simulation(r):
         seq.push(s)
+    seq.flush()
     t1 = time.perf_counter()
     truth = np.array([r.errors[n] for n in ERROR_NAMES])
     filt = est.final_errors()

@@ -64,6 +64,7 @@ def _record(samples: list[Sample], p: dict, breaks: tuple[int, ...] = ()) -> Rec
         if i in breaks:
             seq.new_segment()
         seq.push(s)
+    seq.flush()  # the end of the stream: what the sequencer holds is processed
     return est
 
 

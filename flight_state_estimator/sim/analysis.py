@@ -302,6 +302,7 @@ def run_filter(
             sq = Sequencer(e, float(p["reorder_window"]), on_estimate=cb)
             for s in samples:  # as the recorded pass below
                 sq.push(s)
+            sq.flush()
 
         started = time.perf_counter()
         reference = run_passes(p, feed)
@@ -329,6 +330,7 @@ def run_filter(
     started = time.perf_counter()
     for s in samples:
         seq.push(s)
+    seq.flush()  # the end of the stream: samples still held are processed
     wall = time.perf_counter() - started + passes_s
     e = last[0]
     if e is None:

@@ -244,24 +244,44 @@ class ReplayJob:
         self.topics, self.kind_of = self.segments[0].topics, self.segments[0].kind_of
 
         tmp = make_tmp(self.out)
+        reporter = self._start_report_process()
         try:
             result = self._estimate(tmp)
             summary = result.summary
             summary["timing"]["replay_s"] = time.perf_counter() - self.wall0
             if self.report:
-                self._render_report(tmp, result)
+                self._render_report(tmp, result, reporter)
             write_json(tmp / SUMMARY_NAME, summary)
             commit(tmp, self.out)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
+        finally:
+            if reporter is not None:
+                reporter.close()
         return summary
 
-    def _render_report(self, tmp: Path, result: ReplayResult) -> None:
+    def _start_report_process(self) -> Any:
+        """The report's child process (report.ReportProcess: matplotlib is imported while the
+        estimation runs), for the filter's report of a flight of more than
+        REPORT_PROCESS_MIN_TICKS output ticks; None: in this process."""
+        from . import report
+
+        if (not self.report or self.method != "filter"
+                or self.bag_ticks <= report.REPORT_PROCESS_MIN_TICKS):
+            return None
+        try:
+            return report.ReportProcess()
+        except report.ReportProcessError:
+            return None
+
+    def _render_report(self, tmp: Path, result: ReplayResult, reporter: Any = None) -> None:
+        from . import report
+
         if self.method == "oem":
             from .oem_report import render_report
         else:
-            from .report import render_report
+            render_report = report.render_report
 
         summary = result.summary
         t0 = time.perf_counter()
@@ -269,11 +289,17 @@ class ReplayJob:
             sys.stderr.write("replay: rendering the report ...")
             sys.stderr.flush()
         try:
-            summary["report_files"] = render_report(tmp, result)
+            try:
+                if reporter is None:
+                    raise report.ReportProcessError("in this process")
+                summary["report_files"] = reporter.render(tmp, result)
+            except report.ReportProcessError:  # the child failed: here instead
+                summary["report_files"] = render_report(tmp, result)
         except Exception as err:  # a plot problem must not lose the estimates
             for f in [*tmp.glob("*.png"), tmp / REPORT_NAME]:
                 f.unlink(missing_ok=True)
-            summary["report_error"] = f"{type(err).__name__}: {one_line(str(err))}"
+            summary["report_error"] = (one_line(str(err)) if isinstance(err, report.RenderError)
+                                       else f"{type(err).__name__}: {one_line(str(err))}")
         finally:
             if self.progress:
                 sys.stderr.write("\r" + " " * 40 + "\r")

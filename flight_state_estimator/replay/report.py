@@ -3,20 +3,32 @@
 :func:`render_report` writes ``report.html`` and its PNGs into a directory
 from a :class:`~flight_state_estimator.replay.pipeline.ReplayResult`. Values are shown in
 engineering units (deg, deg/s, m/s^2, %, m, m/s); the data files stay SI.
-Uses matplotlib's object API with the Agg canvas (no pyplot, no display).
+The plots are :mod:`.plots`' panels on matplotlib Agg figures (no pyplot, no display).
+
+:class:`ReportProcess`: the same rendering in a child process started before the
+estimation, at a low priority, so that importing matplotlib (about 0.3 s) happens while
+the estimation runs (the replay uses it for flights of more than
+REPORT_PROCESS_MIN_TICKS output ticks, as for the output bag).
 """
 
 from __future__ import annotations
 
 import html
 import math
+import os
+import pickle
+import subprocess
+import sys
+import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..core.names import AUG_INDEX, ERROR_NAMES, OUTPUT_NAMES, STATE_NAMES
+from .plots import DPI, Panel, Sheet
 
 if TYPE_CHECKING:
     from .pipeline import ReplayResult
@@ -76,7 +88,6 @@ LABEL: dict[str, str] = {
 }  # fmt: skip
 
 FLAG_SIGMA = 3.0
-DPI = 90
 
 
 def eng(name: str, value: float) -> float:
@@ -93,6 +104,8 @@ def _fmt(x: float | None, digits: int = 4) -> str:
 
 
 def _figure(rows: int, cols: int, width: float = 14.0, row_h: float = 2.6) -> tuple[Any, Any]:
+    """A figure of matplotlib Axes with the report's margins (for plots that need Axes; the
+    report's own plots are :mod:`.plots`' cheaper panels)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -144,7 +157,8 @@ def _span(*arrays: Any) -> tuple[float, float] | None:
     return float(min(v.min() for v in vals)), float(max(v.max() for v in vals))
 
 
-def _set_ylim(ax: Any, lines: Sequence[Any], band: Sequence[Any] = (), clamp: float = 2.0) -> None:
+def _set_ylim(panel: Panel, lines: Sequence[Any], band: Sequence[Any] = (),
+              clamp: float = 2.0) -> None:
     """y-limits from the lines (estimate, measurements, truth) and the band.
 
     The band widens the limits by at most ``clamp`` times the lines' span, so a
@@ -161,8 +175,10 @@ def _set_ylim(ax: Any, lines: Sequence[Any], band: Sequence[Any] = (), clamp: fl
     if b is not None:
         lo = max(min(lo, b[0]), d[0] - clamp * span)
         hi = min(max(hi, b[1]), d[1] + clamp * span)
+    if hi <= lo:
+        lo, hi = lo - 0.5 * span, hi + 0.5 * span
     pad = 0.06 * (hi - lo)
-    ax.set_ylim(lo - pad, hi + pad)
+    panel.set_ylim(lo - pad, hi + pad)
 
 
 def _outputs_of(z: np.ndarray) -> np.ndarray:
@@ -186,9 +202,11 @@ def render_report(out_dir: str | Path, result: ReplayResult) -> list[str]:
     truth_err = (result.truth or {}).get("errors", {})
     series = _read_truth_series(result)
     files: list[str] = []
+    t_end = float(s.get("t_end", t_ref + (t[-1] if len(t) else 1.0))) - t_ref
 
     # --- states vs measurements
-    fig, axes = _figure(3, 3, row_h=2.8)
+    sheet = Sheet(3, 3, "Flight states: estimate vs measurements (FRD body axes)", row_h=2.8)
+    sheet.set_xlim(0.0, t_end)
     outs = _outputs_of(z[:, :6]) if len(z) else np.zeros((0, 6))
     panels = [
         ("u", z[:, 0], sig[:, 0], None), ("v", z[:, 1], sig[:, 1], None),
@@ -198,124 +216,215 @@ def render_report(out_dir: str | Path, result: ReplayResult) -> list[str]:
         ("theta", z[:, 3], sig[:, 3], "theta"), ("phi", z[:, 4], sig[:, 4], "phi"),
         ("h", z[:, 5], sig[:, 5], "h"),
     ]  # fmt: skip
-    for ax, (name, val, sd, meas) in zip(axes.flat, panels, strict=True):
+    for i, (ax, (name, val, sd, meas)) in enumerate(zip(sheet.flat, panels, strict=True)):
         k, unit = ENG[name]
         lines: list[Any] = [val * k]
         band: list[Any] = []
         if meas is not None:
             m = result.innovations.get(meas)
             if m is not None and len(m):
-                ax.plot(m[:, 0] - t_ref, m[:, 1] * k, ".", ms=2, color="0.6",
-                        label="measured (with its bias)")
+                ax.points(m[:, 0] - t_ref, m[:, 1] * k, color="0.6",
+                          label="measured (with its bias)")
                 lines.append(m[:, 1] * k)
-        ax.plot(t, val * k, color="C0", lw=1.2, label="estimate")
         if sd is not None:
             band = [(val - 3 * sd) * k, (val + 3 * sd) * k]
-            ax.fill_between(t, band[0], band[1], color="C0", alpha=0.2, lw=0, label="±3σ")
+            ax.band(t, band[0], band[1], color="C0", alpha=0.2, label="±3σ")
+        ax.line(t, val * k, color="C0", lw=1.2, label="estimate")
         if series is not None and name in series:
-            ax.plot(series["t"] - t_ref, series[name] * k, "k--", lw=0.9, label="truth")
+            ax.line(series["t"] - t_ref, series[name] * k, color="k", ls="--", lw=0.9,
+                    label="truth")
             lines.append(series[name] * k)
         _set_ylim(ax, lines, band)
-        ax.set_ylabel(f"{LABEL[name]} ({unit})")
-        ax.set_title(DESCRIPTION.get(name, {"V": "true airspeed", "alpha": "angle of attack",
-                                            "beta": "sideslip"}.get(name, name)), fontsize=10)
-        ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8, loc="best")
-    axes[1, 0].legend(fontsize=8, loc="best")
-    for ax in axes[-1]:
-        ax.set_xlabel("time (s)")
-    fig.suptitle("Flight states: estimate vs measurements (FRD body axes)")
-    _save(fig, out / "states.png")
+        ax.set_labels(DESCRIPTION.get(name, {"V": "true airspeed", "alpha": "angle of attack",
+                                             "beta": "sideslip"}.get(name, name)),
+                      f"{LABEL[name]} ({unit})", "time (s)", legend=i in (0, 3))
+    sheet.save(out / "states.png")
     files.append("states.png")
 
     # --- instrument errors converging, +-3 sigma
-    fig, axes = _figure(7, 3, row_h=2.3)
-    for ax, name in zip(axes.flat, ERROR_NAMES, strict=True):
+    sheet = Sheet(7, 3, "Instrument errors: estimate with ±3σ band (FRD body axes)", row_h=2.3)
+    sheet.set_xlim(0.0, t_end)
+    for j, (ax, name) in enumerate(zip(sheet.flat, ERROR_NAMES, strict=True)):
         i = AUG_INDEX[name]
         k, unit = ENG[name]
-        ax.fill_between(t, (z[:, i] - 3 * sig[:, i]) * k, (z[:, i] + 3 * sig[:, i]) * k,
-                        color="C0", alpha=0.2, lw=0, label="±3σ")
-        ax.plot(t, z[:, i] * k, color="C0", lw=1.2, label="estimate")
+        ax.band(t, (z[:, i] - 3 * sig[:, i]) * k, (z[:, i] + 3 * sig[:, i]) * k,
+                color="C0", alpha=0.2, label="±3σ")
+        ax.line(t, z[:, i] * k, color="C0", lw=1.2, label="estimate")
         lines = [z[:, i] * k]
         if name in truth_err:
-            ax.axhline(truth_err[name] * k, color="k", ls="--", lw=1.0, label="truth")
+            ax.hline(truth_err[name] * k, color="k", ls="--", lw=1.0, label="truth")
             lines.append(np.array([truth_err[name] * k]))
         late = t >= (t[-1] * 0.5 if len(t) else 0.0)  # the band as it converges
         band = [(z[late, i] - 3 * sig[late, i]) * k, (z[late, i] + 3 * sig[late, i]) * k]
         _set_ylim(ax, lines, band, clamp=np.inf)
-        ax.set_ylabel(f"{LABEL[name]} ({unit})")
-        ax.set_title(DESCRIPTION[name], fontsize=10)
-        ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8, loc="best")
-    for ax in axes[-1]:
-        ax.set_xlabel("time (s)")
-    fig.suptitle("Instrument errors: estimate with ±3σ band (FRD body axes)")
-    _save(fig, out / "errors.png")
+        ax.set_labels(DESCRIPTION[name], f"{LABEL[name]} ({unit})", "time (s)", legend=j == 0)
+    sheet.save(out / "errors.png")
     files.append("errors.png")
 
     # --- innovations
-    fig, axes = _figure(2, 3, row_h=3.0)
-    for ax, name in zip(axes.flat, OUTPUT_NAMES, strict=True):
+    sheet = Sheet(2, 3, "Innovations (measured - predicted) with their predicted ±3σ", row_h=3.0)
+    sheet.set_xlim(0.0, t_end)
+    for j, (ax, name) in enumerate(zip(sheet.flat, OUTPUT_NAMES, strict=True)):
         k, unit = ENG[name]
         m = result.innovations.get(name)
         if m is not None and len(m):
             tt = m[:, 0] - t_ref
             acc = m[:, 4] > 0.5
-            ax.plot(tt[acc], m[acc, 2] * k, ".", ms=2, color="C0", label="innovation")
+            ax.points(tt[acc], m[acc, 2] * k, color="C0", label="innovation")
             if (~acc).any():
-                ax.plot(tt[~acc], m[~acc, 2] * k, "x", ms=4, color="C3", label="rejected (gate)")
+                ax.points(tt[~acc], m[~acc, 2] * k, color="C3", size=4, marker="x",
+                          label="rejected (gate)")
             order = np.argsort(tt)
-            ax.plot(tt[order], 3 * m[order, 3] * k, color="C1", lw=1.0, label="±3σ (predicted)")
-            ax.plot(tt[order], -3 * m[order, 3] * k, color="C1", lw=1.0)
+            ax.line(tt[order], 3 * m[order, 3] * k, color="C1", lw=1.0, label="±3σ (predicted)")
+            ax.line(tt[order], -3 * m[order, 3] * k, color="C1", lw=1.0)
             lim = np.nanpercentile(np.abs(m[:, 2] * k), 99.5) if len(m) > 10 else None
-            band = np.nanmax(3 * m[:, 3] * k) if len(m) else None
-            if lim is not None and band is not None and math.isfinite(lim):
+            if lim is not None and math.isfinite(lim):
                 top = max(lim, float(np.nanmedian(3 * m[:, 3] * k))) * 1.6
-                ax.set_ylim(-top, top)
-        ax.set_ylabel(f"{LABEL[name]} innovation ({unit})")
-        ax.set_title(f"{name} measurement innovation", fontsize=10)
-        ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8, loc="best")
-    for ax in axes[-1]:
-        ax.set_xlabel("time (s)")
-    fig.suptitle("Innovations (measured - predicted) with their predicted ±3σ")
-    _save(fig, out / "innovations.png")
+                if top > 0.0:
+                    ax.set_ylim(-top, top)
+        ax.set_labels(f"{name} measurement innovation", f"{LABEL[name]} innovation ({unit})",
+                      "time (s)", legend=j == 0)
+    sheet.save(out / "innovations.png")
     files.append("innovations.png")
 
     # --- NIS
     from ..core.stats import chi2_bounds
 
     window = int(result.params.get("nis_window", 200))
-    fig, axes = _figure(1, 3, row_h=3.4)
-    for ax, kind in zip(axes.flat, ("air_data", "altitude", "attitude"), strict=True):
+    sheet = Sheet(1, 3, "Normalized innovation squared with chi-square bounds "
+                  "(history decimated)", row_h=3.4)
+    sheet.set_xlim(0.0, t_end)
+    for ax, kind in zip(sheet.flat, ("air_data", "altitude", "attitude"), strict=True):
+        ax.log = True
         m = result.nis.get(kind)
+        title = f"{kind}: no updates"
         if m is not None and len(m):
             tt = m[:, 0] - t_ref
             dof = max(1, round(float(np.median(m[:, 2]))))
-            ax.semilogy(tt, np.maximum(m[:, 1], 1e-6), ".", ms=2, color="C0", label="NIS")
+            ax.points(tt, np.maximum(m[:, 1], 1e-6), color="C0", label="NIS")
             lo, hi = chi2_bounds(dof)
-            ax.axhline(lo, color="C1", lw=1.0, label=f"χ²({dof}) 95% bounds")
-            ax.axhline(hi, color="C1", lw=1.0)
+            ax.hline(lo, color="C1", lw=1.0, label=f"χ²({dof}) 95% bounds")
+            ax.hline(hi, color="C1", lw=1.0)
             w = min(window, len(m))
             if w >= 2:
                 avg = np.convolve(m[:, 1], np.ones(w) / w, mode="valid")
-                ax.semilogy(tt[w - 1 :], avg, color="C2", lw=1.5, label=f"mean of {w}")
+                ax.line(tt[w - 1 :], avg, color="C2", lw=1.5, label=f"mean of {w}")
                 alo, ahi = chi2_bounds(dof * w)
-                ax.axhline(alo / w, color="C2", ls=":", lw=1.0, label="95% bounds of the mean")
-                ax.axhline(ahi / w, color="C2", ls=":", lw=1.0)
-            ax.set_title(f"{kind}: NIS (dof {dof}, expected mean {dof})", fontsize=10)
-        else:
-            ax.set_title(f"{kind}: no updates", fontsize=10)
-        ax.set_ylabel("NIS")
-        ax.set_xlabel("time (s)")
-        ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=8, loc="best")
-    fig.suptitle("Normalized innovation squared with chi-square bounds (history decimated)")
-    _save(fig, out / "nis.png")
+                ax.hline(alo / w, color="C2", ls=":", lw=1.0, label="95% bounds of the mean")
+                ax.hline(ahi / w, color="C2", ls=":", lw=1.0)
+            title = f"{kind}: NIS (dof {dof}, expected mean {dof})"
+        ax.set_labels(title, "NIS", "time (s)", legend=True)
+    sheet.save(out / "nis.png")
     files.append("nis.png")
 
     (out / "report.html").write_text(_html(result, files), encoding="utf-8")
     return ["report.html", *files]
+
+
+# ---------------------------------------------------------------------------
+# In a child process
+# ---------------------------------------------------------------------------
+
+REPORT_PROCESS_MIN_TICKS = 2000
+"""Render the report in a child process (:class:`ReportProcess`) for flights with more
+output ticks than this (a short one does not repay the process)."""
+
+
+class RenderError(Exception):
+    """The child process's render_report raised; the text is ``"Type: message"``."""
+
+
+class ReportProcessError(Exception):
+    """The child process did not answer (it could not start, import or send): the caller
+    renders in its own process instead."""
+
+
+class ReportProcess:
+    """A child process (``python -c``, low priority) that imports matplotlib and this module
+    while the replay estimates, then renders one report (:meth:`render`)."""
+
+    def __init__(self) -> None:
+        root = str(Path(__file__).resolve().parents[2])  # holds flight_state_estimator/
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
+        env.setdefault("MPLBACKEND", "Agg")
+        self._stderr = tempfile.TemporaryFile()
+        code = "from flight_state_estimator.replay.report import report_child; report_child()"
+        try:
+            self.proc: subprocess.Popen[bytes] | None = subprocess.Popen(
+                [sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                stderr=self._stderr, env=env, cwd=root)
+        except OSError as err:
+            raise ReportProcessError(str(err)) from None
+
+    def render(self, out_dir: str | Path, result: ReplayResult) -> list[str]:
+        """render_report(out_dir, result) in the child; RenderError if it raised there,
+        ReportProcessError if the child failed otherwise."""
+        proc = self.proc
+        if proc is None:
+            raise ReportProcessError("no report process")
+        payload = {"out": str(Path(out_dir).resolve()), "summary": result.summary,
+                   "estimates": result.estimates, "innovations": result.innovations,
+                   "nis": result.nis, "truth": result.truth, "bag": str(result.bag),
+                   "params": dict(result.params)}
+        try:
+            assert proc.stdin is not None and proc.stdout is not None
+            pickle.dump(payload, proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            proc.stdin.close()
+            status, value = pickle.load(proc.stdout)
+        except Exception as err:
+            self.close()
+            self._stderr.seek(0)
+            tail = self._stderr.read()[-300:].decode("utf-8", "replace").strip()
+            raise ReportProcessError(f"{type(err).__name__}: {err} {tail}") from None
+        proc.wait()
+        self.proc = None
+        if status != "ok":
+            raise RenderError(value)
+        return list(value)
+
+    def close(self) -> None:
+        """End the child if it is still there (an error before render)."""
+        proc, self.proc = self.proc, None
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def report_child() -> None:
+    """Entry of the report process: import (at a low priority), then render the one report
+    pickled on stdin; answers ``("ok", files)`` or ``("error", "Type: message")``."""
+    import contextlib
+
+    niceness = None
+    with contextlib.suppress(OSError, AttributeError):
+        niceness = os.nice(0)
+        os.nice(10)  # the imports take what the estimation leaves
+    inp, outp = sys.stdin.buffer, sys.stdout.buffer
+    try:
+        # the imports, while the replay estimates
+        from matplotlib import figure, lines, patches, text  # noqa: F401
+        from matplotlib.backends import backend_agg  # noqa: F401
+
+        from ..core.stats import chi2_bounds
+
+        chi2_bounds(3)
+        payload = pickle.load(inp)
+    except BaseException as err:
+        pickle.dump(("error", f"{type(err).__name__}: {err}"), outp)
+        outp.flush()
+        return
+    out = payload.pop("out")
+    if niceness is not None:  # the replay waits for the report now: back to its priority
+        with contextlib.suppress(OSError):  # (allowed only with CAP_SYS_NICE)
+            os.setpriority(os.PRIO_PROCESS, 0, niceness)
+    try:
+        files = render_report(out, SimpleNamespace(**payload))
+        answer: tuple[str, Any] = ("ok", files)
+    except Exception as err:
+        answer = ("error", f"{type(err).__name__}: {err}")
+    pickle.dump(answer, outp)
+    outp.flush()
 
 
 # ---------------------------------------------------------------------------

@@ -59,9 +59,17 @@ flight_state_estimator:
     # Also use the imu/data orientation as an attitude measurement (theta, phi) when its
     # orientation_covariance[0] >= 0. [read-only while running]
     use_imu_orientation: false
-    # header.frame_id of the state output. [non-empty; read-only while running]
+    # REP-145: take the IMU noise from each imu/data message's angular_velocity_covariance and
+    # linear_acceleration_covariance (their diagonals, where element 0 >= 0 and the diagonal
+    # is positive and finite) instead of noise.ax ... noise.r; a message without them uses
+    # noise.*. The measurement messages (Vector3Stamped, PointStamped, QuaternionStamped)
+    # carry no covariance: noise.h ... noise.phi stay. [read-only while running]
+    use_message_covariance: false
+    # header.frame_id of the state output (its orientation is in these world axes, ENU; its
+    # position has only z = h). [non-empty; read-only while running]
     world_frame: "map"
-    # child_frame_id of the state output. [non-empty; read-only while running]
+    # child_frame_id of the state output; header.frame_id of air_velocity. [non-empty;
+    # read-only while running]
     base_frame: "base_link"
 
     # --- Measurement and input noise ---
@@ -107,6 +115,22 @@ flight_state_estimator:
       scale_alpha: true
       scale_beta: true
       static_alpha: true
+
+    # --- Which measurement channels to use ---
+    # true = use the channel; false = switched off (a broken sensor, without editing the
+    # data): its measurements enter as not measured, as a NaN would, and are counted (skipped
+    # <channel>_switched_off; a message left with no channel is dropped as switched_off). The
+    # instrument errors only that channel informs (h: bias_h, static_alpha; V: bias_V; alpha:
+    # bias_alpha, scale_alpha; beta: bias_beta, scale_beta; theta: bias_theta; phi: bias_phi)
+    # then keep their prior.
+    # live (may change while running)
+    use:
+      h: true
+      V: true
+      alpha: true
+      beta: true
+      theta: true
+      phi: true
 
     # --- Initial (prior) instrument errors ---
     # Prior value of each instrument error, in the contract's error model (FRD axes, SI):
@@ -303,12 +327,17 @@ flight_state_estimator:
     adapt_noise_window: 1000.0
 
     # --- Output rates ---
-    # How often the node publishes.
-    # Rate of state, imu/corrected and instrument_errors; 0 = on every IMU sample. [Hz; [0,
-    # 1000]; live]
+    # How often the node publishes and the replay writes.
+    # Rate of state, imu/corrected, instrument_errors and air_velocity; 0 = on every IMU
+    # sample. [Hz; [0, 1000]; live]
     publish_rate: 50.0
     # Publishing rate of /diagnostics. [Hz; [0.1, 10]; read-only while running]
     diagnostics_rate: 1.0
+    # Offline replay: rows of estimates.csv (and of the report's time series) per second of
+    # stamp time, the first estimate of each 1/csv_rate s; 0 = one row per IMU sample. The
+    # estimates, the summary (but its row count), the verdict and the output bag do not depend
+    # on it. The node ignores it. [Hz; [0, 1000]; read-only while running]
+    csv_rate: 0.0
 
     # --- Output-error method (replay --method oem) ---
     # The batch output-error fit of the whole record after the filter pass (core/oem.py):

@@ -139,7 +139,12 @@ class Driver:
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
+        from geometry_msgs.msg import (
+            PointStamped,
+            QuaternionStamped,
+            TwistWithCovarianceStamped,
+            Vector3Stamped,
+        )
         from nav_msgs.msg import Odometry
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -161,9 +166,11 @@ class Driver:
                      for k in self.types}
         self.lock = threading.Lock()
         self.got: dict[str, list[Received]] = {"state": [], "imu/corrected": [],
-                                               "instrument_errors": [], "/diagnostics": []}
+                                               "instrument_errors": [], "/diagnostics": [],
+                                               "air_velocity": []}
         out_types = {"state": Odometry, "imu/corrected": Imu,
-                     "instrument_errors": DiagnosticArray, "/diagnostics": DiagnosticArray}
+                     "instrument_errors": DiagnosticArray, "/diagnostics": DiagnosticArray,
+                     "air_velocity": TwistWithCovarianceStamped}
         for topic in outputs:
             typ = out_types[topic]
             self.node.create_subscription(typ, topic, self._recorder(topic),

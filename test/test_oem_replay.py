@@ -76,7 +76,8 @@ def test_output_bag_from_the_fit(oem_run):
     for topic, _typ, _ts, _msg in bagio.iter_messages(out / "estimates"):
         counts[topic] = counts.get(topic, 0) + 1
     n = s["output_bag"]["messages_per_topic"]
-    assert n > 0 and counts == {"/state": n, "/imu/corrected": n, "/instrument_errors": n}
+    assert n > 0 and counts == {"/state": n, "/imu/corrected": n, "/instrument_errors": n,
+                                "/air_velocity": n}
     assert abs(n - 20.0 * s["duration_s"]) <= 2
 
 

@@ -90,7 +90,8 @@ def test_output_bag_topics_types_and_rate(full_run):
     info = bagio.bag_info(out / "estimates")
     topics = {n: t["type"] for n, t in info["topics"].items()}
     assert topics == {"/state": "nav_msgs/msg/Odometry", "/imu/corrected": "sensor_msgs/msg/Imu",
-                      "/instrument_errors": "diagnostic_msgs/msg/DiagnosticArray"}
+                      "/instrument_errors": "diagnostic_msgs/msg/DiagnosticArray",
+                      "/air_velocity": "geometry_msgs/msg/TwistWithCovarianceStamped"}
     n = info["topics"]["/state"]["count"]
     assert n == summary["output_bag"]["messages_per_topic"]
     expected = summary["duration_s"] * 50.0  # publish_rate default 50 Hz

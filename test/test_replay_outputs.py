@@ -25,7 +25,7 @@ def test_output_bag_messages_are_the_encoders_bytes(tiny_bag, tmp_path, monkeypa
 
     def on_estimate(e):  # called after the replay's own sinks, while e.P is valid
         want[e.stamp_ns] = (enc.state(e), enc.imu_corrected(e, "imu_link"),
-                            enc.instrument_errors(e))
+                            enc.instrument_errors(e), enc.air_velocity(e))
 
     s = replay.replay_bag(tiny_bag, tmp_path / "o", {"publish_rate": rate}, report=False,
                           on_estimate=on_estimate)
@@ -34,7 +34,8 @@ def test_output_bag_messages_are_the_encoders_bytes(tiny_bag, tmp_path, monkeypa
         got.setdefault(topic, []).append((ts, bytes(data)))
     n = s["output_bag"]["messages_per_topic"]
     assert n > 0 and all(len(v) == n for v in got.values())
-    for i, topic in enumerate(("/state", "/imu/corrected", "/instrument_errors")):
+    for i, topic in enumerate(("/state", "/imu/corrected", "/instrument_errors",
+                               "/air_velocity")):
         assert all(data == want[ts][i] for ts, data in got[topic]), topic
     ticks = [ts for ts, _ in got["/state"]]
     if rate == 0.0:

@@ -183,9 +183,11 @@ def test_replay_output_stamps_are_the_input_stamps(odd_bag, tmp_path, rate):
         ns = sec * 10**9 + nsec
         assert ns == ts  # bag time = header stamp
         by_topic.setdefault(topic, []).append(ns)
-    assert sorted(by_topic) == ["/imu/corrected", "/instrument_errors", "/state"]
+    assert sorted(by_topic) == ["/air_velocity", "/imu/corrected", "/instrument_errors",
+                                "/state"]
     stamps = by_topic["/state"]
     assert by_topic["/imu/corrected"] == by_topic["/instrument_errors"] == stamps
+    assert by_topic["/air_velocity"] == stamps
     assert len(stamps) == s["output_bag"]["messages_per_topic"] > 0
     assert set(stamps) <= imu  # every output stamp is an input IMU stamp, to the ns
     if rate == 0.0:

@@ -83,6 +83,8 @@ _LOG_KIND = {"air_data": bg.AIR, "altitude": bg.ALT, "attitude": bg.ATT}
 """Measurement kind -> the background log's entry kind."""
 MAX_EVENTS = 100
 """Restart events kept with their times (all are counted)."""
+IMU_VARIANCE = "_imu_message_variance"
+"""The name under which set_imu_variance's changes are logged for the background pass."""
 
 
 class Estimate:
@@ -307,6 +309,10 @@ class FlightEstimator:
         self._reacquire_after = float(p["reacquire_after"])
         self.health = InnovationHealth(len(OUTPUT_NAMES))
         """Statistics of the innovations per output channel (core/health.py)."""
+        self._imu_var = np.full(N_INPUT, math.nan)
+        """The IMU noise variances of the messages' covariances (set_imu_variance); NaN:
+        noise.<k>."""
+        self._set_use()
         self._set_r_var()
         self._gap_max = float(p["imu_gap_max"])
         self._min_airspeed = float(p["min_airspeed"])
@@ -350,6 +356,50 @@ class FlightEstimator:
         lat = float(p["latitude"])
         self._latitude = lat if math.isfinite(lat) else None
         """deg, or None: the Earth's rotation is not modelled."""
+
+    def _set_use(self) -> None:
+        """The use.* switches: ``_use`` (6,) by output channel, ``_off`` {kind: [(position in
+        the message, channel), ...] switched off}, ``_need``: the measurement kinds the
+        initialization waits for (those with a channel switched on)."""
+        self._use = np.array([bool(self.params.get("use." + k, True)) for k in OUTPUT_NAMES])
+        self._off = {kind: [(i, int(ch)) for i, ch in enumerate(chs.tolist())
+                            if not self._use[ch]] for kind, chs in _CHANNELS.items()}
+        self._need = tuple(k for k in ("air_data", "attitude", "altitude")
+                           if self._use[_CHANNELS[k]].any())
+
+    def _switched_off(self, kind: str, values: tuple[float, ...]) -> tuple[tuple[float, ...], bool]:
+        """``values`` with the switched-off channels not measured (NaN), and whether one of
+        them had a value (each such value counted: skipped <channel>_switched_off)."""
+        vals = list(values)
+        had = False
+        for i, ch in self._off[kind]:
+            if math.isfinite(vals[i]):
+                self.counters.bump(self.counters.skipped, OUTPUT_NAMES[ch] + "_switched_off")
+                had = True
+            vals[i] = math.nan
+        return tuple(vals), had
+
+    def _input_sigma(self) -> np.ndarray:
+        """One-sigma IMU input noise (FRD ax ... r): the messages' where they carry it
+        (set_imu_variance), else noise.<k>."""
+        configured = self._vec("noise.", INPUT_NAMES)
+        var = self._imu_var
+        return np.where(np.isfinite(var), np.sqrt(np.where(np.isfinite(var), var, 0.0)),
+                        configured)
+
+    def set_imu_variance(self, var: np.ndarray | None) -> None:
+        """The IMU input noise from the messages (REP-145 covariances, the
+        ``use_message_covariance`` parameter), from the next IMU sample on: ``var`` (6,)
+        variances of (ax, ay, az, p, q, r) FRD, NaN where the message carries none
+        (noise.<k> then); None = noise.* for all. Only a change costs anything."""
+        v = np.full(N_INPUT, math.nan) if var is None else np.array(var, float)
+        if np.array_equal(v, self._imu_var, equal_nan=True):
+            return
+        self._imu_var = v
+        if self._log is not None:
+            self._log.add_param(IMU_VARIANCE, v.copy())
+        self.model.set_noise(self._input_sigma(), self._vec("process_noise.", STATE_NAMES),
+                             self._vec("random_walk.", ERROR_NAMES))
 
     def _set_r_var(self) -> None:
         """The noise variances of the next updates: configured, or estimated."""
@@ -431,7 +481,11 @@ class FlightEstimator:
         return self.filter is not None
 
     def set_param(self, name: str, value: Any) -> None:
-        """Apply a (validated) parameter change while running."""
+        """Apply a (validated) parameter change while running (or, logged by the
+        background relinearization, a set_imu_variance)."""
+        if name == IMU_VARIANCE:
+            self.set_imu_variance(value)
+            return
         self.params[name] = value
         if self._log is not None:
             self._log.add_param(name, value)
@@ -439,7 +493,7 @@ class FlightEstimator:
             if self._noise is not None:
                 self._noise.set_prior(self._vec("noise.", OUTPUT_NAMES) ** 2)
             self.model.set_noise(
-                self._vec("noise.", INPUT_NAMES),
+                self._input_sigma(),
                 self._vec("process_noise.", STATE_NAMES),
                 self._vec("random_walk.", ERROR_NAMES),
             )
@@ -455,6 +509,13 @@ class FlightEstimator:
             self._set_installation()
         elif name == "altitude_scale_sigma":
             self.model.set_altitude_scale_sigma(float(value))
+        elif name.startswith("use."):
+            self._set_use()
+            if not value:
+                self._rejected_since.pop(OUTPUT_INDEX[name[4:]], None)
+                for kind in [k for k in self._latest if k not in self._need]:
+                    del self._latest[kind]  # waited for the start: no longer used
+                    self.counters.drop(kind, "switched_off")
         elif name == "gate_sigma" and self.filter is not None:
             self.filter.gate_sigma = float(value)
         elif name.startswith("estimate.") and self.filter is not None:
@@ -699,39 +760,52 @@ class FlightEstimator:
         raw = (V, alpha, beta)
         if self._log is not None:
             self._log.add(bg.AIR, t, raw)
+        off = False
+        if self._off["air_data"]:  # use.* false: not measured
+            (V, alpha, beta), off = self._switched_off("air_data", raw)
         if math.isfinite(V) and V < self._min_airspeed:
             # alpha and beta are meaningless at low airspeed
             if math.isfinite(alpha) or math.isfinite(beta):
                 self.counters.bump(self.counters.skipped, "alpha_beta_low_airspeed")
             alpha = beta = math.nan
-        self._measurement(t, "air_data", (V, alpha, beta), raw)
+        self._measurement(t, "air_data", (V, alpha, beta), raw, off)
 
     def on_altitude(self, t: float, h: float) -> None:
         """Pressure altitude h (m, up) at t."""
         if self._log is not None:
             self._log.add(bg.ALT, t, h)
         raw = (h,)
+        off = False
+        if self._off["altitude"]:
+            (h,), off = self._switched_off("altitude", raw)
         if self._isa_dT and math.isfinite(h):  # pressure altitude -> height (ISA + dT)
             h = float(height_from_pressure_altitude(h, self._isa_dT))
-        self._measurement(t, "altitude", (h,), raw)
+        self._measurement(t, "altitude", (h,), raw, off)
 
     def on_attitude(self, t: float, theta: float, phi: float, psi: float = math.nan) -> None:
         """Measured pitch, roll (and heading) (rad, aerospace ZYX Euler of FRD in NED) at t."""
         if self._log is not None:
             self._log.add(bg.ATT, t, (theta, phi, psi))
-        self.psi = psi
-        self._measurement(t, "attitude", (theta, phi), (theta, phi, psi))
+        self.psi = psi  # heading: only for the state's orientation (whatever use.* says)
+        off = False
+        if self._off["attitude"]:
+            (theta, phi), off = self._switched_off("attitude", (theta, phi))
+        self._measurement(t, "attitude", (theta, phi), (theta, phi, psi), off)
 
     # --------------------------------------------------------------- internals
     def _measurement(self, t: float, kind: str, values: tuple[float, ...],
-                     raw: tuple[float, ...]) -> None:
+                     raw: tuple[float, ...], switched_off: bool = False) -> None:
         """Queue (or, before initialization, keep) the finite channels of a measurement
-        (``raw``: the values as they came in, which a restart's background log takes)."""
+        (``raw``: the values as they came in, which a restart's background log takes;
+        ``switched_off``: a channel with a value was switched off, use.*)."""
         channels = _CHANNELS[kind]
         y = np.array(values, float)
         if not all(map(math.isfinite, values)):
             ok = np.isfinite(y)
             if not ok.any():
+                if switched_off:
+                    self.counters.drop(kind, "switched_off")
+                    return
                 self.counters.bump(self.counters.skipped, kind + "_empty")
                 self.counters.drop(kind, "empty")
                 return
@@ -884,10 +958,11 @@ class FlightEstimator:
         return errors, np.diag(sigma**2)
 
     def _try_initialize(self, t: float) -> None:
-        """Start (or restart) the filter once an IMU sample and the three measurement kinds
-        are there: the motion states from the measurements, the instrument errors from
-        their prior or, after a restart, as the filter left them."""
-        need = ("air_data", "attitude", "altitude")
+        """Start (or restart) the filter once an IMU sample and the measurement kinds are
+        there (air data, attitude, altitude; a kind whose channels are all switched off,
+        use.*, is not waited for): the motion states from the measurements, the instrument
+        errors from their prior or, after a restart, as the filter left them."""
+        need = self._need  # the kinds with a channel switched on (use.*)
         if self._imu_last is None or any(k not in self._latest for k in need):
             return
         p = self.params
@@ -1075,7 +1150,10 @@ def initial_motion_state(y: np.ndarray, r_var: np.ndarray, errors: np.ndarray,
     covariance P_err, and (cov x0 (6, 6), cov(x0, errors) (6, 20)).
 
     x0 = g(y_true), y_true the outputs with the output errors taken off (true_outputs);
-    an unmeasured alpha or beta is a loose guess (0.05, 0 rad; sigma 0.2 rad). With the
+    an unmeasured alpha or beta is a loose guess (0.05, 0 rad; sigma 0.2 rad), an
+    unmeasured theta (a switched-off channel, use.*) that of level flight (theta = alpha;
+    sigma 0.2 rad), phi 0 (sigma 0.5 rad), h 0 (sigma 1000 m: unknown); an unmeasured
+    channel's errors do not enter x0. With the
     air-data sensor at ``air_pos`` (FRD, m) from the IMU, y_true's air data are moved
     to the IMU with the IMU sample's rates (corrected by the errors). ``r_var``: the
     outputs' noise variances; ``extra_var``: added to the states' variances
@@ -1095,10 +1173,14 @@ def initial_motion_state(y: np.ndarray, r_var: np.ndarray, errors: np.ndarray,
     for ch, guess in ((CH_ALPHA, 0.05), (CH_BETA, 0.0)):
         if not measured[ch]:
             yt[ch], r[ch], Je[ch] = guess, 0.2**2, 0.0
-    # h: the static source's error at the measured air data (z_err has no air velocity)
-    static = yt[CH_ALPHA] * yt[CH_V] ** 2 / (2.0 * G_STATIC)
-    yt[CH_H] -= errors[STATIC_ALPHA0 - N_STATE] * static
-    Je[CH_H, STATIC_ALPHA0 - N_STATE] = -static
+    for ch, guess, sd in ((CH_THETA, yt[CH_ALPHA], 0.2), (CH_PHI, 0.0, 0.5), (CH_H, 0.0, 1e3)):
+        if not measured[ch]:
+            yt[ch], r[ch], Je[ch] = guess, sd**2, 0.0
+    if measured[CH_H]:
+        # h: the static source's error at the measured air data (z_err has no air velocity)
+        static = yt[CH_ALPHA] * yt[CH_V] ** 2 / (2.0 * G_STATIC)
+        yt[CH_H] -= errors[STATIC_ALPHA0 - N_STATE] * static
+        Je[CH_H, STATIC_ALPHA0 - N_STATE] = -static
     if air_pos is not None and measured[CH_V : CH_BETA + 1].all():  # sensor -> IMU
         b, s = 0, N_INPUT
         omega = (imu[3:6] - errors[b + 3 : b + 6]) / (1.0 + errors[s + 3 : s + 6])

@@ -17,7 +17,8 @@ estimate), never from a truth it cannot have; each has a level:
 - ``note`` (the status stays): an IMU gap bridged or several maneuvers (the motion states
   restarted, the instrument errors carried on), a noise level estimated more than
   NOISE_RATIO_NOTE times off the configured one, innovations much smaller than the model
-  expects (conservative sigmas), a background relinearization given up.
+  expects (conservative sigmas), a background relinearization given up, messages not
+  used because their channels are switched off (use.*).
 
 The status is the worst level found; ``reasons`` lists every finding, worst first.
 """
@@ -174,11 +175,15 @@ def judge(f: Facts) -> Verdict:
             out.append(("note", f"motion states restarted ({reason}) {count} time(s){at}"))
     for kind, reasons in f.dropped.items():
         n = f.messages.get(kind, 0)
-        lost = sum(v for r, v in reasons.items() if r != "gate")
+        kept = ("gate", "switched_off")  # judged by the channels; switched off on purpose
+        lost = sum(v for r, v in reasons.items() if r not in kept)
         if n >= MIN_UPDATES and lost > REJECTED_SUSPECT * n:
-            what = ", ".join(f"{r} {v}" for r, v in sorted(reasons.items()) if r != "gate")
+            what = ", ".join(f"{r} {v}" for r, v in sorted(reasons.items()) if r not in kept)
             out.append(("suspect", f"{kind}: {100 * lost / n:.1f} % of {n} messages not used "
                                    f"({what})"))
+        if reasons.get("switched_off"):
+            out.append(("note", f"{kind}: {reasons['switched_off']} of {n} messages not used: "
+                                "their channels are switched off (use.*)"))
     for t, name, jump in f.swap_jumps:
         if jump > SWAP_JUMP_SIGMA:
             out.append(("suspect", f"background relinearization at {t - t0:.1f} s moved "

@@ -258,9 +258,27 @@ def _filter_frames_gravity() -> _Group:
                 "when its orientation_covariance[0] >= 0."
             ),
         ),
-        ParamSpec("world_frame", str, "map", description="header.frame_id of the state output."),
         ParamSpec(
-            "base_frame", str, "base_link", description="child_frame_id of the state output."
+            "use_message_covariance", bool, False,
+            description=(
+                "REP-145: take the IMU noise from each imu/data message's "
+                "angular_velocity_covariance and linear_acceleration_covariance (their "
+                "diagonals, where element 0 >= 0 and the diagonal is positive and finite) "
+                "instead of noise.ax ... noise.r; a message without them uses noise.*. The "
+                "measurement messages (Vector3Stamped, PointStamped, QuaternionStamped) carry "
+                "no covariance: noise.h ... noise.phi stay."
+            ),
+        ),
+        ParamSpec(
+            "world_frame", str, "map",
+            description=(
+                "header.frame_id of the state output (its orientation is in these world axes, "
+                "ENU; its position has only z = h)."
+            ),
+        ),
+        ParamSpec(
+            "base_frame", str, "base_link",
+            description="child_frame_id of the state output; header.frame_id of air_velocity.",
         ),
     ])
 
@@ -294,6 +312,31 @@ def _estimate() -> _Group:
             for e in ERROR_NAMES
         ],
         prefix="estimate",
+    )
+
+
+def _use() -> _Group:
+    return _group(
+        "Which measurement channels to use",
+        "true = use the channel; false = switched off (a broken sensor, without editing the "
+        "data): its measurements enter as not measured, as a NaN would, and are counted "
+        "(skipped <channel>_switched_off; a message left with no channel is dropped as "
+        "switched_off). The instrument errors only that channel informs (h: bias_h, "
+        "static_alpha; V: bias_V; alpha: bias_alpha, scale_alpha; beta: bias_beta, "
+        "scale_beta; theta: bias_theta; phi: bias_phi) then keep their prior.",
+        [
+            ParamSpec(
+                f"use.{k}", bool, True, live=True,
+                description=(
+                    f"Use the {_CHANNEL_TEXT[k]} measurements; false: switched off, not used."
+                    + (" The estimator starts from a measured airspeed: with use.V false it "
+                       "does not start (switched off while running, it carries on)."
+                       if k == "V" else "")
+                ),
+            )
+            for k in OUTPUT_NAMES
+        ],
+        prefix="use",
     )
 
 
@@ -547,16 +590,26 @@ def _noise_estimation() -> _Group:
 
 
 def _output_rates() -> _Group:
-    return _group("Output rates", "How often the node publishes.", [
+    return _group("Output rates", "How often the node publishes and the replay writes.", [
         ParamSpec(
             "publish_rate", float, 50.0, 0.0, 1000.0, unit="Hz", live=True,
             description=(
-                "Rate of state, imu/corrected and instrument_errors; 0 = on every IMU sample."
+                "Rate of state, imu/corrected, instrument_errors and air_velocity; 0 = on every "
+                "IMU sample."
             ),
         ),
         ParamSpec(
             "diagnostics_rate", float, 1.0, 0.1, 10.0, unit="Hz",
             description="Publishing rate of /diagnostics.",
+        ),
+        ParamSpec(
+            "csv_rate", float, 0.0, 0.0, 1000.0, unit="Hz",
+            description=(
+                "Offline replay: rows of estimates.csv (and of the report's time series) "
+                "per second of stamp time, the first estimate of each 1/csv_rate s; 0 = one "
+                "row per IMU sample. The estimates, the summary (but its row count), the "
+                "verdict and the output bag do not depend on it. The node ignores it."
+            ),
         ),
     ])
 
@@ -586,6 +639,7 @@ _GROUP_BUILDERS = (
     _filter_frames_gravity,
     _noise,
     _estimate,
+    _use,
     _initial,
     _prior_sigma,
     _initial_sigma,

@@ -33,6 +33,7 @@ OUTPUT_TOPICS: dict[str, str] = {
     "state": "nav_msgs/msg/Odometry",
     "imu/corrected": "sensor_msgs/msg/Imu",
     "instrument_errors": "diagnostic_msgs/msg/DiagnosticArray",
+    "air_velocity": "geometry_msgs/msg/TwistWithCovarianceStamped",
 }
 """Output topic (relative name, as in the contract) -> type."""
 
@@ -89,16 +90,18 @@ class BagWriter:
         nanoseconds), ``z`` (N, 24), ``P`` (N, 6, 18) (the state rows of the covariance,
         columns 0..17) or (N, 24, 24), ``P_diag`` (N, 24) (its diagonal), ``psi`` (N,),
         ``imu_corrected`` (N, 6), ``imu_cov`` (N, 6, 6) and the list ``frame_id``; each
-        tick's three messages have its stamp as header stamp and bag time."""
+        tick's messages have its stamp as header stamp and bag time (``air_velocity``: the
+        twist of its ``state``, CdrEncoder.air_velocity_from_state)."""
         ns = batch["ns"]
         states, imus, diags = self.encoder.encode_batch(
             ns, batch["z"], batch["P"], batch["psi"], batch["imu_corrected"],
             batch["imu_cov"], batch["frame_id"], p_diag=batch.get("P_diag"))
         c = self.conns
+        air = self.encoder.air_velocity_from_state
         stamps = np.asarray(ns).tolist()
         msgs = [(conn, t, data) for t, st, im, di in zip(stamps, states, imus, diags, strict=True)
                 for conn, data in ((c["state"], st), (c["imu/corrected"], im),
-                                   (c["instrument_errors"], di))]
+                                   (c["instrument_errors"], di), (c["air_velocity"], air(st)))]
         if self.fast:
             write_mcap_messages(self.writer, msgs)
         else:

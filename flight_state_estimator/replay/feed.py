@@ -23,6 +23,8 @@ from ..ros.convert import (
     FIELD_COLUMNS,
     IMU_ORIENTATION_COLUMNS,
     IMU_ORIENTATION_COV0_COLUMN,
+    IMU_VARIANCE_COLUMNS,
+    imu_variances,
     push_converted,
     push_message,
     samples_from_fields,
@@ -73,7 +75,8 @@ READ_CHUNK = 8192
 class _Slow(NamedTuple):
     """A message in bag order that needs more than ``Sequencer.push(sample)``: an IMU
     message whose frame id must be taken first (frame ids changing within a chunk) or
-    whose orientation gives an attitude sample, a message that could not be converted
+    whose orientation gives an attitude sample or whose covariances change the IMU noise
+    (``imu_variance``, use_message_covariance), a message that could not be converted
     (``item`` is its InvalidSample), or one left to rosbags (``decoded`` False: ``item``
     is the message object, for convert.push_message)."""
 
@@ -82,11 +85,13 @@ class _Slow(NamedTuple):
     orientation: Any
     frame_id: str | None
     decoded: bool
+    imu_variance: Any = None
 
 
 def decode_chunk(chunk: Sequence[tuple[Any, int, bytes]], kind_of: Mapping[str, str],
                   bag: Path, imu_frame: str, use_att: bool,
-                  counts: dict[str, int]) -> tuple[list[Any], str | None]:
+                  counts: dict[str, int], use_cov: bool = False,
+                  ) -> tuple[list[Any], str | None]:
     """The messages of a chunk (rosbags (connection, bag time, CDR bytes)), in bag order:
     a Sample for each message that only needs ``Sequencer.push``, a :class:`_Slow` for the
     others; and the IMU frame id of the whole chunk (None: the IMU messages carry their
@@ -95,7 +100,9 @@ def decode_chunk(chunk: Sequence[tuple[Any, int, bytes]], kind_of: Mapping[str, 
     The fixed-layout input messages of each topic are decoded and converted at once
     (bagio.decode_fixed, convert.samples_from_fields, their stamps made Stamps: float
     seconds with the exact nanoseconds); a message without the expected layout is
-    deserialized by rosbags instead (and goes through convert.push_message).
+    deserialized by rosbags instead (and goes through convert.push_message). With
+    ``use_cov`` (use_message_covariance) an IMU message whose covariances differ from
+    the one before it carries them (its _Slow's imu_variance).
     """
     conns, _, datas = zip(*chunk, strict=True)
     n = len(datas)
@@ -134,6 +141,8 @@ def decode_chunk(chunk: Sequence[tuple[Any, int, bytes]], kind_of: Mapping[str, 
                          else _Slow(kind, it.item if isinstance(it, _Slow) else it, ori[j],
                                     batch.frame_ids[j], True)
                          for j, it in enumerate(items)]
+            if use_cov:
+                items = _with_variances(items, batch.values[:, list(IMU_VARIANCE_COLUMNS)])
         order_parts.append(idx)
         out_parts.extend(items)
     # back into bag order
@@ -141,6 +150,24 @@ def decode_chunk(chunk: Sequence[tuple[Any, int, bytes]], kind_of: Mapping[str, 
     pos[np.concatenate(order_parts)] = np.arange(n)
     entries = [out_parts[k] for k in pos.tolist()]
     return entries, frame
+
+
+def _with_variances(items: list[Any], diag: np.ndarray) -> list[Any]:
+    """The IMU items of a chunk with their noise variances (convert.imu_variances of the
+    covariance diagonals ``diag``) where they change: the first message and every one
+    whose variances differ from the message before."""
+    var = imu_variances(diag)
+    prev = np.vstack([np.full((1, var.shape[1]), -1.0), var[:-1]])
+    changed = ~((var == prev) | (np.isnan(var) & np.isnan(prev))).all(axis=1)
+    out = list(items)
+    for j in np.flatnonzero(changed).tolist():
+        it = out[j]
+        if isinstance(it, _Slow):
+            if it.decoded:  # a message left to rosbags gets its own from push_message
+                out[j] = it._replace(imu_variance=var[j])
+        else:
+            out[j] = _Slow("imu", it, None, None, True, var[j])
+    return out
 
 
 def feed(job: ReplayJob, est: FlightEstimator, rec: Recorder | PassRecorder,
@@ -197,6 +224,7 @@ def _feed_segment(seg: Segment, p: Mapping[str, Any], seq: Sequencer,
     obag, kind_of = seg.obag, seg.kind_of
     imu_frame = str(p["imu_frame"])
     use_att = bool(p["use_imu_orientation"])
+    use_cov = bool(p["use_message_covariance"])
     sink = rec.bag
     read_s = 0.0
     n = done
@@ -210,7 +238,7 @@ def _feed_segment(seg: Segment, p: Mapping[str, Any], seq: Sequencer,
             if chunk is None:
                 break
             entries, frame = decode_chunk(chunk, kind_of, obag.path, imu_frame, use_att,
-                                          counts)
+                                          counts, use_cov)
             read_s += clock() - r0
             if frame and sink is not None:
                 sink.imu_frame_id = frame
@@ -218,15 +246,15 @@ def _feed_segment(seg: Segment, p: Mapping[str, Any], seq: Sequencer,
                 if item.__class__ is Sample:  # decoded, converted, nothing else to do
                     push(item)
                     continue
-                kind, msg, ori, fid, decoded = item
+                kind, msg, ori, fid, decoded, var = item
                 if decoded:
                     if sink is not None and fid is not None:
                         sink.imu_frame_id = fid or sink.imu_frame_id
-                    push_converted(seq, kind, msg, ori)
+                    push_converted(seq, kind, msg, ori, var)
                 else:  # left to rosbags: the message object
                     if sink is not None and kind == "imu":
                         sink.imu_frame_id = msg.header.frame_id or sink.imu_frame_id
-                    push_message(seq, kind, msg, imu_frame, use_att)
+                    push_message(seq, kind, msg, imu_frame, use_att, use_cov)
             n += len(entries)
             bar.update(n, (rec.last_t - rec.first_t) if rec.first_t is not None else 0.0)
     except bagio.BagError as err:

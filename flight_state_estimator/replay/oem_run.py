@@ -112,7 +112,7 @@ def _write_outputs(job: ReplayJob, tmp: Path, fit: OemFit, segs: list[Segment],
     n_rows = 0
     try:
         with open(tmp / CSV_NAME, "wb") as fh:
-            csv = CsvSink(fh, history)
+            csv = CsvSink(fh, history, float(job.params["csv_rate"]))
             try:
                 if job.write_bag:
                     n = sum(s.t_imu.size for s in segs)
@@ -126,12 +126,12 @@ def _write_outputs(job: ReplayJob, tmp: Path, fit: OemFit, segs: list[Segment],
                     stamps = seg.imu_stamps or seg.t_imu.tolist()
                     for k, t in enumerate(stamps):
                         csv.add(_Row(t, z[k], var[k]))
-                    n_rows += len(stamps)
                     if bag is not None:
                         _bag_ticks(bag, fit, s, seg, stamps, z, Sa)
                     last = {"z": z[-1], "var": var[-1],
                             "var_cr": np.diagonal(fit.covariance_at(s, Sa[-1:], cr=True)[0])}
                 csv.close()
+                n_rows = csv.rows  # at csv_rate
             except BaseException:
                 csv.abort()
                 raise

@@ -322,7 +322,7 @@ class ReplayJob:
         cpu_start = time.process_time()
         try:
             with open(tmp / (FILTER_CSV_NAME if oem else CSV_NAME), "wb") as fh:
-                csv = CsvSink(fh, history)
+                csv = CsvSink(fh, history, float(p["csv_rate"]))
                 try:
                     if self.write_bag and not oem:
                         bag_sink = BagSink(tmp / BAG_NAME, p, float(p["publish_rate"]),
@@ -454,5 +454,8 @@ def _no_estimate_reason(seq: Sequencer, est: FlightEstimator, counts: Mapping[st
     if lacking:
         return (f"no estimate: no usable messages on {', '.join(lacking)} "
                 f"(read {dict(counts)}, rejected {st.rejected})")
+    if not est.params.get("use.V", True):
+        return ("no estimate: use.V is false, and the estimator starts from a measured "
+                "airspeed (switch it off after the start, or use the airspeed)")
     return ("no estimate: the estimator never started (it needs an airspeed, an attitude and an "
             f"altitude before an IMU sample; skipped {est.counters.skipped})")

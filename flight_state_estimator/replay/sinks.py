@@ -103,15 +103,22 @@ class Reservoir:
 class CsvSink:
     """estimates.csv written in chunks of CHUNK_ROWS rows (t with %.6f, the rest %.9g).
 
-    ``fh`` is a binary file. The rows of a chunk are gathered here; their text is made
-    (csvformat.format_rows_bytes, compiled, without the GIL) and written by a thread, so
-    formatting and writing run beside the estimation. Without numba they are formatted
-    and written here (Python formatting would only compete for the GIL).
+    ``fh`` is a binary file. ``rate`` (Hz of stamp time, the ``csv_rate`` parameter): one
+    row per 1/rate s, the first estimate of each period (the periods of the node's
+    publish_rate: floor(t * rate)); 0 = every estimate (every IMU sample). The report's
+    time series (``history``) take the rows written.
+
+    The rows of a chunk are gathered here; their text is made (csvformat.format_rows_bytes,
+    compiled, without the GIL) and written by a thread, so formatting and writing run
+    beside the estimation. Without numba they are formatted and written here (Python
+    formatting would only compete for the GIL).
     """
 
-    def __init__(self, fh: IO[bytes], history: Reservoir) -> None:
+    def __init__(self, fh: IO[bytes], history: Reservoir, rate: float = 0.0) -> None:
         self.fh = fh
         self.history = history
+        self.rate = float(rate)
+        self._bucket: int | None = None
         self._t: list[float] = []
         self._z: list[np.ndarray] = []
         self._var: list[np.ndarray] = []
@@ -128,6 +135,11 @@ class CsvSink:
             self._thread.start()
 
     def add(self, e: Estimate) -> None:
+        if self.rate > 0.0:
+            bucket = math.floor(e.t * self.rate + 1e-6)
+            if bucket == self._bucket:
+                return
+            self._bucket = bucket
         self._t.append(e.t)
         self._z.append(e.z)  # the estimate's own arrays, never changed afterwards
         self._var.append(e.variance())  # sigma = sqrt(max(variance, 0)) at flush
@@ -242,7 +254,9 @@ class BagSink:
             if missing:
                 raise ReplayError(f"the output bag needs rclpy and the ROS message packages "
                                   f"(missing: {', '.join(missing)}); install them or use --no-bag")
-            self._start_child({"path": str(path), "params": sub, "topics": dict(topics),
+            # absolute: the child runs in another working directory (the package's parent)
+            self._start_child({"path": str(Path(path).resolve()), "params": sub,
+                               "topics": dict(topics),
                                "msgdefs": message_definitions()})
         else:
             try:

@@ -4,6 +4,8 @@
   one estimate, or of many at once (:meth:`CdrEncoder.encode_batch`: the replay's output
   bag), as the CDR bytes of the :mod:`.messages` builders (tested equal after
   deserialization), several times faster than filling rclpy message objects;
+  ``air_velocity`` from the bytes of a ``state`` (:meth:`CdrEncoder.air_velocity_from_state`:
+  the same twist);
 - :class:`OutputWriter`: the node's fast path for ``state`` and ``imu/corrected``, one
   compiled call per message (the numba kernels of :mod:`._cdr_compiled`; CdrEncoder
   without numba);
@@ -31,6 +33,7 @@ from .messages import (
     INSTRUMENT_ERRORS_STATUS,
     OK,
     STATE_DOUBLES,
+    TWIST_SLICE,
     imu_values,
     one_imu_values,
     one_state_values,
@@ -88,6 +91,7 @@ class CdrEncoder:
             raise ValueError(f"imu_frame must be 'flu' or 'frd', got {imu_frame!r}")
         self.flu = imu_frame == "flu"
         self._state_mid, _ = _strings_then_doubles([world_frame, base_frame])
+        self._air_mid, _ = _strings_then_doubles([base_frame])
         self._imu_mid: dict[str, bytes] = {}
         self.include_states = include_states
         # instrument_errors: header frame_id "", one status; its fixed part
@@ -116,6 +120,16 @@ class CdrEncoder:
     def state(self, est: Estimate) -> bytes:
         v = one_state_values(est)
         return _ENCAPSULATION + _stamp_bytes(est.t) + self._state_mid + v.tobytes()
+
+    def air_velocity(self, est: Estimate) -> bytes:
+        """``air_velocity`` (messages.air_velocity_msg) of the estimate."""
+        return self.air_velocity_from_state(self.state(est))
+
+    def air_velocity_from_state(self, state: bytes) -> bytes:
+        """``air_velocity`` from the CDR bytes of a ``state`` of this encoder (the node's
+        compiled one too): its stamp, frame id base_frame and the state's twist and twist
+        covariance, the message's last 42 float64."""
+        return state[:12] + self._air_mid + state[-_TWIST_BYTES:]
 
     def imu_corrected(self, est: Estimate, frame_id: str = "imu_link") -> bytes:
         v = one_imu_values(est, self.flu)
@@ -261,6 +275,7 @@ def _fixed_messages(stamps: np.ndarray, mid: bytes, values: np.ndarray) -> list[
     return [raw[i : i + size] for i in range(0, n * size, size)]
 
 
+_TWIST_BYTES = 8 * (TWIST_SLICE.stop - TWIST_SLICE.start)
 _LEN = [_U32.pack(i) for i in range(64)]
 _ERR_IDX = np.array([AUG_INDEX[n] for n in ERROR_NAMES])
 _STATE_IDX = np.array([AUG_INDEX[n] for n in STATE_NAMES])

@@ -57,6 +57,37 @@ IMU_ORIENTATION_COLUMNS = (0, 1, 2, 3)
 """Positions of an Imu message's orientation (x, y, z, w) among its float64 fields."""
 IMU_ORIENTATION_COV0_COLUMN = 4
 """Position of orientation_covariance[0] (< 0: no orientation) among an Imu's float64 fields."""
+IMU_VARIANCE_COLUMNS = (28, 32, 36, 16, 20, 24)
+"""Positions of the diagonals of linear_acceleration_covariance (x, y, z) and
+angular_velocity_covariance (x, y, z) among an Imu's float64 fields (the order of
+:func:`imu_message_variance`)."""
+
+
+def imu_message_variance(angular_velocity_covariance: Sequence[float],
+                         linear_acceleration_covariance: Sequence[float]) -> np.ndarray:
+    """The IMU noise variances an Imu message carries (REP-145), FRD order (ax, ay, az, p,
+    q, r): each vector's covariance diagonal where its element 0 is >= 0 (-1: not
+    provided) and its three diagonal elements are finite and > 0 (zeros: unknown); NaN
+    otherwise. The variances are the same in FLU and FRD (the axes only change sign)."""
+    return imu_variances(np.array([[linear_acceleration_covariance[0],
+                                    linear_acceleration_covariance[4],
+                                    linear_acceleration_covariance[8],
+                                    angular_velocity_covariance[0],
+                                    angular_velocity_covariance[4],
+                                    angular_velocity_covariance[8]]], dtype=float))[0]
+
+
+def imu_variances(diag: np.ndarray) -> np.ndarray:
+    """:func:`imu_message_variance` of many messages: ``diag`` (N, 6) the covariance
+    diagonals (linear acceleration x, y, z, angular velocity x, y, z) -> (N, 6), NaN
+    where a vector carries none."""
+    d = np.array(diag, dtype=float)
+    with np.errstate(invalid="ignore"):
+        for cols in (slice(0, 3), slice(3, 6)):
+            block = d[:, cols]
+            good = np.isfinite(block).all(axis=1) & (block > 0.0).all(axis=1)
+            block[~good] = np.nan
+    return d
 
 
 def sample_from_fields(kind: str, t: float, fields: Sequence[float],
@@ -172,14 +203,17 @@ _FLU_TO_FRD = np.array([1.0, -1.0, -1.0, 1.0, -1.0, -1.0])
 
 
 def push_message(seq: Sequencer, kind: str, msg: Any, imu_frame: str,
-                 use_imu_orientation: bool) -> Sample | None:
+                 use_imu_orientation: bool, use_message_covariance: bool = False,
+                 ) -> Sample | None:
     """Convert one input message and push it: the one front end of the node and the replay.
 
     A message that cannot be converted is counted as received and rejected with
     the conversion's reason. An Imu message carrying an orientation
     (orientation_covariance[0] >= 0) gives an attitude sample first when
     ``use_imu_orientation`` (an unusable one is rejected as
-    ``imu_orientation_<reason>`` and the IMU sample is still used). Returns the
+    ``imu_orientation_<reason>`` and the IMU sample is still used). With
+    ``use_message_covariance`` an Imu message's covariances give the IMU noise
+    (:func:`imu_message_variance`, FlightEstimator.set_imu_variance). Returns the
     sample pushed, or None if the message was rejected. The replay converts the
     fields it decoded from the bag (:func:`samples_from_fields`) and pushes them with
     :func:`push_converted`, the same steps.
@@ -189,22 +223,32 @@ def push_message(seq: Sequencer, kind: str, msg: Any, imu_frame: str,
     except InvalidSample as exc:
         sample = exc
     ori = None
-    if kind == "imu" and use_imu_orientation and not msg.orientation_covariance[0] < 0.0:
-        o = msg.orientation
-        ori = (o.x, o.y, o.z, o.w)
-    return push_converted(seq, kind, sample, ori)
+    var = None
+    if kind == "imu":
+        if use_imu_orientation and not msg.orientation_covariance[0] < 0.0:
+            o = msg.orientation
+            ori = (o.x, o.y, o.z, o.w)
+        if use_message_covariance:
+            var = imu_message_variance(msg.angular_velocity_covariance,
+                                       msg.linear_acceleration_covariance)
+    return push_converted(seq, kind, sample, ori, var)
 
 
 def push_converted(seq: Sequencer, kind: str, sample: Sample | InvalidSample,
-                   orientation: Sequence[float] | None = None) -> Sample | None:
+                   orientation: Sequence[float] | None = None,
+                   imu_variance: np.ndarray | None = None) -> Sample | None:
     """Push a converted message, or count the one that could not be converted (its
     InvalidSample); an Imu message's orientation (x, y, z, w), if given, goes first as an
-    attitude sample. Returns the sample pushed, or None if the message was rejected."""
+    attitude sample, and its noise variances (``imu_variance``, (6,) FRD, NaN = none
+    carried: :func:`imu_message_variance`), if given, are set first. Returns the sample
+    pushed, or None if the message was rejected."""
     if isinstance(sample, InvalidSample):
         st = seq.stats
         st.received[kind] = st.received.get(kind, 0) + 1
         st.reject(kind, sample.reason)
         return None
+    if imu_variance is not None:
+        seq.estimator.set_imu_variance(imu_variance)
     if orientation is not None:
         try:
             att = attitude_sample(sample.stamp, *orientation)

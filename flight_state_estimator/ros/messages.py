@@ -3,6 +3,8 @@
 One builder per output topic of the contract:
 
 - :func:`state_msg` -> nav_msgs/msg/Odometry (``state``)
+- :func:`air_velocity_msg` -> geometry_msgs/msg/TwistWithCovarianceStamped
+  (``air_velocity``: the twist of ``state``, stated as what it is, relative to the air)
 - :func:`imu_corrected_msg` -> sensor_msgs/msg/Imu (``imu/corrected``)
 - :func:`instrument_errors_msg` -> diagnostic_msgs/msg/DiagnosticArray (``instrument_errors``)
 - :func:`diagnostics_msg` -> diagnostic_msgs/msg/DiagnosticArray (``/diagnostics``)
@@ -23,11 +25,16 @@ turned into REP-103 (FLU body, ENU world) once. Conventions used:
   -theta (positive aerospace theta is nose up, a negative rotation about the
   FLU y axis, which points left), so var(roll) = P_phi,phi, var(pitch) =
   P_theta,theta, cov(roll, pitch) = -P_phi,theta, cov(z, pitch) = -P_h,theta.
-  Yaw is not estimated: 1e6. x and y position are not estimated: 1e6.
-- Twist: linear = FLU body velocity (u, -v, -w), angular = corrected rates
-  (p, -q, -r) in FLU; its covariance includes the cross terms between the
-  velocity states and the corrected rates (through the bias and scale-factor
-  estimates).
+  Yaw is not estimated: 1e6. x and y position are not estimated: position 0,
+  variance UNKNOWN_VARIANCE (1e6 m^2, the contract's "unknown"; REP-105 has no
+  other marker for an Odometry). The only position is z = h.
+- Twist: linear = FLU body velocity (u, -v, -w) of the IMU's location relative to
+  the air (the air data measure it; it is the velocity over the ground only when
+  there is no wind), angular = corrected rates (p, -q, -r) in FLU; its
+  covariance includes the cross terms between the velocity states and the
+  corrected rates (through the bias and scale-factor estimates). ``air_velocity``
+  carries the same twist and covariance with header.frame_id = base_frame, for
+  consumers that must not take it for an odometry twist.
 
 Reading helpers (:func:`values_from_instrument_errors`, :func:`seconds_from_stamp`)
 are the inverse, for tests, the replay and users. Serialized bytes (CDR) in and out are
@@ -43,6 +50,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import TwistWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu
 
@@ -53,7 +61,8 @@ if TYPE_CHECKING:  # not imported at run time: the replay's bag writer process s
     from ..core.estimator import Estimate
 
 UNKNOWN_VARIANCE = 1e6
-"""Variance reported for what is not estimated (x, y position, yaw)."""
+"""Variance reported for what is not estimated (x, y position, yaw): "unknown" (m^2,
+rad^2; the contract's value)."""
 
 INSTRUMENT_ERRORS_STATUS = "instrument_errors"
 """Name of the one DiagnosticStatus on the ``instrument_errors`` topic."""
@@ -120,6 +129,9 @@ _FLIP33 = np.multiply.outer(_FLIP3, _FLIP3)
 STATE_DOUBLES = 85
 """nav_msgs/Odometry after its header and frame ids: position 3, orientation 4, pose
 covariance 36, twist linear 3 and angular 3, twist covariance 36 (all float64)."""
+TWIST_SLICE = slice(43, 85)
+"""The twist (linear 3, angular 3) and its covariance (36) among the STATE_DOUBLES: the
+numbers of ``air_velocity`` after its header (geometry_msgs/TwistWithCovarianceStamped)."""
 IMU_DOUBLES = 37
 """sensor_msgs/Imu after its header: orientation 4 and its covariance 9, angular velocity 3
 and its covariance 9, linear acceleration 3 and its covariance 9 (all float64)."""
@@ -237,6 +249,25 @@ def state_msg(
     o = pose.orientation
     o.x, o.y, o.z, o.w = v[3:7].tolist()
     msg.pose.covariance = v[7:43]
+    tw = msg.twist.twist
+    tw.linear.x, tw.linear.y, tw.linear.z = v[43:46].tolist()
+    tw.angular.x, tw.angular.y, tw.angular.z = v[46:49].tolist()
+    msg.twist.covariance = v[49:85]
+    return msg
+
+
+def air_velocity_msg(
+    est: Estimate, base_frame: str = "base_link",
+    out: TwistWithCovarianceStamped | None = None,
+) -> TwistWithCovarianceStamped:
+    """geometry_msgs/TwistWithCovarianceStamped ``air_velocity``: header.frame_id =
+    base_frame (body FLU); twist.linear = the velocity of the IMU's location relative to the
+    air, twist.angular = the corrected body rates, with their covariance: the twist of
+    :func:`state_msg`, the same numbers (:data:`TWIST_SLICE` of :func:`state_values`)."""
+    v = one_state_values(est)
+    msg = TwistWithCovarianceStamped() if out is None else out
+    _set_stamp(msg.header, est.t)
+    msg.header.frame_id = base_frame
     tw = msg.twist.twist
     tw.linear.x, tw.linear.y, tw.linear.z = v[43:46].tolist()
     tw.angular.x, tw.angular.y, tw.angular.z = v[46:49].tolist()

@@ -2,8 +2,9 @@
 
 Inputs (relative names, remappable; sensor-data QoS): ``imu/data``, ``air_data``,
 ``altitude``, ``attitude``. Outputs (reliable QoS): ``state`` (nav_msgs/Odometry),
-``imu/corrected`` (sensor_msgs/Imu), ``instrument_errors`` (DiagnosticArray) and
-``/diagnostics``. A ``~/reset`` service (std_srvs/Trigger) re-initializes the filter.
+``imu/corrected`` (sensor_msgs/Imu), ``instrument_errors`` (DiagnosticArray),
+``air_velocity`` (geometry_msgs/TwistWithCovarianceStamped: the state's twist, relative to
+the air) and ``/diagnostics``. A ``~/reset`` service (std_srvs/Trigger) re-initializes the filter.
 
 Every message is taken as bytes, decoded (cdr.decode_input), converted once
 (convert.push_message) and pushed into the one Sequencer shared with the
@@ -38,7 +39,12 @@ from typing import Any
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
+from geometry_msgs.msg import (
+    PointStamped,
+    QuaternionStamped,
+    TwistWithCovarianceStamped,
+    Vector3Stamped,
+)
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -79,7 +85,8 @@ MSG_TYPES = {"imu": Imu, "air_data": Vector3Stamped, "altitude": PointStamped,
              "attitude": QuaternionStamped}
 
 NIS_PERSISTENT_TICKS = 3
-"""NIS outside its 99 % chi-square bounds for this many diagnostics periods -> WARN."""
+"""NIS above its 99 % chi-square bounds for this many diagnostics periods -> WARN (below
+them the sigmas are conservative: the verdict's note, no warning)."""
 
 _BUILTIN = P.ROS_BUILTIN_PARAMETERS
 _BUILTIN_PREFIXES = P.ROS_BUILTIN_PREFIXES
@@ -172,6 +179,8 @@ class EstimatorNode(Node):
         self.pub_state = self.create_publisher(Odometry, "state", OUTPUT_QOS)
         self.pub_imu = self.create_publisher(Imu, "imu/corrected", OUTPUT_QOS)
         self.pub_errors = self.create_publisher(DiagnosticArray, "instrument_errors", OUTPUT_QOS)
+        self.pub_air = self.create_publisher(TwistWithCovarianceStamped, "air_velocity",
+                                             OUTPUT_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS)
 
         self.inputs: dict[str, InputState] = {}
@@ -318,7 +327,8 @@ class EstimatorNode(Node):
         frame_id = self._imu_frame_id
         if kind == "imu":  # before the push: the estimate it produces is published with it
             self._imu_frame_id = msg.header.frame_id or frame_id
-        sample = push_message(seq, kind, msg, self.p["imu_frame"], self.p["use_imu_orientation"])
+        sample = push_message(seq, kind, msg, self.p["imu_frame"], self.p["use_imu_orientation"],
+                              self.p["use_message_covariance"])
         if sample is None:  # rejected: counted by push_message; keep the last good frame id
             self._imu_frame_id = frame_id
             return
@@ -350,7 +360,7 @@ class EstimatorNode(Node):
         self.publish_estimate(est)
 
     def publish_estimate(self, est: Estimate) -> None:
-        """Publish state, imu/corrected and instrument_errors of one estimate.
+        """Publish state, imu/corrected, instrument_errors and air_velocity of one estimate.
 
         The state first, built by one compiled call (cdr.OutputWriter), before anything
         else is done: it is the latency-critical output.
@@ -360,9 +370,11 @@ class EstimatorNode(Node):
             self.sequencer.stats.reject("imu", "non_finite_estimate")
             return
         input_var = self.estimator.model.input_var
-        self.pub_state.publish(out.state(est, input_var))
+        state = out.state(est, input_var)
+        self.pub_state.publish(state)
         self.pub_imu.publish(out.imu_corrected(est, input_var, self._imu_frame_id))
         self.pub_errors.publish(self._encoder.instrument_errors(est))
+        self.pub_air.publish(self._encoder.air_velocity_from_state(state))
         self._published += 1
 
     def _on_reset(self, request: Any, response: Any) -> Any:
@@ -492,12 +504,13 @@ class EstimatorNode(Node):
                      (f"nis_{kind}_bounds_per_dof",
                       f"[{lo / max(dof, 1):.3f}, {hi / max(dof, 1):.3f}]"),
                      (f"nis_{kind}_updates", n)]
-            out = n >= min(20, int(self.p["nis_window"])) and not lo <= s <= hi
-            streak = self._nis.streak.get(kind, 0) + 1 if out else 0
+            high = n >= min(20, int(self.p["nis_window"])) and s > hi
+            streak = self._nis.streak.get(kind, 0) + 1 if high else 0
             self._nis.streak[kind] = streak
             if streak >= NIS_PERSISTENT_TICKS:
                 level = max(level, rosmsgs.WARN)
-                msgs.append(f"NIS of {kind} out of bounds ({mean:.2f} per dof)")
+                msgs.append(f"NIS of {kind} above its bounds ({mean:.2f} per dof: sigmas too "
+                            "small for the innovations)")
         if est.initialized:
             e = est.estimate()
             ok = e is not None and np.all(np.isfinite(e.z)) and np.all(np.isfinite(e.P))
@@ -519,7 +532,7 @@ class EstimatorNode(Node):
         vals.append(("verdict", verdict.status))
         vals += [(f"verdict_{level_}_{i}", text)
                  for i, (level_, text) in enumerate(verdict.findings) if level_ != "note"]
-        if verdict.status != "ok":
+        if verdict.status != "ok" and facts.initialized:  # never started: "not initialized"
             level = max(level, rosmsgs.ERROR if verdict.status == "failed" else rosmsgs.WARN)
             msgs.append(f"verdict {verdict.status}: {verdict.reasons[0]}")
         for kind in self.inputs:

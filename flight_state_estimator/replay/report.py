@@ -402,9 +402,11 @@ def report_child() -> None:
         os.nice(10)  # the imports take what the estimation leaves
     inp, outp = sys.stdin.buffer, sys.stdout.buffer
     try:
-        # the imports, while the replay estimates
-        from matplotlib import figure, lines, patches, text  # noqa: F401
-        from matplotlib.backends import backend_agg  # noqa: F401
+        import importlib
+
+        for name in ("matplotlib.figure", "matplotlib.lines", "matplotlib.patches",
+                     "matplotlib.text", "matplotlib.backends.backend_agg"):
+            importlib.import_module(name)  # the imports, while the replay estimates
 
         from ..core.stats import chi2_bounds
 

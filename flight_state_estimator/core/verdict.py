@@ -26,7 +26,8 @@ estimate), never from a truth it cannot have; each has a level:
   below the suspect share; messages of another type refused (wrong_type, which never count
   as messages not used); a noise level estimated more than
   NOISE_RATIO_NOTE times off the configured one, innovations much smaller than the model
-  expects (conservative sigmas), a background relinearization given up.
+  expects (conservative sigmas), a background relinearization given up, messages not
+  used because their channels are switched off (use.*).
 
 The status is the worst level found; ``reasons`` lists every finding, worst first.
 """
@@ -56,9 +57,9 @@ AIRSPEED_LOW_SUSPECT = 0.2
 AIRSPEED_LOW_FAILED = 0.9
 VANE_OUT_SUSPECT = 0.05
 VANE_OUT_FAILED = 0.5
-NOT_LOST = frozenset({"gate", "wrong_type"})
-"""Drop reasons that are not messages lost: gated (judged per channel) and messages of
-another type (never this topic's data)."""
+NOT_LOST = frozenset({"gate", "wrong_type", "switched_off"})
+"""Drop reasons that are not messages lost: gated (judged per channel), messages of
+another type (never this topic's data) and channels switched off (use.*, on purpose)."""
 NOT_FAILING = frozenset({"gap", "time_jump"})
 """Drop reasons that never make a topic failed (the IMU's gap is judged by itself)."""
 NOTED_DROPS = ("spike", "stuck", "malformed", "bad_stamp", "non_finite", "out_of_range",
@@ -237,6 +238,9 @@ def judge(f: Facts) -> Verdict:
         if reasons.get("wrong_type"):
             out.append(("note", f"{kind}: {reasons['wrong_type']} message(s) of another type "
                                 "than the contract's refused (wrong_type)"))
+        if reasons.get("switched_off"):
+            out.append(("note", f"{kind}: {reasons['switched_off']} of {n} messages not used: "
+                                "their channels are switched off (use.*)"))
     for kind, n_missing in f.missing.items():
         n = f.messages.get(kind, 0)
         if n_missing and n >= MIN_UPDATES:

@@ -72,7 +72,8 @@ def test_altitude_switched_off_starts_without_it(sim_bag, tmp_path):  # noqa: F8
     s = _run(sim_bag, tmp_path / "o", {"use.h": False})
     n = s["messages"]["altitude"]
     assert s["accounting"]["altitude"] == {"messages": n, "used": 0,
-                                           "dropped": {"switched_off": n}}
+                                           "dropped": {"switched_off": n},
+                                           "missing_estimated": 0}
     assert s["skipped"]["h_switched_off"] == n
     p = schema.defaults()
     assert s["final"]["bias_h"] == p["initial.bias_h"]  # not observed: its prior value

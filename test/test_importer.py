@@ -292,6 +292,54 @@ def test_specific_force_sign_warning(tmp_path, capsys):
     assert "warning: IMU z specific force (FLU) has median -9.8" in err
 
 
+def with_units_row(src: Path, dst: Path) -> Path:
+    """``src`` as a data logger would write it: semicolons, quoted names, a units row
+    under the header, empty cells for NaN."""
+    lines = src.read_text().splitlines()
+    names = lines[0].split(",")
+    units = ["s", "m/s^2", "m/s^2", "m/s^2", "rad/s", "rad/s", "rad/s", "m/s", "rad", "rad",
+             "m", "rad", "rad", "rad"]
+    assert len(units) == len(names)
+    body = [ln.replace("nan", "").replace(",", ";") for ln in lines[1:]]
+    header = ";".join(f'"{n}"' for n in names)
+    dst.write_text("\n".join([header, ";".join(units), *body]) + "\n")
+    return dst
+
+
+def test_units_row_under_the_header_is_skipped_with_skip_rows(tmp_path, capsys):
+    f = si_flight()
+    write_csv(tmp_path / "si.csv", si_columns(f))
+    import_ok(capsys, tmp_path / "si.csv", SI_MAP, tmp_path / "si_bag")
+    src = with_units_row(tmp_path / "si.csv", tmp_path / "logger.csv")
+    refused(capsys, tmp_path, src, SI_MAP, "non-numeric value 's' in column 'TIME', "
+                   "data row 1 (line 2); if that line holds units or other text, not data, "
+                   "skip it with skip_rows: 1 in the map")
+    stdout = import_ok(capsys, src, SI_MAP + "skip_rows: 1\n", tmp_path / "logger_bag")
+    assert "200 rows" in stdout and "skipped rows: /altitude 1" in stdout
+    assert "air_data NaN (not measured): alpha 1" in stdout
+    assert_same_bag(tmp_path / "si_bag", tmp_path / "logger_bag")
+    # a bad cell further down names the file's own line, counting the skipped one
+    text = src.read_text().splitlines()
+    text[11] = text[11].replace(text[11].split(";")[3], "n/a", 1)
+    (tmp_path / "bad.csv").write_text("\n".join(text) + "\n")
+    line = refused(capsys, tmp_path, tmp_path / "bad.csv", SI_MAP + "skip_rows: 1\n",
+                   "non-numeric value 'n/a' in column 'AZ', data row 10 (line 12)")
+    assert "skip_rows" not in line  # not the first data row: no hint
+
+
+def test_skip_rows_must_be_a_count_and_is_for_csv_only(tmp_path, capsys, si_csv):
+    for bad in ("-1", "one", "true", "1.5"):
+        refused(capsys, tmp_path, si_csv, SI_MAP + f"skip_rows: {bad}\n",
+                "skip_rows must be a whole number >= 0")
+    src = tmp_path / "si.mat"
+    scipy.io.savemat(src, {k: v.reshape(-1, 1) for k, v in si_columns(si_flight()).items()})
+    refused(capsys, tmp_path, src, SI_MAP + "skip_rows: 1\n", "skip_rows: is for a CSV")
+    m = mapping.parse_map({"time": {"column": "T", "unit": "s"},
+                           "imu": {c: {"column": c, "unit": "g"} for c in ("ax", "ay", "az")}
+                           | {c: {"column": c, "unit": "rad/s"} for c in ("p", "q", "r")}})
+    assert m.skip_rows == 0
+
+
 # ---------------------------------------------------------------------------
 # (c) the imported bag replays as a hand-written bag of the same data
 # ---------------------------------------------------------------------------

@@ -85,7 +85,7 @@ def import_file(file: str | Path, map_path: str | Path, out: str | Path,
     """Import ``file`` with the map into the bag ``out``; (converted data, counts)."""
     m = load_map(map_path)
     check_out(Path(out), force)  # before the (possibly long) read
-    table = read_table(file, m.column_names(), m.columns, m.matrix)
+    table = read_table(file, m.column_names(), m.columns, m.matrix, m.skip_rows)
     conv = convert_table(table, m)
     return conv, write_converted(conv, out, storage, force)
 

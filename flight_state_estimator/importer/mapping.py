@@ -12,6 +12,7 @@ is documented in docs/guide/import.md; in short::
     attitude: {phi: ..., theta: ..., psi: ...}
     columns: [T, AX, ...]   # only for a .mat holding one 2-D matrix: its column names
     matrix: DATA            # only when that .mat holds several matrices: which one
+    skip_rows: 1            # only for a CSV: lines under the header that are not data (units)
 
 A channel is ``{column, unit, sign: +-1, scale, offset}``; its SI value is
 ``sign * unit_factor * (scale * raw + offset)`` (offset in the column's unit).
@@ -73,7 +74,7 @@ REQUIRED: dict[str, tuple[str, ...]] = {
 """Channels a topic cannot do without (air_data: any subset; psi missing: 0)."""
 
 FRAMES = ("frd", "flu")
-TOP_KEYS = ("time", "frame", "columns", "matrix", *CHANNELS)
+TOP_KEYS = ("time", "frame", "columns", "matrix", "skip_rows", *CHANNELS)
 TIME_KEYS = ("column", "unit", "t0")
 CHANNEL_KEYS = ("column", "unit", "sign", "scale", "offset")
 
@@ -128,6 +129,8 @@ class ImportMap:
     matrix: str | None = None
     """Variable name of that matrix in the .mat, if it holds several."""
     source: str = field(default="map")
+    skip_rows: int = 0
+    """CSV only: lines right under the header that are not data (a units row)."""
 
     def column_names(self) -> list[str]:
         """Every column the map reads, time first, without repeats."""
@@ -254,7 +257,12 @@ def parse_map(raw: Any, source: str = "map") -> ImportMap:
     matrix = d.get("matrix")
     if matrix is not None and (not isinstance(matrix, str) or not matrix):
         raise ImporterError(f"matrix must be a variable name, not {matrix!r}")
-    return ImportMap(_time(d["time"]), frame, topics, columns, matrix, source)
+    skip_rows = d.get("skip_rows", 0)
+    if isinstance(skip_rows, bool) or not isinstance(skip_rows, int) or skip_rows < 0:
+        raise ImporterError(f"skip_rows must be a whole number >= 0 (lines under the CSV's "
+                            f"header that are not data), not {skip_rows!r}")
+    return ImportMap(_time(d["time"]), frame, topics, columns, matrix, source,
+                     skip_rows=skip_rows)
 
 
 def load_map(path: str | Path) -> ImportMap:

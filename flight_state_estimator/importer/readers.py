@@ -3,7 +3,8 @@
 :func:`read_table` returns the wanted columns as float64 arrays of one length
 (:class:`Table`); every failure is an :class:`ImporterError` with one line naming
 the file, the column and the row. CSV: the delimiter (``,``, ``;`` or tab) is taken
-from the header row, names are stripped of blanks and quotes, an empty cell is NaN.
+from the header row, names are stripped of blanks and quotes, an empty cell is NaN;
+``skip_rows`` lines under the header (a units row) are not data.
 MATLAB v5/v7 (``scipy.io.loadmat``; v7.3 HDF5 files are not read): variables (or the
 fields of structs, as ``field`` or ``struct.field``) that are vectors named like the
 columns, or one 2-D matrix (rows = samples) whose column names the map's
@@ -53,7 +54,7 @@ def file_kind(path: Path) -> str:
 
 
 def read_table(path: str | Path, wanted: list[str], columns: tuple[str | None, ...] | None = None,
-               matrix: str | None = None) -> Table:
+               matrix: str | None = None, skip_rows: int = 0) -> Table:
     """The ``wanted`` columns of the export at ``path`` (CSV or .mat, see the module)."""
     p = Path(path)
     if not p.exists():
@@ -65,11 +66,14 @@ def read_table(path: str | Path, wanted: list[str], columns: tuple[str | None, .
     except OSError as err:
         raise ImporterError(f"cannot read {p}: {err.strerror or err}") from None
     if kind == "mat":
+        if skip_rows:
+            raise ImporterError("skip_rows: is for a CSV (lines under its header); "
+                                f"{p.name} is a MATLAB file")
         return _read_mat(p, wanted, columns, matrix)
     if columns is not None or matrix is not None:
         raise ImporterError("columns:/matrix: are for a .mat matrix; a CSV names its columns "
                             "in its header row")
-    return _read_csv(p, wanted)
+    return _read_csv(p, wanted, skip_rows)
 
 
 # ---------------------------------------------------------------------------
@@ -93,7 +97,7 @@ def _header(p: Path) -> tuple[list[str], str]:
     return names, delim
 
 
-def _read_csv(p: Path, wanted: list[str]) -> Table:
+def _read_csv(p: Path, wanted: list[str], skip_rows: int = 0) -> Table:
     names, delim = _header(p)
     index: dict[str, int] = {}
     for i, n in enumerate(names):
@@ -107,37 +111,42 @@ def _read_csv(p: Path, wanted: list[str]) -> Table:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
-            arr = np.loadtxt(p, delimiter=delim, skiprows=1, usecols=cols, ndmin=2,
+            arr = np.loadtxt(p, delimiter=delim, skiprows=1 + skip_rows, usecols=cols, ndmin=2,
                              dtype=float, encoding="utf-8-sig", quotechar='"')
     except UnicodeDecodeError:
         raise ImporterError(f"{p.name} is not a text (UTF-8) CSV file") from None
     except (ValueError, IndexError):
-        arr = _read_csv_slowly(p, delim, names, cols)  # empty cells, or a precise error
+        arr = _read_csv_slowly(p, delim, names, cols, skip_rows)  # empty cells, or an error
     if arr.shape[0] == 0:
         raise ImporterError(f"{p.name} has no data rows")
     return Table({w: arr[:, k].copy() for k, w in enumerate(wanted)}, names, arr.shape[0], "csv")
 
 
-def _read_csv_slowly(p: Path, delim: str, names: list[str], cols: list[int]) -> np.ndarray:
+def _read_csv_slowly(p: Path, delim: str, names: list[str], cols: list[int],
+                     skip_rows: int = 0) -> np.ndarray:
     """Row by row: empty cells are NaN; the first bad cell or short row is an error."""
     try:
-        return _parse_rows(p, delim, names, cols)
+        return _parse_rows(p, delim, names, cols, skip_rows)
     except (csv.Error, UnicodeDecodeError) as err:
         raise ImporterError(f"cannot read {p.name} as CSV: {err}") from None
 
 
-def _parse_rows(p: Path, delim: str, names: list[str], cols: list[int]) -> np.ndarray:
+def _parse_rows(p: Path, delim: str, names: list[str], cols: list[int],
+                skip_rows: int = 0) -> np.ndarray:
     rows: list[list[float]] = []
     need = max(cols) + 1
     with p.open(encoding="utf-8-sig", newline="") as f:
+        f.readline()  # the header
+        for _ in range(skip_rows):
+            f.readline()
         reader = csv.reader(f, delimiter=delim)
-        next(reader, None)
+        first = 1 + skip_rows  # lines before the reader's first
         for row in reader:
             if not row or all(not c.strip() for c in row):
                 continue
             n = len(rows) + 1
             if len(row) < need:
-                raise ImporterError(f"{p.name}: data row {n} (line {reader.line_num}) has "
+                raise ImporterError(f"{p.name}: data row {n} (line {first + reader.line_num}) has "
                                     f"{len(row)} fields, the header {len(names)}")
             vals = []
             for c in cols:
@@ -145,9 +154,11 @@ def _parse_rows(p: Path, delim: str, names: list[str], cols: list[int]) -> np.nd
                 try:
                     vals.append(float(cell) if cell else float("nan"))
                 except ValueError:
+                    hint = ("; if that line holds units or other text, not data, skip it "
+                            f"with skip_rows: {skip_rows + 1} in the map") if not rows else ""
                     raise ImporterError(
                         f"{p.name}: non-numeric value {cell[:40]!r} in column {names[c]!r}, "
-                        f"data row {n} (line {reader.line_num})"
+                        f"data row {n} (line {first + reader.line_num}){hint}"
                     ) from None
             rows.append(vals)
     return np.array(rows, dtype=float).reshape(len(rows), len(cols))

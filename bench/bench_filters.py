@@ -26,7 +26,8 @@ import time
 
 import numpy as np
 
-from flight_state_estimator.core.filters import make_filter, ud
+from flight_state_estimator.core import jit
+from flight_state_estimator.core.filters import make_filter
 
 WARMUP = 200  # steps excluded from the statistics (JIT compilation, caches)
 
@@ -151,19 +152,19 @@ class FilterpyRunner:
 
 
 class _UDPath:
-    """Runs a filter with ud.USE_NUMBA set to a given value (restored afterwards)."""
+    """Runs a filter with jit.USE_NUMBA set to a given value (restored afterwards)."""
 
     def __init__(self, f, use_numba: bool) -> None:
         self.f = f
         self.use_numba = use_numba
 
     def _with(self, fn, *args):
-        old = ud.USE_NUMBA
-        ud.USE_NUMBA = self.use_numba
+        old = jit.USE_NUMBA
+        jit.USE_NUMBA = self.use_numba
         try:
             return fn(*args)
         finally:
-            ud.USE_NUMBA = old
+            jit.USE_NUMBA = old
 
     def predict(self, u, dt):
         return self._with(self.f.predict, u, dt)
@@ -232,13 +233,13 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"unknown model {name!r}")
 
     variants = [("ekf", None), ("joint", None), ("joint_ud", False)]
-    if ud.HAVE_NUMBA:
+    if jit.HAVE_NUMBA:
         variants.append(("joint_ud", True))
 
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"python {platform.python_version()}, numpy {np.__version__}, numba "
-        f"{'available' if ud.HAVE_NUMBA else 'not installed'}; {args.steps} steps after "
+        f"{'available' if jit.HAVE_NUMBA else 'not installed'}; {args.steps} steps after "
         f"{WARMUP} warm-up; times in microseconds ({args.clock} clock); "
         f"load average {os.getloadavg()[0]:.2f}\n"
     )

@@ -11,7 +11,7 @@ import copy
 import numpy as np
 import pytest
 
-from flight_state_estimator.core.models import _jit
+from flight_state_estimator.core import jit
 from flight_state_estimator.core.models.aircraft import (
     ALTITUDE_SCALE_TIME,
     AircraftModel,
@@ -42,7 +42,7 @@ def test_climb_rate_is_the_models_dh_dt() -> None:
 
 @pytest.mark.parametrize("use_jit", [False, True])
 def test_bias_h_walks_with_the_climb(use_jit: bool) -> None:
-    if use_jit and not _jit.HAVE_NUMBA:
+    if use_jit and not jit.HAVE_NUMBA:
         pytest.skip("numba not installed")
     dt, s = 0.005, 0.05
     m = AircraftModel(G, IMU_NOISE, None, None, altitude_scale_sigma=s)

@@ -24,8 +24,9 @@ import numpy as np
 import pytest
 from test_replay_util import read_arrays, rewrite, sim_bag, tiny_bag  # noqa: F401
 
+from flight_state_estimator.core import jit
 from flight_state_estimator.core.estimator import FlightEstimator, corrected_imu_covariance
-from flight_state_estimator.core.filters import make_filter, ud
+from flight_state_estimator.core.filters import make_filter
 from flight_state_estimator.core.models import _jit
 from flight_state_estimator.core.models.aircraft import AircraftModel, AircraftOutputs
 from flight_state_estimator.core.names import (
@@ -45,7 +46,7 @@ from flight_state_estimator.replay.sinks import CSV_COLUMNS
 from flight_state_estimator.ros import bagio, convert
 
 ROOT = Path(__file__).resolve().parents[1]
-needs_numba = pytest.mark.skipif(not _jit.HAVE_NUMBA, reason="numba not installed")
+needs_numba = pytest.mark.skipif(not jit.HAVE_NUMBA, reason="numba not installed")
 
 
 # ------------------------------------------------------------------------ CSV text
@@ -238,7 +239,7 @@ def test_compiled_ekf_steps_equal_numpy(monkeypatch, seed, fixed):
         u = np.array([0.3, 0.1, -9.7, 0.02, 0.05, -0.01]) + rng.normal(0, 0.05, 6)
         sync()
         for flag, f in ((True, a), (False, b)):
-            monkeypatch.setattr(ud, "USE_NUMBA", flag)
+            monkeypatch.setattr(jit, "USE_NUMBA", flag)
             assert f.predict(u, 0.005)
         same(a, b)
         ch = [np.array([1, 2, 3]), np.array([0]), np.array([4, 5])][k % 3]
@@ -246,7 +247,7 @@ def test_compiled_ekf_steps_equal_numpy(monkeypatch, seed, fixed):
         ra, rb = [], []
         sync()
         for flag, f, r in ((True, a, ra), (False, b, rb)):
-            monkeypatch.setattr(ud, "USE_NUMBA", flag)
+            monkeypatch.setattr(jit, "USE_NUMBA", flag)
             r.append(f.update(y, ch, np.full(ch.size, 1e-4)))
         assert ra[0].accepted.tolist() == rb[0].accepted.tolist()
         assert ra[0].applied == rb[0].applied
@@ -262,7 +263,7 @@ def test_compiled_ekf_steps_equal_numpy(monkeypatch, seed, fixed):
 @needs_numba
 def test_compiled_update_refusals_and_gate_counts(monkeypatch):
     for flag in (True, False):
-        monkeypatch.setattr(ud, "USE_NUMBA", flag)
+        monkeypatch.setattr(jit, "USE_NUMBA", flag)
         f = _filters(3)[0]
         z0 = f.z
         r = f.update(np.array([math.nan]), np.array([0]), np.array([1.0]))  # nu not finite

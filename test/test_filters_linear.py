@@ -7,7 +7,8 @@ import copy
 import numpy as np
 import pytest
 
-from flight_state_estimator.core.filters import FILTER_NAMES, make_filter, ud
+from flight_state_estimator.core import jit
+from flight_state_estimator.core.filters import FILTER_NAMES, make_filter
 from flight_state_estimator.core.filters.base import UpdateResult
 
 
@@ -111,9 +112,9 @@ def rel(a: np.ndarray, b: np.ndarray) -> float:
 
 @pytest.fixture(params=["numpy", "numba"])
 def path(request, monkeypatch):
-    if request.param == "numba" and not ud.HAVE_NUMBA:
+    if request.param == "numba" and not jit.HAVE_NUMBA:
         pytest.skip("numba not installed")
-    monkeypatch.setattr(ud, "USE_NUMBA", request.param == "numba")
+    monkeypatch.setattr(jit, "USE_NUMBA", request.param == "numba")
     return request.param
 
 

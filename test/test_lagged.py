@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from flight_state_estimator.core import jit
 from flight_state_estimator.core.estimator import FlightEstimator
-from flight_state_estimator.core.models import _jit
 from flight_state_estimator.core.models.aircraft import AircraftOutputs, _rk4_scalar
 from flight_state_estimator.core.models.lagged import LaggedJacobianOutputs
 from flight_state_estimator.core.names import AUG_NAMES, N_AUG, N_STATE, VANE_SCALE0
@@ -34,7 +34,7 @@ def _imu(rng: np.random.Generator) -> np.ndarray:
 
 @pytest.mark.parametrize("use_jit", [False, True])
 def test_reference_is_the_open_loop_rk4_with_the_estimates_errors(use_jit):
-    if use_jit and not _jit.HAVE_NUMBA:
+    if use_jit and not jit.HAVE_NUMBA:
         pytest.skip("numba not installed")
     rng = np.random.default_rng(1)
     z, u, dt = _z(rng), _imu(rng), 0.005
@@ -64,7 +64,7 @@ def test_reference_is_the_open_loop_rk4_with_the_estimates_errors(use_jit):
 
 @pytest.mark.parametrize("use_jit", [False, True])
 def test_residual_at_the_estimate_jacobian_at_the_reference(use_jit):
-    if use_jit and not _jit.HAVE_NUMBA:
+    if use_jit and not jit.HAVE_NUMBA:
         pytest.skip("numba not installed")
     rng = np.random.default_rng(2)
     z = _z(rng)

@@ -165,7 +165,7 @@ def test_residual_wraps_angles_only():
 
 
 @pytest.mark.skipif(
-    not __import__("flight_state_estimator.core.models._jit", fromlist=["x"]).HAVE_NUMBA,
+    not __import__("flight_state_estimator.core.jit", fromlist=["x"]).HAVE_NUMBA,
     reason="numba not installed",
 )
 @pytest.mark.parametrize("seed", range(5))
@@ -183,7 +183,7 @@ def test_compiled_propagate_equals_numpy(seed):
         assert np.allclose(got, want, rtol=1e-12, atol=1e-14)
 
 
-@pytest.mark.skipif(not __import__("flight_state_estimator.core.models._jit", fromlist=["x"]).HAVE_NUMBA,
+@pytest.mark.skipif(not __import__("flight_state_estimator.core.jit", fromlist=["x"]).HAVE_NUMBA,
                     reason="numba not installed")
 @pytest.mark.parametrize("seed", range(5))
 def test_compiled_outputs_equal_numpy(seed):

@@ -11,7 +11,7 @@ import pytest
 from synthetic import flight
 
 from flight_state_estimator.core.estimator import FlightEstimator
-from flight_state_estimator.core.models._jit import HAVE_NUMBA
+from flight_state_estimator.core.jit import HAVE_NUMBA
 from flight_state_estimator.core.sequencer import Sequencer
 from flight_state_estimator.params import schema as params
 from flight_state_estimator.ros import cdr

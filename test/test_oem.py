@@ -9,8 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from flight_state_estimator.core import oem, oem_sim
-from flight_state_estimator.core.models import _jit
+from flight_state_estimator.core import jit, oem, oem_sim
 from flight_state_estimator.core.names import ERROR_NAMES, N_STATE
 from flight_state_estimator.core.oem_data import Segment
 from flight_state_estimator.core.oem_record import (
@@ -90,7 +89,7 @@ def _stamps(t: np.ndarray) -> np.ndarray:
     return np.unique(np.r_[t[::4], t[1:-1:7] + 0.0013])
 
 
-@pytest.mark.skipif(not _jit.HAVE_NUMBA, reason="needs numba")
+@pytest.mark.skipif(not jit.HAVE_NUMBA, reason="needs numba")
 def test_kernels_equal_the_numpy_references(short):
     t, u = short.samples["imu"]["t"], short.samples["imu"]["meas"]
     e = truth(short)
@@ -117,7 +116,7 @@ def test_input_noise_propagation(short):
     e = truth(short)
     x0 = short.state[0, :N_STATE]
     Phis, Bns = oem_sim.transitions(x0, e, t, u, 9.80665)
-    if _jit.HAVE_NUMBA:
+    if jit.HAVE_NUMBA:
         ref = oem_sim.transitions(x0, e, t, u, 9.80665, use_jit=False)
         np.testing.assert_allclose(Phis, ref[0], rtol=1e-13, atol=1e-15)
         np.testing.assert_allclose(Bns, ref[1], rtol=1e-13, atol=1e-15)

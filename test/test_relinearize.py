@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from flight_state_estimator.core import jit
 from flight_state_estimator.core.estimator import FlightEstimator
-from flight_state_estimator.core.models import _jit
 from flight_state_estimator.core.models.aircraft import AircraftModel, AircraftOutputs
 from flight_state_estimator.core.names import ERROR_NAMES, N_AUG, N_STATE
 from flight_state_estimator.core.relinearize import (
@@ -69,7 +69,7 @@ def test_linearized_process_is_the_first_order_expansion():
     assert np.max(np.abs(zn_d - model.propagate(z_ref + d, u, 0.005)[0])) < 1e-4
 
 
-@pytest.mark.skipif(not _jit.HAVE_NUMBA, reason="numba not installed")
+@pytest.mark.skipif(not jit.HAVE_NUMBA, reason="numba not installed")
 @pytest.mark.parametrize("fixed_error", [None, 9])
 def test_fused_linearized_time_update_is_the_generic_one(fixed_error):
     """The compiled linearized time update (what the EKF uses about a reference) gives the

@@ -7,6 +7,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
+from flight_state_estimator.core import jit
 from flight_state_estimator.core.filters import ud
 
 PATHS = ["numpy", "numba"]
@@ -16,11 +17,11 @@ PATHS = ["numpy", "numba"]
 def path(request, monkeypatch):
     """Run a test on the pure-numpy path and (if installed) the numba path."""
     if request.param == "numba":
-        if not ud.HAVE_NUMBA:
+        if not jit.HAVE_NUMBA:
             pytest.skip("numba not installed")
-        monkeypatch.setattr(ud, "USE_NUMBA", True)
+        monkeypatch.setattr(jit, "USE_NUMBA", True)
     else:
-        monkeypatch.setattr(ud, "USE_NUMBA", False)
+        monkeypatch.setattr(jit, "USE_NUMBA", False)
     return request.param
 
 
@@ -216,7 +217,7 @@ def test_ud_time_update_equals_congruence(path, m):
 
 
 def test_numba_and_numpy_paths_agree(monkeypatch):
-    if not ud.HAVE_NUMBA:
+    if not jit.HAVE_NUMBA:
         pytest.skip("numba not installed")
     rng = np.random.default_rng(7)
     n, N, m = 24, 60, 6
@@ -232,7 +233,7 @@ def test_numba_and_numpy_paths_agree(monkeypatch):
     Kb = rng.standard_normal((n - 6, m))
     out = {}
     for flag in (False, True):
-        monkeypatch.setattr(ud, "USE_NUMBA", flag)
+        monkeypatch.setattr(jit, "USE_NUMBA", flag)
         U, d = ud.thornton_mwgs(Y, w)
         Ub, db, xb = U0.copy(), d0.copy(), np.zeros(n)
         nis = ud.bierman_sequence(Ub, db, xb, H, r, nu)

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from flight_state_estimator.core import jit
 from flight_state_estimator.core.filters import _ud_compiled as udc
 from flight_state_estimator.core.filters import joint_ud, make_filter, ud
 from flight_state_estimator.core.filters.base import chol_solve
@@ -371,7 +372,7 @@ def _scenario(a, b, model, steps: int, seed: int, sync: bool, monkeypatch, label
     m = r.size
 
     def run(f, kernels: bool, op, *args):
-        monkeypatch.setattr(ud, "USE_NUMBA", kernels)
+        monkeypatch.setattr(jit, "USE_NUMBA", kernels)
         return getattr(f, op)(*args)
 
     tol = TOL if sync else TOL_FREE
@@ -477,11 +478,11 @@ def test_kernels_are_the_path_taken(monkeypatch):
 
     monkeypatch.setattr(ud, "bierman_sequence", boom)
     monkeypatch.setattr(ud, "ud_time_update", boom)
-    monkeypatch.setattr(ud, "USE_NUMBA", True)
+    monkeypatch.setattr(jit, "USE_NUMBA", True)
     for k in range(3):
         assert f.predict(u_fn(k), 0.01)
         assert f.update(meas.predict(f.z, np.arange(6))[0], np.arange(6), r).applied
-    monkeypatch.setattr(ud, "USE_NUMBA", False)
+    monkeypatch.setattr(jit, "USE_NUMBA", False)
     with pytest.raises(AssertionError, match="numpy path used"):
         f.predict(u_fn(3), 0.01)
 
@@ -491,7 +492,8 @@ def test_kernels_are_the_path_taken(monkeypatch):
 _SCRIPT = """
 import json, sys
 import numpy as np
-from flight_state_estimator.core.filters import _ud_compiled as udc, ud, make_filter
+from flight_state_estimator.core import jit
+from flight_state_estimator.core.filters import _ud_compiled as udc, make_filter
 sys.path.insert(0, sys.argv[1])
 from test_ud_compiled import _linear_case
 proc, meas, z0, P0, nx, r, u_fn = _linear_case(7)
@@ -500,7 +502,7 @@ for k in range(40):
     f.predict(u_fn(k), 0.01)
     ch = np.arange(6) if k % 3 else np.array([0, 2, 5])
     f.update(meas.predict(f.z, ch)[0] + 0.01 * np.cos(k + ch), ch, r[ch])
-print(json.dumps({"kernels": [udc.HAVE_KERNELS, udc.use_kernels(), ud.HAVE_NUMBA],
+print(json.dumps({"kernels": [udc.HAVE_KERNELS, udc.use_kernels(), jit.HAVE_NUMBA],
                   "z": f.z.tolist(), "P": f.covariance().tolist(), "c": f.counters}))
 """
 
@@ -511,7 +513,7 @@ def test_without_numba_the_numpy_path_gives_the_same_numbers(monkeypatch):
                          capture_output=True, text=True, env=env, cwd=ROOT, check=True)
     slow = json.loads(res.stdout.strip().splitlines()[-1])
     assert slow["kernels"] == [False, False, False]
-    monkeypatch.setattr(ud, "USE_NUMBA", False)  # the same numpy path in this process
+    monkeypatch.setattr(jit, "USE_NUMBA", False)  # the same numpy path in this process
     proc, meas, z0, P0, nx, r, u_fn = _linear_case(7)
     f = make_filter("joint_ud", z0, P0, proc, meas, nx, gate_sigma=4.0)
     for k in range(40):

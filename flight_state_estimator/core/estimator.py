@@ -20,6 +20,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from . import background_relinearize as bg
+from . import jit
 from .filters import make_filter
 from .health import InnovationHealth
 from .models import _jit
@@ -299,14 +300,14 @@ class FlightEstimator:
         """Optional hook called with (kind, text) on an event worth a log line (a forward
         time jump); the Sequencer sets it to pass them on."""
         p = self.params
-        self.model = (_Model if _jit.HAVE_NUMBA else AircraftModel)(
+        self.model = (_Model if jit.enabled() else AircraftModel)(
             p["gravity"],
             self._vec("noise.", INPUT_NAMES),
             self._vec("process_noise.", STATE_NAMES),
             self._vec("random_walk.", ERROR_NAMES),
             float(p["altitude_scale_sigma"]),
         )
-        self.measurement = _Outputs() if _jit.HAVE_NUMBA else AircraftOutputs()
+        self.measurement = _Outputs() if jit.enabled() else AircraftOutputs()
         self._noise = (NoiseEstimator(self._vec("noise.", OUTPUT_NAMES) ** 2,
                                       float(p["adapt_noise_prior"]),
                                       float(p["adapt_noise_window"]))

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .models import _jit
+from . import jit
 from .models.aircraft import AircraftModel, AircraftOutputs
 from .names import N_ERROR, N_INPUT, N_STATE, OUTPUT_BIAS0, STATIC_ALPHA0, VANE_SCALE0
 
@@ -36,7 +36,7 @@ N_SENS = N_STATE + 2 * N_INPUT
 N_ROW = N_STATE + N_ERROR
 """Columns of a residual's Jacobian row: x0 (6), then all 21 errors in ERROR_NAMES order."""
 
-if _jit.HAVE_NUMBA:
+if jit.HAVE_NUMBA:
     from .models import _oem_jit
 
 
@@ -51,7 +51,7 @@ def simulate(x0: np.ndarray, errors: np.ndarray, t_imu: np.ndarray, imu: np.ndar
     args = (np.ascontiguousarray(x0, float), np.ascontiguousarray(errors, float),
             np.ascontiguousarray(t_imu, float), np.ascontiguousarray(imu, float), float(g),
             np.ascontiguousarray(t_stamps, float), bool(sens), bool(all_sens))
-    if _jit.HAVE_NUMBA if use_jit is None else use_jit:
+    if jit.enabled() if use_jit is None else use_jit:
         return _oem_jit.simulate_kernel(*args)
     return simulate_numpy(*args)
 
@@ -106,7 +106,7 @@ def transitions(x0: np.ndarray, errors: np.ndarray, t_imu: np.ndarray, imu: np.n
     step of the simulation from x0 with the errors (AircraftModel.propagate's A)."""
     args = (np.ascontiguousarray(x0, float), np.ascontiguousarray(errors, float),
             np.ascontiguousarray(t_imu, float), np.ascontiguousarray(imu, float), float(g))
-    if _jit.HAVE_NUMBA if use_jit is None else use_jit:
+    if jit.enabled() if use_jit is None else use_jit:
         return _oem_jit.transitions_kernel(*args)
     model = AircraftModel(g, np.zeros(N_INPUT))
     n = t_imu.size
@@ -125,7 +125,7 @@ def input_noise(A: np.ndarray, Phis: np.ndarray, Bns: np.ndarray, q: np.ndarray,
     the mean of samples k and k+1, so sample j's noise enters steps j-1 and j."""
     args = (np.ascontiguousarray(A, float), np.ascontiguousarray(Phis, float),
             np.ascontiguousarray(Bns, float), np.ascontiguousarray(q, float))
-    if _jit.HAVE_NUMBA if use_jit is None else use_jit:
+    if jit.enabled() if use_jit is None else use_jit:
         return _oem_jit.input_noise_kernel(*args)
     return input_noise_numpy(*args)
 
@@ -154,7 +154,7 @@ def residual_rows(Xm: np.ndarray, Sm: np.ndarray, errors: np.ndarray, stamp: np.
     args = (np.ascontiguousarray(Xm, float), np.ascontiguousarray(Sm, float),
             np.ascontiguousarray(errors, float), np.ascontiguousarray(stamp, np.int64),
             np.ascontiguousarray(channel, np.int64), np.ascontiguousarray(y, float), bool(jac))
-    if _jit.HAVE_NUMBA if use_jit is None else use_jit:
+    if jit.enabled() if use_jit is None else use_jit:
         return _oem_jit.rows_kernel(*args, OUTPUT_BIAS0, VANE_SCALE0, STATIC_ALPHA0)
     return residual_rows_numpy(*args)
 

@@ -18,14 +18,9 @@ import math
 
 import numpy as np
 
-from ..core.models._jit import HAVE_NUMBA, njit
+from ..core.jit import HAVE_NUMBA, compiled, njit
 
-if HAVE_NUMBA:
-    import numba
-
-    _inline = numba.njit(cache=True, nogil=True, inline="always")
-else:  # pragma: no cover
-    _inline = njit
+_inline = compiled(inline="always")
 
 __all__ = ["format_rows", "format_rows_bytes", "row_format"]
 

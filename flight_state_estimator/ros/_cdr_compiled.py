@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 
-from ..core.models._jit import njit
+from ..core.jit import njit
 from ..core.names import AUG_INDEX, N_INPUT, N_STATE
 from .messages import IMU_DOUBLES, STATE_DOUBLES, UNKNOWN_VARIANCE, quat_enu_flu
 

@@ -306,7 +306,7 @@ class OutputWriter:
         self._imu_vals = np.empty(IMU_DOUBLES)
         self.flu = imu_frame == "flu"
         if compiled is None:
-            from ..core.models._jit import HAVE_NUMBA
+            from ..core.jit import HAVE_NUMBA
 
             compiled = HAVE_NUMBA
         self.compiled = bool(compiled)

@@ -8,7 +8,7 @@
   + R, the per-channel gate, Cholesky solve of the accepted channels, Joseph-form
   covariance (as a rank-m update), the guards, the NIS.
 
-They are used only when numba is available (``ud.USE_NUMBA``); the numpy code in
+They are used only while core/jit.py enables numba; the numpy code in
 base.py is the reference and the fallback, and the tests check that both agree
 to round-off. A skipped term is 0 * (finite) = 0, so only the summation order
 differs from the dense products.
@@ -20,11 +20,12 @@ import math
 
 import numpy as np
 
+from .. import jit
 from . import ud as _ud
 
 __all__ = ["HAVE_KERNELS", "cov_predict", "cov_update", "sandwich"]
 
-HAVE_KERNELS = _ud.HAVE_NUMBA
+HAVE_KERNELS = jit.HAVE_NUMBA
 
 # status codes of cov_update
 APPLIED, GATED, REFUSED = 0, 1, 2
@@ -266,7 +267,7 @@ def _cov_update_py(
     return APPLIED, nis
 
 
-if _ud.HAVE_NUMBA:
+if jit.HAVE_NUMBA:
     _product_core = _ud._jit(_product_py)
     _sandwich_core = _ud._jit(_sandwich_py)
     _guard_core = _ud._jit(_guard_py)
@@ -283,8 +284,8 @@ else:  # pragma: no cover
 
 
 def use_kernels() -> bool:
-    """True when the compiled kernels are to be used (numba present and ``ud.USE_NUMBA``)."""
-    return _ud._use_numba()
+    """True when the compiled kernels are to be used (core/jit.py)."""
+    return jit.enabled()
 
 
 def sandwich(
@@ -297,7 +298,7 @@ def sandwich(
     Gamma) and returns the symmetrized result. Without: the dense numpy products
     (not yet symmetrized).
     """
-    if _ud._use_numba():
+    if jit.enabled():
         c = np.ascontiguousarray
         return _sandwich_core(c(T), P, c(G), c(w)), True
     return T @ P @ T.T + (G * w) @ G.T, False

@@ -11,7 +11,7 @@
   Without a pending measurement Y = [A U | Gamma].
 
 Same algorithms as ``ud.py`` and ``joint_ud.py`` (the numpy reference, used without
-numba or with ``ud.USE_NUMBA = False``), arranged for speed; the results differ by
+numba or with ``jit.USE_NUMBA = False``), arranged for speed; the results differ by
 round-off only (summation order), checked in test/test_ud_compiled.py:
 
 - MWGS works on the active part of Y only: processing rows from the last to the
@@ -48,13 +48,13 @@ import math
 
 import numpy as np
 
-from . import ud as _ud
+from .. import jit
 from ._compiled import _gate_core
 
 __all__ = ["APPLIED", "GATED", "HAVE_KERNELS", "REFUSED", "ud_predict", "ud_update",
            "use_kernels"]
 
-HAVE_KERNELS = _ud.HAVE_NUMBA
+HAVE_KERNELS = jit.HAVE_NUMBA
 
 # status codes of ud_update (the same as _compiled.cov_update's)
 APPLIED, GATED, REFUSED = 0, 1, 2
@@ -439,9 +439,9 @@ def _predict_mat_py(
     return _predict_core(U, d, z, A, Gamma, q, z_next, nx, H, eta, R, False)
 
 
-if _ud.HAVE_NUMBA:
-    _jit = _ud._jit
-    _jit_reassoc = _ud._numba.njit(cache=True, nogil=True, fastmath={"reassoc"})
+if jit.HAVE_NUMBA:
+    _jit = jit.njit
+    _jit_reassoc = jit.compiled(fastmath={"reassoc"})
     _finite_core = _jit_reassoc(_finite_py)
     _vecdot_core = _jit_reassoc(_vecdot_py)
     _rowdot_core = _jit_reassoc(_rowdot_py)
@@ -470,8 +470,8 @@ else:  # pragma: no cover - never called without numba (use_kernels() is False)
 
 
 def use_kernels() -> bool:
-    """True when the compiled kernels are to be used (numba present and ``ud.USE_NUMBA``)."""
-    return _ud._use_numba()
+    """True when the compiled kernels are to be used (core/jit.py)."""
+    return jit.enabled()
 
 
 _F8 = np.dtype(float)

@@ -12,34 +12,18 @@ All routines accept zero entries of d / w: a zero pivot gives a zero column of U
 (no division by zero), which is how fixed (zero-variance) elements are carried.
 
 Speed: the inner loops are vectorized with numpy. If numba is importable, compiled
-kernels of the same algorithms are used instead (numba is optional). Set
-``USE_NUMBA = False`` on this module (or the environment variable
-``FSE_NO_NUMBA=1`` before import) to force the pure-numpy path; both paths agree
-to round-off (~1e-15 relative).
+kernels of the same algorithms are used instead (numba is optional; the switch is
+core/jit.py: ``jit.USE_NUMBA = False``, or ``FSE_NO_NUMBA=1`` before import, forces the
+pure-numpy path); both paths agree to round-off (~1e-15 relative).
 """
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
-try:  # optional accelerator
-    if os.environ.get("FSE_NO_NUMBA", "") not in ("", "0"):
-        raise ImportError("disabled by FSE_NO_NUMBA")
-    import numba as _numba
-
-    HAVE_NUMBA = True
-except Exception:  # pragma: no cover - depends on the environment
-    _numba = None
-    HAVE_NUMBA = False
-
-USE_NUMBA: bool = HAVE_NUMBA
-"""Use the numba kernels when available; set False to force the numpy fallback."""
+from .. import jit
 
 __all__ = [
-    "HAVE_NUMBA",
-    "USE_NUMBA",
     "bierman_sequence",
     "bierman_update",
     "thornton_mwgs",
@@ -49,8 +33,7 @@ __all__ = [
 ]
 
 
-def _use_numba() -> bool:
-    return USE_NUMBA and HAVE_NUMBA
+_use_numba = jit.enabled
 
 
 # ----------------------------------------------------------------------------------
@@ -437,8 +420,8 @@ def ud_time_update(
     return _time_update_np(U, d, A, Gamma, q, int(nx), Kb, H, Jc, wj)
 
 
-if HAVE_NUMBA:
-    _jit = _numba.njit(cache=True, nogil=True)
+if jit.HAVE_NUMBA:
+    _jit = jit.njit
     _bierman_seq_nb = _jit(_bierman_seq_py)
     _mwgs_nb = _jit(_mwgs_py)
     _mwgs_core = _mwgs_nb  # called from inside the compiled time update

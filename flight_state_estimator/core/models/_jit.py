@@ -1,29 +1,16 @@
 """Optional numba acceleration of the model's hot path.
 
-numba is optional: without it (or with FSE_NO_NUMBA=1) the pure-numpy code in
+numba is optional (the switch is core/jit.py): without it the pure-numpy code in
 aircraft.py runs, and the tests check that both give the same numbers.
 """
 
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 
-try:  # pragma: no cover - depends on the environment
-    if os.environ.get("FSE_NO_NUMBA", "") not in ("", "0"):
-        raise ImportError("disabled by FSE_NO_NUMBA")
-    import numba
-
-    HAVE_NUMBA = True
-    njit = numba.njit(cache=True, nogil=True)
-except ImportError:  # pragma: no cover
-    HAVE_NUMBA = False
-
-    def njit(f):  # type: ignore[no-redef]
-        return f
-
+from ..jit import njit
 
 COS_THETA_MIN = 1e-3
 

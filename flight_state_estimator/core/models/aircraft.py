@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from .. import jit
 from ..names import (
     G_STATIC,
     N_AUG,
@@ -190,7 +191,7 @@ class AircraftModel:
         altitude_scale_sigma: float = 0.0,
     ) -> None:
         self.g = float(g)
-        self.use_jit = _jit.HAVE_NUMBA
+        self.use_jit = jit.enabled()
         self.altitude_scale_sigma = float(altitude_scale_sigma)
         self.set_noise(input_noise, process_noise, error_random_walk)
 
@@ -396,7 +397,7 @@ class AircraftOutputs:
     """Measurement model of the six outputs with their biases (generic MeasurementModel)."""
 
     def __init__(self) -> None:
-        self.use_jit = _jit.HAVE_NUMBA
+        self.use_jit = jit.enabled()
 
     def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(y_pred (m,), H (m, 26)) for channel indices into OUTPUT_NAMES."""

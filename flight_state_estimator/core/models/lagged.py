@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import jit
 from ..names import N_STATE, OUTPUT_BIAS0, STATIC_ALPHA0, VANE_SCALE0
 from . import _jit
 from .aircraft import _rk4_scalar
@@ -47,7 +48,7 @@ class LaggedJacobianOutputs:
         self.interval = float(interval)
         self.x_ref: np.ndarray | None = None
         self.age = 0.0
-        self.use_jit = _jit.HAVE_NUMBA and getattr(outputs, "use_jit", False)
+        self.use_jit = jit.enabled() and bool(outputs.use_jit)
 
     def state(self) -> tuple[np.ndarray | None, float]:
         """A copy of what evolves (for the estimator's checkpoints)."""

@@ -28,11 +28,12 @@ import numpy as np
 
 from flight_state_estimator.core import jit
 from flight_state_estimator.core.filters import make_filter
+from flight_state_estimator.core.filters.base import MeasurementModelBase, ProcessModelBase
 
 WARMUP = 200  # steps excluded from the statistics (JIT compilation, caches)
 
 
-class LinearProcess:
+class LinearProcess(ProcessModelBase):
     """z_next = A z + B u with constant A, Gamma, q."""
 
     def __init__(self, A: np.ndarray, B: np.ndarray, Gamma: np.ndarray, q: np.ndarray) -> None:
@@ -42,7 +43,7 @@ class LinearProcess:
         return self.A @ z + self.B @ u, self.A, self.Gamma, self.q
 
 
-class LinearMeasurement:
+class LinearMeasurement(MeasurementModelBase):
     def __init__(self, H: np.ndarray) -> None:
         self.H = H
 

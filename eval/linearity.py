@@ -65,7 +65,9 @@ RECORD_EVERY = 30.0
 class LinearInputErrorModel(ac.AircraftModel):
     """Eq. 19 with the input errors as (beta, kappa): a = m (1 - kappa) - beta (numpy)."""
 
-    propagate_covariance = None  # no fused (contract-form) step: the filters call propagate
+    def propagate_covariance(self, *args: object) -> None:
+        """No fused (contract-form) step: the filters call propagate."""
+        return None
 
     def propagate(self, z: np.ndarray, u_meas: np.ndarray, dt: float) -> tuple:
         x = z[:N_STATE]

@@ -9,10 +9,14 @@ import pytest
 
 from flight_state_estimator.core import jit
 from flight_state_estimator.core.filters import FILTER_NAMES, make_filter
-from flight_state_estimator.core.filters.base import UpdateResult
+from flight_state_estimator.core.filters.base import (
+    MeasurementModelBase,
+    ProcessModelBase,
+    UpdateResult,
+)
 
 
-class LinearProcess:
+class LinearProcess(ProcessModelBase):
     """z_next = A z + B u; constant A, Gamma, q."""
 
     def __init__(self, A: np.ndarray, B: np.ndarray, Gamma: np.ndarray, q: np.ndarray) -> None:
@@ -26,7 +30,7 @@ class LinearProcess:
         return z_next, self.A, self.Gamma, self.q
 
 
-class LinearMeasurement:
+class LinearMeasurement(MeasurementModelBase):
     """y = H z (rows selected by channel)."""
 
     def __init__(self, H: np.ndarray) -> None:

@@ -103,7 +103,12 @@ def test_fused_linearized_time_update_is_the_generic_one(fixed_error):
     np.testing.assert_allclose(P2, Pn, rtol=1e-11, atol=1e-15)
     # after valid_until: the ordinary model's fused update
     ref.valid_until, ref.now = -1.0, 0.0
-    assert lin.propagate_covariance.__func__ is type(model).propagate_covariance
+    z3, P3, z4, P4 = z.copy(), P.copy(), z.copy(), P.copy()
+    assert lin.propagate_covariance(z3, P3, u, 0.005, fixed, fixed_value)
+    assert model.propagate_covariance(z4, P4, u, 0.005, fixed, fixed_value)
+    np.testing.assert_array_equal(z3, z4)
+    np.testing.assert_array_equal(P3, P4)
+    assert not np.array_equal(z3, z2)  # (not the linearized step)
 
 
 @pytest.mark.parametrize("outputs", [AircraftOutputs, None])

@@ -30,7 +30,11 @@ import pytest
 from flight_state_estimator.core import jit
 from flight_state_estimator.core.filters import _ud_compiled as udc
 from flight_state_estimator.core.filters import joint_ud, make_filter, ud
-from flight_state_estimator.core.filters.base import chol_solve
+from flight_state_estimator.core.filters.base import (
+    MeasurementModelBase,
+    ProcessModelBase,
+    chol_solve,
+)
 from flight_state_estimator.core.models import _jit
 from flight_state_estimator.core.models.aircraft import AircraftModel, AircraftOutputs
 from flight_state_estimator.core.names import (
@@ -246,7 +250,7 @@ def test_refused_kernel_calls_leave_the_state_untouched():
 # ------------------------------------------------------------------ the filter
 
 
-class _Process:
+class _Process(ProcessModelBase):
     """A process model whose output can be poisoned (NaN z_next or NaN in Gamma)."""
 
     def __init__(self, inner) -> None:
@@ -263,7 +267,7 @@ class _Process:
         return z_next, A, Gamma, q
 
 
-class _Linear:
+class _Linear(ProcessModelBase):
     def __init__(self, A, B, Gamma, q):
         self.A, self.B, self.Gamma, self.q = A, B, Gamma, q
 
@@ -271,7 +275,7 @@ class _Linear:
         return self.A @ z + self.B @ u, self.A, self.Gamma, self.q
 
 
-class _LinearMeas:
+class _LinearMeas(MeasurementModelBase):
     def __init__(self, H):
         self.H = H
 

@@ -90,21 +90,15 @@ class LinearizedProcess:
         self.process = process
         self.reference = reference
 
-    @property
-    def propagate_covariance(self) -> Any:
-        """A fused time update (filters/base.py) if the model has one: the ordinary
-        model's after valid_until, the linearized one before; else None (generic path)."""
+    def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
+                             fixed: np.ndarray, fixed_value: np.ndarray) -> bool | None:
+        """The model's fused time update (filters/base.py): the ordinary one after
+        valid_until, the one linearized about the reference before (None: it has none)."""
         ref = self.reference
         if ref.now > ref.valid_until:
-            return getattr(self.process, "propagate_covariance", None)
-        if getattr(self.process, "linearized_propagate_covariance", None) is None:
-            return None
-        return self._fused
-
-    def _fused(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
-               fixed: np.ndarray, fixed_value: np.ndarray) -> bool:
+            return self.process.propagate_covariance(z, P, u, dt, fixed, fixed_value)
         return self.process.linearized_propagate_covariance(
-            z, self.reference.at(), P, u, dt, fixed, fixed_value)
+            z, ref.at(), P, u, dt, fixed, fixed_value)
 
     def propagate(self, z: np.ndarray, u: np.ndarray, dt: float
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -153,13 +147,8 @@ class LinearizedOutputs:
 
 def _innovation(model: Any, z: np.ndarray, y: np.ndarray, channels: np.ndarray
                 ) -> tuple[Any, Any]:
-    """(y - y_pred, H) of a measurement model at z: its ``innovation`` if it has one, else
-    its predict and residual."""
-    inner = getattr(model, "innovation", None)
-    if inner is not None:
-        return inner(z, y, channels)
-    y_pred, H = model.predict(z.copy(), channels)
-    return model.residual(y, np.asarray(y_pred, float), channels), H
+    """(y - y_pred, H) of a measurement model at z."""
+    return model.innovation(z, y, channels)
 
 
 def fixed_error_params(params: Mapping[str, Any], errors: np.ndarray) -> dict[str, Any]:

@@ -53,6 +53,13 @@ class ProcessModel(Protocol):
         """z_next (n,), A = dz_next/dz (n,n), Gamma (n,nw), q (nw,) noise variances."""
         ...
 
+    def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
+                             fixed: np.ndarray, fixed_value: np.ndarray) -> bool | None:
+        """The covariance form's whole time update in one (compiled) call, z and P in place
+        (fixed elements held): True done, False refused (untouched), None: the model has
+        none (the filter takes propagate's generic path)."""
+        ...
+
 
 @runtime_checkable
 class MeasurementModel(Protocol):
@@ -66,8 +73,30 @@ class MeasurementModel(Protocol):
         """y - y_pred, wrapped where a channel is an angle."""
         ...
 
-    # Optional: ``innovation(z, y, channels) -> (residual(y, predict(z)), H)`` in one call
-    # (a compiled fast path; it must not modify z). Filter.update uses it when present.
+    def innovation(self, z: np.ndarray, y: np.ndarray,
+                   channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(residual(y, predict(z)), H) in one call (compiled where it matters; z is not
+        modified). The filters call this; MeasurementModelBase has the plain one."""
+        ...
+
+
+class ProcessModelBase:
+    """What a process model without a fused time update inherits."""
+
+    def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
+                             fixed: np.ndarray, fixed_value: np.ndarray) -> bool | None:
+        """None: no fused time update (the filter calls propagate)."""
+        return None
+
+
+class MeasurementModelBase:
+    """What a measurement model inherits: ``innovation`` from its predict and residual."""
+
+    def innovation(self, z: np.ndarray, y: np.ndarray,
+                   channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(residual(y, predict(z)), H), z untouched."""
+        y_pred, H = self.predict(z.copy(), channels)  # type: ignore[attr-defined]
+        return self.residual(y, np.asarray(y_pred, float), channels), H  # type: ignore[attr-defined]
 
 
 @dataclass
@@ -307,10 +336,10 @@ class Filter:
     _NOT_STATE = frozenset({"process", "measurement", "counters"})
     _FUSED_TIME_UPDATE = False
     """True for a filter whose time update is the covariance form's z = f(z, u),
-    P = A P A^T + Gamma diag(q) Gamma^T: it then uses the process model's
-    ``propagate_covariance(z, P, u, dt, fixed, fixed_value) -> bool`` when the model
-    has one (a compiled step that updates z and P in place, fixed elements held;
-    False, state untouched, if refused) and the compiled kernels are on."""
+    P = A P A^T + Gamma diag(q) Gamma^T: it then calls the process model's
+    ``propagate_covariance(z, P, u, dt, fixed, fixed_value)`` while the compiled kernels
+    are on (a compiled step that updates z and P in place, fixed elements held; False,
+    state untouched, if refused; None: the model has none, propagate is used)."""
 
     def __init__(
         self,
@@ -470,11 +499,12 @@ class Filter:
     def predict(self, u: np.ndarray, dt: float) -> bool:
         """Time update over dt with input u; False (state unchanged) if refused."""
         if self._FUSED_TIME_UPDATE and _compiled.use_kernels():
-            fused = getattr(self.process, "propagate_covariance", None)
-            if fused is not None:
-                if u.__class__ is not np.ndarray or u.dtype != _F8:
-                    u = np.asarray(u, dtype=float)
-                if not fused(self._z, self._P, u, float(dt), self._fixed, self._fixed_value):
+            if u.__class__ is not np.ndarray or u.dtype != _F8:
+                u = np.asarray(u, dtype=float)
+            done = self.process.propagate_covariance(self._z, self._P, u, float(dt),
+                                                     self._fixed, self._fixed_value)
+            if done is not None:
+                if not done:
                     return self._refuse()
                 self.counters["predicts"] += 1
                 return True
@@ -523,12 +553,7 @@ class Filter:
         if m == 0:
             e = np.zeros(0)
             return UpdateResult(ch, e, np.zeros((0, 0)), math.nan, np.zeros(0, bool), False)
-        innovation = getattr(self.measurement, "innovation", None)
-        if innovation is not None:  # predict and residual in one (compiled) call
-            nu, H = innovation(self._z, y, ch)
-        else:
-            y_pred, H = self.measurement.predict(self._z.copy(), ch)
-            nu = self.measurement.residual(y, np.asarray(y_pred, float), ch)
+        nu, H = self.measurement.innovation(self._z, y, ch)  # predict and residual in one
         H = _mat(H, m, self.n)
         nu = _vec(nu)
         if R.ndim == 1:

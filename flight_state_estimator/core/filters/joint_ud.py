@@ -189,12 +189,7 @@ class JointUDFilter(Filter):
         if pending:
             ch, y, R = pending.stacked()
             m = ch.size
-            innovation = getattr(self.measurement, "innovation", None)
-            if innovation is not None:  # residual(y, predict(z)) and H in one call
-                eta, H = innovation(self._z, y, ch)
-            else:
-                y_pred, H = self.measurement.predict(self._z.copy(), ch)
-                eta = self.measurement.residual(y, np.asarray(y_pred, float), ch)
+            eta, H = self.measurement.innovation(self._z, y, ch)  # residual and H in one
             H = _mat(H, m, n)
             eta = _vec(eta)
         else:

@@ -237,6 +237,19 @@ class AircraftModel:
             s = self.altitude_scale_sigma * climb_rate(z)
             self._rw_var[k] = self._rw_base_var[k] + s * s * ALTITUDE_SCALE_TIME
 
+    def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
+                             fixed: np.ndarray, fixed_value: np.ndarray) -> bool | None:
+        """None: this model has no fused time update (the estimator's compiled subclass
+        has; the filters then call propagate)."""
+        return None
+
+    def linearized_propagate_covariance(self, z: np.ndarray, z_ref: np.ndarray,
+                                        P: np.ndarray, u: np.ndarray, dt: float,
+                                        fixed: np.ndarray,
+                                        fixed_value: np.ndarray) -> bool | None:
+        """None: no fused time update linearized about z_ref either."""
+        return None
+
     def propagate(
         self, z: np.ndarray, u_meas: np.ndarray, dt: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -424,6 +437,13 @@ class AircraftOutputs:
         H_all[_CH_H, :N_STATE] += c * k2g * (V * V * Hx[_CH_ALPHA] + 2.0 * alpha * V * Hx[_CH_V])
         H_all[_CH_H, STATIC_ALPHA0] = alpha * V * V * k2g
         return y_all[channels], H_all[channels]
+
+    def innovation(self, z: np.ndarray, y: np.ndarray,
+                   channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(residual(y, predict(z)), H), z untouched (the estimator's subclass does it in
+        one compiled call)."""
+        y_pred, H = self.predict(z.copy(), channels)
+        return self.residual(y, np.asarray(y_pred, float), channels), H
 
     def residual(self, y: np.ndarray, y_pred: np.ndarray, channels: np.ndarray) -> np.ndarray:
         """y - y_pred with the angle channels wrapped to (-pi, pi]."""

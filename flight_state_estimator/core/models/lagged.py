@@ -93,11 +93,9 @@ class LaggedJacobianOutputs:
     def innovation(self, z: np.ndarray, y: np.ndarray,
                    channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(residual at z, H with its state columns at the reference)."""
-        if self.x_ref is None:
-            inner = getattr(self.base, "innovation", None)
-            if inner is not None:  # no reference yet: exactly the wrapped model
-                return inner(z, y, channels)
-        elif self.use_jit:
+        if self.x_ref is None:  # no reference yet: exactly the wrapped model
+            return self.base.innovation(z, y, channels)
+        if self.use_jit:
             return _jit.lagged_innovation_kernel(
                 z, self.x_ref, np.asarray(y, float), np.asarray(channels, np.int64),
                 OUTPUT_BIAS0, VANE_SCALE0, STATIC_ALPHA0)

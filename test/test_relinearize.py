@@ -74,7 +74,7 @@ def test_linearized_process_is_the_first_order_expansion():
 def test_fused_linearized_time_update_is_the_generic_one(fixed_error):
     """The compiled linearized time update (what the EKF uses about a reference) gives the
     generic path's z and P: LinearizedProcess.propagate, then A P A^T + G diag(q) G^T."""
-    from flight_state_estimator.core.estimator import _Model
+    from flight_state_estimator.core.models.compiled import CompiledAircraftModel as _Model
 
     rng = np.random.default_rng(4)
     model = _Model(9.80665, np.full(6, 0.01), np.full(6, 0.05), np.full(18, 1e-4))

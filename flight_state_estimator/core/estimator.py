@@ -7,6 +7,13 @@ interpolation of the two IMU samples that bound it, evaluated at the middle of
 the sub-interval) and applies measurements at their own stamps: a measurement
 is held until the IMU sample that follows it, so that the state can be
 propagated exactly to its stamp.
+
+About 1,000 lines, one class: FlightEstimator is one state machine over one filter
+(initialize, propagate, queue and apply measurements, restart, the background
+relinearization's bookkeeping, checkpoints for the sequencer), whose parts share that
+state at every step. What does not need it lives beside it: estimate.py (the outputs and
+counters), initial.py (a start's motion states), health.py, noise.py, screen.py,
+verdict.py, background_relinearize.py.
 """
 
 from __future__ import annotations
@@ -14,16 +21,16 @@ from __future__ import annotations
 import math
 import operator
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from . import background_relinearize as bg
 from . import jit
+from .estimate import MAX_EVENTS, Counters, Estimate, corrected_imu_covariance
 from .filters import make_filter
 from .health import InnovationHealth
-from .models import _jit
+from .initial import initial_motion_state
 from .models.aircraft import (
     AircraftModel,
     AircraftOutputs,
@@ -36,6 +43,7 @@ from .models.aircraft import (
     true_outputs,
 )
 from .models.atmosphere import height_from_pressure_altitude
+from .models.compiled import CompiledAircraftModel, CompiledAircraftOutputs
 from .models.earth import earth_rate_body, imu_without_earth
 from .models.lagged import LaggedJacobianOutputs
 from .names import (
@@ -46,17 +54,14 @@ from .names import (
     N_AUG,
     N_INPUT,
     N_STATE,
-    OUTPUT_BIAS0,
     OUTPUT_INDEX,
     OUTPUT_NAMES,
     STATE_NAMES,
     STATIC_ALPHA0,
-    VANE_SCALE0,
 )
 from .noise import NoiseEstimator
 from .relinearize import LinearizedOutputs, LinearizedProcess, ReferenceTrajectory
 from .screen import ImuScreen, Plausibility
-from .stamps import stamp_ns
 from .verdict import Facts
 
 CH_H, CH_V, CH_ALPHA, CH_BETA, CH_THETA, CH_PHI = (OUTPUT_INDEX[k] for k in OUTPUT_NAMES)
@@ -83,94 +88,6 @@ RELINEARIZE_GROWTH = 3.0
 
 _LOG_KIND = {"air_data": bg.AIR, "altitude": bg.ALT, "attitude": bg.ATT}
 """Measurement kind -> the background log's entry kind."""
-MAX_EVENTS = 100
-"""Restart events kept with their times (all are counted)."""
-
-
-class Estimate:
-    """One estimate: time t (s), augmented state z (24,), FRD body axes, SI units.
-
-    t is the stamp of the input sample the estimate stands at (the estimator's times are
-    always its inputs' stamps, assigned, never computed): a stamps.Stamp when the inputs
-    carry one, so :attr:`stamp_ns` is exactly that message's header stamp.
-
-    imu_meas / imu_corrected: (ax, ay, az, p, q, r) FRD; psi: last measured heading
-    (rad, NED, from north clockwise) or nan.  The covariance `P` (24x24) and
-    `imu_corrected_cov` (6x6) are computed on first use, which must happen before
-    the estimator changes again (e.g. inside the on_estimate callback); later use
-    raises RuntimeError rather than return another step's covariance.
-    """
-
-    __slots__ = ("_P", "_corr", "_cov", "_owner", "_sigma", "_var", "_version", "imu_meas",
-                 "psi", "t", "z")
-
-    def __init__(self, t: float, z: np.ndarray, P: np.ndarray, psi: float,
-                 imu_meas: np.ndarray, imu_corrected: np.ndarray,
-                 imu_corrected_cov: np.ndarray) -> None:
-        self.t, self.z, self.psi = t, z, psi
-        self.imu_meas, self._corr = imu_meas, imu_corrected
-        self._P: np.ndarray | None = P
-        self._cov: np.ndarray | None = imu_corrected_cov
-        self._var = np.diagonal(P).copy()
-        self._sigma: np.ndarray | None = None
-        self._owner: FlightEstimator | None = None
-        self._version = 0
-
-    @classmethod
-    def lazy(cls, owner: FlightEstimator, t: float, z: np.ndarray, variance: np.ndarray,
-             psi: float, imu_meas: np.ndarray) -> Estimate:
-        """An estimate whose covariances are computed from `owner` on first use
-        (``variance``: the diagonal of P; z, variance and imu_meas are owned by the
-        estimate; the corrected IMU is computed from them on first use)."""
-        e = cls.__new__(cls)
-        e.t, e.z, e._var, e.psi, e.imu_meas = t, z, variance, psi, imu_meas
-        e._P = e._cov = e._sigma = e._corr = None
-        e._owner, e._version = owner, owner.version
-        return e
-
-    @property
-    def stamp_ns(self) -> int:
-        """The time in integer nanoseconds: exact for a Stamp t, else rounded from t."""
-        return stamp_ns(self.t)
-
-    @property
-    def imu_corrected(self) -> np.ndarray:
-        """The IMU sample (ax, ay, az, p, q, r; FRD) with the estimated biases and scale
-        factors removed: (measured - bias) / (1 + scale)."""
-        if self._corr is None:
-            z = self.z
-            self._corr = corrected_imu(self.imu_meas, z[N_STATE : N_STATE + N_INPUT],
-                                       z[N_STATE + N_INPUT : N_STATE + 2 * N_INPUT])
-        return self._corr
-
-    def sigma(self) -> np.ndarray:
-        """One-sigma of every augmented element (sqrt of the diagonal of P)."""
-        if self._sigma is None:
-            self._sigma = np.sqrt(np.maximum(self._var, 0.0))
-        return self._sigma
-
-    def variance(self) -> np.ndarray:
-        """The diagonal of P (sigma() = sqrt(max(variance(), 0)))."""
-        return self._var
-
-    @property
-    def P(self) -> np.ndarray:
-        """Covariance of z (24x24)."""
-        if self._P is None:
-            o = self._owner
-            if o is None or o.version != self._version or o.filter is None:
-                raise RuntimeError("Estimate.P used after the estimator moved on")
-            self._P = o.filter.covariance()
-        return self._P
-
-    @property
-    def imu_corrected_cov(self) -> np.ndarray:
-        """Covariance (6x6, FRD) of the corrected IMU: noise plus bias/scale uncertainty."""
-        if self._cov is None:
-            P = self.P
-            assert self._owner is not None
-            self._cov = self._owner.corrected_imu_cov(P, self.z, self.imu_corrected)
-        return self._cov
 
 
 class _Pending(NamedTuple):
@@ -185,100 +102,6 @@ class _Pending(NamedTuple):
 
 
 _pending_key = operator.itemgetter(0, 1)
-
-
-@dataclass
-class Counters:
-    """Counts of what the estimator did with its input, by reason."""
-
-    imu_steps: int = 0
-    updates: dict[str, int] = field(default_factory=dict)
-    rejected_gate: dict[str, int] = field(default_factory=dict)
-    skipped: dict[str, int] = field(default_factory=dict)
-    imu_gaps: int = 0
-    longest_imu_gap_s: float = 0.0
-    time_jumps_forward: int = 0
-    """Forward jumps of every input's stamps (nothing stamped in between): restarts."""
-    longest_time_jump_s: float = 0.0
-    refused_nonfinite: int = 0
-    relinearized: int = 0
-    """Background relinearizations swapped in (background_relinearize.py)."""
-    relinearize_rejected: int = 0
-    """Background relinearizations refused: they fitted the measurements worse."""
-    relinearize_cancelled: int = 0
-    """Background relinearizations given up because the motion states restarted first."""
-    swap_jumps: list[tuple[float, str, float]] = field(default_factory=list)
-    """(time, element, jump in the combined sigma before and after) of each background
-    swap: the element it moved most."""
-    restarts: dict[str, int] = field(default_factory=dict)
-    """Restarts of the motion states by reason (gap, lockout:<kind>, maneuver, ...)."""
-    restart_events: list[tuple[float, str]] = field(default_factory=list)
-    """(time, reason) of the first MAX_EVENTS restarts."""
-
-    used: dict[str, int] = field(default_factory=dict)
-    """Input messages that entered the estimate, by kind (imu: a propagation step; a
-    measurement: an update with at least one channel applied, or the initialization)."""
-    dropped: dict[str, dict[str, int]] = field(default_factory=dict)
-    """Input messages the estimator did not use, by kind and reason (before_init, late,
-    gap, time_jump, restart, reset, queue_overflow, empty, gate, refused, behind_estimate;
-    IMU: stuck, spike)."""
-
-    def bump(self, table: dict[str, int], key: str, n: int = 1) -> None:
-        table[key] = table.get(key, 0) + n
-
-    def drop(self, kind: str, reason: str, n: int = 1) -> None:
-        """Count n messages of ``kind`` not used, for ``reason``."""
-        table = self.dropped.setdefault(kind, {})
-        table[reason] = table.get(reason, 0) + n
-
-    def copy(self) -> Counters:
-        """An independent copy (cheaper than deepcopy)."""
-        c = Counters.__new__(Counters)
-        d = c.__dict__
-        d.update(self.__dict__)
-        d["updates"] = self.updates.copy()
-        d["rejected_gate"] = self.rejected_gate.copy()
-        d["skipped"] = self.skipped.copy()
-        d["restarts"] = self.restarts.copy()
-        d["restart_events"] = self.restart_events.copy()
-        d["swap_jumps"] = self.swap_jumps.copy()
-        d["used"] = self.used.copy()
-        d["dropped"] = {k: v.copy() for k, v in self.dropped.items()}
-        return c
-
-
-class _Model(AircraftModel):
-    """The aircraft model plus its fused compiled EKF time update (``propagate_covariance``,
-    used by filters that support it: propagate() and P = A P A^T + Gamma diag(q) Gamma^T
-    in one call, models/_jit.py)."""
-
-    def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
-                             fixed: np.ndarray, fixed_value: np.ndarray) -> bool:
-        """z, P <- the time update over dt, in place; False (untouched) if refused."""
-        self._altitude_walk(z)
-        return bool(_jit.propagate_covariance_kernel(
-            z, P, u, dt, self.g, self.input_var, self._pn_idx, self._pn_var, self._rw_idx,
-            self._rw_var, fixed, fixed_value))
-
-    def linearized_propagate_covariance(self, z: np.ndarray, z_ref: np.ndarray, P: np.ndarray,
-                                        u: np.ndarray, dt: float, fixed: np.ndarray,
-                                        fixed_value: np.ndarray) -> bool:
-        """The same linearized about z_ref (relinearize.LinearizedProcess), in place."""
-        self._altitude_walk(z_ref)
-        return bool(_jit.linearized_propagate_covariance_kernel(
-            z, z_ref, P, u, dt, self.g, self.input_var, self._pn_idx, self._pn_var,
-            self._rw_idx, self._rw_var, fixed, fixed_value))
-
-
-class _Outputs(AircraftOutputs):
-    """The aircraft outputs plus ``innovation`` (predict and residual in one compiled call,
-    models/_jit.py), which Filter.update uses when present."""
-
-    def innovation(self, z: np.ndarray, y: np.ndarray,
-                   channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(y - y_pred with angles wrapped, H) for channel indices into OUTPUT_NAMES."""
-        return _jit.innovation_kernel(z, y, channels, OUTPUT_BIAS0, VANE_SCALE0,
-                                    STATIC_ALPHA0)
 
 
 class FlightEstimator:
@@ -300,14 +123,14 @@ class FlightEstimator:
         """Optional hook called with (kind, text) on an event worth a log line (a forward
         time jump); the Sequencer sets it to pass them on."""
         p = self.params
-        self.model = (_Model if jit.enabled() else AircraftModel)(
+        self.model = (CompiledAircraftModel if jit.enabled() else AircraftModel)(
             p["gravity"],
             self._vec("noise.", INPUT_NAMES),
             self._vec("process_noise.", STATE_NAMES),
             self._vec("random_walk.", ERROR_NAMES),
             float(p["altitude_scale_sigma"]),
         )
-        self.measurement = _Outputs() if jit.enabled() else AircraftOutputs()
+        self.measurement = CompiledAircraftOutputs() if jit.enabled() else AircraftOutputs()
         self._noise = (NoiseEstimator(self._vec("noise.", OUTPUT_NAMES) ** 2,
                                       float(p["adapt_noise_prior"]),
                                       float(p["adapt_noise_window"]))
@@ -1146,60 +969,6 @@ class FlightEstimator:
         return corrected_imu_covariance(P, z, a, self.model.input_var)
 
 
-_DIAG6 = np.arange(N_INPUT)
-
-
-def initial_motion_state(y: np.ndarray, r_var: np.ndarray, errors: np.ndarray,
-                         P_err: np.ndarray, extra_var: np.ndarray, imu: np.ndarray,
-                         air_pos: np.ndarray | None
-                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The motion states x0 (6,) from measured outputs y (6,: h, V, alpha, beta, theta,
-    phi; NaN = not measured, V must be measured) with the instrument errors (20,) of
-    covariance P_err, and (cov x0 (6, 6), cov(x0, errors) (6, 20)).
-
-    x0 = g(y_true), y_true the outputs with the output errors taken off (true_outputs);
-    an unmeasured alpha or beta is a loose guess (0.05, 0 rad; sigma 0.2 rad). With the
-    air-data sensor at ``air_pos`` (FRD, m) from the IMU, y_true's air data are moved
-    to the IMU with the IMU sample's rates (corrected by the errors). ``r_var``: the
-    outputs' noise variances; ``extra_var``: added to the states' variances
-    (``initial_sigma.*``).
-    """
-    z_err = np.concatenate([np.zeros(N_STATE), errors])
-    channels = np.arange(len(OUTPUT_NAMES))
-    measured = np.isfinite(y)
-    gain = output_gain(z_err)
-    yt = true_outputs(np.where(measured, y, 0.0), channels, z_err)
-    r = r_var / gain**2
-    # d y_true / d errors (6, 20): -1 / gain on the bias, -y_true / gain on the vane scale
-    Je = np.zeros((len(OUTPUT_NAMES), errors.size))
-    Je[channels, OUTPUT_BIAS0 - N_STATE + channels] = -1.0 / gain
-    for k, ch in enumerate((CH_ALPHA, CH_BETA)):
-        Je[ch, VANE_SCALE0 - N_STATE + k] = -yt[ch] / gain[ch]
-    for ch, guess in ((CH_ALPHA, 0.05), (CH_BETA, 0.0)):
-        if not measured[ch]:
-            yt[ch], r[ch], Je[ch] = guess, 0.2**2, 0.0
-    # h: the static source's error at the measured air data (z_err has no air velocity)
-    static = yt[CH_ALPHA] * yt[CH_V] ** 2 / (2.0 * G_STATIC)
-    yt[CH_H] -= errors[STATIC_ALPHA0 - N_STATE] * static
-    Je[CH_H, STATIC_ALPHA0 - N_STATE] = -static
-    if air_pos is not None and measured[CH_V : CH_BETA + 1].all():  # sensor -> IMU
-        b, s = 0, N_INPUT
-        omega = (imu[3:6] - errors[b + 3 : b + 6]) / (1.0 + errors[s + 3 : s + 6])
-        yt[CH_V : CH_BETA + 1] = air_data_moved(yt[CH_V : CH_BETA + 1], omega, -air_pos)
-    h, V, al, be, th, ph = yt
-    ca, sa, cb, sb = math.cos(al), math.sin(al), math.cos(be), math.sin(be)
-    x0 = np.array([V * ca * cb, V * sb, V * sa * cb, th, ph, h])
-    Jg = np.zeros((N_STATE, len(OUTPUT_NAMES)))  # d x0 / d y_true
-    Jg[0, CH_V], Jg[0, CH_ALPHA], Jg[0, CH_BETA] = ca * cb, -V * sa * cb, -V * ca * sb
-    Jg[1, CH_V], Jg[1, CH_BETA] = sb, V * cb
-    Jg[2, CH_V], Jg[2, CH_ALPHA], Jg[2, CH_BETA] = sa * cb, V * ca * cb, -V * sa * sb
-    Jg[3, CH_THETA] = Jg[4, CH_PHI] = Jg[5, CH_H] = 1.0
-    J = Jg @ Je  # d x0 / d errors
-    P_xe = J @ P_err
-    P_xx = Jg @ np.diag(r) @ Jg.T + P_xe @ J.T + np.diag(extra_var)
-    return x0, 0.5 * (P_xx + P_xx.T), P_xe
-
-
 def warm_up(params: dict[str, Any]) -> int:
     """Compile (or load from numba's cache) every kernel the estimator uses, the
     background relinearization's included, on a synthetic 0.3 s level flight: so that
@@ -1218,23 +987,3 @@ def warm_up(params: dict[str, Any]) -> int:
             est.on_attitude(t, 0.05, 0.0, 0.3)
         est.on_imu(t, np.array([0.49, 0.0, -9.79, 0.0, 0.0, 0.0]))
     return est.counters.relinearized
-
-
-def corrected_imu_covariance(P: np.ndarray, z: np.ndarray, a: np.ndarray,
-                             input_var: np.ndarray) -> np.ndarray:
-    """Covariance (6x6, FRD) of the corrected IMU a = (m - b) / (1 + s) of estimate (z, P).
-
-    J P_bs J^T + diag(input_var / (1 + s)^2), J = [diag(-1 / (1 + s)), diag(-a / (1 + s))],
-    computed elementwise; works on stacks of estimates too (P (..., 24, 24), z (..., 24),
-    a (..., 6) -> (..., 6, 6)) with the same numbers.
-    """
-    b0, s0 = N_STATE, N_STATE + N_INPUT
-    inv = 1.0 / (1.0 + z[..., s0 : s0 + N_INPUT])
-    ai, aj = a[..., :, None], a[..., None, :]
-    Pbb = P[..., b0:s0, b0:s0]
-    Pbs = P[..., b0:s0, s0 : s0 + N_INPUT]
-    Psb = P[..., s0 : s0 + N_INPUT, b0:s0]
-    Pss = P[..., s0 : s0 + N_INPUT, s0 : s0 + N_INPUT]
-    cov = (Pbb + Pbs * aj + ai * Psb + ai * aj * Pss) * (inv[..., :, None] * inv[..., None, :])
-    cov[..., _DIAG6, _DIAG6] += input_var * inv * inv
-    return 0.5 * (cov + np.swapaxes(cov, -1, -2))

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..core.estimator import Estimate
+from ..core.estimate import Estimate
 from ..core.names import ERROR_NAMES, N_STATE, OUTPUT_NAMES
 from ..core.oem_record import fit_recorded
 from ..core.oem_verdict import coloured_ratio, oem_verdict

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.estimator import Estimate
+from ..core.estimate import Estimate
 from ..core.names import OUTPUT_NAMES
 from ..core.stats import chi2_bounds
 from .sinks import CHUNK_ROWS, BagSink, CsvSink, Reservoir

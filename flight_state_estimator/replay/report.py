@@ -4,6 +4,10 @@
 from a :class:`~flight_state_estimator.replay.pipeline.ReplayResult`. Values are shown in
 engineering units (deg, deg/s, m/s^2, %, m, m/s); the data files stay SI.
 Uses matplotlib's object API with the Agg canvas (no pyplot, no display).
+
+A little over 500 lines: one section of HTML per part of the result (verdict,
+accounting, channels, the error table, the plots), kept together so that the report
+reads in one place.
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from ..core.estimator import Estimate, corrected_imu_covariance
+from ..core.estimate import Estimate, corrected_imu_covariance
 from ..core.jit import HAVE_NUMBA
 from ..core.models.aircraft import corrected_imu
 from ..core.names import AUG_NAMES, N_AUG, N_INPUT, N_STATE

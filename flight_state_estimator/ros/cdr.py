@@ -38,7 +38,7 @@ from .messages import (
 )
 
 if TYPE_CHECKING:  # not imported at run time: the replay's bag writer process stays light
-    from ..core.estimator import Estimate
+    from ..core.estimate import Estimate
 
 # ------------------------------------------------------------------ CDR encoding
 _ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR little endian
@@ -277,7 +277,7 @@ def _instrument_errors_names(include_states: bool) -> list[str]:
 
 
 def _dummy_estimate() -> Estimate:
-    from ..core.estimator import Estimate
+    from ..core.estimate import Estimate
     from ..core.names import N_AUG
 
     return Estimate(0.0, np.zeros(N_AUG), np.eye(N_AUG), math.nan, np.zeros(6), np.zeros(6),

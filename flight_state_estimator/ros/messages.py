@@ -50,7 +50,7 @@ from ..core.names import AUG_INDEX, ERROR_NAMES, STATE_NAMES
 from ..core.stamps import split_ns, stamp_ns
 
 if TYPE_CHECKING:  # not imported at run time: the replay's bag writer process stays light
-    from ..core.estimator import Estimate
+    from ..core.estimate import Estimate
 
 UNKNOWN_VARIANCE = 1e6
 """Variance reported for what is not estimated (x, y position, yaw)."""

@@ -40,6 +40,9 @@ and the sorted-prefix MWGS.
 P is never formed. The kernels write the new z, U, d into the filter's arrays only
 after every guard has passed (a refused step leaves them untouched), as
 ``_compiled.cov_update`` does for P; the numpy path rebinds new arrays instead.
+
+About 520 lines: each kernel sits beside its numpy reference (``_*_py``), which the
+equality tests compare; that doubles the code on purpose.
 """
 
 from __future__ import annotations

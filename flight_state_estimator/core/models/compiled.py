@@ -1,0 +1,45 @@
+"""The aircraft model with its compiled fast paths (models/_jit.py): the fused EKF time
+update and the one-call innovation. The estimator uses these when core/jit.py enables
+numba; the plain models in aircraft.py are the references they are tested against."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..names import OUTPUT_BIAS0, STATIC_ALPHA0, VANE_SCALE0
+from . import _jit
+from .aircraft import AircraftModel, AircraftOutputs
+
+
+class CompiledAircraftModel(AircraftModel):
+    """The aircraft model plus its fused compiled EKF time update (``propagate_covariance``,
+    used by filters that support it: propagate() and P = A P A^T + Gamma diag(q) Gamma^T
+    in one call, models/_jit.py)."""
+
+    def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
+                             fixed: np.ndarray, fixed_value: np.ndarray) -> bool:
+        """z, P <- the time update over dt, in place; False (untouched) if refused."""
+        self._altitude_walk(z)
+        return bool(_jit.propagate_covariance_kernel(
+            z, P, u, dt, self.g, self.input_var, self._pn_idx, self._pn_var, self._rw_idx,
+            self._rw_var, fixed, fixed_value))
+
+    def linearized_propagate_covariance(self, z: np.ndarray, z_ref: np.ndarray, P: np.ndarray,
+                                        u: np.ndarray, dt: float, fixed: np.ndarray,
+                                        fixed_value: np.ndarray) -> bool:
+        """The same linearized about z_ref (relinearize.LinearizedProcess), in place."""
+        self._altitude_walk(z_ref)
+        return bool(_jit.linearized_propagate_covariance_kernel(
+            z, z_ref, P, u, dt, self.g, self.input_var, self._pn_idx, self._pn_var,
+            self._rw_idx, self._rw_var, fixed, fixed_value))
+
+
+class CompiledAircraftOutputs(AircraftOutputs):
+    """The aircraft outputs plus ``innovation`` (predict and residual in one compiled call,
+    models/_jit.py), which Filter.update uses when present."""
+
+    def innovation(self, z: np.ndarray, y: np.ndarray,
+                   channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(y - y_pred with angles wrapped, H) for channel indices into OUTPUT_NAMES."""
+        return _jit.innovation_kernel(z, y, channels, OUTPUT_BIAS0, VANE_SCALE0,
+                                    STATIC_ALPHA0)

@@ -26,12 +26,14 @@ import time
 
 import numpy as np
 
-from flight_state_estimator.core.filters import make_filter, ud
+from flight_state_estimator.core import jit
+from flight_state_estimator.core.filters import make_filter
+from flight_state_estimator.core.filters.base import MeasurementModelBase, ProcessModelBase
 
 WARMUP = 200  # steps excluded from the statistics (JIT compilation, caches)
 
 
-class LinearProcess:
+class LinearProcess(ProcessModelBase):
     """z_next = A z + B u with constant A, Gamma, q."""
 
     def __init__(self, A: np.ndarray, B: np.ndarray, Gamma: np.ndarray, q: np.ndarray) -> None:
@@ -41,7 +43,7 @@ class LinearProcess:
         return self.A @ z + self.B @ u, self.A, self.Gamma, self.q
 
 
-class LinearMeasurement:
+class LinearMeasurement(MeasurementModelBase):
     def __init__(self, H: np.ndarray) -> None:
         self.H = H
 
@@ -151,19 +153,19 @@ class FilterpyRunner:
 
 
 class _UDPath:
-    """Runs a filter with ud.USE_NUMBA set to a given value (restored afterwards)."""
+    """Runs a filter with jit.USE_NUMBA set to a given value (restored afterwards)."""
 
     def __init__(self, f, use_numba: bool) -> None:
         self.f = f
         self.use_numba = use_numba
 
     def _with(self, fn, *args):
-        old = ud.USE_NUMBA
-        ud.USE_NUMBA = self.use_numba
+        old = jit.USE_NUMBA
+        jit.USE_NUMBA = self.use_numba
         try:
             return fn(*args)
         finally:
-            ud.USE_NUMBA = old
+            jit.USE_NUMBA = old
 
     def predict(self, u, dt):
         return self._with(self.f.predict, u, dt)
@@ -232,13 +234,13 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"unknown model {name!r}")
 
     variants = [("ekf", None), ("joint", None), ("joint_ud", False)]
-    if ud.HAVE_NUMBA:
+    if jit.HAVE_NUMBA:
         variants.append(("joint_ud", True))
 
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"python {platform.python_version()}, numpy {np.__version__}, numba "
-        f"{'available' if ud.HAVE_NUMBA else 'not installed'}; {args.steps} steps after "
+        f"{'available' if jit.HAVE_NUMBA else 'not installed'}; {args.steps} steps after "
         f"{WARMUP} warm-up; times in microseconds ({args.clock} clock); "
         f"load average {os.getloadavg()[0]:.2f}\n"
     )

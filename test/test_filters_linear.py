@@ -7,11 +7,16 @@ import copy
 import numpy as np
 import pytest
 
-from flight_state_estimator.core.filters import FILTER_NAMES, make_filter, ud
-from flight_state_estimator.core.filters.base import UpdateResult
+from flight_state_estimator.core import jit
+from flight_state_estimator.core.filters import FILTER_NAMES, make_filter
+from flight_state_estimator.core.filters.base import (
+    MeasurementModelBase,
+    ProcessModelBase,
+    UpdateResult,
+)
 
 
-class LinearProcess:
+class LinearProcess(ProcessModelBase):
     """z_next = A z + B u; constant A, Gamma, q."""
 
     def __init__(self, A: np.ndarray, B: np.ndarray, Gamma: np.ndarray, q: np.ndarray) -> None:
@@ -25,7 +30,7 @@ class LinearProcess:
         return z_next, self.A, self.Gamma, self.q
 
 
-class LinearMeasurement:
+class LinearMeasurement(MeasurementModelBase):
     """y = H z (rows selected by channel)."""
 
     def __init__(self, H: np.ndarray) -> None:
@@ -111,9 +116,9 @@ def rel(a: np.ndarray, b: np.ndarray) -> float:
 
 @pytest.fixture(params=["numpy", "numba"])
 def path(request, monkeypatch):
-    if request.param == "numba" and not ud.HAVE_NUMBA:
+    if request.param == "numba" and not jit.HAVE_NUMBA:
         pytest.skip("numba not installed")
-    monkeypatch.setattr(ud, "USE_NUMBA", request.param == "numba")
+    monkeypatch.setattr(jit, "USE_NUMBA", request.param == "numba")
     return request.param
 
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from flight_state_estimator.core import jit
 from flight_state_estimator.core.estimator import FlightEstimator
-from flight_state_estimator.core.models import _jit
 from flight_state_estimator.core.models.aircraft import AircraftModel, AircraftOutputs
 from flight_state_estimator.core.names import ERROR_NAMES, N_AUG, N_STATE
 from flight_state_estimator.core.relinearize import (
@@ -69,12 +69,12 @@ def test_linearized_process_is_the_first_order_expansion():
     assert np.max(np.abs(zn_d - model.propagate(z_ref + d, u, 0.005)[0])) < 1e-4
 
 
-@pytest.mark.skipif(not _jit.HAVE_NUMBA, reason="numba not installed")
+@pytest.mark.skipif(not jit.HAVE_NUMBA, reason="numba not installed")
 @pytest.mark.parametrize("fixed_error", [None, 9])
 def test_fused_linearized_time_update_is_the_generic_one(fixed_error):
     """The compiled linearized time update (what the EKF uses about a reference) gives the
     generic path's z and P: LinearizedProcess.propagate, then A P A^T + G diag(q) G^T."""
-    from flight_state_estimator.core.estimator import _Model
+    from flight_state_estimator.core.models.compiled import CompiledAircraftModel as _Model
 
     rng = np.random.default_rng(4)
     model = _Model(9.80665, np.full(6, 0.01), np.full(6, 0.05), np.full(18, 1e-4))
@@ -103,7 +103,12 @@ def test_fused_linearized_time_update_is_the_generic_one(fixed_error):
     np.testing.assert_allclose(P2, Pn, rtol=1e-11, atol=1e-15)
     # after valid_until: the ordinary model's fused update
     ref.valid_until, ref.now = -1.0, 0.0
-    assert lin.propagate_covariance.__func__ is type(model).propagate_covariance
+    z3, P3, z4, P4 = z.copy(), P.copy(), z.copy(), P.copy()
+    assert lin.propagate_covariance(z3, P3, u, 0.005, fixed, fixed_value)
+    assert model.propagate_covariance(z4, P4, u, 0.005, fixed, fixed_value)
+    np.testing.assert_array_equal(z3, z4)
+    np.testing.assert_array_equal(P3, P4)
+    assert not np.array_equal(z3, z2)  # (not the linearized step)
 
 
 @pytest.mark.parametrize("outputs", [AircraftOutputs, None])

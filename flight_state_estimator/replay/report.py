@@ -9,6 +9,10 @@ The plots are :mod:`.plots`' panels on matplotlib Agg figures (no pyplot, no dis
 estimation, at a low priority, so that importing matplotlib (about 0.3 s) happens while
 the estimation runs (the replay uses it for flights of more than
 REPORT_PROCESS_MIN_TICKS output ticks, as for the output bag).
+
+About 650 lines: one section of HTML per part of the result (verdict, accounting,
+channels, the error table, the plots) and the child process that renders them, kept
+together so that the report reads in one place.
 """
 
 from __future__ import annotations

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import jit
 from ..names import N_STATE, OUTPUT_BIAS0, STATIC_ALPHA0, VANE_SCALE0
 from . import _jit
 from .aircraft import _rk4_scalar
@@ -47,7 +48,7 @@ class LaggedJacobianOutputs:
         self.interval = float(interval)
         self.x_ref: np.ndarray | None = None
         self.age = 0.0
-        self.use_jit = _jit.HAVE_NUMBA and getattr(outputs, "use_jit", False)
+        self.use_jit = jit.enabled() and bool(outputs.use_jit)
 
     def state(self) -> tuple[np.ndarray | None, float]:
         """A copy of what evolves (for the estimator's checkpoints)."""
@@ -92,11 +93,9 @@ class LaggedJacobianOutputs:
     def innovation(self, z: np.ndarray, y: np.ndarray,
                    channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(residual at z, H with its state columns at the reference)."""
-        if self.x_ref is None:
-            inner = getattr(self.base, "innovation", None)
-            if inner is not None:  # no reference yet: exactly the wrapped model
-                return inner(z, y, channels)
-        elif self.use_jit:
+        if self.x_ref is None:  # no reference yet: exactly the wrapped model
+            return self.base.innovation(z, y, channels)
+        if self.use_jit:
             return _jit.lagged_innovation_kernel(
                 z, self.x_ref, np.asarray(y, float), np.asarray(channels, np.int64),
                 OUTPUT_BIAS0, VANE_SCALE0, STATIC_ALPHA0)

@@ -331,3 +331,32 @@ def test_judge_is_the_one_verdict(flight, tmp_path):
     s, _ = _replay(flight, tmp_path, lambda x: fl.imu_spikes(x, 0.01, seed=5))
     assert s["verdict"]["status"] in ("ok", "suspect")
     assert callable(judge)
+
+
+def test_a_signal_swallowed_by_a_c_callback_still_stops_the_commit(tmp_path):
+    """A SIGTERM whose exception is raised inside a ctypes callback (as numba's compiler
+    calls back into Python while it caches a kernel) is only printed there; the replay
+    must still stop before it commits anything."""
+    import ctypes
+
+    from flight_state_estimator.replay import outdir
+
+    @ctypes.CFUNCTYPE(None)
+    def callback() -> None:  # the handler's exception is printed and dropped here
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    out = tmp_path / "out"
+    went_on = []
+    with pytest.raises(outdir.Terminated), outdir.terminate_cleanly():
+        callback()
+        went_on.append(outdir._received == [signal.SIGTERM])  # swallowed: it went on
+        outdir.commit(tmp, out)
+    assert went_on == [True]
+    assert not out.exists() and tmp.exists()
+    assert outdir._received == []  # (cleared on the way out)
+    # negative control: without a signal the commit goes through
+    with outdir.terminate_cleanly():
+        outdir.commit(tmp, out)
+    assert out.exists()

@@ -347,7 +347,7 @@ def test_numba_is_optional_and_psutil_not_a_runtime_dependency():
     assert decl.extras["fast"] == {"numba"}
     assert "psutil" not in decl.install_requires and "python3-psutil" not in decl.exec_depends
     # the pure-numpy fallback is there
-    src = (REPO / PKG / "core" / "models" / "_jit.py").read_text()
+    src = (REPO / PKG / "core" / "jit.py").read_text()  # the one numba switch
     assert "FSE_NO_NUMBA" in src and "HAVE_NUMBA = False" in src
 
 

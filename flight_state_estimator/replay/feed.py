@@ -32,6 +32,7 @@ from ..ros.convert import (
 )
 from .errors import ReplayError
 from .inputs import REQUIRED_KINDS, bag_error_text
+from .outdir import raise_if_terminated
 
 if TYPE_CHECKING:
     from .pipeline import ReplayJob, Segment
@@ -272,6 +273,7 @@ def _feed_segment(seg: Segment, p: Mapping[str, Any], seq: Sequencer,
                         sink.imu_frame_id = msg.header.frame_id or sink.imu_frame_id
                     push_message(seq, kind, msg, imu_frame, use_att, use_cov)
             n += len(entries)
+            raise_if_terminated()
             bar.update(n, (rec.last_t - rec.first_t) if rec.first_t is not None else 0.0)
     except bagio.BagError as err:
         raise ReplayError(bag_error_text(err)) from None

@@ -51,6 +51,19 @@ class Terminated(BaseException):
         self.signum = signum
 
 
+_received: list[int] = []
+"""Signals received inside terminate_cleanly: kept because an exception raised by the
+handler while C code runs a Python callback (numba's compiler caching a kernel) is only
+printed there, not raised; raise_if_terminated raises it again."""
+
+
+def raise_if_terminated() -> None:
+    """Raise :class:`Terminated` if a signal came inside terminate_cleanly whose exception
+    was swallowed (see _received): called between chunks of input and before a commit."""
+    if _received:
+        raise Terminated(_received[0])
+
+
 @contextlib.contextmanager
 def terminate_cleanly() -> Iterator[None]:
     """SIGTERM and SIGHUP raise :class:`Terminated` inside (main thread only; elsewhere
@@ -61,8 +74,10 @@ def terminate_cleanly() -> Iterator[None]:
         return
 
     def handler(signum: int, frame: Any) -> None:
+        _received.append(signum)
         raise Terminated(signum)
 
+    _received.clear()
     old = {}
     for sig in _SIGNALS:
         if sig == signal.SIGINT:
@@ -73,6 +88,7 @@ def terminate_cleanly() -> Iterator[None]:
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
+        _received.clear()
 
 
 @contextlib.contextmanager
@@ -193,6 +209,7 @@ def commit(tmp: Path, out: Path) -> None:
     replay writes (REPLAY_ENTRIES); its other entries are moved into the new out. On a
     failure the old out is back in place and nothing else is left."""
     with _signals_held():
+        raise_if_terminated()  # a signal whose exception was swallowed: no commit
         if not out.exists():
             os.rename(tmp, out)
             return

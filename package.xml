@@ -9,7 +9,7 @@
 
   <!-- Every runtime import of the package is declared here (ROS packages and rosdep
        keys) and the non-ROS ones also in setup.py install_requires;
-       test/test_packaging.py fails on an import that is not. -->
+       test/integration/test_packaging.py fails on an import that is not. -->
 
   <!-- ROS client library and interfaces (the live node, play, the output bag) -->
   <exec_depend>rclpy</exec_depend>

@@ -1,6 +1,6 @@
 """ament_python package setup for flight_state_estimator.
 
-Dependencies (test/test_packaging.py checks them against the imports):
+Dependencies (test/integration/test_packaging.py checks them against the imports):
 
 - install_requires: the non-ROS libraries every part of the package imports (the
   estimator, replay, simulator and command line). On a ROS install rosdep provides

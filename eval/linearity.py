@@ -2,7 +2,7 @@
 
 With the exact model (``process_noise.*`` = 0, no disturbance) the EKF is
 consistent when the instrument errors are small (priors / 3: the linear-regime
-positive control of test/test_consistency.py) and far from it at prior size.
+positive control of test/integration/test_consistency.py) and far from it at prior size.
 This script measures, on the same seeded 180 s flights, the final per-element
 ANEES and the ANEES over time for:
 

@@ -1076,12 +1076,12 @@ def _conclusion(results: dict[str, dict[str, Any]], default: str,
 
 SUITE_TEXT = [
     "## The Monte-Carlo tests in the suite", "",
-    "`test/test_consistency.py` runs the same machinery small (5 flights × 40 s, seeds "
+    "`test/integration/test_consistency.py` runs the same machinery small (5 flights × 40 s, seeds "
     "1000-1004, errors from the filter's priors, noise = `noise.*`, recorded every 1 s) and "
     "tests the time-averaged normalized ANEES of the 24-element error and of the identifiable "
     "errors against the one-epoch 95% band of N runs × dof (`core.stats.anees_band`; the "
     "epochs of one run are strongly correlated, so N·K·dof would be wrong: "
-    "`test/test_analysis.py` shows the difference). Measured when this page was written:", "",
+    "`test/unit/test_analysis.py` shows the difference). Measured when this page was written:", "",
     "| test | filter, settings | time-avg ANEES 24 dof | identifiable | band (24 dof) | result |",
     "|---|---|---|---|---|---|",
     "| consistency (default) | `ekf`, defaults (flights without model error) | 0.526 | 0.364 | "

@@ -168,7 +168,8 @@ def write_doc(data: dict) -> None:
         "it drifted like the textbook EKF (600 s flight, seed 5: `bias_V` -0.127 m/s over the",
         "7 min trim); with the lagged states -0.005 m/s.",
         "",
-        "Tests: `test/test_lagged.py::test_long_trim_no_drift_with_the_lagged_reference`",
+        "Tests: `test/integration/test_lagged.py::"
+        "test_long_trim_no_drift_with_the_lagged_reference`",
         "(600 s, seed 5; the 0 s run is the negative control and must drift) and",
         "`::test_long_trim_no_drift_relinearized`.",
         "",

@@ -40,13 +40,14 @@ Measured: docs/background_relinearization.md.
 from __future__ import annotations
 
 import bisect
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from .models.lagged import LaggedJacobianOutputs
 from .names import AUG_NAMES, N_AUG, N_INPUT, N_STATE
-from .relinearize import ReferenceTrajectory, _Growing
+from .reference import Growing, ReferenceTrajectory
 from .stamps import stamp_with_ns
 
 __all__ = ["BackgroundRelinearization", "Log", "ReferenceRecorder"]
@@ -153,8 +154,8 @@ class ReferenceRecorder:
 
     def __init__(self, gain_every: int = 10,
                  lagged: LaggedJacobianOutputs | None = None) -> None:
-        self.rows = _Growing(1 + N_AUG)  # gain index, z
-        self.inputs = _Growing(N_INPUT)  # the input of the step that ended at each row
+        self.rows = Growing(1 + N_AUG)  # gain index, z
+        self.inputs = Growing(N_INPUT)  # the input of the step that ended at each row
         self.gains: list[np.ndarray] = []
         self.gain_every = int(gain_every)
         self._since = 0
@@ -311,9 +312,10 @@ class BackgroundRelinearization:
     NIS_RATIO_MAX; nothing was changed) or ``"failed"`` (no usable reference or a pass
     without estimate; nothing was changed)."""
 
-    def __init__(self, live: Any, log: Log, recorder: ReferenceRecorder, speed: int) -> None:
-        from .estimator import FlightEstimator  # estimator imports this module
-
+    def __init__(self, live: Any, log: Log, recorder: ReferenceRecorder, speed: int,
+                 make_pass: Callable[..., Any]) -> None:
+        """``make_pass(params, reference=)``: the relinearized pass's estimator (the live
+        one's class, FlightEstimator: given, so that this module needs no estimator)."""
         if live.filter is None:
             raise ValueError("the live estimator is not initialized")
         self.log = log
@@ -326,7 +328,7 @@ class BackgroundRelinearization:
         self.pass3: Any = None
         self.phase = "failed"
         if ref is not None:
-            self.pass3 = FlightEstimator(dict(log.params0, **OFF_PARAMS), reference=ref)
+            self.pass3 = make_pass(dict(log.params0, **OFF_PARAMS), reference=ref)
             if log.carry is not None:  # the start of a restart: the errors it began with
                 self.pass3.start_from_errors(*log.carry)
             self.pass3.emit_estimates = False  # only its filter state is used (the swap)

@@ -60,7 +60,7 @@ from .names import (
     STATIC_ALPHA0,
 )
 from .noise import NoiseEstimator
-from .relinearize import LinearizedOutputs, LinearizedProcess, ReferenceTrajectory
+from .reference import LinearizedOutputs, LinearizedProcess, ReferenceTrajectory
 from .screen import ImuScreen, Plausibility
 from .verdict import Facts
 
@@ -545,7 +545,7 @@ class FlightEstimator:
                 return
             assert self._log is not None and self._recorder is not None
             job = self._job = bg.BackgroundRelinearization(
-                self, self._log, self._recorder, self._relin_speed)
+                self, self._log, self._recorder, self._relin_speed, FlightEstimator)
         if job.running:
             job.step(self)
         elif job.finished_before(self.t, float(self.params["reorder_window"])):

@@ -44,7 +44,8 @@ import numpy as np
 
 from ..core.estimator import Estimate, FlightEstimator
 from ..core.oem_record import RecordingEstimator
-from ..core.relinearize import NoEstimateError, ReferenceTrajectory, run_passes
+from ..core.reference import ReferenceTrajectory
+from ..core.relinearize import NoEstimateError, run_passes
 from ..core.sequencer import Sequencer
 from ..params.files import resolve
 from ..params.schema import ParameterError

@@ -10,7 +10,8 @@ in :mod:`flight_state_estimator.core.stats`):
   J_{k+1} = (Q + A J_k^-1 A^T)^-1 + H^T R^-1 H (it never inverts Q, which is
   singular for constant instrument errors).
 
-Monte Carlo on the simulator (used by ``test/test_consistency.py`` and ``eval/study.py``):
+Monte Carlo on the simulator (used by ``test/integration/test_consistency.py`` and
+``eval/study.py``):
 
 - :func:`sim_config`: a simulated flight whose errors are drawn from the filter's
   priors and whose noise is the filter's (``matched``) or the simulator's own;
@@ -229,10 +230,10 @@ def true_augmented(result: Any, idx: np.ndarray | None = None) -> np.ndarray:
 
 
 def truth_reference(result: Any) -> Any:
-    """The true augmented states at the IMU stamps as a relinearize.ReferenceTrajectory
+    """The true augmented states at the IMU stamps as a reference.ReferenceTrajectory
     (t in s, as the estimator's time): a filter linearized about it (``run_filter``'s
     ``reference``) is the diagnostic "what if the linearization point were the truth"."""
-    from ..core.relinearize import ReferenceTrajectory
+    from ..core.reference import ReferenceTrajectory
 
     stamps = np.asarray(result.samples["imu"]["stamp_ns"], dtype=np.int64)
     return ReferenceTrajectory(stamps * 1e-9, true_augmented(result))
@@ -282,7 +283,7 @@ def run_filter(
 ) -> FlightRun:
     """Feed a simulated flight through Sequencer -> FlightEstimator with ``params``.
 
-    ``reference``: linearize the models about this relinearize.ReferenceTrajectory for
+    ``reference``: linearize the models about this reference.ReferenceTrajectory for
     the whole flight (e.g. ``truth_reference(result)``; not with ``relinearize``).
 
     Records the estimate every ``record_every`` s of flight (on IMU steps) and at

@@ -8,7 +8,7 @@ that starts late or arrives after everything else, a dropout, jittered arrival, 
 connection of another type, corrupt payloads, an IMU mounted upside down, a dead vane
 or pitot); :func:`write_streams` writes them as a bag with the simulation's truth.json,
 so the replay (and the node, through the same bytes) can be run on them. Pure numpy +
-rosbags, no rclpy. Used by test/test_fault_cases.py and eval/fault_cases.py.
+rosbags, no rclpy. Used by test/integration/test_fault_cases.py and eval/fault_cases.py.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@
 
 Same algorithms as ``ud.py`` and ``joint_ud.py`` (the numpy reference, used without
 numba or with ``jit.USE_NUMBA = False``), arranged for speed; the results differ by
-round-off only (summation order), checked in test/test_ud_compiled.py:
+round-off only (summation order), checked in test/unit/test_ud_compiled.py:
 
 - MWGS works on the active part of Y only: processing rows from the last to the
   first, a column k stays zero below its last nonzero row top(k) (fill-in only moves

@@ -275,7 +275,7 @@ def _covariance_step(P, x_next, Phi, Bn, Bs, Fdt, dt, input_var, pn_idx, pn_var,
 @njit
 def linearized_propagate_covariance_kernel(z, z_ref, P, u_meas, dt, g, input_var, pn_idx,
                                            pn_var, rw_idx, rw_var, fixed, fixed_value):
-    """The time update of a filter linearized about z_ref (relinearize.LinearizedProcess)
+    """The time update of a filter linearized about z_ref (reference.LinearizedProcess)
     in place; True, or False (z, P untouched).
 
     z <- f(z_ref) + A(z_ref) (z - z_ref) (instrument errors constant), P <- A P A^T +

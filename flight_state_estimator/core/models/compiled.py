@@ -27,7 +27,7 @@ class CompiledAircraftModel(AircraftModel):
     def linearized_propagate_covariance(self, z: np.ndarray, z_ref: np.ndarray, P: np.ndarray,
                                         u: np.ndarray, dt: float, fixed: np.ndarray,
                                         fixed_value: np.ndarray) -> bool:
-        """The same linearized about z_ref (relinearize.LinearizedProcess), in place."""
+        """The same linearized about z_ref (reference.LinearizedProcess), in place."""
         self._altitude_walk(z_ref)
         return bool(_jit.linearized_propagate_covariance_kernel(
             z, z_ref, P, u, dt, self.g, self.input_var, self._pn_idx, self._pn_var,

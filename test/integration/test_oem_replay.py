@@ -7,7 +7,6 @@ import json
 
 import numpy as np
 import pytest
-from test_replay_util import sim_bag  # noqa: F401
 
 from flight_state_estimator.core.names import AUG_NAMES, ERROR_NAMES, STATE_NAMES
 from flight_state_estimator.replay import cli as replay_cli
@@ -16,7 +15,7 @@ from flight_state_estimator.ros import bagio
 
 
 @pytest.fixture(scope="module")
-def oem_run(sim_bag, tmp_path_factory):  # noqa: F811
+def oem_run(sim_bag, tmp_path_factory):
     out = tmp_path_factory.mktemp("oem") / "out"
     rc = replay_cli.main([str(sim_bag), "--out", str(out), "--method", "oem", "--quiet",
                           "-p", "publish_rate:=20.0"])
@@ -89,7 +88,7 @@ def test_report_has_the_fit(oem_run):
         assert part in text, part
 
 
-def test_filter_method_says_so(sim_bag, tmp_path):  # noqa: F811
+def test_filter_method_says_so(sim_bag, tmp_path):
     rc = replay_cli.main([str(sim_bag), "--out", str(tmp_path / "f"), "--no-report",
                           "--no-bag", "--quiet"])
     assert rc == 0
@@ -97,7 +96,7 @@ def test_filter_method_says_so(sim_bag, tmp_path):  # noqa: F811
     assert s["method"] == "filter" and "oem" not in s
 
 
-def test_unknown_method_is_refused_with_one_line(sim_bag, tmp_path, capsys):  # noqa: F811
+def test_unknown_method_is_refused_with_one_line(sim_bag, tmp_path, capsys):
     out = tmp_path / "x"
     rc = replay_cli.main([str(sim_bag), "--out", str(out), "--method", "smoother"])
     err = capsys.readouterr().err.strip().splitlines()
@@ -106,12 +105,11 @@ def test_unknown_method_is_refused_with_one_line(sim_bag, tmp_path, capsys):  # 
     assert "Traceback" not in err[0] and not out.exists()
 
 
-def test_two_bags_are_two_segments_of_one_fit(sim_bag, tmp_path):  # noqa: F811
+def test_two_bags_are_two_segments_of_one_fit(sim_bag, tmp_path):
     """Several bags are several maneuvers: one set of errors, each bag its own segment and
     initial state (named after the bag), the rows of both in estimates.csv."""
-    from test_replay_util import TINY, _first_seconds, rewrite
-
-    short = rewrite(sim_bag, tmp_path / "short", _first_seconds(2 * TINY))
+    from replay_util import TINY, first_seconds, rewrite
+    short = rewrite(sim_bag, tmp_path / "short", first_seconds(2 * TINY))
     out = tmp_path / "two"
     rc = replay_cli.main([str(sim_bag), str(short), "--out", str(out), "--method", "oem",
                           "--quiet", "--no-report", "--no-bag"])

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_replay_util import read_arrays, rewrite, sim_bag, tiny_bag  # noqa: F401
+from replay_util import read_arrays, rewrite
 
 from flight_state_estimator.core.estimator import FlightEstimator
 from flight_state_estimator.core.names import AUG_NAMES, ERROR_NAMES
@@ -31,7 +31,7 @@ def read_csv(path: Path) -> tuple[list[str], np.ndarray]:
 
 
 @pytest.fixture(scope="module")
-def full_run(sim_bag: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:  # noqa: F811
+def full_run(sim_bag: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     """One replay with every output (report and bag)."""
     out = tmp_path_factory.mktemp("full") / "out"
     summary = replay.replay_bag(sim_bag, out)
@@ -47,7 +47,7 @@ def test_outputs_exist_with_contract_names(full_run):
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]  # no temp dirs left
 
 
-def test_csv_columns_and_rows(full_run, sim_bag):  # noqa: F811
+def test_csv_columns_and_rows(full_run, sim_bag):
     out, summary = full_run
     header, rows = read_csv(out / "estimates.csv")
     expected = ["t", *AUG_NAMES, *(f"sigma_{n}" for n in AUG_NAMES)]
@@ -119,7 +119,7 @@ def test_report_has_error_table_and_plots(full_run):
     assert summary["timing"]["report_s"] > 0
 
 
-def test_same_estimates_as_a_sequencer_fed_in_bag_order(tiny_bag, tmp_path):  # noqa: F811
+def test_same_estimates_as_a_sequencer_fed_in_bag_order(tiny_bag, tmp_path):
     """The replay is the node's path: the same messages in the same order, the same estimates."""
     got = []
     replay.replay_bag(tiny_bag, tmp_path / "a", report=False, write_bag=False,
@@ -135,7 +135,7 @@ def test_same_estimates_as_a_sequencer_fed_in_bag_order(tiny_bag, tmp_path):  # 
     assert all(a[0] == b[0] and np.array_equal(a[1], b[1]) for a, b in zip(got, want, strict=True))
 
 
-def test_deterministic_and_mcap_equals_sqlite(tiny_bag, tmp_path):  # noqa: F811
+def test_deterministic_and_mcap_equals_sqlite(tiny_bag, tmp_path):
     mcap = rewrite(tiny_bag, tmp_path / "mcap", lambda a: None, storage="mcap")
     replay.replay_bag(tiny_bag, tmp_path / "a", report=False, write_bag=False)
     replay.replay_bag(tiny_bag, tmp_path / "b", report=False, write_bag=False)
@@ -145,14 +145,14 @@ def test_deterministic_and_mcap_equals_sqlite(tiny_bag, tmp_path):  # noqa: F811
     assert a == (tmp_path / "c" / "estimates.csv").read_bytes()
 
 
-def test_filter_choice_and_params(tiny_bag, tmp_path):  # noqa: F811
+def test_filter_choice_and_params(tiny_bag, tmp_path):
     s = replay.replay_bag(tiny_bag, tmp_path / "ekf", {"gate_sigma": 4.0}, filter_name="ekf",
                           report=False, write_bag=False)
     assert s["filter"] == "ekf"
     assert s["params"]["gate_sigma"] == 4.0
 
 
-def test_held_error_stays_at_initial(tiny_bag, tmp_path):  # noqa: F811
+def test_held_error_stays_at_initial(tiny_bag, tmp_path):
     s = replay.replay_bag(tiny_bag, tmp_path / "o",
                           {"estimate.bias_h": False, "initial.bias_h": 3.0},
                           report=False, write_bag=False)
@@ -161,7 +161,7 @@ def test_held_error_stays_at_initial(tiny_bag, tmp_path):  # noqa: F811
 
 
 @pytest.mark.parametrize("rule", ["imu/data:=/my/imu", "/my/imu:=imu/data", "/imu/data:=my/imu"])
-def test_remap(tiny_bag, tmp_path, rule):  # noqa: F811
+def test_remap(tiny_bag, tmp_path, rule):
     bag = rewrite(tiny_bag, tmp_path / "renamed", lambda a: None, topics={"imu": "/my/imu"},
                   truth_from=tiny_bag)
     with pytest.raises(ReplayError, match="--remap imu/data:=/my/imu"):
@@ -171,7 +171,7 @@ def test_remap(tiny_bag, tmp_path, rule):  # noqa: F811
     assert s["messages"]["imu/data"] > 0
 
 
-def test_remap_output_topic(tiny_bag, tmp_path):  # noqa: F811
+def test_remap_output_topic(tiny_bag, tmp_path):
     replay.replay_bag(tiny_bag, tmp_path / "o", remap=["state:=/est/state"], report=False)
     assert "/est/state" in bagio.bag_info(tmp_path / "o" / "estimates")["topics"]
 
@@ -183,7 +183,7 @@ def test_remap_errors():
         inputs.parse_remaps(["/a:=/b"])
 
 
-def test_bag_writer_in_child_process_matches_in_process(tiny_bag, tmp_path, monkeypatch):  # noqa: F811
+def test_bag_writer_in_child_process_matches_in_process(tiny_bag, tmp_path, monkeypatch):
     replay.replay_bag(tiny_bag, tmp_path / "local", report=False)
     monkeypatch.setattr(sinks, "BAG_PROCESS_MIN_TICKS", 0)
     replay.replay_bag(tiny_bag, tmp_path / "child", report=False)
@@ -198,12 +198,12 @@ def test_bag_writer_in_child_process_matches_in_process(tiny_bag, tmp_path, monk
     assert len(a) == len(b) > 0 and a == b
 
 
-def test_publish_rate_zero_writes_every_imu_step(tiny_bag, tmp_path):  # noqa: F811
+def test_publish_rate_zero_writes_every_imu_step(tiny_bag, tmp_path):
     s = replay.replay_bag(tiny_bag, tmp_path / "o", {"publish_rate": 0.0}, report=False)
     assert s["output_bag"]["messages_per_topic"] == s["estimates"]
 
 
-def test_cli_main_one_line_summary(tiny_bag, tmp_path, capsys):  # noqa: F811
+def test_cli_main_one_line_summary(tiny_bag, tmp_path, capsys):
     rc = replay_cli.main([str(tiny_bag), "--out", str(tmp_path / "o"), "--no-report", "--no-bag",
                       "-p", "gate_sigma:=6.0", "--filter", "joint"])
     assert rc == 0
@@ -217,7 +217,7 @@ def test_cli_main_one_line_summary(tiny_bag, tmp_path, capsys):  # noqa: F811
     assert not (tmp_path / "o" / "estimates").exists()
 
 
-def test_cli_params_file(tiny_bag, tmp_path):  # noqa: F811
+def test_cli_params_file(tiny_bag, tmp_path):
     f = tmp_path / "p.yaml"
     f.write_text("flight_state_estimator:\n  ros__parameters:\n    filter: ekf\n"
                  "    noise:\n      V: 0.25\n")
@@ -228,7 +228,7 @@ def test_cli_params_file(tiny_bag, tmp_path):  # noqa: F811
     assert s["filter"] == "ekf" and s["params"]["noise.V"] == 0.25
 
 
-def test_progress_bar_on_a_terminal(tiny_bag, tmp_path, capsys):  # noqa: F811
+def test_progress_bar_on_a_terminal(tiny_bag, tmp_path, capsys):
     replay.replay_bag(tiny_bag, tmp_path / "o", report=False, write_bag=False, progress=True)
     err = capsys.readouterr().err
     assert "replay [" in err and "%" in err
@@ -261,7 +261,7 @@ def test_chi2_bounds():
     assert math.isfinite(chi2_bounds(600)[1])
 
 
-def test_report_failure_keeps_the_estimates(tiny_bag, tmp_path, monkeypatch, capsys):  # noqa: F811
+def test_report_failure_keeps_the_estimates(tiny_bag, tmp_path, monkeypatch, capsys):
     from flight_state_estimator.replay import report
 
     def broken(out, result):
@@ -279,7 +279,7 @@ def test_report_failure_keeps_the_estimates(tiny_bag, tmp_path, monkeypatch, cap
     assert not (tmp_path / "o" / "errors.png").exists()
 
 
-def test_truth_beside_the_bag_and_explicit(tiny_bag, tmp_path):  # noqa: F811
+def test_truth_beside_the_bag_and_explicit(tiny_bag, tmp_path):
     bag = rewrite(tiny_bag, tmp_path / "flight", lambda a: None)  # no truth.json inside
     s = replay.replay_bag(bag, tmp_path / "o1", report=False, write_bag=False)
     assert "truth" not in s and "error_sigma" not in s
@@ -293,7 +293,7 @@ def test_truth_beside_the_bag_and_explicit(tiny_bag, tmp_path):  # noqa: F811
     assert set(s["error_sigma"]) == {"bias_ax", "scale_q"}
 
 
-def test_relinearize_replays_the_same_as_the_three_passes(tiny_bag, tmp_path):  # noqa: F811
+def test_relinearize_replays_the_same_as_the_three_passes(tiny_bag, tmp_path):
     """-p relinearize:=true: the replay's third pass gives exactly the estimates of
     relinearize.run_passes + FlightEstimator(reference=) fed the bag's messages in order,
     and the summary and the report say it was relinearized."""

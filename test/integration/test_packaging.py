@@ -39,7 +39,7 @@ from typing import Any, ClassVar
 import pytest
 import yaml
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 PKG = "flight_state_estimator"
 LAUNCH_FILE = REPO / "launch" / "estimator.launch.py"
 INSTALL_DOC = REPO / "docs" / "guide" / "install.md"
@@ -241,7 +241,7 @@ def check_source(source: str, filename: str, decl: Declared,
         d = table.get(imp.name)
         if d is None:
             problems.append(f"{where} is not declared: add it to package.xml and/or setup.py "
-                            "and to DECLARATIONS in test/test_packaging.py")
+                            "and to DECLARATIONS in test/integration/test_packaging.py")
             continue
         if d.key is not None and d.key not in decl.exec_depends:
             problems.append(f"{where}: package.xml lacks <exec_depend>{d.key}</exec_depend>")

@@ -13,7 +13,6 @@ import types
 
 import numpy as np
 import pytest
-from test_replay_util import sim_bag, tiny_bag  # noqa: F401
 
 from flight_state_estimator.replay import pipeline as replay
 from flight_state_estimator.replay import plots, report
@@ -75,7 +74,7 @@ def _result(bag, tmp_path):
     return captured["r"]
 
 
-def test_child_process_renders_the_same_report(sim_bag, tmp_path):  # noqa: F811
+def test_child_process_renders_the_same_report(sim_bag, tmp_path):
     res = _result(sim_bag, tmp_path)
     (tmp_path / "here").mkdir()
     (tmp_path / "child").mkdir()
@@ -90,7 +89,7 @@ def test_child_process_renders_the_same_report(sim_bag, tmp_path):  # noqa: F811
         assert (tmp_path / "child" / f).read_bytes() == (tmp_path / "here" / f).read_bytes(), f
 
 
-def test_replay_uses_the_child_for_long_flights(sim_bag, tmp_path, monkeypatch):  # noqa: F811
+def test_replay_uses_the_child_for_long_flights(sim_bag, tmp_path, monkeypatch):
     made = []
     orig = report.ReportProcess.__init__
 
@@ -106,7 +105,7 @@ def test_replay_uses_the_child_for_long_flights(sim_bag, tmp_path, monkeypatch):
     assert all((tmp_path / "o" / f).is_file() for f in s["report_files"])
 
 
-def test_a_failing_child_leaves_the_report_to_this_process(sim_bag, tmp_path,  # noqa: F811
+def test_a_failing_child_leaves_the_report_to_this_process(sim_bag, tmp_path,
                                                           monkeypatch):
     def broken(self, out, result):
         raise report.ReportProcessError("gone")

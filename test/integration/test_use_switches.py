@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 import pytest
-from test_replay_util import rewrite, sim_bag  # noqa: F401
+from replay_util import rewrite
 
 from flight_state_estimator.core.estimator import FlightEstimator
 from flight_state_estimator.core.names import OUTPUT_NAMES
@@ -37,7 +37,7 @@ def test_use_parameters_are_live_bools():
         schema.validate("use.alpha", 0)
 
 
-def test_switched_off_equals_not_measured(sim_bag, tmp_path):  # noqa: F811
+def test_switched_off_equals_not_measured(sim_bag, tmp_path):
     """use.alpha false gives the estimates of the same data with every alpha NaN."""
     def no_alpha(arrays):
         arrays["air_data"]["values"][:, 1] = math.nan
@@ -54,7 +54,7 @@ def test_switched_off_equals_not_measured(sim_bag, tmp_path):  # noqa: F811
     assert b["accounting"] == a["accounting"]
 
 
-def test_switched_off_vane_errors_keep_their_prior(sim_bag, tmp_path):  # noqa: F811
+def test_switched_off_vane_errors_keep_their_prior(sim_bag, tmp_path):
     s = _run(sim_bag, tmp_path / "o", {"use.alpha": False, "use.beta": False})
     p = schema.defaults()
     for name in ("bias_alpha", "scale_alpha", "bias_beta", "scale_beta"):
@@ -68,7 +68,7 @@ def test_switched_off_vane_errors_keep_their_prior(sim_bag, tmp_path):  # noqa: 
         assert acc["messages"] == acc["used"] + sum(acc["dropped"].values())
 
 
-def test_altitude_switched_off_starts_without_it(sim_bag, tmp_path):  # noqa: F811
+def test_altitude_switched_off_starts_without_it(sim_bag, tmp_path):
     s = _run(sim_bag, tmp_path / "o", {"use.h": False})
     n = s["messages"]["altitude"]
     assert s["accounting"]["altitude"] == {"messages": n, "used": 0,
@@ -88,7 +88,7 @@ def test_altitude_switched_off_starts_without_it(sim_bag, tmp_path):  # noqa: F8
     assert s["estimates"] > 0
 
 
-def test_airspeed_switched_off_cannot_start(sim_bag, tmp_path):  # noqa: F811
+def test_airspeed_switched_off_cannot_start(sim_bag, tmp_path):
     with pytest.raises(ReplayError, match=r"use\.V is false"):
         _run(sim_bag, tmp_path / "o", {"use.V": False})
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_replay_util import read_arrays, rewrite, sim_bag, tiny_bag  # noqa: F401
+from replay_util import read_arrays, rewrite
 
 from flight_state_estimator.core import jit
 from flight_state_estimator.core.estimator import FlightEstimator, corrected_imu_covariance
@@ -45,7 +45,7 @@ from flight_state_estimator.replay import pipeline as replay
 from flight_state_estimator.replay.sinks import CSV_COLUMNS
 from flight_state_estimator.ros import bagio, convert
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 needs_numba = pytest.mark.skipif(not jit.HAVE_NUMBA, reason="numba not installed")
 
 
@@ -83,7 +83,7 @@ def test_format_rows_equals_python_formatting():
     assert csvformat.format_rows(block[:0]) == ""
 
 
-def test_replay_csv_is_the_python_formatting(tiny_bag, tmp_path):  # noqa: F811
+def test_replay_csv_is_the_python_formatting(tiny_bag, tmp_path):
     replay.replay_bag(tiny_bag, tmp_path / "o", report=False, write_bag=False)
     text = (tmp_path / "o" / "estimates.csv").read_text()
     header, _, body = text.partition("\n")
@@ -93,7 +93,7 @@ def test_replay_csv_is_the_python_formatting(tiny_bag, tmp_path):  # noqa: F811
 
 
 # ------------------------------------------------------------------ bag decoding
-def test_decode_fixed_equals_rosbags(tiny_bag):  # noqa: F811
+def test_decode_fixed_equals_rosbags(tiny_bag):
     by_topic: dict[str, list] = {}
     for topic, typ, _ts, data in bagio.iter_messages(tiny_bag, raw=True):
         by_topic.setdefault(topic, []).append((typ, data))
@@ -129,7 +129,7 @@ def test_decode_fixed_flags_what_it_cannot_decode():
         bagio.deserialize(short, "geometry_msgs/msg/Vector3Stamped", "x")
 
 
-def test_replay_falls_back_to_rosbags_for_other_layouts(tiny_bag, tmp_path,  # noqa: F811
+def test_replay_falls_back_to_rosbags_for_other_layouts(tiny_bag, tmp_path,
                                                         monkeypatch):
     """Messages of another length (here: another frame_id) are deserialized by rosbags and
     give the same estimates as the one-message-at-a-time path."""
@@ -386,7 +386,7 @@ def test_corrected_imu_covariance_is_j_p_jt():
 
 # ------------------------------------------------------------------ numpy path
 @needs_numba
-def test_replay_without_numba_gives_the_same_numbers(tiny_bag, tmp_path):  # noqa: F811
+def test_replay_without_numba_gives_the_same_numbers(tiny_bag, tmp_path):
     fast = replay.replay_bag(tiny_bag, tmp_path / "fast", report=False, write_bag=False)
     code = ("import sys, json; from flight_state_estimator.replay import pipeline as replay; "
             "s = replay.replay_bag(sys.argv[1], sys.argv[2], report=False, write_bag=False); "
@@ -423,7 +423,7 @@ def test_encoder_names_are_instrument_errors_values_keys():
         assert cdr._instrument_errors_names(include_states) == keys
 
 
-def test_replay_with_imu_orientation_equals_one_at_a_time(tiny_bag, tmp_path):  # noqa: F811
+def test_replay_with_imu_orientation_equals_one_at_a_time(tiny_bag, tmp_path):
     """use_imu_orientation through the decoded path: attitude from the IMU messages (a bad
     quaternion rejected, messages without orientation skipped) as push_message does it."""
     def edit(arrays):

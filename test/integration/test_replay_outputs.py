@@ -7,7 +7,6 @@ import errno
 import itertools
 
 import pytest
-from test_replay_util import sim_bag, tiny_bag  # noqa: F401
 
 from flight_state_estimator.replay import cli as replay_cli
 from flight_state_estimator.replay import pipeline as replay
@@ -16,7 +15,7 @@ from flight_state_estimator.ros import bagio, cdr
 
 
 @pytest.mark.parametrize("rate", [0.0, 50.0])
-def test_output_bag_messages_are_the_encoders_bytes(tiny_bag, tmp_path, monkeypatch, rate):  # noqa: F811
+def test_output_bag_messages_are_the_encoders_bytes(tiny_bag, tmp_path, monkeypatch, rate):
     """What the replay sends its writer (the state rows of P, its diagonal, the corrected
     IMU computed per batch) gives the bytes CdrEncoder makes from each whole estimate."""
     monkeypatch.setattr(sinks, "BAG_PROCESS_MIN_TICKS", 0)  # the writer process
@@ -46,7 +45,7 @@ def test_output_bag_messages_are_the_encoders_bytes(tiny_bag, tmp_path, monkeypa
         assert abs((ticks[-1] - ticks[0]) / len(gaps) - 20_000_000) < 200_000
 
 
-def test_csv_write_failure_stops_the_replay(tiny_bag, tmp_path, monkeypatch, capsys):  # noqa: F811
+def test_csv_write_failure_stops_the_replay(tiny_bag, tmp_path, monkeypatch, capsys):
     """An OSError while the thread writes estimates.csv (here: the disk is full) reaches
     the replay: exit code 1 with one line, nothing left behind, the writer process ended."""
     def full(block):

@@ -14,7 +14,7 @@ from flight_state_estimator.params import docs as pdocs
 from flight_state_estimator.params import files as pfiles
 from flight_state_estimator.params import schema as params
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "config" / "estimator.yaml"
 DOC = ROOT / "docs" / "guide" / "parameters.md"
 

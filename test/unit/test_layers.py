@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PKG = ROOT / "flight_state_estimator"
 
 
@@ -78,12 +78,26 @@ def _is_module(dotted: str) -> bool:
     return p.with_suffix(".py").is_file() or (p / "__init__.py").is_file()
 
 
-def _imports(path: Path, module: str) -> set[str]:
-    """The package modules ``path`` imports at its top level (not inside functions)."""
+def _type_checking_only(tree: ast.Module) -> set[int]:
+    """ids of the import nodes inside ``if TYPE_CHECKING:`` (never executed)."""
+    out: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and getattr(node.test, "id", None) == "TYPE_CHECKING":
+            out.update(id(n) for n in ast.walk(node))
+    return out
+
+
+def _imports(path: Path, module: str, inside_functions: bool = False) -> set[str]:
+    """The package modules ``path`` imports at its top level (with ``inside_functions``:
+    anywhere, a function-local import too; never those under ``if TYPE_CHECKING:``)."""
     tree = ast.parse(path.read_text())
     pkg = module if path.name == "__init__.py" else module.rpartition(".")[0]
     out: set[str] = set()
-    for node in tree.body:  # module level only: function-level imports break no cycle
+    skip = _type_checking_only(tree)
+    nodes = ast.walk(tree) if inside_functions else tree.body
+    for node in nodes:
+        if id(node) in skip:
+            continue
         if isinstance(node, ast.ImportFrom):
             if node.level:
                 base = pkg.split(".")
@@ -133,6 +147,26 @@ def test_no_import_circle():
     files = {_module_of(p): p for p in PKG.rglob("*.py")}
     graph = {m: {t for t in _imports(p, m) if t in files and t != m} for m, p in files.items()}
     assert find_cycle(graph) is None, find_cycle(graph)
+
+
+def test_no_circle_held_by_a_function_local_import_in_the_core():
+    """The core's drivers (relinearize, background_relinearize) sit above the estimator:
+    no module of the core imports, even inside a function, one that imports it back."""
+    files = {_module_of(p): p for p in (PKG / "core").rglob("*.py")}
+    graph = {m: {t for t in _imports(p, m, inside_functions=True) if t in files and t != m}
+             for m, p in files.items()}
+    assert find_cycle(graph) is None, find_cycle(graph)
+
+
+def test_function_local_imports_are_seen(tmp_path):  # negative control
+    f = tmp_path / "m.py"
+    f.write_text("def f():\n    from flight_state_estimator.core import estimator\n")
+    mod = "flight_state_estimator.core.m"
+    assert _imports(f, mod) == set()
+    assert _imports(f, mod, inside_functions=True) == {"flight_state_estimator.core.estimator"}
+    f.write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+                 "    from flight_state_estimator.core import estimator\n")
+    assert _imports(f, mod, inside_functions=True) == set()
 
 
 def test_the_cycle_finder_finds_a_cycle():  # negative control

@@ -22,7 +22,7 @@ from flight_state_estimator.core.frames import euler_from_quat_enu_flu, quat_enu
 from flight_state_estimator.importer import convert, mapping, readers
 from flight_state_estimator.ros import bagio
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ATTAS_MAP = ROOT / "config" / "import" / "attas.yaml"
 ATTAS_CSV = ROOT / "test" / "data" / "attas" / "fAttasElv1.csv"
 T0_NS = 1_700_000_000 * 1_000_000_000

@@ -18,7 +18,7 @@ import struct
 import numpy as np
 import pytest
 from node_harness import Driver, NodeProcess, module_domain, no_traceback, sim_events
-from test_replay_util import read_arrays, simulate_bag, write_arrays
+from replay_util import read_arrays, simulate_bag, write_arrays
 
 from flight_state_estimator.core.estimator import FlightEstimator
 from flight_state_estimator.core.sequencer import Sample, Sequencer

@@ -18,7 +18,7 @@ import pytest
 from flight_state_estimator.importer.cli import import_file
 from flight_state_estimator.replay.pipeline import replay_bag
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "test" / "data" / "attas"
 MAP = ROOT / "config" / "import" / "attas.yaml"
 REFERENCE = ROOT / "eval" / "results" / "attas_oem_reference.json"

@@ -30,7 +30,7 @@ from flight_state_estimator.sim import sensors as sim
 
 DURATION = 12.0
 SEED = 3
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

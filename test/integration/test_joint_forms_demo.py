@@ -11,7 +11,7 @@ from flight_state_estimator.params import schema as pr
 from flight_state_estimator.ros import bagio
 from flight_state_estimator.ros.convert import sample_from_msg
 
-BAG = Path(__file__).resolve().parents[1] / "bags" / "demo"
+BAG = Path(__file__).resolve().parents[2] / "bags" / "demo"
 SECONDS = 20.0  # of the demo flight: trim, the 3-2-1-1 and the first doublets
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_replay_util import rewrite, sim_bag, tiny_bag  # noqa: F401
+from replay_util import rewrite
 
 from flight_state_estimator.replay import cli as replay_cli
 from flight_state_estimator.replay import pipeline as replay
@@ -63,7 +63,7 @@ def corrupt_copy(src: Path, dst: Path, how: str, frac: float) -> Path:
 
 
 @pytest.fixture(scope="module")
-def mcap_bag(tiny_bag: Path, tmp_path_factory) -> Path:  # noqa: F811
+def mcap_bag(tiny_bag: Path, tmp_path_factory) -> Path:
     return rewrite(tiny_bag, tmp_path_factory.mktemp("m") / "mcap", lambda a: None,
                    storage="mcap")
 
@@ -89,7 +89,7 @@ def test_file_that_is_not_a_bag(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("how,frac", [("truncate", 0.5), ("truncate", 0.9), ("corrupt", 0.3)])
-def test_truncated_or_corrupt_db3(capsys, sim_bag, tmp_path, how, frac):  # noqa: F811
+def test_truncated_or_corrupt_db3(capsys, sim_bag, tmp_path, how, frac):
     bag = corrupt_copy(sim_bag, tmp_path / "bad", how, frac)
     assert_refused(capsys, bag, tmp_path / "out", match="cannot")
 
@@ -122,29 +122,29 @@ def test_reader_ending_early_without_an_error_is_caught(capsys, mcap_bag, tmp_pa
     assert "/imu/data has 800 messages but only" in line
 
 
-def test_bag_without_imu_topic(capsys, sim_bag, tmp_path):  # noqa: F811
+def test_bag_without_imu_topic(capsys, sim_bag, tmp_path):
     bag = rewrite(sim_bag, tmp_path / "noimu", lambda a: a.pop("imu"))
     assert_refused(capsys, bag, tmp_path / "out", match="no IMU messages: need /imu/data")
 
 
-def test_bag_with_imu_under_another_name_gets_a_hint(capsys, sim_bag, tmp_path):  # noqa: F811
+def test_bag_with_imu_under_another_name_gets_a_hint(capsys, sim_bag, tmp_path):
     bag = rewrite(sim_bag, tmp_path / "renamed", lambda a: None, topics={"imu": "/vn100/imu"})
     assert_refused(capsys, bag, tmp_path / "out", match="--remap imu/data:=/vn100/imu")
 
 
-def test_bag_without_air_data(capsys, sim_bag, tmp_path):  # noqa: F811
+def test_bag_without_air_data(capsys, sim_bag, tmp_path):
     bag = rewrite(sim_bag, tmp_path / "noair", lambda a: a.pop("air_data"))
     assert_refused(capsys, bag, tmp_path / "out", match="missing input topics: need /air_data")
 
 
-def test_topic_with_unexpected_type(capsys, sim_bag, tmp_path):  # noqa: F811
+def test_topic_with_unexpected_type(capsys, sim_bag, tmp_path):
     bag = rewrite(sim_bag, tmp_path / "wrongtype", lambda a: None,
                   types={"altitude": "geometry_msgs/msg/Vector3Stamped"})
     line = assert_refused(capsys, bag, tmp_path / "out", match="topic /altitude has type")
     assert "geometry_msgs/msg/PointStamped" in line
 
 
-def test_empty_bag(capsys, sim_bag, tmp_path):  # noqa: F811
+def test_empty_bag(capsys, sim_bag, tmp_path):
     def empty(a):
         for d in a.values():
             for k in d:
@@ -159,7 +159,7 @@ def test_empty_bag(capsys, sim_bag, tmp_path):  # noqa: F811
     assert_refused(capsys, tmp_path / "notopics", tmp_path / "out2", match="bag is empty")
 
 
-def test_no_estimate_when_all_airspeed_is_unusable(capsys, sim_bag, tmp_path):  # noqa: F811
+def test_no_estimate_when_all_airspeed_is_unusable(capsys, sim_bag, tmp_path):
     def bad_air(a):
         a["air_data"]["values"][:] = np.nan
 
@@ -170,29 +170,29 @@ def test_no_estimate_when_all_airspeed_is_unusable(capsys, sim_bag, tmp_path):  
 # ----------------------------------------------------------------- bad options, params
 
 
-def test_bad_parameter_value(capsys, sim_bag, tmp_path):  # noqa: F811
+def test_bad_parameter_value(capsys, sim_bag, tmp_path):
     assert_refused(capsys, sim_bag, tmp_path / "out", "-p", "gate_sigma:=-1", match="gate_sigma")
 
 
-def test_unknown_parameter(capsys, sim_bag, tmp_path):  # noqa: F811
+def test_unknown_parameter(capsys, sim_bag, tmp_path):
     assert_refused(capsys, sim_bag, tmp_path / "out", "-p", "gate_sigm:=3", match="unknown")
 
 
-def test_bad_filter_name(capsys, sim_bag, tmp_path):  # noqa: F811
+def test_bad_filter_name(capsys, sim_bag, tmp_path):
     assert_refused(capsys, sim_bag, tmp_path / "out", "--filter", "ukf", match="filter")
 
 
-def test_bad_params_file(capsys, sim_bag, tmp_path):  # noqa: F811
+def test_bad_params_file(capsys, sim_bag, tmp_path):
     f = tmp_path / "p.yaml"
     f.write_text("flight_state_estimator: [1, 2\n")
     assert_refused(capsys, sim_bag, tmp_path / "out", "--params-file", f, match="p.yaml")
 
 
-def test_bad_remap(capsys, sim_bag, tmp_path):  # noqa: F811
+def test_bad_remap(capsys, sim_bag, tmp_path):
     assert_refused(capsys, sim_bag, tmp_path / "out", "--remap", "imu/data", match="FROM:=TO")
 
 
-def test_truth_file_missing_or_invalid(capsys, sim_bag, tmp_path):  # noqa: F811
+def test_truth_file_missing_or_invalid(capsys, sim_bag, tmp_path):
     assert_refused(capsys, sim_bag, tmp_path / "o1", "--truth", tmp_path / "no.json",
                    match="truth file not found")
     bad = tmp_path / "t.json"
@@ -203,7 +203,7 @@ def test_truth_file_missing_or_invalid(capsys, sim_bag, tmp_path):  # noqa: F811
 # ------------------------------------------------------------------- output directory
 
 
-def test_existing_out_dir_refused_without_force(capsys, tiny_bag, tmp_path):  # noqa: F811
+def test_existing_out_dir_refused_without_force(capsys, tiny_bag, tmp_path):
     out = tmp_path / "out"
     rc, _, _ = run_cli(capsys, tiny_bag, "--out", out, "--no-report", "--no-bag", "--quiet")
     assert rc == 0
@@ -219,7 +219,7 @@ def test_existing_out_dir_refused_without_force(capsys, tiny_bag, tmp_path):  # 
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 
-def test_force_does_not_replace_a_foreign_directory(capsys, tiny_bag, tmp_path):  # noqa: F811
+def test_force_does_not_replace_a_foreign_directory(capsys, tiny_bag, tmp_path):
     out = tmp_path / "home"
     out.mkdir()
     (out / "thesis.tex").write_text("precious")
@@ -227,7 +227,7 @@ def test_force_does_not_replace_a_foreign_directory(capsys, tiny_bag, tmp_path):
     assert (out / "thesis.tex").read_text() == "precious"
 
 
-def test_out_dir_may_not_be_the_bag_or_contain_it(capsys, tiny_bag, tmp_path):  # noqa: F811
+def test_out_dir_may_not_be_the_bag_or_contain_it(capsys, tiny_bag, tmp_path):
     bag = tmp_path / "work" / "bag"
     shutil.copytree(tiny_bag, bag)
     assert_refused(capsys, bag, bag, "--force", match="would contain the bag")
@@ -235,7 +235,7 @@ def test_out_dir_may_not_be_the_bag_or_contain_it(capsys, tiny_bag, tmp_path):  
     assert (bag / "metadata.yaml").is_file()
 
 
-def test_out_is_a_file(capsys, tiny_bag, tmp_path):  # noqa: F811
+def test_out_is_a_file(capsys, tiny_bag, tmp_path):
     f = tmp_path / "out"
     f.write_text("x")
     assert_refused(capsys, tiny_bag, f, "--force", match="not a directory")
@@ -252,7 +252,7 @@ def test_failure_while_reading_leaves_nothing(capsys, mcap_bag, tmp_path):
     assert (out / "estimates.csv").read_bytes() == before
 
 
-def test_parent_of_out_is_created(tiny_bag, tmp_path):  # noqa: F811
+def test_parent_of_out_is_created(tiny_bag, tmp_path):
     replay.replay_bag(tiny_bag, tmp_path / "a" / "b" / "out", report=False, write_bag=False)
     assert (tmp_path / "a" / "b" / "out" / "estimates.csv").is_file()
 
@@ -264,7 +264,7 @@ def _replay(bag: Path, out: Path, **params) -> dict:
     return replay.replay_bag(bag, out, params, report=False, write_bag=False)
 
 
-def test_nan_and_inf_fields_are_skipped_and_counted(sim_bag, tmp_path):  # noqa: F811
+def test_nan_and_inf_fields_are_skipped_and_counted(sim_bag, tmp_path):
     def poison(a):
         imu = a["imu"]["values"]
         imu[100:105, 13] = np.nan  # angular_velocity.x
@@ -289,7 +289,7 @@ def test_nan_and_inf_fields_are_skipped_and_counted(sim_bag, tmp_path):  # noqa:
     assert rows.shape[0] <= s["messages"]["imu/data"] - 8
 
 
-def test_duplicated_and_late_stamps_are_counted(sim_bag, tmp_path):  # noqa: F811
+def test_duplicated_and_late_stamps_are_counted(sim_bag, tmp_path):
     def shuffle(a):
         imu = a["imu"]
         # a duplicated IMU message (same stamp, arriving right after the original)
@@ -316,7 +316,7 @@ def test_duplicated_and_late_stamps_are_counted(sim_bag, tmp_path):  # noqa: F81
 
 
 @pytest.mark.parametrize("policy", ["reset", "hold"])
-def test_imu_stamps_jumping_back(sim_bag, tmp_path, policy):  # noqa: F811
+def test_imu_stamps_jumping_back(sim_bag, tmp_path, policy):
     def jump(a):  # every source's stamps go back 3 s at 7.5 s (a looped or restarted log)
         t_jump = a["imu"]["stamp_ns"][1500]
         for d in a.values():
@@ -332,7 +332,7 @@ def test_imu_stamps_jumping_back(sim_bag, tmp_path, policy):  # noqa: F811
         assert s["rejected_detail"]["imu/data"].get("time_jump_hold", 0) > 0
 
 
-def test_imu_gap_coasts_and_is_reported(sim_bag, tmp_path):  # noqa: F811
+def test_imu_gap_coasts_and_is_reported(sim_bag, tmp_path):
     def gap(a):
         imu = a["imu"]
         t = (imu["stamp_ns"] - imu["stamp_ns"][0]) * 1e-9
@@ -354,7 +354,7 @@ def test_imu_gap_coasts_and_is_reported(sim_bag, tmp_path):  # noqa: F811
     assert rows[-1, 0] - rows[0, 0] > 9.0  # the estimate carried on after the gap
 
 
-def test_keyboard_interrupt_leaves_nothing(tiny_bag, tmp_path):  # noqa: F811
+def test_keyboard_interrupt_leaves_nothing(tiny_bag, tmp_path):
     calls = []
 
     def stop(e):
@@ -368,7 +368,7 @@ def test_keyboard_interrupt_leaves_nothing(tiny_bag, tmp_path):  # noqa: F811
 
 
 @pytest.mark.parametrize("in_child", [False, True])
-def test_output_bag_failure_is_reported_and_leaves_nothing(tiny_bag, tmp_path, monkeypatch,  # noqa: F811
+def test_output_bag_failure_is_reported_and_leaves_nothing(tiny_bag, tmp_path, monkeypatch,
                                                            in_child):
     monkeypatch.setattr(replay, "BAG_NAME", CSV_NAME)  # the bag folder cannot be made
     if in_child:
@@ -378,7 +378,7 @@ def test_output_bag_failure_is_reported_and_leaves_nothing(tiny_bag, tmp_path, m
     assert os.listdir(tmp_path) == []
 
 
-def test_relinearize_refuses_a_backward_time_jump(sim_bag, tmp_path):  # noqa: F811
+def test_relinearize_refuses_a_backward_time_jump(sim_bag, tmp_path):
     """Two parts of the flight at the same stamps would share one reference: a clear
     error with relinearize and policy reset; with policy hold (the earlier stamps are
     dropped) it runs."""

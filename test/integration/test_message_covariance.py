@@ -17,8 +17,8 @@ import math
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
+from replay_util import rewrite
 from sensor_msgs.msg import Imu
-from test_replay_util import rewrite, sim_bag  # noqa: F401
 
 from flight_state_estimator.core.estimator import FlightEstimator
 from flight_state_estimator.core.names import INPUT_NAMES
@@ -56,7 +56,7 @@ def _noise_params(bag):
     return {f"noise.{k}": float(noise[k]) for k in INPUT_NAMES}
 
 
-def test_message_covariance_equals_the_same_noise_configured(sim_bag, tmp_path):  # noqa: F811
+def test_message_covariance_equals_the_same_noise_configured(sim_bag, tmp_path):
     """The simulator writes its IMU noise variances into the messages' covariances."""
     a = replay.replay_bag(sim_bag, tmp_path / "a", {"use_message_covariance": True,
                                                     "relinearize_after": 2.0},
@@ -73,7 +73,7 @@ def test_message_covariance_equals_the_same_noise_configured(sim_bag, tmp_path):
     assert a["final"] == b["final"]
 
 
-def test_messages_without_covariance_keep_noise(sim_bag, tmp_path):  # noqa: F811
+def test_messages_without_covariance_keep_noise(sim_bag, tmp_path):
     def not_provided(arrays):
         v = arrays["imu"]["values"]
         v[:, 16] = -1.0  # angular_velocity_covariance[0]

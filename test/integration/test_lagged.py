@@ -11,7 +11,7 @@ from flight_state_estimator.core.estimator import FlightEstimator
 from flight_state_estimator.core.models.aircraft import AircraftOutputs, _rk4_scalar
 from flight_state_estimator.core.models.lagged import LaggedJacobianOutputs
 from flight_state_estimator.core.names import AUG_NAMES, N_AUG, N_STATE, VANE_SCALE0
-from flight_state_estimator.core.relinearize import LinearizedOutputs, ReferenceTrajectory
+from flight_state_estimator.core.reference import LinearizedOutputs, ReferenceTrajectory
 from flight_state_estimator.core.sequencer import Sequencer
 from flight_state_estimator.params import schema as pr
 from flight_state_estimator.sim import analysis as an

@@ -1,6 +1,7 @@
 """Helpers for the replay tests: short simulated bags and bags rewritten with defects.
 
-No tests here; test_replay*.py import what they need.
+No tests here; the tests import what they need (the session bags built from these are
+conftest.py's fixtures sim_bag and tiny_bag).
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from flight_state_estimator.ros import bagio
 from flight_state_estimator.sim import output as sim_output
@@ -82,13 +82,8 @@ def rewrite(src: Path, dst: Path, edit: Callable[[Arrays], None], **kw: object) 
     return write_arrays(dst, arrays, **kw)
 
 
-@pytest.fixture(scope="session")
-def sim_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A 12 s simulated sqlite3 bag with truth.json inside."""
-    return simulate_bag(tmp_path_factory.mktemp("replay") / "flight")
-
-
-def _first_seconds(seconds: float):
+def first_seconds(seconds: float) -> Callable[[Arrays], None]:
+    """An edit for rewrite(): keep the first ``seconds`` s of every topic."""
     def edit(arrays: Arrays) -> None:
         t0 = min(int(d["stamp_ns"][0]) for d in arrays.values())
         for d in arrays.values():
@@ -97,10 +92,3 @@ def _first_seconds(seconds: float):
                 d[k] = d[k][keep]
 
     return edit
-
-
-@pytest.fixture(scope="session")
-def tiny_bag(sim_bag: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The first 4 s of sim_bag (truth.json copied): for tests that need no convergence."""
-    return rewrite(sim_bag, tmp_path_factory.mktemp("replay") / "tiny", _first_seconds(TINY),
-                   truth_from=sim_bag)

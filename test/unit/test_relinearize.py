@@ -10,13 +10,12 @@ from flight_state_estimator.core import jit
 from flight_state_estimator.core.estimator import FlightEstimator
 from flight_state_estimator.core.models.aircraft import AircraftModel, AircraftOutputs
 from flight_state_estimator.core.names import ERROR_NAMES, N_AUG, N_STATE
-from flight_state_estimator.core.relinearize import (
+from flight_state_estimator.core.reference import (
     LinearizedOutputs,
     LinearizedProcess,
     ReferenceTrajectory,
-    fixed_error_params,
-    run_passes,
 )
+from flight_state_estimator.core.relinearize import fixed_error_params, run_passes
 from flight_state_estimator.core.sequencer import Sequencer
 from flight_state_estimator.params import schema as pr
 from flight_state_estimator.sim import analysis as an
@@ -194,9 +193,9 @@ def test_relinearized_run_differs_and_is_no_worse(flight):
 
 
 def test_growing_buffer_drops_newer_rows_and_doubles():
-    from flight_state_estimator.core.relinearize import _Growing
+    from flight_state_estimator.core.reference import Growing
 
-    g = _Growing(2, capacity=2)
+    g = Growing(2, capacity=2)
     for i in range(5):
         g.append(float(i), np.array([i, -i], float))
     assert g.n == 5 and g.t.size == 8

@@ -46,7 +46,7 @@ from flight_state_estimator.core.names import (
     VANE_SCALE0,
 )
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 needs_kernels = pytest.mark.skipif(not udc.HAVE_KERNELS, reason="numba not installed")
 
 TOL = 1e-12  # one step, relative
@@ -513,7 +513,7 @@ print(json.dumps({"kernels": [udc.HAVE_KERNELS, udc.use_kernels(), jit.HAVE_NUMB
 
 def test_without_numba_the_numpy_path_gives_the_same_numbers(monkeypatch):
     env = {**os.environ, "FSE_NO_NUMBA": "1", "PYTHONPATH": str(ROOT)}
-    res = subprocess.run([sys.executable, "-c", _SCRIPT, str(ROOT / "test")],
+    res = subprocess.run([sys.executable, "-c", _SCRIPT, str(ROOT / "test" / "unit")],
                          capture_output=True, text=True, env=env, cwd=ROOT, check=True)
     slow = json.loads(res.stdout.strip().splitlines()[-1])
     assert slow["kernels"] == [False, False, False]

@@ -23,7 +23,6 @@ from geometry_msgs.msg import TwistWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message
 from test_node_rosmsgs import _estimate
-from test_replay_util import sim_bag, tiny_bag  # noqa: F401
 
 from flight_state_estimator.core.names import AUG_INDEX, N_INPUT
 from flight_state_estimator.replay import pipeline as replay
@@ -83,7 +82,7 @@ def test_air_velocity_from_the_nodes_compiled_state():
     assert struct.unpack_from("<iI", state, 4) == (air.header.stamp.sec, air.header.stamp.nanosec)
 
 
-def test_output_bag_air_velocity_is_the_state_twist(tiny_bag, tmp_path):  # noqa: F811
+def test_output_bag_air_velocity_is_the_state_twist(tiny_bag, tmp_path):
     replay.replay_bag(tiny_bag, tmp_path / "o", report=False)
     by_topic: dict[str, dict[int, object]] = {}
     for topic, _typ, ts, msg in bagio.iter_messages(tmp_path / "o" / "estimates",
@@ -102,7 +101,7 @@ def test_output_bag_air_velocity_is_the_state_twist(tiny_bag, tmp_path):  # noqa
 
 
 # ------------------------------------------------------------------------ csv_rate
-def test_csv_rate_keeps_the_first_row_of_each_period(sim_bag, tmp_path):  # noqa: F811
+def test_csv_rate_keeps_the_first_row_of_each_period(sim_bag, tmp_path):
     full = replay.replay_bag(sim_bag, tmp_path / "full", report=False, write_bag=False)
     s = replay.replay_bag(sim_bag, tmp_path / "dec", {"csv_rate": 10.0}, report=True,
                           write_bag=False)
@@ -122,7 +121,7 @@ def test_csv_rate_keeps_the_first_row_of_each_period(sim_bag, tmp_path):  # noqa
     assert (tmp_path / "dec" / "report.html").is_file()
 
 
-def test_relative_out_dir_holds_the_output_bag(sim_bag, tmp_path, monkeypatch):  # noqa: F811
+def test_relative_out_dir_holds_the_output_bag(sim_bag, tmp_path, monkeypatch):
     """With more ticks than BAG_PROCESS_MIN_TICKS the output bag is written by a child
     process in another working directory: a relative DIR still receives it."""
     monkeypatch.chdir(tmp_path)

@@ -52,30 +52,30 @@ class Terminated(BaseException):
 
 
 _received: list[int] = []
-"""Signals received inside terminate_cleanly: kept because an exception raised by the
-handler while C code runs a Python callback (numba's compiler caching a kernel) is only
-printed there, not raised; raise_if_terminated raises it again."""
+"""SIGTERM / SIGHUP received inside terminate_cleanly, not yet raised."""
 
 
 def raise_if_terminated() -> None:
-    """Raise :class:`Terminated` if a signal came inside terminate_cleanly whose exception
-    was swallowed (see _received): called between chunks of input and before a commit."""
+    """Raise :class:`Terminated` if a SIGTERM or SIGHUP came inside terminate_cleanly: the
+    replay calls it between chunks of input and before the commit (so a signal stops it
+    within one chunk, and never after a partial commit)."""
     if _received:
         raise Terminated(_received[0])
 
 
 @contextlib.contextmanager
 def terminate_cleanly() -> Iterator[None]:
-    """SIGTERM and SIGHUP raise :class:`Terminated` inside (main thread only; elsewhere
-    nothing changes): the temporary folder, the output bag's writer and the lock are
-    cleaned up as after an error."""
+    """SIGTERM and SIGHUP make :func:`raise_if_terminated` raise :class:`Terminated` inside
+    (main thread only; elsewhere nothing changes): the temporary folder, the output bag's
+    writer and the lock are cleaned up as after an error. The handler itself only records
+    the signal: an exception raised in a handler while C code calls back into Python
+    (numba's compiler caching a kernel does) is printed with a traceback and dropped."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def handler(signum: int, frame: Any) -> None:
         _received.append(signum)
-        raise Terminated(signum)
 
     _received.clear()
     old = {}

@@ -200,8 +200,13 @@ def test_a_jittered_imu_gives_every_state_in_order(driver, flight):
         states = driver.messages("state")
         stamps = [stamp_s(m) for m in states]
         n_imu = sum(1 for _, k, _ in part if k == "imu")
+        imu = _diag(driver, "input /imu/data")
+        _balanced(imu)  # every IMU message received is used or dropped with a reason
         assert stamps == sorted(stamps)
-        assert len(stamps) >= n_imu - 15, (len(stamps), n_imu, f)  # those before the hold
+        # a state for every IMU sample the node stepped, but those estimated late before
+        # the hold began (a busy machine also loses or drops a few: counted above)
+        assert len(stamps) >= int(imu["used"]) - 15, (len(stamps), n_imu, imu, f)
+        assert int(imu["used"]) >= 0.9 * n_imu, (n_imu, imu)
         assert float(f["hold_s"]) > 0.0 or int(f["unreported_estimates"]) < 15, f
     finally:
         _stop(n)

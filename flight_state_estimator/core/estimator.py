@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import operator
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -104,6 +105,41 @@ class _Pending(NamedTuple):
 
 
 _pending_key = operator.itemgetter(0, 1)
+
+
+@dataclass(slots=True)
+class Checkpoint:
+    """Everything of a FlightEstimator that evolves, as a value (FlightEstimator.checkpoint,
+    .restore: the sequencer re-sequences late samples with these). ``extra``: what a
+    subclass adds (oem_record.RecordingEstimator)."""
+
+    filter: dict[str, Any] | None
+    """The filter's snapshot (None before the first initialization or after a restart)."""
+    filter_counters: dict[str, int] | None
+    spare_counters: dict[str, int] | None
+    t: float | None
+    imu_last: np.ndarray | None
+    imu_last_t: float | None
+    queue: list[_Pending]
+    latest: dict[str, Any]
+    psi: float
+    counters: Counters
+    health: np.ndarray
+    n_nis: int
+    """The length of nis_history (restore truncates it)."""
+    lagged: Any
+    t_init: float | None
+    carry: Any
+    rejected_since: dict[int, float]
+    lockout: str | None
+    screen: Any
+    plausibility: Any
+    gap_aiding: Any
+    noise: Any
+    relin: tuple[Any, ...] | None
+    """The background relinearization: (log length, recorder checkpoint, job, its
+    checkpoint, round), None without one."""
+    extra: Any = None
 
 
 class FlightEstimator:
@@ -417,44 +453,44 @@ class FlightEstimator:
         self.version += 1
 
     # ------------------------------------------------------------ checkpoints
-    def checkpoint(self) -> dict[str, Any]:
+    def checkpoint(self) -> Checkpoint:
         """A copy of everything that evolves (for re-sequencing late samples)."""
         f = self.filter
-        return {
-            "filter": None if f is None else f.snapshot(),
-            "filter_counters": None if f is None else dict(f.counters),
-            "spare_counters": None if self._spare is None else dict(self._spare.counters),
-            "t": self.t,
-            "imu_last": self._imu_last,
-            "imu_last_t": self._imu_last_t,
-            "queue": list(self._queue),
-            "latest": dict(self._latest),
-            "psi": self.psi,
-            "counters": self.counters.copy(),
-            "health": self.health.state(),
-            "n_nis": len(self.nis_history),
-            "lagged": None if self._lagged is None else self._lagged.state(),
-            "t_init": self._t_init,
-            "carry": self._carry,
-            "rejected_since": dict(self._rejected_since),
-            "lockout": self._lockout,
-            "screen": self._screen.state(),
-            "plausibility": self.plausibility.state(),
-            "gap_aiding": self._gap_aiding,
-            "noise": None if self._noise is None else self._noise.state(),
-            "relin": None if self._log is None else (
+        return Checkpoint(
+            filter=None if f is None else f.snapshot(),
+            filter_counters=None if f is None else dict(f.counters),
+            spare_counters=None if self._spare is None else dict(self._spare.counters),
+            t=self.t,
+            imu_last=self._imu_last,
+            imu_last_t=self._imu_last_t,
+            queue=list(self._queue),
+            latest=dict(self._latest),
+            psi=self.psi,
+            counters=self.counters.copy(),
+            health=self.health.state(),
+            n_nis=len(self.nis_history),
+            lagged=None if self._lagged is None else self._lagged.state(),
+            t_init=self._t_init,
+            carry=self._carry,
+            rejected_since=dict(self._rejected_since),
+            lockout=self._lockout,
+            screen=self._screen.state(),
+            plausibility=self.plausibility.state(),
+            gap_aiding=self._gap_aiding,
+            noise=None if self._noise is None else self._noise.state(),
+            relin=None if self._log is None else (
                 len(self._log), self._recorder.checkpoint(), self._job,
                 None if self._job is None else self._job.checkpoint(), self._relin_round),
-        }
+        )
 
-    def restore(self, cp: dict[str, Any]) -> None:
+    def restore(self, cp: Checkpoint) -> None:
         """Return to a checkpoint (the filter object and the models are kept)."""
         self.version += 1
-        if cp["filter"] is None:
+        if cp.filter is None:
             spare = self.filter if self.filter is not None else self._spare
-            if cp["spare_counters"] is not None and spare is not None:
+            if cp.spare_counters is not None and spare is not None:
                 spare.counters.clear()  # back to after a restart: its filter carries on
-                spare.counters.update(cp["spare_counters"])
+                spare.counters.update(cp.spare_counters)
                 self._spare = spare
             else:  # back to before the first initialization: a new filter then
                 self._spare = None
@@ -463,31 +499,31 @@ class FlightEstimator:
             if self.filter is None:  # back to before a restart
                 self.filter, self._spare = self._spare, None
             assert self.filter is not None
-            self.filter.restore(cp["filter"])
+            self.filter.restore(cp.filter)
             self.filter.counters.clear()
-            self.filter.counters.update(cp["filter_counters"])
-        self.t = cp["t"]
-        self._imu_last = cp["imu_last"]
-        self._imu_last_t = cp["imu_last_t"]
-        self._queue = list(cp["queue"])
-        self._latest = dict(cp["latest"])
-        self.psi = cp["psi"]
-        self.counters = cp["counters"].copy()
-        self.health.set_state(cp["health"])
-        del self.nis_history[cp["n_nis"] :]
-        if self._lagged is not None and cp["filter"] is not None:
-            self._lagged.set_state(cp["lagged"])
-        self._t_init = cp["t_init"]
-        self._carry = cp["carry"]
-        self._rejected_since = dict(cp["rejected_since"])
-        self._lockout = cp["lockout"]
-        self._screen.set_state(cp["screen"])
-        self.plausibility.set_state(cp["plausibility"])
-        self._gap_aiding = cp["gap_aiding"]
+            self.filter.counters.update(cp.filter_counters)
+        self.t = cp.t
+        self._imu_last = cp.imu_last
+        self._imu_last_t = cp.imu_last_t
+        self._queue = list(cp.queue)
+        self._latest = dict(cp.latest)
+        self.psi = cp.psi
+        self.counters = cp.counters.copy()
+        self.health.set_state(cp.health)
+        del self.nis_history[cp.n_nis :]
+        if self._lagged is not None and cp.filter is not None:
+            self._lagged.set_state(cp.lagged)
+        self._t_init = cp.t_init
+        self._carry = cp.carry
+        self._rejected_since = dict(cp.rejected_since)
+        self._lockout = cp.lockout
+        self._screen.set_state(cp.screen)
+        self.plausibility.set_state(cp.plausibility)
+        self._gap_aiding = cp.gap_aiding
         if self._noise is not None:
-            self._noise.set_state(cp["noise"])
+            self._noise.set_state(cp.noise)
             self._set_r_var()
-        relin = cp["relin"]
+        relin = cp.relin
         if relin is not None and not self._shed:
             n, rec_cp, job, job_cp, relin_round = relin
             if self._log is None and self._parked is not None:  # back to before a restart

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .estimator import Estimate, FlightEstimator
+from .estimator import Checkpoint, Estimate, FlightEstimator
 from .names import N_STATE
 from .oem import OemFit, OemOptions, fit
 from .oem_data import KIND_CHANNELS, MEAS_KINDS, Segment
@@ -54,14 +54,14 @@ class RecordingEstimator(FlightEstimator):
             if reason == "maneuver":
                 self.breaks.append(len(self.log))
 
-    def checkpoint(self) -> dict[str, Any]:
+    def checkpoint(self) -> Checkpoint:
         cp = super().checkpoint()
-        cp["oem_record"] = (len(self.log), len(self.starts), len(self.breaks), self._fresh)
+        cp.extra = (len(self.log), len(self.starts), len(self.breaks), self._fresh)
         return cp
 
-    def restore(self, cp: dict[str, Any]) -> None:
+    def restore(self, cp: Checkpoint) -> None:
         super().restore(cp)
-        n_log, n_starts, n_breaks, self._fresh = cp["oem_record"]
+        n_log, n_starts, n_breaks, self._fresh = cp.extra
         del self.log[n_log:], self.starts[n_starts:], self.breaks[n_breaks:]
 
     def on_imu(self, t: float, imu_frd: np.ndarray) -> Estimate | None:

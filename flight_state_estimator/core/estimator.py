@@ -49,6 +49,12 @@ from .models.earth import earth_rate_body, imu_without_earth
 from .models.lagged import LaggedJacobianOutputs
 from .names import (
     AUG_INDEX,
+    CH_ALPHA,
+    CH_BETA,
+    CH_H,
+    CH_PHI,
+    CH_THETA,
+    CH_V,
     ERROR_NAMES,
     G_STATIC,
     INPUT_NAMES,
@@ -64,8 +70,6 @@ from .noise import NoiseEstimator
 from .reference import LinearizedOutputs, LinearizedProcess, ReferenceTrajectory
 from .screen import ImuScreen, Plausibility
 from .verdict import Facts
-
-CH_H, CH_V, CH_ALPHA, CH_BETA, CH_THETA, CH_PHI = (OUTPUT_INDEX[k] for k in OUTPUT_NAMES)
 
 KIND_ORDER = {"air_data": 0, "altitude": 1, "attitude": 2, "imu": 3}
 """Order of samples with equal stamps: measurements first, in this order, then the IMU."""

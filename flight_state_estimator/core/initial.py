@@ -9,17 +9,20 @@ import numpy as np
 
 from .models.aircraft import air_data_moved, output_gain, true_outputs
 from .names import (
+    CH_ALPHA,
+    CH_BETA,
+    CH_H,
+    CH_PHI,
+    CH_THETA,
+    CH_V,
     G_STATIC,
     N_INPUT,
     N_STATE,
     OUTPUT_BIAS0,
-    OUTPUT_INDEX,
     OUTPUT_NAMES,
     STATIC_ALPHA0,
     VANE_SCALE0,
 )
-
-CH_H, CH_V, CH_ALPHA, CH_BETA, CH_THETA, CH_PHI = (OUTPUT_INDEX[k] for k in OUTPUT_NAMES)
 
 
 def initial_motion_state(y: np.ndarray, r_var: np.ndarray, errors: np.ndarray,

@@ -46,6 +46,8 @@ N_IMU_ERROR = 2 * N_INPUT
 
 AUG_INDEX: dict[str, int] = {name: i for i, name in enumerate(AUG_NAMES)}
 OUTPUT_INDEX: dict[str, int] = {name: i for i, name in enumerate(OUTPUT_NAMES)}
+CH_H, CH_V, CH_ALPHA, CH_BETA, CH_THETA, CH_PHI = (OUTPUT_INDEX[k] for k in OUTPUT_NAMES)
+"""Output channel indices (rows of H, positions in the output vector)."""
 
 # Slices of z.
 SL_STATE = slice(0, N_STATE)

@@ -23,6 +23,12 @@ import numpy as np
 
 from .. import jit
 from ..names import (
+    CH_ALPHA,
+    CH_BETA,
+    CH_H,
+    CH_PHI,
+    CH_THETA,
+    CH_V,
     G_STATIC,
     N_AUG,
     N_INPUT,
@@ -303,9 +309,8 @@ class AircraftModel:
         return z_next, A, Gamma, q
 
 
-_CH_H, _CH_V, _CH_ALPHA, _CH_BETA, _CH_THETA, _CH_PHI = range(6)
 _ANGLE_CHANNEL_LIST = (False, False, True, True, True, True)
-VANE_CHANNELS = (_CH_ALPHA, _CH_BETA)
+VANE_CHANNELS = (CH_ALPHA, CH_BETA)
 """Output channels with a scale factor (the vanes), in the order of VANE_SCALE_NAMES."""
 
 
@@ -326,15 +331,15 @@ def output_jacobian(x: np.ndarray) -> np.ndarray:
     uw2 = max(u * u + w * w, V_MIN * V_MIN * 1e-4)
     uw = math.sqrt(uw2)
     Hx = np.zeros((N_OUTPUT, N_STATE))
-    Hx[_CH_H, 5] = 1.0
-    Hx[_CH_V, 0:3] = (u / V, v / V, w / V)
-    Hx[_CH_ALPHA, 0] = -w / uw2
-    Hx[_CH_ALPHA, 2] = u / uw2
-    Hx[_CH_BETA, 0] = -u * v / (V2 * uw)
-    Hx[_CH_BETA, 1] = uw / V2
-    Hx[_CH_BETA, 2] = -w * v / (V2 * uw)
-    Hx[_CH_THETA, 3] = 1.0
-    Hx[_CH_PHI, 4] = 1.0
+    Hx[CH_H, 5] = 1.0
+    Hx[CH_V, 0:3] = (u / V, v / V, w / V)
+    Hx[CH_ALPHA, 0] = -w / uw2
+    Hx[CH_ALPHA, 2] = u / uw2
+    Hx[CH_BETA, 0] = -u * v / (V2 * uw)
+    Hx[CH_BETA, 1] = uw / V2
+    Hx[CH_BETA, 2] = -w * v / (V2 * uw)
+    Hx[CH_THETA, 3] = 1.0
+    Hx[CH_PHI, 4] = 1.0
     return Hx
 
 
@@ -385,14 +390,14 @@ def static_error(x: np.ndarray, c: float) -> float:
     """The static source's altitude error (m) at state x with coefficient c = static_alpha:
     c * alpha * V^2 / (2 G_STATIC)."""
     y = outputs(x)
-    return c * y[_CH_ALPHA] * y[_CH_V] ** 2 / (2.0 * G_STATIC)
+    return c * y[CH_ALPHA] * y[CH_V] ** 2 / (2.0 * G_STATIC)
 
 
 def output_offset(z: np.ndarray) -> np.ndarray:
     """What the output error model adds to gain * true (6,) at z: the biases, and for h the
     static source's error at z's state."""
     off = np.array(z[OUTPUT_BIAS0 : OUTPUT_BIAS0 + N_OUTPUT], dtype=float)
-    off[_CH_H] += static_error(z[:N_STATE], z[STATIC_ALPHA0])
+    off[CH_H] += static_error(z[:N_STATE], z[STATIC_ALPHA0])
     return off
 
 
@@ -432,10 +437,10 @@ class AircraftOutputs:
         for k, ch in enumerate(VANE_CHANNELS):
             H_all[ch, VANE_SCALE0 + k] = y_true[ch]
         # h's static source error c alpha V^2 / (2 g): its state and coefficient columns
-        c, alpha, V = z[STATIC_ALPHA0], y_true[_CH_ALPHA], y_true[_CH_V]
+        c, alpha, V = z[STATIC_ALPHA0], y_true[CH_ALPHA], y_true[CH_V]
         k2g = 1.0 / (2.0 * G_STATIC)
-        H_all[_CH_H, :N_STATE] += c * k2g * (V * V * Hx[_CH_ALPHA] + 2.0 * alpha * V * Hx[_CH_V])
-        H_all[_CH_H, STATIC_ALPHA0] = alpha * V * V * k2g
+        H_all[CH_H, :N_STATE] += c * k2g * (V * V * Hx[CH_ALPHA] + 2.0 * alpha * V * Hx[CH_V])
+        H_all[CH_H, STATIC_ALPHA0] = alpha * V * V * k2g
         return y_all[channels], H_all[channels]
 
     def innovation(self, z: np.ndarray, y: np.ndarray,

@@ -8,8 +8,8 @@ the sub-interval) and applies measurements at their own stamps: a measurement
 is held until the IMU sample that follows it, so that the state can be
 propagated exactly to its stamp.
 
-About 1,000 lines, one class: FlightEstimator is one state machine over one filter
-(initialize, propagate, queue and apply measurements, restart, the background
+About 1,100 lines, one class and its checkpoint: FlightEstimator is one state machine
+over one filter (initialize, propagate, queue and apply measurements, restart, the background
 relinearization's bookkeeping, checkpoints for the sequencer), whose parts share that
 state at every step. What does not need it lives beside it: estimate.py (the outputs and
 counters), initial.py (a start's motion states), health.py, noise.py, screen.py,

@@ -152,7 +152,7 @@ def _case_doc(res: dict[str, Any]) -> list[str]:
         f"{res.get('seeds', [0, res['runs'] - 1])[0]}-{res.get('seeds', [0, res['runs'] - 1])[1]}",
         "",
         f"Variant set `{res.get('set', 'relinearize')}`. "
-        f"Code {res['code']}. Final estimate, identifiable errors: ANEES (95% band for "
+        "Final estimate, identifiable errors: ANEES (95% band for "
         f"{res['runs']} runs [{lo:.2f}, {hi:.2f}], **bold** outside) and RMSE / CRB.",
         "",
         "| error | " + " | ".join(f"{k} ANEES | {k} RMSE/CRB" for k in labels) + " |",
@@ -209,8 +209,10 @@ def write_doc() -> None:
         "flight as eval/study.py does. `ekf relinearized` is `ekf` with `relinearize: true` "
         "(relinearize.py: pass 1 "
         "the filter, pass 2 the instrument errors held at pass 1's result, pass 3 the "
-        "filter linearized about pass 2's predicted states; from code f1c7190 on, about "
-        "pass 2's lagged Jacobian reference states). docs/results/evaluation.md discusses "
+        "filter linearized about pass 2's lagged Jacobian reference states; in an earlier "
+        "version, about pass 2's predicted states: of the set `relinearize` tables below, all "
+        "but `disturbed_open_fixed_h` seeds 0-99 were made with it). Each case's JSON "
+        "records the code version it ran on. docs/results/evaluation.md discusses "
         "the result. Results made before the background relinearization existed (set "
         "`relinearize` with two columns) call the single pass `ekf`. The background "
         "relinearization (background_relinearize.py, docs/design/linearization.md) does the same "

@@ -926,7 +926,7 @@ def write_report(results: dict[str, dict[str, Any]], timing: dict[str, Any] | No
         paths = plots(res, case)
         N = res["runs"]
         L += [f"## Case `{case}`: {N} runs × {res['duration_s']:g} s", ""]
-        L += [f"Code version: `{res.get('code', 'unknown')}`; measurement Jacobians "
+        L += ["Measurement Jacobians "
               + _jacobian_point(res.get("code", "")) + "; background relinearization of "
               "the start: " + _background_point(res.get("code", "")) + ".", ""]
         L += [f"Identifiable ({len(res['identifiable'])}): "
@@ -1644,7 +1644,7 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
                       "would therefore not remove it, since in continuous time it changes the "
                       "mean only. Linearizing about a better point does remove it: see "
                       "*Offline relinearization* and *Background relinearization of the "
-                      "start* below (the default since code ec6e12d: what remains over the "
+                      "start* below (the default: what remains over the "
                       "flight is the part before its swap, about 45 s after initialization)."))
         L.append("")
     b, w, s_ = _paired(m, "joint_ud/ekf")
@@ -1699,8 +1699,8 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
                          if big_e else "none significant")
           + " (" + ", ".join(share(fe, n) for n in ("bias_V", "scale_r")) + ").", ""]
     if _jacobian_point(str(m.get("code", ""))).startswith("at the lagged"):
-        L += ["Before the measurement Jacobians were taken at the lagged reference (session "
-              "4, code 6a0dbb3, the same 100 flights) the joint filter was strongly "
+        L += ["Before the measurement Jacobians were taken at the lagged reference (the same "
+              "100 flights) the joint filter was strongly "
               "overconfident: final ANEES `u` 7.97, `bias_V` 9.0, `scale_r` 7.2, joint ANEES "
               "of the identifiable errors 5.4 averaged over the flight (peak 14.8), with "
               "significant mean errors in `u`, `bias_V`, `scale_q`, `scale_r`. The cause was "

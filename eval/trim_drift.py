@@ -75,8 +75,7 @@ def write_doc(data: dict) -> None:
     lines = [
         "# Linearization point: measurement Jacobians at a lagged reference",
         "",
-        "Generated tables from `eval/trim_drift.py` (code version "
-        f"`{data['code_version']}`); the text around them is in that script.",
+        "Generated tables from `eval/trim_drift.py`; the text around them is in that script.",
         "",
         "## What was wrong",
         "",

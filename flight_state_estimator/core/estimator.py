@@ -181,6 +181,9 @@ class FlightEstimator:
         self._reacquire_after = float(p["reacquire_after"])
         self.health = InnovationHealth(len(OUTPUT_NAMES))
         """Statistics of the innovations per output channel (core/health.py)."""
+        self._rates: np.ndarray | None = None
+        self._rates_key: Any = None
+        """The output rates at an IMU step and that step's time (_rates_now)."""
         self._imu_var = np.full(N_INPUT, math.nan)
         """The IMU noise variances of the messages' covariances (set_imu_variance); NaN:
         noise.<k>."""
@@ -206,10 +209,8 @@ class FlightEstimator:
         """The background relinearization was shed (shed_background)."""
         self.filter = None
         self.counters = Counters()
-        self.health = InnovationHealth(len(OUTPUT_NAMES))
         self._t_first: float | None = None
         """Time of the first initialization (s)."""
-        """Statistics of the innovations per output channel (core/health.py)."""
         self.nis_history: list[tuple[float, str, float, int]] = []
         self.on_update: Callable[[float, str, np.ndarray, np.ndarray, Any], None] | None = None
         """Optional hook called after every measurement update with
@@ -514,6 +515,7 @@ class FlightEstimator:
         self.psi = cp.psi
         self.counters = cp.counters.copy()
         self.health.set_state(cp.health)
+        self._rates_key = None  # (another branch of the flight may reach the same time)
         del self.nis_history[cp.n_nis :]
         if self._lagged is not None and cp.filter is not None:
             self._lagged.set_state(cp.lagged)
@@ -846,6 +848,22 @@ class FlightEstimator:
         rates = output_gain(z) * output_rates(x, imu_true, self.model.g)
         return m._replace(y=m.y + delay * rates[m.channels])
 
+    def _rates_now(self) -> np.ndarray | None:
+        """The model's rates of the measured outputs at the estimate (for the health's
+        time-shift test), computed once per IMU step (None before an IMU sample)."""
+        key = self.t
+        if self._rates_key == key and self._rates is not None:
+            return self._rates
+        imu = self._imu_last
+        if imu is None or self.filter is None:
+            return None
+        z = self.filter.z_view()
+        b, s = N_STATE, N_STATE + N_INPUT
+        imu_true = corrected_imu(imu, z[b:s], z[s : s + N_INPUT])
+        self._rates = output_gain(z) * output_rates(z[:N_STATE], imu_true, self.model.g)
+        self._rates_key = key
+        return self._rates
+
     def _apply(self, m: _Pending) -> None:
         assert self.filter is not None
         self.version += 1
@@ -855,6 +873,7 @@ class FlightEstimator:
         r = self._r_kind[kind] if channels is _CHANNELS[kind] else self.r_var[channels]
         if self.reference is not None:
             self.reference.now = t
+        rates = self._rates_now()  # at the prior state
         res = self.filter.update(y, channels, r)
         c = self.counters
         accepted = res.accepted
@@ -870,7 +889,7 @@ class FlightEstimator:
                 self._lockout = "lockout:" + OUTPUT_NAMES[ch]  # restart at the next step
         s_diag = np.diagonal(res.S)
         if s_diag.size and (s_diag > 0.0).all() and np.isfinite(res.innovation).all():
-            self.health.add(t, channels, res.innovation, s_diag, accepted)
+            self.health.add(t, channels, res.innovation, s_diag, accepted, rates)
         if self._noise is not None and res.S.size:
             # every channel, the gated ones too (clipped at the gate): a channel that the
             # gate keeps rejecting has more noise (or model error) than its R says

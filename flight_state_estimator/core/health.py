@@ -10,6 +10,16 @@ levels). tau is the factor by which the information such innovations carry is
 overstated, so sqrt(tau) bounds how much too small the sigmas they inform may be: a
 measure of model error (an installation not described, a delay, unmodelled physics) that
 does not depend on the noise levels.
+
+It also tests whether the innovations follow the output's own rate: with the model's
+output rate r (d/dt of the predicted output along the model, at the update), a channel
+measured d seconds late has innovations nu ~ -d r. The weighted regression over the
+accepted updates gives ``shift_ms`` = -1000 sum(nu r / S) / sum(r^2 / S) and its
+significance ``rate_z`` = sum(nu r / S) / sqrt(sum(r^2 / S) nis tau) (a t statistic, the
+sample count deflated by tau for coloured innovations): a time shift between the sensor
+and the IMU that delay.* does not describe, or dynamics the model lacks. On the
+simulator's flights without one |rate_z| stays below about 2.5; an 80 ms air-data delay
+not configured gives 6-9.
 """
 
 from __future__ import annotations
@@ -25,8 +35,8 @@ CHI2_95_1DOF = 3.841458820694124
 
 # columns of the per-channel table
 (_UPDATES, _REJECTED, _OUTSIDE, _SUM_E2, _ACCEPTED, _BIN_T0, _BIN_SUM, _BIN_N, _TAU_SUM,
- _TAU_BINS) = range(10)
-_N_COLS = 10
+ _TAU_BINS, _SUM_NR, _SUM_RR) = range(12)
+_N_COLS = 12
 
 
 class InnovationHealth:
@@ -37,11 +47,19 @@ class InnovationHealth:
         self.table[:, _BIN_T0] = math.nan
 
     def add(self, t: float, channels: np.ndarray, nu: np.ndarray, s_diag: np.ndarray,
-            accepted: np.ndarray) -> None:
+            accepted: np.ndarray, rates: np.ndarray | None = None) -> None:
         """One update at t: channels (m,), prior innovations nu (m,), the diagonal of their
-        covariance s_diag (m,), accepted (m,) bool (passed the gate)."""
+        covariance s_diag (m,), accepted (m,) bool (passed the gate); ``rates``: the model's
+        rates of all the outputs at the update (n_channels,; None: not known)."""
         tab = self.table
         e = nu / np.sqrt(s_diag)
+        if rates is not None:
+            for k, ch in enumerate(channels.tolist()):
+                if accepted[k]:
+                    r = float(rates[ch])
+                    w = r / float(s_diag[k])
+                    tab[ch, _SUM_NR] += float(nu[k]) * w
+                    tab[ch, _SUM_RR] += r * w
         for k, ch in enumerate(channels.tolist()):
             row = tab[ch]
             row[_UPDATES] += 1.0
@@ -75,7 +93,9 @@ class InnovationHealth:
 
     def summary(self, names: tuple[str, ...]) -> dict[str, dict[str, float]]:
         """Per channel name: updates, rejected, rejected_fraction, outside_95 (fraction of
-        all), nis (mean e^2 of the accepted; nan if none), tau (nan below 3 bins), bins."""
+        all), nis (mean e^2 of the accepted; nan if none), tau (nan below 3 bins), bins,
+        shift_ms and rate_z (the innovations against the output's rate, module text; nan
+        without rates)."""
         out: dict[str, dict[str, float]] = {}
         for name, row in zip(names, self.table, strict=True):
             n = row[_UPDATES]
@@ -85,15 +105,24 @@ class InnovationHealth:
             if row[_BIN_N] > 0.0:  # the open bin counts too
                 tau_sum += row[_BIN_SUM] ** 2 / row[_BIN_N]
                 bins += 1.0
+            nis = float(row[_SUM_E2] / row[_ACCEPTED]) if row[_ACCEPTED] else math.nan
+            tau = (float(tau_sum / bins * row[_ACCEPTED] / row[_SUM_E2])
+                   if bins >= 3 and row[_SUM_E2] > 0.0 else math.nan)
+            nr, rr = float(row[_SUM_NR]), float(row[_SUM_RR])
+            shift = rate_z = math.nan
+            if rr > 0.0 and nis > 0.0:
+                shift = -1000.0 * nr / rr
+                rate_z = nr / math.sqrt(rr * nis * max(tau if tau == tau else 1.0, 1.0))
             out[name] = {
                 "updates": int(n),
                 "rejected": int(row[_REJECTED]),
                 "rejected_fraction": float(row[_REJECTED] / n),
                 "outside_95": float(row[_OUTSIDE] / n),
-                "nis": float(row[_SUM_E2] / row[_ACCEPTED]) if row[_ACCEPTED] else math.nan,
-                "tau": (float(tau_sum / bins * row[_ACCEPTED] / row[_SUM_E2])
-                        if bins >= 3 and row[_SUM_E2] > 0.0 else math.nan),
+                "nis": nis,
+                "tau": tau,
                 "bins": int(bins),
+                "shift_ms": shift,
+                "rate_z": rate_z,
             }
         return out
 

@@ -16,7 +16,9 @@ estimate), never from a truth it cannot have; each has a level:
   implausible shares above AIRSPEED_LOW_SUSPECT and VANE_OUT_SUSPECT; its NIS per
   dof above NIS_HIGH (the sigmas are too small for the innovations); its innovations
   correlated over seconds, tau above TAU_SUSPECT (model error that white-noise sigmas do
-  not cover: an installation not described, a delay, unmodelled physics; health.py); an
+  not cover: an installation not described, a delay, unmodelled physics; health.py); its
+  innovations following the output's own rate, |rate_z| above RATE_Z_SUSPECT (a time shift
+  against the IMU that delay.* does not describe; health.py); an
   instrument error beyond SUSPECT_PRIOR_SIGMAS of its prior; a channel re-acquired after a
   lockout; a background relinearization that moved an element by more than SWAP_JUMP_SIGMA
   combined sigmas (of the estimate before and after).
@@ -46,6 +48,12 @@ REJECTED_FAILED = 0.5
 NIS_HIGH = 2.0
 NIS_LOW = 0.1
 TAU_SUSPECT = 5.0
+RATE_Z_SUSPECT = 5.0
+"""|rate_z| (core/health.py: innovations regressed on the output's rate) above which a
+channel is said to be shifted in time against the IMU."""
+CHANNEL_KIND = {"h": "altitude", "V": "air_data", "alpha": "air_data", "beta": "air_data",
+                "theta": "attitude", "phi": "attitude"}
+"""The input kind (and delay.* parameter) of each output channel."""
 SUSPECT_PRIOR_SIGMAS = 5.0
 FAILED_PRIOR_SIGMAS = 10.0
 SWAP_JUMP_SIGMA = 3.0
@@ -186,6 +194,15 @@ def judge(f: Facts) -> Verdict:
                                    "(installation, delay, unmodelled physics); sigmas "
                                    f"informed by {name} may be up to {math.sqrt(tau):.1f}x "
                                    "too small"))
+        rate_z = c.get("rate_z", math.nan)
+        if abs(rate_z) > RATE_Z_SUSPECT:
+            kind = CHANNEL_KIND.get(name, name)
+            out.append(("suspect", f"{name}: innovations follow the rate of {name} (z "
+                                   f"{rate_z:.1f}): {name} looks {c['shift_ms']:.0f} ms "
+                                   f"{'late' if c['shift_ms'] > 0 else 'early'} against the "
+                                   f"IMU after the errors took up what they could (a delay "
+                                   f"delay.{kind} does not describe, or dynamics the model "
+                                   "lacks); errors may be off by more than their sigmas"))
     for name, (value, mean, sigma, estimated) in f.errors.items():
         if not (estimated and sigma > 0.0):
             continue

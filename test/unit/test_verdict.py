@@ -187,3 +187,41 @@ def test_messages_missing_before_the_estimator():
     f.with_accounting(acc)
     v = vd.judge(f)
     assert v.status == "suspect" and "about 80 messages missing" in v.reasons[0]
+
+
+def test_time_shift_statistic_finds_a_late_channel():
+    """Innovations nu = -d r + noise (a channel measured d late, r its rate): shift_ms
+    close to d and |rate_z| large; the same rates with unrelated innovations: small."""
+    rng = np.random.default_rng(12)
+    n, d = 3000, 0.02
+    r = np.sin(np.linspace(0.0, 60.0, n)) * 0.2  # the output's rate (rad/s)
+    s = 0.002**2
+    for late, expect in ((True, True), (False, False)):
+        h = InnovationHealth(6)
+        nu = (-d * r if late else 0.0) + rng.normal(0.0, 0.002, n)
+        rates = np.zeros(6)
+        for k in range(n):
+            rates[2] = r[k]
+            h.add(0.02 * k, np.array([2]), nu[k : k + 1], np.array([s]), np.array([True]),
+                  rates)
+        c = h.summary(("h", "V", "alpha", "beta", "theta", "phi"))["alpha"]
+        assert (abs(c["rate_z"]) > vd.RATE_Z_SUSPECT) == expect, c
+        if late:
+            assert c["shift_ms"] == pytest.approx(1000 * d, rel=0.1)
+    # without rates the statistic is not known
+    h = InnovationHealth(6)
+    h.add(0.0, np.array([2]), np.array([0.001]), np.array([s]), np.array([True]))
+    assert math.isnan(h.summary(("h", "V", "alpha", "beta", "theta", "phi"))["alpha"]["rate_z"])
+
+
+def test_a_channel_following_its_rate_is_suspect():
+    late = dict(_channel(), rate_z=-6.7, shift_ms=16.0)
+    f = _facts(channels={"V": _channel(), "alpha": late})
+    v = vd.judge(f)
+    assert v.status == "suspect"
+    assert any("alpha: innovations follow the rate of alpha" in r and "16 ms late" in r
+               and "delay.air_data" in r for r in v.reasons), v.reasons
+    # below the threshold, or not known: nothing said
+    for z in (2.0, -4.9, math.nan):
+        ok = dict(_channel(), rate_z=z, shift_ms=3.0)
+        assert vd.judge(_facts(channels={"V": _channel(), "alpha": ok})).status == "ok"

@@ -32,6 +32,7 @@ from .estimate import MAX_EVENTS, Counters, Estimate, corrected_imu_covariance
 from .filters import make_filter
 from .health import InnovationHealth
 from .initial import initial_motion_state
+from .models import _jit
 from .models.aircraft import (
     AircraftModel,
     AircraftOutputs,
@@ -65,6 +66,7 @@ from .names import (
     OUTPUT_NAMES,
     STATE_NAMES,
     STATIC_ALPHA0,
+    VANE_SCALE0,
 )
 from .noise import NoiseEstimator
 from .reference import LinearizedOutputs, LinearizedProcess, ReferenceTrajectory
@@ -858,9 +860,13 @@ class FlightEstimator:
         if imu is None or self.filter is None:
             return None
         z = self.filter.z_view()
-        b, s = N_STATE, N_STATE + N_INPUT
-        imu_true = corrected_imu(imu, z[b:s], z[s : s + N_INPUT])
-        self._rates = output_gain(z) * output_rates(z[:N_STATE], imu_true, self.model.g)
+        if self.model.use_jit:  # the same numbers in one compiled call
+            self._rates = _jit.measured_output_rates_kernel(z, imu, self.model.g, N_INPUT,
+                                                            VANE_SCALE0)
+        else:
+            b, s = N_STATE, N_STATE + N_INPUT
+            imu_true = corrected_imu(imu, z[b:s], z[s : s + N_INPUT])
+            self._rates = output_gain(z) * output_rates(z[:N_STATE], imu_true, self.model.g)
         self._rates_key = key
         return self._rates
 

@@ -205,3 +205,30 @@ def test_residual_wrap_range():
     assert np.all(r > -math.pi) and np.all(r <= math.pi)
     assert np.allclose(np.cos(r), np.cos(d)) and np.allclose(np.sin(r), np.sin(d))
     assert meas.residual(np.array([-math.pi]), np.array([0.0]), np.array([3]))[0] == pytest.approx(math.pi)
+
+
+@pytest.mark.skipif(not __import__("flight_state_estimator.core.jit", fromlist=["x"]).HAVE_NUMBA,
+                    reason="numba not installed")
+def test_compiled_measured_output_rates_equal_the_numpy_reference():
+    """The health's output rates (models/_jit.measured_output_rates_kernel) are
+    output_gain * output_rates at the corrected IMU, to round-off."""
+    from flight_state_estimator.core.models import _jit
+    from flight_state_estimator.core.models.aircraft import (
+        corrected_imu,
+        output_gain,
+        output_rates,
+    )
+    from flight_state_estimator.core.names import N_INPUT, N_STATE, VANE_SCALE0
+
+    rng = np.random.default_rng(21)
+    for _ in range(50):
+        z = np.zeros(N_AUG)
+        z[:N_STATE] = [rng.uniform(30, 120), rng.uniform(-5, 5), rng.uniform(-8, 10),
+                       rng.uniform(-0.5, 0.5), rng.uniform(-1.0, 1.0), rng.uniform(0, 5000)]
+        z[N_STATE:] = rng.normal(0.0, 0.02, N_AUG - N_STATE)
+        imu = np.r_[rng.normal(0, 3, 3) + np.array([0.0, 0.0, -9.8]), rng.normal(0, 0.3, 3)]
+        b, s = N_STATE, N_STATE + N_INPUT
+        ref = output_gain(z) * output_rates(z[:N_STATE], corrected_imu(imu, z[b:s],
+                                                                     z[s : s + N_INPUT]), 9.81)
+        got = _jit.measured_output_rates_kernel(z, imu, 9.81, N_INPUT, VANE_SCALE0)
+        np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)

@@ -399,3 +399,32 @@ def lagged_innovation_kernel(z, x_ref, y, channels, bias0, vane0, static0):
         zr[i] = x_ref[i]
     _, H = outputs_kernel(zr, channels, bias0, vane0, static0)
     return nu, H
+
+
+@njit
+def measured_output_rates_kernel(z, imu, g, n_input, vane0):
+    """d/dt of the six measured outputs at estimate z with the measured IMU sample: the
+    IMU corrected by z's biases and scales, output_jacobian(x) @ state_derivative, the
+    vane channels times (1 + their scale). The numpy reference is aircraft.output_rates
+    with corrected_imu and output_gain (equal to round-off, tested)."""
+    a = np.empty(6)
+    b0 = 6
+    s0 = 6 + n_input
+    for k in range(6):
+        a[k] = (imu[k] - z[b0 + k]) / (1.0 + z[s0 + k])
+    d = np.empty(6)
+    _deriv(z, a, g, d)
+    u, v, w = z[0], z[1], z[2]
+    V2 = max(u * u + v * v + w * w, V_MIN * V_MIN)
+    V = math.sqrt(V2)
+    uw2 = max(u * u + w * w, V_MIN * V_MIN * 1e-4)
+    uw = math.sqrt(uw2)
+    out = np.empty(6)
+    out[0] = d[5]
+    out[1] = (u * d[0] + v * d[1] + w * d[2]) / V
+    out[2] = (-w * d[0] + u * d[2]) / uw2 * (1.0 + z[vane0])
+    out[3] = (-u * v / (V2 * uw) * d[0] + uw / V2 * d[1] - w * v / (V2 * uw) * d[2]) * (
+        1.0 + z[vane0 + 1])
+    out[4] = d[3]
+    out[5] = d[4]
+    return out

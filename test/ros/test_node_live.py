@@ -241,7 +241,15 @@ def test_imu_gap_reported_and_recovered(driver, node, flight):
     gap = [e for e in _window(events, 4.0, 6.0) if e[1] != "imu"]
     after = _window(events, 6.0, 9.0)
     driver.play(before)
-    n_before = len(driver.messages("state"))
+    # the states of the last samples before the gap may still be on their way (a busy
+    # machine, numba compiling on a first run): count them once the output is quiet
+    n_before, quiet_since = -1, time.monotonic()
+    deadline = quiet_since + 3.0
+    while time.monotonic() - quiet_since < 0.2 and time.monotonic() < deadline:
+        time.sleep(0.02)
+        n = len(driver.messages("state"))
+        if n != n_before:
+            n_before, quiet_since = n, time.monotonic()
     last_before = driver.messages("instrument_errors")[-1]
     t_gap0 = time.monotonic()
     driver.play(gap)

@@ -95,7 +95,19 @@ def make_stream(duration: float, path: Path) -> None:
              data=np.array([datas[i] for i in idx], dtype=object), allow_pickle=True)
 
 
-def role_publisher(stream: Path, out: Path, spin: bool = False) -> None:
+def role_publisher(stream: Path, out: Path, spin: bool = False, start_out: Path | None = None,
+                   burst_at: float | None = None, burst_n: int = 0, loops: int = 1) -> None:
+    """Publish the stream in real time (raw CDR, reliable writers).
+
+    start_out: write {"w0_ns", "s0_ns"} there when streaming starts (the monotonic time
+    at which the first stamp is due), for a second publisher to stamp its messages on
+    the stream's clock. burst_at, burst_n: the burst_n IMU messages from burst_at s of
+    the stream on are held back and published back to back, as fast as possible, when
+    the last of them is due (a driver that stalls, then flushes its backlog). loops: the
+    stream played this many times end to end, each copy stamped one stream length
+    later (the header stamps rewritten; the flight program starts and ends in trim);
+    only the counts and the last copy's publish times are kept (long runs).
+    """
     import rclpy
     from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -119,22 +131,48 @@ def role_publisher(stream: Path, out: Path, spin: bool = False) -> None:
     w0 = time.monotonic_ns() + 100_000_000
     s0 = int(stamps[0])
     mono = time.monotonic_ns
-    for i in range(len(kinds)):
-        due = w0 + (int(stamps[i]) - s0)
-        while True:
-            d = due - mono()
-            if d <= 0:
-                break
-            if spin:  # busy-wait the last ms (exact schedule, but a core is kept busy)
-                if d > 1_500_000:
-                    time.sleep((d - 1_000_000) * 1e-9)
-            else:  # sleep like a driver (wakes up to ~0.1 ms late; pub_ns is the truth)
-                time.sleep(d * 1e-9)
-        pub_ns[i] = mono()
-        pubs[str(kinds[i])].publish(datas[i])
+    if start_out is not None:
+        start_out.write_text(json.dumps({"w0_ns": w0, "s0_ns": s0}))
+    deferred = np.zeros(len(kinds), dtype=bool)
+    if burst_at is not None and burst_n > 0:
+        cand = np.flatnonzero((kinds == "imu") & (stamps >= s0 + int(burst_at * 1e9)))
+        deferred[cand[:burst_n]] = True
+    burst_idx = np.flatnonzero(deferred)
+    last_burst = int(burst_idx[-1]) if burst_idx.size else -1
+    length = int(stamps[-1]) - s0 + int(np.median(np.diff(stamps[kinds == "imu"])))
+    pack = struct.Struct("<iI").pack_into
+    sent = dict.fromkeys(TOPICS, 0)
+    for c in range(loops):
+        shift = c * length
+        for i in range(len(kinds)):
+            if deferred[i] and i != last_burst:
+                continue
+            due = w0 + (int(stamps[i]) - s0) + shift
+            while True:
+                d = due - mono()
+                if d <= 0:
+                    break
+                if spin:  # busy-wait the last ms (exact schedule, but a core is kept busy)
+                    if d > 1_500_000:
+                        time.sleep((d - 1_000_000) * 1e-9)
+                else:  # sleep like a driver (wakes up to ~0.1 ms late; pub_ns is the truth)
+                    time.sleep(d * 1e-9)
+            todo = burst_idx if i == last_burst else (i,)
+            for j in todo:
+                data = datas[j]
+                if shift:
+                    st = int(stamps[j]) + shift
+                    data = bytearray(data)
+                    pack(data, 4, st // 1_000_000_000, st % 1_000_000_000)
+                    data = bytes(data)
+                pub_ns[j] = mono()
+                pubs[str(kinds[j])].publish(data)
+                sent[str(kinds[j])] += 1
     time.sleep(0.5)
-    np.savez(out, pub_ns=pub_ns, kind=kinds, stamp=stamps,
-             late_ns=pub_ns - (w0 + (stamps.astype(np.int64) - s0)))
+    shift = (loops - 1) * length
+    np.savez(out, pub_ns=pub_ns, kind=kinds, stamp=stamps + shift,
+             late_ns=pub_ns - (w0 + (stamps.astype(np.int64) - s0) + shift),
+             deferred=deferred, sent=json.dumps(sent))
     node.destroy_node()
     rclpy.try_shutdown()
 
@@ -610,12 +648,18 @@ def main() -> int:
                     help=argparse.SUPPRESS)
     ap.add_argument("--stream", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
+    ap.add_argument("--start-out", help=argparse.SUPPRESS)
+    ap.add_argument("--burst-at", type=float, help=argparse.SUPPRESS)
+    ap.add_argument("--burst-n", type=int, default=0, help=argparse.SUPPRESS)
+    ap.add_argument("--loops", type=int, default=1, help=argparse.SUPPRESS)
     a = ap.parse_args()
     global WINDOW
     EXTRA_PARAMS.extend(a.param)
     WINDOW = tuple(a.window) if a.window else None
     if a.role == "publisher":
-        role_publisher(Path(a.stream), Path(a.out), a.publisher_spin)
+        role_publisher(Path(a.stream), Path(a.out), a.publisher_spin,
+                       Path(a.start_out) if a.start_out else None, a.burst_at, a.burst_n,
+                       a.loops)
         return 0
     if a.role == "subscriber":
         role_subscriber(a.duration, Path(a.out))

@@ -96,7 +96,8 @@ def make_stream(duration: float, path: Path) -> None:
 
 
 def role_publisher(stream: Path, out: Path, spin: bool = False, start_out: Path | None = None,
-                   burst_at: float | None = None, burst_n: int = 0, loops: int = 1) -> None:
+                   burst_at: float | None = None, burst_n: int = 0, loops: int = 1,
+                   settle: float = 1.0) -> None:
     """Publish the stream in real time (raw CDR, reliable writers).
 
     start_out: write {"w0_ns", "s0_ns"} there when streaming starts (the monotonic time
@@ -106,7 +107,9 @@ def role_publisher(stream: Path, out: Path, spin: bool = False, start_out: Path 
     the last of them is due (a driver that stalls, then flushes its backlog). loops: the
     stream played this many times end to end, each copy stamped one stream length
     later (the header stamps rewritten; the flight program starts and ends in trim);
-    only the counts and the last copy's publish times are kept (long runs).
+    only the counts and the last copy's publish times are kept (long runs). settle: s
+    to wait after every input has a subscriber (the reader side of the match may take
+    longer on a loaded host: messages sent before it are lost unseen).
     """
     import rclpy
     from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
@@ -126,7 +129,7 @@ def role_publisher(stream: Path, out: Path, spin: bool = False, start_out: Path 
         if time.monotonic() > end:
             raise SystemExit("publisher: the node did not subscribe")
         time.sleep(0.05)
-    time.sleep(1.0)
+    time.sleep(settle)
     pub_ns = np.zeros(len(kinds), dtype=np.int64)
     w0 = time.monotonic_ns() + 100_000_000
     s0 = int(stamps[0])
@@ -652,6 +655,7 @@ def main() -> int:
     ap.add_argument("--burst-at", type=float, help=argparse.SUPPRESS)
     ap.add_argument("--burst-n", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--loops", type=int, default=1, help=argparse.SUPPRESS)
+    ap.add_argument("--settle", type=float, default=1.0, help=argparse.SUPPRESS)
     a = ap.parse_args()
     global WINDOW
     EXTRA_PARAMS.extend(a.param)
@@ -659,7 +663,7 @@ def main() -> int:
     if a.role == "publisher":
         role_publisher(Path(a.stream), Path(a.out), a.publisher_spin,
                        Path(a.start_out) if a.start_out else None, a.burst_at, a.burst_n,
-                       a.loops)
+                       a.loops, a.settle)
         return 0
     if a.role == "subscriber":
         role_subscriber(a.duration, Path(a.out))

@@ -68,13 +68,20 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import bench_node as B  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT / "bench"), str(ROOT)]
+# the processes it starts import this tree's package, wherever it is installed from
+os.environ["PYTHONPATH"] = os.pathsep.join(
+    [str(ROOT), *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))])
+import bench_node as B  # noqa: E402, N812
 
 CASES = ("clean", "flood_nan", "flood_bytes", "flood_wrong_type", "burst")
 JUNK_REASON = {"flood_nan": "non_finite", "flood_bytes": "malformed",
                "flood_wrong_type": "wrong_type"}
 MEMORY_BASE_S = 180.0
+SETTLE_S = 3.0
+"""The publisher waits this long after every input has a subscriber (on a loaded host
+the node's side of the match can take longer, and what is sent before is lost unseen)."""
 
 
 # ------------------------------------------------------------------ junk publisher
@@ -126,7 +133,7 @@ def role_junk(case: str, stream: Path, start: Path, out: Path, rate: float, t_fr
     w0, s0 = int(st["w0_ns"]), int(st["s0_ns"])
     mono = time.monotonic_ns
     a = w0 + int(t_from * 1e9)
-    n_total = int(round(rate * seconds))
+    n_total = round(rate * seconds)
     period = 1e9 / rate
     pack = struct.Struct("<iI").pack_into
     bufs = [bytearray(p) for p in payloads]
@@ -175,11 +182,11 @@ def run_case(case: str, a: argparse.Namespace, tmp: Path, stream: Path) -> dict:
                             stderr=open(d / "node.log", "wb"))
     sub_out, pub_out, start = d / "sub.npz", d / "pub.npz", d / "start.json"
     sub = subprocess.Popen([py, B.__file__, "--role", "subscriber", "--duration",
-                            str(a.duration + 14.0), "--out", str(sub_out)], env=env)
+                            str(a.duration + 14.0 + SETTLE_S), "--out", str(sub_out)], env=env)
     time.sleep(3.0)
     proc = psutil.Process(node.pid)
     pcmd = [py, B.__file__, "--role", "publisher", "--stream", str(stream), "--out",
-            str(pub_out), "--start-out", str(start)]
+            str(pub_out), "--start-out", str(start), "--settle", str(SETTLE_S)]
     if case == "burst":
         pcmd += ["--burst-at", str(a.burst_at), "--burst-n", str(a.burst_n)]
     t0 = time.monotonic()
@@ -288,6 +295,9 @@ def accounting(raw: dict) -> dict:
              "received": int(d.get("received", -1)),
              "stream_received": stream_recv, "stream_lost": sent[kind] - stream_recv,
              "missing_estimated": int(d.get("missing_estimated", 0))}
+        if kind == "imu":
+            r["imu_gaps"] = int(d.get("imu_gaps", 0))
+            r["longest_gap_s"] = round(float(d.get("longest_gap_s", 0.0)), 4)
         if junk_reason:
             r["junk_received"] = junk_recv
             r["junk_lost"] = junk_sent - junk_recv
@@ -297,7 +307,8 @@ def accounting(raw: dict) -> dict:
 
 def analyse(raws: dict[str, dict], a: argparse.Namespace) -> list[dict]:
     windows = {"flood": (a.flood_from, a.flood_from + a.flood_seconds),
-               "burst": (a.burst_at, a.burst_at + a.burst_n / B.RATES["imu"])}
+               # the stall, the flush when its last message is due, and 2 s after it
+               "burst": (a.burst_at, a.burst_at + a.burst_n / B.RATES["imu"] + 2.0)}
     stream_win = (B.WARMUP_S, a.duration)
     base = raws.get("clean")
     results = []
@@ -320,6 +331,11 @@ def analyse(raws: dict[str, dict], a: argparse.Namespace) -> list[dict]:
                                           "after_window": ratios(res["after_window"],
                                                                  ref_after)}
         res["accounting"] = accounting(raw)
+        filt = next((v for n, v in raw["diag"].items() if n.endswith(": filter")), {})
+        res["filter"] = {k: filt.get(k) for k in ("verdict", "overloaded", "load",
+                                                  "background_relinearization", "imu_steps",
+                                                  "published", "internal_errors",
+                                                  "last_event")}
         res["junk"] = raw["junk"]
         p = raw["pub"]
         late = p["late_ns"][~p["deferred"]] * 1e-6 if "deferred" in p else p["late_ns"] * 1e-6
@@ -485,14 +501,14 @@ def run_memory(a: argparse.Namespace) -> dict:
                                  f"publish_rate:={a.publish_rate}"], env=env,
                                 stdout=subprocess.DEVNULL, stderr=open(tmp / "node.log", "wb"))
         sub = subprocess.Popen([py, B.__file__, "--role", "subscriber", "--duration",
-                                str(loops * MEMORY_BASE_S + 16.0), "--out",
+                                str(loops * MEMORY_BASE_S + 16.0 + SETTLE_S), "--out",
                                 str(tmp / "sub.npz")], env=env)
         time.sleep(3.0)
         proc = psutil.Process(node.pid)
         start = tmp / "start.json"
         pub = subprocess.Popen([py, B.__file__, "--role", "publisher", "--stream", str(stream),
                                 "--out", str(tmp / "pub.npz"), "--start-out", str(start),
-                                "--loops", str(loops)], env=env)
+                                "--loops", str(loops), "--settle", str(SETTLE_S)], env=env)
         while not start.exists() and pub.poll() is None:
             time.sleep(0.05)
         w0 = json.loads(start.read_text())["w0_ns"] * 1e-9
@@ -539,7 +555,7 @@ def run_memory(a: argparse.Namespace) -> dict:
 
 # ------------------------------------------------------------------ markdown
 def _now() -> str:
-    return datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    return datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
 
 
 def _host() -> str:
@@ -641,11 +657,15 @@ def _fault_findings(faults: dict) -> list[str]:
                     f"x{q['latency_p50']}, p99 x{q['latency_p99']}, CPU x{q['node_cpu']}")
         if imu:
             txt += (f"; IMU stream lost {imu.get('stream_lost')}, missing_estimated "
-                    f"{imu.get('missing_estimated')}")
+                    f"{imu.get('missing_estimated')}, IMU gaps {imu.get('imu_gaps')} "
+                    f"(longest {imu.get('longest_gap_s')} s)")
             if "junk_lost" in imu:
                 txt += f", junk lost before the node {imu['junk_lost']} of {imu['junk_sent']}"
+        f = r.get("filter", {})
+        txt += (f"; filter: verdict {f.get('verdict')}, overloaded {f.get('overloaded')}, "
+                f"background relinearization {f.get('background_relinearization')}")
         lines.append(txt + ".")
-    return lines + [""]
+    return [*lines, ""]
 
 
 def main() -> int:

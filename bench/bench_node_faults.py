@@ -336,6 +336,8 @@ def analyse(raws: dict[str, dict], a: argparse.Namespace) -> list[dict]:
                                                   "background_relinearization", "imu_steps",
                                                   "published", "internal_errors",
                                                   "last_event")}
+        res["filter"].update({k: v for k, v in filt.items() if k.startswith("verdict_")})
+        res["diagnostics_last"] = raw["diag"]
         res["junk"] = raw["junk"]
         p = raw["pub"]
         late = p["late_ns"][~p["deferred"]] * 1e-6 if "deferred" in p else p["late_ns"] * 1e-6
@@ -546,6 +548,7 @@ def run_memory(a: argparse.Namespace) -> dict:
         rec["filter"] = {k: filt.get(k) for k in ("verdict", "imu_steps", "published",
                                                   "background_relinearization", "time_jumps",
                                                   "internal_errors", "overloaded")}
+        rec["diagnostics_last"] = diag
         rec["states_received"] = int(np.load(tmp / "sub.npz")["stamp"].size)
         save(final=True)
     finally:

@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_replay.py            # 180 s flight, ~58,500 messages
     .venv/bin/python bench/bench_replay.py --long     # also a 2-hour flight (memory)
+    .venv/bin/python bench/bench_replay.py --memory-only --duration 1800 --long  # RSS only
 
 Simulates a flight (IMU 200 Hz, air data 50 Hz, attitude 50 Hz, altitude 25 Hz)
 into a temporary directory, then measures side by side in one run:
@@ -252,6 +253,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--long", action="store_true", help="also a 2-hour flight (memory)")
     ap.add_argument("--long-duration", type=float, default=7200.0)
     ap.add_argument("--no-profile", action="store_true")
+    ap.add_argument("--memory-only", action="store_true",
+                    help="only the peak RSS (of the --duration flight and, with --long, the "
+                    "long one): no speed measurements, no profile")
     ap.add_argument("--relinearize", action="store_true",
                     help="also time -p relinearize:=true (three passes) against the single pass")
     ap.add_argument("--jacobian-at-estimate", action="store_true",
@@ -278,9 +282,11 @@ def main(argv: list[str] | None = None) -> int:
 
         # decode alone is measured again before each repeat of the replays (side by side:
         # the machine's speed drifts on a shared host), the fastest of all is the reference
-        decodes = [decode_alone(bag)]
+        decodes = [] if args.memory_only else [decode_alone(bag)]
+        if args.memory_only:
+            args.no_profile = True
 
-        for f in args.filters.split(","):
+        for f in [] if args.memory_only else args.filters.split(","):
             s = s2 = None
             wall = wall2 = math.inf
             for i in range(max(1, args.repeat)):  # the fastest of the repeats
@@ -385,6 +391,7 @@ def main(argv: list[str] | None = None) -> int:
         mem = {}
         print("peak RSS (fresh process, with report and output bag):")
         m = peak_rss(bag, work / "out_mem")
+        m["messages"] = n_msgs
         mem[f"{args.duration:g}s"] = m
         print(f"  {args.duration:g} s flight: replay {m['self_mb']:.0f} MB, "
               f"bag writer {m['writer_mb']:.0f} MB ({m['runtime_s']:.1f} s)")
@@ -394,12 +401,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"simulating a {args.long_duration:g} s flight ...", flush=True)
             results["simulate_long_s"] = simulate_long(long_bag, args.long_duration)
             m = peak_rss(long_bag, work / "out_long")
+            m["messages"] = sum(t["count"] for t in bagio.bag_info(long_bag)["topics"].values())
             mem[f"{args.long_duration:g}s"] = m
             print(f"  {args.long_duration:g} s flight: replay {m['self_mb']:.0f} MB, "
                   f"bag writer {m['writer_mb']:.0f} MB ({m['runtime_s']:.1f} s, "
                   f"{m['duration_s'] / m['runtime_s']:.1f}x real time)")
         results["memory"] = mem
         results["load_average_end"] = os.getloadavg()
+        results["date"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+        results["command"] = "bench/bench_replay.py " + " ".join(argv if argv is not None
+                                                                 else sys.argv[1:])
         print(f"load average: {results['load_average'][0]:.2f} at the start, "
               f"{results['load_average_end'][0]:.2f} at the end ({os.cpu_count()} CPUs)")
         if args.json:

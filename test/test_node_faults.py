@@ -10,6 +10,8 @@ handling and accounting as the replay, and overload made visible.
 - a burst that overloads it (busy, messages lost): it says so and sheds the background
   relinearization (overloaded() and the shedding are also tested without DDS); inputs
   arriving late while it is idle are reported as late upstream;
+- a flood of junk on /imu/data (5,000 messages/s of NaN Imu, random bytes, another type's
+  layout): each counted by its reason, the states keep their rate;
 - an IMU arriving out of order (jittered): the inputs are held and every IMU sample gives
   its state, in stamp order.
 """
@@ -182,6 +184,71 @@ def test_wrong_types_malformed_bursts_and_overload(driver, flight):
             other.send_signal(signal.SIGINT)
             other.wait(10)
         _stop(n)
+
+
+def test_a_junk_flood_is_counted_and_the_state_keeps_its_rate(driver, flight):
+    """5,000 junk messages/s on /imu/data for 2 s (Imu with NaNs stamped on the stream's
+    clock, random bytes, another input type's layout) inside 6 s of a flight: each
+    counted by its reason, every input balanced, the states on time throughout (a small
+    version of bench/bench_node_faults.py)."""
+    from node_harness import to_msg
+
+    from flight_state_estimator.ros import messages as rosmsgs
+
+    n = _start(driver, "-p", "publish_rate:=50.0", "-p", "diagnostics_rate:=4.0")
+    try:
+        rng = np.random.default_rng(11)
+        nan_msg = to_msg("imu", next(d for _, k, d in flight if k == "imu"))
+        for f in ("x", "y", "z"):
+            setattr(nan_msg.angular_velocity, f, float("nan"))
+            setattr(nan_msg.linear_acceleration, f, float("nan"))
+        layout = next(d for _, k, d in flight if k == "air_data")  # Vector3Stamped bytes
+        part = _window(flight, 0.0, 6.0)
+        t0 = part[0][0]
+        events, sent = [], {"non_finite": 0, "malformed": 0, "wrong_type": 0}
+        for t, k, d in part:
+            events.append((t, k, d))
+            if k != "imu" or not 2.0 <= t - t0 < 4.0:
+                continue
+            for j in range(5):  # 5 per IMU sample of 1 kHz: 5,000/s
+                if j % 3 == 0:
+                    m = to_msg("imu", bytes(_serialize(nan_msg)))
+                    m.header.stamp = rosmsgs.stamp_from_seconds(t + 1e-4 * (j + 1))
+                    events.append((t, "imu", m))
+                    sent["non_finite"] += 1
+                elif j % 3 == 1:
+                    b = bytearray(rng.integers(0, 256, int(rng.integers(8, 300)),
+                                               dtype=np.uint8).tobytes())
+                    b[:4] = b"\x00\x01\x00\x00"
+                    events.append((t, "imu", bytes(b)))
+                    sent["malformed"] += 1
+                else:
+                    events.append((t, "imu", layout))
+                    sent["wrong_type"] += 1
+        driver.play(events)
+        time.sleep(1.5)
+        assert n.alive()
+        imu = _diag(driver, "input /imu/data")
+        for topic in ("/imu/data", "/air_data", "/altitude", "/attitude"):
+            _balanced(_diag(driver, f"input {topic}"))
+        n_stream = sum(1 for _, k, _ in part if k == "imu")
+        junk = {r: int(imu.get(f"dropped_{r}", 0)) for r in sent}
+        for r, k in sent.items():  # each junk message counted by its reason (some may be
+            assert 0.8 * k <= junk[r] <= k, (r, junk, sent)  # lost in best-effort transport)
+        assert int(imu["messages"]) - sum(junk.values()) <= n_stream, imu
+        # the states keep their rate through the flood (50 Hz of stamps)
+        stamps = np.array([stamp_s(m) for m in driver.messages("state")]) - t0
+        for a, b in ((1.0, 2.0), (2.0, 4.0), (4.0, 5.5)):
+            got = np.count_nonzero((stamps >= a) & (stamps < b))
+            assert got >= 0.9 * 50 * (b - a), (a, b, got)
+    finally:
+        _stop(n)
+
+
+def _serialize(msg):
+    from rclpy.serialization import serialize_message
+
+    return serialize_message(msg)
 
 
 def test_a_jittered_imu_gives_every_state_in_order(driver, flight):

@@ -457,9 +457,9 @@ def memory_summary(samples: list[list[float]], duration: float) -> dict:
     t, rss = x[:, 0], x[:, 2]
     out["measured_s"] = round(float(t[-1]), 1)
     out["peak_rss_mb"] = round(float(rss.max()), 1)
-    out["rss_mb_at"] = {f"{t[i]:.0f}s": round(float(rss[i]), 1)
-                        for i in sorted({0, len(t) // 4, len(t) // 2, 3 * len(t) // 4,
-                                         len(t) - 1})}
+    marks = sorted({0, len(t) - 1, *(int(np.argmin(np.abs(t - m)))
+                                      for m in np.arange(300.0, t[-1], 300.0))})
+    out["rss_mb_at"] = {f"{t[i]:.0f}s": round(float(rss[i]), 1) for i in marks}
     after = t >= 300.0
     out["slope_mb_per_h_after_5min"] = slope_mb_per_h(t[after], rss[after])
     half = t >= t[-1] / 2
@@ -668,7 +668,46 @@ def _fault_findings(faults: dict) -> list[str]:
         txt += (f"; filter: verdict {f.get('verdict')}, overloaded {f.get('overloaded')}, "
                 f"background relinearization {f.get('background_relinearization')}")
         lines.append(txt + ".")
-    return [*lines, ""]
+    lines.append("")
+    floods = [r for r in faults["results"] if r["case"] in JUNK_REASON]
+    burst = next((r for r in faults["results"] if r["case"] == "burst"), None)
+    if floods:
+        q = [r["ratios_vs_clean"]["fault_window"] for r in floods if "ratios_vs_clean" in r]
+        bad = [r["case"] for r in floods if r.get("filter", {}).get("verdict") == "failed"]
+        reasons = sorted({v for r in floods for k, v in r.get("filter", {}).items()
+                          if k.startswith("verdict_failed")})
+        lines += [
+            "**Floods.** " + (
+                f"The states keep their rate (x{min(x['state_rate'] for x in q)} to "
+                f"x{max(x['state_rate'] for x in q)} of the clean run's in the flood window), "
+                f"latency p50 x{min(x['latency_p50'] for x in q)} to "
+                f"x{max(x['latency_p50'] for x in q)}, p99 x{min(x['latency_p99'] for x in q)}"
+                f" to x{max(x['latency_p99'] for x in q)}, the node's CPU "
+                f"x{min(x['node_cpu'] for x in q)} to x{max(x['node_cpu'] for x in q)}. "
+                if q else "") +
+            "Ratios of single runs on a shared host: the clean run's p99 moves with the load "
+            "as much as a flood does (compare the load column). "
+            + (f"The verdict turns `failed` under the {', '.join(bad)} flood"
+               + (f" ({'; '.join(reasons)})" if reasons else "")
+               + ": junk that is this topic's type but not data counts as IMU messages not "
+               "used, so a second publisher of garbage fails the flight although every "
+               "sample of the stream was used; `wrong_type` junk is only a note. "
+               if bad else ""), ""]
+    if burst:
+        imu = burst["accounting"]["imu"]
+        lines += [
+            f"**Burst.** Of the {imu['sent']} IMU messages sent, the node counted "
+            f"{imu['messages']} (all accounted: used + dropped); {imu['stream_lost']} were "
+            f"lost before it, of which `missing_estimated` shows {imu['missing_estimated']}, "
+            f"and it counted {imu['imu_gaps']} IMU gap(s) (longest {imu['longest_gap_s']} "
+            "s). The reader's queue keeps the newest 1000 messages, so a flush loses "
+            "contiguous runs of the stream: holes in the stamps longer than `imu_gap_max` "
+            "(0.1 s) are IMU gaps to the stamp-hole estimate (core/sequencer.py's "
+            "RateWatch counts holes up to imu_gap_max), not losses, and the estimator "
+            "counts a gap only while it is running, so the holes met while it "
+            "re-initializes after the first are counted as neither. The messages lost "
+            "before the node are therefore not all in the accounting.", ""]
+    return lines
 
 
 def main() -> int:

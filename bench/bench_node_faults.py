@@ -631,11 +631,12 @@ def markdown(faults: dict | None, memory: dict | None, replay: list[dict] | None
                 f"{x['missing_estimated']}, {'balanced' if x['balanced'] else 'NOT balanced'}"
                 for k, x in acc.items()) + f". Filter: {memory.get('filter')}.", ""]
     if replay:
+        cmds = ", ".join(f"`{r.get('command', 'bench/bench_replay.py')}`" for r in replay)
         out += ["## Memory of the offline replay against the flight's length", "",
-                "`bench/bench_replay.py --memory-only` (peak RSS, VmHWM, of a fresh process "
-                "replaying the simulated bag with report and output bag; its bag-writer "
-                "child separately; 200 Hz IMU). Flights up to 1 h are one simulated flight, "
-                "longer ones the 1 h flight flown end to end.", "",
+                f"{cmds}: the peak RSS (VmHWM) of a fresh process replaying the simulated "
+                "bag with report and output bag, its bag-writer child separately; 200 Hz IMU, "
+                "50 Hz air data and attitude, 25 Hz altitude. Flights up to 1 h are one "
+                "simulated flight, longer ones the 1 h flight flown end to end.", "",
                 "| flight | messages | replay peak RSS | bag writer peak RSS | replay time | "
                 "load | measured |", "|---|---|---|---|---|---|---|"]
         for r in replay:
@@ -644,6 +645,15 @@ def markdown(faults: dict | None, memory: dict | None, replay: list[dict] | None
                            f"{mm['writer_mb']:.0f} MB | {mm['runtime_s']:.0f} s | "
                            f"{r['load_average_end'][0]:.2f} | {r.get('date', '-')} |")
         out.append("")
+        rows = sorted(((float(k.rstrip("s")), v) for r in replay
+                       for k, v in r["memory"].items()), key=lambda kv: kv[0])
+        if len(rows) >= 2:
+            (d0, m0), (d1, m1) = rows[0], rows[-1]
+            out += [f"From the {d0 / 60:g} min to the {d1 / 60:g} min flight ({d1 / d0:g}x the "
+                    f"messages) the replay's peak RSS goes from {m0['self_mb']:.0f} to "
+                    f"{m1['self_mb']:.0f} MB ({m1['self_mb'] - m0['self_mb']:+.0f} MB, "
+                    f"x{m1['self_mb'] / m0['self_mb']:.2f}), the bag writer's from "
+                    f"{m0['writer_mb']:.0f} to {m1['writer_mb']:.0f} MB.", ""]
     return "\n".join(out) + "\n"
 
 

@@ -649,8 +649,8 @@ def markdown(faults: dict | None, memory: dict | None, replay: list[dict] | None
                        for k, v in r["memory"].items()), key=lambda kv: kv[0])
         if len(rows) >= 2:
             (d0, m0), (d1, m1) = rows[0], rows[-1]
-            out += [f"From the {d0 / 60:g} min to the {d1 / 60:g} min flight ({d1 / d0:g}x the "
-                    f"messages) the replay's peak RSS goes from {m0['self_mb']:.0f} to "
+            out += [f"From the {d0 / 60:g} min to the {d1 / 60:g} min flight ({d1 / d0:g}x as long, "
+                    f"about as many times the messages) the replay's peak RSS goes from {m0['self_mb']:.0f} to "
                     f"{m1['self_mb']:.0f} MB ({m1['self_mb'] - m0['self_mb']:+.0f} MB, "
                     f"x{m1['self_mb'] / m0['self_mb']:.2f}), the bag writer's from "
                     f"{m0['writer_mb']:.0f} to {m1['writer_mb']:.0f} MB.", ""]

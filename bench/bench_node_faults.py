@@ -462,6 +462,8 @@ def memory_summary(samples: list[list[float]], duration: float) -> dict:
     out["rss_mb_at"] = {f"{t[i]:.0f}s": round(float(rss[i]), 1) for i in marks}
     after = t >= 300.0
     out["slope_mb_per_h_after_5min"] = slope_mb_per_h(t[after], rss[after])
+    after10 = t >= 600.0
+    out["slope_mb_per_h_after_10min"] = slope_mb_per_h(t[after10], rss[after10])
     half = t >= t[-1] / 2
     out["slope_mb_per_h_last_half"] = slope_mb_per_h(t[half], rss[half])
     out["rss_mb_5min_to_end"] = ([round(float(rss[after].min()), 1),
@@ -605,6 +607,8 @@ def markdown(faults: dict | None, memory: dict | None, replay: list[dict] | None
         out += _fault_findings(faults)
     if memory:
         m = memory["summary"]
+        if memory.get("samples_t_s_cpu_s_rss_mb_load"):  # from the samples, as now computed
+            m = memory_summary(memory["samples_t_s_cpu_s_rss_mb_load"], m["planned_s"])
         out += ["## Memory over a long live run", "",
                 f"`{memory['command']}`, {memory['date']}, {memory['host']}: the 180 s "
                 f"flight flown {memory['loops']} times end to end (each copy stamped 180 s "
@@ -616,13 +620,16 @@ def markdown(faults: dict | None, memory: dict | None, replay: list[dict] | None
                 + f"; load average {m.get('load_avg_1min_mean')} mean, range "
                 f"{m.get('load_avg_1min_range')}.", "",
                 "| peak RSS | RSS from 5 min to the end (min, max) | slope after 5 min | "
-                "slope over the last half | node CPU |", "|---|---|---|---|---|",
+                "after 10 min | over the last half | node CPU |", "|---|---|---|---|---|---|",
                 f"| {m.get('peak_rss_mb')} MB | {m.get('rss_mb_5min_to_end')} MB | "
                 f"{m.get('slope_mb_per_h_after_5min')} MB/h | "
+                f"{m.get('slope_mb_per_h_after_10min')} MB/h | "
                 f"{m.get('slope_mb_per_h_last_half')} MB/h | "
                 f"{m.get('node_cpu_percent_mean')} % |", "",
                 "RSS at: " + ", ".join(f"{k} {v} MB" for k, v in m.get("rss_mb_at", {}).items())
                 + ".", ""]
+        if memory.get("note"):
+            out += [memory["note"], ""]
         if memory.get("accounting"):
             acc = memory["accounting"]
             out += ["Accounting at the end: " + "; ".join(

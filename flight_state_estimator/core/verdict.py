@@ -68,8 +68,11 @@ VANE_OUT_FAILED = 0.5
 NOT_LOST = frozenset({"gate", "wrong_type", "switched_off"})
 """Drop reasons that are not messages lost: gated (judged per channel), messages of
 another type (never this topic's data) and channels switched off (use.*, on purpose)."""
-NOT_FAILING = frozenset({"gap", "time_jump"})
-"""Drop reasons that never make a topic failed (the IMU's gap is judged by itself)."""
+NOT_FAILING = frozenset({"gap", "time_jump", "malformed", "non_finite"})
+"""Drop reasons that never make a topic failed: the IMU's gap is judged by itself, and
+junk (bytes without the type's layout, NaN values) never was data: a flood of it beside
+a complete stream leaves the estimate as good as without it (suspect above the share,
+not failed)."""
 NOTED_DROPS = ("spike", "stuck", "malformed", "bad_stamp", "non_finite", "out_of_range",
                "bad_quaternion", "late", "time_jump_hold", "queue_overflow", "duplicate",
                "ahead")

@@ -169,6 +169,11 @@ def test_messages_not_used_by_their_share():
     v = verdict({"wrong_type": 900})  # another type's messages: never this topic's data
     assert v.status == "ok" and "another type" in v.reasons[0]
     assert verdict({"before_init": 3}).reasons == []
+    # a junk flood beside a complete stream (2.5 junk messages per real one): suspect,
+    # not failed (the estimate had every real sample)
+    for junk in ("malformed", "non_finite"):
+        v = verdict({junk: 2500}, n=3500)
+        assert v.status == "suspect" and junk in v.reasons[0], v.reasons
 
 
 def test_forward_jumps_and_stuck_imu_are_notes():

@@ -241,15 +241,7 @@ def test_imu_gap_reported_and_recovered(driver, node, flight):
     gap = [e for e in _window(events, 4.0, 6.0) if e[1] != "imu"]
     after = _window(events, 6.0, 9.0)
     driver.play(before)
-    # the states of the last samples before the gap may still be on their way (a busy
-    # machine, numba compiling on a first run): count them once the output is quiet
-    n_before, quiet_since = -1, time.monotonic()
-    deadline = quiet_since + 3.0
-    while time.monotonic() - quiet_since < 0.2 and time.monotonic() < deadline:
-        time.sleep(0.02)
-        n = len(driver.messages("state"))
-        if n != n_before:
-            n_before, quiet_since = n, time.monotonic()
+    t_last_imu = max(e[0] for e in before if e[1] == "imu")
     last_before = driver.messages("instrument_errors")[-1]
     t_gap0 = time.monotonic()
     driver.play(gap)
@@ -259,7 +251,10 @@ def test_imu_gap_reported_and_recovered(driver, node, flight):
     assert "IMU missing" in sts[-1].message or "stale" in sts[-1].message
     time.sleep(0.05)
     n_gap = len(driver.messages("state"))
-    assert n_gap - n_before <= 1  # at most one in flight when the gap began
+    # no state during the gap: none stamped after the last IMU sample before it (the
+    # states of the samples before it may still arrive late on a busy machine)
+    in_gap = [stamp_s(m) for m in driver.messages("state") if stamp_s(m) > t_last_imu + 1e-6]
+    assert in_gap == [], in_gap
     assert time.monotonic() - t_gap0 > 1.9
     n_diag = len(diag_status(driver.messages("/diagnostics"), "input /imu/data"))
     driver.play(after)
@@ -277,7 +272,7 @@ def test_imu_gap_reported_and_recovered(driver, node, flight):
     imu = kv(_last_diag(driver, "input /imu/data"))
     assert int(imu["imu_gaps"]) >= 1 and float(imu["longest_gap_s"]) > 1.9
     resumed = diag_status(driver.messages("/diagnostics"), "input /imu/data")[n_diag:]
-    assert any(level(x) == 0 for x in resumed)  # OK again once the IMU is back
+    assert any(level(x) == 0 for x in resumed), [(level(x), x.message) for x in resumed]
     _finite_outputs(driver)
 
 

@@ -23,9 +23,6 @@ from .readers import read_table
 
 PROG = "flight-state-estimator import"
 DESCRIPTION = "flight-test CSV or .mat export -> bag on the input topics"
-_BAG_SUFFIXES = (".db3", ".db3-shm", ".db3-wal", ".mcap", ".yaml", ".json", ".csv")
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``flight-state-estimator import``."""
     parser.add_argument("file", metavar="FILE", help="the export: CSV with a header row, or .mat")
@@ -38,27 +35,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="print nothing on success")
 
 
-def _removable(path: Path) -> bool:
-    """An existing --out that --force may replace: an empty folder or a bag folder."""
-    if path.is_symlink() or not path.is_dir():
-        return False
-    entries = list(path.iterdir())
-    if not entries:
-        return True
-    return (path / "metadata.yaml").is_file() and all(
-        e.is_file() and e.name.endswith(_BAG_SUFFIXES) for e in entries
-    )
-
-
 def check_out(out: Path, force: bool) -> None:
     """ImporterError unless ``out`` may be written (absent, or replaceable with --force)."""
-    if out.exists() or out.is_symlink():
-        if not force:
-            raise ImporterError(f"{out} exists (use --force to replace it)")
-        if not _removable(out):
-            raise ImporterError(f"{out} exists and is not a bag folder; not replacing it")
-    if out.parent.exists() and not out.parent.is_dir():
-        raise ImporterError(f"parent of {out} is not a directory")
+    problem = bagio.bag_out_problem(out, force)
+    if problem is not None:
+        raise ImporterError(problem)
 
 
 def write_converted(conv: Converted, out: str | Path, storage: str = "sqlite3",

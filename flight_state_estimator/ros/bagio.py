@@ -351,6 +351,37 @@ def write_bag(
 # ---------------------------------------------------------------------------
 
 
+BAG_FOLDER_SUFFIXES = (".db3", ".mcap", ".db3-shm", ".db3-wal", ".db3-journal", ".yaml",
+                       ".json", ".csv")
+"""The files a bag folder written here holds (the bag, its metadata, truth.json/.csv)."""
+
+
+def bag_out_problem(out: Path, force: bool) -> str | None:
+    """Why a bag folder may not be written to ``out`` (None: it may): it exists and
+    ``force`` is off, it exists and is not a bag folder or an empty folder (--force
+    replaces only those), or its parent is not a directory."""
+    if out.exists() or out.is_symlink():
+        if not force:
+            return f"{out} exists (use --force to replace it)"
+        if not _replaceable(out):
+            return f"{out} exists and is not a bag folder; not replacing it"
+    if out.parent.exists() and not out.parent.is_dir():
+        return f"parent of {out} is not a directory"
+    return None
+
+
+def _replaceable(path: Path) -> bool:
+    """An existing folder --force may replace: empty, or a bag folder (metadata.yaml and
+    only the files of BAG_FOLDER_SUFFIXES)."""
+    if path.is_symlink() or not path.is_dir():
+        return False
+    entries = list(path.iterdir())
+    if not entries:
+        return True
+    return (path / "metadata.yaml").is_file() and all(
+        e.is_file() and e.name.endswith(BAG_FOLDER_SUFFIXES) for e in entries)
+
+
 def _check_bag_path(bag_path: str | Path) -> Path:
     p = Path(bag_path)
     if not p.exists():

@@ -185,42 +185,14 @@ def truth_csv_text(result: SimResult) -> str:
     return buf.getvalue()
 
 
-_BAG_FILE_SUFFIXES = (
-    ".db3",
-    ".mcap",
-    ".db3-shm",
-    ".db3-wal",
-    ".db3-journal",
-    ".yaml",
-    ".json",
-    ".csv",
-)
-
-
-def _removable(path: Path) -> bool:
-    """True if an existing --out may be replaced with --force: a bag folder or empty dir."""
-    if path.is_file() or path.is_symlink():
-        return False
-    entries = list(path.iterdir())
-    if not entries:
-        return True
-    if not (path / "metadata.yaml").is_file():
-        return False
-    return all(e.is_file() and e.name.endswith(_BAG_FILE_SUFFIXES) for e in entries)
-
-
 def write_simulation(
     result: SimResult, out: str | Path, storage: str = "sqlite3", force: bool = False
 ) -> dict[str, int]:
     """Write the bag folder ``out`` with truth.json and truth.csv inside; returns counts."""
     out = Path(out)
-    if out.exists() or out.is_symlink():
-        if not force:
-            raise SimError(f"{out} exists (use --force to replace it)")
-        if not _removable(out):
-            raise SimError(f"{out} exists and is not a bag folder; not replacing it")
-    if out.parent.exists() and not out.parent.is_dir():
-        raise SimError(f"parent of {out} is not a directory")
+    problem = bagio.bag_out_problem(out, force)
+    if problem is not None:
+        raise SimError(problem)
     out.parent.mkdir(parents=True, exist_ok=True)
     topics = serialize_messages(result)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))

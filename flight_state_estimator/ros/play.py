@@ -9,9 +9,10 @@ back: the node resets or holds, as its ``time_jump_policy`` says).
 
 Publishers are reliable, KEEP_LAST with a deep queue (compatible with the
 node's best-effort subscriptions). Before the first message the player waits
-(``--wait``) until every topic has a subscriber, so that nothing is lost to
-discovery, and at the end until the reliable subscribers have acknowledged every
-message (at most ACK_TIMEOUT_S).
+(``--wait``) until every topic has a subscriber, then SETTLE_S more (the subscriber's
+side of the match can lag the publisher's, and a best-effort reader drops what comes
+before it), so that nothing is lost to discovery, and at the end until the reliable
+subscribers have acknowledged every message (at most ACK_TIMEOUT_S).
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ from . import bagio
 PUBLISH_QOS_DEPTH = 1000
 ACK_TIMEOUT_S = 5.0
 """At the end, wait up to this long for reliable subscribers to acknowledge every message."""
+SETTLE_S = 0.5
+"""After every topic has a subscriber, wait this long before the first message."""
 CLOCK_RATE_HZ = 100.0
 """Rate of /clock messages in bag time (ros2 bag play's default is 40 Hz)."""
 
@@ -166,6 +169,7 @@ class Player:
         end = time.monotonic() + timeout
         while True:
             if all(p.get_subscription_count() > 0 for p in self.pubs.values()):
+                time.sleep(SETTLE_S)  # the readers' side of the match
                 return True
             if time.monotonic() >= end:
                 return False

@@ -28,31 +28,9 @@ import numpy as np
 
 from flight_state_estimator.core import jit
 from flight_state_estimator.core.filters import make_filter
-from flight_state_estimator.core.filters.base import MeasurementModelBase, ProcessModelBase
+from flight_state_estimator.core.filters.linear import LinearMeasurement, LinearProcess
 
 WARMUP = 200  # steps excluded from the statistics (JIT compilation, caches)
-
-
-class LinearProcess(ProcessModelBase):
-    """z_next = A z + B u with constant A, Gamma, q."""
-
-    def __init__(self, A: np.ndarray, B: np.ndarray, Gamma: np.ndarray, q: np.ndarray) -> None:
-        self.A, self.B, self.Gamma, self.q = A, B, Gamma, q
-
-    def propagate(self, z, u, dt):
-        return self.A @ z + self.B @ u, self.A, self.Gamma, self.q
-
-
-class LinearMeasurement(MeasurementModelBase):
-    def __init__(self, H: np.ndarray) -> None:
-        self.H = H
-
-    def predict(self, z, channels):
-        H = self.H[channels]
-        return H @ z, H
-
-    def residual(self, y, y_pred, channels):
-        return y - y_pred
 
 
 def linear_model(seed: int):

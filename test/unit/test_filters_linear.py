@@ -10,38 +10,24 @@ import pytest
 from flight_state_estimator.core import jit
 from flight_state_estimator.core.filters import FILTER_NAMES, make_filter
 from flight_state_estimator.core.filters.base import (
-    MeasurementModelBase,
-    ProcessModelBase,
     UpdateResult,
 )
+from flight_state_estimator.core.filters.linear import LinearMeasurement
+from flight_state_estimator.core.filters.linear import LinearProcess as _Linear
 
 
-class LinearProcess(ProcessModelBase):
-    """z_next = A z + B u; constant A, Gamma, q."""
+class LinearProcess(_Linear):
+    """The linear process, whose output can be poisoned (NaN z_next)."""
 
     def __init__(self, A: np.ndarray, B: np.ndarray, Gamma: np.ndarray, q: np.ndarray) -> None:
-        self.A, self.B, self.Gamma, self.q = A, B, Gamma, q
+        super().__init__(A, B, Gamma, q)
         self.poison = False
 
     def propagate(self, z, u, dt):
-        z_next = self.A @ z + self.B @ u
+        z_next, A, Gamma, q = super().propagate(z, u, dt)
         if self.poison:
             z_next = z_next * np.nan
-        return z_next, self.A, self.Gamma, self.q
-
-
-class LinearMeasurement(MeasurementModelBase):
-    """y = H z (rows selected by channel)."""
-
-    def __init__(self, H: np.ndarray) -> None:
-        self.H = H
-
-    def predict(self, z, channels):
-        H = self.H[channels]
-        return H @ z, H
-
-    def residual(self, y, y_pred, channels):
-        return y - y_pred
+        return z_next, A, Gamma, q
 
 
 class LinearSystem:

@@ -31,19 +31,16 @@ from flight_state_estimator.core import jit
 from flight_state_estimator.core.filters import _ud_compiled as udc
 from flight_state_estimator.core.filters import joint_ud, make_filter, ud
 from flight_state_estimator.core.filters.base import (
-    MeasurementModelBase,
     ProcessModelBase,
     chol_solve,
 )
-from flight_state_estimator.core.models import _jit
+from flight_state_estimator.core.filters.linear import LinearMeasurement, LinearProcess
 from flight_state_estimator.core.models.aircraft import AircraftModel, AircraftOutputs
+from flight_state_estimator.core.models.compiled import CompiledAircraftOutputs
 from flight_state_estimator.core.names import (
     N_AUG,
     N_ERROR,
     N_STATE,
-    OUTPUT_BIAS0,
-    STATIC_ALPHA0,
-    VANE_SCALE0,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -267,34 +264,6 @@ class _Process(ProcessModelBase):
         return z_next, A, Gamma, q
 
 
-class _Linear(ProcessModelBase):
-    def __init__(self, A, B, Gamma, q):
-        self.A, self.B, self.Gamma, self.q = A, B, Gamma, q
-
-    def propagate(self, z, u, dt):
-        return self.A @ z + self.B @ u, self.A, self.Gamma, self.q
-
-
-class _LinearMeas(MeasurementModelBase):
-    def __init__(self, H):
-        self.H = H
-
-    def predict(self, z, channels):
-        H = self.H[channels]
-        return H @ z, H
-
-    def residual(self, y, y_pred, channels):
-        return y - y_pred
-
-
-class _OutputsInnovation(AircraftOutputs):
-    """The aircraft outputs with the optional compiled ``innovation`` (as the estimator's)."""
-
-    def innovation(self, z, y, channels):
-        return _jit.innovation_kernel(z, y, channels, OUTPUT_BIAS0, VANE_SCALE0,
-                                    STATIC_ALPHA0)
-
-
 def _linear_case(seed: int):
     rng = np.random.default_rng(seed)
     nx, nb, m = 6, 18, 6
@@ -313,7 +282,7 @@ def _linear_case(seed: int):
     H[:, :nx] = rng.standard_normal((m, nx))
     H[np.arange(m), n - m + np.arange(m)] = 1.0
     r = rng.uniform(0.01, 0.05, m)
-    proc, meas = _Process(_Linear(A, B, Gamma, q)), _LinearMeas(H)
+    proc, meas = _Process(LinearProcess(A, B, Gamma, q)), LinearMeasurement(H)
     z0 = np.zeros(n)
     return proc, meas, z0, np.eye(n), nx, r, lambda k: np.array([np.sin(0.1 * k), 1.0])
 
@@ -332,7 +301,7 @@ def _aircraft_case(innovation: bool):
         s = np.sin(0.01 * k)
         return np.array([0.5, 0.1 * s, -9.8, 0.02 * s, 0.01, 0.01 * s])
 
-    meas = _OutputsInnovation() if innovation else AircraftOutputs()
+    meas = CompiledAircraftOutputs() if innovation else AircraftOutputs()
     return _Process(model), meas, z0, P0, N_STATE, r, u_fn
 
 

@@ -50,15 +50,11 @@ from .models.earth import earth_rate_body, imu_without_earth
 from .models.lagged import LaggedJacobianOutputs
 from .names import (
     AUG_INDEX,
-    CH_ALPHA,
-    CH_BETA,
-    CH_H,
-    CH_PHI,
-    CH_THETA,
     CH_V,
     ERROR_NAMES,
     G_STATIC,
     INPUT_NAMES,
+    KIND_OUTPUTS,
     N_AUG,
     N_INPUT,
     N_STATE,
@@ -76,8 +72,7 @@ from .verdict import Facts
 KIND_ORDER = {"air_data": 0, "altitude": 1, "attitude": 2, "imu": 3}
 """Order of samples with equal stamps: measurements first, in this order, then the IMU."""
 
-_CHANNELS = {"air_data": np.array([CH_V, CH_ALPHA, CH_BETA]), "altitude": np.array([CH_H]),
-             "attitude": np.array([CH_THETA, CH_PHI])}
+_CHANNELS = {k: np.array([OUTPUT_INDEX[o] for o in outs]) for k, outs in KIND_OUTPUTS.items()}
 """Output channels of each measurement kind (read-only, shared)."""
 for _ch in _CHANNELS.values():
     _ch.flags.writeable = False

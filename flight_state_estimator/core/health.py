@@ -53,13 +53,6 @@ class InnovationHealth:
         rates of all the outputs at the update (n_channels,; None: not known)."""
         tab = self.table
         e = nu / np.sqrt(s_diag)
-        if rates is not None:
-            for k, ch in enumerate(channels.tolist()):
-                if accepted[k]:
-                    r = float(rates[ch])
-                    w = r / float(s_diag[k])
-                    tab[ch, _SUM_NR] += float(nu[k]) * w
-                    tab[ch, _SUM_RR] += r * w
         for k, ch in enumerate(channels.tolist()):
             row = tab[ch]
             row[_UPDATES] += 1.0
@@ -72,6 +65,11 @@ class InnovationHealth:
                 continue
             row[_SUM_E2] += e2
             row[_ACCEPTED] += 1.0
+            if rates is not None:
+                r = float(rates[ch])
+                w = r / float(s_diag[k])
+                row[_SUM_NR] += float(nu[k]) * w
+                row[_SUM_RR] += r * w
             t0 = row[_BIN_T0]
             if not t - t0 < BIN_S:  # a new bin (or the first: t0 is nan)
                 if row[_BIN_N] > 0.0:

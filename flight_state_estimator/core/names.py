@@ -48,6 +48,11 @@ AUG_INDEX: dict[str, int] = {name: i for i, name in enumerate(AUG_NAMES)}
 OUTPUT_INDEX: dict[str, int] = {name: i for i, name in enumerate(OUTPUT_NAMES)}
 CH_H, CH_V, CH_ALPHA, CH_BETA, CH_THETA, CH_PHI = (OUTPUT_INDEX[k] for k in OUTPUT_NAMES)
 """Output channel indices (rows of H, positions in the output vector)."""
+KIND_OUTPUTS: dict[str, tuple[str, ...]] = {"air_data": ("V", "alpha", "beta"),
+                                          "altitude": ("h",), "attitude": ("theta", "phi")}
+"""The output channels each measurement kind carries."""
+OUTPUT_KIND: dict[str, str] = {o: k for k, outs in KIND_OUTPUTS.items() for o in outs}
+"""The measurement kind (and delay.* parameter) of each output channel."""
 
 # Slices of z.
 SL_STATE = slice(0, N_STATE)

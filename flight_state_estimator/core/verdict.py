@@ -41,7 +41,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from .names import INPUT_KINDS
+from .names import INPUT_KINDS, OUTPUT_KIND
 
 REJECTED_SUSPECT = 0.05
 REJECTED_FAILED = 0.5
@@ -51,9 +51,6 @@ TAU_SUSPECT = 5.0
 RATE_Z_SUSPECT = 5.0
 """|rate_z| (core/health.py: innovations regressed on the output's rate) above which a
 channel is said to be shifted in time against the IMU."""
-CHANNEL_KIND = {"h": "altitude", "V": "air_data", "alpha": "air_data", "beta": "air_data",
-                "theta": "attitude", "phi": "attitude"}
-"""The input kind (and delay.* parameter) of each output channel."""
 SUSPECT_PRIOR_SIGMAS = 5.0
 FAILED_PRIOR_SIGMAS = 10.0
 SWAP_JUMP_SIGMA = 3.0
@@ -199,7 +196,7 @@ def judge(f: Facts) -> Verdict:
                                    "too small"))
         rate_z = c.get("rate_z", math.nan)
         if abs(rate_z) > RATE_Z_SUSPECT:
-            kind = CHANNEL_KIND.get(name, name)
+            kind = OUTPUT_KIND.get(name, name)
             out.append(("suspect", f"{name}: innovations follow the rate of {name} (z "
                                    f"{rate_z:.1f}): {name} looks {c['shift_ms']:.0f} ms "
                                    f"{'late' if c['shift_ms'] > 0 else 'early'} against the "

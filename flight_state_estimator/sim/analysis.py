@@ -39,6 +39,7 @@ from ..core.names import (
     AUG_NAMES,
     ERROR_NAMES,
     INPUT_NAMES,
+    KIND_OUTPUTS,
     N_AUG,
     N_STATE,
     OUTPUT_INDEX,
@@ -363,11 +364,7 @@ def run_filter(
     )  # fmt: skip
 
 
-_KIND_CHANNELS = {
-    "air_data": tuple(OUTPUT_INDEX[k] for k in ("V", "alpha", "beta")),
-    "altitude": (OUTPUT_INDEX["h"],),
-    "attitude": (OUTPUT_INDEX["theta"], OUTPUT_INDEX["phi"]),
-}
+_KIND_CHANNELS = {k: tuple(OUTPUT_INDEX[o] for o in outs) for k, outs in KIND_OUTPUTS.items()}
 
 
 def measurement_schedule(result: Any) -> list[np.ndarray]:

@@ -48,7 +48,7 @@ import numpy as np
 from .models.lagged import LaggedJacobianOutputs
 from .names import AUG_NAMES, N_AUG, N_INPUT, N_STATE
 from .reference import Growing, ReferenceTrajectory
-from .stamps import stamp_with_ns
+from .stamps import Stamp, stamp_with_ns
 
 __all__ = ["BackgroundRelinearization", "Log", "ReferenceRecorder"]
 
@@ -100,7 +100,7 @@ class Log:
             row[2] = values
         else:
             row[2:5] = values
-        self.ns[i] = getattr(t, "ns", -1)
+        self.ns[i] = t.ns if isinstance(t, Stamp) else -1
         self.n = i + 1
 
     def add_param(self, name: str, value: Any) -> None:

@@ -84,9 +84,8 @@ def seconds(sec: int, nanosec: int) -> float:
 def stamp_ns(t: float) -> int:
     """Integer nanoseconds of a time: exact for a :class:`Stamp`; a plain float's rounded
     to the nearest nanosecond (``floor(t)`` seconds and ``round`` of the rest)."""
-    ns = getattr(t, "ns", None)
-    if ns is not None:
-        return ns
+    if isinstance(t, Stamp):
+        return t.ns
     t = float(t)
     if not math.isfinite(t):
         raise ValueError(f"stamp must be finite, got {t!r}")

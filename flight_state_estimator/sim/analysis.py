@@ -224,7 +224,7 @@ def true_augmented(result: Any, idx: np.ndarray | None = None) -> np.ndarray:
     st = result.state if idx is None else result.state[np.asarray(idx)]
     b = error_truth(result)
     z = np.column_stack([st[:, :N_STATE], np.broadcast_to(b, (st.shape[0], b.size))])
-    walk = getattr(result, "bias_h_walk", None)
+    walk = result.bias_h_walk
     if walk is not None:  # a walking altitude error (sensors.SimConfig.altitude_walk)
         z[:, AUG_NAMES.index("bias_h")] += walk if idx is None else walk[np.asarray(idx)]
     return z

@@ -69,7 +69,8 @@ class LinearInputErrorModel(ac.AircraftModel):
         """No fused (contract-form) step: the filters call propagate."""
         return None
 
-    def propagate(self, z: np.ndarray, u_meas: np.ndarray, dt: float) -> tuple:
+    def propagate(self, z: np.ndarray, u_meas: np.ndarray, dt: float,
+                  t: float | None = None) -> tuple:
         x = z[:N_STATE]
         beta = z[N_STATE : N_STATE + N_INPUT]
         kap = z[N_STATE + N_INPUT : N_STATE + 2 * N_INPUT]

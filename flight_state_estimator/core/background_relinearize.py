@@ -234,10 +234,9 @@ class ConditionalReference(ReferenceTrajectory):
         """Rows of the lagged states made so far (in order; rows depend only on the
         recorded data, so a pass that goes back reuses them)."""
 
-    def at(self, time: float | None = None) -> np.ndarray:
-        """The reference at ``time`` (default: ``now``), a new array."""
-        k = max(bisect.bisect_right(self._t_list, self.now if time is None else float(time))
-                - 1, 0)
+    def at(self, time: float) -> np.ndarray:
+        """The reference at ``time`` (s), a new array."""
+        k = max(bisect.bisect_right(self._t_list, float(time)) - 1, 0)
         last = self._last
         if last is not None and last[0] == k:
             return last[1].copy()

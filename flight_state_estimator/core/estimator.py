@@ -775,12 +775,10 @@ class FlightEstimator:
         f = self.filter
         assert f is not None
         self.version += 1
-        if self.reference is not None:
-            self.reference.now = t0
         dt = t1 - t0
         if self._lagged is not None:
             self._lagged.advance(f.z_view(), u, dt)  # copies what it keeps
-        if not f.predict(u, dt):
+        if not f.predict(u, dt, t0):  # t0: where a reference's models take their point
             self.counters.refused_nonfinite += 1
         self.t = t1
         if self._recorder is not None:  # (also while a job runs: the next round needs it)
@@ -872,10 +870,8 @@ class FlightEstimator:
         # the noise at the update (with adapt_noise it changes; the time of arrival must not
         # matter)
         r = self._r_kind[kind] if channels is _CHANNELS[kind] else self.r_var[channels]
-        if self.reference is not None:
-            self.reference.now = t
         rates = self._rates_now()  # at the prior state
-        res = self.filter.update(y, channels, r)
+        res = self.filter.update(y, channels, r, t=t)
         c = self.counters
         accepted = res.accepted
         ok = accepted.tolist()

@@ -22,11 +22,8 @@ __all__ = ["Growing", "LinearizedOutputs", "LinearizedProcess", "ReferenceTrajec
 
 
 class ReferenceTrajectory:
-    """Augmented states ``z`` (K, n) at increasing times ``t`` (K,) s; ``now`` is the
-    time of the next model call (set by the estimator before each predict and update).
-
-    ``at()`` returns the reference at the latest time <= ``now`` (the first one before
-    the trajectory starts).
+    """Augmented states ``z`` (K, n) at increasing times ``t`` (K,) s, a value: the
+    linearized models look the reference up at the time they are called with (``at``).
     """
 
     def __init__(self, t: np.ndarray, z: np.ndarray) -> None:
@@ -40,7 +37,6 @@ class ReferenceTrajectory:
             raise ValueError("reference times must increase strictly")
         self.t = t
         self.z = z
-        self.now = float(t[0])
         self.valid_until = math.inf
         """Beyond this time (s) the Linearized models use their ordinary model instead
         (the background relinearization of a flight's start: background_relinearize.py)."""
@@ -51,14 +47,24 @@ class ReferenceTrajectory:
     def __len__(self) -> int:
         return self.t.size
 
-    def at(self, time: float | None = None) -> np.ndarray:
-        """z_ref at ``time`` (default: ``now``), a copy."""
-        k = bisect.bisect_right(self._t_list, self.now if time is None else float(time)) - 1
+    def at(self, time: float) -> np.ndarray:
+        """z_ref at ``time`` (s): the latest row at or before it (the first row before the
+        trajectory starts), a copy."""
+        k = bisect.bisect_right(self._t_list, float(time)) - 1
         return self.z[max(k, 0)].copy()
+
+    def point(self, time: float | None) -> np.ndarray | None:
+        """The linearization point at ``time``: z_ref (a copy), or None after
+        ``valid_until`` (the ordinary models' turn). The linearized models need the time:
+        None raises ValueError."""
+        if time is None:
+            raise ValueError("a model linearized about a reference trajectory needs the time "
+                             "of the step (t)")
+        return None if time > self.valid_until else self.at(time)
 
 
 class LinearizedProcess:
-    """A ProcessModel expanded to first order about the reference at ``reference.now``:
+    """A ProcessModel expanded to first order about the reference at the step's start t:
     z_next = f(z_ref) + A(z_ref) (z - z_ref), with A, Gamma, q taken at z_ref."""
 
     def __init__(self, process: Any, reference: ReferenceTrajectory) -> None:
@@ -66,28 +72,28 @@ class LinearizedProcess:
         self.reference = reference
 
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
-                             fixed: np.ndarray, fixed_value: np.ndarray) -> bool | None:
+                             fixed: np.ndarray, fixed_value: np.ndarray,
+                             t: float | None = None) -> bool | None:
         """The model's fused time update (filters/base.py): the ordinary one after
         valid_until, the one linearized about the reference before (None: it has none)."""
-        ref = self.reference
-        if ref.now > ref.valid_until:
-            return self.process.propagate_covariance(z, P, u, dt, fixed, fixed_value)
+        z_ref = self.reference.point(t)
+        if z_ref is None:
+            return self.process.propagate_covariance(z, P, u, dt, fixed, fixed_value, t)
         return self.process.linearized_propagate_covariance(
-            z, ref.at(), P, u, dt, fixed, fixed_value)
+            z, z_ref, P, u, dt, fixed, fixed_value)
 
-    def propagate(self, z: np.ndarray, u: np.ndarray, dt: float
+    def propagate(self, z: np.ndarray, u: np.ndarray, dt: float, t: float | None = None
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        ref = self.reference
-        if ref.now > ref.valid_until:
-            return self.process.propagate(z, u, dt)
-        z_ref = ref.at()
-        z_ref_next, A, Gamma, q = self.process.propagate(z_ref.copy(), u, dt)
+        z_ref = self.reference.point(t)
+        if z_ref is None:
+            return self.process.propagate(z, u, dt, t)
+        z_ref_next, A, Gamma, q = self.process.propagate(z_ref.copy(), u, dt, t)
         return z_ref_next + A @ (np.asarray(z, float) - z_ref), A, Gamma, q
 
 
 class LinearizedOutputs:
-    """A MeasurementModel expanded to first order about the reference at ``reference.now``:
-    y_pred = h(z_ref) + H(z_ref) (z - z_ref), H taken at z_ref.
+    """A MeasurementModel expanded to first order about the reference at the measurement's
+    time t: y_pred = h(z_ref) + H(z_ref) (z - z_ref), H taken at z_ref.
 
     After ``reference.valid_until``: the model ``after`` (default: ``measurement``)."""
 
@@ -97,33 +103,28 @@ class LinearizedOutputs:
         self.reference = reference
         self.after = measurement if after is None else after
 
-    def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self.reference.now > self.reference.valid_until:
-            return self.after.predict(z, channels)
-        z_ref = self.reference.at()
-        y_ref, H = self.measurement.predict(z_ref, channels)
+    def predict(self, z: np.ndarray, channels: np.ndarray,
+                t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        z_ref = self.reference.point(t)
+        if z_ref is None:
+            return self.after.predict(z, channels, t)
+        y_ref, H = self.measurement.predict(z_ref, channels, t)
         H = np.asarray(H, float)
         return np.asarray(y_ref, float) + H @ (np.asarray(z, float) - z_ref), H
 
     def residual(self, y: np.ndarray, y_pred: np.ndarray, channels: np.ndarray) -> np.ndarray:
         return self.measurement.residual(y, y_pred, channels)
 
-    def innovation(self, z: np.ndarray, y: np.ndarray, channels: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
+    def innovation(self, z: np.ndarray, y: np.ndarray, channels: np.ndarray,
+                   t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(y - y_pred with angles wrapped, H): the residual about z_ref (wrapped there)
         minus H (z - z_ref)."""
-        if self.reference.now > self.reference.valid_until:
-            return _innovation(self.after, z, y, channels)
-        z_ref = self.reference.at()
-        nu, H = _innovation(self.measurement, z_ref, y, channels)
+        z_ref = self.reference.point(t)
+        if z_ref is None:
+            return self.after.innovation(z, y, channels, t)
+        nu, H = self.measurement.innovation(z_ref, y, channels, t)
         H = np.asarray(H, float)
         return np.asarray(nu, float) - H @ (np.asarray(z, float) - z_ref), H
-
-
-def _innovation(model: Any, z: np.ndarray, y: np.ndarray, channels: np.ndarray
-                ) -> tuple[Any, Any]:
-    """(y - y_pred, H) of a measurement model at z."""
-    return model.innovation(z, y, channels)
 
 
 class Growing:

@@ -23,7 +23,7 @@ class LinearProcess(_Linear):
         super().__init__(A, B, Gamma, q)
         self.poison = False
 
-    def propagate(self, z, u, dt):
+    def propagate(self, z, u, dt, t=None):
         z_next, A, Gamma, q = super().propagate(z, u, dt)
         if self.poison:
             z_next = z_next * np.nan
@@ -488,6 +488,51 @@ def test_snapshot_restore_and_shallow_copy(name):
     for z, P in ((z_a, P_a), (z_b, P_b)):
         assert np.array_equal(z, z_ref)
         assert np.array_equal(P, P_ref)
+
+
+class _TimedProcess(_Linear):
+    """The linear process, recording the time every call is given."""
+
+    def __init__(self, inner: _Linear) -> None:
+        super().__init__(inner.A, inner.B, inner.Gamma, inner.q)
+        self.times: list = []
+
+    def propagate_covariance(self, z, P, u, dt, fixed, fixed_value, t=None):
+        self.times.append(("fused", t))
+        return None  # no fused step: the filter goes on to propagate
+
+    def propagate(self, z, u, dt, t=None):
+        self.times.append(("propagate", t))
+        return super().propagate(z, u, dt, t)
+
+
+class _TimedMeasurement(LinearMeasurement):
+    def __init__(self, H: np.ndarray) -> None:
+        super().__init__(H)
+        self.times: list = []
+
+    def predict(self, z, channels, t=None):
+        self.times.append(("predict", t))
+        return super().predict(z, channels, t)
+
+
+@pytest.mark.parametrize("name", FILTER_NAMES)
+def test_the_time_reaches_every_model_call(path, name):
+    """predict's t reaches the process model and the joint filters' pending measurement,
+    update's t the measurement model: the models' (linearization) time is an argument."""
+    sys = LinearSystem(91)
+    process = _TimedProcess(sys.process)
+    measurement = _TimedMeasurement(sys.measurement.H)
+    f = make_filter(name, np.zeros(sys.n), sys.P0, process, measurement, sys.nx)
+    ch = np.arange(sys.m)
+    f.update(sys.measure(ch), ch, sys.r, t=2.0)
+    assert measurement.times == [("predict", 2.0)]
+    measurement.times.clear()
+    assert f.predict(np.ones(2), 0.01, t=2.5)
+    assert {t for _, t in process.times} == {2.5} and ("propagate", 2.5) in process.times
+    # the joint filters evaluate the pending (post-fit) measurement in their time update
+    want = [("predict", 2.5)] if name != "ekf" else []
+    assert measurement.times == want
 
 
 def test_joint_filters_require_constant_b_rows():

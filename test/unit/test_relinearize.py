@@ -29,14 +29,39 @@ def _z(rng: np.random.Generator) -> np.ndarray:
     return z
 
 
-def test_reference_lookup_is_latest_not_after_now():
+def test_reference_lookup_is_latest_not_after_the_time():
     ref = ReferenceTrajectory(np.array([1.0, 2.0, 3.0]), np.arange(6.0).reshape(3, 2))
-    for now, row in ((0.5, 0), (1.0, 0), (1.999, 0), (2.0, 1), (2.5, 1), (9.0, 2)):
-        ref.now = now
-        assert ref.at().tolist() == [2.0 * row, 2.0 * row + 1.0]
+    for t, row in ((0.5, 0), (1.0, 0), (1.999, 0), (2.0, 1), (2.5, 1), (9.0, 2)):
+        assert ref.at(t).tolist() == [2.0 * row, 2.0 * row + 1.0]
+        assert ref.point(t).tolist() == [2.0 * row, 2.0 * row + 1.0]
     a = ref.at(2.0)
     a[:] = -1.0  # a copy
     assert ref.at(2.0).tolist() == [2.0, 3.0]
+    ref.valid_until = 2.5
+    assert ref.point(2.5) is not None and ref.point(2.6) is None  # the ordinary model's turn
+    with pytest.raises(ValueError, match="time"):
+        ref.point(None)  # a linearized model called without the time: refused
+
+
+def test_linearized_models_take_the_row_at_the_time_they_are_given():
+    """The point is the argument's: two times, two rows, no state in between."""
+    model = AircraftModel(9.80665, np.full(6, 0.01), np.full(6, 0.05), np.full(18, 1e-4))
+    rng = np.random.default_rng(7)
+    z0, z1 = _z(rng), _z(rng)
+    ref = ReferenceTrajectory(np.array([0.0, 1.0]), np.stack([z0, z1]))
+    lin = LinearizedProcess(model, ref)
+    u = np.array([0.3, -0.1, -9.7, 0.02, 0.05, -0.01])
+    z = z0 + 1e-3 * rng.standard_normal(N_AUG)
+    for t, z_ref in ((0.5, z0), (1.5, z1), (0.0, z0)):
+        zn_ref, A_ref = model.propagate(z_ref.copy(), u, 0.005)[:2]
+        zn, A = lin.propagate(z.copy(), u, 0.005, t)[:2]
+        np.testing.assert_array_equal(A, A_ref)
+        np.testing.assert_allclose(zn, zn_ref + A_ref @ (z - z_ref), rtol=0, atol=1e-12)
+    outputs = AircraftOutputs()
+    lin_y = LinearizedOutputs(outputs, ref)
+    ch = np.arange(6)
+    for t, z_ref in ((1.0, z1), (0.2, z0)):
+        np.testing.assert_array_equal(lin_y.predict(z, ch, t)[1], outputs.predict(z_ref, ch)[1])
 
 
 @pytest.mark.parametrize("t, z, msg", [
@@ -58,11 +83,11 @@ def test_linearized_process_is_the_first_order_expansion():
     lin = LinearizedProcess(model, ref)
     u = np.array([0.3, -0.1, -9.7, 0.02, 0.05, -0.01])
     zn_ref, A_ref, G_ref, q_ref = model.propagate(z_ref.copy(), u, 0.005)
-    zn, A, G, q = lin.propagate(z_ref.copy(), u, 0.005)
+    zn, A, G, q = lin.propagate(z_ref.copy(), u, 0.005, 0.0)
     np.testing.assert_array_equal(zn, zn_ref)  # at the reference: the model itself
     np.testing.assert_array_equal(A, A_ref)
     d = 1e-2 * rng.standard_normal(N_AUG)
-    zn_d = lin.propagate(z_ref + d, u, 0.005)[0]
+    zn_d = lin.propagate(z_ref + d, u, 0.005, 0.0)[0]
     np.testing.assert_allclose(zn_d - zn_ref, A_ref @ d, rtol=0, atol=1e-12)  # linear in z
     # and close to the model itself near the reference (second order in d)
     assert np.max(np.abs(zn_d - model.propagate(z_ref + d, u, 0.005)[0])) < 1e-4
@@ -90,20 +115,20 @@ def test_fused_linearized_time_update_is_the_generic_one(fixed_error):
         i = N_STATE + fixed_error
         fixed[i], fixed_value[i] = True, z[i]
         P[i, :] = P[:, i] = 0.0
-    zn, A, G, q = lin.propagate(z.copy(), u, 0.005)
+    zn, A, G, q = lin.propagate(z.copy(), u, 0.005, 0.0)
     Pn = A @ P @ A.T + (G * q) @ G.T
     Pn[fixed, :] = 0.0
     Pn[:, fixed] = 0.0
     fused = lin.propagate_covariance
     assert fused is not None
     z2, P2 = z.copy(), P.copy()
-    assert fused(z2, P2, u, 0.005, fixed, fixed_value)
+    assert fused(z2, P2, u, 0.005, fixed, fixed_value, 0.0)
     np.testing.assert_allclose(z2, zn, rtol=1e-13, atol=1e-12)
     np.testing.assert_allclose(P2, Pn, rtol=1e-11, atol=1e-15)
     # after valid_until: the ordinary model's fused update
-    ref.valid_until, ref.now = -1.0, 0.0
+    ref.valid_until = -1.0
     z3, P3, z4, P4 = z.copy(), P.copy(), z.copy(), P.copy()
-    assert lin.propagate_covariance(z3, P3, u, 0.005, fixed, fixed_value)
+    assert lin.propagate_covariance(z3, P3, u, 0.005, fixed, fixed_value, 0.0)
     assert model.propagate_covariance(z4, P4, u, 0.005, fixed, fixed_value)
     np.testing.assert_array_equal(z3, z4)
     np.testing.assert_array_equal(P3, P4)
@@ -123,11 +148,11 @@ def test_linearized_outputs_expansion_and_innovation(outputs):
     ch = np.array([0, 1, 2, 3, 4, 5])
     y_ref, H_ref = outputs_model.predict(z_ref.copy(), ch)
     d = 1e-3 * rng.standard_normal(N_AUG)
-    y_lin, H = lin.predict(z_ref + d, ch)
+    y_lin, H = lin.predict(z_ref + d, ch, 0.0)
     np.testing.assert_array_equal(H, H_ref)
     np.testing.assert_allclose(y_lin, y_ref + H_ref @ d, rtol=0, atol=1e-12)
     y = y_ref + 1e-3 * rng.standard_normal(6)
-    nu, H2 = lin.innovation(z_ref + d, y, ch)
+    nu, H2 = lin.innovation(z_ref + d, y, ch, 0.0)
     np.testing.assert_allclose(nu, lin.residual(y, y_lin, ch), rtol=0, atol=1e-12)
     np.testing.assert_array_equal(H2, H_ref)
 

@@ -254,7 +254,7 @@ class _Process(ProcessModelBase):
         self.inner = inner
         self.poison = ""
 
-    def propagate(self, z, u, dt):
+    def propagate(self, z, u, dt, t=None):
         z_next, A, Gamma, q = self.inner.propagate(z, u, dt)
         if self.poison == "z":
             z_next = z_next * math.nan

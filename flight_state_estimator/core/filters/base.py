@@ -48,16 +48,22 @@ COUNTER_NAMES = ("updates", "rejected_gate", "refused_nonfinite", "predicts")
 
 @runtime_checkable
 class ProcessModel(Protocol):
-    """Discrete process model."""
+    """Discrete process model.
+
+    ``t`` (s), every model call's last argument: the time of the step's start (of the
+    measurement, for a measurement model). A time-varying model takes its linearization
+    point there (reference.py's models, expanded about a reference trajectory); a
+    time-invariant one ignores it. The filters pass on the time they are given."""
 
     def propagate(
-        self, z: np.ndarray, u: np.ndarray, dt: float
+        self, z: np.ndarray, u: np.ndarray, dt: float, t: float | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """z_next (n,), A = dz_next/dz (n,n), Gamma (n,nw), q (nw,) noise variances."""
         ...
 
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
-                             fixed: np.ndarray, fixed_value: np.ndarray) -> bool | None:
+                             fixed: np.ndarray, fixed_value: np.ndarray,
+                             t: float | None = None) -> bool | None:
         """The covariance form's whole time update in one (compiled) call, z and P in place
         (fixed elements held): True done, False refused (untouched), None: the model has
         none (the filter takes propagate's generic path)."""
@@ -66,9 +72,10 @@ class ProcessModel(Protocol):
 
 @runtime_checkable
 class MeasurementModel(Protocol):
-    """Measurement model over integer channel indices."""
+    """Measurement model over integer channel indices (``t``: as for ProcessModel)."""
 
-    def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def predict(self, z: np.ndarray, channels: np.ndarray,
+                t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """y_pred (m,), H (m,n) for the given channels."""
         ...
 
@@ -76,8 +83,8 @@ class MeasurementModel(Protocol):
         """y - y_pred, wrapped where a channel is an angle."""
         ...
 
-    def innovation(self, z: np.ndarray, y: np.ndarray,
-                   channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def innovation(self, z: np.ndarray, y: np.ndarray, channels: np.ndarray,
+                   t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(residual(y, predict(z)), H) in one call (compiled where it matters; z is not
         modified). The filters call this; MeasurementModelBase has the plain one."""
         ...
@@ -87,7 +94,8 @@ class ProcessModelBase:
     """What a process model without a fused time update inherits."""
 
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
-                             fixed: np.ndarray, fixed_value: np.ndarray) -> bool | None:
+                             fixed: np.ndarray, fixed_value: np.ndarray,
+                             t: float | None = None) -> bool | None:
         """None: no fused time update (the filter calls propagate)."""
         return None
 
@@ -95,10 +103,10 @@ class ProcessModelBase:
 class MeasurementModelBase:
     """What a measurement model inherits: ``innovation`` from its predict and residual."""
 
-    def innovation(self, z: np.ndarray, y: np.ndarray,
-                   channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def innovation(self, z: np.ndarray, y: np.ndarray, channels: np.ndarray,
+                   t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(residual(y, predict(z)), H), z untouched."""
-        y_pred, H = self.predict(z.copy(), channels)  # type: ignore[attr-defined]
+        y_pred, H = self.predict(z.copy(), channels, t)  # type: ignore[attr-defined]
         return self.residual(y, np.asarray(y_pred, float), channels), H  # type: ignore[attr-defined]
 
 
@@ -499,20 +507,22 @@ class Filter:
         """Return to a :meth:`snapshot` (models and counters are kept)."""
         self.__dict__.update({k: _copy_value(v) for k, v in snap.items()})
 
-    def predict(self, u: np.ndarray, dt: float) -> bool:
-        """Time update over dt with input u; False (state unchanged) if refused."""
+    def predict(self, u: np.ndarray, dt: float, t: float | None = None) -> bool:
+        """Time update over dt with input u; False (state unchanged) if refused. ``t``:
+        the step's start (s), passed to the models (and to the pending measurement's of
+        the joint filters): where a time-varying model takes its linearization point."""
         if self._FUSED_TIME_UPDATE and _compiled.use_kernels():
             if u.__class__ is not np.ndarray or u.dtype != _F8:
                 u = np.asarray(u, dtype=float)
             done = self.process.propagate_covariance(self._z, self._P, u, float(dt),
-                                                     self._fixed, self._fixed_value)
+                                                     self._fixed, self._fixed_value, t)
             if done is not None:
                 if not done:
                     return self._refuse()
                 self.counters["predicts"] += 1
                 return True
         z_next, A, Gamma, q = self.process.propagate(
-            self._z.copy(), np.asarray(u, dtype=float), float(dt)
+            self._z.copy(), np.asarray(u, dtype=float), float(dt), t
         )
         z_next = _vec(z_next)
         A = np.asarray(A, dtype=float)
@@ -524,7 +534,7 @@ class Filter:
         if self._any_fixed:
             z_next, A, Gamma = self._hold_fixed(z_next, A, Gamma)
         try:
-            ok = self._time_update(z_next, A, Gamma, q)
+            ok = self._time_update(z_next, A, Gamma, q, t)
         except np.linalg.LinAlgError:
             ok = False
         if not ok:
@@ -538,11 +548,13 @@ class Filter:
         channels: np.ndarray,
         R: np.ndarray,
         gate_sigma: float | None = None,
+        t: float | None = None,
     ) -> UpdateResult:
         """Measurement update with y at the given channels and noise R.
 
         Channels whose normalized innovation exceeds the gate are rejected
-        (counted in ``rejected_gate``); the others are applied together.
+        (counted in ``rejected_gate``); the others are applied together. ``t``: the
+        measurement's time (s), passed to the measurement model (as in predict).
         """
         ch = channels
         if ch.__class__ is not np.ndarray or ch.dtype != _INTP or ch.ndim != 1:
@@ -556,7 +568,7 @@ class Filter:
         if m == 0:
             e = np.zeros(0)
             return UpdateResult(ch, e, np.zeros((0, 0)), math.nan, np.zeros(0, bool), False)
-        nu, H = self.measurement.innovation(self._z, y, ch)  # predict and residual in one
+        nu, H = self.measurement.innovation(self._z, y, ch, t)  # predict and residual in one
         H = _mat(H, m, self.n)
         nu = _vec(nu)
         if R.ndim == 1:
@@ -661,9 +673,11 @@ class Filter:
         raise NotImplementedError
 
     def _time_update(
-        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
+        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray,
+        t: float | None,
     ) -> bool:
-        """Commit the time update; False if refused (state unchanged)."""
+        """Commit the time update; False if refused (state unchanged). ``t``: predict's
+        (for the pending measurement's model calls)."""
         raise NotImplementedError
 
 

@@ -22,7 +22,8 @@ class AugmentedEKF(CovarianceFilter):
     _FUSED_TIME_UPDATE = True
 
     def _time_update(
-        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
+        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray,
+        t: float | None,
     ) -> bool:
         if _compiled.use_kernels():  # the same steps in one compiled call
             P, ok = _compiled.cov_predict(A, self._P, Gamma, q, z_next, self._fixed)

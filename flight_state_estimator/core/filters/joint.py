@@ -62,7 +62,8 @@ class JointFilter(CovarianceFilter):
         return self._pending.channels()
 
     def _time_update(
-        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
+        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray,
+        t: float | None,
     ) -> bool:
         """Eqs. 13-18, grouped to few matrix products (identical algebra).
 
@@ -82,7 +83,7 @@ class JointFilter(CovarianceFilter):
         z_new = z_next
         if self._pending:
             ch, y, R = self._pending.stacked()
-            y_pred, H = self.measurement.predict(self._z.copy(), ch)
+            y_pred, H = self.measurement.predict(self._z.copy(), ch, t)
             H = np.asarray(H, dtype=float).reshape(ch.size, self.n)
             eta = np.asarray(self.measurement.residual(y, np.asarray(y_pred, float), ch), float)
             PHt = P @ H.T

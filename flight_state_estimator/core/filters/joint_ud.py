@@ -143,20 +143,21 @@ class JointUDFilter(Filter):
 
     # ------------------------------------------------------------ time update
     def _time_update(
-        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
+        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray,
+        t: float | None,
     ) -> bool:
         nx = self.n_state
         if not self._structure_checked:
             check_joint_structure(A, nx)
             self._structure_checked = True
         if _udc.use_kernels():
-            return self._time_update_kernel(z_next, A, Gamma, q)
+            return self._time_update_kernel(z_next, A, Gamma, q, t)
         U, d = self._U, self._d
         z_new = z_next
         if self._pending:
             ch, y, R = self._pending.stacked()
             m = ch.size
-            y_pred, H = self.measurement.predict(self._z.copy(), ch)
+            y_pred, H = self.measurement.predict(self._z.copy(), ch, t)
             H = np.asarray(H, dtype=float).reshape(m, self.n)
             eta = np.asarray(self.measurement.residual(y, np.asarray(y_pred, float), ch), float)
             F = U.T @ H.T  # (n, m)
@@ -181,7 +182,8 @@ class JointUDFilter(Filter):
         return True
 
     def _time_update_kernel(
-        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
+        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray,
+        t: float | None,
     ) -> bool:
         """_time_update after the model calls in one compiled call (the same steps)."""
         n = self.n
@@ -189,7 +191,7 @@ class JointUDFilter(Filter):
         if pending:
             ch, y, R = pending.stacked()
             m = ch.size
-            eta, H = self.measurement.innovation(self._z, y, ch)  # residual and H in one
+            eta, H = self.measurement.innovation(self._z, y, ch, t)  # residual and H in one
             H = _mat(H, m, n)
             eta = _vec(eta)
         else:

@@ -17,7 +17,7 @@ class LinearProcess(ProcessModelBase):
     def __init__(self, A: np.ndarray, B: np.ndarray, Gamma: np.ndarray, q: np.ndarray) -> None:
         self.A, self.B, self.Gamma, self.q = A, B, Gamma, q
 
-    def propagate(self, z: np.ndarray, u: np.ndarray, dt: float
+    def propagate(self, z: np.ndarray, u: np.ndarray, dt: float, t: float | None = None
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return self.A @ z + self.B @ u, self.A, self.Gamma, self.q
 
@@ -28,7 +28,8 @@ class LinearMeasurement(MeasurementModelBase):
     def __init__(self, H: np.ndarray) -> None:
         self.H = H
 
-    def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def predict(self, z: np.ndarray, channels: np.ndarray,
+                t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         H = self.H[channels]
         return H @ z, H
 

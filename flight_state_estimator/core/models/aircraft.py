@@ -244,7 +244,8 @@ class AircraftModel:
             self._rw_var[k] = self._rw_base_var[k] + s * s * ALTITUDE_SCALE_TIME
 
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
-                             fixed: np.ndarray, fixed_value: np.ndarray) -> bool | None:
+                             fixed: np.ndarray, fixed_value: np.ndarray,
+                             t: float | None = None) -> bool | None:
         """None: this model has no fused time update (the estimator's compiled subclass
         has; the filters then call propagate)."""
         return None
@@ -257,9 +258,10 @@ class AircraftModel:
         return None
 
     def propagate(
-        self, z: np.ndarray, u_meas: np.ndarray, dt: float
+        self, z: np.ndarray, u_meas: np.ndarray, dt: float, t: float | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Discretize over dt: (z_next, A (24,24), Gamma (24,nw), q (nw,))."""
+        """Discretize over dt: (z_next, A (24,24), Gamma (24,nw), q (nw,)); time-invariant
+        (``t`` unused)."""
         if self.use_jit:
             self._altitude_walk(z)  # (propagate_numpy sets it itself)
             return _jit.propagate_kernel(
@@ -417,8 +419,10 @@ class AircraftOutputs:
     def __init__(self) -> None:
         self.use_jit = jit.enabled()
 
-    def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(y_pred (m,), H (m, 26)) for channel indices into OUTPUT_NAMES."""
+    def predict(self, z: np.ndarray, channels: np.ndarray,
+                t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(y_pred (m,), H (m, 26)) for channel indices into OUTPUT_NAMES (time-invariant:
+        ``t`` unused)."""
         if self.use_jit:
             return _jit.outputs_kernel(z, np.asarray(channels, np.int64), OUTPUT_BIAS0,
                                        VANE_SCALE0, STATIC_ALPHA0)
@@ -443,8 +447,8 @@ class AircraftOutputs:
         H_all[CH_H, STATIC_ALPHA0] = alpha * V * V * k2g
         return y_all[channels], H_all[channels]
 
-    def innovation(self, z: np.ndarray, y: np.ndarray,
-                   channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def innovation(self, z: np.ndarray, y: np.ndarray, channels: np.ndarray,
+                   t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(residual(y, predict(z)), H), z untouched (the estimator's subclass does it in
         one compiled call)."""
         y_pred, H = self.predict(z.copy(), channels)

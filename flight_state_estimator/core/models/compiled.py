@@ -17,7 +17,8 @@ class CompiledAircraftModel(AircraftModel):
     in one call, models/_jit.py)."""
 
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
-                             fixed: np.ndarray, fixed_value: np.ndarray) -> bool:
+                             fixed: np.ndarray, fixed_value: np.ndarray,
+                             t: float | None = None) -> bool:
         """z, P <- the time update over dt, in place; False (untouched) if refused."""
         self._altitude_walk(z)
         return bool(_jit.propagate_covariance_kernel(
@@ -38,8 +39,8 @@ class CompiledAircraftOutputs(AircraftOutputs):
     """The aircraft outputs plus ``innovation`` (predict and residual in one compiled call,
     models/_jit.py), which Filter.update uses when present."""
 
-    def innovation(self, z: np.ndarray, y: np.ndarray,
-                   channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def innovation(self, z: np.ndarray, y: np.ndarray, channels: np.ndarray,
+                   t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(y - y_pred with angles wrapped, H) for channel indices into OUTPUT_NAMES."""
         return _jit.innovation_kernel(z, y, channels, OUTPUT_BIAS0, VANE_SCALE0,
                                     STATIC_ALPHA0)

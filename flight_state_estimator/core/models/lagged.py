@@ -79,8 +79,10 @@ class LaggedJacobianOutputs:
         zr[:N_STATE] = self.x_ref
         return zr
 
-    def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(y_pred at z, H with its state columns at the reference)."""
+    def predict(self, z: np.ndarray, channels: np.ndarray,
+                t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(y_pred at z, H with its state columns at the reference; the reference is
+        advance()'s, ``t`` unused)."""
         y, H = self.base.predict(z, channels)
         if self.x_ref is not None:
             _, H = self.base.predict(self._z_ref(z), channels)
@@ -90,8 +92,8 @@ class LaggedJacobianOutputs:
         """The wrapped model's residual (angles wrapped)."""
         return self.base.residual(y, y_pred, channels)
 
-    def innovation(self, z: np.ndarray, y: np.ndarray,
-                   channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def innovation(self, z: np.ndarray, y: np.ndarray, channels: np.ndarray,
+                   t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(residual at z, H with its state columns at the reference)."""
         if self.x_ref is None:  # no reference yet: exactly the wrapped model
             return self.base.innovation(z, y, channels)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ import pytest
 from flight_state_estimator.core import jit
 from flight_state_estimator.core.filters import FILTER_NAMES, make_filter
 from flight_state_estimator.core.filters.base import (
+    FilterState,
     UpdateResult,
 )
 from flight_state_estimator.core.filters.linear import LinearMeasurement
@@ -461,10 +463,11 @@ def test_api_and_counters():
 
 
 @pytest.mark.parametrize("name", FILTER_NAMES)
-def test_snapshot_restore_and_shallow_copy(name):
+def test_snapshot_is_a_value_restored_any_number_of_times(path, name):
     sys = LinearSystem(90)
     f = filters_for(sys, (name,))[name]
     ch = np.arange(sys.m)
+    f.set_fixed(sys.n - 1, True)  # a held element: flags, value and saved variance
     f.update(sys.measure(ch), ch, sys.r)  # leaves a pending measurement (joint filters)
     y2 = sys.measure(ch)
 
@@ -475,19 +478,27 @@ def test_snapshot_restore_and_shallow_copy(name):
         f.predict(np.ones(2), 0.01)
         return f.z, f.covariance()
 
-    def cp(d):  # the estimator's checkpoint copy: ndarray.copy(), else copy.copy
-        return {k: (v.copy() if isinstance(v, np.ndarray) else copy.copy(v)) for k, v in d.items()}
-
     snap = f.snapshot()
-    shallow = cp({k: v for k, v in f.__dict__.items() if k != "counters"})
+    assert isinstance(snap, FilterState)
+    assert len(snap.factors) == (2 if name == "joint_ud" else 1)
+    assert (len(snap.pending) > 0) == (name != "ekf")
+    assert snap.fixed[-1] and snap.saved_var[-1] > 0.0 and snap.gate_sigma == 5.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        snap.z = np.zeros(sys.n)  # type: ignore[misc]
+    before = copy.deepcopy(snap)
     z_ref, P_ref = run()
+    for _ in range(2):  # the kernels work in place: the state must not be shared
+        f.restore(snap)
+        z_a, P_a = run()
+        assert np.array_equal(z_a, z_ref)
+        assert np.array_equal(P_a, P_ref)
+    for a, b in zip(dataclasses.astuple(snap), dataclasses.astuple(before), strict=True):
+        if isinstance(a, np.ndarray):
+            assert np.array_equal(a, b)  # the state itself is unchanged
+    f.set_fixed(sys.n - 1, False)
+    f.gate_sigma = 3.0
     f.restore(snap)
-    z_a, P_a = run()
-    f.__dict__.update(cp(shallow))
-    z_b, P_b = run()
-    for z, P in ((z_a, P_a), (z_b, P_b)):
-        assert np.array_equal(z, z_ref)
-        assert np.array_equal(P, P_ref)
+    assert f.fixed[-1] and f.gate_sigma == 5.0
 
 
 class _TimedProcess(_Linear):

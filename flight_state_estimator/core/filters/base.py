@@ -19,7 +19,6 @@ in one module so that the three filters (ekf, joint, joint_ud) differ only in th
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
@@ -34,6 +33,7 @@ __all__ = [
     "COUNTER_NAMES",
     "CovarianceFilter",
     "Filter",
+    "FilterState",
     "MeasurementModel",
     "PendingMeasurement",
     "ProcessModel",
@@ -260,35 +260,31 @@ def symmetrize(P: np.ndarray) -> np.ndarray:
     return S
 
 
-_IMMUTABLE = (int, float, str, type(None))
-_SCALARS = frozenset({int, float, str, bool, type(None)})
-
-
-def _copy_value(v: Any) -> Any:
-    """Copy for snapshots: arrays copied, immutable scalars as they are, others copy.copy."""
-    if v.__class__ is np.ndarray:
-        return v.copy()
-    if isinstance(v, _IMMUTABLE):
-        return v
-    return copy.copy(v)
-
-
 # ----------------------------------------------------------------------------------
 # Pending measurement of the joint filters
 # ----------------------------------------------------------------------------------
 
 
+Pending = tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]
+"""A pending measurement's items: (channels, y, R) per update since the last predict."""
+
+
 class PendingMeasurement:
     """Accepted channels, y and R of the updates since the last predict (joint filters).
 
-    Immutable storage (a tuple of copied arrays), so a shallow copy of the filter's
-    ``__dict__`` (as a checkpoint) is a true snapshot.
+    Immutable storage (a tuple of copied arrays, ``items``), so a filter state shares it
+    with the filter instead of copying it.
     """
 
     __slots__ = ("_items",)
 
-    def __init__(self) -> None:
-        self._items: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...] = ()
+    def __init__(self, items: Pending = ()) -> None:
+        self._items: Pending = items
+
+    @property
+    def items(self) -> Pending:
+        """The (channels, y, R) of each update, in order (never modified: shared)."""
+        return self._items
 
     def __bool__(self) -> bool:
         return bool(self._items)
@@ -335,6 +331,30 @@ class PendingMeasurement:
 # ----------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class FilterState:
+    """Everything of a filter that evolves, as a value (:meth:`Filter.snapshot`,
+    :meth:`Filter.restore`; the estimator's checkpoints hold these). Not the models and
+    not the counters. Its arrays are the state's own copies: restore copies them again,
+    so one state can be restored any number of times; do not modify them."""
+
+    z: np.ndarray
+    """The estimate (n,)."""
+    factors: tuple[np.ndarray, ...]
+    """The covariance as the filter keeps it: (P,) in the covariance forms (ekf, joint),
+    (U, d) in the U-D form (joint_ud)."""
+    pending: Pending
+    """The joint filters' pending measurement (PendingMeasurement.items; empty: none)."""
+    fixed: np.ndarray
+    """Bool (n,): the elements held (set_fixed)."""
+    fixed_value: np.ndarray
+    """(n,): the values they are held at."""
+    saved_var: np.ndarray
+    """(n,): the variances they had when fixed (what releasing restores)."""
+    gate_sigma: float
+    """The innovation gate (standard deviations; inf: off)."""
+
+
 class Filter:
     """Common base: state handling, gating, guards, counters, fixed elements.
 
@@ -344,7 +364,6 @@ class Filter:
     """
 
     name: str = "base"
-    _NOT_STATE = frozenset({"process", "measurement", "counters"})
     _FUSED_TIME_UPDATE = False
     """True for a filter whose time update is the covariance form's z = f(z, u),
     P = A P A^T + Gamma diag(q) Gamma^T: it then calls the process model's
@@ -491,21 +510,25 @@ class Filter:
         self._z = z
         self._init_cov(P)
 
-    def snapshot(self) -> dict[str, Any]:
-        """Copy of everything that evolves (estimate, covariance or factors, pending
-        measurement, fixed flags, gate); not the models and not the counters."""
-        not_state = self._NOT_STATE
-        out = {}
-        for k, v in self.__dict__.items():  # _copy_value, inlined for the common types
-            if k in not_state:
-                continue
-            cls = v.__class__
-            out[k] = v.copy() if cls is np.ndarray else v if cls in _SCALARS else _copy_value(v)
-        return out
+    def snapshot(self) -> FilterState:
+        """Everything that evolves (estimate, covariance or factors, pending measurement,
+        fixed flags and values, saved variances, gate), copied; not the models and not
+        the counters."""
+        return FilterState(self._z.copy(), self._get_factors(), self._pending.items,
+                           self._fixed.copy(), self._fixed_value.copy(),
+                           self._saved_var.copy(), self._gate_sigma)
 
-    def restore(self, snap: dict[str, Any]) -> None:
-        """Return to a :meth:`snapshot` (models and counters are kept)."""
-        self.__dict__.update({k: _copy_value(v) for k, v in snap.items()})
+    def restore(self, state: FilterState) -> None:
+        """Return to a :meth:`snapshot` (models and counters are kept; ``state`` is not
+        changed and can be restored again)."""
+        self._z = state.z.copy()
+        self._set_factors(state.factors)
+        self._pending = PendingMeasurement(state.pending)
+        fixed = self._fixed = state.fixed.copy()
+        self._any_fixed = bool(fixed.any())
+        self._fixed_value = state.fixed_value.copy()
+        self._saved_var = state.saved_var.copy()
+        self._gate_sigma = state.gate_sigma
 
     def predict(self, u: np.ndarray, dt: float, t: float | None = None) -> bool:
         """Time update over dt with input u; False (state unchanged) if refused. ``t``:
@@ -637,9 +660,11 @@ class Filter:
         doing all of update()'s remaining steps, or None (the numpy steps below are used)."""
         return None
 
-    # Pending-measurement hooks (used by the joint filters; no-ops here).
+    # The pending measurement (the joint filters remember the updates' measurements; the
+    # EKF's stays empty).
     def _clear_pending(self) -> None:
         """Forget any remembered measurement."""
+        self._pending = PendingMeasurement()
 
     def _remember(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray) -> None:
         """Remember an applied measurement (joint filters)."""
@@ -647,6 +672,14 @@ class Filter:
     # Covariance-representation hooks.
     def _init_cov(self, P0: np.ndarray) -> None:
         """Set the covariance from P0 (fixed rows already zeroed)."""
+        raise NotImplementedError
+
+    def _get_factors(self) -> tuple[np.ndarray, ...]:
+        """Copies of the covariance's arrays as kept (FilterState.factors)."""
+        raise NotImplementedError
+
+    def _set_factors(self, factors: tuple[np.ndarray, ...]) -> None:
+        """Set the covariance's arrays from copies of ``factors``."""
         raise NotImplementedError
 
     def _cov(self) -> np.ndarray:
@@ -686,6 +719,12 @@ class CovarianceFilter(Filter):
 
     def _init_cov(self, P0: np.ndarray) -> None:
         self._P = self._zero_fixed(np.array(P0, dtype=float, copy=True))
+
+    def _get_factors(self) -> tuple[np.ndarray, ...]:
+        return (self._P.copy(),)
+
+    def _set_factors(self, factors: tuple[np.ndarray, ...]) -> None:
+        self._P = factors[0].copy()
 
     def _cov(self) -> np.ndarray:
         return self._P.copy()

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import CovarianceFilter, PendingMeasurement, add_noise, chol_solve, sandwich
+from .base import CovarianceFilter, add_noise, chol_solve, sandwich
 
 __all__ = ["JointFilter", "check_joint_structure"]
 
@@ -50,9 +50,6 @@ class JointFilter(CovarianceFilter):
     name = "joint"
 
     _structure_checked = False
-
-    def _clear_pending(self) -> None:
-        self._pending = PendingMeasurement()
 
     def _remember(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray) -> None:
         self._pending.add(ch, y, R)

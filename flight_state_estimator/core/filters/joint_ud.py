@@ -36,7 +36,6 @@ from . import _ud_compiled as _udc
 from . import ud
 from .base import (
     Filter,
-    PendingMeasurement,
     UpdateResult,
     _finite,
     _mat,
@@ -59,6 +58,12 @@ class JointUDFilter(Filter):
     def _init_cov(self, P0: np.ndarray) -> None:
         self._U, self._d = ud.udu(self._zero_fixed(np.array(P0, dtype=float, copy=True)))
 
+    def _get_factors(self) -> tuple[np.ndarray, ...]:
+        return (self._U.copy(), self._d.copy())
+
+    def _set_factors(self, factors: tuple[np.ndarray, ...]) -> None:
+        self._U, self._d = factors[0].copy(), factors[1].copy()
+
     def _cov(self) -> np.ndarray:
         return ud.udu_to_cov(self._U, self._d)
 
@@ -74,9 +79,6 @@ class JointUDFilter(Filter):
         return F.T @ (self._d[:, None] * F), None
 
     # ------------------------------------------------------------ pending measurement
-    def _clear_pending(self) -> None:
-        self._pending = PendingMeasurement()
-
     def _remember(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray) -> None:
         self._pending.add(ch, y, R)
 

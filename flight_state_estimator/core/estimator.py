@@ -30,18 +30,16 @@ from . import background_relinearize as bg
 from . import jit
 from .estimate import MAX_EVENTS, Counters, Estimate, corrected_imu_covariance
 from .filters import make_filter
+from .filters.base import FilterState
 from .health import InnovationHealth
 from .initial import initial_motion_state
-from .models import _jit
 from .models.aircraft import (
     AircraftModel,
     AircraftOutputs,
     air_data_from_air_velocity,
     air_data_moved,
-    corrected_imu,
+    measured_output_rates,
     measured_outputs,
-    output_gain,
-    output_rates,
     true_outputs,
 )
 from .models.atmosphere import height_from_pressure_altitude
@@ -62,7 +60,6 @@ from .names import (
     OUTPUT_NAMES,
     STATE_NAMES,
     STATIC_ALPHA0,
-    VANE_SCALE0,
 )
 from .noise import NoiseEstimator
 from .reference import LinearizedOutputs, LinearizedProcess, ReferenceTrajectory
@@ -114,7 +111,7 @@ class Checkpoint:
     .restore: the sequencer re-sequences late samples with these). ``extra``: what a
     subclass adds (oem_record.RecordingEstimator)."""
 
-    filter: dict[str, Any] | None
+    filter: FilterState | None
     """The filter's snapshot (None before the first initialization or after a restart)."""
     filter_counters: dict[str, int] | None
     spare_counters: dict[str, int] | None
@@ -836,11 +833,9 @@ class FlightEstimator:
         scales) along eq. 19 at the estimate with the IMU sample at t corrected by the
         estimated errors (delay.* parameters)."""
         assert self.filter is not None
-        z = self.filter.z_view()
-        b, s = N_STATE, N_STATE + N_INPUT
-        x = z[:N_STATE]
-        imu_true = corrected_imu(imu, z[b:s], z[s : s + N_INPUT])
-        rates = output_gain(z) * output_rates(x, imu_true, self.model.g)
+        # the numpy one (the health's, _rates_now, is compiled when the model is: the two
+        # differ in round-off, and the delayed estimates have always taken these numbers)
+        rates = measured_output_rates(self.filter.z_view(), imu, self.model.g)
         return m._replace(y=m.y + delay * rates[m.channels])
 
     def _rates_now(self) -> np.ndarray | None:
@@ -852,14 +847,7 @@ class FlightEstimator:
         imu = self._imu_last
         if imu is None or self.filter is None:
             return None
-        z = self.filter.z_view()
-        if self.model.use_jit:  # the same numbers in one compiled call
-            self._rates = _jit.measured_output_rates_kernel(z, imu, self.model.g, N_INPUT,
-                                                            VANE_SCALE0)
-        else:
-            b, s = N_STATE, N_STATE + N_INPUT
-            imu_true = corrected_imu(imu, z[b:s], z[s : s + N_INPUT])
-            self._rates = output_gain(z) * output_rates(z[:N_STATE], imu_true, self.model.g)
+        self._rates = self.model.measured_output_rates(self.filter.z_view(), imu)
         self._rates_key = key
         return self._rates
 

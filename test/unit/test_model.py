@@ -210,16 +210,24 @@ def test_residual_wrap_range():
 @pytest.mark.skipif(not __import__("flight_state_estimator.core.jit", fromlist=["x"]).HAVE_NUMBA,
                     reason="numba not installed")
 def test_compiled_measured_output_rates_equal_the_numpy_reference():
-    """The health's output rates (models/_jit.measured_output_rates_kernel) are
-    output_gain * output_rates at the corrected IMU, to round-off."""
-    from flight_state_estimator.core.models import _jit
+    """The measured outputs' rates (the delays' shift, the health's time-shift test):
+    AircraftModel.measured_output_rates compiled (models/_jit.measured_output_rates_kernel)
+    equals its numpy reference, output_gain * output_rates at the corrected IMU, to
+    round-off; the numpy model gives the reference itself."""
     from flight_state_estimator.core.models.aircraft import (
+        AircraftModel,
         corrected_imu,
+        measured_output_rates,
         output_gain,
         output_rates,
     )
-    from flight_state_estimator.core.names import N_INPUT, N_STATE, VANE_SCALE0
+    from flight_state_estimator.core.names import N_INPUT, N_STATE
 
+    compiled = AircraftModel(9.81, np.full(6, 0.01))
+    if not compiled.use_jit:
+        pytest.skip("numba switched off (FSE_NO_NUMBA)")
+    plain = AircraftModel(9.81, np.full(6, 0.01))
+    plain.use_jit = False
     rng = np.random.default_rng(21)
     for _ in range(50):
         z = np.zeros(N_AUG)
@@ -230,5 +238,7 @@ def test_compiled_measured_output_rates_equal_the_numpy_reference():
         b, s = N_STATE, N_STATE + N_INPUT
         ref = output_gain(z) * output_rates(z[:N_STATE], corrected_imu(imu, z[b:s],
                                                                      z[s : s + N_INPUT]), 9.81)
-        got = _jit.measured_output_rates_kernel(z, imu, 9.81, N_INPUT, VANE_SCALE0)
+        np.testing.assert_array_equal(measured_output_rates(z, imu, 9.81), ref)
+        np.testing.assert_array_equal(plain.measured_output_rates(z, imu), ref)
+        got = compiled.measured_output_rates(z, imu)
         np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)

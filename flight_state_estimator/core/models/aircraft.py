@@ -310,6 +310,16 @@ class AircraftModel:
             q[j:] = self._rw_var * dt
         return z_next, A, Gamma, q
 
+    def measured_output_rates(self, z: np.ndarray, imu_meas: np.ndarray) -> np.ndarray:
+        """d/dt of the six measured outputs (6,), OUTPUT_NAMES order, units of the output
+        per s, at estimate z with the measured IMU sample imu_meas (FRD m/s^2, rad/s): the
+        IMU corrected by z's errors, eq. 21 along eq. 19, times the output gain (the
+        delays' first-order shift and the health's time-shift test). Compiled when the
+        model is (models/_jit.py); the numpy reference is :func:`measured_output_rates`."""
+        if self.use_jit:
+            return _jit.measured_output_rates_kernel(z, imu_meas, self.g, N_INPUT, VANE_SCALE0)
+        return measured_output_rates(z, imu_meas, self.g)
+
 
 _ANGLE_CHANNEL_LIST = (False, False, True, True, True, True)
 VANE_CHANNELS = (CH_ALPHA, CH_BETA)
@@ -386,6 +396,14 @@ def output_gain(z: np.ndarray) -> np.ndarray:
     gain = np.ones(N_OUTPUT)
     gain[list(VANE_CHANNELS)] += z[VANE_SCALE0 : VANE_SCALE0 + len(VANE_CHANNELS)]
     return gain
+
+
+def measured_output_rates(z: np.ndarray, imu_meas: np.ndarray, g: float) -> np.ndarray:
+    """AircraftModel.measured_output_rates in numpy: output_gain(z) * output_rates at the
+    IMU sample corrected by z's biases and scale factors."""
+    b, s = N_STATE, N_STATE + N_INPUT
+    imu_true = corrected_imu(imu_meas, z[b:s], z[s : s + N_INPUT])
+    return output_gain(z) * output_rates(z[:N_STATE], imu_true, g)
 
 
 def static_error(x: np.ndarray, c: float) -> float:

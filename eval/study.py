@@ -31,6 +31,8 @@ import math
 import multiprocessing as mp
 import os
 import platform
+import re
+import string
 import sys
 import time
 from pathlib import Path
@@ -79,6 +81,8 @@ def _fl(res: dict[str, Any]) -> list[str]:
     return [f for f in FILTERS if f in res["filters"]]
 RESULTS = ROOT / "eval" / "results"
 DOC = ROOT / "docs" / "results" / "evaluation.md"
+TEMPLATE = ROOT / "eval" / "templates" / "evaluation.md"
+"""The page's prose: named fragments that write_report fills with the computed numbers."""
 IMG = ROOT / "docs" / "img"
 RECORD_EVERY = 0.5  # s, estimates recorded for convergence times
 SERIES_EVERY = 2.0  # s, time series kept for NEES vs time and the plots
@@ -103,6 +107,36 @@ DISPLAY: dict[str, tuple[float, str]] = {
 # ----------------------------------------------------------------------------------
 # One Monte-Carlo run (worker)
 # ----------------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=1)
+def _fragments() -> dict[str, string.Template]:
+    """The fragments of TEMPLATE: each from its line ``<!-- fragment NAME -->`` to the next
+    one (without the newline before it), as string.Template."""
+    parts = re.split(r"^<!-- fragment (\S+) -->\n", TEMPLATE.read_text(encoding="utf-8"),
+                     flags=re.M)
+    return {name: string.Template(text.removesuffix("\n"))
+            for name, text in zip(parts[1::2], parts[2::2], strict=True)}
+
+
+def _text(name: str, **values: Any) -> str:
+    """Fragment ``name`` filled with ``values`` (str() of each; a missing one raises)."""
+    return _fragments()[name].substitute(values)
+
+
+def _lines(name: str, **values: Any) -> list[str]:
+    """_text as the page's lines."""
+    return _text(name, **values).split("\n")
+
+
+def _block(lines: list[str]) -> str:
+    """Computed lines as one value of a fragment."""
+    return "\n".join(lines)
+
+
+def _names(names: list[str]) -> str:
+    """Element names as the page lists them: `a`, `b`."""
+    return ", ".join(f"`{n}`" for n in names)
 
 
 def _params() -> dict[str, Any]:
@@ -241,23 +275,19 @@ def _has_commit(commit: str, code: str) -> bool | None:
 
 
 def _code_point(commit: str, code: str, yes: str, no: str) -> str:
-    """``yes`` if a case's code version contains ``commit``, else ``no``."""
+    """Fragment ``yes`` if a case's code version contains ``commit``, else ``no``."""
     has = _has_commit(commit, code)
-    return "unknown (no git)" if has is None else yes if has else no
+    return _text("no_git" if has is None else yes if has else no)
 
 
 def _jacobian_point(code: str) -> str:
     """Which linearization point of the measurements a case's code version used."""
-    return _code_point(LAGGED_JACOBIAN_COMMIT, code,
-                       "at the lagged reference (`jacobian_reset_interval` = 5 s, the default)",
-                       "at the running estimate (code older than `jacobian_reset_interval`)")
+    return _code_point(LAGGED_JACOBIAN_COMMIT, code, "jacobian_lagged", "jacobian_running")
 
 
 def _background_point(code: str) -> str:
     """Whether a case's code version had the background relinearization of the start."""
-    return _code_point(BACKGROUND_RELIN_COMMIT, code,
-                       "on (`relinearize_after` = 30 s, the default)",
-                       "none (code older than `relinearize_after`: the single pass)")
+    return _code_point(BACKGROUND_RELIN_COMMIT, code, "background_on", "background_none")
 
 
 def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[str, Any]:
@@ -598,16 +628,8 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
 
     exact = _arr(res.get("crb_exact_rms", [math.nan] * len(names)))
     has_exact = bool(np.isfinite(exact).any())
-    L += ["#### Key table: accuracy against the bound, and consistency (final estimate)", ""]
-    L += [f"CRB: RMS over the {N} runs of the posterior CRB with the filters' noise model "
-          "(display units)"
-          + ("; CRB exact: the same without the model-error noise `process_noise.*`, i.e. the "
-             "bound of the simulated data themselves (an estimator that keeps the model-error "
-             "allowance cannot reach it; RMSE < CRB is possible because the simulator has no "
-             "model error)" if has_exact else "")
-          + f". ANEES: mean over runs of (error/σ)², 95% band for {N} runs "
-          f"[{b1[0]:.2f}, {b1[1]:.2f}], **bold** outside. (n.i.) not identifiable, (weak) "
-          "weakly identifiable.", ""]  # fmt: skip
+    L += _lines("key_table", runs=N, exact_note=_text("key_table_exact") if has_exact else "",
+                band_lo=f"{b1[0]:.2f}", band_hi=f"{b1[1]:.2f}")
     hdr = "| element | unit | CRB/prior | CRB |" + (" CRB exact |" if has_exact else "")
     hdr += "".join(f" {f} RMSE |" for f in _fl(res))
     hdr += "".join(f" {f} RMSE/CRB |" for f in _fl(res))
@@ -629,13 +651,7 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
         L.append(row)
     L.append("")
 
-    L += ["#### Per filter: reported sigma, 3σ violations, divergences", ""]
-    L += [f"Mean reported σ of the final estimate (display units); mean error over the runs "
-          "(**bold**: systematic, |mean| > 3 standard errors; the errors are drawn with zero "
-          "mean, so an unbiased estimator has none); `>3σ`: runs with |error| > 3σ "
-          f"at the end (a consistent filter: {0.0027 * N:.2f} of {N} expected); `div`: runs "
-          "with a non-finite estimate or |error| > 10σ at any recorded epoch (every "
-          f"{SERIES_EVERY:g} s).", ""]  # fmt: skip
+    L += _lines("sigma_table", expected=f"{0.0027 * N:.2f}", runs=N, every=f"{SERIES_EVERY:g}")
     hdr = "| element |" + "".join(f" {f} σ | {f} mean error | {f} >3σ | {f} div |"
                                   for f in _fl(res))  # fmt: skip
     L += [hdr, "|---|" + "---|---|---|---|" * len(_fl(res))]
@@ -654,14 +670,9 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
 
     # Joint NEES
     bs, b24 = res["band_sub"], res["band_24"]
-    L += ["#### Joint NEES", ""]
-    L += [f"Normalized ANEES (NEES / dof averaged over the {N} runs) of the full 24-element "
-          f"error and of the {len(res['identifiable'])} identifiable instrument errors jointly "
-          "(with their cross-covariances), at the final estimate and averaged over the flight "
-          f"(every {SERIES_EVERY:g} s). 95% bands: 24 dof [{b24[0]:.3f}, {b24[1]:.3f}], "
-          f"identifiable [{bs[0]:.3f}, {bs[1]:.3f}] (the one-epoch band, which is also the "
-          "conservative band for the time average: the epochs of one run are not independent).",
-          ""]  # fmt: skip
+    L += _lines("joint_nees", runs=N, n_identifiable=len(res["identifiable"]),
+                every=f"{SERIES_EVERY:g}", b24_lo=f"{b24[0]:.3f}", b24_hi=f"{b24[1]:.3f}",
+                bs_lo=f"{bs[0]:.3f}", bs_hi=f"{bs[1]:.3f}")
     L += ["| filter | 24: final | 24: time avg | 24: max | ident.: final | ident.: time avg | "
           "ident.: max |", "|---|---|---|---|---|---|---|"]  # fmt: skip
     for f in _fl(res):
@@ -673,13 +684,7 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
     L.append("")
 
     # Convergence
-    L += ["#### Time to converge", ""]
-    L += ["Median over runs (s). `t2σ`: the error enters its own ±2σ and stays there (an error "
-          "already inside its prior ±2σ counts as converged at 0 s, so this is small for a "
-          "consistent filter by construction); `settle`: the error enters ±2σ_final (the "
-          "run's final σ) and stays there: the time to reach the final accuracy. `never`: "
-          f"runs whose final error is outside 2σ (expected ≈ {0.0455 * N:.1f} of {N} for a "
-          f"consistent filter). Estimates recorded every {RECORD_EVERY:g} s.", ""]  # fmt: skip
+    L += _lines("convergence", expected=f"{0.0455 * N:.1f}", runs=N, every=f"{RECORD_EVERY:g}")
     hdr = "| error |" + "".join(f" {f} t2σ | {f} never | {f} settle |" for f in _fl(res))
     L += [hdr, "|---|" + "---|---|---|" * len(_fl(res))]
     for i, n in enumerate(names):
@@ -694,9 +699,7 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
     L.append("")
 
     # Comparison joint vs ekf
-    L += ["#### Joint filter against the augmented EKF (paired, same runs)", ""]
-    L += ["RMSE ratio of the final estimates with a 95% bootstrap interval over runs "
-          "(< 1: the first filter is more accurate; interval excluding 1: significant).", ""]
+    L += _lines("paired_table")
     keys = [k for k in ("joint_ud/ekf", "joint/ekf", "joint_ud/joint") if k in res["compare"]]
     cu = res["compare"]["joint_ud/ekf"]
     L += ["| element | joint_ud / ekf | 95% interval |" + "".join(f" {k.replace('/', ' / ')} |"
@@ -709,13 +712,7 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
     L.append("")
 
     # NIS, wall time
-    L += ["#### Innovations and cost", ""]
-    L += ["Mean NIS per degree of freedom over all updates of all runs (innovations of an "
-          "optimal filter are white, so the band is that of one chi-square with the total dof: "
-          "very narrow); gate rejections; wall time of the sequencer + estimator loop per "
-          f"{res['duration_s']:g} s flight (one process of {res.get('jobs', 2)} running in "
-          "parallel on the 2-core machine, which other users shared during the run: compare "
-          "the filters with each other only; the clean timing is in the conclusion).", ""]
+    L += _lines("nis_table", duration=f"{res['duration_s']:g}", jobs=res.get("jobs", 2))
     L += ["| filter | NIS/dof air data | NIS/dof altitude | NIS/dof attitude | gate rejections | "
           "non-finite refused | wall time per flight (s) | per IMU step (µs) |",
           "|---|---|---|---|---|---|---|---|"]  # fmt: skip
@@ -848,100 +845,26 @@ def write_report(results: dict[str, dict[str, Any]], timing: dict[str, Any] | No
                  ) -> None:
     """docs/results/evaluation.md from the cached results of each case."""
     default = str(pr.defaults()["filter"])
-    L: list[str] = ["# Evaluation: the joint filter against the augmented EKF", ""]
-    L += ["Generated by `eval/study.py` (`.venv/bin/python eval/study.py --runs N --duration S "
-          "--jobs 2`; `--report-only` regenerates this page and its plots from "
-          "`eval/results/*.json`). Everything below is measured on simulated flights; the "
-          "numbers in the text are taken from the tables.", ""]
-    m = results.get("matched")
-    L += ["## Set-up", ""]
-    ref = m or next(iter(results.values()))
-    L += [f"- **Flights**: the simulator's default maneuver program (`simulate.build_program`: "
-          "trim, elevator 3-2-1-1, aileron and rudder doublets, ±45° turns, pull-up/push-over, "
-          f"speed change), {ref['duration_s']:g} s each, IMU 200 Hz, air data and attitude "
-          "50 Hz, altitude 25 Hz, no wind, no outliers, no dropouts; seeded (seed = run number).",
-          "- **Same data, same settings**: each simulated flight is converted once to Samples "
-          "(through the REP-103 messages and the same FLU→FRD and quaternion→Euler conversion "
-          "as the replay) and fed through the one sequencing path (`Sequencer` → "
-          "`FlightEstimator`) for each of `joint_ud`, `joint`, `ekf`, all with "
-          "`params.defaults()` (only `filter` differs; the extra cases below change "
-          "`process_noise.*` for all filters alike).",
-          "- **Errors against truth**: the estimation error of all 24 elements (6 states, 18 "
-          "instrument errors in FRD, SI) against the simulator's truth, with the filter's own "
-          "covariance for NEES.",
-          "- **Cramér-Rao bound**: for every run, the posterior CRB along the true trajectory: "
-          "the information recursion J_{k+1} = (Q + A J_k⁻¹ Aᵀ)⁻¹ + Hᵀ R⁻¹ H evaluated in "
-          "covariance form (a Kalman filter linearized on the truth: true states, true "
-          "instrument errors, noise-free inputs), with the filters' own noise "
-          "(`noise.*`, `process_noise.*`) and the filters' initial covariance "
-          "(`analysis.crb_along_truth`). It is the best accuracy any unbiased estimator can "
-          "reach with this model and these noise levels; the table's CRB is its RMS over runs.",
-          f"- **Identifiability** is decided with it: CRB/prior < {IDENT_RATIO} identifiable, "
-          f"< {WEAK_RATIO} weakly identifiable, ≥ {WEAK_RATIO} not identifiable (the data add "
-          "almost nothing to the prior). The targets apply to the identifiable errors.",
-          "- **Cases**: `disturbed_open`: the filters' statistical model is right in every "
-          "respect: the simulator's noise sigmas are the filters' `noise.*`, the instrument "
-          "errors are drawn from the filters' priors N(0, `prior_sigma.*`), the true "
-          "flight carries the unmodelled disturbance that the model-error allowance "
-          "`process_noise.*` describes (white noise of exactly those densities on the state "
-          "derivatives of eq. 19, not seen by the IMU), the altitude's error walks as the "
-          "allowance `altitude_scale_sigma` describes it (`bias_h` gains white noise of "
-          "variance rate (0.05 dh/dt)² × 20 s along the true climb, `SimConfig.altitude_walk`), "
-          "and the IMU's inputs are exogenous as "
-          "the filters assume: the autopilot does not react to the disturbance, the inputs "
-          "are exactly those of the undisturbed flight (`simulate --disturbance 1 "
-          "--disturbance-open-loop`; the walk has no command-line option). This is the case "
-          "for the targets. "
-          "`disturbed_open_fixed_h`: the same flights with a constant altitude error (the "
-          "`disturbed_open` flights before the walk was added): the allowance is "
-          "not needed there, so the filters should come out somewhat conservative. "
-          "`disturbed`: the `disturbed_open` "
-          "flights closed loop (`simulate --disturbance 1`): the autopilot corrects the "
-          "disturbance, so the inputs depend on it (what that does is shown in its own "
-          "section below). `matched`: the same without the disturbance and the altitude "
-          "walk, so the "
-          "filters' allowances are not needed (the simulator integrates eq. 19 exactly) and "
-          "the filters should come out conservative; the sensitivity table shows what the "
-          "allowance costs. `realistic`: the simulator's own defaults (noise 2-2.5× "
-          "smaller, errors about 3× smaller than the filters assume, no disturbance): the "
-          "filters do not know the truth's statistics, as in practice. `exact_model`: the "
-          "`matched` data with the model-error allowances removed (`process_noise.*` = 0 and "
-          "`altitude_scale_sigma` = 0, which is the truth for those data); `pn_x0.3`, "
-          "`pn_x0.1`: the same with the "
-          "allowance scaled (only in the sensitivity table). `joint` is left out of these "
-          "extra cases: it equals `joint_ud` to round-off in every table here.",
-          "- **Produced by**: `eval/study.py --runs 100 --case disturbed_open`, `--runs 50 "
-          "--case disturbed`, `--runs 100 --case disturbed_open_fixed_h`, `--runs 50 --case "
-          "matched`, `--runs 20 --case realistic`, "
-          "`--runs 20 --case exact_model`, `--runs 20 --case pn_x0.3`, `--runs 20 --case "
-          "pn_x0.1` (all `--duration 180 --jobs 2`, seeds "
-          "0..N-1, so the extra cases fly the first 20 flights of `matched`) and `--timing 5` "
-          "(wall time, one process); "
-          "every case's JSON records the code version it ran on.",
-          ""]  # fmt: skip
+    ref = results.get("matched") or next(iter(results.values()))
+    L = _lines("head", duration=f"{ref['duration_s']:g}", ident_ratio=IDENT_RATIO,
+               weak_ratio=WEAK_RATIO)
     for case in FULL_CASES:
         res = results.get(case)
         if res is None:
             continue
         paths = plots(res, case)
-        N = res["runs"]
-        L += [f"## Case `{case}`: {N} runs × {res['duration_s']:g} s", ""]
-        L += ["Measurement Jacobians "
-              + _jacobian_point(res.get("code", "")) + "; background relinearization of "
-              "the start: " + _background_point(res.get("code", "")) + ".", ""]
-        L += [f"Identifiable ({len(res['identifiable'])}): "
-              + ", ".join(f"`{n}`" for n in res["identifiable"]) + ".  ",
-              "Weakly identifiable: " + (", ".join(f"`{n}`" for n in res["weakly_identifiable"])
-                                          or "none") + ".  ",
-              "Not identifiable: " + (", ".join(f"`{n}`" for n in res["not_identifiable"])
-                                       or "none") + ".", ""]  # fmt: skip
-        L += _case_tables(res, default)
-        L += _nonident_table(res)
-        L += [f"![RMSE/CRB]({paths['rmse']})", "", f"![ANEES]({paths['anees']})", "",
-              f"![convergence]({paths['convergence']})", ""]
-        L += [f"Study time: {res.get('elapsed_s', math.nan):.0f} s with {res.get('jobs', '?')} "
-              f"processes (simulation {res['sim_s_mean']:.1f} s and CRB "
-              f"{res['crb_s_mean']:.1f} s per flight).", ""]
+        code = res.get("code", "")
+        L += _lines(
+            "case", case=case, runs=res["runs"], duration=f"{res['duration_s']:g}",
+            jacobian=_jacobian_point(code), background=_background_point(code),
+            n_identifiable=len(res["identifiable"]), identifiable=_names(res["identifiable"]),
+            weak=_names(res["weakly_identifiable"]) or "none",
+            not_identifiable=_names(res["not_identifiable"]) or "none",
+            tables=_block(_case_tables(res, default) + _nonident_table(res)),
+            rmse_png=paths["rmse"], anees_png=paths["anees"],
+            convergence_png=paths["convergence"],
+            elapsed=f"{res.get('elapsed_s', math.nan):.0f}", jobs=res.get("jobs", "?"),
+            sim_s=f"{res['sim_s_mean']:.1f}", crb_s=f"{res['crb_s_mean']:.1f}")
     L += _sensitivity(results)
     L += _conclusion(results, default, timing)
     L += SUITE_TEXT
@@ -995,10 +918,7 @@ def _nonident_table(res: dict[str, Any]) -> list[str]:
     if not rows:
         return []
     prior = _arr(res["prior_sigma"])
-    L = ["#### Errors the maneuvers do not (or only weakly) identify keep an honest sigma", ""]
-    L += ["σ/prior: mean reported σ of the final estimate over the prior σ; RMSE/prior: the "
-          "actual error over the prior σ; both ≈ 1 with ANEES ≈ 1 means the filter reports, "
-          "correctly, that it learned (almost) nothing.", ""]
+    L = _lines("nonident_table")
     L += ["| error | CRB/prior | " + " | ".join(f"{f} σ/prior | {f} RMSE/prior | {f} ANEES"
                                                 for f in _fl(res)) + " |",
           "|---|---|" + "---|---|---|" * len(_fl(res))]  # fmt: skip

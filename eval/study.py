@@ -764,32 +764,9 @@ def _feedback_section(results: dict[str, dict[str, Any]], default: str) -> list[
         if abs(per_case[0][1][i]) > 3.0:
             biased.append(n)
         rows.append(f"| `{n}` | " + " | ".join(cells) + " |")
-    L = ["### Closed loop: the autopilot's reaction to the disturbance biases the estimates", ""]
-    L += [f"`disturbed` ({cl['runs']} runs) and `disturbed_open` ({op['runs']} runs) fly "
-          f"the same flights (seeds from 0: the first {min(cl['runs'], op['runs'])} are the "
-          "same errors, noise and disturbance draws). The only difference: in `disturbed` the "
-          "autopilot corrects the disturbance, so the IMU's inputs react to it; in "
-          "`disturbed_open` the inputs are exactly those of the undisturbed flight. Final "
-          f"estimate of `{default}`, mean error over the runs, mean of error/σ, t statistic of "
-          "the mean error (|t| > 3: significant), and ANEES:", ""]
-    L += ["| element | closed: mean error | mean z | t | ANEES | open: mean error | mean z | t "
-          "| ANEES |", "|---|---|---|---|---|---|---|---|---|", *rows, ""]
-    L += ["Significant mean errors in closed loop: " + (", ".join(f"`{n}`" for n in biased)
-                                                       or "none") + ". "
-          "The mechanism is closed-loop identification bias: the gyros and accelerometers "
-          "see the autopilot's corrections but not the disturbance being corrected, so the "
-          "inputs are correlated with the filter's own state error, while every Kalman filter "
-          "with known inputs treats them as exogenous. The filter then attributes part of each "
-          "correction to the scale factors (both gyro scale factors come out too large) and "
-          "to `scale_az` / `bias_az`, and its σ does not contain that bias. The same "
-          "mechanism exists in real flights in turbulence: a gust changes the air-relative "
-          "velocity without an acceleration the accelerometers see, and the aircraft's "
-          "response to it (its own stability, the pilot or the autopilot) is in the IMU's "
-          "inputs. Practice, as in flight-test data compatibility work generally: identify the "
-          "instrument errors from open-loop maneuvers (pre-programmed or stick inputs, "
-          "autopilot off) in calm air, and treat scale factors estimated from closed-loop "
-          "segments in turbulence as biased by up to about their σ.", ""]
-    return L
+    return _lines("feedback", runs_closed=cl["runs"], runs_open=op["runs"],
+                  runs_common=min(cl["runs"], op["runs"]), default=default,
+                  rows=_block(rows), biased=_names(biased) or "none")
 
 
 def _targets(res: dict[str, Any], filt: str) -> tuple[list[str], list[str], list[str]]:
@@ -830,15 +807,9 @@ def _familywise(results: dict[str, dict[str, Any]], default: str) -> list[str]:
     c = np.corrcoef(z[:, idx].T)
     pairs = [f"`{res['identifiable'][i]}`/`{res['identifiable'][j]}` {c[i, j]:+.2f}"
              for i in range(n) for j in range(i + 1, n) if abs(c[i, j]) > 0.8]
-    return [f"Reading the per-error test: each band holds with 95% for a consistent filter, so "
-            f"with {n} errors tested at once a perfectly consistent filter has all {n} inside "
-            f"with probability 0.95^{n} = {p_all:.2f} (if the errors were independent), and "
-            f"{0.05 * n:.1f} outside on average. The family-wise band (Bonferroni, 95% for "
-            f"all {n} together) for {N} runs is [{fw[0]:.2f}, {fw[1]:.2f}]; in "
-            f"`{res['case']}` the default filter has outside it: "
-            + (", ".join(out) or "none") + ". Some final errors are strongly correlated "
-            "over the runs (|r| > 0.8), so their tests are not independent: "
-            + (", ".join(pairs) or "none") + ".", ""]
+    return _lines("familywise", n=n, p_all=f"{p_all:.2f}", n_out=f"{0.05 * n:.1f}", runs=N,
+                  lo=f"{fw[0]:.2f}", hi=f"{fw[1]:.2f}", case=res["case"],
+                  outside=", ".join(out) or "none", pairs=", ".join(pairs) or "none")
 
 
 def write_report(results: dict[str, dict[str, Any]], timing: dict[str, Any] | None = None
@@ -867,7 +838,7 @@ def write_report(results: dict[str, dict[str, Any]], timing: dict[str, Any] | No
             sim_s=f"{res['sim_s_mean']:.1f}", crb_s=f"{res['crb_s_mean']:.1f}")
     L += _sensitivity(results)
     L += _conclusion(results, default, timing)
-    L += SUITE_TEXT
+    L += _lines("suite")  # the numbers the suite (5 x 40 s) measured when it was written
     DOC.write_text("\n".join(L).rstrip() + "\n", encoding="utf-8")
 
 
@@ -952,27 +923,18 @@ def _over_flight(tavg: float, band: tuple[float, float]) -> str:
 
 def _conclusion(results: dict[str, dict[str, Any]], default: str,
                 timing: dict[str, Any] | None = None) -> list[str]:
-    L = ["## Targets", ""]
-    L += ["For every identifiable instrument error: ANEES (final estimate, 1 dof) inside its 95% "
-          "band, and RMSE ≤ 1.5 × CRB.", ""]
+    L = _lines("targets")
     for case, res in results.items():
         for f in _fl(res):
             met, fa, fr = _targets(res, f)
-            n = len(res["identifiable"])
-            L.append(f"- `{case}`, `{f}`{' (default)' if f == default else ''}: both targets met "
-                     f"for {len(met)} of {n} identifiable errors. ANEES outside "
-                     f"[{res['band_1dof'][0]:.2f}, {res['band_1dof'][1]:.2f}]: "
-                     + (", ".join(fa) or "none") + "; RMSE > 1.5 CRB: "
-                     + (", ".join(fr) or "none") + ".")
+            L.append(_text("target_line", case=case, filter=f,
+                           default_tag=_text("default_tag") if f == default else "",
+                           met=len(met), n=len(res["identifiable"]),
+                           lo=f"{res['band_1dof'][0]:.2f}", hi=f"{res['band_1dof'][1]:.2f}",
+                           anees_out=", ".join(fa) or "none", rmse_out=", ".join(fr) or "none"))
         L.append("")
     L += _familywise(results, default)
-    L += ["## Summary scores", ""]
-    L += ["Over the identifiable errors: geometric mean and maximum of RMSE/CRB, geometric mean "
-          "of the per-error ANEES, joint ANEES of the identifiable errors (time average and "
-          "final).", ""]
-    L += ["| case | filter | targets met | GM RMSE/CRB | max RMSE/CRB | GM ANEES | "
-          "joint ANEES (time avg) | joint ANEES (final) |",
-          "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    L += _lines("summary_scores")
     for case, res in results.items():
         sc = summary_scores(res)
         for f in _fl(res):
@@ -982,59 +944,16 @@ def _conclusion(results: dict[str, dict[str, Any]], default: str,
                      f"{d['tavg_sub']:.3f} [{res['band_sub'][0]:.2f}, {res['band_sub'][1]:.2f}] "
                      f"| {d['final_sub']:.3f} |")
     L.append("")
-    L += ["## Joint filter against the augmented EKF", ""]
+    L += _lines("paired_head")
     for case, res in results.items():
         b, w, s_ = _paired(res, "joint_ud/ekf")
-        L += [f"`{case}` (RMSE ratio joint_ud / ekf of the final estimate, identifiable errors, "
-              "95% paired bootstrap interval excluding 1):", "",
-              f"- joint_ud significantly more accurate: {', '.join(b) or 'none'};",
-              f"- joint_ud significantly less accurate: {', '.join(w) or 'none'};",
-              f"- no significant difference: {', '.join(s_) or 'none'}.", ""]
+        L += _lines("paired_case", case=case, better=", ".join(b) or "none",
+                    worse=", ".join(w) or "none", same=", ".join(s_) or "none")
     L += _discussion(results, default, timing)
     return L
 
 
-SUITE_TEXT = [
-    "## The Monte-Carlo tests in the suite", "",
-    "`test/integration/test_consistency.py` runs the same machinery small (5 flights × 40 s, seeds "
-    "1000-1004, errors from the filter's priors, noise = `noise.*`, recorded every 1 s) and "
-    "tests the time-averaged normalized ANEES of the 24-element error and of the identifiable "
-    "errors against the one-epoch 95% band of N runs × dof (`core.stats.anees_band`; the "
-    "epochs of one run are strongly correlated, so N·K·dof would be wrong: "
-    "`test/unit/test_analysis.py` shows the difference). Measured when this page was written:", "",
-    "| test | filter, settings | time-avg ANEES 24 dof | identifiable | band (24 dof) | result |",
-    "|---|---|---|---|---|---|",
-    "| consistency (default) | `ekf`, defaults (flights without model error) | 0.526 | 0.364 | "
-    "[0.763, 1.268] | fails (conservative): strict xfail, recorded finding |",
-    "| consistency (slow) | `joint_ud`, `joint`, defaults | 0.551 | 0.358 | [0.763, 1.268] | "
-    "fails (conservative): strict xfail |",
-    "| negative control | `ekf`, `noise.*` / 10 | 1182 | 86.6 | [0.763, 1.268] | "
-    "fails, as it must (test passes) |",
-    "| negative control (slow) | `joint_ud`, `joint`, `noise.*` / 10 | 7141 | 51.5 | "
-    "[0.763, 1.268] | fail, as they must |",
-    "| model holds (default) | `ekf`, defaults, open-loop flights with the disturbance "
-    "`process_noise.*` describes and the altitude walk `altitude_scale_sigma` describes | "
-    "1.008 | 0.898 | [0.763, 1.268] | consistent (test passes) |",
-    "| its negative control | `ekf`, same flights, `noise.*` / 10 | 177.0 | 141.6 | "
-    "[0.763, 1.268] | fails, as it must (test passes) |",
-    "| relinearized, model holds | `ekf`, `relinearize: true` (three passes), the same "
-    "open-loop flights | 0.893 | 0.783 | [0.763, 1.268] | consistent (test passes) |",
-    "| its negative control | the same, `noise.*` / 10 | 42.5 | 31.2 | [0.763, 1.268] | "
-    "fails, as it must (test passes) |",
-    "| positive control | `ekf`, linear regime: priors / 3, `process_noise.*` = 0, "
-    "`altitude_scale_sigma` = 0 | 1.003 | 0.867 | [0.763, 1.268] | consistent (test passes) |",
-    "| positive control (slow) | `joint_ud`, same | 0.943 | 0.810 | [0.763, 1.268] | "
-    "consistent |", "",
-    "(The identifiable band is [0.706, 1.345] for 15 dof and [0.714, 1.333] for 16.) ",
-    "The test `test_default_filter_consistent_when_its_model_holds` is the small version of "
-    "the `disturbed_open` case: there the default filter must be consistent, two-sided. "
-    "The positive control shows that the simulator, the message conversion, the sequencing "
-    "and the NEES computation are right: where the filter's model is exact and the problem "
-    "is nearly linear, the EKF is consistent. The failures of the default configuration are "
-    "therefore properties of the filters and their settings, recorded as strict xfails (an "
-    "XPASS after a fix fails the suite, so the marker gets removed).", "",
-]
-"""Numbers measured by the suite (5 x 40 s) when the page was written."""
+
 
 
 def _sensitivity(results: dict[str, dict[str, Any]]) -> list[str]:
@@ -1044,22 +963,12 @@ def _sensitivity(results: dict[str, dict[str, Any]]) -> list[str]:
     if len(rows) < 2 or "matched" not in results:
         return []
     ident = results["matched"]["identifiable"]
-    L = ["## Sensitivity to the model-error allowance `process_noise.*`", ""]
-    L += [f"The `matched` flights (the first runs of the same seeds) with every "
-          "`process_noise.*` scaled by k (k = 1: the defaults, k = 0: the `exact_model` "
-          f"case). Over the {len(ident)} errors identifiable in the `matched` case: "
-          "geometric mean of RMSE over the CRB of the simulated data (`CRB exact`, the same "
-          "reference for every row) and over the CRB of the filter's own noise model; the "
-          "joint ANEES of the errors identifiable in that row's case (their number in "
-          "parentheses) averaged over the flight, its maximum, and at the end, with the band "
-          "for that row's runs.", ""]  # fmt: skip
+    L = _lines("sensitivity", n=len(ident))
     summ: dict[str, list[tuple[float, float, float]]] = {}
     both: list[str] = []
     acc: list[str] = []
     cons: list[str] = []
     neither: list[str] = []
-    L += ["| k | runs | filter | GM RMSE / CRB exact | GM RMSE / CRB own | joint ANEES time avg | "
-          "max | final | band |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for k, c in rows:
         res = results[c]
         names = res["names"]
@@ -1089,25 +998,22 @@ def _sensitivity(results: dict[str, dict[str, Any]]) -> list[str]:
     for f, v in summ.items():
         kb, gb, ab = min(v, key=lambda r: r[1])
         kc, gc, ac = min(v, key=lambda r: abs(math.log(r[2])))
-        parts.append(f"`{f}`: most accurate at k = {kb:g} (GM RMSE/CRB exact {gb:.2f}, "
-                     f"joint ANEES {ab:.2f}); closest to consistent at k = {kc:g} "
-                     f"(ANEES {ac:.2f}, GM RMSE/CRB exact {gc:.2f})")
-    L += ["Summary: " + "; ".join(parts) + ". Within 1.5× the bound of the data (GM RMSE / "
-          "CRB exact ≤ 1.5) and consistent (joint ANEES over the flight inside the band): "
-          + (", ".join(both) or "no setting tried") + "; only within 1.5×: "
-          + (", ".join(acc) or "none") + "; only consistent: " + (", ".join(cons) or "none")
-          + "; neither: " + (", ".join(neither) or "none") + ".", ""]
+        parts.append(_text("sensitivity_filter", filter=f, k_best=f"{kb:g}",
+                           gm_best=f"{gb:.2f}", anees_best=f"{ab:.2f}", k_cons=f"{kc:g}",
+                           anees_cons=f"{ac:.2f}", gm_cons=f"{gc:.2f}"))
+    L += _lines("sensitivity_summary", filters="; ".join(parts),
+                both=", ".join(both) or "no setting tried", accurate=", ".join(acc) or "none",
+                consistent=", ".join(cons) or "none", neither=", ".join(neither) or "none")
     return L
 
 
 def _cost_line(t: dict[str, Any] | None) -> str:
     if not t:
-        return "- Cost: see the per-case tables (measured under the study's load)."
-    return ("- Cost (wall time of the sequencer + estimator loop per "
-            f"{t['duration_s']:g} s flight, one process, median of {t['runs']} flights): "
-            + ", ".join(f"`{f}` {t['filters'][f]['median_s']:.2f} s "
-                        f"({t['filters'][f]['us_per_step']:.0f} µs per IMU step)"
-                        for f in FILTERS if f in t["filters"]) + ".")
+        return _text("cost_unmeasured")
+    return _text("cost", duration=f"{t['duration_s']:g}", runs=t["runs"], filters=", ".join(
+        _text("cost_filter", filter=f, median=f"{t['filters'][f]['median_s']:.2f}",
+              us=f"{t['filters'][f]['us_per_step']:.0f}")
+        for f in FILTERS if f in t["filters"]))
 
 
 def run_timing(runs: int, duration: float) -> dict[str, Any]:

@@ -909,16 +909,10 @@ def _nonident_table(res: dict[str, Any]) -> list[str]:
 def _over_flight(tavg: float, band: tuple[float, float]) -> str:
     """What a time-averaged joint ANEES says, as a clause (for the EKF's section)."""
     if tavg > band[1]:
-        return (f": the EKF is mildly overconfident, its σ about {math.sqrt(tavg):.2f}× too "
-                "small on average, most during the maneuvers. The innovations are right "
-                "(NIS/dof ≈ 1, table above): the excess is in the instrument-error subspace, "
-                "the known weakness of the EKF as a parameter estimator (the gain's dependence "
-                "on the parameters is ignored) at errors of prior size; `eval/linearity.py` "
-                "(below) locates it")
+        return _text("over_flight_over", factor=f"{math.sqrt(tavg):.2f}")
     if tavg < band[0]:
-        return (f": the EKF is conservative over the flight, its σ about "
-                f"{1.0 / math.sqrt(max(tavg, 1e-12)):.2f}× too large on average")
-    return ": inside the band, consistent over the flight as well"
+        return _text("over_flight_under", factor=f"{1.0 / math.sqrt(max(tavg, 1e-12)):.2f}")
+    return _text("over_flight_inside")
 
 
 def _conclusion(results: dict[str, dict[str, Any]], default: str,
@@ -1423,91 +1417,67 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
     names = m["names"]
     n_id = len(m["identifiable"])
     all_met = [f for f in _fl(m) if sc[f]["met"] == n_id]
-    L = ["## Conclusion", ""]
-    L += [f"**The filter that measures best is `{best}`** (rule: most identifiable errors "
-          "meeting both targets, then the smallest geometric-mean RMSE/CRB, in the "
-          f"`{m['case']}` case: the default settings on data whose statistics they describe). "
-          f"The default `filter` is `{default}`"
-          + (" — the same." if best == default else
-             f": **the default should be `{best}`** (the paper's method stays available as "
-             "`joint_ud` / `joint`).")
-          + (" No filter meets both targets for every identifiable error: "
-             if not all_met else " Both targets are met for every identifiable error by "
-             + ", ".join(f"`{f}`" for f in all_met) + "; ")
-          + ", ".join(f"`{f}` {sc[f]['met']}/{n_id}" for f in _fl(m)) + ".", ""]
-    L += ["- Accuracy: geometric-mean RMSE/CRB over the identifiable errors "
-          + ", ".join(f"`{f}` {sc[f]['gm_rmse_crb']:.2f}" for f in _fl(m))
-          + " (max " + ", ".join(f"`{f}` {sc[f]['max_rmse_crb']:.2f}" for f in _fl(m)) + ").",
-          "- Consistency: joint ANEES of the identifiable errors averaged over the flight "
-          + ", ".join(f"`{f}` {sc[f]['tavg_sub']:.2f}" for f in _fl(m))
-          + f" against the band [{m['band_sub'][0]:.2f}, {m['band_sub'][1]:.2f}]; at the end "
-          + ", ".join(f"`{f}` {sc[f]['final_sub']:.2f}" for f in _fl(m)) + ".",
-          _cost_line(timing), ""]
+    L = _lines(
+        "conclusion", best=best, case=m["case"], default=default,
+        default_verdict=(_text("default_same") if best == default
+                         else _text("default_differs", best=best)),
+        all_met=(_text("all_met_none") if not all_met
+                 else _text("all_met", filters=_names(all_met))),
+        met=", ".join(f"`{f}` {sc[f]['met']}/{n_id}" for f in _fl(m)),
+        gm=", ".join(f"`{f}` {sc[f]['gm_rmse_crb']:.2f}" for f in _fl(m)),
+        max=", ".join(f"`{f}` {sc[f]['max_rmse_crb']:.2f}" for f in _fl(m)),
+        tavg=", ".join(f"`{f}` {sc[f]['tavg_sub']:.2f}" for f in _fl(m)),
+        lo=f"{m['band_sub'][0]:.2f}", hi=f"{m['band_sub'][1]:.2f}",
+        final=", ".join(f"`{f}` {sc[f]['final_sub']:.2f}" for f in _fl(m)),
+        cost=_cost_line(timing))
     if "ekf" in m["filters"]:
         _met, fa, fr = _targets(m, "ekf")
         se = sc["ekf"]
-        L += ["### The augmented EKF when its model holds", ""]
-        L += [f"In `{m['case']}` the EKF's RMSE is within 1.5× the CRB for "
-              + ("every identifiable error" if not fr else "all but " + ", ".join(fr))
-              + f" (max {se['max_rmse_crb']:.2f}), and its final ANEES is inside the band "
-              f"[{m['band_1dof'][0]:.2f}, {m['band_1dof'][1]:.2f}] for {n_id - len(fa)} of "
-              f"{n_id} (outside: " + (", ".join(fa) or "none") + "). Over the flight the joint "
-              f"ANEES of the identifiable errors is {se['tavg_sub']:.2f} (band "
-              f"[{m['band_sub'][0]:.2f}, {m['band_sub'][1]:.2f}])"
-              + _over_flight(se["tavg_sub"], m["band_sub"])
-              + "; at the end of the flight it is "
-              f"{se['final_sub']:.2f} ("
-              + ("inside" if _in_band(se["final_sub"], m["band_sub"]) else "outside")
-              + " the band)."]
         tt = _bias_t(m["filters"]["ekf"])
         tmax = max(abs(float(tt[names.index(n)])) for n in m["identifiable"])
-        if tmax < 3.0:
-            L[-1] += (f" No identifiable error has a significant mean error here (largest "
-                      f"|t| = {tmax:.1f})" + ("." if se["tavg_sub"] <= m["band_sub"][1] else
-                      ": the excess is in the spread of the errors from run "
-                      "to run, not in their mean. A second-order (Gaussian) correction of the "
-                      "mean for the bilinear terms of eq. 19 (rate × velocity, scale × input) "
-                      "would therefore not remove it, since in continuous time it changes the "
-                      "mean only. Linearizing about a better point does remove it: see "
-                      "*Offline relinearization* and *Background relinearization of the "
-                      "start* below (the default: what remains over the "
-                      "flight is the part before its swap, about 45 s after initialization)."))
-        L.append("")
+        mean_error = "" if tmax >= 3.0 else _text(
+            "ekf_no_mean_error", t=f"{tmax:.1f}",
+            end=(_text("ekf_no_mean_error_end") if se["tavg_sub"] <= m["band_sub"][1]
+                 else _text("ekf_excess_in_spread")))
+        L += _lines(
+            "ekf_holds", case=m["case"],
+            rmse_within=(_text("every_identifiable") if not fr
+                         else _text("all_but", names=", ".join(fr))),
+            max=f"{se['max_rmse_crb']:.2f}", lo=f"{m['band_1dof'][0]:.2f}",
+            hi=f"{m['band_1dof'][1]:.2f}", n_in=n_id - len(fa), n=n_id,
+            outside=", ".join(fa) or "none", tavg=f"{se['tavg_sub']:.2f}",
+            blo=f"{m['band_sub'][0]:.2f}", bhi=f"{m['band_sub'][1]:.2f}",
+            over_flight=_over_flight(se["tavg_sub"], m["band_sub"]),
+            final=f"{se['final_sub']:.2f}",
+            where=_text("inside" if _in_band(se["final_sub"], m["band_sub"]) else "outside"),
+            mean_error=mean_error)
     b, w, s_ = _paired(m, "joint_ud/ekf")
     pk, tk, _, _ = _peak(m, "joint_ud")
     pe, te, _, _ = _peak(m, "ekf")
     fj, fe = m["filters"]["joint_ud"], m["filters"]["ekf"]
     se_ = sc["ekf"]
     iu, iv = names.index("u"), names.index("bias_V")
-    L += ["### Does the joint filter (the paper) beat the augmented EKF?", ""]
-    verdict = ("No, not on this simulator." if len(w) > len(b) else
-               "Yes, on this simulator." if len(b) > len(w) else "Neither is better overall.")
-    L += [f"**{verdict}** With the same data and the same settings, the "
-          f"paper's filter is significantly less accurate than the augmented EKF for {len(w)} "
-          f"of the {len(m['identifiable'])} identifiable errors (RMSE ratio joint_ud/ekf: "
-          + (", ".join(w) or "none") + "), significantly more accurate for "
-          + (", ".join(b) or "none") + ", and not significantly different for the rest ("
-          + (", ".join(s_) or "none") + "). `joint` and `joint_ud` give the same numbers "
-          "(ratio 1 to the printed digits): the U-D factorization changes the numerics, not "
-          "the estimate.", ""]
+    verdict = _text("beats_no" if len(w) > len(b) else
+                    "beats_yes" if len(b) > len(w) else "beats_neither")
+    L += _lines("beats", verdict=verdict, n_worse=len(w), n=len(m["identifiable"]),
+                worse=", ".join(w) or "none", better=", ".join(b) or "none",
+                same=", ".join(s_) or "none")
     sj = sc["joint_ud"]
     _mj, faj, _frj = _targets(m, "joint_ud")
     lo_b, hi_b = m["band_sub"]
     if sj["tavg_sub"] > hi_b:
-        tone = "overconfident over the flight"
+        tone = "tone_over"
     elif sj["final_sub"] < lo_b:
-        tone = "conservative: its σ are larger than its errors"
+        tone = "tone_conservative"
     else:
-        tone = "consistent over the flight"
-    L += [f"Consistency: the joint filter is {tone}. The joint ANEES of its identifiable "
-          f"errors peaks at {pk:.2f} at t = {tk:.0f} s (the EKF's peak: {pe:.2f} at "
-          f"{te:.0f} s), averages {sj['tavg_sub']:.2f} over the flight and ends at "
-          f"{sj['final_sub']:.2f} (band [{lo_b:.2f}, {hi_b:.2f}]; EKF "
-          f"{se_['tavg_sub']:.2f} and {se_['final_sub']:.2f}). Per error, outside the band at "
-          f"the end: " + (", ".join(faj) or "none") + f". In {int(fj['diverged'][iu])} of "
-          f"{m['runs']} runs the `u` error and in {int(fj['diverged'][iv])} the `bias_V` error "
-          f"exceeded 10σ at some time (EKF: {int(fe['diverged'][iu])} and "
-          f"{int(fe['diverged'][iv])}).", ""]
+        tone = "tone_consistent"
+    L += _lines("joint_consistency", tone=_text(tone), peak=f"{pk:.2f}", t_peak=f"{tk:.0f}",
+                peak_ekf=f"{pe:.2f}", t_peak_ekf=f"{te:.0f}", tavg=f"{sj['tavg_sub']:.2f}",
+                final=f"{sj['final_sub']:.2f}", lo=f"{lo_b:.2f}", hi=f"{hi_b:.2f}",
+                tavg_ekf=f"{se_['tavg_sub']:.2f}", final_ekf=f"{se_['final_sub']:.2f}",
+                outside=", ".join(faj) or "none", div_u=int(fj["diverged"][iu]),
+                runs=m["runs"], div_v=int(fj["diverged"][iv]),
+                div_u_ekf=int(fe["diverged"][iu]), div_v_ekf=int(fe["diverged"][iv]))
     bj, be = _bias_t(fj), _bias_t(fe)
     big = [n for n in m["identifiable"] + ["u"] if abs(bj[names.index(n)]) > 3.0]
     big_e = [n for n in m["identifiable"] + ["u"] if abs(be[names.index(n)]) > 3.0]
@@ -1517,45 +1487,24 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
         return f"`{n}` {abs(e.mean()) / np.sqrt(np.mean(e**2)):.0%}"
 
     tj = max(abs(float(bj[names.index(n)])) for n in m["identifiable"] + ["u"])
-    L += ["Systematic errors (mean error over the runs; the injected errors have zero mean): "
-          + (("significant (|t| > 3) for " + ", ".join(f"`{n}`" for n in big)) if big else
-             f"none significant for the joint filter (largest |t| = {tj:.1f})")
-          + "; share |mean|/RMSE " + ", ".join(share(fj, n) for n in ("bias_V", "scale_r"))
-          + ". EKF: " + (("significant for " + ", ".join(f"`{n}`" for n in big_e))
-                         if big_e else "none significant")
-          + " (" + ", ".join(share(fe, n) for n in ("bias_V", "scale_r")) + ").", ""]
-    if _jacobian_point(str(m.get("code", ""))).startswith("at the lagged"):
-        L += ["Before the measurement Jacobians were taken at the lagged reference (the same "
-              "100 flights) the joint filter was strongly "
-              "overconfident: final ANEES `u` 7.97, `bias_V` 9.0, `scale_r` 7.2, joint ANEES "
-              "of the identifiable errors 5.4 averaged over the flight (peak 14.8), with "
-              "significant mean errors in `u`, `bias_V`, `scale_q`, `scale_r`. The cause was "
-              "the correlation between the gain, built from H at the running (noisy) "
-              "estimate, and the innovation (docs/design/linearization.md); the paper's time "
-              "update "
-              "uses that H a second time (M = A - J H, Kb, eqs. 13-18), which is why it "
-              "suffered more than the EKF. With the lagged reference that is gone; what "
-              "remains is a joint filter somewhat less accurate than the EKF and conservative.",
-              ""]
+    L += _lines(
+        "systematic",
+        joint=(_text("systematic_significant", names=_names(big)) if big
+               else _text("systematic_none_joint", t=f"{tj:.1f}")),
+        share=", ".join(share(fj, n) for n in ("bias_V", "scale_r")),
+        ekf=(_text("systematic_significant_ekf", names=_names(big_e)) if big_e
+             else _text("systematic_none")),
+        share_ekf=", ".join(share(fe, n) for n in ("bias_V", "scale_r")))
+    if _jacobian_point(str(m.get("code", ""))) == _text("jacobian_lagged"):
+        L += _lines("lagged_before")
 
     ref = mm or m
     crb, exact = _arr(ref["crb_rms"]), _arr(ref.get("crb_exact_rms", [math.nan] * len(names)))
     idx = [names.index(n) for n in ref["identifiable"]]
     if np.isfinite(exact[idx]).all():
         ratio = crb[idx] / exact[idx]
-        L += ["### The model-error allowance costs most of the accuracy (on the simulator)", ""]
-        L += [f"The CRB with the filters' noise model is {ratio.min():.1f}-{ratio.max():.1f}× "
-              "the CRB of the simulated data themselves (`CRB exact`, the same without "
-              "`process_noise.*`): the default model-error allowance (e.g. "
-              f"`process_noise.u` = {float(_params()['process_noise.u']):g} m/s/√s, about 30× "
-              "the accelerometer noise density 0.05 m/s² × √(5 ms)) tells the filters to "
-              "distrust the kinematics, so the instrument errors are learned from much less "
-              "information. On data without model error (`matched`) every filter is therefore "
-              "conservative (ANEES well below 1 for most errors); on data with it "
-              "(`disturbed`) the same allowance is what keeps the EKF's σ honest. On real data "
-              "some allowance is needed (gusts, a non-rigid airframe, sensor misalignment); "
-              "its size should be set from real flights (NIS over a flight: ≈ 1 when it is "
-              "right, below 1 when it is too large), not left at the default.", ""]
+        L += _lines("allowance", lo=f"{ratio.min():.1f}", hi=f"{ratio.max():.1f}",
+                    pn_u=f"{float(_params()['process_noise.u']):g}")
     if ex:
         sce = summary_scores(ex)
         bx, wx, sx = _paired(ex, "joint_ud/ekf")
@@ -1564,33 +1513,23 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
         more_acc = ju["gm_rmse_crb"] < ek["gm_rmse_crb"]
         blo, bhi = ex["band_sub"]
         usable = [f for f in ("joint_ud", "ekf") if blo <= sce[f]["tavg_sub"] <= bhi]
-        verdict = ("this is the regime of the paper's claim, and the claim holds there in "
-                   "direction" if less_over and more_acc else
-                   "the paper's claim holds there for consistency, not for accuracy"
-                   if less_over else "the paper's claim does not hold there either")
-        L += ["### With the exact model (`process_noise.*` = 0)"
-              + (": where the joint filter wins" if less_over and more_acc else ""), ""]
-        L += [f"`exact_model` ({ex['runs']} of the same flights, the filters' model-error "
-              "allowance removed, which the simulator does not need): targets met for "
-              + ", ".join(f"`{f}` {sce[f]['met']}/{len(ex['identifiable'])}" for f in _fl(ex))
-              + "; geometric-mean RMSE/CRB "
-              + ", ".join(f"`{f}` {sce[f]['gm_rmse_crb']:.2f}" for f in _fl(ex))
-              + "; joint ANEES of the identifiable errors over the flight "
-              + ", ".join(f"`{f}` {sce[f]['tavg_sub']:.1f}" for f in _fl(ex))
-              + f" (band [{blo:.2f}, {bhi:.2f}]), final "
-              + ", ".join(f"`{f}` {sce[f]['final_sub']:.1f}" for f in _fl(ex)) + ". "
-              "Without the allowance nothing masks the linearization error of prior-size "
-              "errors, and the augmented EKF shows what Ljung (1979) predicts of it as a "
-              "parameter estimator: its reported σ of the instrument errors shrinks below "
-              "its actual errors. Here the paper's filter is "
-              + ("less" if less_over else "more") + " overconfident than the EKF and "
-              + ("more" if more_acc else "less") + " accurate (paired RMSE ratio "
-              "joint_ud/ekf significantly below 1 for " + (", ".join(bx) or "none")
-              + ", above 1 for " + (", ".join(wx) or "none") + ", not significant for "
-              f"{len(sx)} others with {ex['runs']} runs): {verdict}"
-              + (", but neither filter is consistent there (both outside the band over the "
-                 "flight)." if not usable else
-                 f"; inside the band over the flight: {', '.join(usable)}."), ""]
+        verdict = _text("exact_claim_holds" if less_over and more_acc else
+                        "exact_claim_consistency" if less_over else "exact_claim_fails")
+        L += _lines(
+            "exact_model",
+            heading=_text("exact_heading_wins") if less_over and more_acc else "",
+            runs=ex["runs"],
+            met=", ".join(f"`{f}` {sce[f]['met']}/{len(ex['identifiable'])}" for f in _fl(ex)),
+            gm=", ".join(f"`{f}` {sce[f]['gm_rmse_crb']:.2f}" for f in _fl(ex)),
+            tavg=", ".join(f"`{f}` {sce[f]['tavg_sub']:.1f}" for f in _fl(ex)),
+            lo=f"{blo:.2f}", hi=f"{bhi:.2f}",
+            final=", ".join(f"`{f}` {sce[f]['final_sub']:.1f}" for f in _fl(ex)),
+            less_more=_text("less" if less_over else "more"),
+            more_less=_text("more" if more_acc else "less"),
+            better=", ".join(bx) or "none", worse=", ".join(wx) or "none", n_same=len(sx),
+            verdict=verdict,
+            usable=(_text("exact_none_consistent") if not usable
+                    else _text("exact_consistent", filters=", ".join(usable))))
     L += _feedback_section(results, default)
     L += _linearity_section()
     L += _relinearize_section()
@@ -1598,30 +1537,17 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
     L += _truth_section()
     if rl:
         scr = summary_scores(rl)
-        L += ["### Realistic case", ""]
-        L += [f"`realistic` ({rl['runs']} runs; the truth's errors and noise are smaller than "
-              "the filters assume): geometric-mean RMSE/CRB "
-              + ", ".join(f"`{f}` {scr[f]['gm_rmse_crb']:.2f}" for f in _fl(rl))
-              + ", joint ANEES of the identifiable errors over the flight "
-              + ", ".join(f"`{f}` {scr[f]['tavg_sub']:.2f}" for f in _fl(rl))
-              + ". ANEES below the band is expected here (the filters overstate the noise and "
-              "the priors); it is what an honest filter does when its assumptions are "
-              "pessimistic. Even so the joint filter's transient shows: its joint ANEES "
-              f"peaks at {_peak(rl, 'joint_ud')[0]:.2f} (t = {_peak(rl, 'joint_ud')[1]:.0f} s), "
-              f"the EKF's at {_peak(rl, 'ekf')[0]:.2f}; and the EKF is more accurate (paired "
-              "RMSE ratio joint_ud/ekf significantly above 1 for "
-              + (", ".join(_paired(rl, "joint_ud/ekf")[1]) or "none") + ", below 1 for "
-              + (", ".join(_paired(rl, "joint_ud/ekf")[0]) or "none") + ").", ""]
-    L += ["### Identifiability", ""]
-    L += [f"This maneuver program identifies {len(m['identifiable'])} of the 18 instrument "
-          "errors (CRB below half the prior). `bias_h` is not identifiable at all (CRB = "
-          "prior: nothing but the altimeter measures h), and every filter reports exactly that "
-          "(σ/prior = 1.000, error inside it, ANEES in the band: see the table of each case). "
-          + ("`" + "`, `".join(m["weakly_identifiable"]) + "` is only weakly identifiable "
-             "(the program has little lateral specific force to scale); "
-             if m["weakly_identifiable"] else "")
-          + "more side-force maneuvers (sideslips, flat turns) would be needed to identify it.",
-          ""]
+        L += _lines(
+            "realistic", runs=rl["runs"],
+            gm=", ".join(f"`{f}` {scr[f]['gm_rmse_crb']:.2f}" for f in _fl(rl)),
+            tavg=", ".join(f"`{f}` {scr[f]['tavg_sub']:.2f}" for f in _fl(rl)),
+            peak=f"{_peak(rl, 'joint_ud')[0]:.2f}", t_peak=f"{_peak(rl, 'joint_ud')[1]:.0f}",
+            peak_ekf=f"{_peak(rl, 'ekf')[0]:.2f}",
+            worse=", ".join(_paired(rl, "joint_ud/ekf")[1]) or "none",
+            better=", ".join(_paired(rl, "joint_ud/ekf")[0]) or "none")
+    weak = m["weakly_identifiable"]
+    L += _lines("identifiability", n=len(m["identifiable"]),
+                weak=_text("identifiability_weak", names=_names(weak)) if weak else "")
     return L
 
 

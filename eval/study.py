@@ -1056,34 +1056,15 @@ def _linearity_section() -> list[str]:
     def curve(cfg: str) -> str:
         return ", ".join(f"{v:.2f}" for v in c[cfg]["anees_errors_vs_t"])
 
-    t = ", ".join(f"{v:g}" for v in c[CASE_LIN_REF]["t"])
-    L = ["### Where the EKF's overconfidence comes from (`eval/linearity.py`)", ""]
-    L += [f"The exact model (no disturbance, `process_noise.*` = 0), {d['runs']} seeded "
-          f"180 s flights (seeds {d['seeds'][0]}-{d['seeds'][1]}), `ekf`; mean over the "
-          f"instrument errors of the per-error ANEES at t = {t} s, and the largest final "
-          f"ANEES (band for {d['runs']} runs [{d['band_1dof'][0]:.2f}, "
-          f"{d['band_1dof'][1]:.2f}]):", ""]
-    L += ["| priors | ANEES over time | largest final |", "|---|---|---|"]
-    for cfg in c:
-        L.append(f"| {cfg} | {curve(cfg)} | {worst(cfg)} |")
-    L += ["", "With small errors (priors / 3) the EKF is consistent over the whole flight; at "
-          "prior size it is not, so the cause is the linearization about errors of that "
-          "size, not the simulator or the noise model. The airspeed bias (3 m/s prior, the "
-          "largest, tied to `u`) is not the cause (`bias_V full`). Writing the input errors "
-          "in the form that is linear in the filter's parameters (a = m (1 − κ) − β, κ = "
-          "s/(1+s), β = b/(1+s): the contract's error model, reparametrized) removes the "
-          "excess of the lateral and normal accelerometer errors (`scale_ay`, `bias_az`, "
-          "`scale_az` drop out of the largest) and leaves the longitudinal ones (`bias_ax`, "
-          "`scale_ax`, `bias_q`, `bias_alpha`): the errors tied together by u̇ = r v − q w − "
-          "g sin θ + ax, whose products of uncertain states and rates a first-order filter "
-          "linearizes about errors of prior size.", ""]
+    L = _lines("linearity", runs=d["runs"], seed0=d["seeds"][0], seed1=d["seeds"][1],
+               t=", ".join(f"{v:g}" for v in c[CASE_LIN_REF]["t"]),
+               lo=f"{d['band_1dof'][0]:.2f}", hi=f"{d['band_1dof'][1]:.2f}",
+               rows=_block([f"| {cfg} | {curve(cfg)} | {worst(cfg)} |" for cfg in c]))
     if "disturbed" in c and "disturbed, linear input errors" in c:
         a0 = c["disturbed"]["anees_errors_vs_t"]
         a1 = c["disturbed, linear input errors"]["anees_errors_vs_t"]
-        L += [f"On `disturbed` flights (the default allowance, and the disturbance it "
-              f"describes) the mean ANEES over the flight is {np.mean(a0):.2f} in the "
-              f"contract's form and {np.mean(a1):.2f} in the linear form: the allowance "
-              "masks this nonlinearity, and the filters keep the contract's form.", ""]
+        L += _lines("linearity_disturbed", contract=f"{np.mean(a0):.2f}",
+                    linear=f"{np.mean(a1):.2f}")
     return L
 
 
@@ -1122,56 +1103,11 @@ def _relinearize_section() -> list[str]:
     cases = [c for c in order if (RESULTS / f"relinearize_{c}.json").is_file()]
     if not files:
         return []
-    L = ["### Offline relinearization: consistent where the single pass is not", ""]
-    L += ["What the single-pass EKF gets wrong is the point it linearizes about, not its "
-          "noise model. Three diagnostics on the `disturbed_open_fixed_h` flights (100 runs, "
-          "`ekf`) locate it:",
-          "",
-          "- *When*: the per-error ANEES of `bias_alpha` is inside the band until the second "
-          "(left) turn (0.93 at t = 78 s) and jumps to 1.6-1.8 during it; `bias_phi` is "
-          "overconfident (ANEES about 2) from the aileron doublet through the first turn "
-          "(t = 30-72 s), `u` / `bias_V` (about 3) and `v` / `bias_beta` (about 3) during "
-          "the first 20-50 s, and each recovers later; `bias_alpha`, which the turns "
-          "identify and nothing after them, keeps what it learned there.",
-          "- *In which flights*: the excess comes from the flights with large lateral "
-          "errors: `bias_alpha`'s ANEES is 2.0-2.7 in the runs whose true `bias_phi`, "
-          "`bias_beta`, `bias_r` or `scale_r` exceeds one prior sigma and about 1.3 in the "
-          "others. The worst flight (seed 10, final `bias_alpha` error −4.1σ) has `bias_phi` "
-          "at −2.6 prior sigmas; its `bias_phi` error stays at 4-5.5 of the filter's σ "
-          "through the first turn, and `bias_alpha` takes its error from the turns.",
-          "- *Not the measurement nonlinearity*: the Gaussian second-order measurement update "
-          "(½ tr(H_i P H_j P) added to S, exact Hessians of V, α, β) leaves `bias_alpha` at "
-          "1.49; evaluating the transition Jacobian at the predicted instead of the updated "
-          "state (first-estimates style) changes nothing (1.51); an iterated measurement "
-          "update (5 Gauss-Newton iterations) brings `bias_alpha` to 1.25 but makes `bias_V` "
-          "20 and `scale_r` 8.8. The products of prior-size state and instrument errors in "
-          "the kinematics of eq. 19 (velocity × angle in ḣ, rate × velocity, gravity × roll "
-          "angle) are what a first-order filter linearizes wrongly early in the flight.",
-          "",
-          "Offline the whole flight is there, so the filter can be linearized about a point "
-          "within about one final σ of the truth everywhere: `relinearize: true` "
-          "(flight_state_estimator/relinearize.py; `replay -p relinearize:=true`) runs the "
-          "filter once, then again with the instrument errors held at the first result "
-          "(the reference trajectory: its predicted states, or with the lagged Jacobian "
-          "reference on, the default, that reference's states), then a third time with the "
-          "same prior, noise and data and the models expanded to first order about the "
-          "reference (a linearized Kalman filter, one Gauss-Newton step of the batch "
-          "problem). The reference must be the predicted state, before each measurement: "
-          "with the updated one (which depends on that measurement's own noise) the third "
-          "pass was overconfident (`bias_V` ANEES 18 on 4 flights); with the predicted state "
-          "it still drifted in long trims like the single pass (docs/design/linearization.md). "
-          "Measured with "
-          "`eval/relinearize_study.py` (all numbers: docs/results/relinearize.md):",
-          "",
-          "| case | seeds | filter | outside the per-error band | max RMSE/CRB | "
-          "joint ANEES final | time avg | max | band | s per flight |",
-          "|---|---|---|---|---|---|---|---|---|---|"]
-    for path in files:
-        L += _variant_rows(json.loads(path.read_text(encoding="utf-8")))
+    L = _lines("relinearize", rows=_block(
+        [r for path in files for r in _variant_rows(json.loads(path.read_text(encoding="utf-8")))]))
     points = sorted({_jacobian_point(str(json.loads(p.read_text(encoding="utf-8"))
                                          .get("code", ""))) for p in files})
-    L += ["", "Measurement Jacobians of the single pass and of passes 1-2 in these runs: "
-          + "; ".join(points) + " (pass 3 is linearized about its reference either way)."]
+    L += _lines("relinearize_points", points="; ".join(points))
     by_case: dict[str, list[dict[str, Any]]] = {}
     for path in files:
         d = json.loads(path.read_text(encoding="utf-8"))
@@ -1181,38 +1117,29 @@ def _relinearize_section() -> list[str]:
             continue
         n_all = sum(d["runs"] for d in ds)
         lo, hi = cstats.anees_band(1, n_all)
-        L += ["", f"Pooled over the {len(ds)} sets of `{c}` ({n_all} flights), the final "
-              f"per-error ANEES (band [{lo:.2f}, {hi:.2f}]), outside the band:"]
+        variants = ""
         for k in ds[0]["filters"]:
             pooled = _pooled_anees(ds, k)
             out = [f"`{n}` {a:.2f}" for n, a in pooled.items() if not lo <= a <= hi]
-            L[-1] += f" {k}: {', '.join(out) or 'none'};"
-        L[-1] = L[-1].rstrip(";") + (". The per-error ANEES of one set of 100 flights is "
-                                      "noisy (a few flights with large errors dominate it): "
-                                      "compare the sets' rows above.")
+            variants += _text("relinearize_pooled_variant", variant=k,
+                              outside=", ".join(out) or "none")
+        L += _lines("relinearize_pooled", n_sets=len(ds), case=c, n_flights=n_all,
+                    lo=f"{lo:.2f}", hi=f"{hi:.2f}", variants=variants.rstrip(";"))
     notes = []
     if "disturbed" in cases:
-        notes.append("In the closed loop (`disturbed`) it removes the `bias_alpha` excess but "
-                     "not the scale-factor bias that the autopilot's feedback causes (section "
-                     "above): that is in the data, not in the linearization.")
+        notes.append(_text("relinearize_closed_loop"))
     if "matched" in cases:
         d = json.loads((RESULTS / "relinearize_matched.json").read_text(encoding="utf-8"))
         f0, f1 = (d["filters"][k] for k in ("ekf", "ekf relinearized"))
-        notes.append("Where the filters' assumptions are pessimistic (`matched`"
-                     + (", `realistic`" if "realistic" in cases else "") + ") it stays "
-                     "conservative and is more accurate: in `matched` the largest RMSE/CRB "
-                     f"falls from {max(f0['rmse_over_crb'].values()):.2f} to "
-                     f"{max(f1['rmse_over_crb'].values()):.2f}, and the single pass's "
-                     f"transient overconfidence (joint ANEES up to {f0['joint_anees_max']:.2f}) "
-                     f"is gone ({f1['joint_anees_max']:.2f}).")
+        notes.append(_text(
+            "relinearize_matched",
+            realistic=_text("relinearize_realistic") if "realistic" in cases else "",
+            before=f"{max(f0['rmse_over_crb'].values()):.2f}",
+            after=f"{max(f1['rmse_over_crb'].values()):.2f}",
+            peak_before=f"{f0['joint_anees_max']:.2f}", peak_after=f"{f1['joint_anees_max']:.2f}"))
     if notes:
         L += ["", " ".join(notes)]
-    L += ["", "The relinearized EKF is the estimator to use offline (flight path "
-          "reconstruction and data compatibility from recorded bags) when the whole flight "
-          "matters. It costs three filter passes, so the live node cannot run it; what it "
-          "can run, and now does by default, is the same for the start of the flight "
-          "(next section). Rows labelled `ekf` come from code before that existed: the "
-          "single pass.", ""]
+    L += _lines("relinearize_end")
     return L
 
 
@@ -1224,28 +1151,9 @@ def _background_section() -> list[str]:
                        + sorted(RESULTS.glob(f"{st}_{c}_s*.json")))]
     if not files:
         return []
-    L = ["### Background relinearization of the start (the default)", "",
-         "The diagnostics above put the damage early in the flight, while the instrument "
-         "errors are of prior size. So the estimator (node and replay alike) relinearizes "
-         "that part in the background, while the flight goes on "
-         "(flight_state_estimator/core/background_relinearize.py, "
-         "docs/design/background_relinearization.md): "
-         "`relinearize_after` s after initialization it takes as the reference trajectory "
-         "the conditional mean of its recorded predicted states given the instrument errors "
-         "estimated by then (x + P_xb P_bb⁻¹ (b − b(t)), what a second pass with the errors "
-         "held gives for a linear system), runs a second filter over its logged inputs from "
-         "the start, linearized about that reference up to its end and ordinary after it, "
-         "and swaps that filter's state in once it has caught up "
-         "(`relinearize_speed` = 3 logged IMU samples per live one: at 1.5x "
-         "`relinearize_after`). Measured with `eval/relinearize_study.py --set background` "
-         "(`ekf`; `relinearize_after` 0 is the plain single pass of the current code):",
-         "",
-         "| case | seeds | relinearize_after | outside the per-error band | max RMSE/CRB | "
-         "joint ANEES final | time avg | max | band | s per flight |",
-         "|---|---|---|---|---|---|---|---|---|---|"]
-    for path in files:
-        L += _variant_rows(json.loads(path.read_text(encoding="utf-8")),
-                           strip="relinearize_after ")
+    L = _lines("background", rows=_block(
+        [r for path in files for r in _variant_rows(json.loads(path.read_text(encoding="utf-8")),
+                                                    strip="relinearize_after ")]))
     by_case: dict[str, list[dict[str, Any]]] = {}
     for path in files:
         d = json.loads(path.read_text(encoding="utf-8"))
@@ -1260,15 +1168,12 @@ def _background_section() -> list[str]:
         for k in common:
             pooled = _pooled_anees(ds, k)
             out = [f"`{n}` {a:.2f}" for n, a in pooled.items() if not lo <= a <= hi]
-            parts.append(f"{k.replace('relinearize_after ', '')}: {', '.join(out) or 'none'}")
-        L += ["", f"Pooled over the {len(ds)} sets of `{c}` ({n_all} flights; "
-              f"`relinearize_after` values in both), the final per-error ANEES outside the "
-              f"band [{lo:.2f}, {hi:.2f}]: " + "; ".join(parts) + "."]
-    L += ["", "The time average includes the part of the flight before the swap, where the "
-          "estimate is still the single pass's. With 16 errors tested at 95 % each, a "
-          "consistent filter has at least one outside its band in about half of such "
-          "studies (1 - 0.95^16 = 0.56); a value just outside, on the conservative side, is "
-          "what that looks like, a value of 1.5 is not.", ""]
+            parts.append(_text("background_pooled_variant",
+                               variant=k.replace("relinearize_after ", ""),
+                               outside=", ".join(out) or "none"))
+        L += _lines("background_pooled", n_sets=len(ds), case=c, n_flights=n_all,
+                    lo=f"{lo:.2f}", hi=f"{hi:.2f}", variants="; ".join(parts))
+    L += _lines("background_end")
     return L
 
 

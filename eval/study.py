@@ -1193,9 +1193,9 @@ def _mean_z_text(ds: list[dict[str, Any]], label: str, names: list[str]) -> str:
     parts = []
     for d in have:
         s0, s1 = d["seeds"]
-        parts.append(f"seeds {s0}-{s1}: " + ", ".join(
-            "`{}` {:+.2f} (t {:+.1f})".format(n, *_mean_z_t(d, label, n)) for n in names))
-    return " (mean error / σ over the runs, with its t statistic: " + "; ".join(parts) + ")"
+        parts.append(_text("mean_z_set", seed0=s0, seed1=s1, values=", ".join(
+            "`{}` {:+.2f} (t {:+.1f})".format(n, *_mean_z_t(d, label, n)) for n in names)))
+    return _text("mean_z", sets="; ".join(parts))
 
 
 def _matched_truth_text(label: str, names: list[str]) -> str:
@@ -1209,13 +1209,10 @@ def _matched_truth_text(label: str, names: list[str]) -> str:
         return ""
     t = {n: _mean_z_t(d, label, n) for n in names}
     big = [n for n in names if abs(t[n][1]) > 3.0]
-    return (f" On the {d['runs']} `matched` flights (the same program without the "
-            "disturbance, so the true trajectory carries none) its mean errors of the same "
-            "elements are " + ", ".join(f"`{n}` {m:+.2f} σ (t {tt:+.1f})"
-                                       for n, (m, tt) in t.items())
-            + (": none significant (|t| > 3), which supports that cause" if not big else
-               f": {', '.join(big)} significant, so the disturbance is not the whole cause")
-            + ".")
+    return _text("matched_truth", runs=d["runs"],
+                 values=", ".join(f"`{n}` {m:+.2f} σ (t {tt:+.1f})" for n, (m, tt) in t.items()),
+                 verdict=(_text("matched_truth_none") if not big
+                          else _text("matched_truth_some", names=", ".join(big))))
 
 
 def _truth_section() -> list[str]:
@@ -1234,19 +1231,9 @@ def _truth_section() -> list[str]:
              if not d["band_1dof"][0] <= a <= d["band_1dof"][1]
              and d["filters"][tru]["anees"][n] <= d["band_1dof"][1]]
     reproduced = bool(diffs) and max(diffs) <= 0.05
-    L = ["### The remaining misses are not the linearization's" if reproduced else
-         "### The default against a filter linearized about the truth", "",
-         "A filter linearized about the true trajectory for the whole flight "
-         "(`eval/relinearize_study.py --set truth`: pass 3 with `analysis.truth_reference` "
-         "as its reference; its covariance is then the CRB along the truth, which "
-         "`test_analysis.py` checks) is the point every relinearization aims at. It cannot "
-         "be run on real data; here it tells whether what the default still misses comes "
-         "from where it linearizes. Same flights, same noise model:", "",
-         "| case | seeds | filter | outside the per-error band | max RMSE/CRB | "
-         "joint ANEES final | time avg | max | band | s per flight |",
-         "|---|---|---|---|---|---|---|---|---|---|"]
-    for d in ds:
-        L += _variant_rows(d)
+    L = _lines("truth", heading=_text("truth_heading_reproduced" if reproduced
+                                      else "truth_heading"),
+               rows=_block([r for d in ds for r in _variant_rows(d)]))
     L += [""]
     for d in ds:
         lo, hi = d["band_1dof"]
@@ -1254,58 +1241,41 @@ def _truth_section() -> list[str]:
         miss = [n for n, a in a0.items() if not lo <= a <= hi]
         if miss:
             s0, s1 = d["seeds"]
-            L += [f"- Seeds {s0}-{s1}: outside the band for the default "
-                  + ", ".join(f"`{n}` {a0[n]:.2f} (about the truth {a1[n]:.2f})" for n in miss)
-                  + "."]
+            L.append(_text("truth_seed_misses", seed0=s0, seed1=s1, misses=", ".join(
+                _text("truth_seed_miss", element=n, default=f"{a0[n]:.2f}", truth=f"{a1[n]:.2f}")
+                for n in miss)))
     n_all = sum(d["runs"] for d in ds)
     lo, hi = cstats.anees_band(1, n_all)
     pooled = {k: _pooled_anees(ds, k) for k in (dflt, tru)}
     for k in (dflt, tru):
         out = [f"`{n}` {a:.2f}" for n, a in pooled[k].items() if not lo <= a <= hi]
-        L += [f"- Pooled over the {n_all} flights (band [{lo:.2f}, {hi:.2f}]), {k}: "
-              + (", ".join(out) or "none outside") + "."]
+        L.append(_text("truth_pooled", n_flights=n_all, lo=f"{lo:.2f}", hi=f"{hi:.2f}",
+                       variant=k, outside=", ".join(out) or _text("truth_pooled_none")))
     if diffs:
-        L += ["", ("Every value of the default outside its set's band (where the "
-                   "truth-linearized filter is not itself overconfident) is the truth-linearized "
-                   f"filter's too, within {max(diffs):.2f}: these misses are not where the "
-                   "default linearizes, but what these flights give a filter with this noise "
-                   "model: their errors came out below the CRB (RMSE/CRB of the default: "
-                   + ", ".join(f"`{n}` {d['filters'][dflt]['rmse_over_crb'][n]:.2f}"
-                               for d in ds for n, a in d["filters"][dflt]["anees"].items()
-                               if not d["band_1dof"][0] <= a <= d["band_1dof"][1])
-                   + "); moving them would mean "
-                   "changing the noise model to fit the simulator's flights.") if reproduced
-              else (f"The default's values outside their set's band differ from the "
-                    f"truth-linearized filter's by up to {max(diffs):.2f}.")]
+        L += ["", _text("truth_reproduced", diff=f"{max(diffs):.2f}", ratios=", ".join(
+            f"`{n}` {d['filters'][dflt]['rmse_over_crb'][n]:.2f}"
+            for d in ds for n, a in d["filters"][dflt]["anees"].items()
+            if not d["band_1dof"][0] <= a <= d["band_1dof"][1])) if reproduced
+            else _text("truth_differ", diff=f"{max(diffs):.2f}")]
     low = [n for n, a in pooled[dflt].items() if a < lo]
     comparable = [n for n in low if pooled[tru][n] <= hi]
     same = [n for n in comparable if abs(pooled[tru][n] - pooled[dflt][n]) <= 0.05]
     if low and not comparable:
-        L += ["", "Pooled, the default is conservative in "
-              + ", ".join(f"`{n}` {pooled[dflt][n]:.2f}" for n in low)
-              + "; the truth-linearized filter is itself overconfident there (below), so the "
-              "two cannot be compared."]
+        L += ["", _text("truth_low_incomparable",
+                        values=", ".join(f"`{n}` {pooled[dflt][n]:.2f}" for n in low))]
     elif low:
-        L += ["", "Pooled, the default's conservative values "
-              + (", ".join(f"`{n}`" for n in same) or "none") + " are the truth-linearized "
-              "filter's within 0.05"
-              + ("" if len(same) == len(comparable) else
-                 "; " + ", ".join(f"`{n}`" for n in comparable if n not in same)
-                 + " differ by more")
-              + ("" if len(comparable) == len(low) else
-                 "; " + ", ".join(f"`{n}`" for n in low if n not in comparable)
-                 + " cannot be compared: there the truth-linearized filter is itself "
-                 "overconfident (below)") + "."]
+        L += ["", _text(
+            "truth_low", same=_names(same) or "none",
+            differ=("" if len(same) == len(comparable) else _text(
+                "truth_low_differ", names=_names([n for n in comparable if n not in same]))),
+            incomparable=("" if len(comparable) == len(low) else _text(
+                "truth_low_cannot", names=_names([n for n in low if n not in comparable]))))]
     hi_t = [n for n, a in pooled[tru].items() if a > hi]
     if hi_t:
-        L += ["", "The filter linearized about the truth is itself overconfident in "
-              + ", ".join(f"`{n}` {pooled[tru][n]:.2f}" for n in hi_t)
-              + _mean_z_text(ds, tru, hi_t) + ". The probable cause: its Jacobians at "
-              "the true state carry that instant's unmodelled disturbance, which its "
-              "innovation measures too, and a gain correlated with the innovation drifts "
-              "(what the lagged Jacobian reference avoids for the predicted state: "
-              "docs/design/linearization.md)." + _matched_truth_text(tru, hi_t)
-              + " The truth is a diagnostic reference here, not a better one."]
+        L += ["", _text("truth_overconfident",
+                        values=", ".join(f"`{n}` {pooled[tru][n]:.2f}" for n in hi_t),
+                        mean_z=_mean_z_text(ds, tru, hi_t),
+                        matched=_matched_truth_text(tru, hi_t))]
     return [*L, ""]
 
 

@@ -5,7 +5,9 @@ instrument errors; all three filters on the same samples with the same
 parameters (params.defaults()); errors against truth; the posterior
 Cramer-Rao bound along each true trajectory; NEES against chi-square bands.
 Writes ``eval/results/<case>.json`` (small: per-run final values and aggregated
-time series) and ``docs/results/evaluation.md`` with its plots in ``docs/img/``.
+time series) and ``docs/results/evaluation.md`` with its plots in ``docs/img/``; the page's
+prose is ``eval/templates/evaluation.md`` (named fragments this script fills with the
+numbers).
 
 Cases:
 

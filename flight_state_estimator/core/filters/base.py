@@ -359,8 +359,8 @@ class Filter:
     """Common base: state handling, gating, guards, counters, fixed elements.
 
     Subclasses implement the covariance representation through the hooks
-    ``_init_cov``, ``_cov``, ``_var``, ``_innovation_cov``, ``_apply_update`` and
-    ``_time_update``.
+    ``_init_cov``, ``_get_factors`` / ``_set_factors`` (the snapshot's), ``_cov``, ``_var``,
+    ``_innovation_cov``, ``_apply_update`` and ``_time_update``.
     """
 
     name: str = "base"

@@ -5,7 +5,9 @@ instrument errors; all three filters on the same samples with the same
 parameters (params.defaults()); errors against truth; the posterior
 Cramer-Rao bound along each true trajectory; NEES against chi-square bands.
 Writes ``eval/results/<case>.json`` (small: per-run final values and aggregated
-time series) and ``docs/results/evaluation.md`` with its plots in ``docs/img/``.
+time series) and ``docs/results/evaluation.md`` with its plots in ``docs/img/``; the page's
+prose is ``eval/templates/evaluation.md`` (named fragments this script fills with the
+numbers).
 
 Cases:
 
@@ -31,6 +33,8 @@ import math
 import multiprocessing as mp
 import os
 import platform
+import re
+import string
 import sys
 import time
 from pathlib import Path
@@ -79,6 +83,8 @@ def _fl(res: dict[str, Any]) -> list[str]:
     return [f for f in FILTERS if f in res["filters"]]
 RESULTS = ROOT / "eval" / "results"
 DOC = ROOT / "docs" / "results" / "evaluation.md"
+TEMPLATE = ROOT / "eval" / "templates" / "evaluation.md"
+"""The page's prose: named fragments that write_report fills with the computed numbers."""
 IMG = ROOT / "docs" / "img"
 RECORD_EVERY = 0.5  # s, estimates recorded for convergence times
 SERIES_EVERY = 2.0  # s, time series kept for NEES vs time and the plots
@@ -103,6 +109,36 @@ DISPLAY: dict[str, tuple[float, str]] = {
 # ----------------------------------------------------------------------------------
 # One Monte-Carlo run (worker)
 # ----------------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=1)
+def _fragments() -> dict[str, string.Template]:
+    """The fragments of TEMPLATE: each from its line ``<!-- fragment NAME -->`` to the next
+    one (without the newline before it), as string.Template."""
+    parts = re.split(r"^<!-- fragment (\S+) -->\n", TEMPLATE.read_text(encoding="utf-8"),
+                     flags=re.M)
+    return {name: string.Template(text.removesuffix("\n"))
+            for name, text in zip(parts[1::2], parts[2::2], strict=True)}
+
+
+def _text(name: str, **values: Any) -> str:
+    """Fragment ``name`` filled with ``values`` (str() of each; a missing one raises)."""
+    return _fragments()[name].substitute(values)
+
+
+def _lines(name: str, **values: Any) -> list[str]:
+    """_text as the page's lines."""
+    return _text(name, **values).split("\n")
+
+
+def _block(lines: list[str]) -> str:
+    """Computed lines as one value of a fragment."""
+    return "\n".join(lines)
+
+
+def _names(names: list[str]) -> str:
+    """Element names as the page lists them: `a`, `b`."""
+    return ", ".join(f"`{n}`" for n in names)
 
 
 def _params() -> dict[str, Any]:
@@ -241,23 +277,19 @@ def _has_commit(commit: str, code: str) -> bool | None:
 
 
 def _code_point(commit: str, code: str, yes: str, no: str) -> str:
-    """``yes`` if a case's code version contains ``commit``, else ``no``."""
+    """Fragment ``yes`` if a case's code version contains ``commit``, else ``no``."""
     has = _has_commit(commit, code)
-    return "unknown (no git)" if has is None else yes if has else no
+    return _text("no_git" if has is None else yes if has else no)
 
 
 def _jacobian_point(code: str) -> str:
     """Which linearization point of the measurements a case's code version used."""
-    return _code_point(LAGGED_JACOBIAN_COMMIT, code,
-                       "at the lagged reference (`jacobian_reset_interval` = 5 s, the default)",
-                       "at the running estimate (code older than `jacobian_reset_interval`)")
+    return _code_point(LAGGED_JACOBIAN_COMMIT, code, "jacobian_lagged", "jacobian_running")
 
 
 def _background_point(code: str) -> str:
     """Whether a case's code version had the background relinearization of the start."""
-    return _code_point(BACKGROUND_RELIN_COMMIT, code,
-                       "on (`relinearize_after` = 30 s, the default)",
-                       "none (code older than `relinearize_after`: the single pass)")
+    return _code_point(BACKGROUND_RELIN_COMMIT, code, "background_on", "background_none")
 
 
 def aggregate(runs: list[dict[str, Any]], case: str, duration: float) -> dict[str, Any]:
@@ -598,16 +630,8 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
 
     exact = _arr(res.get("crb_exact_rms", [math.nan] * len(names)))
     has_exact = bool(np.isfinite(exact).any())
-    L += ["#### Key table: accuracy against the bound, and consistency (final estimate)", ""]
-    L += [f"CRB: RMS over the {N} runs of the posterior CRB with the filters' noise model "
-          "(display units)"
-          + ("; CRB exact: the same without the model-error noise `process_noise.*`, i.e. the "
-             "bound of the simulated data themselves (an estimator that keeps the model-error "
-             "allowance cannot reach it; RMSE < CRB is possible because the simulator has no "
-             "model error)" if has_exact else "")
-          + f". ANEES: mean over runs of (error/σ)², 95% band for {N} runs "
-          f"[{b1[0]:.2f}, {b1[1]:.2f}], **bold** outside. (n.i.) not identifiable, (weak) "
-          "weakly identifiable.", ""]  # fmt: skip
+    L += _lines("key_table", runs=N, exact_note=_text("key_table_exact") if has_exact else "",
+                band_lo=f"{b1[0]:.2f}", band_hi=f"{b1[1]:.2f}")
     hdr = "| element | unit | CRB/prior | CRB |" + (" CRB exact |" if has_exact else "")
     hdr += "".join(f" {f} RMSE |" for f in _fl(res))
     hdr += "".join(f" {f} RMSE/CRB |" for f in _fl(res))
@@ -629,13 +653,7 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
         L.append(row)
     L.append("")
 
-    L += ["#### Per filter: reported sigma, 3σ violations, divergences", ""]
-    L += [f"Mean reported σ of the final estimate (display units); mean error over the runs "
-          "(**bold**: systematic, |mean| > 3 standard errors; the errors are drawn with zero "
-          "mean, so an unbiased estimator has none); `>3σ`: runs with |error| > 3σ "
-          f"at the end (a consistent filter: {0.0027 * N:.2f} of {N} expected); `div`: runs "
-          "with a non-finite estimate or |error| > 10σ at any recorded epoch (every "
-          f"{SERIES_EVERY:g} s).", ""]  # fmt: skip
+    L += _lines("sigma_table", expected=f"{0.0027 * N:.2f}", runs=N, every=f"{SERIES_EVERY:g}")
     hdr = "| element |" + "".join(f" {f} σ | {f} mean error | {f} >3σ | {f} div |"
                                   for f in _fl(res))  # fmt: skip
     L += [hdr, "|---|" + "---|---|---|---|" * len(_fl(res))]
@@ -654,14 +672,9 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
 
     # Joint NEES
     bs, b24 = res["band_sub"], res["band_24"]
-    L += ["#### Joint NEES", ""]
-    L += [f"Normalized ANEES (NEES / dof averaged over the {N} runs) of the full 24-element "
-          f"error and of the {len(res['identifiable'])} identifiable instrument errors jointly "
-          "(with their cross-covariances), at the final estimate and averaged over the flight "
-          f"(every {SERIES_EVERY:g} s). 95% bands: 24 dof [{b24[0]:.3f}, {b24[1]:.3f}], "
-          f"identifiable [{bs[0]:.3f}, {bs[1]:.3f}] (the one-epoch band, which is also the "
-          "conservative band for the time average: the epochs of one run are not independent).",
-          ""]  # fmt: skip
+    L += _lines("joint_nees", runs=N, n_identifiable=len(res["identifiable"]),
+                every=f"{SERIES_EVERY:g}", b24_lo=f"{b24[0]:.3f}", b24_hi=f"{b24[1]:.3f}",
+                bs_lo=f"{bs[0]:.3f}", bs_hi=f"{bs[1]:.3f}")
     L += ["| filter | 24: final | 24: time avg | 24: max | ident.: final | ident.: time avg | "
           "ident.: max |", "|---|---|---|---|---|---|---|"]  # fmt: skip
     for f in _fl(res):
@@ -673,13 +686,7 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
     L.append("")
 
     # Convergence
-    L += ["#### Time to converge", ""]
-    L += ["Median over runs (s). `t2σ`: the error enters its own ±2σ and stays there (an error "
-          "already inside its prior ±2σ counts as converged at 0 s, so this is small for a "
-          "consistent filter by construction); `settle`: the error enters ±2σ_final (the "
-          "run's final σ) and stays there: the time to reach the final accuracy. `never`: "
-          f"runs whose final error is outside 2σ (expected ≈ {0.0455 * N:.1f} of {N} for a "
-          f"consistent filter). Estimates recorded every {RECORD_EVERY:g} s.", ""]  # fmt: skip
+    L += _lines("convergence", expected=f"{0.0455 * N:.1f}", runs=N, every=f"{RECORD_EVERY:g}")
     hdr = "| error |" + "".join(f" {f} t2σ | {f} never | {f} settle |" for f in _fl(res))
     L += [hdr, "|---|" + "---|---|---|" * len(_fl(res))]
     for i, n in enumerate(names):
@@ -694,9 +701,7 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
     L.append("")
 
     # Comparison joint vs ekf
-    L += ["#### Joint filter against the augmented EKF (paired, same runs)", ""]
-    L += ["RMSE ratio of the final estimates with a 95% bootstrap interval over runs "
-          "(< 1: the first filter is more accurate; interval excluding 1: significant).", ""]
+    L += _lines("paired_table")
     keys = [k for k in ("joint_ud/ekf", "joint/ekf", "joint_ud/joint") if k in res["compare"]]
     cu = res["compare"]["joint_ud/ekf"]
     L += ["| element | joint_ud / ekf | 95% interval |" + "".join(f" {k.replace('/', ' / ')} |"
@@ -709,13 +714,7 @@ def _case_tables(res: dict[str, Any], default: str) -> list[str]:
     L.append("")
 
     # NIS, wall time
-    L += ["#### Innovations and cost", ""]
-    L += ["Mean NIS per degree of freedom over all updates of all runs (innovations of an "
-          "optimal filter are white, so the band is that of one chi-square with the total dof: "
-          "very narrow); gate rejections; wall time of the sequencer + estimator loop per "
-          f"{res['duration_s']:g} s flight (one process of {res.get('jobs', 2)} running in "
-          "parallel on the 2-core machine, which other users shared during the run: compare "
-          "the filters with each other only; the clean timing is in the conclusion).", ""]
+    L += _lines("nis_table", duration=f"{res['duration_s']:g}", jobs=res.get("jobs", 2))
     L += ["| filter | NIS/dof air data | NIS/dof altitude | NIS/dof attitude | gate rejections | "
           "non-finite refused | wall time per flight (s) | per IMU step (µs) |",
           "|---|---|---|---|---|---|---|---|"]  # fmt: skip
@@ -767,32 +766,9 @@ def _feedback_section(results: dict[str, dict[str, Any]], default: str) -> list[
         if abs(per_case[0][1][i]) > 3.0:
             biased.append(n)
         rows.append(f"| `{n}` | " + " | ".join(cells) + " |")
-    L = ["### Closed loop: the autopilot's reaction to the disturbance biases the estimates", ""]
-    L += [f"`disturbed` ({cl['runs']} runs) and `disturbed_open` ({op['runs']} runs) fly "
-          f"the same flights (seeds from 0: the first {min(cl['runs'], op['runs'])} are the "
-          "same errors, noise and disturbance draws). The only difference: in `disturbed` the "
-          "autopilot corrects the disturbance, so the IMU's inputs react to it; in "
-          "`disturbed_open` the inputs are exactly those of the undisturbed flight. Final "
-          f"estimate of `{default}`, mean error over the runs, mean of error/σ, t statistic of "
-          "the mean error (|t| > 3: significant), and ANEES:", ""]
-    L += ["| element | closed: mean error | mean z | t | ANEES | open: mean error | mean z | t "
-          "| ANEES |", "|---|---|---|---|---|---|---|---|---|", *rows, ""]
-    L += ["Significant mean errors in closed loop: " + (", ".join(f"`{n}`" for n in biased)
-                                                       or "none") + ". "
-          "The mechanism is closed-loop identification bias: the gyros and accelerometers "
-          "see the autopilot's corrections but not the disturbance being corrected, so the "
-          "inputs are correlated with the filter's own state error, while every Kalman filter "
-          "with known inputs treats them as exogenous. The filter then attributes part of each "
-          "correction to the scale factors (both gyro scale factors come out too large) and "
-          "to `scale_az` / `bias_az`, and its σ does not contain that bias. The same "
-          "mechanism exists in real flights in turbulence: a gust changes the air-relative "
-          "velocity without an acceleration the accelerometers see, and the aircraft's "
-          "response to it (its own stability, the pilot or the autopilot) is in the IMU's "
-          "inputs. Practice, as in flight-test data compatibility work generally: identify the "
-          "instrument errors from open-loop maneuvers (pre-programmed or stick inputs, "
-          "autopilot off) in calm air, and treat scale factors estimated from closed-loop "
-          "segments in turbulence as biased by up to about their σ.", ""]
-    return L
+    return _lines("feedback", runs_closed=cl["runs"], runs_open=op["runs"],
+                  runs_common=min(cl["runs"], op["runs"]), default=default,
+                  rows=_block(rows), biased=_names(biased) or "none")
 
 
 def _targets(res: dict[str, Any], filt: str) -> tuple[list[str], list[str], list[str]]:
@@ -833,118 +809,38 @@ def _familywise(results: dict[str, dict[str, Any]], default: str) -> list[str]:
     c = np.corrcoef(z[:, idx].T)
     pairs = [f"`{res['identifiable'][i]}`/`{res['identifiable'][j]}` {c[i, j]:+.2f}"
              for i in range(n) for j in range(i + 1, n) if abs(c[i, j]) > 0.8]
-    return [f"Reading the per-error test: each band holds with 95% for a consistent filter, so "
-            f"with {n} errors tested at once a perfectly consistent filter has all {n} inside "
-            f"with probability 0.95^{n} = {p_all:.2f} (if the errors were independent), and "
-            f"{0.05 * n:.1f} outside on average. The family-wise band (Bonferroni, 95% for "
-            f"all {n} together) for {N} runs is [{fw[0]:.2f}, {fw[1]:.2f}]; in "
-            f"`{res['case']}` the default filter has outside it: "
-            + (", ".join(out) or "none") + ". Some final errors are strongly correlated "
-            "over the runs (|r| > 0.8), so their tests are not independent: "
-            + (", ".join(pairs) or "none") + ".", ""]
+    return _lines("familywise", n=n, p_all=f"{p_all:.2f}", n_out=f"{0.05 * n:.1f}", runs=N,
+                  lo=f"{fw[0]:.2f}", hi=f"{fw[1]:.2f}", case=res["case"],
+                  outside=", ".join(out) or "none", pairs=", ".join(pairs) or "none")
 
 
 def write_report(results: dict[str, dict[str, Any]], timing: dict[str, Any] | None = None
                  ) -> None:
     """docs/results/evaluation.md from the cached results of each case."""
     default = str(pr.defaults()["filter"])
-    L: list[str] = ["# Evaluation: the joint filter against the augmented EKF", ""]
-    L += ["Generated by `eval/study.py` (`.venv/bin/python eval/study.py --runs N --duration S "
-          "--jobs 2`; `--report-only` regenerates this page and its plots from "
-          "`eval/results/*.json`). Everything below is measured on simulated flights; the "
-          "numbers in the text are taken from the tables.", ""]
-    m = results.get("matched")
-    L += ["## Set-up", ""]
-    ref = m or next(iter(results.values()))
-    L += [f"- **Flights**: the simulator's default maneuver program (`simulate.build_program`: "
-          "trim, elevator 3-2-1-1, aileron and rudder doublets, ±45° turns, pull-up/push-over, "
-          f"speed change), {ref['duration_s']:g} s each, IMU 200 Hz, air data and attitude "
-          "50 Hz, altitude 25 Hz, no wind, no outliers, no dropouts; seeded (seed = run number).",
-          "- **Same data, same settings**: each simulated flight is converted once to Samples "
-          "(through the REP-103 messages and the same FLU→FRD and quaternion→Euler conversion "
-          "as the replay) and fed through the one sequencing path (`Sequencer` → "
-          "`FlightEstimator`) for each of `joint_ud`, `joint`, `ekf`, all with "
-          "`params.defaults()` (only `filter` differs; the extra cases below change "
-          "`process_noise.*` for all filters alike).",
-          "- **Errors against truth**: the estimation error of all 24 elements (6 states, 18 "
-          "instrument errors in FRD, SI) against the simulator's truth, with the filter's own "
-          "covariance for NEES.",
-          "- **Cramér-Rao bound**: for every run, the posterior CRB along the true trajectory: "
-          "the information recursion J_{k+1} = (Q + A J_k⁻¹ Aᵀ)⁻¹ + Hᵀ R⁻¹ H evaluated in "
-          "covariance form (a Kalman filter linearized on the truth: true states, true "
-          "instrument errors, noise-free inputs), with the filters' own noise "
-          "(`noise.*`, `process_noise.*`) and the filters' initial covariance "
-          "(`analysis.crb_along_truth`). It is the best accuracy any unbiased estimator can "
-          "reach with this model and these noise levels; the table's CRB is its RMS over runs.",
-          f"- **Identifiability** is decided with it: CRB/prior < {IDENT_RATIO} identifiable, "
-          f"< {WEAK_RATIO} weakly identifiable, ≥ {WEAK_RATIO} not identifiable (the data add "
-          "almost nothing to the prior). The targets apply to the identifiable errors.",
-          "- **Cases**: `disturbed_open`: the filters' statistical model is right in every "
-          "respect: the simulator's noise sigmas are the filters' `noise.*`, the instrument "
-          "errors are drawn from the filters' priors N(0, `prior_sigma.*`), the true "
-          "flight carries the unmodelled disturbance that the model-error allowance "
-          "`process_noise.*` describes (white noise of exactly those densities on the state "
-          "derivatives of eq. 19, not seen by the IMU), the altitude's error walks as the "
-          "allowance `altitude_scale_sigma` describes it (`bias_h` gains white noise of "
-          "variance rate (0.05 dh/dt)² × 20 s along the true climb, `SimConfig.altitude_walk`), "
-          "and the IMU's inputs are exogenous as "
-          "the filters assume: the autopilot does not react to the disturbance, the inputs "
-          "are exactly those of the undisturbed flight (`simulate --disturbance 1 "
-          "--disturbance-open-loop`; the walk has no command-line option). This is the case "
-          "for the targets. "
-          "`disturbed_open_fixed_h`: the same flights with a constant altitude error (the "
-          "`disturbed_open` flights before the walk was added): the allowance is "
-          "not needed there, so the filters should come out somewhat conservative. "
-          "`disturbed`: the `disturbed_open` "
-          "flights closed loop (`simulate --disturbance 1`): the autopilot corrects the "
-          "disturbance, so the inputs depend on it (what that does is shown in its own "
-          "section below). `matched`: the same without the disturbance and the altitude "
-          "walk, so the "
-          "filters' allowances are not needed (the simulator integrates eq. 19 exactly) and "
-          "the filters should come out conservative; the sensitivity table shows what the "
-          "allowance costs. `realistic`: the simulator's own defaults (noise 2-2.5× "
-          "smaller, errors about 3× smaller than the filters assume, no disturbance): the "
-          "filters do not know the truth's statistics, as in practice. `exact_model`: the "
-          "`matched` data with the model-error allowances removed (`process_noise.*` = 0 and "
-          "`altitude_scale_sigma` = 0, which is the truth for those data); `pn_x0.3`, "
-          "`pn_x0.1`: the same with the "
-          "allowance scaled (only in the sensitivity table). `joint` is left out of these "
-          "extra cases: it equals `joint_ud` to round-off in every table here.",
-          "- **Produced by**: `eval/study.py --runs 100 --case disturbed_open`, `--runs 50 "
-          "--case disturbed`, `--runs 100 --case disturbed_open_fixed_h`, `--runs 50 --case "
-          "matched`, `--runs 20 --case realistic`, "
-          "`--runs 20 --case exact_model`, `--runs 20 --case pn_x0.3`, `--runs 20 --case "
-          "pn_x0.1` (all `--duration 180 --jobs 2`, seeds "
-          "0..N-1, so the extra cases fly the first 20 flights of `matched`) and `--timing 5` "
-          "(wall time, one process); "
-          "every case's JSON records the code version it ran on.",
-          ""]  # fmt: skip
+    ref = results.get("matched") or next(iter(results.values()))
+    L = _lines("head", duration=f"{ref['duration_s']:g}", ident_ratio=IDENT_RATIO,
+               weak_ratio=WEAK_RATIO)
     for case in FULL_CASES:
         res = results.get(case)
         if res is None:
             continue
         paths = plots(res, case)
-        N = res["runs"]
-        L += [f"## Case `{case}`: {N} runs × {res['duration_s']:g} s", ""]
-        L += ["Measurement Jacobians "
-              + _jacobian_point(res.get("code", "")) + "; background relinearization of "
-              "the start: " + _background_point(res.get("code", "")) + ".", ""]
-        L += [f"Identifiable ({len(res['identifiable'])}): "
-              + ", ".join(f"`{n}`" for n in res["identifiable"]) + ".  ",
-              "Weakly identifiable: " + (", ".join(f"`{n}`" for n in res["weakly_identifiable"])
-                                          or "none") + ".  ",
-              "Not identifiable: " + (", ".join(f"`{n}`" for n in res["not_identifiable"])
-                                       or "none") + ".", ""]  # fmt: skip
-        L += _case_tables(res, default)
-        L += _nonident_table(res)
-        L += [f"![RMSE/CRB]({paths['rmse']})", "", f"![ANEES]({paths['anees']})", "",
-              f"![convergence]({paths['convergence']})", ""]
-        L += [f"Study time: {res.get('elapsed_s', math.nan):.0f} s with {res.get('jobs', '?')} "
-              f"processes (simulation {res['sim_s_mean']:.1f} s and CRB "
-              f"{res['crb_s_mean']:.1f} s per flight).", ""]
+        code = res.get("code", "")
+        L += _lines(
+            "case", case=case, runs=res["runs"], duration=f"{res['duration_s']:g}",
+            jacobian=_jacobian_point(code), background=_background_point(code),
+            n_identifiable=len(res["identifiable"]), identifiable=_names(res["identifiable"]),
+            weak=_names(res["weakly_identifiable"]) or "none",
+            not_identifiable=_names(res["not_identifiable"]) or "none",
+            tables=_block(_case_tables(res, default) + _nonident_table(res)),
+            rmse_png=paths["rmse"], anees_png=paths["anees"],
+            convergence_png=paths["convergence"],
+            elapsed=f"{res.get('elapsed_s', math.nan):.0f}", jobs=res.get("jobs", "?"),
+            sim_s=f"{res['sim_s_mean']:.1f}", crb_s=f"{res['crb_s_mean']:.1f}")
     L += _sensitivity(results)
     L += _conclusion(results, default, timing)
-    L += SUITE_TEXT
+    L += _lines("suite")  # the numbers the suite (5 x 40 s) measured when it was written
     DOC.write_text("\n".join(L).rstrip() + "\n", encoding="utf-8")
 
 
@@ -995,10 +891,7 @@ def _nonident_table(res: dict[str, Any]) -> list[str]:
     if not rows:
         return []
     prior = _arr(res["prior_sigma"])
-    L = ["#### Errors the maneuvers do not (or only weakly) identify keep an honest sigma", ""]
-    L += ["σ/prior: mean reported σ of the final estimate over the prior σ; RMSE/prior: the "
-          "actual error over the prior σ; both ≈ 1 with ANEES ≈ 1 means the filter reports, "
-          "correctly, that it learned (almost) nothing.", ""]
+    L = _lines("nonident_table")
     L += ["| error | CRB/prior | " + " | ".join(f"{f} σ/prior | {f} RMSE/prior | {f} ANEES"
                                                 for f in _fl(res)) + " |",
           "|---|---|" + "---|---|---|" * len(_fl(res))]  # fmt: skip
@@ -1018,41 +911,26 @@ def _nonident_table(res: dict[str, Any]) -> list[str]:
 def _over_flight(tavg: float, band: tuple[float, float]) -> str:
     """What a time-averaged joint ANEES says, as a clause (for the EKF's section)."""
     if tavg > band[1]:
-        return (f": the EKF is mildly overconfident, its σ about {math.sqrt(tavg):.2f}× too "
-                "small on average, most during the maneuvers. The innovations are right "
-                "(NIS/dof ≈ 1, table above): the excess is in the instrument-error subspace, "
-                "the known weakness of the EKF as a parameter estimator (the gain's dependence "
-                "on the parameters is ignored) at errors of prior size; `eval/linearity.py` "
-                "(below) locates it")
+        return _text("over_flight_over", factor=f"{math.sqrt(tavg):.2f}")
     if tavg < band[0]:
-        return (f": the EKF is conservative over the flight, its σ about "
-                f"{1.0 / math.sqrt(max(tavg, 1e-12)):.2f}× too large on average")
-    return ": inside the band, consistent over the flight as well"
+        return _text("over_flight_under", factor=f"{1.0 / math.sqrt(max(tavg, 1e-12)):.2f}")
+    return _text("over_flight_inside")
 
 
 def _conclusion(results: dict[str, dict[str, Any]], default: str,
                 timing: dict[str, Any] | None = None) -> list[str]:
-    L = ["## Targets", ""]
-    L += ["For every identifiable instrument error: ANEES (final estimate, 1 dof) inside its 95% "
-          "band, and RMSE ≤ 1.5 × CRB.", ""]
+    L = _lines("targets")
     for case, res in results.items():
         for f in _fl(res):
             met, fa, fr = _targets(res, f)
-            n = len(res["identifiable"])
-            L.append(f"- `{case}`, `{f}`{' (default)' if f == default else ''}: both targets met "
-                     f"for {len(met)} of {n} identifiable errors. ANEES outside "
-                     f"[{res['band_1dof'][0]:.2f}, {res['band_1dof'][1]:.2f}]: "
-                     + (", ".join(fa) or "none") + "; RMSE > 1.5 CRB: "
-                     + (", ".join(fr) or "none") + ".")
+            L.append(_text("target_line", case=case, filter=f,
+                           default_tag=_text("default_tag") if f == default else "",
+                           met=len(met), n=len(res["identifiable"]),
+                           lo=f"{res['band_1dof'][0]:.2f}", hi=f"{res['band_1dof'][1]:.2f}",
+                           anees_out=", ".join(fa) or "none", rmse_out=", ".join(fr) or "none"))
         L.append("")
     L += _familywise(results, default)
-    L += ["## Summary scores", ""]
-    L += ["Over the identifiable errors: geometric mean and maximum of RMSE/CRB, geometric mean "
-          "of the per-error ANEES, joint ANEES of the identifiable errors (time average and "
-          "final).", ""]
-    L += ["| case | filter | targets met | GM RMSE/CRB | max RMSE/CRB | GM ANEES | "
-          "joint ANEES (time avg) | joint ANEES (final) |",
-          "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    L += _lines("summary_scores")
     for case, res in results.items():
         sc = summary_scores(res)
         for f in _fl(res):
@@ -1062,59 +940,16 @@ def _conclusion(results: dict[str, dict[str, Any]], default: str,
                      f"{d['tavg_sub']:.3f} [{res['band_sub'][0]:.2f}, {res['band_sub'][1]:.2f}] "
                      f"| {d['final_sub']:.3f} |")
     L.append("")
-    L += ["## Joint filter against the augmented EKF", ""]
+    L += _lines("paired_head")
     for case, res in results.items():
         b, w, s_ = _paired(res, "joint_ud/ekf")
-        L += [f"`{case}` (RMSE ratio joint_ud / ekf of the final estimate, identifiable errors, "
-              "95% paired bootstrap interval excluding 1):", "",
-              f"- joint_ud significantly more accurate: {', '.join(b) or 'none'};",
-              f"- joint_ud significantly less accurate: {', '.join(w) or 'none'};",
-              f"- no significant difference: {', '.join(s_) or 'none'}.", ""]
+        L += _lines("paired_case", case=case, better=", ".join(b) or "none",
+                    worse=", ".join(w) or "none", same=", ".join(s_) or "none")
     L += _discussion(results, default, timing)
     return L
 
 
-SUITE_TEXT = [
-    "## The Monte-Carlo tests in the suite", "",
-    "`test/integration/test_consistency.py` runs the same machinery small (5 flights × 40 s, seeds "
-    "1000-1004, errors from the filter's priors, noise = `noise.*`, recorded every 1 s) and "
-    "tests the time-averaged normalized ANEES of the 24-element error and of the identifiable "
-    "errors against the one-epoch 95% band of N runs × dof (`core.stats.anees_band`; the "
-    "epochs of one run are strongly correlated, so N·K·dof would be wrong: "
-    "`test/unit/test_analysis.py` shows the difference). Measured when this page was written:", "",
-    "| test | filter, settings | time-avg ANEES 24 dof | identifiable | band (24 dof) | result |",
-    "|---|---|---|---|---|---|",
-    "| consistency (default) | `ekf`, defaults (flights without model error) | 0.526 | 0.364 | "
-    "[0.763, 1.268] | fails (conservative): strict xfail, recorded finding |",
-    "| consistency (slow) | `joint_ud`, `joint`, defaults | 0.551 | 0.358 | [0.763, 1.268] | "
-    "fails (conservative): strict xfail |",
-    "| negative control | `ekf`, `noise.*` / 10 | 1182 | 86.6 | [0.763, 1.268] | "
-    "fails, as it must (test passes) |",
-    "| negative control (slow) | `joint_ud`, `joint`, `noise.*` / 10 | 7141 | 51.5 | "
-    "[0.763, 1.268] | fail, as they must |",
-    "| model holds (default) | `ekf`, defaults, open-loop flights with the disturbance "
-    "`process_noise.*` describes and the altitude walk `altitude_scale_sigma` describes | "
-    "1.008 | 0.898 | [0.763, 1.268] | consistent (test passes) |",
-    "| its negative control | `ekf`, same flights, `noise.*` / 10 | 177.0 | 141.6 | "
-    "[0.763, 1.268] | fails, as it must (test passes) |",
-    "| relinearized, model holds | `ekf`, `relinearize: true` (three passes), the same "
-    "open-loop flights | 0.893 | 0.783 | [0.763, 1.268] | consistent (test passes) |",
-    "| its negative control | the same, `noise.*` / 10 | 42.5 | 31.2 | [0.763, 1.268] | "
-    "fails, as it must (test passes) |",
-    "| positive control | `ekf`, linear regime: priors / 3, `process_noise.*` = 0, "
-    "`altitude_scale_sigma` = 0 | 1.003 | 0.867 | [0.763, 1.268] | consistent (test passes) |",
-    "| positive control (slow) | `joint_ud`, same | 0.943 | 0.810 | [0.763, 1.268] | "
-    "consistent |", "",
-    "(The identifiable band is [0.706, 1.345] for 15 dof and [0.714, 1.333] for 16.) ",
-    "The test `test_default_filter_consistent_when_its_model_holds` is the small version of "
-    "the `disturbed_open` case: there the default filter must be consistent, two-sided. "
-    "The positive control shows that the simulator, the message conversion, the sequencing "
-    "and the NEES computation are right: where the filter's model is exact and the problem "
-    "is nearly linear, the EKF is consistent. The failures of the default configuration are "
-    "therefore properties of the filters and their settings, recorded as strict xfails (an "
-    "XPASS after a fix fails the suite, so the marker gets removed).", "",
-]
-"""Numbers measured by the suite (5 x 40 s) when the page was written."""
+
 
 
 def _sensitivity(results: dict[str, dict[str, Any]]) -> list[str]:
@@ -1124,22 +959,12 @@ def _sensitivity(results: dict[str, dict[str, Any]]) -> list[str]:
     if len(rows) < 2 or "matched" not in results:
         return []
     ident = results["matched"]["identifiable"]
-    L = ["## Sensitivity to the model-error allowance `process_noise.*`", ""]
-    L += [f"The `matched` flights (the first runs of the same seeds) with every "
-          "`process_noise.*` scaled by k (k = 1: the defaults, k = 0: the `exact_model` "
-          f"case). Over the {len(ident)} errors identifiable in the `matched` case: "
-          "geometric mean of RMSE over the CRB of the simulated data (`CRB exact`, the same "
-          "reference for every row) and over the CRB of the filter's own noise model; the "
-          "joint ANEES of the errors identifiable in that row's case (their number in "
-          "parentheses) averaged over the flight, its maximum, and at the end, with the band "
-          "for that row's runs.", ""]  # fmt: skip
+    L = _lines("sensitivity", n=len(ident))
     summ: dict[str, list[tuple[float, float, float]]] = {}
     both: list[str] = []
     acc: list[str] = []
     cons: list[str] = []
     neither: list[str] = []
-    L += ["| k | runs | filter | GM RMSE / CRB exact | GM RMSE / CRB own | joint ANEES time avg | "
-          "max | final | band |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for k, c in rows:
         res = results[c]
         names = res["names"]
@@ -1169,25 +994,22 @@ def _sensitivity(results: dict[str, dict[str, Any]]) -> list[str]:
     for f, v in summ.items():
         kb, gb, ab = min(v, key=lambda r: r[1])
         kc, gc, ac = min(v, key=lambda r: abs(math.log(r[2])))
-        parts.append(f"`{f}`: most accurate at k = {kb:g} (GM RMSE/CRB exact {gb:.2f}, "
-                     f"joint ANEES {ab:.2f}); closest to consistent at k = {kc:g} "
-                     f"(ANEES {ac:.2f}, GM RMSE/CRB exact {gc:.2f})")
-    L += ["Summary: " + "; ".join(parts) + ". Within 1.5× the bound of the data (GM RMSE / "
-          "CRB exact ≤ 1.5) and consistent (joint ANEES over the flight inside the band): "
-          + (", ".join(both) or "no setting tried") + "; only within 1.5×: "
-          + (", ".join(acc) or "none") + "; only consistent: " + (", ".join(cons) or "none")
-          + "; neither: " + (", ".join(neither) or "none") + ".", ""]
+        parts.append(_text("sensitivity_filter", filter=f, k_best=f"{kb:g}",
+                           gm_best=f"{gb:.2f}", anees_best=f"{ab:.2f}", k_cons=f"{kc:g}",
+                           anees_cons=f"{ac:.2f}", gm_cons=f"{gc:.2f}"))
+    L += _lines("sensitivity_summary", filters="; ".join(parts),
+                both=", ".join(both) or "no setting tried", accurate=", ".join(acc) or "none",
+                consistent=", ".join(cons) or "none", neither=", ".join(neither) or "none")
     return L
 
 
 def _cost_line(t: dict[str, Any] | None) -> str:
     if not t:
-        return "- Cost: see the per-case tables (measured under the study's load)."
-    return ("- Cost (wall time of the sequencer + estimator loop per "
-            f"{t['duration_s']:g} s flight, one process, median of {t['runs']} flights): "
-            + ", ".join(f"`{f}` {t['filters'][f]['median_s']:.2f} s "
-                        f"({t['filters'][f]['us_per_step']:.0f} µs per IMU step)"
-                        for f in FILTERS if f in t["filters"]) + ".")
+        return _text("cost_unmeasured")
+    return _text("cost", duration=f"{t['duration_s']:g}", runs=t["runs"], filters=", ".join(
+        _text("cost_filter", filter=f, median=f"{t['filters'][f]['median_s']:.2f}",
+              us=f"{t['filters'][f]['us_per_step']:.0f}")
+        for f in FILTERS if f in t["filters"]))
 
 
 def run_timing(runs: int, duration: float) -> dict[str, Any]:
@@ -1236,34 +1058,15 @@ def _linearity_section() -> list[str]:
     def curve(cfg: str) -> str:
         return ", ".join(f"{v:.2f}" for v in c[cfg]["anees_errors_vs_t"])
 
-    t = ", ".join(f"{v:g}" for v in c[CASE_LIN_REF]["t"])
-    L = ["### Where the EKF's overconfidence comes from (`eval/linearity.py`)", ""]
-    L += [f"The exact model (no disturbance, `process_noise.*` = 0), {d['runs']} seeded "
-          f"180 s flights (seeds {d['seeds'][0]}-{d['seeds'][1]}), `ekf`; mean over the "
-          f"instrument errors of the per-error ANEES at t = {t} s, and the largest final "
-          f"ANEES (band for {d['runs']} runs [{d['band_1dof'][0]:.2f}, "
-          f"{d['band_1dof'][1]:.2f}]):", ""]
-    L += ["| priors | ANEES over time | largest final |", "|---|---|---|"]
-    for cfg in c:
-        L.append(f"| {cfg} | {curve(cfg)} | {worst(cfg)} |")
-    L += ["", "With small errors (priors / 3) the EKF is consistent over the whole flight; at "
-          "prior size it is not, so the cause is the linearization about errors of that "
-          "size, not the simulator or the noise model. The airspeed bias (3 m/s prior, the "
-          "largest, tied to `u`) is not the cause (`bias_V full`). Writing the input errors "
-          "in the form that is linear in the filter's parameters (a = m (1 − κ) − β, κ = "
-          "s/(1+s), β = b/(1+s): the contract's error model, reparametrized) removes the "
-          "excess of the lateral and normal accelerometer errors (`scale_ay`, `bias_az`, "
-          "`scale_az` drop out of the largest) and leaves the longitudinal ones (`bias_ax`, "
-          "`scale_ax`, `bias_q`, `bias_alpha`): the errors tied together by u̇ = r v − q w − "
-          "g sin θ + ax, whose products of uncertain states and rates a first-order filter "
-          "linearizes about errors of prior size.", ""]
+    L = _lines("linearity", runs=d["runs"], seed0=d["seeds"][0], seed1=d["seeds"][1],
+               t=", ".join(f"{v:g}" for v in c[CASE_LIN_REF]["t"]),
+               lo=f"{d['band_1dof'][0]:.2f}", hi=f"{d['band_1dof'][1]:.2f}",
+               rows=_block([f"| {cfg} | {curve(cfg)} | {worst(cfg)} |" for cfg in c]))
     if "disturbed" in c and "disturbed, linear input errors" in c:
         a0 = c["disturbed"]["anees_errors_vs_t"]
         a1 = c["disturbed, linear input errors"]["anees_errors_vs_t"]
-        L += [f"On `disturbed` flights (the default allowance, and the disturbance it "
-              f"describes) the mean ANEES over the flight is {np.mean(a0):.2f} in the "
-              f"contract's form and {np.mean(a1):.2f} in the linear form: the allowance "
-              "masks this nonlinearity, and the filters keep the contract's form.", ""]
+        L += _lines("linearity_disturbed", contract=f"{np.mean(a0):.2f}",
+                    linear=f"{np.mean(a1):.2f}")
     return L
 
 
@@ -1302,56 +1105,11 @@ def _relinearize_section() -> list[str]:
     cases = [c for c in order if (RESULTS / f"relinearize_{c}.json").is_file()]
     if not files:
         return []
-    L = ["### Offline relinearization: consistent where the single pass is not", ""]
-    L += ["What the single-pass EKF gets wrong is the point it linearizes about, not its "
-          "noise model. Three diagnostics on the `disturbed_open_fixed_h` flights (100 runs, "
-          "`ekf`) locate it:",
-          "",
-          "- *When*: the per-error ANEES of `bias_alpha` is inside the band until the second "
-          "(left) turn (0.93 at t = 78 s) and jumps to 1.6-1.8 during it; `bias_phi` is "
-          "overconfident (ANEES about 2) from the aileron doublet through the first turn "
-          "(t = 30-72 s), `u` / `bias_V` (about 3) and `v` / `bias_beta` (about 3) during "
-          "the first 20-50 s, and each recovers later; `bias_alpha`, which the turns "
-          "identify and nothing after them, keeps what it learned there.",
-          "- *In which flights*: the excess comes from the flights with large lateral "
-          "errors: `bias_alpha`'s ANEES is 2.0-2.7 in the runs whose true `bias_phi`, "
-          "`bias_beta`, `bias_r` or `scale_r` exceeds one prior sigma and about 1.3 in the "
-          "others. The worst flight (seed 10, final `bias_alpha` error −4.1σ) has `bias_phi` "
-          "at −2.6 prior sigmas; its `bias_phi` error stays at 4-5.5 of the filter's σ "
-          "through the first turn, and `bias_alpha` takes its error from the turns.",
-          "- *Not the measurement nonlinearity*: the Gaussian second-order measurement update "
-          "(½ tr(H_i P H_j P) added to S, exact Hessians of V, α, β) leaves `bias_alpha` at "
-          "1.49; evaluating the transition Jacobian at the predicted instead of the updated "
-          "state (first-estimates style) changes nothing (1.51); an iterated measurement "
-          "update (5 Gauss-Newton iterations) brings `bias_alpha` to 1.25 but makes `bias_V` "
-          "20 and `scale_r` 8.8. The products of prior-size state and instrument errors in "
-          "the kinematics of eq. 19 (velocity × angle in ḣ, rate × velocity, gravity × roll "
-          "angle) are what a first-order filter linearizes wrongly early in the flight.",
-          "",
-          "Offline the whole flight is there, so the filter can be linearized about a point "
-          "within about one final σ of the truth everywhere: `relinearize: true` "
-          "(flight_state_estimator/relinearize.py; `replay -p relinearize:=true`) runs the "
-          "filter once, then again with the instrument errors held at the first result "
-          "(the reference trajectory: its predicted states, or with the lagged Jacobian "
-          "reference on, the default, that reference's states), then a third time with the "
-          "same prior, noise and data and the models expanded to first order about the "
-          "reference (a linearized Kalman filter, one Gauss-Newton step of the batch "
-          "problem). The reference must be the predicted state, before each measurement: "
-          "with the updated one (which depends on that measurement's own noise) the third "
-          "pass was overconfident (`bias_V` ANEES 18 on 4 flights); with the predicted state "
-          "it still drifted in long trims like the single pass (docs/design/linearization.md). "
-          "Measured with "
-          "`eval/relinearize_study.py` (all numbers: docs/results/relinearize.md):",
-          "",
-          "| case | seeds | filter | outside the per-error band | max RMSE/CRB | "
-          "joint ANEES final | time avg | max | band | s per flight |",
-          "|---|---|---|---|---|---|---|---|---|---|"]
-    for path in files:
-        L += _variant_rows(json.loads(path.read_text(encoding="utf-8")))
+    L = _lines("relinearize", rows=_block(
+        [r for path in files for r in _variant_rows(json.loads(path.read_text(encoding="utf-8")))]))
     points = sorted({_jacobian_point(str(json.loads(p.read_text(encoding="utf-8"))
                                          .get("code", ""))) for p in files})
-    L += ["", "Measurement Jacobians of the single pass and of passes 1-2 in these runs: "
-          + "; ".join(points) + " (pass 3 is linearized about its reference either way)."]
+    L += _lines("relinearize_points", points="; ".join(points))
     by_case: dict[str, list[dict[str, Any]]] = {}
     for path in files:
         d = json.loads(path.read_text(encoding="utf-8"))
@@ -1361,38 +1119,29 @@ def _relinearize_section() -> list[str]:
             continue
         n_all = sum(d["runs"] for d in ds)
         lo, hi = cstats.anees_band(1, n_all)
-        L += ["", f"Pooled over the {len(ds)} sets of `{c}` ({n_all} flights), the final "
-              f"per-error ANEES (band [{lo:.2f}, {hi:.2f}]), outside the band:"]
+        variants = ""
         for k in ds[0]["filters"]:
             pooled = _pooled_anees(ds, k)
             out = [f"`{n}` {a:.2f}" for n, a in pooled.items() if not lo <= a <= hi]
-            L[-1] += f" {k}: {', '.join(out) or 'none'};"
-        L[-1] = L[-1].rstrip(";") + (". The per-error ANEES of one set of 100 flights is "
-                                      "noisy (a few flights with large errors dominate it): "
-                                      "compare the sets' rows above.")
+            variants += _text("relinearize_pooled_variant", variant=k,
+                              outside=", ".join(out) or "none")
+        L += _lines("relinearize_pooled", n_sets=len(ds), case=c, n_flights=n_all,
+                    lo=f"{lo:.2f}", hi=f"{hi:.2f}", variants=variants.rstrip(";"))
     notes = []
     if "disturbed" in cases:
-        notes.append("In the closed loop (`disturbed`) it removes the `bias_alpha` excess but "
-                     "not the scale-factor bias that the autopilot's feedback causes (section "
-                     "above): that is in the data, not in the linearization.")
+        notes.append(_text("relinearize_closed_loop"))
     if "matched" in cases:
         d = json.loads((RESULTS / "relinearize_matched.json").read_text(encoding="utf-8"))
         f0, f1 = (d["filters"][k] for k in ("ekf", "ekf relinearized"))
-        notes.append("Where the filters' assumptions are pessimistic (`matched`"
-                     + (", `realistic`" if "realistic" in cases else "") + ") it stays "
-                     "conservative and is more accurate: in `matched` the largest RMSE/CRB "
-                     f"falls from {max(f0['rmse_over_crb'].values()):.2f} to "
-                     f"{max(f1['rmse_over_crb'].values()):.2f}, and the single pass's "
-                     f"transient overconfidence (joint ANEES up to {f0['joint_anees_max']:.2f}) "
-                     f"is gone ({f1['joint_anees_max']:.2f}).")
+        notes.append(_text(
+            "relinearize_matched",
+            realistic=_text("relinearize_realistic") if "realistic" in cases else "",
+            before=f"{max(f0['rmse_over_crb'].values()):.2f}",
+            after=f"{max(f1['rmse_over_crb'].values()):.2f}",
+            peak_before=f"{f0['joint_anees_max']:.2f}", peak_after=f"{f1['joint_anees_max']:.2f}"))
     if notes:
         L += ["", " ".join(notes)]
-    L += ["", "The relinearized EKF is the estimator to use offline (flight path "
-          "reconstruction and data compatibility from recorded bags) when the whole flight "
-          "matters. It costs three filter passes, so the live node cannot run it; what it "
-          "can run, and now does by default, is the same for the start of the flight "
-          "(next section). Rows labelled `ekf` come from code before that existed: the "
-          "single pass.", ""]
+    L += _lines("relinearize_end")
     return L
 
 
@@ -1404,28 +1153,9 @@ def _background_section() -> list[str]:
                        + sorted(RESULTS.glob(f"{st}_{c}_s*.json")))]
     if not files:
         return []
-    L = ["### Background relinearization of the start (the default)", "",
-         "The diagnostics above put the damage early in the flight, while the instrument "
-         "errors are of prior size. So the estimator (node and replay alike) relinearizes "
-         "that part in the background, while the flight goes on "
-         "(flight_state_estimator/core/background_relinearize.py, "
-         "docs/design/background_relinearization.md): "
-         "`relinearize_after` s after initialization it takes as the reference trajectory "
-         "the conditional mean of its recorded predicted states given the instrument errors "
-         "estimated by then (x + P_xb P_bb⁻¹ (b − b(t)), what a second pass with the errors "
-         "held gives for a linear system), runs a second filter over its logged inputs from "
-         "the start, linearized about that reference up to its end and ordinary after it, "
-         "and swaps that filter's state in once it has caught up "
-         "(`relinearize_speed` = 3 logged IMU samples per live one: at 1.5x "
-         "`relinearize_after`). Measured with `eval/relinearize_study.py --set background` "
-         "(`ekf`; `relinearize_after` 0 is the plain single pass of the current code):",
-         "",
-         "| case | seeds | relinearize_after | outside the per-error band | max RMSE/CRB | "
-         "joint ANEES final | time avg | max | band | s per flight |",
-         "|---|---|---|---|---|---|---|---|---|---|"]
-    for path in files:
-        L += _variant_rows(json.loads(path.read_text(encoding="utf-8")),
-                           strip="relinearize_after ")
+    L = _lines("background", rows=_block(
+        [r for path in files for r in _variant_rows(json.loads(path.read_text(encoding="utf-8")),
+                                                    strip="relinearize_after ")]))
     by_case: dict[str, list[dict[str, Any]]] = {}
     for path in files:
         d = json.loads(path.read_text(encoding="utf-8"))
@@ -1440,15 +1170,12 @@ def _background_section() -> list[str]:
         for k in common:
             pooled = _pooled_anees(ds, k)
             out = [f"`{n}` {a:.2f}" for n, a in pooled.items() if not lo <= a <= hi]
-            parts.append(f"{k.replace('relinearize_after ', '')}: {', '.join(out) or 'none'}")
-        L += ["", f"Pooled over the {len(ds)} sets of `{c}` ({n_all} flights; "
-              f"`relinearize_after` values in both), the final per-error ANEES outside the "
-              f"band [{lo:.2f}, {hi:.2f}]: " + "; ".join(parts) + "."]
-    L += ["", "The time average includes the part of the flight before the swap, where the "
-          "estimate is still the single pass's. With 16 errors tested at 95 % each, a "
-          "consistent filter has at least one outside its band in about half of such "
-          "studies (1 - 0.95^16 = 0.56); a value just outside, on the conservative side, is "
-          "what that looks like, a value of 1.5 is not.", ""]
+            parts.append(_text("background_pooled_variant",
+                               variant=k.replace("relinearize_after ", ""),
+                               outside=", ".join(out) or "none"))
+        L += _lines("background_pooled", n_sets=len(ds), case=c, n_flights=n_all,
+                    lo=f"{lo:.2f}", hi=f"{hi:.2f}", variants="; ".join(parts))
+    L += _lines("background_end")
     return L
 
 
@@ -1468,9 +1195,9 @@ def _mean_z_text(ds: list[dict[str, Any]], label: str, names: list[str]) -> str:
     parts = []
     for d in have:
         s0, s1 = d["seeds"]
-        parts.append(f"seeds {s0}-{s1}: " + ", ".join(
-            "`{}` {:+.2f} (t {:+.1f})".format(n, *_mean_z_t(d, label, n)) for n in names))
-    return " (mean error / σ over the runs, with its t statistic: " + "; ".join(parts) + ")"
+        parts.append(_text("mean_z_set", seed0=s0, seed1=s1, values=", ".join(
+            "`{}` {:+.2f} (t {:+.1f})".format(n, *_mean_z_t(d, label, n)) for n in names)))
+    return _text("mean_z", sets="; ".join(parts))
 
 
 def _matched_truth_text(label: str, names: list[str]) -> str:
@@ -1484,13 +1211,10 @@ def _matched_truth_text(label: str, names: list[str]) -> str:
         return ""
     t = {n: _mean_z_t(d, label, n) for n in names}
     big = [n for n in names if abs(t[n][1]) > 3.0]
-    return (f" On the {d['runs']} `matched` flights (the same program without the "
-            "disturbance, so the true trajectory carries none) its mean errors of the same "
-            "elements are " + ", ".join(f"`{n}` {m:+.2f} σ (t {tt:+.1f})"
-                                       for n, (m, tt) in t.items())
-            + (": none significant (|t| > 3), which supports that cause" if not big else
-               f": {', '.join(big)} significant, so the disturbance is not the whole cause")
-            + ".")
+    return _text("matched_truth", runs=d["runs"],
+                 values=", ".join(f"`{n}` {m:+.2f} σ (t {tt:+.1f})" for n, (m, tt) in t.items()),
+                 verdict=(_text("matched_truth_none") if not big
+                          else _text("matched_truth_some", names=", ".join(big))))
 
 
 def _truth_section() -> list[str]:
@@ -1509,19 +1233,9 @@ def _truth_section() -> list[str]:
              if not d["band_1dof"][0] <= a <= d["band_1dof"][1]
              and d["filters"][tru]["anees"][n] <= d["band_1dof"][1]]
     reproduced = bool(diffs) and max(diffs) <= 0.05
-    L = ["### The remaining misses are not the linearization's" if reproduced else
-         "### The default against a filter linearized about the truth", "",
-         "A filter linearized about the true trajectory for the whole flight "
-         "(`eval/relinearize_study.py --set truth`: pass 3 with `analysis.truth_reference` "
-         "as its reference; its covariance is then the CRB along the truth, which "
-         "`test_analysis.py` checks) is the point every relinearization aims at. It cannot "
-         "be run on real data; here it tells whether what the default still misses comes "
-         "from where it linearizes. Same flights, same noise model:", "",
-         "| case | seeds | filter | outside the per-error band | max RMSE/CRB | "
-         "joint ANEES final | time avg | max | band | s per flight |",
-         "|---|---|---|---|---|---|---|---|---|---|"]
-    for d in ds:
-        L += _variant_rows(d)
+    L = _lines("truth", heading=_text("truth_heading_reproduced" if reproduced
+                                      else "truth_heading"),
+               rows=_block([r for d in ds for r in _variant_rows(d)]))
     L += [""]
     for d in ds:
         lo, hi = d["band_1dof"]
@@ -1529,58 +1243,41 @@ def _truth_section() -> list[str]:
         miss = [n for n, a in a0.items() if not lo <= a <= hi]
         if miss:
             s0, s1 = d["seeds"]
-            L += [f"- Seeds {s0}-{s1}: outside the band for the default "
-                  + ", ".join(f"`{n}` {a0[n]:.2f} (about the truth {a1[n]:.2f})" for n in miss)
-                  + "."]
+            L.append(_text("truth_seed_misses", seed0=s0, seed1=s1, misses=", ".join(
+                _text("truth_seed_miss", element=n, default=f"{a0[n]:.2f}", truth=f"{a1[n]:.2f}")
+                for n in miss)))
     n_all = sum(d["runs"] for d in ds)
     lo, hi = cstats.anees_band(1, n_all)
     pooled = {k: _pooled_anees(ds, k) for k in (dflt, tru)}
     for k in (dflt, tru):
         out = [f"`{n}` {a:.2f}" for n, a in pooled[k].items() if not lo <= a <= hi]
-        L += [f"- Pooled over the {n_all} flights (band [{lo:.2f}, {hi:.2f}]), {k}: "
-              + (", ".join(out) or "none outside") + "."]
+        L.append(_text("truth_pooled", n_flights=n_all, lo=f"{lo:.2f}", hi=f"{hi:.2f}",
+                       variant=k, outside=", ".join(out) or _text("truth_pooled_none")))
     if diffs:
-        L += ["", ("Every value of the default outside its set's band (where the "
-                   "truth-linearized filter is not itself overconfident) is the truth-linearized "
-                   f"filter's too, within {max(diffs):.2f}: these misses are not where the "
-                   "default linearizes, but what these flights give a filter with this noise "
-                   "model: their errors came out below the CRB (RMSE/CRB of the default: "
-                   + ", ".join(f"`{n}` {d['filters'][dflt]['rmse_over_crb'][n]:.2f}"
-                               for d in ds for n, a in d["filters"][dflt]["anees"].items()
-                               if not d["band_1dof"][0] <= a <= d["band_1dof"][1])
-                   + "); moving them would mean "
-                   "changing the noise model to fit the simulator's flights.") if reproduced
-              else (f"The default's values outside their set's band differ from the "
-                    f"truth-linearized filter's by up to {max(diffs):.2f}.")]
+        L += ["", _text("truth_reproduced", diff=f"{max(diffs):.2f}", ratios=", ".join(
+            f"`{n}` {d['filters'][dflt]['rmse_over_crb'][n]:.2f}"
+            for d in ds for n, a in d["filters"][dflt]["anees"].items()
+            if not d["band_1dof"][0] <= a <= d["band_1dof"][1])) if reproduced
+            else _text("truth_differ", diff=f"{max(diffs):.2f}")]
     low = [n for n, a in pooled[dflt].items() if a < lo]
     comparable = [n for n in low if pooled[tru][n] <= hi]
     same = [n for n in comparable if abs(pooled[tru][n] - pooled[dflt][n]) <= 0.05]
     if low and not comparable:
-        L += ["", "Pooled, the default is conservative in "
-              + ", ".join(f"`{n}` {pooled[dflt][n]:.2f}" for n in low)
-              + "; the truth-linearized filter is itself overconfident there (below), so the "
-              "two cannot be compared."]
+        L += ["", _text("truth_low_incomparable",
+                        values=", ".join(f"`{n}` {pooled[dflt][n]:.2f}" for n in low))]
     elif low:
-        L += ["", "Pooled, the default's conservative values "
-              + (", ".join(f"`{n}`" for n in same) or "none") + " are the truth-linearized "
-              "filter's within 0.05"
-              + ("" if len(same) == len(comparable) else
-                 "; " + ", ".join(f"`{n}`" for n in comparable if n not in same)
-                 + " differ by more")
-              + ("" if len(comparable) == len(low) else
-                 "; " + ", ".join(f"`{n}`" for n in low if n not in comparable)
-                 + " cannot be compared: there the truth-linearized filter is itself "
-                 "overconfident (below)") + "."]
+        L += ["", _text(
+            "truth_low", same=_names(same) or "none",
+            differ=("" if len(same) == len(comparable) else _text(
+                "truth_low_differ", names=_names([n for n in comparable if n not in same]))),
+            incomparable=("" if len(comparable) == len(low) else _text(
+                "truth_low_cannot", names=_names([n for n in low if n not in comparable]))))]
     hi_t = [n for n, a in pooled[tru].items() if a > hi]
     if hi_t:
-        L += ["", "The filter linearized about the truth is itself overconfident in "
-              + ", ".join(f"`{n}` {pooled[tru][n]:.2f}" for n in hi_t)
-              + _mean_z_text(ds, tru, hi_t) + ". The probable cause: its Jacobians at "
-              "the true state carry that instant's unmodelled disturbance, which its "
-              "innovation measures too, and a gain correlated with the innovation drifts "
-              "(what the lagged Jacobian reference avoids for the predicted state: "
-              "docs/design/linearization.md)." + _matched_truth_text(tru, hi_t)
-              + " The truth is a diagnostic reference here, not a better one."]
+        L += ["", _text("truth_overconfident",
+                        values=", ".join(f"`{n}` {pooled[tru][n]:.2f}" for n in hi_t),
+                        mean_z=_mean_z_text(ds, tru, hi_t),
+                        matched=_matched_truth_text(tru, hi_t))]
     return [*L, ""]
 
 
@@ -1597,91 +1294,67 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
     names = m["names"]
     n_id = len(m["identifiable"])
     all_met = [f for f in _fl(m) if sc[f]["met"] == n_id]
-    L = ["## Conclusion", ""]
-    L += [f"**The filter that measures best is `{best}`** (rule: most identifiable errors "
-          "meeting both targets, then the smallest geometric-mean RMSE/CRB, in the "
-          f"`{m['case']}` case: the default settings on data whose statistics they describe). "
-          f"The default `filter` is `{default}`"
-          + (" — the same." if best == default else
-             f": **the default should be `{best}`** (the paper's method stays available as "
-             "`joint_ud` / `joint`).")
-          + (" No filter meets both targets for every identifiable error: "
-             if not all_met else " Both targets are met for every identifiable error by "
-             + ", ".join(f"`{f}`" for f in all_met) + "; ")
-          + ", ".join(f"`{f}` {sc[f]['met']}/{n_id}" for f in _fl(m)) + ".", ""]
-    L += ["- Accuracy: geometric-mean RMSE/CRB over the identifiable errors "
-          + ", ".join(f"`{f}` {sc[f]['gm_rmse_crb']:.2f}" for f in _fl(m))
-          + " (max " + ", ".join(f"`{f}` {sc[f]['max_rmse_crb']:.2f}" for f in _fl(m)) + ").",
-          "- Consistency: joint ANEES of the identifiable errors averaged over the flight "
-          + ", ".join(f"`{f}` {sc[f]['tavg_sub']:.2f}" for f in _fl(m))
-          + f" against the band [{m['band_sub'][0]:.2f}, {m['band_sub'][1]:.2f}]; at the end "
-          + ", ".join(f"`{f}` {sc[f]['final_sub']:.2f}" for f in _fl(m)) + ".",
-          _cost_line(timing), ""]
+    L = _lines(
+        "conclusion", best=best, case=m["case"], default=default,
+        default_verdict=(_text("default_same") if best == default
+                         else _text("default_differs", best=best)),
+        all_met=(_text("all_met_none") if not all_met
+                 else _text("all_met", filters=_names(all_met))),
+        met=", ".join(f"`{f}` {sc[f]['met']}/{n_id}" for f in _fl(m)),
+        gm=", ".join(f"`{f}` {sc[f]['gm_rmse_crb']:.2f}" for f in _fl(m)),
+        max=", ".join(f"`{f}` {sc[f]['max_rmse_crb']:.2f}" for f in _fl(m)),
+        tavg=", ".join(f"`{f}` {sc[f]['tavg_sub']:.2f}" for f in _fl(m)),
+        lo=f"{m['band_sub'][0]:.2f}", hi=f"{m['band_sub'][1]:.2f}",
+        final=", ".join(f"`{f}` {sc[f]['final_sub']:.2f}" for f in _fl(m)),
+        cost=_cost_line(timing))
     if "ekf" in m["filters"]:
         _met, fa, fr = _targets(m, "ekf")
         se = sc["ekf"]
-        L += ["### The augmented EKF when its model holds", ""]
-        L += [f"In `{m['case']}` the EKF's RMSE is within 1.5× the CRB for "
-              + ("every identifiable error" if not fr else "all but " + ", ".join(fr))
-              + f" (max {se['max_rmse_crb']:.2f}), and its final ANEES is inside the band "
-              f"[{m['band_1dof'][0]:.2f}, {m['band_1dof'][1]:.2f}] for {n_id - len(fa)} of "
-              f"{n_id} (outside: " + (", ".join(fa) or "none") + "). Over the flight the joint "
-              f"ANEES of the identifiable errors is {se['tavg_sub']:.2f} (band "
-              f"[{m['band_sub'][0]:.2f}, {m['band_sub'][1]:.2f}])"
-              + _over_flight(se["tavg_sub"], m["band_sub"])
-              + "; at the end of the flight it is "
-              f"{se['final_sub']:.2f} ("
-              + ("inside" if _in_band(se["final_sub"], m["band_sub"]) else "outside")
-              + " the band)."]
         tt = _bias_t(m["filters"]["ekf"])
         tmax = max(abs(float(tt[names.index(n)])) for n in m["identifiable"])
-        if tmax < 3.0:
-            L[-1] += (f" No identifiable error has a significant mean error here (largest "
-                      f"|t| = {tmax:.1f})" + ("." if se["tavg_sub"] <= m["band_sub"][1] else
-                      ": the excess is in the spread of the errors from run "
-                      "to run, not in their mean. A second-order (Gaussian) correction of the "
-                      "mean for the bilinear terms of eq. 19 (rate × velocity, scale × input) "
-                      "would therefore not remove it, since in continuous time it changes the "
-                      "mean only. Linearizing about a better point does remove it: see "
-                      "*Offline relinearization* and *Background relinearization of the "
-                      "start* below (the default: what remains over the "
-                      "flight is the part before its swap, about 45 s after initialization)."))
-        L.append("")
+        mean_error = "" if tmax >= 3.0 else _text(
+            "ekf_no_mean_error", t=f"{tmax:.1f}",
+            end=(_text("ekf_no_mean_error_end") if se["tavg_sub"] <= m["band_sub"][1]
+                 else _text("ekf_excess_in_spread")))
+        L += _lines(
+            "ekf_holds", case=m["case"],
+            rmse_within=(_text("every_identifiable") if not fr
+                         else _text("all_but", names=", ".join(fr))),
+            max=f"{se['max_rmse_crb']:.2f}", lo=f"{m['band_1dof'][0]:.2f}",
+            hi=f"{m['band_1dof'][1]:.2f}", n_in=n_id - len(fa), n=n_id,
+            outside=", ".join(fa) or "none", tavg=f"{se['tavg_sub']:.2f}",
+            blo=f"{m['band_sub'][0]:.2f}", bhi=f"{m['band_sub'][1]:.2f}",
+            over_flight=_over_flight(se["tavg_sub"], m["band_sub"]),
+            final=f"{se['final_sub']:.2f}",
+            where=_text("inside" if _in_band(se["final_sub"], m["band_sub"]) else "outside"),
+            mean_error=mean_error)
     b, w, s_ = _paired(m, "joint_ud/ekf")
     pk, tk, _, _ = _peak(m, "joint_ud")
     pe, te, _, _ = _peak(m, "ekf")
     fj, fe = m["filters"]["joint_ud"], m["filters"]["ekf"]
     se_ = sc["ekf"]
     iu, iv = names.index("u"), names.index("bias_V")
-    L += ["### Does the joint filter (the paper) beat the augmented EKF?", ""]
-    verdict = ("No, not on this simulator." if len(w) > len(b) else
-               "Yes, on this simulator." if len(b) > len(w) else "Neither is better overall.")
-    L += [f"**{verdict}** With the same data and the same settings, the "
-          f"paper's filter is significantly less accurate than the augmented EKF for {len(w)} "
-          f"of the {len(m['identifiable'])} identifiable errors (RMSE ratio joint_ud/ekf: "
-          + (", ".join(w) or "none") + "), significantly more accurate for "
-          + (", ".join(b) or "none") + ", and not significantly different for the rest ("
-          + (", ".join(s_) or "none") + "). `joint` and `joint_ud` give the same numbers "
-          "(ratio 1 to the printed digits): the U-D factorization changes the numerics, not "
-          "the estimate.", ""]
+    verdict = _text("beats_no" if len(w) > len(b) else
+                    "beats_yes" if len(b) > len(w) else "beats_neither")
+    L += _lines("beats", verdict=verdict, n_worse=len(w), n=len(m["identifiable"]),
+                worse=", ".join(w) or "none", better=", ".join(b) or "none",
+                same=", ".join(s_) or "none")
     sj = sc["joint_ud"]
     _mj, faj, _frj = _targets(m, "joint_ud")
     lo_b, hi_b = m["band_sub"]
     if sj["tavg_sub"] > hi_b:
-        tone = "overconfident over the flight"
+        tone = "tone_over"
     elif sj["final_sub"] < lo_b:
-        tone = "conservative: its σ are larger than its errors"
+        tone = "tone_conservative"
     else:
-        tone = "consistent over the flight"
-    L += [f"Consistency: the joint filter is {tone}. The joint ANEES of its identifiable "
-          f"errors peaks at {pk:.2f} at t = {tk:.0f} s (the EKF's peak: {pe:.2f} at "
-          f"{te:.0f} s), averages {sj['tavg_sub']:.2f} over the flight and ends at "
-          f"{sj['final_sub']:.2f} (band [{lo_b:.2f}, {hi_b:.2f}]; EKF "
-          f"{se_['tavg_sub']:.2f} and {se_['final_sub']:.2f}). Per error, outside the band at "
-          f"the end: " + (", ".join(faj) or "none") + f". In {int(fj['diverged'][iu])} of "
-          f"{m['runs']} runs the `u` error and in {int(fj['diverged'][iv])} the `bias_V` error "
-          f"exceeded 10σ at some time (EKF: {int(fe['diverged'][iu])} and "
-          f"{int(fe['diverged'][iv])}).", ""]
+        tone = "tone_consistent"
+    L += _lines("joint_consistency", tone=_text(tone), peak=f"{pk:.2f}", t_peak=f"{tk:.0f}",
+                peak_ekf=f"{pe:.2f}", t_peak_ekf=f"{te:.0f}", tavg=f"{sj['tavg_sub']:.2f}",
+                final=f"{sj['final_sub']:.2f}", lo=f"{lo_b:.2f}", hi=f"{hi_b:.2f}",
+                tavg_ekf=f"{se_['tavg_sub']:.2f}", final_ekf=f"{se_['final_sub']:.2f}",
+                outside=", ".join(faj) or "none", div_u=int(fj["diverged"][iu]),
+                runs=m["runs"], div_v=int(fj["diverged"][iv]),
+                div_u_ekf=int(fe["diverged"][iu]), div_v_ekf=int(fe["diverged"][iv]))
     bj, be = _bias_t(fj), _bias_t(fe)
     big = [n for n in m["identifiable"] + ["u"] if abs(bj[names.index(n)]) > 3.0]
     big_e = [n for n in m["identifiable"] + ["u"] if abs(be[names.index(n)]) > 3.0]
@@ -1691,45 +1364,24 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
         return f"`{n}` {abs(e.mean()) / np.sqrt(np.mean(e**2)):.0%}"
 
     tj = max(abs(float(bj[names.index(n)])) for n in m["identifiable"] + ["u"])
-    L += ["Systematic errors (mean error over the runs; the injected errors have zero mean): "
-          + (("significant (|t| > 3) for " + ", ".join(f"`{n}`" for n in big)) if big else
-             f"none significant for the joint filter (largest |t| = {tj:.1f})")
-          + "; share |mean|/RMSE " + ", ".join(share(fj, n) for n in ("bias_V", "scale_r"))
-          + ". EKF: " + (("significant for " + ", ".join(f"`{n}`" for n in big_e))
-                         if big_e else "none significant")
-          + " (" + ", ".join(share(fe, n) for n in ("bias_V", "scale_r")) + ").", ""]
-    if _jacobian_point(str(m.get("code", ""))).startswith("at the lagged"):
-        L += ["Before the measurement Jacobians were taken at the lagged reference (the same "
-              "100 flights) the joint filter was strongly "
-              "overconfident: final ANEES `u` 7.97, `bias_V` 9.0, `scale_r` 7.2, joint ANEES "
-              "of the identifiable errors 5.4 averaged over the flight (peak 14.8), with "
-              "significant mean errors in `u`, `bias_V`, `scale_q`, `scale_r`. The cause was "
-              "the correlation between the gain, built from H at the running (noisy) "
-              "estimate, and the innovation (docs/design/linearization.md); the paper's time "
-              "update "
-              "uses that H a second time (M = A - J H, Kb, eqs. 13-18), which is why it "
-              "suffered more than the EKF. With the lagged reference that is gone; what "
-              "remains is a joint filter somewhat less accurate than the EKF and conservative.",
-              ""]
+    L += _lines(
+        "systematic",
+        joint=(_text("systematic_significant", names=_names(big)) if big
+               else _text("systematic_none_joint", t=f"{tj:.1f}")),
+        share=", ".join(share(fj, n) for n in ("bias_V", "scale_r")),
+        ekf=(_text("systematic_significant_ekf", names=_names(big_e)) if big_e
+             else _text("systematic_none")),
+        share_ekf=", ".join(share(fe, n) for n in ("bias_V", "scale_r")))
+    if _jacobian_point(str(m.get("code", ""))) == _text("jacobian_lagged"):
+        L += _lines("lagged_before")
 
     ref = mm or m
     crb, exact = _arr(ref["crb_rms"]), _arr(ref.get("crb_exact_rms", [math.nan] * len(names)))
     idx = [names.index(n) for n in ref["identifiable"]]
     if np.isfinite(exact[idx]).all():
         ratio = crb[idx] / exact[idx]
-        L += ["### The model-error allowance costs most of the accuracy (on the simulator)", ""]
-        L += [f"The CRB with the filters' noise model is {ratio.min():.1f}-{ratio.max():.1f}× "
-              "the CRB of the simulated data themselves (`CRB exact`, the same without "
-              "`process_noise.*`): the default model-error allowance (e.g. "
-              f"`process_noise.u` = {float(_params()['process_noise.u']):g} m/s/√s, about 30× "
-              "the accelerometer noise density 0.05 m/s² × √(5 ms)) tells the filters to "
-              "distrust the kinematics, so the instrument errors are learned from much less "
-              "information. On data without model error (`matched`) every filter is therefore "
-              "conservative (ANEES well below 1 for most errors); on data with it "
-              "(`disturbed`) the same allowance is what keeps the EKF's σ honest. On real data "
-              "some allowance is needed (gusts, a non-rigid airframe, sensor misalignment); "
-              "its size should be set from real flights (NIS over a flight: ≈ 1 when it is "
-              "right, below 1 when it is too large), not left at the default.", ""]
+        L += _lines("allowance", lo=f"{ratio.min():.1f}", hi=f"{ratio.max():.1f}",
+                    pn_u=f"{float(_params()['process_noise.u']):g}")
     if ex:
         sce = summary_scores(ex)
         bx, wx, sx = _paired(ex, "joint_ud/ekf")
@@ -1738,33 +1390,23 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
         more_acc = ju["gm_rmse_crb"] < ek["gm_rmse_crb"]
         blo, bhi = ex["band_sub"]
         usable = [f for f in ("joint_ud", "ekf") if blo <= sce[f]["tavg_sub"] <= bhi]
-        verdict = ("this is the regime of the paper's claim, and the claim holds there in "
-                   "direction" if less_over and more_acc else
-                   "the paper's claim holds there for consistency, not for accuracy"
-                   if less_over else "the paper's claim does not hold there either")
-        L += ["### With the exact model (`process_noise.*` = 0)"
-              + (": where the joint filter wins" if less_over and more_acc else ""), ""]
-        L += [f"`exact_model` ({ex['runs']} of the same flights, the filters' model-error "
-              "allowance removed, which the simulator does not need): targets met for "
-              + ", ".join(f"`{f}` {sce[f]['met']}/{len(ex['identifiable'])}" for f in _fl(ex))
-              + "; geometric-mean RMSE/CRB "
-              + ", ".join(f"`{f}` {sce[f]['gm_rmse_crb']:.2f}" for f in _fl(ex))
-              + "; joint ANEES of the identifiable errors over the flight "
-              + ", ".join(f"`{f}` {sce[f]['tavg_sub']:.1f}" for f in _fl(ex))
-              + f" (band [{blo:.2f}, {bhi:.2f}]), final "
-              + ", ".join(f"`{f}` {sce[f]['final_sub']:.1f}" for f in _fl(ex)) + ". "
-              "Without the allowance nothing masks the linearization error of prior-size "
-              "errors, and the augmented EKF shows what Ljung (1979) predicts of it as a "
-              "parameter estimator: its reported σ of the instrument errors shrinks below "
-              "its actual errors. Here the paper's filter is "
-              + ("less" if less_over else "more") + " overconfident than the EKF and "
-              + ("more" if more_acc else "less") + " accurate (paired RMSE ratio "
-              "joint_ud/ekf significantly below 1 for " + (", ".join(bx) or "none")
-              + ", above 1 for " + (", ".join(wx) or "none") + ", not significant for "
-              f"{len(sx)} others with {ex['runs']} runs): {verdict}"
-              + (", but neither filter is consistent there (both outside the band over the "
-                 "flight)." if not usable else
-                 f"; inside the band over the flight: {', '.join(usable)}."), ""]
+        verdict = _text("exact_claim_holds" if less_over and more_acc else
+                        "exact_claim_consistency" if less_over else "exact_claim_fails")
+        L += _lines(
+            "exact_model",
+            heading=_text("exact_heading_wins") if less_over and more_acc else "",
+            runs=ex["runs"],
+            met=", ".join(f"`{f}` {sce[f]['met']}/{len(ex['identifiable'])}" for f in _fl(ex)),
+            gm=", ".join(f"`{f}` {sce[f]['gm_rmse_crb']:.2f}" for f in _fl(ex)),
+            tavg=", ".join(f"`{f}` {sce[f]['tavg_sub']:.1f}" for f in _fl(ex)),
+            lo=f"{blo:.2f}", hi=f"{bhi:.2f}",
+            final=", ".join(f"`{f}` {sce[f]['final_sub']:.1f}" for f in _fl(ex)),
+            less_more=_text("less" if less_over else "more"),
+            more_less=_text("more" if more_acc else "less"),
+            better=", ".join(bx) or "none", worse=", ".join(wx) or "none", n_same=len(sx),
+            verdict=verdict,
+            usable=(_text("exact_none_consistent") if not usable
+                    else _text("exact_consistent", filters=", ".join(usable))))
     L += _feedback_section(results, default)
     L += _linearity_section()
     L += _relinearize_section()
@@ -1772,30 +1414,17 @@ def _discussion(results: dict[str, dict[str, Any]], default: str,
     L += _truth_section()
     if rl:
         scr = summary_scores(rl)
-        L += ["### Realistic case", ""]
-        L += [f"`realistic` ({rl['runs']} runs; the truth's errors and noise are smaller than "
-              "the filters assume): geometric-mean RMSE/CRB "
-              + ", ".join(f"`{f}` {scr[f]['gm_rmse_crb']:.2f}" for f in _fl(rl))
-              + ", joint ANEES of the identifiable errors over the flight "
-              + ", ".join(f"`{f}` {scr[f]['tavg_sub']:.2f}" for f in _fl(rl))
-              + ". ANEES below the band is expected here (the filters overstate the noise and "
-              "the priors); it is what an honest filter does when its assumptions are "
-              "pessimistic. Even so the joint filter's transient shows: its joint ANEES "
-              f"peaks at {_peak(rl, 'joint_ud')[0]:.2f} (t = {_peak(rl, 'joint_ud')[1]:.0f} s), "
-              f"the EKF's at {_peak(rl, 'ekf')[0]:.2f}; and the EKF is more accurate (paired "
-              "RMSE ratio joint_ud/ekf significantly above 1 for "
-              + (", ".join(_paired(rl, "joint_ud/ekf")[1]) or "none") + ", below 1 for "
-              + (", ".join(_paired(rl, "joint_ud/ekf")[0]) or "none") + ").", ""]
-    L += ["### Identifiability", ""]
-    L += [f"This maneuver program identifies {len(m['identifiable'])} of the 18 instrument "
-          "errors (CRB below half the prior). `bias_h` is not identifiable at all (CRB = "
-          "prior: nothing but the altimeter measures h), and every filter reports exactly that "
-          "(σ/prior = 1.000, error inside it, ANEES in the band: see the table of each case). "
-          + ("`" + "`, `".join(m["weakly_identifiable"]) + "` is only weakly identifiable "
-             "(the program has little lateral specific force to scale); "
-             if m["weakly_identifiable"] else "")
-          + "more side-force maneuvers (sideslips, flat turns) would be needed to identify it.",
-          ""]
+        L += _lines(
+            "realistic", runs=rl["runs"],
+            gm=", ".join(f"`{f}` {scr[f]['gm_rmse_crb']:.2f}" for f in _fl(rl)),
+            tavg=", ".join(f"`{f}` {scr[f]['tavg_sub']:.2f}" for f in _fl(rl)),
+            peak=f"{_peak(rl, 'joint_ud')[0]:.2f}", t_peak=f"{_peak(rl, 'joint_ud')[1]:.0f}",
+            peak_ekf=f"{_peak(rl, 'ekf')[0]:.2f}",
+            worse=", ".join(_paired(rl, "joint_ud/ekf")[1]) or "none",
+            better=", ".join(_paired(rl, "joint_ud/ekf")[0]) or "none")
+    weak = m["weakly_identifiable"]
+    L += _lines("identifiability", n=len(m["identifiable"]),
+                weak=_text("identifiability_weak", names=_names(weak)) if weak else "")
     return L
 
 

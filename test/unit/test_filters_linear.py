@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ import pytest
 from flight_state_estimator.core import jit
 from flight_state_estimator.core.filters import FILTER_NAMES, make_filter
 from flight_state_estimator.core.filters.base import (
+    FilterState,
     UpdateResult,
 )
 from flight_state_estimator.core.filters.linear import LinearMeasurement
@@ -23,7 +25,7 @@ class LinearProcess(_Linear):
         super().__init__(A, B, Gamma, q)
         self.poison = False
 
-    def propagate(self, z, u, dt):
+    def propagate(self, z, u, dt, t=None):
         z_next, A, Gamma, q = super().propagate(z, u, dt)
         if self.poison:
             z_next = z_next * np.nan
@@ -461,10 +463,11 @@ def test_api_and_counters():
 
 
 @pytest.mark.parametrize("name", FILTER_NAMES)
-def test_snapshot_restore_and_shallow_copy(name):
+def test_snapshot_is_a_value_restored_any_number_of_times(path, name):
     sys = LinearSystem(90)
     f = filters_for(sys, (name,))[name]
     ch = np.arange(sys.m)
+    f.set_fixed(sys.n - 1, True)  # a held element: flags, value and saved variance
     f.update(sys.measure(ch), ch, sys.r)  # leaves a pending measurement (joint filters)
     y2 = sys.measure(ch)
 
@@ -475,19 +478,72 @@ def test_snapshot_restore_and_shallow_copy(name):
         f.predict(np.ones(2), 0.01)
         return f.z, f.covariance()
 
-    def cp(d):  # the estimator's checkpoint copy: ndarray.copy(), else copy.copy
-        return {k: (v.copy() if isinstance(v, np.ndarray) else copy.copy(v)) for k, v in d.items()}
-
     snap = f.snapshot()
-    shallow = cp({k: v for k, v in f.__dict__.items() if k != "counters"})
+    assert isinstance(snap, FilterState)
+    assert len(snap.factors) == (2 if name == "joint_ud" else 1)
+    assert (len(snap.pending) > 0) == (name != "ekf")
+    assert snap.fixed[-1] and snap.saved_var[-1] > 0.0 and snap.gate_sigma == 5.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        snap.z = np.zeros(sys.n)  # type: ignore[misc]
+    before = copy.deepcopy(snap)
     z_ref, P_ref = run()
+    for _ in range(2):  # the kernels work in place: the state must not be shared
+        f.restore(snap)
+        z_a, P_a = run()
+        assert np.array_equal(z_a, z_ref)
+        assert np.array_equal(P_a, P_ref)
+    for a, b in zip(dataclasses.astuple(snap), dataclasses.astuple(before), strict=True):
+        if isinstance(a, np.ndarray):
+            assert np.array_equal(a, b)  # the state itself is unchanged
+    f.set_fixed(sys.n - 1, False)
+    f.gate_sigma = 3.0
     f.restore(snap)
-    z_a, P_a = run()
-    f.__dict__.update(cp(shallow))
-    z_b, P_b = run()
-    for z, P in ((z_a, P_a), (z_b, P_b)):
-        assert np.array_equal(z, z_ref)
-        assert np.array_equal(P, P_ref)
+    assert f.fixed[-1] and f.gate_sigma == 5.0
+
+
+class _TimedProcess(_Linear):
+    """The linear process, recording the time every call is given."""
+
+    def __init__(self, inner: _Linear) -> None:
+        super().__init__(inner.A, inner.B, inner.Gamma, inner.q)
+        self.times: list = []
+
+    def propagate_covariance(self, z, P, u, dt, fixed, fixed_value, t=None):
+        self.times.append(("fused", t))
+        return None  # no fused step: the filter goes on to propagate
+
+    def propagate(self, z, u, dt, t=None):
+        self.times.append(("propagate", t))
+        return super().propagate(z, u, dt, t)
+
+
+class _TimedMeasurement(LinearMeasurement):
+    def __init__(self, H: np.ndarray) -> None:
+        super().__init__(H)
+        self.times: list = []
+
+    def predict(self, z, channels, t=None):
+        self.times.append(("predict", t))
+        return super().predict(z, channels, t)
+
+
+@pytest.mark.parametrize("name", FILTER_NAMES)
+def test_the_time_reaches_every_model_call(path, name):
+    """predict's t reaches the process model and the joint filters' pending measurement,
+    update's t the measurement model: the models' (linearization) time is an argument."""
+    sys = LinearSystem(91)
+    process = _TimedProcess(sys.process)
+    measurement = _TimedMeasurement(sys.measurement.H)
+    f = make_filter(name, np.zeros(sys.n), sys.P0, process, measurement, sys.nx)
+    ch = np.arange(sys.m)
+    f.update(sys.measure(ch), ch, sys.r, t=2.0)
+    assert measurement.times == [("predict", 2.0)]
+    measurement.times.clear()
+    assert f.predict(np.ones(2), 0.01, t=2.5)
+    assert {t for _, t in process.times} == {2.5} and ("propagate", 2.5) in process.times
+    # the joint filters evaluate the pending (post-fit) measurement in their time update
+    want = [("predict", 2.5)] if name != "ekf" else []
+    assert measurement.times == want
 
 
 def test_joint_filters_require_constant_b_rows():

@@ -19,7 +19,6 @@ in one module so that the three filters (ekf, joint, joint_ud) differ only in th
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
@@ -34,6 +33,7 @@ __all__ = [
     "COUNTER_NAMES",
     "CovarianceFilter",
     "Filter",
+    "FilterState",
     "MeasurementModel",
     "PendingMeasurement",
     "ProcessModel",
@@ -48,16 +48,22 @@ COUNTER_NAMES = ("updates", "rejected_gate", "refused_nonfinite", "predicts")
 
 @runtime_checkable
 class ProcessModel(Protocol):
-    """Discrete process model."""
+    """Discrete process model.
+
+    ``t`` (s), every model call's last argument: the time of the step's start (of the
+    measurement, for a measurement model). A time-varying model takes its linearization
+    point there (reference.py's models, expanded about a reference trajectory); a
+    time-invariant one ignores it. The filters pass on the time they are given."""
 
     def propagate(
-        self, z: np.ndarray, u: np.ndarray, dt: float
+        self, z: np.ndarray, u: np.ndarray, dt: float, t: float | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """z_next (n,), A = dz_next/dz (n,n), Gamma (n,nw), q (nw,) noise variances."""
         ...
 
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
-                             fixed: np.ndarray, fixed_value: np.ndarray) -> bool | None:
+                             fixed: np.ndarray, fixed_value: np.ndarray,
+                             t: float | None = None) -> bool | None:
         """The covariance form's whole time update in one (compiled) call, z and P in place
         (fixed elements held): True done, False refused (untouched), None: the model has
         none (the filter takes propagate's generic path)."""
@@ -66,9 +72,10 @@ class ProcessModel(Protocol):
 
 @runtime_checkable
 class MeasurementModel(Protocol):
-    """Measurement model over integer channel indices."""
+    """Measurement model over integer channel indices (``t``: as for ProcessModel)."""
 
-    def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def predict(self, z: np.ndarray, channels: np.ndarray,
+                t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """y_pred (m,), H (m,n) for the given channels."""
         ...
 
@@ -76,8 +83,8 @@ class MeasurementModel(Protocol):
         """y - y_pred, wrapped where a channel is an angle."""
         ...
 
-    def innovation(self, z: np.ndarray, y: np.ndarray,
-                   channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def innovation(self, z: np.ndarray, y: np.ndarray, channels: np.ndarray,
+                   t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(residual(y, predict(z)), H) in one call (compiled where it matters; z is not
         modified). The filters call this; MeasurementModelBase has the plain one."""
         ...
@@ -87,7 +94,8 @@ class ProcessModelBase:
     """What a process model without a fused time update inherits."""
 
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
-                             fixed: np.ndarray, fixed_value: np.ndarray) -> bool | None:
+                             fixed: np.ndarray, fixed_value: np.ndarray,
+                             t: float | None = None) -> bool | None:
         """None: no fused time update (the filter calls propagate)."""
         return None
 
@@ -95,10 +103,10 @@ class ProcessModelBase:
 class MeasurementModelBase:
     """What a measurement model inherits: ``innovation`` from its predict and residual."""
 
-    def innovation(self, z: np.ndarray, y: np.ndarray,
-                   channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def innovation(self, z: np.ndarray, y: np.ndarray, channels: np.ndarray,
+                   t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(residual(y, predict(z)), H), z untouched."""
-        y_pred, H = self.predict(z.copy(), channels)  # type: ignore[attr-defined]
+        y_pred, H = self.predict(z.copy(), channels, t)  # type: ignore[attr-defined]
         return self.residual(y, np.asarray(y_pred, float), channels), H  # type: ignore[attr-defined]
 
 
@@ -252,35 +260,31 @@ def symmetrize(P: np.ndarray) -> np.ndarray:
     return S
 
 
-_IMMUTABLE = (int, float, str, type(None))
-_SCALARS = frozenset({int, float, str, bool, type(None)})
-
-
-def _copy_value(v: Any) -> Any:
-    """Copy for snapshots: arrays copied, immutable scalars as they are, others copy.copy."""
-    if v.__class__ is np.ndarray:
-        return v.copy()
-    if isinstance(v, _IMMUTABLE):
-        return v
-    return copy.copy(v)
-
-
 # ----------------------------------------------------------------------------------
 # Pending measurement of the joint filters
 # ----------------------------------------------------------------------------------
 
 
+Pending = tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]
+"""A pending measurement's items: (channels, y, R) per update since the last predict."""
+
+
 class PendingMeasurement:
     """Accepted channels, y and R of the updates since the last predict (joint filters).
 
-    Immutable storage (a tuple of copied arrays), so a shallow copy of the filter's
-    ``__dict__`` (as a checkpoint) is a true snapshot.
+    Immutable storage (a tuple of copied arrays, ``items``), so a filter state shares it
+    with the filter instead of copying it.
     """
 
     __slots__ = ("_items",)
 
-    def __init__(self) -> None:
-        self._items: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...] = ()
+    def __init__(self, items: Pending = ()) -> None:
+        self._items: Pending = items
+
+    @property
+    def items(self) -> Pending:
+        """The (channels, y, R) of each update, in order (never modified: shared)."""
+        return self._items
 
     def __bool__(self) -> bool:
         return bool(self._items)
@@ -327,16 +331,39 @@ class PendingMeasurement:
 # ----------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class FilterState:
+    """Everything of a filter that evolves, as a value (:meth:`Filter.snapshot`,
+    :meth:`Filter.restore`; the estimator's checkpoints hold these). Not the models and
+    not the counters. Its arrays are the state's own copies: restore copies them again,
+    so one state can be restored any number of times; do not modify them."""
+
+    z: np.ndarray
+    """The estimate (n,)."""
+    factors: tuple[np.ndarray, ...]
+    """The covariance as the filter keeps it: (P,) in the covariance forms (ekf, joint),
+    (U, d) in the U-D form (joint_ud)."""
+    pending: Pending
+    """The joint filters' pending measurement (PendingMeasurement.items; empty: none)."""
+    fixed: np.ndarray
+    """Bool (n,): the elements held (set_fixed)."""
+    fixed_value: np.ndarray
+    """(n,): the values they are held at."""
+    saved_var: np.ndarray
+    """(n,): the variances they had when fixed (what releasing restores)."""
+    gate_sigma: float
+    """The innovation gate (standard deviations; inf: off)."""
+
+
 class Filter:
     """Common base: state handling, gating, guards, counters, fixed elements.
 
     Subclasses implement the covariance representation through the hooks
-    ``_init_cov``, ``_cov``, ``_var``, ``_innovation_cov``, ``_apply_update`` and
-    ``_time_update``.
+    ``_init_cov``, ``_get_factors`` / ``_set_factors`` (the snapshot's), ``_cov``, ``_var``,
+    ``_innovation_cov``, ``_apply_update`` and ``_time_update``.
     """
 
     name: str = "base"
-    _NOT_STATE = frozenset({"process", "measurement", "counters"})
     _FUSED_TIME_UPDATE = False
     """True for a filter whose time update is the covariance form's z = f(z, u),
     P = A P A^T + Gamma diag(q) Gamma^T: it then calls the process model's
@@ -483,36 +510,42 @@ class Filter:
         self._z = z
         self._init_cov(P)
 
-    def snapshot(self) -> dict[str, Any]:
-        """Copy of everything that evolves (estimate, covariance or factors, pending
-        measurement, fixed flags, gate); not the models and not the counters."""
-        not_state = self._NOT_STATE
-        out = {}
-        for k, v in self.__dict__.items():  # _copy_value, inlined for the common types
-            if k in not_state:
-                continue
-            cls = v.__class__
-            out[k] = v.copy() if cls is np.ndarray else v if cls in _SCALARS else _copy_value(v)
-        return out
+    def snapshot(self) -> FilterState:
+        """Everything that evolves (estimate, covariance or factors, pending measurement,
+        fixed flags and values, saved variances, gate), copied; not the models and not
+        the counters."""
+        return FilterState(self._z.copy(), self._get_factors(), self._pending.items,
+                           self._fixed.copy(), self._fixed_value.copy(),
+                           self._saved_var.copy(), self._gate_sigma)
 
-    def restore(self, snap: dict[str, Any]) -> None:
-        """Return to a :meth:`snapshot` (models and counters are kept)."""
-        self.__dict__.update({k: _copy_value(v) for k, v in snap.items()})
+    def restore(self, state: FilterState) -> None:
+        """Return to a :meth:`snapshot` (models and counters are kept; ``state`` is not
+        changed and can be restored again)."""
+        self._z = state.z.copy()
+        self._set_factors(state.factors)
+        self._pending = PendingMeasurement(state.pending)
+        fixed = self._fixed = state.fixed.copy()
+        self._any_fixed = bool(fixed.any())
+        self._fixed_value = state.fixed_value.copy()
+        self._saved_var = state.saved_var.copy()
+        self._gate_sigma = state.gate_sigma
 
-    def predict(self, u: np.ndarray, dt: float) -> bool:
-        """Time update over dt with input u; False (state unchanged) if refused."""
+    def predict(self, u: np.ndarray, dt: float, t: float | None = None) -> bool:
+        """Time update over dt with input u; False (state unchanged) if refused. ``t``:
+        the step's start (s), passed to the models (and to the pending measurement's of
+        the joint filters): where a time-varying model takes its linearization point."""
         if self._FUSED_TIME_UPDATE and _compiled.use_kernels():
             if u.__class__ is not np.ndarray or u.dtype != _F8:
                 u = np.asarray(u, dtype=float)
             done = self.process.propagate_covariance(self._z, self._P, u, float(dt),
-                                                     self._fixed, self._fixed_value)
+                                                     self._fixed, self._fixed_value, t)
             if done is not None:
                 if not done:
                     return self._refuse()
                 self.counters["predicts"] += 1
                 return True
         z_next, A, Gamma, q = self.process.propagate(
-            self._z.copy(), np.asarray(u, dtype=float), float(dt)
+            self._z.copy(), np.asarray(u, dtype=float), float(dt), t
         )
         z_next = _vec(z_next)
         A = np.asarray(A, dtype=float)
@@ -524,7 +557,7 @@ class Filter:
         if self._any_fixed:
             z_next, A, Gamma = self._hold_fixed(z_next, A, Gamma)
         try:
-            ok = self._time_update(z_next, A, Gamma, q)
+            ok = self._time_update(z_next, A, Gamma, q, t)
         except np.linalg.LinAlgError:
             ok = False
         if not ok:
@@ -538,11 +571,13 @@ class Filter:
         channels: np.ndarray,
         R: np.ndarray,
         gate_sigma: float | None = None,
+        t: float | None = None,
     ) -> UpdateResult:
         """Measurement update with y at the given channels and noise R.
 
         Channels whose normalized innovation exceeds the gate are rejected
-        (counted in ``rejected_gate``); the others are applied together.
+        (counted in ``rejected_gate``); the others are applied together. ``t``: the
+        measurement's time (s), passed to the measurement model (as in predict).
         """
         ch = channels
         if ch.__class__ is not np.ndarray or ch.dtype != _INTP or ch.ndim != 1:
@@ -556,7 +591,7 @@ class Filter:
         if m == 0:
             e = np.zeros(0)
             return UpdateResult(ch, e, np.zeros((0, 0)), math.nan, np.zeros(0, bool), False)
-        nu, H = self.measurement.innovation(self._z, y, ch)  # predict and residual in one
+        nu, H = self.measurement.innovation(self._z, y, ch, t)  # predict and residual in one
         H = _mat(H, m, self.n)
         nu = _vec(nu)
         if R.ndim == 1:
@@ -625,9 +660,11 @@ class Filter:
         doing all of update()'s remaining steps, or None (the numpy steps below are used)."""
         return None
 
-    # Pending-measurement hooks (used by the joint filters; no-ops here).
+    # The pending measurement (the joint filters remember the updates' measurements; the
+    # EKF's stays empty).
     def _clear_pending(self) -> None:
         """Forget any remembered measurement."""
+        self._pending = PendingMeasurement()
 
     def _remember(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray) -> None:
         """Remember an applied measurement (joint filters)."""
@@ -635,6 +672,14 @@ class Filter:
     # Covariance-representation hooks.
     def _init_cov(self, P0: np.ndarray) -> None:
         """Set the covariance from P0 (fixed rows already zeroed)."""
+        raise NotImplementedError
+
+    def _get_factors(self) -> tuple[np.ndarray, ...]:
+        """Copies of the covariance's arrays as kept (FilterState.factors)."""
+        raise NotImplementedError
+
+    def _set_factors(self, factors: tuple[np.ndarray, ...]) -> None:
+        """Set the covariance's arrays from copies of ``factors``."""
         raise NotImplementedError
 
     def _cov(self) -> np.ndarray:
@@ -661,9 +706,11 @@ class Filter:
         raise NotImplementedError
 
     def _time_update(
-        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
+        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray,
+        t: float | None,
     ) -> bool:
-        """Commit the time update; False if refused (state unchanged)."""
+        """Commit the time update; False if refused (state unchanged). ``t``: predict's
+        (for the pending measurement's model calls)."""
         raise NotImplementedError
 
 
@@ -672,6 +719,12 @@ class CovarianceFilter(Filter):
 
     def _init_cov(self, P0: np.ndarray) -> None:
         self._P = self._zero_fixed(np.array(P0, dtype=float, copy=True))
+
+    def _get_factors(self) -> tuple[np.ndarray, ...]:
+        return (self._P.copy(),)
+
+    def _set_factors(self, factors: tuple[np.ndarray, ...]) -> None:
+        self._P = factors[0].copy()
 
     def _cov(self) -> np.ndarray:
         return self._P.copy()

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import CovarianceFilter, PendingMeasurement, add_noise, chol_solve, sandwich
+from .base import CovarianceFilter, add_noise, chol_solve, sandwich
 
 __all__ = ["JointFilter", "check_joint_structure"]
 
@@ -51,9 +51,6 @@ class JointFilter(CovarianceFilter):
 
     _structure_checked = False
 
-    def _clear_pending(self) -> None:
-        self._pending = PendingMeasurement()
-
     def _remember(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray) -> None:
         self._pending.add(ch, y, R)
 
@@ -62,7 +59,8 @@ class JointFilter(CovarianceFilter):
         return self._pending.channels()
 
     def _time_update(
-        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
+        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray,
+        t: float | None,
     ) -> bool:
         """Eqs. 13-18, grouped to few matrix products (identical algebra).
 
@@ -82,7 +80,7 @@ class JointFilter(CovarianceFilter):
         z_new = z_next
         if self._pending:
             ch, y, R = self._pending.stacked()
-            y_pred, H = self.measurement.predict(self._z.copy(), ch)
+            y_pred, H = self.measurement.predict(self._z.copy(), ch, t)
             H = np.asarray(H, dtype=float).reshape(ch.size, self.n)
             eta = np.asarray(self.measurement.residual(y, np.asarray(y_pred, float), ch), float)
             PHt = P @ H.T

@@ -36,7 +36,6 @@ from . import _ud_compiled as _udc
 from . import ud
 from .base import (
     Filter,
-    PendingMeasurement,
     UpdateResult,
     _finite,
     _mat,
@@ -59,6 +58,12 @@ class JointUDFilter(Filter):
     def _init_cov(self, P0: np.ndarray) -> None:
         self._U, self._d = ud.udu(self._zero_fixed(np.array(P0, dtype=float, copy=True)))
 
+    def _get_factors(self) -> tuple[np.ndarray, ...]:
+        return (self._U.copy(), self._d.copy())
+
+    def _set_factors(self, factors: tuple[np.ndarray, ...]) -> None:
+        self._U, self._d = factors[0].copy(), factors[1].copy()
+
     def _cov(self) -> np.ndarray:
         return ud.udu_to_cov(self._U, self._d)
 
@@ -74,9 +79,6 @@ class JointUDFilter(Filter):
         return F.T @ (self._d[:, None] * F), None
 
     # ------------------------------------------------------------ pending measurement
-    def _clear_pending(self) -> None:
-        self._pending = PendingMeasurement()
-
     def _remember(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray) -> None:
         self._pending.add(ch, y, R)
 
@@ -143,20 +145,21 @@ class JointUDFilter(Filter):
 
     # ------------------------------------------------------------ time update
     def _time_update(
-        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
+        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray,
+        t: float | None,
     ) -> bool:
         nx = self.n_state
         if not self._structure_checked:
             check_joint_structure(A, nx)
             self._structure_checked = True
         if _udc.use_kernels():
-            return self._time_update_kernel(z_next, A, Gamma, q)
+            return self._time_update_kernel(z_next, A, Gamma, q, t)
         U, d = self._U, self._d
         z_new = z_next
         if self._pending:
             ch, y, R = self._pending.stacked()
             m = ch.size
-            y_pred, H = self.measurement.predict(self._z.copy(), ch)
+            y_pred, H = self.measurement.predict(self._z.copy(), ch, t)
             H = np.asarray(H, dtype=float).reshape(m, self.n)
             eta = np.asarray(self.measurement.residual(y, np.asarray(y_pred, float), ch), float)
             F = U.T @ H.T  # (n, m)
@@ -181,7 +184,8 @@ class JointUDFilter(Filter):
         return True
 
     def _time_update_kernel(
-        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray
+        self, z_next: np.ndarray, A: np.ndarray, Gamma: np.ndarray, q: np.ndarray,
+        t: float | None,
     ) -> bool:
         """_time_update after the model calls in one compiled call (the same steps)."""
         n = self.n
@@ -189,7 +193,7 @@ class JointUDFilter(Filter):
         if pending:
             ch, y, R = pending.stacked()
             m = ch.size
-            eta, H = self.measurement.innovation(self._z, y, ch)  # residual and H in one
+            eta, H = self.measurement.innovation(self._z, y, ch, t)  # residual and H in one
             H = _mat(H, m, n)
             eta = _vec(eta)
         else:

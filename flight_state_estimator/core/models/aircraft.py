@@ -244,7 +244,8 @@ class AircraftModel:
             self._rw_var[k] = self._rw_base_var[k] + s * s * ALTITUDE_SCALE_TIME
 
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
-                             fixed: np.ndarray, fixed_value: np.ndarray) -> bool | None:
+                             fixed: np.ndarray, fixed_value: np.ndarray,
+                             t: float | None = None) -> bool | None:
         """None: this model has no fused time update (the estimator's compiled subclass
         has; the filters then call propagate)."""
         return None
@@ -257,9 +258,10 @@ class AircraftModel:
         return None
 
     def propagate(
-        self, z: np.ndarray, u_meas: np.ndarray, dt: float
+        self, z: np.ndarray, u_meas: np.ndarray, dt: float, t: float | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Discretize over dt: (z_next, A (24,24), Gamma (24,nw), q (nw,))."""
+        """Discretize over dt: (z_next, A (24,24), Gamma (24,nw), q (nw,)); time-invariant
+        (``t`` unused)."""
         if self.use_jit:
             self._altitude_walk(z)  # (propagate_numpy sets it itself)
             return _jit.propagate_kernel(
@@ -307,6 +309,16 @@ class AircraftModel:
             Gamma[self._rw_idx, j + np.arange(self._rw_idx.size)] = 1.0
             q[j:] = self._rw_var * dt
         return z_next, A, Gamma, q
+
+    def measured_output_rates(self, z: np.ndarray, imu_meas: np.ndarray) -> np.ndarray:
+        """d/dt of the six measured outputs (6,), OUTPUT_NAMES order, units of the output
+        per s, at estimate z with the measured IMU sample imu_meas (FRD m/s^2, rad/s): the
+        IMU corrected by z's errors, eq. 21 along eq. 19, times the output gain (the
+        delays' first-order shift and the health's time-shift test). Compiled when the
+        model is (models/_jit.py); the numpy reference is :func:`measured_output_rates`."""
+        if self.use_jit:
+            return _jit.measured_output_rates_kernel(z, imu_meas, self.g, N_INPUT, VANE_SCALE0)
+        return measured_output_rates(z, imu_meas, self.g)
 
 
 _ANGLE_CHANNEL_LIST = (False, False, True, True, True, True)
@@ -386,6 +398,14 @@ def output_gain(z: np.ndarray) -> np.ndarray:
     return gain
 
 
+def measured_output_rates(z: np.ndarray, imu_meas: np.ndarray, g: float) -> np.ndarray:
+    """AircraftModel.measured_output_rates in numpy: output_gain(z) * output_rates at the
+    IMU sample corrected by z's biases and scale factors."""
+    b, s = N_STATE, N_STATE + N_INPUT
+    imu_true = corrected_imu(imu_meas, z[b:s], z[s : s + N_INPUT])
+    return output_gain(z) * output_rates(z[:N_STATE], imu_true, g)
+
+
 def static_error(x: np.ndarray, c: float) -> float:
     """The static source's altitude error (m) at state x with coefficient c = static_alpha:
     c * alpha * V^2 / (2 G_STATIC)."""
@@ -417,8 +437,10 @@ class AircraftOutputs:
     def __init__(self) -> None:
         self.use_jit = jit.enabled()
 
-    def predict(self, z: np.ndarray, channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(y_pred (m,), H (m, 26)) for channel indices into OUTPUT_NAMES."""
+    def predict(self, z: np.ndarray, channels: np.ndarray,
+                t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(y_pred (m,), H (m, 26)) for channel indices into OUTPUT_NAMES (time-invariant:
+        ``t`` unused)."""
         if self.use_jit:
             return _jit.outputs_kernel(z, np.asarray(channels, np.int64), OUTPUT_BIAS0,
                                        VANE_SCALE0, STATIC_ALPHA0)
@@ -443,8 +465,8 @@ class AircraftOutputs:
         H_all[CH_H, STATIC_ALPHA0] = alpha * V * V * k2g
         return y_all[channels], H_all[channels]
 
-    def innovation(self, z: np.ndarray, y: np.ndarray,
-                   channels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def innovation(self, z: np.ndarray, y: np.ndarray, channels: np.ndarray,
+                   t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(residual(y, predict(z)), H), z untouched (the estimator's subclass does it in
         one compiled call)."""
         y_pred, H = self.predict(z.copy(), channels)

@@ -381,6 +381,12 @@ class FlightEstimator:
         return self._gap_max
 
     @property
+    def time_jump_forward(self) -> float:
+        """The shortest forward jump of every input's stamps that is a time jump (s;
+        time_jump_forward)."""
+        return self._jump_forward
+
+    @property
     def initialized(self) -> bool:
         return self.filter is not None
 

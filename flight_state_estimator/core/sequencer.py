@@ -64,6 +64,10 @@ RATE_INCREMENTS = 8
 MISSING_MIN = 1.5
 MISSING_MAX = 16.0
 """RateWatch: increments between these many periods are messages missing."""
+BACK_TO_BACK = 0.5
+"""RateWatch: a stamp increment whose message arrived less than this share of it after
+the one before came ahead of its stamps (a backlog flushed): its hole is messages lost in
+transit, whatever its length below time_jump_forward."""
 REPORTED_KEPT = 8192
 """Stamps of the last reported estimates kept (a late IMU sample's estimate is reported
 once, when ``report_late``)."""
@@ -160,36 +164,53 @@ def check(kind: str, stamp: float, v: tuple[float, ...]) -> str | None:
 
 class RateWatch:
     """Messages missing from one input stream, estimated from its stamps (they were lost
-    before the estimator: a recorder, a transport or a queue that overflowed): an
-    increment of more than MISSING_MIN periods (the period: the smallest of the last
-    RATE_INCREMENTS increments), up to MISSING_MAX periods or imu_gap_max, counts
-    round(increment / period) - 1 messages missing; a late message inside such a hole
-    takes one back. Longer silences are gaps (the estimator's), not losses. A stream that
-    slows down looks lost for RATE_INCREMENTS messages, until the period follows it."""
+    before the estimator: a recorder, a transport or a queue that overflowed).
 
-    __slots__ = ("_i", "_incs", "last", "missing")
+    The period is the smallest of the last RATE_INCREMENTS increments. An increment of
+    more than MISSING_MIN periods counts round(increment / period) - 1 messages missing
+    when it is a short hole (up to MISSING_MAX periods or ``longest``, the IMU gap bound)
+    or when the message after it arrived back to back (its arrival gap shorter than
+    BACK_TO_BACK times the increment: the data existed and came as a backlog, so the hole
+    was dropped in transit), up to ``jump`` (time_jump_forward: a longer one is a clock
+    jump). A longer hole whose arrival took as long as its stamps is a silence (a gap, the
+    estimator's), not a loss. A late message inside a hole takes one back. A stream that
+    slows down looks lost for RATE_INCREMENTS messages, until the period follows it; a
+    back-to-back hole is never taken as a new period. Without arrival times (NaN) only
+    the short holes count."""
+
+    __slots__ = ("_arrived", "_i", "_incs", "last", "missing")
 
     def __init__(self) -> None:
         self.last = -math.inf
+        self._arrived = math.nan
         self._incs: list[float] = []
         self._i = 0
         self.missing = 0
 
-    def add(self, t: float, longest: float = 0.0) -> None:
-        """A message stamped t; ``longest``: holes up to this long (s) are losses too (the
-        IMU gap bound: a longer one is a gap)."""
+    def add(self, t: float, longest: float = 0.0, arrived: float = math.nan,
+            jump: float = math.inf) -> None:
+        """A message stamped t (s) that arrived at ``arrived`` (s, the receiver's clock;
+        NaN: unknown); ``longest``: holes up to this long (s) are losses whatever their
+        arrival (the IMU gap bound); ``jump``: holes this long or longer are never losses
+        (the forward time-jump bound)."""
         last = self.last
         if t > last:
             d = t - last
             self.last = t
+            gap = arrived - self._arrived  # NaN when either arrival is unknown
+            self._arrived = arrived
             incs = self._incs
             if len(incs) < RATE_INCREMENTS:
                 if d < _INF:
                     incs.append(d)
                 return
             p = min(incs)
-            if MISSING_MIN * p < d and (d < MISSING_MAX * p or d <= longest):
-                self.missing += round(d / p) - 1
+            if MISSING_MIN * p < d:
+                ahead = gap < BACK_TO_BACK * d  # came faster than its stamps: a backlog
+                if d < MISSING_MAX * p or d <= longest or (ahead and d < jump):
+                    self.missing += round(d / p) - 1
+                if ahead:  # a hole in a backlog (or a clock jump), not a new rate
+                    return
             if d < _INF:  # every increment: a new rate is the period within a few
                 incs[self._i] = d
                 self._i = (self._i + 1) % RATE_INCREMENTS
@@ -198,6 +219,7 @@ class RateWatch:
                 self.missing -= 1
         elif t != last:  # a jump back: start again
             self.last = t
+            self._arrived = arrived
             self._incs.clear()
             self._i = 0
 
@@ -292,8 +314,10 @@ class Sequencer:
         self._last_late = -math.inf  # _imu_arrived when an IMU sample last came late
 
     # ------------------------------------------------------------------ public
-    def push(self, sample: Sample) -> None:
-        """Take one sample in arrival order."""
+    def push(self, sample: Sample, arrived: float = math.nan) -> None:
+        """Take one sample in arrival order; ``arrived``: its arrival time (s, the
+        receiver's clock: the node's receive time, a bag's log time; NaN: unknown), which
+        tells holes lost in a backlog from silences (RateWatch)."""
         kind, stamp, v = sample
         st = self.stats
         received = st.received
@@ -311,7 +335,8 @@ class Sequencer:
             if reason is not None:
                 st.reject(kind, reason)
                 return
-        st.rates[kind].add(stamp, self.estimator.imu_gap_max)
+        est = self.estimator
+        st.rates[kind].add(stamp, est.imu_gap_max, arrived, est.time_jump_forward)
         last = self._last_stamp
         if stamp == last.get(kind):
             st.reject(kind, "duplicate")
@@ -339,7 +364,6 @@ class Sequencer:
             if stamp > self.watermark:
                 self.watermark = stamp
             st.processed[kind] += 1
-            est = self.estimator
             if is_imu:
                 e = est.on_imu(stamp, np.array(v, float))
                 if e is not None and self.on_estimate is not None:

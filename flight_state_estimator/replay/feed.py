@@ -259,19 +259,22 @@ def _feed_segment(seg: Segment, p: Mapping[str, Any], seq: Sequencer,
             read_s += clock() - r0
             if frame and sink is not None:
                 sink.imu_frame_id = frame
-            for item in entries:
+            # the bag's log time: the recorder's receive time, the messages' arrival
+            arrivals = (np.fromiter((c[1] for c in chunk), np.int64, len(chunk))
+                        * 1e-9).tolist()
+            for item, arrived in zip(entries, arrivals, strict=True):
                 if item.__class__ is Sample:  # decoded, converted, nothing else to do
-                    push(item)
+                    push(item, arrived)
                     continue
                 kind, msg, ori, fid, decoded, var = item
                 if decoded:
                     if sink is not None and fid is not None:
                         sink.imu_frame_id = fid or sink.imu_frame_id
-                    push_converted(seq, kind, msg, ori, var)
+                    push_converted(seq, kind, msg, ori, var, arrived)
                 else:  # left to rosbags: the message object
                     if sink is not None and kind == "imu":
                         sink.imu_frame_id = msg.header.frame_id or sink.imu_frame_id
-                    push_message(seq, kind, msg, imu_frame, use_att, use_cov)
+                    push_message(seq, kind, msg, imu_frame, use_att, use_cov, arrived)
             n += len(entries)
             raise_if_terminated()
             bar.update(n, (rec.last_t - rec.first_t) if rec.first_t is not None else 0.0)

@@ -204,7 +204,7 @@ _FLU_TO_FRD = np.array([1.0, -1.0, -1.0, 1.0, -1.0, -1.0])
 
 def push_message(seq: Sequencer, kind: str, msg: Any, imu_frame: str,
                  use_imu_orientation: bool, use_message_covariance: bool = False,
-                 ) -> Sample | None:
+                 arrived: float = math.nan) -> Sample | None:
     """Convert one input message and push it: the one front end of the node and the replay.
 
     A message that cannot be converted is counted as received and rejected with
@@ -213,7 +213,8 @@ def push_message(seq: Sequencer, kind: str, msg: Any, imu_frame: str,
     ``use_imu_orientation`` (an unusable one is rejected as
     ``imu_orientation_<reason>`` and the IMU sample is still used). With
     ``use_message_covariance`` an Imu message's covariances give the IMU noise
-    (:func:`imu_message_variance`, FlightEstimator.set_imu_variance). Returns the
+    (:func:`imu_message_variance`, FlightEstimator.set_imu_variance). ``arrived``: the
+    message's arrival time (s; Sequencer.push). Returns the
     sample pushed, or None if the message was rejected. The replay converts the
     fields it decoded from the bag (:func:`samples_from_fields`) and pushes them with
     :func:`push_converted`, the same steps.
@@ -231,17 +232,19 @@ def push_message(seq: Sequencer, kind: str, msg: Any, imu_frame: str,
         if use_message_covariance:
             var = imu_message_variance(msg.angular_velocity_covariance,
                                        msg.linear_acceleration_covariance)
-    return push_converted(seq, kind, sample, ori, var)
+    return push_converted(seq, kind, sample, ori, var, arrived)
 
 
 def push_converted(seq: Sequencer, kind: str, sample: Sample | InvalidSample,
                    orientation: Sequence[float] | None = None,
-                   imu_variance: np.ndarray | None = None) -> Sample | None:
+                   imu_variance: np.ndarray | None = None,
+                   arrived: float = math.nan) -> Sample | None:
     """Push a converted message, or count the one that could not be converted (its
     InvalidSample); an Imu message's orientation (x, y, z, w), if given, goes first as an
     attitude sample, and its noise variances (``imu_variance``, (6,) FRD, NaN = none
-    carried: :func:`imu_message_variance`), if given, are set first. Returns the sample
-    pushed, or None if the message was rejected."""
+    carried: :func:`imu_message_variance`), if given, are set first. ``arrived``: the
+    message's arrival time (s, the receiver's clock; NaN: unknown; Sequencer.push).
+    Returns the sample pushed, or None if the message was rejected."""
     if isinstance(sample, InvalidSample):
         st = seq.stats
         st.received[kind] = st.received.get(kind, 0) + 1
@@ -255,6 +258,6 @@ def push_converted(seq: Sequencer, kind: str, sample: Sample | InvalidSample,
         except InvalidSample as exc:
             seq.stats.reject("attitude", "imu_orientation_" + exc.reason)
         else:
-            seq.push(att)
-    seq.push(sample)
+            seq.push(att, arrived)
+    seq.push(sample, arrived)
     return sample

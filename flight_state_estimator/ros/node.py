@@ -446,7 +446,7 @@ class EstimatorNode(Node):
         if kind == "imu":  # before the push: the estimate it produces is published with it
             self._imu_frame_id = msg.header.frame_id or frame_id
         sample = push_message(seq, kind, msg, self.p["imu_frame"], self.p["use_imu_orientation"],
-                              self.p["use_message_covariance"])
+                              self.p["use_message_covariance"], inp.last_rx)
         if sample is None:  # rejected: counted by push_message; keep the last good frame id
             self._imu_frame_id = frame_id
             return

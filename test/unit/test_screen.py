@@ -126,6 +126,123 @@ def test_rate_watch_counts_holes_in_a_stream():
     assert r.missing == 0
 
 
+def _through_a_queue(sends, depth: int, service: float):
+    """What a reader with a KEEP_LAST queue of ``depth`` takes from ``sends`` ((send time,
+    item) in send order) when taking one item costs ``service`` s: [(item, take time)];
+    when the queue is full the oldest is dropped (a best-effort DDS reader's history)."""
+    from collections import deque
+
+    q: deque = deque()
+    taken = []
+    free = 0.0
+
+    def drain(until: float) -> None:
+        nonlocal free
+        while q and max(free, q[0][0]) <= until:
+            t_in, item = q.popleft()
+            at = max(free, t_in)
+            taken.append((item, at))
+            free = at + service
+
+    for t_send, item in sends:
+        drain(t_send)
+        q.append((t_send, item))
+        if len(q) > depth:
+            q.popleft()
+    drain(math.inf)
+    return taken
+
+
+def _burst_sends(stamps, at: int, held: int, spacing: float):
+    """A stream stamped ``stamps``, sent on time except messages at..at+held (held back,
+    then sent ``spacing`` s apart when the last of them is due; those due meanwhile follow
+    them): [(send time, index)] in send order."""
+    sends, t_free = [], -math.inf
+    for k, stamp in enumerate(stamps):
+        if at <= k < at + held:
+            t_send = stamps[at + held - 1] + (k - at) * spacing
+        else:
+            t_send = max(stamp, t_free)
+        t_free = t_send + (spacing if t_send > stamp else 0.0)
+        sends.append((t_send, k))
+    return sends
+
+
+def test_rate_watch_counts_a_burst_lost_in_a_queue():
+    """A 1 kHz stream stalls for 10 s and flushes its 10,000 messages back to back into a
+    reader that keeps the newest 1,000 and takes one per 100 us: the holes in its stamps
+    are up to seconds long, and the arrival times tell they were lost, not silent."""
+    stamps = [100.0 + k * 1e-3 for k in range(30_000)]
+    taken = _through_a_queue(_burst_sends(stamps, 5_000, 10_000, 20e-6), 1000, 100e-6)
+    lost = len(stamps) - len(taken)
+    assert 5_000 < lost < 9_900  # a real loss, and not of everything
+    w, blind = RateWatch(), RateWatch()
+    for k, arrived in taken:
+        stamp = stamps[k]
+        w.add(stamp, 0.1, arrived, 10.0)
+        blind.add(stamp, 0.1)  # no arrival times: only the short holes
+    assert abs(w.missing - lost) <= 0.02 * lost, (w.missing, lost)
+    assert blind.missing < 0.5 * lost, (blind.missing, lost)  # what was missed before
+
+
+def test_rate_watch_a_silence_and_a_clock_jump_are_not_losses():
+    period = 1e-3
+    # a real silence: 0.5 s of no stamps and no arrivals (a sensor that stopped)
+    w = RateWatch()
+    t = [100.0 + k * period for k in range(3000)]
+    stream = [(tk, tk + 0.002) for k, tk in enumerate(t) if not 1000 <= k < 1500]
+    for stamp, arrived in stream:
+        w.add(stamp, 0.1, arrived, 10.0)
+    assert w.missing == 0
+    # the same silence met in a backlog the receiver takes back to back is a loss to it
+    b = RateWatch()
+    for i, (stamp, _) in enumerate(stream):
+        b.add(stamp, 0.1, 200.0 + i * 1e-5, 10.0)
+    assert b.missing == 500
+    # a clock jump forward: stamps 30 s ahead, arrival on time; then one message lost
+    j = RateWatch()
+    for k in range(2000):
+        stamp = 100.0 + k * period + (30.0 if k >= 1000 else 0.0)
+        if k != 1500:
+            j.add(stamp, 0.1, 100.0 + k * period, 10.0)
+    assert j.missing == 1  # the jump is not a loss, nor a new period
+    # shorter than time_jump_forward, and the same hole with a lower time_jump_forward
+    for jump, expect in ((10.0, 5000), (2.0, 0)):
+        r = RateWatch()
+        for k in range(2000):
+            r.add(100.0 + k * period + (5.0 if k >= 1000 else 0.0), 0.1,
+                  100.0 + k * period, jump)
+        assert r.missing == expect, (jump, r.missing)
+
+
+def test_the_sequencer_counts_a_burst_lost_before_it(samples):
+    """The sequencer gets the arrival times (Sequencer.push(sample, arrived)): a simulated
+    flight whose IMU is held back for 3 s and flushed through a queue of 100; the aiding
+    on time. What the queue dropped is missing_estimated, within 2 %."""
+    imu = [s for s in samples if s.kind == "imu"]
+    period = imu[1].stamp - imu[0].stamp
+    taken = _through_a_queue(_burst_sends([s.stamp for s in imu], 400, 600, 20e-6), 100,
+                             1e-3)
+    lost = len(imu) - len(taken)
+    assert lost > 300
+    arrivals = [(t, imu[k]) for k, t in taken]
+    arrivals += [(s.stamp, s) for s in samples if s.kind != "imu"]
+    arrivals.sort(key=lambda x: x[0])
+    p = params.defaults()
+    seq = Sequencer(FlightEstimator(p), float(p["reorder_window"]))
+    for t, s in arrivals:
+        seq.push(s, t)
+    seq.flush()
+    assert abs(seq.stats.missing["imu"] - lost) <= 0.02 * lost, (seq.stats.missing, lost)
+    assert seq.stats.missing["air_data"] == 0
+    assert seq.stats.received["imu"] == len(taken)
+    assert period == pytest.approx(1 / 200, abs=1e-6)
+    blind = Sequencer(FlightEstimator(p), float(p["reorder_window"]))
+    for _, s in arrivals:
+        blind.push(s)
+    assert blind.stats.missing["imu"] < 0.5 * lost
+
+
 @pytest.fixture(scope="module")
 def samples():
     res = sim.simulate_flight(sim.SimConfig(duration=8.0, seed=6))

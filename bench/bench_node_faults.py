@@ -718,15 +718,18 @@ def _fault_findings(faults: dict) -> list[str]:
         lines += [
             f"**Burst.** Of the {imu['sent']} IMU messages sent, the node counted "
             f"{imu['messages']} (all accounted: used + dropped); {imu['stream_lost']} were "
-            f"lost before it, of which `missing_estimated` shows {imu['missing_estimated']}, "
-            f"and it counted {imu['imu_gaps']} IMU gap(s) (longest {imu['longest_gap_s']} "
-            "s). The reader's queue keeps the newest 1000 messages, so a flush loses "
-            "contiguous runs of the stream: holes in the stamps longer than `imu_gap_max` "
-            "(0.1 s) are IMU gaps to the stamp-hole estimate (core/sequencer.py's "
-            "RateWatch counts holes up to imu_gap_max), not losses, and the estimator "
-            "counts a gap only while it is running, so the holes met while it "
-            "re-initializes after the first are counted as neither. The messages lost "
-            "before the node are therefore not all in the accounting.", ""]
+            "lost before it (the reader's queue keeps the newest 1000 messages, so a flush "
+            "loses runs of the stream), and `missing_estimated` shows "
+            f"{imu['missing_estimated']}"
+            + (f" ({100 * imu['missing_estimated'] / imu['stream_lost']:.1f} % of them)"
+               if imu["stream_lost"] else "")
+            + ". core/sequencer.py's RateWatch counts a hole in the stamps as lost when it "
+            "is short (up to 16 periods or `imu_gap_max`) or when the message after it "
+            "arrived back to back (less than half the hole after the one before, on the "
+            "node's receive clock), up to `time_jump_forward`: the holes of a flushed "
+            "backlog, whatever their length. The estimator counted "
+            f"{imu['imu_gaps']} IMU gap(s) (longest {imu['longest_gap_s']} s): the holes "
+            "longer than `imu_gap_max` restart the motion states as any IMU gap does.", ""]
     return lines
 
 

@@ -347,35 +347,53 @@ def test_air_data_stops_coasts_and_warns(driver, node, flight):
     _finite_outputs(driver)
 
 
-@pytest.mark.parametrize("node", [["-p", "publish_rate:=10.0"]], indirect=True)
+@pytest.mark.parametrize("node", [["-p", "publish_rate:=10.0", "-p", "diagnostics_rate:=4.0"]],
+                         indirect=True)
 def test_burst_of_10000_imu_messages(driver, node, flight):
+    """A driver's backlog: 10,000 IMU messages at the flight's own rate (200 Hz stamps, 50 s
+    of them) published back to back. The node takes what its queue and the transport keep,
+    stays within its memory and goes on afterwards; what was lost before it is
+    missing_estimated, within a few % of what the publisher knows it lost (the holes
+    arrived back to back: losses, not silences)."""
     import psutil
 
     events, _ = flight
-    driver.play(_window(events, 0, 2.0))
+    part = _window(events, 0, 2.0)
+    driver.play(part)
     proc = psutil.Process(node.pid)
     rss0 = proc.memory_info().rss
     imu = next(e for e in events if e[1] == "imu")
+    period = 1.0 / 200.0
     m = to_msg("imu", imu[2])
+    ax = m.linear_acceleration.x
     t = events[0][0] + 2.0
-    for i in range(10_000):
-        m.header.stamp = rosmsgs.stamp_from_seconds(t + i * 1e-4)
+    n_burst = 10_000
+    for i in range(n_burst):  # a live sensor: no two samples equal (not a stuck IMU)
+        m.header.stamp = rosmsgs.stamp_from_seconds(t + i * period)
+        m.linear_acceleration.x = ax + 1e-4 * (i % 7)
         driver.publish("imu", m)
     time.sleep(1.5)
     assert node.alive()
     rss1 = proc.memory_info().rss
     assert rss1 - rss0 < 100e6, (rss0, rss1)
-    # it still works afterwards (stamps continue after the burst)
+    # it still works afterwards (stamps continue after the burst's)
     rest = []
     for tt, k, d in _window(events, 3.0, 5.0):
         mm = to_msg(k, d)
-        mm.header.stamp = rosmsgs.stamp_from_seconds(tt)
+        mm.header.stamp = rosmsgs.stamp_from_seconds(tt + n_burst * period)
         rest.append((tt, k, mm))
     n = len(driver.messages("state"))
     driver.play(rest)
-    time.sleep(0.3)
+    time.sleep(1.0)
     assert len(driver.messages("state")) > n + 10
     _finite_outputs(driver)
+    vals = kv(_last_diag(driver, "input /imu/data"))
+    published = sum(1 for e in part if e[1] == "imu") + n_burst + sum(
+        1 for e in rest if e[1] == "imu")
+    lost = published - int(vals["messages"])
+    missing = int(vals.get("missing_estimated", 0))
+    assert lost >= 0, (published, vals)
+    assert abs(missing - lost) <= 0.03 * lost + 5, (lost, missing, vals)
 
 
 def test_invalid_parameters_rejected_live(driver, node, flight):

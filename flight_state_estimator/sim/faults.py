@@ -4,7 +4,8 @@ A simulated flight (:func:`~.sensors.simulate_flight`) becomes a set of :class:`
 (one per bag connection: topic, type, header stamps, receive times, payload in the
 message's field order, REP-103 axes); each fault below edits them as a sensor, a clock, a
 recorder or a transport would (a stuck IMU, spikes, a clock jump, zero stamps, an IMU
-that starts late or arrives after everything else, a dropout, jittered arrival, a second
+that starts late or arrives after everything else, a dropout, a backlog flushed through an
+overflowing queue, jittered arrival, a second
 connection of another type, corrupt payloads, an IMU mounted upside down, a dead vane
 or pitot); :func:`write_streams` writes them as a bag with the simulation's truth.json,
 so the replay (and the node, through the same bytes) can be run on them. Pure numpy +
@@ -163,6 +164,30 @@ def imu_dropout(s: Streams, start: float, duration: float) -> int:
     t0 = _t0(s)
     s["imu"].keep(~_window(s["imu"], t0, start, duration))
     return sum(int(_window(x, t0, start, duration).sum()) for k, x in s.items() if k != "imu")
+
+
+def imu_backlog(s: Streams, start: float, duration: float, head: int, kept: int,
+                spacing: float = 20e-6) -> int:
+    """The IMU messages stamped in ``duration`` s from ``start`` are held back (a driver
+    that stalls) and received back to back, ``spacing`` s apart, when the last of them is
+    due; a reader queue of ``kept`` that overflowed while the first ``head`` were taken
+    loses the rest of them. The IMU messages due meanwhile are received after the
+    backlog; the aiding on time. Returns the number of IMU messages lost."""
+    imu = s["imu"]
+    win = np.flatnonzero(_window(imu, _t0(s), start, duration))
+    if win.size <= head + kept:
+        return 0
+    end = int(imu.bag_ns[win[-1]])
+    step = round(spacing * 1e9)
+    imu.bag_ns[win] = end + step * np.arange(win.size, dtype=np.int64)
+    done = int(imu.bag_ns[win[-1]])
+    after = np.arange(imu.bag_ns.size) > win[-1]
+    imu.bag_ns[after] = np.maximum(imu.bag_ns[after],
+                                   done + step * np.arange(1, int(after.sum()) + 1))
+    mask = np.ones(imu.bag_ns.size, bool)
+    mask[win[head:win.size - kept]] = False
+    imu.keep(mask)
+    return int(win.size - head - kept)
 
 
 def jitter_arrival(s: Streams, kind: str, max_delay: float, seed: int = 0) -> None:

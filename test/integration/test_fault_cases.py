@@ -120,7 +120,23 @@ def test_a_gap_of_the_imu_alone_stays_a_gap(flight, tmp_path):
     assert s["restarts"]["count"] == {"gap": 1}
     # the aiding inside the gap: counted as gap (not queue_overflow), 3 s of 125 / s
     assert _dropped(s, "gap") > 300 and _dropped(s, "queue_overflow") == 0
+    assert s["accounting"]["imu/data"]["missing_estimated"] == 0  # a silence, not a loss
     _errors_ok(s)
+
+
+def test_a_backlog_lost_in_a_queue_is_counted_missing(flight, tmp_path):
+    """3 s of IMU held back and received back to back (the bag's log times), of which a
+    queue of 300 kept the newest and the reader the first 20: the hole (1.4 s of stamps,
+    longer than imu_gap_max) is messages lost before the recorder, counted exactly;
+    the estimator sees an IMU gap there (its motion states restart)."""
+    lost = []
+    s, _ = _replay(flight, tmp_path, lambda x: lost.append(fl.imu_backlog(x, 4.0, 3.0, 20,
+                                                                          300)))
+    assert lost[0] == 600 - 320
+    imu = s["accounting"]["imu/data"]
+    assert imu["missing_estimated"] == lost[0], imu
+    assert s["restarts"]["count"] == {"gap": 1}
+    assert any("missing" in r for r in _reasons(s)), s["verdict"]
 
 
 @pytest.mark.parametrize("value_ns", [0, -5 * 10**9])

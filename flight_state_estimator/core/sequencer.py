@@ -21,7 +21,7 @@ latency while the jitter lasts (HOLD_QUIET s of stamps without a late IMU sample
 it). A stamp that is not after 1970 (zero or negative: an unset clock) is dropped
 ("bad_stamp").
 
-About 600 lines: the ordering, the hold, the time jumps and their accounting share
+About 630 lines: the ordering, the hold, the time jumps and their accounting share
 one queue and one checkpoint list; RateWatch (the missing-message estimate) sits here
 because the sequencer is the one place every input passes in arrival order.
 """

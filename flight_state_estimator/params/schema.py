@@ -683,6 +683,24 @@ def _oem() -> _Group:
     )
 
 
+def _smoother() -> _Group:
+    return _group(
+        "Smoother (replay --method smoother)",
+        "The fixed-interval (Rauch-Tung-Striebel) smoother of the filter's pass "
+        "(core/smoother.py).",
+        [
+            ParamSpec(
+                "smoother.storage", str, "float32", choices=("float32", "float64"),
+                description="Precision of the stored backward gains and covariances (the "
+                            "gains are formed in float64 during the pass either way): "
+                            "float32 holds about 4.9 kB per IMU sample (170 MB for 180 s at "
+                            "200 Hz), float64 twice that.",
+            ),
+        ],
+        prefix="smoother",
+    )
+
+
 _GROUP_BUILDERS = (
     _filter_frames_gravity,
     _noise,
@@ -700,6 +718,7 @@ _GROUP_BUILDERS = (
     _noise_estimation,
     _output_rates,
     _oem,
+    _smoother,
 )
 """The group builders in declaration order (the YAML file's and the docs' order)."""
 

@@ -363,3 +363,10 @@ flight_state_estimator:
     oem:
       max_iterations: 30            # [1, 1000]
       tolerance: 0.01               # (0, 1]
+
+    # --- Smoother (replay --method smoother) ---
+    # The fixed-interval (Rauch-Tung-Striebel) smoother of the filter's pass
+    # (core/smoother.py).
+    # read-only while running
+    smoother:
+      storage: "float32"            # one of float32, float64

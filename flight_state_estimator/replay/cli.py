@@ -38,8 +38,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--filter", metavar="NAME", help="ekf, joint_ud or joint "
                         "(default: the parameter 'filter', ekf)")
     parser.add_argument("--method", default="filter", metavar="NAME",
-                        help="filter (the recursive filter, default) or oem (the filter pass, "
-                        "then the batch output-error fit of the whole record; docs/guide/oem.md)")
+                        help="filter (the recursive filter, default: causal estimates), "
+                        "smoother (the filter pass, then the fixed-interval Rauch-Tung-Striebel "
+                        "smoother: every row the best estimate from the whole record; "
+                        "docs/guide/replay.md) or oem (the filter pass, then the batch "
+                        "output-error fit of the whole record; docs/guide/oem.md)")
     parser.add_argument("--remap", action="append", default=[], metavar="FROM:=TO",
                         help="read an input topic from another bag topic, as ROS remapping: "
                         "imu/data:=/my/imu (repeatable)")

@@ -42,7 +42,7 @@ if TYPE_CHECKING:
     from ..core.oem_data import Segment
     from .pipeline import OutputPass, ReplayJob, ReplayResult
 
-METHODS = ("filter", "oem")
+METHODS = ("filter", "oem", "smoother")
 """The replay's methods (``--method``)."""
 FILTER_CSV_NAME = "filter_estimates.csv"
 """With --method oem: the filter pass's own estimates (estimates.csv's columns)."""

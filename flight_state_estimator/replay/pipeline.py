@@ -44,6 +44,7 @@ import numpy as np
 
 from ..core.estimator import Estimate, FlightEstimator
 from ..core.oem_record import RecordingEstimator
+from ..core.smoother import SmoothingEstimator
 from ..core.reference import ReferenceTrajectory
 from ..core.relinearize import NoEstimateError, run_passes
 from ..core.sequencer import Sequencer
@@ -65,6 +66,7 @@ from .inputs import (
     wrong_type_warning,
 )
 from .oem_run import FILTER_CSV_NAME, METHODS, FrameProbe, oem_result
+from .smoother_run import smoother_result
 from .outdir import (
     BAG_NAME,
     CSV_NAME,
@@ -153,7 +155,8 @@ class ReplayJob:
     write_bag: bool = True
     on_estimate: Callable[[Estimate], None] | None = None
     wall0: float = field(default_factory=time.perf_counter)
-    method: str = "filter"  # METHODS: the recursive filter, or the output-error fit after it
+    method: str = "filter"  # METHODS: the recursive filter, or the output-error fit or the
+    # smoother after it
     obag: bagio.OpenBag | None = None
     info: dict[str, Any] = field(default_factory=dict)
     open_s: float = 0.0  # opening the bag (it is reading it)
@@ -326,22 +329,25 @@ class ReplayJob:
             t_passes = time.perf_counter()
             reference = self._reference_passes()
             passes_s = time.perf_counter() - t_passes
-        oem = self.method == "oem"  # the filter pass first: its own outputs aside
-        est = (RecordingEstimator if oem else FlightEstimator)(p, reference=reference)
+        # oem, smoother: the filter pass first, its own outputs aside
+        offline = self.method != "filter"
+        est_class = {"filter": FlightEstimator, "oem": RecordingEstimator,
+                     "smoother": SmoothingEstimator}[self.method]
+        est = est_class(p, reference=reference)
         history = Reservoir(len(CSV_COLUMNS))
         bag_sink: BagSink | None = None
         t_start = time.perf_counter()
         cpu_start = time.process_time()
         try:
-            with open(tmp / (FILTER_CSV_NAME if oem else CSV_NAME), "wb") as fh:
+            with open(tmp / (FILTER_CSV_NAME if offline else CSV_NAME), "wb") as fh:
                 csv = CsvSink(fh, history, float(p["csv_rate"]))
                 try:
-                    if self.write_bag and not oem:
+                    if self.write_bag and not offline:
                         bag_sink = BagSink(tmp / BAG_NAME, p, float(p["publish_rate"]),
                                            self.out_topics,
                                            in_child=bag_in_child(self.bag_ticks),
                                            input_var=est.model.input_var)
-                    rec = Recorder(csv, FrameProbe() if oem else bag_sink,
+                    rec = Recorder(csv, FrameProbe() if offline else bag_sink,
                                    float(p["imu_gap_max"]), float(p["reorder_window"]))
                     seq, counts, read_s = feed(self, est, rec, self.on_estimate)
                     csv.close()
@@ -362,8 +368,10 @@ class ReplayJob:
             raise ReplayError(_no_estimate_reason(seq, est, counts, self.topics))
         run = OutputPass(est, seq, rec, csv, bag_sink, history, counts, read_s, loop_s, cpu_s,
                          reference, passes_s)
-        if oem:
+        if self.method == "oem":
             return oem_result(self, tmp, run)
+        if self.method == "smoother":
+            return smoother_result(self, tmp, run)
         return ReplayResult(
             summary=build_summary(self, run),
             estimates=history.array(),
@@ -414,7 +422,8 @@ def replay_bag(
     take their defaults); ``filter_name`` overrides ``params["filter"]``;
     ``remap``: ``FROM:=TO`` rules; ``truth``: a truth.json (default: the one
     inside the bag folder, if any). ``on_estimate`` is called with every
-    estimate (tests). ``method``: ``filter`` (the recursive filter) or ``oem`` (the filter
+    estimate (tests). ``method``: ``filter`` (the recursive filter), ``smoother`` (the filter
+    pass, then the fixed-interval smoother, replay/smoother_run.py) or ``oem`` (the filter
     pass, then the batch output-error fit of the whole record, replay/oem_run.py).
     Raises ReplayError on bad input; nothing is left in ``out_dir`` then (an existing
     one is untouched). One replay writes ``out_dir`` at a time (outdir.out_lock: another

@@ -1,0 +1,149 @@
+"""``replay --method smoother``: the filter pass, then the fixed-interval (RTS) smoother.
+
+The filter pass runs as for ``--method filter`` (same sequencing, same estimator, which
+also records the backward kernels: core/smoother.py); its estimates go to
+``filter_estimates.csv`` and its summary into summary.json's ``filter_result``. The
+backward pass then gives, at every row of the filter pass (every IMU sample's estimate):
+
+- ``estimates.csv``: the smoothed states and errors and their smoothed sigmas (the same
+  columns and rows as the filter's estimates.csv; the corrected IMU from the smoothed
+  errors);
+- the output bag from the same rows at ``publish_rate``, with the smoothed covariances;
+- summary.json: ``method`` smoother, ``final`` / ``sigma`` (the last row's: the filter's
+  own at the last sample), ``filter_result``, ``verdict`` and ``accounting`` (the filter
+  pass's: the smoother adds no data and drops none), ``smoother`` (rows, links, cuts,
+  fallbacks, storage, memory, timing).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..core.estimate import Estimate
+from ..core.names import ERROR_NAMES
+from ..core.smoother import SmoothingEstimator, rows_at_rate
+from ..core.verdict import judge
+from .errors import ReplayError
+from .oem_run import FILTER_CSV_NAME, _Row
+from .outdir import BAG_NAME, CSV_NAME
+from .sinks import CSV_COLUMNS, BagSink, CsvSink, Reservoir, bag_in_child
+from .summary import build_summary, by_name
+
+if TYPE_CHECKING:
+    from ..core.smoother import Smoothed
+    from .pipeline import OutputPass, ReplayJob, ReplayResult
+
+KEPT = ("filter", "final", "sigma", "sigma_over_prior", "truth", "error_sigma", "nis",
+        "first_pass")
+"""The filter pass's summary entries kept in ``filter_result``."""
+
+
+def smoother_result(job: ReplayJob, tmp: Path, run: OutputPass) -> ReplayResult:
+    """The smoother after the filter pass ``run``: its outputs written into ``tmp``."""
+    from .pipeline import ReplayResult
+
+    est = run.est
+    assert isinstance(est, SmoothingEstimator)
+    filt = build_summary(job, run)
+    if not est.stamps:
+        raise ReplayError("smoother: the filter gave no estimate")
+    t0 = time.perf_counter()
+    ticks = (rows_at_rate(est.stamps, float(job.params["publish_rate"]))
+             if job.write_bag else np.zeros(0, int))
+    nbytes = est.rts.store.nbytes
+    sm = est.smooth(ticks)
+    t1 = time.perf_counter()
+    history = Reservoir(len(CSV_COLUMNS))
+    probe = run.rec.bag
+    frame = probe.imu_frame_id if probe is not None else "imu_link"
+    rows, bag = _write_outputs(job, tmp, est, sm, ticks, history, frame)
+    t2 = time.perf_counter()
+    summary = _summary(job, run, filt, sm, rows, bag)
+    summary["smoother"].update({
+        "memory_mb": nbytes / 1e6,
+        "backward_s": t1 - t0,
+        "outputs_s": t2 - t1,
+    })
+    summary["runtime_s"] = filt["runtime_s"] + (t2 - t0)
+    dur = summary["duration_s"]
+    summary["realtime_factor"] = dur / summary["runtime_s"] if summary["runtime_s"] > 0 else None
+    return ReplayResult(summary=summary, estimates=history.array(),
+                        innovations={k: r.array() for k, r in run.rec.innov.items()},
+                        nis={k: r.array() for k, r in run.rec.nis_hist.items()},
+                        truth=job.truth, bag=job.bag, params=job.params)
+
+
+def _write_outputs(job: ReplayJob, tmp: Path, est: SmoothingEstimator, sm: Smoothed,
+                   ticks: np.ndarray, history: Reservoir, frame: str
+                   ) -> tuple[int, BagSink | None]:
+    """estimates.csv and the output bag from the smoothed rows; (CSV rows, the bag sink)."""
+    p = job.params
+    bag: BagSink | None = None
+    try:
+        with open(tmp / CSV_NAME, "wb") as fh:
+            csv = CsvSink(fh, history, float(p["csv_rate"]))
+            try:
+                if job.write_bag:
+                    bag = BagSink(tmp / BAG_NAME, p, float(p["publish_rate"]), job.out_topics,
+                                  in_child=bag_in_child(int(ticks.size)),
+                                  input_var=est.model.input_var)
+                    bag.imu_frame_id = frame
+                for k, t in enumerate(est.stamps):
+                    csv.add(_Row(t, sm.z[k], sm.var[k]))
+                if bag is not None:
+                    for k in ticks.tolist():
+                        psi, imu = est.side[k]
+                        bag.add(Estimate(est.stamps[k], sm.z[k], sm.cov[k], psi, imu,
+                                         None, None))
+                csv.close()
+            except BaseException:
+                csv.abort()
+                raise
+        if bag is not None:
+            bag.close()
+    except BaseException:
+        if bag is not None:
+            bag.abort()
+        raise
+    return csv.rows, bag
+
+
+def _summary(job: ReplayJob, run: OutputPass, filt: dict[str, Any], sm: Smoothed, rows: int,
+             bag: BagSink | None) -> dict[str, Any]:
+    """summary.json of --method smoother: the filter pass's summary with the smoothed
+    answer at the last row (the filter's own there)."""
+    p = job.params
+    est = run.est
+    assert isinstance(est, SmoothingEstimator)
+    final = by_name(sm.z[-1])
+    sigma = by_name(np.sqrt(np.maximum(sm.var[-1], 0.0)))
+    out = dict(filt)
+    out["filter_result"] = {k: filt[k] for k in KEPT if k in filt}
+    out["filter_result"]["verdict"] = filt.get("verdict") or judge(est.facts()).as_dict()
+    rts = est.rts
+    out.update({
+        "method": "smoother",
+        "final": final,
+        "sigma": sigma,
+        "estimates": rows,
+        "sigma_over_prior": {n: sigma[n] / float(p[f"prior_sigma.{n}"]) for n in ERROR_NAMES},
+        "smoother": {
+            "rows": int(rts.store.rows),
+            "links": int(rts.links),
+            "cuts": int(rts.cuts),
+            "fallbacks": int(rts.fallbacks),
+            "storage": str(p["smoother.storage"]),
+        },
+    })
+    out["outputs"] = {**filt["outputs"], "csv": CSV_NAME, "filter_csv": FILTER_CSV_NAME}
+    if bag is not None:
+        out["outputs"]["bag"] = BAG_NAME
+        out["output_bag"] = {"rate_hz": float(p["publish_rate"]),
+                             "messages_per_topic": bag.count}
+        out["timing"]["bag_s"] = bag.seconds
+        out["timing"]["bag_writer_process_s"] = bag.child_seconds
+    return out

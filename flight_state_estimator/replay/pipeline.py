@@ -44,10 +44,10 @@ import numpy as np
 
 from ..core.estimator import Estimate, FlightEstimator
 from ..core.oem_record import RecordingEstimator
-from ..core.smoother import SmoothingEstimator
 from ..core.reference import ReferenceTrajectory
 from ..core.relinearize import NoEstimateError, run_passes
 from ..core.sequencer import Sequencer
+from ..core.smoother import SmoothingEstimator
 from ..params.files import resolve
 from ..params.schema import ParameterError
 from ..ros import bagio
@@ -66,7 +66,6 @@ from .inputs import (
     wrong_type_warning,
 )
 from .oem_run import FILTER_CSV_NAME, METHODS, FrameProbe, oem_result
-from .smoother_run import smoother_result
 from .outdir import (
     BAG_NAME,
     CSV_NAME,
@@ -80,6 +79,7 @@ from .outdir import (
 )
 from .recorder import PassRecorder, Recorder
 from .sinks import CSV_COLUMNS, BagSink, CsvSink, Reservoir, bag_in_child
+from .smoother_run import smoother_result
 from .summary import build_summary
 
 GC_YOUNG_THRESHOLD = 50_000

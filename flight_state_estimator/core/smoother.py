@@ -89,6 +89,9 @@ class KernelStore:
         self.dtype = np.dtype(dtype)
         self.iu = np.triu_indices(n)
         self._chunks: list[dict[str, np.ndarray]] = []
+        self._own: dict[int, np.ndarray] = {}
+        """D of the unlinked rows in float64 (few: the last row, cuts): the last row is
+        the filter's own estimate exactly."""
         self.rows = 0
 
     def _new_chunk(self) -> dict[str, np.ndarray]:
@@ -112,25 +115,33 @@ class KernelStore:
             assert zp is not None
             ch["zp"][i] = zp
             ch["G"][i] = G
+        else:
+            self._own[self.rows] = np.array(D, float)
         self.rows += 1
 
     def truncate(self, rows: int) -> None:
         """Forget the rows from ``rows`` on (a restore)."""
         self.rows = min(self.rows, rows)
-        del self._chunks[-(-self.rows // CHUNK_ROWS):]
+        keep = -(-self.rows // CHUNK_ROWS)  # chunks holding rows
+        del self._chunks[keep:]
+        for r in [r for r in self._own if r >= self.rows]:
+            del self._own[r]
 
     @property
     def nbytes(self) -> int:
         """Bytes held by the chunks."""
-        return sum(a.nbytes for ch in self._chunks for a in ch.values())
+        return (sum(a.nbytes for ch in self._chunks for a in ch.values())
+                + sum(D.nbytes for D in self._own.values()))
 
     def row(self, r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
         """(m, zp, G, D as a full symmetric float64 matrix, linked) of row r."""
         ch = self._chunks[r // CHUNK_ROWS]
         i = r % CHUNK_ROWS
-        D = np.zeros((self.n, self.n))
-        D[self.iu] = ch["D"][i]
-        D = D + np.triu(D, 1).T
+        D = self._own.get(r)
+        if D is None:
+            D = np.zeros((self.n, self.n))
+            D[self.iu] = ch["D"][i]
+            D = D + np.triu(D, 1).T
         return ch["m"][i], ch["zp"][i], ch["G"][i].astype(float), D, bool(ch["linked"][i])
 
 

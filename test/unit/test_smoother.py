@@ -209,6 +209,9 @@ def test_float32_storage_close_to_float64() -> None:
     z64, P64, _, rec64 = case.smooth("float64")
     z32, P32, _, rec32 = case.smooth("float32")
     assert rec32.store.nbytes < rec64.store.nbytes
+    # the last row is the filter's own estimate, exactly, in either storage
+    np.testing.assert_array_equal(z32[-1], z64[-1])
+    np.testing.assert_array_equal(P32[-1], P64[-1])
     np.testing.assert_allclose(z32, z64, rtol=0, atol=1e-5)
     np.testing.assert_allclose(P32, P64, rtol=0, atol=1e-5)
 

@@ -98,10 +98,10 @@ def test_filter_method_says_so(sim_bag, tmp_path):
 
 def test_unknown_method_is_refused_with_one_line(sim_bag, tmp_path, capsys):
     out = tmp_path / "x"
-    rc = replay_cli.main([str(sim_bag), "--out", str(out), "--method", "smoother"])
+    rc = replay_cli.main([str(sim_bag), "--out", str(out), "--method", "particle"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1, err
-    assert "unknown method 'smoother'" in err[0] and "filter, oem" in err[0]
+    assert "unknown method 'particle'" in err[0] and "filter, oem, smoother" in err[0]
     assert "Traceback" not in err[0] and not out.exists()
 
 

@@ -48,10 +48,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
 
 from .estimate import Estimate
 from .estimator import Checkpoint, FlightEstimator
+from .filters.base import chol_solve
 from .names import N_AUG, N_STATE
 
 CHUNK_ROWS = 1024
@@ -61,17 +61,22 @@ CHUNK_ROWS = 1024
 def gain(B: np.ndarray, P: np.ndarray) -> np.ndarray | None:
     """B P^-1 by a Cholesky solve on the elements of P with a positive variance (the other
     columns are 0); None if that part of P is not positive definite."""
-    active = np.flatnonzero(np.diagonal(P) > 0.0)
+    d = np.diagonal(P)
+    if d.min() > 0.0:  # the common case: every element has a variance
+        try:
+            X = chol_solve(P, B.T)
+        except np.linalg.LinAlgError:
+            return None
+        return X.T.copy() if math.isfinite(X.sum()) else None
+    active = np.flatnonzero(d > 0.0)
     G = np.zeros_like(B)
     if active.size == 0:
         return G
-    Pa = P[np.ix_(active, active)]
     try:
-        c = cho_factor(Pa, lower=True, check_finite=False)
+        X = chol_solve(P[np.ix_(active, active)], B[:, active].T)
     except np.linalg.LinAlgError:
         return None
-    X = cho_solve(c, B[:, active].T, check_finite=False)
-    if not np.isfinite(X).all():
+    if not math.isfinite(X.sum()):
         return None
     G[:, active] = X.T
     return G

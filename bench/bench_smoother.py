@@ -1,0 +1,85 @@
+"""Speed and memory of the fixed-interval smoother against the filter replay, in the same run.
+
+    .venv/bin/python bench/bench_smoother.py              # 180 s flight, seed 3, best of 3
+    .venv/bin/python bench/bench_smoother.py --repeat 5 --json /tmp/smoother_bench.json
+
+Simulates ``flight-state-estimator simulate --out B --seed 3`` (180 s; IMU 200 Hz, air
+data and attitude 50 Hz, altitude 25 Hz) into a temporary directory, warms the compiled
+kernels up (numba's cache), then per repeat, each without report and output bag:
+
+- filter: ``replay B --method filter``: the replay's wall time;
+- smoother: ``replay B --method smoother``: the whole replay (the recording filter pass,
+  the backward pass, estimates.csv from the smoothed rows), the backward pass alone
+  (summary.json smoother.backward_s) and the kernel storage (smoother.memory_mb).
+
+The ratios (smoother replay / filter replay) are what to compare between machines or
+loaded runs; the fastest repeat is kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.setdefault("ROS_DOMAIN_ID", "90")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from flight_state_estimator.replay import pipeline as replay  # noqa: E402
+from flight_state_estimator.sim import cli as sim_cli  # noqa: E402
+
+
+def run(bag: Path, out: Path, method: str) -> tuple[float, dict]:
+    t0 = time.perf_counter()
+    s = replay.replay_bag(bag, out, {}, report=False, write_bag=False, force=True,
+                          method=method)
+    return time.perf_counter() - t0, s
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--json", type=Path, help="also write the numbers here")
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = Path(tmp) / "flight"
+        rc = sim_cli.main(["--out", str(bag), "--seed", str(args.seed), "--quiet"])
+        if rc:
+            return rc
+        run(bag, Path(tmp) / "warm", "smoother")  # compile / load every kernel once
+        rows = []
+        for k in range(args.repeat):
+            tf, sf = run(bag, Path(tmp) / "f", "filter")
+            ts, ss = run(bag, Path(tmp) / "s", "smoother")
+            sm = ss["smoother"]
+            rows.append({"filter_replay_s": tf, "smoother_replay_s": ts,
+                         "backward_s": sm["backward_s"], "outputs_s": sm["outputs_s"],
+                         "memory_mb": sm["memory_mb"], "rows": sm["rows"],
+                         "smoother_over_filter": ts / tf})
+            print(f"repeat {k + 1}: filter replay {tf:.2f} s, smoother replay {ts:.2f} s "
+                  f"(backward {sm['backward_s']:.2f} s, outputs {sm['outputs_s']:.2f} s), "
+                  f"smoother / filter {ts / tf:.2f}, kernels {sm['memory_mb']:.0f} MB for "
+                  f"{sm['rows']} rows")
+        best = min(rows, key=lambda r: r["smoother_over_filter"])
+        duration = sf["duration_s"]
+    print(f"\nbest: smoother replay / filter replay {best['smoother_over_filter']:.2f} for a "
+          f"{duration:.0f} s flight at 200 Hz; kernel storage {best['memory_mb']:.0f} MB "
+          f"(float32); load average {os.getloadavg()[0]:.1f}")
+    if args.json:
+        args.json.write_text(json.dumps({"duration_s": duration, "seed": args.seed,
+                                         "cpus": os.cpu_count(), "repeats": rows,
+                                         "best": best}, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

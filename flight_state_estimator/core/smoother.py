@@ -329,8 +329,13 @@ class RtsRecorder:
 
 class SmoothingEstimator(FlightEstimator):
     """FlightEstimator that records its pass for the smoother (see the module): the
-    estimates are the filter's, unchanged; ``rts`` holds the kernels, ``rows`` the rows'
-    stamps, headings and measured IMU samples."""
+    estimates are the filter's, unchanged; ``rts`` holds the kernels, ``stamps`` and
+    ``side`` the rows' stamps, headings and measured IMU samples.
+
+    The rows are the estimates the outputs take: every one when ``csv_rate`` or
+    ``publish_rate`` is 0, else the first of each 1/csv_rate s (estimates.csv's rule) and
+    each output-bag tick (the bag's rule), and the last estimate; the estimates between
+    are folded into the rows before them like measurements (less memory)."""
 
     def __init__(self, params: dict[str, Any], reference: Any = None) -> None:
         self.rts = RtsRecorder(N_AUG, np.dtype(str(params["smoother.storage"])))
@@ -338,6 +343,13 @@ class SmoothingEstimator(FlightEstimator):
         """The rows' stamps (the estimates' t), in row order."""
         self.side: list[tuple[float, np.ndarray]] = []
         """The rows' (psi, measured IMU sample), for the output bag."""
+        rate, publish = float(params["csv_rate"]), float(params["publish_rate"])
+        self._every = rate == 0.0 or publish == 0.0
+        self._csv_rate, self._period = rate, (1.0 / publish if publish > 0.0 else 0.0)
+        self._rule: tuple[int | None, float] = (None, -math.inf)
+        """(estimates.csv's last bucket, the output bag's next tick) of the rows so far."""
+        self._unrecorded: tuple[float, float, np.ndarray] | None = None
+        """The last estimate, if it is not a row: (t, psi, IMU sample)."""
         super().__init__(params, reference)
 
     def _propagate(self, t0: float, t1: float, u: np.ndarray, *args: Any, **kwargs: Any) -> None:
@@ -354,37 +366,68 @@ class SmoothingEstimator(FlightEstimator):
     def on_imu(self, t: float, imu_frd: np.ndarray) -> Estimate | None:
         e = super().on_imu(t, imu_frd)
         if e is not None:
-            f = self.filter
-            assert f is not None
-            self.rts.row(f.z, f.covariance())
-            self.stamps.append(e.t)
-            self.side.append((e.psi, e.imu_meas))
+            if self._wanted(e.t):
+                self._row(e.t, e.psi, e.imu_meas)
+            else:
+                self._unrecorded = (e.t, e.psi, e.imu_meas)
         return e
+
+    def _wanted(self, t: float) -> bool:
+        """Whether an output takes the estimate at t (estimates.csv's and the bag's rules)."""
+        if self._every:
+            return True
+        bucket, tick = self._rule
+        want = False
+        b = math.floor(t * self._csv_rate + 1e-6)
+        if b != bucket:
+            bucket, want = b, True
+        if t >= tick:
+            tick, want = (math.floor(t / self._period + 1e-6) + 1.0) * self._period, True
+        self._rule = (bucket, tick)
+        return want
+
+    def _row(self, t: float, psi: float, imu: np.ndarray) -> None:
+        f = self.filter
+        assert f is not None
+        self.rts.row(f.z, f.covariance())
+        self.stamps.append(t)
+        self.side.append((psi, imu))
+        self._unrecorded = None
 
     def restart(self, reason: str, *args: Any, **kwargs: Any) -> None:
         f = self.filter
         if f is not None:
             self.rts.restart(f.z, f.covariance(), np.arange(N_STATE, N_AUG))
+        self._unrecorded = None
         super().restart(reason, *args, **kwargs)
 
     def reset(self) -> None:
         self.rts.cut()
+        self._unrecorded = None
         super().reset()
 
     def checkpoint(self) -> Checkpoint:
         cp = super().checkpoint()
-        cp.extra = (self.rts.checkpoint(), len(self.stamps))
+        cp.extra = (self.rts.checkpoint(), len(self.stamps), self._rule, self._unrecorded)
         return cp
 
     def restore(self, cp: Checkpoint) -> None:
         super().restore(cp)
-        rts_cp, n = cp.extra
+        rts_cp, n, self._rule, self._unrecorded = cp.extra
         self.rts.restore(rts_cp)
         del self.stamps[n:], self.side[n:]
 
-    def smooth(self, cov_rows: np.ndarray | None = None) -> Smoothed:
-        """The record smoothed (the record is closed first)."""
+    def close(self) -> None:
+        """The end of the record: the last estimate made a row (if it is not one), the
+        last row's kernel stored. ``stamps`` is then complete."""
+        if self._unrecorded is not None and self.filter is not None:
+            self._row(*self._unrecorded)  # the filter has not changed since
         self.rts.finish()
+
+    def smooth(self, cov_rows: np.ndarray | None = None) -> Smoothed:
+        """The record smoothed (closed first); ``cov_rows``: the rows whose full covariance
+        is kept."""
+        self.close()
         return backward(self.rts.store, cov_rows)
 
 

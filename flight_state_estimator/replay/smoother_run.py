@@ -49,9 +49,10 @@ def smoother_result(job: ReplayJob, tmp: Path, run: OutputPass) -> ReplayResult:
     est = run.est
     assert isinstance(est, SmoothingEstimator)
     filt = build_summary(job, run)
+    t0 = time.perf_counter()
+    est.close()
     if not est.stamps:
         raise ReplayError("smoother: the filter gave no estimate")
-    t0 = time.perf_counter()
     ticks = (rows_at_rate(est.stamps, float(job.params["publish_rate"]))
              if job.write_bag else np.zeros(0, int))
     nbytes = est.rts.store.nbytes

@@ -44,6 +44,7 @@ def run_smoother(result: Any, params: Mapping[str, Any],
         seq.push(s)
     seq.flush()
     wall = time.perf_counter() - started
+    est.close()
     if not est.stamps:
         raise RuntimeError("the estimator never initialized on the simulated flight")
     f = est.filter

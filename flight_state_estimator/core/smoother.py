@@ -54,7 +54,7 @@ from .estimator import Checkpoint, FlightEstimator
 from .filters.base import chol_solve
 from .names import N_AUG, N_STATE
 
-CHUNK_ROWS = 1024
+CHUNK_ROWS = 256
 """Rows per storage chunk (the record grows by chunks; a restore drops rows)."""
 
 

@@ -147,3 +147,24 @@ def test_monte_carlo_consistency_small():
     rf = np.sqrt(np.mean(np.concatenate(sq_f), axis=0))
     rs = np.sqrt(np.mean(np.concatenate(sq_s), axis=0))
     assert (rs[:5] < rf[:5]).all(), (rs, rf)
+
+
+def test_rows_at_csv_rate_are_the_full_records(runs, sim_bag, tmp_path):
+    """With csv_rate the smoother keeps only the rows the outputs take (the others folded
+    in): fewer kernels, the same smoothed values at those rows as the every-row record."""
+    out = tmp_path / "r50"
+    rc = replay_cli.main([str(sim_bag), "--out", str(out), "--method", "smoother", "--quiet",
+                          "--no-report", "-p", "publish_rate:=20.0", "-p", "csv_rate:=50.0"])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    full_dir, full_s = runs["smoother"]
+    assert s["smoother"]["rows"] < 0.5 * full_s["smoother"]["rows"]
+    assert s["smoother"]["memory_mb"] < 0.5 * full_s["smoother"]["memory_mb"]
+    part, full = _table(out / "estimates.csv"), _table(full_dir / "estimates.csv")
+    filt = _table(out / "filter_estimates.csv")
+    np.testing.assert_array_equal(part[:, 0], filt[:, 0])  # the filter's csv_rate rows
+    idx = np.searchsorted(full[:, 0], part[:, 0])
+    np.testing.assert_array_equal(full[idx, 0], part[:, 0])
+    scale = np.maximum(np.abs(full).max(axis=0), 1e-12)
+    assert (np.abs(part - full[idx]) / scale).max() < 1e-5
+    assert s["final"] == full_s["final"]

@@ -93,6 +93,8 @@ class KernelStore:
         self.n = n
         self.dtype = np.dtype(dtype)
         self.iu = np.triu_indices(n)
+        self._flat = np.ravel_multi_index(self.iu, (n, n))
+        """The upper triangle's positions in a flattened (n, n) matrix."""
         self._chunks: list[dict[str, np.ndarray]] = []
         self._own: dict[int, np.ndarray] = {}
         """D of the unlinked rows in float64 (few: the last row, cuts): the last row is
@@ -114,7 +116,7 @@ class KernelStore:
             self._chunks.append(self._new_chunk())
         ch = self._chunks[k]
         ch["m"][i] = m
-        ch["D"][i] = D[self.iu]
+        ch["D"][i] = D.ravel().take(self._flat)
         ch["linked"][i] = G is not None
         if G is not None:
             assert zp is not None
@@ -301,7 +303,7 @@ class RtsRecorder:
             return
         assert self._c is not None
         zc, Pc = self._c
-        if np.array_equal(z, zc) and np.array_equal(P, Pc):
+        if (z == zc).all() and (P == Pc).all():
             return
         z, P = np.array(z, float), np.array(P, float)
         self._c = (z, P)

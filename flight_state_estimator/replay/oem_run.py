@@ -33,7 +33,7 @@ from ..core.oem_verdict import coloured_ratio, oem_verdict
 from ..core.verdict import judge
 from ..text import one_line
 from .errors import ReplayError
-from .outdir import BAG_NAME, CSV_NAME
+from .outdir import BAG_NAME, CSV_NAME, OFFLINE_FILES
 from .sinks import CSV_COLUMNS, BagSink, CsvSink, Reservoir, bag_in_child
 from .summary import build_summary, by_name
 
@@ -44,7 +44,7 @@ if TYPE_CHECKING:
 
 METHODS = ("filter", "oem", "smoother")
 """The replay's methods (``--method``)."""
-FILTER_CSV_NAME = "filter_estimates.csv"
+FILTER_CSV_NAME = OFFLINE_FILES[0]
 """With --method oem: the filter pass's own estimates (estimates.csv's columns)."""
 RESTARTS_KEPT = ("maneuver", "gap")
 """The filter pass's restarts that the fit's verdict mentions (segment boundaries)."""

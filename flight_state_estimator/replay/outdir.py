@@ -36,7 +36,10 @@ BAG_NAME = "estimates"
 _OUR_FILES = (SUMMARY_NAME, CSV_NAME, REPORT_NAME)
 REPORT_PLOTS = ("states.png", "errors.png", "innovations.png", "nis.png")
 """The report's plots (report.py)."""
-REPLAY_ENTRIES = frozenset({*_OUR_FILES, BAG_NAME, *REPORT_PLOTS})
+OFFLINE_FILES = ("filter_estimates.csv", "oem_outputs.png", "oem_residuals.png",
+                 "oem_autocorr.png")
+"""What --method smoother and oem write besides: the filter pass's rows, the fit's plots."""
+REPLAY_ENTRIES = frozenset({*_OUR_FILES, BAG_NAME, *REPORT_PLOTS, *OFFLINE_FILES})
 """Everything a replay writes into DIR: what --force replaces (the rest stays)."""
 _SIGNALS = tuple(getattr(signal, n) for n in ("SIGTERM", "SIGHUP", "SIGINT")
                  if hasattr(signal, n))

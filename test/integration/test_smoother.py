@@ -168,3 +168,17 @@ def test_rows_at_csv_rate_are_the_full_records(runs, sim_bag, tmp_path):
     scale = np.maximum(np.abs(full).max(axis=0), 1e-12)
     assert (np.abs(part - full[idx]) / scale).max() < 1e-5
     assert s["final"] == full_s["final"]
+
+
+def test_force_replaces_the_filter_rows(sim_bag, tmp_path):
+    """--force over a previous smoother output: filter_estimates.csv is the new run's (it
+    is one of a replay's files), and a filter replay over it leaves no stale one."""
+    out = tmp_path / "o"
+    args = [str(sim_bag), "--out", str(out), "--quiet", "--no-report", "--no-bag", "--force"]
+    assert replay_cli.main(args + ["--method", "smoother", "-p", "process_noise.u:=0.3"]) == 0
+    first = (out / "filter_estimates.csv").read_bytes()
+    assert replay_cli.main(args + ["--method", "smoother"]) == 0
+    second = (out / "filter_estimates.csv").read_bytes()
+    assert second != first
+    assert replay_cli.main(args) == 0
+    assert not (out / "filter_estimates.csv").exists()

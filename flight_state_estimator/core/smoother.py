@@ -55,6 +55,9 @@ from .filters.base import chol_solve
 from .names import N_AUG, N_STATE
 
 CHUNK_ROWS = 256
+JOINT_FILTERS = ("joint", "joint_ud")
+"""The filters whose time update also corrects b with the last measurement (eqs. 13-18):
+the recorder takes their plain prediction and their correction like a measurement."""
 """Rows per storage chunk (the record grows by chunks; a restore drops rows)."""
 
 
@@ -84,6 +87,22 @@ def gain(B: np.ndarray, P: np.ndarray) -> np.ndarray | None:
 
 def _sym(P: np.ndarray) -> np.ndarray:
     return 0.5 * (P + P.T)
+
+
+def plain_prediction(z: np.ndarray, P: np.ndarray, step: tuple[np.ndarray, ...],
+                     fixed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The covariance form's time update of (z, P) with a process model's
+    ``propagate`` result ``step`` = (z_next, A, Gamma, q): (z_next, A P A^T + Gamma
+    diag(q) Gamma^T), the fixed elements held (their value, no variance)."""
+    z_next, A, Gamma, q = (np.asarray(a, float) for a in step)
+    z_next = np.array(z_next, float)
+    Gq = Gamma * q
+    Pn = _sym(A @ P @ A.T + Gq @ Gamma.T)
+    if fixed.any():
+        z_next[fixed] = z[fixed]
+        Pn[fixed, :] = 0.0
+        Pn[:, fixed] = 0.0
+    return z_next, Pn
 
 
 class KernelStore:
@@ -160,6 +179,8 @@ class Smoothed:
     z: np.ndarray
     var: np.ndarray
     cov: dict[int, np.ndarray]
+    negative: int = 0
+    """Rows with a negative smoothed variance (written as sigma 0): none for the ekf."""
 
 
 def backward(store: KernelStore, cov_rows: np.ndarray | None = None) -> Smoothed:
@@ -171,6 +192,7 @@ def backward(store: KernelStore, cov_rows: np.ndarray | None = None) -> Smoothed
     want = set() if cov_rows is None else {int(r) for r in cov_rows}
     cov: dict[int, np.ndarray] = {}
     zn = Pn = None
+    negative = 0
     for r in range(N - 1, -1, -1):
         m, zp, G, D, linked = store.row(r)
         if linked:
@@ -180,10 +202,11 @@ def backward(store: KernelStore, cov_rows: np.ndarray | None = None) -> Smoothed
         else:
             zs, Ps = np.array(m, float), D
         z[r], var[r] = zs, np.diagonal(Ps)
+        negative += bool(var[r].min() < 0.0)
         if r in want:
             cov[r] = Ps
         zn, Pn = zs, Ps
-    return Smoothed(z, var, cov)
+    return Smoothed(z, var, cov, negative)
 
 
 class RtsRecorder:
@@ -352,18 +375,24 @@ class SmoothingEstimator(FlightEstimator):
         """(estimates.csv's last bucket, the output bag's next tick) of the rows so far."""
         self._unrecorded: tuple[float, float, np.ndarray] | None = None
         """The last estimate, if it is not a row: (t, psi, IMU sample)."""
+        self._joint = str(params["filter"]) in JOINT_FILTERS
         super().__init__(params, reference)
 
     def _propagate(self, t0: float, t1: float, u: np.ndarray, *args: Any, **kwargs: Any) -> None:
         f = self.filter
         assert f is not None
-        z0 = f.z
-        self.rts.before_predict(z0, f.covariance())
+        z0, P0 = f.z, f.covariance()
+        self.rts.before_predict(z0, P0)
         refused = self.counters.refused_nonfinite
         super()._propagate(t0, t1, u, *args, **kwargs)
         if self.counters.refused_nonfinite == refused:
-            A = f.process.propagate(z0, np.asarray(u, float), float(t1 - t0))[1]
-            self.rts.after_predict(A, f.z, f.covariance(), f.fixed)
+            step = f.process.propagate(z0, np.asarray(u, float), float(t1 - t0))
+            fixed = f.fixed
+            if self._joint:  # the plain prediction; the filter's b correction is folded
+                z1, P1 = plain_prediction(z0, P0, step, fixed)  # in at the next look
+                self.rts.after_predict(step[1], z1, P1, fixed)
+            else:
+                self.rts.after_predict(step[1], f.z, f.covariance(), fixed)
 
     def on_imu(self, t: float, imu_frd: np.ndarray) -> Estimate | None:
         e = super().on_imu(t, imu_frd)

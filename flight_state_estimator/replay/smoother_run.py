@@ -137,6 +137,7 @@ def _summary(job: ReplayJob, run: OutputPass, filt: dict[str, Any], sm: Smoothed
             "links": int(rts.links),
             "cuts": int(rts.cuts),
             "fallbacks": int(rts.fallbacks),
+            "negative_variance_rows": int(sm.negative),
             "storage": str(p["smoother.storage"]),
         },
     })

@@ -9,7 +9,13 @@ import pytest
 
 from flight_state_estimator.core.filters import make_filter
 from flight_state_estimator.core.filters.linear import LinearMeasurement, LinearProcess
-from flight_state_estimator.core.smoother import RtsRecorder, backward, gain
+from flight_state_estimator.core.smoother import (
+    JOINT_FILTERS,
+    RtsRecorder,
+    backward,
+    gain,
+    plain_prediction,
+)
 
 NX, NB = 2, 2  # z = [x (2); b (2)], b constant, b[1] fixed
 N = NX + NB
@@ -59,10 +65,14 @@ class Case:
 
     # ------------------------------------------------------------------ the smoother
     def smooth(self, storage: str = "float64", scale_A: float = 1.0,
-               restore_at: int | None = None) -> tuple[np.ndarray, np.ndarray, list, RtsRecorder]:
-        """(smoothed z per row, smoothed P per row, the filter's (z, P) per row, recorder)."""
-        f = make_filter("ekf", self.z0, self.P0, LinearProcess(self.A, self.Bu, self.Gamma,
-                        self.q), LinearMeasurement(self.H), NX, gate_sigma=None)
+               restore_at: int | None = None, filter_name: str = "ekf",
+               plain: bool = True) -> tuple[np.ndarray, np.ndarray, list, RtsRecorder]:
+        """(smoothed z per row, smoothed P per row, the filter's (z, P) per row, recorder);
+        a joint filter as SmoothingEstimator takes it (its plain prediction recorded; not
+        with ``plain`` False: its own, the negative control)."""
+        f = make_filter(filter_name, self.z0, self.P0, LinearProcess(
+            self.A, self.Bu, self.Gamma, self.q), LinearMeasurement(self.H), NX,
+            gate_sigma=None)
         f.set_fixed(NX + 1, True)
         rec = RtsRecorder(N, np.dtype(storage))
         filt = []
@@ -73,11 +83,15 @@ class Case:
             if restore_at is not None and i == restore_at and saved is None:
                 saved = (i, rec.checkpoint(), f.snapshot(), list(filt))
             if ev[0] == "p":
-                z0 = f.z
-                rec.before_predict(z0, f.covariance())
+                z0, P0 = f.z, f.covariance()
+                rec.before_predict(z0, P0)
                 assert f.predict(ev[1], 1.0)
-                A = f.process.propagate(z0, ev[1], 1.0)[1] * scale_A
-                rec.after_predict(A, f.z, f.covariance(), f.fixed)
+                step = f.process.propagate(z0, ev[1], 1.0)
+                A = step[1] * scale_A
+                if filter_name in JOINT_FILTERS and plain:
+                    rec.after_predict(A, *plain_prediction(z0, P0, step, f.fixed), f.fixed)
+                else:
+                    rec.after_predict(A, f.z, f.covariance(), f.fixed)
             elif ev[0] == "y":
                 assert f.update(ev[1], np.arange(3), self.R).applied
             elif ev[0] in ("restart", "cut"):
@@ -245,3 +259,22 @@ def test_non_positive_definite_prediction_falls_back() -> None:
     G = gain(np.eye(2), np.diag([2.0, 0.0]))
     assert G is not None
     np.testing.assert_allclose(G, np.diag([0.5, 0.0]), rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("name", JOINT_FILTERS)
+def test_joint_filters_smoothed_consistently(name: str) -> None:
+    """The joint filters' time update also corrects b: not exact, but the smoothed
+    covariances stay positive semi-definite, the last row is the filter's, and the
+    smoothed means are closer to the exact (batch) answer than the filter's."""
+    case = Case(7, steps=40)
+    zb, _ = case.batch()
+    z, P, filt, rec = case.smooth(filter_name=name)
+    assert rec.fallbacks == 0
+    assert np.linalg.eigvalsh(P).min() > -1e-12
+    np.testing.assert_array_equal(z[-1], filt[-1][0])
+    zf = np.array([zz for zz, _ in filt])
+    assert np.sqrt(np.mean((z - zb) ** 2)) < 0.5 * np.sqrt(np.mean((zf - zb) ** 2))
+    # negative control: the joint filter's own prediction taken as the plain one gives
+    # covariances that are not positive semi-definite
+    _, P_naive, _, _ = case.smooth(filter_name=name, plain=False)
+    assert np.linalg.eigvalsh(P_naive).min() < -1e-4

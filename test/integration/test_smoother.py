@@ -175,9 +175,9 @@ def test_force_replaces_the_filter_rows(sim_bag, tmp_path):
     is one of a replay's files), and a filter replay over it leaves no stale one."""
     out = tmp_path / "o"
     args = [str(sim_bag), "--out", str(out), "--quiet", "--no-report", "--no-bag", "--force"]
-    assert replay_cli.main(args + ["--method", "smoother", "-p", "process_noise.u:=0.3"]) == 0
+    assert replay_cli.main([*args, "--method", "smoother", "-p", "process_noise.u:=0.3"]) == 0
     first = (out / "filter_estimates.csv").read_bytes()
-    assert replay_cli.main(args + ["--method", "smoother"]) == 0
+    assert replay_cli.main([*args, "--method", "smoother"]) == 0
     second = (out / "filter_estimates.csv").read_bytes()
     assert second != first
     assert replay_cli.main(args) == 0

@@ -30,6 +30,7 @@ from ..core.verdict import judge
 from .errors import ReplayError
 from .oem_run import FILTER_CSV_NAME, _Row
 from .outdir import BAG_NAME, CSV_NAME
+from .recorder import Recorder
 from .sinks import CSV_COLUMNS, BagSink, CsvSink, Reservoir, bag_in_child
 from .summary import build_summary, by_name
 
@@ -93,8 +94,12 @@ def _write_outputs(job: ReplayJob, tmp: Path, est: SmoothingEstimator, sm: Smoot
                                   in_child=bag_in_child(int(ticks.size)),
                                   input_var=est.model.input_var)
                     bag.imu_frame_id = frame
+                # the rows in the filter pass's order: the Recorder's (a late estimate's
+                # row in its stamp place, within the reorder window)
+                order = Recorder(csv, None, float(p["imu_gap_max"]), float(p["reorder_window"]))
                 for k, t in enumerate(est.stamps):
-                    csv.add(_Row(t, sm.z[k], sm.var[k]))
+                    order.on_estimate(_Row(t, sm.z[k], sm.var[k]))  # type: ignore[arg-type]
+                order.end()
                 if bag is not None:
                     for k in ticks.tolist():
                         psi, imu = est.side[k]

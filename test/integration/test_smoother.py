@@ -182,3 +182,36 @@ def test_force_replaces_the_filter_rows(sim_bag, tmp_path):
     assert second != first
     assert replay_cli.main(args) == 0
     assert not (out / "filter_estimates.csv").exists()
+
+
+def test_reset_cuts_and_gap_links(sim_bag, tmp_path):
+    """A time jump back resets the estimate (errors from their prior again): the record is
+    cut, the row before it keeps the filter's value. An IMU gap restarts the motion
+    states with the errors carried on: linked. The rows are the filter's in both."""
+    from replay_util import rewrite
+
+    def jump(a):  # every source's stamps go back 3 s at 7.5 s
+        t_jump = a["imu"]["stamp_ns"][1500]
+        for d in a.values():
+            d["stamp_ns"][d["stamp_ns"] >= t_jump] -= 3_000_000_000
+
+    def gap(a):  # no IMU for 0.6 s at 5 s
+        imu = a["imu"]
+        t = (imu["stamp_ns"] - imu["stamp_ns"][0]) * 1e-9
+        keep = (t < 5.0) | (t >= 5.6)
+        for k in imu:
+            imu[k] = imu[k][keep]
+
+    for name, edit, links, cuts in (("jump", jump, 0, 1), ("gap", gap, 1, 0)):
+        bag = rewrite(sim_bag, tmp_path / name, edit)
+        out = tmp_path / f"{name}_out"
+        assert replay_cli.main([str(bag), "--out", str(out), "--method", "smoother",
+                                "--quiet", "--no-report", "--no-bag"]) == 0
+        s = json.loads((out / "summary.json").read_text())
+        assert (s["smoother"]["links"], s["smoother"]["cuts"]) == (links, cuts), name
+        e, f = _table(out / "estimates.csv"), _table(out / "filter_estimates.csv")
+        np.testing.assert_array_equal(e[:, 0], f[:, 0])
+        if name == "jump":
+            k = int(np.argmax(e[:, 0]))  # the last row before it (the latest stamp)
+            np.testing.assert_allclose(e[k], f[k], rtol=1e-6, atol=1e-9)
+            assert np.abs(e[100] - f[100]).max() > 1e-4  # smoothed before that

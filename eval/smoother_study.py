@@ -58,9 +58,10 @@ def flight_config(prm: dict, seed: int, duration: float) -> sim.SimConfig:
     return cfg
 
 
-def one_flight(seed: int, duration: float, record_every: float = 0.5) -> dict:
+def one_flight(seed: int, duration: float, filter_name: str = "ekf",
+               record_every: float = 0.5) -> dict:
     """One flight: per method the errors' squares and NEES at the recorded epochs."""
-    prm = pr.defaults()
+    prm = dict(pr.defaults(), filter=filter_name)
     res = sim.simulate_flight(flight_config(prm, seed, duration))
     f, s, info = run_smoother(res, prm, record_every)
     out: dict = {"seed": seed, "info": info, "t": f.t.tolist()}
@@ -76,7 +77,7 @@ def one_flight(seed: int, duration: float, record_every: float = 0.5) -> dict:
     return out
 
 
-def _one(job: tuple[int, float]) -> dict:
+def _one(job: tuple[int, float, str]) -> dict:
     return one_flight(*job)
 
 
@@ -113,8 +114,8 @@ def _inside(v: float, band: list[float]) -> str:
     return "yes" if lo <= v <= hi else ("conservative" if v < lo else "**overconfident**")
 
 
-def markdown(s: dict, meta: dict) -> str:
-    """docs/results/smoother.md."""
+def markdown(s: dict, meta: dict, joint: dict | None = None) -> str:
+    """docs/results/smoother.md (``joint``: the same summary with the joint_ud filter)."""
     f, m = s["filter"], s["smoother"]
     lines = [
         "# The fixed-interval smoother against the filter (generated)",
@@ -162,11 +163,34 @@ def markdown(s: dict, meta: dict) -> str:
         "",
         f"Non-positive-definite predictions (fallbacks): {s['fallbacks']}. Kernel storage "
         f"(float32): {s['memory_mb_per_flight']:.1f} MB per flight of {meta['duration']:.0f} s "
-        f"at 200 Hz. Mean time per flight: filter pass {f['wall_s']:.1f} s, with the "
-        f"backward pass {m['wall_s']:.1f} s. Run time {meta['seconds']:.0f} s on "
-        f"{meta['jobs']} processes.",
+        f"at 200 Hz. Mean time per flight (the filter pass recording the kernels, without "
+        f"reading a bag): {f['wall_s']:.1f} s, with the backward pass {m['wall_s']:.1f} s "
+        "(bench/bench_smoother.py compares it with the filter replay).",
         "",
     ]
+    if joint is not None:
+        jf, jm = joint["filter"], joint["smoother"]
+        band = joint["band_motion"]
+        lines += [
+            "## With the joint filter (`joint_ud`)",
+            "",
+            "The same flights with `filter: joint_ud`, whose time update also corrects the "
+            "errors with the last measurement: the smoother is an approximation there "
+            "([design](../design/smoother.md)).",
+            "",
+            "| | " + " | ".join(STATE_NAMES) + " | motion ANEES |",
+            "|---|" + "---|" * (len(STATE_NAMES) + 1),
+            "| RMSE, filter | " + " | ".join(f"{jf['rmse'][x]:.4g}" for x in STATE_NAMES)
+            + f" | {jf['anees_motion']:.2f} ({_inside(jf['anees_motion'], band)}) |",
+            "| RMSE, smoother | " + " | ".join(f"{jm['rmse'][x]:.4g}" for x in STATE_NAMES)
+            + f" | {jm['anees_motion']:.2f} ({_inside(jm['anees_motion'], band)}) |",
+            "| smoother / filter | " + " | ".join(f"{joint['rmse_ratio'][x]:.3f}"
+                                                for x in STATE_NAMES) + " | |",
+            "",
+            f"Fallbacks: {joint['fallbacks']}.",
+            "",
+        ]
+    lines += [f"Run time {meta['seconds']:.0f} s on {meta['jobs']} processes.", ""]
     return "\n".join(lines)
 
 
@@ -176,20 +200,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--no-doc", action="store_true", help="do not write the docs page")
+    ap.add_argument("--no-joint", action="store_true", help="skip the joint_ud flights")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    jobs = [(seed, args.duration) for seed in range(args.flights)]
+    filters = ["ekf"] if args.no_joint else ["ekf", "joint_ud"]
+    jobs = [(seed, args.duration, f) for f in filters for seed in range(args.flights)]
     if args.jobs > 1:
         with mp.get_context("spawn").Pool(args.jobs) as pool:
             rows = pool.map(_one, jobs)
     else:
         rows = [_one(j) for j in jobs]
-    s = summarize(rows)
+    n = args.flights
+    s = summarize(rows[:n])
+    joint = summarize(rows[n:]) if len(filters) > 1 else None
     meta = {"duration": args.duration, "jobs": args.jobs,
             "seconds": time.perf_counter() - t0}
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps({"meta": meta, "summary": s}, indent=1) + "\n")
-    text = markdown(s, meta)
+    RESULTS.write_text(json.dumps({"meta": meta, "summary": s, "joint_ud": joint},
+                                  indent=1) + "\n")
+    text = markdown(s, meta, joint)
     if not args.no_doc:
         DOC.write_text(text)
     print(text)

@@ -591,7 +591,9 @@ def _html(result: ReplayResult, files: Sequence[str]) -> str:
     meta = [
         f"bag <code>{html.escape(str(result.bag))}</code>",
         f"filter <b>{html.escape(s['filter'])}</b>"
-        + (" relinearized (3 passes)" if s.get("passes", 1) > 1 else ""),
+        + (" relinearized (3 passes)" if s.get("passes", 1) > 1 else "")
+        + (", smoothed (fixed-interval RTS: every row from the whole record)"
+           if s.get("method") == "smoother" else ""),
         f"{s['duration_s']:.1f} s of flight, {s['estimates']} estimates",
         f"{n_msgs} messages, {n_rej} rejected",
         f"replay {s['runtime_s']:.2f} s" + (f" ({rt:.0f}x real time)" if rt else ""),

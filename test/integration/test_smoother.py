@@ -46,7 +46,7 @@ def test_smoother_writes_every_output(runs):
     for name in ("estimates.csv", "filter_estimates.csv", "summary.json", "report.html",
                  "estimates"):
         assert (d / name).exists(), name
-    assert "report_error" not in s
+    assert "report_error" not in s and "smoothed" in (d / "report.html").read_text()
     assert s["method"] == "smoother" and s["outputs"]["filter_csv"] == "filter_estimates.csv"
     sm = s["smoother"]
     assert sm["rows"] == s["estimates"] and sm["fallbacks"] == 0 and sm["links"] == 0

@@ -370,3 +370,4 @@ flight_state_estimator:
     # read-only while running
     smoother:
       storage: "float32"            # one of float32, float64
+      memory_mb: 500.0              # MB; [0, 1e+06]

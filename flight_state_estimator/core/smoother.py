@@ -44,6 +44,7 @@ Memory: per row two float64 vectors and an n x n gain plus a triangle in ``stora
 from __future__ import annotations
 
 import math
+import tempfile
 from dataclasses import dataclass
 from typing import Any
 
@@ -106,41 +107,53 @@ def plain_prediction(z: np.ndarray, P: np.ndarray, step: tuple[np.ndarray, ...],
 
 
 class KernelStore:
-    """The rows' backward kernels (m, zp, G, D, linked) in chunks of CHUNK_ROWS rows."""
+    """The rows' backward kernels (m, zp, G, D, linked) in chunks of CHUNK_ROWS rows: the
+    first ``ram_bytes`` in memory, the rest in a temporary file (memory-mapped; deleted
+    when the store is closed or dropped), so the memory is bounded whatever the flight's
+    length."""
 
-    def __init__(self, n: int, dtype: np.dtype) -> None:
+    def __init__(self, n: int, dtype: np.dtype, ram_bytes: float) -> None:
         self.n = n
         self.dtype = np.dtype(dtype)
         self.iu = np.triu_indices(n)
         self._flat = np.ravel_multi_index(self.iu, (n, n))
         """The upper triangle's positions in a flattened (n, n) matrix."""
-        self._chunks: list[dict[str, np.ndarray]] = []
+        self._row_type = np.dtype([("m", float, (n,)), ("zp", float, (n,)),
+                                   ("G", self.dtype, (n, n)),
+                                   ("D", self.dtype, (self.iu[0].size,)), ("linked", bool)])
+        chunk = self._row_type.itemsize * CHUNK_ROWS
+        self._ram_chunks = int(ram_bytes // chunk) if math.isfinite(ram_bytes) else 2**62
+        self._file: Any = None
+        self._chunks: list[np.ndarray] = []
         self._own: dict[int, np.ndarray] = {}
         """D of the unlinked rows in float64 (few: the last row, cuts): the last row is
         the filter's own estimate exactly."""
         self.rows = 0
 
-    def _new_chunk(self) -> dict[str, np.ndarray]:
-        n, c = self.n, CHUNK_ROWS
-        return {"m": np.empty((c, n)), "zp": np.empty((c, n)),
-                "G": np.empty((c, n, n), self.dtype),
-                "D": np.empty((c, self.iu[0].size), self.dtype),
-                "linked": np.zeros(c, bool)}
+    def _new_chunk(self, k: int) -> np.ndarray:
+        if k < self._ram_chunks:
+            return np.zeros(CHUNK_ROWS, self._row_type)
+        if self._file is None:
+            self._file = tempfile.TemporaryFile(prefix="fse_smoother_")
+        size = CHUNK_ROWS * self._row_type.itemsize
+        offset = (k - self._ram_chunks) * size
+        self._file.truncate(offset + size)
+        return np.memmap(self._file, self._row_type, "r+", offset, (CHUNK_ROWS,))
 
     def append(self, m: np.ndarray, zp: np.ndarray | None, G: np.ndarray | None,
                D: np.ndarray) -> None:
         """One row's kernel; G None: no link to the next row (the row's own value)."""
         k, i = divmod(self.rows, CHUNK_ROWS)
         if k == len(self._chunks):
-            self._chunks.append(self._new_chunk())
-        ch = self._chunks[k]
-        ch["m"][i] = m
-        ch["D"][i] = D.ravel().take(self._flat)
-        ch["linked"][i] = G is not None
+            self._chunks.append(self._new_chunk(k))
+        rec = self._chunks[k][i]
+        rec["m"] = m
+        rec["D"] = D.ravel().take(self._flat)
+        rec["linked"] = G is not None
         if G is not None:
             assert zp is not None
-            ch["zp"][i] = zp
-            ch["G"][i] = G
+            rec["zp"] = zp
+            rec["G"] = G
         else:
             self._own[self.rows] = np.array(D, float)
         self.rows += 1
@@ -153,22 +166,43 @@ class KernelStore:
         for r in [r for r in self._own if r >= self.rows]:
             del self._own[r]
 
+    def close(self) -> None:
+        """Drop the rows and the temporary file."""
+        self._chunks = []
+        self._own = {}
+        self.rows = 0
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
     @property
     def nbytes(self) -> int:
-        """Bytes held by the chunks."""
-        return (sum(a.nbytes for ch in self._chunks for a in ch.values())
+        """Bytes of the stored rows (in memory and in the file)."""
+        return self.ram_bytes + self.file_bytes
+
+    @property
+    def ram_bytes(self) -> int:
+        """Bytes of the rows held in memory."""
+        n_ram = min(len(self._chunks), self._ram_chunks)
+        return (n_ram * CHUNK_ROWS * self._row_type.itemsize
                 + sum(D.nbytes for D in self._own.values()))
+
+    @property
+    def file_bytes(self) -> int:
+        """Bytes of the rows in the temporary file."""
+        return max(len(self._chunks) - self._ram_chunks, 0) * CHUNK_ROWS * \
+            self._row_type.itemsize
 
     def row(self, r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
         """(m, zp, G, D as a full symmetric float64 matrix, linked) of row r."""
-        ch = self._chunks[r // CHUNK_ROWS]
-        i = r % CHUNK_ROWS
+        rec = self._chunks[r // CHUNK_ROWS][r % CHUNK_ROWS]
         D = self._own.get(r)
         if D is None:
             D = np.zeros((self.n, self.n))
-            D[self.iu] = ch["D"][i]
+            D[self.iu] = rec["D"]
             D = D + np.triu(D, 1).T
-        return ch["m"][i], ch["zp"][i], ch["G"][i].astype(float), D, bool(ch["linked"][i])
+        return (np.array(rec["m"]), np.array(rec["zp"]), rec["G"].astype(float), D,
+                bool(rec["linked"]))
 
 
 @dataclass
@@ -213,12 +247,13 @@ class RtsRecorder:
     """Keeps the backward kernels of a filter's pass (see the module). Feed it, in the
     filter's order: :meth:`before_predict`, :meth:`after_predict` around every time update,
     :meth:`row` at every estimate to smooth, :meth:`restart` / :meth:`cut` at restarts and
-    resets, :meth:`finish` at the end. Every array it is given is copied or not modified
+    resets, :meth:`finish` at the end. ``storage``: the kernels' float dtype; ``ram_bytes``:
+    how much of them stays in memory (the rest goes to a temporary file). Every array it is given is copied or not modified
     (so a checkpoint holds references only)."""
 
-    def __init__(self, n: int, storage: np.dtype) -> None:
+    def __init__(self, n: int, storage: np.dtype, ram_bytes: float) -> None:
         self.n = n
-        self.store = KernelStore(n, storage)
+        self.store = KernelStore(n, storage, ram_bytes)
         self.fallbacks = 0
         """Gains not formed (a prediction covariance not positive definite): cuts."""
         self.links = 0
@@ -363,7 +398,8 @@ class SmoothingEstimator(FlightEstimator):
     are folded into the rows before them like measurements (less memory)."""
 
     def __init__(self, params: dict[str, Any], reference: Any = None) -> None:
-        self.rts = RtsRecorder(N_AUG, np.dtype(str(params["smoother.storage"])))
+        self.rts = RtsRecorder(N_AUG, np.dtype(str(params["smoother.storage"])),
+                               float(params["smoother.memory_mb"]) * 1e6)
         self.stamps: list[float] = []
         """The rows' stamps (the estimates' t), in row order."""
         self.side: list[tuple[float, np.ndarray]] = []

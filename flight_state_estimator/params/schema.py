@@ -696,6 +696,12 @@ def _smoother() -> _Group:
                             "float32 holds about 4.9 kB per row (180 MB for 180 s at 200 Hz "
                             "with csv_rate 0), float64 about twice that.",
             ),
+            ParamSpec(
+                "smoother.memory_mb", float, 500.0, 0.0, 1e6, unit="MB",
+                description="The stored kernels beyond this many MB go to a temporary file "
+                            "in the system's temporary folder (memory-mapped, deleted at the "
+                            "end), so the replay's memory stays bounded on long flights.",
+            ),
         ],
         prefix="smoother",
     )

@@ -56,8 +56,10 @@ def smoother_result(job: ReplayJob, tmp: Path, run: OutputPass) -> ReplayResult:
         raise ReplayError("smoother: the filter gave no estimate")
     ticks = (rows_at_rate(est.stamps, float(job.params["publish_rate"]))
              if job.write_bag else np.zeros(0, int))
-    nbytes = est.rts.store.nbytes
+    store = est.rts.store
     sm = est.smooth(ticks)
+    mem = {"memory_mb": store.nbytes / 1e6, "memory_in_file_mb": store.file_bytes / 1e6}
+    store.close()  # the kernels (and their temporary file) are not needed any more
     t1 = time.perf_counter()
     history = Reservoir(len(CSV_COLUMNS))
     probe = run.rec.bag
@@ -66,7 +68,7 @@ def smoother_result(job: ReplayJob, tmp: Path, run: OutputPass) -> ReplayResult:
     t2 = time.perf_counter()
     summary = _summary(job, run, filt, sm, rows, bag)
     summary["smoother"].update({
-        "memory_mb": nbytes / 1e6,
+        **mem,
         "backward_s": t1 - t0,
         "outputs_s": t2 - t1,
     })

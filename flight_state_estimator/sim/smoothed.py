@@ -71,4 +71,5 @@ def run_smoother(result: Any, params: Mapping[str, Any],
     info = {"rows": est.rts.store.rows, "links": est.rts.links, "cuts": est.rts.cuts,
             "fallbacks": est.rts.fallbacks, "memory_mb": est.rts.store.nbytes / 1e6,
             "backward_s": backward_s}
+    est.rts.store.close()
     return runs[0], runs[1], info

@@ -66,7 +66,8 @@ class Case:
     # ------------------------------------------------------------------ the smoother
     def smooth(self, storage: str = "float64", scale_A: float = 1.0,
                restore_at: int | None = None, filter_name: str = "ekf",
-               plain: bool = True) -> tuple[np.ndarray, np.ndarray, list, RtsRecorder]:
+               plain: bool = True, ram_bytes: float = np.inf,
+               ) -> tuple[np.ndarray, np.ndarray, list, RtsRecorder]:
         """(smoothed z per row, smoothed P per row, the filter's (z, P) per row, recorder);
         a joint filter as SmoothingEstimator takes it (its plain prediction recorded; not
         with ``plain`` False: its own, the negative control)."""
@@ -74,7 +75,7 @@ class Case:
             self.A, self.Bu, self.Gamma, self.q), LinearMeasurement(self.H), NX,
             gate_sigma=None)
         f.set_fixed(NX + 1, True)
-        rec = RtsRecorder(N, np.dtype(storage))
+        rec = RtsRecorder(N, np.dtype(storage), ram_bytes)
         filt = []
         events = list(self.events)
         i, saved = 0, None
@@ -230,6 +231,20 @@ def test_float32_storage_close_to_float64() -> None:
     np.testing.assert_allclose(P32, P64, rtol=0, atol=1e-5)
 
 
+def test_rows_in_a_temporary_file_are_the_same() -> None:
+    """Beyond the memory budget the kernels go to a memory-mapped temporary file: the
+    same answer, bit for bit, with and across a restore."""
+    case = Case(8, steps=700)  # 2 chunks and more
+    z, P, _, rec = case.smooth()
+    z2, P2, _, rec2 = case.smooth(ram_bytes=1.0, restore_at=len(case.events) // 2)
+    assert rec.store.file_bytes == 0 and rec2.store.ram_bytes == 128  # the last row's D
+    assert rec2.store.nbytes == rec.store.nbytes
+    np.testing.assert_array_equal(z2, z)
+    np.testing.assert_array_equal(P2, P)
+    rec2.store.close()
+    assert rec2.store.rows == 0 and rec2.store.file_bytes == 0
+
+
 def test_checkpoint_restore_redoes_exactly() -> None:
     case = Case(6)
     z, P, _, _ = case.smooth()
@@ -242,7 +257,7 @@ def test_checkpoint_restore_redoes_exactly() -> None:
 def test_non_positive_definite_prediction_falls_back() -> None:
     """A prediction covariance with variances but no Cholesky factor: no gain, the row
     keeps its own value, counted."""
-    rec = RtsRecorder(2, np.dtype("float64"))
+    rec = RtsRecorder(2, np.dtype("float64"), np.inf)
     z0, P0 = np.array([1.0, 2.0]), np.eye(2)
     rec.row(z0, P0)
     bad = np.array([[1.0, 2.0], [2.0, 1.0]])  # diagonal positive, indefinite

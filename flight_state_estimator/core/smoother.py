@@ -248,8 +248,8 @@ class RtsRecorder:
     filter's order: :meth:`before_predict`, :meth:`after_predict` around every time update,
     :meth:`row` at every estimate to smooth, :meth:`restart` / :meth:`cut` at restarts and
     resets, :meth:`finish` at the end. ``storage``: the kernels' float dtype; ``ram_bytes``:
-    how much of them stays in memory (the rest goes to a temporary file). Every array it is given is copied or not modified
-    (so a checkpoint holds references only)."""
+    how much of them stays in memory (the rest goes to a temporary file). Every array it
+    is given is copied or not modified (so a checkpoint holds references only)."""
 
     def __init__(self, n: int, storage: np.dtype, ram_bytes: float) -> None:
         self.n = n

@@ -38,7 +38,11 @@ the joint filters also correct b in their time update, which the gain through A 
 out (an approximation).
 
 Memory: per row two float64 vectors and an n x n gain plus a triangle in ``storage``
-(27 states, float32: 4.9 kB per row).
+(27 states, float32: 4.9 kB per row), beyond a budget in a temporary file.
+
+About 500 lines: the recorder, the kernels' storage, the backward pass and the recording
+estimator share one kernel layout and one set of invariants (what a checkpoint holds,
+which rows are linked), so they stay together; docs/design/smoother.md has the method.
 """
 
 from __future__ import annotations

@@ -112,9 +112,9 @@ def plain_prediction(z: np.ndarray, P: np.ndarray, step: tuple[np.ndarray, ...],
 
 class KernelStore:
     """The rows' backward kernels (m, zp, G, D, linked) in chunks of CHUNK_ROWS rows: the
-    first ``ram_bytes`` in memory, the rest in a temporary file (memory-mapped; deleted
-    when the store is closed or dropped), so the memory is bounded whatever the flight's
-    length."""
+    first ``ram_bytes`` in memory, the rest written to a temporary file as each chunk is
+    complete (read back a chunk at a time; deleted when the store is closed or dropped), so
+    the memory is bounded whatever the flight's length."""
 
     def __init__(self, n: int, dtype: np.dtype, ram_bytes: float) -> None:
         self.n = n
@@ -128,21 +128,44 @@ class KernelStore:
         chunk = self._row_type.itemsize * CHUNK_ROWS
         self._ram_chunks = int(ram_bytes // chunk) if math.isfinite(ram_bytes) else 2**62
         self._file: Any = None
-        self._chunks: list[np.ndarray] = []
+        self._chunks: list[np.ndarray | None] = []
+        """Per chunk its rows, or None: in the temporary file."""
+        self._cache: tuple[int, np.ndarray | None] = (-1, None)
+        """The last chunk read back from the file."""
         self._own: dict[int, np.ndarray] = {}
         """D of the unlinked rows in float64 (few: the last row, cuts): the last row is
         the filter's own estimate exactly."""
         self.rows = 0
 
     def _new_chunk(self, k: int) -> np.ndarray:
-        if k < self._ram_chunks:
-            return np.zeros(CHUNK_ROWS, self._row_type)
+        """Chunk k (zeros); the earlier chunks beyond the budget but the last go to the file."""
+        if k >= self._ram_chunks:
+            for j in range(self._ram_chunks, k - 1):
+                if self._chunks[j] is not None:
+                    self._write(j)
+        return np.zeros(CHUNK_ROWS, self._row_type)
+
+    def _offset(self, k: int) -> int:
+        return (k - self._ram_chunks) * CHUNK_ROWS * self._row_type.itemsize
+
+    def _write(self, k: int) -> None:
+        """Chunk k to the temporary file (written once: a chunk is complete when the next
+        one starts), out of memory."""
         if self._file is None:
             self._file = tempfile.TemporaryFile(prefix="fse_smoother_")
-        size = CHUNK_ROWS * self._row_type.itemsize
-        offset = (k - self._ram_chunks) * size
-        self._file.truncate(offset + size)
-        return np.memmap(self._file, self._row_type, "r+", offset, (CHUNK_ROWS,))
+        self._file.seek(self._offset(k))
+        self._chunks[k].tofile(self._file)
+        self._chunks[k] = None
+
+    def _read(self, k: int) -> np.ndarray:
+        """Chunk k, from memory or from the file."""
+        ch = self._chunks[k]
+        if ch is not None:
+            return ch
+        if self._cache[0] != k:
+            self._file.seek(self._offset(k))
+            self._cache = (k, np.fromfile(self._file, self._row_type, CHUNK_ROWS))
+        return self._cache[1]
 
     def append(self, m: np.ndarray, zp: np.ndarray | None, G: np.ndarray | None,
                D: np.ndarray) -> None:
@@ -150,7 +173,9 @@ class KernelStore:
         k, i = divmod(self.rows, CHUNK_ROWS)
         if k == len(self._chunks):
             self._chunks.append(self._new_chunk(k))
-        rec = self._chunks[k][i]
+        ch = self._chunks[k]
+        assert ch is not None  # the last chunk is always in memory
+        rec = ch[i]
         rec["m"] = m
         rec["D"] = D.ravel().take(self._flat)
         rec["linked"] = G is not None
@@ -167,6 +192,9 @@ class KernelStore:
         self.rows = min(self.rows, rows)
         keep = -(-self.rows // CHUNK_ROWS)  # chunks holding rows
         del self._chunks[keep:]
+        if keep and self._chunks[-1] is None:  # rows are appended to it again
+            self._chunks[-1] = self._read(keep - 1).copy()
+        self._cache = (-1, None)
         for r in [r for r in self._own if r >= self.rows]:
             del self._own[r]
 
@@ -174,6 +202,7 @@ class KernelStore:
         """Drop the rows and the temporary file."""
         self._chunks = []
         self._own = {}
+        self._cache = (-1, None)
         self.rows = 0
         if self._file is not None:
             self._file.close()
@@ -187,19 +216,18 @@ class KernelStore:
     @property
     def ram_bytes(self) -> int:
         """Bytes of the rows held in memory."""
-        n_ram = min(len(self._chunks), self._ram_chunks)
+        n_ram = sum(ch is not None for ch in self._chunks)
         return (n_ram * CHUNK_ROWS * self._row_type.itemsize
                 + sum(D.nbytes for D in self._own.values()))
 
     @property
     def file_bytes(self) -> int:
         """Bytes of the rows in the temporary file."""
-        return max(len(self._chunks) - self._ram_chunks, 0) * CHUNK_ROWS * \
-            self._row_type.itemsize
+        return sum(ch is None for ch in self._chunks) * CHUNK_ROWS * self._row_type.itemsize
 
     def row(self, r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
         """(m, zp, G, D as a full symmetric float64 matrix, linked) of row r."""
-        rec = self._chunks[r // CHUNK_ROWS][r % CHUNK_ROWS]
+        rec = self._read(r // CHUNK_ROWS)[r % CHUNK_ROWS]
         D = self._own.get(r)
         if D is None:
             D = np.zeros((self.n, self.n))

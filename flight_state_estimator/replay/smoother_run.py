@@ -58,7 +58,8 @@ def smoother_result(job: ReplayJob, tmp: Path, run: OutputPass) -> ReplayResult:
              if job.write_bag else np.zeros(0, int))
     store = est.rts.store
     sm = est.smooth(ticks)
-    mem = {"memory_mb": store.nbytes / 1e6, "memory_in_file_mb": store.file_bytes / 1e6}
+    mem = {"rows": store.rows, "memory_mb": store.nbytes / 1e6,
+           "memory_in_file_mb": store.file_bytes / 1e6}
     store.close()  # the kernels (and their temporary file) are not needed any more
     t1 = time.perf_counter()
     history = Reservoir(len(CSV_COLUMNS))
@@ -140,7 +141,6 @@ def _summary(job: ReplayJob, run: OutputPass, filt: dict[str, Any], sm: Smoothed
         "estimates": rows,
         "sigma_over_prior": {n: sigma[n] / float(p[f"prior_sigma.{n}"]) for n in ERROR_NAMES},
         "smoother": {
-            "rows": int(rts.store.rows),
             "links": int(rts.links),
             "cuts": int(rts.cuts),
             "fallbacks": int(rts.fallbacks),

@@ -232,12 +232,13 @@ def test_float32_storage_close_to_float64() -> None:
 
 
 def test_rows_in_a_temporary_file_are_the_same() -> None:
-    """Beyond the memory budget the kernels go to a memory-mapped temporary file: the
+    """Beyond the memory budget the kernels go to a temporary file: the
     same answer, bit for bit, with and across a restore."""
-    case = Case(8, steps=700)  # 2 chunks and more
+    case = Case(8, steps=1200)  # 5 chunks: the restore reads a written one back
     z, P, _, rec = case.smooth()
     z2, P2, _, rec2 = case.smooth(ram_bytes=1.0, restore_at=len(case.events) // 2)
-    assert rec.store.file_bytes == 0 and rec2.store.ram_bytes == 128  # the last row's D
+    assert rec.store.file_bytes == 0 and rec2.store.file_bytes > 0
+    assert rec2.store.ram_bytes < 0.5 * rec.store.nbytes  # the last two chunks
     assert rec2.store.nbytes == rec.store.nbytes
     np.testing.assert_array_equal(z2, z)
     np.testing.assert_array_equal(P2, P)

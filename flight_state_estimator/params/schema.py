@@ -699,8 +699,9 @@ def _smoother() -> _Group:
             ParamSpec(
                 "smoother.memory_mb", float, 500.0, 0.0, 1e6, unit="MB",
                 description="The stored kernels beyond this many MB go to a temporary file "
-                            "in the system's temporary folder (memory-mapped, deleted at the "
-                            "end), so the replay's memory stays bounded on long flights.",
+                            "in the system's temporary folder (written during the pass, read "
+                            "back by the backward pass, deleted at the end), so the replay's "
+                            "memory stays bounded on long flights.",
             ),
         ],
         prefix="smoother",

@@ -13,7 +13,7 @@ kernels up (numba's cache), then per repeat, each without report and output bag:
   (summary.json smoother.backward_s) and the kernel storage (smoother.memory_mb).
 
 The ratios (smoother replay / filter replay) are what to compare between machines or
-loaded runs; the fastest repeat is kept.
+loaded runs: the fastest of each over the repeats, and the median of the repeats' ratios.
 """
 
 from __future__ import annotations
@@ -69,11 +69,20 @@ def main(argv: list[str] | None = None) -> int:
                   f"(backward {sm['backward_s']:.2f} s, outputs {sm['outputs_s']:.2f} s), "
                   f"smoother / filter {ts / tf:.2f}, kernels {sm['memory_mb']:.0f} MB for "
                   f"{sm['rows']} rows")
-        best = min(rows, key=lambda r: r["smoother_over_filter"])
+        tf_best = min(r["filter_replay_s"] for r in rows)
+        ts_best = min(r["smoother_replay_s"] for r in rows)
+        ratios = sorted(r["smoother_over_filter"] for r in rows)
+        best = {"filter_replay_s": tf_best, "smoother_replay_s": ts_best,
+                "fastest_over_fastest": ts_best / tf_best,
+                "median_ratio": ratios[len(ratios) // 2],
+                "backward_s": min(r["backward_s"] for r in rows),
+                "memory_mb": rows[0]["memory_mb"], "rows": rows[0]["rows"]}
         duration = sf["duration_s"]
-    print(f"\nbest: smoother replay / filter replay {best['smoother_over_filter']:.2f} for a "
-          f"{duration:.0f} s flight at 200 Hz; kernel storage {best['memory_mb']:.0f} MB "
-          f"(float32); load average {os.getloadavg()[0]:.1f}")
+    print(f"\nfastest: filter replay {tf_best:.2f} s, smoother replay {ts_best:.2f} s "
+          f"(backward {best['backward_s']:.2f} s): {best['fastest_over_fastest']:.2f}x; "
+          f"median of the repeats' ratios {best['median_ratio']:.2f}; {duration:.0f} s flight "
+          f"at 200 Hz; kernel storage {best['memory_mb']:.0f} MB (float32) for {best['rows']} "
+          f"rows; load average {os.getloadavg()[0]:.1f}")
     if args.json:
         args.json.write_text(json.dumps({"duration_s": duration, "seed": args.seed,
                                          "cpus": os.cpu_count(), "repeats": rows,

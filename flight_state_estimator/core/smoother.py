@@ -33,9 +33,9 @@ background relinearization's swap) is taken like a measurement update at that po
 Guards: a prediction covariance that is not positive definite where it has variances
 (Cholesky fails) gives no gain: that row keeps its own (fold-smoothed) value and the
 chain is cut there, counted in ``fallbacks``. Exactness: for a linear-Gaussian model and
-the ``ekf`` filter this is the RTS smoother (equal to the batch least-squares solution);
-the joint filters also correct b in their time update, which the gain through A leaves
-out (an approximation).
+the ``ekf`` filter this is the RTS smoother (equal to the batch least-squares solution).
+The joint filters also correct b in their time update: their plain prediction is
+recorded and the correction folded in like a measurement (an approximation).
 
 Memory: per row two float64 vectors and an n x n gain plus a triangle in ``storage``
 (27 states, float32: 4.9 kB per row), beyond a budget in a temporary file.
@@ -60,10 +60,10 @@ from .filters.base import chol_solve
 from .names import N_AUG, N_STATE
 
 CHUNK_ROWS = 256
+"""Rows per storage chunk (the record grows by chunks; a restore drops rows)."""
 JOINT_FILTERS = ("joint", "joint_ud")
 """The filters whose time update also corrects b with the last measurement (eqs. 13-18):
 the recorder takes their plain prediction and their correction like a measurement."""
-"""Rows per storage chunk (the record grows by chunks; a restore drops rows)."""
 
 
 def gain(B: np.ndarray, P: np.ndarray) -> np.ndarray | None:

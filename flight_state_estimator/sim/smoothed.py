@@ -2,7 +2,7 @@
 
 :func:`run_smoother` is :func:`.analysis.run_filter` with the smoother's recording
 estimator: the same sequencing path, the filter's estimates unchanged, and the smoothed
-ones at the same IMU steps (eval/smoother_study.py, test/integration/test_smoother.py).
+ones at the same IMU steps (eval/smoother_study.py, test/integration/test_smoother_replay.py).
 """
 
 from __future__ import annotations

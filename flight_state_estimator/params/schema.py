@@ -693,7 +693,7 @@ def _smoother() -> _Group:
                 "smoother.storage", str, "float32", choices=("float32", "float64"),
                 description="Precision of the stored backward gains and covariances (the "
                             "gains are formed in float64 during the pass either way): "
-                            "float32 holds about 4.9 kB per row (180 MB for 180 s at 200 Hz "
+                            "float32 holds about 4.9 kB per row (175 MB for 180 s at 200 Hz "
                             "with csv_rate 0), float64 about twice that.",
             ),
             ParamSpec(

@@ -683,6 +683,31 @@ def _oem() -> _Group:
     )
 
 
+def _smoother() -> _Group:
+    return _group(
+        "Smoother (replay --method smoother)",
+        "The fixed-interval (Rauch-Tung-Striebel) smoother of the filter's pass "
+        "(core/smoother.py).",
+        [
+            ParamSpec(
+                "smoother.storage", str, "float32", choices=("float32", "float64"),
+                description="Precision of the stored backward gains and covariances (the "
+                            "gains are formed in float64 during the pass either way): "
+                            "float32 holds about 4.9 kB per row (175 MB for 180 s at 200 Hz "
+                            "with csv_rate 0), float64 about twice that.",
+            ),
+            ParamSpec(
+                "smoother.memory_mb", float, 500.0, 0.0, 1e6, unit="MB",
+                description="The stored kernels beyond this many MB go to a temporary file "
+                            "in the system's temporary folder (written during the pass, read "
+                            "back by the backward pass, deleted at the end), so the replay's "
+                            "memory stays bounded on long flights.",
+            ),
+        ],
+        prefix="smoother",
+    )
+
+
 _GROUP_BUILDERS = (
     _filter_frames_gravity,
     _noise,
@@ -700,6 +725,7 @@ _GROUP_BUILDERS = (
     _noise_estimation,
     _output_rates,
     _oem,
+    _smoother,
 )
 """The group builders in declaration order (the YAML file's and the docs' order)."""
 

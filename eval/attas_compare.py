@@ -36,10 +36,14 @@ RESULTS = ROOT / "eval" / "results" / "attas_compare.json"
 DOC = ROOT / "docs" / "results" / "attas.md"
 INSTALLATION = {"gravity": 9.8, "air_data_position.x": 14.09, "air_data_position.y": 0.896,
                 "air_data_position.z": 0.130}
-UNIT = {"bias_p": ("deg/s", 180 / math.pi), "bias_q": ("deg/s", 180 / math.pi),
-        "bias_r": ("deg/s", 180 / math.pi), "bias_alpha": ("deg", 180 / math.pi),
-        "bias_beta": ("deg", 180 / math.pi), "bias_theta": ("deg", 180 / math.pi),
-        "bias_phi": ("deg", 180 / math.pi)}
+DEG = 180 / math.pi
+UNIT = {  # (unit, factor from SI) of each row; the scale factors are dimensionless
+    **{f"bias_{k}": ("m/s^2", 1.0) for k in ("ax", "ay", "az")},
+    **{f"bias_{k}": ("deg/s", DEG) for k in ("p", "q", "r")},
+    **{f"scale_{k}": ("-", 1.0) for k in ("ax", "ay", "az", "p", "q", "r", "alpha", "beta")},
+    "bias_V": ("m/s", 1.0),
+    **{f"bias_{k}": ("deg", DEG) for k in ("alpha", "beta", "theta", "phi")},
+}
 
 
 def bags(d: Path) -> dict[str, Path]:

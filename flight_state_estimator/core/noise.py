@@ -10,11 +10,23 @@ prior innovation nu, innovation variance S = M + R (M = H P- H^T, the state's pa
 makes the filter's S equal the innovations' actual variance (NIS 1 per channel), also
 when M is not quite right (Mehra's covariance matching). The mean is weighted by 1 / S^2
 (the maximum-likelihood weights, which also make the large-S samples right after a start
-count little), starts from ``prior_samples`` pseudo-samples at the configured variance,
-forgets exponentially over ``window`` samples (to follow a slow change: turbulence,
-another sensor mode) and is kept at least FLOOR times the configured variance: where the
-state's own uncertainty explains the innovations (the model-error allowance is larger than
-these data need) R stays there and the filter stays conservative, not overconfident.
+count little), forgets exponentially over ``window`` samples (to follow a slow change:
+turbulence, another sensor mode) and is kept at least FLOOR times the configured variance:
+where the state's own uncertainty explains the innovations (the model-error allowance is
+larger than these data need) R stays there and the filter stays conservative, not
+overconfident.
+
+The configured variance R0 is a prior worth ``prior_samples`` (n0) updates, counted as
+updates: with n (forgotten) updates behind the weighted mean R_ml,
+
+    R_hat = (n0 R0 + n R_ml) / (n0 + n).
+
+Counting the prior in the weights instead (as n0 samples of S = 2 R0) lets it vanish as
+soon as the estimate falls: the updates' weight 1 / S^2 grows as R_hat shrinks, so a few
+updates with small innovations outweigh it. On real pressure altitude (0.5 ft steps,
+errors correlated over seconds) that took R of h from 1 m to its floor within the first
+second, and the filter then read sub-metre altitude wiggles as information on the static
+source's error and the vane and attitude biases.
 """
 
 from __future__ import annotations
@@ -40,11 +52,13 @@ class NoiseEstimator:
     def set_prior(self, prior_var: np.ndarray) -> None:
         """New configured variances (a live parameter change); the samples are kept."""
         self.prior_var = np.array(prior_var, dtype=float)
-        self._w0 = self.prior_samples / (2.0 * self.prior_var) ** 2  # as if S = 2 R
 
     def variance(self) -> np.ndarray:
         """The current estimate of every channel's noise variance (a new array)."""
-        r = (self._w0 * self.prior_var + self._sum) / (self._w0 + self._weight)
+        seen = self._weight > 0.0
+        ml = np.divide(self._sum, self._weight, out=self.prior_var.copy(), where=seen)
+        n0, n = self.prior_samples, self._count
+        r = (n0 * self.prior_var + n * ml) / (n0 + n)
         return np.maximum(r, FLOOR * self.prior_var)
 
     def add(self, channels: np.ndarray, nu: np.ndarray, s_diag: np.ndarray,

@@ -60,12 +60,36 @@ def both(bags: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> dic
                       INSTALLATION, report=False, write_bag=False)
 
 
-def _reference() -> dict[str, tuple[float, float]]:
-    """The output-error fit of both maneuvers: (estimate, coloured-residual sigma)."""
+@pytest.fixture(scope="module")
+def single(bags: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict]:
+    """Each maneuver alone, installation set."""
+    return {m: replay_bag(bags[m], tmp_path_factory.mktemp(m) / "o", INSTALLATION,
+                          report=False, write_bag=False) for m in ("elv1", "elv2")}
+
+
+def _reference(maneuvers: tuple[str, ...] = ("elv1", "elv2")) -> dict[str, tuple[float, float]]:
+    """The output-error fit of these maneuvers: (estimate, coloured-residual sigma)."""
     data = json.loads(REFERENCE.read_text())
     run = next(r for r in data["runs"]
-               if r["variant"] == "full_h_alpha" and r["maneuvers"] == ["elv1", "elv2"])
+               if r["variant"] == "full_h_alpha" and r["maneuvers"] == list(maneuvers))
     return {k: (v["estimate"], v["sigma_coloured"]) for k, v in run["parameters"].items()}
+
+
+@pytest.mark.parametrize("maneuver", ["elv1", "elv2"])
+def test_each_maneuver_alone_agrees_with_its_fit(single, maneuver):
+    """The IMU biases and the vane and attitude biases within 3 combined sigma of the fit of
+    that maneuver, and no altitude channel lost to the gate: a pressure altitude whose errors
+    are correlated over seconds must not be taken as white noise at its 0.5 ft steps (the
+    noise estimate's prior counted as updates; with it weighted away, static_alpha was learned
+    with the wrong sign before the first pull-up, 7-10 % of h was gated and bias_alpha,
+    bias_theta ended 4 combined sigma off the fit with sigmas of 0.06 deg)."""
+    s, ref = single[maneuver], _reference((maneuver,))
+    for name in (*IMU_BIASES, "bias_alpha", "bias_theta"):
+        est, sig = s["final"][name], s["sigma"][name]
+        r, rs = ref[name]
+        assert abs(est - r) < 3.0 * math.hypot(sig, rs), (name, est, sig, r, rs)
+    for topic, a in s["accounting"].items():
+        assert sum(a["dropped"].values()) <= 0.05 * a["messages"], (topic, a)
 
 
 def test_imu_biases_agree_with_the_output_error_fit(both):

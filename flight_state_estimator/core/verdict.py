@@ -15,8 +15,10 @@ estimate), never from a truth it cannot have; each has a level:
   topic with more than that share of its messages not used for another reason; the
   implausible shares above AIRSPEED_LOW_SUSPECT and VANE_OUT_SUSPECT; its NIS per
   dof above NIS_HIGH (the sigmas are too small for the innovations); its innovations
-  correlated over seconds, tau above TAU_SUSPECT (model error that white-noise sigmas do
-  not cover: an installation not described, a delay, unmodelled physics; health.py); its
+  correlated over seconds beyond what its sigmas cover, nis * tau (the innovations'
+  variance over a whiteness bin relative to the predicted) above TAU_SUSPECT (model error
+  that white-noise sigmas do not cover: an installation not described, a delay, unmodelled
+  physics; health.py); its
   innovations following the output's own rate, |rate_z| above RATE_Z_SUSPECT (a time shift
   against the IMU that delay.* does not describe; health.py); an
   instrument error beyond SUSPECT_PRIOR_SIGMAS of its prior; a channel re-acquired after a
@@ -188,12 +190,21 @@ def judge(f: Facts) -> Verdict:
                                 "(the model-error allowance is larger than these data "
                                 "need: sigmas conservative)"))
         tau = c["tau"]
-        if tau > TAU_SUSPECT:
+        # over a whiteness bin the innovations' variance is nis * tau times the predicted
+        # one: what the sigmas fail to cover is that product, not tau alone (a channel whose
+        # innovations are far smaller than predicted covers their colour)
+        power = tau * nis if nis == nis else tau
+        if power > TAU_SUSPECT:
             out.append(("suspect", f"{name}: innovations correlated over seconds (tau "
-                                   f"{tau:.1f}): model error the sigmas do not cover "
+                                   f"{tau:.1f}, {power:.1f} times the predicted variance "
+                                   "over 1 s): model error the sigmas do not cover "
                                    "(installation, delay, unmodelled physics); sigmas "
-                                   f"informed by {name} may be up to {math.sqrt(tau):.1f}x "
+                                   f"informed by {name} may be up to {math.sqrt(power):.1f}x "
                                    "too small"))
+        elif tau > TAU_SUSPECT:
+            out.append(("note", f"{name}: innovations correlated over seconds (tau "
+                                f"{tau:.1f}), within their predicted variance over 1 s "
+                                f"({power:.2g} times it): the sigmas cover the colour"))
         rate_z = c.get("rate_z", math.nan)
         if abs(rate_z) > RATE_Z_SUSPECT:
             kind = OUTPUT_KIND.get(name, name)

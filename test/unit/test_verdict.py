@@ -58,12 +58,19 @@ def test_nis_of_a_channel(nis, level):
     assert found == ([] if level is None else [level])
 
 
-@pytest.mark.parametrize(("tau", "status"), [(1.2, "ok"), (4.9, "ok"), (8.0, "suspect")])
-def test_correlated_innovations(tau, status):
-    v = vd.judge(_facts(channels={"alpha": _channel(tau=tau)}))
+@pytest.mark.parametrize(("tau", "nis", "status"), [
+    (1.2, 1.0, "ok"), (4.9, 1.0, "ok"), (8.0, 1.0, "suspect"),
+    (4.0, 1.5, "suspect"),  # 6 times the predicted variance over 1 s
+    (10.0, 0.3, "ok"),  # correlated, but 3 times smaller than predicted over 1 s: a note
+])
+def test_correlated_innovations(tau, nis, status):
+    v = vd.judge(_facts(channels={"alpha": _channel(tau=tau, nis=nis)}))
     assert v.status == status
     if status == "suspect":
-        assert "correlated" in v.reasons[0] and f"{math.sqrt(tau):.1f}x" in v.reasons[0]
+        assert "correlated" in v.reasons[0]
+        assert f"{math.sqrt(tau * nis):.1f}x" in v.reasons[0]
+    noted = [r for lv, r in v.findings if lv == "note" and "correlated" in r]
+    assert len(noted) == (1 if status == "ok" and tau > vd.TAU_SUSPECT else 0)
 
 
 @pytest.mark.parametrize(("value", "status"), [(10.0, "ok"), (18.0, "suspect"), (35.0, "failed")])

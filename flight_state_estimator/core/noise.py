@@ -16,17 +16,23 @@ where the state's own uncertainty explains the innovations (the model-error allo
 larger than these data need) R stays there and the filter stays conservative, not
 overconfident.
 
-The configured variance R0 is a prior worth ``prior_samples`` (n0) updates, counted as
-updates: with n (forgotten) updates behind the weighted mean R_ml,
+The configured variance R0 is a prior worth ``prior_samples`` (n0) updates. An update
+tells about R in proportion to the share of its innovation variance that is noise: the
+Fisher information of nu^2 about R is 1 / (2 S^2), that of an update with S = R (the state
+known exactly) 1 / (2 R^2), so an update counts as n_k = (R_k / S_k)^2 of an update (R_k
+the noise used in it), and with n = sum n_k (forgotten like the rest) behind the weighted
+mean R_ml,
 
     R_hat = (n0 R0 + n R_ml) / (n0 + n).
 
-Counting the prior in the weights instead (as n0 samples of S = 2 R0) lets it vanish as
-soon as the estimate falls: the updates' weight 1 / S^2 grows as R_hat shrinks, so a few
-updates with small innovations outweigh it. On real pressure altitude (0.5 ft steps,
-errors correlated over seconds) that took R of h from 1 m to its floor within the first
-second, and the filter then read sub-metre altitude wiggles as information on the static
-source's error and the vane and attitude biases.
+Updates right after a start, whose S is mostly the state's uncertainty, count little, and
+the prior keeps its weight of n0 updates however far the estimate falls. Counting the prior
+in the weights instead (as n0 samples of S = 2 R0) let it vanish as soon as the estimate
+fell: the updates' weight 1 / S^2 grows as R_hat shrinks, so a few updates with small
+innovations outweighed it. On real pressure altitude (0.5 ft steps, errors correlated
+over seconds) that took R of h from 1 m to its floor within the first second, and the
+filter then read sub-metre altitude wiggles as information on the static source's error
+and the vane and attitude biases.
 """
 
 from __future__ import annotations
@@ -47,7 +53,7 @@ class NoiseEstimator:
         n = self.prior_var.size
         self._sum = np.zeros(n)  # sum of w (nu^2 - M)
         self._weight = np.zeros(n)  # sum of w
-        self._count = np.zeros(n)  # (forgotten) number of samples
+        self._count = np.zeros(n)  # (forgotten) sum of (r / S)^2: updates' worth in updates
 
     def set_prior(self, prior_var: np.ndarray) -> None:
         """New configured variances (a live parameter change); the samples are kept."""
@@ -73,10 +79,11 @@ class NoiseEstimator:
             self._count[channels] *= lam
         self._sum[channels] += w * (nu * nu - (s_diag - r_var))
         self._weight[channels] += w
-        self._count[channels] += 1.0
+        self._count[channels] += w * r_var * r_var
 
     def samples(self) -> np.ndarray:
-        """The (forgotten) number of samples behind each channel's estimate."""
+        """The (forgotten) worth of the updates behind each channel's estimate, in updates
+        with S = R (module text)."""
         return self._count.copy()
 
     def state(self) -> tuple[np.ndarray, ...]:

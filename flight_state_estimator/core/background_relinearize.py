@@ -49,6 +49,7 @@ from .models.lagged import LaggedJacobianOutputs
 from .names import AUG_NAMES, N_AUG, N_INPUT, N_STATE
 from .reference import Growing, ReferenceTrajectory
 from .stamps import stamp_with_ns
+from .verdict import SWAP_JUMP_SIGMA
 
 __all__ = ["BackgroundRelinearization", "Log", "ReferenceRecorder"]
 
@@ -398,7 +399,12 @@ class BackgroundRelinearization:
             jump = np.where(var > 0.0, moved / np.sqrt(var), 0.0)
         k = int(np.argmax(jump))
         self.jump = (AUG_NAMES[k], float(jump[k]))
-        live.counters.swap_jumps.append((float(live.t), AUG_NAMES[k], float(jump[k])))
+        # the element moved most, then every other instrument error moved beyond
+        # SWAP_JUMP_SIGMA (most first): the verdict names the errors the swap calls in doubt
+        moved_errors = [i for i in np.argsort(-jump).tolist()
+                        if i != k and i >= N_STATE and jump[i] > SWAP_JUMP_SIGMA]
+        live.counters.swap_jumps += [(float(live.t), AUG_NAMES[i], float(jump[i]))
+                                     for i in (k, *moved_errors)]
         live.adopt(src)
         live.counters.relinearized += 1
         self.phase = "swapped"

@@ -128,7 +128,8 @@ class Counters:
     """Background relinearizations given up because the motion states restarted first."""
     swap_jumps: list[tuple[float, str, float]] = field(default_factory=list)
     """(time, element, jump in the combined sigma before and after) of each background
-    swap: the element it moved most."""
+    swap: the element it moved most, then every other instrument error it moved by more
+    than verdict.SWAP_JUMP_SIGMA (one entry each, the same time)."""
     restarts: dict[str, int] = field(default_factory=dict)
     """Restarts of the motion states by reason (gap, lockout:<kind>, maneuver, ...)."""
     restart_events: list[tuple[float, str]] = field(default_factory=list)

@@ -276,10 +276,16 @@ def judge(f: Facts) -> Verdict:
             out.append((level, f"{kind}: about {n_missing} messages missing from the stream "
                                "(gaps in its stamps): lost before the estimator (a recorder, "
                                "transport or queue overloaded?)"))
+    swaps: dict[float, list[str]] = {}  # one finding per swap, its moves most first
     for t, name, jump in f.swap_jumps:
         if jump > SWAP_JUMP_SIGMA:
-            out.append(("suspect", f"background relinearization at {t - t0:.1f} s moved "
-                                   f"{name} by {jump:.1f} combined sigmas"))
+            swaps.setdefault(t, []).append(f"{name} by {jump:.1f}")
+    for t, moves in swaps.items():
+        out.append(("suspect", f"background relinearization at {t - t0:.1f} s moved "
+                               f"{', '.join(moves)} combined sigmas: the estimate depends "
+                               "on where the model is linearized (a start far from the "
+                               "answer, or nonlinear errors the data do not pin down), "
+                               "more than its sigmas say"))
     if f.relinearize_cancelled:
         out.append(("note", "background relinearization given up (the motion states "
                             "restarted before it finished)"))

@@ -97,6 +97,14 @@ def test_a_jump_at_the_background_swap(jump, status):
     assert vd.judge(_facts(swap_jumps=[(45.0, "bias_V", jump)])).status == status
 
 
+def test_a_swap_names_every_error_it_moved():
+    v = vd.judge(_facts(swap_jumps=[(45.0, "static_alpha", 9.9), (45.0, "bias_V", 7.1),
+                                    (45.0, "bias_alpha", 3.2), (60.0, "w", 1.0)]))
+    found = [r for r in v.reasons if "relinearization" in r]
+    assert len(found) == 1  # one finding per swap; the one at 60 s moved nothing much
+    assert "static_alpha by 9.9, bias_V by 7.1, bias_alpha by 3.2 combined" in found[0]
+
+
 def test_noise_far_from_the_configured_is_a_note():
     v = vd.judge(_facts(noise={"V": (0.05, 0.3)}))
     assert v.status == "ok" and "0.17x" in v.reasons[0]

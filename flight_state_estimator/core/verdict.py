@@ -203,8 +203,10 @@ def judge(f: Facts) -> Verdict:
                                    "too small"))
         elif tau > TAU_SUSPECT:
             out.append(("note", f"{name}: innovations correlated over seconds (tau "
-                                f"{tau:.1f}), within their predicted variance over 1 s "
-                                f"({power:.2g} times it): the sigmas cover the colour"))
+                                f"{tau:.1f}, {power:.2g} times the predicted variance over "
+                                "1 s): " + (f"sigmas informed by {name} may be up to "
+                                            f"{math.sqrt(power):.1f}x too small"
+                                            if power > 1.0 else "the sigmas cover it")))
         rate_z = c.get("rate_z", math.nan)
         if abs(rate_z) > RATE_Z_SUSPECT:
             kind = OUTPUT_KIND.get(name, name)

@@ -62,6 +62,7 @@ def test_nis_of_a_channel(nis, level):
     (1.2, 1.0, "ok"), (4.9, 1.0, "ok"), (8.0, 1.0, "suspect"),
     (4.0, 1.5, "suspect"),  # 6 times the predicted variance over 1 s
     (10.0, 0.3, "ok"),  # correlated, but 3 times smaller than predicted over 1 s: a note
+    (10.0, 0.4, "ok"),  # 4 times the predicted over 1 s: a note, up to 2x too small
 ])
 def test_correlated_innovations(tau, nis, status):
     v = vd.judge(_facts(channels={"alpha": _channel(tau=tau, nis=nis)}))
@@ -71,6 +72,8 @@ def test_correlated_innovations(tau, nis, status):
         assert f"{math.sqrt(tau * nis):.1f}x" in v.reasons[0]
     noted = [r for lv, r in v.findings if lv == "note" and "correlated" in r]
     assert len(noted) == (1 if status == "ok" and tau > vd.TAU_SUSPECT else 0)
+    if noted:
+        assert ("2.0x too small" in noted[0]) if tau * nis > 1.0 else ("cover" in noted[0])
 
 
 @pytest.mark.parametrize(("value", "status"), [(10.0, "ok"), (18.0, "suspect"), (35.0, "failed")])

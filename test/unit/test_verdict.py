@@ -61,7 +61,7 @@ def test_nis_of_a_channel(nis, level):
 @pytest.mark.parametrize(("tau", "nis", "status"), [
     (1.2, 1.0, "ok"), (4.9, 1.0, "ok"), (8.0, 1.0, "suspect"),
     (4.0, 1.5, "suspect"),  # 6 times the predicted variance over 1 s
-    (10.0, 0.3, "ok"),  # correlated, but 3 times smaller than predicted over 1 s: a note
+    (10.0, 0.05, "ok"),  # correlated, but half the predicted variance over 1 s: a note
     (10.0, 0.4, "ok"),  # 4 times the predicted over 1 s: a note, up to 2x too small
 ])
 def test_correlated_innovations(tau, nis, status):

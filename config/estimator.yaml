@@ -336,8 +336,9 @@ flight_state_estimator:
     # matching, at least a tenth of the configured sigma); false = use noise.* as given.
     # [read-only while running]
     adapt_noise: true
-    # Weight of the configured noise.* in the estimate, in updates. [samples; [1, 1e+06];
-    # read-only while running]
+    # Weight of the configured noise.* in the estimate, in updates (an update counts (R /
+    # S)^2: by the share of noise in its innovation variance). [samples; [1, 1e+06]; read-only
+    # while running]
     adapt_noise_prior: 20.0
     # The estimate forgets exponentially over this many updates. [samples; [10, 1e+09];
     # read-only while running]

@@ -627,7 +627,9 @@ def _noise_estimation() -> _Group:
             ),
             ParamSpec(
                 "adapt_noise_prior", float, 20.0, 1.0, 1e6, unit="samples", live=False,
-                description="Weight of the configured noise.* in the estimate, in updates.",
+                description=("Weight of the configured noise.* in the estimate, in updates "
+                             "(an update counts (R / S)^2: by the share of noise in its "
+                             "innovation variance)."),
             ),
             ParamSpec(
                 "adapt_noise_window", float, 1000.0, 10.0, 1e9, unit="samples", live=False,

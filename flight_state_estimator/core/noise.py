@@ -13,8 +13,8 @@ when M is not quite right (Mehra's covariance matching). The mean is weighted by
 count little), forgets exponentially over ``window`` samples (to follow a slow change:
 turbulence, another sensor mode) and is kept at least FLOOR times the configured variance:
 where the state's own uncertainty explains the innovations (the model-error allowance is
-larger than these data need) R stays there and the filter stays conservative, not
-overconfident.
+larger than these data need) R stays at or near it and the filter stays conservative,
+not overconfident.
 
 The configured variance R0 is a prior worth ``prior_samples`` (n0) updates. An update
 tells about R in proportion to the share of its innovation variance that is noise: the

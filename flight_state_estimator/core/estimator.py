@@ -1076,6 +1076,13 @@ class FlightEstimator:
                                     bool(p["estimate." + name]))
         configured = self._vec("noise.", OUTPUT_NAMES)
         used = self.noise_sigma()
+        moves: list[tuple[str, float]] = []  # offline relinearization: pass 3 against pass 1
+        first = self.reference.first_pass if self.reference is not None else None
+        if first is not None and self.filter is not None:
+            var = self.filter.variance()[N_STATE:] + first[1][N_STATE:] ** 2
+            d = np.abs(self.filter.z[N_STATE:] - first[0][N_STATE:])
+            moves = [(name, float(d[i] / math.sqrt(var[i])))
+                     for i, name in enumerate(ERROR_NAMES) if var[i] > 0.0]
         return Facts(
             initialized=f is not None,
             channels=self.health.summary(OUTPUT_NAMES),
@@ -1085,6 +1092,7 @@ class FlightEstimator:
             longest_jump_s=c.longest_time_jump_s,
             plausibility=self.plausibility.summary(),
             swap_jumps=list(c.swap_jumps),
+            relinearized_moves=moves,
             relinearize_cancelled=c.relinearize_cancelled,
             errors=errors,
             noise={n: (float(used[i]), float(configured[i]))

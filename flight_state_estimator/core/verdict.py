@@ -23,7 +23,8 @@ estimate), never from a truth it cannot have; each has a level:
   against the IMU that delay.* does not describe; health.py); an
   instrument error beyond SUSPECT_PRIOR_SIGMAS of its prior; a channel re-acquired after a
   lockout; a background relinearization that moved an element by more than SWAP_JUMP_SIGMA
-  combined sigmas (of the estimate before and after).
+  combined sigmas (of the estimate before and after), or an offline relinearized pass
+  that moved an instrument error that far from the first pass's.
 - ``note`` (the status stays): an IMU gap bridged, a stuck IMU, a forward time jump or
   several maneuvers (the motion states restarted, the instrument errors carried on);
   messages dropped for a fault of their own (spikes, corrupt, bad stamps, ...: NOTED_DROPS)
@@ -116,6 +117,9 @@ class Facts:
     plausibility: Mapping[str, float] = field(default_factory=dict)
     """screen.Plausibility.summary(): whole-flight statistics of the inputs."""
     swap_jumps: Sequence[tuple[float, str, float]] = ()
+    relinearized_moves: Sequence[tuple[str, float]] = ()
+    """Offline relinearization (``relinearize``): how far the relinearized pass moved each
+    instrument error from the first pass's, in the combined sigma of the two."""
     relinearize_cancelled: int = 0
     errors: Mapping[str, tuple[float, float, float, bool]] = field(default_factory=dict)
     """name -> (estimate, its prior mean, its prior sigma, estimated)."""
@@ -288,6 +292,14 @@ def judge(f: Facts) -> Verdict:
                                "on where the model is linearized (a start far from the "
                                "answer, or nonlinear errors the data do not pin down), "
                                "more than its sigmas say"))
+    moved = sorted(((j, n) for n, j in f.relinearized_moves if j > SWAP_JUMP_SIGMA),
+                   reverse=True)
+    if moved:
+        out.append(("suspect", "the relinearized pass moved "
+                               + ", ".join(f"{n} by {j:.1f}" for j, n in moved)
+                               + " combined sigmas from the first pass's: the estimate "
+                               "depends on where the model is linearized (nonlinear errors "
+                               "the data do not pin down), more than its sigmas say"))
     if f.relinearize_cancelled:
         out.append(("note", "background relinearization given up (the motion states "
                             "restarted before it finished)"))

@@ -100,6 +100,16 @@ def test_a_jump_at_the_background_swap(jump, status):
     assert vd.judge(_facts(swap_jumps=[(45.0, "bias_V", jump)])).status == status
 
 
+def test_the_offline_relinearized_pass_far_from_the_first():
+    ok = vd.judge(_facts(relinearized_moves=[("bias_V", 1.5), ("static_alpha", 2.9)]))
+    assert ok.status == "ok"
+    v = vd.judge(_facts(relinearized_moves=[("bias_V", 2.9), ("static_alpha", 6.2),
+                                            ("bias_az", 3.1)]))
+    assert v.status == "suspect"
+    assert "moved static_alpha by 6.2, bias_az by 3.1 combined sigmas from the first" in (
+        v.reasons[0])
+
+
 def test_a_swap_names_every_error_it_moved():
     v = vd.judge(_facts(swap_jumps=[(45.0, "static_alpha", 9.9), (45.0, "bias_V", 7.1),
                                     (45.0, "bias_alpha", 3.2), (60.0, "w", 1.0)]))

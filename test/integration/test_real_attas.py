@@ -105,6 +105,31 @@ def test_imu_biases_agree_with_the_output_error_fit(both):
     assert abs(h_alpha - r) < 3.0 * math.hypot(both["sigma"]["static_alpha"] * v * v / 19.6, rs)
 
 
+@pytest.mark.parametrize("maneuvers", [("elv1",), ("elv2",), ("elv1", "elv2")])
+def test_no_error_far_from_the_fit_without_a_reason(single, both, maneuvers):
+    """No confident wrong answer: an instrument error more than 3 combined sigmas from the
+    fit's is named by a suspect or failed reason of the verdict (on the second maneuver
+    alone bias_V is, about +12 m/s against the fit's -0.9 +- 3.5: the background
+    relinearization moved it by 8 combined sigmas, and the verdict says so).
+
+    Not judged: bias_h (not identifiable), and bias_beta of the two maneuvers together,
+    where the fit is no reference: its joint value (-0.13 deg) lies outside both of its
+    single-maneuver ones (-0.49, -0.90 deg; correlation with each start's v0 above 0.998);
+    the filter's (about -1.5 deg) agrees with its own single-maneuver ones (-1.5, -1.4)."""
+    s = both if len(maneuvers) == 2 else single[maneuvers[0]]
+    ref = _reference(maneuvers)
+    v = s["verdict"]
+    judged = " ".join(r for r, lv in zip(v["reasons"], v["levels"], strict=True)
+                      if lv != "note")
+    skip = {"bias_h", *(("bias_beta",) if len(maneuvers) == 2 else ())}
+    for name, (r, rs) in ref.items():
+        if name not in s["final"] or name in skip:
+            continue
+        est, sig = s["final"][name], s["sigma"][name]
+        if abs(est - r) > 3.0 * math.hypot(sig, rs):
+            assert v["status"] != "ok" and name in judged, (name, est, sig, r, rs, v)
+
+
 def test_every_message_is_accounted_for(both):
     for topic, a in both["accounting"].items():
         assert "unaccounted" not in a["dropped"], topic

@@ -7,9 +7,11 @@ over bins of BIN_S seconds, (sum e)^2 / n has mean var(e) for white innovations 
 var(e) * tau, tau = 1 + 2 sum_k rho_k (the integrated autocorrelation over the bin), for
 correlated ones; tau is the ratio of the two means (so it does not depend on the noise
 levels). tau is the factor by which the information such innovations carry is
-overstated, so sqrt(tau) bounds how much too small the sigmas they inform may be: a
-measure of model error (an installation not described, a delay, unmodelled physics) that
-does not depend on the noise levels.
+overstated: a measure of model error (an installation not described, a delay, unmodelled
+physics) that does not depend on the noise levels. nis * tau is the innovations' variance
+over a bin relative to the predicted one, so sqrt(nis * tau) bounds how much too small the
+sigmas they inform may be (a channel whose innovations are far smaller than predicted
+covers some colour).
 
 It also tests whether the innovations follow the output's own rate: with the model's
 output rate r (d/dt of the predicted output along the model, at the update), a channel

@@ -49,9 +49,13 @@ from .models.lagged import LaggedJacobianOutputs
 from .names import AUG_NAMES, N_AUG, N_INPUT, N_STATE
 from .reference import Growing, ReferenceTrajectory
 from .stamps import stamp_with_ns
-from .verdict import SWAP_JUMP_SIGMA
 
 __all__ = ["BackgroundRelinearization", "Log", "ReferenceRecorder"]
+
+RECORD_JUMP_SIGMA = 1.0
+"""A swap's moves of instrument errors are recorded (counters.swap_jumps) from this many
+combined sigmas on, besides the element it moved most; the verdict judges them at its own
+SWAP_JUMP_SIGMA (3)."""
 
 IMU, AIR, ALT, ATT = range(4)
 """Log entry kinds: the FlightEstimator call each entry repeats."""
@@ -399,10 +403,10 @@ class BackgroundRelinearization:
             jump = np.where(var > 0.0, moved / np.sqrt(var), 0.0)
         k = int(np.argmax(jump))
         self.jump = (AUG_NAMES[k], float(jump[k]))
-        # the element moved most, then every other instrument error moved beyond
-        # SWAP_JUMP_SIGMA (most first): the verdict names the errors the swap calls in doubt
+        # the element moved most, then every other instrument error moved by more than
+        # RECORD_JUMP_SIGMA (most first): the verdict names those beyond its threshold
         moved_errors = [i for i in np.argsort(-jump).tolist()
-                        if i != k and i >= N_STATE and jump[i] > SWAP_JUMP_SIGMA]
+                        if i != k and i >= N_STATE and jump[i] > RECORD_JUMP_SIGMA]
         live.counters.swap_jumps += [(float(live.t), AUG_NAMES[i], float(jump[i]))
                                      for i in (k, *moved_errors)]
         live.adopt(src)

@@ -129,7 +129,7 @@ class Counters:
     swap_jumps: list[tuple[float, str, float]] = field(default_factory=list)
     """(time, element, jump in the combined sigma before and after) of each background
     swap: the element it moved most, then every other instrument error it moved by more
-    than verdict.SWAP_JUMP_SIGMA (one entry each, the same time)."""
+    than background_relinearize.RECORD_JUMP_SIGMA (one entry each, the same time)."""
     restarts: dict[str, int] = field(default_factory=dict)
     """Restarts of the motion states by reason (gap, lockout:<kind>, maneuver, ...)."""
     restart_events: list[tuple[float, str]] = field(default_factory=list)

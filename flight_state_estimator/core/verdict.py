@@ -15,13 +15,16 @@ estimate), never from a truth it cannot have; each has a level:
   topic with more than that share of its messages not used for another reason; the
   implausible shares above AIRSPEED_LOW_SUSPECT and VANE_OUT_SUSPECT; its NIS per
   dof above NIS_HIGH (the sigmas are too small for the innovations); its innovations
-  correlated over seconds, tau above TAU_SUSPECT (model error that white-noise sigmas do
-  not cover: an installation not described, a delay, unmodelled physics; health.py); its
+  correlated over seconds beyond what its sigmas cover, nis * tau (the innovations'
+  variance over a whiteness bin relative to the predicted) above TAU_SUSPECT (model error
+  that white-noise sigmas do not cover: an installation not described, a delay, unmodelled
+  physics; health.py); its
   innovations following the output's own rate, |rate_z| above RATE_Z_SUSPECT (a time shift
   against the IMU that delay.* does not describe; health.py); an
   instrument error beyond SUSPECT_PRIOR_SIGMAS of its prior; a channel re-acquired after a
   lockout; a background relinearization that moved an element by more than SWAP_JUMP_SIGMA
-  combined sigmas (of the estimate before and after).
+  combined sigmas (of the estimate before and after), or an offline relinearized pass
+  that moved an instrument error that far from the first pass's.
 - ``note`` (the status stays): an IMU gap bridged, a stuck IMU, a forward time jump or
   several maneuvers (the motion states restarted, the instrument errors carried on);
   messages dropped for a fault of their own (spikes, corrupt, bad stamps, ...: NOTED_DROPS)
@@ -114,6 +117,9 @@ class Facts:
     plausibility: Mapping[str, float] = field(default_factory=dict)
     """screen.Plausibility.summary(): whole-flight statistics of the inputs."""
     swap_jumps: Sequence[tuple[float, str, float]] = ()
+    relinearized_moves: Sequence[tuple[str, float]] = ()
+    """Offline relinearization (``relinearize``): how far the relinearized pass moved each
+    instrument error from the first pass's, in the combined sigma of the two."""
     relinearize_cancelled: int = 0
     errors: Mapping[str, tuple[float, float, float, bool]] = field(default_factory=dict)
     """name -> (estimate, its prior mean, its prior sigma, estimated)."""
@@ -188,12 +194,23 @@ def judge(f: Facts) -> Verdict:
                                 "(the model-error allowance is larger than these data "
                                 "need: sigmas conservative)"))
         tau = c["tau"]
-        if tau > TAU_SUSPECT:
+        # over a whiteness bin the innovations' variance is nis * tau times the predicted
+        # one: what the sigmas fail to cover is that product, not tau alone (a channel whose
+        # innovations are far smaller than predicted covers their colour)
+        power = tau * nis if nis == nis else tau
+        if power > TAU_SUSPECT:
             out.append(("suspect", f"{name}: innovations correlated over seconds (tau "
-                                   f"{tau:.1f}): model error the sigmas do not cover "
+                                   f"{tau:.1f}, {power:.1f} times the predicted variance "
+                                   "over 1 s): model error the sigmas do not cover "
                                    "(installation, delay, unmodelled physics); sigmas "
-                                   f"informed by {name} may be up to {math.sqrt(tau):.1f}x "
+                                   f"informed by {name} may be up to {math.sqrt(power):.1f}x "
                                    "too small"))
+        elif tau > TAU_SUSPECT:
+            out.append(("note", f"{name}: innovations correlated over seconds (tau "
+                                f"{tau:.1f}, {power:.2g} times the predicted variance over "
+                                "1 s): " + (f"sigmas informed by {name} may be up to "
+                                            f"{math.sqrt(power):.1f}x too small"
+                                            if power > 1.0 else "the sigmas cover it")))
         rate_z = c.get("rate_z", math.nan)
         if abs(rate_z) > RATE_Z_SUSPECT:
             kind = OUTPUT_KIND.get(name, name)
@@ -265,10 +282,24 @@ def judge(f: Facts) -> Verdict:
             out.append((level, f"{kind}: about {n_missing} messages missing from the stream "
                                "(gaps in its stamps): lost before the estimator (a recorder, "
                                "transport or queue overloaded?)"))
+    swaps: dict[float, list[str]] = {}  # one finding per swap, its moves most first
     for t, name, jump in f.swap_jumps:
         if jump > SWAP_JUMP_SIGMA:
-            out.append(("suspect", f"background relinearization at {t - t0:.1f} s moved "
-                                   f"{name} by {jump:.1f} combined sigmas"))
+            swaps.setdefault(t, []).append(f"{name} by {jump:.1f}")
+    for t, moves in swaps.items():
+        out.append(("suspect", f"background relinearization at {t - t0:.1f} s moved "
+                               f"{', '.join(moves)} combined sigmas: the estimate depends "
+                               "on where the model is linearized (a start far from the "
+                               "answer, or nonlinear errors the data do not pin down), "
+                               "more than its sigmas say"))
+    moved = sorted(((j, n) for n, j in f.relinearized_moves if j > SWAP_JUMP_SIGMA),
+                   reverse=True)
+    if moved:
+        out.append(("suspect", "the relinearized pass moved "
+                               + ", ".join(f"{n} by {j:.1f}" for j, n in moved)
+                               + " combined sigmas from the first pass's: the estimate "
+                               "depends on where the model is linearized (nonlinear errors "
+                               "the data do not pin down), more than its sigmas say"))
     if f.relinearize_cancelled:
         out.append(("note", "background relinearization given up (the motion states "
                             "restarted before it finished)"))

@@ -58,12 +58,22 @@ def test_nis_of_a_channel(nis, level):
     assert found == ([] if level is None else [level])
 
 
-@pytest.mark.parametrize(("tau", "status"), [(1.2, "ok"), (4.9, "ok"), (8.0, "suspect")])
-def test_correlated_innovations(tau, status):
-    v = vd.judge(_facts(channels={"alpha": _channel(tau=tau)}))
+@pytest.mark.parametrize(("tau", "nis", "status"), [
+    (1.2, 1.0, "ok"), (4.9, 1.0, "ok"), (8.0, 1.0, "suspect"),
+    (4.0, 1.5, "suspect"),  # 6 times the predicted variance over 1 s
+    (10.0, 0.05, "ok"),  # correlated, but half the predicted variance over 1 s: a note
+    (10.0, 0.4, "ok"),  # 4 times the predicted over 1 s: a note, up to 2x too small
+])
+def test_correlated_innovations(tau, nis, status):
+    v = vd.judge(_facts(channels={"alpha": _channel(tau=tau, nis=nis)}))
     assert v.status == status
     if status == "suspect":
-        assert "correlated" in v.reasons[0] and f"{math.sqrt(tau):.1f}x" in v.reasons[0]
+        assert "correlated" in v.reasons[0]
+        assert f"{math.sqrt(tau * nis):.1f}x" in v.reasons[0]
+    noted = [r for lv, r in v.findings if lv == "note" and "correlated" in r]
+    assert len(noted) == (1 if status == "ok" and tau > vd.TAU_SUSPECT else 0)
+    if noted:
+        assert ("2.0x too small" in noted[0]) if tau * nis > 1.0 else ("cover" in noted[0])
 
 
 @pytest.mark.parametrize(("value", "status"), [(10.0, "ok"), (18.0, "suspect"), (35.0, "failed")])
@@ -88,6 +98,24 @@ def test_restarts_gaps_and_maneuvers():
 @pytest.mark.parametrize(("jump", "status"), [(1.0, "ok"), (4.0, "suspect")])
 def test_a_jump_at_the_background_swap(jump, status):
     assert vd.judge(_facts(swap_jumps=[(45.0, "bias_V", jump)])).status == status
+
+
+def test_the_offline_relinearized_pass_far_from_the_first():
+    ok = vd.judge(_facts(relinearized_moves=[("bias_V", 1.5), ("static_alpha", 2.9)]))
+    assert ok.status == "ok"
+    v = vd.judge(_facts(relinearized_moves=[("bias_V", 2.9), ("static_alpha", 6.2),
+                                            ("bias_az", 3.1)]))
+    assert v.status == "suspect"
+    assert "moved static_alpha by 6.2, bias_az by 3.1 combined sigmas from the first" in (
+        v.reasons[0])
+
+
+def test_a_swap_names_every_error_it_moved():
+    v = vd.judge(_facts(swap_jumps=[(45.0, "static_alpha", 9.9), (45.0, "bias_V", 7.1),
+                                    (45.0, "bias_alpha", 3.2), (60.0, "w", 1.0)]))
+    found = [r for r in v.reasons if "relinearization" in r]
+    assert len(found) == 1  # one finding per swap; the one at 60 s moved nothing much
+    assert "static_alpha by 9.9, bias_V by 7.1, bias_alpha by 3.2 combined" in found[0]
 
 
 def test_noise_far_from_the_configured_is_a_note():

@@ -26,8 +26,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from . import _stats_jit, jit
 from . import background_relinearize as bg
-from . import jit
 from .estimate import MAX_EVENTS, Counters, Estimate, corrected_imu_covariance
 from .filters import make_filter
 from .health import InnovationHealth
@@ -279,9 +279,12 @@ class FlightEstimator:
         self.model.set_noise(self._input_sigma(), self._vec("process_noise.", STATE_NAMES),
                              self._vec("random_walk.", ERROR_NAMES))
 
-    def _set_r_var(self) -> None:
-        """The noise variances of the next updates: configured, or estimated."""
-        if self._noise is None:
+    def _set_r_var(self, estimated: np.ndarray | None = None) -> None:
+        """The noise variances of the next updates: configured, or estimated (given:
+        ``estimated``, the noise estimate's variance() just computed)."""
+        if estimated is not None:
+            self.r_var = estimated
+        elif self._noise is None:
             self.r_var = self._vec("noise.", OUTPUT_NAMES) ** 2
         else:
             self.r_var = self._noise.variance()
@@ -888,18 +891,19 @@ class FlightEstimator:
                 streak.pop(ch, None)
             elif t - streak.setdefault(ch, t) > self._reacquire_after > 0.0:
                 self._lockout = "lockout:" + OUTPUT_NAMES[ch]  # restart at the next step
-        s_diag = np.diagonal(res.S)
-        if s_diag.size and (s_diag > 0.0).all() and np.isfinite(res.innovation).all():
-            self.health.add(t, channels, res.innovation, s_diag, accepted, rates)
-        if self._noise is not None and res.S.size:
-            # every channel, the gated ones too (clipped at the gate): a channel that the
-            # gate keeps rejecting has more noise (or model error) than its R says
+        if res.S.size:
+            # the noise estimate takes every channel, the gated ones too (clipped at the
+            # gate): a channel that the gate keeps rejecting has more noise (or model
+            # error) than its R says
             gate = self.filter.gate_sigma
             gate = NOISE_CLIP_SIGMA if gate is None or not gate < math.inf else gate
-            nu = np.clip(res.innovation, -gate * np.sqrt(s_diag), gate * np.sqrt(s_diag))
-            if np.isfinite(nu).all() and (s_diag > 0.0).all():
-                self._noise.add(channels, nu, s_diag, r)
-                self._set_r_var()
+            if self.model.use_jit:  # the same steps in one compiled call (_stats_jit.py)
+                r_new = _stats_jit.add_update(self.health, self._noise, t, channels,
+                                              res.innovation, res.S, accepted, rates, gate, r)
+                if r_new is not None:
+                    self._set_r_var(r_new)
+            else:
+                self._update_stats(t, channels, res, rates, gate, r)
         if res.applied:
             c.bump(c.used, kind)
         else:
@@ -912,6 +916,19 @@ class FlightEstimator:
                 del hist[:50_000]
         if self.on_update is not None:
             self.on_update(t, kind, channels, y, res)
+
+    def _update_stats(self, t: float, channels: np.ndarray, res: Any, rates: np.ndarray | None,
+                      gate: float, r: np.ndarray) -> None:
+        """An update's innovations into the health statistics and the noise estimate (the
+        numpy reference of _stats_jit.add_update)."""
+        s_diag = np.diagonal(res.S)
+        if (s_diag > 0.0).all() and np.isfinite(res.innovation).all():
+            self.health.add(t, channels, res.innovation, s_diag, res.accepted, rates)
+        if self._noise is not None:
+            nu = np.clip(res.innovation, -gate * np.sqrt(s_diag), gate * np.sqrt(s_diag))
+            if np.isfinite(nu).all() and (s_diag > 0.0).all():
+                self._noise.add(channels, nu, s_diag, r)
+                self._set_r_var()
 
     def _prior_errors(self) -> tuple[np.ndarray, np.ndarray]:
         """The instrument errors and their covariance before any data: ``initial.*``,

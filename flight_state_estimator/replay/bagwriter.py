@@ -2,12 +2,13 @@
 
 Kept light on purpose: the child process (``python -c "...bag_writer_child()"``)
 imports only numpy, rosbags' writer and the ROS message packages (through ros.cdr),
-not the estimator and not rosbags' type store (the replay passes the message
-definitions, :func:`message_definitions`), so that it is ready within a few tenths of
-a second. The replay sends it batches of estimates, only what the three output
-messages need (:meth:`BagWriter.write`); the messages are built by
-``ros.cdr.CdrEncoder.encode_batch``, the same bytes as the node's messages, stamped
-with the estimates' exact integer-nanosecond stamps.
+not the estimator; it loads rosbags' type store for the message definitions
+(:func:`message_definitions`) while the replay estimates, so that the replay's own
+process does not (it decodes its inputs without it, ros/bagio.py). The replay sends it
+batches of estimates, only what the three output messages need
+(:meth:`BagWriter.write`); the messages are built by ``ros.cdr.CdrEncoder.encode_batch``,
+the same bytes as the node's messages, stamped with the estimates' exact
+integer-nanosecond stamps.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ class BagWriterError(Exception):
 
 def message_definitions() -> dict[str, tuple[str, str]]:
     """{output type: (message definition, RIHS01 hash)} from rosbags' type store, for
-    :class:`BagWriter` (computed where the type store is loaded anyway: the replay)."""
+    :class:`BagWriter`."""
     store = bagio.get_typestore()
     return {typ: (store.generate_msgdef(typ, ros_version=2)[0], store.hash_rihs01(typ))
             for typ in OUTPUT_TOPICS.values()}

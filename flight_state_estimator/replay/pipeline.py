@@ -210,10 +210,6 @@ class ReplayJob:
 
     def run(self) -> dict[str, Any]:
         """Open the bags, estimate, write and commit the outputs; returns the summary."""
-        try:
-            bagio.get_typestore()  # loaded once per process (not counted as reading this bag)
-        except Exception as err:
-            raise ReplayError(f"cannot load the ROS message types: {one_line(err)}") from None
         t_open = time.perf_counter()
         try:
             for path in self.bags:

@@ -254,10 +254,11 @@ class BagSink:
             if missing:
                 raise ReplayError(f"the output bag needs rclpy and the ROS message packages "
                                   f"(missing: {', '.join(missing)}); install them or use --no-bag")
-            # absolute: the child runs in another working directory (the package's parent)
+            # absolute: the child runs in another working directory (the package's parent);
+            # it takes the message definitions from rosbags' type store itself (loading it
+            # takes 0.15-0.3 s, beside the estimation there)
             self._start_child({"path": str(Path(path).resolve()), "params": sub,
-                               "topics": dict(topics),
-                               "msgdefs": message_definitions()})
+                               "topics": dict(topics), "msgdefs": None})
         else:
             try:
                 self.local = BagWriter(path, sub, topics, message_definitions())

@@ -252,44 +252,44 @@ class ReplayJob:
         self.topics, self.kind_of = self.segments[0].topics, self.segments[0].kind_of
 
         tmp = make_tmp(self.out)
-        reporter = self._start_report_process()
+        reporters = self._start_report_processes()
         try:
             result = self._estimate(tmp)
             summary = result.summary
             summary["timing"]["replay_s"] = time.perf_counter() - self.wall0
             if self.report:
-                self._render_report(tmp, result, reporter)
+                self._render_report(tmp, result, reporters)
             write_json(tmp / SUMMARY_NAME, summary)
             commit(tmp, self.out)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         finally:
-            if reporter is not None:
+            for reporter in reporters:
                 reporter.close()
         return summary
 
-    def _start_report_process(self) -> Any:
-        """The report's child process (report.ReportProcess: matplotlib is imported while the
-        estimation runs), for the filter's report of a flight of more than
-        REPORT_PROCESS_MIN_TICKS output ticks; None: in this process."""
+    def _start_report_processes(self) -> list[Any]:
+        """The report's child processes (report.ReportProcess, one per PROCESS_SHEETS:
+        matplotlib is imported while the estimation runs, the sheets are drawn in
+        parallel), for the filter's report of a flight of more than
+        REPORT_PROCESS_MIN_TICKS output ticks; none: in this process."""
         from . import report
 
         if (not self.report or self.method != "filter"
                 or self.bag_ticks <= report.REPORT_PROCESS_MIN_TICKS):
-            return None
-        try:
-            return report.ReportProcess()
-        except report.ReportProcessError:
-            return None
+            return []
+        reporters = []
+        for sheets in report.PROCESS_SHEETS:
+            try:
+                reporters.append(report.ReportProcess(sheets))
+            except report.ReportProcessError:
+                break  # the rest in this process
+        return reporters
 
-    def _render_report(self, tmp: Path, result: ReplayResult, reporter: Any = None) -> None:
+    def _render_report(self, tmp: Path, result: ReplayResult,
+                       reporters: list[Any] | None = None) -> None:
         from . import report
-
-        if self.method == "oem":
-            from .oem_report import render_report
-        else:
-            render_report = report.render_report
 
         summary = result.summary
         t0 = time.perf_counter()
@@ -297,12 +297,12 @@ class ReplayJob:
             sys.stderr.write("replay: rendering the report ...")
             sys.stderr.flush()
         try:
-            try:
-                if reporter is None:
-                    raise report.ReportProcessError("in this process")
-                summary["report_files"] = reporter.render(tmp, result)
-            except report.ReportProcessError:  # the child failed: here instead
+            if self.method == "oem":
+                from .oem_report import render_report
+
                 summary["report_files"] = render_report(tmp, result)
+            else:
+                summary["report_files"] = _filter_report(tmp, result, reporters or [])
         except Exception as err:  # a plot problem must not lose the estimates
             for f in [*tmp.glob("*.png"), tmp / REPORT_NAME]:
                 f.unlink(missing_ok=True)
@@ -443,6 +443,35 @@ def _young_garbage_only() -> Iterator[None]:
     finally:
         gc.set_threshold(*threshold)
         gc.unfreeze()
+
+
+def _filter_report(tmp: Path, result: ReplayResult, reporters: list[Any]) -> list[str]:
+    """The filter's report into ``tmp``: the sheets of each report process drawn there
+    (in parallel), those of a process that failed and any others here, then report.html;
+    the files written (report.html first, the sheets in report.SHEETS order)."""
+    from . import report
+
+    sent = []
+    for rp in reporters:
+        try:
+            rp.send(tmp, result)
+            sent.append(rp)
+        except report.ReportProcessError:
+            pass  # its sheets here instead
+    files: list[str] = []
+    done: set[str] = set()
+    for rp in sent:
+        try:
+            files += rp.receive()  # RenderError: raised there, the same here
+            done.update(rp.sheets or ())
+        except report.ReportProcessError:
+            pass
+    rest = [name for name in report.SHEETS if name not in done]
+    if rest:
+        files += report.render_report(tmp, result, rest)
+    order = {f"{name}.png": i for i, name in enumerate(report.SHEETS)}
+    files.sort(key=order.__getitem__)
+    return [*report.write_html(tmp, result, files), *files]
 
 
 def _params(params: Mapping[str, Any] | None, filter_name: str | None) -> dict[str, Any]:

@@ -27,7 +27,7 @@ import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import SimpleNamespace
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import numpy as np
 
@@ -193,8 +193,17 @@ def _outputs_of(z: np.ndarray) -> np.ndarray:
                             z[:, 3], z[:, 4]])
 
 
-def render_report(out_dir: str | Path, result: ReplayResult) -> list[str]:
-    """Write report.html and its PNGs into out_dir; return the file names written."""
+SHEETS = ("states", "errors", "innovations", "nis")
+"""The report's PNGs (``<name>.png``), in the order report.html shows them."""
+
+
+def render_report(out_dir: str | Path, result: ReplayResult,
+                  sheets: Sequence[str] | None = None) -> list[str]:
+    """Write report.html and its PNGs into out_dir; return the file names written.
+
+    ``sheets``: only these of SHEETS, and no report.html (:func:`write_html` writes it
+    once every sheet is there: the report processes draw the sheets in parallel)."""
+    only = None if sheets is None else set(sheets)
     out = Path(out_dir)
     s = result.summary
     est = result.estimates
@@ -204,125 +213,137 @@ def render_report(out_dir: str | Path, result: ReplayResult) -> list[str]:
     z = est[:, 1 : 1 + n]
     sig = est[:, 1 + n :]
     truth_err = (result.truth or {}).get("errors", {})
-    series = _read_truth_series(result)
+    series = _read_truth_series(result) if only is None or "states" in only else None
     files: list[str] = []
     t_end = float(s.get("t_end", t_ref + (t[-1] if len(t) else 1.0))) - t_ref
 
-    # --- states vs measurements
-    sheet = Sheet(3, 3, "Flight states: estimate vs measurements (FRD body axes)", row_h=2.8)
-    sheet.set_xlim(0.0, t_end)
-    outs = _outputs_of(z[:, :6]) if len(z) else np.zeros((0, 6))
-    panels = [
-        ("u", z[:, 0], sig[:, 0], None), ("v", z[:, 1], sig[:, 1], None),
-        ("w", z[:, 2], sig[:, 2], None),
-        ("V", outs[:, 1], None, "V"), ("alpha", outs[:, 2], None, "alpha"),
-        ("beta", outs[:, 3], None, "beta"),
-        ("theta", z[:, 3], sig[:, 3], "theta"), ("phi", z[:, 4], sig[:, 4], "phi"),
-        ("h", z[:, 5], sig[:, 5], "h"),
-    ]  # fmt: skip
-    for i, (ax, (name, val, sd, meas)) in enumerate(zip(sheet.flat, panels, strict=True)):
-        k, unit = ENG[name]
-        lines: list[Any] = [val * k]
-        band: list[Any] = []
-        if meas is not None:
-            m = result.innovations.get(meas)
+    if only is None or "states" in only:
+        # --- states vs measurements
+        sheet = Sheet(3, 3, "Flight states: estimate vs measurements (FRD body axes)", row_h=2.8)
+        sheet.set_xlim(0.0, t_end)
+        outs = _outputs_of(z[:, :6]) if len(z) else np.zeros((0, 6))
+        panels = [
+            ("u", z[:, 0], sig[:, 0], None), ("v", z[:, 1], sig[:, 1], None),
+            ("w", z[:, 2], sig[:, 2], None),
+            ("V", outs[:, 1], None, "V"), ("alpha", outs[:, 2], None, "alpha"),
+            ("beta", outs[:, 3], None, "beta"),
+            ("theta", z[:, 3], sig[:, 3], "theta"), ("phi", z[:, 4], sig[:, 4], "phi"),
+            ("h", z[:, 5], sig[:, 5], "h"),
+        ]  # fmt: skip
+        for i, (ax, (name, val, sd, meas)) in enumerate(zip(sheet.flat, panels, strict=True)):
+            k, unit = ENG[name]
+            lines: list[Any] = [val * k]
+            band: list[Any] = []
+            if meas is not None:
+                m = result.innovations.get(meas)
+                if m is not None and len(m):
+                    ax.points(m[:, 0] - t_ref, m[:, 1] * k, color="0.6",
+                              label="measured (with its bias)")
+                    lines.append(m[:, 1] * k)
+            if sd is not None:
+                band = [(val - 3 * sd) * k, (val + 3 * sd) * k]
+                ax.band(t, band[0], band[1], color="C0", alpha=0.2, label="±3σ")
+            ax.line(t, val * k, color="C0", lw=1.2, label="estimate")
+            if series is not None and name in series:
+                ax.line(series["t"] - t_ref, series[name] * k, color="k", ls="--", lw=0.9,
+                        label="truth")
+                lines.append(series[name] * k)
+            _set_ylim(ax, lines, band)
+            ax.set_labels(DESCRIPTION.get(name, {"V": "true airspeed", "alpha": "angle of attack",
+                                                 "beta": "sideslip"}.get(name, name)),
+                          f"{LABEL[name]} ({unit})", "time (s)", legend=i in (0, 3))
+        sheet.save(out / "states.png")
+        files.append("states.png")
+
+    if only is None or "errors" in only:
+        # --- instrument errors converging, +-3 sigma
+        sheet = Sheet(7, 3, "Instrument errors: estimate with ±3σ band (FRD body axes)", row_h=2.3)
+        sheet.set_xlim(0.0, t_end)
+        for j, (ax, name) in enumerate(zip(sheet.flat, ERROR_NAMES, strict=True)):
+            i = AUG_INDEX[name]
+            k, unit = ENG[name]
+            ax.band(t, (z[:, i] - 3 * sig[:, i]) * k, (z[:, i] + 3 * sig[:, i]) * k,
+                    color="C0", alpha=0.2, label="±3σ")
+            ax.line(t, z[:, i] * k, color="C0", lw=1.2, label="estimate")
+            lines = [z[:, i] * k]
+            if name in truth_err:
+                ax.hline(truth_err[name] * k, color="k", ls="--", lw=1.0, label="truth")
+                lines.append(np.array([truth_err[name] * k]))
+            late = t >= (t[-1] * 0.5 if len(t) else 0.0)  # the band as it converges
+            band = [(z[late, i] - 3 * sig[late, i]) * k, (z[late, i] + 3 * sig[late, i]) * k]
+            _set_ylim(ax, lines, band, clamp=np.inf)
+            ax.set_labels(DESCRIPTION[name], f"{LABEL[name]} ({unit})", "time (s)", legend=j == 0)
+        sheet.save(out / "errors.png")
+        files.append("errors.png")
+
+    if only is None or "innovations" in only:
+        # --- innovations
+        sheet = Sheet(2, 3, "Innovations (measured - predicted) with their predicted ±3σ",
+                      row_h=3.0)
+        sheet.set_xlim(0.0, t_end)
+        for j, (ax, name) in enumerate(zip(sheet.flat, OUTPUT_NAMES, strict=True)):
+            k, unit = ENG[name]
+            m = result.innovations.get(name)
             if m is not None and len(m):
-                ax.points(m[:, 0] - t_ref, m[:, 1] * k, color="0.6",
-                          label="measured (with its bias)")
-                lines.append(m[:, 1] * k)
-        if sd is not None:
-            band = [(val - 3 * sd) * k, (val + 3 * sd) * k]
-            ax.band(t, band[0], band[1], color="C0", alpha=0.2, label="±3σ")
-        ax.line(t, val * k, color="C0", lw=1.2, label="estimate")
-        if series is not None and name in series:
-            ax.line(series["t"] - t_ref, series[name] * k, color="k", ls="--", lw=0.9,
-                    label="truth")
-            lines.append(series[name] * k)
-        _set_ylim(ax, lines, band)
-        ax.set_labels(DESCRIPTION.get(name, {"V": "true airspeed", "alpha": "angle of attack",
-                                             "beta": "sideslip"}.get(name, name)),
-                      f"{LABEL[name]} ({unit})", "time (s)", legend=i in (0, 3))
-    sheet.save(out / "states.png")
-    files.append("states.png")
+                tt = m[:, 0] - t_ref
+                acc = m[:, 4] > 0.5
+                ax.points(tt[acc], m[acc, 2] * k, color="C0", label="innovation")
+                if (~acc).any():
+                    ax.points(tt[~acc], m[~acc, 2] * k, color="C3", size=4, marker="x",
+                              label="rejected (gate)")
+                order = np.argsort(tt)
+                ax.line(tt[order], 3 * m[order, 3] * k, color="C1", lw=1.0, label="±3σ (predicted)")
+                ax.line(tt[order], -3 * m[order, 3] * k, color="C1", lw=1.0)
+                lim = np.nanpercentile(np.abs(m[:, 2] * k), 99.5) if len(m) > 10 else None
+                if lim is not None and math.isfinite(lim):
+                    top = max(lim, float(np.nanmedian(3 * m[:, 3] * k))) * 1.6
+                    if top > 0.0:
+                        ax.set_ylim(-top, top)
+            ax.set_labels(f"{name} measurement innovation", f"{LABEL[name]} innovation ({unit})",
+                          "time (s)", legend=j == 0)
+        sheet.save(out / "innovations.png")
+        files.append("innovations.png")
 
-    # --- instrument errors converging, +-3 sigma
-    sheet = Sheet(7, 3, "Instrument errors: estimate with ±3σ band (FRD body axes)", row_h=2.3)
-    sheet.set_xlim(0.0, t_end)
-    for j, (ax, name) in enumerate(zip(sheet.flat, ERROR_NAMES, strict=True)):
-        i = AUG_INDEX[name]
-        k, unit = ENG[name]
-        ax.band(t, (z[:, i] - 3 * sig[:, i]) * k, (z[:, i] + 3 * sig[:, i]) * k,
-                color="C0", alpha=0.2, label="±3σ")
-        ax.line(t, z[:, i] * k, color="C0", lw=1.2, label="estimate")
-        lines = [z[:, i] * k]
-        if name in truth_err:
-            ax.hline(truth_err[name] * k, color="k", ls="--", lw=1.0, label="truth")
-            lines.append(np.array([truth_err[name] * k]))
-        late = t >= (t[-1] * 0.5 if len(t) else 0.0)  # the band as it converges
-        band = [(z[late, i] - 3 * sig[late, i]) * k, (z[late, i] + 3 * sig[late, i]) * k]
-        _set_ylim(ax, lines, band, clamp=np.inf)
-        ax.set_labels(DESCRIPTION[name], f"{LABEL[name]} ({unit})", "time (s)", legend=j == 0)
-    sheet.save(out / "errors.png")
-    files.append("errors.png")
+    if only is None or "nis" in only:
+        # --- NIS
+        from ..core.stats import chi2_bounds
 
-    # --- innovations
-    sheet = Sheet(2, 3, "Innovations (measured - predicted) with their predicted ±3σ", row_h=3.0)
-    sheet.set_xlim(0.0, t_end)
-    for j, (ax, name) in enumerate(zip(sheet.flat, OUTPUT_NAMES, strict=True)):
-        k, unit = ENG[name]
-        m = result.innovations.get(name)
-        if m is not None and len(m):
-            tt = m[:, 0] - t_ref
-            acc = m[:, 4] > 0.5
-            ax.points(tt[acc], m[acc, 2] * k, color="C0", label="innovation")
-            if (~acc).any():
-                ax.points(tt[~acc], m[~acc, 2] * k, color="C3", size=4, marker="x",
-                          label="rejected (gate)")
-            order = np.argsort(tt)
-            ax.line(tt[order], 3 * m[order, 3] * k, color="C1", lw=1.0, label="±3σ (predicted)")
-            ax.line(tt[order], -3 * m[order, 3] * k, color="C1", lw=1.0)
-            lim = np.nanpercentile(np.abs(m[:, 2] * k), 99.5) if len(m) > 10 else None
-            if lim is not None and math.isfinite(lim):
-                top = max(lim, float(np.nanmedian(3 * m[:, 3] * k))) * 1.6
-                if top > 0.0:
-                    ax.set_ylim(-top, top)
-        ax.set_labels(f"{name} measurement innovation", f"{LABEL[name]} innovation ({unit})",
-                      "time (s)", legend=j == 0)
-    sheet.save(out / "innovations.png")
-    files.append("innovations.png")
+        window = int(result.params.get("nis_window", 200))
+        sheet = Sheet(1, 3, "Normalized innovation squared with chi-square bounds "
+                      "(history decimated)", row_h=3.4)
+        sheet.set_xlim(0.0, t_end)
+        for ax, kind in zip(sheet.flat, ("air_data", "altitude", "attitude"), strict=True):
+            ax.log = True
+            m = result.nis.get(kind)
+            title = f"{kind}: no updates"
+            if m is not None and len(m):
+                tt = m[:, 0] - t_ref
+                dof = max(1, round(float(np.median(m[:, 2]))))
+                ax.points(tt, np.maximum(m[:, 1], 1e-6), color="C0", label="NIS")
+                lo, hi = chi2_bounds(dof)
+                ax.hline(lo, color="C1", lw=1.0, label=f"χ²({dof}) 95% bounds")
+                ax.hline(hi, color="C1", lw=1.0)
+                w = min(window, len(m))
+                if w >= 2:
+                    avg = np.convolve(m[:, 1], np.ones(w) / w, mode="valid")
+                    ax.line(tt[w - 1 :], avg, color="C2", lw=1.5, label=f"mean of {w}")
+                    alo, ahi = chi2_bounds(dof * w)
+                    ax.hline(alo / w, color="C2", ls=":", lw=1.0, label="95% bounds of the mean")
+                    ax.hline(ahi / w, color="C2", ls=":", lw=1.0)
+                title = f"{kind}: NIS (dof {dof}, expected mean {dof})"
+            ax.set_labels(title, "NIS", "time (s)", legend=True)
+        sheet.save(out / "nis.png")
+        files.append("nis.png")
 
-    # --- NIS
-    from ..core.stats import chi2_bounds
+    if only is not None:
+        return files
+    return [*write_html(out, result, files), *files]
 
-    window = int(result.params.get("nis_window", 200))
-    sheet = Sheet(1, 3, "Normalized innovation squared with chi-square bounds "
-                  "(history decimated)", row_h=3.4)
-    sheet.set_xlim(0.0, t_end)
-    for ax, kind in zip(sheet.flat, ("air_data", "altitude", "attitude"), strict=True):
-        ax.log = True
-        m = result.nis.get(kind)
-        title = f"{kind}: no updates"
-        if m is not None and len(m):
-            tt = m[:, 0] - t_ref
-            dof = max(1, round(float(np.median(m[:, 2]))))
-            ax.points(tt, np.maximum(m[:, 1], 1e-6), color="C0", label="NIS")
-            lo, hi = chi2_bounds(dof)
-            ax.hline(lo, color="C1", lw=1.0, label=f"χ²({dof}) 95% bounds")
-            ax.hline(hi, color="C1", lw=1.0)
-            w = min(window, len(m))
-            if w >= 2:
-                avg = np.convolve(m[:, 1], np.ones(w) / w, mode="valid")
-                ax.line(tt[w - 1 :], avg, color="C2", lw=1.5, label=f"mean of {w}")
-                alo, ahi = chi2_bounds(dof * w)
-                ax.hline(alo / w, color="C2", ls=":", lw=1.0, label="95% bounds of the mean")
-                ax.hline(ahi / w, color="C2", ls=":", lw=1.0)
-            title = f"{kind}: NIS (dof {dof}, expected mean {dof})"
-        ax.set_labels(title, "NIS", "time (s)", legend=True)
-    sheet.save(out / "nis.png")
-    files.append("nis.png")
 
-    (out / "report.html").write_text(_html(result, files), encoding="utf-8")
-    return ["report.html", *files]
+def write_html(out_dir: str | Path, result: ReplayResult, files: Sequence[str]) -> list[str]:
+    """report.html showing ``files`` (the sheets' PNGs) into out_dir; ["report.html"]."""
+    (Path(out_dir) / "report.html").write_text(_html(result, files), encoding="utf-8")
+    return ["report.html"]
 
 
 # ---------------------------------------------------------------------------
@@ -330,8 +351,12 @@ def render_report(out_dir: str | Path, result: ReplayResult) -> list[str]:
 # ---------------------------------------------------------------------------
 
 REPORT_PROCESS_MIN_TICKS = 2000
-"""Render the report in a child process (:class:`ReportProcess`) for flights with more
-output ticks than this (a short one does not repay the process)."""
+"""Render the report in child processes (:class:`ReportProcess`) for flights with more
+output ticks than this (a short one does not repay the processes)."""
+
+PROCESS_SHEETS = (("errors", "nis"), ("states", "innovations"))
+"""The sheets of each report process: two processes draw them in parallel (about equal
+halves of the drawing time; report.html is written by the replay once they are done)."""
 
 
 class RenderError(Exception):
@@ -345,9 +370,12 @@ class ReportProcessError(Exception):
 
 class ReportProcess:
     """A child process (``python -c``, low priority) that imports matplotlib and this module
-    while the replay estimates, then renders one report (:meth:`render`)."""
+    while the replay estimates, then renders ``sheets`` of one report (:meth:`send`, then
+    :meth:`receive`; :meth:`render`: both)."""
 
-    def __init__(self) -> None:
+    def __init__(self, sheets: Sequence[str] | None = None) -> None:
+        """``sheets``: those of SHEETS, without report.html; None: the whole report."""
+        self.sheets = None if sheets is None else tuple(sheets)
         root = str(Path(__file__).resolve().parents[2])  # holds flight_state_estimator/
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
@@ -362,30 +390,50 @@ class ReportProcess:
             raise ReportProcessError(str(err)) from None
 
     def render(self, out_dir: str | Path, result: ReplayResult) -> list[str]:
-        """render_report(out_dir, result) in the child; RenderError if it raised there,
-        ReportProcessError if the child failed otherwise."""
+        """render_report(out_dir, result, sheets) in the child: the PNGs' names;
+        RenderError if it raised there, ReportProcessError if the child failed otherwise."""
+        self.send(out_dir, result)
+        return self.receive()
+
+    def send(self, out_dir: str | Path, result: ReplayResult) -> None:
+        """Give the child the report to draw (it starts at once); ReportProcessError if
+        the child is gone."""
         proc = self.proc
         if proc is None:
             raise ReportProcessError("no report process")
-        payload = {"out": str(Path(out_dir).resolve()), "summary": result.summary,
-                   "estimates": result.estimates, "innovations": result.innovations,
-                   "nis": result.nis, "truth": result.truth, "bag": str(result.bag),
+        payload = {"out": str(Path(out_dir).resolve()), "sheets": self.sheets,
+                   "summary": result.summary, "estimates": result.estimates,
+                   "innovations": result.innovations, "nis": result.nis,
+                   "truth": result.truth, "bag": str(result.bag),
                    "params": dict(result.params)}
         try:
-            assert proc.stdin is not None and proc.stdout is not None
+            assert proc.stdin is not None
             pickle.dump(payload, proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
             proc.stdin.close()
+        except Exception as err:
+            self._failed(err)
+
+    def receive(self) -> list[str]:
+        """The child's answer to :meth:`send` (the files it wrote)."""
+        proc = self.proc
+        if proc is None:
+            raise ReportProcessError("no report process")
+        try:
+            assert proc.stdout is not None
             status, value = pickle.load(proc.stdout)
         except Exception as err:
-            self.close()
-            self._stderr.seek(0)
-            tail = self._stderr.read()[-300:].decode("utf-8", "replace").strip()
-            raise ReportProcessError(f"{type(err).__name__}: {err} {tail}") from None
+            self._failed(err)
         proc.wait()
         self.proc = None
         if status != "ok":
             raise RenderError(value)
         return list(value)
+
+    def _failed(self, err: Exception) -> NoReturn:
+        self.close()
+        self._stderr.seek(0)
+        tail = self._stderr.read()[-300:].decode("utf-8", "replace").strip()
+        raise ReportProcessError(f"{type(err).__name__}: {err} {tail}") from None
 
     def close(self) -> None:
         """End the child if it is still there (an error before render)."""
@@ -397,7 +445,8 @@ class ReportProcess:
 
 def report_child() -> None:
     """Entry of the report process: import (at a low priority), then render the one report
-    pickled on stdin; answers ``("ok", files)`` or ``("error", "Type: message")``."""
+    (or its sheets) pickled on stdin; answers ``("ok", files)`` or
+    ``("error", "Type: message")``."""
     import contextlib
 
     niceness = None
@@ -421,11 +470,12 @@ def report_child() -> None:
         outp.flush()
         return
     out = payload.pop("out")
+    sheets = payload.pop("sheets", None)
     if niceness is not None:  # the replay waits for the report now: back to its priority
         with contextlib.suppress(OSError):  # (allowed only with CAP_SYS_NICE)
             os.setpriority(os.PRIO_PROCESS, 0, niceness)
     try:
-        files = render_report(out, SimpleNamespace(**payload))
+        files = render_report(out, SimpleNamespace(**payload), sheets)
         answer: tuple[str, Any] = ("ok", files)
     except Exception as err:
         answer = ("error", f"{type(err).__name__}: {err}")

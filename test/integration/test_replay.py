@@ -264,7 +264,7 @@ def test_chi2_bounds():
 def test_report_failure_keeps_the_estimates(tiny_bag, tmp_path, monkeypatch, capsys):
     from flight_state_estimator.replay import report
 
-    def broken(out, result):
+    def broken(out, result, sheets=None):
         (Path(out) / "errors.png").write_bytes(b"partial")
         raise ValueError("no fonts")
 

@@ -61,9 +61,9 @@ def _result(bag, tmp_path):
     captured = {}
     orig = report.render_report
 
-    def keep(out, result):
+    def keep(out, result, sheets=None):
         captured["r"] = result
-        return orig(out, result)
+        return orig(out, result, sheets)
 
     mp = pytest.MonkeyPatch()
     mp.setattr(report, "render_report", keep)
@@ -89,31 +89,66 @@ def test_child_process_renders_the_same_report(sim_bag, tmp_path):
         assert (tmp_path / "child" / f).read_bytes() == (tmp_path / "here" / f).read_bytes(), f
 
 
-def test_replay_uses_the_child_for_long_flights(sim_bag, tmp_path, monkeypatch):
+def test_two_children_draw_the_same_report(sim_bag, tmp_path):
+    """The report processes' halves (PROCESS_SHEETS) and report.html written after them
+    are the files of the report drawn in one process, byte for byte."""
+    res = _result(sim_bag, tmp_path)
+    (tmp_path / "here").mkdir()
+    (tmp_path / "two").mkdir()
+    files = report.render_report(tmp_path / "here", res)
+    procs = [report.ReportProcess(sheets) for sheets in report.PROCESS_SHEETS]
+    try:
+        got = replay._filter_report(tmp_path / "two", res, procs)
+    finally:
+        for p in procs:
+            p.close()
+    assert got == files == ["report.html", *(f"{n}.png" for n in report.SHEETS)]
+    assert sorted(n for s in report.PROCESS_SHEETS for n in s) == sorted(report.SHEETS)
+    for f in files:
+        assert (tmp_path / "two" / f).read_bytes() == (tmp_path / "here" / f).read_bytes(), f
+
+
+def test_replay_uses_the_children_for_long_flights(sim_bag, tmp_path, monkeypatch):
     made = []
     orig = report.ReportProcess.__init__
 
-    def spy(self):
+    def spy(self, sheets=None):
         made.append(self)
-        orig(self)
+        orig(self, sheets)
 
     monkeypatch.setattr(report.ReportProcess, "__init__", spy)
     monkeypatch.setattr(report, "REPORT_PROCESS_MIN_TICKS", 100)
     s = replay.replay_bag(sim_bag, tmp_path / "o", write_bag=False)
-    assert len(made) == 1 and made[0].proc is None  # used, and ended
+    assert len(made) == len(report.PROCESS_SHEETS)
+    assert all(p.proc is None for p in made)  # used, and ended
     assert s["report_files"][0] == "report.html" and "report_error" not in s
     assert all((tmp_path / "o" / f).is_file() for f in s["report_files"])
 
 
-def test_a_failing_child_leaves_the_report_to_this_process(sim_bag, tmp_path,
-                                                          monkeypatch):
-    def broken(self, out, result):
-        raise report.ReportProcessError("gone")
+@pytest.mark.parametrize("step", ["send", "receive"])
+def test_a_failing_child_leaves_its_sheets_to_this_process(sim_bag, tmp_path, monkeypatch,
+                                                           step):
+    orig = getattr(report.ReportProcess, step)
+    here = []
 
+    def broken(self, *args):
+        if self.sheets == report.PROCESS_SHEETS[0]:
+            raise report.ReportProcessError("gone")
+        return orig(self, *args)
+
+    def spy(out, result, sheets=None):
+        here.append(sheets)
+        return render(out, result, sheets)
+
+    render = report.render_report
     monkeypatch.setattr(report, "REPORT_PROCESS_MIN_TICKS", 100)
-    monkeypatch.setattr(report.ReportProcess, "render", broken)
+    monkeypatch.setattr(report.ReportProcess, step, broken)
+    monkeypatch.setattr(report, "render_report", spy)
     s = replay.replay_bag(sim_bag, tmp_path / "o", write_bag=False)
-    assert "report_error" not in s and (tmp_path / "o" / "errors.png").is_file()
+    assert here == [list(report.PROCESS_SHEETS[0])]  # only the failed child's sheets
+    assert "report_error" not in s
+    assert s["report_files"] == ["report.html", *(f"{n}.png" for n in report.SHEETS)]
+    assert all((tmp_path / "o" / f).is_file() for f in s["report_files"])
 
 
 def test_an_error_inside_the_child_is_the_reports_error(tmp_path):

@@ -232,3 +232,26 @@ def test_compiled_measured_output_rates_equal_the_numpy_reference():
                                                                      z[s : s + N_INPUT]), 9.81)
         got = _jit.measured_output_rates_kernel(z, imu, 9.81, N_INPUT, VANE_SCALE0)
         np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.skipif(not __import__("flight_state_estimator.core.jit", fromlist=["x"]).HAVE_NUMBA,
+                    reason="numba not installed")
+def test_compiled_altitude_walk_equals_the_python_reference():
+    """bias_h's walk of a step (models/_jit.altitude_walk_kernel, used by the compiled
+    model's time updates) is AircraftModel._altitude_walk bit for bit, at any attitude."""
+    from flight_state_estimator.core.models.compiled import CompiledAircraftModel
+
+    rng = np.random.default_rng(5)
+    model = CompiledAircraftModel(G, np.full(6, 0.01), None, np.full(N_ERROR, 1e-4), 0.02)
+    assert model._alt_slot >= 0
+    for _ in range(2000):
+        z = np.r_[rng.uniform(-150, 150, 3), rng.uniform(-math.pi, math.pi, 2),
+                  rng.uniform(0, 9000), rng.normal(0.0, 0.05, N_ERROR)]
+        model._altitude_walk(z)
+        want = model._rw_var.copy()
+        model._rw_var[model._alt_slot] = -1.0
+        model._altitude_walk_compiled(z)
+        assert model._rw_var.tobytes() == want.tobytes()
+    model.set_altitude_scale_sigma(0.0)  # no walk: nothing to set
+    model._altitude_walk_compiled(z)
+    assert model._alt_slot == -1

@@ -428,3 +428,15 @@ def measured_output_rates_kernel(z, imu, g, n_input, vane0):
     out[4] = d[3]
     out[5] = d[4]
     return out
+
+
+@njit
+def altitude_walk_kernel(z, rw_var, rw_base_var, k, sigma, scale_time):
+    """rw_var[k] <- bias_h's walk variance rate for a step from z: AircraftModel's
+    _altitude_walk with aircraft.climb_rate (the reference), the same operations."""
+    th = z[3]
+    ph = z[4]
+    ct = math.cos(th)
+    climb = z[0] * math.sin(th) - z[1] * math.sin(ph) * ct - z[2] * math.cos(ph) * ct
+    s = sigma * climb
+    rw_var[k] = rw_base_var[k] + s * s * scale_time

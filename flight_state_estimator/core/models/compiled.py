@@ -8,18 +8,25 @@ import numpy as np
 
 from ..names import OUTPUT_BIAS0, STATIC_ALPHA0, VANE_SCALE0
 from . import _jit
-from .aircraft import AircraftModel, AircraftOutputs
+from .aircraft import ALTITUDE_SCALE_TIME, AircraftModel, AircraftOutputs
 
 
 class CompiledAircraftModel(AircraftModel):
     """The aircraft model plus its fused compiled EKF time update (``propagate_covariance``,
     used by filters that support it: propagate() and P = A P A^T + Gamma diag(q) Gamma^T
-    in one call, models/_jit.py)."""
+    in one call, models/_jit.py), and bias_h's walk of each step compiled too."""
+
+    def _altitude_walk_compiled(self, z: np.ndarray) -> None:
+        """AircraftModel._altitude_walk (the reference) in one compiled call."""
+        k = self._alt_slot
+        if k >= 0:
+            _jit.altitude_walk_kernel(z, self._rw_var, self._rw_base_var, k,
+                                      self.altitude_scale_sigma, ALTITUDE_SCALE_TIME)
 
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
                              fixed: np.ndarray, fixed_value: np.ndarray) -> bool:
         """z, P <- the time update over dt, in place; False (untouched) if refused."""
-        self._altitude_walk(z)
+        self._altitude_walk_compiled(z)
         return bool(_jit.propagate_covariance_kernel(
             z, P, u, dt, self.g, self.input_var, self._pn_idx, self._pn_var, self._rw_idx,
             self._rw_var, fixed, fixed_value))
@@ -28,7 +35,7 @@ class CompiledAircraftModel(AircraftModel):
                                         u: np.ndarray, dt: float, fixed: np.ndarray,
                                         fixed_value: np.ndarray) -> bool:
         """The same linearized about z_ref (reference.LinearizedProcess), in place."""
-        self._altitude_walk(z_ref)
+        self._altitude_walk_compiled(z_ref)
         return bool(_jit.linearized_propagate_covariance_kernel(
             z, z_ref, P, u, dt, self.g, self.input_var, self._pn_idx, self._pn_var,
             self._rw_idx, self._rw_var, fixed, fixed_value))

@@ -288,7 +288,7 @@ class FlightEstimator:
             self.r_var = self._vec("noise.", OUTPUT_NAMES) ** 2
         else:
             self.r_var = self._noise.variance()
-        self._r_kind = {k: self.r_var[ch] for k, ch in _CHANNELS.items()}
+        self._r_kind: dict[str, np.ndarray] = {}  # a kind's: made on its next update
 
     def noise_sigma(self) -> np.ndarray:
         """One-sigma noise of the six outputs (h, V, alpha, beta, theta, phi; m, m/s, rad)
@@ -874,7 +874,12 @@ class FlightEstimator:
         t, _, kind, channels, y, _ = m
         # the noise at the update (with adapt_noise it changes; the time of arrival must not
         # matter)
-        r = self._r_kind[kind] if channels is _CHANNELS[kind] else self.r_var[channels]
+        if channels is _CHANNELS[kind]:  # all of the kind's channels (nearly always)
+            r = self._r_kind.get(kind)
+            if r is None:
+                r = self._r_kind[kind] = self.r_var[channels]
+        else:
+            r = self.r_var[channels]
         if self.reference is not None:
             self.reference.now = t
         rates = self._rates_now()  # at the prior state

@@ -270,9 +270,9 @@ class ReplayJob:
         return summary
 
     def _start_report_processes(self) -> list[Any]:
-        """The report's child processes (report.ReportProcess, one per PROCESS_SHEETS:
-        matplotlib is imported while the estimation runs, the sheets are drawn in
-        parallel), for the filter's report of a flight of more than
+        """The report's child processes (report.ReportProcess, one per group of
+        report.process_sheets(): matplotlib is imported while the estimation runs, the
+        sheets are drawn in parallel), for the filter's report of a flight of more than
         REPORT_PROCESS_MIN_TICKS output ticks; none: in this process."""
         from . import report
 
@@ -280,7 +280,7 @@ class ReplayJob:
                 or self.bag_ticks <= report.REPORT_PROCESS_MIN_TICKS):
             return []
         reporters = []
-        for sheets in report.PROCESS_SHEETS:
+        for sheets in report.process_sheets():
             try:
                 reporters.append(report.ReportProcess(sheets))
             except report.ReportProcessError:

@@ -17,6 +17,7 @@ together so that the report reads in one place.
 
 from __future__ import annotations
 
+import contextlib
 import html
 import math
 import os
@@ -355,8 +356,24 @@ REPORT_PROCESS_MIN_TICKS = 2000
 output ticks than this (a short one does not repay the processes)."""
 
 PROCESS_SHEETS = (("errors", "nis"), ("states", "innovations"))
-"""The sheets of each report process: two processes draw them in parallel (about equal
-halves of the drawing time; report.html is written by the replay once they are done)."""
+"""The sheets of each report process when the host has a CPU to spare
+(:func:`process_sheets`): two processes draw them in parallel (about equal halves of the
+drawing time; report.html is written by the replay once they are done)."""
+
+
+def process_sheets(load: float | None = None,
+                   cpus: int | None = None) -> tuple[tuple[str, ...], ...]:
+    """The sheets of each report process: PROCESS_SHEETS (two processes) when the 1-minute
+    load average ``load`` (default: the host's) leaves a CPU to spare beside the replay
+    (below ``cpus`` - 0.5); else all of them in one process. On a saturated host a second
+    process only adds its imports to the CPUs' queue (the 180 s flight's report took a
+    median 3.2 s with two and 2.5 s with one at load 10-13 on 2 CPUs). The files are the
+    same either way."""
+    if load is None:
+        load = os.getloadavg()[0]
+    if cpus is None:
+        cpus = os.cpu_count() or 1
+    return PROCESS_SHEETS if load < cpus - 0.5 else (SHEETS,)
 
 
 class RenderError(Exception):
@@ -406,6 +423,10 @@ class ReportProcess:
                    "innovations": result.innovations, "nis": result.nis,
                    "truth": result.truth, "bag": str(result.bag),
                    "params": dict(result.params)}
+        # the replay waits for the report now: the child back to this process's priority
+        # at once (it may still be importing, at its low priority, on a busy host)
+        with contextlib.suppress(OSError):  # (allowed only with CAP_SYS_NICE)
+            os.setpriority(os.PRIO_PROCESS, proc.pid, os.getpriority(os.PRIO_PROCESS, 0))
         try:
             assert proc.stdin is not None
             pickle.dump(payload, proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
@@ -447,8 +468,6 @@ def report_child() -> None:
     """Entry of the report process: import (at a low priority), then render the one report
     (or its sheets) pickled on stdin; answers ``("ok", files)`` or
     ``("error", "Type: message")``."""
-    import contextlib
-
     niceness = None
     with contextlib.suppress(OSError, AttributeError):
         niceness = os.nice(0)

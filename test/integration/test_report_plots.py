@@ -108,7 +108,29 @@ def test_two_children_draw_the_same_report(sim_bag, tmp_path):
         assert (tmp_path / "two" / f).read_bytes() == (tmp_path / "here" / f).read_bytes(), f
 
 
-def test_replay_uses_the_children_for_long_flights(sim_bag, tmp_path, monkeypatch):
+def test_two_processes_only_with_a_cpu_to_spare():
+    assert report.process_sheets(0.3, 2) == report.PROCESS_SHEETS
+    assert report.process_sheets(1.6, 2) == (report.SHEETS,)
+    assert report.process_sheets(1.6, 4) == report.PROCESS_SHEETS
+
+
+def test_one_child_draws_the_same_report(sim_bag, tmp_path):
+    res = _result(sim_bag, tmp_path)
+    (tmp_path / "here").mkdir()
+    (tmp_path / "one").mkdir()
+    files = report.render_report(tmp_path / "here", res)
+    proc = report.ReportProcess(report.SHEETS)
+    try:
+        got = replay._filter_report(tmp_path / "one", res, [proc])
+    finally:
+        proc.close()
+    assert got == files
+    for f in files:
+        assert (tmp_path / "one" / f).read_bytes() == (tmp_path / "here" / f).read_bytes(), f
+
+
+@pytest.mark.parametrize("load", [0.0, 50.0])
+def test_replay_uses_the_children_for_long_flights(sim_bag, tmp_path, monkeypatch, load):
     made = []
     orig = report.ReportProcess.__init__
 
@@ -118,8 +140,9 @@ def test_replay_uses_the_children_for_long_flights(sim_bag, tmp_path, monkeypatc
 
     monkeypatch.setattr(report.ReportProcess, "__init__", spy)
     monkeypatch.setattr(report, "REPORT_PROCESS_MIN_TICKS", 100)
+    monkeypatch.setattr(report.os, "getloadavg", lambda: (load, load, load))
     s = replay.replay_bag(sim_bag, tmp_path / "o", write_bag=False)
-    assert len(made) == len(report.PROCESS_SHEETS)
+    assert len(made) == (len(report.PROCESS_SHEETS) if load < 1.0 else 1)
     assert all(p.proc is None for p in made)  # used, and ended
     assert s["report_files"][0] == "report.html" and "report_error" not in s
     assert all((tmp_path / "o" / f).is_file() for f in s["report_files"])
@@ -142,6 +165,7 @@ def test_a_failing_child_leaves_its_sheets_to_this_process(sim_bag, tmp_path, mo
 
     render = report.render_report
     monkeypatch.setattr(report, "REPORT_PROCESS_MIN_TICKS", 100)
+    monkeypatch.setattr(report.os, "getloadavg", lambda: (0.0, 0.0, 0.0))
     monkeypatch.setattr(report.ReportProcess, step, broken)
     monkeypatch.setattr(report, "render_report", spy)
     s = replay.replay_bag(sim_bag, tmp_path / "o", write_bag=False)

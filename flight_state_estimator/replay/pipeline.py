@@ -26,6 +26,10 @@ unreadable bag, missing topic, wrong type, no estimate, existing DIR without --f
 bad parameters) raises :class:`~.errors.ReplayError` with a one-line message; the
 command line prints it and returns 2 without a traceback. docs/replay.md describes all
 of this in more detail.
+
+About 500 lines: the job's stages (checks, feed, sinks, estimator, report process,
+commit) share one ReplayJob and its error handling; the sinks, recorder, output folder,
+summary and report are modules of their own.
 """
 
 from __future__ import annotations

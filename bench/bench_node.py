@@ -36,6 +36,9 @@ Reported per run:
 - the 1-minute load average during the run.
 
 The first 2 s (the estimator initializes, numba warms up) are not measured.
+
+About 700 lines: the publisher, the node and the recorder are separate processes of
+one script (each a mode of it), so that one file starts and measures them all.
 """
 
 from __future__ import annotations

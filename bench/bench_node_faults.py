@@ -47,6 +47,9 @@ half. The JSON is rewritten after every sample, so a run cut short keeps its rec
 
 ``--markdown``: the results page from the JSON files (faults, memory, and
 bench_replay.py's --json for the replay's memory).
+
+About 800 lines: the fault cases, the memory runs and the page they generate share
+bench_node.py's processes and one record format, kept in one script.
 """
 
 from __future__ import annotations

@@ -42,6 +42,10 @@ cross-correlations at small lags, least-squares delays, and time-shift scans (a 
 group modelled as d samples late, refitted, cost change).
 
 Writes ``eval/results/attas_oem_reference.json`` and prints the tables.
+
+About 1000 lines: self-contained on purpose (its own model, sensitivities, coloured-
+residual correction, variants and self-test), so that it shares no code with what it
+judges.
 """
 
 from __future__ import annotations

@@ -22,6 +22,10 @@ Usage::
 
     .venv/bin/python eval/study.py --runs 50 --duration 180 --jobs 2
     .venv/bin/python eval/study.py --report-only      # docs from the cached JSON
+
+About 1500 lines: one script from the seeded flights to the page (cases, the three
+filters, the Cramer-Rao bound, the tables and plots, the cached results), run as one
+job; its prose is in the template.
 """
 
 from __future__ import annotations

@@ -160,8 +160,9 @@ class OemFit:
         sensitivities and the coloured covariance, and the sensitivities Sa (N, 6, 18)
         (one more simulation)."""
         prep = self.segments[s]
-        _, _, _, Sa = simulate(self.x0[s], self.errors, prep.t_imu, prep.imu, self.g,
-                               prep.stamps[:0], sens=False, all_sens=True)
+        _, _, _, Sa, _ = simulate(self.x0[s], self.errors, prep.t_imu, prep.imu, self.g,
+                                  prep.stamps[:0], sens=False, all_sens=True,
+                                  latitude=prep.latitude, psi=prep.psi)
         n = Sa.shape[0]
         z = np.empty((n, N_AUG))
         z[:, :N_STATE] = self.states[s]
@@ -261,6 +262,8 @@ class _Eval:
     y: np.ndarray
     res: np.ndarray
     J: np.ndarray | None
+    U: np.ndarray
+    """The inputs (N, 6) as the simulation used them (less the Earth's rotation)."""
     h: np.ndarray | None = None
     """d y_model / d x at each row's stamp minus the corrections' own (R, 6)."""
 
@@ -299,12 +302,14 @@ class _Problem:
         out = []
         for s, prep in enumerate(self.preps):
             x0 = theta[N_STATE * s : N_STATE * (s + 1)]
-            X, Xm, Sm, _ = simulate(x0, e, prep.t_imu, prep.imu, self.g, prep.stamps, sens=jac)
-            y = prep.measurements(Xm, e)
+            X, Xm, Sm, _, U = simulate(x0, e, prep.t_imu, prep.imu, self.g, prep.stamps,
+                                       sens=jac, latitude=prep.latitude, psi=prep.psi)
+            imu_at = prep.inputs_at(U)
+            y = prep.measurements(Xm, e, imu_at)
             res, rows, h = residual_rows(Xm, Sm, e, prep.stamp, prep.channel, y, jac)
             J = None
             if jac and prep.state_dependent:  # the corrections move with theta too
-                Dx, De = prep.correction_jacobian(Xm, e, y)
+                Dx, De = prep.correction_jacobian(Xm, e, y, imu_at)
                 rows[:, :N_SENS] -= np.einsum("ri,ric->rc", Dx, Sm[prep.stamp])
                 rows[:, N_STATE:] -= De
                 h = h - Dx
@@ -313,7 +318,7 @@ class _Problem:
                 sub = rows[:, cols]
                 J[:, N_STATE * s : N_STATE * (s + 1)] = sub[:, :N_STATE]
                 J[:, self.n0 :] = sub[:, N_STATE:]
-            out.append(_Eval(X, y, res, J, h if jac else None))
+            out.append(_Eval(X, y, res, J, U, h if jac else None))
         return out
 
     def input_noise_middle(self, theta: np.ndarray, ev: list[_Eval], q: np.ndarray
@@ -329,7 +334,7 @@ class _Problem:
             if ev_s.J is None or ev_s.h is None or prep.t_imu.size < 2 or not prep.n_rows:
                 continue
             x0 = theta[N_STATE * s : N_STATE * (s + 1)]
-            Phis, Bns = transitions(x0, e, prep.t_imu, prep.imu, self.g)
+            Phis, Bns = transitions(x0, e, prep.t_imu, ev_s.U, self.g)
             k = np.clip(np.searchsorted(prep.t_imu, prep.stamps, side="right") - 1, 0,
                         prep.t_imu.size - 1)
             Jw = ev_s.J / R[prep.channel][:, None]

@@ -11,13 +11,17 @@ same order as :class:`~.estimator.FlightEstimator`:
 - ``air_data_position.*``: air data moved from the sensor to the IMU with the rates at the
   stamp corrected by the errors, output errors taken off before and put back after; the
   altitude's static-source error taken at the IMU's alpha;
-- ``delay.*``: each measurement taken forward by delay * dy/dt along eq. 19.
+- ``delay.*``: each measurement taken forward by delay * dy/dt along eq. 19;
+- ``latitude``: the Earth's rotation out of the IMU (inside the simulation, oem_sim.py),
+  with the heading held from the attitude input (:func:`held_heading`); the IMU at the
+  stamps (the rates of the two above) is then the corrected one
+  (:meth:`Prepared.inputs_at`).
 
-The last two depend on the fit's states and errors: they are recomputed at every
-evaluation from the current simulation, and their derivatives (by forward differences,
-:meth:`Prepared.correction_jacobian`) enter the fit's Jacobian, so that Gauss-Newton
-converges to the minimum of the cost it evaluates (the filter neglects them; here they
-moved bias_alpha by 0.4 of its Cramer-Rao sigma on ATTAS).
+The air-data position and the delays depend on the fit's states and errors: they are
+recomputed at every evaluation from the current simulation, and their derivatives (by
+forward differences, :meth:`Prepared.correction_jacobian`) enter the fit's Jacobian, so
+that Gauss-Newton converges to the minimum of the cost it evaluates (the filter neglects
+them; here they moved bias_alpha by 0.4 of its Cramer-Rao sigma on ATTAS).
 """
 
 from __future__ import annotations
@@ -92,6 +96,8 @@ class Installation:
     isa_deviation: float = 0.0
     min_airspeed: float = 0.0
     g: float = 9.80665
+    latitude: float = math.nan
+    """Geodetic latitude (deg) for the Earth's rotation in the IMU; nan: not modelled."""
 
     @classmethod
     def from_params(cls, p: dict[str, Any]) -> Installation:
@@ -99,7 +105,18 @@ class Installation:
         pos = np.array([x, -y, -z]) if (x, y, z) != (0.0, 0.0, 0.0) else None
         return cls(pos, {k: float(p["delay." + k]) for k in MEAS_KINDS},
                    float(p["altitude_isa_deviation"]), float(p["min_airspeed"]),
-                   float(p["gravity"]))
+                   float(p["gravity"]), float(p["latitude"]))
+
+
+def held_heading(psi: tuple[np.ndarray, np.ndarray] | None, t: np.ndarray) -> np.ndarray:
+    """The heading (rad) at times t (N,) as the filter holds it: the last attitude
+    message's at or before t (psi: (stamps, headings) in stamp order), 0 (north) before
+    the first message and where it carried none."""
+    if psi is None or not psi[0].size:
+        return np.zeros(t.size)
+    j = np.searchsorted(psi[0], t, side="right") - 1
+    out = np.where(j >= 0, psi[1][np.maximum(j, 0)], 0.0)
+    return np.where(np.isfinite(out), out, 0.0)
 
 
 def _outputs_batch(X: np.ndarray) -> np.ndarray:
@@ -172,22 +189,39 @@ class Prepared:
         self.y_raw = _cat(y_rows, np.float64)
         self.state_dependent = inst.air_pos is not None or any(inst.delay.get(k, 0.0)
                                                                for k in kept)
+        self.latitude = inst.latitude
+        self.earth = math.isfinite(inst.latitude)
+        self.psi = held_heading(seg.psi, self.t_imu) if self.earth else None
+        """With the Earth's rotation: the heading (rad) at each IMU sample, the filter's:
+        the last attitude message's at or before it, north (0) when none or unmeasured."""
 
     @property
     def n_rows(self) -> int:
         return int(self.stamp.size)
 
-    def measurements(self, Xm: np.ndarray, errors: np.ndarray) -> np.ndarray:
+    def inputs_at(self, U: np.ndarray) -> np.ndarray:
+        """The IMU at the measurement stamps (M, 6) from the inputs the simulation used
+        (U (N, 6): the samples less the Earth's rotation, oem_sim.simulate)."""
+        if not self.earth or not self.stamps.size:
+            return self.imu_at
+        return np.column_stack([np.interp(self.stamps, self.t_imu, U[:, i])
+                                for i in range(N_INPUT)])
+
+    def measurements(self, Xm: np.ndarray, errors: np.ndarray,
+                     imu_at: np.ndarray | None = None) -> np.ndarray:
         """The rows' measurements with the state-dependent corrections at the simulated
-        states Xm (M, 6) and the errors (21,) (the raw values when there are none)."""
+        states Xm (M, 6) and the errors (21,) (the raw values when there are none);
+        imu_at: the IMU at the stamps as the simulation used it (:meth:`inputs_at`;
+        None: the samples as given)."""
         if not self.state_dependent:
             return self.y_raw
+        imu_at = self.imu_at if imu_at is None else imu_at
         inst = self.inst
         z = np.concatenate([np.zeros(N_STATE), errors])
         gain = output_gain(z)
         bias = errors[_BIAS_Y : _BIAS_Y + len(gain)]
         gyro_scale = errors[N_INPUT + 3 : 2 * N_INPUT]
-        omega_all = ((self.imu_at[:, _GYRO] - errors[3:6]) / (1.0 + gyro_scale)
+        omega_all = ((imu_at[:, _GYRO] - errors[3:6]) / (1.0 + gyro_scale)
                      if inst.air_pos is not None else None)
         y = self.y_raw.copy()
         for kind, kd in self.kinds.items():
@@ -199,7 +233,7 @@ class Prepared:
                     Xm[kd.stamp], omega_all[kd.stamp])[:, None]
             d = inst.delay.get(kind, 0.0)
             if d:
-                v = v + d * self._rates(kind, kd, Xm, errors, gain)
+                v = v + d * self._rates(kind, kd, Xm, errors, gain, imu_at)
             y[kd.rows] = v[kd.msg, kd.col]
         return y
 
@@ -224,32 +258,34 @@ class Prepared:
         return (at_sensor[:, 1] - at_imu[:, 1]) * at_imu[:, 0] ** 2 / (2.0 * G_STATIC)
 
     def _rates(self, kind: str, kd: _Kind, Xm: np.ndarray, errors: np.ndarray,
-               gain: np.ndarray) -> np.ndarray:
+               gain: np.ndarray, imu_at: np.ndarray) -> np.ndarray:
         """d(measured)/dt of the kind's channels at its stamps (the filter's _on_time:
         gain * output_rates at the state with the IMU at the stamp corrected), the outputs'
         rates as a central difference along eq. 19 (vectorized)."""
         ch = list(KIND_CHANNELS[kind])
         b, s = errors[:N_INPUT], errors[N_INPUT : 2 * N_INPUT]
         X = Xm[kd.stamp]
-        a = (self.imu_at[kd.stamp] - b) / (1.0 + s)
+        a = (imu_at[kd.stamp] - b) / (1.0 + s)
         step = RATE_STEP * state_derivative_batch(X, a, self.inst.g)
         rates = (_outputs_batch(X + step) - _outputs_batch(X - step)) / (2.0 * RATE_STEP)
         return (gain * rates)[:, ch]
 
-    def correction_jacobian(self, Xm: np.ndarray, errors: np.ndarray, y: np.ndarray
+    def correction_jacobian(self, Xm: np.ndarray, errors: np.ndarray, y: np.ndarray,
+                            imu_at: np.ndarray | None = None
                             ) -> tuple[np.ndarray, np.ndarray]:
         """d(rows' corrected measurements)/d(state at their stamps) (R, 6) and
-        /d(errors) (R, 21), forward differences from y = measurements(Xm, errors)."""
+        /d(errors) (R, 21), forward differences from y = measurements(Xm, errors,
+        imu_at)."""
         Dx = np.zeros((self.n_rows, N_STATE))
         De = np.zeros((self.n_rows, N_ERROR))
         for i in range(N_STATE):
             Xp = Xm.copy()
             Xp[:, i] += STATE_STEP[i]
-            Dx[:, i] = (self.measurements(Xp, errors) - y) / STATE_STEP[i]
+            Dx[:, i] = (self.measurements(Xp, errors, imu_at) - y) / STATE_STEP[i]
         for i in range(N_ERROR):
             ep = errors.copy()
             ep[i] += ERROR_STEP[i]
-            De[:, i] = (self.measurements(Xm, ep) - y) / ERROR_STEP[i]
+            De[:, i] = (self.measurements(Xm, ep, imu_at) - y) / ERROR_STEP[i]
         return Dx, De
 
     def groups(self) -> list[list[str]]:

@@ -130,8 +130,11 @@ def segments_from_recording(est: RecordingEstimator, gap_max: float) -> list[Seg
                 t = np.array([r[0] for r in rows], float)
                 v = np.array([r[1] for r in rows], float)
                 meas[kind] = (t, v[:, :width])
-                if kind == "attitude":
-                    psi = (t, v[:, 2])
+            heading = [(t, v[2]) for k, t, v in block if k == _ATT and t <= tb]
+            if heading:  # also those before the segment: the heading held at its start
+                hs = np.array(heading, float)
+                order = np.argsort(hs[:, 0], kind="stable")
+                psi = (hs[order, 0], hs[order, 1])
             name = f"m{b + 1}" + (f".{j + 1}" if len(pieces) > 1 else "")
             out.append(Segment(t_imu[keep], u_imu[keep], meas, first[1], name, psi,
                                [stamps[i] for i in keep.tolist()]))

@@ -14,6 +14,13 @@ S = d x / d (x0, input biases, input scales) (6 x 18); the output errors do not 
 states. Output sensitivities: H (AircraftOutputs.predict, 27 columns) as
 dy/d(x0, errors) = H_x S + H_errors.
 
+With ``latitude`` given, the Earth's rotation is taken out of every IMU sample inside the
+simulation as the filter takes it out (models/earth.py): sample k+1 at the simulated
+attitude and velocity of sample k (the filter's state before the step) and the heading
+held from the attitude input. The sensitivities leave the correction's own dependence on
+the state out (a change of 1 rad in attitude moves it by the Earth rate, 7.3e-5 rad/s:
+a relative 1e-4 of the input's sensitivities); the cost is evaluated with it exactly.
+
 The IMU's own noise is process noise to this model: :func:`input_noise` propagates it to
 the estimate with the adjoint of the same transitions (lambda_k = lambda_{k+1} Phi_k +
 A_k, backwards), so that its share of the estimate's covariance can be reported.
@@ -25,10 +32,13 @@ A_k, backwards), so that its share of the estimate's covariance can be reported.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import jit
 from .models.aircraft import AircraftModel, AircraftOutputs
+from .models.earth import earth_rate_body, imu_without_earth
 from .names import N_ERROR, N_INPUT, N_STATE, OUTPUT_BIAS0, STATIC_ALPHA0, VANE_SCALE0
 
 N_SENS = N_STATE + 2 * N_INPUT
@@ -42,24 +52,35 @@ if jit.HAVE_NUMBA:
 
 def simulate(x0: np.ndarray, errors: np.ndarray, t_imu: np.ndarray, imu: np.ndarray, g: float,
              t_stamps: np.ndarray, sens: bool = True, all_sens: bool = False,
+             latitude: float = math.nan, psi: np.ndarray | None = None,
              use_jit: bool | None = None
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Simulate one segment: (X (N, 6) at the IMU stamps t_imu (N,), Xm (M, 6) at the sorted
     measurement stamps t_stamps (M,) within [t_imu[0], t_imu[-1]], Sm (M, 6, 18) their
-    sensitivities if ``sens``, Sa (N, 6, 18) at the IMU stamps if ``all_sens``; empty
-    arrays otherwise). ``imu``: measured FRD samples (N, 6); ``errors``: the 21 errors."""
+    sensitivities if ``sens``, Sa (N, 6, 18) at the IMU stamps if ``all_sens`` (empty
+    arrays otherwise), U (N, 6) the inputs as used). ``imu``: measured FRD samples (N, 6);
+    ``errors``: the 21 errors. With a finite ``latitude`` (deg) the Earth's rotation is
+    taken out of every sample as the filter does it (models/earth.py): sample k+1 at the
+    simulated state of sample k (sample 0 at x0) and the heading psi[k+1] (rad, (N,))."""
+    n = np.asarray(t_imu).size
+    earth = math.isfinite(latitude)
+    if earth and (psi is None or np.asarray(psi).size != n):
+        raise ValueError("simulate: a latitude needs a heading per IMU sample")
     args = (np.ascontiguousarray(x0, float), np.ascontiguousarray(errors, float),
             np.ascontiguousarray(t_imu, float), np.ascontiguousarray(imu, float), float(g),
-            np.ascontiguousarray(t_stamps, float), bool(sens), bool(all_sens))
+            np.ascontiguousarray(t_stamps, float), bool(sens), bool(all_sens),
+            float(latitude), np.ascontiguousarray(psi if earth else np.zeros(0), float))
     if jit.enabled() if use_jit is None else use_jit:
         return _oem_jit.simulate_kernel(*args)
     return simulate_numpy(*args)
 
 
 def simulate_numpy(x0: np.ndarray, errors: np.ndarray, t_imu: np.ndarray, imu: np.ndarray,
-                   g: float, t_stamps: np.ndarray, sens: bool, all_sens: bool
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The numpy reference of :func:`simulate` (AircraftModel.propagate_numpy per step)."""
+                   g: float, t_stamps: np.ndarray, sens: bool, all_sens: bool,
+                   latitude: float, psi: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The numpy reference of :func:`simulate` (AircraftModel.propagate_numpy per step,
+    earth.imu_without_earth per sample)."""
     model = AircraftModel(g, np.zeros(N_INPUT))
     n, m = t_imu.size, t_stamps.size
     X, Xm = np.empty((n, N_STATE)), np.empty((m, N_STATE))
@@ -68,6 +89,14 @@ def simulate_numpy(x0: np.ndarray, errors: np.ndarray, t_imu: np.ndarray, imu: n
     z = np.concatenate([x0, errors])
     S = np.zeros((N_STATE, N_SENS))
     S[:, :N_STATE] = np.eye(N_STATE)
+    earth = math.isfinite(latitude)
+
+    def used(j: int, x: np.ndarray) -> np.ndarray:
+        """Sample j as the model takes it, the Earth's rotation out at the state x."""
+        if not earth:
+            return imu[j]
+        return imu_without_earth(imu[j], earth_rate_body(latitude, psi[j], x[3], x[4]),
+                                 x[0:3])
 
     def step(z: np.ndarray, S: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, ...]:
         z1, A, _, _ = model.propagate_numpy(z, u, dt)
@@ -75,6 +104,9 @@ def simulate_numpy(x0: np.ndarray, errors: np.ndarray, t_imu: np.ndarray, imu: n
         S1[:, N_STATE:] += A[:N_STATE, N_STATE:N_SENS]
         return z1, S1
 
+    U = np.empty((n, N_INPUT))
+    if n:
+        U[0] = used(0, z)
     j = 0
     for k in range(n):
         X[k] = z[:N_STATE]
@@ -82,6 +114,8 @@ def simulate_numpy(x0: np.ndarray, errors: np.ndarray, t_imu: np.ndarray, imu: n
             Sa[k] = S
         tk = t_imu[k]
         nxt = k + 1 < n
+        if nxt:  # sample k+1 corrected at the state at sample k (the filter's rule)
+            U[k + 1] = used(k + 1, z)
         while j < m and (t_stamps[j] == tk or (nxt and t_stamps[j] < t_imu[k + 1])):
             tm = t_stamps[j]
             if tm == tk:
@@ -90,14 +124,14 @@ def simulate_numpy(x0: np.ndarray, errors: np.ndarray, t_imu: np.ndarray, imu: n
                     Sm[j] = S
             else:
                 w = (0.5 * (tk + tm) - tk) / (t_imu[k + 1] - tk)
-                zp, Sp = step(z, S, imu[k] + w * (imu[k + 1] - imu[k]), tm - tk)
+                zp, Sp = step(z, S, U[k] + w * (U[k + 1] - U[k]), tm - tk)
                 Xm[j] = zp[:N_STATE]
                 if sens:
                     Sm[j] = Sp
             j += 1
         if nxt:
-            z, S = step(z, S, 0.5 * (imu[k] + imu[k + 1]), t_imu[k + 1] - tk)
-    return X, Xm, Sm, Sa
+            z, S = step(z, S, 0.5 * (U[k] + U[k + 1]), t_imu[k + 1] - tk)
+    return X, Xm, Sm, Sa, U
 
 
 def transitions(x0: np.ndarray, errors: np.ndarray, t_imu: np.ndarray, imu: np.ndarray,

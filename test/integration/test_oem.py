@@ -100,6 +100,12 @@ def test_kernels_equal_the_numpy_references(short):
     b = oem_sim.simulate(x0, e, t, u, 9.80665, ts, True, True, use_jit=False)
     for x, y in zip(a, b, strict=True):
         np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+    psi = np.linspace(-3.0, 3.0, t.size)  # with the Earth's rotation taken out
+    ea = oem_sim.simulate(x0, e, t, u, 9.80665, ts, True, True, 52.0, psi, use_jit=True)
+    eb = oem_sim.simulate(x0, e, t, u, 9.80665, ts, True, True, 52.0, psi, use_jit=False)
+    for x, y in zip(ea, eb, strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+    assert np.max(np.abs(ea[4][:, 3:] - u[:, 3:])) > 5e-5  # it did take something out
     stamp = np.repeat(np.arange(ts.size), 6)
     ch = np.tile(np.arange(6), ts.size)
     y = np.random.default_rng(0).normal(size=stamp.size) + np.tile(
@@ -144,7 +150,7 @@ def test_state_sensitivities_match_finite_differences(short):
     e = truth(short)
     x0 = short.state[0, :N_STATE]
     ts = _stamps(t)
-    _, _, Sm, _ = oem_sim.simulate(x0, e, t, u, 9.80665, ts, True)
+    _, _, Sm, _, _ = oem_sim.simulate(x0, e, t, u, 9.80665, ts, True)
     steps = [1e-3, 1e-3, 1e-3, 1e-5, 1e-5, 1e-2] + [1e-3] * 3 + [1e-5] * 3 + [1e-3] * 6
     for c, h in enumerate(steps):
         xp, xm, ep, em = x0.copy(), x0.copy(), e.copy(), e.copy()

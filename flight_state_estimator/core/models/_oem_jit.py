@@ -13,6 +13,8 @@ import numpy as np
 
 from ._jit import _discretize, njit, outputs_kernel
 
+OMEGA_EARTH = 7.292115e-5
+"""The Earth's rotation rate (rad/s; models/earth.py's, repeated for the kernel)."""
 N_SENS = 18
 """Columns of the state sensitivities: d x / d (x0 (6), input biases (6), input scales (6))."""
 
@@ -110,10 +112,30 @@ def _accumulate(out, K, q):
 
 
 @njit
-def simulate_kernel(x0, errors, t_imu, imu, g, t_stamps, sens, all_sens):
+def _without_earth(raw, z, psi, n, d, out):
+    """out <- the IMU sample raw with the Earth's rotation taken out at the state z and
+    heading psi (models/earth.py: imu_without_earth of earth_rate_body); n, d: the Earth
+    rate's north and down components (rad/s)."""
+    cps, sps = math.cos(psi), math.sin(psi)
+    cth, sth = math.cos(z[3]), math.sin(z[3])
+    cph, sph = math.cos(z[4]), math.sin(z[4])
+    wx = cth * cps * n - sth * d
+    wy = (sph * sth * cps - cph * sps) * n + sph * cth * d
+    wz = (cph * sth * cps + sph * sps) * n + cph * cth * d
+    out[0] = raw[0] - 2.0 * (wy * z[2] - wz * z[1])
+    out[1] = raw[1] - 2.0 * (wz * z[0] - wx * z[2])
+    out[2] = raw[2] - 2.0 * (wx * z[1] - wy * z[0])
+    out[3] = raw[3] - wx
+    out[4] = raw[4] - wy
+    out[5] = raw[5] - wz
+
+
+@njit
+def simulate_kernel(x0, errors, t_imu, imu, g, t_stamps, sens, all_sens, latitude, psi):
     """One segment's simulation (see oem_sim.simulate_numpy): X (N, 6) at the IMU samples,
     Xm (M, 6) at the measurement stamps, Sm (M, 6, 18) and Sa (N, 6, 18) sensitivities
-    (empty unless asked)."""
+    (empty unless asked), U (N, 6) the inputs as used (the samples less the Earth's
+    rotation when ``latitude`` (deg) is finite, with the headings psi (N,) rad)."""
     n = t_imu.shape[0]
     m = t_stamps.shape[0]
     X = np.empty((n, 6))
@@ -131,10 +153,24 @@ def simulate_kernel(x0, errors, t_imu, imu, g, t_stamps, sens, all_sens):
         S[i, i] = 1.0
     need = sens or all_sens
     u = np.empty(6)
+    U = np.empty((n, 6))
+    earth = math.isfinite(latitude)
+    lat = math.radians(latitude) if earth else 0.0
+    en, ed = OMEGA_EARTH * math.cos(lat), -OMEGA_EARTH * math.sin(lat)
+    if n > 0:
+        if earth:
+            _without_earth(imu[0], z, psi[0], en, ed, U[0])
+        else:
+            U[0] = imu[0]
     j = 0
     for k in range(n):
         for i in range(6):
             X[k, i] = z[i]
+        if k + 1 < n:  # sample k+1 corrected at the state at sample k (the filter's rule)
+            if earth:
+                _without_earth(imu[k + 1], z, psi[k + 1], en, ed, U[k + 1])
+            else:
+                U[k + 1] = imu[k + 1]
         if all_sens:
             Sa[k] = S
         tk = t_imu[k]
@@ -149,7 +185,7 @@ def simulate_kernel(x0, errors, t_imu, imu, g, t_stamps, sens, all_sens):
             else:  # a partial step to the stamp, the input interpolated at its middle
                 w = (0.5 * (tk + tm) - tk) / (t_imu[k + 1] - tk)
                 for i in range(6):
-                    u[i] = imu[k, i] + w * (imu[k + 1, i] - imu[k, i])
+                    u[i] = U[k, i] + w * (U[k + 1, i] - U[k, i])
                 xp, Phi, Bn, Bs, _ = _discretize(z, u, tm - tk, g)
                 for i in range(6):
                     Xm[j, i] = xp[i]
@@ -159,14 +195,14 @@ def simulate_kernel(x0, errors, t_imu, imu, g, t_stamps, sens, all_sens):
             j += 1
         if nxt:
             for i in range(6):
-                u[i] = 0.5 * (imu[k, i] + imu[k + 1, i])
+                u[i] = 0.5 * (U[k, i] + U[k + 1, i])
             x_next, Phi, Bn, Bs, _ = _discretize(z, u, t_imu[k + 1] - tk, g)
             if need:
                 _sens_step(S, Phi, Bn, Bs, Sn)
                 S, Sn = Sn, S
             for i in range(6):
                 z[i] = x_next[i]
-    return X, Xm, Sm, Sa
+    return X, Xm, Sm, Sa, U
 
 
 @njit

@@ -1,6 +1,7 @@
 """The batch output-error fit (core/oem*.py): kernels, sensitivities, recovery of the
 injected errors on simulated flights without process noise, several segments, fixed
-errors, the installation corrections, the recording filter pass and the verdict."""
+errors, the installation corrections, the recording filter pass, the verdict and the
+Earth's rotation."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 
 from flight_state_estimator.core import jit, oem, oem_sim
+from flight_state_estimator.core.models.earth import OMEGA_EARTH, earth_rate_body
 from flight_state_estimator.core.names import ERROR_NAMES, N_STATE
 from flight_state_estimator.core.oem_data import Segment
 from flight_state_estimator.core.oem_record import (
@@ -381,3 +383,48 @@ def test_autocorrelation_and_fast_len():
     rho = oem.autocorrelation(v, 3)
     assert rho[0] == 1.0 and np.all(np.abs(rho[1:]) < 0.05)
     assert math.isnan(oem.autocorrelation(np.zeros(0), 2)[0])
+
+
+# --- the Earth's rotation -------------------------------------------------------------------
+
+def _gyro_fit(r: sim.SimResult, latitude: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The product's path with ``latitude`` (deg, nan: not modelled): the gyro biases'
+    error (3,), their sigma (3,), and the Earth rate's body components at the true
+    attitude and heading at 50 deg N averaged over the flight (3,), rad/s."""
+    f = filter_then_fit([r], params(latitude=latitude))
+    assert f.converged
+    z = np.abs(f.errors - truth(r))[f.free] / f.error_sigmas()[f.free]
+    gyro = [ERROR_NAMES.index(f"bias_{k}") for k in "pqr"]
+    others = [i for i, e in enumerate(f.free.tolist()) if e not in gyro]
+    if math.isfinite(latitude) == math.isfinite(r.config.latitude):  # the right model
+        assert np.all(z[others] < 4.0), z
+    w = earth_rate_body(50.0, r.state[:, 6], r.state[:, 3], r.state[:, 4]).mean(axis=0)
+    return (f.errors - truth(r))[gyro], f.error_sigmas()[gyro], w
+
+
+def test_earth_rotation_in_the_fit():
+    """45 s flights at 50 deg N heading north and east, no IMU noise: with ``latitude``
+    the fit recovers the gyro biases within 3 sigma; without it bias_p and bias_q (known
+    to a fifth of the Earth rate) take the Earth rate's body components (their mean over
+    the flight), more than 3 sigma off, and move with heading as the Earth rate does. The
+    negative control: a flight on a non-rotating Earth fitted with ``latitude`` takes
+    minus the Earth rate."""
+    om = OMEGA_EARTH
+    d_none = {}
+    for psi0 in (0.0, 0.5 * math.pi):
+        r = flight(31, duration=45.0, latitude=50.0, psi0=psi0)
+        d, sg, w = _gyro_fit(r, 50.0)
+        assert np.all(np.abs(d) < 3.0 * sg), (psi0, d / sg)
+        assert np.all(sg[:2] < 0.2 * om)
+        d, sg, w = _gyro_fit(r, math.nan)
+        assert np.all(np.abs(d[:2] - w[:2]) < 0.25 * om), (psi0, d, w)
+        big = np.abs(w[:2]) > 0.5 * om
+        assert np.all(np.abs(d[:2][big]) > 3.0 * sg[:2][big]), (psi0, d / sg)
+        d_none[psi0] = (d, w)
+    (dn, wn), (de, we) = d_none.values()
+    assert np.all(np.abs((de - dn)[:2] - (we - wn)[:2]) < 0.25 * om), (de - dn, we - wn)
+    assert np.all(np.abs((we - wn)[:2]) > 0.4 * om)  # the heading did move the Earth rate
+    flat = flight(31, duration=45.0, psi0=0.0)
+    d, sg, w = _gyro_fit(flat, 50.0)
+    assert np.all(np.abs(d[:2] + w[:2]) < 0.25 * om), (d, w)
+    assert np.abs(d[0]) > 3.0 * sg[0]

@@ -254,6 +254,29 @@ def fit(segments: list[Segment], params: dict[str, Any], errors0: np.ndarray,
     )
 
 
+def information(fit_: OemFit, params: dict[str, Any], theta: np.ndarray, R: np.ndarray
+                ) -> np.ndarray:
+    """The information of the fit's parameters (``fit_.names``) at ``theta`` with the
+    measurement noise variances R (6,; OUTPUT_NAMES order): the Fisher information
+    sum J' R^-1 J of the fit's segments, simulated at theta, plus the priors' (P^-1 of
+    the estimated errors). At the true parameters and noise its inverse is the posterior
+    Cramer-Rao bound of the fit (:func:`posterior_crb`)."""
+    prior_sd = np.array([float(params["prior_sigma." + n]) for n in ERROR_NAMES])
+    mu = np.array([float(params["initial." + n]) for n in ERROR_NAMES])
+    free = fit_.free
+    prob = _Problem(fit_.segments, free, fit_.errors.copy(), mu[free],
+                    1.0 / prior_sd[free] ** 2, fit_.g)
+    ev = prob.evaluate(np.asarray(theta, float), jac=True)
+    return prob.normal(np.asarray(theta, float), ev, np.asarray(R, float))[0]
+
+
+def posterior_crb(fit_: OemFit, params: dict[str, Any], theta: np.ndarray, R: np.ndarray
+                  ) -> np.ndarray:
+    """The posterior Cramer-Rao bound (P, P) over ``fit_.names``: the inverse of
+    :func:`information` at theta (the true parameters) and R (the true noise)."""
+    return _inverse(information(fit_, params, theta, R))
+
+
 @dataclass
 class _Eval:
     """One segment evaluated at theta: states, corrected measurements, residuals, J."""

@@ -1,0 +1,78 @@
+"""A small seeded run of the output-error Monte Carlo (sim/oem_study.py; the full one is
+eval/oem_study.py, docs/results/oem.md): the exact model's sigmas at the fit's posterior
+Cramer-Rao bound, its Cramer-Rao ANEES in the chi-square band, the Earth rate absorbed by
+the gyro biases without ``latitude`` and not with it, and the report's tables."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flight_state_estimator.core.names import ERROR_NAMES
+from flight_state_estimator.core.stats import anees_band
+from flight_state_estimator.params.schema import defaults
+from flight_state_estimator.sim import oem_study as st
+
+SEEDS = (1000, 1001, 1002)
+
+
+@pytest.fixture(scope="module")
+def exact() -> dict:
+    return st.run_case("exact", list(SEEDS), 20.0, defaults())
+
+
+def test_exact_model_sigma_is_the_posterior_cramer_rao_bound(exact):
+    """No IMU noise, no model error: the fit's sigma is its PCRB (from the true
+    parameters) within 25 %, and the Cramer-Rao ANEES of the 21 errors is inside the
+    99 % chi-square band of 3 flights."""
+    assert exact["converged"] == exact["runs"] == len(SEEDS)
+    ratio = [exact["errors"][n]["sigma_over_pcrb"] for n in exact["informed"]]
+    assert len(ratio) >= 15
+    assert 0.9 < np.median(ratio) < 1.1, ratio
+    assert all(0.8 < r < 1.25 for r in ratio), ratio
+    lo, hi = anees_band(exact["dof"], exact["runs"], 0.99)
+    assert lo < exact["anees_cramer_rao"] < hi
+    assert exact["anees_band_95"] == pytest.approx(list(anees_band(21, 3, 0.95)))
+    io = exact["informed_over"]["rmse_over_sigma"]
+    assert 0.5 < io["median"] < 1.5
+
+
+def test_earth_rate_taken_in_by_the_gyro_biases_without_latitude():
+    """Two 30 s flights at 50 deg N with random headings: without ``latitude`` bias_q's
+    error follows the Earth rate's body component (slope near 1) and exceeds its sigma;
+    with it, it does not."""
+    p = defaults()
+    seeds = [1000, 1001]
+    miss = st.run_case("earth_missing", seeds, 30.0, p)["errors"]["bias_q"]
+    given = st.run_case("earth_given", seeds, 30.0, p)["errors"]["bias_q"]
+    assert 0.7 < miss["slope_on_earth_rate"] < 1.3, miss
+    assert miss["rmse_over_sigma"] > 1.5
+    assert miss["rmse_less_earth_rate_over_sigma"] < 1.5
+    assert given["rmse_over_sigma"] < 1.5
+    assert abs(given["slope_on_earth_rate"]) < 0.5, given
+
+
+def test_report_tables(exact, tmp_path):
+    """eval/oem_study.py's report: every error a row, the markers around it, and the doc's
+    section replaced between them only."""
+    path = Path(__file__).resolve().parents[2] / "eval" / "oem_study.py"
+    spec = importlib.util.spec_from_file_location("oem_study_eval", path)
+    assert spec is not None and spec.loader is not None
+    ev = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ev)
+    res = {"command": "test", "seeds": [SEEDS[0], SEEDS[-1]], "runs_per_case": len(SEEDS),
+           "duration_s": 20.0, "latitude_deg": st.LATITUDE, "cpu_s_per_flight": 1.0,
+           "cases": {"exact": exact}}
+    text = ev.report(res)
+    assert text.startswith(ev.BEGIN) and text.endswith(ev.END)
+    for n in ERROR_NAMES:
+        assert f"| {n} |" in text
+    doc = tmp_path / "oem.md"
+    doc.write_text(f"# head\n\n{ev.BEGIN}\nPLACEHOLDER\n{ev.END}\n\ntail\n")
+    ev.write_doc(res, doc)
+    out = doc.read_text()
+    assert out.startswith("# head\n\n" + ev.BEGIN) and out.endswith(ev.END + "\n\ntail\n")
+    assert "PLACEHOLDER" not in out

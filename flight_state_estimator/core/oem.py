@@ -34,6 +34,12 @@ causes). With the configured ``noise.ax`` ... ``noise.r`` its share of the covar
 M^-1 Cov(sum_m a_m dx_m) M^-1 (a_m = sum J' R^-1 h over the rows at stamp m, dx the
 states' response to the noise), by the adjoint of the transitions (oem_sim.input_noise):
 reported beside the product's sigma (``cov_imu``), and the verdict says when it dominates.
+
+:func:`information` / :func:`posterior_crb` give the fit's information and its posterior
+Cramer-Rao bound at given (true) parameters, for the Monte Carlo (sim/oem_study.py).
+
+One module of about 520 lines: the cost, the normal equations, the line search and the
+two extra bounds all work on the same parameter bookkeeping (``_Problem``).
 """
 
 from __future__ import annotations

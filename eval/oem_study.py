@@ -1,6 +1,7 @@
 """Monte Carlo of the output-error fit on simulated flights: are its sigmas right?
 
     .venv/bin/python eval/oem_study.py                  # 50 seeds x 5 cases, 60 s flights
+    .venv/bin/python eval/oem_study.py --cases imu_noise --merge   # one more case
     .venv/bin/python eval/oem_study.py --seeds 10 --duration 30 --cases exact earth_given
     .venv/bin/python eval/oem_study.py --report-only    # the doc section from the JSON
 
@@ -194,6 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--raw", type=Path, default=None,
                     help="also keep every flight's arrays here (.npz)")
+    ap.add_argument("--merge", action="store_true",
+                    help="add the cases run to those of the JSON (same seeds and duration)")
     ap.add_argument("--report-only", action="store_true",
                     help="rewrite the doc section from the JSON")
     args = ap.parse_args(argv)
@@ -201,6 +204,17 @@ def main(argv: list[str] | None = None) -> int:
         write_doc(json.loads(args.out.read_text()))
         return 0
     res = run(args.cases, args.seeds, args.duration, args.jobs, args.raw)
+    if args.merge:
+        old = json.loads(args.out.read_text())
+        if (old["runs_per_case"], old["duration_s"]) != (res["runs_per_case"],
+                                                         res["duration_s"]):
+            raise SystemExit("--merge: the JSON has other seeds or another duration")
+        res["command"] = old["command"] + "; " + res["command"]
+        res["cases"] = {c: res["cases"].get(c, old["cases"].get(c))
+                        for c in st.CASES if c in res["cases"] or c in old["cases"]}
+        n_old, n_new = len(old["cases"]), len(args.cases)
+        res["cpu_s_per_flight"] = ((old["cpu_s_per_flight"] * n_old + res["cpu_s_per_flight"]
+                                    * n_new) / (n_old + n_new))
     args.out.write_text(json.dumps(res, indent=1) + "\n")
     print(report(res))
     print(f"\nwrote {args.out}")

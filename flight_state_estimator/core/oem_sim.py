@@ -17,9 +17,13 @@ dy/d(x0, errors) = H_x S + H_errors.
 With ``latitude`` given, the Earth's rotation is taken out of every IMU sample inside the
 simulation as the filter takes it out (models/earth.py): sample k+1 at the simulated
 attitude and velocity of sample k (the filter's state before the step) and the heading
-held from the attitude input. The sensitivities leave the correction's own dependence on
-the state out (a change of 1 rad in attitude moves it by the Earth rate, 7.3e-5 rad/s:
-a relative 1e-4 of the input's sensitivities); the cost is evaluated with it exactly.
+held from the attitude input; unlike the filter, as the sensors measure it, times
+(1 + their scale errors): the filter's rule leaves scale * Earth rate in the rates
+(1.5e-6 rad/s at a 2 % scale error, a third of a batch sigma of bias_p on a 60 s flight;
+the Monte Carlo's ANEES showed it, eval/oem_study.py). The sensitivities leave the
+correction's own dependence on the state and the scales out (a change of 1 rad in
+attitude moves it by the Earth rate, 7.3e-5 rad/s: a relative 1e-4 of the input's
+sensitivities); the cost is evaluated with it exactly.
 
 The IMU's own noise is process noise to this model: :func:`input_noise` propagates it to
 the estimate with the adjoint of the same transitions (lambda_k = lambda_{k+1} Phi_k +
@@ -60,8 +64,9 @@ def simulate(x0: np.ndarray, errors: np.ndarray, t_imu: np.ndarray, imu: np.ndar
     sensitivities if ``sens``, Sa (N, 6, 18) at the IMU stamps if ``all_sens`` (empty
     arrays otherwise), U (N, 6) the inputs as used). ``imu``: measured FRD samples (N, 6);
     ``errors``: the 21 errors. With a finite ``latitude`` (deg) the Earth's rotation is
-    taken out of every sample as the filter does it (models/earth.py): sample k+1 at the
-    simulated state of sample k (sample 0 at x0) and the heading psi[k+1] (rad, (N,))."""
+    taken out of every sample (models/earth.py, times 1 + the input scale errors): sample
+    k+1 at the simulated state of sample k (sample 0 at x0) and the heading psi[k+1]
+    (rad, (N,))."""
     n = np.asarray(t_imu).size
     earth = math.isfinite(latitude)
     if earth and (psi is None or np.asarray(psi).size != n):
@@ -96,7 +101,7 @@ def simulate_numpy(x0: np.ndarray, errors: np.ndarray, t_imu: np.ndarray, imu: n
         if not earth:
             return imu[j]
         return imu_without_earth(imu[j], earth_rate_body(latitude, psi[j], x[3], x[4]),
-                                 x[0:3])
+                                 x[0:3], x[N_STATE + N_INPUT : N_STATE + 2 * N_INPUT])
 
     def step(z: np.ndarray, S: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, ...]:
         z1, A, _, _ = model.propagate_numpy(z, u, dt)

@@ -11,7 +11,12 @@ import numpy as np
 import pytest
 
 from flight_state_estimator.core import jit, oem, oem_sim
-from flight_state_estimator.core.models.earth import OMEGA_EARTH, earth_rate_body
+from flight_state_estimator.core.models.earth import (
+    OMEGA_EARTH,
+    earth_rate_body,
+    imu_with_earth,
+    imu_without_earth,
+)
 from flight_state_estimator.core.names import ERROR_NAMES, N_STATE
 from flight_state_estimator.core.oem_data import Segment
 from flight_state_estimator.core.oem_record import (
@@ -400,6 +405,20 @@ def _gyro_fit(r: sim.SimResult, latitude: float) -> tuple[np.ndarray, np.ndarray
         assert np.all(z[others] < 4.0), z
     w = earth_rate_body(50.0, r.state[:, 6], r.state[:, 3], r.state[:, 4]).mean(axis=0)
     return (f.errors - truth(r))[gyro], f.error_sigmas()[gyro], w
+
+
+def test_earth_rotation_out_as_the_sensors_measure_it():
+    """With the scale errors, imu_without_earth inverts what a strapdown IMU with those
+    errors measures: (1 + s) (true + Earth's) + b -> (1 + s) true + b, the model's input."""
+    rng = np.random.default_rng(5)
+    true, b, s = rng.normal(size=6), rng.normal(size=6), 0.05 * rng.normal(size=6)
+    w = earth_rate_body(50.0, 0.7, 0.1, -0.2)
+    v = np.array([120.0, 3.0, 5.0])
+    sensed = (1.0 + s) * imu_with_earth(true, w, v) + b
+    np.testing.assert_allclose(imu_without_earth(sensed, w, v, s), (1.0 + s) * true + b,
+                               rtol=0, atol=1e-12)
+    off = imu_without_earth(sensed, w, v) - ((1.0 + s) * true + b)  # the filter's rule
+    np.testing.assert_allclose(off[3:], s[3:] * w, rtol=1e-9, atol=0)
 
 
 def test_earth_rotation_in_the_fit():

@@ -114,20 +114,22 @@ def _accumulate(out, K, q):
 @njit
 def _without_earth(raw, z, psi, n, d, out):
     """out <- the IMU sample raw with the Earth's rotation taken out at the state z and
-    heading psi (models/earth.py: imu_without_earth of earth_rate_body); n, d: the Earth
-    rate's north and down components (rad/s)."""
+    heading psi, times 1 + the input scale errors of z (models/earth.py: imu_without_earth
+    of earth_rate_body with the scale); n, d: the Earth rate's north and down components
+    (rad/s)."""
     cps, sps = math.cos(psi), math.sin(psi)
     cth, sth = math.cos(z[3]), math.sin(z[3])
     cph, sph = math.cos(z[4]), math.sin(z[4])
     wx = cth * cps * n - sth * d
     wy = (sph * sth * cps - cph * sps) * n + sph * cth * d
     wz = (cph * sth * cps + sph * sps) * n + cph * cth * d
-    out[0] = raw[0] - 2.0 * (wy * z[2] - wz * z[1])
-    out[1] = raw[1] - 2.0 * (wz * z[0] - wx * z[2])
-    out[2] = raw[2] - 2.0 * (wx * z[1] - wy * z[0])
-    out[3] = raw[3] - wx
-    out[4] = raw[4] - wy
-    out[5] = raw[5] - wz
+    # as the sensor measures them: times (1 + its scale error), z[12:18]
+    out[0] = raw[0] - (1.0 + z[12]) * 2.0 * (wy * z[2] - wz * z[1])
+    out[1] = raw[1] - (1.0 + z[13]) * 2.0 * (wz * z[0] - wx * z[2])
+    out[2] = raw[2] - (1.0 + z[14]) * 2.0 * (wx * z[1] - wy * z[0])
+    out[3] = raw[3] - (1.0 + z[15]) * wx
+    out[4] = raw[4] - (1.0 + z[16]) * wy
+    out[5] = raw[5] - (1.0 + z[17]) * wz
 
 
 @njit

@@ -45,12 +45,15 @@ def earth_rate_body(lat_deg: float, psi: np.ndarray | float, theta: np.ndarray |
 
 
 def imu_without_earth(imu_frd: np.ndarray, omega_ie_b: np.ndarray,
-                      velocity: np.ndarray) -> np.ndarray:
+                      velocity: np.ndarray, scale: np.ndarray | None = None) -> np.ndarray:
     """An IMU sample (ax, ay, az, p, q, r; FRD) with the Earth's rotation taken out: rates
-    minus omega_ie_b, specific force minus 2 omega_ie_b x velocity (body FRD, m/s)."""
+    minus omega_ie_b, specific force minus 2 omega_ie_b x velocity (body FRD, m/s); with
+    ``scale`` (6,; the sensors' scale errors) both as the sensors measure them, times
+    (1 + scale)."""
     out = np.array(imu_frd, dtype=float)
-    out[..., 3:6] -= omega_ie_b
-    out[..., 0:3] -= 2.0 * np.cross(omega_ie_b, velocity)
+    k = np.ones(6) if scale is None else 1.0 + np.asarray(scale, float)
+    out[..., 3:6] -= k[3:6] * omega_ie_b
+    out[..., 0:3] -= k[0:3] * 2.0 * np.cross(omega_ie_b, velocity)
     return out
 
 

@@ -19,6 +19,7 @@ import argparse
 import json
 import math
 import multiprocessing as mp
+import re
 import sys
 import time
 from pathlib import Path
@@ -51,7 +52,7 @@ def run(cases: list[str], seeds: int, duration: float, jobs: int, raw: Path | No
         ) -> dict[str, Any]:
     p = defaults()
     out: dict[str, Any] = {
-        "command": "eval/oem_study.py " + " ".join(sys.argv[1:]),
+        "command": "eval/oem_study.py " + re.sub(r" --raw \S+", "", " ".join(sys.argv[1:])),
         "seeds": [SEED0, SEED0 + seeds - 1], "runs_per_case": seeds, "duration_s": duration,
         "latitude_deg": st.LATITUDE, "cases": {}}
     work = [(c, SEED0 + s, duration) for c in cases for s in range(seeds)]
@@ -135,6 +136,14 @@ def report(res: dict[str, Any]) -> str:
             f"{_f(r['anees'])} | {_f(r['anees_cramer_rao'])} | "
             f"{_f(r['anees_floored_in_matrix'])} | "
             f"{_f(r['anees_band_95'][0])}-{_f(r['anees_band_95'][1])} | {_f(lag)} |")
+    if "imu_noise" in cases:
+        r = cases["imu_noise"]
+        L += ["", "With the IMU's noise (case imu_noise), `sigma` with the IMU noise's share "
+              "added (`oem.error_sigma_with_imu_noise`): RMSE / bound "
+              f"{_range(r['informed_over']['rmse_over_sigma_with_imu_noise'])}, "
+              f"{r['informed_over']['rmse_over_sigma_with_imu_noise']['within_1_2']}/"
+              f"{r['informed_over']['rmse_over_sigma_with_imu_noise']['of']} within 1.2; "
+              f"ANEES with the share in the covariance {_f(r['anees_with_imu_noise'])}."]
     if "exact" in cases:
         io = cases["exact"]["informed_over"]
         L += ["", "The exact model (case exact): the fit's sigma over its PCRB, median "

@@ -48,10 +48,11 @@ flight_state_estimator:
     # near 45 deg latitude); elsewhere set it from models.gravity.wgs84_normal_gravity, or the
     # error shows up in bias_az. [m/s^2; [9.7, 9.9]; read-only while running]
     gravity: 9.80665
-    # Geodetic latitude of the flight. Set: the model includes the Earth's rotation, the Earth
-    # rate in the gyros and the Coriolis acceleration (with the heading of the attitude input;
-    # core/models/earth.py); unset (.nan, the default): the gyro biases take the Earth rate in
-    # (7.3e-5 rad/s at most). [deg; [-90, 90] or .nan (unset); read-only while running]
+    # Geodetic latitude of the flight. Set: the model (of the filters and of the output-error
+    # fit) includes the Earth's rotation, the Earth rate in the gyros and the Coriolis
+    # acceleration (with the heading of the attitude input; core/models/earth.py); unset
+    # (.nan, the default): the gyro biases take the Earth rate in (7.3e-5 rad/s at most).
+    # [deg; [-90, 90] or .nan (unset); read-only while running]
     # latitude: 45.0   (unset by default)
     # Body axes of imu/data: flu = REP-103 (x forward, y left, z up); frd = the driver already
     # publishes x forward, y right, z down. [one of flu, frd; read-only while running]

@@ -255,7 +255,8 @@ def _filter_frames_gravity() -> _Group:
         ParamSpec(
             "latitude", float, math.nan, -90.0, 90.0, unit="deg", unset_ok=True,
             description=(
-                "Geodetic latitude of the flight. Set: the model includes the Earth's "
+                "Geodetic latitude of the flight. Set: the model (of the filters and of "
+                "the output-error fit) includes the Earth's "
                 "rotation, the Earth rate in the gyros and the Coriolis acceleration (with "
                 "the heading of the attitude input; core/models/earth.py); unset (.nan, the "
                 "default): the gyro biases take the Earth rate in (7.3e-5 rad/s at most)."

@@ -34,6 +34,12 @@ causes). With the configured ``noise.ax`` ... ``noise.r`` its share of the covar
 M^-1 Cov(sum_m a_m dx_m) M^-1 (a_m = sum J' R^-1 h over the rows at stamp m, dx the
 states' response to the noise), by the adjoint of the transitions (oem_sim.input_noise):
 reported beside the product's sigma (``cov_imu``), and the verdict says when it dominates.
+
+:func:`information` / :func:`posterior_crb` give the fit's information and its posterior
+Cramer-Rao bound at given (true) parameters, for the Monte Carlo (sim/oem_study.py).
+
+One module of about 520 lines: the cost, the normal equations, the line search and the
+two extra bounds all work on the same parameter bookkeeping (``_Problem``).
 """
 
 from __future__ import annotations
@@ -160,8 +166,9 @@ class OemFit:
         sensitivities and the coloured covariance, and the sensitivities Sa (N, 6, 18)
         (one more simulation)."""
         prep = self.segments[s]
-        _, _, _, Sa = simulate(self.x0[s], self.errors, prep.t_imu, prep.imu, self.g,
-                               prep.stamps[:0], sens=False, all_sens=True)
+        _, _, _, Sa, _ = simulate(self.x0[s], self.errors, prep.t_imu, prep.imu, self.g,
+                                  prep.stamps[:0], sens=False, all_sens=True,
+                                  latitude=prep.latitude, psi=prep.psi)
         n = Sa.shape[0]
         z = np.empty((n, N_AUG))
         z[:, :N_STATE] = self.states[s]
@@ -253,6 +260,29 @@ def fit(segments: list[Segment], params: dict[str, Any], errors0: np.ndarray,
     )
 
 
+def information(fit_: OemFit, params: dict[str, Any], theta: np.ndarray, R: np.ndarray
+                ) -> np.ndarray:
+    """The information of the fit's parameters (``fit_.names``) at ``theta`` with the
+    measurement noise variances R (6,; OUTPUT_NAMES order): the Fisher information
+    sum J' R^-1 J of the fit's segments, simulated at theta, plus the priors' (P^-1 of
+    the estimated errors). At the true parameters and noise its inverse is the posterior
+    Cramer-Rao bound of the fit (:func:`posterior_crb`)."""
+    prior_sd = np.array([float(params["prior_sigma." + n]) for n in ERROR_NAMES])
+    mu = np.array([float(params["initial." + n]) for n in ERROR_NAMES])
+    free = fit_.free
+    prob = _Problem(fit_.segments, free, fit_.errors.copy(), mu[free],
+                    1.0 / prior_sd[free] ** 2, fit_.g)
+    ev = prob.evaluate(np.asarray(theta, float), jac=True)
+    return prob.normal(np.asarray(theta, float), ev, np.asarray(R, float))[0]
+
+
+def posterior_crb(fit_: OemFit, params: dict[str, Any], theta: np.ndarray, R: np.ndarray
+                  ) -> np.ndarray:
+    """The posterior Cramer-Rao bound (P, P) over ``fit_.names``: the inverse of
+    :func:`information` at theta (the true parameters) and R (the true noise)."""
+    return _inverse(information(fit_, params, theta, R))
+
+
 @dataclass
 class _Eval:
     """One segment evaluated at theta: states, corrected measurements, residuals, J."""
@@ -261,6 +291,8 @@ class _Eval:
     y: np.ndarray
     res: np.ndarray
     J: np.ndarray | None
+    U: np.ndarray
+    """The inputs (N, 6) as the simulation used them (less the Earth's rotation)."""
     h: np.ndarray | None = None
     """d y_model / d x at each row's stamp minus the corrections' own (R, 6)."""
 
@@ -299,12 +331,14 @@ class _Problem:
         out = []
         for s, prep in enumerate(self.preps):
             x0 = theta[N_STATE * s : N_STATE * (s + 1)]
-            X, Xm, Sm, _ = simulate(x0, e, prep.t_imu, prep.imu, self.g, prep.stamps, sens=jac)
-            y = prep.measurements(Xm, e)
+            X, Xm, Sm, _, U = simulate(x0, e, prep.t_imu, prep.imu, self.g, prep.stamps,
+                                       sens=jac, latitude=prep.latitude, psi=prep.psi)
+            imu_at = prep.inputs_at(U)
+            y = prep.measurements(Xm, e, imu_at)
             res, rows, h = residual_rows(Xm, Sm, e, prep.stamp, prep.channel, y, jac)
             J = None
             if jac and prep.state_dependent:  # the corrections move with theta too
-                Dx, De = prep.correction_jacobian(Xm, e, y)
+                Dx, De = prep.correction_jacobian(Xm, e, y, imu_at)
                 rows[:, :N_SENS] -= np.einsum("ri,ric->rc", Dx, Sm[prep.stamp])
                 rows[:, N_STATE:] -= De
                 h = h - Dx
@@ -313,7 +347,7 @@ class _Problem:
                 sub = rows[:, cols]
                 J[:, N_STATE * s : N_STATE * (s + 1)] = sub[:, :N_STATE]
                 J[:, self.n0 :] = sub[:, N_STATE:]
-            out.append(_Eval(X, y, res, J, h if jac else None))
+            out.append(_Eval(X, y, res, J, U, h if jac else None))
         return out
 
     def input_noise_middle(self, theta: np.ndarray, ev: list[_Eval], q: np.ndarray
@@ -329,7 +363,7 @@ class _Problem:
             if ev_s.J is None or ev_s.h is None or prep.t_imu.size < 2 or not prep.n_rows:
                 continue
             x0 = theta[N_STATE * s : N_STATE * (s + 1)]
-            Phis, Bns = transitions(x0, e, prep.t_imu, prep.imu, self.g)
+            Phis, Bns = transitions(x0, e, prep.t_imu, ev_s.U, self.g)
             k = np.clip(np.searchsorted(prep.t_imu, prep.stamps, side="right") - 1, 0,
                         prep.t_imu.size - 1)
             Jw = ev_s.J / R[prep.channel][:, None]

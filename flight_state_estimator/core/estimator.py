@@ -52,6 +52,7 @@ from .names import (
     ERROR_NAMES,
     G_STATIC,
     INPUT_NAMES,
+    INPUT_SCALE_NAMES,
     KIND_OUTPUTS,
     N_AUG,
     N_INPUT,
@@ -70,6 +71,8 @@ KIND_ORDER = {"air_data": 0, "altitude": 1, "attitude": 2, "imu": 3}
 """Order of samples with equal stamps: measurements first, in this order, then the IMU."""
 
 _CHANNELS = {k: np.array([OUTPUT_INDEX[o] for o in outs]) for k, outs in KIND_OUTPUTS.items()}
+_IMU_SCALE = np.array([AUG_INDEX[n] for n in INPUT_SCALE_NAMES])
+"""The IMU's scale errors (ax ... r) in the augmented state."""
 """Output channels of each measurement kind (read-only, shared)."""
 for _ch in _CHANNELS.values():
     _ch.flags.writeable = False
@@ -794,8 +797,8 @@ class FlightEstimator:
 
     def _without_earth(self, imu: np.ndarray) -> np.ndarray:
         """The IMU sample with the Earth's rotation taken out (``latitude``; models/earth.py),
-        at the estimate's attitude and velocity and the last measured heading (no heading
-        measured: north, counted)."""
+        at the estimate's attitude, velocity and IMU scale errors and the last measured
+        heading (no heading measured: north, counted)."""
         assert self.filter is not None and self._latitude is not None
         z = self.filter.z_view()
         psi = self.psi
@@ -803,7 +806,8 @@ class FlightEstimator:
             self.counters.bump(self.counters.skipped, "earth_rate_without_heading")
             psi = 0.0
         w = earth_rate_body(self._latitude, psi, z[3], z[4])
-        return imu_without_earth(imu, w, z[0:3])
+        # as the sensors measure it, times 1 + their scale errors (the output-error fit's rule)
+        return imu_without_earth(imu, w, z[0:3], z[_IMU_SCALE])
 
     def _air_data_at_imu(self, m: _Pending, imu: np.ndarray) -> _Pending:
         """The air data of m moved from the sensor (air_data_position) to the IMU, where the

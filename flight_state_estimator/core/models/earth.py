@@ -15,8 +15,9 @@ attitude input), so the instrument errors are the sensors' own; the simulator pu
 (:func:`imu_with_earth`). The transport rate (the local level frame turning as the
 aircraft moves over the round Earth, about v / 6.4e6 m rad/s: 2e-5 at 130 m/s) is not
 modelled. Sensor errors in scale multiply the Earth rate as well (a 1 % scale: 7e-7 rad/s):
-the filter leaves that in (far below its sigmas); the output-error fit takes it out too
-(``scale`` of :func:`imu_without_earth`), as it is a third of a batch sigma of bias_p.
+the filters and the output-error fit take that out too (``scale`` of
+:func:`imu_without_earth`, at the current estimate of the scale errors): far below the
+filters' sigmas, but a third of a batch sigma of bias_p.
 """
 
 from __future__ import annotations

@@ -23,10 +23,11 @@ B = sum_ij J_i' R^-1 Rvv(i - j) R^-1 J_j over all lags, Rvv the residuals' sampl
 auto- and cross-correlations within a segment (channels of kinds with the same stamps
 correlated with each other, other pairs taken as uncorrelated); computed by FFT as
 B = 1/n sum_m w(m) w(m)', w(m) = sum_i J_i' R^-1 v(i + m). The product's sigma is the
-coloured bound, but never below the Cramer-Rao one: it covers residuals coloured by model
-error, which the Cramer-Rao bound does not; on white residuals the all-lag estimate
-comes out about 15 % below the Cramer-Rao bound (a finite-sample bias; the scatter is the
-Cramer-Rao bound's, eval/oem_study.py), so it is floored there.
+coloured bound, but never below the Cramer-Rao one in any direction: it covers residuals
+coloured by model error, which the Cramer-Rao bound does not; on white residuals the
+all-lag estimate comes out below the Cramer-Rao bound (about 15 % on the diagonal, far more
+in the directions where the sensitivities vary slowly; the scatter is the Cramer-Rao
+bound's, eval/oem_study.py), so it is floored there (:func:`floored_covariance`).
 
 Neither bound knows the IMU's own noise: the model takes the IMU samples as exact, so their
 noise is process noise that no residual shows in full (the fit follows the drift it
@@ -90,8 +91,8 @@ class OemFit:
     names: list[str]
     theta: np.ndarray
     cov: np.ndarray
-    """The product's covariance: the coloured-residual one with every sigma at least its
-    Cramer-Rao bound (rows and columns scaled, its correlations kept)."""
+    """The product's covariance: the coloured-residual one floored at the Cramer-Rao bound
+    in every direction (:func:`floored_covariance`)."""
     cov_cr: np.ndarray
     """The Cramer-Rao covariance."""
     cov_coloured: np.ndarray
@@ -240,9 +241,7 @@ def fit(segments: list[Segment], params: dict[str, Any], errors0: np.ndarray,
     B = prob.coloured_middle(ev, R) + np.diag(prob.prior_info_full())
     cov_mk = cov_cr @ B @ cov_cr
     cov_mk = 0.5 * (cov_mk + cov_mk.T)
-    # white residuals: the all-lag estimate comes out ~15 % low (eval/oem_study.py)
-    k = np.maximum(1.0, np.sqrt(np.diag(cov_cr) / np.maximum(np.diag(cov_mk), 1e-300)))
-    cov = cov_mk * np.outer(k, k)
+    cov = floored_covariance(cov_mk, cov_cr)
     q = np.array([float(params["noise." + n]) for n in INPUT_NAMES]) ** 2
     cov_imu = cov_cr @ prob.input_noise_middle(theta, ev, q) @ cov_cr
     n_seg = len(segments)
@@ -295,6 +294,26 @@ class _Eval:
     """The inputs (N, 6) as the simulation used them (less the Earth's rotation)."""
     h: np.ndarray | None = None
     """d y_model / d x at each row's stamp minus the corrections' own (R, 6)."""
+
+
+def floored_covariance(cov_coloured: np.ndarray, cov_cr: np.ndarray) -> np.ndarray:
+    """The coloured-residual covariance floored at the Cramer-Rao one in every direction:
+    the smallest C >= both (Loewner order) of the form Cr^1/2 V max(L, 1) V' Cr^1/2, with
+    V L V' the eigendecomposition of Cr^-1/2 C_col Cr^-1/2 (unit-diagonal scaled). The
+    all-lag sum can cancel where the sensitivities vary slowly, leaving directions far
+    below the Cramer-Rao bound (eigenvalues down to 0.01 of it on white residuals, a
+    covariance whose NEES is 4.7 per dof although each sigma is right: eval/oem_study.py);
+    flooring only the diagonal kept them."""
+    d = np.sqrt(np.maximum(np.diag(cov_cr), 1e-300))
+    dd = np.outer(d, d)
+    s, U = np.linalg.eigh(0.5 * (cov_cr + cov_cr.T) / dd)
+    keep = s > 1e-12 * max(float(s.max()), 1e-300)
+    half = (U[:, keep] * np.sqrt(s[keep])) @ U[:, keep].T  # Cr^1/2 (scaled)
+    half_pinv = (U[:, keep] / np.sqrt(s[keep])) @ U[:, keep].T
+    lam, V = np.linalg.eigh(half_pinv @ (cov_coloured / dd) @ half_pinv)
+    W = half @ V
+    out = (W * np.maximum(lam, 1.0)) @ W.T * dd
+    return 0.5 * (out + out.T)
 
 
 def _inverse(M: np.ndarray) -> np.ndarray:

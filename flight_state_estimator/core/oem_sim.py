@@ -17,10 +17,10 @@ dy/d(x0, errors) = H_x S + H_errors.
 With ``latitude`` given, the Earth's rotation is taken out of every IMU sample inside the
 simulation as the filter takes it out (models/earth.py): sample k+1 at the simulated
 attitude and velocity of sample k (the filter's state before the step) and the heading
-held from the attitude input; unlike the filter, as the sensors measure it, times
-(1 + their scale errors): the filter's rule leaves scale * Earth rate in the rates
-(1.5e-6 rad/s at a 2 % scale error, a third of a batch sigma of bias_p on a 60 s flight;
-the Monte Carlo's ANEES showed it, eval/oem_study.py). The sensitivities leave the
+held from the attitude input; as the sensors measure it, times (1 + their scale errors),
+as the filter does too (leaving scale * Earth rate in the rates, 1.5e-6 rad/s at a 2 %
+scale error, is a third of a batch sigma of bias_p on a 60 s flight; the Monte Carlo's
+ANEES showed it, eval/oem_study.py). The sensitivities leave the
 correction's own dependence on the state and the scales out (a change of 1 rad in
 attitude moves it by the Earth rate, 7.3e-5 rad/s: a relative 1e-4 of the input's
 sensitivities); the cost is evaluated with it exactly.

@@ -1055,8 +1055,8 @@ def _linearity_section() -> list[str]:
     err = [n for n in ERROR_NAMES if n != "bias_h"]
 
     def worst(cfg: str, k: int = 5) -> str:
-        f = c[cfg]["final"]
-        top = sorted(err, key=lambda n: -f[n])[:k]
+        f = c[cfg]["final"]  # the errors the diagnosis measured (an older run: fewer)
+        top = sorted((n for n in err if n in f), key=lambda n: -f[n])[:k]
         return ", ".join(f"`{n}` {f[n]:.1f}" for n in top)
 
     def curve(cfg: str) -> str:

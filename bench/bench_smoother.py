@@ -23,7 +23,6 @@ import json
 import os
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -32,16 +31,11 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
-from flight_state_estimator.replay import pipeline as replay  # noqa: E402
+from bench_oem import run  # noqa: E402  (the timed replay of one method, as bench_oem times it)
+
 from flight_state_estimator.sim import cli as sim_cli  # noqa: E402
-
-
-def run(bag: Path, out: Path, method: str) -> tuple[float, dict]:
-    t0 = time.perf_counter()
-    s = replay.replay_bag(bag, out, {}, report=False, write_bag=False, force=True,
-                          method=method)
-    return time.perf_counter() - t0, s
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -72,8 +73,6 @@ class _Row:
 
 def oem_result(job: ReplayJob, tmp: Path, run: OutputPass) -> ReplayResult:
     """The fit after the filter pass ``run``: its outputs written into ``tmp``."""
-    from .pipeline import ReplayResult
-
     p = job.params
     filt = build_summary(job, run)
     t0 = time.perf_counter()
@@ -83,55 +82,52 @@ def oem_result(job: ReplayJob, tmp: Path, run: OutputPass) -> ReplayResult:
         raise ReplayError(one_line(err)) from None
     t1 = time.perf_counter()
     history = Reservoir(len(CSV_COLUMNS))
-    probe = run.rec.bag
-    frame = probe.imu_frame_id if probe is not None else "imu_link"
-    rows, last, bag_sink = _write_outputs(job, tmp, fit, segs, history, frame,
-                                          run.est.model.input_var)
+    rate = float(p["publish_rate"])
+    n = sum(s.t_imu.size for s in segs)
+    span = sum(float(s.t_imu[-1] - s.t_imu[0]) for s in segs)
+    last: dict[str, Any] = {}
+
+    def fill(csv: CsvSink, bag: BagSink | None) -> None:
+        for s, seg in enumerate(segs):
+            z, var, Sa = fit.history(s)
+            stamps = seg.imu_stamps or seg.t_imu.tolist()
+            for k, t in enumerate(stamps):
+                csv.add(_Row(t, z[k], var[k]))
+            if bag is not None:
+                _bag_ticks(bag, fit, s, seg, stamps, z, Sa)
+            last.update(z=z[-1], var=var[-1],
+                        var_cr=np.diagonal(fit.covariance_at(s, Sa[-1:], cr=True)[0]))
+
+    rows, bag_sink = write_offline_outputs(
+        job, tmp, run, history, n if rate == 0.0 else min(n, int(span * rate) + 1), fill)
     t2 = time.perf_counter()
     summary = oem_summary(job, run, filt, fit, segs, last, rows, bag_sink)
     summary["timing"]["oem_fit_s"] = t1 - t0
     summary["timing"]["oem_outputs_s"] = t2 - t1
-    summary["runtime_s"] = filt["runtime_s"] + (t2 - t0)
-    dur = summary["duration_s"]
-    summary["realtime_factor"] = dur / summary["runtime_s"] if summary["runtime_s"] > 0 else None
-    return ReplayResult(summary=summary, estimates=history.array(),
-                        innovations={k: r.array() for k, r in run.rec.innov.items()},
-                        nis={k: r.array() for k, r in run.rec.nis_hist.items()},
-                        truth=job.truth, bag=job.bag, params=p, oem=fit)
+    return offline_result(job, run, filt, summary, t2 - t0, history, oem=fit)
 
 
-def _write_outputs(job: ReplayJob, tmp: Path, fit: OemFit, segs: list[Segment],
-                   history: Reservoir, frame: str, input_var: np.ndarray
-                   ) -> tuple[int, dict[str, Any], BagSink | None]:
-    """estimates.csv and the output bag from the fit's histories; (rows, the last row's
-    z / sigma / covariance-sigma under Cramer-Rao, the bag sink or None)."""
+def write_offline_outputs(job: ReplayJob, tmp: Path, run: OutputPass, history: Reservoir,
+                          bag_ticks: int, fill: Callable[[CsvSink, BagSink | None], None]
+                          ) -> tuple[int, BagSink | None]:
+    """estimates.csv and the output bag of an offline method after its filter pass:
+    ``fill(csv, bag)`` adds the rows (bag None without an output bag; ``bag_ticks`` its
+    expected messages per topic, which decides where it is written); both are closed when
+    fill returns and aborted when it raises. (CSV rows at csv_rate, the bag sink or None.)"""
     p = job.params
-    rate = float(p["publish_rate"])
     bag: BagSink | None = None
-    last: dict[str, Any] = {}
-    n_rows = 0
     try:
         with open(tmp / CSV_NAME, "wb") as fh:
-            csv = CsvSink(fh, history, float(job.params["csv_rate"]))
+            csv = CsvSink(fh, history, float(p["csv_rate"]))
             try:
                 if job.write_bag:
-                    n = sum(s.t_imu.size for s in segs)
-                    span = sum(float(s.t_imu[-1] - s.t_imu[0]) for s in segs)
-                    ticks = n if rate == 0.0 else min(n, int(span * rate) + 1)
-                    bag = BagSink(tmp / BAG_NAME, p, rate, job.out_topics,
-                                  in_child=bag_in_child(ticks), input_var=input_var)
-                    bag.imu_frame_id = frame
-                for s, seg in enumerate(segs):
-                    z, var, Sa = fit.history(s)
-                    stamps = seg.imu_stamps or seg.t_imu.tolist()
-                    for k, t in enumerate(stamps):
-                        csv.add(_Row(t, z[k], var[k]))
-                    if bag is not None:
-                        _bag_ticks(bag, fit, s, seg, stamps, z, Sa)
-                    last = {"z": z[-1], "var": var[-1],
-                            "var_cr": np.diagonal(fit.covariance_at(s, Sa[-1:], cr=True)[0])}
+                    bag = BagSink(tmp / BAG_NAME, p, float(p["publish_rate"]), job.out_topics,
+                                  in_child=bag_in_child(bag_ticks),
+                                  input_var=run.est.model.input_var)
+                    probe = run.rec.bag  # the filter pass's frame probe: the input's frame
+                    bag.imu_frame_id = probe.imu_frame_id if probe is not None else "imu_link"
+                fill(csv, bag)
                 csv.close()
-                n_rows = csv.rows  # at csv_rate
             except BaseException:
                 csv.abort()
                 raise
@@ -141,7 +137,36 @@ def _write_outputs(job: ReplayJob, tmp: Path, fit: OemFit, segs: list[Segment],
         if bag is not None:
             bag.abort()
         raise
-    return n_rows, last, bag
+    return csv.rows, bag
+
+
+def offline_outputs_summary(out: dict[str, Any], filt: dict[str, Any], p: dict[str, Any],
+                            bag: BagSink | None) -> None:
+    """The outputs of an offline method in its summary ``out`` (the filter pass's CSV
+    beside estimates.csv; the output bag, its counts and timing)."""
+    out["outputs"] = {**filt["outputs"], "csv": CSV_NAME, "filter_csv": FILTER_CSV_NAME}
+    if bag is not None:
+        out["outputs"]["bag"] = BAG_NAME
+        out["output_bag"] = {"rate_hz": float(p["publish_rate"]),
+                             "messages_per_topic": bag.count}
+        out["timing"]["bag_s"] = bag.seconds
+        out["timing"]["bag_writer_process_s"] = bag.child_seconds
+
+
+def offline_result(job: ReplayJob, run: OutputPass, filt: dict[str, Any],
+                   summary: dict[str, Any], method_s: float, history: Reservoir,
+                   **extra: Any) -> ReplayResult:
+    """The ReplayResult of an offline method: its summary's run time is the filter pass's
+    plus ``method_s`` (the method and its outputs, s)."""
+    from .pipeline import ReplayResult
+
+    summary["runtime_s"] = filt["runtime_s"] + method_s
+    dur = summary["duration_s"]
+    summary["realtime_factor"] = dur / summary["runtime_s"] if summary["runtime_s"] > 0 else None
+    return ReplayResult(summary=summary, estimates=history.array(),
+                        innovations={k: r.array() for k, r in run.rec.innov.items()},
+                        nis={k: r.array() for k, r in run.rec.nis_hist.items()},
+                        truth=job.truth, bag=job.bag, params=job.params, **extra)
 
 
 def _bag_ticks(bag: BagSink, fit: OemFit, s: int, seg: Segment, stamps: list[float],
@@ -242,13 +267,7 @@ def oem_summary(job: ReplayJob, run: OutputPass, filt: dict[str, Any], fit: OemF
             s_, d = sigma[n], final[n] - v
             es[n] = _num(d / s_) if s_ > 0 else (0.0 if d == 0 else None)
         out["error_sigma"] = es
-    out["outputs"] = {**filt["outputs"], "csv": CSV_NAME, "filter_csv": FILTER_CSV_NAME}
-    if bag is not None:
-        out["outputs"]["bag"] = BAG_NAME
-        out["output_bag"] = {"rate_hz": float(p["publish_rate"]),
-                             "messages_per_topic": bag.count}
-        out["timing"]["bag_s"] = bag.seconds
-        out["timing"]["bag_writer_process_s"] = bag.child_seconds
+    offline_outputs_summary(out, filt, p, bag)
     return out
 
 

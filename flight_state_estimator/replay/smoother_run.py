@@ -28,10 +28,9 @@ from ..core.names import ERROR_NAMES
 from ..core.smoother import SmoothingEstimator, rows_at_rate
 from ..core.verdict import judge
 from .errors import ReplayError
-from .oem_run import FILTER_CSV_NAME, _Row
-from .outdir import BAG_NAME, CSV_NAME
+from .oem_run import _Row, offline_outputs_summary, offline_result, write_offline_outputs
 from .recorder import Recorder
-from .sinks import CSV_COLUMNS, BagSink, CsvSink, Reservoir, bag_in_child
+from .sinks import CSV_COLUMNS, BagSink, CsvSink, Reservoir
 from .summary import build_summary, by_name
 
 if TYPE_CHECKING:
@@ -45,8 +44,6 @@ KEPT = ("filter", "final", "sigma", "sigma_over_prior", "truth", "error_sigma", 
 
 def smoother_result(job: ReplayJob, tmp: Path, run: OutputPass) -> ReplayResult:
     """The smoother after the filter pass ``run``: its outputs written into ``tmp``."""
-    from .pipeline import ReplayResult
-
     est = run.est
     assert isinstance(est, SmoothingEstimator)
     filt = build_summary(job, run)
@@ -63,9 +60,21 @@ def smoother_result(job: ReplayJob, tmp: Path, run: OutputPass) -> ReplayResult:
     store.close()  # the kernels (and their temporary file) are not needed any more
     t1 = time.perf_counter()
     history = Reservoir(len(CSV_COLUMNS))
-    probe = run.rec.bag
-    frame = probe.imu_frame_id if probe is not None else "imu_link"
-    rows, bag = _write_outputs(job, tmp, est, sm, ticks, history, frame)
+    p = job.params
+
+    def fill(csv: CsvSink, bag: BagSink | None) -> None:
+        # the rows in the filter pass's order: the Recorder's (a late estimate's row in its
+        # stamp place, within the reorder window)
+        order = Recorder(csv, None, float(p["imu_gap_max"]), float(p["reorder_window"]))
+        for k, t in enumerate(est.stamps):
+            order.on_estimate(_Row(t, sm.z[k], sm.var[k]))  # type: ignore[arg-type]
+        order.end()
+        if bag is not None:
+            for k in ticks.tolist():
+                psi, imu = est.side[k]
+                bag.add(Estimate(est.stamps[k], sm.z[k], sm.cov[k], psi, imu, None, None))
+
+    rows, bag = write_offline_outputs(job, tmp, run, history, int(ticks.size), fill)
     t2 = time.perf_counter()
     summary = _summary(job, run, filt, sm, rows, bag)
     summary["smoother"].update({
@@ -73,52 +82,7 @@ def smoother_result(job: ReplayJob, tmp: Path, run: OutputPass) -> ReplayResult:
         "backward_s": t1 - t0,
         "outputs_s": t2 - t1,
     })
-    summary["runtime_s"] = filt["runtime_s"] + (t2 - t0)
-    dur = summary["duration_s"]
-    summary["realtime_factor"] = dur / summary["runtime_s"] if summary["runtime_s"] > 0 else None
-    return ReplayResult(summary=summary, estimates=history.array(),
-                        innovations={k: r.array() for k, r in run.rec.innov.items()},
-                        nis={k: r.array() for k, r in run.rec.nis_hist.items()},
-                        truth=job.truth, bag=job.bag, params=job.params)
-
-
-def _write_outputs(job: ReplayJob, tmp: Path, est: SmoothingEstimator, sm: Smoothed,
-                   ticks: np.ndarray, history: Reservoir, frame: str
-                   ) -> tuple[int, BagSink | None]:
-    """estimates.csv and the output bag from the smoothed rows; (CSV rows, the bag sink)."""
-    p = job.params
-    bag: BagSink | None = None
-    try:
-        with open(tmp / CSV_NAME, "wb") as fh:
-            csv = CsvSink(fh, history, float(p["csv_rate"]))
-            try:
-                if job.write_bag:
-                    bag = BagSink(tmp / BAG_NAME, p, float(p["publish_rate"]), job.out_topics,
-                                  in_child=bag_in_child(int(ticks.size)),
-                                  input_var=est.model.input_var)
-                    bag.imu_frame_id = frame
-                # the rows in the filter pass's order: the Recorder's (a late estimate's
-                # row in its stamp place, within the reorder window)
-                order = Recorder(csv, None, float(p["imu_gap_max"]), float(p["reorder_window"]))
-                for k, t in enumerate(est.stamps):
-                    order.on_estimate(_Row(t, sm.z[k], sm.var[k]))  # type: ignore[arg-type]
-                order.end()
-                if bag is not None:
-                    for k in ticks.tolist():
-                        psi, imu = est.side[k]
-                        bag.add(Estimate(est.stamps[k], sm.z[k], sm.cov[k], psi, imu,
-                                         None, None))
-                csv.close()
-            except BaseException:
-                csv.abort()
-                raise
-        if bag is not None:
-            bag.close()
-    except BaseException:
-        if bag is not None:
-            bag.abort()
-        raise
-    return csv.rows, bag
+    return offline_result(job, run, filt, summary, t2 - t0, history)
 
 
 def _summary(job: ReplayJob, run: OutputPass, filt: dict[str, Any], sm: Smoothed, rows: int,
@@ -148,11 +112,5 @@ def _summary(job: ReplayJob, run: OutputPass, filt: dict[str, Any], sm: Smoothed
             "storage": str(p["smoother.storage"]),
         },
     })
-    out["outputs"] = {**filt["outputs"], "csv": CSV_NAME, "filter_csv": FILTER_CSV_NAME}
-    if bag is not None:
-        out["outputs"]["bag"] = BAG_NAME
-        out["output_bag"] = {"rate_hz": float(p["publish_rate"]),
-                             "messages_per_topic": bag.count}
-        out["timing"]["bag_s"] = bag.seconds
-        out["timing"]["bag_writer_process_s"] = bag.child_seconds
+    offline_outputs_summary(out, filt, p, bag)
     return out

@@ -71,11 +71,11 @@ KIND_ORDER = {"air_data": 0, "altitude": 1, "attitude": 2, "imu": 3}
 """Order of samples with equal stamps: measurements first, in this order, then the IMU."""
 
 _CHANNELS = {k: np.array([OUTPUT_INDEX[o] for o in outs]) for k, outs in KIND_OUTPUTS.items()}
-_IMU_SCALE = np.array([AUG_INDEX[n] for n in INPUT_SCALE_NAMES])
-"""The IMU's scale errors (ax ... r) in the augmented state."""
 """Output channels of each measurement kind (read-only, shared)."""
 for _ch in _CHANNELS.values():
     _ch.flags.writeable = False
+_IMU_SCALE = np.array([AUG_INDEX[n] for n in INPUT_SCALE_NAMES])
+"""The IMU's scale errors (ax ... r) in the augmented state."""
 
 MAX_QUEUED_MEASUREMENTS = 1000
 """Measurements waiting for an IMU sample beyond this many are dropped (counted)."""

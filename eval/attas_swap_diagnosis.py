@@ -1,0 +1,244 @@
+"""Real data: why the background relinearization's swap moves the ATTAS estimates.
+
+Replays the ATTAS maneuvers (imported as in eval/attas_compare.py, installation set) three
+ways and prints, at chosen times of the maneuver, the estimate and sigma of a few errors:
+
+- ``single``: the single pass (``relinearize_after`` 0), what the live filter is before the
+  swap;
+- ``relin``: the background relinearization's pass (relinearized about the single pass's
+  trajectory over its first ``relinearize_after`` s, an ordinary filter after that);
+- ``live``: the default, the single pass up to the swap and the relinearized pass after it;
+
+then which measurement kind moved the single pass's errors over a time window (the sum of
+the updates' changes, per kind), the largest updates with their normalized innovations,
+and the final estimates against the output-error fit (eval/results/attas_oem_reference.json,
+variant ``full_h_alpha``) with the verdict and the swap's moves.
+
+``--second-order`` replays with a candidate measurement update (an experiment, not the
+product): the h update carries the second-order term of the static source's bilinear
+error static_alpha * alpha * V^2 / (2 g0) as a Gaussian second-order filter does, its
+variance k^2 (P_cc P_aa + P_ca^2) added to h's noise and its mean k P_ca to the prediction
+(c = static_alpha, a = alpha, k = V^2 / (2 g0), P from the prior covariance).
+
+    .venv/bin/python eval/attas_swap_diagnosis.py elv1 [--window 10 10.6] [--second-order]
+
+Prints only; docs/design/background_relinearization.md quotes its numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "eval"))
+
+from attas_compare import INSTALLATION, REFERENCE, bags  # noqa: E402
+
+from flight_state_estimator.core import background_relinearize as bg  # noqa: E402
+from flight_state_estimator.core.estimator import KIND_ORDER, FlightEstimator  # noqa: E402
+from flight_state_estimator.core.filters.base import Filter, as_noise  # noqa: E402
+from flight_state_estimator.core.frames import euler_from_quat_enu_flu, flu_to_frd  # noqa: E402
+from flight_state_estimator.core.models.aircraft import output_jacobian  # noqa: E402
+from flight_state_estimator.core.names import (  # noqa: E402
+    AUG_INDEX,
+    AUG_NAMES,
+    CH_H,
+    G_STATIC,
+    STATIC_ALPHA0,
+)
+from flight_state_estimator.core.sequencer import Sample, Sequencer  # noqa: E402
+from flight_state_estimator.core.verdict import judge  # noqa: E402
+from flight_state_estimator.params import schema as pr  # noqa: E402
+from flight_state_estimator.ros import bagio  # noqa: E402
+
+DEG = 180 / math.pi
+SHOWN = ("bias_theta", "bias_alpha", "bias_ax", "static_alpha", "bias_V")
+FINAL = ("bias_ax", "bias_ay", "bias_az", "bias_p", "bias_q", "bias_r", "bias_V",
+         "bias_alpha", "bias_theta")
+TIMES = (2.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0, 10.5, 12.0, 14.0, 15.0, 20.0, 24.9)
+
+
+def factor(name: str) -> float:
+    """deg and deg/s for the angle and rate biases, SI otherwise."""
+    return DEG if name.startswith("bias_") and name[5:] in (
+        "p", "q", "r", "alpha", "beta", "theta", "phi") else 1.0
+
+
+def samples(bag: Path) -> list[Sample]:
+    """The bag's inputs as the replay feeds them (FRD IMU, the attitude's Euler angles)."""
+    arr = bagio.read_input_arrays(bag)
+    im = arr["imu"]
+    f, w = flu_to_frd(im["linear_acceleration"]), flu_to_frd(im["angular_velocity"])
+    out = [Sample("imu", im["stamp_ns"][k] * 1e-9, tuple(np.r_[f[k], w[k]]))
+           for k in range(len(im["stamp_ns"]))]
+    out += [Sample("air_data", arr["air_data"]["stamp_ns"][k] * 1e-9, tuple(v))
+            for k, v in enumerate(arr["air_data"]["vector"])]
+    out += [Sample("altitude", arr["altitude"]["stamp_ns"][k] * 1e-9, (v[2],))
+            for k, v in enumerate(arr["altitude"]["point"])]
+    psi, th, ph = euler_from_quat_enu_flu(arr["attitude"]["quaternion"])
+    out += [Sample("attitude", arr["attitude"]["stamp_ns"][k] * 1e-9, (th[k], ph[k], psi[k]))
+            for k in range(len(th))]
+    out.sort(key=lambda s: (s.stamp, KIND_ORDER[s.kind]))
+    return out
+
+
+def second_order_update(plain: Any) -> Any:
+    """Filter.update with the h channel's second-order static-source term (see above)."""
+    def update(self: Filter, y: np.ndarray, channels: np.ndarray, R: np.ndarray,
+               gate_sigma: float | None = None, t: float | None = None) -> Any:
+        ch = np.asarray(channels, np.intp)
+        if ch.size and ch[0] == CH_H:
+            z, Pz = self.z, self.covariance()
+            k = float(z[:3] @ z[:3]) / (2.0 * G_STATIC)
+            ga = np.zeros(z.size)
+            ga[:6] = output_jacobian(z[:6])[2]  # d alpha / d z
+            c = STATIC_ALPHA0
+            p_aa, p_ca, p_cc = ga @ Pz @ ga, Pz[c] @ ga, Pz[c, c]
+            R = np.array(as_noise(R, ch.size), float)
+            R[0] += k * k * (p_cc * p_aa + p_ca * p_ca)
+            y = np.array(y, float)
+            y[0] -= k * p_ca
+        return plain(self, y, channels, R, gate_sigma, t)
+    return update
+
+
+def run(bag_list: list[Path], over: dict[str, Any]) -> dict[str, Any]:
+    """Replay with the installation and ``over``: the estimates, the relinearized pass's
+    predicted states, the per-update changes, the estimator."""
+    passes: list[list[tuple[float, np.ndarray, np.ndarray]]] = []
+    plain_init = bg.BackgroundRelinearization.__init__
+
+    def init(job: Any, live: Any, log: Any, recorder: Any, speed: int, make_pass: Any) -> None:
+        plain_init(job, live, log, recorder, speed, make_pass)
+        rec: list[tuple[float, np.ndarray, np.ndarray]] = []
+        passes.append(rec)
+        if job.pass3 is not None:
+            p3 = job.pass3
+            p3.on_predicted = lambda t, z: rec.append((t, z.copy(), p3.filter.sigma()))
+
+    p = dict(pr.defaults(), **INSTALLATION, **over)
+    est = FlightEstimator(p)
+    rows: list[tuple[float, np.ndarray, np.ndarray]] = []
+    moves: list[tuple[float, str, np.ndarray, np.ndarray]] = []
+    last = {"z": None}
+
+    def on_pred(t: float, z: np.ndarray) -> None:
+        last["z"] = z.copy()
+
+    def on_upd(t: float, kind: str, channels: np.ndarray, y: np.ndarray, res: Any) -> None:
+        z = est.filter.z
+        if last["z"] is not None:
+            moves.append((t, kind, z - last["z"], res.innovation / np.sqrt(np.diagonal(res.S))))
+        last["z"] = z
+
+    est.on_predicted, est.on_update = on_pred, on_upd
+    bg.BackgroundRelinearization.__init__ = init
+    try:
+        seq = Sequencer(est, p["reorder_window"],
+                        on_estimate=lambda e: rows.append((e.t, e.z.copy(), e.sigma().copy())))
+        for i, b in enumerate(bag_list):
+            if i:
+                seq.new_segment()
+            for s in samples(b):
+                seq.push(s)
+        seq.flush()
+    finally:
+        bg.BackgroundRelinearization.__init__ = plain_init
+    return {"est": est, "rows": rows, "passes": passes, "moves": moves}
+
+
+def at(rows: list[tuple[float, np.ndarray, np.ndarray]], t: float) -> Any:
+    ts = np.array([r[0] for r in rows])
+    return rows[min(int(np.searchsorted(ts, t)), len(rows) - 1)]
+
+
+def report_final(name: str, r: dict[str, Any], ref: dict[str, tuple[float, float]]) -> None:
+    est, (_, z, sg) = r["est"], r["rows"][-1]
+    verdict = judge(est.facts())
+    cells = []
+    for n in FINAL:
+        i, k = AUG_INDEX[n], factor(n)
+        f, fs = ref[n]
+        d = (z[i] - f) / math.hypot(sg[i], fs)
+        cells.append(f"{n} {z[i] * k:+.3g}±{sg[i] * k:.2g} ({d:+.1f})")
+    print(f"{name}: verdict {verdict.status}; " + ", ".join(cells))
+    jumps = [f"{n} {j:.1f}" for _, n, j in est.counters.swap_jumps]
+    print(f"   swap moved (combined sigma): {', '.join(jumps) or 'no swap'}; "
+          f"gated: {dict(est.counters.rejected_gate) or 'none'}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("case", choices=("elv1", "elv2", "both"))
+    ap.add_argument("--window", nargs=2, type=float, default=(10.0, 10.6),
+                    help="s after the start: attribute the single pass's moves in it")
+    ap.add_argument("--second-order", action="store_true",
+                    help="the candidate second-order h update (an experiment)")
+    a = ap.parse_args()
+    plain_update = Filter.update
+    if a.second_order:
+        Filter.update = second_order_update(plain_update)
+    maneuvers = ["elv1", "elv2"] if a.case == "both" else [a.case]
+    ref = next({k: (v["estimate"], v["sigma_coloured"]) for k, v in r["parameters"].items()}
+               for r in json.loads(REFERENCE.read_text())["runs"]
+               if r["variant"] == "full_h_alpha" and r["maneuvers"] == maneuvers)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            b = bags(Path(tmp))
+            bag_list = [b[m] for m in maneuvers]
+            live = run(bag_list, {})
+            single = run(bag_list, {"relinearize_after": 0.0})
+    finally:
+        Filter.update = plain_update
+    t0 = live["rows"][0][0]
+    relin = live["passes"][0] if live["passes"] else []
+    print(f"{a.case}{' (second-order h update)' if a.second_order else ''}: "
+          "t s after the start; value ± sigma (deg for the angle biases)")
+    u_end = float(live["rows"][-1][1][0])
+    for n in SHOWN:
+        i, k = AUG_INDEX[n], factor(n)
+        if n == "static_alpha":  # the fit's h_alpha (m/rad) over u^2 / (2 g0) at the end
+            print(f"{n}: fit {ref['h_alpha'][0] * 2.0 * G_STATIC / u_end**2:+.4g} (its h_alpha"
+                  " over u^2 / (2 g0) at the end)")
+        else:
+            print(f"{n}: fit {ref[n][0] * k:+.4g}")
+        for tt in TIMES:
+            s = at(single["rows"], t0 + tt)
+            line = f"   t {tt:5.1f}  single {s[1][i] * k:+.4g}±{s[2][i] * k:.2g}"
+            if relin and relin[-1][0] >= t0 + tt:
+                q = at(relin, t0 + tt)
+                d = (s[1][i] - q[1][i]) / math.hypot(s[2][i], q[2][i])
+                line += f"  relin {q[1][i] * k:+.4g}±{q[2][i] * k:.2g} (single-relin {d:+.1f})"
+            lv = at(live["rows"], t0 + tt)
+            print(line + f"  live {lv[1][i] * k:+.4g}±{lv[2][i] * k:.2g}")
+    lo, hi = a.window
+    tot: dict[str, np.ndarray] = {}
+    inside = [m for m in single["moves"] if lo <= m[0] - t0 <= hi]
+    for _, kind, dz, _ in inside:
+        tot[kind] = tot.get(kind, 0.0) + dz
+    print(f"single pass, {lo}-{hi} s: moves by the updates of each kind")
+    for kind, dz in tot.items():
+        print(f"   {kind}: " + ", ".join(f"{n} {dz[AUG_INDEX[n]] * factor(n):+.3g}"
+                                          for n in SHOWN))
+    ia = AUG_INDEX["bias_alpha"]
+    print("   largest bias_alpha moves: " + "; ".join(
+        f"{t - t0:.2f} s {kind} {dz[ia] * DEG:+.3f} deg (nu/sqrt(S) "
+        + " ".join(f"{x:+.1f}" for x in e) + ")"
+        for t, kind, dz, e in sorted(inside, key=lambda m: -abs(m[2][ia]))[:5]))
+    report_final("default", live, ref)
+    report_final("single pass", single, ref)
+    assert len(AUG_NAMES) == len(live["rows"][-1][1])
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -21,6 +21,9 @@ variance k^2 (P_cc P_aa + P_ca^2) added to h's noise and its mean k P_ca to the 
 (c = static_alpha, a = alpha, k = V^2 / (2 g0), P from the prior covariance).
 
     .venv/bin/python eval/attas_swap_diagnosis.py elv1 [--window 10 10.6] [--second-order]
+        [-p relinearize_after=5 ...]
+    .venv/bin/python eval/attas_swap_diagnosis.py elv1 --simulator 12  # the candidate on
+                                                                       # simulated flights
 
 Prints only; docs/design/background_relinearization.md quotes its numbers.
 """
@@ -176,6 +179,45 @@ def report_final(name: str, r: dict[str, Any], ref: dict[str, tuple[float, float
           f"gated: {dict(est.counters.rejected_gate) or 'none'}")
 
 
+def simulator_check(flights: int, duration: float = 180.0) -> None:
+    """The candidate on seeded simulated flights (eval/study.py's disturbed_open_fixed_h,
+    ekf): final per-error ANEES without and with it, and its RMSE over the plain one's."""
+    import study  # eval/study.py: its cases and parameters
+
+    from flight_state_estimator.core.names import ERROR_NAMES, N_STATE
+    from flight_state_estimator.sim import analysis as an
+    from flight_state_estimator.sim import sensors as sim
+
+    plain = Filter.update
+    variants = {"plain": plain, "second-order": second_order_update(plain)}
+    err: dict[str, list[np.ndarray]] = {k: [] for k in variants}
+    sig: dict[str, list[np.ndarray]] = {k: [] for k in variants}
+    case = "disturbed_open_fixed_h"
+    prm = dict(pr.defaults(), **study.CASE_PARAMS[case], filter="ekf")
+    try:
+        for seed in range(flights):
+            res = sim.simulate_flight(study.case_config(case, seed, duration))
+            smp = an.samples_from_simulation(res)
+            for name, update in variants.items():
+                Filter.update = update
+                r = an.run_filter(res, prm, smp, record_every=1.0)
+                err[name].append(r.err[-1][N_STATE:])
+                sig[name].append(r.sigma[-1][N_STATE:])
+    finally:
+        Filter.update = plain
+    e = {k: np.array(v) for k, v in err.items()}
+    s = {k: np.array(v) for k, v in sig.items()}
+    with np.errstate(divide="ignore", invalid="ignore"):
+        anees = {k: np.nanmean((e[k] / np.where(s[k] > 0, s[k], np.nan)) ** 2, axis=0)
+                 for k in e}
+    rmse = {k: np.sqrt(np.mean(e[k] ** 2, axis=0)) for k in e}
+    print(f"{flights} simulated {duration:.0f} s flights ({case}, ekf), final errors:")
+    for i, n in enumerate(ERROR_NAMES):
+        ratio = rmse["second-order"][i] / rmse["plain"][i] if rmse["plain"][i] > 0 else math.nan
+        print(f"   {n}: ANEES {anees['plain'][i]:.2f} -> {anees['second-order'][i]:.2f}, "
+              f"RMSE ratio {ratio:.3f}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("case", choices=("elv1", "elv2", "both"))
@@ -183,7 +225,20 @@ def main() -> int:
                     help="s after the start: attribute the single pass's moves in it")
     ap.add_argument("--second-order", action="store_true",
                     help="the candidate second-order h update (an experiment)")
+    ap.add_argument("-p", action="append", default=[], metavar="NAME=VALUE",
+                    help="a parameter for every replay (e.g. relinearize_after=5)")
+    ap.add_argument("--simulator", type=int, default=0, metavar="N",
+                    help="instead: the candidate on N seeded simulated flights")
     a = ap.parse_args()
+    if a.simulator:
+        simulator_check(a.simulator)
+        return 0
+    defaults = pr.defaults()
+    over = {}
+    for kv in a.p:
+        name, value = kv.split("=", 1)
+        kind = type(defaults[name])
+        over[name] = value.lower() == "true" if kind is bool else kind(value)
     plain_update = Filter.update
     if a.second_order:
         Filter.update = second_order_update(plain_update)
@@ -195,8 +250,8 @@ def main() -> int:
         with tempfile.TemporaryDirectory() as tmp:
             b = bags(Path(tmp))
             bag_list = [b[m] for m in maneuvers]
-            live = run(bag_list, {})
-            single = run(bag_list, {"relinearize_after": 0.0})
+            live = run(bag_list, over)
+            single = run(bag_list, {**over, "relinearize_after": 0.0})
     finally:
         Filter.update = plain_update
     t0 = live["rows"][0][0]

@@ -14,16 +14,18 @@ the updates' changes, per kind), the largest updates with their normalized innov
 and the final estimates against the output-error fit (eval/results/attas_oem_reference.json,
 variant ``full_h_alpha``) with the verdict and the swap's moves.
 
-``--second-order`` replays with a candidate measurement update (an experiment, not the
-product): the h update carries the second-order term of the static source's bilinear
-error static_alpha * alpha * V^2 / (2 g0) as a Gaussian second-order filter does, its
-variance k^2 (P_cc P_aa + P_ca^2) added to h's noise and its mean k P_ca to the prediction
-(c = static_alpha, a = alpha, k = V^2 / (2 g0), P from the prior covariance).
+Candidate measurement updates (experiments, not the product): ``--second-order full``
+replays with the h update of a Gaussian second-order filter (core/models/second_order.py:
+1/2 tr(M P) added to the prediction and 1/2 tr(M P M P) to h's noise, M the Hessian of the
+measured h over u, v, w, static_alpha); ``--second-order static`` with only its static
+source cross terms (k P_ca and k^2 (P_cc P_aa + P_ca^2), c = static_alpha, a = alpha,
+k = V^2 / (2 g0)); ``--consider FACTOR`` holds static_alpha back in the h update as a
+consider state until alpha has varied (see consider_update).
 
-    .venv/bin/python eval/attas_swap_diagnosis.py elv1 [--window 10 10.6] [--second-order]
-        [-p relinearize_after=5 ...]
-    .venv/bin/python eval/attas_swap_diagnosis.py elv1 --simulator 12  # the candidate on
-                                                                       # simulated flights
+    .venv/bin/python eval/attas_swap_diagnosis.py elv1 [--window 10 10.6]
+        [--second-order full|static] [--consider 1] [-p relinearize_after=5 ...]
+    .venv/bin/python eval/attas_swap_diagnosis.py elv1 --simulator 12 [--second-order full]
+        # the second-order candidate (static unless full) on simulated flights
 
 Prints only; docs/design/background_relinearization.md quotes its numbers.
 """
@@ -48,9 +50,9 @@ from attas_compare import INSTALLATION, REFERENCE, bags  # noqa: E402
 
 from flight_state_estimator.core import background_relinearize as bg  # noqa: E402
 from flight_state_estimator.core.estimator import KIND_ORDER, FlightEstimator  # noqa: E402
-from flight_state_estimator.core.filters.base import Filter, as_noise  # noqa: E402
+from flight_state_estimator.core.filters.base import Filter, UpdateResult, as_noise  # noqa: E402
 from flight_state_estimator.core.frames import euler_from_quat_enu_flu, flu_to_frd  # noqa: E402
-from flight_state_estimator.core.models.aircraft import output_jacobian  # noqa: E402
+from flight_state_estimator.core.models.second_order import h_second_order  # noqa: E402
 from flight_state_estimator.core.names import (  # noqa: E402
     AUG_INDEX,
     AUG_NAMES,
@@ -94,23 +96,69 @@ def samples(bag: Path) -> list[Sample]:
     return out
 
 
-def second_order_update(plain: Any) -> Any:
-    """Filter.update with the h channel's second-order static-source term (see above)."""
+def second_order_update(plain: Any, static_only: bool = False) -> Any:
+    """Filter.update with the h channel's second-order terms (models/second_order.py): the
+    full Hessian over (u, v, w, static_alpha), or ``static_only`` its static_alpha-alpha
+    cross terms (k P_ca to the prediction, k^2 (P_cc P_aa + P_ca^2) to the variance)."""
     def update(self: Filter, y: np.ndarray, channels: np.ndarray, R: np.ndarray,
                gate_sigma: float | None = None, t: float | None = None) -> Any:
         ch = np.asarray(channels, np.intp)
         if ch.size and ch[0] == CH_H:
-            z, Pz = self.z, self.covariance()
-            k = float(z[:3] @ z[:3]) / (2.0 * G_STATIC)
-            ga = np.zeros(z.size)
-            ga[:6] = output_jacobian(z[:6])[2]  # d alpha / d z
-            c = STATIC_ALPHA0
-            p_aa, p_ca, p_cc = ga @ Pz @ ga, Pz[c] @ ga, Pz[c, c]
+            mean, var = h_second_order(self.z, self.covariance(), static_only)
             R = np.array(as_noise(R, ch.size), float)
-            R[0] += k * k * (p_cc * p_aa + p_ca * p_ca)
+            R[0] += var
             y = np.array(y, float)
-            y[0] -= k * p_ca
+            y[0] -= mean
         return plain(self, y, channels, R, gate_sigma, t)
+    return update
+
+
+def consider_update(plain: Any, static_only: bool | None, factor: float,
+                    sigma_c0: float) -> Any:
+    """Filter.update whose h update holds static_alpha back as a consider (Schmidt) state
+    until alpha has varied (an experiment; covariance filters only): the gain's
+    static_alpha row scaled by s = min(1, sd / (factor * da)), sd the spread of the
+    estimate's alpha over the h updates so far, da = sigma_h / (k sigma_c0) the spread at
+    which static_alpha's signature k * da * sigma_c0 (its prior sigma) reaches h's noise;
+    Joseph form with that gain. ``static_only``: the second-order terms as in
+    second_order_update (None: none)."""
+    spread: dict[int, list[float]] = {}
+
+    def update(self: Filter, y: np.ndarray, channels: np.ndarray, R: np.ndarray,
+               gate_sigma: float | None = None, t: float | None = None) -> Any:
+        ch = np.asarray(channels, np.intp)
+        if not (ch.size == 1 and ch[0] == CH_H):
+            return plain(self, y, channels, R, gate_sigma, t)
+        z, P = self.z, self.covariance()
+        r = float(as_noise(R, 1)[0])
+        y = np.array(y, float)
+        if static_only is not None:
+            mean, var = h_second_order(z, P, static_only)
+            r, y[0] = r + var, y[0] - mean
+        st = spread.setdefault(id(self), [0.0, 0.0, 0.0])  # Welford: n, mean, M2
+        a = math.atan2(z[2], z[0])
+        st[0] += 1.0
+        d = a - st[1]
+        st[1] += d / st[0]
+        st[2] += d * (a - st[1])
+        k = float(z[:3] @ z[:3]) / (2.0 * G_STATIC)
+        s = min(1.0, math.sqrt(st[2] / st[0]) * k * sigma_c0 / (factor * math.sqrt(r)))
+        nu, H = self.measurement.innovation(z, y, ch, t)
+        H = np.asarray(H, float).reshape(1, -1)
+        nu = np.asarray(nu, float).reshape(1)
+        PHt = P @ H.T
+        S = H @ PHt + r
+        gate = self.gate_sigma if gate_sigma is None else float(gate_sigma)
+        ok = np.array([nu[0] ** 2 <= gate * gate * S[0, 0]])
+        if not ok[0]:
+            self.counters["rejected_gate"] += 1
+            return UpdateResult(ch, nu, S, math.nan, ok, False)
+        K = PHt / S[0, 0]
+        K[STATIC_ALPHA0] *= s
+        IKH = np.eye(z.size) - K @ H
+        self.reset(z + K[:, 0] * nu[0], IKH @ P @ IKH.T + r * (K @ K.T))
+        self.counters["updates"] += 1
+        return UpdateResult(ch, nu, S, float(nu[0] ** 2 / S[0, 0]), ok, True)
     return update
 
 
@@ -173,13 +221,15 @@ def report_final(name: str, r: dict[str, Any], ref: dict[str, tuple[float, float
         f, fs = ref[n]
         d = (z[i] - f) / math.hypot(sg[i], fs)
         cells.append(f"{n} {z[i] * k:+.3g}±{sg[i] * k:.2g} ({d:+.1f})")
-    print(f"{name}: verdict {verdict.status}; " + ", ".join(cells))
+    worst = max(cells, key=lambda c: abs(float(c.rsplit("(", 1)[1].rstrip(")"))))
+    print(f"{name}: verdict {verdict.status}; " + ", ".join(cells)
+          + f"; worst vs fit: {worst.split()[0]} {worst.rsplit('(', 1)[1].rstrip(')')}")
     jumps = [f"{n} {j:.1f}" for _, n, j in est.counters.swap_jumps]
     print(f"   swap moved (combined sigma): {', '.join(jumps) or 'no swap'}; "
           f"gated: {dict(est.counters.rejected_gate) or 'none'}")
 
 
-def simulator_check(flights: int, duration: float = 180.0) -> None:
+def simulator_check(flights: int, static_only: bool, duration: float = 180.0) -> None:
     """The candidate on seeded simulated flights (eval/study.py's disturbed_open_fixed_h,
     ekf): final per-error ANEES without and with it, and its RMSE over the plain one's."""
     import study  # eval/study.py: its cases and parameters
@@ -189,7 +239,7 @@ def simulator_check(flights: int, duration: float = 180.0) -> None:
     from flight_state_estimator.sim import sensors as sim
 
     plain = Filter.update
-    variants = {"plain": plain, "second-order": second_order_update(plain)}
+    variants = {"plain": plain, "second-order": second_order_update(plain, static_only)}
     err: dict[str, list[np.ndarray]] = {k: [] for k in variants}
     sig: dict[str, list[np.ndarray]] = {k: [] for k in variants}
     case = "disturbed_open_fixed_h"
@@ -223,15 +273,19 @@ def main() -> int:
     ap.add_argument("case", choices=("elv1", "elv2", "both"))
     ap.add_argument("--window", nargs=2, type=float, default=(10.0, 10.6),
                     help="s after the start: attribute the single pass's moves in it")
-    ap.add_argument("--second-order", action="store_true",
-                    help="the candidate second-order h update (an experiment)")
+    ap.add_argument("--second-order", choices=("static", "full"), default=None,
+                    help="a candidate second-order h update (an experiment): the static "
+                    "source's cross terms only, or the full Hessian")
+    ap.add_argument("--consider", type=float, default=None, metavar="FACTOR",
+                    help="a candidate: static_alpha a consider state in the h update until "
+                    "alpha's spread reaches FACTOR times the one that makes it observable")
     ap.add_argument("-p", action="append", default=[], metavar="NAME=VALUE",
                     help="a parameter for every replay (e.g. relinearize_after=5)")
     ap.add_argument("--simulator", type=int, default=0, metavar="N",
                     help="instead: the candidate on N seeded simulated flights")
     a = ap.parse_args()
     if a.simulator:
-        simulator_check(a.simulator)
+        simulator_check(a.simulator, a.second_order != "full")
         return 0
     defaults = pr.defaults()
     over = {}
@@ -240,8 +294,12 @@ def main() -> int:
         kind = type(defaults[name])
         over[name] = value.lower() == "true" if kind is bool else kind(value)
     plain_update = Filter.update
-    if a.second_order:
-        Filter.update = second_order_update(plain_update)
+    static_only = None if a.second_order is None else a.second_order == "static"
+    if a.consider is not None:
+        Filter.update = consider_update(plain_update, static_only, a.consider,
+                                        float(defaults["prior_sigma.static_alpha"]))
+    elif a.second_order:
+        Filter.update = second_order_update(plain_update, a.second_order == "static")
     maneuvers = ["elv1", "elv2"] if a.case == "both" else [a.case]
     ref = next({k: (v["estimate"], v["sigma_coloured"]) for k, v in r["parameters"].items()}
                for r in json.loads(REFERENCE.read_text())["runs"]
@@ -256,7 +314,7 @@ def main() -> int:
         Filter.update = plain_update
     t0 = live["rows"][0][0]
     relin = live["passes"][0] if live["passes"] else []
-    print(f"{a.case}{' (second-order h update)' if a.second_order else ''}: "
+    print(f"{a.case}{f' ({a.second_order} second-order h update)' if a.second_order else ''}: "
           "t s after the start; value ± sigma (deg for the angle biases)")
     u_end = float(live["rows"][-1][1][0])
     for n in SHOWN:

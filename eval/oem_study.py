@@ -87,6 +87,10 @@ def _range(o: dict[str, Any], nd: int = 2) -> str:
             f"{_f(o['max'], nd)} {o['max_error']})")
 
 
+def _within(o: dict[str, Any]) -> str:
+    return f"{_range(o)}, {o['within_1_2']}/{o['of']}" if o else "-"
+
+
 def report(res: dict[str, Any]) -> str:
     """The generated part of docs/results/oem.md's Monte Carlo section."""
     cases = res["cases"]
@@ -104,20 +108,23 @@ def report(res: dict[str, Any]) -> str:
     L += [f"| {c} | {r['description']} |" for c, r in cases.items()]
     L += ["", "Definitions. Per error, over the flights of a case: RMSE / bound = "
           "sqrt(mean (estimate - truth)^2) / sqrt(mean sigma^2), with sigma the fit's "
-          "corrected one (`sigma`: coloured-residual, floored at Cramer-Rao in every "
-          "direction) or the plain "
-          "Cramer-Rao one; the errors are in their own units (SI, FRD body axes), the "
-          "ratios have none. Medians and ranges are over the errors the data inform (mean "
-          f"Cramer-Rao sigma below {st.INFORMED:g} of the prior's; bias_h is the prior's "
+          "corrected one (`sigma`: the smallest covariance above both the coloured-residual "
+          "one and Cramér-Rao + k x the process-noise share, k the model-error level "
+          "measured on that flight), the same without the process-noise share (k = 0: "
+          "the coloured-residual covariance floored at Cramér-Rao in every direction, the "
+          "product's `sigma` before the share) or the plain Cramér-Rao one; the errors "
+          "are in their own units (SI, FRD body axes), the ratios have none. Medians and "
+          "ranges are over the errors the data inform (mean "
+          f"Cramér-Rao sigma below {st.INFORMED:g} of the prior's; bias_h is the prior's "
           "in every case); \"<= 1.2\" counts those within the 1.2x target. ANEES = mean over "
           "the flights of e' C^-1 e / d, e the 21 estimated errors' error, C their block of "
-          "the fit's covariance, d = 21; if C is right, N d ANEES is chi-square with N d "
-          "degrees of freedom, and the 95 % band is that of chi2(N d) / (N d). "
-          "\"floored in every direction\": the coloured-residual covariance floored at the "
-          "Cramer-Rao one on the eigenvalues in the Cramer-Rao-whitened frame "
-          "(oem.floored_covariance), computed by the study from the raw covariances: the "
-          "product's `sigma` covariance is that one, so the two columns agree (a check). "
-          "The posterior Cramer-Rao bound "
+          "the covariance, d = 21; if C is right, N d ANEES is chi-square with N d "
+          "degrees of freedom, and the 95 % band is that of chi2(N d) / (N d). The ANEES "
+          "without the share is computed by the study from the raw covariances "
+          "(`floored_in_matrix`, not the product's code). k: the model-error level "
+          "(`oem.model_error_level`, a multiple of process_noise.*, 0 unless significant), "
+          "median (range) over the flights and how many flights have k > 0. "
+          "The posterior Cramér-Rao bound "
           "(PCRB) of the fit is the inverse of the Fisher information of the segment's "
           "initial state and the 21 errors, sum J' R^-1 J with J the output sensitivities "
           "of the fit's model and R the output noise variances, both at the true "
@@ -126,19 +133,34 @@ def report(res: dict[str, Any]) -> str:
           "bound; \"sigma / PCRB\" is the median over the flights of the fit's sigma "
           "over it.", "",
           "| case | converged, iterations | RMSE / `sigma`: median (range), <= 1.2 | "
-          "RMSE / Cramér-Rao | ANEES `sigma`'s covariance | ANEES Cramér-Rao | "
-          "ANEES floored in every direction | 95 % band | residual lag-1, largest |",
-          "|---|---|---|---|---|---|---|---|---|"]
+          "RMSE / `sigma` without the process-noise share | RMSE / Cramér-Rao |",
+          "|---|---|---|---|---|"]
     for c, r in cases.items():
         io = r["informed_over"]
-        lag = max(r["lag1_mean"].values())
         L.append(
             f"| {c} | {r['converged']}/{r['runs']}, {r['iterations_mean']:.1f} | "
-            f"{_range(io['rmse_over_sigma'])}, {io['rmse_over_sigma']['within_1_2']}/"
-            f"{io['rmse_over_sigma']['of']} | {_range(io['rmse_over_cramer_rao'])} | "
-            f"{_f(r['anees'])} | {_f(r['anees_cramer_rao'])} | "
-            f"{_f(r['anees_floored_in_matrix'])} | "
-            f"{_f(r['anees_band_95'][0])}-{_f(r['anees_band_95'][1])} | {_f(lag)} |")
+            f"{_within(io['rmse_over_sigma'])} | "
+            f"{_within(io['rmse_over_sigma_without_process'])} | "
+            f"{_within(io['rmse_over_cramer_rao'])} |")
+    L += ["", "| case | ANEES `sigma` | ANEES without the share | ANEES Cramér-Rao | "
+          "95 % band | k: median (range), flights k > 0 | significance z: median (range) | "
+          "residual lag-1, largest |", "|---|---|---|---|---|---|---|---|"]
+    for c, r in cases.items():
+        lag = max(r["lag1_mean"].values())
+        k, z = r["model_error_level"], r["model_error_significance"]
+        L.append(
+            f"| {c} | {_f(r['anees'])} | {_f(r['anees_floored_in_matrix'])} | "
+            f"{_f(r['anees_cramer_rao'])} | "
+            f"{_f(r['anees_band_95'][0])}-{_f(r['anees_band_95'][1])} | "
+            f"{_f(k['median'])} ({_f(k['min'])}-{_f(k['max'])}), {k['nonzero']}/{r['runs']} | "
+            f"{_f(z['median'], 1)} ({_f(z['min'], 1)} to {_f(z['max'], 1)}) | {_f(lag)} |")
+    if "turbulence" in cases:
+        r = cases["turbulence"]
+        io = r["informed_over"]["rmse_over_sigma_at_level_1"]
+        L += ["", "The turbulence is simulated at exactly process_noise.* (level 1). With k "
+              "set to 1 instead of measured, RMSE / bound "
+              f"{_within(io)} within 1.2; ANEES {_f(r['anees_at_level_1'])}: the share is "
+              "right, and what the measured k adds is its scatter from flight to flight."]
     if "imu_noise" in cases:
         r = cases["imu_noise"]
         L += ["", "With the IMU's noise (case imu_noise), `sigma` with the IMU noise's share "
@@ -153,13 +175,13 @@ def report(res: dict[str, Any]) -> str:
               f"(range) over the informed errors: {_range(io['sigma_over_pcrb'])}; "
               "the filter pass's final sigma over the same bound: "
               f"{_range(io['filter_sigma_over_pcrb'])}."]
-    L += ["", "Per error, RMSE / `sigma` (and RMSE / Cramér-Rao where the model error "
-          "makes them differ):", ""]
+    L += ["", "Per error, RMSE / `sigma` (and, where the model error makes them differ, "
+          "RMSE / `sigma` without the process-noise share and RMSE / Cramér-Rao):", ""]
     head = ["error"]
     for c in cases:
         head.append(c)
         if c == "turbulence":
-            head.append("turbulence, / CR")
+            head += ["turbulence, without the share", "turbulence, / CR"]
         if c == "imu_noise":
             head.append("imu_noise, / `sigma` with IMU share")
     if "exact" in cases:
@@ -171,7 +193,8 @@ def report(res: dict[str, Any]) -> str:
             e = r["errors"][name]
             row.append(_f(e["rmse_over_sigma"]) + ("" if e["informed"] else " (prior)"))
             if c == "turbulence":
-                row.append(_f(e["rmse_over_cramer_rao"]))
+                row += [_f(e["rmse_over_sigma_without_process"]),
+                        _f(e["rmse_over_cramer_rao"])]
             if c == "imu_noise":
                 row.append(_f(e["rmse_over_sigma_with_imu_noise"]))
         if "exact" in cases:

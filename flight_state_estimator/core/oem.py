@@ -22,25 +22,38 @@ coloured-residual bound (SIDPAC ``m_colores``) M^-1 (B + P^-1) M^-1 with
 B = sum_ij J_i' R^-1 Rvv(i - j) R^-1 J_j over all lags, Rvv the residuals' sample
 auto- and cross-correlations within a segment (channels of kinds with the same stamps
 correlated with each other, other pairs taken as uncorrelated); computed by FFT as
-B = 1/n sum_m w(m) w(m)', w(m) = sum_i J_i' R^-1 v(i + m). The product's sigma is the
-coloured bound, but never below the Cramer-Rao one in any direction: it covers residuals
-coloured by model error, which the Cramer-Rao bound does not; on white residuals the
-all-lag estimate comes out below the Cramer-Rao bound (about 15 % on the diagonal, far more
-in the directions where the sensitivities vary slowly; the scatter is the Cramer-Rao
-bound's, eval/oem_study.py), so it is floored there (:func:`floored_covariance`).
+B = 1/n sum_m w(m) w(m)', w(m) = sum_i J_i' R^-1 v(i + m). It covers residuals coloured
+by model error, which the Cramer-Rao bound does not; on white residuals the all-lag
+estimate comes out below the Cramer-Rao bound (about 15 % on the diagonal, far more in the
+directions where the sensitivities vary slowly; the scatter is the Cramer-Rao bound's,
+eval/oem_study.py), so it is floored there (:func:`floored_covariance`).
 
-Neither bound knows the IMU's own noise: the model takes the IMU samples as exact, so their
-noise is process noise that no residual shows in full (the fit follows the drift it
-causes). With the configured ``noise.ax`` ... ``noise.r`` its share of the covariance is
-M^-1 Cov(sum_m a_m dx_m) M^-1 (a_m = sum J' R^-1 h over the rows at stamp m, dx the
-states' response to the noise), by the adjoint of the transitions (oem_sim.input_noise):
-reported beside the product's sigma (``cov_imu``), and the verdict says when it dominates.
+Neither bound sees process noise in full: the model takes the IMU samples as exact and
+the dynamics as perfect, so the IMU's noise and unmodelled dynamics (turbulence) move the
+true states away from the simulated ones, and the part of that motion the estimates take
+up is projected out of the residuals. With the states' response dx to the noise, the
+estimate moves by M^-1 sum_m a_m dx_m (a_m = sum J' R^-1 h over the rows at stamp m), and
+the share of the covariance is M^-1 Cov(sum_m a_m dx_m) M^-1, by the adjoint of the
+transitions (oem_sim.input_noise, oem_sim.process_noise):
+
+- the IMU noise's at the configured ``noise.ax`` ... ``noise.r`` (``cov_imu``): reported
+  beside the product's sigma, and the verdict says when it dominates;
+- white noise on the state derivatives at ``process_noise.*`` (``cov_process``; the
+  filters' Q: variance density^2 dt per IMU step, their Gamma = I + F dt / 2 taken as I).
+  That setting is an allowance, not a measurement: the share enters scaled by the
+  model-error level k >= 0 measured from the residuals' lag-1 autocovariance
+  (core/oem_level.py; 0 unless significant).
+
+The product's covariance is the smallest above both the coloured bound and
+Cramer-Rao + k cov_process (:func:`floored_covariance`); with k = 0 it is the coloured
+bound floored at the Cramer-Rao one, to the bit. cov_cr stays the plain bound.
 
 :func:`information` / :func:`posterior_crb` give the fit's information and its posterior
 Cramer-Rao bound at given (true) parameters, for the Monte Carlo (sim/oem_study.py).
 
-One module of about 520 lines: the cost, the normal equations, the line search and the
-two extra bounds all work on the same parameter bookkeeping (``_Problem``).
+One module of about 600 lines: the cost, the normal equations, the line search, the
+coloured bound and the noise shares all work on the same parameter bookkeeping
+(``_Problem``).
 """
 
 from __future__ import annotations
@@ -52,6 +65,7 @@ from typing import Any
 
 import numpy as np
 
+from . import oem_level
 from .names import (
     ERROR_NAMES,
     INPUT_NAMES,
@@ -63,7 +77,8 @@ from .names import (
     STATE_NAMES,
 )
 from .oem_data import MEAS_KINDS, Installation, Prepared, Segment
-from .oem_sim import N_SENS, input_noise, residual_rows, simulate, transitions
+from .oem_level import ModelError
+from .oem_sim import N_SENS, input_noise, process_noise, residual_rows, simulate, transitions
 
 LINE_SEARCH_STEPS = 8
 """Step halvings tried before Levenberg-Marquardt damping."""
@@ -91,15 +106,20 @@ class OemFit:
     names: list[str]
     theta: np.ndarray
     cov: np.ndarray
-    """The product's covariance: the coloured-residual one floored at the Cramer-Rao bound
-    in every direction (:func:`floored_covariance`)."""
+    """The product's covariance: the smallest above both the coloured-residual one and
+    cov_cr + k cov_process (k = model_error.level; :func:`floored_covariance`)."""
     cov_cr: np.ndarray
-    """The Cramer-Rao covariance."""
+    """The Cramer-Rao covariance (the plain bound)."""
     cov_coloured: np.ndarray
     """The coloured-residual (Morelli-Klein) covariance as computed."""
     cov_imu: np.ndarray
     """The share of the IMU noise (configured noise.ax..r), which the model takes as
-    exact: not in the bounds above."""
+    exact: not in the bounds above, nor in cov."""
+    cov_process: np.ndarray
+    """The share of white noise on the state derivatives at process_noise.* as
+    configured (k = 1, unscaled); cov holds k times it."""
+    model_error: ModelError
+    """The model-error level k measured from the residuals (core/oem_level.py)."""
     errors: np.ndarray
     free: np.ndarray
     """Indices (into ERROR_NAMES) of the estimated errors."""
@@ -141,11 +161,16 @@ class OemFit:
 
     def error_sigmas(self, which: str = "product") -> np.ndarray:
         """(21,) sigma of each error (0 for a fixed one): ``product`` (the fit's),
-        ``coloured`` (Morelli-Klein as computed), ``cramer_rao`` or ``imu_noise`` (the
-        IMU noise's share, outside the others)."""
-        sig = {"product": self.sigma, "coloured": self.sigma_coloured,
-               "cramer_rao": self.sigma_cr,
-               "imu_noise": np.sqrt(np.maximum(np.diag(self.cov_imu), 0.0))}[which]
+        ``coloured`` (Morelli-Klein as computed), ``cramer_rao``, ``imu_noise`` (the
+        IMU noise's share, outside the others) or ``process_noise`` (the process-noise
+        share in the product's, at k * process_noise.*)."""
+        if which == "process_noise":
+            k = self.model_error.level
+            sig = np.sqrt(np.maximum(k * np.diag(self.cov_process), 0.0))
+        else:
+            sig = {"product": self.sigma, "coloured": self.sigma_coloured,
+                   "cramer_rao": self.sigma_cr,
+                   "imu_noise": np.sqrt(np.maximum(np.diag(self.cov_imu), 0.0))}[which]
         out = np.zeros(N_ERROR)
         out[self.free] = sig[N_STATE * len(self.segments) :]
         return out
@@ -241,16 +266,19 @@ def fit(segments: list[Segment], params: dict[str, Any], errors0: np.ndarray,
     B = prob.coloured_middle(ev, R) + np.diag(prob.prior_info_full())
     cov_mk = cov_cr @ B @ cov_cr
     cov_mk = 0.5 * (cov_mk + cov_mk.T)
-    cov = floored_covariance(cov_mk, cov_cr)
     q = np.array([float(params["noise." + n]) for n in INPUT_NAMES]) ** 2
-    cov_imu = cov_cr @ prob.input_noise_middle(theta, ev, q) @ cov_cr
+    qp = np.array([float(params["process_noise." + n]) for n in STATE_NAMES]) ** 2
+    cov_imu, cov_proc, level = prob.noise_shares(theta, ev, R, cov_cr, q, qp)
+    k = level.level
+    cov = floored_covariance(cov_mk, cov_cr if k == 0.0 else cov_cr + k * cov_proc)
     n_seg = len(segments)
     errors = base.copy()
     errors[free] = theta[N_STATE * n_seg :]
     n_ch, rms, lag1 = prob.residual_stats(ev)
     return OemFit(
         names=parameter_names(segments, free), theta=theta, cov=cov, cov_cr=cov_cr,
-        cov_coloured=cov_mk, cov_imu=0.5 * (cov_imu + cov_imu.T),
+        cov_coloured=cov_mk, cov_imu=cov_imu, cov_process=cov_proc,
+        model_error=level,
         errors=errors, free=free, segments=preps,
         x0=theta[: N_STATE * n_seg].reshape(n_seg, N_STATE), R=R, n_channel=n_ch, rms=rms,
         lag1=lag1, iterations=it, converged=converged, step_ratio=ratio, cost=costs,
@@ -369,32 +397,56 @@ class _Problem:
             out.append(_Eval(X, y, res, J, U, h if jac else None))
         return out
 
-    def input_noise_middle(self, theta: np.ndarray, ev: list[_Eval], q: np.ndarray
-                           ) -> np.ndarray:
-        """Cov(sum_m a_m dx_m) for IMU noise of variances q: a_m = sum J' R^-1 h over the
-        rows at stamp m (taken at the IMU sample at or before it), by the adjoint."""
-        out = np.zeros((self.P, self.P))
-        if not np.any(q > 0.0):
-            return out
-        R = self.noise(ev)
+    def noise_shares(self, theta: np.ndarray, ev: list[_Eval], R: np.ndarray,
+                     cov_cr: np.ndarray, q: np.ndarray, qp: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, ModelError]:
+        """The IMU noise's share of the covariance (variances q per sample, (6,)), the
+        process noise's (densities^2 qp on the state derivatives, (6,); variance
+        qp dt per IMU step), both C Cov(sum_m a_m dx_m) C with a_m = sum J' R^-1 h over
+        the rows at stamp m (taken at the IMU sample at or before it) by the adjoint of
+        the same transitions, C = cov_cr; and the model-error level from the residuals
+        (core/oem_level.py). One pass per segment."""
+        mid_imu, mid_proc = np.zeros((self.P, self.P)), np.zeros((self.P, self.P))
         e = self.errors(theta)
+        observed, predicted, n_pairs, ss, rows = (np.zeros(N_OUTPUT) for _ in range(5))
+        gram = np.zeros((N_OUTPUT, self.P, self.P))
         for s, (prep, ev_s) in enumerate(zip(self.preps, ev, strict=True)):
             if ev_s.J is None or ev_s.h is None or prep.t_imu.size < 2 or not prep.n_rows:
                 continue
+            pairs = oem_level.lag_pairs(prep)
+            observed += oem_level.lag1_sums(ev_s.res, pairs)
+            gram += oem_level.pair_gram(ev_s.J, pairs)
+            n_pairs += np.bincount(pairs[2], minlength=N_OUTPUT)
+            ss += np.bincount(prep.channel, ev_s.res * ev_s.res, minlength=N_OUTPUT)
+            rows += np.bincount(prep.channel, minlength=N_OUTPUT)
+            if not (np.any(q > 0.0) or np.any(qp > 0.0)):
+                continue
             x0 = theta[N_STATE * s : N_STATE * (s + 1)]
             Phis, Bns = transitions(x0, e, prep.t_imu, ev_s.U, self.g)
-            k = np.clip(np.searchsorted(prep.t_imu, prep.stamps, side="right") - 1, 0,
-                        prep.t_imu.size - 1)
+            k = oem_level.row_samples(prep)
             Jw = ev_s.J / R[prep.channel][:, None]
-            order = np.argsort(k[prep.stamp], kind="stable")
-            kr = k[prep.stamp][order]
+            order = np.argsort(k, kind="stable")
+            kr = k[order]
             starts = np.flatnonzero(np.r_[True, kr[1:] != kr[:-1]])
             A = np.zeros((prep.t_imu.size, self.P, N_STATE))
             for i in range(N_STATE):
                 A[kr[starts], :, i] = np.add.reduceat(Jw[order] * ev_s.h[order, i:i + 1],
                                                       starts, axis=0)
-            out += input_noise(A, Phis, Bns, q)
-        return 0.5 * (out + out.T)
+            if np.any(q > 0.0):
+                mid_imu += input_noise(A, Phis, Bns, q)
+            if np.any(qp > 0.0):
+                qd = np.outer(np.diff(prep.t_imu), qp)
+                mid_proc += process_noise(A, Phis, qd)
+                predicted += oem_level.process_lag1(A, Phis, qd, ev_s.h, k, ev_s.J @ cov_cr,
+                                                    pairs)
+        cov_imu = cov_cr @ (0.5 * (mid_imu + mid_imu.T)) @ cov_cr
+        cov_proc = cov_cr @ (0.5 * (mid_proc + mid_proc.T)) @ cov_cr
+        cov_proc = 0.5 * (cov_proc + cov_proc.T)
+        G = cov_cr + (cov_cr * self.prior_info_full()) @ cov_cr
+        white = -np.einsum("cij,ij->c", gram, G)
+        predicted += np.einsum("cij,ij->c", gram, cov_proc)
+        level = oem_level.estimate_level(observed, predicted, white, ss, rows, n_pairs)
+        return 0.5 * (cov_imu + cov_imu.T), cov_proc, level
 
     def noise(self, ev: list[_Eval]) -> np.ndarray:
         """R per output channel: the mean squared residual (nan: no data)."""

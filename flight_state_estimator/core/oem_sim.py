@@ -27,7 +27,11 @@ sensitivities); the cost is evaluated with it exactly.
 
 The IMU's own noise is process noise to this model: :func:`input_noise` propagates it to
 the estimate with the adjoint of the same transitions (lambda_k = lambda_{k+1} Phi_k +
-A_k, backwards), so that its share of the estimate's covariance can be reported.
+A_k, backwards), so that its share of the estimate's covariance can be reported;
+:func:`process_noise` does the same for white noise on the state derivatives
+(unmodelled dynamics, turbulence: the filters' ``process_noise.*``), and
+:func:`state_covariances`, :func:`process_cross` and :func:`pair_products` give the
+moments that predict the residuals' lag-1 autocovariance under it (core/oem_level.py).
 
 :func:`simulate` and :func:`residual_rows` use the compiled kernels
 (models/_oem_jit.py) when numba is there, :func:`simulate_numpy` and
@@ -181,6 +185,106 @@ def input_noise_numpy(A: np.ndarray, Phis: np.ndarray, Bns: np.ndarray, q: np.nd
         lam = A[k] + lam @ Phis[k]
     K = 0.5 * (G[:-1] + G[1:])
     return np.einsum("jai,i,jbi->ab", K, q, K)
+
+
+def process_noise(A: np.ndarray, Phis: np.ndarray, qd: np.ndarray,
+                  use_jit: bool | None = None) -> np.ndarray:
+    """Cov(sum_k A_k dx_k) (P, P) when the states carry white process noise:
+    dx_{k+1} = Phi_k dx_k + w_k, dx_0 = 0, Cov w_k = diag(qd[k]) (qd (N-1, 6): the
+    variances of step k, density^2 * dt). A (N, P, 6) weights the state deviations at the
+    IMU samples; by the adjoint, sum_k A_k dx_k = sum_k Lambda_{k+1} w_k with
+    Lambda_k = A_k + Lambda_{k+1} Phi_k, Lambda_{N-1} = A_{N-1}."""
+    args = (np.ascontiguousarray(A, float), np.ascontiguousarray(Phis, float),
+            np.ascontiguousarray(qd, float))
+    if jit.enabled() if use_jit is None else use_jit:
+        return _oem_jit.process_noise_kernel(*args)
+    return process_noise_numpy(*args)
+
+
+def process_noise_numpy(A: np.ndarray, Phis: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    """The numpy reference of :func:`process_noise`: sum_k Lambda_{k+1} diag(qd_k)
+    Lambda_{k+1}'."""
+    n = A.shape[0]
+    out = np.zeros((A.shape[1], A.shape[1]))
+    if n == 0:
+        return out
+    lam = A[n - 1].copy()
+    for k in range(n - 2, -1, -1):
+        out += (lam * qd[k]) @ lam.T
+        lam = A[k] + lam @ Phis[k]
+    return 0.5 * (out + out.T)
+
+
+def state_covariances(Phis: np.ndarray, qd: np.ndarray, use_jit: bool | None = None
+                      ) -> np.ndarray:
+    """Sigma_k = Cov(dx_k) (N, 6, 6) of the process noise's deviations (see
+    :func:`process_noise`): Sigma_0 = 0, Sigma_{k+1} = Phi_k Sigma_k Phi_k' + diag(qd_k)."""
+    args = (np.ascontiguousarray(Phis, float), np.ascontiguousarray(qd, float))
+    if jit.enabled() if use_jit is None else use_jit:
+        return _oem_jit.state_covariances_kernel(*args)
+    out = np.zeros((qd.shape[0] + 1, N_STATE, N_STATE))
+    for k in range(qd.shape[0]):
+        out[k + 1] = Phis[k] @ out[k] @ Phis[k].T + np.diag(qd[k])
+    return out
+
+
+def process_cross(A: np.ndarray, Phis: np.ndarray, Sig: np.ndarray, h: np.ndarray,
+                  row_sample: np.ndarray, use_jit: bool | None = None) -> np.ndarray:
+    """Xi (R, P): per row i, E[s dx_{k_i}'] h_i' with s = sum_m A_m dx_m (the process
+    noise's deviations; row i read at IMU sample k_i = row_sample[i] with output
+    sensitivities h (R, 6)). E[s dx_k'] = Lambda_k Sigma_k + Y_k: the later samples by
+    the adjoint (Lambda_k = A_k + Lambda_{k+1} Phi_k), the earlier ones forwards
+    (Y_0 = 0, Y_{k+1} = (Y_k + A_k Sigma_k) Phi_k')."""
+    order = np.argsort(row_sample, kind="stable")
+    ptr = np.searchsorted(row_sample[order], np.arange(A.shape[0] + 1))
+    args = (np.ascontiguousarray(A, float), np.ascontiguousarray(Phis, float),
+            np.ascontiguousarray(Sig, float), np.ascontiguousarray(h, float),
+            np.ascontiguousarray(ptr, np.int64), np.ascontiguousarray(order, np.int64))
+    if jit.enabled() if use_jit is None else use_jit:
+        return _oem_jit.process_cross_kernel(*args)
+    return process_cross_numpy(*args)
+
+
+def process_cross_numpy(A: np.ndarray, Phis: np.ndarray, Sig: np.ndarray, h: np.ndarray,
+                        ptr: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """The numpy reference of :func:`process_cross` (rows order[ptr[k]:ptr[k+1]] at
+    sample k)."""
+    n, p = A.shape[0], A.shape[1]
+    Xi = np.zeros((h.shape[0], p))
+    Y = np.zeros((p, N_STATE))
+    for k in range(n):
+        rows = order[ptr[k] : ptr[k + 1]]
+        Xi[rows] += h[rows] @ Y.T
+        if k + 1 < n:
+            Y = (Y + A[k] @ Sig[k]) @ Phis[k].T
+    if n == 0:
+        return Xi
+    lam = A[n - 1].copy()
+    for k in range(n - 1, -1, -1):
+        rows = order[ptr[k] : ptr[k + 1]]
+        Xi[rows] += h[rows] @ (lam @ Sig[k]).T
+        if k:
+            lam = A[k - 1] + lam @ Phis[k - 1]
+    return Xi
+
+
+def pair_products(Phis: np.ndarray, Sig: np.ndarray, h: np.ndarray, ia: np.ndarray,
+                  ib: np.ndarray, row_sample: np.ndarray, use_jit: bool | None = None
+                  ) -> np.ndarray:
+    """E[(h_a dx_{k_a}) (h_b dx_{k_b})] (pairs,) for row pairs (ia, ib) with
+    k_a <= k_b: h_b Phi(k_b, k_a) Sigma_{k_a} h_a'."""
+    args = (np.ascontiguousarray(Phis, float), np.ascontiguousarray(Sig, float),
+            np.ascontiguousarray(h, float), np.ascontiguousarray(ia, np.int64),
+            np.ascontiguousarray(ib, np.int64), np.ascontiguousarray(row_sample, np.int64))
+    if jit.enabled() if use_jit is None else use_jit:
+        return _oem_jit.pair_products_kernel(*args)
+    out = np.empty(ia.size)
+    for n, (a, b) in enumerate(zip(ia.tolist(), ib.tolist(), strict=True)):
+        v = Sig[row_sample[a]] @ h[a]
+        for j in range(row_sample[a], row_sample[b]):
+            v = Phis[j] @ v
+        out[n] = h[b] @ v
+    return out
 
 
 def residual_rows(Xm: np.ndarray, Sm: np.ndarray, errors: np.ndarray, stamp: np.ndarray,

@@ -15,6 +15,9 @@ estimated off the configured one, several maneuvers. The fit adds:
   has the sigmas with it).
 - ``note``: the same between COLOURED_NOTE and COLOURED_SUSPECT, or IMU_NOTE and
   IMU_SUSPECT; a residual channel with lag-1 autocorrelation above LAG1_NOTE.
+- ``note``: model error measured in the residuals (the model-error level k > 0,
+  core/oem_level.py): the sigmas include a process-noise share at k x process_noise.*;
+  the errors whose sigma it makes most of are named.
 """
 
 from __future__ import annotations
@@ -78,6 +81,17 @@ def fit_findings(fit: OemFit, prior_sigma: Mapping[str, float]) -> list[tuple[st
                            f"their sigmas: {over}"
                            + ("; the sigmas are too small (with it: "
                               "oem.error_sigma_with_imu_noise)" if level == "suspect" else "")))
+    me = fit.model_error
+    if me.level > 0.0:
+        proc = fit.error_sigmas("process_noise")
+        share = sorted(((n, proc[ERROR_NAMES.index(n)] / sig[ERROR_NAMES.index(n)])
+                        for n in informed), key=lambda item: -item[1])
+        most = ", ".join(f"{n} {k:.2f}" for n, k in share[:3])
+        out.append(("note", f"model error in the residuals (lag-1 autocorrelation {lag}; "
+                            f"{me.significance:.0f} standard errors above white noise): "
+                            "sigma includes a process-noise share at "
+                            f"{me.level:.3g} x process_noise.*"
+                            + (f" (share / sigma: {most})" if most else "")))
     high = [OUTPUT_NAMES[c] for c in range(len(OUTPUT_NAMES))
             if math.isfinite(fit.lag1[c]) and fit.lag1[c] > LAG1_NOTE]
     if high and not (worst and worst[0][1] > COLOURED_NOTE):

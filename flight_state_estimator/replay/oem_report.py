@@ -1,10 +1,12 @@
 """The report of ``replay --method oem``: report.html with the fit's tables and plots.
 
-The verdict, the instrument errors (the fit's estimate, its coloured-residual sigma, the
-Cramer-Rao bound and their ratio beside the filter pass's estimate and sigma), the initial
+The verdict, the instrument errors (the fit's estimate, its sigma, the Cramer-Rao bound
+and the coloured-residual one's ratio to it, the IMU noise's and the process noise's
+shares beside the filter pass's estimate and sigma), the model-error level, the initial
 states of every segment, the residuals per channel (RMS, the noise estimated, lag-1
-autocorrelation), and three plots: measured and simulated outputs (oem_outputs.png), the
-residual time histories (oem_residuals.png) and their autocorrelation (oem_autocorr.png).
+autocorrelation as measured and as the model-error level predicts it), and three plots:
+measured and simulated outputs (oem_outputs.png), the residual time histories
+(oem_residuals.png) and their autocorrelation (oem_autocorr.png).
 Engineering units as the filter's report (report.py); the data files stay SI.
 """
 
@@ -165,20 +167,21 @@ def _error_table(s: Mapping[str, Any]) -> str:
     fr = s["filter_result"]
     est = set(o["estimated_errors"])
     truth = s.get("truth", {})
-    cols = ["error", "unit", "OEM", "σ (coloured)", "σ Cramér-Rao", "coloured/CR",
-            "σ IMU noise", "filter", "σ filter", "σ filter/OEM"]
+    cols = ["error", "unit", "OEM", "σ", "σ Cramér-Rao", "coloured/CR",
+            "σ IMU noise", "σ process noise", "filter", "σ filter", "σ filter/OEM"]
     if truth:
         cols += ["truth", "(OEM-truth)/σ"]
     rows = [_head(cols)]
     for n in ERROR_NAMES:
         k, unit = _eng(n)
         if n not in est:
-            rows.append(_row([n, unit, _f(s["final"][n] * k), "held", "", "", "", "", "", ""]
-                             + (["", ""] if truth else []), "held"))
+            rows.append(_row([n, unit, _f(s["final"][n] * k), "held", "", "", "", "", "", "",
+                              ""] + (["", ""] if truth else []), "held"))
             continue
         cells = [n, unit, _f(s["final"][n] * k), _f(s["sigma"][n] * k),
                  _f(o["error_sigma_cramer_rao"][n] * k), _f(o["coloured_over_cramer_rao"][n], 3),
-                 _f(o["error_sigma_imu_noise"][n] * k), _f(fr["final"][n] * k),
+                 _f(o["error_sigma_imu_noise"][n] * k),
+                 _f(o["error_sigma_process_noise"][n] * k), _f(fr["final"][n] * k),
                  _f(fr["sigma"][n] * k),
                  _f(o["sigma_filter_over_oem"][n], 3)]
         bad = False
@@ -205,13 +208,25 @@ def _state_table(s: Mapping[str, Any]) -> str:
 
 def _residual_table(s: Mapping[str, Any]) -> str:
     rows = [_head(["channel", "unit", "samples", "RMS", "noise σ (estimated)",
-                   "noise σ (configured)", "lag-1 autocorrelation"])]
+                   "noise σ (configured)", "lag-1 autocorrelation",
+                   "lag-1 at the model-error level"])]
     for n, r in s["oem"]["residuals"].items():
         k, unit = _eng(n)
         rows.append(_row([n, unit, str(r["n"]), _f(None if r["rms"] is None else r["rms"] * k),
                           _f(None if r["noise_sigma"] is None else r["noise_sigma"] * k),
-                          _f(r["noise_configured"] * k), _f(r["lag1_autocorrelation"], 3)]))
+                          _f(r["noise_configured"] * k), _f(r["lag1_autocorrelation"], 3),
+                          _f(r["lag1_at_model_error_level"], 3)]))
     return "<table>" + "".join(rows) + "</table>"
+
+
+def _model_error(s: Mapping[str, Any]) -> str:
+    o = s["oem"]
+    k, z = o["model_error_level"], o["model_error_significance"]
+    text = (f"Model-error level {k:.3g} x process_noise.* (the residuals' lag-1 "
+            f"autocovariance {_f(z, 3)} standard errors above white noise's)" if k > 0 else
+            f"Model-error level 0: the residuals' lag-1 autocovariance is {_f(z, 3)} "
+            "standard errors from white noise's, not enough to add a process-noise share")
+    return f"<p>{html.escape(text)}.</p>"
 
 
 def _verdict(s: Mapping[str, Any]) -> str:
@@ -243,11 +258,15 @@ def _html(result: ReplayResult, files: Sequence[str]) -> str:
         f"<style>{_CSS}</style></head><body>",
         f"<h1>Output-error fit: {html.escape(Path(str(result.bag)).name)}</h1>",
         f"<p class='meta'>{' · '.join(meta)}</p>", _verdict(s),
-        "<h2>Instrument errors</h2><p>σ (coloured): the Morelli-Klein coloured-residual "
-        "bound (at least the Cramér-Rao one), the fit's sigma; σ Cramér-Rao: the "
-        "white-residual bound; σ IMU noise: the scatter the IMU's own noise (noise.ax ... "
-        "noise.r) adds, which the output-error model takes as exact and neither bound "
-        "contains. The filter columns are the filter pass that started the fit.</p>",
+        "<h2>Instrument errors</h2><p>σ: the fit's sigma, the larger of the Morelli-Klein "
+        "coloured-residual bound and the Cramér-Rao one plus the process-noise share; "
+        "σ Cramér-Rao: the white-residual bound; coloured/CR: the coloured-residual "
+        "bound as computed over the Cramér-Rao one; σ IMU noise: the scatter the IMU's "
+        "own noise (noise.ax ... noise.r) adds, which the output-error model takes as "
+        "exact and σ does not contain; σ process noise: the share of model error "
+        "(white noise on the state derivatives at the model-error level times "
+        "process_noise.*), inside σ. The filter columns are the filter pass that started "
+        "the fit.</p>", _model_error(s),
         _error_table(s),
         "<h2>Initial states</h2>", _state_table(s),
         "<h2>Residuals</h2>", _residual_table(s), imgs, "</body></html>",

@@ -213,6 +213,7 @@ def oem_summary(job: ReplayJob, run: OutputPass, filt: dict[str, Any], fit: OemF
     out["filter_result"]["verdict"] = filter_verdict
     ratio = coloured_ratio(fit)
     n0 = N_STATE * len(fit.segments)
+    lag1_level = fit.model_error.lag1_at_level(fit.rms**2 * fit.n_channel)
     out.update({
         "method": "oem",
         "final": final,
@@ -241,6 +242,7 @@ def oem_summary(job: ReplayJob, run: OutputPass, filt: dict[str, Any], fit: OemF
                 "noise_sigma": _num(math.sqrt(fit.R[ch])),
                 "noise_configured": float(p[f"noise.{OUTPUT_NAMES[ch]}"]),
                 "lag1_autocorrelation": _num(fit.lag1[ch]),
+                "lag1_at_model_error_level": _num(lag1_level[ch]),
             } for ch in range(len(OUTPUT_NAMES)) if fit.n_channel[ch] > 0},
             "R": {OUTPUT_NAMES[ch]: _num(fit.R[ch]) for ch in range(len(OUTPUT_NAMES))},
             "coloured_over_cramer_rao": ratio,
@@ -261,6 +263,11 @@ def oem_summary(job: ReplayJob, run: OutputPass, filt: dict[str, Any], fit: OemF
     out["oem"]["error_sigma_with_imu_noise"] = {
         ERROR_NAMES[e]: float(math.hypot(sigma[ERROR_NAMES[e]], imu[e]))
         for e in fit.free.tolist()}
+    out["oem"]["model_error_level"] = float(fit.model_error.level)
+    out["oem"]["model_error_significance"] = _num(fit.model_error.significance)
+    proc = fit.error_sigmas("process_noise")
+    out["oem"]["error_sigma_process_noise"] = {  # the process-noise share, inside sigma
+        ERROR_NAMES[e]: float(proc[e]) for e in fit.free.tolist()}
     if job.truth is not None and "truth" in filt:
         es: dict[str, float | None] = {}
         for n, v in filt["truth"].items():

@@ -8,10 +8,12 @@ filter pass (Sequencer -> RecordingEstimator, the defaults) and the fit from its
 simulator's IMU noise (0 told as 1e-9).
 
 Per flight: the fit's errors against the truth with its sigmas (the product's, the
-Cramer-Rao, the coloured as computed, the IMU noise's share), the NEES of the estimated
-errors with the fit's covariance, with the Cramer-Rao one, with the IMU noise's share
-added and with the coloured covariance floored at the Cramer-Rao one in every direction
-(:func:`floored_in_matrix`, a diagnostic), and the posterior
+Cramer-Rao, the coloured as computed, the product's without its process-noise share, the
+IMU noise's share, the process-noise share), the model-error level k and its
+significance, the NEES of the estimated errors with the fit's covariance, with the
+Cramer-Rao one, with the IMU noise's share added and with the coloured covariance floored
+at the Cramer-Rao one in every direction (:func:`floored_in_matrix`: the product's
+covariance without the process-noise share, computed apart), and the posterior
 Cramer-Rao bound (PCRB) of the fit: the inverse of the Fisher information of the
 segment's x0 and the estimated errors at the true parameters and the true output noise,
 plus the priors' information (core/oem.posterior_crb), its error block.
@@ -28,7 +30,7 @@ import numpy as np
 
 from ..core.models.earth import earth_rate_body
 from ..core.names import ERROR_NAMES, INPUT_NAMES, N_STATE, OUTPUT_NAMES
-from ..core.oem import posterior_crb
+from ..core.oem import floored_covariance, posterior_crb
 from ..core.oem_record import RecordingEstimator, fit_recorded
 from ..core.sequencer import Sequencer
 from ..core.stats import anees_band, nees
@@ -113,6 +115,11 @@ def one_flight(case: Case, seed: int, duration: float, base: dict[str, Any]
     err = f.errors - truth
     e = err[free]
     cov, cov_cr = f.cov[n0:, n0:], f.cov_cr[n0:, n0:]
+    sig_np = np.zeros(len(ERROR_NAMES))  # sigma without the process share
+    sig_np[free] = np.sqrt(np.diag(floored_covariance(f.cov_coloured, f.cov_cr))[n0:])
+    cov_k1 = floored_covariance(f.cov_coloured, f.cov_cr + f.cov_process)  # at k = 1
+    sig_k1 = np.zeros(len(ERROR_NAMES))
+    sig_k1[free] = np.sqrt(np.diag(cov_k1)[n0:])
     # the PCRB at the true parameters: the true state at the segment's first IMU sample
     k0 = int(np.argmin(np.abs(r.samples["imu"]["stamp_ns"] * 1e-9 - segs[0].t_imu[0])))
     theta = np.concatenate([r.state[k0, :N_STATE], truth[free]])
@@ -126,6 +133,10 @@ def one_flight(case: Case, seed: int, duration: float, base: dict[str, Any]
     return {
         "err": err, "sig": f.error_sigmas(), "cr": f.error_sigmas("cramer_rao"),
         "mk": f.error_sigmas("coloured"), "imu": f.error_sigmas("imu_noise"),
+        "proc": f.error_sigmas("process_noise"), "sig_np": sig_np, "sig_k1": sig_k1,
+        "nees_k1": np.array(nees(e, cov_k1[n0:, n0:])),
+        "k": np.array(f.model_error.level), "k_estimate": np.array(f.model_error.estimate),
+        "z": np.array(f.model_error.significance),
         "pcrb": pcrb, "ferr": filt - truth, "fsig": filt_sig,
         "nees": np.array(nees(e, cov)), "nees_cr": np.array(nees(e, cov_cr)),
         "nees_imu": np.array(nees(e, cov + f.cov_imu[n0:, n0:])),
@@ -170,6 +181,9 @@ def summarize(runs: list[dict[str, np.ndarray]], base: dict[str, Any]) -> dict[s
             "rms_sigma": _rms(sig),
             "rms_cramer_rao": _rms(cr),
             "rmse_over_sigma": _rms(err) / _rms(sig),
+            "rmse_over_sigma_without_process": _rms(err) / _rms(a["sig_np"][:, i]),
+            "rmse_over_sigma_at_level_1": _rms(err) / _rms(a["sig_k1"][:, i]),
+            "process_noise_over_sigma": float(a["proc"][:, i].mean() / sig.mean()),
             "rmse_over_cramer_rao": _rms(err) / _rms(cr),
             "rmse_over_sigma_with_imu_noise": _rms(err) / _rms(with_imu),
             "rmse_over_coloured": _rms(err) / _rms(a["mk"][:, i]),
@@ -205,6 +219,7 @@ def summarize(runs: list[dict[str, np.ndarray]], base: dict[str, Any]) -> dict[s
     if np.any(a["dof"] != dof):
         raise RuntimeError("the study's flights estimate different error sets")
     band = anees_band(dof, n, 0.95)
+    k = a["k"]
     return {
         "runs": n, "converged": int(a["converged"].sum()),
         "iterations_mean": float(a["iterations"].mean()),
@@ -217,9 +232,16 @@ def summarize(runs: list[dict[str, np.ndarray]], base: dict[str, Any]) -> dict[s
         "anees_cramer_rao": float(a["nees_cr"].mean() / dof),
         "anees_with_imu_noise": float(a["nees_imu"].mean() / dof),
         "anees_floored_in_matrix": float(a["nees_floored"].mean() / dof),
+        "anees_at_level_1": float(a["nees_k1"].mean() / dof),
         "anees_band_95": list(band),
-        "informed_over": {k: over(k) for k in (
-            "rmse_over_sigma", "rmse_over_cramer_rao", "rmse_over_sigma_with_imu_noise",
+        "model_error_level": {"median": float(np.median(k)), "min": float(k.min()),
+                              "max": float(k.max()), "nonzero": int(np.sum(k > 0.0))},
+        "model_error_significance": {"median": float(np.median(a["z"])),
+                                     "min": float(a["z"].min()), "max": float(a["z"].max())},
+        "informed_over": {key: over(key) for key in (
+            "rmse_over_sigma", "rmse_over_sigma_without_process", "rmse_over_cramer_rao",
+            "rmse_over_sigma_at_level_1",
+            "rmse_over_sigma_with_imu_noise", "process_noise_over_sigma",
             "rmse_over_coloured", "coloured_over_cramer_rao", "imu_noise_over_sigma",
             "within_3_sigma", "sigma_over_pcrb", "filter_sigma_over_pcrb",
             "rmse_filter_over_sigma_filter", "filter_sigma_over_sigma")},

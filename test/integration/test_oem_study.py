@@ -1,7 +1,9 @@
 """A small seeded run of the output-error Monte Carlo (sim/oem_study.py; the full one is
 eval/oem_study.py, docs/results/oem.md): the exact model's sigmas at the fit's posterior
-Cramer-Rao bound, its Cramer-Rao ANEES in the chi-square band, the Earth rate absorbed by
-the gyro biases without ``latitude`` and not with it, and the report's tables."""
+Cramer-Rao bound, its Cramer-Rao ANEES in the chi-square band and its model-error level 0,
+unmodelled turbulence covered by the process-noise share (and not without it), the Earth
+rate absorbed by the gyro biases without ``latitude`` and not with it, and the report's
+tables."""
 
 from __future__ import annotations
 
@@ -38,6 +40,40 @@ def test_exact_model_sigma_is_the_posterior_cramer_rao_bound(exact):
     assert exact["anees_band_95"] == pytest.approx(list(anees_band(21, 3, 0.95)))
     io = exact["informed_over"]["rmse_over_sigma"]
     assert 0.5 < io["median"] < 1.5
+
+
+def test_exact_model_has_no_model_error_level(exact):
+    """Without model error the level is 0 on every flight, so the sigma is the one
+    without the process-noise share, to the bit."""
+    assert exact["model_error_level"]["nonzero"] == 0
+    assert abs(exact["model_error_significance"]["max"]) < 4.0
+    for n in exact["informed"]:
+        e = exact["errors"][n]
+        assert e["rmse_over_sigma"] == e["rmse_over_sigma_without_process"], n
+    assert exact["anees"] == pytest.approx(exact["anees_floored_in_matrix"], rel=1e-9)
+
+
+def _covered(r: dict, ratio: str, anees: str) -> bool:
+    """The coverage check of a few flights: the informed errors' RMSE / bound with a
+    median in 0.7-1.35 and none above 2, the ANEES inside the 99 % chi-square band."""
+    vals = [r["errors"][n][ratio] for n in r["informed"]]
+    lo, hi = anees_band(r["dof"], r["runs"], 0.99)
+    return bool(0.7 < np.median(vals) < 1.35 and max(vals) < 2.0 and lo < r[anees] < hi)
+
+
+def test_turbulence_covered_by_the_process_noise_share():
+    """Six 30 s flights with unmodelled open-loop turbulence at process_noise.*: the
+    level is measured near 1 on every flight and the sigma with its share covers the
+    errors; the same check fails with the level forced to 0 (the sigma without the
+    share, the negative control) and with the plain Cramer-Rao bound."""
+    r = st.run_case("turbulence", [1000 + i for i in range(6)], 30.0, defaults())
+    k = r["model_error_level"]
+    assert k["nonzero"] == r["runs"] and 0.6 < k["median"] < 1.6 and k["min"] > 0.3, k
+    assert _covered(r, "rmse_over_sigma", "anees"), (
+        r["informed_over"]["rmse_over_sigma"], r["anees"])
+    assert not _covered(r, "rmse_over_sigma_without_process", "anees_floored_in_matrix")
+    assert not _covered(r, "rmse_over_cramer_rao", "anees_cramer_rao")
+    assert r["informed_over"]["rmse_over_sigma_without_process"]["max"] > 2.0
 
 
 def test_earth_rate_taken_in_by_the_gyro_biases_without_latitude():

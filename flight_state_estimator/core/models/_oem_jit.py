@@ -99,6 +99,145 @@ def input_noise_kernel(A, Phis, Bns, q):
 
 
 @njit
+def process_noise_kernel(A, Phis, qd):
+    """sum_k Lambda_{k+1} diag(qd_k) Lambda_{k+1}' for Lambda_k = A_k + Lambda_{k+1} Phi_k
+    (see oem_sim.process_noise_numpy)."""
+    n, p = A.shape[0], A.shape[1]
+    out = np.zeros((p, p))
+    if n == 0:
+        return out
+    lam = np.zeros((p, 6))
+    lam_new = np.zeros((p, 6))
+    for a in range(p):
+        for i in range(6):
+            lam[a, i] = A[n - 1, a, i]
+    for k in range(n - 2, -1, -1):
+        _accumulate(out, lam, qd[k])
+        for a in range(p):
+            for j in range(6):
+                s = A[k, a, j]
+                for i in range(6):
+                    s += lam[a, i] * Phis[k, i, j]
+                lam_new[a, j] = s
+        lam, lam_new = lam_new, lam
+    return out
+
+
+@njit
+def state_covariances_kernel(Phis, qd):
+    """Sigma (N, 6, 6): Sigma_0 = 0, Sigma_{k+1} = Phi_k Sigma_k Phi_k' + diag(qd_k)."""
+    n = qd.shape[0]
+    out = np.zeros((n + 1, 6, 6))
+    T = np.zeros((6, 6))
+    for k in range(n):
+        for i in range(6):
+            for j in range(6):
+                s = 0.0
+                for m in range(6):
+                    s += Phis[k, i, m] * out[k, m, j]
+                T[i, j] = s
+        for i in range(6):
+            for j in range(i, 6):
+                s = 0.0
+                for m in range(6):
+                    s += T[i, m] * Phis[k, j, m]
+                if i == j:
+                    s += qd[k, i]
+                out[k + 1, i, j] = s
+                out[k + 1, j, i] = s
+    return out
+
+
+@njit
+def _add_rows(Xi, F, h, order, a, b):
+    """Xi[r] += F h[r] for the rows order[a:b] (F (P, 6))."""
+    p = F.shape[0]
+    for t in range(a, b):
+        r = order[t]
+        for c in range(p):
+            s = 0.0
+            for i in range(6):
+                s += F[c, i] * h[r, i]
+            Xi[r, c] += s
+
+
+@njit
+def process_cross_kernel(A, Phis, Sig, h, ptr, order):
+    """Xi (R, P) = E[s dx_k'] h' per row (see oem_sim.process_cross_numpy)."""
+    n, p = A.shape[0], A.shape[1]
+    Xi = np.zeros((h.shape[0], p))
+    Y = np.zeros((p, 6))
+    T = np.zeros((p, 6))
+    for k in range(n):
+        _add_rows(Xi, Y, h, order, ptr[k], ptr[k + 1])
+        if k + 1 < n:
+            for c in range(p):  # T = Y + A_k Sigma_k
+                for j in range(6):
+                    s = Y[c, j]
+                    for i in range(6):
+                        s += A[k, c, i] * Sig[k, i, j]
+                    T[c, j] = s
+            for c in range(p):  # Y = T Phi_k'
+                for j in range(6):
+                    s = 0.0
+                    for i in range(6):
+                        s += T[c, i] * Phis[k, j, i]
+                    Y[c, j] = s
+    lam = np.zeros((p, 6))
+    lam_new = np.zeros((p, 6))
+    if n:
+        for c in range(p):
+            for i in range(6):
+                lam[c, i] = A[n - 1, c, i]
+    for k in range(n - 1, -1, -1):
+        for c in range(p):  # T = Lambda_k Sigma_k
+            for j in range(6):
+                s = 0.0
+                for i in range(6):
+                    s += lam[c, i] * Sig[k, i, j]
+                T[c, j] = s
+        _add_rows(Xi, T, h, order, ptr[k], ptr[k + 1])
+        if k:
+            for c in range(p):
+                for j in range(6):
+                    s = A[k - 1, c, j]
+                    for i in range(6):
+                        s += lam[c, i] * Phis[k - 1, i, j]
+                    lam_new[c, j] = s
+            lam, lam_new = lam_new, lam
+    return Xi
+
+
+@njit
+def pair_products_kernel(Phis, Sig, h, ia, ib, row_sample):
+    """h_b Phi(k_b, k_a) Sigma_{k_a} h_a' per row pair (see oem_sim.pair_products)."""
+    out = np.empty(ia.shape[0])
+    v = np.empty(6)
+    w = np.empty(6)
+    for n in range(ia.shape[0]):
+        a, b = ia[n], ib[n]
+        ka, kb = row_sample[a], row_sample[b]
+        for i in range(6):
+            s = 0.0
+            for j in range(6):
+                s += Sig[ka, i, j] * h[a, j]
+            v[i] = s
+        for k in range(ka, kb):
+            for i in range(6):
+                s = 0.0
+                for j in range(6):
+                    s += Phis[k, i, j] * v[j]
+                w[i] = s
+            for i in range(6):
+                v[i] = w[i]
+        s = 0.0
+        for i in range(6):
+            s += h[b, i] * v[i]
+        out[n] = s
+    return out
+
+
+@njit
 def _accumulate(out, K, q):
     p = K.shape[0]
     for a in range(p):

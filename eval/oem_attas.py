@@ -17,8 +17,13 @@ package):
   mean measured airspeed (the product's term is static_alpha * alpha * V^2 / (2 g0), so it
   also varies with V: not quite the same model).
 
-Columns: both estimates, both corrected (coloured-residual) sigmas, the difference over
-the combined sigma, and the filter's sigma over the fit's.
+Columns: both estimates, the product's sigma (with the process-noise share at the
+model-error level it measures) and its sigma without that share (the coloured-residual
+one floored at Cramer-Rao, what the reference computes), the reference's corrected
+(coloured-residual) sigma, the difference over the combined sigma without the share (the
+two implementations compared like for like), and the filter's sigma over the fit's. The
+summary table (one row per set, bias_h left out: the prior alone determines it) is the
+one of docs/results/oem.md.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from flight_state_estimator.core.names import ERROR_NAMES, G_STATIC  # noqa: E402
+from flight_state_estimator.core.oem import floored_covariance  # noqa: E402
 from flight_state_estimator.core.oem_record import RecordingEstimator, fit_recorded  # noqa: E402
 from flight_state_estimator.core.sequencer import Sequencer  # noqa: E402
 from flight_state_estimator.importer.cli import import_file  # noqa: E402
@@ -76,16 +82,26 @@ def run(bags: dict[str, Path], names: list[str], extra: list[str]) -> dict[str, 
     fit, segs = fit_recorded(est, p, names=names)
     V = float(np.nanmean(np.concatenate([s.meas["air_data"][1][:, 0] for s in segs])))
     sig, cr = fit.error_sigmas(), fit.error_sigmas("cramer_rao")
-    raw = fit.error_sigmas("coloured")
+    raw, proc = fit.error_sigmas("coloured"), fit.error_sigmas("process_noise")
+    n0 = 6 * len(segs)
+    plain = np.zeros(len(ERROR_NAMES))  # sigma without the process-noise share
+    plain[fit.free] = np.sqrt(np.diag(floored_covariance(fit.cov_coloured, fit.cov_cr))[n0:])
+    lag_level = fit.model_error.lag1_at_level(fit.rms**2 * fit.n_channel)
     return {
         "maneuvers": names, "iterations": fit.iterations, "converged": fit.converged,
         "filter_s": t1 - t0, "fit_s": fit.seconds, "mean_V": V,
+        "model_error_level": fit.model_error.level,
+        "model_error_significance": fit.model_error.significance,
+        "residual_lag1_at_level": dict(zip(("h", "V", "alpha", "beta", "theta", "phi"),
+                                           lag_level.tolist(), strict=True)),
         "residual_rms": dict(zip(("h", "V", "alpha", "beta", "theta", "phi"),
                                  fit.rms.tolist(), strict=True)),
         "residual_lag1": dict(zip(("h", "V", "alpha", "beta", "theta", "phi"),
                                   fit.lag1.tolist(), strict=True)),
         "errors": {n: {"estimate": float(fit.errors[i]), "sigma": float(sig[i]),
                        "sigma_cramer_rao": float(cr[i]), "sigma_coloured_raw": float(raw[i]),
+                       "sigma_without_process": float(plain[i]),
+                       "sigma_process_noise": float(proc[i]),
                        "filter": float(filt[i]),
                        "filter_sigma": float(filt_sigma[i])}
                    for i, n in enumerate(ERROR_NAMES) if i in set(fit.free.tolist())},
@@ -104,9 +120,10 @@ def compare(prod: dict[str, Any], ref: dict[str, Any], to_h_alpha: bool) -> list
         if r is None:
             continue
         k = prod["mean_V"] ** 2 / (2.0 * G_STATIC) if key == "h_alpha" else 1.0
-        est, sig = e["estimate"] * k, e["sigma"] * k
-        comb = float(np.hypot(sig, r["sigma_coloured"]))
+        est, sig, plain = e["estimate"] * k, e["sigma"] * k, e["sigma_without_process"] * k
+        comb = float(np.hypot(plain, r["sigma_coloured"]))
         rows.append({"error": key, "unit": r["unit"], "product": est, "product_sigma": sig,
+                     "product_sigma_without_process": plain,
                      "reference": r["estimate"], "reference_sigma": r["sigma_coloured"],
                      "difference_over_combined_sigma": (est - r["estimate"]) / comb,
                      "filter_over_product_sigma": e["filter_sigma"] / e["sigma"]})
@@ -114,14 +131,39 @@ def compare(prod: dict[str, Any], ref: dict[str, Any], to_h_alpha: bool) -> list
 
 
 def table(title: str, rows: list[dict[str, Any]]) -> str:
-    out = [f"\n{title}", "| error | unit | product | σ | reference | σ | Δ/σ_comb | σ filter/OEM |",
-           "|---|---|---:|---:|---:|---:|---:|---:|"]
+    out = [f"\n{title}", "| error | unit | product | σ | σ without the share | reference | σ | "
+           "Δ/σ_comb | σ filter/OEM |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         f, u = DISPLAY[r["unit"]]
         out.append(f"| {r['error']} | {u} | {r['product'] * f:.4g} | {r['product_sigma'] * f:.3g}"
+                   f" | {r['product_sigma_without_process'] * f:.3g}"
                    f" | {r['reference'] * f:.4g} | {r['reference_sigma'] * f:.3g}"
                    f" | {r['difference_over_combined_sigma']:+.2f}"
                    f" | {r['filter_over_product_sigma']:.2f} |")
+    return "\n".join(out)
+
+
+def summary(result: dict[str, Any]) -> str:
+    """docs/results/oem.md's table: per set and comparison, over the errors but bias_h."""
+    out = ["| maneuvers | product | reference | k, z | max \\|Δ\\|/σ (error) | "
+           "median \\|Δ\\|/σ | σ without the share / σ reference | σ / σ without the share: "
+           "median (range) | iterations | σ filter / σ OEM, median (range) |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
+    for sname, entry in result["sets"].items():
+        for label, x in entry.items():
+            rows = [r for r in x["rows"] if r["error"] != "bias_h"]
+            d = np.abs([r["difference_over_combined_sigma"] for r in rows])
+            ratio = [r["product_sigma_without_process"] / r["reference_sigma"] for r in rows]
+            share = [r["product_sigma"] / r["product_sigma_without_process"] for r in rows]
+            filt = [r["filter_over_product_sigma"] for r in rows]
+            p = x["product"]
+            out.append(
+                f"| {sname} | {label.replace('_', ' ')} | {x['reference_variant']} | "
+                f"{p['model_error_level']:.3g}, {p['model_error_significance']:.0f} | "
+                f"{d.max():.2f} ({rows[int(d.argmax())]['error']}) | {np.median(d):.3f} | "
+                f"{min(ratio):.3f}-{max(ratio):.3f} | {np.median(share):.2f} "
+                f"({min(share):.2f}-{max(share):.2f}) | {p['iterations']} | "
+                f"{np.median(filt):.2f} ({min(filt):.2f}-{max(filt):.1f}) |")
     return "\n".join(out)
 
 
@@ -149,6 +191,7 @@ def main() -> int:
                 d = np.abs([r["difference_over_combined_sigma"] for r in rows])
                 entry[label]["max_abs_difference_over_combined_sigma"] = float(d.max())
             result["sets"][sname] = entry
+    print("\n" + summary(result))
     RESULTS.write_text(json.dumps(result, indent=1) + "\n")
     print(f"\nwrote {RESULTS}")
     return 0

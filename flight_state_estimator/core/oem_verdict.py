@@ -3,12 +3,12 @@
 From :func:`.verdict.judge` (on the fit's facts): errors far from their priors, the noise
 estimated off the configured one, several maneuvers. The fit adds:
 
-- ``suspect``: it did not converge; residuals so coloured that the corrected sigma of an
-  error the data inform (sigma below INFORMED_FRACTION of its prior) is more than
-  COLOURED_SUSPECT times its Cramer-Rao bound: model error the output-error model cannot
-  take (an installation not described, a delay, unmodelled physics, noisy IMU inputs
-  acting as process noise); the corrected sigmas allow for it statistically, the
-  estimates may still carry its bias.
+- ``suspect``: it did not converge; residuals so coloured that the coloured-residual
+  sigma (as computed) of an error the data inform (sigma below INFORMED_FRACTION of its
+  prior) is more than COLOURED_SUSPECT times its Cramer-Rao bound: model error the
+  output-error model cannot take (an installation not described, a delay, unmodelled
+  physics, noisy IMU inputs acting as process noise); the sigmas allow for it
+  statistically, the estimates may still carry its bias.
 - ``suspect``: the IMU's own noise (the configured ``noise.ax`` ... ``noise.r``), which the
   output-error model takes as exact, scatters an informed error by more than IMU_SUSPECT
   times its sigma (core/oem.py ``cov_imu``; summary.json ``oem.error_sigma_with_imu_noise``
@@ -66,8 +66,8 @@ def fit_findings(fit: OemFit, prior_sigma: Mapping[str, float]) -> list[tuple[st
         over = [f"{n} {k:.1f}x" for n, k in worst if k > COLOURED_NOTE][:5]
         text = ("residuals strongly coloured: model error the output-error model cannot "
                 "take" if level == "suspect" else "residuals coloured")
-        out.append((level, f"{text} (lag-1 autocorrelation {lag}); corrected sigmas over "
-                           f"their Cramer-Rao bound: {', '.join(over)}"
+        out.append((level, f"{text} (lag-1 autocorrelation {lag}); coloured-residual sigmas "
+                           f"over their Cramer-Rao bound: {', '.join(over)}"
                            + ("; the estimates may carry the model error's bias"
                               if level == "suspect" else "")))
     imu = fit.error_sigmas("imu_noise")

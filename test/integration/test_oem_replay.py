@@ -41,6 +41,12 @@ def test_oem_writes_every_output(oem_run):
         assert r["n"] > 0 and r["rms"] > 0 and abs(r["lag1_autocorrelation"]) < 1
     assert set(o["R"]) == set(o["residuals"])
     assert len(o["segments"]) == 1 and set(o["coloured_over_cramer_rao"]) == set(ERROR_NAMES)
+    assert o["model_error_level"] >= 0.0 and o["model_error_significance"] is not None
+    assert set(o["error_sigma_process_noise"]) == set(o["error_sigma_imu_noise"])
+    if o["model_error_level"] == 0.0:  # no share: nothing added to sigma
+        assert not any(o["error_sigma_process_noise"].values())
+    for r in o["residuals"].values():
+        assert "lag1_at_model_error_level" in r
     assert s["verdict"]["status"] in ("ok", "suspect", "failed")
     fr = s["filter_result"]
     assert fr["filter"] == "ekf" and set(fr["final"]) == set(AUG_NAMES)
@@ -84,7 +90,8 @@ def test_report_has_the_fit(oem_run):
     out, _ = oem_run
     text = (out / "report.html").read_text()
     for part in ("Output-error fit", "Verdict", "Cramér-Rao", "lag-1 autocorrelation",
-                 "oem_autocorr.png", "oem_residuals.png"):
+                 "oem_autocorr.png", "oem_residuals.png", "Model-error level",
+                 "σ process noise", "lag-1 at the model-error level"):
         assert part in text, part
 
 

@@ -3,18 +3,21 @@
 From :func:`.verdict.judge` (on the fit's facts): errors far from their priors, the noise
 estimated off the configured one, several maneuvers. The fit adds:
 
-- ``suspect``: it did not converge; residuals so coloured that the corrected sigma of an
-  error the data inform (sigma below INFORMED_FRACTION of its prior) is more than
-  COLOURED_SUSPECT times its Cramer-Rao bound: model error the output-error model cannot
-  take (an installation not described, a delay, unmodelled physics, noisy IMU inputs
-  acting as process noise); the corrected sigmas allow for it statistically, the
-  estimates may still carry its bias.
+- ``suspect``: it did not converge; residuals so coloured that the coloured-residual
+  sigma (as computed) of an error the data inform (sigma below INFORMED_FRACTION of its
+  prior) is more than COLOURED_SUSPECT times its Cramer-Rao bound: model error the
+  output-error model cannot take (an installation not described, a delay, unmodelled
+  physics, noisy IMU inputs acting as process noise); the sigmas allow for it
+  statistically, the estimates may still carry its bias.
 - ``suspect``: the IMU's own noise (the configured ``noise.ax`` ... ``noise.r``), which the
   output-error model takes as exact, scatters an informed error by more than IMU_SUSPECT
   times its sigma (core/oem.py ``cov_imu``; summary.json ``oem.error_sigma_with_imu_noise``
   has the sigmas with it).
 - ``note``: the same between COLOURED_NOTE and COLOURED_SUSPECT, or IMU_NOTE and
   IMU_SUSPECT; a residual channel with lag-1 autocorrelation above LAG1_NOTE.
+- ``note``: model error measured in the residuals (the model-error level k > 0,
+  core/oem_level.py): the sigmas include a process-noise share at k x process_noise.*;
+  the errors whose sigma it makes most of are named.
 """
 
 from __future__ import annotations
@@ -63,8 +66,8 @@ def fit_findings(fit: OemFit, prior_sigma: Mapping[str, float]) -> list[tuple[st
         over = [f"{n} {k:.1f}x" for n, k in worst if k > COLOURED_NOTE][:5]
         text = ("residuals strongly coloured: model error the output-error model cannot "
                 "take" if level == "suspect" else "residuals coloured")
-        out.append((level, f"{text} (lag-1 autocorrelation {lag}); corrected sigmas over "
-                           f"their Cramer-Rao bound: {', '.join(over)}"
+        out.append((level, f"{text} (lag-1 autocorrelation {lag}); coloured-residual sigmas "
+                           f"over their Cramer-Rao bound: {', '.join(over)}"
                            + ("; the estimates may carry the model error's bias"
                               if level == "suspect" else "")))
     imu = fit.error_sigmas("imu_noise")
@@ -78,6 +81,17 @@ def fit_findings(fit: OemFit, prior_sigma: Mapping[str, float]) -> list[tuple[st
                            f"their sigmas: {over}"
                            + ("; the sigmas are too small (with it: "
                               "oem.error_sigma_with_imu_noise)" if level == "suspect" else "")))
+    me = fit.model_error
+    if me.level > 0.0:
+        proc = fit.error_sigmas("process_noise")
+        share = sorted(((n, proc[ERROR_NAMES.index(n)] / sig[ERROR_NAMES.index(n)])
+                        for n in informed), key=lambda item: -item[1])
+        most = ", ".join(f"{n} {k:.2f}" for n, k in share[:3])
+        out.append(("note", f"model error in the residuals (lag-1 autocorrelation {lag}; "
+                            f"{me.significance:.0f} standard errors above white noise): "
+                            "sigma includes a process-noise share at "
+                            f"{me.level:.3g} x process_noise.*"
+                            + (f" (share / sigma: {most})" if most else "")))
     high = [OUTPUT_NAMES[c] for c in range(len(OUTPUT_NAMES))
             if math.isfinite(fit.lag1[c]) and fit.lag1[c] > LAG1_NOTE]
     if high and not (worst and worst[0][1] > COLOURED_NOTE):

@@ -785,9 +785,10 @@ class FlightEstimator:
         assert f is not None
         self.version += 1
         dt = t1 - t0
-        if self._lagged is not None:
-            self._lagged.advance(f.z_view(), u, dt)  # copies what it keeps
-        if not f.predict(u, dt, t0):  # t0: where a reference's models take their point
+        # the lagged Jacobian reference steps from the estimate before the time update (in
+        # the model's compiled step with it where it has one); t0: where a reference
+        # trajectory's models take their point
+        if not f.predict(u, dt, t0, self._lagged):
             self.counters.refused_nonfinite += 1
         self.t = t1
         if self._recorder is not None:  # (also while a job runs: the next round needs it)

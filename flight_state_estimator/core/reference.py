@@ -73,12 +73,16 @@ class LinearizedProcess:
 
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
                              fixed: np.ndarray, fixed_value: np.ndarray,
-                             t: float | None = None) -> bool | None:
+                             t: float | None = None, reference: Any = None) -> bool | None:
         """The model's fused time update (filters/base.py): the ordinary one after
-        valid_until, the one linearized about the reference before (None: it has none)."""
+        valid_until, the one linearized about the reference before (None: it has none);
+        ``reference`` (or None) is stepped from z first in either case."""
         z_ref = self.reference.point(t)
         if z_ref is None:
-            return self.process.propagate_covariance(z, P, u, dt, fixed, fixed_value, t)
+            return self.process.propagate_covariance(z, P, u, dt, fixed, fixed_value, t,
+                                                     reference)
+        if reference is not None:
+            reference.advance(z, u, dt)
         return self.process.linearized_propagate_covariance(
             z, z_ref, P, u, dt, fixed, fixed_value)
 

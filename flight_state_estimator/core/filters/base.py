@@ -63,10 +63,12 @@ class ProcessModel(Protocol):
 
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
                              fixed: np.ndarray, fixed_value: np.ndarray,
-                             t: float | None = None) -> bool | None:
+                             t: float | None = None, reference: Any = None) -> bool | None:
         """The covariance form's whole time update in one (compiled) call, z and P in place
         (fixed elements held): True done, False refused (untouched), None: the model has
-        none (the filter takes propagate's generic path)."""
+        none (the filter takes propagate's generic path). ``reference`` (or None): an
+        object with ``advance(z, u, dt)`` (models/lagged.py) stepped from z before the time
+        update, whatever the result (in the same compiled call where the model can)."""
         ...
 
 
@@ -95,8 +97,11 @@ class ProcessModelBase:
 
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
                              fixed: np.ndarray, fixed_value: np.ndarray,
-                             t: float | None = None) -> bool | None:
-        """None: no fused time update (the filter calls propagate)."""
+                             t: float | None = None, reference: Any = None) -> bool | None:
+        """None: no fused time update (the filter calls propagate); ``reference`` is
+        stepped all the same."""
+        if reference is not None:
+            reference.advance(z, u, dt)
         return None
 
 
@@ -530,20 +535,28 @@ class Filter:
         self._saved_var = state.saved_var.copy()
         self._gate_sigma = state.gate_sigma
 
-    def predict(self, u: np.ndarray, dt: float, t: float | None = None) -> bool:
+    def predict(self, u: np.ndarray, dt: float, t: float | None = None,
+                reference: Any = None) -> bool:
         """Time update over dt with input u; False (state unchanged) if refused. ``t``:
         the step's start (s), passed to the models (and to the pending measurement's of
-        the joint filters): where a time-varying model takes its linearization point."""
+        the joint filters): where a time-varying model takes its linearization point.
+        ``reference`` (or None): an object with ``advance(z, u, dt)`` (the estimator's
+        lagged Jacobian reference, models/lagged.py), stepped over dt from the estimate
+        before the time update (refused or not), in the process model's fused call where
+        it has one."""
         if self._FUSED_TIME_UPDATE and _compiled.use_kernels():
             if u.__class__ is not np.ndarray or u.dtype != _F8:
                 u = np.asarray(u, dtype=float)
             done = self.process.propagate_covariance(self._z, self._P, u, float(dt),
-                                                     self._fixed, self._fixed_value, t)
+                                                     self._fixed, self._fixed_value, t,
+                                                     reference)
             if done is not None:
                 if not done:
                     return self._refuse()
                 self.counters["predicts"] += 1
                 return True
+        elif reference is not None:  # (propagate_covariance steps it when called)
+            reference.advance(self._z, u, dt)
         z_next, A, Gamma, q = self.process.propagate(
             self._z.copy(), np.asarray(u, dtype=float), float(dt), t
         )

@@ -190,6 +190,20 @@ def propagate_covariance_kernel(z, P, u_meas, dt, g, input_var, pn_idx, pn_var, 
 
 
 @njit
+def lagged_propagate_covariance_kernel(x_ref, z, P, u_meas, dt, g, input_var, pn_idx, pn_var,
+                                       rw_idx, rw_var, rw_base_var, alt_slot, alt_sigma,
+                                       alt_time, fixed, fixed_value):
+    """One IMU step in one call: reference_step_kernel (x_ref from z), then, when
+    alt_slot >= 0, altitude_walk_kernel, then propagate_covariance_kernel (its result):
+    the three kernels as the estimator called them one after the other."""
+    reference_step_kernel(x_ref, z, u_meas, dt, g)
+    if alt_slot >= 0:
+        altitude_walk_kernel(z, rw_var, rw_base_var, alt_slot, alt_sigma, alt_time)
+    return propagate_covariance_kernel(z, P, u_meas, dt, g, input_var, pn_idx, pn_var, rw_idx,
+                                       rw_var, fixed, fixed_value)
+
+
+@njit
 def _commit_state(z, x_next, fixed, fixed_value):
     """z[:6] <- x_next; fixed elements at fixed_value."""
     for i in range(6):

@@ -18,6 +18,7 @@ innovation gate and guards report it.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -245,9 +246,12 @@ class AircraftModel:
 
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
                              fixed: np.ndarray, fixed_value: np.ndarray,
-                             t: float | None = None) -> bool | None:
+                             t: float | None = None, reference: Any = None) -> bool | None:
         """None: this model has no fused time update (the estimator's compiled subclass
-        has; the filters then call propagate)."""
+        has; the filters then call propagate); ``reference`` (or None) is stepped over dt
+        from z."""
+        if reference is not None:
+            reference.advance(z, u, dt)
         return None
 
     def linearized_propagate_covariance(self, z: np.ndarray, z_ref: np.ndarray,

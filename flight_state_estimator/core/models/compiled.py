@@ -4,6 +4,8 @@ numba; the plain models in aircraft.py are the references they are tested agains
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ..names import OUTPUT_BIAS0, STATIC_ALPHA0, VANE_SCALE0
@@ -25,8 +27,19 @@ class CompiledAircraftModel(AircraftModel):
 
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
                              fixed: np.ndarray, fixed_value: np.ndarray,
-                             t: float | None = None) -> bool:
-        """z, P <- the time update over dt, in place; False (untouched) if refused."""
+                             t: float | None = None, reference: Any = None) -> bool:
+        """z, P <- the time update over dt, in place; False (untouched) if refused.
+        ``reference`` (a LaggedJacobianOutputs, or None): stepped over dt from z first; a
+        compiled one in the same compiled call."""
+        if reference is not None:
+            if not reference.use_jit:
+                reference.advance(z, u, dt)
+            else:
+                x_ref = reference.begin_step(z, dt)
+                return bool(_jit.lagged_propagate_covariance_kernel(
+                    x_ref, z, P, u, dt, self.g, self.input_var, self._pn_idx, self._pn_var,
+                    self._rw_idx, self._rw_var, self._rw_base_var, self._alt_slot,
+                    self.altitude_scale_sigma, ALTITUDE_SCALE_TIME, fixed, fixed_value))
         self._altitude_walk_compiled(z)
         return bool(_jit.propagate_covariance_kernel(
             z, P, u, dt, self.g, self.input_var, self._pn_idx, self._pn_var, self._rw_idx,

@@ -74,6 +74,16 @@ class LaggedJacobianOutputs:
             self.x_ref = np.array(_rk4_scalar(self.x_ref, a, self.g, float(dt))[0])
         self.age += dt
 
+    def begin_step(self, z: np.ndarray, dt: float) -> np.ndarray:
+        """advance()'s bookkeeping without the step: the reference (reset to z[:6] first
+        when due) that the caller then steps over dt in place with the compiled
+        reference step (CompiledAircraftModel's fused IMU step)."""
+        if self.x_ref is None or self.age >= self.interval:
+            self.x_ref = np.array(z[:N_STATE], dtype=float)
+            self.age = 0.0
+        self.age += dt
+        return self.x_ref
+
     def _z_ref(self, z: np.ndarray) -> np.ndarray:
         zr = np.array(z, dtype=float)
         zr[:N_STATE] = self.x_ref

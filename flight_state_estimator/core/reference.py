@@ -130,6 +130,17 @@ class LinearizedOutputs:
         H = np.asarray(H, float)
         return np.asarray(nu, float) - H @ (np.asarray(z, float) - z_ref), H
 
+    def innovation_update(self, z: np.ndarray, P: np.ndarray, y: np.ndarray,
+                          channels: np.ndarray, R: np.ndarray, gate: float,
+                          fixed: np.ndarray, fixed_value: np.ndarray,
+                          t: float | None = None) -> tuple[Any, ...] | None:
+        """After valid_until the model ``after``'s (filters/base.py's MeasurementModel);
+        None before (the linearized innovation, then the update)."""
+        if self.reference.point(t) is None:
+            return self.after.innovation_update(z, P, y, channels, R, gate, fixed,
+                                                fixed_value, t)
+        return None
+
 
 class Growing:
     """Rows (t, z) appended in time order into arrays that double when full (a 2 h flight

@@ -283,6 +283,11 @@ else:  # pragma: no cover
     _cov_update_nb = _cov_update_py
 
 
+cov_update_kernel = _cov_update_nb
+"""The compiled update itself (cov_update's, with its output arrays given), for compiled
+code that computes the innovation first in the same call (models/_jit.py)."""
+
+
 def use_kernels() -> bool:
     """True when the compiled kernels are to be used (core/jit.py)."""
     return jit.enabled()

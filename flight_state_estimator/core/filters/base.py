@@ -91,6 +91,16 @@ class MeasurementModel(Protocol):
         modified). The filters call this; MeasurementModelBase has the plain one."""
         ...
 
+    def innovation_update(self, z: np.ndarray, P: np.ndarray, y: np.ndarray,
+                          channels: np.ndarray, R: np.ndarray, gate: float,
+                          fixed: np.ndarray, fixed_value: np.ndarray,
+                          t: float | None = None) -> tuple[Any, ...] | None:
+        """innovation() and the covariance filters' compiled update (R as variances, z and
+        P in place, filters/_compiled.cov_update's steps) in one compiled call:
+        (status, nis, nu, S, accepted); None: the model has none (innovation() and the
+        update are called one after the other)."""
+        ...
+
 
 class ProcessModelBase:
     """What a process model without a fused time update inherits."""
@@ -113,6 +123,13 @@ class MeasurementModelBase:
         """(residual(y, predict(z)), H), z untouched."""
         y_pred, H = self.predict(z.copy(), channels, t)  # type: ignore[attr-defined]
         return self.residual(y, np.asarray(y_pred, float), channels), H  # type: ignore[attr-defined]
+
+    def innovation_update(self, z: np.ndarray, P: np.ndarray, y: np.ndarray,
+                          channels: np.ndarray, R: np.ndarray, gate: float,
+                          fixed: np.ndarray, fixed_value: np.ndarray,
+                          t: float | None = None) -> tuple[Any, ...] | None:
+        """None: no compiled innovation to fuse with the update."""
+        return None
 
 
 @dataclass
@@ -604,6 +621,10 @@ class Filter:
         if m == 0:
             e = np.zeros(0)
             return UpdateResult(ch, e, np.zeros((0, 0)), math.nan, np.zeros(0, bool), False)
+        if R.ndim == 1:  # innovation and update in one compiled call where there is one
+            fused = self._fused_update(ch, y, R, gate, t)
+            if fused is not None:
+                return fused
         nu, H = self.measurement.innovation(self._z, y, ch, t)  # predict and residual in one
         H = _mat(H, m, self.n)
         nu = _vec(nu)
@@ -666,6 +687,12 @@ class Filter:
             P[self._fixed, :] = 0.0
             P[:, self._fixed] = 0.0
         return P
+
+    def _fused_update(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray, gate: float,
+                      t: float | None) -> UpdateResult | None:
+        """update() from the innovation on in one compiled call with the measurement
+        model's innovation (R as variances), or None (the steps one after the other)."""
+        return None
 
     @property
     def _compiled_update(self) -> Any:
@@ -753,12 +780,29 @@ class CovarianceFilter(Filter):
     def _compiled_update(self) -> Any:
         return self._update_kernel if _compiled.use_kernels() else None
 
+    def _fused_update(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray, gate: float,
+                      t: float | None) -> UpdateResult | None:
+        if not _compiled.use_kernels():
+            return None
+        out = self.measurement.innovation_update(self._z, self._P, y, ch, R, gate,
+                                                 self._fixed, self._fixed_value, t)
+        if out is None:
+            return None
+        status, nis, nu, S, accepted = out  # z and P updated in place
+        return self._update_result(status, nis, S, accepted, ch, y, nu, R)
+
     def _update_kernel(self, ch: np.ndarray, y: np.ndarray, H: np.ndarray, nu: np.ndarray,
                        R: np.ndarray, gate: float) -> UpdateResult:
         """update() from the innovation on, in one compiled call (same steps as
         _innovation_cov, the gate and _apply_update)."""
         status, nis, S, accepted = _compiled.cov_update(  # z and P updated in place
             self._z, self._P, H, nu, R, gate, self._fixed, self._fixed_value)
+        return self._update_result(status, nis, S, accepted, ch, y, nu, R)
+
+    def _update_result(self, status: int, nis: float, S: np.ndarray, accepted: np.ndarray,
+                       ch: np.ndarray, y: np.ndarray, nu: np.ndarray,
+                       R: np.ndarray) -> UpdateResult:
+        """The counters, the remembered measurement and the result of a compiled update."""
         c = self.counters
         m = ch.size
         n_acc = accepted.tolist().count(True)  # cheaper than np.count_nonzero for a few

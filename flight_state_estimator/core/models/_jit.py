@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from ..filters._compiled import cov_update_kernel
 from ..jit import njit
 
 COS_THETA_MIN = 1e-3
@@ -413,6 +414,23 @@ def lagged_innovation_kernel(z, x_ref, y, channels, bias0, vane0, static0):
         zr[i] = x_ref[i]
     _, H = outputs_kernel(zr, channels, bias0, vane0, static0)
     return nu, H
+
+
+@njit
+def innovation_update_kernel(z, x_ref, y, channels, bias0, vane0, static0, P, R, gate, fixed,
+                             fixed_value):
+    """innovation_kernel (x_ref empty) or lagged_innovation_kernel (H's state columns at
+    x_ref (6,)), then the covariance filters' compiled update (filters/_compiled.py's
+    cov_update kernel, z and P in place) in one call: (status, nis, nu, S, accepted)."""
+    if x_ref.shape[0] == 0:
+        nu, H = innovation_kernel(z, y, channels, bias0, vane0, static0)
+    else:
+        nu, H = lagged_innovation_kernel(z, x_ref, y, channels, bias0, vane0, static0)
+    m = nu.shape[0]
+    S = np.empty((m, m))
+    accepted = np.zeros(m, dtype=np.bool_)
+    status, nis = cov_update_kernel(z, P, H, nu, R, gate, fixed, fixed_value, S, accepted)
+    return status, nis, nu, S, accepted
 
 
 @njit

@@ -476,6 +476,14 @@ class AircraftOutputs:
         y_pred, H = self.predict(z.copy(), channels)
         return self.residual(y, np.asarray(y_pred, float), channels), H
 
+    def innovation_update(self, z: np.ndarray, P: np.ndarray, y: np.ndarray,
+                          channels: np.ndarray, R: np.ndarray, gate: float,
+                          fixed: np.ndarray, fixed_value: np.ndarray,
+                          t: float | None = None) -> tuple[Any, ...] | None:
+        """None: the plain model has no compiled innovation to fuse with a filter's update
+        (the estimator's compiled subclass has)."""
+        return None
+
     def residual(self, y: np.ndarray, y_pred: np.ndarray, channels: np.ndarray) -> np.ndarray:
         """y - y_pred with the angle channels wrapped to (-pi, pi]."""
         d = np.asarray(y, float) - y_pred

@@ -13,6 +13,10 @@ from . import _jit
 from .aircraft import ALTITUDE_SCALE_TIME, AircraftModel, AircraftOutputs
 
 
+_NO_REFERENCE = np.zeros(0)
+"""innovation_update_kernel's x_ref for H at z itself."""
+
+
 class CompiledAircraftModel(AircraftModel):
     """The aircraft model plus its fused compiled EKF time update (``propagate_covariance``,
     used by filters that support it: propagate() and P = A P A^T + Gamma diag(q) Gamma^T
@@ -64,3 +68,13 @@ class CompiledAircraftOutputs(AircraftOutputs):
         """(y - y_pred with angles wrapped, H) for channel indices into OUTPUT_NAMES."""
         return _jit.innovation_kernel(z, y, channels, OUTPUT_BIAS0, VANE_SCALE0,
                                     STATIC_ALPHA0)
+
+    def innovation_update(self, z: np.ndarray, P: np.ndarray, y: np.ndarray,
+                          channels: np.ndarray, R: np.ndarray, gate: float,
+                          fixed: np.ndarray, fixed_value: np.ndarray,
+                          t: float | None = None) -> tuple[Any, ...] | None:
+        """innovation() and the covariance filters' compiled update in one compiled call
+        (filters/base.py's MeasurementModel): (status, nis, nu, S, accepted)."""
+        return _jit.innovation_update_kernel(z, _NO_REFERENCE, y, channels, OUTPUT_BIAS0,
+                                             VANE_SCALE0, STATIC_ALPHA0, P, R, float(gate),
+                                             fixed, fixed_value)

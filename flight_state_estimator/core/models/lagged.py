@@ -113,3 +113,18 @@ class LaggedJacobianOutputs:
                 OUTPUT_BIAS0, VANE_SCALE0, STATIC_ALPHA0)
         y_pred, H = self.predict(z, channels)
         return self.base.residual(y, y_pred, channels), H
+
+    def innovation_update(self, z: np.ndarray, P: np.ndarray, y: np.ndarray,
+                          channels: np.ndarray, R: np.ndarray, gate: float,
+                          fixed: np.ndarray, fixed_value: np.ndarray,
+                          t: float | None = None) -> tuple[Any, ...] | None:
+        """innovation() and the covariance filters' compiled update in one compiled call
+        (filters/base.py's MeasurementModel), or None without the compiled kernels."""
+        if self.x_ref is None:  # no reference yet: exactly the wrapped model
+            return self.base.innovation_update(z, P, y, channels, R, gate, fixed,
+                                               fixed_value, t)
+        if not self.use_jit:
+            return None
+        return _jit.innovation_update_kernel(z, self.x_ref, y, channels, OUTPUT_BIAS0,
+                                             VANE_SCALE0, STATIC_ALPHA0, P, R, float(gate),
+                                             fixed, fixed_value)

@@ -12,7 +12,6 @@ from ..names import OUTPUT_BIAS0, STATIC_ALPHA0, VANE_SCALE0
 from . import _jit
 from .aircraft import ALTITUDE_SCALE_TIME, AircraftModel, AircraftOutputs
 
-
 _NO_REFERENCE = np.zeros(0)
 """innovation_update_kernel's x_ref for H at z itself."""
 

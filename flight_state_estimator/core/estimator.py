@@ -646,6 +646,7 @@ class FlightEstimator:
         # the input over a sub-interval: the two bounding samples interpolated at its middle
         # (with no span: the last sample)
         interp = span > 0.0
+        step: np.ndarray | None = None  # imu - prev, made when first needed
         # measurements stamped up to t, in stamp order
         queue = self._queue
         if queue:
@@ -667,7 +668,12 @@ class FlightEstimator:
                     if tm_ > self.t:
                         t0 = self.t
                         tm = 0.5 * (t0 + tm_)
-                        u = prev + ((tm - prev_t) / span) * (imu - prev) if interp else prev
+                        if interp:
+                            if step is None:
+                                step = imu - prev
+                            u = prev + ((tm - prev_t) / span) * step
+                        else:
+                            u = prev
                         self._propagate(t0, tm_, u)
                     delay = self._delay[m.kind]
                     moved = self._air_pos is not None and m.kind != "attitude"
@@ -682,7 +688,12 @@ class FlightEstimator:
         t0 = self.t
         if t > t0:
             tm = 0.5 * (t0 + t)
-            u = prev + ((tm - prev_t) / span) * (imu - prev) if interp else prev
+            if interp:
+                if step is None:
+                    step = imu - prev
+                u = prev + ((tm - prev_t) / span) * step
+            else:
+                u = prev
             self._propagate(t0, t, u)
         self._imu_last, self._imu_last_t = imu, t
         self._gap_aiding = math.inf
@@ -878,24 +889,29 @@ class FlightEstimator:
         else:
             r = self.r_var[channels]
         rates = self._rates_now()  # at the prior state
-        res = self.filter.update(y, channels, r, t=t)
+        f = self.filter
+        res = f.update(y, channels, r, t=t)
         c = self.counters
         accepted = res.accepted
         ok = accepted.tolist()
         n_ok = ok.count(True)  # cheaper than np.count_nonzero for a few
-        if n_ok < accepted.size:
-            c.bump(c.rejected_gate, kind, accepted.size - n_ok)
+        n_ch = len(ok)
         streak = self._rejected_since
-        for ch, good in zip(channels.tolist(), ok, strict=True):
-            if good:
+        if n_ok < n_ch:
+            c.bump(c.rejected_gate, kind, n_ch - n_ok)
+            for ch, good in zip(channels.tolist(), ok, strict=True):
+                if good:
+                    streak.pop(ch, None)
+                elif t - streak.setdefault(ch, t) > self._reacquire_after > 0.0:
+                    self._lockout = "lockout:" + OUTPUT_NAMES[ch]  # restart at the next step
+        elif streak:  # all accepted: their runs of gated measurements end
+            for ch in channels.tolist():
                 streak.pop(ch, None)
-            elif t - streak.setdefault(ch, t) > self._reacquire_after > 0.0:
-                self._lockout = "lockout:" + OUTPUT_NAMES[ch]  # restart at the next step
-        if res.S.size:
+        if n_ch:
             # the noise estimate takes every channel, the gated ones too (clipped at the
             # gate): a channel that the gate keeps rejecting has more noise (or model
             # error) than its R says
-            gate = self.filter.gate_sigma
+            gate = f.gate_sigma
             gate = NOISE_CLIP_SIGMA if gate is None or not gate < math.inf else gate
             if self.model.use_jit:  # the same steps in one compiled call (_stats_jit.py)
                 r_new = _stats_jit.add_update(self.health, self._noise, t, channels,
@@ -905,15 +921,16 @@ class FlightEstimator:
             else:
                 self._update_stats(t, channels, res, rates, gate, r)
         if res.applied:
-            c.bump(c.used, kind)
-        else:
-            c.drop(kind, "gate" if n_ok == 0 else "refused")
-        if res.applied:
-            c.bump(c.updates, kind)
+            table = c.used
+            table[kind] = table.get(kind, 0) + 1
+            table = c.updates
+            table[kind] = table.get(kind, 0) + 1
             hist = self.nis_history
             hist.append((t, kind, float(res.nis), n_ok))
             if len(hist) > 100_000:
                 del hist[:50_000]
+        else:
+            c.drop(kind, "gate" if n_ok == 0 else "refused")
         if self.on_update is not None:
             self.on_update(t, kind, channels, y, res)
 

@@ -21,7 +21,13 @@ latency while the jitter lasts (HOLD_QUIET s of stamps without a late IMU sample
 it). A stamp that is not after 1970 (zero or negative: an unset clock) is dropped
 ("bad_stamp").
 
-About 630 lines: the ordering, the hold, the time jumps and their accounting share
+A caller that knows its input comes in stamp order (the offline replay, which starts
+again with checkpoints when it does not) can turn the checkpoints off (``history``
+False): the first sample that would need them (to be re-sequenced) raises
+:class:`HistoryNeeded` instead. Checkpoints are never read unless a sample is
+re-sequenced, so the estimates are the same either way.
+
+About 650 lines: the ordering, the hold, the time jumps and their accounting share
 one queue and one checkpoint list; RateWatch (the missing-message estimate) sits here
 because the sequencer is the one place every input passes in arrival order.
 """
@@ -98,6 +104,11 @@ class Sample(NamedTuple):
     def stamp_ns(self) -> int:
         """The stamp in integer nanoseconds (exact for a Stamp)."""
         return stamp_ns(self.stamp)
+
+
+class HistoryNeeded(RuntimeError):
+    """A sample to re-sequence reached a Sequencer without checkpoints (``history``
+    False): the caller starts again with them."""
 
 
 class InvalidSample(ValueError):
@@ -275,17 +286,21 @@ class Sequencer:
         on_event: Callable[[str, str], None] | None = None,
         report_late: bool = False,
         hold: bool = True,
+        history: bool = True,
     ) -> None:
         """``report_late``: the estimate of a late IMU sample (re-sequenced after a later
         one was reported) is reported too, out of stamp order, once (the replay sorts its
         rows); else it is counted as unreported. ``hold``: hold the inputs while the IMU
-        arrives jittered (module text); False: always re-sequence."""
+        arrives jittered (module text); False: always re-sequence. ``history`` False: no
+        checkpoints; a sample to re-sequence raises HistoryNeeded (module text)."""
         self.estimator = estimator
         self.window = float(reorder_window)
         self.on_estimate = on_estimate
         self.on_event = on_event
         self.report_late = bool(report_late)
         self._can_hold = bool(hold) and self.window > 0.0
+        self._keep = bool(history) and self.window > 0.0
+        """Checkpoints and the samples since (for re-sequencing) are kept."""
         self.stats = SequencerStats()
         estimator.on_event = self._estimator_event
         # checkpoints every half window bound the cost of checkpointing and of going back
@@ -354,7 +369,7 @@ class Sequencer:
             is_imu = kind == "imu"
             if is_imu and stamp > mark:
                 self._imu_mark = stamp
-            if self.window > 0.0:
+            if self._keep:
                 hist = self._history
                 if hist and (not is_imu or stamp - hist[-1][0][0] < self._cp_spacing):
                     self._recent.append((self._n_done, sample))  # _remember, no checkpoint
@@ -392,6 +407,8 @@ class Sequencer:
         if behind > self.window:
             st.reject(kind, "late")
             return
+        if not self._keep:
+            raise HistoryNeeded(f"a {kind} sample {behind:.6f} s late needs re-sequencing")
         if any(s.kind == kind and s.stamp == stamp for _, s in self._recent):
             st.reject(kind, "duplicate")
             return
@@ -494,7 +511,7 @@ class Sequencer:
         kind, stamp, _ = sample
         if kind == "imu" and stamp > self._imu_mark:
             self._imu_mark = stamp
-        if self.window > 0.0:
+        if self._keep:
             self._remember(sample)
         if stamp > self.watermark:
             self.watermark = stamp

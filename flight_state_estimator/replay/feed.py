@@ -180,11 +180,13 @@ def _with_variances(items: list[Any], diag: np.ndarray) -> list[Any]:
 
 
 def feed(job: ReplayJob, est: FlightEstimator, rec: Recorder | PassRecorder,
-         user_cb: Callable[[Estimate], None] | None = None,
+         user_cb: Callable[[Estimate], None] | None = None, history: bool = True,
          ) -> tuple[Sequencer, dict[str, int], float]:
     """Read the job's bags in order, convert, push through a Sequencer into ``est``, with
     ``rec``'s hooks (and ``user_cb`` after rec.on_estimate); (seq, counts, read time). A
-    bag after the first is another maneuver: Sequencer.new_segment before it."""
+    bag after the first is another maneuver: Sequencer.new_segment before it.
+    ``history`` False: the Sequencer keeps no checkpoints (sequencer.HistoryNeeded at the
+    first sample to re-sequence)."""
     p = job.params
     cb = rec.on_estimate
     if user_cb is not None:
@@ -193,7 +195,7 @@ def feed(job: ReplayJob, est: FlightEstimator, rec: Recorder | PassRecorder,
             user_cb(e)
     # report_late: a late IMU sample's estimate too (the recorder puts its row in place)
     seq = Sequencer(est, float(p["reorder_window"]), on_estimate=cb, on_event=rec.on_event,
-                    report_late=True)
+                    report_late=True, history=history)
     est.on_update = rec.on_update
     counts = dict.fromkeys(REQUIRED_KINDS, 0)
     bar = Progress(job.total, job.progress)

@@ -50,7 +50,7 @@ from ..core.estimator import Estimate, FlightEstimator
 from ..core.oem_record import RecordingEstimator
 from ..core.reference import ReferenceTrajectory
 from ..core.relinearize import NoEstimateError, run_passes
-from ..core.sequencer import Sequencer
+from ..core.sequencer import HistoryNeeded, Sequencer
 from ..core.smoother import SmoothingEstimator
 from ..params.files import resolve
 from ..params.schema import ParameterError
@@ -333,34 +333,47 @@ class ReplayJob:
         offline = self.method != "filter"
         est_class = {"filter": FlightEstimator, "oem": RecordingEstimator,
                      "smoother": SmoothingEstimator}[self.method]
-        est = est_class(p, reference=reference)
-        history = Reservoir(len(CSV_COLUMNS))
-        bag_sink: BagSink | None = None
         t_start = time.perf_counter()
         cpu_start = time.process_time()
-        try:
-            with open(tmp / (FILTER_CSV_NAME if offline else CSV_NAME), "wb") as fh:
-                csv = CsvSink(fh, history, float(p["csv_rate"]))
-                try:
-                    if self.write_bag and not offline:
-                        bag_sink = BagSink(tmp / BAG_NAME, p, float(p["publish_rate"]),
-                                           self.out_topics,
-                                           in_child=bag_in_child(self.bag_ticks),
-                                           input_var=est.model.input_var)
-                    rec = Recorder(csv, FrameProbe() if offline else bag_sink,
-                                   float(p["imu_gap_max"]), float(p["reorder_window"]))
-                    seq, counts, read_s = feed(self, est, rec, self.on_estimate)
-                    csv.close()
-                except BaseException:
-                    csv.abort()  # its thread stops before the file is closed
-                    raise
-            rec.flush()
-            if bag_sink is not None:
-                bag_sink.close()
-        except BaseException:
-            if bag_sink is not None:
-                bag_sink.abort()
-            raise
+        # the filter's pass first without the sequencer's checkpoints (nearly every bag is
+        # in stamp order; they are read only to re-sequence a late sample): at the first
+        # sample to re-sequence it starts again with them (the same estimates either way)
+        keep = offline or self.on_estimate is not None
+        while True:
+            est = est_class(p, reference=reference)
+            history = Reservoir(len(CSV_COLUMNS))
+            bag_sink: BagSink | None = None
+            try:
+                with open(tmp / (FILTER_CSV_NAME if offline else CSV_NAME), "wb") as fh:
+                    csv = CsvSink(fh, history, float(p["csv_rate"]))
+                    try:
+                        if self.write_bag and not offline:
+                            bag_sink = BagSink(tmp / BAG_NAME, p, float(p["publish_rate"]),
+                                               self.out_topics,
+                                               in_child=bag_in_child(self.bag_ticks),
+                                               input_var=est.model.input_var)
+                        rec = Recorder(csv, FrameProbe() if offline else bag_sink,
+                                       float(p["imu_gap_max"]), float(p["reorder_window"]))
+                        seq, counts, read_s = feed(self, est, rec, self.on_estimate,
+                                                   history=keep)
+                        csv.close()
+                    except BaseException:
+                        csv.abort()  # its thread stops before the file is closed
+                        raise
+                rec.flush()
+                if bag_sink is not None:
+                    bag_sink.close()
+            except HistoryNeeded:
+                if bag_sink is not None:
+                    bag_sink.abort()
+                shutil.rmtree(tmp / BAG_NAME, ignore_errors=True)
+                keep = True
+                continue
+            except BaseException:
+                if bag_sink is not None:
+                    bag_sink.abort()
+                raise
+            break
         # opening the bag is reading it
         loop_s = time.perf_counter() - t_start + self.open_s + passes_s
         cpu_s = time.process_time() - cpu_start

@@ -315,6 +315,52 @@ def test_duplicated_and_late_stamps_are_counted(sim_bag, tmp_path):
     assert np.all(np.diff(rows[:, 0]) > 0)  # one row per IMU stamp, in order
 
 
+def _late_air_data(a):
+    air = a["air_data"]
+    air["bag_ns"][100] += 20_000_000  # 20 ms late: re-sequenced (window 50 ms)
+    air["bag_ns"][400] += 30_000_000
+
+
+@pytest.mark.parametrize("late", [False, True])
+def test_the_pass_without_checkpoints_gives_the_same_outputs(sim_bag, tmp_path, monkeypatch,
+                                                             late):
+    """The filter's pass runs without the sequencer's checkpoints and starts again with
+    them at the first sample to re-sequence: estimates.csv, the output bag's messages and
+    summary.json (but its timings) are those of a pass with checkpoints throughout (an
+    on_estimate callback keeps them from the start)."""
+    from flight_state_estimator.replay import feed as feed_module
+
+    bag = rewrite(sim_bag, tmp_path / "late", _late_air_data) if late else sim_bag
+    calls: list[bool] = []
+    real_feed = feed_module.feed
+
+    def feed(*args, history=True, **kw):
+        calls.append(history)
+        return real_feed(*args, history=history, **kw)
+
+    monkeypatch.setattr(replay, "feed", feed)
+    a = replay.replay_bag(bag, tmp_path / "a", {}, report=False)
+    assert calls == ([False, True] if late else [False])
+    calls.clear()
+    b = replay.replay_bag(bag, tmp_path / "b", {}, report=False, on_estimate=lambda e: None)
+    assert calls == [True]
+    assert (a["sequencing"]["reordered"] >= 2) == late
+    for s in (a, b):
+        for k in ("timing", "runtime_s", "realtime_factor"):
+            s.pop(k)
+    assert a == b
+    for name in (CSV_NAME,):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    from rosbags.highlevel import AnyReader
+
+    def messages(out):
+        bag_dir = next(p for p in out.iterdir() if p.is_dir())
+        with AnyReader([bag_dir]) as reader:
+            return [(c.topic, t, raw) for c, t, raw in reader.messages()]
+
+    assert messages(tmp_path / "a") == messages(tmp_path / "b")
+
+
 @pytest.mark.parametrize("policy", ["reset", "hold"])
 def test_imu_stamps_jumping_back(sim_bag, tmp_path, policy):
     def jump(a):  # every source's stamps go back 3 s at 7.5 s (a looped or restarted log)

@@ -5,7 +5,9 @@ tests and tools. The bag's input messages are read in bag (arrival) order,
 converted at the edge (:mod:`~flight_state_estimator.ros.convert`) and pushed through the
 same :class:`~flight_state_estimator.core.sequencer.Sequencer` the live node uses
 (:mod:`.feed`), so the same messages give the same estimates. Times are the messages'
-header stamps.
+header stamps. The filter's pass runs without the sequencer's checkpoints (they are read
+only to re-sequence a late sample) and starts again with them at the first late sample to
+re-sequence: the same outputs, and a bag with late samples reads its start twice.
 
 Written into DIR (atomically, :mod:`.outdir`: everything is written into a temporary
 folder beside DIR that is renamed at the end, so DIR holds all files or none):
@@ -435,7 +437,8 @@ def replay_bag(
     take their defaults); ``filter_name`` overrides ``params["filter"]``;
     ``remap``: ``FROM:=TO`` rules; ``truth``: a truth.json (default: the one
     inside the bag folder, if any). ``on_estimate`` is called with every
-    estimate (tests). ``method``: ``filter`` (the recursive filter), ``smoother`` (the filter
+    estimate (tests; the pass then keeps the sequencer's checkpoints from its start, so
+    that it is never started again). ``method``: ``filter`` (the recursive filter), ``smoother`` (the filter
     pass, then the fixed-interval smoother, replay/smoother_run.py) or ``oem`` (the filter
     pass, then the batch output-error fit of the whole record, replay/oem_run.py).
     Raises ReplayError on bad input; nothing is left in ``out_dir`` then (an existing

@@ -13,7 +13,7 @@ Common behaviour implemented here:
   negative diagonal) is refused, the state is left unchanged and counted;
 - fixed elements: held at their value with zero variance and zero cross-covariance.
 
-About 750 lines: the interfaces, the shared steps and the covariance form's hooks stay
+About 850 lines: the interfaces, the shared steps and the covariance form's hooks stay
 in one module so that the three filters (ekf, joint, joint_ud) differ only in theirs.
 """
 

@@ -438,9 +438,10 @@ def replay_bag(
     ``remap``: ``FROM:=TO`` rules; ``truth``: a truth.json (default: the one
     inside the bag folder, if any). ``on_estimate`` is called with every
     estimate (tests; the pass then keeps the sequencer's checkpoints from its start, so
-    that it is never started again). ``method``: ``filter`` (the recursive filter), ``smoother`` (the filter
-    pass, then the fixed-interval smoother, replay/smoother_run.py) or ``oem`` (the filter
-    pass, then the batch output-error fit of the whole record, replay/oem_run.py).
+    that it is never started again). ``method``: ``filter`` (the recursive filter),
+    ``smoother`` (the filter pass, then the fixed-interval smoother, replay/smoother_run.py)
+    or ``oem`` (the filter pass, then the batch output-error fit of the whole record,
+    replay/oem_run.py).
     Raises ReplayError on bad input; nothing is left in ``out_dir`` then (an existing
     one is untouched). One replay writes ``out_dir`` at a time (outdir.out_lock: another
     one is refused at once).

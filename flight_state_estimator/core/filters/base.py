@@ -66,9 +66,10 @@ class ProcessModel(Protocol):
                              t: float | None = None, reference: Any = None) -> bool | None:
         """The covariance form's whole time update in one (compiled) call, z and P in place
         (fixed elements held): True done, False refused (untouched), None: the model has
-        none (the filter takes propagate's generic path). ``reference`` (or None): an
-        object with ``advance(z, u, dt)`` (models/lagged.py) stepped from z before the time
-        update, whatever the result (in the same compiled call where the model can)."""
+        none (the filter takes propagate's generic path). ``reference``: an object with
+        ``advance(z, u, dt)`` (models/lagged.py) stepped from z before the time update,
+        whatever the result (in the same compiled call where the model can); the filters
+        pass it only when there is one (a model without it is called without)."""
         ...
 
 
@@ -564,9 +565,13 @@ class Filter:
         if self._FUSED_TIME_UPDATE and _compiled.use_kernels():
             if u.__class__ is not np.ndarray or u.dtype != _F8:
                 u = np.asarray(u, dtype=float)
-            done = self.process.propagate_covariance(self._z, self._P, u, float(dt),
-                                                     self._fixed, self._fixed_value, t,
-                                                     reference)
+            if reference is None:  # (a model may take no reference argument)
+                done = self.process.propagate_covariance(self._z, self._P, u, float(dt),
+                                                         self._fixed, self._fixed_value, t)
+            else:
+                done = self.process.propagate_covariance(self._z, self._P, u, float(dt),
+                                                         self._fixed, self._fixed_value, t,
+                                                         reference)
             if done is not None:
                 if not done:
                     return self._refuse()

@@ -5,7 +5,9 @@ tests and tools. The bag's input messages are read in bag (arrival) order,
 converted at the edge (:mod:`~flight_state_estimator.ros.convert`) and pushed through the
 same :class:`~flight_state_estimator.core.sequencer.Sequencer` the live node uses
 (:mod:`.feed`), so the same messages give the same estimates. Times are the messages'
-header stamps.
+header stamps. The filter's pass runs without the sequencer's checkpoints (they are read
+only to re-sequence a late sample) and starts again with them at the first late sample to
+re-sequence: the same outputs, and a bag with late samples reads its start twice.
 
 Written into DIR (atomically, :mod:`.outdir`: everything is written into a temporary
 folder beside DIR that is renamed at the end, so DIR holds all files or none):
@@ -50,7 +52,7 @@ from ..core.estimator import Estimate, FlightEstimator
 from ..core.oem_record import RecordingEstimator
 from ..core.reference import ReferenceTrajectory
 from ..core.relinearize import NoEstimateError, run_passes
-from ..core.sequencer import Sequencer
+from ..core.sequencer import HistoryNeeded, Sequencer
 from ..core.smoother import SmoothingEstimator
 from ..params.files import resolve
 from ..params.schema import ParameterError
@@ -333,34 +335,47 @@ class ReplayJob:
         offline = self.method != "filter"
         est_class = {"filter": FlightEstimator, "oem": RecordingEstimator,
                      "smoother": SmoothingEstimator}[self.method]
-        est = est_class(p, reference=reference)
-        history = Reservoir(len(CSV_COLUMNS))
-        bag_sink: BagSink | None = None
         t_start = time.perf_counter()
         cpu_start = time.process_time()
-        try:
-            with open(tmp / (FILTER_CSV_NAME if offline else CSV_NAME), "wb") as fh:
-                csv = CsvSink(fh, history, float(p["csv_rate"]))
-                try:
-                    if self.write_bag and not offline:
-                        bag_sink = BagSink(tmp / BAG_NAME, p, float(p["publish_rate"]),
-                                           self.out_topics,
-                                           in_child=bag_in_child(self.bag_ticks),
-                                           input_var=est.model.input_var)
-                    rec = Recorder(csv, FrameProbe() if offline else bag_sink,
-                                   float(p["imu_gap_max"]), float(p["reorder_window"]))
-                    seq, counts, read_s = feed(self, est, rec, self.on_estimate)
-                    csv.close()
-                except BaseException:
-                    csv.abort()  # its thread stops before the file is closed
-                    raise
-            rec.flush()
-            if bag_sink is not None:
-                bag_sink.close()
-        except BaseException:
-            if bag_sink is not None:
-                bag_sink.abort()
-            raise
+        # the filter's pass first without the sequencer's checkpoints (nearly every bag is
+        # in stamp order; they are read only to re-sequence a late sample): at the first
+        # sample to re-sequence it starts again with them (the same estimates either way)
+        keep = offline or self.on_estimate is not None
+        while True:
+            est = est_class(p, reference=reference)
+            history = Reservoir(len(CSV_COLUMNS))
+            bag_sink: BagSink | None = None
+            try:
+                with open(tmp / (FILTER_CSV_NAME if offline else CSV_NAME), "wb") as fh:
+                    csv = CsvSink(fh, history, float(p["csv_rate"]))
+                    try:
+                        if self.write_bag and not offline:
+                            bag_sink = BagSink(tmp / BAG_NAME, p, float(p["publish_rate"]),
+                                               self.out_topics,
+                                               in_child=bag_in_child(self.bag_ticks),
+                                               input_var=est.model.input_var)
+                        rec = Recorder(csv, FrameProbe() if offline else bag_sink,
+                                       float(p["imu_gap_max"]), float(p["reorder_window"]))
+                        seq, counts, read_s = feed(self, est, rec, self.on_estimate,
+                                                   history=keep)
+                        csv.close()
+                    except BaseException:
+                        csv.abort()  # its thread stops before the file is closed
+                        raise
+                rec.flush()
+                if bag_sink is not None:
+                    bag_sink.close()
+            except HistoryNeeded:
+                if bag_sink is not None:
+                    bag_sink.abort()
+                shutil.rmtree(tmp / BAG_NAME, ignore_errors=True)
+                keep = True
+                continue
+            except BaseException:
+                if bag_sink is not None:
+                    bag_sink.abort()
+                raise
+            break
         # opening the bag is reading it
         loop_s = time.perf_counter() - t_start + self.open_s + passes_s
         cpu_s = time.process_time() - cpu_start
@@ -422,9 +437,11 @@ def replay_bag(
     take their defaults); ``filter_name`` overrides ``params["filter"]``;
     ``remap``: ``FROM:=TO`` rules; ``truth``: a truth.json (default: the one
     inside the bag folder, if any). ``on_estimate`` is called with every
-    estimate (tests). ``method``: ``filter`` (the recursive filter), ``smoother`` (the filter
-    pass, then the fixed-interval smoother, replay/smoother_run.py) or ``oem`` (the filter
-    pass, then the batch output-error fit of the whole record, replay/oem_run.py).
+    estimate (tests; the pass then keeps the sequencer's checkpoints from its start, so
+    that it is never started again). ``method``: ``filter`` (the recursive filter),
+    ``smoother`` (the filter pass, then the fixed-interval smoother, replay/smoother_run.py)
+    or ``oem`` (the filter pass, then the batch output-error fit of the whole record,
+    replay/oem_run.py).
     Raises ReplayError on bad input; nothing is left in ``out_dir`` then (an existing
     one is untouched). One replay writes ``out_dir`` at a time (outdir.out_lock: another
     one is refused at once).

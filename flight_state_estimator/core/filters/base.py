@@ -13,7 +13,7 @@ Common behaviour implemented here:
   negative diagonal) is refused, the state is left unchanged and counted;
 - fixed elements: held at their value with zero variance and zero cross-covariance.
 
-About 750 lines: the interfaces, the shared steps and the covariance form's hooks stay
+About 850 lines: the interfaces, the shared steps and the covariance form's hooks stay
 in one module so that the three filters (ekf, joint, joint_ud) differ only in theirs.
 """
 
@@ -63,10 +63,13 @@ class ProcessModel(Protocol):
 
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
                              fixed: np.ndarray, fixed_value: np.ndarray,
-                             t: float | None = None) -> bool | None:
+                             t: float | None = None, reference: Any = None) -> bool | None:
         """The covariance form's whole time update in one (compiled) call, z and P in place
         (fixed elements held): True done, False refused (untouched), None: the model has
-        none (the filter takes propagate's generic path)."""
+        none (the filter takes propagate's generic path). ``reference``: an object with
+        ``advance(z, u, dt)`` (models/lagged.py) stepped from z before the time update,
+        whatever the result (in the same compiled call where the model can); the filters
+        pass it only when there is one (a model without it is called without)."""
         ...
 
 
@@ -89,14 +92,27 @@ class MeasurementModel(Protocol):
         modified). The filters call this; MeasurementModelBase has the plain one."""
         ...
 
+    def innovation_update(self, z: np.ndarray, P: np.ndarray, y: np.ndarray,
+                          channels: np.ndarray, R: np.ndarray, gate: float,
+                          fixed: np.ndarray, fixed_value: np.ndarray,
+                          t: float | None = None) -> tuple[Any, ...] | None:
+        """innovation() and the covariance filters' compiled update (R as variances, z and
+        P in place, filters/_compiled.cov_update's steps) in one compiled call:
+        (status, nis, nu, S, accepted); None: the model has none (innovation() and the
+        update are called one after the other)."""
+        ...
+
 
 class ProcessModelBase:
     """What a process model without a fused time update inherits."""
 
     def propagate_covariance(self, z: np.ndarray, P: np.ndarray, u: np.ndarray, dt: float,
                              fixed: np.ndarray, fixed_value: np.ndarray,
-                             t: float | None = None) -> bool | None:
-        """None: no fused time update (the filter calls propagate)."""
+                             t: float | None = None, reference: Any = None) -> bool | None:
+        """None: no fused time update (the filter calls propagate); ``reference`` is
+        stepped all the same."""
+        if reference is not None:
+            reference.advance(z, u, dt)
         return None
 
 
@@ -108,6 +124,13 @@ class MeasurementModelBase:
         """(residual(y, predict(z)), H), z untouched."""
         y_pred, H = self.predict(z.copy(), channels, t)  # type: ignore[attr-defined]
         return self.residual(y, np.asarray(y_pred, float), channels), H  # type: ignore[attr-defined]
+
+    def innovation_update(self, z: np.ndarray, P: np.ndarray, y: np.ndarray,
+                          channels: np.ndarray, R: np.ndarray, gate: float,
+                          fixed: np.ndarray, fixed_value: np.ndarray,
+                          t: float | None = None) -> tuple[Any, ...] | None:
+        """None: no compiled innovation to fuse with the update."""
+        return None
 
 
 @dataclass
@@ -530,20 +553,32 @@ class Filter:
         self._saved_var = state.saved_var.copy()
         self._gate_sigma = state.gate_sigma
 
-    def predict(self, u: np.ndarray, dt: float, t: float | None = None) -> bool:
+    def predict(self, u: np.ndarray, dt: float, t: float | None = None,
+                reference: Any = None) -> bool:
         """Time update over dt with input u; False (state unchanged) if refused. ``t``:
         the step's start (s), passed to the models (and to the pending measurement's of
-        the joint filters): where a time-varying model takes its linearization point."""
+        the joint filters): where a time-varying model takes its linearization point.
+        ``reference`` (or None): an object with ``advance(z, u, dt)`` (the estimator's
+        lagged Jacobian reference, models/lagged.py), stepped over dt from the estimate
+        before the time update (refused or not), in the process model's fused call where
+        it has one."""
         if self._FUSED_TIME_UPDATE and _compiled.use_kernels():
             if u.__class__ is not np.ndarray or u.dtype != _F8:
                 u = np.asarray(u, dtype=float)
-            done = self.process.propagate_covariance(self._z, self._P, u, float(dt),
-                                                     self._fixed, self._fixed_value, t)
+            if reference is None:  # (a model may take no reference argument)
+                done = self.process.propagate_covariance(self._z, self._P, u, float(dt),
+                                                         self._fixed, self._fixed_value, t)
+            else:
+                done = self.process.propagate_covariance(self._z, self._P, u, float(dt),
+                                                         self._fixed, self._fixed_value, t,
+                                                         reference)
             if done is not None:
                 if not done:
                     return self._refuse()
                 self.counters["predicts"] += 1
                 return True
+        elif reference is not None:  # (propagate_covariance steps it when called)
+            reference.advance(self._z, u, dt)
         z_next, A, Gamma, q = self.process.propagate(
             self._z.copy(), np.asarray(u, dtype=float), float(dt), t
         )
@@ -591,6 +626,10 @@ class Filter:
         if m == 0:
             e = np.zeros(0)
             return UpdateResult(ch, e, np.zeros((0, 0)), math.nan, np.zeros(0, bool), False)
+        if R.ndim == 1:  # innovation and update in one compiled call where there is one
+            fused = self._fused_update(ch, y, R, gate, t)
+            if fused is not None:
+                return fused
         nu, H = self.measurement.innovation(self._z, y, ch, t)  # predict and residual in one
         H = _mat(H, m, self.n)
         nu = _vec(nu)
@@ -653,6 +692,12 @@ class Filter:
             P[self._fixed, :] = 0.0
             P[:, self._fixed] = 0.0
         return P
+
+    def _fused_update(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray, gate: float,
+                      t: float | None) -> UpdateResult | None:
+        """update() from the innovation on in one compiled call with the measurement
+        model's innovation (R as variances), or None (the steps one after the other)."""
+        return None
 
     @property
     def _compiled_update(self) -> Any:
@@ -740,12 +785,29 @@ class CovarianceFilter(Filter):
     def _compiled_update(self) -> Any:
         return self._update_kernel if _compiled.use_kernels() else None
 
+    def _fused_update(self, ch: np.ndarray, y: np.ndarray, R: np.ndarray, gate: float,
+                      t: float | None) -> UpdateResult | None:
+        if not _compiled.use_kernels():
+            return None
+        out = self.measurement.innovation_update(self._z, self._P, y, ch, R, gate,
+                                                 self._fixed, self._fixed_value, t)
+        if out is None:
+            return None
+        status, nis, nu, S, accepted = out  # z and P updated in place
+        return self._update_result(status, nis, S, accepted, ch, y, nu, R)
+
     def _update_kernel(self, ch: np.ndarray, y: np.ndarray, H: np.ndarray, nu: np.ndarray,
                        R: np.ndarray, gate: float) -> UpdateResult:
         """update() from the innovation on, in one compiled call (same steps as
         _innovation_cov, the gate and _apply_update)."""
         status, nis, S, accepted = _compiled.cov_update(  # z and P updated in place
             self._z, self._P, H, nu, R, gate, self._fixed, self._fixed_value)
+        return self._update_result(status, nis, S, accepted, ch, y, nu, R)
+
+    def _update_result(self, status: int, nis: float, S: np.ndarray, accepted: np.ndarray,
+                       ch: np.ndarray, y: np.ndarray, nu: np.ndarray,
+                       R: np.ndarray) -> UpdateResult:
+        """The counters, the remembered measurement and the result of a compiled update."""
         c = self.counters
         m = ch.size
         n_acc = accepted.tolist().count(True)  # cheaper than np.count_nonzero for a few

@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from ..filters._compiled import cov_update_kernel
 from ..jit import njit
 
 COS_THETA_MIN = 1e-3
@@ -187,6 +188,20 @@ def propagate_covariance_kernel(z, P, u_meas, dt, g, input_var, pn_idx, pn_var, 
         return False
     _commit_state(z, x_next, fixed, fixed_value)
     return True
+
+
+@njit
+def lagged_propagate_covariance_kernel(x_ref, z, P, u_meas, dt, g, input_var, pn_idx, pn_var,
+                                       rw_idx, rw_var, rw_base_var, alt_slot, alt_sigma,
+                                       alt_time, fixed, fixed_value):
+    """One IMU step in one call: reference_step_kernel (x_ref from z), then, when
+    alt_slot >= 0, altitude_walk_kernel, then propagate_covariance_kernel (its result):
+    the three kernels as the estimator called them one after the other."""
+    reference_step_kernel(x_ref, z, u_meas, dt, g)
+    if alt_slot >= 0:
+        altitude_walk_kernel(z, rw_var, rw_base_var, alt_slot, alt_sigma, alt_time)
+    return propagate_covariance_kernel(z, P, u_meas, dt, g, input_var, pn_idx, pn_var, rw_idx,
+                                       rw_var, fixed, fixed_value)
 
 
 @njit
@@ -399,6 +414,23 @@ def lagged_innovation_kernel(z, x_ref, y, channels, bias0, vane0, static0):
         zr[i] = x_ref[i]
     _, H = outputs_kernel(zr, channels, bias0, vane0, static0)
     return nu, H
+
+
+@njit
+def innovation_update_kernel(z, x_ref, y, channels, bias0, vane0, static0, P, R, gate, fixed,
+                             fixed_value):
+    """innovation_kernel (x_ref empty) or lagged_innovation_kernel (H's state columns at
+    x_ref (6,)), then the covariance filters' compiled update (filters/_compiled.py's
+    cov_update kernel, z and P in place) in one call: (status, nis, nu, S, accepted)."""
+    if x_ref.shape[0] == 0:
+        nu, H = innovation_kernel(z, y, channels, bias0, vane0, static0)
+    else:
+        nu, H = lagged_innovation_kernel(z, x_ref, y, channels, bias0, vane0, static0)
+    m = nu.shape[0]
+    S = np.empty((m, m))
+    accepted = np.zeros(m, dtype=np.bool_)
+    status, nis = cov_update_kernel(z, P, H, nu, R, gate, fixed, fixed_value, S, accepted)
+    return status, nis, nu, S, accepted
 
 
 @njit

@@ -74,6 +74,16 @@ class LaggedJacobianOutputs:
             self.x_ref = np.array(_rk4_scalar(self.x_ref, a, self.g, float(dt))[0])
         self.age += dt
 
+    def begin_step(self, z: np.ndarray, dt: float) -> np.ndarray:
+        """advance()'s bookkeeping without the step: the reference (reset to z[:6] first
+        when due) that the caller then steps over dt in place with the compiled
+        reference step (CompiledAircraftModel's fused IMU step)."""
+        if self.x_ref is None or self.age >= self.interval:
+            self.x_ref = np.array(z[:N_STATE], dtype=float)
+            self.age = 0.0
+        self.age += dt
+        return self.x_ref
+
     def _z_ref(self, z: np.ndarray) -> np.ndarray:
         zr = np.array(z, dtype=float)
         zr[:N_STATE] = self.x_ref
@@ -103,3 +113,18 @@ class LaggedJacobianOutputs:
                 OUTPUT_BIAS0, VANE_SCALE0, STATIC_ALPHA0)
         y_pred, H = self.predict(z, channels)
         return self.base.residual(y, y_pred, channels), H
+
+    def innovation_update(self, z: np.ndarray, P: np.ndarray, y: np.ndarray,
+                          channels: np.ndarray, R: np.ndarray, gate: float,
+                          fixed: np.ndarray, fixed_value: np.ndarray,
+                          t: float | None = None) -> tuple[Any, ...] | None:
+        """innovation() and the covariance filters' compiled update in one compiled call
+        (filters/base.py's MeasurementModel), or None without the compiled kernels."""
+        if self.x_ref is None:  # no reference yet: exactly the wrapped model
+            return self.base.innovation_update(z, P, y, channels, R, gate, fixed,
+                                               fixed_value, t)
+        if not self.use_jit:
+            return None
+        return _jit.innovation_update_kernel(z, self.x_ref, y, channels, OUTPUT_BIAS0,
+                                             VANE_SCALE0, STATIC_ALPHA0, P, R, float(gate),
+                                             fixed, fixed_value)

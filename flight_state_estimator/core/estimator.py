@@ -1132,7 +1132,16 @@ class FlightEstimator:
             noise={n: (float(used[i]), float(configured[i]))
                    for i, n in enumerate(OUTPUT_NAMES)},
             t0=math.nan if self._t_first is None else float(self._t_first),
+            earth_unmodelled=self._gyro_sigmas() if self._latitude is None else {},
         )
+
+    def _gyro_sigmas(self) -> dict[str, float]:
+        """Sigma (rad/s) of each estimated gyro bias (empty before initialization)."""
+        if self.filter is None:
+            return {}
+        var = self.filter.variance()
+        return {n: float(math.sqrt(max(var[N_STATE + ERROR_NAMES.index(n)], 0.0)))
+                for n in ("bias_p", "bias_q", "bias_r") if self.params["estimate." + n]}
 
     # ----------------------------------------------------------------- output
     def estimate(self) -> Estimate | None:

@@ -108,6 +108,15 @@ def with_findings(v: Verdict, extra: Sequence[tuple[str, str]]) -> Verdict:
     return Verdict("ok" if worst <= 1 else LEVELS[worst], out)
 
 
+def _gyro_sigmas(fit: OemFit, params: Mapping[str, object]) -> dict[str, float]:
+    """Without ``latitude``: the fit's sigma (rad/s) of each estimated gyro bias."""
+    if math.isfinite(float(params["latitude"])):  # type: ignore[arg-type]
+        return {}
+    sig = fit.error_sigmas()
+    return {n: float(sig[ERROR_NAMES.index(n)]) for n in ("bias_p", "bias_q", "bias_r")
+            if bool(params["estimate." + n])}
+
+
 def oem_verdict(fit: OemFit, params: Mapping[str, object],
                 restarts: Mapping[str, int] | None = None,
                 restart_events: Sequence[tuple[float, str]] = (), t0: float = math.nan
@@ -120,5 +129,6 @@ def oem_verdict(fit: OemFit, params: Mapping[str, object],
     noise = {n: (float(np.sqrt(fit.R[c])), float(params["noise." + n]))
              for c, n in enumerate(OUTPUT_NAMES) if math.isfinite(fit.R[c])}
     facts = Facts(initialized=True, channels={}, restarts=dict(restarts or {}),
-                  restart_events=list(restart_events), errors=errors, noise=noise, t0=t0)
+                  restart_events=list(restart_events), errors=errors, noise=noise, t0=t0,
+                  earth_unmodelled=_gyro_sigmas(fit, params))
     return with_findings(judge(facts), fit_findings(fit, prior))

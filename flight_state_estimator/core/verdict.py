@@ -24,7 +24,10 @@ estimate), never from a truth it cannot have; each has a level:
   instrument error beyond SUSPECT_PRIOR_SIGMAS of its prior; a channel re-acquired after a
   lockout; a background relinearization that moved an element by more than SWAP_JUMP_SIGMA
   combined sigmas (of the estimate before and after), or an offline relinearized pass
-  that moved an instrument error that far from the first pass's.
+  that moved an instrument error that far from the first pass's; ``latitude`` not given
+  while a gyro bias's sigma is below 1 / EARTH_SUSPECT of the Earth rate (the gyro biases
+  then hold the Earth's rotation, up to 7.3e-5 rad/s, moving with heading: more than
+  EARTH_SUSPECT of their sigmas; a note from 1 sigma).
 - ``note`` (the status stays): an IMU gap bridged, a stuck IMU, a forward time jump or
   several maneuvers (the motion states restarted, the instrument errors carried on);
   messages dropped for a fault of their own (spikes, corrupt, bad stamps, ...: NOTED_DROPS)
@@ -44,6 +47,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from .models.earth import OMEGA_EARTH
 from .names import INPUT_KINDS, OUTPUT_KIND
 
 REJECTED_SUSPECT = 0.05
@@ -57,6 +61,8 @@ channel is said to be shifted in time against the IMU."""
 SUSPECT_PRIOR_SIGMAS = 5.0
 FAILED_PRIOR_SIGMAS = 10.0
 SWAP_JUMP_SIGMA = 3.0
+EARTH_SUSPECT = 3.0
+"""Earth rate / a gyro bias's sigma above which an unset ``latitude`` makes it suspect."""
 NOISE_RATIO_NOTE = 3.0
 UPSIDE_DOWN_FZ = 0.3 * 9.80665
 """m/s^2: a mean specific force along body z (FRD, down) above it: upside down (level
@@ -127,6 +133,9 @@ class Facts:
     """output channel -> (noise sigma used at the end, configured sigma)."""
     t0: float = math.nan
     """Time of the first sample (s), to give event times from the start."""
+    earth_unmodelled: Mapping[str, float] = field(default_factory=dict)
+    """With ``latitude`` not given: each estimated gyro bias's sigma (rad/s); empty when
+    the model includes the Earth's rotation."""
     dropped: Mapping[str, Mapping[str, int]] = field(default_factory=dict)
     """input kind -> reason -> messages not used (the accounting)."""
     messages: Mapping[str, int] = field(default_factory=dict)
@@ -230,6 +239,7 @@ def judge(f: Facts) -> Verdict:
         elif k > SUSPECT_PRIOR_SIGMAS:
             out.append(("suspect", f"{name} = {value:.4g}: {k:.1f} prior sigmas from its "
                                    "prior"))
+    out += _earth_rate(f.earth_unmodelled)
     t0 = f.t0 if math.isfinite(f.t0) else 0.0
     for reason, count in f.restarts.items():
         times = [t - t0 for t, r in f.restart_events if r == reason]
@@ -313,6 +323,21 @@ def judge(f: Facts) -> Verdict:
     worst = max((LEVELS.index(level) for level, _ in out), default=0)
     status = "ok" if worst <= 1 else LEVELS[worst]
     return Verdict(status, out)
+
+
+def _earth_rate(gyro_sigma: Mapping[str, float]) -> list[tuple[str, str]]:
+    """``latitude`` not given: the finding when a gyro bias is known better than the Earth
+    rate that it then holds (see the module text)."""
+    ratios = {n: OMEGA_EARTH / s for n, s in gyro_sigma.items() if s > 0.0}
+    worst = max(ratios.values(), default=0.0)
+    if worst <= 1.0:
+        return []
+    which = ", ".join(f"{k:.0f} ({n})" for n, k in sorted(ratios.items(), key=lambda i: -i[1])
+                      if k > 1.0)
+    return [("suspect" if worst > EARTH_SUSPECT else "note",
+             f"latitude not given: the gyro biases hold the Earth's rotation (up to "
+             f"{OMEGA_EARTH:.3g} rad/s, moving with heading), which is up to {which} of their "
+             "sigmas: set latitude (deg) for flights on the Earth")]
 
 
 def _plausibility(p: Mapping[str, float]) -> list[tuple[str, str]]:

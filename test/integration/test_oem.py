@@ -447,3 +447,17 @@ def test_earth_rotation_in_the_fit():
     d, sg, w = _gyro_fit(flat, 50.0)
     assert np.all(np.abs(d[:2] + w[:2]) < 0.25 * om), (d, w)
     assert np.abs(d[0]) > 3.0 * sg[0]
+
+
+def test_verdict_says_when_the_latitude_is_missing():
+    """A flight at 50 deg N fitted without ``latitude``: the gyro biases are known better
+    than the Earth rate they then hold, so the verdict is suspect and says to set it; with
+    ``latitude`` given, no such finding."""
+    r = flight(31, duration=45.0, latitude=50.0, psi0=0.0)
+    for lat, expect in ((math.nan, True), (50.0, False)):
+        p = params(latitude=lat)
+        v = oem_verdict(filter_then_fit([r], p), p)
+        found = [lv for lv, text in v.findings if text.startswith("latitude not given")]
+        assert found == (["suspect"] if expect else []), v.reasons
+        if expect:
+            assert v.status == "suspect"

@@ -258,3 +258,22 @@ def test_a_channel_following_its_rate_is_suspect():
     for z in (2.0, -4.9, math.nan):
         ok = dict(_channel(), rate_z=z, shift_ms=3.0)
         assert vd.judge(_facts(channels={"V": _channel(), "alpha": ok})).status == "ok"
+
+
+@pytest.mark.parametrize(("sigma_q", "status", "level"),
+                         [(2e-4, "ok", None), (5e-5, "ok", "note"), (5e-6, "suspect", "suspect")])
+def test_an_unset_latitude_with_gyro_biases_known_better_than_the_earth_rate(
+        sigma_q, status, level):
+    v = vd.judge(_facts(earth_unmodelled={"bias_p": 3e-4, "bias_q": sigma_q}))
+    assert v.status == status
+    found = [(lv, r) for lv, r in v.findings if r.startswith("latitude not given")]
+    if level is None:
+        assert found == []
+    else:
+        assert [lv for lv, _ in found] == [level]
+        assert f"{7.292115e-5 / sigma_q:.0f} (bias_q)" in found[0][1]
+        assert "(bias_p)" not in found[0][1]  # 0.24 of its sigma: not named
+
+
+def test_a_given_latitude_has_no_earth_rate_finding():
+    assert vd.judge(_facts(earth_unmodelled={})).status == "ok"

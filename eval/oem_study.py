@@ -109,10 +109,10 @@ def report(res: dict[str, Any]) -> str:
     L += ["", "Definitions. Per error, over the flights of a case: RMSE / bound = "
           "sqrt(mean (estimate - truth)^2) / sqrt(mean sigma^2), with sigma the fit's "
           "corrected one (`sigma`: the smallest covariance above both the coloured-residual "
-          "one and Cramér-Rao + k x the process-noise share, k the model-error level "
-          "measured on that flight), the same without the process-noise share (k = 0: "
-          "the coloured-residual covariance floored at Cramér-Rao in every direction, the "
-          "product's `sigma` before the share) or the plain Cramér-Rao one; the errors "
+          "one and Cramér-Rao + the IMU noise's share + k x the process-noise share, k the "
+          "model-error level measured on that flight), the same without the process-noise "
+          "share (k = 0: the coloured-residual covariance floored at Cramér-Rao + the IMU "
+          "noise's share in every direction) or the plain Cramér-Rao one; the errors "
           "are in their own units (SI, FRD body axes), the ratios have none. Medians and "
           "ranges are over the errors the data inform (mean "
           f"Cramér-Rao sigma below {st.INFORMED:g} of the prior's; bias_h is the prior's "
@@ -163,27 +163,30 @@ def report(res: dict[str, Any]) -> str:
               "right, and what the measured k adds is its scatter from flight to flight."]
     if "imu_noise" in cases:
         r = cases["imu_noise"]
-        L += ["", "With the IMU's noise (case imu_noise), `sigma` with the IMU noise's share "
-              "added (`oem.error_sigma_with_imu_noise`): RMSE / bound "
-              f"{_range(r['informed_over']['rmse_over_sigma_with_imu_noise'])}, "
-              f"{r['informed_over']['rmse_over_sigma_with_imu_noise']['within_1_2']}/"
-              f"{r['informed_over']['rmse_over_sigma_with_imu_noise']['of']} within 1.2; "
-              f"ANEES with the share in the covariance {_f(r['anees_with_imu_noise'])}."]
+        io = r["informed_over"]
+        L += ["", "With the IMU's noise (case imu_noise), `sigma` holds the IMU noise's "
+              "share (`oem.error_sigma_imu_noise`, the IMU noise at the configured "
+              "noise.ax ... noise.r propagated by the adjoint). Without it (the coloured "
+              "covariance floored at Cramér-Rao + k x the process-noise share only): "
+              f"RMSE / bound {_within(io['rmse_over_sigma_without_imu_noise'])} within 1.2; "
+              f"ANEES {_f(r['anees_without_imu_noise'])}. The share over `sigma`, median "
+              f"(range): {_range(io['imu_noise_over_sigma'])}."]
     if "exact" in cases:
         io = cases["exact"]["informed_over"]
         L += ["", "The exact model (case exact): the fit's sigma over its PCRB, median "
               f"(range) over the informed errors: {_range(io['sigma_over_pcrb'])}; "
               "the filter pass's final sigma over the same bound: "
               f"{_range(io['filter_sigma_over_pcrb'])}."]
-    L += ["", "Per error, RMSE / `sigma` (and, where the model error makes them differ, "
-          "RMSE / `sigma` without the process-noise share and RMSE / Cramér-Rao):", ""]
+    L += ["", "Per error, RMSE / `sigma` (and, where the model error or the IMU noise "
+          "makes them differ, RMSE / `sigma` without the process-noise share and RMSE / "
+          "Cramér-Rao, or without the IMU noise's share):", ""]
     head = ["error"]
     for c in cases:
         head.append(c)
         if c == "turbulence":
             head += ["turbulence, without the share", "turbulence, / CR"]
         if c == "imu_noise":
-            head.append("imu_noise, / `sigma` with IMU share")
+            head.append("imu_noise, without the IMU share")
     if "exact" in cases:
         head.append("exact: sigma / PCRB")
     L += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -196,7 +199,7 @@ def report(res: dict[str, Any]) -> str:
                 row += [_f(e["rmse_over_sigma_without_process"]),
                         _f(e["rmse_over_cramer_rao"])]
             if c == "imu_noise":
-                row.append(_f(e["rmse_over_sigma_with_imu_noise"]))
+                row.append(_f(e["rmse_over_sigma_without_imu_noise"]))
         if "exact" in cases:
             row.append(_f(cases["exact"]["errors"][name]["sigma_over_pcrb"]))
         L.append("| " + " | ".join(row) + " |")

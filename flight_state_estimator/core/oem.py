@@ -36,8 +36,10 @@ estimate moves by M^-1 sum_m a_m dx_m (a_m = sum J' R^-1 h over the rows at stam
 the share of the covariance is M^-1 Cov(sum_m a_m dx_m) M^-1, by the adjoint of the
 transitions (oem_sim.input_noise, oem_sim.process_noise):
 
-- the IMU noise's at the configured ``noise.ax`` ... ``noise.r`` (``cov_imu``): reported
-  beside the product's sigma, and the verdict says when it dominates;
+- the IMU noise's at the configured ``noise.ax`` ... ``noise.r`` (``cov_imu``): in the
+  product's covariance in full (for a linearized fit the estimate's error is
+  M^-1 J'W (v + S_u n), so its covariance is Cramer-Rao + this share); 0 when the
+  noise.* of the IMU are 0; the verdict notes when it dominates;
 - white noise on the state derivatives at ``process_noise.*`` (``cov_process``; the
   filters' Q: variance density^2 dt per IMU step, their Gamma = I + F dt / 2 taken as I).
   That setting is an allowance, not a measurement: the share enters scaled by the
@@ -45,8 +47,9 @@ transitions (oem_sim.input_noise, oem_sim.process_noise):
   (core/oem_level.py; 0 unless significant).
 
 The product's covariance is the smallest above both the coloured bound and
-Cramer-Rao + k cov_process (:func:`floored_covariance`); with k = 0 it is the coloured
-bound floored at the Cramer-Rao one, to the bit. cov_cr stays the plain bound.
+Cramer-Rao + cov_imu + k cov_process (:func:`floored_covariance`); with k = 0 and the
+IMU's noise.* 0 it is the coloured bound floored at the Cramer-Rao one, to the bit.
+cov_cr stays the plain bound.
 
 :func:`information` / :func:`posterior_crb` give the fit's information and its posterior
 Cramer-Rao bound at given (true) parameters, for the Monte Carlo (sim/oem_study.py).
@@ -107,14 +110,14 @@ class OemFit:
     theta: np.ndarray
     cov: np.ndarray
     """The product's covariance: the smallest above both the coloured-residual one and
-    cov_cr + k cov_process (k = model_error.level; :func:`floored_covariance`)."""
+    cov_cr + cov_imu + k cov_process (k = model_error.level; :func:`floored_covariance`)."""
     cov_cr: np.ndarray
     """The Cramer-Rao covariance (the plain bound)."""
     cov_coloured: np.ndarray
     """The coloured-residual (Morelli-Klein) covariance as computed."""
     cov_imu: np.ndarray
     """The share of the IMU noise (configured noise.ax..r), which the model takes as
-    exact: not in the bounds above, nor in cov."""
+    exact: not in the bounds above; cov holds it in full."""
     cov_process: np.ndarray
     """The share of white noise on the state derivatives at process_noise.* as
     configured (k = 1, unscaled); cov holds k times it."""
@@ -162,7 +165,7 @@ class OemFit:
     def error_sigmas(self, which: str = "product") -> np.ndarray:
         """(21,) sigma of each error (0 for a fixed one): ``product`` (the fit's),
         ``coloured`` (Morelli-Klein as computed), ``cramer_rao``, ``imu_noise`` (the
-        IMU noise's share, outside the others) or ``process_noise`` (the process-noise
+        IMU noise's share, in the product's) or ``process_noise`` (the process-noise
         share in the product's, at k * process_noise.*)."""
         if which == "process_noise":
             k = self.model_error.level
@@ -270,7 +273,8 @@ def fit(segments: list[Segment], params: dict[str, Any], errors0: np.ndarray,
     qp = np.array([float(params["process_noise." + n]) for n in STATE_NAMES]) ** 2
     cov_imu, cov_proc, level = prob.noise_shares(theta, ev, R, cov_cr, q, qp)
     k = level.level
-    cov = floored_covariance(cov_mk, cov_cr if k == 0.0 else cov_cr + k * cov_proc)
+    floor = cov_cr + cov_imu  # + 0 exactly when noise.* are all 0
+    cov = floored_covariance(cov_mk, floor if k == 0.0 else floor + k * cov_proc)
     n_seg = len(segments)
     errors = base.copy()
     errors[free] = theta[N_STATE * n_seg :]

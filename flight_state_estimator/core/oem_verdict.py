@@ -9,12 +9,12 @@ estimated off the configured one, several maneuvers. The fit adds:
   output-error model cannot take (an installation not described, a delay, unmodelled
   physics, noisy IMU inputs acting as process noise); the sigmas allow for it
   statistically, the estimates may still carry its bias.
-- ``suspect``: the IMU's own noise (the configured ``noise.ax`` ... ``noise.r``), which the
-  output-error model takes as exact, scatters an informed error by more than IMU_SUSPECT
-  times its sigma (core/oem.py ``cov_imu``; summary.json ``oem.error_sigma_with_imu_noise``
-  has the sigmas with it).
-- ``note``: the same between COLOURED_NOTE and COLOURED_SUSPECT, or IMU_NOTE and
-  IMU_SUSPECT; a residual channel with lag-1 autocorrelation above LAG1_NOTE.
+- ``note``: the same between COLOURED_NOTE and COLOURED_SUSPECT; a residual channel with
+  lag-1 autocorrelation above LAG1_NOTE.
+- ``note``: the IMU noise's share (the IMU's own noise at the configured ``noise.ax`` ...
+  ``noise.r``, which the output-error model takes as exact; core/oem.py ``cov_imu``) is
+  more than IMU_DOMINANT of the variance of an informed error's sigma: sigma covers it,
+  and is then as right as those settings.
 - ``note``: model error measured in the residuals (the model-error level k > 0,
   core/oem_level.py): the sigmas include a process-noise share at k x process_noise.*;
   the errors whose sigma it makes most of are named.
@@ -35,8 +35,8 @@ COLOURED_SUSPECT = 3.0
 COLOURED_NOTE = 1.5
 INFORMED_FRACTION = 0.5
 LAG1_NOTE = 0.5
-IMU_SUSPECT = 1.0
-IMU_NOTE = 0.5
+IMU_DOMINANT = 0.5
+"""The IMU noise's share of an error's variance above which the verdict notes it."""
 
 
 def coloured_ratio(fit: OemFit) -> dict[str, float]:
@@ -71,16 +71,13 @@ def fit_findings(fit: OemFit, prior_sigma: Mapping[str, float]) -> list[tuple[st
                            + ("; the estimates may carry the model error's bias"
                               if level == "suspect" else "")))
     imu = fit.error_sigmas("imu_noise")
-    by_imu = sorted(((n, imu[ERROR_NAMES.index(n)] / sig[ERROR_NAMES.index(n)])
+    by_imu = sorted(((n, (imu[ERROR_NAMES.index(n)] / sig[ERROR_NAMES.index(n)]) ** 2)
                      for n in informed), key=lambda item: -item[1])
-    if by_imu and by_imu[0][1] > IMU_NOTE:
-        level = "suspect" if by_imu[0][1] > IMU_SUSPECT else "note"
-        over = ", ".join(f"{n} {k:.1f}x" for n, k in by_imu[:5] if k > IMU_NOTE)
-        out.append((level, "the IMU's noise (noise.ax ... noise.r as configured), which the "
-                           "output-error model takes as exact, scatters the estimates beyond "
-                           f"their sigmas: {over}"
-                           + ("; the sigmas are too small (with it: "
-                              "oem.error_sigma_with_imu_noise)" if level == "suspect" else "")))
+    mostly = [f"{n} ({100.0 * k:.0f} %)" for n, k in by_imu if k > IMU_DOMINANT]
+    if mostly:
+        out.append(("note", f"sigma of {', '.join(mostly[:5])} is mostly the IMU noise's "
+                            "share (of the variance) at the configured noise.*: it is as "
+                            "right as noise.ax ... noise.r"))
     me = fit.model_error
     if me.level > 0.0:
         proc = fit.error_sigmas("process_noise")

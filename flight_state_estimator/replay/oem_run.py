@@ -258,11 +258,8 @@ def oem_summary(job: ReplayJob, run: OutputPass, filt: dict[str, Any], fit: OemF
         ERROR_NAMES[e]: float(fit.sigma_coloured[n0 + j])
         for j, e in enumerate(fit.free.tolist())}
     imu = fit.error_sigmas("imu_noise")
-    out["oem"]["error_sigma_imu_noise"] = {  # the IMU noise's share, outside sigma
+    out["oem"]["error_sigma_imu_noise"] = {  # the IMU noise's share, inside sigma
         ERROR_NAMES[e]: float(imu[e]) for e in fit.free.tolist()}
-    out["oem"]["error_sigma_with_imu_noise"] = {
-        ERROR_NAMES[e]: float(math.hypot(sigma[ERROR_NAMES[e]], imu[e]))
-        for e in fit.free.tolist()}
     out["oem"]["model_error_level"] = float(fit.model_error.level)
     out["oem"]["model_error_significance"] = _num(fit.model_error.significance)
     proc = fit.error_sigmas("process_noise")

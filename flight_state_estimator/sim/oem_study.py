@@ -116,9 +116,14 @@ def one_flight(case: Case, seed: int, duration: float, base: dict[str, Any]
     err = f.errors - truth
     e = err[free]
     cov, cov_cr = f.cov[n0:, n0:], f.cov_cr[n0:, n0:]
+    floor = f.cov_cr + f.cov_imu  # the product's floor at k = 0
     sig_np = np.zeros(len(ERROR_NAMES))  # sigma without the process share
-    sig_np[free] = np.sqrt(np.diag(floored_covariance(f.cov_coloured, f.cov_cr))[n0:])
-    cov_k1 = floored_covariance(f.cov_coloured, f.cov_cr + f.cov_process)  # at k = 1
+    sig_np[free] = np.sqrt(np.diag(floored_covariance(f.cov_coloured, floor))[n0:])
+    k = f.model_error.level  # the product's covariance without the IMU noise's share
+    cov_ni = floored_covariance(f.cov_coloured, f.cov_cr + k * f.cov_process)
+    sig_ni = np.zeros(len(ERROR_NAMES))
+    sig_ni[free] = np.sqrt(np.diag(cov_ni)[n0:])
+    cov_k1 = floored_covariance(f.cov_coloured, floor + f.cov_process)  # at k = 1
     sig_k1 = np.zeros(len(ERROR_NAMES))
     sig_k1[free] = np.sqrt(np.diag(cov_k1)[n0:])
     # the PCRB at the true parameters: the true state at the segment's first IMU sample
@@ -135,13 +140,13 @@ def one_flight(case: Case, seed: int, duration: float, base: dict[str, Any]
         "err": err, "sig": f.error_sigmas(), "cr": f.error_sigmas("cramer_rao"),
         "mk": f.error_sigmas("coloured"), "imu": f.error_sigmas("imu_noise"),
         "proc": f.error_sigmas("process_noise"), "sig_np": sig_np, "sig_k1": sig_k1,
+        "sig_ni": sig_ni, "nees_ni": np.array(nees(e, cov_ni[n0:, n0:])),
         "nees_k1": np.array(nees(e, cov_k1[n0:, n0:])),
         "k": np.array(f.model_error.level), "k_estimate": np.array(f.model_error.estimate),
         "z": np.array(f.model_error.significance),
         "pcrb": pcrb, "ferr": filt - truth, "fsig": filt_sig,
         "nees": np.array(nees(e, cov)), "nees_cr": np.array(nees(e, cov_cr)),
-        "nees_imu": np.array(nees(e, cov + f.cov_imu[n0:, n0:])),
-        "nees_floored": np.array(nees(e, floored_in_matrix(f.cov_coloured, f.cov_cr)[n0:, n0:])),
+        "nees_floored": np.array(nees(e, floored_in_matrix(f.cov_coloured, floor)[n0:, n0:])),
         "dof": np.array(free.size), "converged": np.array(f.converged),
         "iterations": np.array(f.iterations), "filter_s": np.array(t1 - t0),
         "fit_s": np.array(f.seconds), "lag1": f.lag1, "psi0": np.array(c.psi0),
@@ -174,7 +179,6 @@ def summarize(runs: list[dict[str, np.ndarray]], base: dict[str, Any]) -> dict[s
     rows: dict[str, dict[str, Any]] = {}
     for i, name in enumerate(ERROR_NAMES):
         err, sig, cr = a["err"][:, i], a["sig"][:, i], a["cr"][:, i]
-        with_imu = np.hypot(sig, a["imu"][:, i])
         pc = a["pcrb"][:, i]
         rows[name] = {
             "informed": bool(informed[i]),
@@ -186,7 +190,7 @@ def summarize(runs: list[dict[str, np.ndarray]], base: dict[str, Any]) -> dict[s
             "rmse_over_sigma_at_level_1": _rms(err) / _rms(a["sig_k1"][:, i]),
             "process_noise_over_sigma": float(a["proc"][:, i].mean() / sig.mean()),
             "rmse_over_cramer_rao": _rms(err) / _rms(cr),
-            "rmse_over_sigma_with_imu_noise": _rms(err) / _rms(with_imu),
+            "rmse_over_sigma_without_imu_noise": _rms(err) / _rms(a["sig_ni"][:, i]),
             "rmse_over_coloured": _rms(err) / _rms(a["mk"][:, i]),
             "coloured_over_cramer_rao": float(a["mk"][:, i].mean() / cr.mean()),
             "imu_noise_over_sigma": float(a["imu"][:, i].mean() / sig.mean()),
@@ -231,7 +235,7 @@ def summarize(runs: list[dict[str, np.ndarray]], base: dict[str, Any]) -> dict[s
         "dof": dof,
         "anees": float(a["nees"].mean() / dof),
         "anees_cramer_rao": float(a["nees_cr"].mean() / dof),
-        "anees_with_imu_noise": float(a["nees_imu"].mean() / dof),
+        "anees_without_imu_noise": float(a["nees_ni"].mean() / dof),
         "anees_floored_in_matrix": float(a["nees_floored"].mean() / dof),
         "anees_at_level_1": float(a["nees_k1"].mean() / dof),
         "anees_band_95": list(band),
@@ -242,7 +246,7 @@ def summarize(runs: list[dict[str, np.ndarray]], base: dict[str, Any]) -> dict[s
         "informed_over": {key: over(key) for key in (
             "rmse_over_sigma", "rmse_over_sigma_without_process", "rmse_over_cramer_rao",
             "rmse_over_sigma_at_level_1",
-            "rmse_over_sigma_with_imu_noise", "process_noise_over_sigma",
+            "rmse_over_sigma_without_imu_noise", "process_noise_over_sigma",
             "rmse_over_coloured", "coloured_over_cramer_rao", "imu_noise_over_sigma",
             "within_3_sigma", "sigma_over_pcrb", "filter_sigma_over_pcrb",
             "rmse_filter_over_sigma_filter", "filter_sigma_over_sigma")},

@@ -368,18 +368,24 @@ def test_verdict_sees_coloured_residuals():
 
 def test_verdict_sees_the_imu_noise():
     """IMU noise is process noise to the output-error model: with the estimator told the
-    IMU's true noise, the fit reports its share and the verdict says the sigmas miss it;
-    with a quiet IMU (noise.* of the IMU zero) neither."""
+    IMU's true noise, sigma holds its share (the covariance is above Cramer-Rao + the
+    share), which makes most of bias_p's, and the verdict notes it (a note, not suspect);
+    with a quiet IMU (noise.* of the IMU 1e-12) the share is nil and no note."""
     imu = {f"noise.{k}": sim.NOISE_SIGMA[k] for k in QUIET_IMU}
     noisy = filter_then_fit([flight(71, duration=60.0, quiet=False)], params(**imu))
     v = oem_verdict(noisy, params(**imu))
-    assert any("IMU's noise" in r for r in v.reasons), v.reasons
+    note = [(lv, r) for lv, r in v.findings if "IMU noise's share" in r]
+    assert len(note) == 1 and note[0][0] == "note" and "bias_p" in note[0][1], v.findings
     i = ERROR_NAMES.index("bias_p")
-    assert noisy.error_sigmas("imu_noise")[i] > noisy.error_sigmas()[i]
+    share, sig = noisy.error_sigmas("imu_noise")[i], noisy.error_sigmas()[i]
+    assert 0.7 * sig < share <= sig * (1 + 1e-12)
+    d = np.sqrt(np.diag(noisy.cov))
+    gap = (noisy.cov - noisy.cov_cr - noisy.cov_imu) / np.outer(d, d)
+    assert np.linalg.eigvalsh(0.5 * (gap + gap.T)).min() > -1e-9
     quiet_p = params(**{k: 1e-12 for k in imu})
     quiet = oem.fit([segment(flight(72))], quiet_p, truth(flight(72)))
     assert np.all(quiet.error_sigmas("imu_noise") < 1e-6 * quiet.error_sigmas() + 1e-30)
-    assert not any("IMU's noise" in r for r in oem_verdict(quiet, quiet_p).reasons)
+    assert not any("IMU noise's share" in r for r in oem_verdict(quiet, quiet_p).reasons)
 
 
 def test_autocorrelation_and_fast_len():

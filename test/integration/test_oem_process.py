@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 import pytest
-from test_oem import QUIET_IMU, filter_then_fit, flight, params, truth
+from test_oem import QUIET_IMU, filter_then_fit, flight, params, segment, truth
 
 from flight_state_estimator.core import jit, oem, oem_level, oem_sim
 from flight_state_estimator.core.models.aircraft import AircraftModel
@@ -179,24 +179,31 @@ def test_level_is_one_at_the_configured_noise(drawn):
     assert all(f.model_error.level > 0 for f in fits)
     se = k.std(ddof=1) / math.sqrt(k.size)
     assert abs(k.mean() - 1.0) < 3.0 * se + 0.03, (k.mean(), se)
-    # the product's covariance holds k times the share
+    # the product's covariance holds the IMU noise's share and k times the process one
     for f in fits[:3]:
         lvl = f.model_error.level
-        floor = oem.floored_covariance(f.cov_coloured, f.cov_cr + lvl * f.cov_process)
+        floor = oem.floored_covariance(f.cov_coloured,
+                                       f.cov_cr + f.cov_imu + lvl * f.cov_process)
         np.testing.assert_allclose(f.cov, floor, rtol=1e-12, atol=0)
 
 
 def test_no_model_error_no_level_and_the_sigma_of_before():
     """Without model error (no process noise, a quiet IMU) the level is 0 and the
-    covariance is exactly the coloured one floored at the Cramer-Rao one, as without the
-    share; with turbulence at process_noise.* (open loop) it is near 1 and the verdict
+    covariance is exactly the coloured one floored at Cramer-Rao + the IMU noise's share
+    (at the default noise.*), and with the IMU's noise.* 0 at the plain Cramer-Rao one, to
+    the bit, as without the shares; with turbulence at process_noise.* (open loop) it is near 1 and the verdict
     says so."""
     p = params()
     quiet = filter_then_fit([flight(41)], p)
     assert quiet.model_error.level == 0.0
     assert abs(quiet.model_error.significance) < oem_level.Z_MIN
-    assert np.array_equal(quiet.cov, oem.floored_covariance(quiet.cov_coloured,
-                                                            quiet.cov_cr))
+    assert np.array_equal(quiet.cov, oem.floored_covariance(
+        quiet.cov_coloured, quiet.cov_cr + quiet.cov_imu))
+    assert np.any(quiet.error_sigmas("imu_noise"))
+    p0 = dict(p, **{f"noise.{k}": 0.0 for k in QUIET_IMU})
+    zero = oem.fit([segment(flight(41))], p0, truth(flight(41)))
+    assert not np.any(zero.cov_imu) and zero.model_error.level == 0.0
+    assert np.array_equal(zero.cov, oem.floored_covariance(zero.cov_coloured, zero.cov_cr))
     assert not np.any(quiet.error_sigmas("process_noise"))
     assert not any("process-noise share" in r for r in oem_verdict(quiet, p).reasons)
     dist = {s: p["process_noise." + s] for s in STATE_NAMES}

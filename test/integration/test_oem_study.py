@@ -1,7 +1,8 @@
 """A small seeded run of the output-error Monte Carlo (sim/oem_study.py; the full one is
 eval/oem_study.py, docs/results/oem.md): the exact model's sigmas at the fit's posterior
 Cramer-Rao bound, its Cramer-Rao ANEES in the chi-square band and its model-error level 0,
-unmodelled turbulence covered by the process-noise share (and not without it), the Earth
+unmodelled turbulence covered by the process-noise share (and not without it), the IMU's
+noise covered by sigma with its share (and not without it), the Earth
 rate absorbed by the gyro biases without ``latitude`` and not with it, and the report's
 tables."""
 
@@ -76,6 +77,25 @@ def test_turbulence_covered_by_the_process_noise_share():
     assert r["informed_over"]["rmse_over_sigma_without_process"]["max"] > 2.0
 
 
+@pytest.fixture(scope="module")
+def imu_noise() -> dict:
+    return st.run_case("imu_noise", [1000 + i for i in range(6)], 30.0, defaults())
+
+
+def test_imu_noise_covered_by_sigma_with_its_share(imu_noise):
+    """Six 30 s flights with the simulator's IMU noise, the estimator told it: sigma,
+    which holds the IMU noise's share, covers the errors; the same check fails on the
+    sigma without the share (the negative control), and the share makes most of some
+    informed error's sigma."""
+    r = imu_noise
+    assert r["model_error_level"]["nonzero"] == 0
+    assert _covered(r, "rmse_over_sigma", "anees"), (
+        r["informed_over"]["rmse_over_sigma"], r["anees"])
+    assert not _covered(r, "rmse_over_sigma_without_imu_noise", "anees_without_imu_noise"), (
+        r["informed_over"]["rmse_over_sigma_without_imu_noise"], r["anees_without_imu_noise"])
+    assert r["informed_over"]["imu_noise_over_sigma"]["max"] > 0.7
+
+
 def test_earth_rate_taken_in_by_the_gyro_biases_without_latitude():
     """Two 30 s flights at 50 deg N with random headings: without ``latitude`` bias_q's
     error follows the Earth rate's body component (slope near 1) and exceeds its sigma;
@@ -91,7 +111,7 @@ def test_earth_rate_taken_in_by_the_gyro_biases_without_latitude():
     assert abs(given["slope_on_earth_rate"]) < 0.5, given
 
 
-def test_report_tables(exact, tmp_path):
+def test_report_tables(exact, imu_noise, tmp_path):
     """eval/oem_study.py's report: every error a row, the markers around it, and the doc's
     section replaced between them only."""
     path = Path(__file__).resolve().parents[2] / "eval" / "oem_study.py"
@@ -101,9 +121,10 @@ def test_report_tables(exact, tmp_path):
     spec.loader.exec_module(ev)
     res = {"command": "test", "seeds": [SEEDS[0], SEEDS[-1]], "runs_per_case": len(SEEDS),
            "duration_s": 20.0, "latitude_deg": st.LATITUDE, "cpu_s_per_flight": 1.0,
-           "cases": {"exact": exact}}
+           "cases": {"exact": exact, "imu_noise": imu_noise}}
     text = ev.report(res)
     assert text.startswith(ev.BEGIN) and text.endswith(ev.END)
+    assert "imu_noise, without the IMU share" in text and "| imu_noise |" in text
     for n in ERROR_NAMES:
         assert f"| {n} |" in text
     doc = tmp_path / "oem.md"

@@ -17,10 +17,11 @@ package):
   mean measured airspeed (the product's term is static_alpha * alpha * V^2 / (2 g0), so it
   also varies with V: not quite the same model).
 
-Columns: both estimates, the product's sigma (with the process-noise share at the
-model-error level it measures) and its sigma without that share (the coloured-residual
+Columns: both estimates, the product's sigma (with the IMU noise's share at the default
+noise.ax ... noise.r and the process-noise share at the model-error level it measures),
+its sigma without the IMU noise's share, and without both shares (the coloured-residual
 one floored at Cramer-Rao, what the reference computes), the reference's corrected
-(coloured-residual) sigma, the difference over the combined sigma without the share (the
+(coloured-residual) sigma, the difference over the combined sigma without the shares (the
 two implementations compared like for like), and the filter's sigma over the fit's. The
 summary table (one row per set, bias_h left out: the prior alone determines it) is the
 one of docs/results/oem.md.
@@ -84,8 +85,12 @@ def run(bags: dict[str, Path], names: list[str], extra: list[str]) -> dict[str, 
     sig, cr = fit.error_sigmas(), fit.error_sigmas("cramer_rao")
     raw, proc = fit.error_sigmas("coloured"), fit.error_sigmas("process_noise")
     n0 = 6 * len(segs)
-    plain = np.zeros(len(ERROR_NAMES))  # sigma without the process-noise share
+    plain = np.zeros(len(ERROR_NAMES))  # sigma without the IMU and process-noise shares
     plain[fit.free] = np.sqrt(np.diag(floored_covariance(fit.cov_coloured, fit.cov_cr))[n0:])
+    no_imu = np.zeros(len(ERROR_NAMES))  # sigma without the IMU noise's share
+    no_imu[fit.free] = np.sqrt(np.diag(floored_covariance(
+        fit.cov_coloured, fit.cov_cr + fit.model_error.level * fit.cov_process))[n0:])
+    imu = fit.error_sigmas("imu_noise")
     lag_level = fit.model_error.lag1_at_level(fit.rms**2 * fit.n_channel)
     return {
         "maneuvers": names, "iterations": fit.iterations, "converged": fit.converged,
@@ -102,6 +107,8 @@ def run(bags: dict[str, Path], names: list[str], extra: list[str]) -> dict[str, 
                        "sigma_cramer_rao": float(cr[i]), "sigma_coloured_raw": float(raw[i]),
                        "sigma_without_process": float(plain[i]),
                        "sigma_process_noise": float(proc[i]),
+                       "sigma_without_imu_noise": float(no_imu[i]),
+                       "sigma_imu_noise": float(imu[i]),
                        "filter": float(filt[i]),
                        "filter_sigma": float(filt_sigma[i])}
                    for i, n in enumerate(ERROR_NAMES) if i in set(fit.free.tolist())},
@@ -121,9 +128,11 @@ def compare(prod: dict[str, Any], ref: dict[str, Any], to_h_alpha: bool) -> list
             continue
         k = prod["mean_V"] ** 2 / (2.0 * G_STATIC) if key == "h_alpha" else 1.0
         est, sig, plain = e["estimate"] * k, e["sigma"] * k, e["sigma_without_process"] * k
+        no_imu = e["sigma_without_imu_noise"] * k
         comb = float(np.hypot(plain, r["sigma_coloured"]))
         rows.append({"error": key, "unit": r["unit"], "product": est, "product_sigma": sig,
                      "product_sigma_without_process": plain,
+                     "product_sigma_without_imu_noise": no_imu,
                      "reference": r["estimate"], "reference_sigma": r["sigma_coloured"],
                      "difference_over_combined_sigma": (est - r["estimate"]) / comb,
                      "filter_over_product_sigma": e["filter_sigma"] / e["sigma"]})
@@ -131,11 +140,13 @@ def compare(prod: dict[str, Any], ref: dict[str, Any], to_h_alpha: bool) -> list
 
 
 def table(title: str, rows: list[dict[str, Any]]) -> str:
-    out = [f"\n{title}", "| error | unit | product | σ | σ without the share | reference | σ | "
-           "Δ/σ_comb | σ filter/OEM |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    out = [f"\n{title}", "| error | unit | product | σ | σ without the IMU share | "
+           "σ without the shares | reference | σ | Δ/σ_comb | σ filter/OEM |",
+           "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         f, u = DISPLAY[r["unit"]]
         out.append(f"| {r['error']} | {u} | {r['product'] * f:.4g} | {r['product_sigma'] * f:.3g}"
+                   f" | {r['product_sigma_without_imu_noise'] * f:.3g}"
                    f" | {r['product_sigma_without_process'] * f:.3g}"
                    f" | {r['reference'] * f:.4g} | {r['reference_sigma'] * f:.3g}"
                    f" | {r['difference_over_combined_sigma']:+.2f}"
@@ -146,15 +157,17 @@ def table(title: str, rows: list[dict[str, Any]]) -> str:
 def summary(result: dict[str, Any]) -> str:
     """docs/results/oem.md's table: per set and comparison, over the errors but bias_h."""
     out = ["| maneuvers | product | reference | k, z | max \\|Δ\\|/σ (error) | "
-           "median \\|Δ\\|/σ | σ without the share / σ reference | σ / σ without the share: "
-           "median (range) | iterations | σ filter / σ OEM, median (range) |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
+           "median \\|Δ\\|/σ | σ without the shares / σ reference | σ / σ without the shares: "
+           "median (range) | σ / σ without the IMU share: median (range) | iterations | "
+           "σ filter / σ OEM, median (range) |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for sname, entry in result["sets"].items():
         for label, x in entry.items():
             rows = [r for r in x["rows"] if r["error"] != "bias_h"]
             d = np.abs([r["difference_over_combined_sigma"] for r in rows])
             ratio = [r["product_sigma_without_process"] / r["reference_sigma"] for r in rows]
             share = [r["product_sigma"] / r["product_sigma_without_process"] for r in rows]
+            by_imu = [r["product_sigma"] / r["product_sigma_without_imu_noise"] for r in rows]
             filt = [r["filter_over_product_sigma"] for r in rows]
             p = x["product"]
             out.append(
@@ -162,7 +175,8 @@ def summary(result: dict[str, Any]) -> str:
                 f"{p['model_error_level']:.3g}, {p['model_error_significance']:.0f} | "
                 f"{d.max():.2f} ({rows[int(d.argmax())]['error']}) | {np.median(d):.3f} | "
                 f"{min(ratio):.3f}-{max(ratio):.3f} | {np.median(share):.2f} "
-                f"({min(share):.2f}-{max(share):.2f}) | {p['iterations']} | "
+                f"({min(share):.2f}-{max(share):.2f}) | {np.median(by_imu):.2f} "
+                f"({min(by_imu):.2f}-{max(by_imu):.2f}) | {p['iterations']} | "
                 f"{np.median(filt):.2f} ({min(filt):.2f}-{max(filt):.1f}) |")
     return "\n".join(out)
 

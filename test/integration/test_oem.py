@@ -401,8 +401,11 @@ def test_autocorrelation_and_fast_len():
 def _gyro_fit(r: sim.SimResult, latitude: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The product's path with ``latitude`` (deg, nan: not modelled): the gyro biases'
     error (3,), their sigma (3,), and the Earth rate's body components at the true
-    attitude and heading at 50 deg N averaged over the flight (3,), rad/s."""
-    f = filter_then_fit([r], params(latitude=latitude))
+    attitude and heading at 50 deg N averaged over the flight (3,), rad/s. The estimator
+    is told the IMU is quiet (noise.* 1e-9, as the flights are), so sigma holds no IMU
+    noise's share."""
+    quiet = {f"noise.{k}": 1e-9 for k in QUIET_IMU}
+    f = filter_then_fit([r], params(latitude=latitude, **quiet))
     assert f.converged
     z = np.abs(f.errors - truth(r))[f.free] / f.error_sigmas()[f.free]
     gyro = [ERROR_NAMES.index(f"bias_{k}") for k in "pqr"]

@@ -461,10 +461,12 @@ def test_earth_rotation_in_the_fit():
 def test_verdict_says_when_the_latitude_is_missing():
     """A flight at 50 deg N fitted without ``latitude``: the gyro biases are known better
     than the Earth rate they then hold, so the verdict is suspect and says to set it; with
-    ``latitude`` given, no such finding."""
+    ``latitude`` given, no such finding. The estimator is told the IMU is quiet (noise.*
+    1e-9, as the flight is), so sigma holds no IMU noise's share."""
     r = flight(31, duration=45.0, latitude=50.0, psi0=0.0)
+    quiet = {f"noise.{k}": 1e-9 for k in QUIET_IMU}
     for lat, expect in ((math.nan, True), (50.0, False)):
-        p = params(latitude=lat)
+        p = params(latitude=lat, **quiet)
         v = oem_verdict(filter_then_fit([r], p), p)
         found = [lv for lv, text in v.findings if text.startswith("latitude not given")]
         assert found == (["suspect"] if expect else []), v.reasons

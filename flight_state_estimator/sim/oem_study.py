@@ -9,12 +9,13 @@ simulator's IMU noise (0 told as 1e-9).
 
 Per flight: the fit's errors against the truth with its sigmas (the product's, the
 Cramer-Rao, the coloured as computed, the product's without its process-noise share and
-with it at level 1 (the turbulence case's simulated level), the IMU noise's share, the
-process-noise share), the model-error level k and its significance, the NEES of the
-estimated errors with the fit's covariance, with the Cramer-Rao one, with the IMU noise's
-share added, with the coloured covariance floored at the Cramer-Rao one in every
-direction (:func:`floored_in_matrix`: the product's covariance without the process-noise
-share, computed apart) and at level 1, and the posterior Cramer-Rao bound (PCRB) of the
+with it at level 1 (the turbulence case's simulated level), the product's without the IMU
+noise's share, the IMU noise's share, the process-noise share), the model-error level k
+and its significance, the NEES of the estimated errors with the fit's covariance, with
+the Cramer-Rao one, without the IMU noise's share, with the coloured covariance floored
+at Cramer-Rao + the IMU noise's share in every direction (:func:`floored_in_matrix`: the
+product's covariance without the process-noise share, computed apart) and at level 1,
+and the posterior Cramer-Rao bound (PCRB) of the
 fit: the inverse of the Fisher information of the segment's x0 and the estimated errors
 at the true parameters and the true output noise, plus the priors' information
 (core/oem.posterior_crb), its error block.

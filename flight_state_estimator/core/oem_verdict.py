@@ -75,7 +75,8 @@ def fit_findings(fit: OemFit, prior_sigma: Mapping[str, float]) -> list[tuple[st
                      for n in informed), key=lambda item: -item[1])
     mostly = [f"{n} ({100.0 * k:.0f} %)" for n, k in by_imu if k > IMU_DOMINANT]
     if mostly:
-        out.append(("note", f"sigma of {', '.join(mostly[:5])} is mostly the IMU noise's "
+        more = f" and {len(mostly) - 5} more" if len(mostly) > 5 else ""
+        out.append(("note", f"sigma of {', '.join(mostly[:5])}{more} is mostly the IMU noise's "
                             "share (of the variance) at the configured noise.*: it is as "
                             "right as noise.ax ... noise.r"))
     me = fit.model_error

@@ -646,7 +646,7 @@ class FlightEstimator:
         # the input over a sub-interval: the two bounding samples interpolated at its middle
         # (with no span: the last sample)
         interp = span > 0.0
-        step: np.ndarray | None = None  # imu - prev, made when first needed
+        step = imu - prev
         # measurements stamped up to t, in stamp order
         queue = self._queue
         if queue:
@@ -668,17 +668,12 @@ class FlightEstimator:
                     if tm_ > self.t:
                         t0 = self.t
                         tm = 0.5 * (t0 + tm_)
-                        if interp:
-                            if step is None:
-                                step = imu - prev
-                            u = prev + ((tm - prev_t) / span) * step
-                        else:
-                            u = prev
+                        u = prev + ((tm - prev_t) / span) * step if interp else prev
                         self._propagate(t0, tm_, u)
                     delay = self._delay[m.kind]
                     moved = self._air_pos is not None and m.kind != "attitude"
                     if moved or delay:  # the rates (and forces) at the stamp
-                        u = prev + ((tm_ - prev_t) / span) * (imu - prev) if interp else prev
+                        u = prev + ((tm_ - prev_t) / span) * step if interp else prev
                         if moved:
                             m = (self._air_data_at_imu(m, u) if m.kind == "air_data"
                                  else self._altitude_at_imu(m, u))
@@ -688,12 +683,7 @@ class FlightEstimator:
         t0 = self.t
         if t > t0:
             tm = 0.5 * (t0 + t)
-            if interp:
-                if step is None:
-                    step = imu - prev
-                u = prev + ((tm - prev_t) / span) * step
-            else:
-                u = prev
+            u = prev + ((tm - prev_t) / span) * step if interp else prev
             self._propagate(t0, t, u)
         self._imu_last, self._imu_last_t = imu, t
         self._gap_aiding = math.inf

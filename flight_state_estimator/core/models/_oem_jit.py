@@ -58,6 +58,17 @@ def transitions_kernel(x0, errors, t_imu, imu, g):
 
 
 @njit
+def _adjoint_step(lam_new, lam, A_k, Phi_k):
+    """lam_new = A_k + lam Phi_k (the backward adjoint's step; (p, 6))."""
+    for a in range(lam.shape[0]):
+        for j in range(6):
+            s = A_k[a, j]
+            for i in range(6):
+                s += lam[a, i] * Phi_k[i, j]
+            lam_new[a, j] = s
+
+
+@njit
 def input_noise_kernel(A, Phis, Bns, q):
     """sum_j K_j diag(q) K_j' for the adjoint lambda_k = lambda_{k+1} Phi_k + A_k and
     K_j = (lambda_j Bn_{j-1} + lambda_{j+1} Bn_j) / 2 (see oem_sim.input_noise_numpy)."""
@@ -83,12 +94,7 @@ def input_noise_kernel(A, Phis, Bns, q):
             for j in range(6):
                 K[a, j] = 0.5 * (G[a, j] + G_next[a, j])
         _accumulate(out, K, q)
-        for a in range(p):
-            for j in range(6):
-                s = A[k, a, j]
-                for i in range(6):
-                    s += lam[a, i] * Phis[k, i, j]
-                lam_new[a, j] = s
+        _adjoint_step(lam_new, lam, A[k], Phis[k])
         lam, lam_new = lam_new, lam
         G, G_next = G_next, G
     for a in range(p):  # sample 0 enters step 0 only
@@ -113,12 +119,7 @@ def process_noise_kernel(A, Phis, qd):
             lam[a, i] = A[n - 1, a, i]
     for k in range(n - 2, -1, -1):
         _accumulate(out, lam, qd[k])
-        for a in range(p):
-            for j in range(6):
-                s = A[k, a, j]
-                for i in range(6):
-                    s += lam[a, i] * Phis[k, i, j]
-                lam_new[a, j] = s
+        _adjoint_step(lam_new, lam, A[k], Phis[k])
         lam, lam_new = lam_new, lam
     return out
 

@@ -51,8 +51,9 @@ flight_state_estimator:
     # Geodetic latitude of the flight. Set: the model (of the filters and of the output-error
     # fit) includes the Earth's rotation, the Earth rate in the gyros and the Coriolis
     # acceleration (with the heading of the attitude input; core/models/earth.py); unset
-    # (.nan, the default): the gyro biases take the Earth rate in (7.3e-5 rad/s at most).
-    # [deg; [-90, 90] or .nan (unset); read-only while running]
+    # (.nan, the default): the gyro biases take the Earth rate in (7.3e-5 rad/s at most; the
+    # verdict says suspect when a gyro bias's sigma is below a third of it). [deg; [-90, 90]
+    # or .nan (unset); read-only while running]
     # latitude: 45.0   (unset by default)
     # Body axes of imu/data: flu = REP-103 (x forward, y left, z up); frd = the driver already
     # publishes x forward, y right, z down. [one of flu, frd; read-only while running]

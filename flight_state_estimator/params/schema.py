@@ -259,7 +259,8 @@ def _filter_frames_gravity() -> _Group:
                 "the output-error fit) includes the Earth's "
                 "rotation, the Earth rate in the gyros and the Coriolis acceleration (with "
                 "the heading of the attitude input; core/models/earth.py); unset (.nan, the "
-                "default): the gyro biases take the Earth rate in (7.3e-5 rad/s at most)."
+                "default): the gyro biases take the Earth rate in (7.3e-5 rad/s at most; the "
+                "verdict says suspect when a gyro bias's sigma is below a third of it)."
             ),
         ),
         ParamSpec(

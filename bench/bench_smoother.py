@@ -18,11 +18,8 @@ loaded runs: the fastest of each over the repeats, and the median of the repeats
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -33,54 +30,37 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from bench_oem import run  # noqa: E402  (the timed replay of one method, as bench_oem times it)
-
-from flight_state_estimator.sim import cli as sim_cli  # noqa: E402
+from bench_oem import arguments, paired_runs, write_json  # noqa: E402  (as bench_oem times)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--seed", type=int, default=3)
-    ap.add_argument("--json", type=Path, help="also write the numbers here")
-    args = ap.parse_args(argv)
-    with tempfile.TemporaryDirectory() as tmp:
-        bag = Path(tmp) / "flight"
-        rc = sim_cli.main(["--out", str(bag), "--seed", str(args.seed), "--quiet"])
-        if rc:
-            return rc
-        run(bag, Path(tmp) / "warm", "smoother")  # compile / load every kernel once
-        rows = []
-        for k in range(args.repeat):
-            tf, sf = run(bag, Path(tmp) / "f", "filter")
-            ts, ss = run(bag, Path(tmp) / "s", "smoother")
-            sm = ss["smoother"]
-            rows.append({"filter_replay_s": tf, "smoother_replay_s": ts,
-                         "backward_s": sm["backward_s"], "outputs_s": sm["outputs_s"],
-                         "memory_mb": sm["memory_mb"], "rows": sm["rows"],
-                         "smoother_over_filter": ts / tf})
-            print(f"repeat {k + 1}: filter replay {tf:.2f} s, smoother replay {ts:.2f} s "
-                  f"(backward {sm['backward_s']:.2f} s, outputs {sm['outputs_s']:.2f} s), "
-                  f"smoother / filter {ts / tf:.2f}, kernels {sm['memory_mb']:.0f} MB for "
-                  f"{sm['rows']} rows")
-        tf_best = min(r["filter_replay_s"] for r in rows)
-        ts_best = min(r["smoother_replay_s"] for r in rows)
-        ratios = sorted(r["smoother_over_filter"] for r in rows)
-        best = {"filter_replay_s": tf_best, "smoother_replay_s": ts_best,
-                "fastest_over_fastest": ts_best / tf_best,
-                "median_ratio": ratios[len(ratios) // 2],
-                "backward_s": min(r["backward_s"] for r in rows),
-                "memory_mb": rows[0]["memory_mb"], "rows": rows[0]["rows"]}
+    args = arguments(__doc__.splitlines()[0], argv)
+    rows = []
+    for k, tf, sf, ts, ss in paired_runs("smoother", args.seed, args.repeat):
+        sm = ss["smoother"]
         duration = sf["duration_s"]
+        rows.append({"filter_replay_s": tf, "smoother_replay_s": ts,
+                     "backward_s": sm["backward_s"], "outputs_s": sm["outputs_s"],
+                     "memory_mb": sm["memory_mb"], "rows": sm["rows"],
+                     "smoother_over_filter": ts / tf})
+        print(f"repeat {k + 1}: filter replay {tf:.2f} s, smoother replay {ts:.2f} s "
+              f"(backward {sm['backward_s']:.2f} s, outputs {sm['outputs_s']:.2f} s), "
+              f"smoother / filter {ts / tf:.2f}, kernels {sm['memory_mb']:.0f} MB for "
+              f"{sm['rows']} rows")
+    tf_best = min(r["filter_replay_s"] for r in rows)
+    ts_best = min(r["smoother_replay_s"] for r in rows)
+    ratios = sorted(r["smoother_over_filter"] for r in rows)
+    best = {"filter_replay_s": tf_best, "smoother_replay_s": ts_best,
+            "fastest_over_fastest": ts_best / tf_best,
+            "median_ratio": ratios[len(ratios) // 2],
+            "backward_s": min(r["backward_s"] for r in rows),
+            "memory_mb": rows[0]["memory_mb"], "rows": rows[0]["rows"]}
     print(f"\nfastest: filter replay {tf_best:.2f} s, smoother replay {ts_best:.2f} s "
           f"(backward {best['backward_s']:.2f} s): {best['fastest_over_fastest']:.2f}x; "
           f"median of the repeats' ratios {best['median_ratio']:.2f}; {duration:.0f} s flight "
           f"at 200 Hz; kernel storage {best['memory_mb']:.0f} MB (float32) for {best['rows']} "
           f"rows; load average {os.getloadavg()[0]:.1f}")
-    if args.json:
-        args.json.write_text(json.dumps({"duration_s": duration, "seed": args.seed,
-                                         "cpus": os.cpu_count(), "repeats": rows,
-                                         "best": best}, indent=1) + "\n")
+    write_json(args.json, duration, args.seed, rows, best)
     return 0
 
 

@@ -12,6 +12,7 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", "90")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+import json
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -92,3 +93,15 @@ def first_seconds(seconds: float) -> Callable[[Arrays], None]:
                 d[k] = d[k][keep]
 
     return edit
+
+
+def replay_two_maneuvers(sim_bag: Path, tmp: Path, method: str) -> tuple[Path, dict]:
+    """``replay BAG SHORT --method method`` (no report, no bag), SHORT the first 2 TINY s of
+    BAG: the output folder and its summary.json."""
+    from flight_state_estimator.replay import cli as replay_cli
+    short = rewrite(sim_bag, tmp / "short", first_seconds(2 * TINY))
+    out = tmp / "two"
+    rc = replay_cli.main([str(sim_bag), str(short), "--out", str(out), "--method", method,
+                          "--quiet", "--no-report", "--no-bag"])
+    assert rc == 0
+    return out, json.loads((out / "summary.json").read_text())

@@ -115,13 +115,8 @@ def test_unknown_method_is_refused_with_one_line(sim_bag, tmp_path, capsys):
 def test_two_bags_are_two_segments_of_one_fit(sim_bag, tmp_path):
     """Several bags are several maneuvers: one set of errors, each bag its own segment and
     initial state (named after the bag), the rows of both in estimates.csv."""
-    from replay_util import TINY, first_seconds, rewrite
-    short = rewrite(sim_bag, tmp_path / "short", first_seconds(2 * TINY))
-    out = tmp_path / "two"
-    rc = replay_cli.main([str(sim_bag), str(short), "--out", str(out), "--method", "oem",
-                          "--quiet", "--no-report", "--no-bag"])
-    assert rc == 0
-    s = json.loads((out / "summary.json").read_text())
+    from replay_util import replay_two_maneuvers
+    out, s = replay_two_maneuvers(sim_bag, tmp_path, "oem")
     segs = s["oem"]["segments"]
     assert [g["name"] for g in segs] == [sim_bag.name, "short"]
     assert s["estimates"] == sum(g["imu_samples"] for g in segs)

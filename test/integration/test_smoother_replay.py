@@ -109,13 +109,8 @@ def test_smoothed_motion_states_closer_to_truth(runs, sim_bag):
 def test_two_maneuvers_linked_through_the_errors(sim_bag, tmp_path):
     """Two bags: the restart between them is linked, so the first maneuver's smoothed
     errors are the final ones (the second maneuver's data included), not its own."""
-    from replay_util import TINY, first_seconds, rewrite
-    short = rewrite(sim_bag, tmp_path / "short", first_seconds(2 * TINY))
-    out = tmp_path / "two"
-    rc = replay_cli.main([str(sim_bag), str(short), "--out", str(out), "--method", "smoother",
-                          "--quiet", "--no-report", "--no-bag"])
-    assert rc == 0
-    s = json.loads((out / "summary.json").read_text())
+    from replay_util import replay_two_maneuvers
+    out, s = replay_two_maneuvers(sim_bag, tmp_path, "smoother")
     assert s["smoother"]["links"] == 1 and s["smoother"]["cuts"] == 0
     e = _table(out / "estimates.csv")
     f = _table(out / "filter_estimates.csv")

@@ -31,8 +31,8 @@ c, over consecutive rows a, b of the channel within a segment (:func:`lag_pairs`
 With g_c = (l_c - w_c) / (W_c sqrt(n_c)) and p_c the k = 1 mean over the same standard
 error, k is the weighted least-squares slope sum p g / sum p^2 and z = sum p g /
 sqrt(sum p^2) its significance against white residuals; k = 0 unless z > Z_MIN and
-k > 0. The IMU noise (reported apart) colours the residuals too little to count on the
-simulated flights (lag-1 autocorrelation within 0.002 of the exact model's).
+k > 0. The IMU noise (its own share, in sigma too) colours the residuals too little to
+count on the simulated flights (lag-1 autocorrelation within 0.002 of the exact model's).
 """
 
 from __future__ import annotations
